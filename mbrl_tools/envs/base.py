@@ -1,0 +1,130 @@
+"""The Task interface: an environment factory plus batched observation/reward functions.
+
+A `Task` builds `Environment`s (one per worker) and, separately, maps *batches* of full
+physics states and task states to observations and rewards. The batched functions let
+planners score hundreds of simulated particles at once; tests hold them equal to what
+the environment itself returns.
+
+Conventions, used everywhere (logs, models, planners):
+
+* `observe(physics_states[t], task_states[t])` gives the observation at step t;
+* `reward(physics_states[t+1], task_states[t], actions[t])` gives the reward of step t;
+* `next_task_state(physics_states[t+1], task_states[t])` gives task_states[t+1] when the
+  task state evolves deterministically (it does not sample new targets).
+"""
+
+from __future__ import annotations
+
+import abc
+from typing import Any
+
+import dm_env
+import mujoco
+import numpy as np
+
+from mbrl_tools.envs.physics_state import get_state
+from mbrl_tools.envs.spec import TaskSpec
+
+Observation = dict[str, np.ndarray]
+
+
+class Environment:
+    """A dm_env-style episode runner over one dm_control environment.
+
+    Observations are dicts keyed by the task's observation-group names (float64). The
+    episode is truncated after `spec.episode_steps` control steps (discount stays 1) or
+    terminated by the task (discount 0).
+    """
+
+    def __init__(self, task: "Task", dm_environment: Any, key_map: dict[str, str]):
+        self.task = task
+        self._env = dm_environment
+        self._key_map = key_map  # dm_control key -> group name
+        self._steps = 0
+
+    @property
+    def physics(self) -> Any:
+        return self._env.physics
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self._env.physics.model.ptr
+
+    @property
+    def data(self) -> mujoco.MjData:
+        return self._env.physics.data.ptr
+
+    def _convert(self, timestep: dm_env.TimeStep) -> dm_env.TimeStep:
+        obs = {}
+        for key, value in timestep.observation.items():
+            name = self._key_map.get(key)
+            if name is not None:
+                obs[name] = np.asarray(value, dtype=np.float64).reshape(self.task.spec.group(name).shape)
+        ordered = {g.name: obs[g.name] for g in self.task.spec.observation_groups}
+        return timestep._replace(observation=ordered)
+
+    def reset(self) -> dm_env.TimeStep:
+        self._steps = 0
+        return self._convert(self._env.reset())
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))
+        self._steps += 1
+        if not timestep.last() and self._steps >= self.task.spec.episode_steps:
+            timestep = timestep._replace(step_type=dm_env.StepType.LAST)
+        reward = 0.0 if timestep.reward is None else float(timestep.reward)
+        discount = 1.0 if timestep.discount is None else float(timestep.discount)
+        return timestep._replace(reward=reward, discount=discount)
+
+    def physics_state(self) -> np.ndarray:
+        return get_state(self.model, self.data)
+
+    def task_state(self) -> np.ndarray:
+        return self.task.current_task_state(self)
+
+    def episode_info(self) -> dict[str, Any]:
+        """Task-specific episode statistics (e.g. targets reached), JSON-serialisable."""
+        return self.task.episode_info(self)
+
+
+class Task(abc.ABC):
+    """A named task: its spec, an environment factory and batched functions."""
+
+    spec: TaskSpec
+
+    @abc.abstractmethod
+    def make_env(self, seed: int) -> Environment:
+        """A fresh environment whose episodes are determined by `seed`."""
+
+    @abc.abstractmethod
+    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
+        """Observation groups [B, *shape] for a batch of states [B, nstate], [B, ntask]."""
+
+    @abc.abstractmethod
+    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
+               actions: np.ndarray) -> np.ndarray:
+        """Task reward [B] of reaching `physics_states` (post-step) with `actions`."""
+
+    def planner_reward(self, physics_states: np.ndarray, task_states: np.ndarray,
+                       actions: np.ndarray) -> np.ndarray:
+        """The reward planners optimise; by default the task reward."""
+        return self.reward(physics_states, task_states, actions)
+
+    def next_task_state(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
+        """Deterministic part of the task-state transition; by default constant."""
+        return task_states
+
+    def terminated(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
+        """Whether each post-step state ends the episode; by default never."""
+        return np.zeros(np.atleast_2d(physics_states).shape[0], dtype=bool)
+
+    @property
+    def physics_steps_per_control(self) -> int:
+        return int(round(self.spec.control_dt / self.spec.physics_dt))
+
+    # Hooks of the environment wrapper.
+    def current_task_state(self, env: Environment) -> np.ndarray:
+        return np.zeros(self.spec.task_state_size)
+
+    def episode_info(self, env: Environment) -> dict[str, Any]:
+        return {}
