@@ -63,9 +63,21 @@ class Environment:
         ordered = {g.name: obs[g.name] for g in self.task.spec.observation_groups}
         return timestep._replace(observation=ordered)
 
-    def reset(self) -> dm_env.TimeStep:
+    def reset(self, seed: int | None = None) -> dm_env.TimeStep:
+        """Start an episode; with `seed`, the episode is determined by it alone."""
+        if seed is not None:
+            self.reseed(seed)
         self._steps = 0
         return self._convert(self._env.reset())
+
+    def reseed(self, seed: int) -> None:
+        """Reseed the wrapped environment's random state (composer or Control Suite)."""
+        random_state = getattr(self._env, "random_state", None)
+        if random_state is None:
+            random_state = getattr(getattr(self._env, "task", None), "random", None)
+        if random_state is None:
+            raise TypeError(f"cannot reseed {type(self._env).__name__}: no random state found")
+        random_state.seed(seed)
 
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))

@@ -1,0 +1,1 @@
+"""The `mbrl` command line: thin Typer wrappers around mbrl_tools."""

@@ -1,0 +1,68 @@
+"""`mbrl collect`: log episodes of a behaviour policy to an HDF5 file."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, print_json, progress, task_config
+from mbrl_tools.collect import collect as collect_episodes
+from mbrl_tools.data.logs import LogFile
+
+
+def collect(
+    task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
+    policy: str = typer.Option("gaussian:1.0", "--policy",
+                               help="Behaviour policy: gaussian:STD (zero-mean, clipped to the action "
+                                    "bounds), uniform, or a planner/checkpoint spec where available."),
+    episodes: int = typer.Option(..., "--episodes", help="Number of episodes in the file when done."),
+    out: Path = typer.Option(..., "--out", help="HDF5 log file to write (refused if it exists, unless --resume)."),
+    seed: int = typer.Option(0, "--seed", help="Base seed; episode i uses a seed derived from (seed, i)."),
+    workers: int = typer.Option(1, "--workers", help="Worker processes; results do not depend on it."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted file: keep its finished "
+                                "episodes and run the missing ones (same task, policy and seed)."),
+    episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
+    config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
+    json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Run a behaviour policy on a task and log every step (observations, actions, rewards,
+    discounts, physics and task state, behaviour log-probs) to an HDF5 file, one episode
+    group at a time."""
+    returns: list[float] = []
+    steps = 0
+    start = time.perf_counter()
+    with progress() as bar:
+        handle = bar.add_task(f"collect {task}", total=episodes, status="")
+
+        def on_episode(episode) -> None:
+            nonlocal steps
+            steps += episode.length
+            returns.append(episode.episode_return)
+            rate = steps / max(time.perf_counter() - start, 1e-9)
+            bar.update(handle, advance=1, status=f"{rate:,.0f} steps/s  mean return {np.mean(returns):.1f}")
+
+        result = collect_episodes(task, policy, episodes, out, seed=seed, workers=workers, resume=resume,
+                                  task_config=task_config(episode_steps, config), on_episode=on_episode)
+        bar.update(handle, completed=episodes)
+    elapsed = time.perf_counter() - start
+    summary = LogFile(out).summary()
+    run = {"ran_episodes": result["ran"], "kept_episodes": result["skipped"], "run_steps": steps,
+           "seconds": round(elapsed, 2), "steps_per_second": round(steps / elapsed, 1) if steps else None}
+    if json_output:
+        print_json({"run": run, "log": summary})
+        return
+    ret = summary["return"]
+    typer.echo(f"{out}: {summary['episodes']} episodes, {summary['steps']} steps of {task} "
+               f"(this run: {run['ran_episodes']} episodes, {steps} steps in {elapsed:.1f} s"
+               + (f", {run['steps_per_second']:,.0f} steps/s" if steps else "") + ")")
+    if ret["mean"] is not None:
+        typer.echo(f"return: mean {ret['mean']:.2f} ± {ret['stderr'] or 0:.2f} (s.e.), "
+                   f"min {ret['min']:.2f}, max {ret['max']:.2f}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("collect")(collect)

@@ -1,0 +1,45 @@
+"""`mbrl data info`: what a log file holds."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import typer
+
+from cli.common import print_json
+from mbrl_tools.data.logs import LogFile
+
+data_app = typer.Typer(help="Inspect HDF5 logs.", no_args_is_help=True)
+
+
+@data_app.command("info")
+def info(
+    file: Path = typer.Argument(..., help="An HDF5 log written by `mbrl collect`."),
+    json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
+) -> None:
+    """Episodes, steps, return statistics and the observation/action spec of a log."""
+    summary = LogFile(file).summary()
+    if json_output:
+        print_json(summary)
+        return
+    ret = summary["return"]
+    typer.echo(f"{summary['path']}: task {summary['task']}, policy {summary['policy']}")
+    typer.echo(f"  episodes {summary['episodes']} ({summary['terminated_episodes']} terminated), "
+               f"steps {summary['steps']} (lengths {summary['episode_lengths']['min']}"
+               f"..{summary['episode_lengths']['max']})")
+    if ret["mean"] is not None:
+        typer.echo(f"  return mean {ret['mean']:.2f} ± {ret['stderr'] or 0:.2f} (s.e.), "
+                   f"std {ret['std']:.2f}, min {ret['min']:.2f}, max {ret['max']:.2f}")
+    for key, value in summary["info_totals"].items():
+        typer.echo(f"  {key}: {value:g} in total")
+    spec = summary["spec"]
+    groups = ", ".join(f"{g['name']}{tuple(g['shape'])}{'' if g['proprioceptive'] else ' [task]'}"
+                       for g in spec["observation_groups"])
+    typer.echo(f"  observations: {groups}")
+    typer.echo(f"  actions: {tuple(spec['action_shape'])} in [{min(spec['action_minimum']):g}, "
+               f"{max(spec['action_maximum']):g}]; physics state {summary['physics_state_size']} floats; "
+               f"fields: {', '.join(summary['fields'])}")
+
+
+def register(app: typer.Typer) -> None:
+    app.add_typer(data_app, name="data")

@@ -1,0 +1,70 @@
+"""`mbrl collect`: run a behaviour policy for N episodes in parallel and log them to HDF5."""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from typing import Any, Callable, Iterator
+
+from mbrl_tools.artifacts import make_metadata
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogWriter
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.policies.behaviour import validate_policy_spec
+from mbrl_tools.rollout import EpisodeJob, run_episode
+
+
+def _map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[Episode]:
+    """Episodes in completion order; in-process for one worker."""
+    if workers <= 1 or len(jobs) <= 1:
+        for job in jobs:
+            yield run_episode(job)
+        return
+    # spawn: torch and MuJoCo's thread pools do not survive fork reliably.
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
+        futures = [pool.submit(run_episode, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            for future in futures:
+                future.cancel()
+            raise
+
+
+def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
+            seed: int = 0, workers: int = 1, resume: bool = False,
+            task_config: dict[str, Any] | None = None,
+            on_episode: Callable[[Episode], None] | None = None,
+            parents: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Collect `episodes` episodes into `out`; returns what was done.
+
+    With `resume`, episodes already in `out` are kept and only the missing indices run.
+    """
+    if episodes < 1:
+        raise MbrlError(f"--episodes must be at least 1, got {episodes}")
+    if workers < 1:
+        raise MbrlError(f"--workers must be at least 1, got {workers}")
+    task_config = dict(task_config or {})
+    task = make_task(task_name, **task_config)
+    validate_policy_spec(policy_spec, task)
+    metadata = make_metadata(
+        "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
+        parents=parents, policy=policy_spec, episodes_requested=episodes)
+    writer = LogWriter(out, metadata, resume=resume)
+    if resume and writer.metadata.get("policy") != policy_spec:
+        raise MbrlError(f"{out}: cannot resume, it was collected with policy "
+                        f"{writer.metadata.get('policy')!r}, not {policy_spec!r}")
+    if resume and writer.metadata.get("seeds", {}).get("base_seed") != seed:
+        raise MbrlError(f"{out}: cannot resume, it was collected with --seed "
+                        f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
+    done = writer.completed_indices()
+    jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
+    for episode in _map_episodes(jobs, workers):
+        writer.write(episode)
+        if on_episode is not None:
+            on_episode(episode)
+    return {"path": str(out), "skipped": len(done & set(range(episodes))), "ran": len(jobs)}

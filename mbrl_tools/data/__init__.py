@@ -1,0 +1,1 @@
+"""HDF5 trajectory logs, their reader and the sequence sampler."""

@@ -1,0 +1,196 @@
+"""HDF5 trajectory logs (h5py): one file per collection run, one group per episode.
+
+Layout (documented for users in datasets/README.md):
+
+    /                      attrs: schema="mbrl-tools/log", schema_version, metadata (JSON)
+    /episodes/000007/      attrs: index, seed, length, return, terminated, complete, info (JSON)
+        observations/<group>   [T+1, *shape] float32
+        actions                [T, nu] float32
+        rewards, discounts, log_probs  [T] float32
+        physics_states         [T+1, nstate] float64 (mjSTATE_FULLPHYSICS)
+        task_states            [T+1, ntask] float64
+
+Each episode is written whole and the file closed (hence flushed) before the next one,
+so a crash or a kill loses at most the episode in flight; a group without
+`complete=True` is ignored by the reader and replaced on `--resume`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+from typing import Any, Iterator
+
+import h5py
+import numpy as np
+
+from mbrl_tools.data.episode import STATE_FIELDS, STEP_FIELDS, Episode
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+
+SCHEMA = "mbrl-tools/log"
+SCHEMA_VERSION = 1
+_EPISODES = "episodes"
+
+
+def _open(path: Path, mode: str) -> h5py.File:
+    try:
+        return h5py.File(path, mode)
+    except FileNotFoundError:
+        raise MbrlError(f"{path}: no such file") from None
+    except OSError as exc:
+        reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
+        raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None
+
+
+def _check_schema(path: Path, f: h5py.File) -> dict[str, Any]:
+    schema = f.attrs.get("schema")
+    if schema is None:
+        raise MbrlError(f"{path}: HDF5 file is not an mbrl-tools log (no 'schema' attribute; "
+                        f"top-level keys: {sorted(f.keys())[:5]})")
+    if schema != SCHEMA:
+        raise MbrlError(f"{path}: schema {schema!r} is not {SCHEMA!r}")
+    version = int(f.attrs.get("schema_version", -1))
+    if version != SCHEMA_VERSION:
+        raise MbrlError(f"{path}: log schema version {version}, this code reads version {SCHEMA_VERSION}")
+    try:
+        metadata = json.loads(f.attrs["metadata"])
+        TaskSpec.from_json(metadata["task_spec"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MbrlError(f"{path}: log metadata is missing or malformed ({exc})") from None
+    if _EPISODES not in f:
+        raise MbrlError(f"{path}: log has no '{_EPISODES}' group")
+    return metadata
+
+
+class LogWriter:
+    """Appends finished episodes to a log file, creating it or resuming it."""
+
+    def __init__(self, path: str | os.PathLike, metadata: dict[str, Any], resume: bool = False):
+        self.path = Path(path)
+        if self.path.exists() and not resume:
+            raise MbrlError(f"{self.path} exists; pass --resume to continue it or choose another --out")
+        if self.path.exists():
+            with _open(self.path, "a") as f:
+                existing = _check_schema(self.path, f)
+                for key in ("task", "task_config"):
+                    if existing.get(key) != metadata.get(key):
+                        raise MbrlError(f"{self.path}: cannot resume, its {key} is {existing.get(key)!r}, "
+                                        f"this run's is {metadata.get(key)!r}")
+                for name in list(f[_EPISODES]):
+                    if not f[_EPISODES][name].attrs.get("complete", False):
+                        del f[_EPISODES][name]  # the episode that was in flight
+                self.metadata = existing
+        else:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            with h5py.File(self.path, "w") as f:
+                f.attrs["schema"] = SCHEMA
+                f.attrs["schema_version"] = SCHEMA_VERSION
+                f.attrs["metadata"] = json.dumps(metadata)
+                f.create_group(_EPISODES)
+            self.metadata = metadata
+
+    def completed_indices(self) -> set[int]:
+        with _open(self.path, "r") as f:
+            return {int(g.attrs["index"]) for g in f[_EPISODES].values() if g.attrs.get("complete", False)}
+
+    def write(self, episode: Episode) -> None:
+        episode.validate()
+        with _open(self.path, "a") as f:
+            name = f"{episode.index:06d}"
+            if name in f[_EPISODES]:
+                del f[_EPISODES][name]
+            group = f[_EPISODES].create_group(name)
+            obs = group.create_group("observations")
+            for key, value in episode.observations.items():
+                obs.create_dataset(key, data=np.asarray(value, dtype=np.float32))
+            for key in STEP_FIELDS:
+                group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float32))
+            for key in STATE_FIELDS:
+                group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float64))
+            group.attrs.update({
+                "index": episode.index, "seed": episode.seed, "length": episode.length,
+                "return": episode.episode_return, "terminated": episode.terminated,
+                "info": json.dumps(episode.info),
+            })
+            group.attrs["complete"] = True  # last: marks the group as whole
+
+
+class LogFile:
+    """Read-only view of a log: validated metadata, spec and episodes."""
+
+    def __init__(self, path: str | os.PathLike):
+        self.path = Path(path)
+        with _open(self.path, "r") as f:
+            self.metadata = _check_schema(self.path, f)
+            self._names = sorted(n for n, g in f[_EPISODES].items() if g.attrs.get("complete", False))
+            self._attrs = [dict(f[_EPISODES][n].attrs) for n in self._names]
+        self.spec = TaskSpec.from_json(self.metadata["task_spec"])
+
+    @property
+    def task(self) -> str:
+        return self.metadata["task"]
+
+    def __len__(self) -> int:
+        return len(self._names)
+
+    def episode(self, position: int) -> Episode:
+        name = self._names[position]
+        with _open(self.path, "r") as f:
+            group = f[_EPISODES][name]
+            try:
+                observations = {g.name: group["observations"][g.name][()] for g in self.spec.observation_groups}
+                arrays = {key: group[key][()] for key in STEP_FIELDS + STATE_FIELDS}
+            except KeyError as exc:
+                raise MbrlError(f"{self.path}: episode {name} is missing a field ({exc})") from None
+            attrs = group.attrs
+            episode = Episode(index=int(attrs["index"]), seed=int(attrs["seed"]), observations=observations,
+                              info=json.loads(attrs.get("info", "{}")), **arrays)
+        try:
+            episode.validate()
+        except ValueError as exc:
+            raise MbrlError(f"{self.path}: episode {name} is damaged: {exc}") from None
+        return episode
+
+    def episodes(self) -> Iterator[Episode]:
+        for position in range(len(self)):
+            yield self.episode(position)
+
+    def summary(self) -> dict[str, Any]:
+        """Episode count, steps, return statistics, spec: what `mbrl data info` prints."""
+        returns = np.array([a["return"] for a in self._attrs], dtype=np.float64)
+        lengths = np.array([a["length"] for a in self._attrs], dtype=np.int64)
+        infos = [json.loads(a.get("info", "{}")) for a in self._attrs]
+        info_totals: dict[str, float] = {}
+        for info in infos:
+            for key, value in info.items():
+                if isinstance(value, (int, float)) and not isinstance(value, bool):
+                    info_totals[key] = info_totals.get(key, 0) + value
+        with _open(self.path, "r") as f:
+            fields = sorted(f[_EPISODES][self._names[0]].keys()) if self._names else []
+            state_size = f[_EPISODES][self._names[0]]["physics_states"].shape[1] if self._names else 0
+        n = len(returns)
+        return {
+            "path": str(self.path),
+            "task": self.task,
+            "episodes": n,
+            "steps": int(lengths.sum()),
+            "episode_lengths": {"min": int(lengths.min()) if n else 0, "max": int(lengths.max()) if n else 0},
+            "terminated_episodes": int(sum(bool(a["terminated"]) for a in self._attrs)),
+            "return": {
+                "mean": float(returns.mean()) if n else None,
+                "std": float(returns.std()) if n else None,
+                "stderr": float(returns.std(ddof=1) / np.sqrt(n)) if n > 1 else None,
+                "min": float(returns.min()) if n else None,
+                "max": float(returns.max()) if n else None,
+            },
+            "info_totals": info_totals,
+            "fields": fields,
+            "physics_state_size": int(state_size),
+            "has_log_probs": "log_probs" in fields,
+            "spec": self.metadata["task_spec"],
+            "policy": self.metadata.get("policy"),
+            "seed": self.metadata.get("seeds"),
+            "schema_version": SCHEMA_VERSION,
+        }
