@@ -1,0 +1,1 @@
+"""Policies: behaviour policies for collection, Gaussian policy/proposal networks."""
