@@ -1,0 +1,109 @@
+"""A minimal dm_env environment over a dm_control `Physics`, driven by task hooks.
+
+The OP3 and GTTP tasks build their MuJoCo models themselves (MjSpec / compiled mjcf),
+so instead of composer they run on this small loop: reset -> hooks.initialize_episode;
+step -> hooks.before_step (set ctrl), `n_substeps` physics steps, hooks.reward (task
+state of step t, post-step physics), hooks.terminated, hooks.after_step (task-state
+update, e.g. a new target), then the observation of step t+1.
+
+`GhostPhysics` adds a see-through, non-colliding copy of the robot at `ghost_qpos` to
+every rendered image (added to the scene at render time with `mjv_addGeoms`), so the
+target pose shows in videos without touching the dynamics or the state vector.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import dm_env
+import mujoco
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+
+GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
+
+
+class GhostPhysics(dm_mujoco.Physics):
+    """dm_control Physics whose renders show the robot's target pose as a blue ghost."""
+
+    ghost_qpos: np.ndarray | None = None
+
+    def render(self, *args: Any, scene_callback: Any = None, **kwargs: Any) -> np.ndarray:
+        def callback(physics: "GhostPhysics", scene: mujoco.MjvScene) -> None:
+            if self.ghost_qpos is not None:
+                self.add_ghost(scene)
+            if scene_callback is not None:
+                scene_callback(physics, scene)
+
+        return super().render(*args, scene_callback=callback, **kwargs)
+
+    def add_ghost(self, scene: mujoco.MjvScene) -> None:
+        """Append the ghost's geoms (visual groups only) to `scene`."""
+        model = self.model.ptr
+        ghost = getattr(self, "_ghost_data", None)
+        if ghost is None:
+            ghost = self._ghost_data = mujoco.MjData(model)
+        ghost.qpos[:] = self.ghost_qpos
+        mujoco.mj_kinematics(model, ghost)
+        option = mujoco.MjvOption()
+        first = scene.ngeom
+        mujoco.mjv_addGeoms(model, ghost, option, mujoco.MjvPerturb(),
+                            int(mujoco.mjtCatBit.mjCAT_DYNAMIC), scene)
+        for i in range(first, scene.ngeom):
+            scene.geoms[i].rgba[:] = GHOST_RGBA
+
+
+def make_physics(model: mujoco.MjModel) -> GhostPhysics:
+    """A fresh GhostPhysics (own MjData) over a shared compiled model."""
+    return GhostPhysics.from_model(dm_mujoco.wrapper.MjModel(model))
+
+
+class EpisodeHooks(Protocol):
+    """What a task supplies to `PhysicsEnv` (all take the env's physics)."""
+
+    def initialize_episode(self, physics: Any, rng: np.random.Generator) -> None: ...
+    def before_step(self, physics: Any, action: np.ndarray) -> None: ...
+    def reward(self, physics: Any) -> float: ...
+    def terminated(self, physics: Any) -> bool: ...
+    def after_step(self, physics: Any, rng: np.random.Generator) -> None: ...
+    def observation(self, physics: Any) -> dict[str, np.ndarray]: ...
+
+
+class PhysicsEnv(dm_env.Environment):
+    """dm_env loop: one control step = `n_substeps` physics steps."""
+
+    def __init__(self, physics: dm_mujoco.Physics, hooks: EpisodeHooks, n_substeps: int,
+                 seed: int, action_spec: dm_env.specs.BoundedArray):
+        self.physics = physics
+        self.hooks = hooks
+        self._n_substeps = int(n_substeps)
+        self._rng = np.random.default_rng(seed)
+        self._action_spec = action_spec
+        self._needs_reset = True
+
+    def reset(self) -> dm_env.TimeStep:
+        with self.physics.reset_context():
+            self.hooks.initialize_episode(self.physics, self._rng)
+        self._needs_reset = False
+        return dm_env.restart(self.hooks.observation(self.physics))
+
+    def step(self, action: np.ndarray) -> dm_env.TimeStep:
+        if self._needs_reset:
+            return self.reset()
+        self.hooks.before_step(self.physics, np.asarray(action, dtype=np.float64))
+        self.physics.step(self._n_substeps)  # legacy step: derived quantities are post-step
+        reward = float(self.hooks.reward(self.physics))
+        done = bool(self.hooks.terminated(self.physics))
+        self.hooks.after_step(self.physics, self._rng)
+        obs = self.hooks.observation(self.physics)
+        if done:
+            self._needs_reset = True
+            return dm_env.termination(reward, obs)
+        return dm_env.transition(reward, obs)
+
+    def action_spec(self) -> dm_env.specs.BoundedArray:
+        return self._action_spec
+
+    def observation_spec(self) -> dict[str, dm_env.specs.Array]:
+        obs = self.hooks.observation(self.physics)
+        return {k: dm_env.specs.Array(v.shape, np.float64, k) for k, v in obs.items()}
