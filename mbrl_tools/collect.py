@@ -10,10 +10,9 @@ from typing import Any, Callable, Iterator
 from mbrl_tools.artifacts import make_metadata
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogWriter
-from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.policies.behaviour import validate_policy_spec
-from mbrl_tools.rollout import EpisodeJob, run_episode
+from mbrl_tools.rollout import EpisodeJob, cached_task, run_episode
 
 
 def _map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[Episode]:
@@ -49,7 +48,7 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
     if workers < 1:
         raise MbrlError(f"--workers must be at least 1, got {workers}")
     task_config = dict(task_config or {})
-    task = make_task(task_name, **task_config)
+    task = cached_task(task_name, task_config)
     validate_policy_spec(policy_spec, task)
     metadata = make_metadata(
         "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},

@@ -33,17 +33,29 @@ class EpisodeJob:
         return int(env_seq.generate_state(1)[0] & 0x7FFFFFFF), np.random.default_rng(policy_seq)
 
 
-_CACHE: dict[tuple, tuple[Task, Environment, Any]] = {}
+_TASKS: dict[tuple, Task] = {}
+_WORKERS: dict[tuple, tuple[Environment, Any]] = {}
+
+
+def _config_key(task_name: str, task_config: dict[str, Any]) -> tuple:
+    return (task_name, tuple(sorted((k, repr(v)) for k, v in task_config.items())))
+
+
+def cached_task(task_name: str, task_config: dict[str, Any]) -> Task:
+    """The task, built once per process (building compiles a MuJoCo model)."""
+    key = _config_key(task_name, task_config)
+    if key not in _TASKS:
+        _TASKS[key] = make_task(task_name, **task_config)
+    return _TASKS[key]
 
 
 def _worker_objects(job: EpisodeJob) -> tuple[Task, Environment, Any]:
     """Task, environment and policy, built once per process and reused across episodes."""
-    key = (job.task_name, tuple(sorted(job.task_config.items())), job.policy_spec)
-    if key not in _CACHE:
-        task = make_task(job.task_name, **job.task_config)
-        env = task.make_env(seed=0)
-        _CACHE[key] = (task, env, make_policy(job.policy_spec, task))
-    return _CACHE[key]
+    task = cached_task(job.task_name, job.task_config)
+    key = _config_key(job.task_name, job.task_config) + (job.policy_spec,)
+    if key not in _WORKERS:
+        _WORKERS[key] = (task.make_env(seed=0), make_policy(job.policy_spec, task))
+    return (task, *_WORKERS[key])
 
 
 def run_episode(job: EpisodeJob) -> Episode:

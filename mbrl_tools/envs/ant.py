@@ -145,7 +145,8 @@ class AntWalkTask(Task):
         self._noise = (joint_noise, yaw_noise)
         # One compiled copy for the batched functions (no episode is run on it).
         self._reference = composer.Environment(
-            _AntWalkComposerTask(self.direction, *self._noise), random_state=0, strip_singleton_obs_buffer_dim=True)
+            _AntWalkComposerTask(self.direction, *self._noise), random_state=0, strip_singleton_obs_buffer_dim=True,
+            recompile_mjcf_every_episode=False)
         physics = self._reference.physics
         self._ids = AntBodyIndex(physics, self._reference.task.walker)
         self._kin = BatchedKinematics(physics.model.ptr)
@@ -173,7 +174,8 @@ class AntWalkTask(Task):
     def make_env(self, seed: int) -> Environment:
         env = composer.Environment(
             _AntWalkComposerTask(self.direction, *self._noise),
-            random_state=np.random.RandomState(seed), strip_singleton_obs_buffer_dim=True)
+            random_state=np.random.RandomState(seed), strip_singleton_obs_buffer_dim=True,
+            recompile_mjcf_every_episode=False)  # the corridor never changes
         key_map = {f"walker/{g.name}": g.name for g in ANT_PROPRIO_GROUPS}
         key_map["target_direction"] = "target_direction"
         return Environment(self, env, key_map)

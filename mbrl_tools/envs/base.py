@@ -40,6 +40,7 @@ class Environment:
         self.task = task
         self._env = dm_environment
         self._key_map = key_map  # dm_control key -> group name
+        self._shapes = {g.name: g.shape for g in task.spec.observation_groups}
         self._steps = 0
 
     @property
@@ -55,13 +56,9 @@ class Environment:
         return self._env.physics.data.ptr
 
     def _convert(self, timestep: dm_env.TimeStep) -> dm_env.TimeStep:
-        obs = {}
-        for key, value in timestep.observation.items():
-            name = self._key_map.get(key)
-            if name is not None:
-                obs[name] = np.asarray(value, dtype=np.float64).reshape(self.task.spec.group(name).shape)
-        ordered = {g.name: obs[g.name] for g in self.task.spec.observation_groups}
-        return timestep._replace(observation=ordered)
+        raw = {self._key_map[k]: v for k, v in timestep.observation.items() if k in self._key_map}
+        obs = {name: np.asarray(raw[name], dtype=np.float64).reshape(shape) for name, shape in self._shapes.items()}
+        return timestep._replace(observation=obs)
 
     def reset(self, seed: int | None = None) -> dm_env.TimeStep:
         """Start an episode; with `seed`, the episode is determined by it alone."""

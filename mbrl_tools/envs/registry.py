@@ -12,9 +12,10 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mbrl_tools.envs.base import Task
+from mbrl_tools.errors import MbrlError
 
 
-class UnknownTaskError(ValueError):
+class UnknownTaskError(MbrlError):
     pass
 
 
