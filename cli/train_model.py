@@ -1,0 +1,89 @@
+"""`mbrl train-model`: train a structured dynamics model (or a PETS ensemble) from logs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cli.common import console, progress
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.models.training import TrainConfig, train_model
+
+
+def parse_hidden(text: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise MbrlError(f"--hidden expects comma-separated layer sizes like 256,256, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise MbrlError(f"--hidden needs at least one positive layer size, got {text!r}")
+    return sizes
+
+
+def resolve_device(device: str) -> str:
+    import torch
+
+    if device == "auto":
+        return "cuda" if torch.cuda.is_available() else "cpu"
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise MbrlError(f"--device {device}: CUDA is not available on this machine")
+    return device
+
+
+def train_model_command(
+    task: str = typer.Option(..., "--task", help="Task the model is for (see `mbrl tasks`); logs must match its spec."),
+    data: list[Path] = typer.Option(..., "--data", help="Log file(s) from `mbrl collect`; repeat --data or list several files."),
+    extra_data: Optional[list[Path]] = typer.Argument(None, help="More log files (same as --data).", show_default=False),
+    out: Path = typer.Option(..., "--out", help="Checkpoint to write (atomically, at every evaluation)."),
+    steps: int = typer.Option(5000, "--steps", help="Total gradient steps (counting steps done before a --resume)."),
+    seq_len: int = typer.Option(10, "--seq-len", help="Window length T of the open-loop multi-step loss (T observations, T-1 actions)."),
+    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer sizes of every per-group MLP, comma-separated."),
+    batch_size: int = typer.Option(256, "--batch-size", help="Windows per gradient step."),
+    learning_rate: float = typer.Option(1e-4, "--lr", help="Adam learning rate."),
+    ensemble: int = typer.Option(1, "--ensemble", help="Ensemble size K (PETS ablation); each member trains on a random half of every batch."),
+    stochastic: bool = typer.Option(False, "--stochastic", help="Gaussian outputs (mean, bounded log-variance) trained with the one-step NLL, instead of the deterministic multi-step loss."),
+    validation_fraction: float = typer.Option(0.1, "--validation-fraction", help="Fraction of episodes (whole episodes) held out for validation."),
+    eval_every: int = typer.Option(250, "--eval-every", help="Steps between validation evaluations (each one also writes the checkpoint)."),
+    patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation loss (0: never stop early)."),
+    integration: str = typer.Option("midpoint", "--integration", help="Gyro integration of task observations: midpoint (mean of gyro at t and t+1) or next (gyro at t+1, as in the paper)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
+    device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
+) -> None:
+    """Train a dynamics model offline: one MLP per proprioceptive group, task observations
+    integrated in closed form, open-loop multi-step loss; keeps the weights with the best
+    validation loss."""
+    if steps < 1 or eval_every < 1 or batch_size < 1 or ensemble < 1:
+        raise MbrlError("--steps, --eval-every, --batch-size and --ensemble must be at least 1")
+    if integration not in ("midpoint", "next"):
+        raise MbrlError(f"--integration must be midpoint or next, got {integration!r}")
+    config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
+                         learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
+                         validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
+                         seed=seed, integration_scheme=integration)
+    spec = make_task(task).spec
+    paths = list(data) + list(extra_data or [])
+    with progress() as bar:
+        handle = bar.add_task(f"train-model {task}", total=steps, status="")
+        last = {"validation_loss": float("nan")}
+
+        def callback(kind: str, record: dict) -> None:
+            if kind == "eval":
+                last.update(record)
+                if not console.is_terminal:
+                    console.print(f"step {record['step']}: train {record['train_loss']:.4f}  "
+                                  f"val {record['validation_loss']:.4f}", highlight=False)
+            bar.update(handle, completed=record["step"],
+                       status=f"train {record['train_loss']:.4f}  val {last['validation_loss']:.4f}")
+
+        result = train_model(spec, paths, out, config, resume=resume, device=resolve_device(device),
+                             callback=callback)
+    typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
+               f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train-model")(train_model_command)

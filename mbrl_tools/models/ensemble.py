@@ -1,0 +1,67 @@
+"""PETS-style ensemble of stochastic structured models (appendix F.1 ablation).
+
+K members with Gaussian outputs, each trained with the one-step NLL on its own random
+half of every batch (`member_masks`). At planning time the particles are split evenly
+across members and each particle keeps its member for the whole rollout (TS-infinity):
+by default particle slot i belongs to member i * K // B (contiguous blocks, so a
+resampling planner that copies trajectories into slots keeps the split even); pass
+`members` [B] to choose the assignment explicitly.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.models.dynamics import StructuredDynamics
+from mbrl_tools.models.normalizer import Normalizer
+
+
+class Ensemble(nn.Module):
+    def __init__(self, spec: TaskSpec, normalizer: Normalizer, size: int, hidden: Sequence[int] = (256, 256),
+                 stochastic: bool = True, integration_scheme: str = "midpoint"):
+        super().__init__()
+        if size < 1:
+            raise ValueError("ensemble size must be >= 1")
+        self.members = nn.ModuleList(
+            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme) for _ in range(size))
+        self.spec, self.layout = spec, self.members[0].layout
+        self.stochastic = stochastic
+
+    @property
+    def size(self) -> int:
+        return len(self.members)
+
+    def architecture(self) -> dict:
+        return {**self.members[0].architecture(), "class": "Ensemble", "ensemble": self.size}
+
+    def step(self, obs: torch.Tensor, action: torch.Tensor, sample: bool = True,
+             members: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+        """One step of every particle on its own member (TS-infinity)."""
+        k, b = self.size, obs.shape[0]
+        if members is None:
+            bounds = [(i * b) // k for i in range(k + 1)]
+            outs = [m.step(obs[lo:hi], action[lo:hi], sample=sample, generator=generator)
+                    for m, lo, hi in zip(self.members, bounds[:-1], bounds[1:]) if hi > lo]
+            return torch.cat(outs, dim=0)
+        out = torch.empty_like(obs)
+        for i, m in enumerate(self.members):
+            idx = torch.nonzero(members == i).squeeze(1)
+            if idx.numel():
+                out[idx] = m.step(obs[idx], action[idx], sample=sample, generator=generator)
+        return out
+
+    forward = step
+
+
+def member_masks(size: int, batch: int, generator: torch.Generator | None = None,
+                 device: torch.device | str | None = None) -> torch.Tensor:
+    """[K, B] 0/1 masks: each member's own random half of the batch."""
+    scores = torch.rand(size, batch, generator=generator).to(device)
+    order = scores.argsort(dim=1)
+    masks = torch.zeros(size, batch, device=device)
+    masks.scatter_(1, order[:, : max(1, batch // 2)], 1.0)
+    return masks

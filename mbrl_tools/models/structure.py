@@ -1,0 +1,101 @@
+"""How a task's observation groups map onto the structured model.
+
+`ObsLayout` fixes one flat order for observations inside models (proprioceptive groups
+in spec order, then task groups), so that hot paths work on one [B, D] tensor and dicts
+only appear at the boundaries. `EMBODIMENT_GROUPS` declares, per embodiment, which
+proprioceptive groups are joint angles / joint velocities / gyro / velocimeter: the
+model's joint-angle equation and the task-observation integrators need to know.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+import torch
+
+from mbrl_tools.envs.spec import ObsGroup, TaskSpec
+from mbrl_tools.errors import MbrlError
+
+
+@dataclass(frozen=True)
+class EmbodimentGroups:
+    """Names of the proprioceptive groups with a physical role in the model."""
+
+    joint_angles: str
+    joint_velocities: str
+    gyro: str  # torso angular velocity, torso frame
+    velocimeter: str  # torso linear velocity, torso frame
+
+
+# Extend here for a new embodiment (the group names its task spec uses).
+EMBODIMENT_GROUPS: dict[str, EmbodimentGroups] = {
+    "ant": EmbodimentGroups("joints_pos", "joints_vel", "sensors_gyro", "sensors_velocimeter"),
+    "op3": EmbodimentGroups("joints_pos", "joints_vel", "sensors_gyro", "sensors_velocimeter"),
+}
+
+
+def embodiment_groups(spec: TaskSpec) -> EmbodimentGroups:
+    """The declared roles for `spec.embodiment`, checked against the spec's groups."""
+    roles = EMBODIMENT_GROUPS.get(spec.embodiment)
+    if roles is None:
+        raise MbrlError(f"no structured-model group mapping for embodiment {spec.embodiment!r} "
+                        f"(known: {sorted(EMBODIMENT_GROUPS)}); add one to "
+                        f"mbrl_tools/models/structure.py:EMBODIMENT_GROUPS")
+    proprio = {g.name: g.size for g in spec.proprio_groups}
+    for role, name in vars(roles).items():
+        if name not in proprio:
+            raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares {role}={name!r}, "
+                            f"which is not a proprioceptive group of the task ({sorted(proprio)})")
+    if proprio[roles.joint_angles] != proprio[roles.joint_velocities]:
+        raise MbrlError(f"task {spec.name}: {roles.joint_angles} and {roles.joint_velocities} differ in size")
+    return roles
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Flat order of observation groups inside models: proprio groups, then task groups."""
+
+    groups: tuple[ObsGroup, ...]
+    slices: Mapping[str, slice]
+    proprio_size: int
+    size: int
+
+    @classmethod
+    def from_spec(cls, spec: TaskSpec) -> "ObsLayout":
+        groups = spec.proprio_groups + spec.task_groups
+        slices, offset = {}, 0
+        for g in groups:
+            slices[g.name] = slice(offset, offset + g.size)
+            offset += g.size
+        return cls(groups, slices, spec.proprio_size, offset)
+
+    @property
+    def proprio_groups(self) -> tuple[ObsGroup, ...]:
+        return tuple(g for g in self.groups if g.proprioceptive)
+
+    @property
+    def task_groups(self) -> tuple[ObsGroup, ...]:
+        return tuple(g for g in self.groups if not g.proprioceptive)
+
+    def index(self, name: str) -> np.ndarray:
+        s = self.slices[name]
+        return np.arange(s.start, s.stop)
+
+    def flatten(self, obs: Mapping[str, np.ndarray | torch.Tensor]) -> torch.Tensor:
+        """[..., D] float tensor from a dict of [..., *shape] arrays (any leading dims)."""
+        parts = []
+        for g in self.groups:
+            if g.name not in obs:
+                raise MbrlError(f"observation has no group {g.name!r} (has {sorted(obs)})")
+            v = torch.as_tensor(obs[g.name])
+            lead = v.shape[: v.dim() - len(g.shape)]
+            parts.append(v.reshape(*lead, g.size).float())
+        return torch.cat(parts, dim=-1)
+
+    def unflatten(self, flat: torch.Tensor, proprio_only: bool = False) -> dict[str, torch.Tensor]:
+        """Dict of views [..., *shape] of a flat [..., D] (or [..., P]) tensor."""
+        groups = self.proprio_groups if proprio_only else self.groups
+        lead = flat.shape[:-1]
+        return {g.name: flat[..., self.slices[g.name]].reshape(*lead, *g.shape) for g in groups}

@@ -1,0 +1,260 @@
+"""Offline training of a dynamics model from logs (`mbrl train-model`).
+
+Data: the episodes of one or more logs whose spec fits the task, split by whole
+episodes into training and validation sets. Objective: the open-loop multi-step loss
+over windows of T observations (deterministic members; each member of a deterministic
+ensemble on its own half of every batch), or the one-step Gaussian NLL (stochastic,
+PETS). Adam, lr 1e-4, batch 256. Every `eval_every` steps the validation multi-step
+loss (mean predictions) is measured, the best weights are kept, a checkpoint is written
+atomically, and training stops early after `patience` evaluations without improvement.
+`resume=True` restores the latest weights, optimiser, RNG states and step counter.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from mbrl_tools.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.sampler import SequenceBatch, SequenceSampler, split_episodes
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.models.checkpoint import KIND, build_model
+from mbrl_tools.models.ensemble import Ensemble, member_masks
+from mbrl_tools.models.losses import multistep_loss, one_step_nll
+from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
+from mbrl_tools.models.structure import ObsLayout, embodiment_groups
+
+
+@dataclass
+class TrainConfig:
+    steps: int = 5000
+    seq_len: int = 10
+    batch_size: int = 256
+    hidden: tuple[int, ...] = (256, 256)
+    learning_rate: float = 1e-4
+    ensemble: int = 1
+    stochastic: bool = False
+    validation_fraction: float = 0.1
+    validation_windows: int = 1024
+    eval_every: int = 250
+    patience: int = 10  # evaluations without improvement before stopping; 0: never stop early
+    seed: int = 0
+    integration_scheme: str = "midpoint"
+
+    def architecture(self) -> dict[str, Any]:
+        return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
+                "hidden": list(self.hidden), "stochastic": self.stochastic, "ensemble": self.ensemble,
+                "integration_scheme": self.integration_scheme, "activation": "elu"}
+
+
+@dataclass
+class TrainResult:
+    step: int
+    best_step: int
+    best_validation_loss: float
+    stopped_early: bool
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def load_training_data(spec: TaskSpec, paths: Sequence[str | os.PathLike]) -> list[tuple[int, Episode]]:
+    """(file position, episode) for every complete episode; refuses logs that don't fit `spec`."""
+    if not paths:
+        raise MbrlError("no --data files given")
+    out: list[tuple[int, Episode]] = []
+    for i, path in enumerate(paths):
+        log = LogFile(path)
+        errors = spec.compatibility_errors(log.spec)
+        if errors:
+            raise MbrlError(f"{path}: log of task {log.task!r} does not fit task {spec.name!r}: {'; '.join(errors)}")
+        out.extend((i, e) for e in log.episodes())
+    if not out:
+        raise MbrlError(f"no complete episodes in {', '.join(map(str, paths))}")
+    return out
+
+
+def split(data: list[tuple[int, Episode]], fraction: float, seed: int) -> tuple[list[Episode], list[Episode], list[list[int]]]:
+    """Episode-level train/validation split; also returns validation ids [file, index]."""
+    tagged = [e for _, e in data]
+    ids = {id(e): [f, int(e.index)] for f, e in data}
+    train, val = split_episodes(tagged, fraction, seed)
+    return train, val, [ids[id(e)] for e in val]
+
+
+def batch_tensors(batch: SequenceBatch, layout: ObsLayout, device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor]:
+    return layout.flatten(batch.observations).to(device), torch.as_tensor(batch.actions, device=device)
+
+
+class Trainer:
+    """Holds the model, optimiser, samplers and RNG state of one training run."""
+
+    def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: TrainConfig,
+                 device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
+        self.spec, self.config, self.device = spec, config, torch.device(device)
+        self.data_paths = [str(p) for p in data_paths]
+        self.layout = ObsLayout.from_spec(spec)
+        roles = embodiment_groups(spec)
+        data = load_training_data(spec, data_paths)
+        train, val, self.validation_ids = split(data, config.validation_fraction, config.seed)
+        if not val:
+            raise MbrlError("validation split is empty: give more episodes or a larger validation fraction")
+        self.num_train_episodes, self.num_val_episodes = len(train), len(val)
+        self.train_sampler = SequenceSampler(train, config.seq_len, seed=config.seed)
+        val_sampler = SequenceSampler(val, config.seq_len, seed=config.seed + 1)
+        n_val = min(config.validation_windows, val_sampler.num_windows)
+        positions = np.random.default_rng(config.seed + 1).choice(val_sampler.num_windows, n_val, replace=False)
+        self.val_obs, self.val_actions = batch_tensors(val_sampler.windows(np.sort(positions)), self.layout, self.device)
+        if resume_from is not None:
+            self.normalizer = Normalizer.from_json(resume_from["metadata"]["normalizer"])
+        else:
+            self.normalizer = fit_normalizer(train, self.layout, spec.control_dt, roles.joint_angles,
+                                             roles.joint_velocities)
+        torch.manual_seed(config.seed)
+        self.model = build_model(spec, self.normalizer, config.architecture()).to(self.device)
+        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.rng = np.random.default_rng(config.seed)
+        self.torch_rng = torch.Generator().manual_seed(config.seed)
+        self.step = 0
+        self.best_val, self.best_step, self.bad_evals = float("inf"), 0, 0
+        self.best_state = copy.deepcopy(self.model.state_dict())
+        self.history: list[dict[str, float]] = []
+        self.stopped_early = False
+        if resume_from is not None:
+            self._restore(resume_from["state"])
+
+    # -- state ---------------------------------------------------------------------
+    def _restore(self, state: dict[str, Any]) -> None:
+        r = state["resume"]
+        self.model.load_state_dict(r["model"])
+        self.optimizer.load_state_dict(r["optimizer"])
+        self.rng.bit_generator.state = r["numpy_rng"]
+        self.torch_rng.set_state(r["torch_rng"])
+        self.step, self.best_val, self.best_step = int(r["step"]), float(r["best_val"]), int(r["best_step"])
+        self.bad_evals, self.history = int(r["bad_evals"]), list(r["history"])
+        self.stopped_early = bool(r.get("stopped_early", False))
+        self.best_state = state["model"]
+
+    def metadata(self) -> dict[str, Any]:
+        cfg = asdict(self.config)
+        cfg["hidden"] = list(cfg["hidden"])
+        return make_metadata(
+            KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
+            parents=[parent_record(p, "log") for p in self.data_paths],
+            architecture=self.config.architecture(),
+            normalizer=self.normalizer.to_json(),
+            observation_layout=[[g.name, g.size] for g in self.layout.groups],
+            training={"config": cfg, "step": self.step, "best_step": self.best_step,
+                      "best_validation_loss": self.best_val, "stopped_early": self.stopped_early,
+                      "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
+                      "history": self.history},
+        )
+
+    def save(self, path: str | os.PathLike) -> None:
+        resume = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                  "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state(),
+                  "step": self.step, "best_val": self.best_val, "best_step": self.best_step,
+                  "bad_evals": self.bad_evals, "history": self.history, "stopped_early": self.stopped_early}
+        save_checkpoint(path, self.metadata(), {"model": self.best_state, "resume": resume})
+
+    # -- losses --------------------------------------------------------------------
+    def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        model, cfg = self.model, self.config
+        if not isinstance(model, Ensemble):
+            return multistep_loss(model, obs, actions, model.loss_std)
+        masks = member_masks(model.size, obs.shape[0], self.torch_rng, self.device)
+        total = obs.new_zeros(())
+        for member, mask in zip(model.members, masks):
+            if cfg.stochastic:
+                total = total + one_step_nll(member, obs, actions, mask)
+            else:
+                idx = torch.nonzero(mask).squeeze(1)
+                total = total + multistep_loss(member, obs[idx], actions[idx], member.loss_std)
+        return total
+
+    @torch.no_grad()
+    def validation_loss(self) -> float:
+        """Multi-step loss of mean predictions on the fixed validation windows (members averaged)."""
+        self.model.eval()
+        members = self.model.members if isinstance(self.model, Ensemble) else [self.model]
+        chunks = torch.split(torch.arange(self.val_obs.shape[0], device=self.device), 512)
+        losses = []
+        for m in members:
+            total = sum(float(multistep_loss(m, self.val_obs[c], self.val_actions[c], m.loss_std)) * len(c)
+                        for c in chunks)
+            losses.append(total / self.val_obs.shape[0])
+        self.model.train()
+        return float(np.mean(losses))
+
+    # -- loop ----------------------------------------------------------------------
+    def train(self, out: str | os.PathLike, callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
+        """Run until `config.steps` (total, counting resumed steps) or early stopping."""
+        cfg = self.config
+        self.model.train()
+        running: list[float] = []
+        while self.step < cfg.steps and not self.stopped_early:
+            positions = self.rng.integers(0, self.train_sampler.num_windows, size=cfg.batch_size)
+            obs, actions = batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
+            loss = self.loss(obs, actions)
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            self.step += 1
+            running.append(float(loss.detach()))
+            if callback:
+                callback("step", {"step": self.step, "train_loss": running[-1]})
+            if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
+                val = self.validation_loss()
+                record = {"step": self.step, "train_loss": float(np.mean(running)), "validation_loss": val}
+                running = []
+                self.history.append(record)
+                if val < self.best_val:
+                    self.best_val, self.best_step, self.bad_evals = val, self.step, 0
+                    self.best_state = copy.deepcopy(self.model.state_dict())
+                else:
+                    self.bad_evals += 1
+                    if cfg.patience and self.bad_evals >= cfg.patience:
+                        self.stopped_early = True
+                self.save(out)
+                if callback:
+                    callback("eval", record)
+        return TrainResult(self.step, self.best_step, self.best_val, self.stopped_early, list(self.history))
+
+
+def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
+                config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",
+                callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
+    """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
+    out = Path(out)
+    resume_from = None
+    if out.exists() and not resume:
+        raise MbrlError(f"{out} exists; pass --resume to continue it or choose another --out")
+    if resume:
+        if not out.exists():
+            raise MbrlError(f"{out}: nothing to resume (no such checkpoint)")
+        resume_from = load_checkpoint(out, KIND)
+        meta = resume_from["metadata"]
+        if meta["task"] != spec.name:
+            raise MbrlError(f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {spec.name!r}")
+        saved = [p["sha256"] for p in meta["parents"]]
+        given = [parent_record(p, "log")["sha256"] for p in data_paths]
+        if saved != given:
+            raise MbrlError(f"{out}: cannot resume with different --data (checkpoint was trained on "
+                            f"{[p['path'] for p in meta['parents']]} with other contents or order)")
+        old = meta["training"]["config"]
+        for key in ("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
+                    "validation_fraction", "integration_scheme"):
+            new = list(getattr(config, key)) if key == "hidden" else getattr(config, key)
+            if old[key] != new:
+                raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {old[key]!r}")
+    trainer = Trainer(spec, data_paths, config, device, resume_from)
+    if resume and trainer.step >= config.steps:
+        return TrainResult(trainer.step, trainer.best_step, trainer.best_val, trainer.stopped_early, trainer.history)
+    return trainer.train(out, callback)
