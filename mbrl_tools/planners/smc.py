@@ -1,0 +1,94 @@
+"""Sequential Monte Carlo planner (the paper's algorithm 2).
+
+S particles start at s_0. At each of H steps every particle samples an action from the
+proposal at its own (model-predicted) observation, the model steps all particles, and
+whole trajectories are resampled with weights w ∝ exp(A/τ), where A is the reward or,
+with a value function, the advantage r + γV(s') − V(s). The planner returns the first
+action of a uniformly drawn surviving particle.
+
+Particles whose observation, reward or value is NaN/inf get weight 0 and are counted
+(`info["nonfinite"]`); if none is left the planner returns the proposal's mean.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbrl_tools.envs.base import Environment
+from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
+                                      finite_rows, make_generator, to_numpy_action)
+from mbrl_tools.planners.model import Model
+
+
+@dataclass(frozen=True)
+class SMCConfig:
+    samples: int = 250  # S
+    horizon: int = 10  # H
+    temperature: float = 0.1  # τ (the paper's best for the Ant walking tasks)
+    discount: float = 0.99  # γ, used only with a value function
+
+
+class SMCPlanner:
+    """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
+
+    def __init__(self, proposal: Proposal, config: SMCConfig = SMCConfig(),
+                 value: ValueFunction | None = None):
+        if config.samples < 1 or config.horizon < 1 or not config.temperature > 0:
+            raise ValueError(f"SMC needs samples >= 1, horizon >= 1, temperature > 0: {config}")
+        self.proposal, self.config, self.value = proposal, config, value
+
+    @torch.no_grad()
+    def act(self, model: Model, env: Environment | None, observation: Any,
+            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+        start_time = time.perf_counter()
+        cfg, timer = self.config, Timer()
+        rng = make_generator(generator, model.device)
+        bounds = ActionBounds(model.spec, model.device)
+        with timer("model_ms"):
+            state = model.start(env, observation, cfg.samples)
+            obs = model.observe(state)
+        start_obs = obs
+        value = self.value(obs) if self.value is not None else None
+        first = torch.empty(0)
+        nonfinite, ess = 0, []
+        for t in range(cfg.horizon):
+            with timer("proposal_ms"):
+                actions = bounds.clip(self.proposal.sample(obs, rng))
+            if t == 0:
+                first = actions
+            with timer("model_ms"):
+                state, obs, reward, terminated = model.step(state, actions)
+            advantage = reward.to(torch.float64)
+            if self.value is not None:
+                next_value = torch.where(terminated, 0.0, self.value(obs).to(torch.float64))
+                advantage = advantage + cfg.discount * next_value - value
+            ok = finite_rows(obs, advantage)
+            nonfinite += int((~ok).sum())
+            if not ok.any():
+                action = fallback_action(self.proposal, start_obs, bounds)
+                return to_numpy_action(action), self._info(start_time, timer, nonfinite, ess, fallback=True)
+            log_w = torch.where(ok, advantage / cfg.temperature, -torch.inf)
+            weights = torch.softmax(log_w, dim=0)
+            ess.append(float(1.0 / (weights ** 2).sum()))
+            index = torch.multinomial(weights, cfg.samples, replacement=True, generator=rng)
+            state = model.reorder(state, index)
+            obs = model.observe(state)
+            first = first[index]
+            if self.value is not None:
+                value = next_value[index]
+        pick = torch.randint(cfg.samples, (1,), generator=rng, device=model.device)
+        action = first[pick[0]]
+        if not torch.isfinite(action).all():  # cannot happen with a finite proposal; be safe
+            action = fallback_action(self.proposal, start_obs, bounds)
+        return to_numpy_action(action), self._info(start_time, timer, nonfinite, ess, fallback=False)
+
+    @staticmethod
+    def _info(start_time: float, timer: Timer, nonfinite: int, ess: list[float],
+              fallback: bool) -> dict[str, Any]:
+        return {"plan_ms": (time.perf_counter() - start_time) * 1e3, **timer.ms, "nonfinite": nonfinite,
+                "fallback": fallback, "ess_mean": float(np.mean(ess)) if ess else float("nan")}
