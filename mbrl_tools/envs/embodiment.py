@@ -35,6 +35,7 @@ class Embodiment:
     control_dt: float
     proprio_groups: tuple[ObsGroup, ...]
     root_body: int  # body carrying the free joint
+    torso: int  # the body whose frame is egocentric (the Ant's torso, the OP3's body_link)
     root_qpos: int  # qpos address of the free joint (pos 3 + quat 4)
     joint_qpos: np.ndarray  # qpos addresses of the actuated joints, actuator order
     joint_dof: np.ndarray  # dof addresses of the same joints
@@ -104,7 +105,7 @@ class AntEmbodiment(Embodiment):
         self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "walker/torso_vel")])
         super().__init__(
             name="ant", model=model, physics_dt=ANT_PHYSICS_DT, control_dt=ANT_CONTROL_DT,
-            proprio_groups=ANT_PROPRIO_GROUPS, root_body=root,
+            proprio_groups=ANT_PROPRIO_GROUPS, root_body=root, torso=torso,
             root_qpos=int(model.jnt_qposadr[freejoint]),
             joint_qpos=self.ids.qpos, joint_dof=self.ids.dof,
             bodies=np.array([b for b in self.ids.bodies if b != torso], dtype=int),

@@ -107,7 +107,7 @@ class Op3Embodiment(Embodiment):
         self.model_dir = str(find_op3_dir(model_path))
         super().__init__(
             name="op3", model=model, physics_dt=OP3_PHYSICS_DT, control_dt=OP3_CONTROL_DT,
-            proprio_groups=OP3_PROPRIO_GROUPS, root_body=self.torso, root_qpos=0,
+            proprio_groups=OP3_PROPRIO_GROUPS, root_body=self.torso, torso=self.torso, root_qpos=0,
             joint_qpos=model.jnt_qposadr[joints].astype(int), joint_dof=model.jnt_dofadr[joints].astype(int),
             bodies=np.arange(self.torso + 1, model.nbody), end_effectors=sites,
             action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=4.0)

@@ -1,0 +1,393 @@
+"""Go-to-target-pose (GTTP) for the Ant and the OP3 (paper appendix A.2).
+
+A target pose (from a pose library, see `poses.py`) is placed relative to the agent;
+the agent is rewarded for matching it and gets a sparse bonus when it has; a new target
+is then sampled.
+
+Reward of step t (task state of step t, physics after the step):
+  r_dense = 0.6 exp(-(m d / 0.3)^2) r_pose + 0.4 exp(-(m d / 2)^2), d = |COM - COM_ref|
+  r = r_dense + S * [r_dense > threshold for N consecutive steps, this one included]
+  Ant (m 1, threshold 0.8, N 10, S 50):
+    r_pose = 0.5 exp(-d_root) (0.4 r_pos + 0.6 r_quat) + 0.5 exp(-0.1 d_root)
+    r_pos = exp(-0.85 sum_b |p_b - p_root - (p_b_ref - p_root_ref)|^2)
+    r_quat = exp(-4 sum_b angle(q_b, q_b_ref)^2)
+  OP3 (m 4, threshold 0.65, N 1, S 50):
+    r_pose = 0.1 r_com + 0.1 r_vel + 0.15 r_app + 0.65 r_quat  (the paper omits r_vel's
+    weight; 0.1 makes the weights sum to 1)
+    r_com = exp(-40 |COM - COM_ref|^2), r_vel = exp(-0.1 |qvel_j - qvel_j_ref|^2),
+    r_app = exp(-160 sum_e |p_e - p_root - (p_e_ref - p_root_ref)|^2) over hands, feet, head,
+    r_quat = exp(-2 sum_b angle(q_b, q_b_ref)^2)
+  Body positions are relative to the root (torso) so that they measure the posture, not
+  the place; body orientations are world-frame, so the target's heading counts. The root
+  is the torso body; the bodies b are the torso and every robot body below it.
+
+Planner reward (from observations only; d_root = |target_root_pos|, dq = target_joints):
+  OP3: 0.5 (0.9 e^{-d_root} + 0.1 e^{-d_root/10}) 0.6 e^{-2|dq|^2/J} + 0.5 e^{-d_root/10}
+  Ant: the same with d_root / 4 and d_root / 40.
+
+Task observations (egocentric, the agent's torso frame; `target_` groups):
+  target_joints (J)           target joint angles minus current ones
+  target_root_pos (3)         target torso position relative to the torso
+  target_root_quat (4)        target torso orientation relative to the torso
+  target_bodies_pos (nb x 3)  target minus current position of each non-torso body
+  target_bodies_quat (nb x 4) rotation from each body to its target (body frame)
+  Ant: 8 + 3 + 4 + 36 + 48 = 99 (paper: 107); OP3: 20 + 3 + 4 + 60 + 80 = 167 (paper: 163).
+  Quaternions have w >= 0.
+
+Target sampling (in the environment only): a library pose, heading = agent heading +
+U(-120, 120) deg, placed at distance U[k a, k b] with k = min(m / 4, 1) (m targets reached
+so far) in the direction agent heading + U(-120, 120) deg from the agent's root. The first
+target (m = 0) is thus in place. Episodes start in a random library pose at the origin.
+
+Task state (vector; `TaskStateLayout`): the target's features (root pos/quat, joints,
+joint velocities, COM, body positions and quats, appendages), the target's root qpos
+(free joint, for the ghost), the counter of consecutive steps above threshold and the
+number of targets reached. `next_task_state` updates the two counters; on success it
+keeps the target (a new one is random and sampled by the environment only), so it equals
+the environment's task state except on steps that reach a target.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import dm_env
+import mujoco
+import numpy as np
+
+from mbrl_tools.envs import geometry as geo
+from mbrl_tools.envs.base import Environment, Observation, Task
+from mbrl_tools.envs.embodiment import Embodiment, get_embodiment
+from mbrl_tools.envs.kinematics import KinematicsBatch
+from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
+from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
+from mbrl_tools.envs.spec import ObsGroup, TaskSpec
+from mbrl_tools.errors import MbrlError
+
+
+@dataclass(frozen=True)
+class GttpConstants:
+    mass_multiplier: float
+    threshold: float
+    steps: int  # N
+    sparse: float  # S
+    dist_min: float  # a
+    dist_max: float  # b
+    planner_scale: float  # d_root length scale of the planner reward
+    phases: int = 4  # M
+    max_turn: float = np.deg2rad(120.0)
+
+
+CONSTANTS = {
+    "ant": GttpConstants(1.0, 0.8, 10, 50.0, 0.5, 5.0, 4.0),
+    "op3": GttpConstants(4.0, 0.65, 1, 50.0, 0.05, 1.0, 1.0),
+}
+
+
+@dataclass
+class PoseFeatures:
+    """What rewards and observations read from one robot configuration; [B, ...]."""
+
+    root_pos: np.ndarray  # torso position [B, 3]
+    body_pos: np.ndarray  # pose bodies (torso first) [B, nb+1, 3]
+    body_quat: np.ndarray  # [B, nb+1, 4]
+    com: np.ndarray  # [B, 3]
+    app: np.ndarray  # appendage sites [B, ne, 3]
+    joints: np.ndarray  # [B, J]
+    joints_vel: np.ndarray  # [B, J]
+
+
+class TaskStateLayout:
+    """Slices of the GTTP task-state vector."""
+
+    def __init__(self, body: Embodiment):
+        nb, ne, nj = len(body.bodies) + 1, len(body.end_effectors), body.num_joints
+        sizes = [("root_pos", 3), ("body_pos", nb * 3), ("body_quat", nb * 4), ("com", 3),
+                 ("app", ne * 3), ("joints", nj), ("joints_vel", nj), ("root_qpos", 7),
+                 ("counter", 1), ("reached", 1)]
+        self.slices: dict[str, slice] = {}
+        offset = 0
+        for name, n in sizes:
+            self.slices[name] = slice(offset, offset + n)
+            offset += n
+        self.size = offset
+        self._shapes = {"body_pos": (nb, 3), "body_quat": (nb, 4), "app": (ne, 3)}
+
+    def target(self, states: np.ndarray) -> PoseFeatures:
+        states = np.atleast_2d(states)
+        get = {k: states[:, s].reshape((states.shape[0],) + self._shapes.get(k, (s.stop - s.start,)))
+               for k, s in self.slices.items() if k in PoseFeatures.__dataclass_fields__}
+        return PoseFeatures(**get)
+
+    def pack(self, target: PoseFeatures, root_qpos: np.ndarray, counter: float, reached: float) -> np.ndarray:
+        out = np.zeros(self.size)
+        for name in PoseFeatures.__dataclass_fields__:
+            out[self.slices[name]] = np.asarray(getattr(target, name))[0].reshape(-1)
+        out[self.slices["root_qpos"]] = root_qpos
+        out[self.slices["counter"]] = counter
+        out[self.slices["reached"]] = reached
+        return out
+
+
+def _pose_bodies(body: Embodiment) -> np.ndarray:
+    return np.concatenate([[body.torso], body.bodies]).astype(int)
+
+
+def features_from_kinematics(body: Embodiment, states: np.ndarray, kin: KinematicsBatch) -> PoseFeatures:
+    """Batched features (numpy kinematics) of full physics states."""
+    layout = body.kin.layout
+    bodies = _pose_bodies(body)
+    return PoseFeatures(
+        root_pos=kin.xpos[:, body.torso], body_pos=kin.xpos[:, bodies], body_quat=kin.xquat[:, bodies],
+        com=body.com_batch(kin), app=body.sites_batch(kin, body.end_effectors),
+        joints=layout.get(states, "qpos")[:, body.joint_qpos], joints_vel=layout.get(states, "qvel")[:, body.joint_dof])
+
+
+def features_from_data(body: Embodiment, data: mujoco.MjData, joints_vel: np.ndarray | None = None) -> PoseFeatures:
+    """Features of a live MjData (MuJoCo's own kinematics and subtree COM), batch of 1."""
+    bodies = _pose_bodies(body)
+    vel = data.qvel[body.joint_dof] if joints_vel is None else joints_vel
+    return PoseFeatures(
+        root_pos=data.xpos[body.torso][None].copy(), body_pos=data.xpos[bodies][None].copy(),
+        body_quat=data.xquat[bodies][None].copy(), com=data.subtree_com[body.root_body][None].copy(),
+        app=data.site_xpos[body.end_effectors][None].copy(), joints=data.qpos[body.joint_qpos][None].copy(),
+        joints_vel=np.asarray(vel, dtype=np.float64)[None].copy())
+
+
+def _canonical(q: np.ndarray) -> np.ndarray:
+    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
+
+
+def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rotation angle between orientations a and b (the paper's |a (-) b|)."""
+    rel = geo.quat_mul(geo.quat_conj(a), b)
+    return 2.0 * np.arctan2(np.linalg.norm(rel[..., 1:], axis=-1), np.abs(rel[..., 0]))
+
+
+def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
+    """r_dense [B] of appendix A.2."""
+    c = CONSTANTS[embodiment]
+    d = np.linalg.norm(agent.com - target.com, axis=-1)
+    angle2 = np.sum(quat_angle(agent.body_quat, target.body_quat) ** 2, axis=-1)
+    if embodiment == "ant":
+        d_root = np.linalg.norm(agent.root_pos - target.root_pos, axis=-1)
+        rel = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
+        r_pos = np.exp(-0.85 * np.sum(rel ** 2, axis=(-1, -2)))
+        r_quat = np.exp(-4.0 * angle2)
+        r_pose = 0.5 * np.exp(-d_root) * (0.4 * r_pos + 0.6 * r_quat) + 0.5 * np.exp(-0.1 * d_root)
+    else:
+        r_com = np.exp(-40.0 * d ** 2)
+        r_vel = np.exp(-0.1 * np.sum((agent.joints_vel - target.joints_vel) ** 2, axis=-1))
+        rel = (agent.app - agent.root_pos[:, None]) - (target.app - target.root_pos[:, None])
+        r_app = np.exp(-160.0 * np.sum(rel ** 2, axis=(-1, -2)))
+        r_quat = np.exp(-2.0 * angle2)
+        r_pose = 0.1 * r_com + 0.1 * r_vel + 0.15 * r_app + 0.65 * r_quat
+    md = c.mass_multiplier * d
+    return 0.6 * np.exp(-(md / 0.3) ** 2) * r_pose + 0.4 * np.exp(-(md / 2.0) ** 2)
+
+
+def task_observation(agent: PoseFeatures, target: PoseFeatures) -> Observation:
+    """The egocentric `target_*` groups [B, ...]."""
+    torso_quat = agent.body_quat[:, 0]
+    mat = geo.quat_to_mat(torso_quat)
+    rel_pos = geo.rotate_inverse(mat[:, None], target.body_pos[:, 1:] - agent.body_pos[:, 1:])
+    rel_quat = _canonical(geo.quat_mul(geo.quat_conj(agent.body_quat[:, 1:]), target.body_quat[:, 1:]))
+    batch = agent.joints.shape[0]
+    return {
+        "target_joints": target.joints - agent.joints,
+        "target_root_pos": geo.rotate_inverse(mat, target.root_pos - agent.root_pos),
+        "target_root_quat": _canonical(geo.quat_mul(geo.quat_conj(torso_quat), target.body_quat[:, 0])),
+        "target_bodies_pos": rel_pos.reshape(batch, -1),
+        "target_bodies_quat": rel_quat.reshape(batch, -1),
+    }
+
+
+def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
+    """The appendix-A.2 planner reward [B], from observation groups only."""
+    s = CONSTANTS[embodiment].planner_scale
+    d_root = np.linalg.norm(obs["target_root_pos"], axis=-1)
+    dq = obs["target_joints"]
+    joints = 0.6 * np.exp(-2.0 * np.sum(dq ** 2, axis=-1) / dq.shape[-1])
+    near = 0.9 * np.exp(-d_root / s) + 0.1 * np.exp(-d_root / (10 * s))
+    return 0.5 * near * joints + 0.5 * np.exp(-d_root / (10 * s))
+
+
+def counter_update(embodiment: str, dense: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(steps above threshold including this one, success flag) [B]."""
+    c = CONSTANTS[embodiment]
+    above = np.where(dense > c.threshold, counter + 1.0, 0.0)
+    return above, above >= c.steps
+
+
+class _GttpHooks:
+    """Episode logic inside `PhysicsEnv`: targets, counters, ghost."""
+
+    def __init__(self, task: "GttpTask"):
+        self.task = task
+        self.body = task.body
+        self.state = np.zeros(task.layout.size)
+        self._scratch = mujoco.MjData(self.body.model)
+        self._pose_rng: np.random.Generator | None = None
+
+    # -- target poses --------------------------------------------------------------------
+    def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+        lib, body = self.task.library, self.body
+        qpos = self.body.model.qpos0.copy()
+        rq = body.root_qpos
+        qpos[rq:rq + 2] = xy
+        qpos[rq + 2] = lib.root_height[index]
+        turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+        qpos[rq + 3:rq + 7] = geo.quat_normalize(geo.quat_mul(turn, lib.root_quat[index]))
+        qpos[body.joint_qpos] = lib.joints[index]
+        return qpos, lib.joints_vel[index]
+
+    def _sample_target(self, physics: Any, rng: np.random.Generator, reached: int) -> None:
+        c, body, data = self.task.constants, self.body, physics.data.ptr
+        rq = body.root_qpos
+        xaxis = data.xmat[body.torso].reshape(3, 3)[:, 0]
+        heading = np.arctan2(xaxis[1], xaxis[0])
+        k = min(reached / c.phases, 1.0)
+        distance = rng.uniform(k * c.dist_min, k * c.dist_max)
+        direction = heading + rng.uniform(-c.max_turn, c.max_turn)
+        xy = data.qpos[rq:rq + 2] + distance * np.array([np.cos(direction), np.sin(direction)])
+        index = int(rng.integers(len(self.task.library)))
+        qpos, joints_vel = self._library_qpos(index, xy, heading + rng.uniform(-c.max_turn, c.max_turn))
+        scratch = self._scratch
+        scratch.qpos[:] = qpos
+        mujoco.mj_kinematics(body.model, scratch)
+        mujoco.mj_comPos(body.model, scratch)
+        target = features_from_data(body, scratch, joints_vel)
+        self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
+        physics.ghost_qpos = qpos
+
+    # -- episode hooks -------------------------------------------------------------------
+    def initialize_episode(self, physics: Any, rng: np.random.Generator) -> None:
+        data = physics.data.ptr
+        index = int(rng.integers(len(self.task.library)))
+        qpos, _ = self._library_qpos(index, np.zeros(2), rng.uniform(-np.pi, np.pi))
+        data.qpos[:] = qpos
+        data.ctrl[:] = self.body.hold_ctrl(data, qpos[self.body.joint_qpos]) if self.body.name == "op3" else 0.0
+        mujoco.mj_kinematics(self.body.model, data)
+        self._sample_target(physics, rng, reached=0)
+
+    def before_step(self, physics: Any, action: np.ndarray) -> None:
+        physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
+
+    def _agent(self, physics: Any) -> PoseFeatures:
+        return features_from_data(self.body, physics.data.ptr)
+
+    def observation(self, physics: Any) -> dict[str, np.ndarray]:
+        obs = self.body.proprio_data(physics.data.ptr)
+        task_obs = task_observation(self._agent(physics), self.task.layout.target(self.state))
+        obs.update({k: v[0] for k, v in task_obs.items()})
+        return obs
+
+    def reward(self, physics: Any) -> float:
+        dense = dense_reward(self.body.name, self._agent(physics), self.task.layout.target(self.state))
+        counter = self.state[self.task.layout.slices["counter"]]
+        self._counter, success = counter_update(self.body.name, dense, counter)
+        self._success = bool(success[0])
+        return float(dense[0] + self.task.constants.sparse * self._success)
+
+    def terminated(self, physics: Any) -> bool:
+        data = physics.data.ptr
+        return bool(self.body.fallen(data.xpos[self.body.torso, 2], data.xmat[self.body.torso, 8]))
+
+    def after_step(self, physics: Any, rng: np.random.Generator) -> None:
+        sl = self.task.layout.slices
+        if self._success:
+            self._sample_target(physics, rng, reached=int(self.state[sl["reached"]][0]) + 1)
+        else:
+            self.state[sl["counter"]] = self._counter
+
+
+class GttpTask(Task):
+    """`ant-gttp` / `op3-gttp`."""
+
+    def __init__(self, name: str, embodiment: str, episode_steps: int = 1000, poses: str | None = None,
+                 model_path: str | None = None):
+        if embodiment not in CONSTANTS:
+            raise MbrlError(f"unknown GTTP embodiment {embodiment!r}; choose ant or op3")
+        self.body = get_embodiment(embodiment, model_path)
+        self.constants = CONSTANTS[embodiment]
+        pose_path = poses if poses is not None else default_pose_path(embodiment)
+        self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
+        self.layout = TaskStateLayout(self.body)
+        nj, nb = self.body.num_joints, len(self.body.bodies)
+        task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
+                       ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
+                       ObsGroup("target_bodies_quat", (nb * 4,), False))
+        config: dict[str, Any] = {"episode_steps": int(episode_steps), "poses": str(pose_path)}
+        if model_path is not None:
+            config["model_path"] = str(model_path)
+        nu = self.body.model.nu
+        self.spec = TaskSpec(
+            name=name, embodiment=embodiment, observation_groups=self.body.proprio_groups + task_groups,
+            action_shape=(nu,), action_minimum=tuple(self.body.action_min.tolist()),
+            action_maximum=tuple(self.body.action_max.tolist()), control_dt=self.body.control_dt,
+            physics_dt=self.body.physics_dt, episode_steps=int(episode_steps),
+            task_state_size=self.layout.size, physics_state_size=self.body.kin.layout.size, config=config)
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        return self.body.model
+
+    def make_env(self, seed: int) -> Environment:
+        physics = make_physics(self.body.model)
+        action_spec = dm_env.specs.BoundedArray(self.spec.action_shape, np.float64, self.spec.action_minimum,
+                                                self.spec.action_maximum, name="action")
+        env = PhysicsEnv(physics, _GttpHooks(self), self.physics_steps_per_control, seed, action_spec)
+        return Environment(self, env, {g.name: g.name for g in self.spec.observation_groups})
+
+    # -- environment hooks ---------------------------------------------------------------
+    def current_task_state(self, env: Environment) -> np.ndarray:
+        return env._env.hooks.state.copy()
+
+    def episode_info(self, env: Environment) -> dict[str, Any]:
+        state = env._env.hooks.state
+        return {"targets_reached": int(state[self.layout.slices["reached"]][0])}
+
+    # -- batched functions ---------------------------------------------------------------
+    def _agent(self, physics_states: np.ndarray) -> tuple[Observation, PoseFeatures, KinematicsBatch]:
+        states = np.atleast_2d(physics_states)
+        obs, kin = self.body.proprio_batch(states)
+        return obs, features_from_kinematics(self.body, states, kin), kin
+
+    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
+        obs, agent, _ = self._agent(physics_states)
+        obs.update(task_observation(agent, self.layout.target(task_states)))
+        return obs
+
+    def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
+        _, agent, _ = self._agent(physics_states)
+        return dense_reward(self.body.name, agent, self.layout.target(task_states))
+
+    def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+        task_states = np.atleast_2d(task_states)
+        dense = self.dense_reward(physics_states, task_states)
+        _, success = counter_update(self.body.name, dense, task_states[:, self.layout.slices["counter"]][:, 0])
+        return dense + self.constants.sparse * success
+
+    def planner_reward(self, physics_states: np.ndarray, task_states: np.ndarray,
+                       actions: np.ndarray) -> np.ndarray:
+        return planner_reward_from_obs(self.body.name, self.observe(physics_states, task_states))
+
+    def next_task_state(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
+        task_states = np.atleast_2d(task_states)
+        sl = self.layout.slices
+        dense = self.dense_reward(physics_states, task_states)
+        above, success = counter_update(self.body.name, dense, task_states[:, sl["counter"]][:, 0])
+        out = task_states.copy()
+        out[:, sl["counter"]] = np.where(success, 0.0, above)[:, None]
+        out[:, sl["reached"]] += success[:, None]
+        return out
+
+    def terminated(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
+        obs, kin = self.body.proprio_batch(physics_states)
+        return self.body.fallen(kin.xpos[:, self.body.torso, 2], obs["world_zaxis"][:, 2])
+
+
+def make_gttp_task(name: str, embodiment: str, **config: Any) -> GttpTask:
+    """Registry factory of `ant-gttp` and `op3-gttp`."""
+    return GttpTask(name=name, embodiment=embodiment, **config)
