@@ -5,8 +5,9 @@ dt 0.002 s, control dt 0.03 s (15 substeps). Added to the model: an IMU at the `
 site (gyro, velocimeter) and five end-effector sites (hands at the forearm tips, foot
 soles, head). Nothing else changes; nq 27, nv 26, nu 20.
 
-Actions: 20 values in [-1, 1], the servo targets in units of pi (ctrl = pi * action,
-the servos' full ctrlrange of +-pi rad), in actuator order (`OP3_JOINTS`).
+Actions: 20 values in [-1, 1], in actuator order (`OP3_JOINTS`): servo targets as offsets
+from the nominal pose in units of pi, ctrl = clip(WALK_POSE + pi * action, -pi, pi) (the
+servos' ctrlrange). The zero action holds the nominal standing/walking pose.
 
 Proprioception (64-D, all egocentric):
   joints_pos (20)           joint angles, actuator order
@@ -92,7 +93,7 @@ def build_op3_model(model_path: str | None = None) -> mujoco.MjModel:
 
 
 class Op3Embodiment(Embodiment):
-    """The OP3: 20 position servos, actions in [-1, 1] scaled to +-pi rad."""
+    """The OP3: 20 position servos, actions in [-1, 1]: pi-scaled offsets from WALK_POSE."""
 
     def __init__(self, model_path: str | None = None):
         model = build_op3_model(model_path)
@@ -143,7 +144,11 @@ class Op3Embodiment(Embodiment):
         }
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
-        return ACTION_SCALE * np.clip(action, -1.0, 1.0)
+        return np.clip(WALK_POSE + ACTION_SCALE * np.clip(action, -1.0, 1.0), -np.pi, np.pi)
+
+    def ctrl_to_action(self, ctrl: np.ndarray) -> np.ndarray:
+        """The action whose servo targets are `ctrl` (e.g. to hold a pose)."""
+        return np.clip((np.asarray(ctrl) - WALK_POSE) / ACTION_SCALE, -1.0, 1.0)
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         return np.asarray(joint_targets, dtype=np.float64)
