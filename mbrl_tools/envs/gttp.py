@@ -228,7 +228,6 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
-        self._pose_rng: np.random.Generator | None = None
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -242,7 +241,7 @@ class _GttpHooks:
         qpos[body.joint_qpos] = lib.joints[index]
         return qpos, lib.joints_vel[index]
 
-    def _sample_target(self, physics: Any, rng: np.random.Generator, reached: int) -> None:
+    def _sample_target(self, physics: Any, rng: np.random.RandomState, reached: int) -> None:
         c, body, data = self.task.constants, self.body, physics.data.ptr
         rq = body.root_qpos
         xaxis = data.xmat[body.torso].reshape(3, 3)[:, 0]
@@ -251,7 +250,7 @@ class _GttpHooks:
         distance = rng.uniform(k * c.dist_min, k * c.dist_max)
         direction = heading + rng.uniform(-c.max_turn, c.max_turn)
         xy = data.qpos[rq:rq + 2] + distance * np.array([np.cos(direction), np.sin(direction)])
-        index = int(rng.integers(len(self.task.library)))
+        index = int(rng.randint(len(self.task.library)))
         qpos, joints_vel = self._library_qpos(index, xy, heading + rng.uniform(-c.max_turn, c.max_turn))
         scratch = self._scratch
         scratch.qpos[:] = qpos
@@ -262,9 +261,9 @@ class _GttpHooks:
         physics.ghost_qpos = qpos
 
     # -- episode hooks -------------------------------------------------------------------
-    def initialize_episode(self, physics: Any, rng: np.random.Generator) -> None:
+    def initialize_episode(self, physics: Any, rng: np.random.RandomState) -> None:
         data = physics.data.ptr
-        index = int(rng.integers(len(self.task.library)))
+        index = int(rng.randint(len(self.task.library)))
         qpos, _ = self._library_qpos(index, np.zeros(2), rng.uniform(-np.pi, np.pi))
         data.qpos[:] = qpos
         data.ctrl[:] = self.body.hold_ctrl(data, qpos[self.body.joint_qpos]) if self.body.name == "op3" else 0.0
@@ -294,7 +293,7 @@ class _GttpHooks:
         data = physics.data.ptr
         return bool(self.body.fallen(data.xpos[self.body.torso, 2], data.xmat[self.body.torso, 8]))
 
-    def after_step(self, physics: Any, rng: np.random.Generator) -> None:
+    def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         sl = self.task.layout.slices
         if self._success:
             self._sample_target(physics, rng, reached=int(self.state[sl["reached"]][0]) + 1)

@@ -174,7 +174,7 @@ class _WalkHooks:
         self.task = task
         self.body = task.body
 
-    def initialize_episode(self, physics: Any, rng: np.random.Generator) -> None:
+    def initialize_episode(self, physics: Any, rng: np.random.RandomState) -> None:
         data, body = physics.data.ptr, self.body
         noise = self.task.config["joint_noise"]
         joints = WALK_POSE + rng.uniform(-noise, noise, size=WALK_POSE.shape)
@@ -202,7 +202,7 @@ class _WalkHooks:
         data = physics.data.ptr
         return bool(self.body.fallen(data.xpos[self.body.torso, 2], data.xmat[self.body.torso, 8]))
 
-    def after_step(self, physics: Any, rng: np.random.Generator) -> None:
+    def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         pass
 
 

@@ -61,11 +61,11 @@ def make_physics(model: mujoco.MjModel) -> GhostPhysics:
 class EpisodeHooks(Protocol):
     """What a task supplies to `PhysicsEnv` (all take the env's physics)."""
 
-    def initialize_episode(self, physics: Any, rng: np.random.Generator) -> None: ...
+    def initialize_episode(self, physics: Any, rng: np.random.RandomState) -> None: ...
     def before_step(self, physics: Any, action: np.ndarray) -> None: ...
     def reward(self, physics: Any) -> float: ...
     def terminated(self, physics: Any) -> bool: ...
-    def after_step(self, physics: Any, rng: np.random.Generator) -> None: ...
+    def after_step(self, physics: Any, rng: np.random.RandomState) -> None: ...
     def observation(self, physics: Any) -> dict[str, np.ndarray]: ...
 
 
@@ -77,13 +77,13 @@ class PhysicsEnv(dm_env.Environment):
         self.physics = physics
         self.hooks = hooks
         self._n_substeps = int(n_substeps)
-        self._rng = np.random.default_rng(seed)
+        self.random_state = np.random.RandomState(seed)  # `Environment.reseed` seeds it
         self._action_spec = action_spec
         self._needs_reset = True
 
     def reset(self) -> dm_env.TimeStep:
         with self.physics.reset_context():
-            self.hooks.initialize_episode(self.physics, self._rng)
+            self.hooks.initialize_episode(self.physics, self.random_state)
         self._needs_reset = False
         return dm_env.restart(self.hooks.observation(self.physics))
 
@@ -94,7 +94,7 @@ class PhysicsEnv(dm_env.Environment):
         self.physics.step(self._n_substeps)  # legacy step: derived quantities are post-step
         reward = float(self.hooks.reward(self.physics))
         done = bool(self.hooks.terminated(self.physics))
-        self.hooks.after_step(self.physics, self._rng)
+        self.hooks.after_step(self.physics, self.random_state)
         obs = self.hooks.observation(self.physics)
         if done:
             self._needs_reset = True

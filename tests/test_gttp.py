@@ -1,0 +1,172 @@
+"""GTTP tasks: batched functions = environment, reward at/away from the target, curriculum."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+import pytest
+
+from mbrl_tools.envs import gttp
+from mbrl_tools.envs.registry import make_task
+
+TASKS = ["ant-gttp", "op3-gttp"]
+
+
+@pytest.fixture(scope="module", params=TASKS)
+def task(request):
+    return make_task(request.param, episode_steps=40)
+
+
+def rollout(task, seed: int, std: float):
+    env = task.make_env(seed)
+    ts = env.reset()
+    rng = np.random.default_rng(seed)
+    states, tstates, obs, rewards, actions, discounts = [env.physics_state()], [env.task_state()], [ts.observation], [], [], []
+    while not ts.last():
+        a = np.clip(rng.normal(0.0, std, task.spec.action_size), -1, 1)
+        ts = env.step(a)
+        actions.append(a)
+        states.append(env.physics_state())
+        tstates.append(env.task_state())
+        obs.append(ts.observation)
+        rewards.append(ts.reward)
+        discounts.append(ts.discount)
+    return env, np.array(states), np.array(tstates), obs, np.array(rewards), np.array(actions), np.array(discounts)
+
+
+def test_spec_dimensions(task):
+    spec = task.spec
+    sizes = {g.name: g.size for g in spec.task_groups}
+    nj = 8 if spec.embodiment == "ant" else 20
+    nb = 12 if spec.embodiment == "ant" else 20
+    assert sizes == {"target_joints": nj, "target_root_pos": 3, "target_root_quat": 4,
+                     "target_bodies_pos": 3 * nb, "target_bodies_quat": 4 * nb}
+    assert spec.proprio_size == (37 if spec.embodiment == "ant" else 64)
+    assert spec.task_state_size == task.layout.size
+
+
+def test_batched_equals_env(task):
+    env, states, tstates, obs, rewards, actions, discounts = rollout(task, seed=5, std=0.3)
+    batched = task.observe(states, tstates)
+    for name in batched:
+        np.testing.assert_allclose(batched[name], np.array([o[name] for o in obs]), atol=1e-8, err_msg=name)
+    np.testing.assert_allclose(task.reward(states[1:], tstates[:-1], actions), rewards, atol=1e-8)
+    np.testing.assert_allclose(task.next_task_state(states[1:], tstates[:-1]), tstates[1:], atol=1e-12)
+    np.testing.assert_array_equal(task.terminated(states[1:], tstates[1:]), discounts == 0)
+    assert env.episode_info() == {"targets_reached": 0}
+    planner = task.planner_reward(states, tstates, None)
+    np.testing.assert_allclose(planner, gttp.planner_reward_from_obs(task.spec.embodiment, {
+        k: np.array([o[k] for o in obs]) for k in ("target_root_pos", "target_joints")}), atol=1e-8)
+
+
+def _put_on_target(env, task):
+    """Set the robot exactly onto its current target pose, at rest."""
+    state = env.task_state()
+    sl = task.layout.slices
+    data, body = env.data, task.body
+    data.qvel[:] = 0.0
+    data.qpos[body.root_qpos:body.root_qpos + 7] = state[sl["root_qpos"]]
+    data.qpos[body.joint_qpos] = state[sl["joints"]]
+    mujoco.mj_forward(env.model, data)
+    return state
+
+
+def _holding_action(task, env, joints):
+    if task.spec.embodiment == "op3":
+        return task.body.ctrl_to_action(joints)
+    return task.body.hold_ctrl(env.data, joints)
+
+
+def test_on_target_dense_max_then_sparse_after_n_steps(task):
+    env = task.make_env(11)
+    env.reset()
+    state = _put_on_target(env, task)
+    here = env.physics_state()[None]
+    dense = task.dense_reward(here, state[None])[0]
+    assert dense == pytest.approx(1.0, abs=1e-9)
+    assert task.planner_reward(here, state[None], None)[0] == pytest.approx(0.8, abs=1e-9)
+    n = task.constants.steps
+    joints = state[task.layout.slices["joints"]]
+    for step in range(1, n + 1):
+        ts = env.step(_holding_action(task, env, joints))
+        assert ts.reward > task.constants.threshold
+        if step < n:
+            assert ts.reward < 2.0, f"sparse reward too early at step {step}"
+    assert ts.reward > task.constants.sparse
+    assert env.episode_info()["targets_reached"] == 1
+    new = env.task_state()
+    assert new[task.layout.slices["counter"]][0] == 0
+    assert not np.allclose(new[task.layout.slices["root_qpos"]], state[task.layout.slices["root_qpos"]])
+
+
+def test_sparse_counter_in_batched_functions(task):
+    env = task.make_env(2)
+    env.reset()
+    state = _put_on_target(env, task)
+    here = env.physics_state()[None]
+    n = task.constants.steps
+    s = state[None]
+    for step in range(1, n + 1):
+        r = task.reward(here, s, np.zeros((1, task.spec.action_size)))[0]
+        assert (r > task.constants.sparse) == (step == n)
+        s = task.next_task_state(here, s)
+    assert s[0, task.layout.slices["reached"]][0] == 1 and s[0, task.layout.slices["counter"]][0] == 0
+
+
+def test_reward_falls_moving_away(task):
+    env = task.make_env(4)
+    env.reset()
+    state = _put_on_target(env, task)
+    base = env.physics_state()
+    layout = task.body.kin.layout
+    qpos_slice = layout.slices["qpos"]
+    shifts = np.array([0.0, 0.02, 0.05, 0.1, 0.3, 1.0, 3.0, 10.0])
+    states = np.repeat(base[None], len(shifts), axis=0)
+    states[:, qpos_slice.start + task.body.root_qpos] += shifts  # move away along x
+    tstates = np.repeat(state[None], len(shifts), axis=0)
+    for values in (task.dense_reward(states, tstates), task.planner_reward(states, tstates, None)):
+        assert np.all(np.diff(values) < 0)
+    assert task.dense_reward(states, tstates)[-1] < 0.01
+
+
+def test_curriculum_distance_and_heading(task):
+    c = task.constants
+    env = task.make_env(9)
+    env.reset()
+    first = env.task_state()
+    agent_xy = env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2].copy()
+    rq = task.layout.slices["root_qpos"]
+    assert np.linalg.norm(first[rq][:2] - agent_xy) < 1e-9  # m = 0: in place
+    distances = []
+    for _ in range(6):  # reach targets by standing on them
+        state = _put_on_target(env, task)
+        agent_xy = env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2].copy()
+        reached = int(state[task.layout.slices["reached"]][0])
+        joints = state[task.layout.slices["joints"]]
+        for _ in range(c.steps):
+            env.step(_holding_action(task, env, joints))
+        new = env.task_state()
+        assert int(new[task.layout.slices["reached"]][0]) == reached + 1
+        k = min((reached + 1) / c.phases, 1.0)
+        dist = np.linalg.norm(new[rq][:2] - env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2])
+        distances.append(dist)
+        # the agent moved a little during the hold; allow for it
+        assert k * c.dist_min - 0.05 <= dist <= k * c.dist_max + 0.05
+
+
+def test_ghost_renders_target():
+    task = make_task("op3-gttp", episode_steps=5)
+    env = task.make_env(0)
+    env.reset()
+    physics = env.physics
+    try:
+        with_ghost = physics.render(height=64, width=64)
+    except Exception as exc:  # noqa: BLE001 - no GL here
+        pytest.skip(f"no rendering backend: {exc}")
+    ghost = physics.ghost_qpos.copy()
+    physics.ghost_qpos = ghost.copy()
+    physics.ghost_qpos[:2] += 0.3  # move the ghost aside: the image must change
+    moved = physics.render(height=64, width=64)
+    assert with_ghost.shape == (64, 64, 3)
+    assert np.abs(with_ghost.astype(int) - moved.astype(int)).sum() > 0
+    assert task.body.model.nmocap == 0  # the ghost is not part of the simulated model
