@@ -1,0 +1,126 @@
+"""Open-loop prediction error of dynamics models (`mbrl model-eval`).
+
+From the true s_t of every evaluation window, each model is rolled out open-loop
+through the logged actions for H steps; the error at each horizon step is reported
+
+* per observation group, as an RMSE in the group's own units, and
+* overall, as a normalised MSE: squared error per dimension divided by that
+  dimension's variance over the evaluation data, averaged over dimensions (all groups,
+  proprioceptive only, task only). 1.0 is the error of predicting the data mean.
+
+Baselines on the same windows: `NoChange` (s_{t+k} = s_t) and `PlainMLPDynamics` (one
+MLP for the whole next observation), the latter trained here with the same multi-step
+loss on the model's own training episodes (or given ones).
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.sampler import SequenceSampler
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.models.baselines import PlainMLPDynamics
+from mbrl_tools.models.checkpoint import check_spec
+from mbrl_tools.models.losses import multistep_loss, open_loop
+from mbrl_tools.models.structure import ObsLayout
+
+MIN_VAR = 1e-4
+
+
+def evaluation_windows(episodes: Sequence[Episode], layout: ObsLayout, horizon: int, max_windows: int,
+                       seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observations [N, H+1, D] and actions [N, H, nu] of (up to `max_windows`) windows."""
+    sampler = SequenceSampler(episodes, horizon + 1, seed=seed)
+    n = sampler.num_windows
+    positions = np.arange(n) if n <= max_windows else np.sort(
+        np.random.default_rng(seed).choice(n, max_windows, replace=False))
+    batch = sampler.windows(positions)
+    return layout.flatten(batch.observations), torch.as_tensor(batch.actions)
+
+
+@torch.no_grad()
+def rollout_errors(model, obs: torch.Tensor, actions: torch.Tensor, layout: ObsLayout,
+                   variance: torch.Tensor, chunk: int = 1024) -> dict[str, Any]:
+    """Per-step errors of one model's open-loop predictions against `obs[:, 1:]`."""
+    sq = []
+    for lo in range(0, obs.shape[0], chunk):
+        o, a = obs[lo:lo + chunk], actions[lo:lo + chunk]
+        preds = open_loop(model, o[:, 0], a)
+        sq.append((preds - o[:, 1:]).pow(2))
+    err = torch.cat(sq).double()  # [N, H, D]
+    mse_dim = err.mean(0)  # [H, D]
+    norm = mse_dim / variance
+    p = layout.proprio_size
+    out: dict[str, Any] = {
+        "nmse": norm.mean(1).tolist(),
+        "nmse_proprio": norm[:, :p].mean(1).tolist(),
+        "nmse_task": norm[:, p:].mean(1).tolist() if layout.size > p else None,
+        "rmse": {g.name: mse_dim[:, layout.slices[g.name]].mean(1).sqrt().tolist() for g in layout.groups},
+        "nmse_by_group": {g.name: norm[:, layout.slices[g.name]].mean(1).tolist() for g in layout.groups},
+    }
+    return out
+
+
+def train_plain_mlp(spec: TaskSpec, episodes: Sequence[Episode], steps: int, hidden: Sequence[int] = (256, 256),
+                    seq_len: int = 10, batch_size: int = 256, learning_rate: float = 1e-4, seed: int = 0,
+                    device: torch.device | str = "cpu",
+                    callback: Callable[[int, float], None] | None = None) -> PlainMLPDynamics:
+    """The plain-MLP baseline, trained with the same open-loop multi-step loss and optimiser."""
+    torch.manual_seed(seed)
+    model = PlainMLPDynamics(spec, episodes, hidden).to(device)
+    layout = model.layout
+    sampler = SequenceSampler(episodes, seq_len, seed=seed)
+    opt = torch.optim.Adam(model.parameters(), lr=learning_rate)
+    for step in range(1, steps + 1):
+        batch = sampler.sample(batch_size)
+        obs = layout.flatten(batch.observations).to(device)
+        loss = multistep_loss(model, obs, torch.as_tensor(batch.actions, device=device), model.loss_std)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        if callback:
+            callback(step, float(loss.detach()))
+    return model.eval()
+
+
+def training_episodes_of(meta: Mapping[str, Any]) -> list[Episode]:
+    """The episodes a checkpoint was trained on (its logs minus its validation episodes)."""
+    held = {tuple(v) for v in meta["training"]["validation_episodes"]}
+    episodes = []
+    for i, parent in enumerate(meta["parents"]):
+        path = parent["path"]
+        if not os.path.exists(path):
+            raise MbrlError(f"the model's training log {path} is gone; pass --train-data for the plain-MLP baseline")
+        episodes += [e for e in LogFile(path).episodes() if (i, int(e.index)) not in held]
+    return episodes
+
+
+def load_eval_episodes(spec: TaskSpec, task: str, paths: Sequence[str | os.PathLike]) -> list[Episode]:
+    episodes = []
+    for path in paths:
+        log = LogFile(path)
+        check_spec(path, log.spec, log.task, spec)
+        episodes += list(log.episodes())
+    return episodes
+
+
+def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequence[Episode], horizon: int = 30,
+                    max_windows: int = 2000, seed: int = 0, device: torch.device | str = "cpu") -> dict[str, Any]:
+    """Per-horizon-step errors of every named model on the same evaluation windows."""
+    layout = ObsLayout.from_spec(spec)
+    obs, actions = evaluation_windows(episodes, layout, horizon, max_windows, seed)
+    variance = obs.reshape(-1, layout.size).double().var(0).clamp(min=MIN_VAR)
+    obs, actions = obs.to(device), actions.to(device)
+    report = {"horizon": horizon, "windows": int(obs.shape[0]), "episodes": len(episodes),
+              "groups": {g.name: ("proprioceptive" if g.proprioceptive else "task") for g in layout.groups},
+              "models": {}}
+    for name, model in models.items():
+        report["models"][name] = rollout_errors(model, obs, actions, layout, variance.to(device))
+    return report
