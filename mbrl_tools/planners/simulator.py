@@ -19,6 +19,7 @@ mj_step2 then mj_step1, computes the same thing as mj_step: tests hold this).
 from __future__ import annotations
 
 import os
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -79,6 +80,8 @@ class SimulatorModel:
         self._reward = task.reward if reward == "task" else task.planner_reward
         self._nsub = task.physics_steps_per_control
         self._batches: dict[int, mj_batch.Batch] = {}
+        # Cumulative milliseconds in MuJoCo and in the task's batched functions (benchmarks).
+        self.timings = {"physics_ms": 0.0, "task_ms": 0.0}
         self._set_model(mj_model if mj_model is not None else getattr(task, "model"))
 
     def _set_model(self, mj_model: mujoco.MjModel) -> None:
@@ -139,12 +142,14 @@ class SimulatorModel:
         b.state[:] = state.rows
         b.bind("ctrl")[:] = act
         warnings_before = b.warning[:, _FATAL_WARNINGS, 1].copy()
+        tic = time.perf_counter()
         try:
             b.step(nstep=self._nsub)
         except mj_batch.SimulationError as error:  # those rows kept their old state
             failed[np.asarray(error.ids, dtype=int)] = True
         failed |= (b.warning[:, _FATAL_WARNINGS, 1] > warnings_before).any(axis=1)
         rows = b.state.copy()
+        toc = time.perf_counter()
         physics = rows[:, self._full_index]
         task_states = self.task.next_task_state(physics, state.task_states)
         reward = np.asarray(self._reward(physics, state.task_states, act), dtype=np.float64)
@@ -152,6 +157,8 @@ class SimulatorModel:
         reward = np.where(state.terminated, 0.0, reward)
         reward = np.where(failed, np.nan, reward)
         observation = self._to_torch(self.task.observe(physics, task_states))
+        self.timings["physics_ms"] += (toc - tic) * 1e3
+        self.timings["task_ms"] += (time.perf_counter() - toc) * 1e3
         new = SimulatorState(rows, np.asarray(task_states, dtype=np.float64), terminated, failed, observation)
         return Transition(new, observation, torch.as_tensor(reward, dtype=self.dtype, device=self.device),
                           torch.as_tensor(terminated, device=self.device))

@@ -1,0 +1,180 @@
+"""Planner overhead: ms per planning call of SMC and CEM next to the bare work.
+
+    .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T]
+
+On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (2000, 30):
+
+* ground-truth simulator model: planner call vs `mujoco.rollout` of the same number of
+  physics steps alone (same start state, warm start, random controls held over the
+  substeps), with the model's own split into MuJoCo time and task-function time;
+* a stand-in learned model of the paper's size (one 256x256 MLP per proprioceptive
+  group over proprioception + action) with the learned (256x256) proposal: planner call
+  vs the same model + proposal forward passes alone.
+
+Ratios are measured in one run (the machine is shared: compare ratios, not seconds).
+A `--model CKPT` option for the real learned model goes next to the stand-in.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import time
+from typing import Any, Callable
+
+import mujoco
+import numpy as np
+import torch
+from mujoco import rollout
+from torch import nn
+
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
+from mbrl_tools.planners.model import Transition, as_tensor_observation
+from mbrl_tools.planners.simulator import SimulatorModel
+from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
+from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy
+
+CEM_ITERATIONS = 2
+
+
+class StandInModel(nn.Module):
+    """Paper-sized learned-model stand-in implementing the Model protocol (untrained)."""
+
+    def __init__(self, spec: TaskSpec, hidden: int = 256, dt: float = 0.02):
+        super().__init__()
+        self.spec, self.device, self.dt = spec, torch.device("cpu"), dt
+        self.proprio = [g.name for g in spec.proprio_groups]
+        in_size = spec.proprio_size + spec.action_size
+        self.nets = nn.ModuleList(
+            nn.Sequential(nn.Linear(in_size, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(),
+                          nn.Linear(hidden, g.size)) for g in spec.proprio_groups)
+        for net in self.nets:  # small outputs keep the untrained rollouts finite
+            nn.init.uniform_(net[-1].weight, -1e-3, 1e-3)
+
+    def start(self, env: Any, observation: Any, num_particles: int) -> dict[str, torch.Tensor]:
+        obs = as_tensor_observation(observation)
+        return {k: v.reshape(1, -1).expand(num_particles, -1).clone() for k, v in obs.items()}
+
+    def observe(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        return state
+
+    def forward_groups(self, state: dict[str, torch.Tensor], actions: torch.Tensor) -> list[torch.Tensor]:
+        x = torch.cat([state[g] for g in self.proprio] + [actions], dim=1)
+        return [net(x) for net in self.nets]
+
+    def step(self, state: dict[str, torch.Tensor], actions: torch.Tensor) -> Transition:
+        deltas = self.forward_groups(state, actions)
+        new = dict(state)
+        for name, delta in zip(self.proprio, deltas):
+            new[name] = state[name] + self.dt * delta
+        reward = (new["sensors_velocimeter"] * new["target_direction"]).sum(dim=1)
+        return Transition(new, new, reward, torch.zeros(reward.shape[0], dtype=torch.bool))
+
+    def reorder(self, state: dict[str, torch.Tensor], indices: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {k: v[indices] for k, v in state.items()}
+
+
+def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) -> tuple[float, float]:
+    """Median ms of `plan` and of `bare`, calls interleaved so that load changes hit both."""
+    plan(), bare()  # warm up (thread pools, batches, allocator)
+    times: tuple[list[float], list[float]] = ([], [])
+    for _ in range(repeats):
+        for fn, out in ((plan, times[0]), (bare, times[1])):
+            start = time.perf_counter()
+            fn()
+            out.append((time.perf_counter() - start) * 1e3)
+    return statistics.median(times[0]), statistics.median(times[1])
+
+
+def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: int,
+                   threads: int) -> list[tuple[str, float, float, str]]:
+    model = SimulatorModel(task, threads=threads)
+    proposal = FixedGaussianProposal(task.spec, 1.0)
+    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    nsub = task.physics_steps_per_control
+    mj_model, data = env.model, [mujoco.MjData(env.model) for _ in range(threads)]
+    start = env.physics_state()
+    warm = env.data.qacc_warmstart.copy()
+    rng = np.random.default_rng(0)
+
+    def bare(n: int) -> Callable[[], Any]:
+        controls = np.repeat(rng.uniform(-1, 1, (n, horizon, 1, task.spec.action_size)), nsub, axis=2)
+        controls = controls.reshape(n, horizon * nsub, -1)
+        states = np.repeat(start[None], n, 0)
+        warms = np.repeat(warm[None], n, 0)
+        return lambda: rollout.rollout(mj_model, data, states, controls, initial_warmstart=warms,
+                                       persistent_pool=True)
+
+    bare_smc = bare(samples)
+    bare_one = bare(1)
+    rows = []
+    for name, planner, bare_fn in (
+            ("SMC", smc, bare_smc),
+            ("CEM", cem, lambda: ([bare_smc() for _ in range(CEM_ITERATIONS)], bare_one()))):
+        seed = iter(range(10**6))
+        model.timings.update(physics_ms=0.0, task_ms=0.0)
+        plan, base = paired_ms(lambda: planner.act(model, env, observation, next(seed)), bare_fn, repeats)
+        split = {k: v / (repeats + 1) for k, v in model.timings.items()}
+        rows.append((f"simulator {name} S={samples} H={horizon}", plan, base,
+                     f"in model: MuJoCo {split['physics_ms']:.1f} ms, task functions {split['task_ms']:.1f} ms"))
+    return rows
+
+
+def learned_rows(task, observation, samples: int, horizon: int, repeats: int) -> list[tuple[str, float, float, str]]:
+    model = StandInModel(task.spec).eval()
+    proposal = GaussianPolicy.proposal(task.spec).eval()
+    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    g = torch.Generator().manual_seed(0)
+
+    @torch.no_grad()
+    def forwards(n: int, with_proposal: bool) -> None:
+        state = model.start(None, observation, n)
+        actions = torch.zeros(n, task.spec.action_size)
+        for _ in range(horizon):
+            if with_proposal:
+                actions = proposal.sample(state, g)
+            model.forward_groups(state, actions)
+
+    rows = []
+    for name, planner, bare_fn in (
+            ("SMC", smc, lambda: forwards(samples, True)),
+            ("CEM", cem, lambda: ([forwards(samples, False) for _ in range(CEM_ITERATIONS)], forwards(1, True)))):
+        seed = iter(range(10**6))
+        plan, base = paired_ms(lambda: planner.act(model, None, observation, next(seed)), bare_fn, repeats)
+        rows.append((f"stand-in model {name} S={samples} H={horizon}", plan, base,
+                     "bare: model (+ proposal) forward passes"))
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="skip the S=2000, H=30 budget")
+    parser.add_argument("--repeats", type=int, default=10)
+    parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    task = make_task("ant-walk-forward", episode_steps=1000)
+    env = task.make_env(seed=0)
+    timestep = env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # a walking-like state: feet in contact, warm start populated
+        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+    observation = timestep.observation
+    budgets = [(250, 10, args.repeats)] + ([] if args.quick else [(2000, 30, 1)])
+    print(f"ant-walk-forward, {args.threads} threads, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+          f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), planner and bare calls interleaved")
+    print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
+    for samples, horizon, repeats in budgets:
+        for row in simulator_rows(task, env, observation, samples, horizon, repeats, args.threads) + \
+                learned_rows(task, observation, samples, horizon, repeats):
+            name, plan, base, note = row
+            print(f"{name:38s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
