@@ -1,0 +1,64 @@
+"""`mbrl train-proposal`: a task-agnostic proposal by behavioural cloning of logged actions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cli.common import console, progress
+from cli.train_model import parse_hidden, resolve_device
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.policies.proposal_training import ProposalConfig, train_proposal
+
+
+def train_proposal_command(
+    task: str = typer.Option(..., "--task", help="A task of the embodiment (see `mbrl tasks`); logs of any task "
+                             "with the same proprioception and actions are accepted."),
+    data: list[Path] = typer.Option(..., "--data", help="Log file(s) from `mbrl collect`; repeat --data or list several files."),
+    extra_data: Optional[list[Path]] = typer.Argument(None, help="More log files (same as --data).", show_default=False),
+    out: Path = typer.Option(..., "--out", help="Checkpoint to write (atomically, at every evaluation)."),
+    steps: int = typer.Option(20000, "--steps", help="Total gradient steps (counting steps done before a --resume)."),
+    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer sizes of the proposal MLP, comma-separated."),
+    batch_size: int = typer.Option(256, "--batch-size", help="(observation, action) pairs per gradient step."),
+    learning_rate: float = typer.Option(1e-4, "--lr", help="Adam learning rate (paper: 1e-4)."),
+    validation_fraction: float = typer.Option(0.1, "--validation-fraction", help="Fraction of whole episodes held out for validation."),
+    eval_every: int = typer.Option(500, "--eval-every", help="Steps between validation evaluations (each also writes the checkpoint)."),
+    patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation NLL (0: never stop early)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
+    device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
+) -> None:
+    """Train the task-agnostic proposal (a Gaussian over proprioceptive observations only)
+    by maximum likelihood of the logged actions; keeps the weights with the best
+    validation negative log-likelihood."""
+    if steps < 1 or eval_every < 1 or batch_size < 1:
+        raise MbrlError("--steps, --eval-every and --batch-size must be at least 1")
+    config = ProposalConfig(steps=steps, batch_size=batch_size, hidden=parse_hidden(hidden),
+                            learning_rate=learning_rate, validation_fraction=validation_fraction,
+                            eval_every=eval_every, patience=patience, seed=seed)
+    spec = make_task(task).spec
+    paths = list(data) + list(extra_data or [])
+    with progress() as bar:
+        handle = bar.add_task(f"train-proposal {task}", total=steps, status="")
+        last = {"validation_nll": float("nan")}
+
+        def callback(kind: str, record: dict) -> None:
+            if kind == "eval":
+                last.update(record)
+                if not console.is_terminal:
+                    console.print(f"step {record['step']}: train NLL {record['train_nll']:.3f}  "
+                                  f"validation NLL {record['validation_nll']:.3f}", highlight=False)
+            bar.update(handle, completed=record["step"],
+                       status=f"train NLL {record['train_nll']:.3f}  val NLL {last['validation_nll']:.3f}")
+
+        result = train_proposal(spec, paths, out, config, resume=resume, device=resolve_device(device),
+                                callback=callback)
+    typer.echo(f"{out}: step {result.step}, best validation NLL {result.best_validation_nll:.3f} "
+               f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))
+
+
+def register(app: typer.Typer) -> None:
+    app.command("train-proposal")(train_proposal_command)
