@@ -228,6 +228,8 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
+        self._agent_cache: PoseFeatures | None = None
+        self._target: PoseFeatures | None = None
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -258,6 +260,7 @@ class _GttpHooks:
         mujoco.mj_comPos(body.model, scratch)
         target = features_from_data(body, scratch, joints_vel)
         self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
+        self._target = self.task.layout.target(self.state)
         physics.ghost_qpos = qpos
 
     # -- episode hooks -------------------------------------------------------------------
@@ -268,22 +271,27 @@ class _GttpHooks:
         data.qpos[:] = qpos
         data.ctrl[:] = self.body.hold_ctrl(data, qpos[self.body.joint_qpos]) if self.body.name == "op3" else 0.0
         mujoco.mj_kinematics(self.body.model, data)
+        self._agent_cache = None
         self._sample_target(physics, rng, reached=0)
 
     def before_step(self, physics: Any, action: np.ndarray) -> None:
         physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
+        self._agent_cache = None
 
     def _agent(self, physics: Any) -> PoseFeatures:
-        return features_from_data(self.body, physics.data.ptr)
+        # Reward and observation of one step read the same post-step physics.
+        if self._agent_cache is None:
+            self._agent_cache = features_from_data(self.body, physics.data.ptr)
+        return self._agent_cache
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
         obs = self.body.proprio_data(physics.data.ptr)
-        task_obs = task_observation(self._agent(physics), self.task.layout.target(self.state))
+        task_obs = task_observation(self._agent(physics), self._target)
         obs.update({k: v[0] for k, v in task_obs.items()})
         return obs
 
     def reward(self, physics: Any) -> float:
-        dense = dense_reward(self.body.name, self._agent(physics), self.task.layout.target(self.state))
+        dense = dense_reward(self.body.name, self._agent(physics), self._target)
         counter = self.state[self.task.layout.slices["counter"]]
         self._counter, success = counter_update(self.body.name, dense, counter)
         self._success = bool(success[0])
