@@ -7,6 +7,7 @@ import pytest
 
 from mbrl_tools.envs import embodiment as embodiment_lib
 from mbrl_tools.envs import op3_assets
+from mbrl_tools.envs.op3 import WALK_POSE
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
 
@@ -66,9 +67,9 @@ def test_walk_pose_regulariser_and_direction():
     # Same state, opposite directions: the velocity term flips, the pose term stays.
     r_f = fwd.reward(states[1:], tstates[:-1], actions)
     r_b = bwd.reward(states[1:], -tstates[:-1], actions)
-    np.testing.assert_allclose(r_f + r_b, 2 * 0.1 * np.exp(
-        -2 * np.sum((fwd.observe(states[1:], tstates[:-1])["joints_pos"] - __import__(
-            "mbrl_tools.envs.op3", fromlist=["WALK_POSE"]).WALK_POSE) ** 2, axis=1) / 20), atol=1e-10)
+    joints = fwd.observe(states[1:], tstates[:-1])["joints_pos"]
+    pose_term = 0.1 * np.exp(-2 * np.sum((joints - WALK_POSE) ** 2, axis=1) / 20)
+    np.testing.assert_allclose(r_f + r_b, 2 * pose_term, atol=1e-10)
 
 
 def test_op3_falls_and_terminates():

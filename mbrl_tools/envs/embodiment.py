@@ -18,7 +18,6 @@ import numpy as np
 from dm_control import mjcf
 from dm_control.locomotion.arenas import Floor
 
-from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.ant import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS,
                                  AntBodyIndex, ant_proprioception, build_ant_walker)
 from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
