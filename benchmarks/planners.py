@@ -89,6 +89,11 @@ def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) ->
     return statistics.median(times[0]), statistics.median(times[1])
 
 
+def own_ms(infos: list[dict[str, Any]]) -> float:
+    """Median time a call spends outside the model and the proposal (the planner itself)."""
+    return statistics.median(i["plan_ms"] - i.get("model_ms", 0.0) - i.get("proposal_ms", 0.0) for i in infos)
+
+
 def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: int,
                    threads: int) -> list[tuple[str, float, float, str]]:
     model = SimulatorModel(task, threads=threads)
@@ -115,12 +120,14 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
     for name, planner, bare_fn in (
             ("SMC", smc, bare_smc),
             ("CEM", cem, lambda: ([bare_smc() for _ in range(CEM_ITERATIONS)], bare_one()))):
-        seed = iter(range(10**6))
+        seed, infos = iter(range(10**6)), []
         model.timings.update(physics_ms=0.0, task_ms=0.0)
-        plan, base = paired_ms(lambda: planner.act(model, env, observation, next(seed)), bare_fn, repeats)
+        plan, base = paired_ms(lambda: infos.append(planner.act(model, env, observation, next(seed))[1]),
+                               bare_fn, repeats)
         split = {k: v / (repeats + 1) for k, v in model.timings.items()}
         rows.append((f"simulator {name} S={samples} H={horizon}", plan, base,
-                     f"in model: MuJoCo {split['physics_ms']:.1f} ms, task functions {split['task_ms']:.1f} ms"))
+                     f"planner's own {own_ms(infos):.1f} ms; in model: MuJoCo {split['physics_ms']:.1f} ms, "
+                     f"task functions {split['task_ms']:.1f} ms"))
     return rows
 
 
@@ -144,10 +151,11 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
     for name, planner, bare_fn in (
             ("SMC", smc, lambda: forwards(samples, True)),
             ("CEM", cem, lambda: ([forwards(samples, False) for _ in range(CEM_ITERATIONS)], forwards(1, True)))):
-        seed = iter(range(10**6))
-        plan, base = paired_ms(lambda: planner.act(model, None, observation, next(seed)), bare_fn, repeats)
+        seed, infos = iter(range(10**6)), []
+        plan, base = paired_ms(lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
+                               bare_fn, repeats)
         rows.append((f"stand-in model {name} S={samples} H={horizon}", plan, base,
-                     "bare: model (+ proposal) forward passes"))
+                     f"planner's own {own_ms(infos):.1f} ms; bare = model (+ proposal) forward passes"))
     return rows
 
 

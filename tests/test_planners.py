@@ -185,3 +185,79 @@ def test_smc_calls_the_model_once_per_step():
     model = PointMass()
     CEMPlanner(PROPOSAL, CEMConfig(samples=50, horizon=7, iterations=2)).act(model, None, obs(0, 0), 0)
     assert model.calls == 7 * 3  # proposal rollout + I iterations
+
+
+def test_proposal_only_samples_and_clips():
+    from mbrl_tools.planners.proposal_only import ProposalOnly
+
+    planner = ProposalOnly(FixedGaussianProposal(SPEC, 5.0))
+    actions = np.array([planner.act(PointMass(), None, obs(0, 0), s)[0] for s in range(50)])
+    assert actions.shape == (50, 1) and (np.abs(actions) <= 1).all() and len(np.unique(actions)) > 2
+    mean_action, _ = ProposalOnly(PROPOSAL, use_mean=True).act(None, None, obs(0, 0), 0)
+    assert mean_action[0] == 0.0
+
+
+# -- with the ground-truth simulator on the Ant -------------------------------------------
+
+@pytest.fixture(scope="module")
+def ant():
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.planners.simulator import SimulatorModel
+
+    task = make_task("ant-walk-forward", episode_steps=100)
+    return task, SimulatorModel(task, threads=2)
+
+
+@pytest.mark.parametrize("name", ["smc", "cem"])
+def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
+    task, model = ant
+    proposal = FixedGaussianProposal(task.spec, 1.0)
+    planner = (SMCPlanner(proposal, SMCConfig(samples=16, horizon=3)) if name == "smc" else
+               CEMPlanner(proposal, CEMConfig(samples=16, horizon=3, iterations=2)))
+    env = task.make_env(seed=1)
+    timestep = env.reset()
+    state_before = env.physics_state()
+    a, info = planner.act(model, env, timestep.observation, 5)
+    b, _ = planner.act(model, env, timestep.observation, 5)
+    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(env.physics_state(), state_before)  # planning leaves the env alone
+    assert a.shape == (8,) and np.isfinite(a).all() and (np.abs(a) <= 1).all()
+    assert info["nonfinite"] == 0 and info["model_ms"] > 0
+
+
+@pytest.mark.slow
+def test_ground_truth_smc_walks_forward(ant):
+    """Ground truth + SMC ≫ the Gaussian proposal alone, over 40 steps."""
+    from mbrl_tools.planners.proposal_only import ProposalOnly
+
+    task, model = ant
+    proposal = FixedGaussianProposal(task.spec, 1.0)
+    returns = {}
+    for name, planner in (("smc", SMCPlanner(proposal, SMCConfig(samples=50, horizon=5))),
+                          ("none", ProposalOnly(proposal))):
+        env = task.make_env(seed=0)
+        timestep, total = env.reset(), 0.0
+        for t in range(40):
+            action, _ = planner.act(model, env, timestep.observation, t)
+            timestep = env.step(action)
+            total += timestep.reward
+        returns[name] = total
+    assert returns["smc"] > returns["none"] + 10.0, returns
+
+
+def test_simulator_open_loop_rollout_equals_steps(ant):
+    task, model = ant
+    env = task.make_env(seed=2)
+    timestep = env.reset()
+    start = model.start(env, timestep.observation, 5)
+    actions = torch.rand(5, 4, 8, generator=torch.Generator().manual_seed(0)) * 2.4 - 1.2
+    whole = model.rollout(start, actions)
+    state, rewards = start, []
+    for t in range(4):
+        state, obs, reward, _ = model.step(state, actions[:, t])
+        rewards.append(reward)
+    np.testing.assert_array_equal(whole.state.rows, state.rows)
+    torch.testing.assert_close(whole.reward, torch.stack(rewards, 1), rtol=0, atol=0)
+    for name in obs:
+        torch.testing.assert_close(whole.observation[name], obs[name], rtol=0, atol=0)
+    assert whole.terminated.shape == (5, 4)

@@ -105,20 +105,31 @@ class CEMPlanner:
         return mean, int(bad.any(dim=1).sum())
 
     def _evaluate(self, model: Model, start: Any, candidates: torch.Tensor, timer: Timer) -> torch.Tensor:
-        """Returns [S] of open-loop sequences; NaN where anything was non-finite."""
-        cfg = self.config
-        state, total = start, torch.zeros(candidates.shape[0], dtype=torch.float64, device=candidates.device)
-        ok = torch.ones(candidates.shape[0], dtype=torch.bool, device=candidates.device)
-        terminated = torch.zeros_like(ok)
-        obs = model.observe(start)
-        for t in range(candidates.shape[1]):
-            with timer("model_ms"):
-                state, obs, reward, terminated = model.step(state, candidates[:, t])
-            reward = reward.to(torch.float64)
-            ok &= finite_rows(obs, reward)
-            total = total + cfg.discount ** t * reward
+        """Returns [S] of open-loop sequences; NaN where anything was non-finite.
+
+        Uses the model's optional `rollout(state, actions[S, H, ...])` (all H steps in one
+        call, as the simulator has) and falls back to H calls of `step`.
+        """
+        cfg, horizon = self.config, candidates.shape[1]
+        discounts = cfg.discount ** torch.arange(horizon, dtype=torch.float64, device=candidates.device)
+        with timer("model_ms"):
+            if hasattr(model, "rollout"):
+                _, obs, rewards, terminated = model.rollout(start, candidates)
+                ok = finite_rows(obs)
+            else:
+                state, columns = start, []
+                ok = torch.ones(candidates.shape[0], dtype=torch.bool, device=candidates.device)
+                for t in range(horizon):
+                    state, obs, reward, terminated = model.step(state, candidates[:, t])
+                    ok &= finite_rows(obs)
+                    columns.append(reward)
+                rewards = torch.stack(columns, dim=1)
+                terminated = terminated[:, None]
+        rewards = rewards.to(torch.float64)
+        ok &= torch.isfinite(rewards).all(dim=1)
+        total = (rewards * discounts).sum(dim=1)
         if self.value is not None:
-            terminal = torch.where(terminated, 0.0, self.value(obs).to(torch.float64))
+            terminal = torch.where(terminated[:, -1], 0.0, self.value(obs).to(torch.float64))
             ok &= torch.isfinite(terminal)
-            total = total + cfg.discount ** candidates.shape[1] * terminal
+            total = total + cfg.discount ** horizon * terminal
         return torch.where(ok, total, torch.nan)

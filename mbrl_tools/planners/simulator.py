@@ -135,33 +135,58 @@ class SimulatorModel:
         return state.observation
 
     def step(self, state: SimulatorState, actions: torch.Tensor) -> Transition:
-        act = np.asarray(actions.detach().to("cpu", torch.float64).numpy()).reshape(len(state), -1)
-        failed = state.failed | ~np.isfinite(act).all(axis=1)
-        act = np.where(failed[:, None], 0.0, act)
-        b = self._batch(len(state))
+        return self._advance(state, actions.reshape(len(state), 1, -1), squeeze=True)
+
+    def rollout(self, state: SimulatorState, actions: torch.Tensor) -> Transition:
+        """Open-loop H steps with actions [S, H, action_size] in one batched call.
+
+        Equal to H calls of `step` (tests hold it); rewards and terminated are [S, H], the
+        observation is the last step's. CEM uses it when a model has it: the task's
+        functions then run once on S·H states instead of H times on S.
+        """
+        return self._advance(state, actions, squeeze=False)
+
+    def _advance(self, state: SimulatorState, actions: torch.Tensor, squeeze: bool) -> Transition:
+        num, horizon = actions.shape[0], actions.shape[1]
+        act = actions.detach().to("cpu", torch.float64).numpy()  # [S, H, nu]
+        failed = state.failed | ~np.isfinite(act).all(axis=(1, 2))
+        act = np.where(failed[:, None, None], 0.0, act)
+        b = self._batch(num)
         b.state[:] = state.rows
-        b.bind("ctrl")[:] = act
         warnings_before = b.warning[:, _FATAL_WARNINGS, 1].copy()
         tic = time.perf_counter()
+        controls = np.repeat(act, self._nsub, axis=1)  # held constant over the substeps
         try:
-            b.step(nstep=self._nsub)
+            record = b.rollout(self._nsub * horizon, control=controls, record=(INTEGRATION,))[INTEGRATION]
+            rows = record[:, self._nsub - 1::self._nsub]  # [S, H, nstate] after each control step
         except mj_batch.SimulationError as error:  # those rows kept their old state
             failed[np.asarray(error.ids, dtype=int)] = True
+            rows = np.repeat(b.state.copy()[:, None], horizon, axis=1)
         failed |= (b.warning[:, _FATAL_WARNINGS, 1] > warnings_before).any(axis=1)
-        rows = b.state.copy()
         toc = time.perf_counter()
-        physics = rows[:, self._full_index]
-        task_states = self.task.next_task_state(physics, state.task_states)
-        reward = np.asarray(self._reward(physics, state.task_states, act), dtype=np.float64)
-        terminated = state.terminated | np.asarray(self.task.terminated(physics, task_states), dtype=bool)
-        reward = np.where(state.terminated, 0.0, reward)
-        reward = np.where(failed, np.nan, reward)
-        observation = self._to_torch(self.task.observe(physics, task_states))
+        physics = rows[..., self._full_index]  # [S, H, nphysics]
+        task_states = [state.task_states]
+        for t in range(horizon):
+            task_states.append(np.asarray(self.task.next_task_state(physics[:, t], task_states[-1]), np.float64))
+        before = np.stack(task_states[:-1], axis=1)  # task state at the start of each step
+        after = np.stack(task_states[1:], axis=1)
+        flat = lambda x: x.reshape(num * horizon, -1)  # noqa: E731
+        reward = np.asarray(self._reward(flat(physics), flat(before), flat(act)), np.float64).reshape(num, horizon)
+        ended = np.asarray(self.task.terminated(flat(physics), flat(after)), bool).reshape(num, horizon)
+        ended = np.logical_or.accumulate(np.concatenate([state.terminated[:, None], ended], axis=1), axis=1)
+        reward = np.where(ended[:, :-1], 0.0, reward)  # no reward after the episode has ended
+        reward = np.where(failed[:, None], np.nan, reward)
+        terminated = ended[:, 1:]
+        observation = self._to_torch(self.task.observe(physics[:, -1], after[:, -1]))
         self.timings["physics_ms"] += (toc - tic) * 1e3
         self.timings["task_ms"] += (time.perf_counter() - toc) * 1e3
-        new = SimulatorState(rows, np.asarray(task_states, dtype=np.float64), terminated, failed, observation)
-        return Transition(new, observation, torch.as_tensor(reward, dtype=self.dtype, device=self.device),
-                          torch.as_tensor(terminated, device=self.device))
+        new = SimulatorState(np.ascontiguousarray(rows[:, -1]), after[:, -1].copy(), terminated[:, -1].copy(),
+                             failed, observation)
+        reward_t = torch.as_tensor(reward, dtype=self.dtype, device=self.device)
+        terminated_t = torch.as_tensor(terminated, device=self.device)
+        if squeeze:
+            reward_t, terminated_t = reward_t[:, 0], terminated_t[:, 0]
+        return Transition(new, observation, reward_t, terminated_t)
 
     def reorder(self, state: SimulatorState, indices: torch.Tensor) -> SimulatorState:
         idx = indices.detach().cpu().numpy()

@@ -1,0 +1,36 @@
+"""The "no planner" rows of Table 1: act with the proposal alone, behind the planner API."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbrl_tools.envs.base import Environment
+from mbrl_tools.planners.base import ActionBounds, Proposal, fallback_action, make_generator, to_numpy_action
+from mbrl_tools.planners.model import Model, as_tensor_observation
+
+
+class ProposalOnly:
+    """Samples the proposal at the current observation (or takes its mean); no model call."""
+
+    def __init__(self, proposal: Proposal, use_mean: bool = False):
+        self.proposal, self.use_mean = proposal, use_mean
+
+    @torch.no_grad()
+    def act(self, model: Model | None, env: Environment | None, observation: Any,
+            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+        start = time.perf_counter()
+        device = model.device if model is not None else torch.device("cpu")
+        spec = model.spec if model is not None else getattr(self.proposal, "spec")
+        bounds = ActionBounds(spec, device)
+        obs = {k: v.unsqueeze(0) for k, v in as_tensor_observation(observation, device).items()}
+        action = self.proposal.mean(obs) if self.use_mean else self.proposal.sample(obs, make_generator(generator, device))
+        action = bounds.clip(action[0])
+        fallback = not bool(torch.isfinite(action).all())
+        if fallback:
+            action = fallback_action(self.proposal, obs, bounds)
+        return to_numpy_action(action), {"plan_ms": (time.perf_counter() - start) * 1e3, "nonfinite": int(fallback),
+                                         "fallback": fallback}
