@@ -187,3 +187,58 @@ def test_model_runs_on_cuda():
     out = model.step(obs.cuda(), torch.zeros(4, 8, device="cuda"))
     cpu = model.cpu().step(obs, torch.zeros(4, 8))
     assert torch.allclose(out.cpu(), cpu, atol=1e-5)
+
+
+def test_learned_model_implements_the_planner_interface():
+    from mbrl_tools.models.planner_model import LearnedModel
+    from mbrl_tools.planners.model import Model
+
+    spec = ant_spec()
+    ens = Ensemble(spec, unit_normalizer(spec), 2, hidden=(8,), stochastic=False)
+    model = LearnedModel(ens, spec, evaluation="fused")
+    assert isinstance(model, Model)
+    layout = ObsLayout.from_spec(spec)
+    obs = layout.unflatten(random_obs(spec, 1)[0])
+    state = model.start(None, {k: v.numpy() for k, v in obs.items()}, 6)
+    assert state.members.tolist() == [0, 0, 0, 1, 1, 1]
+    tr = model.step(state, torch.zeros(6, 8))
+    assert tr.reward.shape == (6,) and tr.observation["target_direction"].shape == (6, 3)
+    expected = (tr.observation["sensors_velocimeter"] * tr.observation["target_direction"]).sum(-1)
+    assert torch.allclose(tr.reward, expected)
+    moved = model.reorder(tr.state, torch.tensor([5, 5, 0, 1, 2, 3]))
+    assert moved.members.tolist() == [1, 1, 0, 0, 0, 1]  # members travel with trajectories
+    sep = LearnedModel(Ensemble(spec, unit_normalizer(spec), 1, hidden=(8,), stochastic=False), spec,
+                       evaluation="separate")
+    assert sep.step(sep.start(None, obs, 3), torch.zeros(3, 8)).observation["joints_pos"].shape == (3, 8)
+
+
+def test_quaternion_distance_is_sign_invariant():
+    from mbrl_tools.models.kinematics_model import quaternion_distance
+
+    q = torch.nn.functional.normalize(torch.randn(5, 4), dim=-1)
+    assert torch.allclose(quaternion_distance(q, -q), torch.zeros(5), atol=1e-6)
+    ident, flip = torch.tensor([1.0, 0, 0, 0]), torch.tensor([0.0, 0, 0, 1])  # 180 deg about z
+    assert quaternion_distance(ident, flip).item() == pytest.approx(1.0)
+
+
+def test_kinematics_model_learns_a_planar_two_link_chain():
+    from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_loss
+
+    torch.manual_seed(0)
+    q = torch.rand(256, 2) * 2 - 1
+    a1, a2 = q[:, 0], q[:, 0] + q[:, 1]
+    elbow = torch.stack([torch.cos(a1), torch.sin(a1), torch.zeros_like(a1)], -1)
+    tip = elbow + torch.stack([torch.cos(a2), torch.sin(a2), torch.zeros_like(a2)], -1)
+    quat = lambda a: torch.stack([torch.cos(a / 2), 0 * a, 0 * a, torch.sin(a / 2)], -1)
+    pos, quats = torch.stack([elbow, tip], 1), torch.stack([quat(a1), quat(a2)], 1)
+    model = KinematicsModel(2, 2, hidden=(32, 32))
+    opt = torch.optim.Adam(model.parameters(), lr=1e-2)
+    first = kinematics_loss(model, q, pos, quats).item()
+    for _ in range(200):
+        loss = kinematics_loss(model, q, pos, quats)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    assert loss.item() < 0.05 * first
+    p, qq = model(q[:3])
+    assert p.shape == (3, 2, 3) and torch.allclose(qq.norm(dim=-1), torch.ones(3, 2))
