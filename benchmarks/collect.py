@@ -22,7 +22,7 @@ from mbrl_tools.envs.registry import make_task
 
 def raw_loop(task_name: str, episodes: int, steps: int) -> float:
     task = make_task(task_name, episode_steps=steps)
-    raw_env = task.make_env(seed=0)._env  # the dm_control environment itself
+    raw_env = task.make_env(seed=0).raw  # the dm_control environment itself
     rng = np.random.default_rng(0)
     low, high = np.array(task.spec.action_minimum), np.array(task.spec.action_maximum)
     total, start = 0, time.perf_counter()

@@ -44,6 +44,11 @@ class Environment:
         self._steps = 0
 
     @property
+    def raw(self) -> Any:
+        """The wrapped dm_env environment (composer, Control Suite or PhysicsEnv)."""
+        return self._env
+
+    @property
     def physics(self) -> Any:
         return self._env.physics
 

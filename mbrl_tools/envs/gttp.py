@@ -349,10 +349,10 @@ class GttpTask(Task):
 
     # -- environment hooks ---------------------------------------------------------------
     def current_task_state(self, env: Environment) -> np.ndarray:
-        return env._env.hooks.state.copy()
+        return env.raw.hooks.state.copy()
 
     def episode_info(self, env: Environment) -> dict[str, Any]:
-        state = env._env.hooks.state
+        state = env.raw.hooks.state
         return {"targets_reached": int(state[self.layout.slices["reached"]][0])}
 
     # -- batched functions ---------------------------------------------------------------
