@@ -4,6 +4,13 @@ import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+try:  # tests run two per core pair (pytest -n 2): one intra-op thread each avoids oversubscription
+    import torch
+
+    torch.set_num_threads(1)
+except ImportError:
+    pass
+
 
 @pytest.fixture
 def mbrl(capsys):
