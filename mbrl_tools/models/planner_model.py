@@ -8,8 +8,10 @@ observation [S, D] plus, for ensembles, each particle's member id: ids are dealt
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
 
-`evaluation="auto"` runs the per-group MLPs as separate nn.Linear stacks on CPU (faster
-there, see benchmarks/models.py) and fused on CUDA; the weights are the same.
+`evaluation` picks how the per-group MLPs run: "fused" (default; one matmul + batched
+matmuls) or "separate" (G nn.Linear stacks, same weights). On this shared 2-core CPU
+benchmarks/models.py measured the two within 0.7x-1.4x of each other run to run, so
+"auto" means fused until a clear winner is measured (CUDA: fused, fewer launches).
 """
 
 from __future__ import annotations
@@ -73,7 +75,7 @@ class LearnedModel:
         self.spec, self.layout = spec, ObsLayout.from_spec(spec)
         if evaluation not in ("auto", "fused", "separate"):
             raise ValueError(f"evaluation must be auto, fused or separate, not {evaluation!r}")
-        if evaluation == "separate" or (evaluation == "auto" and self.device.type == "cpu"):
+        if evaluation == "separate":
             members = self.net.members if isinstance(self.net, Ensemble) else [self.net]
             for m in members:
                 m.net = m.net.separate()
