@@ -11,6 +11,11 @@ On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (20
   group over proprioception + action) with the learned (256x256) proposal: planner call
   vs the same model + proposal forward passes alone.
 
+Columns: planner ms (median per call), bare ms (the same work alone, calls interleaved
+with the planner's), ratio (target <= 1.25), and where the planner's time went:
+"planner's own" is the time outside the model and the proposal (sampling, weights,
+resampling, elites), and for the simulator the model's split into MuJoCo and the task's
+batched observation/reward functions (which the bare rollout does not compute).
 Ratios are measured in one run (the machine is shared: compare ratios, not seconds).
 A `--model CKPT` option for the real learned model goes next to the stand-in.
 """

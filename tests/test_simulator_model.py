@@ -91,3 +91,14 @@ def test_start_from_logged_state_with_warmstart(task, env_after_warmup):
     actions = torch.full((2, 8), 0.3, dtype=torch.float64)
     a, b = model.step(logged, actions), model.step(live, actions)
     np.testing.assert_array_equal(model.physics_states(a.state), model.physics_states(b.state))
+
+
+def test_results_do_not_depend_on_thread_count(task, env_after_warmup):
+    env, timestep = env_after_warmup
+    actions = torch.tensor(np.random.default_rng(4).uniform(-1, 1, (6, 3, 8)))
+    results = []
+    for threads in (1, 2):
+        model = SimulatorModel(task, threads=threads, dtype=torch.float64)
+        results.append(model.rollout(model.start(env, timestep.observation, 6), actions))
+    np.testing.assert_array_equal(results[0].state.rows, results[1].state.rows)
+    np.testing.assert_array_equal(results[0].reward.numpy(), results[1].reward.numpy())

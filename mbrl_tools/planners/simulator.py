@@ -3,9 +3,9 @@
 Particles are rows of MuJoCo's integration state (mjSTATE_INTEGRATION: the full physics
 state plus controls and `qacc_warmstart`), stepped on a thread pool by
 `mujoco.batch.Batch` for `task.physics_steps_per_control` substeps with the control
-held constant. Observations, rewards, task-state transitions and termination come from
-the task's batched functions, so the planner sees exactly what the environment would
-give.
+held constant (`step`; `rollout` runs H open-loop steps in one call, for CEM).
+Observations, rewards, task-state transitions and termination come from the task's
+batched functions, so the planner sees exactly what the environment would give.
 
 Why the warm start is carried: MuJoCo's constraint solver starts from the previous
 step's accelerations (`qacc_warmstart`); a rollout that starts from zeros drifts from
