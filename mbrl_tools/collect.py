@@ -15,19 +15,30 @@ from mbrl_tools.policies.behaviour import validate_policy_spec
 from mbrl_tools.rollout import EpisodeJob, cached_task, run_episode
 
 
-def _map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[Episode]:
-    """Episodes in completion order; in-process for one worker."""
+def _init_worker(threads: int) -> None:
+    """Share the machine's cores among workers: torch and MuJoCo threads per process."""
+    os.environ["MBRL_WORKER_THREADS"] = str(threads)
+    import torch
+
+    torch.set_num_threads(threads)
+
+
+def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[EpisodeJob, Episode]]:
+    """(job, episode) pairs in completion order; in-process for one worker."""
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
-            yield run_episode(job)
+            yield job, run_episode(job)
         return
+    workers = min(workers, len(jobs))
+    threads = max(1, (os.cpu_count() or 1) // workers)
     # spawn: torch and MuJoCo's thread pools do not survive fork reliably.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
-        futures = [pool.submit(run_episode, job) for job in jobs]
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                             initargs=(threads,)) as pool:
+        futures = {pool.submit(run_episode, job): job for job in jobs}
         try:
             for future in as_completed(futures):
-                yield future.result()
+                yield futures[future], future.result()
         except BaseException:
             for future in futures:
                 future.cancel()
@@ -62,7 +73,7 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
                         f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
     done = writer.completed_indices()
     jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
-    for episode in _map_episodes(jobs, workers):
+    for _, episode in map_episodes(jobs, workers):
         writer.write(episode)
         if on_episode is not None:
             on_episode(episode)

@@ -91,5 +91,5 @@ def run_episode(job: EpisodeJob) -> Episode:
         log_probs=np.asarray(log_probs, dtype=np.float32),
         physics_states=np.asarray(physics_states, dtype=np.float64),
         task_states=np.asarray(task_states, dtype=np.float64).reshape(len(task_states), -1),
-        info=env.episode_info(),
+        info={**env.episode_info(), **(policy.episode_stats() if hasattr(policy, "episode_stats") else {})},
     )

@@ -1,0 +1,118 @@
+"""`mbrl plan-eval`: planner results tables (the paper's Table 1 and parameter sweeps)."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+import typer
+
+from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, progress, task_config
+from mbrl_tools.artifacts import make_metadata
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
+from mbrl_tools.planners.behaviour import PlannerSpec
+
+
+def _list(text: str, kind: type, option: str) -> list:
+    try:
+        values = [kind(v.strip()) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise MbrlError(f"{option} expects comma-separated {kind.__name__} values, got {text!r}") from None
+    if not values:
+        raise MbrlError(f"{option} needs at least one value")
+    return values
+
+
+def _proposals(text: str) -> list[str]:
+    """Comma-separated proposals; `gaussian:0.5,1,2` is shorthand for three Gaussian stds."""
+    out: list[str] = []
+    for item in [v.strip() for v in text.split(",") if v.strip()]:
+        if out and out[-1].startswith("gaussian:") and item.replace(".", "", 1).isdigit():
+            out.append(f"gaussian:{item}")
+        else:
+            out.append(item)
+    return out
+
+
+def _output_paths(out: Path) -> tuple[Path, Path]:
+    if out.suffix == ".json":
+        return out, out.with_suffix(".md")
+    return out / "results.json", out / "results.md"
+
+
+def plan_eval(
+    task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
+    planner: str = typer.Option("smc", "--planner", help="smc, cem or none (proposal alone); comma list to sweep."),
+    model: str = typer.Option("ground-truth", "--model", help="ground-truth (the simulator) or a dynamics checkpoint "
+                              "from `mbrl train-model`; comma list to sweep."),
+    proposal: str = typer.Option("gaussian:1.0", "--proposal", help="gaussian:STD (zero mean) or a proposal checkpoint "
+                                 "from `mbrl train-proposal`; comma list to sweep (gaussian:0.5,1,2 sweeps stds)."),
+    episodes: int = typer.Option(10, "--episodes", help="Episodes per row (the same seeds for every row)."),
+    horizon: str = typer.Option("10", "--horizon", help="Planning horizon H; comma list to sweep."),
+    samples: str = typer.Option("250", "--samples", help="Particles / candidate sequences S; comma list to sweep."),
+    temperature: str = typer.Option("0.1", "--temperature", help="SMC temperature τ; comma list to sweep."),
+    iterations: str = typer.Option("2", "--iterations", help="CEM iterations I; comma list to sweep."),
+    elite: str = typer.Option("0.15", "--elite", help="CEM elite fraction E; comma list to sweep."),
+    sigma: str = typer.Option("0.5", "--sigma", help="CEM initial std σ_init; comma list to sweep."),
+    reward: str = typer.Option("task", "--reward", help="Score ground-truth particles with the task or the planner "
+                               "reward (learned models always use the observation-based reward)."),
+    table: bool = typer.Option(False, "--table", help="Run the paper's Table 1 rows: Gaussian and pre-trained proposal, "
+                               "each alone and with ground truth / learned model x CEM / SMC. Needs --model CKPT and "
+                               "--proposal CKPT; --gaussian-std sets the Gaussian rows."),
+    gaussian_std: float = typer.Option(1.0, "--gaussian-std", help="Std of the Gaussian proposal in --table rows."),
+    workers: int = typer.Option(1, "--workers", help="Worker processes (episodes of all rows are spread over them)."),
+    seed: int = typer.Option(0, "--seed", help="Base seed; episode i of every row uses a seed derived from (seed, i)."),
+    episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
+    config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
+    out: Path = typer.Option(Path("results"), "--out", help="Results directory (results.json + results.md), "
+                             "or a .json path (the .md goes beside it)."),
+    json_output: bool = typer.Option(False, "--json", help="Print the results JSON instead of the table."),
+) -> None:
+    """Evaluate planners (SMC, CEM) on the simulator or a learned model, warm-started by a
+    Gaussian or a learned proposal; prints and saves a table of returns (mean ± standard
+    error over episodes) and planning time per action, one row per configuration."""
+    sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
+              "temperature": _list(temperature, float, "--temperature"),
+              "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
+              "sigma": _list(sigma, float, "--sigma")}
+    base = PlannerSpec(reward=reward)
+    base.check()
+    if table:
+        rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)
+    else:
+        sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
+                      proposal=_proposals(proposal))
+        rows = sweep_rows(base, sweeps)
+    json_path, md_path = _output_paths(out)
+    start = time.perf_counter()
+    returns: list[float] = []
+    with progress() as bar:
+        handle = bar.add_task(f"plan-eval {task}", total=len(rows) * episodes, status=f"{len(rows)} rows")
+
+        def on_episode(row: int, episode) -> None:
+            returns.append(episode.episode_return)
+            bar.update(handle, advance=1, status=f"{len(rows)} rows, last return {episode.episode_return:.1f}")
+
+        results = evaluate(task, rows, episodes, seed=seed, workers=workers,
+                           task_config=task_config(episode_steps, config), on_episode=on_episode)
+    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"],
+                                        seeds={"base_seed": seed}, seconds=round(time.perf_counter() - start, 1))
+    json_path.parent.mkdir(parents=True, exist_ok=True)
+    json_path.write_text(json.dumps(results, indent=2))
+    markdown = to_markdown(results)
+    if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
+        markdown += "\n" + to_markdown(results, best_only=True)
+    md_path.write_text(markdown)
+    if json_output:
+        print(json.dumps(results, indent=2))
+    else:
+        print(markdown)
+        print(f"saved {json_path} and {md_path}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("plan-eval")(plan_eval)
