@@ -1,6 +1,6 @@
 """Planner overhead: ms per planning call of SMC and CEM next to the bare work.
 
-    .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T]
+    .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T] [--model CKPT]
 
 On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (2000, 30):
 
@@ -17,7 +17,7 @@ with the planner's), ratio (target <= 1.25), and where the planner's time went:
 resampling, elites), and for the simulator the model's split into MuJoCo and the task's
 batched observation/reward functions (which the bare rollout does not compute).
 Ratios are measured in one run (the machine is shared: compare ratios, not seconds).
-A `--model CKPT` option for the real learned model goes next to the stand-in.
+`--model CKPT` adds the same rows for a trained dynamics checkpoint (models issue).
 """
 
 from __future__ import annotations
@@ -164,11 +164,44 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
     return rows
 
 
+def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: int,
+                    repeats: int) -> list[tuple[str, float, float, str]]:
+    """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal."""
+    from mbrl_tools.models.planner_model import LearnedModel
+
+    model = LearnedModel(checkpoint, task.spec)
+    proposal = GaussianPolicy.proposal(task.spec).eval()
+    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    g = torch.Generator().manual_seed(0)
+
+    @torch.no_grad()
+    def calls(n: int, with_proposal: bool) -> None:
+        state = model.start(None, observation, n)
+        obs, actions = model.observe(state), torch.zeros(n, task.spec.action_size)
+        for _ in range(horizon):
+            if with_proposal:
+                actions = proposal.sample(obs, g)
+            model.step(state, actions)
+
+    rows = []
+    for name, planner, bare_fn in (
+            ("SMC", smc, lambda: calls(samples, True)),
+            ("CEM", cem, lambda: ([calls(samples, False) for _ in range(CEM_ITERATIONS)], calls(1, True)))):
+        seed, infos = iter(range(10**6)), []
+        plan, base = paired_ms(lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
+                               bare_fn, repeats)
+        rows.append((f"learned model {name} S={samples} H={horizon}", plan, base,
+                     f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"))
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="skip the S=2000, H=30 budget")
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
+    parser.add_argument("--model", metavar="CKPT", help="also time a trained dynamics checkpoint")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     task = make_task("ant-walk-forward", episode_steps=1000)
@@ -183,8 +216,11 @@ def main() -> None:
           f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), planner and bare calls interleaved")
     print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
-        for row in simulator_rows(task, env, observation, samples, horizon, repeats, args.threads) + \
-                learned_rows(task, observation, samples, horizon, repeats):
+        rows = simulator_rows(task, env, observation, samples, horizon, repeats, args.threads)
+        rows += learned_rows(task, observation, samples, horizon, repeats)
+        if args.model:
+            rows += checkpoint_rows(task, observation, args.model, samples, horizon, repeats)
+        for row in rows:
             name, plan, base, note = row
             print(f"{name:38s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)
 

@@ -57,13 +57,13 @@ class ActionBounds:
 
 
 def finite_rows(observation: TensorObservation, *values: torch.Tensor) -> torch.Tensor:
-    """[S] bool: the particle's observation groups and values are all finite."""
-    ok = None
-    for tensor in list(observation.values()) + list(values):
-        row = torch.isfinite(tensor.reshape(tensor.shape[0], -1)).all(dim=1)
-        ok = row if ok is None else ok & row
-    assert ok is not None
-    return ok
+    """[S] bool: the particle's observation groups and values are all finite.
+
+    One reduction instead of one check per group: a row sum is NaN/inf exactly when an
+    entry is (or when finite entries overflow, which is no valid state either).
+    """
+    tensors = [t.reshape(t.shape[0], -1) for t in list(observation.values()) + list(values)]
+    return torch.isfinite(torch.cat(tensors, dim=1).sum(dim=1))
 
 
 def fallback_action(proposal: Proposal, observation: TensorObservation, bounds: ActionBounds) -> torch.Tensor:
