@@ -31,9 +31,11 @@ def build_model(spec: TaskSpec, normalizer: Normalizer, architecture: dict[str, 
     scheme = architecture.get("integration_scheme", "midpoint")
     stochastic = bool(architecture.get("stochastic", False))
     size = int(architecture.get("ensemble", 1))
+    kin_hidden = architecture.get("kinematics_hidden")
+    kin_hidden = None if kin_hidden is None else tuple(kin_hidden)
     if architecture.get("class", "StructuredDynamics") == "Ensemble" or size > 1:
-        return Ensemble(spec, normalizer, size, hidden, stochastic, scheme)
-    return StructuredDynamics(spec, normalizer, hidden, stochastic, scheme)
+        return Ensemble(spec, normalizer, size, hidden, stochastic, scheme, kin_hidden)
+    return StructuredDynamics(spec, normalizer, hidden, stochastic, scheme, kin_hidden)
 
 
 def check_spec(path: str | os.PathLike, trained: TaskSpec, trained_task: str, target: TaskSpec) -> None:

@@ -7,7 +7,9 @@ For every proprioceptive group k, an MLP m^k sees all proprioception and the act
     q_{t+1}   = q_t + (m^q(s_t, a_t) + qdot_{t+1}) * dt     (joint angles)
 
 with qdot_{t+1} the model's own joint-velocity prediction. Task groups are then
-integrated in closed form (`integration.py`). Observations are flat [B, D] tensors in
+integrated in closed form (`integration.py`); for GTTP the model owns the kinematics
+model (`self.kinematics`, joint angles -> torso-frame body poses) that the GTTP
+integrator reads, so one state dict holds both. Observations are flat [B, D] tensors in
 `ObsLayout` order. With `stochastic=True` each MLP outputs a Gaussian over its rate
 (mean and bounded log-variance, in normalised units) for the PETS ablation.
 """
@@ -20,7 +22,8 @@ import torch
 from torch import nn
 
 from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.models.integration import DEFAULT_SCHEME, task_integrators
+from mbrl_tools.models.integration import DEFAULT_SCHEME, is_gttp, task_integrators
+from mbrl_tools.models.kinematics_model import KinematicsModel
 from mbrl_tools.models.networks import GroupMLP
 from mbrl_tools.models.normalizer import Normalizer
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
@@ -32,13 +35,23 @@ class StructuredDynamics(nn.Module):
     """s_{t+1} = m(s_t, a_t) over flat observations [B, D] and actions [B, nu]."""
 
     def __init__(self, spec: TaskSpec, normalizer: Normalizer, hidden: Sequence[int] = (256, 256),
-                 stochastic: bool = False, integration_scheme: str = DEFAULT_SCHEME):
+                 stochastic: bool = False, integration_scheme: str = DEFAULT_SCHEME,
+                 kinematics_hidden: Sequence[int] | None = None):
         super().__init__()
         self.spec, self.layout = spec, ObsLayout.from_spec(spec)
         self.dt = float(spec.control_dt)
         self.hidden, self.stochastic = tuple(int(h) for h in hidden), bool(stochastic)
         roles = embodiment_groups(spec)
-        self.integrators = task_integrators(spec, integration_scheme)
+        self.kinematics: KinematicsModel | None = None
+        self.kinematics_hidden = tuple(int(h) for h in (kinematics_hidden or self.hidden))
+        if is_gttp(spec):
+            q = self.layout.index(roles.joint_angles)
+            stats = normalizer.tensors()
+            bodies = self.layout.slices["target_bodies_pos"]
+            self.kinematics = KinematicsModel(len(q), (bodies.stop - bodies.start) // 3, self.kinematics_hidden,
+                                              stats["input_mean"][q], stats["input_std"][q])
+        self.integration_scheme = integration_scheme
+        self.integrators = task_integrators(spec, integration_scheme, self.kinematics)
         p, nu = self.layout.proprio_size, spec.action_size
         sizes = [g.size for g in self.layout.proprio_groups]
         self.net = GroupMLP(p + nu, [2 * s for s in sizes] if stochastic else sizes, self.hidden)
@@ -55,10 +68,18 @@ class StructuredDynamics(nn.Module):
             self.register_buffer("mean_index", torch.tensor(mean_idx), persistent=False)
             self.register_buffer("logvar_index", torch.tensor(lv_idx), persistent=False)
 
+    def set_kinematics(self, kinematics: KinematicsModel) -> None:
+        """Use (e.g. share across ensemble members) another kinematics model."""
+        self.kinematics = kinematics
+        self.integrators = task_integrators(self.spec, self.integration_scheme, kinematics)
+
     def architecture(self) -> dict:
-        return {"class": "StructuredDynamics", "hidden": list(self.hidden), "stochastic": self.stochastic,
-                "integration_scheme": self.integrators[0].scheme if self.integrators else DEFAULT_SCHEME,
+        arch = {"class": "StructuredDynamics", "hidden": list(self.hidden), "stochastic": self.stochastic,
+                "integration_scheme": self.integration_scheme,
                 "groups": [g.name for g in self.layout.proprio_groups], "activation": "elu"}
+        if self.kinematics is not None:
+            arch["kinematics_hidden"] = list(self.kinematics_hidden)
+        return arch
 
     def rate_distribution(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Normalised rate predictions [B, P] (and bounded log-variances when stochastic)."""

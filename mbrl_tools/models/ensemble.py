@@ -5,7 +5,8 @@ half of every batch (`member_masks`). At planning time the particles are split e
 across members and each particle keeps its member for the whole rollout (TS-infinity):
 by default particle slot i belongs to member i * K // B (contiguous blocks, so a
 resampling planner that copies trajectories into slots keeps the split even); pass
-`members` [B] to choose the assignment explicitly.
+`members` [B] to choose the assignment explicitly. GTTP: all members share one
+kinematics model (`self.kinematics`).
 """
 
 from __future__ import annotations
@@ -22,13 +23,20 @@ from mbrl_tools.models.normalizer import Normalizer
 
 class Ensemble(nn.Module):
     def __init__(self, spec: TaskSpec, normalizer: Normalizer, size: int, hidden: Sequence[int] = (256, 256),
-                 stochastic: bool = True, integration_scheme: str = "midpoint"):
+                 stochastic: bool = True, integration_scheme: str = "midpoint",
+                 kinematics_hidden: Sequence[int] | None = None):
         super().__init__()
         if size < 1:
             raise ValueError("ensemble size must be >= 1")
         self.members = nn.ModuleList(
-            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme) for _ in range(size))
+            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme, kinematics_hidden)
+            for _ in range(size))
         self.spec, self.layout = spec, self.members[0].layout
+        # GTTP: one kinematics model shared by all members (it is deterministic and exact-able).
+        self.kinematics = self.members[0].kinematics
+        for m in list(self.members)[1:]:
+            if self.kinematics is not None:
+                m.set_kinematics(self.kinematics)
         self.stochastic = stochastic
 
     @property

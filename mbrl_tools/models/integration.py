@@ -8,7 +8,9 @@ Task observations are never predicted by a network. Given the observation at t a
   e_{t+1} = dR^T e_t. The rotation is applied exactly (Rodrigues); the only error is
   treating w as constant over dt. `scheme="next"` uses w_{t+1} (the paper: the
   predicted gyro), `"midpoint"` the mean of w_t and w_{t+1} (trapezoidal; more exact).
-* GTTP: pending until the GTTP task's observation groups exist (see report/README).
+* GTTP (`target_joints`, `target_root_pos/quat`, `target_bodies_pos/quat`):
+  `gttp_integration.GttpIntegrator`, which also needs a kinematics model (joint angles
+  -> torso-frame body poses); the dynamics model owns it and passes it in.
 
 `task_integrators(spec)` picks the integrators covering every task group of a spec and
 fails, naming the group, when one has none.
@@ -22,6 +24,7 @@ import torch
 
 from mbrl_tools.envs.spec import TaskSpec
 from mbrl_tools.errors import MbrlError
+from mbrl_tools.models.gttp_integration import GTTP_GROUPS, GttpIntegrator, KinematicsFn
 from mbrl_tools.models.structure import embodiment_groups
 
 Obs = Mapping[str, torch.Tensor]
@@ -66,15 +69,29 @@ class WalkingIntegrator:
 DEFAULT_SCHEME = "midpoint"
 
 
-def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME) -> list[TaskIntegrator]:
-    """Integrators producing every task group of `spec`, or an error naming the uncovered ones."""
+def is_gttp(spec: TaskSpec) -> bool:
+    """Whether `spec` has the GTTP task groups (and so needs a kinematics model)."""
+    names = {g.name for g in spec.task_groups}
+    return all(g in names for g in GTTP_GROUPS)
+
+
+def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME,
+                     kinematics: KinematicsFn | None = None) -> list[TaskIntegrator]:
+    """Integrators producing every task group of `spec`, or an error naming the uncovered ones.
+
+    GTTP specs need `kinematics` (joint angles -> torso-frame body positions, quaternions).
+    """
     names = [g.name for g in spec.task_groups]
     integrators: list[TaskIntegrator] = []
     if "target_direction" in names:
         integrators.append(WalkingIntegrator(embodiment_groups(spec).gyro, scheme=scheme))
+    if is_gttp(spec):
+        if kinematics is None:
+            raise MbrlError(f"task {spec.name}: GTTP task observations need a kinematics model")
+        integrators.append(GttpIntegrator(embodiment_groups(spec), kinematics, scheme=scheme))
     covered = {g for i in integrators for g in i.groups}
     missing = [n for n in names if n not in covered]
     if missing:
         raise MbrlError(f"task {spec.name}: no closed-form integrator for task observation groups "
-                        f"{missing} (walking's target_direction is supported; GTTP integration is pending)")
+                        f"{missing} (supported: walking's target_direction and the GTTP target_* groups)")
     return integrators

@@ -3,7 +3,8 @@
 `LearnedModel(checkpoint_or_module, spec, device)` starts S particles from the
 environment's current observation, steps them all with one [S, nu] action batch per
 call, and scores each step with the task reward computed from the predicted
-observations (walking: v . e_target, OP3 adding its pose regulariser). State is the flat
+observations (walking: v . e_target, OP3 adding its pose regulariser; GTTP: the task's
+observation-only planner reward, `gttp_planner_reward`). State is the flat
 observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
@@ -27,9 +28,26 @@ from mbrl_tools.envs.spec import TaskSpec
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.models.checkpoint import load_model
 from mbrl_tools.models.ensemble import Ensemble
+from mbrl_tools.models.integration import is_gttp
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def gttp_planner_reward(embodiment: str) -> RewardFn:
+    """Torch twin of `envs.gttp.planner_reward_from_obs` (appendix A.2), batched [B]."""
+    from mbrl_tools.envs.gttp import CONSTANTS
+
+    s = CONSTANTS[embodiment].planner_scale
+
+    def reward(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        d_root = obs["target_root_pos"].norm(dim=-1)
+        dq = obs["target_joints"]
+        joints = 0.6 * torch.exp(-2.0 * dq.pow(2).sum(-1) / dq.shape[-1])
+        near = 0.9 * torch.exp(-d_root / s) + 0.1 * torch.exp(-d_root / (10 * s))
+        return 0.5 * near * joints + 0.5 * torch.exp(-d_root / (10 * s))
+
+    return reward
 
 
 def observation_reward(spec: TaskSpec) -> RewardFn:
@@ -49,6 +67,8 @@ def observation_reward(spec: TaskSpec) -> RewardFn:
 
             return op3_walk
         return lambda obs: (obs[roles.velocimeter] * obs["target_direction"]).sum(-1)
+    if is_gttp(spec):
+        return gttp_planner_reward(spec.embodiment)
     raise MbrlError(f"task {spec.name}: no observation-based reward for task groups {sorted(names)} "
                     f"in the learned model yet")
 

@@ -8,6 +8,13 @@ PETS). Adam, lr 1e-4, batch 256. Every `eval_every` steps the validation multi-s
 loss (mean predictions) is measured, the best weights are kept, a checkpoint is written
 atomically, and training stops early after `patience` evaluations without improvement.
 `resume=True` restores the latest weights, optimiser, RNG states and step counter.
+
+GTTP: the model's kinematics model (joint angles -> torso-frame body poses) trains beside
+the dynamics with its own Adam (lr `kinematics_learning_rate`, 1e-4) on the squared
+position error + quaternion distance against exact poses computed from the logged
+physics states (`torso_frame_poses`); the dynamics' multi-step loss does not update it.
+Its training / validation losses (and validation position RMSE, mean rotation error)
+join every history record.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ from mbrl_tools.envs.spec import TaskSpec
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.models.checkpoint import KIND, build_model
 from mbrl_tools.models.ensemble import Ensemble, member_masks
+from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_errors, kinematics_loss, torso_frame_poses
 from mbrl_tools.models.losses import multistep_loss, one_step_nll
 from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
@@ -49,6 +57,7 @@ class TrainConfig:
     patience: int = 10  # evaluations without improvement before stopping; 0: never stop early
     seed: int = 0
     integration_scheme: str = "midpoint"
+    kinematics_learning_rate: float = 1e-4
 
     def architecture(self) -> dict[str, Any]:
         return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
@@ -89,6 +98,20 @@ def split(data: list[tuple[int, Episode]], fraction: float, seed: int) -> tuple[
     return train, val, [ids[id(e)] for e in val]
 
 
+def kinematics_data(spec: TaskSpec, episodes: Sequence[Episode],
+                    device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Joint angles [N, nj] (as observed) and exact torso-frame body poses [N, nb, 3/4]."""
+    from mbrl_tools.envs.embodiment import get_embodiment
+
+    body = get_embodiment(spec.embodiment, spec.config.get("model_path"))
+    joints = embodiment_groups(spec).joint_angles
+    q = np.concatenate([e.observations[joints] for e in episodes]).astype(np.float32)
+    poses = [torso_frame_poses(body, e.physics_states) for e in episodes]
+    pos = np.concatenate([p for p, _ in poses]).astype(np.float32)
+    quat = np.concatenate([r for _, r in poses]).astype(np.float32)
+    return tuple(torch.as_tensor(x, device=device) for x in (q, pos, quat))  # type: ignore[return-value]
+
+
 def batch_tensors(batch: SequenceBatch, layout: ObsLayout, device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor]:
     return layout.flatten(batch.observations).to(device), torch.as_tensor(batch.actions, device=device)
 
@@ -119,7 +142,15 @@ class Trainer:
                                              roles.joint_velocities)
         torch.manual_seed(config.seed)
         self.model = build_model(spec, self.normalizer, config.architecture()).to(self.device)
-        self.optimizer = torch.optim.Adam(self.model.parameters(), lr=config.learning_rate)
+        self.kinematics: KinematicsModel | None = getattr(self.model, "kinematics", None)
+        kin_params = {id(p) for p in self.kinematics.parameters()} if self.kinematics is not None else set()
+        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if id(p) not in kin_params],
+                                          lr=config.learning_rate)
+        self.kin_optimizer = None
+        if self.kinematics is not None:
+            self.kin_optimizer = torch.optim.Adam(self.kinematics.parameters(), lr=config.kinematics_learning_rate)
+            self.kin_train = kinematics_data(spec, train, self.device)
+            self.kin_val = kinematics_data(spec, val, self.device)
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator().manual_seed(config.seed)
         self.step = 0
@@ -135,6 +166,8 @@ class Trainer:
         r = state["resume"]
         self.model.load_state_dict(r["model"])
         self.optimizer.load_state_dict(r["optimizer"])
+        if self.kin_optimizer is not None:
+            self.kin_optimizer.load_state_dict(r["kinematics_optimizer"])
         self.rng.bit_generator.state = r["numpy_rng"]
         self.torch_rng.set_state(r["torch_rng"])
         self.step, self.best_val, self.best_step = int(r["step"]), float(r["best_val"]), int(r["best_step"])
@@ -148,7 +181,8 @@ class Trainer:
         return make_metadata(
             KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
             parents=[parent_record(p, "log") for p in self.data_paths],
-            architecture=self.config.architecture(),
+            architecture={**self.config.architecture(),
+                          **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
             training={"config": cfg, "step": self.step, "best_step": self.best_step,
@@ -157,11 +191,17 @@ class Trainer:
                       "history": self.history},
         )
 
+    def model_kinematics_hidden(self) -> tuple[int, ...]:
+        member = self.model.members[0] if isinstance(self.model, Ensemble) else self.model
+        return member.kinematics_hidden
+
     def save(self, path: str | os.PathLike) -> None:
         resume = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                   "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state(),
                   "step": self.step, "best_val": self.best_val, "best_step": self.best_step,
                   "bad_evals": self.bad_evals, "history": self.history, "stopped_early": self.stopped_early}
+        if self.kin_optimizer is not None:
+            resume["kinematics_optimizer"] = self.kin_optimizer.state_dict()
         save_checkpoint(path, self.metadata(), {"model": self.best_state, "resume": resume})
 
     # -- losses --------------------------------------------------------------------
@@ -193,12 +233,34 @@ class Trainer:
         self.model.train()
         return float(np.mean(losses))
 
+    def kinematics_step(self) -> float:
+        """One Adam step of the kinematics model on a random batch of training poses."""
+        assert self.kinematics is not None and self.kin_optimizer is not None
+        q, pos, quat = self.kin_train
+        idx = torch.as_tensor(self.rng.integers(0, q.shape[0], size=self.config.batch_size), device=self.device)
+        self.kin_optimizer.zero_grad(set_to_none=True)  # drops the dynamics loss's gradients too
+        loss = kinematics_loss(self.kinematics, q[idx], pos[idx], quat[idx])
+        loss.backward()
+        self.kin_optimizer.step()
+        return float(loss.detach())
+
+    @torch.no_grad()
+    def kinematics_validation(self) -> dict[str, float]:
+        assert self.kinematics is not None
+        q, pos, quat = self.kin_val
+        self.kinematics.eval()
+        out = {"kinematics_validation_loss": float(kinematics_loss(self.kinematics, q, pos, quat))}
+        out.update({f"kinematics_validation_{k}": v for k, v in kinematics_errors(self.kinematics, q, pos, quat).items()})
+        self.kinematics.train()
+        return out
+
     # -- loop ----------------------------------------------------------------------
     def train(self, out: str | os.PathLike, callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
         """Run until `config.steps` (total, counting resumed steps) or early stopping."""
         cfg = self.config
         self.model.train()
         running: list[float] = []
+        kin_running: list[float] = []
         while self.step < cfg.steps and not self.stopped_early:
             positions = self.rng.integers(0, self.train_sampler.num_windows, size=cfg.batch_size)
             obs, actions = batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
@@ -206,6 +268,8 @@ class Trainer:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
+            if self.kinematics is not None:
+                kin_running.append(self.kinematics_step())
             self.step += 1
             running.append(float(loss.detach()))
             if callback:
@@ -213,7 +277,10 @@ class Trainer:
             if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
                 val = self.validation_loss()
                 record = {"step": self.step, "train_loss": float(np.mean(running)), "validation_loss": val}
-                running = []
+                if self.kinematics is not None:
+                    record["kinematics_train_loss"] = float(np.mean(kin_running))
+                    record.update(self.kinematics_validation())
+                running, kin_running = [], []
                 self.history.append(record)
                 if val < self.best_val:
                     self.best_val, self.best_step, self.bad_evals = val, self.step, 0
