@@ -50,6 +50,11 @@ def _print_table(report: dict) -> None:
     for g, kind in report["groups"].items():
         groups.add_row(f"{g} ({kind[:4]})", *[f"{_at(r['rmse'][g], 10):.4f}" for r in report["models"].values()])
     console.print(groups)
+    for name, r in report["models"].items():
+        if "kinematics" in r:
+            k = r["kinematics"]
+            console.print(f"{name} kinematics model: body position RMSE {k['position_rmse']:.4f} m, "
+                          f"mean rotation error {k['rotation_error_deg']:.2f} deg", highlight=False)
 
 
 def _plot(report: dict, path: Path) -> None:

@@ -11,6 +11,10 @@ through the logged actions for H steps; the error at each horizon step is report
 Baselines on the same windows: `NoChange` (s_{t+k} = s_t) and `PlainMLPDynamics` (one
 MLP for the whole next observation), the latter trained here with the same multi-step
 loss on the model's own training episodes (or given ones).
+
+GTTP models also report their kinematics model ("kinematics": position RMSE, mean
+rotation error in degrees) on every evaluation observation, against the exact
+torso-frame body poses of the logged physics states.
 """
 
 from __future__ import annotations
@@ -28,6 +32,7 @@ from mbrl_tools.envs.spec import TaskSpec
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.models.baselines import PlainMLPDynamics
 from mbrl_tools.models.checkpoint import check_spec
+from mbrl_tools.models.kinematics_model import kinematics_errors
 from mbrl_tools.models.losses import multistep_loss, open_loop
 from mbrl_tools.models.structure import ObsLayout
 
@@ -121,6 +126,14 @@ def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequenc
     report = {"horizon": horizon, "windows": int(obs.shape[0]), "episodes": len(episodes),
               "groups": {g.name: ("proprioceptive" if g.proprioceptive else "task") for g in layout.groups},
               "models": {}}
+    kin_data = None
     for name, model in models.items():
         report["models"][name] = rollout_errors(model, obs, actions, layout, variance.to(device))
+        kinematics = getattr(model, "kinematics", None)
+        if kinematics is not None:
+            if kin_data is None:
+                from mbrl_tools.models.training import kinematics_data
+
+                kin_data = kinematics_data(spec, episodes, device)
+            report["models"][name]["kinematics"] = kinematics_errors(kinematics, *kin_data)
     return report
