@@ -123,7 +123,7 @@ def test_integrator_with_learned_kinematics(logs):
         loss.backward()
         opt.step()
     after = integrator_error()
-    assert float(loss) < 0.2 * loss0
+    assert float(loss.detach()) < 0.2 * loss0
     for g in after:
         assert after[g] < 0.5 * before[g], (g, before[g], after[g])
 
