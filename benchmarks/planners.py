@@ -79,7 +79,7 @@ class StandInModel(nn.Module):
         return Transition(new, new, reward, torch.zeros(reward.shape[0], dtype=torch.bool))
 
     def reorder(self, state: dict[str, torch.Tensor], indices: torch.Tensor) -> dict[str, torch.Tensor]:
-        return {k: v[indices] for k, v in state.items()}
+        return {k: v.index_select(0, indices) for k, v in state.items()}
 
 
 def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) -> tuple[float, float]:
@@ -213,7 +213,8 @@ def main() -> None:
     observation = timestep.observation
     budgets = [(250, 10, args.repeats)] + ([] if args.quick else [(2000, 30, 1)])
     print(f"ant-walk-forward, {args.threads} threads, torch {torch.__version__}, mujoco {mujoco.__version__}, "
-          f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), planner and bare calls interleaved")
+          f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
+          "planner and bare calls interleaved")
     print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
         rows = simulator_rows(task, env, observation, samples, horizon, repeats, args.threads)

@@ -75,7 +75,7 @@ class CEMPlanner:
                 continue
             k = min(cfg.num_elites, int(ok.sum()))
             top = torch.topk(torch.where(ok, returns, -torch.inf), k).indices
-            elites = candidates[top]
+            elites = candidates.index_select(0, top)
             mean = (1 - cfg.alpha_mean) * mean + cfg.alpha_mean * elites.mean(dim=0)
             std = (1 - cfg.alpha_std) * std + cfg.alpha_std * elites.std(dim=0, unbiased=False)
             best = float(returns[top[0]])

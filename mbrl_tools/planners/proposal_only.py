@@ -27,10 +27,13 @@ class ProposalOnly:
         spec = model.spec if model is not None else getattr(self.proposal, "spec")
         bounds = ActionBounds(spec, device)
         obs = {k: v.unsqueeze(0) for k, v in as_tensor_observation(observation, device).items()}
-        action = self.proposal.mean(obs) if self.use_mean else self.proposal.sample(obs, make_generator(generator, device))
+        if self.use_mean:
+            action = self.proposal.mean(obs)
+        else:
+            action = self.proposal.sample(obs, make_generator(generator, device))
         action = bounds.clip(action[0])
         fallback = not bool(torch.isfinite(action).all())
         if fallback:
             action = fallback_action(self.proposal, obs, bounds)
-        return to_numpy_action(action), {"plan_ms": (time.perf_counter() - start) * 1e3, "nonfinite": int(fallback),
-                                         "fallback": fallback}
+        info = {"plan_ms": (time.perf_counter() - start) * 1e3, "nonfinite": int(fallback), "fallback": fallback}
+        return to_numpy_action(action), info

@@ -190,7 +190,9 @@ class SimulatorModel:
 
     def reorder(self, state: SimulatorState, indices: torch.Tensor) -> SimulatorState:
         idx = indices.detach().cpu().numpy()
-        obs = None if state.observation is None else {k: v[indices] for k, v in state.observation.items()}
+        obs = None
+        if state.observation is not None:  # index_select, not v[indices]: see planners/base.py
+            obs = {k: v.index_select(0, indices) for k, v in state.observation.items()}
         return SimulatorState(state.rows[idx], state.task_states[idx], state.terminated[idx],
                               state.failed[idx], obs)
 

@@ -78,9 +78,9 @@ class SMCPlanner:
             index = torch.multinomial(weights, cfg.samples, replacement=True, generator=rng)
             state = model.reorder(state, index)
             obs = model.observe(state)
-            first = first[index]
+            first = first.index_select(0, index)  # not first[index]: see base.py
             if self.value is not None:
-                value = next_value[index]
+                value = next_value.index_select(0, index)
         pick = torch.randint(cfg.samples, (1,), generator=rng, device=model.device)
         action = first[pick[0]]
         if not torch.isfinite(action).all():  # cannot happen with a finite proposal; be safe
