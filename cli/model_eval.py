@@ -13,7 +13,7 @@ from rich.table import Table
 from rich.console import Console
 
 from cli.common import print_json, progress
-from cli.train_model import parse_hidden, resolve_device
+from cli.common import parse_hidden, resolve_device
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.envs.spec import TaskSpec
 from mbrl_tools.errors import MbrlError

@@ -7,30 +7,10 @@ from typing import Optional
 
 import typer
 
-from cli.common import console, progress
+from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.models.training import TrainConfig, train_model
-
-
-def parse_hidden(text: str) -> tuple[int, ...]:
-    try:
-        sizes = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise MbrlError(f"--hidden expects comma-separated layer sizes like 256,256, got {text!r}") from None
-    if not sizes or min(sizes) < 1:
-        raise MbrlError(f"--hidden needs at least one positive layer size, got {text!r}")
-    return sizes
-
-
-def resolve_device(device: str) -> str:
-    import torch
-
-    if device == "auto":
-        return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MbrlError(f"--device {device}: CUDA is not available on this machine")
-    return device
 
 
 def train_model_command(
@@ -66,19 +46,7 @@ def train_model_command(
                          seed=seed, integration_scheme=integration)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
-    with progress() as bar:
-        handle = bar.add_task(f"train-model {task}", total=steps, status="")
-        last = {"validation_loss": float("nan")}
-
-        def callback(kind: str, record: dict) -> None:
-            if kind == "eval":
-                last.update(record)
-                if not console.is_terminal:
-                    console.print(f"step {record['step']}: train {record['train_loss']:.4f}  "
-                                  f"val {record['validation_loss']:.4f}", highlight=False)
-            bar.update(handle, completed=record["step"],
-                       status=f"train {record['train_loss']:.4f}  val {last['validation_loss']:.4f}")
-
+    with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:
         result = train_model(spec, paths, out, config, resume=resume, device=resolve_device(device),
                              callback=callback)
     typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "

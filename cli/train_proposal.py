@@ -7,8 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import console, progress
-from cli.train_model import parse_hidden, resolve_device
+from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.policies.proposal_training import ProposalConfig, train_proposal
@@ -41,19 +40,7 @@ def train_proposal_command(
                             eval_every=eval_every, patience=patience, seed=seed)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
-    with progress() as bar:
-        handle = bar.add_task(f"train-proposal {task}", total=steps, status="")
-        last = {"validation_nll": float("nan")}
-
-        def callback(kind: str, record: dict) -> None:
-            if kind == "eval":
-                last.update(record)
-                if not console.is_terminal:
-                    console.print(f"step {record['step']}: train NLL {record['train_nll']:.3f}  "
-                                  f"validation NLL {record['validation_nll']:.3f}", highlight=False)
-            bar.update(handle, completed=record["step"],
-                       status=f"train NLL {record['train_nll']:.3f}  val NLL {last['validation_nll']:.3f}")
-
+    with training_progress(f"train-proposal {task}", steps, "train_nll", "validation_nll", digits=3) as callback:
         result = train_proposal(spec, paths, out, config, resume=resume, device=resolve_device(device),
                                 callback=callback)
     typer.echo(f"{out}: step {result.step}, best validation NLL {result.best_validation_nll:.3f} "

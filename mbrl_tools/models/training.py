@@ -28,7 +28,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
-from mbrl_tools.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.artifacts import make_metadata, parent_record, save_checkpoint
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.data.sampler import SequenceBatch, SequenceSampler, split_episodes
@@ -39,6 +39,7 @@ from mbrl_tools.models.ensemble import Ensemble, member_masks
 from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_errors, kinematics_loss, torso_frame_poses
 from mbrl_tools.models.losses import multistep_loss, one_step_nll
 from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
+from mbrl_tools.training_run import EarlyStopping, open_checkpoint_for_run
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
 
@@ -154,10 +155,9 @@ class Trainer:
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator().manual_seed(config.seed)
         self.step = 0
-        self.best_val, self.best_step, self.bad_evals = float("inf"), 0, 0
+        self.stopping = EarlyStopping(config.patience)
         self.best_state = copy.deepcopy(self.model.state_dict())
         self.history: list[dict[str, float]] = []
-        self.stopped_early = False
         if resume_from is not None:
             self._restore(resume_from["state"])
 
@@ -170,9 +170,8 @@ class Trainer:
             self.kin_optimizer.load_state_dict(r["kinematics_optimizer"])
         self.rng.bit_generator.state = r["numpy_rng"]
         self.torch_rng.set_state(r["torch_rng"])
-        self.step, self.best_val, self.best_step = int(r["step"]), float(r["best_val"]), int(r["best_step"])
-        self.bad_evals, self.history = int(r["bad_evals"]), list(r["history"])
-        self.stopped_early = bool(r.get("stopped_early", False))
+        self.step, self.history = int(r["step"]), list(r["history"])
+        self.stopping = EarlyStopping.from_state(r["early_stopping"])
         self.best_state = state["model"]
 
     def metadata(self) -> dict[str, Any]:
@@ -185,8 +184,8 @@ class Trainer:
                           **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
-            training={"config": cfg, "step": self.step, "best_step": self.best_step,
-                      "best_validation_loss": self.best_val, "stopped_early": self.stopped_early,
+            training={"config": cfg, "step": self.step, "best_step": self.stopping.best_step,
+                      "best_validation_loss": self.stopping.best, "stopped_early": self.stopping.stopped,
                       "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
                       "history": self.history},
         )
@@ -198,8 +197,7 @@ class Trainer:
     def save(self, path: str | os.PathLike) -> None:
         resume = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
                   "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state(),
-                  "step": self.step, "best_val": self.best_val, "best_step": self.best_step,
-                  "bad_evals": self.bad_evals, "history": self.history, "stopped_early": self.stopped_early}
+                  "step": self.step, "early_stopping": self.stopping.state(), "history": self.history}
         if self.kin_optimizer is not None:
             resume["kinematics_optimizer"] = self.kin_optimizer.state_dict()
         save_checkpoint(path, self.metadata(), {"model": self.best_state, "resume": resume})
@@ -261,7 +259,7 @@ class Trainer:
         self.model.train()
         running: list[float] = []
         kin_running: list[float] = []
-        while self.step < cfg.steps and not self.stopped_early:
+        while self.step < cfg.steps and not self.stopping.stopped:
             positions = self.rng.integers(0, self.train_sampler.num_windows, size=cfg.batch_size)
             obs, actions = batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
             loss = self.loss(obs, actions)
@@ -282,46 +280,27 @@ class Trainer:
                     record.update(self.kinematics_validation())
                 running, kin_running = [], []
                 self.history.append(record)
-                if val < self.best_val:
-                    self.best_val, self.best_step, self.bad_evals = val, self.step, 0
+                if self.stopping.update(self.step, val):
                     self.best_state = copy.deepcopy(self.model.state_dict())
-                else:
-                    self.bad_evals += 1
-                    if cfg.patience and self.bad_evals >= cfg.patience:
-                        self.stopped_early = True
                 self.save(out)
                 if callback:
                     callback("eval", record)
-        return TrainResult(self.step, self.best_step, self.best_val, self.stopped_early, list(self.history))
+        return self.result()
+
+    def result(self) -> TrainResult:
+        return TrainResult(self.step, self.stopping.best_step, self.stopping.best, self.stopping.stopped,
+                           list(self.history))
 
 
 def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                 config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",
                 callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
     """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
-    out = Path(out)
-    resume_from = None
-    if out.exists() and not resume:
-        raise MbrlError(f"{out} exists; pass --resume to continue it or choose another --out")
-    if resume:
-        if not out.exists():
-            raise MbrlError(f"{out}: nothing to resume (no such checkpoint)")
-        resume_from = load_checkpoint(out, KIND)
-        meta = resume_from["metadata"]
-        if meta["task"] != spec.name:
-            raise MbrlError(f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {spec.name!r}")
-        saved = [p["sha256"] for p in meta["parents"]]
-        given = [parent_record(p, "log")["sha256"] for p in data_paths]
-        if saved != given:
-            raise MbrlError(f"{out}: cannot resume with different --data (checkpoint was trained on "
-                            f"{[p['path'] for p in meta['parents']]} with other contents or order)")
-        old = meta["training"]["config"]
-        for key in ("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
-                    "validation_fraction", "integration_scheme"):
-            new = list(getattr(config, key)) if key == "hidden" else getattr(config, key)
-            if old[key] != new:
-                raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {old[key]!r}")
+    resume_from = open_checkpoint_for_run(
+        out, KIND, resume, data_paths, asdict(config), task=spec.name,
+        fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
+                    "validation_fraction", "integration_scheme"))
     trainer = Trainer(spec, data_paths, config, device, resume_from)
     if resume and trainer.step >= config.steps:
-        return TrainResult(trainer.step, trainer.best_step, trainer.best_val, trainer.stopped_early, trainer.history)
+        return trainer.result()
     return trainer.train(out, callback)

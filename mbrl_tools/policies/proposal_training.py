@@ -13,13 +13,13 @@ from __future__ import annotations
 import copy
 import os
 from dataclasses import asdict, dataclass, field
-from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 
 from mbrl_tools.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.training_run import EarlyStopping, open_checkpoint_for_run
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.data.sampler import split_episodes
@@ -99,18 +99,17 @@ class ProposalTrainer:
         self.val_data = StepData(val, self.policy.groups, self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
-        self.step, self.best_nll, self.best_step, self.bad_evals = 0, float("inf"), 0, 0
+        self.step = 0
+        self.stopping = EarlyStopping(config.patience)
         self.history: list[dict[str, float]] = []
-        self.stopped_early = False
         self.best_state = copy.deepcopy(self.policy.state_dict())
         if resume_from is not None:
             r = resume_from["state"]["resume"]
             self.policy.load_state_dict(r["policy"])
             self.optimizer.load_state_dict(r["optimizer"])
             self.generator.set_state(r["generator"])
-            self.step, self.best_nll, self.best_step = int(r["step"]), float(r["best_nll"]), int(r["best_step"])
-            self.bad_evals, self.history = int(r["bad_evals"]), list(r["history"])
-            self.stopped_early = bool(r["stopped_early"])
+            self.step, self.history = int(r["step"]), list(r["history"])
+            self.stopping = EarlyStopping.from_state(r["early_stopping"])
             self.best_state = resume_from["state"]["policy"]
 
     @torch.no_grad()
@@ -130,16 +129,15 @@ class ProposalTrainer:
             KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
             parents=[parent_record(p, "log") for p in self.data_paths],
             embodiment=self.spec.embodiment, policy=self.policy.config(),
-            training={"config": config, "step": self.step, "best_step": self.best_step,
-                      "best_validation_nll": self.best_nll, "stopped_early": self.stopped_early,
+            training={"config": config, "step": self.step, "best_step": self.stopping.best_step,
+                      "best_validation_nll": self.stopping.best, "stopped_early": self.stopping.stopped,
                       "train_episodes": self.num_episodes[0], "validation_episodes": self.num_episodes[1],
                       "history": self.history})
 
     def save(self, path: str | os.PathLike) -> None:
         resume = {"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-                  "generator": self.generator.get_state(), "step": self.step, "best_nll": self.best_nll,
-                  "best_step": self.best_step, "bad_evals": self.bad_evals, "history": self.history,
-                  "stopped_early": self.stopped_early}
+                  "generator": self.generator.get_state(), "step": self.step,
+                  "early_stopping": self.stopping.state(), "history": self.history}
         save_checkpoint(path, self.metadata(), {"policy": self.best_state, "resume": resume})
 
     def train(self, out: str | os.PathLike,
@@ -147,7 +145,7 @@ class ProposalTrainer:
         cfg = self.config
         running: list[float] = []
         self.policy.train()
-        while self.step < cfg.steps and not self.stopped_early:
+        while self.step < cfg.steps and not self.stopping.stopped:
             index = torch.randint(len(self.train_data), (cfg.batch_size,), generator=self.generator,
                                   device=self.device)
             obs, actions = self.train_data.take(index)
@@ -164,42 +162,27 @@ class ProposalTrainer:
                 record = {"step": self.step, "train_nll": float(np.mean(running)), "validation_nll": val}
                 running = []
                 self.history.append(record)
-                if val < self.best_nll:
-                    self.best_nll, self.best_step, self.bad_evals = val, self.step, 0
+                if self.stopping.update(self.step, val):
                     self.best_state = copy.deepcopy(self.policy.state_dict())
-                else:
-                    self.bad_evals += 1
-                    self.stopped_early = bool(cfg.patience and self.bad_evals >= cfg.patience)
                 self.save(out)
                 if callback:
                     callback("eval", record)
-        return ProposalResult(self.step, self.best_step, self.best_nll, self.stopped_early, list(self.history))
+        return self.result()
+
+    def result(self) -> ProposalResult:
+        return ProposalResult(self.step, self.stopping.best_step, self.stopping.best, self.stopping.stopped,
+                              list(self.history))
 
 
 def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                    config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
                    callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
     """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
-    out = Path(out)
-    resume_from = None
-    if out.exists() and not resume:
-        raise MbrlError(f"{out} exists; pass --resume to continue it or choose another --out")
-    if resume:
-        if not out.exists():
-            raise MbrlError(f"{out}: nothing to resume (no such checkpoint)")
-        resume_from = load_checkpoint(out, KIND)
-        meta = resume_from["metadata"]
-        old = meta["training"]["config"]
-        for key in ("batch_size", "hidden", "seed", "validation_fraction"):
-            new = list(getattr(config, key)) if key == "hidden" else getattr(config, key)
-            if old[key] != new:
-                raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {old[key]!r}")
-        if [p["sha256"] for p in meta["parents"]] != [parent_record(p, "log")["sha256"] for p in data_paths]:
-            raise MbrlError(f"{out}: cannot resume with different --data than the checkpoint was trained on")
+    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
+                                          fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
     trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
-    if trainer.step >= config.steps or trainer.stopped_early:
-        return ProposalResult(trainer.step, trainer.best_step, trainer.best_nll, trainer.stopped_early,
-                              trainer.history)
+    if trainer.step >= config.steps or trainer.stopping.stopped:
+        return trainer.result()
     return trainer.train(out, callback)
 
 
