@@ -41,9 +41,9 @@ def tasks(
         table.add_column(column)
     for info in rows:
         proprio = ", ".join(f"{k} {v[0] if len(v) == 1 else v}" for k, v in info["proprioceptive_groups"].items())
-        task_obs = ", ".join(f"{k} {v[0] if len(v) == 1 else v}" for k, v in info["task_groups"].items()) or "-"
+        task_obs = ", ".join(f"{k} {v[0] if len(v) == 1 else v}" for k, v in info["task_groups"].items())
         table.add_row(info["name"], info["embodiment"], f"{info['proprioceptive_size']}: {proprio}",
-                      f"{info['task_observation_size']}: {task_obs}",
+                      f"{info['task_observation_size']}: {task_obs}" if task_obs else "-",
                       f"{info['action_shape'][0]} in [{min(info['action_minimum']):g}, {max(info['action_maximum']):g}]",
                       f"{info['control_dt']:g} s", str(info["episode_steps"]))
     Console().print(table)
