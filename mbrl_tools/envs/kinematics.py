@@ -49,11 +49,30 @@ class BatchedKinematics:
         self._mass = np.asarray(m.body_mass, dtype=np.float64)
         # Children lists for subtree sums (bodies are ordered parents first).
         self._parent = np.asarray(m.body_parentid)
+        self._memo: list[tuple[tuple, KinematicsBatch]] = []
 
     # -- positions ----------------------------------------------------------------------
     def compute(self, states: np.ndarray, velocities: bool = True) -> KinematicsBatch:
-        m = self.model
+        """Kinematics of a batch of states; the result's arrays are read-only.
+
+        A task's observe, reward and termination functions all need the kinematics of the
+        same states, so the last few results are remembered (keyed by the states' bytes):
+        a planner step then pays for one pass, not three.
+        """
         states = np.atleast_2d(np.asarray(states, dtype=np.float64))
+        key = (states.shape, states.tobytes())
+        for memo_key, result in self._memo:
+            if memo_key == key and (result.linvel is not None or not velocities):
+                return result
+        result = self._compute(states, velocities)
+        for array in vars(result).values():
+            if array is not None:
+                array.setflags(write=False)
+        self._memo = [(key, result)] + self._memo[:2]
+        return result
+
+    def _compute(self, states: np.ndarray, velocities: bool) -> KinematicsBatch:
+        m = self.model
         qpos = self.layout.get(states, "qpos")
         qvel = self.layout.get(states, "qvel")
         batch = states.shape[0]

@@ -202,5 +202,6 @@ class SimulatorModel:
         return state.rows[:, self._full_index]
 
     def _to_torch(self, observation: dict[str, np.ndarray]) -> TensorObservation:
-        return {k: torch.as_tensor(np.ascontiguousarray(v), device=self.device).to(self.dtype)
+        # np.array copies: the task's arrays may be read-only views of memoised kinematics.
+        return {k: torch.from_numpy(np.array(v, dtype=np.float64)).to(self.device, self.dtype)
                 for k, v in observation.items()}
