@@ -85,3 +85,27 @@ def test_plan_eval_refuses_bad_input(tmp_path, mbrl):
     assert code == 2 and "no such checkpoint" in err
     code, _, err = mbrl(*base, "--table")
     assert code == 2 and "--table needs a learned --model CKPT" in err
+
+
+def test_shipped_default_checkpoints_fit_both_walking_tasks_and_plan():
+    """The README's main command depends on these files."""
+    from pathlib import Path
+
+    import torch
+
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.models.planner_model import LearnedModel
+    from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
+    from mbrl_tools.policies.proposal_training import load_proposal
+
+    root = Path(__file__).resolve().parent.parent / "checkpoints" / "ant-walk"
+    for direction in ("forward", "backward"):
+        task = make_task(f"ant-walk-{direction}", episode_steps=5)
+        model = LearnedModel(root / "model.pt", task.spec)
+        proposal, meta = load_proposal(root / f"proposal-{direction}.pt", task.spec)
+        assert meta["parents"] and meta["command"].startswith("mbrl train-proposal")
+        env = task.make_env(0)
+        observation = env.reset(seed=0).observation
+        action, info = SMCPlanner(proposal, SMCConfig(samples=32, horizon=3)).act(
+            model, env, observation, torch.Generator().manual_seed(0))
+        assert action.shape == (8,) and np.all(np.isfinite(action)) and info["nonfinite"] == 0
