@@ -18,9 +18,7 @@ from mbrl_tools.rollout import EpisodeJob, cached_task, run_episode
 def _init_worker(threads: int) -> None:
     """Share the machine's cores among workers: torch and MuJoCo threads per process."""
     os.environ["MBRL_WORKER_THREADS"] = str(threads)
-    import torch
-
-    torch.set_num_threads(threads)
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # read by torch when a policy imports it
 
 
 def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[EpisodeJob, Episode]]:
