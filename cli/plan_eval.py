@@ -10,7 +10,7 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, progress, task_config
+from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
 from mbrl_tools.artifacts import make_metadata
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
@@ -93,9 +93,16 @@ def plan_eval(
     with progress() as bar:
         handle = bar.add_task(f"plan-eval {task}", total=len(rows) * episodes, status=f"{len(rows)} rows")
 
+        done = [[] for _ in rows]
+
         def on_episode(row: int, episode) -> None:
             returns.append(episode.episode_return)
+            done[row].append(episode.episode_return)
             bar.update(handle, advance=1, status=f"{len(rows)} rows, last return {episode.episode_return:.1f}")
+            if len(done[row]) == episodes and not console.is_terminal:  # logs get a line per row
+                console.print(f"row {sum(len(d) == episodes for d in done)}/{len(rows)} done: {rows[row].label}: "
+                              f"mean return {np.mean(done[row]):.2f} ({time.perf_counter() - start:.0f} s)",
+                              highlight=False)
 
         results = evaluate(task, rows, episodes, seed=seed, workers=workers,
                            task_config=task_config(episode_steps, config), on_episode=on_episode)
