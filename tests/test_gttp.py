@@ -8,6 +8,7 @@ import pytest
 
 from mbrl_tools.envs import gttp
 from mbrl_tools.envs.registry import make_task
+from trajectories import rollout
 
 TASKS = ["ant-gttp", "op3-gttp"]
 
@@ -15,23 +16,6 @@ TASKS = ["ant-gttp", "op3-gttp"]
 @pytest.fixture(scope="module", params=TASKS)
 def task(request):
     return make_task(request.param, episode_steps=40)
-
-
-def rollout(task, seed: int, std: float):
-    env = task.make_env(seed)
-    ts = env.reset()
-    rng = np.random.default_rng(seed)
-    states, tstates, obs, rewards, actions, discounts = [env.physics_state()], [env.task_state()], [ts.observation], [], [], []
-    while not ts.last():
-        a = np.clip(rng.normal(0.0, std, task.spec.action_size), -1, 1)
-        ts = env.step(a)
-        actions.append(a)
-        states.append(env.physics_state())
-        tstates.append(env.task_state())
-        obs.append(ts.observation)
-        rewards.append(ts.reward)
-        discounts.append(ts.discount)
-    return env, np.array(states), np.array(tstates), obs, np.array(rewards), np.array(actions), np.array(discounts)
 
 
 def test_spec_dimensions(task):

@@ -10,24 +10,7 @@ from mbrl_tools.envs import op3_assets
 from mbrl_tools.envs.op3 import WALK_POSE
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
-
-
-def rollout(task, seed: int, std: float, steps: int | None = None):
-    env = task.make_env(seed)
-    ts = env.reset()
-    rng = np.random.default_rng(seed)
-    states, tstates, obs, rewards, actions, discounts = [env.physics_state()], [env.task_state()], [ts.observation], [], [], []
-    while not ts.last() and (steps is None or len(actions) < steps):
-        a = np.clip(rng.normal(0.0, std, task.spec.action_size), -1, 1)
-        ts = env.step(a)
-        actions.append(a)
-        states.append(env.physics_state())
-        tstates.append(env.task_state())
-        obs.append(ts.observation)
-        rewards.append(ts.reward)
-        discounts.append(ts.discount)
-    return (env, np.array(states), np.array(tstates), obs, np.array(rewards), np.array(actions),
-            np.array(discounts))
+from trajectories import rollout
 
 
 def test_op3_model_facts():

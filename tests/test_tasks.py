@@ -7,6 +7,7 @@ import pytest
 
 from mbrl_tools.envs.registry import UnknownTaskError, make_task, task_names
 from mbrl_tools.envs.spec import TaskSpec
+from trajectories import rollout
 
 FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "walker-stand", "walker-walk",
                     "walker-run", "humanoid-stand", "humanoid-walk", "humanoid-run"]
@@ -14,22 +15,8 @@ FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "walker-stand", "wa
 
 def _trajectory(task, steps, seed=0, std=0.7):
     """Step the real environment; return what it observed and the logged states."""
-    env = task.make_env(seed)
-    timestep = env.reset(seed=seed)
-    rng = np.random.default_rng(seed)
-    obs, states, task_states, actions, rewards = [timestep.observation], [env.physics_state()], [env.task_state()], [], []
-    low, high = np.array(task.spec.action_minimum), np.array(task.spec.action_maximum)
-    for _ in range(steps):
-        action = np.clip(rng.normal(0, std, task.spec.action_shape), low, high)
-        timestep = env.step(action)
-        actions.append(action)
-        rewards.append(timestep.reward)
-        obs.append(timestep.observation)
-        states.append(env.physics_state())
-        task_states.append(env.task_state())
-        if timestep.last():
-            break
-    return obs, np.array(states), np.array(task_states).reshape(len(states), -1), np.array(actions), np.array(rewards)
+    _, states, task_states, obs, rewards, actions, _ = rollout(task, seed, std, steps)
+    return obs, states, task_states, actions, rewards
 
 
 def test_registry_lists_the_foundation_tasks():
