@@ -65,4 +65,4 @@ def collect(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("collect")(collect)
+    app.command("collect", short_help="Log episodes of a behaviour policy (noise, proposal or planner) to HDF5.")(collect)

@@ -135,4 +135,4 @@ def model_eval(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("model-eval")(model_eval)
+    app.command("model-eval", short_help="Open-loop error of a dynamics model by horizon and group, vs baselines.")(model_eval)

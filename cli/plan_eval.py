@@ -122,4 +122,4 @@ def plan_eval(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("plan-eval")(plan_eval)
+    app.command("plan-eval", short_help="Planner results table: SMC/CEM x simulator/learned model x proposal.")(plan_eval)

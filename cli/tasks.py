@@ -52,4 +52,4 @@ def tasks(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("tasks")(tasks)
+    app.command("tasks", short_help="List the tasks and their observation/action specs.")(tasks)

@@ -54,4 +54,4 @@ def train_model_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("train-model")(train_model_command)
+    app.command("train-model", short_help="Train a structured dynamics (+ kinematics) model from logs.")(train_model_command)

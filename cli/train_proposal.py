@@ -48,4 +48,4 @@ def train_proposal_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("train-proposal")(train_proposal_command)
+    app.command("train-proposal", short_help="Train a task-agnostic proposal by behavioural cloning.")(train_proposal_command)
