@@ -9,7 +9,7 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, print_json, progress, task_config
+from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, print_json, progress, task_config
 from mbrl_tools.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
@@ -43,7 +43,10 @@ def collect(
             steps += episode.length
             returns.append(episode.episode_return)
             rate = steps / max(time.perf_counter() - start, 1e-9)
-            bar.update(handle, advance=1, status=f"{rate:,.0f} steps/s  mean return {np.mean(returns):.1f}")
+            status = f"{rate:,.0f} steps/s  mean return {np.mean(returns):.1f}"
+            bar.update(handle, advance=1, status=status)
+            if not console.is_terminal and len(returns) % max(1, episodes // 10) == 0:
+                console.print(f"{len(returns)} episodes done: {status}", highlight=False)  # logs: ~10 lines
 
         result = collect_episodes(task, policy, episodes, out, seed=seed, workers=workers, resume=resume,
                                   task_config=task_config(episode_steps, config), on_episode=on_episode)
