@@ -31,7 +31,7 @@ class Row:
 
     def describe(self) -> dict[str, Any]:
         out = {"label": self.label, "policy_spec": str(self.spec)}
-        out.update({k: v for k, v in asdict(self.spec).items() if k != "extra"})
+        out.update(asdict(self.spec))
         return out
 
 

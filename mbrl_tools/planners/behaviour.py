@@ -19,7 +19,7 @@ closed form); for `none` it is exactly the behaviour log-probability.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -55,7 +55,6 @@ class PlannerSpec:
     elite: float = 0.15
     sigma: float = 0.5
     threads: int = 0  # 0: as many as the process may use
-    extra: dict[str, Any] = field(default_factory=dict)
 
     @classmethod
     def parse(cls, text: str) -> "PlannerSpec":
