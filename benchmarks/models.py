@@ -21,7 +21,7 @@ import time
 import numpy as np
 import torch
 
-from mbrl_tools.envs.spec import ObsGroup, TaskSpec
+from mbrl_tools.core.spec import ObsGroup, TaskSpec
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.losses import open_loop
 from mbrl_tools.models.normalizer import Normalizer

@@ -35,10 +35,10 @@ from mujoco import rollout
 from torch import nn
 
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
-from mbrl_tools.planners.model import Transition, as_tensor_observation
-from mbrl_tools.planners.simulator import SimulatorModel
+from mbrl_tools.models.interface import Transition, as_tensor_observation
+from mbrl_tools.models.simulator import SimulatorModel
 from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
 from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy
 
@@ -167,7 +167,7 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
 def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: int,
                     repeats: int) -> list[tuple[str, float, float, str]]:
     """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal."""
-    from mbrl_tools.models.planner_model import LearnedModel
+    from mbrl_tools.models.learned import LearnedModel
 
     model = LearnedModel(checkpoint, task.spec)
     proposal = GaussianPolicy.proposal(task.spec).eval()

@@ -9,7 +9,7 @@ from typing import Any, Callable, Iterator, Optional
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.errors import MbrlError
 
 console = Console(stderr=True)
 

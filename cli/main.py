@@ -11,7 +11,7 @@ import sys
 
 import typer
 
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.errors import MbrlError
 
 app = typer.Typer(
     name="mbrl",

@@ -15,10 +15,10 @@ from rich.console import Console
 from cli.common import print_json, progress
 from cli.common import parse_hidden, resolve_device
 from mbrl_tools.data.logs import LogFile
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.baselines import NoChange
-from mbrl_tools.models.checkpoint import load_model
+from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.evaluation import (evaluate_models, load_eval_episodes, train_plain_mlp,
                                           training_episodes_of)
 

@@ -11,10 +11,10 @@ import numpy as np
 import typer
 
 from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
-from mbrl_tools.artifacts import make_metadata
-from mbrl_tools.errors import MbrlError
-from mbrl_tools.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
-from mbrl_tools.planners.behaviour import PlannerSpec
+from mbrl_tools.core.artifacts import make_metadata
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.stages.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
+from mbrl_tools.agents.builder import PlannerSpec
 
 
 def _list(text: str, kind: type, option: str) -> list:

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from cli.common import print_json
-from mbrl_tools.artifacts import make_metadata
+from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.envs import poses as pose_lib
 
 poses_app = typer.Typer(help="Build and inspect GTTP pose libraries.", no_args_is_help=True)
@@ -27,7 +27,7 @@ def build(
     if from_log is not None:
         library = pose_lib.harvest_pose_library(from_log, count, seed=seed, metadata=metadata)
         if library.embodiment != embodiment:
-            from mbrl_tools.errors import MbrlError
+            from mbrl_tools.core.errors import MbrlError
 
             raise MbrlError(f"{from_log}: log is of embodiment {library.embodiment!r}, not {embodiment!r}")
     else:

@@ -8,7 +8,7 @@ from rich.table import Table
 
 from cli.common import print_json
 from mbrl_tools.envs.registry import TASKS, make_task, task_names
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.errors import MbrlError
 
 
 def tasks(

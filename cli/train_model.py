@@ -9,8 +9,8 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.errors import MbrlError
-from mbrl_tools.models.training import TrainConfig, train_model
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.models.dynamics_learner import TrainConfig, train_model
 
 
 def train_model_command(

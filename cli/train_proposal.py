@@ -9,8 +9,8 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.errors import MbrlError
-from mbrl_tools.policies.proposal_training import ProposalConfig, train_proposal
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.policies.bc_learner import ProposalConfig, train_proposal
 
 
 def train_proposal_command(

@@ -26,8 +26,8 @@ import h5py
 import numpy as np
 
 from mbrl_tools.data.episode import STATE_FIELDS, STEP_FIELDS, Episode
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
 
 SCHEMA = "mbrl-tools/log"
 SCHEMA_VERSION = 1

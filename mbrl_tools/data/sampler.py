@@ -15,8 +15,8 @@ import numpy as np
 
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
 
 
 @dataclass

@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 
 from mbrl_tools.envs.physics_state import get_state
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 
 Observation = dict[str, np.ndarray]
 

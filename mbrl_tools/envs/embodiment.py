@@ -18,10 +18,10 @@ import numpy as np
 from dm_control import mjcf
 from dm_control.locomotion.arenas import Floor
 
-from mbrl_tools.envs.ant import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS,
+from mbrl_tools.envs.ant.walk import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS,
                                  AntBodyIndex, ant_proprioception, build_ant_walker)
 from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
-from mbrl_tools.envs.spec import ObsGroup
+from mbrl_tools.core.spec import ObsGroup
 
 
 @dataclass
@@ -140,14 +140,14 @@ class AntEmbodiment(Embodiment):
 def _cached(name: str, model_path: str | None) -> Any:
     if name == "ant":
         return AntEmbodiment()
-    from mbrl_tools.envs.op3 import Op3Embodiment
+    from mbrl_tools.envs.op3.walk import Op3Embodiment
 
     return Op3Embodiment(model_path)
 
 
 def get_embodiment(name: str, model_path: str | None = None) -> Embodiment:
     """The (cached, shared, read-only) embodiment `ant` or `op3`."""
-    from mbrl_tools.errors import MbrlError
+    from mbrl_tools.core.errors import MbrlError
 
     if name not in ("ant", "op3"):
         raise MbrlError(f"unknown embodiment {name!r}; choose ant or op3")

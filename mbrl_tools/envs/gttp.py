@@ -62,8 +62,8 @@ from mbrl_tools.envs.embodiment import Embodiment, get_embodiment
 from mbrl_tools.envs.kinematics import KinematicsBatch
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
-from mbrl_tools.envs.spec import ObsGroup, TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import ObsGroup, TaskSpec
+from mbrl_tools.core.errors import MbrlError
 
 
 @dataclass(frozen=True)

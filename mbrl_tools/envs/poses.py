@@ -31,7 +31,7 @@ import numpy as np
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.embodiment import Embodiment, get_embodiment
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.errors import MbrlError
 
 FORMAT = "mbrl-tools/poses"
 DEFAULT_DIR = Path(__file__).resolve().parent / "data"
@@ -161,7 +161,7 @@ def _sample_joint_targets(body: Embodiment, rng: np.random.Generator) -> np.ndar
 
 def _op3_joint_targets(rng: np.random.Generator) -> np.ndarray:
     """Mirrored legs with the feet kept about flat, free arms and head (radians)."""
-    from mbrl_tools.envs.op3 import OP3_JOINTS
+    from mbrl_tools.envs.op3.walk import OP3_JOINTS
 
     u = rng.uniform
     hip, knee = u(-0.9, 0.1), u(0.0, 1.4)

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from mbrl_tools.envs.base import Task
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.errors import MbrlError
 
 
 class UnknownTaskError(MbrlError):
@@ -28,15 +28,15 @@ class TaskEntry:
 
 
 TASKS: dict[str, TaskEntry] = {
-    "ant-walk-forward": TaskEntry("mbrl_tools.envs.ant", "AntWalkTask", {"direction": 1.0},
+    "ant-walk-forward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": 1.0},
                                   "Ant walks along +x of a corridor; r = v . e_target"),
-    "ant-walk-backward": TaskEntry("mbrl_tools.envs.ant", "AntWalkTask", {"direction": -1.0},
+    "ant-walk-backward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": -1.0},
                                    "Ant walks along -x of a corridor; r = v . e_target"),
     "ant-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "ant"},
                           "Ant go-to-target-pose (appendix A.2)"),
-    "op3-walk-forward": TaskEntry("mbrl_tools.envs.op3", "make_op3_walk_task", {"direction": 1.0},
+    "op3-walk-forward": TaskEntry("mbrl_tools.envs.op3.walk", "make_op3_walk_task", {"direction": 1.0},
                                   "OP3 walks forward; r = v . e_target + pose regulariser"),
-    "op3-walk-backward": TaskEntry("mbrl_tools.envs.op3", "make_op3_walk_task", {"direction": -1.0},
+    "op3-walk-backward": TaskEntry("mbrl_tools.envs.op3.walk", "make_op3_walk_task", {"direction": -1.0},
                                    "OP3 walks backward; r = v . e_target + pose regulariser"),
     "op3-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "op3"},
                           "OP3 go-to-target-pose (appendix A.2)"),
@@ -44,7 +44,7 @@ TASKS: dict[str, TaskEntry] = {
 for _domain in ("walker", "humanoid"):
     for _name in ("stand", "walk", "run"):
         TASKS[f"{_domain}-{_name}"] = TaskEntry(
-            "mbrl_tools.envs.suite", "SuiteTask", {"domain": _domain, "task": _name},
+            "mbrl_tools.envs.suite.tasks", "SuiteTask", {"domain": _domain, "task": _name},
             f"Control Suite {_domain}-{_name}")
 
 

@@ -16,7 +16,7 @@ import torch
 from torch import nn
 
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.networks import mlp
 from mbrl_tools.models.normalizer import MIN_LOSS_STD, MIN_STD
 from mbrl_tools.models.structure import ObsLayout

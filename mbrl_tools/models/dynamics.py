@@ -21,7 +21,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.integration import DEFAULT_SCHEME, is_gttp, task_integrators
 from mbrl_tools.models.kinematics_model import KinematicsModel
 from mbrl_tools.models.networks import GroupMLP

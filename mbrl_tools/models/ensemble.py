@@ -16,7 +16,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.normalizer import Normalizer
 

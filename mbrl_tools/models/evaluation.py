@@ -28,10 +28,10 @@ import torch
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.data.sampler import SequenceSampler
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.baselines import PlainMLPDynamics
-from mbrl_tools.models.checkpoint import check_spec
+from mbrl_tools.models.loading import check_spec
 from mbrl_tools.models.kinematics_model import kinematics_errors
 from mbrl_tools.models.losses import multistep_loss, open_loop
 from mbrl_tools.models.structure import ObsLayout
@@ -132,7 +132,7 @@ def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequenc
         kinematics = getattr(model, "kinematics", None)
         if kinematics is not None:
             if kin_data is None:
-                from mbrl_tools.models.training import kinematics_data
+                from mbrl_tools.models.dynamics_learner import kinematics_data
 
                 kin_data = kinematics_data(spec, episodes, device)
             report["models"][name]["kinematics"] = kinematics_errors(kinematics, *kin_data)

@@ -22,8 +22,8 @@ from typing import Mapping, Protocol
 
 import torch
 
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.gttp_integration import GTTP_GROUPS, GttpIntegrator, KinematicsFn
 from mbrl_tools.models.structure import embodiment_groups
 

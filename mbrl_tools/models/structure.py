@@ -15,8 +15,8 @@ from typing import Mapping
 import numpy as np
 import torch
 
-from mbrl_tools.envs.spec import ObsGroup, TaskSpec
-from mbrl_tools.errors import MbrlError
+from mbrl_tools.core.spec import ObsGroup, TaskSpec
+from mbrl_tools.core.errors import MbrlError
 
 
 @dataclass(frozen=True)

@@ -7,7 +7,7 @@
 
 from mbrl_tools.planners.base import Proposal, ValueFunction
 from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
-from mbrl_tools.planners.model import Model, Transition
+from mbrl_tools.models.interface import Model, Transition
 from mbrl_tools.planners.proposal_only import ProposalOnly
 from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
 

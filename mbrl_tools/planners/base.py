@@ -15,8 +15,8 @@ from typing import Callable, Iterator, Protocol, runtime_checkable
 import numpy as np
 import torch
 
-from mbrl_tools.envs.spec import TaskSpec
-from mbrl_tools.planners.model import TensorObservation
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.models.interface import TensorObservation
 
 ValueFunction = Callable[[TensorObservation], torch.Tensor]
 

@@ -10,7 +10,7 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.base import ActionBounds, Proposal, fallback_action, make_generator, to_numpy_action
-from mbrl_tools.planners.model import Model, as_tensor_observation
+from mbrl_tools.models.interface import Model, as_tensor_observation
 
 
 class ProposalOnly:

@@ -22,7 +22,7 @@ import torch
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
                                       finite_rows, make_generator, to_numpy_action)
-from mbrl_tools.planners.model import Model
+from mbrl_tools.models.interface import Model
 
 
 @dataclass(frozen=True)

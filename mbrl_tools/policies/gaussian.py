@@ -20,7 +20,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
-from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.core.spec import TaskSpec
 
 MIN_STD = 1e-4
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)

@@ -1,0 +1,123 @@
+"""Artifact metadata and checkpoint files shared by every stage.
+
+Every artifact (log, checkpoint, results) carries: its kind, the task name, config and
+spec, seeds, the code and package versions, the command that made it, and its parents.
+Checkpoints are `torch.save` dicts {"metadata": <JSON-able dict>, "state": ...}, written
+to a temporary file and renamed, so a kill never leaves a half-written checkpoint.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import hashlib
+import importlib.metadata
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+from mbrl_tools import __version__
+from mbrl_tools.core.errors import MbrlError
+
+_PACKAGES = ("numpy", "torch", "mujoco", "dm-control", "h5py", "mbrl-tools")
+
+
+def package_versions() -> dict[str, str]:
+    out = {"python": sys.version.split()[0]}
+    for name in _PACKAGES:
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            pass
+    return out
+
+
+def code_version() -> str:
+    """Package version plus the git commit of the source tree when there is one."""
+    root = Path(__file__).resolve().parents[2]
+    try:
+        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+                                capture_output=True, text=True, timeout=5, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+                               capture_output=True, text=True, timeout=5).stdout.strip()
+        return f"{__version__}+g{commit}{'.dirty' if dirty else ''}"
+    except Exception:
+        return __version__
+
+
+def file_sha256(path: str | os.PathLike, limit_bytes: int | None = None) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        read = 0
+        while chunk := f.read(1 << 20):
+            digest.update(chunk)
+            read += len(chunk)
+            if limit_bytes is not None and read >= limit_bytes:
+                break
+    return digest.hexdigest()
+
+
+def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
+                  seeds: Any = None, parents: list[dict[str, Any]] | None = None,
+                  **extra: Any) -> dict[str, Any]:
+    """The metadata block every artifact carries (JSON-serialisable)."""
+    return {
+        "kind": kind,
+        "task": task_name,
+        "task_spec": task_spec,
+        "task_config": task_spec.get("config", {}),
+        "seeds": seeds,
+        "parents": parents or [],
+        "code_version": code_version(),
+        "packages": package_versions(),
+        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        **extra,
+    }
+
+
+def parent_record(path: str | os.PathLike, kind: str) -> dict[str, Any]:
+    """How an artifact names one of its inputs: path, kind and content hash."""
+    return {"path": str(path), "kind": kind, "sha256": file_sha256(path)}
+
+
+def save_checkpoint(path: str | os.PathLike, metadata: dict[str, Any], state: dict[str, Any]) -> None:
+    """Atomically write a checkpoint (temp file + rename)."""
+    import torch
+
+    json.dumps(metadata)  # fail early on non-serialisable metadata
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
+                "metadata": metadata, "state": state}, tmp)
+    os.replace(tmp, path)
+
+
+def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:
+    """Read a checkpoint written by `save_checkpoint`; refuse other files with a reason."""
+    import torch
+
+    path = Path(path)
+    if not path.exists():
+        raise MbrlError(f"{path}: no such checkpoint")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # noqa: BLE001 - any unreadable file gets one line
+        raise MbrlError(f"{path}: not a readable mbrl-tools checkpoint ({type(exc).__name__})") from None
+    if not isinstance(blob, dict) or blob.get("format") != "mbrl-tools/checkpoint":
+        raise MbrlError(f"{path}: not an mbrl-tools checkpoint")
+    found = blob["metadata"].get("kind")
+    if kind is not None and found != kind:
+        raise MbrlError(f"{path}: is a {found!r} checkpoint, expected {kind!r}")
+    return blob
+
+
+def export_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> None:
+    """Copy a checkpoint without its resume state (optimiser, RNG): a smaller file to ship."""
+    blob = load_checkpoint(path)
+    state = {k: v for k, v in blob["state"].items() if k != "resume"}
+    metadata = dict(blob["metadata"], exported_from=parent_record(path, blob["metadata"].get("kind", "")))
+    save_checkpoint(out, metadata, state)

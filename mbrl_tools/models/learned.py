@@ -1,0 +1,137 @@
+"""The learned model behind the planners' `Model` interface (mbrl_tools/planners/model.py).
+
+`LearnedModel(checkpoint_or_module, spec, device)` starts S particles from the
+environment's current observation, steps them all with one [S, nu] action batch per
+call, and scores each step with the task reward computed from the predicted
+observations (walking: v . e_target, OP3 adding its pose regulariser; GTTP: the task's
+observation-only planner reward, `gttp_planner_reward`). State is the flat
+observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
+at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
+its member for the whole rollout (TS-infinity). Learned particles never terminate.
+
+`evaluation` picks how the per-group MLPs run: "fused" (default; one matmul + batched
+matmuls) or "separate" (G nn.Linear stacks, same weights). On this shared 2-core CPU
+benchmarks/models.py measured the two within 0.7x-1.4x of each other run to run, so
+"auto" means fused until a clear winner is measured (CUDA: fused, fewer launches).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+import torch
+
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.models.loading import load_model
+from mbrl_tools.models.ensemble import Ensemble
+from mbrl_tools.models.integration import is_gttp
+from mbrl_tools.models.structure import ObsLayout, embodiment_groups
+
+RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def gttp_planner_reward(embodiment: str) -> RewardFn:
+    """Torch twin of `envs.gttp.planner_reward_from_obs` (appendix A.2), batched [B]."""
+    from mbrl_tools.envs.gttp import CONSTANTS
+
+    s = CONSTANTS[embodiment].planner_scale
+
+    def reward(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        d_root = obs["target_root_pos"].norm(dim=-1)
+        dq = obs["target_joints"]
+        joints = 0.6 * torch.exp(-2.0 * dq.pow(2).sum(-1) / dq.shape[-1])
+        near = 0.9 * torch.exp(-d_root / s) + 0.1 * torch.exp(-d_root / (10 * s))
+        return 0.5 * near * joints + 0.5 * torch.exp(-d_root / (10 * s))
+
+    return reward
+
+
+def observation_reward(spec: TaskSpec) -> RewardFn:
+    """The task reward of a step from the post-step observation groups (torch, batched)."""
+    names = {g.name for g in spec.task_groups}
+    roles = embodiment_groups(spec)
+    if names == {"target_direction"}:
+        if spec.embodiment == "op3":
+            from mbrl_tools.envs.op3.walk import WALK_POSE, WALK_POSE_WEIGHT
+
+            pose = torch.as_tensor(np.asarray(WALK_POSE), dtype=torch.float32)
+
+            def op3_walk(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+                q = obs[roles.joint_angles]
+                reg = torch.exp(-2.0 * (q - pose.to(q.device)).pow(2).sum(-1) / pose.numel())
+                return (obs[roles.velocimeter] * obs["target_direction"]).sum(-1) + WALK_POSE_WEIGHT * reg
+
+            return op3_walk
+        return lambda obs: (obs[roles.velocimeter] * obs["target_direction"]).sum(-1)
+    if is_gttp(spec):
+        return gttp_planner_reward(spec.embodiment)
+    raise MbrlError(f"task {spec.name}: no observation-based reward for task groups {sorted(names)} "
+                    f"in the learned model yet")
+
+
+@dataclass
+class LearnedState:
+    observation: torch.Tensor  # [S, D] flat, ObsLayout order
+    members: torch.Tensor | None  # [S] long, ensemble member of each particle
+
+    def __len__(self) -> int:
+        return int(self.observation.shape[0])
+
+
+class LearnedModel:
+    """A trained dynamics model as planners see it (implements planners.model.Model)."""
+
+    def __init__(self, model: torch.nn.Module | str | os.PathLike, spec: TaskSpec,
+                 device: torch.device | str = "cpu", evaluation: str = "auto", sample: bool = True,
+                 reward: RewardFn | None = None):
+        self.device = torch.device(device)
+        if isinstance(model, (str, os.PathLike)):
+            model, _ = load_model(model, spec, self.device)
+        self.net = model.to(self.device).eval()
+        self.spec, self.layout = spec, ObsLayout.from_spec(spec)
+        if evaluation not in ("auto", "fused", "separate"):
+            raise ValueError(f"evaluation must be auto, fused or separate, not {evaluation!r}")
+        if evaluation == "separate":
+            members = self.net.members if isinstance(self.net, Ensemble) else [self.net]
+            for m in members:
+                m.net = m.net.separate()
+        self.sample = sample
+        self.reward_fn = reward or observation_reward(spec)
+
+    def _flat(self, observation: dict[str, Any]) -> torch.Tensor:
+        obs = {k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v) for k, v in observation.items()}
+        return self.layout.flatten(obs).to(self.device, torch.float32)
+
+    def start(self, env: Any, observation: dict[str, Any], num_particles: int) -> LearnedState:
+        flat = self._flat(observation).reshape(-1, self.layout.size)
+        if flat.shape[0] == 1:
+            flat = flat.expand(num_particles, -1).clone()
+        members = None
+        if isinstance(self.net, Ensemble):
+            members = (torch.arange(num_particles, device=self.device) * self.net.size) // num_particles
+        return LearnedState(flat, members)
+
+    @torch.no_grad()
+    def step(self, state: LearnedState, actions: torch.Tensor):
+        from mbrl_tools.models.interface import Transition
+
+        actions = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
+        if isinstance(self.net, Ensemble):
+            nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)
+        else:
+            nxt = self.net.step(state.observation, actions)
+        obs = self.layout.unflatten(nxt)
+        reward = self.reward_fn(obs)
+        terminated = torch.zeros(nxt.shape[0], dtype=torch.bool, device=self.device)
+        return Transition(LearnedState(nxt, state.members), obs, reward, terminated)
+
+    def observe(self, state: LearnedState) -> dict[str, torch.Tensor]:
+        return self.layout.unflatten(state.observation)
+
+    def reorder(self, state: LearnedState, indices: torch.Tensor) -> LearnedState:
+        idx = indices.to(self.device)
+        return LearnedState(state.observation[idx], None if state.members is None else state.members[idx])

@@ -1,0 +1,205 @@
+"""Task-agnostic proposal by behavioural cloning (`mbrl train-proposal`).
+
+The proposal is a `GaussianPolicy` over the proprioceptive groups only, so it can be
+trained on logs of any task of one embodiment and transferred between them. Objective:
+maximum log-likelihood of the logged actions, Adam 1e-4 (paper, appendix D.2). Whole
+episodes are held out for validation; the weights with the best validation
+log-likelihood are kept; checkpoints are written atomically at every evaluation, and
+`resume` restores weights, optimiser, RNG and the step counter.
+"""
+
+from __future__ import annotations
+
+import copy
+import os
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import torch
+
+from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.training.loop import EarlyStopping, open_checkpoint_for_run
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.sampler import split_episodes
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.policies.gaussian import GaussianPolicy
+
+KIND = "proposal"
+
+
+@dataclass
+class ProposalConfig:
+    steps: int = 20000
+    batch_size: int = 256
+    hidden: tuple[int, ...] = (256, 256)
+    learning_rate: float = 1e-4
+    validation_fraction: float = 0.1
+    eval_every: int = 500
+    patience: int = 10  # evaluations without improvement before stopping; 0: never
+    seed: int = 0
+
+
+@dataclass
+class ProposalResult:
+    step: int
+    best_step: int
+    best_validation_nll: float
+    stopped_early: bool
+    history: list[dict[str, float]] = field(default_factory=list)
+
+
+def load_proprio_episodes(spec: TaskSpec, paths: Sequence[str | os.PathLike]) -> list[Episode]:
+    """Episodes of logs whose proprioception and actions fit `spec` (any task of the embodiment)."""
+    if not paths:
+        raise MbrlError("no --data files given")
+    episodes: list[Episode] = []
+    for path in paths:
+        log = LogFile(path)
+        errors = spec.compatibility_errors(log.spec, proprio_only=True)
+        if errors:
+            raise MbrlError(f"{path}: log of task {log.task!r} does not fit a proposal for {spec.name!r}: "
+                            f"{'; '.join(errors)}")
+        episodes.extend(log.episodes())
+    if not episodes:
+        raise MbrlError(f"no complete episodes in {', '.join(map(str, paths))}")
+    return episodes
+
+
+class StepData:
+    """(proprioceptive observation, executed action) pairs of a set of episodes."""
+
+    def __init__(self, episodes: Sequence[Episode], groups: Sequence[str], device: torch.device):
+        self.observations = {g: torch.as_tensor(np.concatenate([e.observations[g][:-1] for e in episodes]),
+                                                device=device) for g in groups}
+        self.actions = torch.as_tensor(np.concatenate([e.actions for e in episodes]), device=device)
+
+    def __len__(self) -> int:
+        return int(self.actions.shape[0])
+
+    def take(self, index: torch.Tensor) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        return {g: v[index] for g, v in self.observations.items()}, self.actions[index]
+
+
+class ProposalTrainer:
+    def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: ProposalConfig,
+                 device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
+        self.spec, self.config, self.device = spec, config, torch.device(device)
+        self.data_paths = [str(p) for p in data_paths]
+        episodes = load_proprio_episodes(spec, data_paths)
+        train, val = split_episodes(episodes, config.validation_fraction, config.seed)
+        if not val:
+            raise MbrlError("validation split is empty: give more episodes or a larger --validation-fraction")
+        self.num_episodes = (len(train), len(val))
+        torch.manual_seed(config.seed)
+        self.policy = GaussianPolicy.proposal(spec, config.hidden).to(self.device)
+        self.train_data = StepData(train, self.policy.groups, self.device)
+        self.val_data = StepData(val, self.policy.groups, self.device)
+        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
+        self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
+        self.step = 0
+        self.stopping = EarlyStopping(config.patience)
+        self.history: list[dict[str, float]] = []
+        self.best_state = copy.deepcopy(self.policy.state_dict())
+        if resume_from is not None:
+            r = resume_from["state"]["resume"]
+            self.policy.load_state_dict(r["policy"])
+            self.optimizer.load_state_dict(r["optimizer"])
+            self.generator.set_state(r["generator"])
+            self.step, self.history = int(r["step"]), list(r["history"])
+            self.stopping = EarlyStopping.from_state(r["early_stopping"])
+            self.best_state = resume_from["state"]["policy"]
+
+    @torch.no_grad()
+    def validation_nll(self) -> float:
+        self.policy.eval()
+        total = 0.0
+        for chunk in torch.split(torch.arange(len(self.val_data), device=self.device), 4096):
+            obs, actions = self.val_data.take(chunk)
+            total += float(-self.policy.log_prob(obs, actions).sum())
+        self.policy.train()
+        return total / len(self.val_data)
+
+    def metadata(self) -> dict[str, Any]:
+        config = asdict(self.config)
+        config["hidden"] = list(config["hidden"])
+        return make_metadata(
+            KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
+            parents=[parent_record(p, "log") for p in self.data_paths],
+            embodiment=self.spec.embodiment, policy=self.policy.config(),
+            training={"config": config, "step": self.step, "best_step": self.stopping.best_step,
+                      "best_validation_nll": self.stopping.best, "stopped_early": self.stopping.stopped,
+                      "train_episodes": self.num_episodes[0], "validation_episodes": self.num_episodes[1],
+                      "history": self.history})
+
+    def save(self, path: str | os.PathLike) -> None:
+        resume = {"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+                  "generator": self.generator.get_state(), "step": self.step,
+                  "early_stopping": self.stopping.state(), "history": self.history}
+        save_checkpoint(path, self.metadata(), {"policy": self.best_state, "resume": resume})
+
+    def train(self, out: str | os.PathLike,
+              callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
+        cfg = self.config
+        running: list[float] = []
+        self.policy.train()
+        while self.step < cfg.steps and not self.stopping.stopped:
+            index = torch.randint(len(self.train_data), (cfg.batch_size,), generator=self.generator,
+                                  device=self.device)
+            obs, actions = self.train_data.take(index)
+            loss = -self.policy.log_prob(obs, actions).mean()
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+            self.step += 1
+            running.append(float(loss.detach()))
+            if callback:
+                callback("step", {"step": self.step, "train_nll": running[-1]})
+            if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
+                val = self.validation_nll()
+                record = {"step": self.step, "train_nll": float(np.mean(running)), "validation_nll": val}
+                running = []
+                self.history.append(record)
+                if self.stopping.update(self.step, val):
+                    self.best_state = copy.deepcopy(self.policy.state_dict())
+                self.save(out)
+                if callback:
+                    callback("eval", record)
+        return self.result()
+
+    def result(self) -> ProposalResult:
+        return ProposalResult(self.step, self.stopping.best_step, self.stopping.best, self.stopping.stopped,
+                              list(self.history))
+
+
+def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
+                   config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
+                   callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
+    """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
+    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
+                                          fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
+    trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
+    if trainer.step >= config.steps or trainer.stopping.stopped:
+        return trainer.result()
+    return trainer.train(out, callback)
+
+
+def load_proposal(path: str | os.PathLike, spec: TaskSpec | None = None,
+                  device: torch.device | str = "cpu") -> tuple[GaussianPolicy, dict[str, Any]]:
+    """The best weights of a proposal checkpoint (eval mode) and its metadata.
+
+    With `spec`, refuses a proposal whose proprioception or actions do not fit it.
+    """
+    blob = load_checkpoint(path, KIND)
+    meta = blob["metadata"]
+    trained = TaskSpec.from_json(meta["task_spec"])
+    if spec is not None:
+        errors = spec.compatibility_errors(trained, proprio_only=True)
+        if errors:
+            raise MbrlError(f"{path}: proposal trained on task {meta['task']!r} does not fit task "
+                            f"{spec.name!r}: {'; '.join(errors)}")
+    policy = GaussianPolicy.from_config(trained, meta["policy"])
+    policy.load_state_dict(blob["state"]["policy"])
+    return policy.to(device).eval(), meta

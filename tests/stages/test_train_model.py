@@ -1,0 +1,163 @@
+"""`mbrl train-model` / `mbrl model-eval` end to end on a tiny log, and checkpoint rules."""
+
+import dataclasses
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from mbrl_tools.core.artifacts import load_checkpoint
+from mbrl_tools.core.spec import ObsGroup
+from mbrl_tools.core.errors import MbrlError
+
+TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "10", "--lr", "3e-3"]
+
+
+@pytest.fixture(scope="module")
+def tiny_log(tmp_path_factory):
+    from mbrl_tools.runners.pool import collect
+
+    path = tmp_path_factory.mktemp("logs") / "ant.h5"
+    collect("ant-walk-forward", "gaussian:1.0", 6, path, seed=0, task_config={"episode_steps": 30})
+    return path
+
+
+def test_train_writes_checkpoint_with_metadata_and_loss_decreases(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "m.pt"
+    code, stdout, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+                             "--steps", "40", "--validation-fraction", "0.34", *TINY)
+    assert code == 0, err
+    assert "step 40" in stdout
+    meta = load_checkpoint(out, "dynamics-model")["metadata"]
+    json.dumps(meta)
+    assert meta["task"] == "ant-walk-forward"
+    assert meta["task_spec"]["embodiment"] == "ant"
+    assert meta["architecture"]["hidden"] == [16]
+    assert set(meta["normalizer"]) == {"input_mean", "input_std", "output_mean", "output_std", "loss_std"}
+    assert len(meta["normalizer"]["input_mean"]) == 37 + 8
+    assert meta["parents"][0]["sha256"] and meta["parents"][0]["kind"] == "log"
+    assert meta["code_version"]
+    history = meta["training"]["history"]
+    assert [h["step"] for h in history] == [10, 20, 30, 40]
+    assert history[-1]["train_loss"] < history[0]["train_loss"]
+    assert history[-1]["validation_loss"] < history[0]["validation_loss"]
+    assert len(meta["training"]["validation_episodes"]) == 2
+
+
+def test_resume_keeps_step_counter_and_matches_uninterrupted_run(mbrl, tiny_log, tmp_path):
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, *TINY]
+    assert mbrl(*base, "--out", a, "--steps", "20")[0] == 0
+    code, stdout, _ = mbrl(*base, "--out", a, "--steps", "30", "--resume")
+    assert code == 0 and "step 30" in stdout
+    assert mbrl(*base, "--out", b, "--steps", "30")[0] == 0
+    ra, rb = load_checkpoint(a)["state"]["resume"], load_checkpoint(b)["state"]["resume"]
+    assert ra["step"] == rb["step"] == 30
+    assert [h["step"] for h in ra["history"]] == [10, 20, 30]
+    for k in rb["model"]:
+        assert torch.allclose(ra["model"][k], rb["model"][k], atol=1e-6), k
+
+
+def test_refusals(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "m.pt"
+    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, *TINY]
+    assert mbrl(*base, "--steps", "10")[0] == 0
+    code, _, err = mbrl(*base, "--steps", "20")
+    assert code == 2 and "exists; pass --resume" in err
+    code, _, err = mbrl(*base, "--steps", "20", "--resume", "--hidden", "8")
+    assert code == 2 and "hidden" in err
+    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tmp_path / "nope.h5", "--out",
+                        tmp_path / "x.pt")
+    assert code == 2 and "no such file" in err
+
+
+def test_data_whose_spec_differs_is_refused_naming_the_mismatch(tiny_log):
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.models.dynamics_learner import load_training_data
+
+    spec = make_task("ant-walk-forward").spec
+    other = dataclasses.replace(spec, name="other", observation_groups=spec.observation_groups[:-1]
+                                + (ObsGroup("target_direction", (4,), False),))
+    with pytest.raises(MbrlError, match=r"does not fit task 'other'.*shape differs for \['target_direction'\]"):
+        load_training_data(other, [tiny_log])
+
+
+def test_model_loads_only_onto_a_fitting_task(mbrl, tiny_log, tmp_path):
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.models.loading import load_model
+    from mbrl_tools.models.dynamics import StructuredDynamics
+
+    out = tmp_path / "m.pt"
+    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "10",
+                *TINY)[0] == 0
+    spec = make_task("ant-walk-backward").spec
+    model, meta = load_model(out, spec)  # same spec, other direction: fine
+    assert isinstance(model, StructuredDynamics) and not model.training
+    other = dataclasses.replace(spec, embodiment="op3", action_shape=(20,))
+    with pytest.raises(MbrlError, match=r"embodiment 'ant' != 'op3'.*action shape"):
+        load_model(out, other)
+
+
+def test_stochastic_ensemble_trains_and_reloads(mbrl, tiny_log, tmp_path):
+    from mbrl_tools.models.loading import load_model
+    from mbrl_tools.models.ensemble import Ensemble
+
+    out = tmp_path / "e.pt"
+    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+                        "--steps", "10", "--ensemble", "2", "--stochastic", *TINY)
+    assert code == 0, err
+    model, meta = load_model(out)
+    assert isinstance(model, Ensemble) and model.size == 2 and model.stochastic
+    assert meta["architecture"]["ensemble"] == 2
+
+
+def test_model_eval_reports_structured_and_both_baselines(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "m.pt"
+    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "20",
+                *TINY)[0] == 0
+    code, stdout, err = mbrl("model-eval", "--model", out, "--data", tiny_log, "--horizon", "5", "--json",
+                             "--baseline-steps", "5", "--baseline-hidden", "16")
+    assert code == 0, err
+    report = json.loads(stdout)
+    assert set(report["models"]) == {"structured", "no-change", "plain-mlp"}
+    r = report["models"]["structured"]
+    assert len(r["nmse"]) == 5 and set(r["rmse"]) >= {"joints_pos", "target_direction"}
+    assert report["models"]["no-change"]["nmse"][0] > 0
+    assert report["plain_mlp_baseline"]["data"] == "checkpoint training episodes"
+    code, stdout, _ = mbrl("model-eval", "--model", out, "--data", tiny_log, "--horizon", "3", "--baseline-steps", "0")
+    assert code == 0 and "structured" in stdout and "plain-mlp" not in stdout
+
+
+@pytest.mark.slow
+def test_kill_9_then_resume_continues_from_last_checkpoint(tiny_log, tmp_path):
+    out = tmp_path / "k.pt"
+    cmd = [sys.executable, "-m", "cli", "train-model", "--task", "ant-walk-forward", "--data", str(tiny_log),
+           "--out", str(out), "--steps", "100000", *TINY]
+    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[2], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline:
+        if out.exists():
+            try:
+                if load_checkpoint(out)["state"]["resume"]["step"] >= 30:
+                    break
+            except MbrlError:
+                pass
+        time.sleep(0.2)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    saved = load_checkpoint(out)["state"]["resume"]["step"]
+    assert saved >= 30 and saved % 10 == 0
+    target = saved + 20
+    resumed = subprocess.run(cmd[:-len(TINY) - 2] + ["--steps", str(target), *TINY, "--resume"],
+                             cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True)
+    assert resumed.returncode == 0, resumed.stderr
+    resume = load_checkpoint(out)["state"]["resume"]
+    assert resume["step"] == target
+    assert [h["step"] for h in resume["history"]][-3:] == [saved, saved + 10, saved + 20]
