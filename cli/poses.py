@@ -8,8 +8,8 @@ from typing import Optional
 import typer
 
 from cli.common import print_json
-from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.envs import poses as pose_lib
+from mbrl_tools.stages.poses import make_pose_library
 
 poses_app = typer.Typer(help="Build and inspect GTTP pose libraries.", no_args_is_help=True)
 
@@ -23,17 +23,7 @@ def build(
     seed: int = typer.Option(0, "--seed", help="Random seed."),
 ) -> None:
     """Make a library of physically plausible target poses (or harvest them from a log)."""
-    metadata = make_metadata("poses", f"{embodiment}-gttp", {}, seeds=seed)
-    if from_log is not None:
-        library = pose_lib.harvest_pose_library(from_log, count, seed=seed, metadata=metadata)
-        if library.embodiment != embodiment:
-            from mbrl_tools.core.errors import MbrlError
-
-            raise MbrlError(f"{from_log}: log is of embodiment {library.embodiment!r}, not {embodiment!r}")
-    else:
-        library = pose_lib.build_pose_library(embodiment, count, seed=seed, metadata=metadata)
-    body = pose_lib.get_embodiment(embodiment)
-    library.save(out, pose_lib.joint_names(body))
+    library = make_pose_library(embodiment, count, out, from_log, seed)
     typer.echo(f"wrote {len(library)} {embodiment} poses to {out} "
                f"({library.metadata.get('trials', library.metadata.get('states'))} candidates)")
 

@@ -50,7 +50,7 @@ the environment's task state except on steps that reach a target.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Callable
 
 import dm_env
 import mujoco
@@ -58,7 +58,8 @@ import numpy as np
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
-from mbrl_tools.envs.embodiment import Embodiment, get_embodiment
+from mbrl_tools.envs.embodiment import Embodiment
+from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.kinematics import KinematicsBatch
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
@@ -211,6 +212,25 @@ def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
     joints = 0.6 * np.exp(-2.0 * np.sum(dq ** 2, axis=-1) / dq.shape[-1])
     near = 0.9 * np.exp(-d_root / s) + 0.1 * np.exp(-d_root / (10 * s))
     return 0.5 * near * joints + 0.5 * np.exp(-d_root / (10 * s))
+
+
+def planner_reward_torch(embodiment: str) -> Callable[[dict[str, Any]], Any]:
+    """Torch twin of `planner_reward_from_obs` (batched [B]), for learned-model planning.
+
+    Held equal to the numpy original by tests/envs/test_reward_twins.py.
+    """
+    import torch
+
+    s = CONSTANTS[embodiment].planner_scale
+
+    def reward(obs: dict[str, torch.Tensor]) -> torch.Tensor:
+        d_root = obs["target_root_pos"].norm(dim=-1)
+        dq = obs["target_joints"]
+        joints = 0.6 * torch.exp(-2.0 * dq.pow(2).sum(-1) / dq.shape[-1])
+        near = 0.9 * torch.exp(-d_root / s) + 0.1 * torch.exp(-d_root / (10 * s))
+        return 0.5 * near * joints + 0.5 * torch.exp(-d_root / (10 * s))
+
+    return reward
 
 
 def counter_update(embodiment: str, dense: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -30,7 +30,9 @@ import mujoco
 import numpy as np
 
 from mbrl_tools.envs import geometry as geo
-from mbrl_tools.envs.embodiment import Embodiment, get_embodiment
+from mbrl_tools.envs.embodiment import Embodiment
+from mbrl_tools.envs.embodiments import get_embodiment
+from mbrl_tools.envs.op3.embodiment import OP3_JOINTS
 from mbrl_tools.core.errors import MbrlError
 
 FORMAT = "mbrl-tools/poses"
@@ -161,8 +163,6 @@ def _sample_joint_targets(body: Embodiment, rng: np.random.Generator) -> np.ndar
 
 def _op3_joint_targets(rng: np.random.Generator) -> np.ndarray:
     """Mirrored legs with the feet kept about flat, free arms and head (radians)."""
-    from mbrl_tools.envs.op3.walk import OP3_JOINTS
-
     u = rng.uniform
     hip, knee = u(-0.9, 0.1), u(0.0, 1.4)
     q: dict[str, float] = {"head_pan": u(-0.8, 0.8), "head_tilt": u(-0.5, 0.5)}
@@ -235,33 +235,3 @@ def build_pose_library(embodiment: str, count: int, seed: int = 0, metadata: dic
     meta.update(source="random-held-targets", seed=seed, trials=trials, settle_seconds=SETTLE_SECONDS)
     return PoseLibrary(embodiment, np.array([o[0] for o in out]), np.array([o[1] for o in out]),
                        remove_heading(np.array([o[2] for o in out])), np.zeros((count, body.num_joints)), meta)
-
-
-def harvest_pose_library(log_path: str | os.PathLike, count: int, seed: int = 0,
-                         metadata: dict[str, Any] | None = None) -> PoseLibrary:
-    """Poses sampled uniformly from the physics states of a log (upright, not fallen)."""
-    from mbrl_tools.data.logs import LogFile
-
-    log = LogFile(log_path)
-    embodiment = log.spec.embodiment
-    body = get_embodiment(embodiment)
-    layout = body.kin.layout
-    if log.spec.physics_state_size != layout.size:
-        raise MbrlError(f"{log_path}: physics states of size {log.spec.physics_state_size}, "
-                        f"expected {layout.size} for {embodiment}")
-    states = np.concatenate([ep.physics_states for ep in log.episodes()], axis=0)
-    qpos = layout.get(states, "qpos")
-    qvel = layout.get(states, "qvel")
-    kin = body.kin.compute(states, velocities=False)
-    upright = kin.xmat[:, body.root_body, 2, 2] >= UPRIGHT_COS[embodiment]
-    upright &= ~body.fallen(kin.xpos[:, body.root_body, 2], kin.xmat[:, body.root_body, 2, 2])
-    rows = np.flatnonzero(upright)
-    if len(rows) == 0:
-        raise MbrlError(f"{log_path}: no upright states to harvest poses from")
-    rng = np.random.default_rng(seed)
-    pick = rng.choice(rows, size=min(count, len(rows)), replace=False)
-    rq = body.root_qpos
-    meta = dict(metadata or {})
-    meta.update(source="log", log=str(log_path), seed=seed, states=int(len(states)))
-    return PoseLibrary(embodiment, qpos[pick][:, body.joint_qpos], qpos[pick, rq + 2],
-                       remove_heading(qpos[pick, rq + 3:rq + 7]), qvel[pick][:, body.joint_dof], meta)

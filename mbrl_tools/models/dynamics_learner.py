@@ -102,7 +102,7 @@ def split(data: list[tuple[int, Episode]], fraction: float, seed: int) -> tuple[
 def kinematics_data(spec: TaskSpec, episodes: Sequence[Episode],
                     device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Joint angles [N, nj] (as observed) and exact torso-frame body poses [N, nb, 3/4]."""
-    from mbrl_tools.envs.embodiment import get_embodiment
+    from mbrl_tools.envs.embodiments import get_embodiment
 
     body = get_embodiment(spec.embodiment, spec.config.get("model_path"))
     joints = embodiment_groups(spec).joint_angles

@@ -4,7 +4,7 @@
 environment's current observation, steps them all with one [S, nu] action batch per
 call, and scores each step with the task reward computed from the predicted
 observations (walking: v . e_target, OP3 adding its pose regulariser; GTTP: the task's
-observation-only planner reward, `gttp_planner_reward`). State is the flat
+observation-only planner reward, `envs.gttp.planner_reward_torch`). State is the flat
 observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
@@ -26,6 +26,10 @@ import torch
 
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.ant.walk import walk_reward_torch as ant_walk_reward
+from mbrl_tools.envs.gttp import planner_reward_torch
+from mbrl_tools.envs.op3.walk import walk_reward_torch as op3_walk_reward
+from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.ensemble import Ensemble
 from mbrl_tools.models.integration import is_gttp
@@ -34,43 +38,28 @@ from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
 
-def gttp_planner_reward(embodiment: str) -> RewardFn:
-    """Torch twin of `envs.gttp.planner_reward_from_obs` (appendix A.2), batched [B]."""
-    from mbrl_tools.envs.gttp import CONSTANTS
-
-    s = CONSTANTS[embodiment].planner_scale
-
-    def reward(obs: dict[str, torch.Tensor]) -> torch.Tensor:
-        d_root = obs["target_root_pos"].norm(dim=-1)
-        dq = obs["target_joints"]
-        joints = 0.6 * torch.exp(-2.0 * dq.pow(2).sum(-1) / dq.shape[-1])
-        near = 0.9 * torch.exp(-d_root / s) + 0.1 * torch.exp(-d_root / (10 * s))
-        return 0.5 * near * joints + 0.5 * torch.exp(-d_root / (10 * s))
-
-    return reward
-
-
 def observation_reward(spec: TaskSpec) -> RewardFn:
-    """The task reward of a step from the post-step observation groups (torch, batched)."""
+    """The task reward of a step from the post-step observation groups (torch, batched).
+
+    Walking: the task reward itself (its torch twin). GTTP: the task reward needs
+    simulator state, so a learned model scores with the observation-only planner reward.
+    """
     names = {g.name for g in spec.task_groups}
     roles = embodiment_groups(spec)
     if names == {"target_direction"}:
         if spec.embodiment == "op3":
-            from mbrl_tools.envs.op3.walk import WALK_POSE, WALK_POSE_WEIGHT
-
-            pose = torch.as_tensor(np.asarray(WALK_POSE), dtype=torch.float32)
-
-            def op3_walk(obs: dict[str, torch.Tensor]) -> torch.Tensor:
-                q = obs[roles.joint_angles]
-                reg = torch.exp(-2.0 * (q - pose.to(q.device)).pow(2).sum(-1) / pose.numel())
-                return (obs[roles.velocimeter] * obs["target_direction"]).sum(-1) + WALK_POSE_WEIGHT * reg
-
-            return op3_walk
-        return lambda obs: (obs[roles.velocimeter] * obs["target_direction"]).sum(-1)
+            return lambda obs: op3_walk_reward(obs[roles.velocimeter], obs["target_direction"],
+                                               obs[roles.joint_angles])
+        return lambda obs: ant_walk_reward(obs[roles.velocimeter], obs["target_direction"])
     if is_gttp(spec):
-        return gttp_planner_reward(spec.embodiment)
+        return planner_reward_torch(spec.embodiment)
     raise MbrlError(f"task {spec.name}: no observation-based reward for task groups {sorted(names)} "
                     f"in the learned model yet")
+
+
+def has_observation_task_reward(spec: TaskSpec) -> bool:
+    """Whether `observation_reward` is the task reward itself (False: GTTP's planner reward)."""
+    return {g.name for g in spec.task_groups} == {"target_direction"}
 
 
 @dataclass
@@ -117,8 +106,6 @@ class LearnedModel:
 
     @torch.no_grad()
     def step(self, state: LearnedState, actions: torch.Tensor):
-        from mbrl_tools.models.interface import Transition
-
         actions = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
         if isinstance(self.net, Ensemble):
             nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbrl_tools.envs import embodiment as embodiment_lib
+from mbrl_tools.envs import embodiments as embodiment_lib
+from mbrl_tools.envs.op3 import embodiment as op3_body
 from mbrl_tools.envs.op3 import assets as op3_assets
-from mbrl_tools.envs.op3.walk import WALK_POSE
+from mbrl_tools.envs.op3.embodiment import WALK_POSE
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
 from trajectories import rollout
@@ -78,7 +79,7 @@ def test_op3_standing_does_not_terminate():
 def test_missing_op3_says_how_to_get_it(monkeypatch, mbrl):
     monkeypatch.delenv("MENAGERIE_ROOT", raising=False)
     monkeypatch.setattr(op3_assets, "_package_dir", lambda: None)
-    embodiment_lib._cached.cache_clear()
+    op3_body._op3.cache_clear()
     try:
         with pytest.raises(MbrlError) as info:
             make_task("op3-gttp")
@@ -89,7 +90,7 @@ def test_missing_op3_says_how_to_get_it(monkeypatch, mbrl):
         code, _, err = mbrl("tasks", "--task", "op3-walk-forward")
         assert code == 2 and "pip install" in err and len(err.strip().splitlines()) == 1
     finally:
-        embodiment_lib._cached.cache_clear()
+        op3_body._op3.cache_clear()
 
 
 def test_menagerie_root_and_model_path(monkeypatch, tmp_path):

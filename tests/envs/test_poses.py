@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from mbrl_tools.envs import poses
-from mbrl_tools.envs.embodiment import get_embodiment
+from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.core.errors import MbrlError
 
 

@@ -9,12 +9,13 @@ import torch
 
 from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.envs import geometry as geo
-from mbrl_tools.envs.embodiment import get_embodiment
+from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.gttp import planner_reward_from_obs
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.gttp_integration import GTTP_GROUPS, GttpIntegrator, integrate_gttp, torso_motion
 from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_loss, torso_frame_poses
-from mbrl_tools.models.learned import LearnedModel, gttp_planner_reward
+from mbrl_tools.envs.gttp import planner_reward_torch as gttp_planner_reward
+from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.structure import EMBODIMENT_GROUPS
 
 TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "10", "--lr", "3e-3"]

@@ -23,68 +23,14 @@ from dm_control.locomotion.arenas import corridors
 from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.envs import geometry as geo
+from mbrl_tools.envs.ant.embodiment import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS, AntBodyIndex,
+                                            ant_proprioception, build_ant_walker)
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.kinematics import BatchedKinematics
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 
-ANT_PHYSICS_DT = 0.005
-ANT_CONTROL_DT = 0.02
-ANT_PROPRIO_GROUPS = (
-    ObsGroup("joints_pos", (8,), True),
-    ObsGroup("joints_vel", (8,), True),
-    ObsGroup("sensors_velocimeter", (3,), True),
-    ObsGroup("sensors_gyro", (3,), True),
-    ObsGroup("end_effectors_pos", (12,), True),
-    ObsGroup("world_zaxis", (3,), True),
-)
 CORRIDOR_LENGTH = 400.0
 CORRIDOR_WIDTH = 4.0
-
-
-def build_ant_walker() -> ant_walker.Ant:
-    """dm_control's Ant with only the paper's sensors left in the model."""
-    walker = ant_walker.Ant()
-    sensors = walker.mjcf_model.sensor
-    for element in list(sensors.touch) + list(sensors.rangefinder) + list(sensors.accelerometer):
-        element.remove()
-    for group in ANT_PROPRIO_GROUPS:
-        getattr(walker.observables, group.name).enabled = True
-    return walker
-
-
-class AntBodyIndex:
-    """MuJoCo ids of the Ant's parts inside a compiled physics."""
-
-    def __init__(self, physics: Any, walker: ant_walker.Ant):
-        bind = physics.bind
-        self.torso = int(bind(walker.root_body).element_id)
-        self.feet = np.array(bind(list(walker.end_effectors)).element_id, dtype=int)
-        self.site = int(bind(walker.mjcf_model.sensor.velocimeter[0].site).element_id)
-        joints = list(walker.observable_joints)
-        self.qpos = np.array(bind(joints).qposadr, dtype=int)
-        self.dof = np.array(bind(joints).dofadr, dtype=int)
-        self.bodies = np.array(bind(list(walker.bodies)).element_id, dtype=int)
-
-
-def ant_proprioception(kin_model: BatchedKinematics, ids: AntBodyIndex,
-                       physics_states: np.ndarray) -> tuple[Observation, Any]:
-    """The 37-D proprioceptive groups for a batch of states, plus the kinematics."""
-    kin = kin_model.compute(physics_states)
-    layout = kin_model.layout
-    qpos = layout.get(np.atleast_2d(physics_states), "qpos")
-    qvel = layout.get(np.atleast_2d(physics_states), "qvel")
-    site_pos, site_mat = kin_model.site_pose(kin, ids.site)
-    torso_mat = kin.xmat[:, ids.torso]
-    feet = kin.xpos[:, ids.feet] - kin.xpos[:, ids.torso, None]
-    obs = {
-        "joints_pos": qpos[:, ids.qpos],
-        "joints_vel": qvel[:, ids.dof],
-        "sensors_velocimeter": geo.rotate_inverse(site_mat, kin.point_velocity(ids.torso, site_pos)),
-        "sensors_gyro": geo.rotate_inverse(site_mat, kin.angvel[:, ids.torso]),
-        "end_effectors_pos": np.einsum("bji,bfj->bfi", torso_mat, feet).reshape(-1, 12),
-        "world_zaxis": torso_mat[:, 2, :],
-    }
-    return obs, kin
 
 
 class _AntWalkComposerTask(composer.Task):
@@ -134,6 +80,14 @@ class _AntWalkComposerTask(composer.Task):
     def get_reward(self, physics) -> float:
         velocity = physics.bind(self._walker.mjcf_model.sensor.velocimeter[0]).sensordata
         return float(np.dot(velocity, self._egocentric_target(physics)))
+
+
+def walk_reward_torch(velocimeter: Any, target_direction: Any) -> Any:
+    """Torch twin of `AntWalkTask.reward` from observations: v . e_target, batched [B].
+
+    Held equal to the numpy original by tests/envs/test_reward_twins.py.
+    """
+    return (velocimeter * target_direction).sum(-1)
 
 
 class AntWalkTask(Task):

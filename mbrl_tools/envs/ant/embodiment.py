@@ -1,0 +1,141 @@
+"""The Ant's body: dm_control's 8-DoF Ant, its proprioception and its `Embodiment`.
+
+Proprioception is the paper's 37-D set: joints_pos (8), joints_vel (8),
+sensors_velocimeter (3), sensors_gyro (3), end_effectors_pos (12), world_zaxis (3).
+Velocimeter and gyro are in the torso frame, feet are egocentric. Sensors that the
+paper does not observe (touch, rangefinders, accelerometer) are removed from the model.
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import mujoco
+import numpy as np
+from dm_control import mjcf
+from dm_control.locomotion.arenas import Floor
+from dm_control.locomotion.walkers import ant as ant_walker
+
+from mbrl_tools.core.spec import ObsGroup
+from mbrl_tools.envs import geometry as geo
+from mbrl_tools.envs.base import Observation
+from mbrl_tools.envs.embodiment import Embodiment
+from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
+
+ANT_PHYSICS_DT = 0.005
+ANT_CONTROL_DT = 0.02
+ANT_PROPRIO_GROUPS = (
+    ObsGroup("joints_pos", (8,), True),
+    ObsGroup("joints_vel", (8,), True),
+    ObsGroup("sensors_velocimeter", (3,), True),
+    ObsGroup("sensors_gyro", (3,), True),
+    ObsGroup("end_effectors_pos", (12,), True),
+    ObsGroup("world_zaxis", (3,), True),
+)
+
+
+def build_ant_walker() -> ant_walker.Ant:
+    """dm_control's Ant with only the paper's sensors left in the model."""
+    walker = ant_walker.Ant()
+    sensors = walker.mjcf_model.sensor
+    for element in list(sensors.touch) + list(sensors.rangefinder) + list(sensors.accelerometer):
+        element.remove()
+    for group in ANT_PROPRIO_GROUPS:
+        getattr(walker.observables, group.name).enabled = True
+    return walker
+
+
+class AntBodyIndex:
+    """MuJoCo ids of the Ant's parts inside a compiled physics."""
+
+    def __init__(self, physics: Any, walker: ant_walker.Ant):
+        bind = physics.bind
+        self.torso = int(bind(walker.root_body).element_id)
+        self.feet = np.array(bind(list(walker.end_effectors)).element_id, dtype=int)
+        self.site = int(bind(walker.mjcf_model.sensor.velocimeter[0].site).element_id)
+        joints = list(walker.observable_joints)
+        self.qpos = np.array(bind(joints).qposadr, dtype=int)
+        self.dof = np.array(bind(joints).dofadr, dtype=int)
+        self.bodies = np.array(bind(list(walker.bodies)).element_id, dtype=int)
+
+
+def ant_proprioception(kin_model: BatchedKinematics, ids: AntBodyIndex,
+                       physics_states: np.ndarray) -> tuple[Observation, Any]:
+    """The 37-D proprioceptive groups for a batch of states, plus the kinematics."""
+    kin = kin_model.compute(physics_states)
+    layout = kin_model.layout
+    qpos = layout.get(np.atleast_2d(physics_states), "qpos")
+    qvel = layout.get(np.atleast_2d(physics_states), "qvel")
+    site_pos, site_mat = kin_model.site_pose(kin, ids.site)
+    torso_mat = kin.xmat[:, ids.torso]
+    feet = kin.xpos[:, ids.feet] - kin.xpos[:, ids.torso, None]
+    obs = {
+        "joints_pos": qpos[:, ids.qpos],
+        "joints_vel": qvel[:, ids.dof],
+        "sensors_velocimeter": geo.rotate_inverse(site_mat, kin.point_velocity(ids.torso, site_pos)),
+        "sensors_gyro": geo.rotate_inverse(site_mat, kin.angvel[:, ids.torso]),
+        "end_effectors_pos": np.einsum("bji,bfj->bfi", torso_mat, feet).reshape(-1, 12),
+        "world_zaxis": torso_mat[:, 2, :],
+    }
+    return obs, kin
+
+
+class AntEmbodiment(Embodiment):
+    """dm_control's Ant on a flat floor, torque actions in [-1, 1]."""
+
+    def __init__(self) -> None:
+        arena = Floor(size=(100.0, 100.0))
+        walker = build_ant_walker()
+        sensors = walker.mjcf_model.sensor
+        for element in list(sensors.framepos) + list(sensors.framequat):
+            element.remove()  # ego body sensors the tasks do not read
+        walker.create_root_joints(arena.attach(walker))
+        arena.mjcf_model.option.timestep = ANT_PHYSICS_DT
+        arena.regenerate(np.random.RandomState(0))
+        physics = mjcf.Physics.from_mjcf_model(arena.mjcf_model)
+        self.ids = AntBodyIndex(physics, walker)
+        model = physics.model.ptr
+        freejoint = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE][0]
+        root = int(model.jnt_bodyid[freejoint])
+        torso = self.ids.torso
+        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "walker/torso_gyro")])
+        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "walker/torso_vel")])
+        super().__init__(
+            name="ant", model=model, physics_dt=ANT_PHYSICS_DT, control_dt=ANT_CONTROL_DT,
+            proprio_groups=ANT_PROPRIO_GROUPS, root_body=root, torso=torso,
+            root_qpos=int(model.jnt_qposadr[freejoint]),
+            joint_qpos=self.ids.qpos, joint_dof=self.ids.dof,
+            bodies=np.array([b for b in self.ids.bodies if b != torso], dtype=int),
+            end_effectors=np.zeros(0, dtype=int),  # the Ant's pose reward has no r_app
+            action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=1.0)
+
+    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
+        return ant_proprioception(self.kin, self.ids, states)
+
+    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        torso = self.ids.torso
+        mat = data.xmat[torso].reshape(3, 3)
+        feet = data.xpos[self.ids.feet] - data.xpos[torso]
+        return {
+            "joints_pos": data.qpos[self.joint_qpos].copy(),
+            "joints_vel": data.qvel[self.joint_dof].copy(),
+            "sensors_velocimeter": data.sensordata[self._vel:self._vel + 3].copy(),
+            "sensors_gyro": data.sensordata[self._gyro:self._gyro + 3].copy(),
+            "end_effectors_pos": (feet @ mat).reshape(12),
+            "world_zaxis": mat[2].copy(),
+        }
+
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+        return np.clip(action, -1.0, 1.0)
+
+    def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
+        """PD torques (the Ant's motors are torque actuators)."""
+        err = joint_targets - data.qpos[self.joint_qpos]
+        return np.clip(2.0 * err - 0.1 * data.qvel[self.joint_dof], -1.0, 1.0)
+
+
+@functools.lru_cache(maxsize=None)
+def ant_embodiment() -> AntEmbodiment:
+    """The (cached, shared, read-only) Ant embodiment."""
+    return AntEmbodiment()

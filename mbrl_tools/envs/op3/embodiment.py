@@ -1,0 +1,145 @@
+"""The OP3's body: Menagerie's `robotis_op3` on a floor, its proprioception, its `Embodiment`.
+
+See `envs/op3/walk.py` for the model additions (IMU, end-effector sites), the action
+mapping and the fall rule.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+
+import mujoco
+import numpy as np
+
+from mbrl_tools.core.spec import ObsGroup
+from mbrl_tools.envs import geometry as geo
+from mbrl_tools.envs.embodiment import Embodiment
+from mbrl_tools.envs.kinematics import KinematicsBatch
+from mbrl_tools.envs.op3.assets import find_op3_dir
+
+OP3_PHYSICS_DT = 0.002
+OP3_CONTROL_DT = 0.03
+ACTION_SCALE = math.pi
+OP3_JOINTS = (
+    "head_pan", "head_tilt", "l_sho_pitch", "l_sho_roll", "l_el", "r_sho_pitch", "r_sho_roll",
+    "r_el", "l_hip_yaw", "l_hip_roll", "l_hip_pitch", "l_knee", "l_ank_pitch", "l_ank_roll",
+    "r_hip_yaw", "r_hip_roll", "r_hip_pitch", "r_knee", "r_ank_pitch", "r_ank_roll")
+_WALK = {"l_sho_roll": 1.3, "r_sho_roll": -1.3, "l_hip_pitch": -0.4, "l_knee": 0.8,
+         "l_ank_pitch": 0.4, "r_hip_pitch": 0.4, "r_knee": -0.8, "r_ank_pitch": -0.4}
+WALK_POSE = np.array([_WALK.get(j, 0.0) for j in OP3_JOINTS])
+# (site, body, position in the body frame)
+_END_EFFECTORS = (
+    ("l_hand", "l_el_link", (-0.019, 0.12, 0.0)),
+    ("r_hand", "r_el_link", (-0.019, -0.12, 0.0)),
+    ("l_foot", "l_ank_roll_link", (0.024, 0.013, -0.0305)),
+    ("r_foot", "r_ank_roll_link", (0.024, -0.013, -0.0305)),
+    ("head", "head_tilt_link", (0.01425, -0.019, 0.04975)),
+)
+OP3_PROPRIO_GROUPS = (
+    ObsGroup("joints_pos", (20,), True),
+    ObsGroup("joints_vel", (20,), True),
+    ObsGroup("sensors_velocimeter", (3,), True),
+    ObsGroup("sensors_gyro", (3,), True),
+    ObsGroup("end_effectors_pos", (15,), True),
+    ObsGroup("world_zaxis", (3,), True),
+)
+FALL_HEIGHT = 0.15
+FALL_TILT_COS = 0.5
+
+
+def build_op3_model(model_path: str | None = None) -> mujoco.MjModel:
+    """Menagerie's OP3 on a floor, with the IMU and end-effector sites added."""
+    spec = mujoco.MjSpec.from_file(str(find_op3_dir(model_path) / "op3.xml"))
+    spec.option.timestep = OP3_PHYSICS_DT
+    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
+                            rgba=[0.25, 0.35, 0.45, 1.0])
+    spec.worldbody.add_light(pos=[0, 0, 2.5], dir=[0, 0, -1],
+                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    for name, body, pos in _END_EFFECTORS:
+        spec.body(body).add_site(name=name, pos=list(pos), size=[0.01, 0.01, 0.01])
+    for name, kind in (("torso_gyro", mujoco.mjtSensor.mjSENS_GYRO),
+                       ("torso_vel", mujoco.mjtSensor.mjSENS_VELOCIMETER)):
+        spec.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="torso")
+    return spec.compile()
+
+
+class Op3Embodiment(Embodiment):
+    """The OP3: 20 position servos, actions in [-1, 1]: pi-scaled offsets from WALK_POSE."""
+
+    def __init__(self, model_path: str | None = None):
+        model = build_op3_model(model_path)
+        obj = mujoco.mjtObj
+        joints = [mujoco.mj_name2id(model, obj.mjOBJ_JOINT, j) for j in OP3_JOINTS]
+        assert [int(model.actuator_trnid[a, 0]) for a in range(model.nu)] == joints
+        self.torso = mujoco.mj_name2id(model, obj.mjOBJ_BODY, "body_link")
+        self.torso_site = mujoco.mj_name2id(model, obj.mjOBJ_SITE, "torso")
+        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_gyro")])
+        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_vel")])
+        sites = np.array([mujoco.mj_name2id(model, obj.mjOBJ_SITE, s[0]) for s in _END_EFFECTORS])
+        self.model_dir = str(find_op3_dir(model_path))
+        super().__init__(
+            name="op3", model=model, physics_dt=OP3_PHYSICS_DT, control_dt=OP3_CONTROL_DT,
+            proprio_groups=OP3_PROPRIO_GROUPS, root_body=self.torso, torso=self.torso, root_qpos=0,
+            joint_qpos=model.jnt_qposadr[joints].astype(int), joint_dof=model.jnt_dofadr[joints].astype(int),
+            bodies=np.arange(self.torso + 1, model.nbody), end_effectors=sites,
+            action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=4.0)
+
+    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
+        states = np.atleast_2d(states)
+        kin = self.kin.compute(states)
+        qpos = self.kin.layout.get(states, "qpos")
+        qvel = self.kin.layout.get(states, "qvel")
+        site_pos, site_mat = self.kin.site_pose(kin, self.torso_site)
+        torso_mat = kin.xmat[:, self.torso]
+        ends = self.sites_batch(kin, self.end_effectors) - kin.xpos[:, self.torso, None]
+        obs = {
+            "joints_pos": qpos[:, self.joint_qpos],
+            "joints_vel": qvel[:, self.joint_dof],
+            "sensors_velocimeter": geo.rotate_inverse(site_mat, kin.point_velocity(self.torso, site_pos)),
+            "sensors_gyro": geo.rotate_inverse(site_mat, kin.angvel[:, self.torso]),
+            "end_effectors_pos": np.einsum("bji,bfj->bfi", torso_mat, ends).reshape(-1, 15),
+            "world_zaxis": torso_mat[:, 2, :],
+        }
+        return obs, kin
+
+    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+        mat = data.xmat[self.torso].reshape(3, 3)
+        ends = data.site_xpos[self.end_effectors] - data.xpos[self.torso]
+        return {
+            "joints_pos": data.qpos[self.joint_qpos].copy(),
+            "joints_vel": data.qvel[self.joint_dof].copy(),
+            "sensors_velocimeter": data.sensordata[self._vel:self._vel + 3].copy(),
+            "sensors_gyro": data.sensordata[self._gyro:self._gyro + 3].copy(),
+            "end_effectors_pos": (ends @ mat).reshape(15),
+            "world_zaxis": mat[2].copy(),
+        }
+
+    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+        return np.clip(WALK_POSE + ACTION_SCALE * np.clip(action, -1.0, 1.0), -np.pi, np.pi)
+
+    def ctrl_to_action(self, ctrl: np.ndarray) -> np.ndarray:
+        """The action whose servo targets are `ctrl` (e.g. to hold a pose)."""
+        return np.clip((np.asarray(ctrl) - WALK_POSE) / ACTION_SCALE, -1.0, 1.0)
+
+    def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
+        return np.asarray(joint_targets, dtype=np.float64)
+
+    def fallen(self, root_height: np.ndarray, root_zaxis_z: np.ndarray) -> np.ndarray:
+        return (np.asarray(root_height) < FALL_HEIGHT) | (np.asarray(root_zaxis_z) < FALL_TILT_COS)
+
+    def place_on_floor(self, data: mujoco.MjData) -> None:
+        """Shift the root vertically so that the lower foot sole touches the floor."""
+        mujoco.mj_kinematics(self.model, data)
+        soles = data.site_xpos[self.end_effectors[2:4], 2]
+        data.qpos[self.root_qpos + 2] += 0.001 - soles.min()
+
+
+@functools.lru_cache(maxsize=None)
+def _op3(model_path: str | None) -> Op3Embodiment:
+    return Op3Embodiment(model_path)
+
+
+def op3_embodiment(model_path: str | None = None) -> Op3Embodiment:
+    """The (cached, shared, read-only) OP3 embodiment of a model directory (None: found)."""
+    return _op3(None if model_path is None else str(model_path))
