@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mbrl_tools.runners.pool import collect
+from mbrl_tools.stages.collect import collect
 from mbrl_tools.envs.registry import make_task
 
 

@@ -36,10 +36,11 @@ from torch import nn
 
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.spec import TaskSpec
-from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
+from mbrl_tools.planners.cem import CEMPlanner
+from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.models.interface import Transition, as_tensor_observation
 from mbrl_tools.models.simulator import SimulatorModel
-from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
+from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy
 
 CEM_ITERATIONS = 2
@@ -103,8 +104,8 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
                    threads: int) -> list[tuple[str, float, float, str]]:
     model = SimulatorModel(task, threads=threads)
     proposal = FixedGaussianProposal(task.spec, 1.0)
-    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
     nsub = task.physics_steps_per_control
     mj_model, data = env.model, [mujoco.MjData(env.model) for _ in range(threads)]
     start = env.physics_state()
@@ -139,8 +140,8 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
 def learned_rows(task, observation, samples: int, horizon: int, repeats: int) -> list[tuple[str, float, float, str]]:
     model = StandInModel(task.spec).eval()
     proposal = GaussianPolicy.proposal(task.spec).eval()
-    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
     g = torch.Generator().manual_seed(0)
 
     @torch.no_grad()
@@ -171,8 +172,8 @@ def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: i
 
     model = LearnedModel(checkpoint, task.spec)
     proposal = GaussianPolicy.proposal(task.spec).eval()
-    smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
+    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
     g = torch.Generator().manual_seed(0)
 
     @torch.no_grad()

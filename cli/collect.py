@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, print_json, progress, task_config
-from mbrl_tools.runners.pool import collect as collect_episodes
+from mbrl_tools.stages.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
 

@@ -15,6 +15,9 @@ from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
 from mbrl_tools.agents.builder import PlannerSpec
+from mbrl_tools.planners.config import PlannerConfig
+
+_D = PlannerConfig()  # the one default of every planner parameter
 
 
 def _list(text: str, kind: type, option: str) -> list:
@@ -52,14 +55,16 @@ def plan_eval(
     proposal: str = typer.Option("gaussian:1.0", "--proposal", help="gaussian:STD (zero mean) or a proposal checkpoint "
                                  "from `mbrl train-proposal`; comma list to sweep (gaussian:0.5,1,2 sweeps stds)."),
     episodes: int = typer.Option(10, "--episodes", help="Episodes per row (the same seeds for every row)."),
-    horizon: str = typer.Option("10", "--horizon", help="Planning horizon H; comma list to sweep."),
-    samples: str = typer.Option("250", "--samples", help="Particles / candidate sequences S; comma list to sweep."),
-    temperature: str = typer.Option("0.1", "--temperature", help="SMC temperature τ; comma list to sweep."),
-    iterations: str = typer.Option("2", "--iterations", help="CEM iterations I; comma list to sweep."),
-    elite: str = typer.Option("0.15", "--elite", help="CEM elite fraction E; comma list to sweep."),
-    sigma: str = typer.Option("0.5", "--sigma", help="CEM initial std σ_init; comma list to sweep."),
-    reward: str = typer.Option("task", "--reward", help="Score ground-truth particles with the task or the planner "
-                               "reward (learned models always use the observation-based reward)."),
+    horizon: str = typer.Option(str(_D.horizon), "--horizon", help="Planning horizon H; comma list to sweep."),
+    samples: str = typer.Option(str(_D.samples), "--samples", help="Particles / candidate sequences S; comma list to sweep."),
+    temperature: str = typer.Option(str(_D.temperature), "--temperature", help="SMC temperature τ; comma list to sweep."),
+    iterations: str = typer.Option(str(_D.iterations), "--iterations", help="CEM iterations I; comma list to sweep."),
+    elite: str = typer.Option(str(_D.elite), "--elite", help="CEM elite fraction E; comma list to sweep."),
+    sigma: str = typer.Option(str(_D.sigma), "--sigma", help="CEM initial std σ_init; comma list to sweep."),
+    discount: str = typer.Option(str(_D.discount), "--discount", help="Discount γ of CEM's return (SMC: with a value function only); comma list to sweep."),
+    reward: str = typer.Option("task", "--reward", help="Score particles with the task or the planner reward. Learned "
+                               "models predict observations only: task works where observations determine the task reward "
+                               "(walking); GTTP needs planner."),
     table: bool = typer.Option(False, "--table", help="Run the paper's Table 1 rows: Gaussian and pre-trained proposal, "
                                "each alone and with ground truth / learned model x CEM / SMC. Needs --model CKPT and "
                                "--proposal CKPT; --gaussian-std sets the Gaussian rows."),
@@ -78,9 +83,8 @@ def plan_eval(
     sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
               "temperature": _list(temperature, float, "--temperature"),
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
-              "sigma": _list(sigma, float, "--sigma")}
+              "sigma": _list(sigma, float, "--sigma"), "discount": _list(discount, float, "--discount")}
     base = PlannerSpec(reward=reward)
-    base.check()
     if table:
         rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)
     else:

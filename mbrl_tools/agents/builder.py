@@ -1,16 +1,29 @@
-"""`planner:...` behaviour policies: a planner (or a proposal alone) acting in an episode.
+"""Policy and planner specs -> objects: the one place a spec string becomes a policy.
 
-Spec: `planner:NAME[,key=value...]` with NAME one of smc, cem, none and keys
+Behaviour-policy specs (`mbrl collect --policy`, plan-eval rows, episode jobs):
+
+    gaussian:STD        zero-mean Gaussian, clipped to the action bounds
+    uniform             uniform over the action bounds
+    checkpoint:PATH     a trained proposal/policy checkpoint, sampled
+    planner:NAME[,key=value...]   a planner acting over a model (below)
+
+Planner spec: NAME one of smc, cem, none, and keys
 
     model=ground-truth|CKPT   the simulator, or a learned dynamics checkpoint
     proposal=gaussian:STD|CKPT   zero-mean Gaussian, or a proposal/policy checkpoint
-    reward=task|planner       score particles with the task or the planner reward
+    reward=task|planner       score particles with the task or the planner reward; a learned
+                              model predicts observations only, so on a task whose task reward
+                              needs simulator state (GTTP) it needs reward=planner
     samples, horizon          S, H (both planners)
     temperature               τ (SMC)
     iterations, elite, sigma  I, E, σ_init (CEM)
-    threads                   MuJoCo threads of the ground-truth model
+    discount                  γ (CEM's return; SMC with a value function)
+    threads                   MuJoCo threads of the ground-truth model (0: the worker's share)
 
 e.g. `planner:smc,model=ground-truth,proposal=gaussian:1.0,samples=250,horizon=10`.
+The planner's numbers are one `PlannerConfig`, parsed and validated once here; the spec
+string stays the serialisation (workers and log metadata carry it). A value function
+cannot come from a spec yet (the agent's critic will provide one); `value=` is refused.
 The logged log-probability of a planner's action is the proposal's log-density at the
 executed action at the current observation (the planner's own distribution has no
 closed form); for `none` it is exactly the behaviour log-probability.
@@ -19,8 +32,8 @@ closed form); for `none` it is exactly the behaviour log-probability.
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, replace
-from typing import Any
+from dataclasses import asdict, dataclass, replace
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -28,33 +41,37 @@ import torch
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
+from mbrl_tools.planners.cem import CEMPlanner
+from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, PLANNERS, PlannerConfig
 from mbrl_tools.models.interface import as_tensor_observation
 from mbrl_tools.planners.proposal_only import ProposalOnly
-from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
-from mbrl_tools.policies.noise import register_policy
+from mbrl_tools.planners.smc import SMCPlanner
+from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, UniformPolicy
 
-PLANNERS = ("smc", "cem", "none")
-_INT_KEYS = {"samples", "horizon", "iterations", "threads"}
-_FLOAT_KEYS = {"temperature", "elite", "sigma"}
-_STR_KEYS = {"model", "proposal", "reward"}
+_SPEC_KEYS = ("model", "proposal", "reward", "threads")
+_INT_KEYS = set(INT_PARAMETERS) | {"threads"}
+_KNOWN = sorted((set(PARAMETERS) - {"planner"}) | set(_SPEC_KEYS))
 
 
 @dataclass(frozen=True)
 class PlannerSpec:
-    """A parsed planner policy spec; `str(spec)` gives back a canonical spec string."""
+    """A parsed planner policy spec; `str(spec)` gives back the canonical spec string."""
 
-    planner: str = "smc"
+    config: PlannerConfig = PlannerConfig()
     model: str = "ground-truth"
     proposal: str = "gaussian:1.0"
     reward: str = "task"
-    samples: int = 250
-    horizon: int = 10
-    temperature: float = 0.1
-    iterations: int = 2
-    elite: float = 0.15
-    sigma: float = 0.5
-    threads: int = 0  # 0: as many as the process may use
+    threads: int = 0  # 0: the worker's share of the cores
+
+    def __post_init__(self) -> None:
+        if self.reward not in ("task", "planner"):
+            raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
+        if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
+            raise MbrlError(f"planner threads must be a non-negative integer, got {self.threads!r}")
+
+    @property
+    def planner(self) -> str:
+        return self.config.planner
 
     @classmethod
     def parse(cls, text: str) -> "PlannerSpec":
@@ -62,50 +79,38 @@ class PlannerSpec:
         if name not in PLANNERS:
             raise MbrlError(f"planner spec must start with one of {', '.join(PLANNERS)} (got {name!r}), "
                             "as in planner:smc,model=ground-truth,proposal=gaussian:1.0")
-        values: dict[str, Any] = {}
+        values: dict[str, Any] = {"planner": name}
         for item in items:
             key, sep, value = item.partition("=")
             if not sep:
                 raise MbrlError(f"planner spec option {item!r} is not KEY=VALUE")
+            if key == "value":
+                raise MbrlError("planner spec option value=: a value function cannot be loaded from a spec yet "
+                                "(pass one to SMCPlanner/CEMPlanner in code)")
+            if key not in _KNOWN:
+                raise MbrlError(f"unknown planner spec option {key!r}; known: {', '.join(_KNOWN)}")
             try:
-                if key in _INT_KEYS:
-                    values[key] = int(value)
-                elif key in _FLOAT_KEYS:
-                    values[key] = float(value)
-                elif key in _STR_KEYS:
-                    values[key] = value
-                else:
-                    known = ", ".join(sorted(_INT_KEYS | _FLOAT_KEYS | _STR_KEYS))
-                    raise MbrlError(f"unknown planner spec option {key!r}; known: {known}")
+                values[key] = int(value) if key in _INT_KEYS else float(value) if key in PARAMETERS else value
             except ValueError:
                 raise MbrlError(f"planner spec option {key}={value!r} is not a number") from None
-        spec = cls(planner=name, **values)
-        spec.check()
-        return spec
-
-    def check(self) -> None:
-        if self.reward not in ("task", "planner"):
-            raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
-        if self.samples < 1 or self.horizon < 1 or self.iterations < 1:
-            raise MbrlError("planner samples, horizon and iterations must be at least 1")
-        if not self.temperature > 0:
-            raise MbrlError(f"SMC temperature must be positive, got {self.temperature}")
-        if not 0 < self.elite <= 1:
-            raise MbrlError(f"CEM elite fraction must be in (0, 1], got {self.elite}")
-        if self.sigma < 0:
-            raise MbrlError(f"CEM sigma must be non-negative, got {self.sigma}")
+        return cls().with_(**values)
 
     def __str__(self) -> str:
-        keys = ["model", "proposal"]
+        items = [f"model={self.model}", f"proposal={self.proposal}"]
         if self.planner != "none":
-            keys += ["reward", "samples", "horizon"]
-            keys += ["temperature"] if self.planner == "smc" else ["iterations", "elite", "sigma"]
-        return "planner:" + ",".join([self.planner] + [f"{k}={getattr(self, k)}" for k in keys])
+            items.append(f"reward={self.reward}")
+        items += [f"{k}={getattr(self.config, k)}" for k in self.config.keys()]
+        return "planner:" + ",".join([self.planner] + items)
 
     def with_(self, **changes: Any) -> "PlannerSpec":
-        new = replace(self, **changes)
-        new.check()
-        return new
+        """A copy with some spec keys or planner parameters changed (validated)."""
+        config = {k: changes.pop(k) for k in list(changes) if k in PARAMETERS}
+        return replace(self, config=self.config.with_(**config) if config else self.config, **changes)
+
+    def describe(self) -> dict[str, Any]:
+        """The flat record of results rows: spec keys and every planner parameter."""
+        return {"planner": self.planner, "model": self.model, "proposal": self.proposal, "reward": self.reward,
+                **{k: v for k, v in asdict(self.config).items() if k != "planner"}, "threads": self.threads}
 
 
 def build_proposal(text: str, spec: TaskSpec) -> Any:
@@ -131,33 +136,31 @@ def build_model(text: str, task: Task, reward: str, threads: int) -> Any:
         from mbrl_tools.models.simulator import SimulatorModel
 
         return SimulatorModel(task, reward=reward, threads=threads or None)
-    from mbrl_tools.models.learned import LearnedModel
+    from mbrl_tools.models.learned import LearnedModel, has_observation_task_reward
 
     if not os.path.exists(text):
         raise MbrlError(f"model {text!r}: no such checkpoint (use ground-truth for the simulator)")
-    # A learned model scores particles from predicted observations alone (the planner
-    # reward where the task reward needs simulator state), whatever `reward` says.
+    # A learned model scores particles from predicted observations alone: the task reward
+    # where observations determine it (walking), else the planner reward (GTTP).
+    if reward == "task" and not has_observation_task_reward(task.spec):
+        raise MbrlError(f"reward=task: the task reward of {task.spec.name} needs simulator state, which a "
+                        "learned model does not predict; use reward=planner (the observation-only planner reward)")
     return LearnedModel(text, task.spec)
 
 
 class PlannerPolicy:
     """Acts with a planner over a model, warm-started by a proposal."""
 
-    def __init__(self, task: Task, spec: PlannerSpec):
+    def __init__(self, task: Task, spec: PlannerSpec, threads: int = 0):
         self.task, self.spec = task, spec
         self.proposal = build_proposal(spec.proposal, task.spec)
         if spec.planner == "none":
             self.model, self.planner = None, ProposalOnly(self.proposal)
         else:
-            threads = spec.threads or int(os.environ.get("MBRL_WORKER_THREADS", "0"))
+            threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
             self.model = build_model(spec.model, task, spec.reward, threads)
-            if spec.planner == "smc":
-                config = SMCConfig(samples=spec.samples, horizon=spec.horizon, temperature=spec.temperature)
-                self.planner = SMCPlanner(self.proposal, config)
-            else:
-                config = CEMConfig(samples=spec.samples, horizon=spec.horizon, iterations=spec.iterations,
-                                   elite_fraction=spec.elite, init_std=spec.sigma)
-                self.planner = CEMPlanner(self.proposal, config)
+            planner = SMCPlanner if spec.planner == "smc" else CEMPlanner
+            self.planner = planner(self.proposal, spec.config)
         self._plan_ms: list[float] = []
         self._nonfinite = 0
         self._fallbacks = 0
@@ -182,8 +185,52 @@ class PlannerPolicy:
                 "nonfinite_particles": self._nonfinite, "planner_fallbacks": self._fallbacks}
 
 
-def _from_spec(spec: TaskSpec, args: str, task: Any) -> PlannerPolicy:
-    return PlannerPolicy(task, PlannerSpec.parse(args))
+def _gaussian(task: Task, args: str, threads: int) -> BehaviourPolicy:
+    try:
+        std = float(args)
+    except ValueError:
+        raise MbrlError(f"gaussian policy spec needs a number, as in gaussian:1.0 (got {args!r})") from None
+    return GaussianNoisePolicy(task.spec, std)
 
 
-register_policy("planner", _from_spec)
+def _uniform(task: Task, args: str, threads: int) -> BehaviourPolicy:
+    if args:
+        raise MbrlError(f"the uniform policy takes no argument (got uniform:{args})")
+    return UniformPolicy(task.spec)
+
+
+def _checkpoint(task: Task, args: str, threads: int) -> BehaviourPolicy:
+    if not args:
+        raise MbrlError("checkpoint policy spec needs a path, as in checkpoint:checkpoints/proposal.pt")
+    from mbrl_tools.policies.bc_learner import load_proposal
+    from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
+
+    return CheckpointPolicy(task.spec, load_proposal(args, task.spec)[0])
+
+
+def _planner(task: Task, args: str, threads: int) -> BehaviourPolicy:
+    return PlannerPolicy(task, PlannerSpec.parse(args), threads)
+
+
+PolicyFactory = Callable[[Task, str, int], BehaviourPolicy]
+POLICY_KINDS: dict[str, PolicyFactory] = {"gaussian": _gaussian, "uniform": _uniform,
+                                          "checkpoint": _checkpoint, "planner": _planner}
+
+
+def policy_kinds() -> list[str]:
+    return sorted(POLICY_KINDS)
+
+
+def make_policy(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPolicy:
+    """The behaviour policy a spec string names, for `task`; `threads`: the worker's share of cores."""
+    kind, _, args = policy_spec.partition(":")
+    factory = POLICY_KINDS.get(kind)
+    if factory is None:
+        raise MbrlError(f"unknown policy spec {policy_spec!r}; known kinds: "
+                        f"{', '.join(k + ':...' if k != 'uniform' else k for k in sorted(POLICY_KINDS))}")
+    return factory(task, args, threads)
+
+
+def validate_policy_spec(policy_spec: str, task: Task) -> None:
+    """Fail early (in the parent process) on a spec that cannot be built."""
+    make_policy(policy_spec, task)

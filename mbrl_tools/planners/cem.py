@@ -14,42 +14,26 @@ Sequences whose return or observations are NaN/inf are never elites and are coun
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from mbrl_tools.envs.base import Environment
+from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
                                       finite_rows, make_generator, to_numpy_action)
 from mbrl_tools.models.interface import Model
 
-
-@dataclass(frozen=True)
-class CEMConfig:
-    samples: int = 250  # S
-    horizon: int = 10  # H
-    iterations: int = 2  # I
-    elite_fraction: float = 0.15  # E
-    init_std: float = 0.5  # σ_init
-    alpha_mean: float = 0.9
-    alpha_std: float = 0.5
-    discount: float = 1.0  # γ: 1 scores sequences by their plain sum of rewards
-
-    @property
-    def num_elites(self) -> int:
-        return max(1, int(round(self.elite_fraction * self.samples)))
+ALPHA_MEAN = 0.9  # smoothing of the sequence mean
+ALPHA_STD = 0.5  # smoothing of the sequence std
 
 
 class CEMPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: CEMConfig = CEMConfig(),
+    def __init__(self, proposal: Proposal, config: PlannerConfig = PlannerConfig("cem"),
                  value: ValueFunction | None = None):
-        if (config.samples < 1 or config.horizon < 1 or config.iterations < 1
-                or not 0 < config.elite_fraction <= 1 or not config.init_std >= 0):
-            raise ValueError(f"invalid CEM config: {config}")
         self.proposal, self.config, self.value = proposal, config, value
 
     @torch.no_grad()
@@ -63,7 +47,7 @@ class CEMPlanner:
             start = model.start(env, observation, cfg.samples)
         start_obs = model.observe(start)
         mean, nonfinite = self._proposal_plan(model, start, bounds, rng, timer)
-        std = torch.full_like(mean, cfg.init_std)
+        std = torch.full_like(mean, cfg.sigma)
         best = float("nan")
         for _ in range(cfg.iterations):
             noise = torch.randn((cfg.samples,) + tuple(mean.shape), generator=rng, device=mean.device)
@@ -76,8 +60,8 @@ class CEMPlanner:
             k = min(cfg.num_elites, int(ok.sum()))
             top = torch.topk(torch.where(ok, returns, -torch.inf), k).indices
             elites = candidates.index_select(0, top)
-            mean = (1 - cfg.alpha_mean) * mean + cfg.alpha_mean * elites.mean(dim=0)
-            std = (1 - cfg.alpha_std) * std + cfg.alpha_std * elites.std(dim=0, unbiased=False)
+            mean = (1 - ALPHA_MEAN) * mean + ALPHA_MEAN * elites.mean(dim=0)
+            std = (1 - ALPHA_STD) * std + ALPHA_STD * elites.std(dim=0, unbiased=False)
             best = float(returns[top[0]])
         action = bounds.clip(mean[0])
         fallback = not bool(torch.isfinite(action).all())

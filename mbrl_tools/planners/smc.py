@@ -13,33 +13,23 @@ Particles whose observation, reward or value is NaN/inf get weight 0 and are cou
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
 from mbrl_tools.envs.base import Environment
+from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
                                       finite_rows, make_generator, to_numpy_action)
 from mbrl_tools.models.interface import Model
 
 
-@dataclass(frozen=True)
-class SMCConfig:
-    samples: int = 250  # S
-    horizon: int = 10  # H
-    temperature: float = 0.1  # τ (the paper's best for the Ant walking tasks)
-    discount: float = 0.99  # γ, used only with a value function
-
-
 class SMCPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: SMCConfig = SMCConfig(),
+    def __init__(self, proposal: Proposal, config: PlannerConfig = PlannerConfig("smc"),
                  value: ValueFunction | None = None):
-        if config.samples < 1 or config.horizon < 1 or not config.temperature > 0:
-            raise ValueError(f"SMC needs samples >= 1, horizon >= 1, temperature > 0: {config}")
         self.proposal, self.config, self.value = proposal, config, value
 
     @torch.no_grad()

@@ -8,15 +8,11 @@ action, as for `gaussian:STD`.
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import torch
 
 from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.core.spec import TaskSpec
-from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.policies.noise import register_policy
 from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
 
 
@@ -38,15 +34,3 @@ class CheckpointPolicy:
         action = np.clip(mean + std * rng.normal(size=mean.shape), self.low, self.high)
         log_prob = gaussian_log_prob(torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action))
         return action, float(log_prob)
-
-
-def _from_checkpoint(spec: TaskSpec, args: str, task: Any) -> CheckpointPolicy:
-    if not args:
-        raise MbrlError("checkpoint policy spec needs a path, as in checkpoint:checkpoints/proposal.pt")
-    from mbrl_tools.policies.bc_learner import load_proposal
-
-    policy, _ = load_proposal(args, spec)
-    return CheckpointPolicy(spec, policy)
-
-
-register_policy("checkpoint", _from_checkpoint)

@@ -1,7 +1,7 @@
 """Running one episode: the unit of parallel work.
 
 `run_episode(job)` is a plain function of (task, policy spec, seed) returning an
-`Episode`; a process pool maps it over workers here, and the same function can run
+`Episode`; `runners.pool.map_jobs` maps it over worker processes, and the same function can run
 unchanged on Ray actors. The seed of episode i is derived from (base seed, i), so a
 run's contents do not depend on how many workers ran it or in which order.
 """
@@ -16,7 +16,7 @@ import numpy as np
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.envs.base import Environment, Task
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.policies.noise import make_policy
+from mbrl_tools.agents.builder import make_policy
 
 
 @dataclass(frozen=True)
@@ -26,6 +26,7 @@ class EpisodeJob:
     policy_spec: str = "gaussian:1.0"
     base_seed: int = 0
     index: int = 0
+    threads: int = 0  # the worker's share of the cores (torch, MuJoCo); 0: as many as the process may use
 
     def seeds(self) -> tuple[int, np.random.Generator]:
         """(environment seed, policy generator) of this episode."""
@@ -52,9 +53,9 @@ def cached_task(task_name: str, task_config: dict[str, Any]) -> Task:
 def _worker_objects(job: EpisodeJob) -> tuple[Task, Environment, Any]:
     """Task, environment and policy, built once per process and reused across episodes."""
     task = cached_task(job.task_name, job.task_config)
-    key = _config_key(job.task_name, job.task_config) + (job.policy_spec,)
+    key = _config_key(job.task_name, job.task_config) + (job.policy_spec, job.threads)
     if key not in _WORKERS:
-        _WORKERS[key] = (task.make_env(seed=0), make_policy(job.policy_spec, task))
+        _WORKERS[key] = (task.make_env(seed=0), make_policy(job.policy_spec, task, job.threads))
     return (task, *_WORKERS[key])
 
 

@@ -1,31 +1,36 @@
-"""`mbrl collect`: run a behaviour policy for N episodes in parallel and log them to HDF5."""
+"""The local process pool: map a job function over worker processes, cores shared among them.
+
+`map_jobs(fn, jobs, workers)` yields (job, result) in completion order; with one worker it
+runs in-process. Each worker gets `threads` = cores // workers, set as OMP_NUM_THREADS in
+the worker before anything imports torch, and passed to the jobs explicitly (their
+`threads` field) for MuJoCo. Ray runners will offer the same function later.
+"""
 
 from __future__ import annotations
 
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Any, Callable, Iterator
+import dataclasses
+from typing import Any, Callable, Iterator, TypeVar
 
-from mbrl_tools.core.artifacts import make_metadata
-from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogWriter
-from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.policies.noise import validate_policy_spec
-from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
+Job = TypeVar("Job")
+
 
 
 def _init_worker(threads: int) -> None:
-    """Share the machine's cores among workers: torch and MuJoCo threads per process."""
-    os.environ["MBRL_WORKER_THREADS"] = str(threads)
+    """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job)."""
     os.environ["OMP_NUM_THREADS"] = str(threads)  # read by torch when a policy imports it
 
 
-def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[EpisodeJob, Episode]]:
-    """(job, episode) pairs in completion order; in-process for one worker."""
+def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterator[tuple[Job, Any]]:
+    """(job, fn(job)) pairs in completion order; in-process for one worker.
+
+    Jobs that have a `threads` field get the worker's share of the cores in it.
+    """
     if workers <= 1 or len(jobs) <= 1:
         for job in jobs:
-            yield job, run_episode(job)
+            yield job, fn(job)
         return
     workers = min(workers, len(jobs))
     threads = max(1, (os.cpu_count() or 1) // workers)
@@ -33,7 +38,11 @@ def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[Episode
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                              initargs=(threads,)) as pool:
-        futures = {pool.submit(run_episode, job): job for job in jobs}
+        def share(job: Job) -> Job:
+            has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
+            return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
+
+        futures = {pool.submit(fn, share(job)): job for job in jobs}
         try:
             for future in as_completed(futures):
                 yield futures[future], future.result()
@@ -41,38 +50,3 @@ def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[Episode
             for future in futures:
                 future.cancel()
             raise
-
-
-def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
-            seed: int = 0, workers: int = 1, resume: bool = False,
-            task_config: dict[str, Any] | None = None,
-            on_episode: Callable[[Episode], None] | None = None,
-            parents: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-    """Collect `episodes` episodes into `out`; returns what was done.
-
-    With `resume`, episodes already in `out` are kept and only the missing indices run.
-    """
-    if episodes < 1:
-        raise MbrlError(f"--episodes must be at least 1, got {episodes}")
-    if workers < 1:
-        raise MbrlError(f"--workers must be at least 1, got {workers}")
-    task_config = dict(task_config or {})
-    task = cached_task(task_name, task_config)
-    validate_policy_spec(policy_spec, task)
-    metadata = make_metadata(
-        "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
-        parents=parents, policy=policy_spec, episodes_requested=episodes)
-    writer = LogWriter(out, metadata, resume=resume)
-    if resume and writer.metadata.get("policy") != policy_spec:
-        raise MbrlError(f"{out}: cannot resume, it was collected with policy "
-                        f"{writer.metadata.get('policy')!r}, not {policy_spec!r}")
-    if resume and writer.metadata.get("seeds", {}).get("base_seed") != seed:
-        raise MbrlError(f"{out}: cannot resume, it was collected with --seed "
-                        f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
-    done = writer.completed_indices()
-    jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
-    for _, episode in map_episodes(jobs, workers):
-        writer.write(episode)
-        if on_episode is not None:
-            on_episode(episode)
-    return {"path": str(out), "skipped": len(done & set(range(episodes))), "ran": len(jobs)}

@@ -10,18 +10,19 @@ from __future__ import annotations
 
 import itertools
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from mbrl_tools.runners.pool import map_episodes
-from mbrl_tools.data.episode import Episode
+from mbrl_tools.agents.builder import PlannerSpec, validate_policy_spec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.agents.builder import PlannerSpec
-from mbrl_tools.runners.episode import EpisodeJob, cached_task
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.planners.config import PARAMETERS
+from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
+from mbrl_tools.runners.pool import map_jobs
 
-SWEEPABLE = ("planner", "model", "proposal", "samples", "horizon", "temperature", "iterations", "elite", "sigma")
+SWEEPABLE = ("model", "proposal") + PARAMETERS
 
 
 @dataclass(frozen=True)
@@ -30,9 +31,7 @@ class Row:
     spec: PlannerSpec
 
     def describe(self) -> dict[str, Any]:
-        out = {"label": self.label, "policy_spec": str(self.spec)}
-        out.update(asdict(self.spec))
-        return out
+        return {"label": self.label, "policy_spec": str(self.spec), **self.spec.describe()}
 
 
 def _label(spec: PlannerSpec) -> str:
@@ -90,14 +89,12 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     task_config = dict(task_config or {})
     task = cached_task(task_name, task_config)
     for row in rows:  # fail before any work on a checkpoint that does not fit
-        from mbrl_tools.policies.noise import validate_policy_spec
-
         if row.spec.planner == "none" or row.spec.model != "ground-truth":
             validate_policy_spec(str(row.spec), task)
     jobs = [EpisodeJob(task_name, task_config, str(row.spec), seed, i) for row in rows for i in range(episodes)]
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
-    for job, episode in map_episodes(jobs, workers):
+    for job, episode in map_jobs(run_episode, jobs, workers):
         r = row_of[job.policy_spec]
         record = {"episode": episode.index, "seed": episode.seed, "return": episode.episode_return,
                   "length": episode.length, "terminated": episode.terminated, **episode.info}
@@ -143,7 +140,9 @@ def _params(res: dict[str, Any]) -> str:
     if res["planner"] == "none":
         return "-"
     keys = ["samples", "horizon"] + (["temperature"] if res["planner"] == "smc" else ["iterations", "elite", "sigma"])
-    names = {"samples": "S", "horizon": "H", "temperature": "τ", "iterations": "I", "elite": "E", "sigma": "σ"}
+    keys += ["discount"] if res.get("discount", 1.0) != 1.0 else []
+    names = {"samples": "S", "horizon": "H", "temperature": "τ", "iterations": "I", "elite": "E", "sigma": "σ",
+             "discount": "γ"}
     return " ".join(f"{names[k]}={res[k]:g}" for k in keys)
 
 

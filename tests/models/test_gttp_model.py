@@ -23,7 +23,7 @@ TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every"
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
-    from mbrl_tools.runners.pool import collect
+    from mbrl_tools.stages.collect import collect
 
     root = tmp_path_factory.mktemp("gttp")
     paths = {"ant": root / "ant.h5", "op3": root / "op3.h5"}
@@ -212,7 +212,7 @@ def test_model_eval_on_gttp_reports_task_groups_and_kinematics(mbrl, logs, tmp_p
 
 @pytest.mark.parametrize("task", ["op3-walk-forward", "op3-walk-backward"])
 def test_learned_model_on_op3_walking(mbrl, tmp_path, task):
-    from mbrl_tools.runners.pool import collect
+    from mbrl_tools.stages.collect import collect
     from mbrl_tools.data.logs import LogFile
     from mbrl_tools.envs.op3.walk import walk_reward
 

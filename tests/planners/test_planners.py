@@ -8,9 +8,10 @@ import torch
 
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 from mbrl_tools.planners.base import Proposal
-from mbrl_tools.planners.cem import CEMConfig, CEMPlanner
+from mbrl_tools.planners.cem import CEMPlanner
+from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.models.interface import Model, Transition
-from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
+from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
 DT = 0.2
@@ -81,9 +82,9 @@ def obs(x: float, v: float) -> dict[str, np.ndarray]:
 
 PROPOSAL = FixedGaussianProposal(SPEC, std=1.0)
 PLANNERS = {
-    "smc": lambda: SMCPlanner(PROPOSAL, SMCConfig(samples=200, horizon=10, temperature=0.05)),
-    "cem": lambda: CEMPlanner(PROPOSAL, CEMConfig(samples=200, horizon=10, iterations=3, elite_fraction=0.1,
-                                                  init_std=0.5)),
+    "smc": lambda: SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=10, temperature=0.05)),
+    "cem": lambda: CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=10, iterations=3, elite=0.1,
+                                                  sigma=0.5)),
 }
 
 
@@ -159,12 +160,12 @@ def test_deterministic_given_a_seed(name):
 def test_smc_value_function_advantage():
     """With a value function that knows the future (−(x−goal)² / (1−γ)), SMC with H=1
     still heads for the goal; a constant value changes nothing (advantage = reward)."""
-    base = SMCPlanner(PROPOSAL, SMCConfig(samples=200, horizon=3, temperature=0.05))
-    const = SMCPlanner(PROPOSAL, SMCConfig(samples=200, horizon=3, temperature=0.05),
+    base = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=3, temperature=0.05))
+    const = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=3, temperature=0.05),
                        value=lambda o: torch.full((o["position"].shape[0],), 5.0))
     np.testing.assert_array_equal(base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
                                   const.act(PointMass(), None, obs(0.0, 0.0), 1)[0])
-    value = SMCPlanner(PROPOSAL, SMCConfig(samples=200, horizon=1, temperature=0.05),
+    value = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=1, temperature=0.05),
                        value=lambda o: -10 * (o["position"][:, 0] + 2 * o["velocity"][:, 0] - 1.0) ** 2)
     actions = [value.act(PointMass(), None, obs(0.0, 0.0), s)[0][0] for s in range(5)]
     assert np.mean(actions) > 0.5
@@ -172,7 +173,7 @@ def test_smc_value_function_advantage():
 
 def test_cem_terminal_value_is_used():
     # A value that rewards ending far on the negative side overrides the reward's goal at +1.
-    planner = CEMPlanner(PROPOSAL, CEMConfig(samples=200, horizon=5, iterations=3, elite_fraction=0.1),
+    planner = CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=5, iterations=3, elite=0.1),
                          value=lambda o: -100.0 * o["position"][:, 0])
     actions = [planner.act(PointMass(1.0), None, obs(0.0, 0.0), s)[0][0] for s in range(3)]
     assert np.mean(actions) < -0.5
@@ -180,10 +181,10 @@ def test_cem_terminal_value_is_used():
 
 def test_smc_calls_the_model_once_per_step():
     model = PointMass()
-    SMCPlanner(PROPOSAL, SMCConfig(samples=50, horizon=7)).act(model, None, obs(0, 0), 0)
+    SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=50, horizon=7)).act(model, None, obs(0, 0), 0)
     assert model.calls == 7
     model = PointMass()
-    CEMPlanner(PROPOSAL, CEMConfig(samples=50, horizon=7, iterations=2)).act(model, None, obs(0, 0), 0)
+    CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=50, horizon=7, iterations=2)).act(model, None, obs(0, 0), 0)
     assert model.calls == 7 * 3  # proposal rollout + I iterations
 
 
@@ -212,8 +213,8 @@ def ant():
 def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
-    planner = (SMCPlanner(proposal, SMCConfig(samples=16, horizon=3)) if name == "smc" else
-               CEMPlanner(proposal, CEMConfig(samples=16, horizon=3, iterations=2)))
+    planner = (SMCPlanner(proposal, PlannerConfig("smc", samples=16, horizon=3)) if name == "smc" else
+               CEMPlanner(proposal, PlannerConfig("cem", samples=16, horizon=3, iterations=2)))
     env = task.make_env(seed=1)
     timestep = env.reset()
     state_before = env.physics_state()
@@ -233,7 +234,7 @@ def test_ground_truth_smc_walks_forward(ant):
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
     returns = {}
-    for name, planner in (("smc", SMCPlanner(proposal, SMCConfig(samples=50, horizon=5))),
+    for name, planner in (("smc", SMCPlanner(proposal, PlannerConfig("smc", samples=50, horizon=5))),
                           ("none", ProposalOnly(proposal))):
         env = task.make_env(seed=0)
         timestep, total = env.reset(), 0.0

@@ -13,14 +13,26 @@ from mbrl_tools.agents.builder import PlannerSpec
 
 def test_planner_spec_round_trip_and_errors():
     spec = PlannerSpec.parse("smc,model=ground-truth,proposal=gaussian:0.5,samples=64,horizon=4,temperature=0.01")
-    assert (spec.planner, spec.proposal, spec.samples, spec.horizon, spec.temperature) == ("smc", "gaussian:0.5", 64, 4, 0.01)
+    cfg = spec.config
+    assert (spec.planner, spec.proposal, cfg.samples, cfg.horizon, cfg.temperature) == ("smc", "gaussian:0.5", 64, 4, 0.01)
     assert PlannerSpec.parse(str(spec).partition(":")[2]) == spec
+    # the default discount keeps the canonical string as it was; another one is serialised
+    assert "discount" not in str(spec)
+    cem = PlannerSpec.parse("cem,discount=0.9,sigma=1")
+    assert cem.config.discount == 0.9 and "discount=0.9" in str(cem) and "sigma=1.0" in str(cem)
+    assert PlannerSpec.parse(str(cem).partition(":")[2]) == cem
     for text, message in [("mppi", "must start with one of smc, cem, none"),
                           ("smc,samples=many", "not a number"),
                           ("smc,depth=3", "unknown planner spec option 'depth'"),
                           ("cem,elite=1.5", "elite fraction"),
                           ("smc,temperature=0", "temperature must be positive"),
-                          ("smc,horizon", "not KEY=VALUE")]:
+                          ("smc,horizon", "not KEY=VALUE"),
+                          ("smc,temperature=nan", "temperature must be a finite number"),
+                          ("cem,sigma=inf", "sigma must be a finite number"),
+                          ("cem,discount=1.5", "discount must be in"),
+                          ("smc,samples=0", "samples must be an integer of at least 1"),
+                          ("smc,reward=best", "reward must be task or planner"),
+                          ("smc,value=critic.pt", "value function cannot be loaded from a spec")]:
         with pytest.raises(MbrlError, match=message):
             PlannerSpec.parse(text)
 
@@ -95,7 +107,8 @@ def test_shipped_default_checkpoints_fit_both_walking_tasks_and_plan():
 
     from mbrl_tools.envs.registry import make_task
     from mbrl_tools.models.learned import LearnedModel
-    from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
+    from mbrl_tools.planners.config import PlannerConfig
+    from mbrl_tools.planners.smc import SMCPlanner
     from mbrl_tools.policies.bc_learner import load_proposal
 
     root = Path(__file__).resolve().parents[2] / "checkpoints" / "ant-walk"
@@ -106,6 +119,25 @@ def test_shipped_default_checkpoints_fit_both_walking_tasks_and_plan():
         assert meta["parents"] and meta["command"].startswith("mbrl train-proposal")
         env = task.make_env(0)
         observation = env.reset(seed=0).observation
-        action, info = SMCPlanner(proposal, SMCConfig(samples=32, horizon=3)).act(
+        action, info = SMCPlanner(proposal, PlannerConfig("smc", samples=32, horizon=3)).act(
             model, env, observation, torch.Generator().manual_seed(0))
         assert action.shape == (8,) and np.all(np.isfinite(action)) and info["nonfinite"] == 0
+
+
+def test_planner_config_refuses_non_finite_numbers():
+    from mbrl_tools.planners.config import PlannerConfig
+
+    for bad in ({"temperature": float("nan")}, {"elite": float("inf")}, {"discount": float("-inf")},
+                {"samples": 2.5}, {"horizon": True}):
+        with pytest.raises(MbrlError):
+            PlannerConfig(**bad)
+
+
+def test_learned_model_refuses_task_reward_that_needs_simulator_state(tmp_path):
+    from mbrl_tools.agents.builder import make_policy
+    from mbrl_tools.envs.registry import make_task
+
+    fake = tmp_path / "model.pt"
+    fake.write_bytes(b"")  # refused before it is read
+    with pytest.raises(MbrlError, match="reward=task: the task reward of ant-gttp needs simulator state"):
+        make_policy(f"planner:smc,model={fake},reward=task", make_task("ant-gttp"))

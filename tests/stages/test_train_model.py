@@ -21,7 +21,7 @@ TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every"
 
 @pytest.fixture(scope="module")
 def tiny_log(tmp_path_factory):
-    from mbrl_tools.runners.pool import collect
+    from mbrl_tools.stages.collect import collect
 
     path = tmp_path_factory.mktemp("logs") / "ant.h5"
     collect("ant-walk-forward", "gaussian:1.0", 6, path, seed=0, task_config={"episode_steps": 30})

@@ -1,0 +1,49 @@
+"""`mbrl collect`: run a behaviour policy for N episodes in parallel and log them to HDF5."""
+
+from __future__ import annotations
+
+import os
+from typing import Any, Callable
+
+from mbrl_tools.agents.builder import validate_policy_spec
+from mbrl_tools.core.artifacts import make_metadata
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogWriter
+from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
+from mbrl_tools.runners.pool import map_jobs
+
+
+def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
+            seed: int = 0, workers: int = 1, resume: bool = False,
+            task_config: dict[str, Any] | None = None,
+            on_episode: Callable[[Episode], None] | None = None,
+            parents: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+    """Collect `episodes` episodes into `out`; returns what was done.
+
+    With `resume`, episodes already in `out` are kept and only the missing indices run.
+    """
+    if episodes < 1:
+        raise MbrlError(f"--episodes must be at least 1, got {episodes}")
+    if workers < 1:
+        raise MbrlError(f"--workers must be at least 1, got {workers}")
+    task_config = dict(task_config or {})
+    task = cached_task(task_name, task_config)
+    validate_policy_spec(policy_spec, task)
+    metadata = make_metadata(
+        "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
+        parents=parents, policy=policy_spec, episodes_requested=episodes)
+    writer = LogWriter(out, metadata, resume=resume)
+    if resume and writer.metadata.get("policy") != policy_spec:
+        raise MbrlError(f"{out}: cannot resume, it was collected with policy "
+                        f"{writer.metadata.get('policy')!r}, not {policy_spec!r}")
+    if resume and writer.metadata.get("seeds", {}).get("base_seed") != seed:
+        raise MbrlError(f"{out}: cannot resume, it was collected with --seed "
+                        f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
+    done = writer.completed_indices()
+    jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
+    for _, episode in map_jobs(run_episode, jobs, workers):
+        writer.write(episode)
+        if on_episode is not None:
+            on_episode(episode)
+    return {"path": str(out), "skipped": len(done & set(range(episodes))), "ran": len(jobs)}
