@@ -19,7 +19,6 @@ join every history record.
 
 from __future__ import annotations
 
-import copy
 import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -39,7 +38,7 @@ from mbrl_tools.models.ensemble import Ensemble, member_masks
 from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_errors, kinematics_loss, torso_frame_poses
 from mbrl_tools.models.losses import multistep_loss, one_step_nll
 from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
-from mbrl_tools.training.loop import EarlyStopping, open_checkpoint_for_run
+from mbrl_tools.training.loop import LoopConfig, TrainingLoop, open_checkpoint_for_run
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
 
@@ -118,7 +117,7 @@ def batch_tensors(batch: SequenceBatch, layout: ObsLayout, device: torch.device 
 
 
 class Trainer:
-    """Holds the model, optimiser, samplers and RNG state of one training run."""
+    """The dynamics learner (a `training.loop.Learner`): model, optimisers, samplers, RNG state."""
 
     def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: TrainConfig,
                  device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
@@ -154,25 +153,53 @@ class Trainer:
             self.kin_val = kinematics_data(spec, val, self.device)
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator().manual_seed(config.seed)
-        self.step = 0
-        self.stopping = EarlyStopping(config.patience)
-        self.best_state = copy.deepcopy(self.model.state_dict())
-        self.history: list[dict[str, float]] = []
+        self.model.train()
+        self.loop = TrainingLoop(self, self.sample_batch, LoopConfig(config.steps, config.eval_every, config.patience),
+                                 evaluate=self.evaluate, metric="validation_loss", weights=self.model.state_dict,
+                                 checkpoint=None, train_key="train_loss")
         if resume_from is not None:
-            self._restore(resume_from["state"])
+            self.loop.restore(resume_from["state"]["resume"], resume_from["state"]["model"])
 
-    # -- state ---------------------------------------------------------------------
-    def _restore(self, state: dict[str, Any]) -> None:
-        r = state["resume"]
-        self.model.load_state_dict(r["model"])
-        self.optimizer.load_state_dict(r["optimizer"])
+    # -- Learner interface (mbrl_tools.training.loop) --------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                 "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state()}
         if self.kin_optimizer is not None:
-            self.kin_optimizer.load_state_dict(r["kinematics_optimizer"])
-        self.rng.bit_generator.state = r["numpy_rng"]
-        self.torch_rng.set_state(r["torch_rng"])
-        self.step, self.history = int(r["step"]), list(r["history"])
-        self.stopping = EarlyStopping.from_state(r["early_stopping"])
-        self.best_state = state["model"]
+            state["kinematics_optimizer"] = self.kin_optimizer.state_dict()
+        return state
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        if self.kin_optimizer is not None:
+            self.kin_optimizer.load_state_dict(state["kinematics_optimizer"])
+        self.rng.bit_generator.state = state["numpy_rng"]
+        self.torch_rng.set_state(state["torch_rng"])
+
+    def sample_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
+        positions = self.rng.integers(0, self.train_sampler.num_windows, size=self.config.batch_size)
+        return batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
+
+    def step(self, batch: tuple[torch.Tensor, torch.Tensor]) -> dict[str, float]:
+        """One Adam step of the dynamics (and one of the kinematics model, when there is one)."""
+        loss = self.loss(*batch)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        metrics = {}
+        if self.kinematics is not None:
+            metrics["kinematics_train_loss"] = self.kinematics_step()
+        return {"train_loss": float(loss.detach()), **metrics}
+
+    def evaluate(self) -> dict[str, float]:
+        out = {"validation_loss": self.validation_loss()}
+        if self.kinematics is not None:
+            out.update(self.kinematics_validation())
+        return out
+
+    @property
+    def step_count(self) -> int:
+        return self.loop.step
 
     def metadata(self) -> dict[str, Any]:
         cfg = asdict(self.config)
@@ -184,10 +211,10 @@ class Trainer:
                           **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
-            training={"config": cfg, "step": self.step, "best_step": self.stopping.best_step,
-                      "best_validation_loss": self.stopping.best, "stopped_early": self.stopping.stopped,
+            training={"config": cfg, "step": self.loop.step, "best_step": self.loop.stopping.best_step,
+                      "best_validation_loss": self.loop.stopping.best, "stopped_early": self.loop.stopping.stopped,
                       "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
-                      "history": self.history},
+                      "history": self.loop.history},
         )
 
     def model_kinematics_hidden(self) -> tuple[int, ...]:
@@ -195,12 +222,7 @@ class Trainer:
         return member.kinematics_hidden
 
     def save(self, path: str | os.PathLike) -> None:
-        resume = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                  "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state(),
-                  "step": self.step, "early_stopping": self.stopping.state(), "history": self.history}
-        if self.kin_optimizer is not None:
-            resume["kinematics_optimizer"] = self.kin_optimizer.state_dict()
-        save_checkpoint(path, self.metadata(), {"model": self.best_state, "resume": resume})
+        save_checkpoint(path, self.metadata(), {"model": self.loop.best_state, "resume": self.loop.resume_state()})
 
     # -- losses --------------------------------------------------------------------
     def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -252,44 +274,18 @@ class Trainer:
         self.kinematics.train()
         return out
 
-    # -- loop ----------------------------------------------------------------------
+    # -- running -------------------------------------------------------------------
     def train(self, out: str | os.PathLike, callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
         """Run until `config.steps` (total, counting resumed steps) or early stopping."""
-        cfg = self.config
-        self.model.train()
-        running: list[float] = []
-        kin_running: list[float] = []
-        while self.step < cfg.steps and not self.stopping.stopped:
-            positions = self.rng.integers(0, self.train_sampler.num_windows, size=cfg.batch_size)
-            obs, actions = batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
-            loss = self.loss(obs, actions)
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            if self.kinematics is not None:
-                kin_running.append(self.kinematics_step())
-            self.step += 1
-            running.append(float(loss.detach()))
-            if callback:
-                callback("step", {"step": self.step, "train_loss": running[-1]})
-            if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
-                val = self.validation_loss()
-                record = {"step": self.step, "train_loss": float(np.mean(running)), "validation_loss": val}
-                if self.kinematics is not None:
-                    record["kinematics_train_loss"] = float(np.mean(kin_running))
-                    record.update(self.kinematics_validation())
-                running, kin_running = [], []
-                self.history.append(record)
-                if self.stopping.update(self.step, val):
-                    self.best_state = copy.deepcopy(self.model.state_dict())
-                self.save(out)
-                if callback:
-                    callback("eval", record)
+        self.loop.checkpoint = lambda loop: self.save(out)
+        self.loop.callback = callback
+        self.loop.run()
         return self.result()
 
     def result(self) -> TrainResult:
-        return TrainResult(self.step, self.stopping.best_step, self.stopping.best, self.stopping.stopped,
-                           list(self.history))
+        loop = self.loop
+        return TrainResult(loop.step, loop.stopping.best_step, loop.stopping.best, loop.stopping.stopped,
+                           list(loop.history))
 
 
 def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
@@ -301,6 +297,4 @@ def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: st
         fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
                     "validation_fraction", "integration_scheme"))
     trainer = Trainer(spec, data_paths, config, device, resume_from)
-    if resume and trainer.step >= config.steps:
-        return trainer.result()
-    return trainer.train(out, callback)
+    return trainer.train(out, callback)  # a finished or stopped run returns as it is

@@ -31,10 +31,12 @@ from mbrl_tools.data.sampler import SequenceSampler
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.baselines import PlainMLPDynamics
+from mbrl_tools.models.dynamics_learner import kinematics_data
 from mbrl_tools.models.loading import check_spec
 from mbrl_tools.models.kinematics_model import kinematics_errors
 from mbrl_tools.models.losses import multistep_loss, open_loop
 from mbrl_tools.models.structure import ObsLayout
+from mbrl_tools.training.loop import LoopConfig, TrainingLoop
 
 MIN_VAR = 1e-4
 
@@ -73,25 +75,45 @@ def rollout_errors(model, obs: torch.Tensor, actions: torch.Tensor, layout: ObsL
     return out
 
 
+class PlainMLPLearner:
+    """The plain-MLP baseline as a `training.loop.Learner`: the same multi-step loss and optimiser."""
+
+    def __init__(self, model: PlainMLPDynamics, sampler: SequenceSampler, batch_size: int, learning_rate: float,
+                 device: torch.device | str):
+        self.model, self.sampler, self.batch_size, self.device = model, sampler, batch_size, device
+        self.optimizer = torch.optim.Adam(model.parameters(), lr=learning_rate)
+
+    def sample_batch(self) -> Any:
+        return self.sampler.sample(self.batch_size)
+
+    def step(self, batch: Any) -> dict[str, float]:
+        obs = self.model.layout.flatten(batch.observations).to(self.device)
+        loss = multistep_loss(self.model, obs, torch.as_tensor(batch.actions, device=self.device), self.model.loss_std)
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"train_loss": float(loss.detach())}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "numpy_rng": self.sampler._rng.bit_generator.state}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.model.load_state_dict(state["model"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.sampler._rng.bit_generator.state = state["numpy_rng"]
+
+
 def train_plain_mlp(spec: TaskSpec, episodes: Sequence[Episode], steps: int, hidden: Sequence[int] = (256, 256),
                     seq_len: int = 10, batch_size: int = 256, learning_rate: float = 1e-4, seed: int = 0,
                     device: torch.device | str = "cpu",
                     callback: Callable[[int, float], None] | None = None) -> PlainMLPDynamics:
-    """The plain-MLP baseline, trained with the same open-loop multi-step loss and optimiser."""
+    """The plain-MLP baseline, trained by the one training loop (no evaluation, no checkpoint)."""
     torch.manual_seed(seed)
     model = PlainMLPDynamics(spec, episodes, hidden).to(device)
-    layout = model.layout
-    sampler = SequenceSampler(episodes, seq_len, seed=seed)
-    opt = torch.optim.Adam(model.parameters(), lr=learning_rate)
-    for step in range(1, steps + 1):
-        batch = sampler.sample(batch_size)
-        obs = layout.flatten(batch.observations).to(device)
-        loss = multistep_loss(model, obs, torch.as_tensor(batch.actions, device=device), model.loss_std)
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-        if callback:
-            callback(step, float(loss.detach()))
+    learner = PlainMLPLearner(model, SequenceSampler(episodes, seq_len, seed=seed), batch_size, learning_rate, device)
+    report = None if callback is None else (lambda kind, record: callback(int(record["step"]), record["train_loss"]))
+    TrainingLoop(learner, learner.sample_batch, LoopConfig(steps), callback=report).run()
     return model.eval()
 
 
@@ -132,8 +154,6 @@ def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequenc
         kinematics = getattr(model, "kinematics", None)
         if kinematics is not None:
             if kin_data is None:
-                from mbrl_tools.models.dynamics_learner import kinematics_data
-
                 kin_data = kinematics_data(spec, episodes, device)
             report["models"][name]["kinematics"] = kinematics_errors(kinematics, *kin_data)
     return report

@@ -10,7 +10,6 @@ log-likelihood are kept; checkpoints are written atomically at every evaluation,
 
 from __future__ import annotations
 
-import copy
 import os
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Sequence
@@ -19,7 +18,7 @@ import numpy as np
 import torch
 
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
-from mbrl_tools.training.loop import EarlyStopping, open_checkpoint_for_run
+from mbrl_tools.training.loop import LoopConfig, TrainingLoop, open_checkpoint_for_run
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.data.sampler import split_episodes
@@ -99,18 +98,36 @@ class ProposalTrainer:
         self.val_data = StepData(val, self.policy.groups, self.device)
         self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
-        self.step = 0
-        self.stopping = EarlyStopping(config.patience)
-        self.history: list[dict[str, float]] = []
-        self.best_state = copy.deepcopy(self.policy.state_dict())
+        self.policy.train()
+        self.loop = TrainingLoop(self, self.sample_batch, LoopConfig(config.steps, config.eval_every, config.patience),
+                                 evaluate=lambda: {"validation_nll": self.validation_nll()}, metric="validation_nll",
+                                 weights=self.policy.state_dict, train_key="train_nll")
         if resume_from is not None:
-            r = resume_from["state"]["resume"]
-            self.policy.load_state_dict(r["policy"])
-            self.optimizer.load_state_dict(r["optimizer"])
-            self.generator.set_state(r["generator"])
-            self.step, self.history = int(r["step"]), list(r["history"])
-            self.stopping = EarlyStopping.from_state(r["early_stopping"])
-            self.best_state = resume_from["state"]["policy"]
+            self.loop.restore(resume_from["state"]["resume"], resume_from["state"]["policy"])
+
+    # -- Learner interface (mbrl_tools.training.loop) --------------------------------
+    def state_dict(self) -> dict[str, Any]:
+        return {"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
+                "generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.policy.load_state_dict(state["policy"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.generator.set_state(state["generator"])
+
+    def sample_batch(self) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+        index = torch.randint(len(self.train_data), (self.config.batch_size,), generator=self.generator,
+                              device=self.device)
+        return self.train_data.take(index)
+
+    def step(self, batch: tuple[dict[str, torch.Tensor], torch.Tensor]) -> dict[str, float]:
+        """One Adam step on the negative log-likelihood of the logged actions."""
+        obs, actions = batch
+        loss = -self.policy.log_prob(obs, actions).mean()
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        return {"train_nll": float(loss.detach())}
 
     @torch.no_grad()
     def validation_nll(self) -> float:
@@ -129,49 +146,25 @@ class ProposalTrainer:
             KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
             parents=[parent_record(p, "log") for p in self.data_paths],
             embodiment=self.spec.embodiment, policy=self.policy.config(),
-            training={"config": config, "step": self.step, "best_step": self.stopping.best_step,
-                      "best_validation_nll": self.stopping.best, "stopped_early": self.stopping.stopped,
+            training={"config": config, "step": self.loop.step, "best_step": self.loop.stopping.best_step,
+                      "best_validation_nll": self.loop.stopping.best, "stopped_early": self.loop.stopping.stopped,
                       "train_episodes": self.num_episodes[0], "validation_episodes": self.num_episodes[1],
-                      "history": self.history})
+                      "history": self.loop.history})
 
     def save(self, path: str | os.PathLike) -> None:
-        resume = {"policy": self.policy.state_dict(), "optimizer": self.optimizer.state_dict(),
-                  "generator": self.generator.get_state(), "step": self.step,
-                  "early_stopping": self.stopping.state(), "history": self.history}
-        save_checkpoint(path, self.metadata(), {"policy": self.best_state, "resume": resume})
+        save_checkpoint(path, self.metadata(), {"policy": self.loop.best_state, "resume": self.loop.resume_state()})
 
     def train(self, out: str | os.PathLike,
               callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
-        cfg = self.config
-        running: list[float] = []
-        self.policy.train()
-        while self.step < cfg.steps and not self.stopping.stopped:
-            index = torch.randint(len(self.train_data), (cfg.batch_size,), generator=self.generator,
-                                  device=self.device)
-            obs, actions = self.train_data.take(index)
-            loss = -self.policy.log_prob(obs, actions).mean()
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-            self.step += 1
-            running.append(float(loss.detach()))
-            if callback:
-                callback("step", {"step": self.step, "train_nll": running[-1]})
-            if self.step % cfg.eval_every == 0 or self.step == cfg.steps:
-                val = self.validation_nll()
-                record = {"step": self.step, "train_nll": float(np.mean(running)), "validation_nll": val}
-                running = []
-                self.history.append(record)
-                if self.stopping.update(self.step, val):
-                    self.best_state = copy.deepcopy(self.policy.state_dict())
-                self.save(out)
-                if callback:
-                    callback("eval", record)
+        self.loop.checkpoint = lambda loop: self.save(out)
+        self.loop.callback = callback
+        self.loop.run()
         return self.result()
 
     def result(self) -> ProposalResult:
-        return ProposalResult(self.step, self.stopping.best_step, self.stopping.best, self.stopping.stopped,
-                              list(self.history))
+        loop = self.loop
+        return ProposalResult(loop.step, loop.stopping.best_step, loop.stopping.best, loop.stopping.stopped,
+                              list(loop.history))
 
 
 def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
@@ -181,9 +174,7 @@ def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out:
     resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
                                           fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
     trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
-    if trainer.step >= config.steps or trainer.stopping.stopped:
-        return trainer.result()
-    return trainer.train(out, callback)
+    return trainer.train(out, callback)  # a finished or stopped run returns as it is
 
 
 def load_proposal(path: str | os.PathLike, spec: TaskSpec | None = None,
