@@ -1,0 +1,395 @@
+"""`mbrl plot`: learning curves, plan-eval bar charts and model-eval error curves.
+
+Three kinds of input, told apart by their contents:
+
+* run directories (`finetune` / `transfer`: `metrics.jsonl` + `run.json`): learning
+  curves, one panel per task (the paper's figure layout), env steps on x, return on y;
+  the actor (with planning when the variant plans; `episode` records) as solid lines and
+  the amortized policy (its mean, no planning; `eval` records) as dashed lines; runs of
+  one (task, variant) are seeds: mean ± standard error bands over seeds, on the env-step
+  range that every seed covers.
+* `plan-eval` results files (`results.json`): Table 1 as horizontal bars with standard
+  error bars, one panel per file.
+* `model-eval --json` reports: open-loop normalised MSE by horizon, one panel each for
+  all groups, proprioception and (when there is one) the task observation.
+
+Matplotlib is the optional `[plot]` extra. The figure background is a light grey and
+each panel white, so panels stand apart for the eye (and for tests counting them).
+PNG files carry the panel count and the metadata as text chunks; every output has a
+sidecar `F.json` with its parents (`outputs.py`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from mbrl_tools.artifacts import make_metadata, parent_record
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.stages.outputs import require, write_sidecar
+
+FIGURE_BACKGROUND = "#ececec"
+PANEL_WIDTH, PANEL_HEIGHT = 5.0, 3.6
+MAX_COLUMNS = 3
+ACTOR_STYLE, POLICY_STYLE = "-", "--"
+
+
+# -- inputs ------------------------------------------------------------------------------
+
+@dataclass
+class Run:
+    """One finetune/transfer run directory: its run.json and its metrics.jsonl curves."""
+
+    path: Path
+    meta: dict[str, Any]
+    actor: np.ndarray  # [n, 2] env_steps, episode return (behaviour episodes)
+    policy: np.ndarray  # [m, 2] env_steps, evaluated return of the policy mean
+    nonfinite: int = 0  # records whose return was null/NaN (left out, counted)
+
+    @property
+    def task(self) -> str:
+        return str(self.meta.get("task", "?"))
+
+    @property
+    def variant(self) -> str:
+        return str(self.meta.get("variant", "?"))
+
+    @property
+    def seed(self) -> Any:
+        return self.meta.get("seed")
+
+
+def _number(value: Any) -> float:
+    return float("nan") if value is None else float(value)
+
+
+def load_run(path: str | Path) -> Run:
+    """Read a run directory; refuse one without run.json / metrics.jsonl, or a bad line."""
+    path = Path(path)
+    run_json, metrics = path / "run.json", path / "metrics.jsonl"
+    for p in (run_json, metrics):
+        if not p.is_file():
+            raise MbrlError(f"{path}: not a run directory (no {p.name})")
+    try:
+        meta = json.loads(run_json.read_text())
+    except json.JSONDecodeError as exc:
+        raise MbrlError(f"{run_json}: not valid JSON ({exc.msg})") from None
+    actor, policy, nonfinite = [], [], 0
+    lines = metrics.read_text().splitlines()
+    for number, line in enumerate(lines, 1):
+        if not line.strip():
+            continue
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            if number == len(lines):  # a run still writing may leave half a last line
+                break
+            raise MbrlError(f"{metrics}:{number}: not a JSON object") from None
+        kind = record.get("kind")
+        try:
+            if kind == "episode":
+                point = (_number(record["env_steps"]), _number(record["return"]))
+                target = actor
+            elif kind == "eval":
+                point = (_number(record["env_steps"]), _number(record["return_mean"]))
+                target = policy
+            else:
+                continue
+        except (KeyError, TypeError, ValueError) as exc:
+            raise MbrlError(f"{metrics}:{number}: {kind} record without a numeric {exc}") from None
+        if all(math.isfinite(v) for v in point):
+            target.append(point)
+        else:
+            nonfinite += 1
+    as_array = lambda pts: np.asarray(sorted(pts), dtype=np.float64).reshape(-1, 2)  # noqa: E731
+    return Run(path, meta, as_array(actor), as_array(policy), nonfinite)
+
+
+def input_kind(path: str | Path) -> str:
+    """'run', 'plan-eval' or 'model-eval' for one `mbrl plot` input."""
+    path = Path(path)
+    if path.is_dir():
+        if (path / "metrics.jsonl").is_file():
+            return "run"
+        if (path / "results.json").is_file():
+            return "plan-eval"
+        raise MbrlError(f"{path}: neither a run directory (metrics.jsonl) nor a plan-eval directory (results.json)")
+    doc = _read_json(path)
+    if isinstance(doc, dict) and "rows" in doc and "best_row" in doc:
+        return "plan-eval"
+    if isinstance(doc, dict) and "models" in doc and "horizon" in doc:
+        return "model-eval"
+    raise MbrlError(f"{path}: not a plan-eval results file nor a model-eval --json report")
+
+
+def _read_json(path: str | Path) -> Any:
+    path = Path(path)
+    if path.is_dir() and (path / "results.json").is_file():
+        path = path / "results.json"
+    if not path.is_file():
+        raise MbrlError(f"{path}: no such file")
+    try:
+        return json.loads(path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise MbrlError(f"{path}: not a JSON file") from None
+
+
+def _json_path(path: str | Path) -> Path:
+    path = Path(path)
+    return path / "results.json" if path.is_dir() else path
+
+
+# -- figure helpers ----------------------------------------------------------------------
+
+def _pyplot():
+    matplotlib = require("matplotlib", "plot", "mbrl plot")
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _panels(n: int, width: float = PANEL_WIDTH, height: float = PANEL_HEIGHT):
+    plt = _pyplot()
+    cols = min(n, MAX_COLUMNS)
+    rows = math.ceil(n / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows + 0.6), squeeze=False,
+                             facecolor=FIGURE_BACKGROUND)
+    flat = list(axes.ravel())
+    for ax in flat[n:]:
+        fig.delaxes(ax)
+    for ax in flat[:n]:
+        ax.set_facecolor("white")
+        ax.grid(True, alpha=0.3)
+    return fig, flat[:n]
+
+
+def output_paths(out: str | Path) -> list[Path]:
+    """F.png or F.svg as given; a path without one of these suffixes gets both."""
+    out = Path(out)
+    if out.suffix.lower() in (".png", ".svg"):
+        return [out]
+    if out.suffix:
+        raise MbrlError(f"--out {out}: plots are written as .png or .svg (or give no suffix for both)")
+    return [out.with_suffix(".png"), out.with_suffix(".svg")]
+
+
+def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str, Any]) -> list[Path]:
+    """Write the figure to each path (PNG 120 dpi / SVG) with its sidecar; returns the paths."""
+    plt = _pyplot()
+    fig.tight_layout()
+    text = json.dumps(metadata, allow_nan=False)
+    for path in paths:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if path.suffix.lower() == ".png":
+            info = {"Title": metadata.get("title", ""), "Software": "mbrl-tools",
+                    "mbrl:panels": str(panels), "mbrl:metadata": text}
+            fig.savefig(path, dpi=120, metadata=info, facecolor=fig.get_facecolor())
+        else:
+            fig.savefig(path, metadata={"Title": metadata.get("title", ""), "Description": text},
+                        facecolor=fig.get_facecolor())
+        write_sidecar(path, dict(metadata, file=str(path)))
+    plt.close(fig)
+    return list(paths)
+
+
+def _metadata(plot: str, tasks: Sequence[str], parents: list[dict[str, Any]], panels: int,
+              title: str, **extra: Any) -> dict[str, Any]:
+    return make_metadata("plot", ",".join(sorted(set(tasks))), {}, parents=parents, plot=plot,
+                         panels=panels, title=title, **extra)
+
+
+# -- learning curves ---------------------------------------------------------------------
+
+def smooth(y: np.ndarray, window: int) -> np.ndarray:
+    """Trailing moving average over `window` points (shorter at the start)."""
+    if window <= 1 or len(y) == 0:
+        return y
+    c = np.cumsum(np.insert(y, 0, 0.0))
+    idx = np.arange(1, len(y) + 1)
+    lo = np.maximum(idx - window, 0)
+    return (c[idx] - c[lo]) / (idx - lo)
+
+
+def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Mean and standard error over seeds of [n, 2] curves, on the common env-step range.
+
+    Each curve is linearly interpolated onto `points` env steps spanning the range that
+    every seed covers; one seed gives its own curve and a zero band. None when the seeds
+    share no range.
+    """
+    curves = [c for c in curves if len(c)]
+    if not curves:
+        return None
+    if len(curves) == 1:
+        c = curves[0]
+        return c[:, 0], c[:, 1], np.zeros(len(c))
+    lo = max(c[0, 0] for c in curves)
+    hi = min(c[-1, 0] for c in curves)
+    if hi < lo:
+        return None
+    grid = np.linspace(lo, hi, points) if hi > lo else np.array([lo])
+    values = np.stack([np.interp(grid, c[:, 0], c[:, 1]) for c in curves])
+    return grid, values.mean(0), values.std(0, ddof=1) / math.sqrt(len(curves))
+
+
+def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
+                    title: str | None = None) -> dict[str, Any]:
+    """Plot runs grouped by task (panels) and variant (colours); returns a summary."""
+    if not run_dirs:
+        raise MbrlError("no run directories to plot")
+    runs = [load_run(p) for p in run_dirs]
+    tasks = sorted({r.task for r in runs})
+    variants = sorted({r.variant for r in runs})
+    fig, axes = _panels(len(tasks))
+    plt = _pyplot()
+    colours = {v: plt.get_cmap("tab10")(i % 10) for i, v in enumerate(variants)}
+    summary: dict[str, Any] = {"tasks": tasks, "variants": variants, "groups": [],
+                               "nonfinite_records": sum(r.nonfinite for r in runs)}
+    for ax, task in zip(axes, tasks):
+        for variant in variants:
+            group = [r for r in runs if r.task == task and r.variant == variant]
+            if not group:
+                continue
+            actor = [np.column_stack([r.actor[:, 0], smooth(r.actor[:, 1], smooth_episodes)]) for r in group]
+            for curves, style in ((actor, ACTOR_STYLE), ([r.policy for r in group], POLICY_STYLE)):
+                band = seed_band(curves)
+                if band is None:
+                    continue
+                x, mean, err = band
+                ax.plot(x, mean, style, color=colours[variant], linewidth=1.8)
+                if len(group) > 1:
+                    ax.fill_between(x, mean - err, mean + err, color=colours[variant], alpha=0.2, linewidth=0)
+            summary["groups"].append({"task": task, "variant": variant, "seeds": [r.seed for r in group],
+                                      "runs": [str(r.path) for r in group]})
+        ax.set_title(task)
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("episode return")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+    seeds = {len(g["seeds"]) for g in summary["groups"]}
+    handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=v) for v in variants]
+    handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
+                plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
+    axes[0].legend(handles=handles, fontsize=8, loc="best", framealpha=0.85)
+    n_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds.pop())
+    title = title or f"Learning curves: mean ± standard error over {n_text} seed(s)"
+    fig.suptitle(title)
+    parents = []
+    for r in runs:
+        parents += [parent_record(r.path / "run.json", "run"), parent_record(r.path / "metrics.jsonl", "metrics")]
+    metadata = _metadata("learning-curves", tasks, parents, len(tasks), title, smooth_episodes=smooth_episodes,
+                         groups=summary["groups"], nonfinite_records=summary["nonfinite_records"])
+    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(tasks), metadata)]
+    summary["panels"] = len(tasks)
+    return summary
+
+
+# -- plan-eval bar chart -----------------------------------------------------------------
+
+def _row_label(row: dict[str, Any], params: bool) -> str:
+    if not params or row.get("planner") == "none":
+        return row["label"]
+    keys = ("samples", "horizon", "temperature") if row.get("planner") == "smc" else ("samples", "horizon")
+    names = {"samples": "S", "horizon": "H", "temperature": "τ"}
+    return row["label"] + " (" + " ".join(f"{names[k]}={row[k]:g}" for k in keys if k in row) + ")"
+
+
+def results_bars(results_files: Sequence[str | Path], out: str | Path, *, title: str | None = None) -> dict[str, Any]:
+    """Table 1 of each plan-eval results file as bars with standard-error bars."""
+    if not results_files:
+        raise MbrlError("no results files to plot")
+    docs = [_read_json(p) for p in results_files]
+    heights = [max(len(d["rows"]), 1) for d in docs]
+    fig, axes = _panels(len(docs), width=7.5, height=0.9 + 0.38 * max(heights))
+    plt = _pyplot()
+    for ax, doc in zip(axes, docs):
+        rows = doc["rows"]
+        sweep = len({r["label"] for r in rows}) < len(rows)
+        labels = [_row_label(r, sweep) for r in rows]
+        means = np.array([_number(r["return"]["mean"]) for r in rows])
+        errs = np.array([_number(r["return"].get("stderr")) for r in rows])
+        errs = np.where(np.isfinite(errs), errs, 0.0)
+        colours = ["tab:orange" if str(r.get("proposal", "")).startswith("gaussian:") else "tab:blue" for r in rows]
+        y = np.arange(len(rows))[::-1]
+        ax.barh(y, np.nan_to_num(means), xerr=errs, color=colours, capsize=3, alpha=0.85)
+        for yi, m in zip(y, means):
+            if not math.isfinite(m):
+                ax.text(0, yi, " no finite return", va="center", fontsize=8)
+        ax.set_yticks(y, labels, fontsize=8)
+        ax.axvline(0, color="black", linewidth=0.8)
+        ax.set_title(doc.get("task", "?"))
+        ax.set_xlabel(f"episode return (mean ± s.e., {doc.get('episodes_per_row', '?')} episodes per row)")
+        ax.grid(True, axis="x", alpha=0.3)
+        ax.grid(False, axis="y")
+    handles = [plt.Rectangle((0, 0), 1, 1, color="tab:orange", label="Gaussian proposal"),
+               plt.Rectangle((0, 0), 1, 1, color="tab:blue", label="pre-trained proposal")]
+    axes[0].legend(handles=handles, fontsize=8, loc="best", framealpha=0.9)
+    tasks = [d.get("task", "?") for d in docs]
+    title = title or "Planner evaluation (the paper's Table 1)"
+    fig.suptitle(title)
+    parents = [parent_record(_json_path(p), "plan-eval results") for p in results_files]
+    metadata = _metadata("plan-eval", tasks, parents, len(docs), title)
+    files = save_figure(fig, output_paths(out), len(docs), metadata)
+    return {"tasks": tasks, "panels": len(docs), "files": [str(p) for p in files]}
+
+
+# -- model-eval error curves -------------------------------------------------------------
+
+def model_eval_curves(report_files: Sequence[str | Path], out: str | Path, *,
+                      title: str | None = None) -> dict[str, Any]:
+    """Normalised MSE by horizon of each model in `model-eval --json` reports."""
+    if not report_files:
+        raise MbrlError("no model-eval reports to plot")
+    reports = [_read_json(p) for p in report_files]
+    keys = [("nmse", "all observation groups"), ("nmse_proprio", "proprioception")]
+    if any(r.get("nmse_task") for rep in reports for r in rep["models"].values()):
+        keys.append(("nmse_task", "task observation"))
+    fig, axes = _panels(len(keys))
+    plt = _pyplot()
+    styles = ["-", "--", ":", "-."]
+    names = sorted({n for rep in reports for n in rep["models"]})
+    colours = {n: plt.get_cmap("tab10")(i % 10) for i, n in enumerate(names)}
+    for ax, (key, label) in zip(axes, keys):
+        for i, rep in enumerate(reports):
+            for name, res in rep["models"].items():
+                values = np.array([_number(v) for v in res.get(key) or []])
+                if not len(values):
+                    continue
+                tag = f"{name}" + (f" [{Path(report_files[i]).stem}]" if len(reports) > 1 else "")
+                ax.plot(np.arange(1, len(values) + 1), values, styles[i % 4], color=colours[name], label=tag)
+        ax.set_yscale("log")
+        ax.set_title(label)
+        ax.set_xlabel("prediction horizon (control steps)")
+        ax.set_ylabel("normalised MSE (1 = data mean)")
+    axes[0].legend(fontsize=8, loc="best")
+    tasks = [rep.get("task", "?") for rep in reports]
+    title = title or f"Open-loop model error by horizon: {', '.join(sorted(set(tasks)))}"
+    fig.suptitle(title)
+    parents = [parent_record(p, "model-eval report") for p in report_files]
+    metadata = _metadata("model-eval", tasks, parents, len(keys), title)
+    files = save_figure(fig, output_paths(out), len(keys), metadata)
+    return {"tasks": tasks, "panels": len(keys), "files": [str(p) for p in files]}
+
+
+def plot(inputs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
+         title: str | None = None) -> dict[str, Any]:
+    """The plot that the inputs call for (all inputs must be of one kind)."""
+    if not inputs:
+        raise MbrlError("give at least one run directory, results file or model-eval report")
+    kinds = {input_kind(p) for p in inputs}
+    if len(kinds) > 1:
+        raise MbrlError(f"cannot mix inputs of kinds {', '.join(sorted(kinds))} in one plot")
+    kind = kinds.pop()
+    if kind == "run":
+        summary = learning_curves(inputs, out, smooth_episodes=smooth_episodes, title=title)
+    elif kind == "plan-eval":
+        summary = results_bars(inputs, out, title=title)
+    else:
+        summary = model_eval_curves(inputs, out, title=title)
+    summary["kind"] = kind
+    return summary

@@ -1,0 +1,90 @@
+"""Gaussian policies from files: proposal checkpoints, agent policy checkpoints, run directories.
+
+`load_gaussian` reads any mbrl-tools checkpoint that holds a `GaussianPolicy` (metadata
+`policy` = its config, `task_spec`; state `policy` = its weights): a proposal from
+`mbrl train-proposal`, or the amortized policy `policy.pt` of a finetune/transfer run
+(a run directory stands for its `policy.pt`).
+
+It also registers the behaviour-policy spec `run:PATH` (a run directory or a policy
+checkpoint), which acts with the policy *mean*, clipped to the action bounds: the
+amortized policy as it is deployed and evaluated, without planning or sampling.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from mbrl_tools.artifacts import load_checkpoint
+from mbrl_tools.envs.base import Environment, Observation
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.policies.behaviour import register_policy
+from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
+
+
+def policy_file(path: str | Path) -> Path:
+    """A run directory's policy.pt, or the path itself."""
+    path = Path(path)
+    if path.is_dir():
+        if not (path / "policy.pt").is_file():
+            raise MbrlError(f"{path}: a directory without policy.pt (not a finetune/transfer run)")
+        return path / "policy.pt"
+    return path
+
+
+def load_gaussian(path: str | Path, spec: TaskSpec | None = None) -> tuple[GaussianPolicy, dict[str, Any], Path]:
+    """(policy in eval mode, checkpoint metadata, the file read); refuses one that does not fit `spec`."""
+    path = policy_file(path)
+    blob = load_checkpoint(path)
+    meta, state = blob["metadata"], blob["state"]
+    if not isinstance(meta.get("policy"), dict) or "policy" not in state or "task_spec" not in meta:
+        raise MbrlError(f"{path}: a {meta.get('kind')!r} checkpoint without a Gaussian policy "
+                        "(metadata 'policy' and 'task_spec', state 'policy')")
+    trained = TaskSpec.from_json(meta["task_spec"])
+    policy = GaussianPolicy.from_config(trained, meta["policy"])
+    if spec is not None:
+        proprio_only = all(trained.group(g).proprioceptive for g in policy.groups)
+        errors = spec.compatibility_errors(trained, proprio_only=proprio_only)
+        if errors:
+            raise MbrlError(f"{path}: policy trained on task {meta.get('task')!r} does not fit task "
+                            f"{spec.name!r}: {'; '.join(errors)}")
+    try:
+        policy.load_state_dict(state["policy"])
+    except RuntimeError as exc:
+        raise MbrlError(f"{path}: policy weights do not fit its config ({str(exc).splitlines()[0]})") from None
+    return policy.eval(), meta, path
+
+
+class MeanPolicy:
+    """Behaviour policy acting with a Gaussian policy's mean (clipped to the bounds)."""
+
+    def __init__(self, spec: TaskSpec, policy: GaussianPolicy):
+        self.policy = policy
+        self.low = np.asarray(spec.action_minimum)
+        self.high = np.asarray(spec.action_maximum)
+
+    def reset(self, env: Environment) -> None:
+        pass
+
+    @torch.no_grad()
+    def act(self, env: Environment, observation: Observation,
+            rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        obs = {g: torch.as_tensor(observation[g], dtype=torch.float32)[None] for g in self.policy.groups}
+        mean, std = self.policy(obs)
+        action = np.clip(mean[0].double().numpy(), self.low, self.high)
+        log_prob = gaussian_log_prob(mean[0].double(), std[0].double(), torch.from_numpy(action))
+        return action, float(log_prob)
+
+
+def _from_run(spec: TaskSpec, args: str, task: Any) -> MeanPolicy:
+    if not args:
+        raise MbrlError("run policy spec needs a run directory or policy checkpoint, as in run:runs/ant-mpo")
+    policy, _, _ = load_gaussian(args, spec)
+    return MeanPolicy(spec, policy)
+
+
+register_policy("run", _from_run)
