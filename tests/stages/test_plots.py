@@ -1,0 +1,117 @@
+"""`mbrl plot`: files written, valid PNG/SVG, the expected panels, lineage, refusals."""
+
+import json
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from conftest import write_run
+
+pytest.importorskip("matplotlib")
+
+
+def count_panels(png_path) -> int:
+    """Panels in a row of the figure: the most common number of long non-background runs per line."""
+    from mbrl_tools.stages.plots import FIGURE_BACKGROUND
+
+    image = np.asarray(Image.open(png_path).convert("RGB")).astype(int)
+    bg = np.array([int(FIGURE_BACKGROUND[i:i + 2], 16) for i in (1, 3, 5)])
+    counts = []
+    for y in range(image.shape[0] // 5, image.shape[0] * 4 // 5, 7):
+        inside = np.any(np.abs(image[y] - bg) > 3, axis=-1)
+        edges = np.diff(np.concatenate([[0], inside.astype(int), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        counts.append(int(np.sum(ends - starts > image.shape[1] // 12)))
+    values, freq = np.unique([c for c in counts if c], return_counts=True)
+    return int(values[np.argmax(freq)])
+
+
+def test_learning_curves_png_has_one_panel_per_task(mbrl, runs, tmp_path):
+    out = tmp_path / "plots" / "curves.png"
+    code, stdout, err = mbrl("plot", *runs, "--out", out)
+    assert code == 0, err
+    image = Image.open(out)
+    image.verify()
+    image = Image.open(out)
+    assert image.format == "PNG" and image.size[0] > 800
+    assert image.info["mbrl:panels"] == "2"
+    assert count_panels(out) == 2
+    side = json.loads((tmp_path / "plots" / "curves.png.json").read_text())
+    assert side["kind"] == "plot" and side["panels"] == 2
+    assert len(side["parents"]) == 2 * len(runs) and all(len(p["sha256"]) == 64 for p in side["parents"])
+    assert {g["variant"] for g in side["groups"]} == {"mpo", "mpc-mpo-bc"}
+    assert all(len(g["seeds"]) == 2 for g in side["groups"])
+
+
+def test_no_suffix_writes_png_and_svg(mbrl, runs, tmp_path):
+    code, _, err = mbrl("plot", *runs[:2], "--out", tmp_path / "c")
+    assert code == 0, err
+    assert Image.open(tmp_path / "c.png").info["mbrl:panels"] == "1"
+    assert (tmp_path / "c.svg").read_text().lstrip().startswith("<?xml")
+
+
+def test_plan_eval_bars_and_model_eval_curves(mbrl, results_file, model_eval_file, tmp_path):
+    code, _, err = mbrl("plot", results_file, "--out", tmp_path / "bars.png")
+    assert code == 0, err
+    assert Image.open(tmp_path / "bars.png").info["mbrl:panels"] == "1"
+    assert count_panels(tmp_path / "bars.png") == 1
+    code, _, err = mbrl("plot", model_eval_file, "--out", tmp_path / "err.png")
+    assert code == 0, err
+    assert Image.open(tmp_path / "err.png").info["mbrl:panels"] == "3"  # all, proprio, task
+    assert count_panels(tmp_path / "err.png") == 3
+
+
+def test_seed_band_is_mean_and_standard_error():
+    from mbrl_tools.stages.plots import seed_band
+
+    a = np.array([[0.0, 0.0], [10.0, 10.0]])
+    b = np.array([[0.0, 2.0], [10.0, 12.0]])
+    x, mean, err = seed_band([a, b], points=3)
+    np.testing.assert_allclose(x, [0, 5, 10])
+    np.testing.assert_allclose(mean, [1, 6, 11])
+    np.testing.assert_allclose(err, [1, 1, 1])  # std (ddof 1) sqrt(2) / sqrt(2)
+
+
+def test_null_returns_are_counted_and_bad_lines_refused(mbrl, tmp_path):
+    run = write_run(tmp_path, "ant-walk-forward", "mpo", 0,
+                    extra_lines=['{"kind": "episode", "env_steps": 9999, "return": null}'])
+    from mbrl_tools.stages.plots import load_run
+
+    assert load_run(run).nonfinite == 1
+    bad = write_run(tmp_path, "ant-walk-forward", "mpo", 1, extra_lines=["{oops", '{"kind": "episode"}'])
+    code, _, err = mbrl("plot", bad, "--out", tmp_path / "x.png")
+    assert code == 2 and err.startswith("error:") and "metrics.jsonl" in err and len(err.strip().splitlines()) == 1
+
+
+def test_refusals(mbrl, runs, results_file, tmp_path):
+    out = tmp_path / "c.png"
+    assert mbrl("plot", runs[0], "--out", out)[0] == 0
+    code, _, err = mbrl("plot", runs[0], "--out", out)
+    assert code == 2 and "--force" in err
+    code, _, err = mbrl("plot", runs[0], results_file, "--out", tmp_path / "m.png")
+    assert code == 2 and "cannot mix" in err
+    (tmp_path / "empty").mkdir()
+    code, _, err = mbrl("plot", tmp_path / "empty", "--out", tmp_path / "n.png")
+    assert code == 2 and "neither a run directory" in err
+    code, _, err = mbrl("plot", runs[0], "--out", tmp_path / "n.pdf")
+    assert code == 2 and ".png or .svg" in err
+
+
+def test_missing_matplotlib_names_the_extra(monkeypatch, runs, tmp_path):
+    import builtins
+
+    from mbrl_tools.errors import MbrlError
+    from mbrl_tools.stages import plots
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name.startswith("matplotlib"):
+            raise ImportError(name)
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    monkeypatch.delitem(__import__("sys").modules, "matplotlib", raising=False)
+    with pytest.raises(MbrlError, match=r"pip install 'mbrl-tools\[plot\]'"):
+        plots.learning_curves(runs[:1], tmp_path / "x.png")
