@@ -43,7 +43,9 @@ CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4}
 GRID_RGBA = (0.15, 0.15, 0.15, 0.8)
 GRID_HALF_SPAN = 8  # metres of floor grid around the robot
 GL_PACKAGES = "libegl1 and libegl-mesa0 (EGL) or libosmesa6 (OSMesa), e.g. apt-get install -y libosmesa6"
-_PROBE = "import mujoco; c = mujoco.GLContext(16, 16); c.make_current(); c.free()"
+_TINY = "<mujoco><worldbody><geom size='1'/></worldbody></mujoco>"
+_PROBE = ("import mujoco; r = mujoco.Renderer(mujoco.MjModel.from_xml_string(\"" + _TINY + "\"), 16, 16); "
+          "r.update_scene(mujoco.MjData(r.model)); r.render(); r.close()")
 
 
 # -- OpenGL backend ----------------------------------------------------------------------
@@ -53,9 +55,10 @@ def _probe_here() -> str | None:
     try:
         import mujoco
 
-        context = mujoco.GLContext(16, 16)
-        context.make_current()
-        context.free()
+        renderer = mujoco.Renderer(mujoco.MjModel.from_xml_string(_TINY), 16, 16)
+        renderer.update_scene(mujoco.MjData(renderer.model))
+        renderer.render()
+        renderer.close()
         return None
     except Exception as exc:  # noqa: BLE001 - any failure means 'not this backend'
         return f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
