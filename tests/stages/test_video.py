@@ -33,7 +33,7 @@ def test_ten_frame_video_decodes_to_ten_different_frames(mbrl, backend, tmp_path
     assert min(diffs) > 0.01, diffs  # the legs move in every frame
     side = json.loads((tmp_path / "ant.mp4.json").read_text())
     assert side["kind"] == "video" and side["frames"] == 10 and side["episodes"][0]["length"] == 10
-    assert side["command"].startswith("mbrl video") or "video" in side["command"]
+    assert "command" in side and side["policy_spec"] == "gaussian:1.0" and side["parents"] == []
 
 
 def test_overlay_and_ghost_change_the_image(backend):
