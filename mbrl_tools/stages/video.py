@@ -133,11 +133,9 @@ class FrameRenderer:
         if width < 16 or height < 16 or width % 2 or height % 2:
             raise MbrlError(f"video size must be even and at least 16x16 (H.264 yuv420p), got {width}x{height}")
         self.env = env
+        self.size = (width, height)
         model = env.model
-        # The offscreen buffer bounds the image size; it is a rendering setting only.
-        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
-        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
-        self.renderer = mujoco.Renderer(model, height, width)
+        self._make_renderer()
         self.camera = mujoco.MjvCamera()
         self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         self.camera.trackbodyid = torso_body(env.task, model)
@@ -148,7 +146,6 @@ class FrameRenderer:
         self.camera.elevation = elevation
         self.ghost = ghost
         self._font = None
-        self._floor = _untextured_floor(model)
 
     def _add_grid(self, scene: Any) -> None:
         """1 m lines on an untextured floor, so that walking shows against it."""
@@ -172,12 +169,26 @@ class FrameRenderer:
                                     centre_line, identity, np.asarray(GRID_RGBA, dtype=np.float32))
                 scene.ngeom += 1
 
+    def _make_renderer(self) -> None:
+        import mujoco
+
+        model = self._model = self.env.model
+        width, height = self.size
+        # The offscreen buffer bounds the image size; it is a rendering setting only.
+        model.vis.global_.offwidth = max(model.vis.global_.offwidth, width)
+        model.vis.global_.offheight = max(model.vis.global_.offheight, height)
+        self.renderer = mujoco.Renderer(model, height, width)
+        self._floor = _untextured_floor(model)
+
     @property
     def has_ghost(self) -> bool:
         return getattr(self.env.physics, "ghost_qpos", None) is not None
 
     def render(self, ghost: bool | None = None) -> np.ndarray:
         """[height, width, 3] uint8 image of the current state."""
+        if self.env.model is not self._model:  # composer recompiles the model on its first reset
+            self.renderer.close()
+            self._make_renderer()
         self.renderer.update_scene(self.env.data, camera=self.camera)
         if self._floor is not None:
             self._add_grid(self.renderer.scene)

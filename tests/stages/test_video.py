@@ -82,3 +82,17 @@ def test_refusals(mbrl, tmp_path, monkeypatch):
     monkeypatch.setattr(video, "probe_backend", lambda name, timeout=60.0: f"{name} failed")
     with pytest.raises(MbrlError, match="libosmesa6"):
         video.rendering_backend()
+
+
+def test_renderer_follows_the_model_composer_recompiles_on_reset(backend):
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.stages.video import FrameRenderer
+
+    if not backend[1]:
+        pytest.skip("rendering needs a child process here")
+    env = make_task("ant-walk-forward", episode_steps=5).make_env(0)
+    renderer = FrameRenderer(env, 64, 48)  # before the first reset, as the stage does
+    env.reset(seed=0)
+    renderer.render()
+    assert renderer._model is env.model and renderer._floor is not None  # the corridor floor gets its grid
+    renderer.close()
