@@ -208,13 +208,22 @@ def _checkpoint(task: Task, args: str, threads: int) -> BehaviourPolicy:
     return CheckpointPolicy(task.spec, load_proposal(args, task.spec)[0])
 
 
+def _run(task: Task, args: str, threads: int) -> BehaviourPolicy:
+    if not args:
+        raise MbrlError("run policy spec needs a run directory or policy checkpoint, as in run:runs/ant-mpo")
+    from mbrl_tools.policies.checkpoint_policy import MeanPolicy
+    from mbrl_tools.policies.files import load_gaussian
+
+    return MeanPolicy(task.spec, load_gaussian(args, task.spec)[0])
+
+
 def _planner(task: Task, args: str, threads: int) -> BehaviourPolicy:
     return PlannerPolicy(task, PlannerSpec.parse(args), threads)
 
 
 PolicyFactory = Callable[[Task, str, int], BehaviourPolicy]
 POLICY_KINDS: dict[str, PolicyFactory] = {"gaussian": _gaussian, "uniform": _uniform,
-                                          "checkpoint": _checkpoint, "planner": _planner}
+                                          "checkpoint": _checkpoint, "run": _run, "planner": _planner}
 
 
 def policy_kinds() -> list[str]:
