@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import json
-import time
 from pathlib import Path
 from typing import Optional
 
@@ -14,13 +12,7 @@ from rich.console import Console
 
 from cli.common import print_json, progress
 from cli.common import parse_hidden, resolve_device
-from mbrl_tools.data.logs import LogFile
-from mbrl_tools.core.spec import TaskSpec
-from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.models.baselines import NoChange
-from mbrl_tools.models.loading import load_model
-from mbrl_tools.models.evaluation import (evaluate_models, load_eval_episodes, train_plain_mlp,
-                                          training_episodes_of)
+from mbrl_tools.stages.model_eval import model_eval as run_model_eval
 
 
 def _at(values: list[float], step: int) -> float:
@@ -57,27 +49,6 @@ def _print_table(report: dict) -> None:
                           f"mean rotation error {k['rotation_error_deg']:.2f} deg", highlight=False)
 
 
-def _plot(report: dict, path: Path) -> None:
-    try:
-        import matplotlib
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        raise MbrlError("--plot needs matplotlib (pip install matplotlib)") from None
-    fig, ax = plt.subplots(figsize=(6, 4))
-    steps = list(range(1, report["horizon"] + 1))
-    for name, r in report["models"].items():
-        ax.plot(steps, r["nmse"], label=name)
-    ax.set_xlabel("horizon step")
-    ax.set_ylabel("normalised MSE")
-    ax.set_yscale("log")
-    ax.legend()
-    ax.grid(True, alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-
-
 def model_eval(
     model: Path = typer.Option(..., "--model", help="Dynamics checkpoint from `mbrl train-model`."),
     data: list[Path] = typer.Option(..., "--data", help="Log file(s) to evaluate on (use episodes the model did not train on)."),
@@ -94,37 +65,19 @@ def model_eval(
     """Open-loop prediction error by horizon step and observation group (task observations
     included) of a dynamics model, next to 'no change' and a plain MLP predicting the whole
     next observation, on the same windows."""
-    if horizon < 1:
-        raise MbrlError("--horizon must be at least 1")
-    dev = resolve_device(device)
-    net, meta = load_model(model, device=dev)
-    spec = TaskSpec.from_json(meta["task_spec"])
-    episodes = load_eval_episodes(spec, meta["task"], data)
-    models = {"structured": net, "no-change": NoChange(spec)}
-    steps = int(meta["training"]["step"]) if baseline_steps is None else baseline_steps
-    baseline_info = None
-    if steps > 0:
-        if train_data:
-            train_eps = load_eval_episodes(spec, meta["task"], train_data)
-            source = [str(p) for p in train_data]
-        else:
-            train_eps = training_episodes_of(meta)
-            source = "checkpoint training episodes"
-        cfg = meta["training"]["config"]
-        start = time.perf_counter()
-        with progress() as bar:
-            handle = bar.add_task("train plain-MLP baseline", total=steps, status="")
-            plain = train_plain_mlp(spec, train_eps, steps, parse_hidden(baseline_hidden), cfg["seq_len"],
-                                    cfg["batch_size"], cfg["learning_rate"], seed, dev,
-                                    callback=lambda s, l: bar.update(handle, completed=s, status=f"loss {l:.4f}"))
-        models["plain-mlp"] = plain
-        baseline_info = {"steps": steps, "hidden": list(parse_hidden(baseline_hidden)), "data": source,
-                         "episodes": len(train_eps), "seconds": round(time.perf_counter() - start, 1)}
-    report = evaluate_models(models, spec, episodes, horizon, windows, seed, dev)
-    report.update({"model": str(model), "data": [str(p) for p in data], "task": meta["task"],
-                   "model_step": meta["training"]["step"], "plain_mlp_baseline": baseline_info})
-    if plot:
-        _plot(report, plot)
+    with progress() as bar:
+        handle = None
+
+        def baseline_progress(step: int, total: int, loss: float) -> None:
+            nonlocal handle
+            if handle is None:
+                handle = bar.add_task("train plain-MLP baseline", total=total, status="")
+            bar.update(handle, completed=step, status=f"loss {loss:.4f}")
+
+        report = run_model_eval(model, data, horizon, windows, train_data, baseline_steps,
+                                parse_hidden(baseline_hidden), seed, resolve_device(device), plot,
+                                callback=baseline_progress)
+    baseline_info = report["plain_mlp_baseline"]
     if json_output:
         print_json(report)
         return

@@ -9,8 +9,8 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.models.dynamics_learner import TrainConfig, train_model
+from mbrl_tools.models.dynamics_learner import TrainConfig
+from mbrl_tools.stages.train_model import train_model
 
 
 def train_model_command(
@@ -36,10 +36,6 @@ def train_model_command(
     """Train a dynamics model offline: one MLP per proprioceptive group, task observations
     integrated in closed form, open-loop multi-step loss; keeps the weights with the best
     validation loss."""
-    if steps < 1 or eval_every < 1 or batch_size < 1 or ensemble < 1:
-        raise MbrlError("--steps, --eval-every, --batch-size and --ensemble must be at least 1")
-    if integration not in ("midpoint", "next"):
-        raise MbrlError(f"--integration must be midpoint or next, got {integration!r}")
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,

@@ -9,8 +9,8 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.policies.bc_learner import ProposalConfig, train_proposal
+from mbrl_tools.policies.bc_learner import ProposalConfig
+from mbrl_tools.stages.train_proposal import train_proposal
 
 
 def train_proposal_command(
@@ -33,8 +33,6 @@ def train_proposal_command(
     """Train the task-agnostic proposal (a Gaussian over proprioceptive observations only)
     by maximum likelihood of the logged actions; keeps the weights with the best
     validation negative log-likelihood."""
-    if steps < 1 or eval_every < 1 or batch_size < 1:
-        raise MbrlError("--steps, --eval-every and --batch-size must be at least 1")
     config = ProposalConfig(steps=steps, batch_size=batch_size, hidden=parse_hidden(hidden),
                             learning_rate=learning_rate, validation_fraction=validation_fraction,
                             eval_every=eval_every, patience=patience, seed=seed)

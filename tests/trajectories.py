@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def rollout(task, seed: int, std: float, steps: int | None = None):
+def env_episode(task, seed: int, std: float, steps: int | None = None):
     """(env, physics states [T+1], task states [T+1], observations [T+1], rewards [T],
     actions [T], discounts [T]) of one episode (or its first `steps` steps)."""
     env = task.make_env(seed)

@@ -13,6 +13,9 @@ Layout (documented for users in datasets/README.md):
 Each episode is written whole and the file closed (hence flushed) before the next one,
 so a crash or a kill loses at most the episode in flight; a group without
 `complete=True` is ignored by the reader and replaced on `--resume`.
+
+`load_episodes` is the one way stages read the episodes of several logs: it checks each
+log against the spec the episodes are for and keeps each episode's file position.
 """
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from __future__ import annotations
 import json
 import os
 from pathlib import Path
-from typing import Any, Iterator
+from dataclasses import dataclass
+from typing import Any, Iterator, Literal, Sequence
 
 import h5py
 import numpy as np
@@ -135,12 +139,14 @@ class LogFile:
     def __len__(self) -> int:
         return len(self._names)
 
-    def episode(self, position: int) -> Episode:
+    def episode(self, position: int, groups: Sequence[str] | None = None) -> Episode:
+        """One complete episode; `groups`: the observation groups to read (default: all of the spec's)."""
         name = self._names[position]
+        names = [g.name for g in self.spec.observation_groups] if groups is None else list(groups)
         with _open(self.path, "r") as f:
             group = f[_EPISODES][name]
             try:
-                observations = {g.name: group["observations"][g.name][()] for g in self.spec.observation_groups}
+                observations = {g: group["observations"][g][()] for g in names}
                 arrays = {key: group[key][()] for key in STEP_FIELDS + STATE_FIELDS}
             except KeyError as exc:
                 raise MbrlError(f"{self.path}: episode {name} is missing a field ({exc})") from None
@@ -153,9 +159,9 @@ class LogFile:
             raise MbrlError(f"{self.path}: episode {name} is damaged: {exc}") from None
         return episode
 
-    def episodes(self) -> Iterator[Episode]:
+    def episodes(self, groups: Sequence[str] | None = None) -> Iterator[Episode]:
         for position in range(len(self)):
-            yield self.episode(position)
+            yield self.episode(position, groups)
 
     def summary(self) -> dict[str, Any]:
         """Episode count, steps, return statistics, spec: what `mbrl data info` prints."""
@@ -194,3 +200,57 @@ class LogFile:
             "seed": self.metadata.get("seeds"),
             "schema_version": SCHEMA_VERSION,
         }
+
+
+@dataclass
+class LoadedLogs:
+    """The complete episodes of several logs, in file order, with the file each came from."""
+
+    spec: TaskSpec  # the spec the episodes were checked against (the first log's when none was given)
+    paths: list[Path]
+    episodes: list[Episode]
+    files: list[int]  # files[i]: position in `paths` of the log that episodes[i] came from
+
+    def ids(self, episodes: Sequence[Episode] | None = None) -> list[list[int]]:
+        """[file position, episode index] of `episodes` (default: all), how checkpoints name episodes."""
+        file_of = {id(e): f for e, f in zip(self.episodes, self.files)}
+        return [[file_of[id(e)], int(e.index)] for e in (self.episodes if episodes is None else episodes)]
+
+
+def load_episodes(paths: Sequence[str | os.PathLike], spec: TaskSpec | None = None,
+                  groups: Literal["all", "proprioceptive"] = "all", purpose: str | None = None) -> LoadedLogs:
+    """Every complete episode of `paths`, in order, after checking each log fits `spec`.
+
+    `groups="proprioceptive"` checks (and reads) only the proprioceptive groups and the
+    actions, so logs of any task of one embodiment fit. Without `spec` every log must fit
+    the first. `purpose` names what the episodes are for in errors (default: the task).
+    Refused, in one line naming the file: no paths, the same file twice, a log that does
+    not fit, no complete episode at all.
+    """
+    if not paths:
+        raise MbrlError("no log files given")
+    proprio_only = groups == "proprioceptive"
+    if groups not in ("all", "proprioceptive"):
+        raise MbrlError(f"groups must be 'all' or 'proprioceptive', got {groups!r}")
+    seen: dict[Path, str] = {}
+    for path in paths:
+        key = Path(path).resolve()
+        if key in seen:
+            raise MbrlError(f"{path}: given twice (as {seen[key]} too); each log may be read once")
+        seen[key] = str(path)
+    logs = [LogFile(path) for path in paths]
+    spec = logs[0].spec if spec is None else spec
+    target = purpose or f"task {spec.name!r}"
+    read = [g.name for g in spec.proprio_groups] if proprio_only else None  # None: all of the log's
+    episodes: list[Episode] = []
+    files: list[int] = []
+    for i, log in enumerate(logs):
+        errors = spec.compatibility_errors(log.spec, proprio_only=proprio_only)
+        if errors:
+            raise MbrlError(f"{log.path}: log of task {log.task!r} does not fit {target}: {'; '.join(errors)}")
+        for episode in log.episodes(read):
+            episodes.append(episode)
+            files.append(i)
+    if not episodes:
+        raise MbrlError(f"no complete episodes in {', '.join(map(str, paths))}")
+    return LoadedLogs(spec, [Path(p) for p in paths], episodes, files)

@@ -7,15 +7,12 @@ never crossing an episode boundary.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
 
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogFile
-from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
 
 
@@ -30,23 +27,6 @@ class SequenceBatch:
     @property
     def batch_size(self) -> int:
         return int(self.actions.shape[0])
-
-
-def load_episodes(paths: Sequence[str | os.PathLike]) -> tuple[TaskSpec, list[Episode]]:
-    """All complete episodes of one or more logs of the same task spec."""
-    if not paths:
-        raise MbrlError("no log files given")
-    spec, episodes = None, []
-    for path in paths:
-        log = LogFile(path)
-        if spec is None:
-            spec = log.spec
-        else:
-            errors = spec.compatibility_errors(log.spec)
-            if errors:
-                raise MbrlError(f"{path}: does not match {paths[0]}: {'; '.join(errors)}")
-        episodes.extend(log.episodes())
-    return spec, episodes
 
 
 def split_episodes(episodes: list[Episode], validation_fraction: float,

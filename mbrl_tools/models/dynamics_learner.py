@@ -1,4 +1,4 @@
-"""Offline training of a dynamics model from logs (`mbrl train-model`).
+"""The dynamics learner: offline training of a dynamics model from logs (`mbrl train-model`).
 
 Data: the episodes of one or more logs whose spec fits the task, split by whole
 episodes into training and validation sets. Objective: the open-loop multi-step loss
@@ -29,17 +29,21 @@ import torch
 
 from mbrl_tools.core.artifacts import make_metadata, parent_record, save_checkpoint
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.data.sampler import SequenceBatch, SequenceSampler, split_episodes
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_int, check_number, check_sizes
 from mbrl_tools.models.loading import KIND, build_model
 from mbrl_tools.models.ensemble import Ensemble, member_masks
 from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_errors, kinematics_loss, torso_frame_poses
 from mbrl_tools.models.losses import multistep_loss, one_step_nll
 from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
-from mbrl_tools.training.loop import LoopConfig, TrainingLoop, open_checkpoint_for_run
+from mbrl_tools.training.loop import LoopConfig, TrainingLoop
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
+
+
+INTEGRATION_SCHEMES = ("midpoint", "next")
 
 
 @dataclass
@@ -59,6 +63,18 @@ class TrainConfig:
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
 
+    def __post_init__(self) -> None:
+        for name, minimum in (("steps", 1), ("seq_len", 2), ("batch_size", 1), ("ensemble", 1),
+                              ("validation_windows", 1), ("eval_every", 1), ("patience", 0), ("seed", 0)):
+            check_int(f"model training {name}", getattr(self, name), minimum)
+        self.hidden = check_sizes("model training hidden", self.hidden)
+        for name in ("learning_rate", "kinematics_learning_rate"):
+            check_number(f"model training {name}", getattr(self, name), 0.0, low_open=True)
+        check_number("model training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True)
+        if self.integration_scheme not in INTEGRATION_SCHEMES:
+            raise MbrlError(f"integration scheme must be {' or '.join(INTEGRATION_SCHEMES)}, "
+                            f"got {self.integration_scheme!r}")
+
     def architecture(self) -> dict[str, Any]:
         return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
                 "hidden": list(self.hidden), "stochastic": self.stochastic, "ensemble": self.ensemble,
@@ -72,30 +88,6 @@ class TrainResult:
     best_validation_loss: float
     stopped_early: bool
     history: list[dict[str, float]] = field(default_factory=list)
-
-
-def load_training_data(spec: TaskSpec, paths: Sequence[str | os.PathLike]) -> list[tuple[int, Episode]]:
-    """(file position, episode) for every complete episode; refuses logs that don't fit `spec`."""
-    if not paths:
-        raise MbrlError("no --data files given")
-    out: list[tuple[int, Episode]] = []
-    for i, path in enumerate(paths):
-        log = LogFile(path)
-        errors = spec.compatibility_errors(log.spec)
-        if errors:
-            raise MbrlError(f"{path}: log of task {log.task!r} does not fit task {spec.name!r}: {'; '.join(errors)}")
-        out.extend((i, e) for e in log.episodes())
-    if not out:
-        raise MbrlError(f"no complete episodes in {', '.join(map(str, paths))}")
-    return out
-
-
-def split(data: list[tuple[int, Episode]], fraction: float, seed: int) -> tuple[list[Episode], list[Episode], list[list[int]]]:
-    """Episode-level train/validation split; also returns validation ids [file, index]."""
-    tagged = [e for _, e in data]
-    ids = {id(e): [f, int(e.index)] for f, e in data}
-    train, val = split_episodes(tagged, fraction, seed)
-    return train, val, [ids[id(e)] for e in val]
 
 
 def kinematics_data(spec: TaskSpec, episodes: Sequence[Episode],
@@ -125,8 +117,9 @@ class Trainer:
         self.data_paths = [str(p) for p in data_paths]
         self.layout = ObsLayout.from_spec(spec)
         roles = embodiment_groups(spec)
-        data = load_training_data(spec, data_paths)
-        train, val, self.validation_ids = split(data, config.validation_fraction, config.seed)
+        data = load_episodes(data_paths, spec)
+        train, val = split_episodes(data.episodes, config.validation_fraction, config.seed)
+        self.validation_ids = data.ids(val)
         if not val:
             raise MbrlError("validation split is empty: give more episodes or a larger validation fraction")
         self.num_train_episodes, self.num_val_episodes = len(train), len(val)
@@ -286,15 +279,3 @@ class Trainer:
         loop = self.loop
         return TrainResult(loop.step, loop.stopping.best_step, loop.stopping.best, loop.stopping.stopped,
                            list(loop.history))
-
-
-def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
-                config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",
-                callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
-    """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
-    resume_from = open_checkpoint_for_run(
-        out, KIND, resume, data_paths, asdict(config), task=spec.name,
-        fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
-                    "validation_fraction", "integration_scheme"))
-    trainer = Trainer(spec, data_paths, config, device, resume_from)
-    return trainer.train(out, callback)  # a finished or stopped run returns as it is

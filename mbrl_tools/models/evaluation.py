@@ -19,20 +19,16 @@ torso-frame body poses of the logged physics states.
 
 from __future__ import annotations
 
-import os
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogFile
 from mbrl_tools.data.sampler import SequenceSampler
 from mbrl_tools.core.spec import TaskSpec
-from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.baselines import PlainMLPDynamics
 from mbrl_tools.models.dynamics_learner import kinematics_data
-from mbrl_tools.models.loading import check_spec
 from mbrl_tools.models.kinematics_model import kinematics_errors
 from mbrl_tools.models.losses import multistep_loss, open_loop
 from mbrl_tools.models.structure import ObsLayout
@@ -53,7 +49,7 @@ def evaluation_windows(episodes: Sequence[Episode], layout: ObsLayout, horizon: 
 
 
 @torch.no_grad()
-def rollout_errors(model, obs: torch.Tensor, actions: torch.Tensor, layout: ObsLayout,
+def open_loop_errors(model, obs: torch.Tensor, actions: torch.Tensor, layout: ObsLayout,
                    variance: torch.Tensor, chunk: int = 1024) -> dict[str, Any]:
     """Per-step errors of one model's open-loop predictions against `obs[:, 1:]`."""
     sq = []
@@ -117,27 +113,6 @@ def train_plain_mlp(spec: TaskSpec, episodes: Sequence[Episode], steps: int, hid
     return model.eval()
 
 
-def training_episodes_of(meta: Mapping[str, Any]) -> list[Episode]:
-    """The episodes a checkpoint was trained on (its logs minus its validation episodes)."""
-    held = {tuple(v) for v in meta["training"]["validation_episodes"]}
-    episodes = []
-    for i, parent in enumerate(meta["parents"]):
-        path = parent["path"]
-        if not os.path.exists(path):
-            raise MbrlError(f"the model's training log {path} is gone; pass --train-data for the plain-MLP baseline")
-        episodes += [e for e in LogFile(path).episodes() if (i, int(e.index)) not in held]
-    return episodes
-
-
-def load_eval_episodes(spec: TaskSpec, task: str, paths: Sequence[str | os.PathLike]) -> list[Episode]:
-    episodes = []
-    for path in paths:
-        log = LogFile(path)
-        check_spec(path, log.spec, log.task, spec)
-        episodes += list(log.episodes())
-    return episodes
-
-
 def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequence[Episode], horizon: int = 30,
                     max_windows: int = 2000, seed: int = 0, device: torch.device | str = "cpu") -> dict[str, Any]:
     """Per-horizon-step errors of every named model on the same evaluation windows."""
@@ -150,7 +125,7 @@ def evaluate_models(models: Mapping[str, Any], spec: TaskSpec, episodes: Sequenc
               "models": {}}
     kin_data = None
     for name, model in models.items():
-        report["models"][name] = rollout_errors(model, obs, actions, layout, variance.to(device))
+        report["models"][name] = open_loop_errors(model, obs, actions, layout, variance.to(device))
         kinematics = getattr(model, "kinematics", None)
         if kinematics is not None:
             if kin_data is None:

@@ -18,12 +18,13 @@ import numpy as np
 import torch
 
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
-from mbrl_tools.training.loop import LoopConfig, TrainingLoop, open_checkpoint_for_run
+from mbrl_tools.training.loop import LoopConfig, TrainingLoop
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.data.sampler import split_episodes
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_int, check_number, check_sizes
 from mbrl_tools.policies.gaussian import GaussianPolicy
 
 KIND = "proposal"
@@ -40,6 +41,13 @@ class ProposalConfig:
     patience: int = 10  # evaluations without improvement before stopping; 0: never
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        for name, minimum in (("steps", 1), ("batch_size", 1), ("eval_every", 1), ("patience", 0), ("seed", 0)):
+            check_int(f"proposal training {name}", getattr(self, name), minimum)
+        self.hidden = check_sizes("proposal training hidden", self.hidden)
+        check_number("proposal training learning_rate", self.learning_rate, 0.0, low_open=True)
+        check_number("proposal training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True)
+
 
 @dataclass
 class ProposalResult:
@@ -48,23 +56,6 @@ class ProposalResult:
     best_validation_nll: float
     stopped_early: bool
     history: list[dict[str, float]] = field(default_factory=list)
-
-
-def load_proprio_episodes(spec: TaskSpec, paths: Sequence[str | os.PathLike]) -> list[Episode]:
-    """Episodes of logs whose proprioception and actions fit `spec` (any task of the embodiment)."""
-    if not paths:
-        raise MbrlError("no --data files given")
-    episodes: list[Episode] = []
-    for path in paths:
-        log = LogFile(path)
-        errors = spec.compatibility_errors(log.spec, proprio_only=True)
-        if errors:
-            raise MbrlError(f"{path}: log of task {log.task!r} does not fit a proposal for {spec.name!r}: "
-                            f"{'; '.join(errors)}")
-        episodes.extend(log.episodes())
-    if not episodes:
-        raise MbrlError(f"no complete episodes in {', '.join(map(str, paths))}")
-    return episodes
 
 
 class StepData:
@@ -87,8 +78,8 @@ class ProposalTrainer:
                  device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
         self.spec, self.config, self.device = spec, config, torch.device(device)
         self.data_paths = [str(p) for p in data_paths]
-        episodes = load_proprio_episodes(spec, data_paths)
-        train, val = split_episodes(episodes, config.validation_fraction, config.seed)
+        data = load_episodes(data_paths, spec, groups="proprioceptive", purpose=f"a proposal for {spec.name!r}")
+        train, val = split_episodes(data.episodes, config.validation_fraction, config.seed)
         if not val:
             raise MbrlError("validation split is empty: give more episodes or a larger --validation-fraction")
         self.num_episodes = (len(train), len(val))
@@ -165,16 +156,6 @@ class ProposalTrainer:
         loop = self.loop
         return ProposalResult(loop.step, loop.stopping.best_step, loop.stopping.best, loop.stopping.stopped,
                               list(loop.history))
-
-
-def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
-                   config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
-                   callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
-    """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
-    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
-                                          fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
-    trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
-    return trainer.train(out, callback)  # a finished or stopped run returns as it is
 
 
 def load_proposal(path: str | os.PathLike, spec: TaskSpec | None = None,

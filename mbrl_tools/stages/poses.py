@@ -9,7 +9,7 @@ import numpy as np
 
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.data.logs import LogFile
+from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.poses import UPRIGHT_COS, PoseLibrary, build_pose_library, joint_names, remove_heading
 
@@ -17,14 +17,14 @@ from mbrl_tools.envs.poses import UPRIGHT_COS, PoseLibrary, build_pose_library, 
 def harvest_pose_library(log_path: str | os.PathLike, count: int, seed: int = 0,
                          metadata: dict[str, Any] | None = None) -> PoseLibrary:
     """Poses sampled uniformly from the physics states of a log (upright, not fallen)."""
-    log = LogFile(log_path)
+    log = load_episodes([log_path])
     embodiment = log.spec.embodiment
     body = get_embodiment(embodiment)
     layout = body.kin.layout
     if log.spec.physics_state_size != layout.size:
         raise MbrlError(f"{log_path}: physics states of size {log.spec.physics_state_size}, "
                         f"expected {layout.size} for {embodiment}")
-    states = np.concatenate([ep.physics_states for ep in log.episodes()], axis=0)
+    states = np.concatenate([ep.physics_states for ep in log.episodes], axis=0)
     qpos = layout.get(states, "qpos")
     qvel = layout.get(states, "qvel")
     kin = body.kin.compute(states, velocities=False)

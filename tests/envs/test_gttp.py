@@ -8,7 +8,7 @@ import pytest
 
 from mbrl_tools.envs import gttp
 from mbrl_tools.envs.registry import make_task
-from trajectories import rollout
+from trajectories import env_episode
 
 TASKS = ["ant-gttp", "op3-gttp"]
 
@@ -30,7 +30,7 @@ def test_spec_dimensions(task):
 
 
 def test_batched_equals_env(task):
-    env, states, tstates, obs, rewards, actions, discounts = rollout(task, seed=5, std=0.3)
+    env, states, tstates, obs, rewards, actions, discounts = env_episode(task, seed=5, std=0.3)
     batched = task.observe(states, tstates)
     for name in batched:
         np.testing.assert_allclose(batched[name], np.array([o[name] for o in obs]), atol=1e-8, err_msg=name)

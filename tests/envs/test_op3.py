@@ -11,7 +11,7 @@ from mbrl_tools.envs.op3 import assets as op3_assets
 from mbrl_tools.envs.op3.embodiment import WALK_POSE
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
-from trajectories import rollout
+from trajectories import env_episode
 
 
 def test_op3_model_facts():
@@ -36,7 +36,7 @@ def test_walk_spec(direction):
 
 def test_walk_batched_equals_env():
     task = make_task("op3-walk-backward", episode_steps=40)
-    _, states, tstates, obs, rewards, actions, discounts = rollout(task, seed=3, std=0.15)
+    _, states, tstates, obs, rewards, actions, discounts = env_episode(task, seed=3, std=0.15)
     batched = task.observe(states, tstates)
     for name in batched:
         np.testing.assert_allclose(batched[name], np.array([o[name] for o in obs]), atol=1e-8, err_msg=name)
@@ -46,7 +46,7 @@ def test_walk_batched_equals_env():
 
 def test_walk_pose_regulariser_and_direction():
     fwd = make_task("op3-walk-forward", episode_steps=5)
-    _, states, tstates, _, _, actions, _ = rollout(fwd, seed=0, std=0.0, steps=3)
+    _, states, tstates, _, _, actions, _ = env_episode(fwd, seed=0, std=0.0, steps=3)
     bwd = make_task("op3-walk-backward", episode_steps=5)
     # Same state, opposite directions: the velocity term flips, the pose term stays.
     r_f = fwd.reward(states[1:], tstates[:-1], actions)
@@ -72,7 +72,7 @@ def test_op3_falls_and_terminates():
 
 def test_op3_standing_does_not_terminate():
     task = make_task("op3-walk-forward", episode_steps=30)
-    _, _, _, _, _, _, discounts = rollout(task, seed=1, std=0.0)
+    _, _, _, _, _, _, discounts = env_episode(task, seed=1, std=0.0)
     assert len(discounts) == 30 and np.all(discounts == 1.0)
 
 

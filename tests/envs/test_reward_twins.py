@@ -9,7 +9,7 @@ from mbrl_tools.envs.gttp import CONSTANTS, planner_reward_from_obs, planner_rew
 from mbrl_tools.envs.op3.embodiment import WALK_POSE
 from mbrl_tools.envs.op3.walk import walk_reward, walk_reward_torch
 from mbrl_tools.envs.registry import make_task
-from trajectories import rollout
+from trajectories import env_episode
 
 
 @pytest.mark.parametrize("embodiment", sorted(CONSTANTS))
@@ -33,7 +33,7 @@ def test_op3_walk_reward_twin():
 
 def test_ant_walk_reward_twin():
     task = make_task("ant-walk-forward", episode_steps=6)
-    _, states, tstates, obs, rewards, actions, _ = rollout(task, seed=2, std=0.5)
+    _, states, tstates, obs, rewards, actions, _ = env_episode(task, seed=2, std=0.5)
     expected = task.reward(states[1:], tstates[1:], actions)
     batch = task.observe(states[1:], tstates[1:])
     got = ant_walk_reward_torch(torch.as_tensor(batch["sensors_velocimeter"]), torch.as_tensor(batch["target_direction"]))

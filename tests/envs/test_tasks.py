@@ -7,7 +7,7 @@ import pytest
 
 from mbrl_tools.envs.registry import UnknownTaskError, make_task, task_names
 from mbrl_tools.core.spec import TaskSpec
-from trajectories import rollout
+from trajectories import env_episode
 
 FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "walker-stand", "walker-walk",
                     "walker-run", "humanoid-stand", "humanoid-walk", "humanoid-run"]
@@ -15,7 +15,7 @@ FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "walker-stand", "wa
 
 def _trajectory(task, steps, seed=0, std=0.7):
     """Step the real environment; return what it observed and the logged states."""
-    _, states, task_states, obs, rewards, actions, _ = rollout(task, seed, std, steps)
+    _, states, task_states, obs, rewards, actions, _ = env_episode(task, seed, std, steps)
     return obs, states, task_states, actions, rewards
 
 

@@ -79,13 +79,13 @@ def test_refusals(mbrl, tiny_log, tmp_path):
 
 def test_data_whose_spec_differs_is_refused_naming_the_mismatch(tiny_log):
     from mbrl_tools.envs.registry import make_task
-    from mbrl_tools.models.dynamics_learner import load_training_data
+    from mbrl_tools.data.logs import load_episodes
 
     spec = make_task("ant-walk-forward").spec
     other = dataclasses.replace(spec, name="other", observation_groups=spec.observation_groups[:-1]
                                 + (ObsGroup("target_direction", (4,), False),))
     with pytest.raises(MbrlError, match=r"does not fit task 'other'.*shape differs for \['target_direction'\]"):
-        load_training_data(other, [tiny_log])
+        load_episodes([tiny_log], other)
 
 
 def test_model_loads_only_onto_a_fitting_task(mbrl, tiny_log, tmp_path):

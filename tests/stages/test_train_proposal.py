@@ -10,7 +10,8 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.policies.bc_learner import ProposalConfig, load_proposal, train_proposal
+from mbrl_tools.policies.bc_learner import ProposalConfig, load_proposal
+from mbrl_tools.stages.train_proposal import train_proposal
 
 MEAN, STD = np.linspace(-0.4, 0.4, 8), 0.1
 

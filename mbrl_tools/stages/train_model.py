@@ -1,0 +1,32 @@
+"""`mbrl train-model`: train (or resume training of) a dynamics model from logs.
+
+The stage: refuse an existing checkpoint without `resume` (and, on resume, one of another
+task, data or fixed option), then run the dynamics learner
+(`models.dynamics_learner.Trainer`) in the one training loop. Options are validated by
+`TrainConfig` itself.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict
+from typing import Callable, Sequence
+
+import torch
+
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.models.dynamics_learner import TrainConfig, Trainer, TrainResult
+from mbrl_tools.models.loading import KIND
+from mbrl_tools.training.loop import open_checkpoint_for_run
+
+
+def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
+                config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",
+                callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
+    """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
+    resume_from = open_checkpoint_for_run(
+        out, KIND, resume, data_paths, asdict(config), task=spec.name,
+        fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
+                    "validation_fraction", "integration_scheme"))
+    trainer = Trainer(spec, data_paths, config, device, resume_from)
+    return trainer.train(out, callback)  # a finished or stopped run returns as it is

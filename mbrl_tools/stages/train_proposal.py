@@ -1,0 +1,28 @@
+"""`mbrl train-proposal`: train (or resume) a task-agnostic proposal by behavioural cloning.
+
+The stage: the same checkpoint/resume refusals as train-model, then the BC learner
+(`policies.bc_learner.ProposalTrainer`) in the one training loop. Options are validated
+by `ProposalConfig` itself.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import asdict
+from typing import Callable, Sequence
+
+import torch
+
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.policies.bc_learner import KIND, ProposalConfig, ProposalResult, ProposalTrainer
+from mbrl_tools.training.loop import open_checkpoint_for_run
+
+
+def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
+                   config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
+                   callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
+    """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
+    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
+                                          fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
+    trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
+    return trainer.train(out, callback)  # a finished or stopped run returns as it is
