@@ -217,10 +217,6 @@ POLICY_KINDS: dict[str, PolicyFactory] = {"gaussian": _gaussian, "uniform": _uni
                                           "checkpoint": _checkpoint, "planner": _planner}
 
 
-def policy_kinds() -> list[str]:
-    return sorted(POLICY_KINDS)
-
-
 def make_policy(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPolicy:
     """The behaviour policy a spec string names, for `task`; `threads`: the worker's share of cores."""
     kind, _, args = policy_spec.partition(":")

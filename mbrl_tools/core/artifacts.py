@@ -114,10 +114,3 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
         raise MbrlError(f"{path}: is a {found!r} checkpoint, expected {kind!r}")
     return blob
 
-
-def export_checkpoint(path: str | os.PathLike, out: str | os.PathLike) -> None:
-    """Copy a checkpoint without its resume state (optimiser, RNG): a smaller file to ship."""
-    blob = load_checkpoint(path)
-    state = {k: v for k, v in blob["state"].items() if k != "resume"}
-    metadata = dict(blob["metadata"], exported_from=parent_record(path, blob["metadata"].get("kind", "")))
-    save_checkpoint(out, metadata, state)

@@ -190,10 +190,6 @@ class Trainer:
             out.update(self.kinematics_validation())
         return out
 
-    @property
-    def step_count(self) -> int:
-        return self.loop.step
-
     def metadata(self) -> dict[str, Any]:
         cfg = asdict(self.config)
         cfg["hidden"] = list(cfg["hidden"])

@@ -6,7 +6,7 @@ import pytest
 
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.logs import LogFile, LogWriter
+from mbrl_tools.data.logs import LogFile, LogWriter, load_episodes
 from mbrl_tools.data.sampler import SequenceSampler, split_episodes
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
@@ -129,3 +129,50 @@ def test_sampler_refuses_short_episodes_and_split_is_by_episode(spec):
     train, val = split_episodes(episodes, 0.2, seed=0)
     assert len(train) == 4 and len(val) == 1
     assert {e.index for e in train}.isdisjoint({e.index for e in val})
+
+
+def test_load_episodes_keeps_file_order_and_positions(tmp_path, spec):
+    a, b = tmp_path / "a.h5", tmp_path / "b.h5"
+    for path, indices in ((a, (0, 1)), (b, (0, 1, 2))):
+        writer = LogWriter(path, _metadata(spec))
+        for i in indices:
+            writer.write(_fake_episode(spec, i, 4 + i, offset=0.5 if path == b else 0.0))
+    data = load_episodes([b, a], spec)
+    assert data.spec == spec and data.files == [0, 0, 0, 1, 1]
+    assert data.ids() == [[0, 0], [0, 1], [0, 2], [1, 0], [1, 1]]
+    assert data.ids(data.episodes[3:4]) == [[1, 0]]
+    assert data.episodes[0].observations["joints_pos"][0, 0] == 0.5  # b's first episode comes first
+    assert load_episodes([a]).spec == spec  # no spec given: the log's own
+
+
+def test_load_episodes_refusals_name_the_file(tmp_path, spec):
+    good = tmp_path / "good.h5"
+    LogWriter(good, _metadata(spec)).write(_fake_episode(spec, 0, 4))
+    with pytest.raises(MbrlError, match="given twice"):
+        load_episodes([good, tmp_path / "." / "good.h5"], spec)
+    with pytest.raises(MbrlError, match="no log files given"):
+        load_episodes([], spec)
+    empty = tmp_path / "empty.h5"
+    LogWriter(empty, _metadata(spec))
+    with pytest.raises(MbrlError, match="no complete episodes in .*empty.h5"):
+        load_episodes([empty], spec)
+    walker = make_task("walker-walk").spec
+    with pytest.raises(MbrlError, match=r"good.h5: log of task 'ant-walk-forward' does not fit task 'walker-walk'"):
+        load_episodes([good], walker)
+    other = tmp_path / "walker.h5"
+    LogWriter(other, _metadata(walker, task="walker-walk")).write(_fake_episode(walker, 0, 4))
+    with pytest.raises(MbrlError, match=r"walker.h5: .*does not fit task 'ant-walk-forward'.*embodiment") as info:
+        load_episodes([good, other])  # without a spec, every log must fit the first
+    assert "\n" not in str(info.value)
+    with pytest.raises(MbrlError, match="does not fit a proposal for 'walker-walk'"):
+        load_episodes([good], walker, groups="proprioceptive", purpose="a proposal for 'walker-walk'")
+
+
+def test_load_episodes_proprioceptive_reads_only_those_groups_of_any_task(tmp_path, spec):
+    gttp = make_task("ant-gttp").spec  # the same body and actions, other task observations
+    path = tmp_path / "gttp.h5"
+    LogWriter(path, _metadata(gttp, task="ant-gttp")).write(_fake_episode(gttp, 0, 4))
+    with pytest.raises(MbrlError, match="does not fit task 'ant-walk-forward'.*observation groups differ"):
+        load_episodes([path], spec)
+    data = load_episodes([path], spec, groups="proprioceptive")
+    assert set(data.episodes[0].observations) == {g.name for g in spec.proprio_groups}

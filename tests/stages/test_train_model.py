@@ -161,3 +161,51 @@ def test_kill_9_then_resume_continues_from_last_checkpoint(tiny_log, tmp_path):
     resume = load_checkpoint(out)["state"]["resume"]
     assert resume["step"] == target
     assert [h["step"] for h in resume["history"]][-3:] == [saved, saved + 10, saved + 20]
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"steps": 0}, "steps must be an integer of at least 1, got 0"),
+    ({"seq_len": 1}, "seq_len must be an integer of at least 2"),
+    ({"learning_rate": float("nan")}, "learning_rate must be a finite number, got nan"),
+    ({"learning_rate": 0.0}, r"learning_rate must be in \(0, inf\]"),
+    ({"validation_fraction": 1.0}, r"validation_fraction must be in \[0, 1\)"),
+    ({"hidden": ()}, "hidden needs at least one positive"),
+    ({"patience": -1}, "patience must be an integer of at least 0"),
+    ({"integration_scheme": "euler"}, "integration scheme must be midpoint or next, got 'euler'"),
+])
+def test_train_config_refuses_bad_values(change, message):
+    from mbrl_tools.models.dynamics_learner import TrainConfig
+
+    with pytest.raises(MbrlError, match=message):
+        TrainConfig(**change)
+    assert TrainConfig(hidden=[8, 8]).hidden == (8, 8)
+
+
+def test_cli_bad_options_are_one_line_errors(mbrl, tiny_log, tmp_path):
+    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "m.pt"]
+    for option, message in ((["--eval-every", "0"], "eval_every must be an integer of at least 1"),
+                            (["--lr", "inf"], "learning_rate must be a finite number"),
+                            (["--integration", "euler"], "integration scheme must be midpoint or next")):
+        code, _, err = mbrl(*base, *option)
+        assert code == 2 and message in err and err.count("\n") == 1, err
+    code, _, err = mbrl(*base, tiny_log)  # --data and the extra argument name the same file
+    assert code == 2 and "given twice" in err
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_model_eval_stage_trains_the_baseline_on_given_logs(mbrl, tiny_log, tmp_path):
+    from mbrl_tools.stages.model_eval import model_eval
+
+    out = tmp_path / "m.pt"
+    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "10",
+                *TINY)[0] == 0
+    seen = []
+    report = model_eval(out, [tiny_log], horizon=3, windows=50, train_data=[tiny_log], baseline_steps=4,
+                        baseline_hidden=(8,), callback=lambda step, total, loss: seen.append((step, total)))
+    assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]
+    assert report["plain_mlp_baseline"]["data"] == [str(tiny_log)] and report["windows"] == 50
+    assert len(report["models"]["plain-mlp"]["nmse"]) == 3
+    with pytest.raises(MbrlError, match="horizon must be an integer of at least 1"):
+        model_eval(out, [tiny_log], horizon=0)
+    with pytest.raises(MbrlError, match="given twice"):
+        model_eval(out, [tiny_log, tiny_log], baseline_steps=0)

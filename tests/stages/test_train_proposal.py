@@ -94,3 +94,15 @@ def test_collect_with_a_checkpoint_policy(tmp_path, mbrl):
     code, _, err = mbrl("collect", "--task", "walker-walk", "--policy", f"checkpoint:{ckpt}", "--episodes", "1",
                         "--out", tmp_path / "c.h5")
     assert code == 2 and "does not fit task 'walker-walk'" in err
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"steps": 0}, "steps must be an integer of at least 1"),
+    ({"batch_size": 2.5}, "batch_size must be an integer"),
+    ({"learning_rate": float("inf")}, "learning_rate must be a finite number"),
+    ({"validation_fraction": -0.1}, r"validation_fraction must be in \[0, 1\)"),
+    ({"hidden": (16, 0)}, "hidden needs at least one positive"),
+])
+def test_proposal_config_refuses_bad_values(change, message):
+    with pytest.raises(MbrlError, match=message):
+        ProposalConfig(**change)
