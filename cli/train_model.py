@@ -9,8 +9,7 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.models.dynamics_learner import TrainConfig
-from mbrl_tools.stages.train_model import train_model
+from mbrl_tools.stages.train_model import TrainConfig, train_model
 
 
 def train_model_command(

@@ -9,8 +9,7 @@ import typer
 
 from cli.common import parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.policies.bc_learner import ProposalConfig
-from mbrl_tools.stages.train_proposal import train_proposal
+from mbrl_tools.stages.train_proposal import ProposalConfig, train_proposal
 
 
 def train_proposal_command(

@@ -19,6 +19,8 @@ from mbrl_tools.models.dynamics_learner import TrainConfig, Trainer, TrainResult
 from mbrl_tools.models.loading import KIND
 from mbrl_tools.training.loop import open_checkpoint_for_run
 
+__all__ = ["TrainConfig", "TrainResult", "train_model"]  # the stage's config comes with it, for cli/
+
 
 def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                 config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",

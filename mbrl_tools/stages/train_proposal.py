@@ -17,6 +17,8 @@ from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.policies.bc_learner import KIND, ProposalConfig, ProposalResult, ProposalTrainer
 from mbrl_tools.training.loop import open_checkpoint_for_run
 
+__all__ = ["ProposalConfig", "ProposalResult", "train_proposal"]  # the stage's config comes with it, for cli/
+
 
 def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                    config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
