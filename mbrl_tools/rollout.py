@@ -29,8 +29,13 @@ class EpisodeJob:
 
     def seeds(self) -> tuple[int, np.random.Generator]:
         """(environment seed, policy generator) of this episode."""
-        env_seq, policy_seq = np.random.SeedSequence([self.base_seed, self.index]).spawn(2)
-        return int(env_seq.generate_state(1)[0] & 0x7FFFFFFF), np.random.default_rng(policy_seq)
+        return episode_seeds(self.base_seed, self.index)
+
+
+def episode_seeds(base_seed: int, index: int) -> tuple[int, np.random.Generator]:
+    """(environment seed, policy generator) of episode `index` of a run seeded `base_seed`."""
+    env_seq, policy_seq = np.random.SeedSequence([base_seed, index]).spawn(2)
+    return int(env_seq.generate_state(1)[0] & 0x7FFFFFFF), np.random.default_rng(policy_seq)
 
 
 _TASKS: dict[tuple, Task] = {}
@@ -62,6 +67,13 @@ def run_episode(job: EpisodeJob) -> Episode:
     """Run one full episode of `job` and return its record."""
     task, env, policy = _worker_objects(job)
     env_seed, rng = job.seeds()
+    return record_episode(task, env, policy, env_seed, rng, job.index)
+
+
+def record_episode(task: Task, env: Environment, policy: Any, env_seed: int,
+                   rng: np.random.Generator, index: int) -> Episode:
+    """Run one episode of a behaviour policy (`reset(env)`, `act(env, obs, rng) -> (action,
+    log_prob)`) from `env.reset(seed=env_seed)`, recording all the log schema holds."""
     timestep = env.reset(seed=env_seed)
     policy.reset(env)
     groups = [g.name for g in task.spec.observation_groups]
@@ -82,7 +94,7 @@ def run_episode(job: EpisodeJob) -> Episode:
         task_states.append(env.task_state())
     nu = task.spec.action_size
     return Episode(
-        index=job.index,
+        index=index,
         seed=env_seed,
         observations={g: np.asarray(v, dtype=np.float32) for g, v in observations.items()},
         actions=np.asarray(actions, dtype=np.float32).reshape(-1, nu),

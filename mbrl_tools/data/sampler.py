@@ -63,6 +63,25 @@ def split_episodes(episodes: list[Episode], validation_fraction: float,
     return train, val
 
 
+STEP_KEYS = ("actions", "rewards", "discounts", "log_probs")
+
+
+def window_count(length: int, seq_len: int) -> int:
+    """Windows of `seq_len` observations in an episode of `length` steps (0 if it is shorter)."""
+    return max(0, length + 2 - seq_len)
+
+
+def gather_windows(observations: dict[str, np.ndarray], steps: dict[str, np.ndarray],
+                   start_obs: np.ndarray, start_step: np.ndarray, seq_len: int) -> SequenceBatch:
+    """Windows of flat per-row arrays: observation rows start_obs[b] + (0..T-1) and step rows
+    start_step[b] + (0..T-2); the starts must lie `window_count` within their episode."""
+    t = np.arange(seq_len)
+    obs_idx = np.asarray(start_obs)[:, None] + t
+    step_idx = np.asarray(start_step)[:, None] + t[:-1]
+    return SequenceBatch(observations={g: v[obs_idx] for g, v in observations.items()},
+                         **{key: steps[key][step_idx] for key in STEP_KEYS})
+
+
 class SequenceSampler:
     """Uniform sampling of length-`seq_len` windows over a set of episodes."""
 
@@ -78,12 +97,12 @@ class SequenceSampler:
         groups = list(usable[0].observations)
         self._obs = {g: np.concatenate([e.observations[g] for e in usable]).astype(np.float32) for g in groups}
         self._steps = {key: np.concatenate([getattr(e, key) for e in usable]).astype(np.float32)
-                       for key in ("actions", "rewards", "discounts", "log_probs")}
+                       for key in STEP_KEYS}
         obs_offsets = np.cumsum([0] + [e.length + 1 for e in usable])[:-1]
         step_offsets = np.cumsum([0] + [e.length for e in usable])[:-1]
         starts_obs, starts_step = [], []
         for e, o, s in zip(usable, obs_offsets, step_offsets):
-            n = e.length + 2 - seq_len  # window starts in this episode
+            n = window_count(e.length, seq_len)  # window starts in this episode
             starts_obs.append(o + np.arange(n))
             starts_step.append(s + np.arange(n))
         self._start_obs = np.concatenate(starts_obs)
@@ -95,16 +114,8 @@ class SequenceSampler:
 
     def windows(self, positions: np.ndarray) -> SequenceBatch:
         """The windows at the given positions in [0, num_windows)."""
-        t = np.arange(self.seq_len)
-        obs_idx = self._start_obs[positions, None] + t
-        step_idx = self._start_step[positions, None] + t[:-1]
-        return SequenceBatch(
-            observations={g: v[obs_idx] for g, v in self._obs.items()},
-            actions=self._steps["actions"][step_idx],
-            rewards=self._steps["rewards"][step_idx],
-            discounts=self._steps["discounts"][step_idx],
-            log_probs=self._steps["log_probs"][step_idx],
-        )
+        return gather_windows(self._obs, self._steps, self._start_obs[positions],
+                              self._start_step[positions], self.seq_len)
 
     def sample(self, batch_size: int = 256) -> SequenceBatch:
         return self.windows(self._rng.integers(0, self.num_windows, size=batch_size))
