@@ -1,0 +1,1 @@
+"""Agents that learn from replay: MPO (+BC) with a distributional critic (`agents.mpo`)."""

@@ -1,0 +1,109 @@
+"""`MPOConfig`: the MPO learner's hyper-parameters, validated when built.
+
+Defaults are the paper's (appendix D.3) and Acme's where the paper is silent:
+N = 20 target-policy samples per state, ε = 0.1 (the paper sweeps 0.1, 0.5),
+ε_Σ = 1e-5, ε_μ = 1e-2 (the top of the paper's sweep 5e-4..1e-2; with a per-dimension
+constraint Acme's rule of thumb is ε_μ / action-dims, so 1e-2 is the least restrictive
+per-dimension choice and lets a freshly initialised policy move), duals as softplus
+parameters initialised as in Acme (θ_η 10, θ_μ 10, θ_Σ 1000), Adam 3e-4 for policy and
+critic and 1e-4 for the duals, hard target copies every 200 steps, a 101-bin critic.
+`critic_v_min/max = None` derives the critic support from the task (see
+`networks.critic_support`). `small()` is a preset for the 2-core machines.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields, replace
+from typing import Any
+
+from mbrl_tools.errors import MbrlError
+
+
+@dataclass(frozen=True)
+class MPOConfig:
+    discount: float = 0.99
+    num_samples: int = 20
+    epsilon: float = 0.1
+    epsilon_mean: float = 1e-2
+    epsilon_std: float = 1e-5
+    init_log_temperature: float = 10.0
+    init_log_alpha_mean: float = 10.0
+    init_log_alpha_std: float = 1000.0
+    alpha: float = 1.0  # weight of J_MPO
+    bc_weight: float = 0.0  # β, weight of J_BC
+    retrace_lambda: float = 1.0
+    target_update_period: int = 200
+    policy_lr: float = 3e-4
+    critic_lr: float = 3e-4
+    dual_lr: float = 1e-4
+    grad_clip: float = 40.0  # global grad-norm clip per optimiser (Acme: 40); 0 disables
+    critic_bins: int = 101
+    critic_v_min: float | None = None
+    critic_v_max: float | None = None
+    policy_hidden: tuple[int, ...] = (256, 256, 256)
+    critic_hidden: tuple[int, ...] = (512, 512, 256)
+    seed: int = 0  # the learner's torch generator (action samples) and network init
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "policy_hidden", tuple(int(h) for h in self.policy_hidden))
+        object.__setattr__(self, "critic_hidden", tuple(int(h) for h in self.critic_hidden))
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in ("policy_hidden", "critic_hidden", "critic_v_min", "critic_v_max"):
+                continue
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise MbrlError(f"MPO config: {f.name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise MbrlError(f"MPO config: {f.name} must be finite, got {value}")
+        if not 0.0 < self.discount < 1.0:
+            raise MbrlError(f"MPO config: discount must be in (0, 1), got {self.discount}")
+        for name in ("num_samples", "target_update_period"):
+            if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
+                raise MbrlError(f"MPO config: {name} must be a positive integer, got {getattr(self, name)}")
+        if int(self.critic_bins) != self.critic_bins or self.critic_bins < 2:
+            raise MbrlError(f"MPO config: critic_bins must be an integer >= 2, got {self.critic_bins}")
+        for name in ("epsilon", "epsilon_mean", "epsilon_std", "policy_lr", "critic_lr", "dual_lr"):
+            if not getattr(self, name) > 0:
+                raise MbrlError(f"MPO config: {name} must be positive, got {getattr(self, name)}")
+        for name in ("alpha", "bc_weight", "grad_clip"):
+            if getattr(self, name) < 0:
+                raise MbrlError(f"MPO config: {name} must be >= 0, got {getattr(self, name)}")
+        if self.alpha == 0 and self.bc_weight == 0:
+            raise MbrlError("MPO config: alpha and bc_weight are both 0, the policy would never learn")
+        if not 0.0 <= self.retrace_lambda <= 1.0:
+            raise MbrlError(f"MPO config: retrace_lambda must be in [0, 1], got {self.retrace_lambda}")
+        for name in ("policy_hidden", "critic_hidden"):
+            sizes = getattr(self, name)
+            if not sizes or any(h < 1 for h in sizes):
+                raise MbrlError(f"MPO config: {name} must be a non-empty list of positive sizes, got {list(sizes)}")
+        if (self.critic_v_min is None) != (self.critic_v_max is None):
+            raise MbrlError("MPO config: give both critic_v_min and critic_v_max, or neither")
+        if self.critic_v_min is not None:
+            lo, hi = float(self.critic_v_min), float(self.critic_v_max)
+            if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+                raise MbrlError(f"MPO config: critic support needs finite v_min < v_max, got [{lo}, {hi}]")
+
+    @classmethod
+    def small(cls, **overrides: Any) -> "MPOConfig":
+        """A preset for 2-core CPU machines: smaller networks, the paper's losses."""
+        base = {"policy_hidden": (256, 256), "critic_hidden": (256, 256)}
+        base.update(overrides)
+        return cls(**base)
+
+    def replace(self, **changes: Any) -> "MPOConfig":
+        return replace(self, **changes)
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        out["policy_hidden"] = list(self.policy_hidden)
+        out["critic_hidden"] = list(self.critic_hidden)
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> "MPOConfig":
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise MbrlError(f"MPO config: unknown fields {unknown}")
+        return cls(**data)

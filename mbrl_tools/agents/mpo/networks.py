@@ -1,0 +1,127 @@
+"""The MPO agent's networks: a distributional critic over a task-derived support, and the policy.
+
+Critic (paper figure 9b, Acme's control torso): all observation groups and the action,
+Linear -> LayerNorm -> tanh, then Linear -> ELU layers, then a linear head to `bins`
+logits over a fixed support z; Q(o, a) = sum softmax(logits) * z. The first layer is split
+into an observation part and an action part (W [o; a] = W_o o + W_a a): the observation
+part is computed once per state and broadcast over the N sampled actions of each state,
+which is mathematically the same layer and saves most of the first layer's cost.
+
+Policy: the existing `GaussianPolicy` over all groups (tanh-scaled mean, softplus std +
+1e-4), so actors, planners and checkpoints load it unchanged. `make_policy` only changes
+its initial head weights (small, zero bias), as Acme does, so a fresh policy has mean ~0
+and std softplus(0) + 1e-4 ~ 0.69.
+
+Critic support per task (`critic_support`): [r_min, r_max] / (1 - γ) from per-step
+reward bounds, at γ = 0.99:
+  walker-*, humanoid-*   r in [0, 1] (dm_control tolerances)            -> [0, 100]
+  ant-walk-*             r = v . e_target, m/s, negative when walking
+                         the wrong way; the Ant sustains about 3 m/s    -> r in [-1, 3] -> [-100, 300]
+                         (the paper's 0..300 top)
+  op3-walk-*             r = v . e_target + 0.1 pose term; the OP3 is
+                         slower (well under 1 m/s)                      -> r in [-0.5, 1.1] -> [-50, 110]
+  ant-gttp, op3-gttp     r = r_dense (in [0, 1]) + 50 on success; a new
+                         target follows each success, so the bonus comes
+                         at most about once per 10 steps (the Ant needs
+                         10 steps above threshold; for the OP3, N = 1,
+                         this is a declared assumption)                 -> r in [0, 1 + 50/10] -> [0, 600]
+Targets outside the support are clipped, counted (`support_clipped_fraction`) and warned
+about once by the learner; `MPOConfig.critic_v_min/max` override the derived support.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import torch
+from torch import nn
+
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.policies.gaussian import GaussianPolicy
+
+# Per-step reward bounds by task-name prefix (see the module docstring for the why).
+REWARD_BOUNDS: dict[str, tuple[float, float]] = {
+    "walker-": (0.0, 1.0),
+    "humanoid-": (0.0, 1.0),
+    "ant-walk-": (-1.0, 3.0),
+    "op3-walk-": (-0.5, 1.1),
+    "ant-gttp": (0.0, 6.0),
+    "op3-gttp": (0.0, 6.0),
+}
+
+
+def task_reward_bounds(spec: TaskSpec) -> tuple[float, float]:
+    """Declared per-step reward bounds (r_min, r_max) of a task, by its name."""
+    for prefix, bounds in REWARD_BOUNDS.items():
+        if spec.name.startswith(prefix):
+            return bounds
+    raise MbrlError(f"no reward bounds known for task {spec.name!r}: set critic_v_min and critic_v_max")
+
+
+def critic_support(spec: TaskSpec, discount: float, reward_bounds: tuple[float, float] | None = None,
+                   bins: int = 101, v_min: float | None = None, v_max: float | None = None) -> torch.Tensor:
+    """The critic's `bins` equally spaced values: [v_min, v_max] if given, else bounds / (1 - γ)."""
+    if v_min is None or v_max is None:
+        r_min, r_max = reward_bounds if reward_bounds is not None else task_reward_bounds(spec)
+        v_min, v_max = r_min / (1.0 - discount), r_max / (1.0 - discount)
+    if not (math.isfinite(v_min) and math.isfinite(v_max) and v_min < v_max):
+        raise MbrlError(f"critic support needs finite v_min < v_max, got [{v_min}, {v_max}]")
+    return torch.linspace(float(v_min), float(v_max), int(bins))
+
+
+def flat_observation(spec: TaskSpec, observation: dict[str, torch.Tensor], batch_dims: int) -> torch.Tensor:
+    """All observation groups (spec order), flattened and concatenated: [*batch, D]."""
+    parts = []
+    for group in spec.observation_groups:
+        value = observation[group.name]
+        parts.append(value.reshape(*value.shape[:batch_dims], group.size))
+    return torch.cat(parts, dim=-1)
+
+
+class DistributionalCritic(nn.Module):
+    """logits(o, a) over `support`; `q(...)` is the mean under softmax(logits)."""
+
+    def __init__(self, spec: TaskSpec, support: torch.Tensor, hidden: Sequence[int] = (512, 512, 256)):
+        super().__init__()
+        hidden = [int(h) for h in hidden]
+        obs_size = sum(g.size for g in spec.observation_groups)
+        self.obs_in = nn.Linear(obs_size, hidden[0])
+        self.action_in = nn.Linear(spec.action_size, hidden[0], bias=False)
+        self.norm = nn.LayerNorm(hidden[0])
+        layers: list[nn.Module] = []
+        for a, b in zip(hidden[:-1], hidden[1:]):
+            layers += [nn.Linear(a, b), nn.ELU()]
+        self.torso = nn.Sequential(*layers)
+        self.head = nn.Linear(hidden[-1], support.numel())
+        nn.init.zeros_(self.head.bias)
+        with torch.no_grad():  # small head: the initial distribution is near uniform
+            self.head.weight.mul_(1e-2)
+        self.register_buffer("support", support.clone().float())
+        # one Linear over [o; a] in effect: initialise it as such (fan-in of both parts)
+        bound = 1.0 / math.sqrt(obs_size + spec.action_size)
+        for layer in (self.obs_in, self.action_in):
+            nn.init.uniform_(layer.weight, -bound, bound)
+        nn.init.uniform_(self.obs_in.bias, -bound, bound)
+
+    def forward(self, obs_flat: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Logits [*batch, bins] for obs [*batch, D] and actions [*batch, nu], or [S, *batch, bins]
+        for actions [S, *batch, nu] (S actions per state; the observation part is shared)."""
+        h_obs = self.obs_in(obs_flat)
+        h_act = self.action_in(actions.to(h_obs.dtype))
+        x = torch.tanh(self.norm(h_obs + h_act))  # broadcasts over a leading sample dimension
+        return self.head(self.torso(x))
+
+    def mean(self, logits: torch.Tensor) -> torch.Tensor:
+        """Q = sum softmax(logits) * z, in fp32."""
+        return torch.softmax(logits.float(), dim=-1) @ self.support
+
+
+def make_policy(spec: TaskSpec, hidden: Sequence[int]) -> GaussianPolicy:
+    """The agent's policy (all groups) with a small initial head: mean ~ center, std ~ 0.69."""
+    policy = GaussianPolicy.policy(spec, hidden)
+    with torch.no_grad():
+        policy.head.weight.mul_(1e-2)
+        policy.head.bias.zero_()
+    return policy
