@@ -1,0 +1,135 @@
+"""Benchmark of the MPO agent's learner (and, later, its actors): steps per second.
+
+    OMP_NUM_THREADS=1 python benchmarks/agent.py [--quick] [--threads 1,2] [--precisions fp32,bf16]
+                                                 [--rows learner] [--json]
+
+Learner rows: one `MPOLearner.step` at the paper's batch (256 sequences x T = 10, N = 20
+target-policy samples per state, policy 256x3, critic 512-512-256) and at the `small()`
+preset (critic 256x2) on an Ant-walking-shaped task (40 observations, 8 actions), for each
+thread count and precision, with the split of one step: targets (target policy and target
+critic on the N samples and the executed actions), Retrace, critic (online forward and
+loss), policy (forwards, E-step, M-step, BC) and backward+optimiser. Timings are medians
+of timed steps after warm-up; the machine is shared, so compare ratios within one run.
+
+Each row kind is a function `rows_<name>(args) -> list[dict]` registered in ROWS: add
+rows (e.g. actor steps/s) by adding a function.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from mbrl_tools.agents.mpo.config import MPOConfig
+from mbrl_tools.agents.mpo.learner import MPOLearner
+from mbrl_tools.data.sampler import SequenceBatch
+from mbrl_tools.envs.spec import ObsGroup, TaskSpec
+
+ANT_GROUPS = (("joints_pos", 8), ("joints_vel", 8), ("sensors_velocimeter", 3), ("sensors_gyro", 3),
+              ("end_effectors_pos", 12), ("world_zaxis", 3), ("target_direction", 3))
+
+
+def ant_spec() -> TaskSpec:
+    """The ant-walk spec's groups and action shape (built without compiling MuJoCo)."""
+    groups = tuple(ObsGroup(n, (s,), n != "target_direction") for n, s in ANT_GROUPS)
+    return TaskSpec("ant-walk-forward", "ant", groups, (8,), (-1.0,) * 8, (1.0,) * 8, 0.02, 0.005, 1000, 3, 0)
+
+
+def random_batch(spec: TaskSpec, batch: int, length: int, seed: int = 0) -> SequenceBatch:
+    rng = np.random.default_rng(seed)
+    f = np.float32
+    return SequenceBatch(
+        observations={g.name: rng.normal(size=(batch, length, *g.shape)).astype(f) for g in spec.observation_groups},
+        actions=rng.uniform(-1, 1, (batch, length - 1, spec.action_size)).astype(f),
+        rewards=rng.uniform(0, 2, (batch, length - 1)).astype(f),
+        discounts=np.ones((batch, length - 1), f),
+        log_probs=rng.uniform(-8, -4, (batch, length - 1)).astype(f))
+
+
+def cpu_isa() -> str:
+    capability = torch.backends.cpu.get_cpu_capability()
+    try:
+        flags = open("/proc/cpuinfo").read().split("flags")[1].split("\n")[0].split()
+    except (OSError, IndexError):
+        flags = []
+    extra = [f for f in ("avx512_bf16", "amx_bf16", "amx_tile") if f in flags]
+    return " ".join([capability] + extra)
+
+
+def time_learner(config: MPOConfig, precision: str, threads: int, batch: int, length: int,
+                 warmup: int, steps: int) -> dict:
+    torch.set_num_threads(threads)
+    spec = ant_spec()
+    learner = MPOLearner(spec, config, precision=precision)
+    data = random_batch(spec, batch, length)
+    for _ in range(warmup):
+        learner.step(data)
+    totals, parts = [], {}
+    for _ in range(steps):
+        learner.step(data)
+        for key, value in learner.last_timings.items():
+            parts.setdefault(key, []).append(value)
+        totals.append(learner.last_timings["total"])
+    median = statistics.median(totals)
+    row = {"row": "learner", "threads": threads, "precision": precision, "batch": batch, "T": length,
+           "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
+           "policy": "x".join(map(str, config.policy_hidden)), "steps_per_s": 1.0 / median}
+    for key in ("targets", "retrace", "critic", "policy", "optimizer"):
+        row[f"{key}_ms"] = 1e3 * statistics.median(parts[key])
+    return row
+
+
+def rows_learner(args) -> list[dict]:
+    presets = {"paper": MPOConfig(), "small": MPOConfig.small()}
+    warmup, steps = (1, 3) if args.quick else (3, 10)
+    rows = []
+    for name, config in presets.items():
+        for threads in args.threads:
+            for precision in args.precisions:
+                row = time_learner(config, precision, threads, args.batch, args.length, warmup, steps)
+                row["preset"] = name
+                rows.append(row)
+                if not args.json:
+                    print_row(row)
+    return rows
+
+
+ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {"learner": rows_learner}
+
+
+def print_row(row: dict) -> None:
+    split = " ".join(f"{k[:-3]} {row[k]:7.1f}" for k in row if k.endswith("_ms"))
+    print(f"{row['row']:8s} {row.get('preset', ''):6s} threads {row['threads']} {row['precision']:4s} "
+          f"B {row['batch']} T {row['T']} N {row['N']} critic {row['critic']:11s} "
+          f"{row['steps_per_s']:7.2f} steps/s | ms: {split}", flush=True)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="1 warm-up and 3 timed steps per row")
+    parser.add_argument("--threads", default="1,2")
+    parser.add_argument("--precisions", default="fp32,bf16")
+    parser.add_argument("--batch", type=int, default=256)
+    parser.add_argument("--length", type=int, default=10)
+    parser.add_argument("--rows", default=",".join(ROWS), help=f"row kinds: {', '.join(ROWS)}")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args()
+    args.threads = [int(t) for t in args.threads.split(",")]
+    args.precisions = args.precisions.split(",")
+    if not args.json:
+        print(f"torch {torch.__version__}, CPU ISA: {cpu_isa()}", flush=True)
+    rows = []
+    for name in args.rows.split(","):
+        rows += ROWS[name](args)
+    if args.json:
+        print(json.dumps({"isa": cpu_isa(), "torch": torch.__version__, "rows": rows}, indent=1))
+
+
+if __name__ == "__main__":
+    main()
