@@ -22,7 +22,7 @@ app = typer.Typer(
 )
 
 _STAGES = ("tasks", "collect", "data", "poses", "train_model", "model_eval",
-           "train_proposal", "plan_eval")
+           "train_proposal", "plan_eval", "finetune")
 
 for _stage in _STAGES:
     try:

@@ -95,6 +95,16 @@ class LogWriter:
         with _open(self.path, "r") as f:
             return {int(g.attrs["index"]) for g in f[_EPISODES].values() if g.attrs.get("complete", False)}
 
+    def remove(self, indices: set[int] | list[int]) -> None:
+        """Delete episodes by index (a resumed agent run drops those written after its checkpoint)."""
+        if not indices:
+            return
+        with _open(self.path, "a") as f:
+            for index in indices:
+                name = f"{int(index):06d}"
+                if name in f[_EPISODES]:
+                    del f[_EPISODES][name]
+
     def write(self, episode: Episode) -> None:
         episode.validate()
         with _open(self.path, "a") as f:

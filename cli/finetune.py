@@ -1,0 +1,118 @@
+"""`mbrl finetune`: learn a policy with MPO or MPO+BC from its own actors' data."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, parse_hidden, task_config
+from mbrl_tools.agents.mpo.config import MPOConfig
+from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, finetune
+
+_D = FinetuneConfig(task="")
+_M = MPOConfig()
+
+
+def _hidden(text: Optional[str], option: str) -> Optional[tuple[int, ...]]:
+    if text is None:
+        return None
+    try:
+        return parse_hidden(text)
+    except Exception as exc:  # parse_hidden names --hidden; say which option it was
+        raise type(exc)(str(exc).replace("--hidden", option)) from None
+
+
+def finetune_command(
+    task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
+    variant: str = typer.Option("mpo", "--variant", help="mpo (α 1, β 0) or mpo-bc (α 1, β --bc-weight). "
+                                "mpc-mpo and mpc-mpo-bc need the MPC actor (not yet available)."),
+    steps: int = typer.Option(_D.steps, "--steps", help="Environment steps to run to, counting those before a "
+                              "--resume; the episode in progress when they are reached is finished."),
+    out: Optional[Path] = typer.Option(None, "--out", help="Run directory (" + ", ".join(FILES) + "); default "
+                                       "runs/TASK-VARIANT-seedSEED. Refused if it exists, unless --resume."),
+    seed: int = typer.Option(_D.seed, "--seed", help="Seed of everything: network init, learner and replay "
+                             "sampling, episode i's start and action noise (derived from (seed, i))."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (an "
+                                "episode boundary), bit-for-bit for one actor. Same task, variant and options; "
+                                "only --steps, --actors and --device may change."),
+    epsilon: float = typer.Option(_M.epsilon, "--epsilon", help="MPO E-step KL bound ε (paper sweeps 0.1, 0.5)."),
+    epsilon_mean: float = typer.Option(_M.epsilon_mean, "--epsilon-mean", help="Per-dimension KL bound ε_μ on "
+                                       "the policy mean (paper sweeps 5e-4..1e-2)."),
+    epsilon_std: float = typer.Option(_M.epsilon_std, "--epsilon-std", help="Per-dimension KL bound ε_Σ on the "
+                                      "policy std (paper: 1e-5)."),
+    bc_weight: Optional[float] = typer.Option(None, "--bc-weight", help=f"β, weight of the BC loss on executed "
+                                              f"actions (mpo-bc only; default {DEFAULT_BC_WEIGHT}; the paper "
+                                              f"tuned it per task over 0.001, 0.01, 0.1, 1).", show_default=False),
+    batch_size: int = typer.Option(_D.batch_size, "--batch-size", help="Sequences per learner step (paper: 256)."),
+    sequence_length: int = typer.Option(_D.sequence_length, "--sequence-length", help="Observations per sampled "
+                                        "sequence, T (T-1 actions; paper: 10)."),
+    steps_per_update: Optional[int] = typer.Option(None, "--steps-per-update", help="Rate limit: actor steps per "
+                                                   "learner step (default: the paper's 16 on GTTP tasks, 8 "
+                                                   "otherwise).", show_default=False),
+    replay_size: int = typer.Option(_D.replay_size, "--replay-size", help="Replay capacity in transitions (whole "
+                                    "episodes, oldest dropped first)."),
+    min_replay: int = typer.Option(_D.min_replay, "--min-replay", help="Transitions collected before learning "
+                                   "starts; then learner steps catch up to env steps / --steps-per-update."),
+    eval_every: int = typer.Option(_D.eval_every, "--eval-every", help="Environment steps between evaluations "
+                                   "of the policy mean (also at the start and the end; each rewrites policy.pt)."),
+    eval_episodes: int = typer.Option(_D.eval_episodes, "--eval-episodes", help="Fresh episodes per evaluation."),
+    episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
+    config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
+    precision: str = typer.Option(_D.precision, "--precision", help="fp32, or bf16 (critic forwards under "
+                                  "bfloat16 autocast; losses and optimisers stay fp32)."),
+    critic_hidden: str = typer.Option(",".join(map(str, _M.critic_hidden)), "--critic-hidden",
+                                      help="Critic MLP layer sizes, comma-separated (paper: 512,512,256)."),
+    policy_hidden: Optional[str] = typer.Option(None, "--policy-hidden", help="Policy MLP layer sizes (default "
+                                                f"{','.join(map(str, _M.policy_hidden))}, or the --policy "
+                                                "checkpoint's).", show_default=False),
+    actors: int = typer.Option(_D.actors, "--actors", help="Actor processes. 1: in-process and reproducible. "
+                               "N >= 2: N processes fed the latest weights; which weights an episode uses "
+                               "depends on timing, so such runs are NOT reproducible."),
+    policy: Optional[Path] = typer.Option(None, "--policy", help="Start the policy from this checkpoint (a "
+                                          "policy.pt of another run, or any proposal checkpoint over all of the "
+                                          "task's observation groups).", show_default=False),
+    metrics_every: int = typer.Option(_D.metrics_every, "--metrics-every", help="Learner steps per 'learner' line "
+                                      "of metrics.jsonl (means over those steps)."),
+    device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
+) -> None:
+    """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1 with
+    p_plan = 0), rate-limited so results do not depend on machine speed. Writes a run
+    directory: run.json, agent.pt (resume state), episodes.h5 (every actor episode, the
+    `collect` log schema), metrics.jsonl (episodes, evaluations of the policy mean,
+    learner statistics) and policy.pt (for plan-eval --proposal / collect --policy checkpoint:)."""
+    if device.startswith("cuda"):
+        from cli.common import resolve_device
+
+        device = resolve_device(device)
+    cfg = FinetuneConfig(
+        task=task, variant=variant, steps=steps, seed=seed, episode_steps=episode_steps,
+        task_config={k: v for k, v in task_config(None, config).items()}, epsilon=epsilon,
+        epsilon_mean=epsilon_mean, epsilon_std=epsilon_std, bc_weight=bc_weight, batch_size=batch_size,
+        sequence_length=sequence_length, steps_per_update=steps_per_update, replay_size=replay_size,
+        min_replay=min_replay, eval_every=eval_every, eval_episodes=eval_episodes, metrics_every=metrics_every,
+        precision=precision, critic_hidden=_hidden(critic_hidden, "--critic-hidden"),
+        policy_hidden=_hidden(policy_hidden, "--policy-hidden"), actors=actors,
+        policy=str(policy) if policy is not None else None, device=device)
+
+    def callback(kind: str, record: dict) -> None:
+        if kind == "episode":
+            console.print(f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
+                          f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
+                          f"{record['learner_steps_per_second']:5.1f} learn/s", highlight=False)
+        elif kind == "eval":
+            console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
+                          + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
+                          highlight=False)
+
+    result = finetune(cfg, out, resume=resume, callback=callback)
+    last = result.last_eval or {}
+    typer.echo(f"{result.out}: {result.env_steps} env steps, {result.learner_steps} learner steps, "
+               f"{result.episodes} episodes ({result.seconds:.1f} s this run); last eval return "
+               f"{last.get('return_mean', float('nan')):.2f} at env step {last.get('env_steps')}")
+
+
+def register(app: typer.Typer) -> None:
+    app.command("finetune", short_help="Learn a policy with MPO / MPO+BC from actor data (a run directory).")(
+        finetune_command)

@@ -1,0 +1,1 @@
+"""Stages: the library behind each `mbrl` command; the only place that reads options and writes artifacts."""

@@ -1,0 +1,676 @@
+"""`mbrl finetune`: learn a policy with MPO(+BC) from actor data (paper section 4, Alg. 1).
+
+One run lives in one directory:
+
+    run.json        what was run: task, variant, seed, the full config, parents (with sha256),
+                    code and package versions (artifacts.make_metadata); resumes appended
+    agent.pt        resume state at an episode boundary, written atomically after every
+                    episode: learner.state_dict() (networks, optimisers, duals, torch RNG),
+                    the replay's numpy RNG, counters, the order and lengths of the episodes
+                    it has seen, the metrics line count and partial metric sums
+    episodes.h5     every finished actor episode, in the log schema of `mbrl collect`
+                    (so a run's data feeds train-model / train-proposal / data info)
+    metrics.jsonl   one JSON object per line: "episode" (each finished episode), "eval"
+                    (policy mean on fresh episodes), "learner" (means over the last
+                    --metrics-every learner steps of every statistic learner.step returns);
+                    non-finite numbers are null
+    policy.pt       the actors' current policy as a `proposal` checkpoint (what
+                    `plan-eval --proposal` and `collect --policy checkpoint:` load),
+                    rewritten at every evaluation
+
+The loop (one in-process actor, the default): run an episode with the latest published
+weights -> append it to episodes.h5 and the replay -> run learner steps until
+learner_steps == env_steps // steps_per_update (once min_replay transitions were seen)
+-> write metrics -> evaluate the policy mean every eval_every env steps -> checkpoint.
+Everything is a function of the seed and the options (episode i's seeds derive from
+(seed, i), the replay and learner own their generators), so a run is reproducible and a
+`--resume` after a kill continues it bit-for-bit, losing at most the episode in flight:
+episodes and metric lines written after the checkpoint are dropped and the replay is
+refilled from episodes.h5.
+
+With `actors >= 2`, that many worker processes run episodes with the latest published
+weights (versioned; each episode records the version it used) and send them back
+through a queue; the rate limiter holds across them. Which weights an episode gets then
+depends on timing: such runs are not reproducible.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import datetime as _dt
+import json
+import math
+import multiprocessing
+import os
+import queue
+import signal
+import sys
+import time
+from dataclasses import asdict, dataclass, field, fields, replace
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+
+from mbrl_tools.agents.mpo.actor import Actor
+from mbrl_tools.agents.mpo.config import MPOConfig
+from mbrl_tools.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import LogFile, LogWriter
+from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
+from mbrl_tools.envs.spec import TaskSpec
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.rollout import cached_task
+
+RUN_KIND = "run"
+AGENT_KIND = "agent"
+POLICY_KIND = "proposal"  # what load_proposal (plan-eval --proposal, collect checkpoint:) accepts
+FILES = ("run.json", "agent.pt", "episodes.h5", "metrics.jsonl", "policy.pt")
+
+# β of mpo-bc when --bc-weight is not given. The paper tuned β per task over
+# {0.001, 0.01, 0.1, 1} and does not list the winners. Without a planner (p_plan = 0) the
+# BC term clones the replayed actions of older policies: a pull towards past behaviour,
+# not towards a better teacher, so the default is small.
+DEFAULT_BC_WEIGHT = 0.01
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the paper's variants: objective α·J_MPO + β·J_BC, actor p_plan."""
+
+    alpha: float
+    bc_weight: float  # default β
+    p_plan: float
+    needs: str = ""  # why it cannot run yet (empty: it can)
+
+
+VARIANTS: dict[str, Variant] = {
+    "mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.0),
+    "mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.0),
+    "mpc-mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.5, needs="the MPC actor (next issue)"),
+    "mpc-mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.5, needs="the MPC actor (next issue)"),
+}
+
+_MPO_DEFAULTS = MPOConfig()
+
+
+def default_steps_per_update(task: str) -> int:
+    """The paper's rate limit: 16 actor steps per learner step on GTTP tasks, 8 on walking (and the suite)."""
+    return 16 if "gttp" in task else 8
+
+
+@dataclass(frozen=True)
+class FinetuneConfig:
+    """Every option of a run. None means 'derive it' (see `resolved`)."""
+
+    task: str
+    variant: str = "mpo"
+    steps: int = 1_000_000  # env steps to run to (counting steps before a resume)
+    seed: int = 0
+    episode_steps: int | None = None  # task default when None
+    task_config: dict[str, Any] = field(default_factory=dict)
+    epsilon: float = _MPO_DEFAULTS.epsilon
+    epsilon_mean: float = _MPO_DEFAULTS.epsilon_mean
+    epsilon_std: float = _MPO_DEFAULTS.epsilon_std
+    bc_weight: float | None = None  # the variant's β when None
+    batch_size: int = 256
+    sequence_length: int = 10
+    steps_per_update: int | None = None  # 16 on GTTP tasks, else 8
+    replay_size: int = 1_000_000
+    min_replay: int = 1000
+    eval_every: int = 10_000
+    eval_episodes: int = 5
+    metrics_every: int = 100
+    precision: str = "fp32"
+    critic_hidden: tuple[int, ...] = _MPO_DEFAULTS.critic_hidden
+    policy_hidden: tuple[int, ...] | None = None  # MPOConfig's, or the --policy checkpoint's
+    actors: int = 1
+    policy: str | None = None  # a policy checkpoint to start from
+    device: str = "cpu"
+
+    # options that may change on --resume (they do not change what the run computes,
+    # except actors, whose runs are not reproducible anyway)
+    RESUMABLE = ("steps", "actors", "device")
+
+    def to_json(self) -> dict[str, Any]:
+        out = asdict(self)
+        for key in ("critic_hidden", "policy_hidden"):
+            out[key] = list(out[key]) if out[key] is not None else None
+        return out
+
+    def resolved(self, policy_hidden: tuple[int, ...] | None = None) -> "FinetuneConfig":
+        """Defaults filled in; `policy_hidden` is the --policy checkpoint's when there is one."""
+        variant = VARIANTS[self.variant]
+        return replace(
+            self,
+            bc_weight=variant.bc_weight if self.bc_weight is None else self.bc_weight,
+            steps_per_update=self.steps_per_update or default_steps_per_update(self.task),
+            policy_hidden=tuple(self.policy_hidden or policy_hidden or _MPO_DEFAULTS.policy_hidden),
+            critic_hidden=tuple(self.critic_hidden),
+        )
+
+    def mpo_config(self) -> MPOConfig:
+        variant = VARIANTS[self.variant]
+        return MPOConfig(epsilon=self.epsilon, epsilon_mean=self.epsilon_mean, epsilon_std=self.epsilon_std,
+                         alpha=variant.alpha, bc_weight=float(self.bc_weight), policy_hidden=self.policy_hidden,
+                         critic_hidden=self.critic_hidden, seed=self.seed)
+
+    def full_task_config(self) -> dict[str, Any]:
+        config = dict(self.task_config)
+        if self.episode_steps is not None:
+            config["episode_steps"] = self.episode_steps
+        return config
+
+
+def validate(config: FinetuneConfig) -> None:
+    """Refuse bad options with one line each, before any work."""
+    if config.variant not in VARIANTS:
+        raise MbrlError(f"unknown variant {config.variant!r}; known: {', '.join(VARIANTS)}")
+    variant = VARIANTS[config.variant]
+    if variant.needs:
+        raise MbrlError(f"variant {config.variant} (p_plan {variant.p_plan}) needs {variant.needs}; "
+                        f"available now: {', '.join(k for k, v in VARIANTS.items() if not v.needs)}")
+    for f in fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, float) and not math.isfinite(value):
+            raise MbrlError(f"--{f.name.replace('_', '-')} must be a finite number, got {value}")
+    positive = ("steps", "batch_size", "replay_size", "eval_every", "eval_episodes", "metrics_every", "actors")
+    for name in positive:
+        if getattr(config, name) < 1:
+            raise MbrlError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(config, name)}")
+    if config.episode_steps is not None and config.episode_steps < 1:
+        raise MbrlError(f"--episode-steps must be at least 1, got {config.episode_steps}")
+    if config.steps_per_update is not None and config.steps_per_update < 1:
+        raise MbrlError(f"--steps-per-update must be at least 1, got {config.steps_per_update}")
+    if config.sequence_length < 2:
+        raise MbrlError(f"--sequence-length must be at least 2, got {config.sequence_length}")
+    if config.min_replay < 0:
+        raise MbrlError(f"--min-replay must be >= 0, got {config.min_replay}")
+    if config.min_replay > config.replay_size:
+        raise MbrlError(f"--min-replay {config.min_replay} exceeds --replay-size {config.replay_size}")
+    for name in ("epsilon", "epsilon_mean", "epsilon_std"):
+        if not getattr(config, name) > 0:
+            raise MbrlError(f"--{name.replace('_', '-')} must be positive, got {getattr(config, name)}")
+    if config.bc_weight is not None:
+        if config.bc_weight < 0:
+            raise MbrlError(f"--bc-weight must be >= 0, got {config.bc_weight}")
+        if variant.bc_weight == 0 and config.bc_weight != 0:
+            raise MbrlError(f"variant {config.variant} has no BC term (β = 0); use --variant "
+                            f"{config.variant}-bc to set --bc-weight")
+    if config.precision not in ("fp32", "bf16"):
+        raise MbrlError(f"--precision must be fp32 or bf16, got {config.precision!r}")
+    for name in ("critic_hidden", "policy_hidden"):
+        sizes = getattr(config, name)
+        if sizes is not None and (not sizes or min(sizes) < 1):
+            raise MbrlError(f"--{name.replace('_', '-')} needs positive layer sizes, got {list(sizes)}")
+
+
+def _jsonable(value: Any) -> Any:
+    """Non-finite floats -> None (valid JSON), numpy scalars -> Python numbers."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        return float(value) if math.isfinite(value) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    return value
+
+
+def write_json_atomic(path: Path, data: Any) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+class MetricsLog:
+    """Appends JSON lines, flushed one by one, and counts them (the count goes into checkpoints)."""
+
+    def __init__(self, path: Path, keep_lines: int | None = None):
+        self.path = path
+        if keep_lines is None:
+            self.path.write_text("")
+            self.lines = 0
+        else:  # resume: drop what was written after the checkpoint (possibly half a line)
+            with open(self.path, "rb") as f:
+                kept = f.read().split(b"\n")[:keep_lines]
+            if len(kept) < keep_lines:
+                raise MbrlError(f"{path}: has {len(kept)} lines, the checkpoint counted {keep_lines}")
+            tmp = path.with_name(path.name + ".tmp")
+            tmp.write_bytes(b"".join(line + b"\n" for line in kept))
+            os.replace(tmp, path)
+            self.lines = keep_lines
+        self._file = open(self.path, "a")
+
+    def write(self, record: dict[str, Any]) -> None:
+        self._file.write(json.dumps(_jsonable(record), allow_nan=False) + "\n")
+        self._file.flush()
+        self.lines += 1
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def load_start_policy(path: str | os.PathLike, spec: TaskSpec,
+                      hidden: tuple[int, ...] | None) -> tuple[dict[str, Any], tuple[int, ...], dict[str, Any]]:
+    """(weights, hidden sizes, parent record) of a --policy checkpoint that fits `spec`."""
+    blob = load_checkpoint(path, POLICY_KIND)
+    meta = blob["metadata"]
+    trained = TaskSpec.from_json(meta["task_spec"])
+    errors = spec.compatibility_errors(trained)
+    if errors:
+        raise MbrlError(f"{path}: policy of task {meta['task']!r} does not fit task {spec.name!r}: "
+                        f"{'; '.join(errors)}")
+    groups = [g.name for g in spec.observation_groups]
+    if list(meta["policy"]["groups"]) != groups:
+        raise MbrlError(f"{path}: is a policy over {meta['policy']['groups']}; finetune needs one over all "
+                        f"observation groups of {spec.name} {groups} (a task-agnostic proposal does not fit)")
+    trained_hidden = tuple(int(h) for h in meta["policy"]["hidden"])
+    if hidden is not None and tuple(hidden) != trained_hidden:
+        raise MbrlError(f"--policy-hidden {list(hidden)} differs from the --policy checkpoint's {list(trained_hidden)}")
+    return blob["state"]["policy"], trained_hidden, parent_record(path, POLICY_KIND)
+
+
+def _default_learner(spec: TaskSpec, config: MPOConfig, device: str, precision: str) -> Any:
+    from mbrl_tools.agents.mpo.learner import MPOLearner
+
+    return MPOLearner(spec, config, device=device, precision=precision)
+
+
+LearnerFactory = Callable[[TaskSpec, MPOConfig, str, str], Any]
+Callback = Callable[[str, dict[str, Any]], None]
+
+
+def _eval_seed(seed: int, eval_count: int) -> int:
+    """Seed of the eval_count-th evaluation: fresh episodes each time, disjoint from actor seeds."""
+    return int(np.random.SeedSequence([seed, 0xE7A1, eval_count]).generate_state(1)[0] & 0x7FFFFFFF)
+
+
+@dataclass
+class RunResult:
+    out: str
+    env_steps: int
+    learner_steps: int
+    episodes: int
+    last_eval: dict[str, Any] | None
+    seconds: float
+
+
+class FinetuneRun:
+    """One run directory: setup (fresh or resumed), the loop, checkpoints."""
+
+    def __init__(self, config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
+                 learner_factory: LearnerFactory | None = None, callback: Callback | None = None):
+        validate(config)
+        self.out = Path(out) if out is not None else Path("runs") / f"{config.task}-{config.variant}-seed{config.seed}"
+        self.callback = callback or (lambda kind, record: None)
+        task = cached_task(config.task, config.full_task_config())  # unknown task / bad task option: refused here
+        self.spec = task.spec
+        if config.sequence_length > self.spec.episode_steps + 1:
+            raise MbrlError(f"--sequence-length {config.sequence_length} is longer than an episode "
+                            f"({self.spec.episode_steps} steps, {self.spec.episode_steps + 1} observations)")
+        if config.replay_size < self.spec.episode_steps:
+            raise MbrlError(f"--replay-size {config.replay_size} is smaller than one episode "
+                            f"({self.spec.episode_steps} steps)")
+        start_weights, parents, policy_hidden = None, [], None
+        if config.policy is not None:
+            start_weights, policy_hidden, parent = load_start_policy(config.policy, self.spec, config.policy_hidden)
+            parents.append(parent)
+        self.config = config.resolved(policy_hidden)
+        self.parents = parents
+        mpo_config = self.config.mpo_config()  # validated by MPOConfig
+        paths = {name: self.out / name for name in FILES}
+        self.paths = paths
+        blob = self._check_out(resume)
+        factory = learner_factory or _default_learner
+        self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
+        if start_weights is not None and blob is None:
+            self._load_start_weights(start_weights)
+        self.limiter = RateLimiter(self.config.steps_per_update, self.config.min_replay,
+                                   slack=self.config.steps_per_update)
+        self.replay = Replay(self.config.replay_size, self.config.sequence_length, seed=self.config.seed)
+        self.actor = Actor(self.config.task, self.config.policy_hidden, self.config.seed,
+                           self.config.full_task_config())
+        # counters (all in the checkpoint)
+        self.env_steps = 0
+        self.episodes = 0
+        self.next_index = 0
+        self.episode_order: list[int] = []
+        self.episode_lengths: list[int] = []
+        self.eval_count = 0
+        self.next_eval = 0
+        self.last_eval: dict[str, Any] | None = None
+        self.sums: dict[str, float] = {}
+        self.sum_count = 0
+        self.wall_offset = 0.0
+        self._started = time.perf_counter()
+        self._rate_start = (0, 0, self._started)
+        self._weights_cache: tuple[int, Any] | None = None
+        if blob is None:
+            self._start_fresh()
+        else:
+            self._restore(blob)
+
+    # ------------------------------------------------------------------ setup
+
+    def _run_metadata(self) -> dict[str, Any]:
+        return make_metadata(RUN_KIND, self.config.task, self.spec.to_json(),
+                             seeds={"seed": self.config.seed, "episodes": "SeedSequence([seed, index])",
+                                    "evaluations": "SeedSequence([seed, 0xE7A1, eval_count])"},
+                             parents=self.parents, variant=self.config.variant, seed=self.config.seed,
+                             config=self.config.to_json(), mpo_config=self.config.mpo_config().to_json(),
+                             p_plan=VARIANTS[self.config.variant].p_plan, files=list(FILES))
+
+    def _check_out(self, resume: bool) -> dict[str, Any] | None:
+        """The checkpoint to resume from (None: a fresh run), after checking it fits."""
+        if not resume:
+            if self.out.exists():
+                raise MbrlError(f"{self.out} exists; pass --resume to continue it or choose another --out")
+            return None
+        run_json = self.paths["run.json"]
+        if not run_json.exists():
+            raise MbrlError(f"{self.out}: nothing to resume (no run.json)")
+        try:
+            old = json.loads(run_json.read_text())
+        except (OSError, ValueError) as exc:
+            raise MbrlError(f"{run_json}: unreadable ({exc})") from None
+        if old.get("task") != self.config.task:
+            raise MbrlError(f"{self.out}: cannot resume, it is a run of task {old.get('task')!r}, not {self.config.task!r}")
+        if old.get("variant") != self.config.variant:
+            raise MbrlError(f"{self.out}: cannot resume, it is a run of variant {old.get('variant')!r}, "
+                            f"not {self.config.variant!r}")
+        new = self.config.to_json()
+        for key, value in new.items():
+            if key in FinetuneConfig.RESUMABLE:
+                continue
+            if old["config"].get(key) != value:
+                raise MbrlError(f"{self.out}: cannot resume with {key}={value!r}; the run used "
+                                f"{old['config'].get(key)!r}")
+        if not self.paths["agent.pt"].exists():
+            return {}  # killed before its first checkpoint: start it again in place
+        return load_checkpoint(self.paths["agent.pt"], AGENT_KIND)
+
+    def _load_start_weights(self, weights: dict[str, Any]) -> None:
+        """Start policy (online and target) from a checkpoint's weights."""
+        for name in ("policy", "target_policy"):
+            module = getattr(self.learner, name, None)
+            if module is not None:
+                module.load_state_dict({k: v.to(next(module.parameters()).device) for k, v in weights.items()})
+
+    def _log_metadata(self) -> dict[str, Any]:
+        return make_metadata("log", self.config.task, self.spec.to_json(),
+                             seeds={"base_seed": self.config.seed, "derivation": "SeedSequence([seed, index])"},
+                             parents=[{"path": str(self.paths["run.json"]), "kind": RUN_KIND}],
+                             policy=f"mpo-actor:{self.config.variant}", finetune_run=str(self.out))
+
+    def _start_fresh(self) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        for name in ("episodes.h5", "agent.pt", "policy.pt"):
+            self.paths[name].unlink(missing_ok=True)  # only when restarting a run killed before its first checkpoint
+        write_json_atomic(self.paths["run.json"], {**self._run_metadata(), "resumes": []})
+        self.writer = LogWriter(self.paths["episodes.h5"], self._log_metadata())
+        self.metrics = MetricsLog(self.paths["metrics.jsonl"])
+        self._maybe_eval()
+        self._checkpoint()
+
+    def _restore(self, blob: dict[str, Any]) -> None:
+        if not blob:  # run.json but no checkpoint
+            self._start_fresh()
+            return
+        state = blob["state"]
+        self.learner.load_state_dict(state["learner"])
+        c = state["counters"]
+        self.env_steps, self.episodes, self.next_index = c["env_steps"], c["episodes"], c["next_index"]
+        self.eval_count, self.next_eval, self.last_eval = c["eval_count"], c["next_eval"], c["last_eval"]
+        self.wall_offset = c["wall_time"]
+        self.episode_order, self.episode_lengths = list(state["episode_order"]), list(state["episode_lengths"])
+        self.sums, self.sum_count = dict(state["metric_sums"]), int(state["metric_count"])
+        self.replay.set_state(state["replay"])
+        # the log: keep exactly the checkpoint's episodes
+        self.writer = LogWriter(self.paths["episodes.h5"], self._log_metadata(), resume=True)
+        extra = self.writer.completed_indices() - set(self.episode_order)
+        missing = set(self.episode_order) - self.writer.completed_indices()
+        if missing:
+            raise MbrlError(f"{self.paths['episodes.h5']}: lacks episodes {sorted(missing)[:5]} the checkpoint has seen")
+        self.writer.remove(extra)
+        log = LogFile(self.paths["episodes.h5"])
+        position = {index: p for p, index in enumerate(sorted(self.episode_order))}
+        keep = retained_suffix(self.episode_lengths, self.config.replay_size)
+        self.replay.fill(log.episode(position[i]) for i in self.episode_order[len(self.episode_order) - keep:])
+        self.metrics = MetricsLog(self.paths["metrics.jsonl"], keep_lines=int(state["metrics_lines"]))
+        run = json.loads(self.paths["run.json"].read_text())
+        run.setdefault("resumes", []).append({"env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                                              "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+                                              "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                                              "config": self.config.to_json()})
+        write_json_atomic(self.paths["run.json"], run)
+
+    # ------------------------------------------------------------------ pieces of the loop
+
+    def wall_time(self) -> float:
+        return self.wall_offset + time.perf_counter() - self._started
+
+    def weights(self) -> Any:
+        """The published actor weights, recomputed only when the learner moved."""
+        if self._weights_cache is None or self._weights_cache[0] != self.learner.steps:
+            self._weights_cache = (self.learner.steps, self.learner.actor_weights())
+        return self._weights_cache[1]
+
+    def _finish_episode(self, episode: Episode, weights_version: int, actor: int = 0) -> None:
+        episode.info = {**episode.info, "weights_version": weights_version,
+                        **({"actor": actor} if self.config.actors > 1 else {})}
+        self.writer.write(episode)
+        self.replay.add(episode)
+        self.env_steps += episode.length
+        self.episodes += 1
+        self.episode_order.append(episode.index)
+        self.episode_lengths.append(episode.length)
+        record = {"kind": "episode", "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                  "episode": episode.index, "return": episode.episode_return, "length": episode.length,
+                  "terminated": episode.terminated, "weights_version": weights_version,
+                  **({"actor": actor} if self.config.actors > 1 else {}),
+                  **{k: v for k, v in episode.info.items()
+                     if k not in ("weights_version", "actor") and isinstance(v, (int, float))},
+                  "wall_time": self.wall_time()}
+        self.metrics.write(record)
+        self.callback("episode", {**record, **self.rates()})
+
+    def rates(self) -> dict[str, float]:
+        env0, learn0, t0 = self._rate_start
+        dt = max(time.perf_counter() - t0, 1e-9)
+        return {"env_steps_per_second": (self.env_steps - env0) / dt,
+                "learner_steps_per_second": (self.learner.steps - learn0) / dt}
+
+    def _learn(self) -> None:
+        if self.replay.num_windows == 0:
+            return
+        for _ in range(self.limiter.updates_due(self.env_steps, self.learner.steps)):
+            batch = self.replay.sample(self.config.batch_size)
+            try:
+                metrics = self.learner.step(batch)
+            except MbrlError as exc:
+                raise MbrlError(f"{exc} (env step {self.env_steps}); the run stopped, "
+                                f"{self.paths['agent.pt']} keeps the last good checkpoint") from None
+            for key, value in metrics.items():
+                self.sums[key] = self.sums.get(key, 0.0) + float(value)
+            self.sum_count += 1
+            if self.learner.steps % self.config.metrics_every == 0:
+                record = {"kind": "learner", "learner_steps": self.learner.steps, "env_steps": self.env_steps,
+                          **{k: v / self.sum_count for k, v in self.sums.items()}, "wall_time": self.wall_time()}
+                self.sums, self.sum_count = {}, 0
+                self.metrics.write(record)
+                self.callback("learner", record)
+
+    def _maybe_eval(self, force: bool = False) -> None:
+        if not (self.env_steps >= self.next_eval or (force and (self.last_eval or {}).get("env_steps") != self.env_steps)):
+            return
+        returns = self.actor.evaluate(self.weights(), self.config.eval_episodes,
+                                      _eval_seed(self.config.seed, self.eval_count))
+        n = len(returns)
+        record = {"kind": "eval", "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                  "return_mean": float(np.mean(returns)),
+                  "return_stderr": float(np.std(returns, ddof=1) / math.sqrt(n)) if n > 1 else None,
+                  "returns": [float(r) for r in returns], "wall_time": self.wall_time()}
+        self.eval_count += 1
+        self.next_eval = (self.env_steps // self.config.eval_every + 1) * self.config.eval_every
+        self.last_eval = record
+        self.metrics.write(record)
+        self._export_policy()
+        self.callback("eval", record)
+
+    def _export_policy(self) -> None:
+        meta = make_metadata(POLICY_KIND, self.config.task, self.spec.to_json(), seeds={"seed": self.config.seed},
+                             parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+                             embodiment=self.spec.embodiment,
+                             policy={"groups": [g.name for g in self.spec.observation_groups],
+                                     "hidden": list(self.config.policy_hidden)},
+                             finetune={"run": str(self.out), "variant": self.config.variant,
+                                       "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                                       "weights": "the actors' (target) policy",
+                                       "eval_return_mean": (self.last_eval or {}).get("return_mean")})
+        weights = {k: v.detach().to("cpu").float().clone() for k, v in self.weights().items()}
+        save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
+
+    def _checkpoint(self) -> None:
+        counters = {"env_steps": self.env_steps, "episodes": self.episodes, "next_index": self.next_index,
+                    "eval_count": self.eval_count, "next_eval": self.next_eval, "last_eval": self.last_eval,
+                    "wall_time": self.wall_time()}
+        state = {"learner": self.learner.state_dict(), "replay": self.replay.state(), "counters": counters,
+                 "actor": {"seed": self.config.seed, "next_index": self.next_index,
+                           "rng": "none: episode i draws from SeedSequence([seed, i])"},
+                 "episode_order": self.episode_order, "episode_lengths": self.episode_lengths,
+                 "metrics_lines": self.metrics.lines, "metric_sums": self.sums, "metric_count": self.sum_count}
+        meta = make_metadata(AGENT_KIND, self.config.task, self.spec.to_json(), seeds={"seed": self.config.seed},
+                             parents=self.parents, variant=self.config.variant, config=self.config.to_json(),
+                             env_steps=self.env_steps, learner_steps=self.learner.steps)
+        save_checkpoint(self.paths["agent.pt"], _jsonable(meta), state)
+
+    # ------------------------------------------------------------------ loops
+
+    def run(self) -> RunResult:
+        start = time.perf_counter()
+        self._rate_start = (self.env_steps, self.learner.steps, start)
+        try:
+            if self.config.actors == 1:
+                self._run_in_process()
+            else:
+                self._run_workers()
+            self._maybe_eval(force=True)
+            self._checkpoint()
+        finally:
+            self.metrics.close()
+        return RunResult(str(self.out), self.env_steps, self.learner.steps, self.episodes, self.last_eval,
+                         time.perf_counter() - start)
+
+    def _after_episode(self) -> None:
+        self._learn()
+        self._maybe_eval()
+        self._checkpoint()
+
+    def _run_in_process(self) -> None:
+        while self.env_steps < self.config.steps:
+            index, version = self.next_index, self.learner.steps
+            episode = self.actor.run_episode(self.weights(), index)
+            self.next_index += 1
+            self._finish_episode(episode, version)
+            self._after_episode()
+
+    def _run_workers(self) -> None:
+        n = self.config.actors
+        context = multiprocessing.get_context("spawn")  # torch and MuJoCo thread pools do not survive fork
+        results = context.Queue()
+        jobs = [context.Queue() for _ in range(n)]
+        args = (self.config.task, self.config.policy_hidden, self.config.seed, self.config.full_task_config())
+        workers = [context.Process(target=_actor_worker, args=(w, args, jobs[w], results, os.getpid()),
+                                   daemon=True, name=f"mbrl-actor-{w}") for w in range(n)]
+        for p in workers:
+            p.start()
+        idle, in_flight = list(range(n)), {}
+        try:
+            while True:
+                while idle and self.env_steps < self.config.steps and (
+                        self.replay.num_windows == 0 or self.limiter.actor_may_run(self.env_steps, self.learner.steps)):
+                    w = idle.pop(0)
+                    jobs[w].put((self.next_index, self.learner.steps, self.weights()))
+                    in_flight[w] = self.next_index
+                    self.next_index += 1
+                if not in_flight:
+                    break
+                kind, w, payload = self._receive(results, workers)
+                if kind == "error":
+                    raise MbrlError(f"actor {w} failed: {payload}")
+                del in_flight[w]
+                idle.append(w)
+                version, episode = payload
+                self._finish_episode(episode, version, actor=w)
+                self._after_episode()
+        finally:
+            for q in jobs:
+                q.put(None)
+            for p in workers:
+                p.join(timeout=2.0)
+                if p.is_alive():
+                    p.terminate()
+                    p.join(timeout=2.0)
+
+    @staticmethod
+    def _receive(results: Any, workers: list[Any]) -> tuple[str, int, Any]:
+        while True:
+            try:
+                return results.get(timeout=1.0)
+            except queue.Empty:
+                dead = [p.name for p in workers if not p.is_alive()]
+                if dead:
+                    raise MbrlError(f"actor process {dead[0]} died (exit code "
+                                    f"{workers[[p.name for p in workers].index(dead[0])].exitcode})") from None
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to kill this process when its parent dies (kill -9 included)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _actor_worker(worker: int, actor_args: tuple, jobs: Any, results: Any, parent_pid: int) -> None:
+    """An actor process: run (index, version, weights) jobs until told to stop or orphaned."""
+    _die_with_parent(parent_pid)
+    import torch
+
+    torch.set_num_threads(1)
+    actor = Actor(*actor_args)
+    while True:
+        try:
+            job = jobs.get(timeout=1.0)
+        except queue.Empty:
+            if os.getppid() != parent_pid:
+                return
+            continue
+        if job is None:
+            return
+        index, version, weights = job
+        try:
+            episode = actor.run_episode(weights, index)
+        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which stops the run
+            results.put(("error", worker, f"{type(exc).__name__}: {exc}"))
+            return
+        results.put(("episode", worker, (version, episode)))
+
+
+def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
+             callback: Callback | None = None, learner_factory: LearnerFactory | None = None) -> RunResult:
+    """Run (or resume) a finetune run to `config.steps` env steps; see the module docstring."""
+    return FinetuneRun(config, out, resume, learner_factory, callback).run()
+
+
+def read_metrics(path: str | os.PathLike) -> Iterator[dict[str, Any]]:
+    """The records of a metrics.jsonl."""
+    with open(path) as f:
+        for line in f:
+            if line.strip():
+                yield json.loads(line)
