@@ -90,9 +90,9 @@ def test_kl_and_dual_losses_closed_forms():
     kl_mu = torch.tensor([0.3 ** 2 / (2 * 0.25), 0.0])
     kl_sigma = torch.tensor([0.0, math.log(2.0) + 0.16 / (2 * 0.64) - 0.5])
     assert torch.allclose(out.kl_mean, kl_mu, atol=1e-6) and torch.allclose(out.kl_std, kl_sigma, atol=1e-6)
-    assert float(out.kl_penalty) == pytest.approx(float((alpha_mean * kl_mu).sum() + (alpha_std * kl_sigma).sum()), rel=1e-6)
-    assert float(out.alpha) == pytest.approx(
-        float((alpha_mean * (1e-2 - kl_mu)).sum() + (alpha_std * (1e-5 - kl_sigma)).sum()), rel=1e-6)
+    assert out.kl_penalty.item() == pytest.approx((alpha_mean * kl_mu).sum().item() + (alpha_std * kl_sigma).sum().item(), rel=1e-6)
+    assert out.alpha.item() == pytest.approx(
+        (alpha_mean * (1e-2 - kl_mu)).sum().item() + (alpha_std * (1e-5 - kl_sigma)).sum().item(), rel=1e-6)
 
     def normal_logpdf(x, m, s):
         return -0.5 * ((x - m) / s) ** 2 - math.log(s) - 0.5 * math.log(2 * math.pi)
@@ -100,7 +100,7 @@ def test_kl_and_dual_losses_closed_forms():
     # π_μ = N(μ_online, σ_target), π_Σ = N(μ_target, σ_online)
     log_mu = normal_logpdf(0.2, 0.4, 0.5) + normal_logpdf(0.0, -0.2, 0.4)
     log_sigma = normal_logpdf(0.2, 0.1, 0.5) + normal_logpdf(0.0, -0.2, 0.8)
-    assert float(out.policy) == pytest.approx(-(log_mu + log_sigma), rel=1e-6)
+    assert out.policy.item() == pytest.approx(-(log_mu + log_sigma), rel=1e-6)
     # stop-gradients: α gets ε - KL only through the dual loss; the penalty moves only the policy
     out.alpha.backward(retain_graph=True)
     assert torch.allclose(alpha_mean.grad, 1e-2 - kl_mu) and torch.allclose(alpha_std.grad, 1e-5 - kl_sigma)
@@ -144,7 +144,7 @@ def test_mpo_on_a_bandit_moves_toward_the_best_action_within_the_trust_region():
             opt.step()
             dual_opt.step()
         kls.append(float(L.gaussian_kl_mean(mean.detach(), t_mean, t_std).sum()))
-        means.append(float(mean))
+        means.append(mean.item())
         rel_kls.append(float(L.nonparametric_kl(weights)) / eps)
     moving = kls[:15]  # while far from a*, the mean constraint binds
     assert all(b > a for a, b in zip(means[:10], means[1:11])), means
