@@ -1,0 +1,309 @@
+"""`mbrl finetune` end to end: reproducibility, kill -9 + --resume, refusals, policy.pt."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_tools.agents.mpo.actor import Actor
+from mbrl_tools.artifacts import load_checkpoint, make_metadata, save_checkpoint
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.policies.gaussian import GaussianPolicy
+from mbrl_tools.stages.finetune import FinetuneConfig, _eval_seed, finetune, read_metrics
+
+# Tiny networks and short episodes: 50-step walker episodes, learning from 100 transitions,
+# 8 env steps per learner step.
+TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
+        "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
+        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3"]
+
+
+def _without_wall_times(path):
+    return [{k: v for k, v in r.items() if k != "wall_time"} for r in read_metrics(path)]
+
+
+def _log_arrays(path):
+    return [(e.index, e.actions, e.log_probs, e.physics_states) for e in LogFile(path).episodes()]
+
+
+def _assert_same_logs(a, b):
+    a, b = _log_arrays(a), _log_arrays(b)
+    assert [x[0] for x in a] == [x[0] for x in b]
+    for x, y in zip(a, b):
+        for u, v in zip(x[1:], y[1:]):
+            np.testing.assert_array_equal(u, v)
+
+
+def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
+    a, b = tmp_path / "a", tmp_path / "b"
+    code, out, err = mbrl("finetune", *TINY, "--steps", "300", "--out", a)
+    assert code == 0, err
+    assert "300 env steps, 37 learner steps, 6 episodes" in out
+    assert "return" in err and "eval at env 300" in err  # progress lines (not a terminal)
+    assert mbrl("finetune", *TINY, "--steps", "300", "--out", b)[0] == 0
+    records = _without_wall_times(a / "metrics.jsonl")
+    assert records == _without_wall_times(b / "metrics.jsonl")
+    _assert_same_logs(a / "episodes.h5", b / "episodes.h5")
+
+    kinds = [r["kind"] for r in records]
+    assert kinds.count("episode") == 6 and kinds.count("eval") == 4  # env 0, 100, 200, 300
+    assert kinds.count("learner") == 37 // 5
+    episode = next(r for r in records if r["kind"] == "episode")
+    assert {"env_steps", "learner_steps", "return", "length", "episode", "weights_version"} <= set(episode)
+    learner = next(r for r in records if r["kind"] == "learner")
+    assert {"critic_loss", "policy_loss", "temperature", "kl_mean", "q_mean", "learner_steps",
+            "env_steps"} <= set(learner)
+    evals = [r for r in records if r["kind"] == "eval"]
+    assert [r["env_steps"] for r in evals] == [0, 100, 200, 300] and len(evals[0]["returns"]) == 2
+    # learner steps follow the rate limit: 0 before 100 transitions, then env_steps // 8
+    for r in records:
+        if r["kind"] == "eval":
+            assert r["learner_steps"] == (0 if r["env_steps"] < 100 else r["env_steps"] // 8)
+
+    run = json.loads((a / "run.json").read_text())
+    assert (run["kind"], run["task"], run["variant"], run["seed"]) == ("run", "walker-walk", "mpo", 3)
+    assert run["config"]["batch_size"] == 16 and run["config"]["steps_per_update"] == 8
+    assert run["mpo_config"]["bc_weight"] == 0.0 and run["mpo_config"]["alpha"] == 1.0
+    agent = load_checkpoint(a / "agent.pt", "agent")
+    assert agent["state"]["counters"]["env_steps"] == 300 and agent["state"]["learner"]["steps"] == 37
+    assert agent["state"]["metrics_lines"] == len(records)
+
+    # episodes.h5 is an ordinary log; policy.pt drives `collect --policy checkpoint:`
+    log = LogFile(a / "episodes.h5")
+    assert len(log) == 6 and log.task == "walker-walk"
+    code, out, err = mbrl("collect", "--task", "walker-walk", "--policy", f"checkpoint:{a / 'policy.pt'}",
+                          "--episodes", "1", "--episode-steps", "20", "--out", tmp_path / "c.h5")
+    assert code == 0, err
+    assert LogFile(tmp_path / "c.h5").episode(0).length == 20
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
+    steps = ["--steps", "350"]
+    full = tmp_path / "full"
+    assert mbrl("finetune", *TINY, *steps, "--out", full)[0] == 0
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, *steps, "--out", str(killed)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+            path = killed / "metrics.jsonl"
+            if path.exists() and path.read_text().count('"kind": "episode"') >= 3:
+                break
+        assert proc.poll() is None, "the run finished before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert load_checkpoint(killed / "agent.pt", "agent")["state"]["counters"]["env_steps"] < 350
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    assert _without_wall_times(killed / "metrics.jsonl") == _without_wall_times(full / "metrics.jsonl")
+    _assert_same_logs(killed / "episodes.h5", full / "episodes.h5")
+    assert len(json.loads((killed / "run.json").read_text())["resumes"]) == 1
+    # resuming a finished run to more steps continues it
+    code, out, err = mbrl("finetune", *TINY, "--steps", "400", "--out", full, "--resume")
+    assert code == 0 and "400 env steps" in out, err
+
+
+def _proposal_checkpoint(path, task_name, groups="all", hidden=(8,)):
+    spec = make_task(task_name).spec
+    if groups == "all":
+        policy = GaussianPolicy.policy(spec, hidden)
+    else:  # over some groups only, as a task-agnostic proposal is
+        policy = GaussianPolicy(spec, [spec.observation_groups[0].name], hidden)
+    save_checkpoint(path, make_metadata("proposal", task_name, spec.to_json(), embodiment=spec.embodiment,
+                                        policy=policy.config()), {"policy": policy.state_dict()})
+    return policy
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--task", "ant-fly"], "unknown task 'ant-fly'"),
+    (["--steps", "0"], "--steps must be at least 1"),
+    (["--epsilon", "nan"], "--epsilon must be a finite number"),
+    (["--bc-weight", "inf", "--variant", "mpo-bc"], "--bc-weight must be a finite number"),
+    (["--variant", "mpc-mpo"], "needs the MPC actor"),
+    (["--variant", "mpc-mpo-bc"], "needs the MPC actor"),
+    (["--variant", "sac"], "unknown variant 'sac'"),
+    (["--bc-weight", "0.1"], "variant mpo has no BC term"),
+    (["--precision", "fp16"], "--precision must be fp32 or bf16"),
+    (["--critic-hidden", "0"], "--critic-hidden needs at least one positive layer size"),
+    (["--sequence-length", "60"], "--sequence-length 60 is longer than an episode"),
+    (["--replay-size", "20"], "--min-replay 100 exceeds --replay-size 20"),
+    (["--actors", "0"], "--actors must be at least 1"),
+    (["--policy", "missing.pt"], "no such checkpoint"),
+    (["--policy", "ANT"], "does not fit task 'walker-walk'"),
+    (["--policy", "PROPRIO"], "a task-agnostic proposal does not fit"),
+    (["--policy", "WALKER", "--policy-hidden", "16"], "differs from the --policy checkpoint's [8]"),
+])
+def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
+    _proposal_checkpoint(tmp_path / "ant.pt", "ant-walk-forward")
+    _proposal_checkpoint(tmp_path / "proprio.pt", "walker-walk", groups="some")
+    _proposal_checkpoint(tmp_path / "walker.pt", "walker-walk")
+    files = {"ANT": tmp_path / "ant.pt", "PROPRIO": tmp_path / "proprio.pt", "WALKER": tmp_path / "walker.pt",
+             "missing.pt": tmp_path / "missing.pt"}
+    base = dict(zip(TINY[::2], TINY[1::2]), **{"--steps": "100"})
+    if "--policy" in args:
+        del base["--policy-hidden"]
+    for key, value in zip(args[::2], args[1::2]):
+        base[key] = str(files.get(value, value))
+    out = tmp_path / "run"
+    code, stdout, err = mbrl("finetune", *[x for kv in base.items() for x in kv], "--out", out)
+    assert code == 2, err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert "Traceback" not in err + stdout
+    assert not out.exists()
+
+
+def test_existing_out_and_mismatched_resume_are_refused(tmp_path, mbrl):
+    out = tmp_path / "run"
+    assert mbrl("finetune", *TINY, "--steps", "50", "--out", out)[0] == 0
+    before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
+    for extra, message in [
+        ([], "exists; pass --resume"),
+        (["--resume", "--task", "walker-run"], "it is a run of task 'walker-walk', not 'walker-run'"),
+        (["--resume", "--variant", "mpo-bc"], "it is a run of variant 'mpo'"),
+        (["--resume", "--batch-size", "8"], "cannot resume with batch_size=8; the run used 16"),
+        (["--resume", "--seed", "4"], "cannot resume with seed=4"),
+    ]:
+        args = dict(zip(TINY[::2], TINY[1::2]))
+        flags = [x for x in extra if x == "--resume"]
+        rest = [x for x in extra if x != "--resume"]
+        args.update(dict(zip(rest[::2], rest[1::2])))
+        code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "100",
+                            "--out", out, *flags)
+        assert code == 2 and message in err and err.count("\n") == 1, (extra, err)
+    assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
+    code, _, err = mbrl("finetune", *TINY, "--steps", "100", "--out", tmp_path / "none", "--resume")
+    assert code == 2 and "nothing to resume" in err
+
+
+def test_start_from_a_policy_checkpoint(tmp_path, mbrl):
+    start = _proposal_checkpoint(tmp_path / "walker.pt", "walker-walk", hidden=(8,))
+    args = dict(zip(TINY[::2], TINY[1::2]))
+    del args["--policy-hidden"]
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
+                        "--policy", tmp_path / "walker.pt", "--out", out)
+    assert code == 0, err
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["policy_hidden"] == [8]
+    assert run["parents"][0]["kind"] == "proposal" and len(run["parents"][0]["sha256"]) == 64
+    first_eval = next(r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "eval")
+    actor = Actor("walker-walk", (8,), seed=3, task_config={"episode_steps": 50})
+    assert first_eval["returns"] == actor.evaluate(start.state_dict(), 2, _eval_seed(3, 0))
+
+
+class _NaNAfter:
+    """The real learner, fed a NaN reward from its `after`-th step on."""
+
+    def __init__(self, learner, after):
+        self._learner, self._after = learner, after
+
+    def __getattr__(self, name):
+        return getattr(self._learner, name)
+
+    def step(self, batch):
+        if self._learner.steps >= self._after:
+            batch.rewards[0, 0] = np.nan
+        return self._learner.step(batch)
+
+
+def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
+    from mbrl_tools.agents.mpo.learner import MPOLearner
+
+    config = FinetuneConfig(task="walker-walk", steps=400, seed=1, episode_steps=50, batch_size=8,
+                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
+                            eval_every=1000, eval_episodes=1)
+    factory = lambda spec, cfg, device, precision: _NaNAfter(MPOLearner(spec, cfg, device, precision), 15)  # noqa: E731
+    with pytest.raises(MbrlError, match=r"non-finite critic loss .*the run stopped, .*agent.pt keeps the last good"):
+        finetune(config, tmp_path / "run", learner_factory=factory)
+    state = load_checkpoint(tmp_path / "run" / "agent.pt", "agent")["state"]
+    assert state["learner"]["steps"] == 12 and state["counters"]["env_steps"] == 100  # the boundary before
+
+
+def test_actor_processes_feed_the_learner(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "200", "--actors", "2", "--out", str(out)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
+    assert sum(r["length"] for r in episodes) >= 200 and {r["actor"] for r in episodes} <= {0, 1}
+    assert all(r["weights_version"] <= r["learner_steps"] for r in episodes)
+    assert len(LogFile(out / "episodes.h5")) == len(episodes)
+
+
+def test_actor_processes_die_with_a_killed_parent(tmp_path):
+    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "100000", "--actors", "2",
+           "--out", str(tmp_path / "killed")]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd, env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 60
+        children = []
+        while time.time() < deadline and len(children) < 2:
+            time.sleep(0.2)
+            children = _children(proc.pid)
+        assert len(children) >= 2, "actor processes did not start"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and any(_alive(c) for c in children):
+            time.sleep(0.1)
+        assert not any(_alive(c) for c in children)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+
+
+def _children(pid):
+    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    return [int(x) for x in out.split()]
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
+    """As if killed just before a checkpoint: episodes.h5 and metrics.jsonl ran ahead of agent.pt."""
+    import shutil
+
+    config = FinetuneConfig(task="walker-walk", steps=300, seed=2, episode_steps=50, batch_size=8,
+                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
+                            eval_every=100, eval_episodes=1, metrics_every=3, replay_size=120)
+    straight = tmp_path / "straight"
+    finetune(config, straight)
+    run = tmp_path / "run"
+    finetune(FinetuneConfig(**{**config.__dict__, "steps": 200}), run)
+    shutil.copy(run / "agent.pt", tmp_path / "agent-200.pt")
+    finetune(FinetuneConfig(**{**config.__dict__, "steps": 250}), run, resume=True)
+    assert len(LogFile(run / "episodes.h5")) == 5
+    shutil.copy(tmp_path / "agent-200.pt", run / "agent.pt")  # the checkpoint at 250 never happened
+    with open(run / "metrics.jsonl", "a") as f:
+        f.write('{"kind": "episode", "env_ste')  # half a line
+    finetune(config, run, resume=True)  # replay_size 120: refilled with the last two episodes only
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(straight / "metrics.jsonl")
+    _assert_same_logs(run / "episodes.h5", straight / "episodes.h5")
+    a = load_checkpoint(run / "agent.pt", "agent")["state"]
+    b = load_checkpoint(straight / "agent.pt", "agent")["state"]
+    assert a["replay"] == b["replay"] and a["counters"]["env_steps"] == 300
+    for key, value in b["learner"]["policy"].items():
+        assert torch.equal(a["learner"]["policy"][key], value)
