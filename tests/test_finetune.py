@@ -83,6 +83,9 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
                           "--episodes", "1", "--episode-steps", "20", "--out", tmp_path / "c.h5")
     assert code == 0, err
     assert LogFile(tmp_path / "c.h5").episode(0).length == 20
+    code, out, err = mbrl("plan-eval", "--task", "walker-walk", "--planner", "none", "--proposal", a / "policy.pt",
+                          "--episodes", "1", "--episode-steps", "10", "--out", tmp_path / "pe")
+    assert code == 0 and "pre-trained proposal alone" in out, err
 
 
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):

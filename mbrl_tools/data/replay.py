@@ -142,15 +142,17 @@ class Replay:
             for rows in self._steps.values():
                 rows.drop(old.length)
         self._window_ends = np.cumsum([window_count(h.length, self.seq_len) for h in self._held], dtype=np.int64)
+        self._window_firsts = np.concatenate([[0], self._window_ends[:-1]]).astype(np.int64)
+        self._obs_starts = np.array([h.obs_start for h in self._held], dtype=np.int64)
+        self._step_starts = np.array([h.step_start for h in self._held], dtype=np.int64)
 
     def windows(self, positions: np.ndarray) -> SequenceBatch:
         """The windows at positions in [0, num_windows), ordered by episode (oldest first) then start."""
         positions = np.asarray(positions, dtype=np.int64)
         which = np.searchsorted(self._window_ends, positions, side="right")
-        firsts = np.concatenate([[0], self._window_ends[:-1]])
-        offset = positions - firsts[which]
-        obs_starts = np.array([h.obs_start for h in self._held], dtype=np.int64)[which] + offset
-        step_starts = np.array([h.step_start for h in self._held], dtype=np.int64)[which] + offset
+        offset = positions - self._window_firsts[which]
+        obs_starts = self._obs_starts[which] + offset
+        step_starts = self._step_starts[which] + offset
         any_obs = next(iter(self._obs.values()))
         any_step = next(iter(self._steps.values()))
         return gather_windows({g: r.data for g, r in self._obs.items()}, {k: r.data for k, r in self._steps.items()},

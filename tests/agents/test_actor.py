@@ -71,7 +71,7 @@ def test_evaluate_runs_the_mean():
     assert len(returns) == 2 and returns == actor.evaluate(weights, episodes=2, seed=11)
     assert returns != actor.evaluate(weights, episodes=2, seed=12)
     # the same start with the mean action at each step, by hand
-    from mbrl_tools.rollout import episode_seeds
+    from mbrl_tools.data.recording import episode_seeds
 
     env = actor.task.make_env(0)
     ts = env.reset(seed=episode_seeds(11, 1)[0])

@@ -12,7 +12,7 @@ log-density of the EXECUTED (clipped) action under N(μ, σ²), exactly as the
 two densities evaluated at the same logged action. (Clipping puts mass on the bounds that
 this density ignores; for the tanh-bounded means and moderate stds of a learning policy
 the clipped fraction is small.) Seeds derive from (run seed, episode index) as in
-`rollout.EpisodeJob`, so episode i is the same however many actors ran the run.
+`rollout.EpisodeJob` (`data.recording.episode_seeds`), so episode i is the same however many actors ran the run.
 
 `evaluate(weights, episodes, seed)` runs the policy mean (no noise, no planning): the
 amortized policy's return, the paper's second curve.
@@ -26,11 +26,12 @@ import numpy as np
 import torch
 
 from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.recording import episode_seeds, record_episode
 from mbrl_tools.envs.base import Environment, Observation
+from mbrl_tools.envs.registry import make_task
 from mbrl_tools.errors import MbrlError
 from mbrl_tools.policies.checkpoint import CheckpointPolicy
 from mbrl_tools.policies.gaussian import GaussianPolicy
-from mbrl_tools.rollout import cached_task, episode_seeds, record_episode
 
 
 class MeanPolicy:
@@ -57,7 +58,7 @@ class Actor:
         self.task_config = dict(task_config or {})
         self.policy_hidden = tuple(int(h) for h in policy_hidden)
         self.seed = int(seed)
-        self.task = cached_task(task, self.task_config)
+        self.task = make_task(task, **self.task_config)
         self.spec = self.task.spec
         self.env = self.task.make_env(seed=0)
         self.policy = GaussianPolicy.policy(self.spec, self.policy_hidden).eval()
