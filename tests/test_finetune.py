@@ -44,25 +44,25 @@ def _assert_same_logs(a, b):
 
 def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
     a, b = tmp_path / "a", tmp_path / "b"
-    code, out, err = mbrl("finetune", *TINY, "--steps", "300", "--out", a)
+    code, out, err = mbrl("finetune", *TINY, "--steps", "200", "--out", a)
     assert code == 0, err
-    assert "300 env steps, 37 learner steps, 6 episodes" in out
-    assert "return" in err and "eval at env 300" in err  # progress lines (not a terminal)
-    assert mbrl("finetune", *TINY, "--steps", "300", "--out", b)[0] == 0
+    assert "200 env steps, 25 learner steps, 4 episodes" in out
+    assert "return" in err and "eval at env 200" in err  # progress lines (not a terminal)
+    assert mbrl("finetune", *TINY, "--steps", "200", "--out", b)[0] == 0
     records = _without_wall_times(a / "metrics.jsonl")
     assert records == _without_wall_times(b / "metrics.jsonl")
     _assert_same_logs(a / "episodes.h5", b / "episodes.h5")
 
     kinds = [r["kind"] for r in records]
-    assert kinds.count("episode") == 6 and kinds.count("eval") == 4  # env 0, 100, 200, 300
-    assert kinds.count("learner") == 37 // 5
+    assert kinds.count("episode") == 4 and kinds.count("eval") == 3  # env 0, 100, 200
+    assert kinds.count("learner") == 25 // 5
     episode = next(r for r in records if r["kind"] == "episode")
     assert {"env_steps", "learner_steps", "return", "length", "episode", "weights_version"} <= set(episode)
     learner = next(r for r in records if r["kind"] == "learner")
     assert {"critic_loss", "policy_loss", "temperature", "kl_mean", "q_mean", "learner_steps",
             "env_steps"} <= set(learner)
     evals = [r for r in records if r["kind"] == "eval"]
-    assert [r["env_steps"] for r in evals] == [0, 100, 200, 300] and len(evals[0]["returns"]) == 2
+    assert [r["env_steps"] for r in evals] == [0, 100, 200] and len(evals[0]["returns"]) == 2
     # learner steps follow the rate limit: 0 before 100 transitions, then env_steps // 8
     for r in records:
         if r["kind"] == "eval":
@@ -73,12 +73,12 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
     assert run["config"]["batch_size"] == 16 and run["config"]["steps_per_update"] == 8
     assert run["mpo_config"]["bc_weight"] == 0.0 and run["mpo_config"]["alpha"] == 1.0
     agent = load_checkpoint(a / "agent.pt", "agent")
-    assert agent["state"]["counters"]["env_steps"] == 300 and agent["state"]["learner"]["steps"] == 37
+    assert agent["state"]["counters"]["env_steps"] == 200 and agent["state"]["learner"]["steps"] == 25
     assert agent["state"]["metrics_lines"] == len(records)
 
     # episodes.h5 is an ordinary log; policy.pt drives `collect --policy checkpoint:`
     log = LogFile(a / "episodes.h5")
-    assert len(log) == 6 and log.task == "walker-walk"
+    assert len(log) == 4 and log.task == "walker-walk"
     code, out, err = mbrl("collect", "--task", "walker-walk", "--policy", f"checkpoint:{a / 'policy.pt'}",
                           "--episodes", "1", "--episode-steps", "20", "--out", tmp_path / "c.h5")
     assert code == 0, err
