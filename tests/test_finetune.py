@@ -310,3 +310,16 @@ def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
     assert a["replay"] == b["replay"] and a["counters"]["env_steps"] == 300
     for key, value in b["learner"]["policy"].items():
         assert torch.equal(a["learner"]["policy"][key], value)
+
+
+def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_path):
+    config = FinetuneConfig(task="walker-walk", steps=100, seed=4, episode_steps=50, batch_size=8,
+                            sequence_length=4, min_replay=50, critic_hidden=(16,), policy_hidden=(16,),
+                            eval_every=50, eval_episodes=1)
+    finetune(config, tmp_path / "straight")
+    run = tmp_path / "run"
+    finetune(config, run)
+    (run / "agent.pt").unlink()
+    finetune(config, run, resume=True)
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(tmp_path / "straight" / "metrics.jsonl")
+    _assert_same_logs(run / "episodes.h5", tmp_path / "straight" / "episodes.h5")

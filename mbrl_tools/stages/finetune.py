@@ -347,6 +347,7 @@ class FinetuneRun:
         self._started = time.perf_counter()
         self._rate_start = (0, 0, self._started)
         self._weights_cache: tuple[int, Any] | None = None
+        self._metadata_cache: dict[str, dict[str, Any]] = {}
         if blob is None:
             self._start_fresh()
         else:
@@ -519,16 +520,24 @@ class FinetuneRun:
         self._export_policy()
         self.callback("eval", record)
 
+    def _metadata(self, kind: str, **extra: Any) -> dict[str, Any]:
+        """Artifact metadata; the expensive part (versions, git) is computed once per run."""
+        if kind not in self._metadata_cache:
+            self._metadata_cache[kind] = make_metadata(kind, self.config.task, self.spec.to_json(),
+                                                       seeds={"seed": self.config.seed})
+        saved = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
+        return _jsonable({**self._metadata_cache[kind], "saved": saved, **extra})
+
     def _export_policy(self) -> None:
-        meta = make_metadata(POLICY_KIND, self.config.task, self.spec.to_json(), seeds={"seed": self.config.seed},
-                             parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
-                             embodiment=self.spec.embodiment,
-                             policy={"groups": [g.name for g in self.spec.observation_groups],
-                                     "hidden": list(self.config.policy_hidden)},
-                             finetune={"run": str(self.out), "variant": self.config.variant,
-                                       "env_steps": self.env_steps, "learner_steps": self.learner.steps,
-                                       "weights": "the actors' (target) policy",
-                                       "eval_return_mean": (self.last_eval or {}).get("return_mean")})
+        meta = self._metadata(POLICY_KIND,
+                              parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+                              embodiment=self.spec.embodiment,
+                              policy={"groups": [g.name for g in self.spec.observation_groups],
+                                      "hidden": list(self.config.policy_hidden)},
+                              finetune={"run": str(self.out), "variant": self.config.variant,
+                                        "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                                        "weights": "the actors' (target) policy",
+                                        "eval_return_mean": (self.last_eval or {}).get("return_mean")})
         weights = {k: v.detach().to("cpu").float().clone() for k, v in self.weights().items()}
         save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
 
@@ -541,10 +550,10 @@ class FinetuneRun:
                            "rng": "none: episode i draws from SeedSequence([seed, i])"},
                  "episode_order": self.episode_order, "episode_lengths": self.episode_lengths,
                  "metrics_lines": self.metrics.lines, "metric_sums": self.sums, "metric_count": self.sum_count}
-        meta = make_metadata(AGENT_KIND, self.config.task, self.spec.to_json(), seeds={"seed": self.config.seed},
-                             parents=self.parents, variant=self.config.variant, config=self.config.to_json(),
-                             env_steps=self.env_steps, learner_steps=self.learner.steps)
-        save_checkpoint(self.paths["agent.pt"], _jsonable(meta), state)
+        meta = self._metadata(AGENT_KIND, parents=self.parents, variant=self.config.variant,
+                              config=self.config.to_json(), env_steps=self.env_steps,
+                              learner_steps=self.learner.steps)
+        save_checkpoint(self.paths["agent.pt"], meta, state)
 
     # ------------------------------------------------------------------ loops
 
