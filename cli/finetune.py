@@ -24,6 +24,14 @@ def _hidden(text: Optional[str], option: str) -> Optional[tuple[int, ...]]:
         raise type(exc)(str(exc).replace("--hidden", option)) from None
 
 
+def _mpo_options(items: Optional[list[str]]) -> dict:
+    """--mpo KEY=VALUE items -> dict (values parsed as JSON when they can be)."""
+    try:
+        return task_config(None, items)
+    except Exception as exc:
+        raise type(exc)(str(exc).replace("--config", "--mpo")) from None
+
+
 def finetune_command(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
     variant: str = typer.Option("mpo", "--variant", help="mpo (α 1, β 0) or mpo-bc (α 1, β --bc-weight). "
@@ -76,6 +84,10 @@ def finetune_command(
     metrics_every: int = typer.Option(_D.metrics_every, "--metrics-every", help="Learner steps per 'learner' line "
                                       "of metrics.jsonl (means over those steps)."),
     device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
+    mpo: Optional[list[str]] = typer.Option(None, "--mpo", help="Any other MPO learner setting KEY=VALUE "
+                                            "(repeatable), e.g. --mpo dual_lr=0.01 --mpo discount=0.995; keys: "
+                                            "the fields of agents/mpo/config.py MPOConfig (defaults: the paper's, "
+                                            "and Acme's where it is silent).", show_default=False),
 ) -> None:
     """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1 with
     p_plan = 0), rate-limited so results do not depend on machine speed. Writes a run
@@ -94,7 +106,7 @@ def finetune_command(
         min_replay=min_replay, eval_every=eval_every, eval_episodes=eval_episodes, metrics_every=metrics_every,
         precision=precision, critic_hidden=_hidden(critic_hidden, "--critic-hidden"),
         policy_hidden=_hidden(policy_hidden, "--policy-hidden"), actors=actors,
-        policy=str(policy) if policy is not None else None, device=device)
+        policy=str(policy) if policy is not None else None, device=device, mpo=_mpo_options(mpo))
 
     def callback(kind: str, record: dict) -> None:
         if kind == "episode":

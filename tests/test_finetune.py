@@ -145,6 +145,9 @@ def _proposal_checkpoint(path, task_name, groups="all", hidden=(8,)):
     (["--sequence-length", "60"], "--sequence-length 60 is longer than an episode"),
     (["--replay-size", "20"], "--min-replay 100 exceeds --replay-size 20"),
     (["--actors", "0"], "--actors must be at least 1"),
+    (["--mpo", "foo=1"], "--mpo foo=...: not an MPO config field"),
+    (["--mpo", "epsilon=0.5"], "set it with its own option (--epsilon"),
+    (["--mpo", "dual_lr=-1"], "dual_lr must be positive"),
     (["--policy", "missing.pt"], "no such checkpoint"),
     (["--policy", "ANT"], "does not fit task 'walker-walk'"),
     (["--policy", "PROPRIO"], "a task-agnostic proposal does not fit"),
@@ -198,9 +201,10 @@ def test_start_from_a_policy_checkpoint(tmp_path, mbrl):
     del args["--policy-hidden"]
     out = tmp_path / "run"
     code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
-                        "--policy", tmp_path / "walker.pt", "--out", out)
+                        "--policy", tmp_path / "walker.pt", "--mpo", "dual_lr=0.01", "--out", out)
     assert code == 0, err
     run = json.loads((out / "run.json").read_text())
+    assert run["mpo_config"]["dual_lr"] == 0.01 and run["config"]["mpo"] == {"dual_lr": 0.01}
     assert run["config"]["policy_hidden"] == [8]
     assert run["parents"][0]["kind"] == "proposal" and len(run["parents"][0]["sha256"]) == 64
     first_eval = next(r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "eval")

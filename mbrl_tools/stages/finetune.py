@@ -127,6 +127,7 @@ class FinetuneConfig:
     actors: int = 1
     policy: str | None = None  # a policy checkpoint to start from
     device: str = "cpu"
+    mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
@@ -151,9 +152,9 @@ class FinetuneConfig:
 
     def mpo_config(self) -> MPOConfig:
         variant = VARIANTS[self.variant]
-        return MPOConfig(epsilon=self.epsilon, epsilon_mean=self.epsilon_mean, epsilon_std=self.epsilon_std,
-                         alpha=variant.alpha, bc_weight=float(self.bc_weight), policy_hidden=self.policy_hidden,
-                         critic_hidden=self.critic_hidden, seed=self.seed)
+        return MPOConfig(**self.mpo, epsilon=self.epsilon, epsilon_mean=self.epsilon_mean,
+                         epsilon_std=self.epsilon_std, alpha=variant.alpha, bc_weight=float(self.bc_weight),
+                         policy_hidden=self.policy_hidden, critic_hidden=self.critic_hidden, seed=self.seed)
 
     def full_task_config(self) -> dict[str, Any]:
         config = dict(self.task_config)
@@ -199,6 +200,14 @@ def validate(config: FinetuneConfig) -> None:
                             f"{config.variant}-bc to set --bc-weight")
     if config.precision not in ("fp32", "bf16"):
         raise MbrlError(f"--precision must be fp32 or bf16, got {config.precision!r}")
+    own = {"epsilon", "epsilon_mean", "epsilon_std", "bc_weight", "policy_hidden", "critic_hidden", "seed", "alpha"}
+    known = {f.name for f in fields(MPOConfig)}
+    for key, value in config.mpo.items():
+        if key in own:
+            raise MbrlError(f"--mpo {key}=...: set it with its own option (--{key.replace('_', '-')}, --variant "
+                            f"or --seed)")
+        if key not in known:
+            raise MbrlError(f"--mpo {key}=...: not an MPO config field; known: {', '.join(sorted(known - own))}")
     for name in ("critic_hidden", "policy_hidden"):
         sizes = getattr(config, name)
         if sizes is not None and (not sizes or min(sizes) < 1):
