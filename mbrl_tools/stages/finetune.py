@@ -334,7 +334,7 @@ class FinetuneRun:
         blob = self._check_out(resume)
         factory = learner_factory or _default_learner
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
-        if start_weights is not None and blob is None:
+        if start_weights is not None and not blob:  # fresh (or restarted before its first checkpoint)
             self._load_start_weights(start_weights)
         self.limiter = RateLimiter(self.config.steps_per_update, self.config.min_replay,
                                    slack=self.config.steps_per_update)
