@@ -1,1 +1,1 @@
-"""agents"""
+"""Agents that learn from replay: MPO (+BC) with a distributional critic (`agents.mpo`)."""

@@ -1,1 +1,1 @@
-"""stages"""
+"""Stages: the library behind each `mbrl` command; the only place that reads options and writes artifacts."""
