@@ -16,9 +16,18 @@ from mbrl_tools.rollout import EpisodeJob, cached_task, run_episode
 
 
 def _init_worker(threads: int) -> None:
-    """Share the machine's cores among workers: torch and MuJoCo threads per process."""
+    """Share the machine's cores among workers: torch and MuJoCo threads per process.
+
+    The environment variable alone is too late: a spawned worker first re-imports the
+    parent's `__main__` (the `mbrl` script imports the CLI, hence torch), and OpenMP reads
+    OMP_NUM_THREADS when torch loads, so every worker ran one spinning OpenMP thread per
+    core (2 workers x 2 threads on 2 cores: 11x slower). Set torch's count directly.
+    """
     os.environ["MBRL_WORKER_THREADS"] = str(threads)
-    os.environ["OMP_NUM_THREADS"] = str(threads)  # read by torch when a policy imports it
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # for libraries loaded after this point
+    import torch
+
+    torch.set_num_threads(threads)
 
 
 def map_episodes(jobs: list[EpisodeJob], workers: int) -> Iterator[tuple[EpisodeJob, Episode]]:
