@@ -64,6 +64,10 @@ def plan_eval(
                                "each alone and with ground truth / learned model x CEM / SMC. Needs --model CKPT and "
                                "--proposal CKPT; --gaussian-std sets the Gaussian rows."),
     gaussian_std: float = typer.Option(1.0, "--gaussian-std", help="Std of the Gaussian proposal in --table rows."),
+    precision: str = typer.Option("fp32", "--precision", help="Learned-model network precision: fp32 (default; "
+                                  "reproduces earlier results), bf16, or auto (bf16 where the CPU has AMX-BF16)."),
+    compile: bool = typer.Option(False, "--compile", help="torch.compile the learned-model step (seconds of "
+                                 "warm-up per worker process)."),
     workers: int = typer.Option(1, "--workers", help="Worker processes (episodes of all rows are spread over them)."),
     seed: int = typer.Option(0, "--seed", help="Base seed; episode i of every row uses a seed derived from (seed, i)."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
@@ -79,8 +83,13 @@ def plan_eval(
               "temperature": _list(temperature, float, "--temperature"),
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
               "sigma": _list(sigma, float, "--sigma")}
-    base = PlannerSpec(reward=reward)
+    base = PlannerSpec(reward=reward, precision=precision, compile=int(compile))
     base.check()
+    if model != "ground-truth":
+        from mbrl_tools.precision import cpu_isa, resolve_precision
+
+        console.print(f"learned-model precision: {resolve_precision(precision)} (requested {precision}; "
+                      f"CPU {cpu_isa()})", highlight=False)
     if table:
         rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)
     else:

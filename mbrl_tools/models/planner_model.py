@@ -13,6 +13,10 @@ its member for the whole rollout (TS-infinity). Learned particles never terminat
 matmuls) or "separate" (G nn.Linear stacks, same weights). On this shared 2-core CPU
 benchmarks/models.py measured the two within 0.7x-1.4x of each other run to run, so
 "auto" means fused until a clear winner is measured (CUDA: fused, fewer launches).
+
+`precision` ("fp32" default, "bf16", "auto": `mbrl_tools.precision`) and `compile`: fp32
+without compile is the eager step above, bit for bit; bf16 (or compile) runs
+`fused_step.FusedStep` where the model supports it (else the eager step under autocast).
 """
 
 from __future__ import annotations
@@ -87,8 +91,11 @@ class LearnedModel:
 
     def __init__(self, model: torch.nn.Module | str | os.PathLike, spec: TaskSpec,
                  device: torch.device | str = "cpu", evaluation: str = "auto", sample: bool = True,
-                 reward: RewardFn | None = None):
+                 reward: RewardFn | None = None, precision: str = "fp32", compile: bool = False):
+        from mbrl_tools.precision import resolve_precision
+
         self.device = torch.device(device)
+        self.precision = resolve_precision(precision, self.device)
         if isinstance(model, (str, os.PathLike)):
             model, _ = load_model(model, spec, self.device)
         self.net = model.to(self.device).eval()
@@ -101,6 +108,12 @@ class LearnedModel:
                 m.net = m.net.separate()
         self.sample = sample
         self.reward_fn = reward or observation_reward(spec)
+        self._fused = None
+        if self.precision == "bf16" or compile:
+            from mbrl_tools.models import fused_step
+
+            if fused_step.supports(self.net):
+                self._fused = fused_step.FusedStep(self.net, self.reward_fn, self.precision, compile=compile)
 
     def _flat(self, observation: dict[str, Any]) -> torch.Tensor:
         obs = {k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v) for k, v in observation.items()}
@@ -120,6 +133,10 @@ class LearnedModel:
         from mbrl_tools.planners.model import Transition
 
         actions = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
+        if self._fused is not None or self.precision != "fp32":
+            from mbrl_tools.models.fused_step import learned_model_step
+
+            return learned_model_step(self, state, actions)
         if isinstance(self.net, Ensemble):
             nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)
         else:

@@ -9,6 +9,8 @@ Spec: `planner:NAME[,key=value...]` with NAME one of smc, cem, none and keys
     temperature               τ (SMC)
     iterations, elite, sigma  I, E, σ_init (CEM)
     threads                   MuJoCo threads of the ground-truth model
+    precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/precision.py)
+    compile=0|1               torch.compile the learned-model step (warm-up: seconds)
 
 e.g. `planner:smc,model=ground-truth,proposal=gaussian:1.0,samples=250,horizon=10`.
 The logged log-probability of a planner's action is the proposal's log-density at the
@@ -35,9 +37,9 @@ from mbrl_tools.planners.smc import SMCConfig, SMCPlanner
 from mbrl_tools.policies.behaviour import register_policy
 
 PLANNERS = ("smc", "cem", "none")
-_INT_KEYS = {"samples", "horizon", "iterations", "threads"}
+_INT_KEYS = {"samples", "horizon", "iterations", "threads", "compile"}
 _FLOAT_KEYS = {"temperature", "elite", "sigma"}
-_STR_KEYS = {"model", "proposal", "reward"}
+_STR_KEYS = {"model", "proposal", "reward", "precision"}
 
 
 @dataclass(frozen=True)
@@ -55,6 +57,8 @@ class PlannerSpec:
     elite: float = 0.15
     sigma: float = 0.5
     threads: int = 0  # 0: as many as the process may use
+    precision: str = "fp32"  # learned models only; fp32 keeps earlier results bit for bit
+    compile: int = 0
 
     @classmethod
     def parse(cls, text: str) -> "PlannerSpec":
@@ -94,12 +98,15 @@ class PlannerSpec:
             raise MbrlError(f"CEM elite fraction must be in (0, 1], got {self.elite}")
         if self.sigma < 0:
             raise MbrlError(f"CEM sigma must be non-negative, got {self.sigma}")
+        if self.precision not in ("fp32", "bf16", "auto"):
+            raise MbrlError(f"planner precision must be fp32, bf16 or auto, got {self.precision!r}")
 
     def __str__(self) -> str:
         keys = ["model", "proposal"]
         if self.planner != "none":
             keys += ["reward", "samples", "horizon"]
             keys += ["temperature"] if self.planner == "smc" else ["iterations", "elite", "sigma"]
+            keys += [k for k, d in (("precision", "fp32"), ("compile", 0)) if getattr(self, k) != d]
         return "planner:" + ",".join([self.planner] + [f"{k}={getattr(self, k)}" for k in keys])
 
     def with_(self, **changes: Any) -> "PlannerSpec":
@@ -125,7 +132,8 @@ def build_proposal(text: str, spec: TaskSpec) -> Any:
     return load_proposal(text, spec)[0]
 
 
-def build_model(text: str, task: Task, reward: str, threads: int) -> Any:
+def build_model(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
+                compile: bool = False) -> Any:
     """`ground-truth` -> the simulator; a path -> a learned dynamics checkpoint."""
     if text == "ground-truth":
         from mbrl_tools.planners.simulator import SimulatorModel
@@ -137,7 +145,7 @@ def build_model(text: str, task: Task, reward: str, threads: int) -> Any:
         raise MbrlError(f"model {text!r}: no such checkpoint (use ground-truth for the simulator)")
     # A learned model scores particles from predicted observations alone (the planner
     # reward where the task reward needs simulator state), whatever `reward` says.
-    return LearnedModel(text, task.spec)
+    return LearnedModel(text, task.spec, precision=precision, compile=compile)
 
 
 class PlannerPolicy:
@@ -150,7 +158,7 @@ class PlannerPolicy:
             self.model, self.planner = None, ProposalOnly(self.proposal)
         else:
             threads = spec.threads or int(os.environ.get("MBRL_WORKER_THREADS", "0"))
-            self.model = build_model(spec.model, task, spec.reward, threads)
+            self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile))
             if spec.planner == "smc":
                 config = SMCConfig(samples=spec.samples, horizon=spec.horizon, temperature=spec.temperature)
                 self.planner = SMCPlanner(self.proposal, config)
@@ -179,6 +187,7 @@ class PlannerPolicy:
 
     def episode_stats(self) -> dict[str, Any]:
         return {"planning_ms_per_action": float(np.mean(self._plan_ms)) if self._plan_ms else 0.0,
+                "precision": getattr(self.model, "precision", "fp32"),
                 "nonfinite_particles": self._nonfinite, "planner_fallbacks": self._fallbacks}
 
 

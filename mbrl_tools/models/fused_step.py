@@ -1,0 +1,154 @@
+"""The learned model's planning step as one prepared computation (fp32 or bf16).
+
+`FusedStep(model, precision, compile)` takes a deterministic `StructuredDynamics` and
+returns `step(obs [S, D], actions [S, nu]) -> (next_obs [S, D], reward [S])`: input
+normalisation, the per-group MLPs (one matmul + batched matmuls), the rate
+de-normalisation and integration, the task-observation integrators and the reward, with
+no dicts of views and no `nn.Module` dispatch on the hot path.
+
+* Weights are copied once into the compute dtype (bf16 weights are not re-cast per
+  call); call `refresh()` after the model's weights change.
+* bf16: inputs are normalised in fp32 and only then rounded (raw observations near their
+  mean would lose everything to bf16 cancellation); the matmuls run in bf16 with fp32
+  accumulation; the network output is converted to fp32 before it is de-normalised, so
+  state integration, task observations and rewards are fp32.
+* fp32: the same operations as `StructuredDynamics.step` (within 1e-5, not bit-equal:
+  the output bias is folded into the fp32 de-normalisation).
+* `compile=True` wraps the step in `torch.compile` (inductor fuses the ELUs and the
+  elementwise tail into generated loops); it is lazy (the first call of each batch shape
+  compiles, seconds) and falls back to eager with a warning where compiling fails.
+
+`supports(model)` says whether a model can use this path (ensembles, stochastic members
+and GTTP kinematics keep the eager `model.step`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Callable
+
+import torch
+import torch.nn.functional as F
+
+from mbrl_tools.models.dynamics import StructuredDynamics
+from mbrl_tools.models.integration import WalkingIntegrator
+from mbrl_tools.precision import compute_dtype
+
+RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def supports(model: torch.nn.Module) -> bool:
+    """Deterministic single structured models whose task groups are walking's (or none)."""
+    return (isinstance(model, StructuredDynamics) and not model.stochastic and model.kinematics is None
+            and all(isinstance(i, WalkingIntegrator) for i in model.integrators))
+
+
+class FusedStep:
+    """`step(obs, actions) -> (next_obs, reward)` for a prepared `StructuredDynamics`."""
+
+    def __init__(self, model: StructuredDynamics, reward: RewardFn, precision: str = "fp32",
+                 compile: bool = False):
+        if not supports(model):
+            raise ValueError("FusedStep needs a deterministic StructuredDynamics with walking (or no) task groups")
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"FusedStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}")
+        self.model, self.reward_fn, self.precision = model, reward, precision
+        self.dtype = compute_dtype(precision)
+        self.compiled = False
+        self.refresh()
+        self._fn = self._eager
+        if compile:
+            self._fn = self._compiled()
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        """(Re)copy the model's weights and statistics into the prepared tensors."""
+        m, net, dt = self.model, self.model.net, self.model.dt
+        cdt = self.dtype
+        self.p, self.dt = m.layout.proprio_size, dt
+        self.groups, self.h0, self.width = net.num_groups, net.hidden[0], net._width
+        self.in_mean, self.in_std = m.input_mean.float().clone(), m.input_std.float().clone()
+        self.w0, self.b0 = net.first_w.detach().to(cdt).clone(), net.first_b.detach().to(cdt).clone()
+        self.hidden = [(w.detach().to(cdt).clone(), b.detach().to(cdt).clone())
+                       for w, b in zip(net.hidden_w, net.hidden_b)]
+        self.out_w = net.out_w.detach().to(cdt).clone()
+        self.out_index = net.out_index.clone()
+        out_b = net.out_b.detach().float().reshape(-1).index_select(0, self.out_index)
+        std, mean = m.output_std.float(), m.output_mean.float()
+        self.scale = (std * dt).clone()  # rate = (y + b) * std + mean; delta = rate * dt
+        self.offset = ((out_b * std + mean) * dt).clone()
+        self.q_index, self.qd_index = m.q_index.clone(), m.qd_index.clone()
+        self.task = []  # (slice of the group, slice of the gyro, midpoint?) per walking integrator
+        for integ in m.integrators:
+            self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
+        self.layout = m.layout
+
+    def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        return self._fn(obs, actions)
+
+    def _eager(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        from mbrl_tools.models.integration import rotate_by_rate_inverse
+
+        batch, p = obs.shape[0], self.p
+        proprio = obs[:, :p]
+        x = (torch.cat([proprio, actions], dim=1) - self.in_mean) / self.in_std
+        h = F.elu(torch.addmm(self.b0, x.to(self.dtype), self.w0))
+        h = h.view(batch, self.groups, self.h0).transpose(0, 1)  # [G, B, h0], no copy
+        for w, b in self.hidden:  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
+            h = F.elu(torch.bmm(h, w).add_(b), inplace=True)
+        y = torch.bmm(h, self.out_w).transpose(0, 1).reshape(batch, self.groups * self.width)
+        y = y.index_select(1, self.out_index).float()
+        nxt = proprio + (y * self.scale + self.offset)
+        nxt = nxt.index_add(1, self.q_index, nxt[:, self.qd_index] * self.dt)
+        parts = [nxt]
+        for group, gyro, midpoint in self.task:
+            rate = nxt[:, gyro]
+            if midpoint:
+                rate = 0.5 * (obs[:, gyro] + rate)
+            parts.append(rotate_by_rate_inverse(obs[:, group], rate, self.dt))
+        out = torch.cat(parts, dim=1) if len(parts) > 1 else nxt
+        return out, self.reward_fn(self.layout.unflatten(out))
+
+    def _compiled(self) -> Callable:
+        try:
+            fn = torch.compile(self._eager, dynamic=False)
+        except Exception as exc:  # no compiler backend on this platform
+            warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused step")
+            return self._eager
+        state = {"failed": False}
+
+        def call(obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+            if not state["failed"]:
+                try:
+                    return fn(obs, actions)
+                except Exception as exc:  # e.g. no C++ compiler: keep planning, eagerly
+                    state["failed"] = True
+                    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using the eager fused step")
+            return self._eager(obs, actions)
+
+        self.compiled = True
+        return call
+
+
+def learned_model_step(model, state, actions: torch.Tensor):
+    """`LearnedModel.step` off the exact-fp32 path: the fused step, or the eager step under
+    bf16 autocast (ensembles, GTTP); states and rewards stay fp32 either way."""
+    from mbrl_tools.models.ensemble import Ensemble
+    from mbrl_tools.models.planner_model import LearnedState
+    from mbrl_tools.planners.model import Transition
+    from mbrl_tools.precision import autocast
+
+    reward = None
+    if model._fused is not None:
+        nxt, reward = model._fused(state.observation, actions)
+    else:
+        with autocast(model.precision, model.device):
+            if isinstance(model.net, Ensemble):
+                nxt = model.net.step(state.observation, actions, sample=model.sample, members=state.members)
+            else:
+                nxt = model.net.step(state.observation, actions)
+        nxt = nxt.float()
+    obs = model.layout.unflatten(nxt)
+    reward = model.reward_fn(obs) if reward is None else reward
+    terminated = torch.zeros(nxt.shape[0], dtype=torch.bool, device=model.device)
+    return Transition(LearnedState(nxt, state.members), obs, reward.float(), terminated)

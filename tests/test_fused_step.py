@@ -1,0 +1,106 @@
+"""The fused learned-model step against the eager one, and the bf16-vs-fp32 bound."""
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.errors import MbrlError
+from mbrl_tools.models.fused_step import FusedStep, supports
+from mbrl_tools.models.planner_model import LearnedModel
+from mbrl_tools.planners.behaviour import PlannerSpec
+from mbrl_tools.precision import resolve_precision
+
+CKPT = "checkpoints/ant-walk/model.pt"
+
+
+@pytest.fixture(scope="module")
+def setup():
+    task = make_task("ant-walk-forward")
+    env = task.make_env(seed=0)
+    timestep = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(20):  # a walking-like state
+        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+    model = LearnedModel(CKPT, task.spec)
+    state = model.start(env, timestep.observation, 250)
+    actions = torch.rand(10, 250, task.spec.action_size, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    return task, model, state, actions
+
+
+def _rollout(step, state, actions):
+    rewards = []
+    for a in actions:
+        transition = step(state, a)
+        state = transition.state
+        rewards.append(transition.reward)
+    return state.observation, torch.stack(rewards)
+
+
+def test_fp32_fused_step_matches_the_eager_step(setup):
+    _, model, state, actions = setup
+    fused = FusedStep(model.net, model.reward_fn, "fp32")
+    nxt, reward = fused(state.observation, actions[0])
+    ref = model.step(state, actions[0])
+    torch.testing.assert_close(nxt, ref.state.observation, rtol=0, atol=1e-5)
+    torch.testing.assert_close(reward, ref.reward, rtol=0, atol=1e-5)
+
+
+def test_bf16_rollout_stays_close_to_fp32_on_the_shipped_model(setup):
+    task, model, state, actions = setup
+    bf16 = LearnedModel(CKPT, task.spec, precision="bf16")
+    assert bf16._fused is not None and bf16._fused.dtype == torch.bfloat16
+    obs32, rew32 = _rollout(model.step, state, actions)
+    obs16, rew16 = _rollout(bf16.step, state, actions)
+    assert obs16.dtype == torch.float32 and rew16.dtype == torch.float32
+    # measured on this checkpoint: max |d state| 0.039 (mean |state| ~0.5), max |d reward| 0.0053
+    assert (obs16 - obs32).abs().max() < 0.1
+    assert (rew16 - rew32).abs().max() < 0.02
+    assert (rew16.sum(0) - rew32.sum(0)).abs().mean() < 0.01  # 10-step returns, mean over particles
+
+
+def test_default_precision_is_the_exact_eager_path(setup):
+    task, model, state, actions = setup
+    assert model.precision == "fp32" and model._fused is None
+    again = LearnedModel(CKPT, task.spec, precision="fp32")
+    a, b = _rollout(model.step, state, actions), _rollout(again.step, state, actions)
+    assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
+
+
+def test_precision_is_validated_and_auto_resolves():
+    assert resolve_precision("auto") in ("fp32", "bf16")
+    assert resolve_precision("fp32") == "fp32"
+    with pytest.raises(MbrlError, match="precision must be one of"):
+        resolve_precision("fp16")
+    with pytest.raises(MbrlError, match="planner precision"):
+        PlannerSpec.parse("smc,precision=fp8")
+    spec = PlannerSpec.parse("smc,precision=bf16")
+    assert spec.precision == "bf16" and "precision=bf16" in str(spec)
+    assert "precision" not in str(PlannerSpec.parse("smc"))  # default spec strings unchanged
+
+
+def test_fused_step_refuses_unsupported_models(setup):
+    task, model, _, _ = setup
+    from mbrl_tools.models.ensemble import Ensemble
+
+    assert supports(model.net)
+    ensemble = Ensemble(task.spec, _normalizer(model.net), 2, (16, 16))
+    assert not supports(ensemble)
+    with pytest.raises(ValueError):
+        FusedStep(ensemble, model.reward_fn)
+
+
+def _normalizer(net):
+    from mbrl_tools.models.normalizer import Normalizer
+
+    return Normalizer(*(getattr(net, n).numpy() for n in ("input_mean", "input_std", "output_mean", "output_std",
+                                                          "loss_std")))
+
+
+@pytest.mark.slow  # torch.compile warms up for 10-40 s on these machines
+def test_compiled_fused_step_matches_eager_fused_step(setup):
+    _, model, state, actions = setup
+    eager = FusedStep(model.net, model.reward_fn, "fp32")
+    compiled = FusedStep(model.net, model.reward_fn, "fp32", compile=True)
+    for got, want in zip(compiled(state.observation, actions[0]), eager(state.observation, actions[0])):
+        torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
