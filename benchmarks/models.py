@@ -55,7 +55,15 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=15)
     parser.add_argument("--reps", type=int, default=20, help="calls per timed round")
     parser.add_argument("--json", action="store_true")
+    parser.add_argument("--fused", action="store_true", help="only the fused-step rows (fp32/bf16, eager/compiled) "
+                        "against the measured matmul peak (benchmarks/fused_step.py)")
+    parser.add_argument("--compile", action="store_true", help="with --fused: also the torch.compile rows")
     args = parser.parse_args()
+    if args.fused:
+        import fused_step_rows
+
+        fused_step_rows.main(args)
+        return
     if args.threads:
         torch.set_num_threads(args.threads)
     dev = torch.device(args.device)

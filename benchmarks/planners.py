@@ -165,11 +165,12 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
 
 
 def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: int,
-                    repeats: int) -> list[tuple[str, float, float, str]]:
+                    repeats: int, precision: str = "fp32", compile: bool = False) -> list[tuple[str, float, float, str]]:
     """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal."""
     from mbrl_tools.models.planner_model import LearnedModel
 
-    model = LearnedModel(checkpoint, task.spec)
+    model = LearnedModel(checkpoint, task.spec, precision=precision, compile=compile)
+    tag = f" {model.precision}{'+compile' if compile else ''}"
     proposal = GaussianPolicy.proposal(task.spec).eval()
     smc = SMCPlanner(proposal, SMCConfig(samples=samples, horizon=horizon))
     cem = CEMPlanner(proposal, CEMConfig(samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
@@ -191,8 +192,9 @@ def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: i
         seed, infos = iter(range(10**6)), []
         plan, base = paired_ms(lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
                                bare_fn, repeats)
-        rows.append((f"learned model {name} S={samples} H={horizon}", plan, base,
-                     f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"))
+        rows.append((f"learned model {name} S={samples} H={horizon}{tag}", plan, base,
+                     f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"
+                     + (f"; CEM/SMC {plan / rows[0][1]:.2f} (target <= 2.2)" if name == "CEM" else "")))
     return rows
 
 
@@ -202,6 +204,10 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--model", metavar="CKPT", help="also time a trained dynamics checkpoint")
+    parser.add_argument("--precision", default="fp32", help="comma list of learned-model precisions "
+                        "(fp32, bf16, auto) for the --model rows")
+    parser.add_argument("--compile", action="store_true", help="also time the --model rows with torch.compile")
+    parser.add_argument("--skip-simulator", action="store_true", help="learned-model rows only")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     task = make_task("ant-walk-forward", episode_steps=1000)
@@ -212,15 +218,21 @@ def main() -> None:
         timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
     observation = timestep.observation
     budgets = [(250, 10, args.repeats)] + ([] if args.quick else [(2000, 30, 1)])
-    print(f"ant-walk-forward, {args.threads} threads, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+    from mbrl_tools.precision import cpu_isa
+
+    print(f"ant-walk-forward, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
           f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
           "planner and bare calls interleaved")
     print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
-        rows = simulator_rows(task, env, observation, samples, horizon, repeats, args.threads)
+        rows = [] if args.skip_simulator else simulator_rows(task, env, observation, samples, horizon, repeats,
+                                                             args.threads)
         rows += learned_rows(task, observation, samples, horizon, repeats)
         if args.model:
-            rows += checkpoint_rows(task, observation, args.model, samples, horizon, repeats)
+            for precision in args.precision.split(","):
+                for compile in (False, True) if args.compile else (False,):
+                    rows += checkpoint_rows(task, observation, args.model, samples, horizon, repeats,
+                                            precision, compile)
         for row in rows:
             name, plan, base, note = row
             print(f"{name:38s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)
