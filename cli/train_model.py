@@ -31,6 +31,8 @@ def train_model_command(
     integration: str = typer.Option("midpoint", "--integration", help="Gyro integration of task observations: midpoint (mean of gyro at t and t+1) or next (gyro at t+1, as in the paper)."),
     seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
+    precision: str = typer.Option("fp32", "--precision", help="fp32 (default, reproducible), bf16 (autocast, fp32 "
+                                  "weights and optimiser), or auto (bf16 where the CPU has AMX-BF16 or the GPU bf16)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
 ) -> None:
     """Train a dynamics model offline: one MLP per proprioceptive group, task observations
@@ -43,7 +45,10 @@ def train_model_command(
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
-                         seed=seed, integration_scheme=integration)
+                         seed=seed, integration_scheme=integration, precision=precision)
+    from mbrl_tools.precision import resolve_precision
+
+    typer.echo(f"precision: {resolve_precision(precision, resolve_device(device))} (requested {precision})", err=True)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:

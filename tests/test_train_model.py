@@ -161,3 +161,15 @@ def test_kill_9_then_resume_continues_from_last_checkpoint(tiny_log, tmp_path):
     resume = load_checkpoint(out)["state"]["resume"]
     assert resume["step"] == target
     assert [h["step"] for h in resume["history"]][-3:] == [saved, saved + 10, saved + 20]
+
+
+def test_bf16_training_runs_and_records_its_precision(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "bf16.pt"
+    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+                        "--steps", "20", "--validation-fraction", "0.34", "--precision", "bf16", *TINY)
+    assert code == 0, err
+    meta = load_checkpoint(out, "dynamics-model")["metadata"]
+    assert meta["training"]["precision"] == "bf16" and meta["training"]["config"]["precision"] == "bf16"
+    assert all(r["validation_loss"] == r["validation_loss"] for r in meta["training"]["history"])  # no NaN
+    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "x.pt",
+                "--precision", "fp8", *TINY)[0] == 2

@@ -59,6 +59,7 @@ class TrainConfig:
     seed: int = 0
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
+    precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/precision.py)
 
     def architecture(self) -> dict[str, Any]:
         return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
@@ -123,6 +124,9 @@ class Trainer:
     def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: TrainConfig,
                  device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
         self.spec, self.config, self.device = spec, config, torch.device(device)
+        from mbrl_tools.precision import resolve_precision
+
+        self.precision = resolve_precision(config.precision, self.device)  # recorded in training.precision
         self.data_paths = [str(p) for p in data_paths]
         self.layout = ObsLayout.from_spec(spec)
         roles = embodiment_groups(spec)
@@ -184,7 +188,7 @@ class Trainer:
                           **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
-            training={"config": cfg, "step": self.step, "best_step": self.stopping.best_step,
+            training={"config": cfg, "precision": self.precision, "step": self.step, "best_step": self.stopping.best_step,
                       "best_validation_loss": self.stopping.best, "stopped_early": self.stopping.stopped,
                       "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
                       "history": self.history},
@@ -262,7 +266,10 @@ class Trainer:
         while self.step < cfg.steps and not self.stopping.stopped:
             positions = self.rng.integers(0, self.train_sampler.num_windows, size=cfg.batch_size)
             obs, actions = batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
-            loss = self.loss(obs, actions)
+            from mbrl_tools.precision import autocast
+
+            with autocast(self.precision, self.device):
+                loss = self.loss(obs, actions).float()
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
             self.optimizer.step()
