@@ -68,6 +68,8 @@ def plan_eval(
                                   "reproduces earlier results), bf16, or auto (bf16 where the CPU has AMX-BF16)."),
     compile: bool = typer.Option(False, "--compile", help="torch.compile the learned-model step (seconds of "
                                  "warm-up per worker process)."),
+    device: str = typer.Option("cpu", "--device", help="Where learned models and their proposals run: cpu, "
+                               "cuda, cuda:N or auto (the simulator always steps on the CPU)."),
     workers: int = typer.Option(1, "--workers", help="Worker processes (episodes of all rows are spread over them)."),
     seed: int = typer.Option(0, "--seed", help="Base seed; episode i of every row uses a seed derived from (seed, i)."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
@@ -83,12 +85,14 @@ def plan_eval(
               "temperature": _list(temperature, float, "--temperature"),
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
               "sigma": _list(sigma, float, "--sigma")}
-    base = PlannerSpec(reward=reward, precision=precision, compile=int(compile))
+    from cli.common import resolve_device
+
+    base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=resolve_device(device))
     base.check()
     if model != "ground-truth":
         from mbrl_tools.precision import cpu_isa, resolve_precision
 
-        console.print(f"learned-model precision: {resolve_precision(precision)} (requested {precision}; "
+        console.print(f"learned-model precision: {resolve_precision(precision, base.device)} (requested {precision}; "
                       f"CPU {cpu_isa()})", highlight=False)
     if table:
         rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)

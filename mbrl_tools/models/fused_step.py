@@ -111,7 +111,9 @@ class FusedStep:
 
     def _compiled(self) -> Callable:
         try:
-            fn = torch.compile(self._eager, dynamic=False)
+            # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
+            mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
+            fn = torch.compile(self._eager, dynamic=False, mode=mode)
         except Exception as exc:  # no compiler backend on this platform
             warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused step")
             return self._eager

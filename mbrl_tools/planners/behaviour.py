@@ -11,6 +11,7 @@ Spec: `planner:NAME[,key=value...]` with NAME one of smc, cem, none and keys
     threads                   MuJoCo threads of the ground-truth model
     precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/precision.py)
     compile=0|1               torch.compile the learned-model step (warm-up: seconds)
+    device=cpu|cuda[:N]       where a learned model and its proposal run (ground truth: CPU)
 
 e.g. `planner:smc,model=ground-truth,proposal=gaussian:1.0,samples=250,horizon=10`.
 The logged log-probability of a planner's action is the proposal's log-density at the
@@ -39,7 +40,7 @@ from mbrl_tools.policies.behaviour import register_policy
 PLANNERS = ("smc", "cem", "none")
 _INT_KEYS = {"samples", "horizon", "iterations", "threads", "compile"}
 _FLOAT_KEYS = {"temperature", "elite", "sigma"}
-_STR_KEYS = {"model", "proposal", "reward", "precision"}
+_STR_KEYS = {"model", "proposal", "reward", "precision", "device"}
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ class PlannerSpec:
     threads: int = 0  # 0: as many as the process may use
     precision: str = "fp32"  # learned models only; fp32 keeps earlier results bit for bit
     compile: int = 0
+    device: str = "cpu"
 
     @classmethod
     def parse(cls, text: str) -> "PlannerSpec":
@@ -106,7 +108,7 @@ class PlannerSpec:
         if self.planner != "none":
             keys += ["reward", "samples", "horizon"]
             keys += ["temperature"] if self.planner == "smc" else ["iterations", "elite", "sigma"]
-            keys += [k for k, d in (("precision", "fp32"), ("compile", 0)) if getattr(self, k) != d]
+            keys += [k for k, d in (("precision", "fp32"), ("compile", 0), ("device", "cpu")) if getattr(self, k) != d]
         return "planner:" + ",".join([self.planner] + [f"{k}={getattr(self, k)}" for k in keys])
 
     def with_(self, **changes: Any) -> "PlannerSpec":
@@ -115,7 +117,7 @@ class PlannerSpec:
         return new
 
 
-def build_proposal(text: str, spec: TaskSpec) -> Any:
+def build_proposal(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
     """`gaussian:STD` -> a fixed zero-mean Gaussian; a path -> a proposal/policy checkpoint."""
     from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
@@ -129,11 +131,11 @@ def build_proposal(text: str, spec: TaskSpec) -> Any:
         return FixedGaussianProposal(spec, std)
     from mbrl_tools.policies.proposal_training import load_proposal
 
-    return load_proposal(text, spec)[0]
+    return load_proposal(text, spec, device)[0]
 
 
 def build_model(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
-                compile: bool = False) -> Any:
+                compile: bool = False, device: str = "cpu") -> Any:
     """`ground-truth` -> the simulator; a path -> a learned dynamics checkpoint."""
     if text == "ground-truth":
         from mbrl_tools.planners.simulator import SimulatorModel
@@ -145,7 +147,7 @@ def build_model(text: str, task: Task, reward: str, threads: int, precision: str
         raise MbrlError(f"model {text!r}: no such checkpoint (use ground-truth for the simulator)")
     # A learned model scores particles from predicted observations alone (the planner
     # reward where the task reward needs simulator state), whatever `reward` says.
-    return LearnedModel(text, task.spec, precision=precision, compile=compile)
+    return LearnedModel(text, task.spec, device=device, precision=precision, compile=compile)
 
 
 class PlannerPolicy:
@@ -153,12 +155,15 @@ class PlannerPolicy:
 
     def __init__(self, task: Task, spec: PlannerSpec):
         self.task, self.spec = task, spec
-        self.proposal = build_proposal(spec.proposal, task.spec)
+        # the simulator steps on the CPU: only learned models (and their proposals) move
+        self.device = torch.device("cpu" if spec.planner == "none" or spec.model == "ground-truth" else spec.device)
+        self.proposal = build_proposal(spec.proposal, task.spec, str(self.device))
         if spec.planner == "none":
             self.model, self.planner = None, ProposalOnly(self.proposal)
         else:
             threads = spec.threads or int(os.environ.get("MBRL_WORKER_THREADS", "0"))
-            self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile))
+            self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
+                                     str(self.device))
             if spec.planner == "smc":
                 config = SMCConfig(samples=spec.samples, horizon=spec.horizon, temperature=spec.temperature)
                 self.planner = SMCPlanner(self.proposal, config)
@@ -176,13 +181,13 @@ class PlannerPolicy:
     @torch.no_grad()
     def act(self, env: Environment, observation: Observation,
             rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+        generator = torch.Generator(device=self.device).manual_seed(int(rng.integers(0, 2**62)))
         action, info = self.planner.act(self.model, env, observation, generator)
         self._plan_ms.append(float(info["plan_ms"]))
         self._nonfinite += int(info.get("nonfinite", 0))
         self._fallbacks += int(bool(info.get("fallback", False)))
-        obs = {k: v[None] for k, v in as_tensor_observation(observation).items()}
-        log_prob = self.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])
+        obs = {k: v[None] for k, v in as_tensor_observation(observation, self.device).items()}
+        log_prob = self.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32, device=self.device)[None])
         return action, float(log_prob[0])
 
     def episode_stats(self) -> dict[str, Any]:
