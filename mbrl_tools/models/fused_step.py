@@ -28,13 +28,25 @@ import warnings
 from typing import Callable
 
 import torch
-import torch.nn.functional as F
 
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.integration import WalkingIntegrator
 from mbrl_tools.precision import compute_dtype
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU as max(x, exp(min(x, 0)) - 1) (= F.elu up to 6e-8 in fp32).
+
+    torch 2.13's CPU `F.elu` goes through a slow `expm1` (1.6 ms on [250, 1536] on one
+    core where `exp` takes 0.2-0.4 ms); this form measured 1.4-1.6x faster in eager mode.
+    Under torch.compile the functional form is fused into one generated loop.
+    """
+    if torch.compiler.is_compiling():
+        return torch.maximum(torch.exp(torch.clamp(x, max=0.0)) - 1.0, x)
+    e = x.clamp(max=0.0).exp_().sub_(1.0)
+    return torch.maximum(e, x, out=e)
 
 
 def supports(model: torch.nn.Module) -> bool:
@@ -92,10 +104,10 @@ class FusedStep:
         batch, p = obs.shape[0], self.p
         proprio = obs[:, :p]
         x = (torch.cat([proprio, actions], dim=1) - self.in_mean) / self.in_std
-        h = F.elu(torch.addmm(self.b0, x.to(self.dtype), self.w0))
+        h = elu(torch.addmm(self.b0, x.to(self.dtype), self.w0))
         h = h.view(batch, self.groups, self.h0).transpose(0, 1)  # [G, B, h0], no copy
         for w, b in self.hidden:  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
-            h = F.elu(torch.bmm(h, w).add_(b), inplace=True)
+            h = elu(torch.bmm(h, w).add_(b))
         y = torch.bmm(h, self.out_w).transpose(0, 1).reshape(batch, self.groups * self.width)
         y = y.index_select(1, self.out_index).float()
         nxt = proprio + (y * self.scale + self.offset)
