@@ -104,3 +104,17 @@ def test_compiled_fused_step_matches_eager_fused_step(setup):
     compiled = FusedStep(model.net, model.reward_fn, "fp32", compile=True)
     for got, want in zip(compiled(state.observation, actions[0]), eager(state.observation, actions[0])):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
+
+
+def test_plan_eval_records_the_resolved_precision(mbrl, tmp_path):
+    import json
+
+    out = tmp_path / "r.json"
+    code, _, err = mbrl("plan-eval", "--task", "ant-walk-forward", "--model", CKPT, "--samples", "16",
+                        "--horizon", "3", "--episodes", "1", "--episode-steps", "3", "--precision", "auto",
+                        "--out", out)
+    assert code == 0, err
+    row = json.loads(out.read_text())["rows"][0]
+    assert row["precision"] == "auto" and "precision=auto" in row["policy_spec"]
+    assert row["per_episode"][0]["precision"] == resolve_precision("auto")
+    assert f"learned-model precision: {resolve_precision('auto')}" in err
