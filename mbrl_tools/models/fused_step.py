@@ -95,53 +95,73 @@ class FusedStep:
             self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
         self.layout = m.layout
 
+    def params(self) -> tuple:
+        """The prepared tensors and static sizes `_step_core` takes (the same for every
+        model of one architecture, so compiled code is shared and not re-guarded per object)."""
+        return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),
+                tuple(b for _, b in self.hidden), self.out_w, self.out_index, self.scale, self.offset,
+                self.q_index, self.qd_index, self.dt, self.p, self.groups, self.h0, self.width,
+                tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task))
+
     def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return self._fn(obs, actions)
-
-    def _eager(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        from mbrl_tools.models.integration import rotate_by_rate_inverse
-
-        batch, p = obs.shape[0], self.p
-        proprio = obs[:, :p]
-        x = (torch.cat([proprio, actions], dim=1) - self.in_mean) / self.in_std
-        h = elu(torch.addmm(self.b0, x.to(self.dtype), self.w0))
-        h = h.view(batch, self.groups, self.h0).transpose(0, 1)  # [G, B, h0], no copy
-        for w, b in self.hidden:  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
-            h = elu(torch.bmm(h, w).add_(b))
-        y = torch.bmm(h, self.out_w).transpose(0, 1).reshape(batch, self.groups * self.width)
-        y = y.index_select(1, self.out_index).float()
-        nxt = proprio + (y * self.scale + self.offset)
-        nxt = nxt.index_add(1, self.q_index, nxt[:, self.qd_index] * self.dt)
-        parts = [nxt]
-        for group, gyro, midpoint in self.task:
-            rate = nxt[:, gyro]
-            if midpoint:
-                rate = 0.5 * (obs[:, gyro] + rate)
-            parts.append(rotate_by_rate_inverse(obs[:, group], rate, self.dt))
-        out = torch.cat(parts, dim=1) if len(parts) > 1 else nxt
+        out = self._fn(obs, actions, *self.params())
         return out, self.reward_fn(self.layout.unflatten(out))
 
+    def _eager(self, obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
+        return _step_core(obs, actions, *params)
+
     def _compiled(self) -> Callable:
+        global _COMPILED
         try:
-            # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
-            mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
-            fn = torch.compile(self._eager, dynamic=False, mode=mode)
+            if _COMPILED is None:
+                # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
+                mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
+                _COMPILED = torch.compile(_step_core, dynamic=False, mode=mode)
+            fn = _COMPILED
         except Exception as exc:  # no compiler backend on this platform
             warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused step")
             return self._eager
         state = {"failed": False}
 
-        def call(obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        def call(obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
             if not state["failed"]:
                 try:
-                    return fn(obs, actions)
+                    return fn(obs, actions, *params)
                 except Exception as exc:  # e.g. no C++ compiler: keep planning, eagerly
                     state["failed"] = True
                     warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using the eager fused step")
-            return self._eager(obs, actions)
+            return _step_core(obs, actions, *params)
 
         self.compiled = True
         return call
+
+
+_COMPILED: Callable | None = None  # one compiled `_step_core` per process (one graph per shape/dtype)
+
+
+def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w, out_index, scale, offset,
+               q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple) -> torch.Tensor:
+    """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op)."""
+    from mbrl_tools.models.integration import rotate_by_rate_inverse
+
+    batch = obs.shape[0]
+    proprio = obs[:, :p]
+    x = (torch.cat([proprio, actions], dim=1) - in_mean) / in_std
+    h = elu(torch.addmm(b0, x.to(w0.dtype), w0))
+    h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
+    for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
+        h = elu(torch.bmm(h, w).add_(b))
+    y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
+    y = y.index_select(1, out_index).float()
+    nxt = proprio + (y * scale + offset)
+    nxt = nxt.index_add(1, q_index, nxt[:, qd_index] * dt)
+    parts = [nxt]
+    for g0, g1, y0, y1, midpoint in task:
+        rate = nxt[:, y0:y1]
+        if midpoint:
+            rate = 0.5 * (obs[:, y0:y1] + rate)
+        parts.append(rotate_by_rate_inverse(obs[:, g0:g1], rate, dt))
+    return torch.cat(parts, dim=1) if len(parts) > 1 else nxt
 
 
 def learned_model_step(model, state, actions: torch.Tensor):
