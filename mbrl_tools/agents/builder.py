@@ -19,6 +19,9 @@ Planner spec: NAME one of smc, cem, none, and keys
     iterations, elite, sigma  I, E, σ_init (CEM)
     discount                  γ (CEM's return; SMC with a value function)
     threads                   MuJoCo threads of the ground-truth model (0: the worker's share)
+    precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/precision.py)
+    compile=0|1               torch.compile the learned-model step (warm-up: seconds)
+    device=cpu|cuda[:N]       where a learned model and its proposal run (ground truth: CPU)
 
 e.g. `planner:smc,model=ground-truth,proposal=gaussian:1.0,samples=250,horizon=10`.
 The planner's numbers are one `PlannerConfig`, parsed and validated once here; the spec
@@ -48,8 +51,9 @@ from mbrl_tools.planners.proposal_only import ProposalOnly
 from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, UniformPolicy
 
-_SPEC_KEYS = ("model", "proposal", "reward", "threads")
-_INT_KEYS = set(INT_PARAMETERS) | {"threads"}
+_SPEC_KEYS = ("model", "proposal", "reward", "threads", "precision", "compile", "device")
+_INT_KEYS = set(INT_PARAMETERS) | {"threads", "compile"}
+_OPTIONAL = (("precision", "fp32"), ("compile", 0), ("device", "cpu"))  # serialised only when not the default
 _KNOWN = sorted((set(PARAMETERS) - {"planner"}) | set(_SPEC_KEYS))
 
 
@@ -62,8 +66,17 @@ class PlannerSpec:
     proposal: str = "gaussian:1.0"
     reward: str = "task"
     threads: int = 0  # 0: the worker's share of the cores
+    precision: str = "fp32"  # learned models only; fp32 keeps earlier results bit for bit
+    compile: int = 0
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
+        if self.precision not in ("fp32", "bf16", "auto"):
+            raise MbrlError(f"planner precision must be fp32, bf16 or auto, got {self.precision!r}")
+        if self.compile not in (0, 1):
+            raise MbrlError(f"planner compile must be 0 or 1, got {self.compile!r}")
+        if not (self.device == "cpu" or self.device == "cuda" or self.device.startswith("cuda:")):
+            raise MbrlError(f"planner device must be cpu, cuda or cuda:N, got {self.device!r}")
         if self.reward not in ("task", "planner"):
             raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
@@ -100,6 +113,8 @@ class PlannerSpec:
         if self.planner != "none":
             items.append(f"reward={self.reward}")
         items += [f"{k}={getattr(self.config, k)}" for k in self.config.keys()]
+        if self.planner != "none":
+            items += [f"{k}={getattr(self, k)}" for k, default in _OPTIONAL if getattr(self, k) != default]
         return "planner:" + ",".join([self.planner] + items)
 
     def with_(self, **changes: Any) -> "PlannerSpec":
@@ -110,10 +125,11 @@ class PlannerSpec:
     def describe(self) -> dict[str, Any]:
         """The flat record of results rows: spec keys and every planner parameter."""
         return {"planner": self.planner, "model": self.model, "proposal": self.proposal, "reward": self.reward,
-                **{k: v for k, v in asdict(self.config).items() if k != "planner"}, "threads": self.threads}
+                **{k: v for k, v in asdict(self.config).items() if k != "planner"}, "threads": self.threads,
+                "precision": self.precision, "compile": self.compile, "device": self.device}
 
 
-def build_proposal(text: str, spec: TaskSpec) -> Any:
+def build_proposal(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
     """`gaussian:STD` -> a fixed zero-mean Gaussian; a path -> a proposal/policy checkpoint."""
     from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
@@ -127,10 +143,11 @@ def build_proposal(text: str, spec: TaskSpec) -> Any:
         return FixedGaussianProposal(spec, std)
     from mbrl_tools.policies.bc_learner import load_proposal
 
-    return load_proposal(text, spec)[0]
+    return load_proposal(text, spec, device)[0]
 
 
-def build_model(text: str, task: Task, reward: str, threads: int) -> Any:
+def build_model(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
+                compile: bool = False, device: str = "cpu") -> Any:
     """`ground-truth` -> the simulator; a path -> a learned dynamics checkpoint."""
     if text == "ground-truth":
         from mbrl_tools.models.simulator import SimulatorModel
@@ -145,7 +162,7 @@ def build_model(text: str, task: Task, reward: str, threads: int) -> Any:
     if reward == "task" and not has_observation_task_reward(task.spec):
         raise MbrlError(f"reward=task: the task reward of {task.spec.name} needs simulator state, which a "
                         "learned model does not predict; use reward=planner (the observation-only planner reward)")
-    return LearnedModel(text, task.spec)
+    return LearnedModel(text, task.spec, device=device, precision=precision, compile=compile)
 
 
 class PlannerPolicy:
@@ -153,12 +170,15 @@ class PlannerPolicy:
 
     def __init__(self, task: Task, spec: PlannerSpec, threads: int = 0):
         self.task, self.spec = task, spec
-        self.proposal = build_proposal(spec.proposal, task.spec)
+        # the simulator steps on the CPU: only learned models (and their proposals) move
+        self.device = torch.device("cpu" if spec.planner == "none" or spec.model == "ground-truth" else spec.device)
+        self.proposal = build_proposal(spec.proposal, task.spec, str(self.device))
         if spec.planner == "none":
             self.model, self.planner = None, ProposalOnly(self.proposal)
         else:
             threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
-            self.model = build_model(spec.model, task, spec.reward, threads)
+            self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
+                                     str(self.device))
             planner = SMCPlanner if spec.planner == "smc" else CEMPlanner
             self.planner = planner(self.proposal, spec.config)
         self._plan_ms: list[float] = []
@@ -171,17 +191,18 @@ class PlannerPolicy:
     @torch.no_grad()
     def act(self, env: Environment, observation: Observation,
             rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+        generator = torch.Generator(device=self.device).manual_seed(int(rng.integers(0, 2**62)))
         action, info = self.planner.act(self.model, env, observation, generator)
         self._plan_ms.append(float(info["plan_ms"]))
         self._nonfinite += int(info.get("nonfinite", 0))
         self._fallbacks += int(bool(info.get("fallback", False)))
-        obs = {k: v[None] for k, v in as_tensor_observation(observation).items()}
-        log_prob = self.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])
+        obs = {k: v[None] for k, v in as_tensor_observation(observation, self.device).items()}
+        log_prob = self.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32, device=self.device)[None])
         return action, float(log_prob[0])
 
     def episode_stats(self) -> dict[str, Any]:
         return {"planning_ms_per_action": float(np.mean(self._plan_ms)) if self._plan_ms else 0.0,
+                "precision": getattr(self.model, "precision", "fp32"),
                 "nonfinite_particles": self._nonfinite, "planner_fallbacks": self._fallbacks}
 
 

@@ -32,6 +32,7 @@ from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.data.sampler import SequenceBatch, SequenceSampler, split_episodes
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.precision import autocast
 from mbrl_tools.core.validation import check_int, check_number, check_sizes
 from mbrl_tools.models.loading import KIND, build_model
 from mbrl_tools.models.ensemble import Ensemble, member_masks
@@ -61,6 +62,7 @@ class TrainConfig:
     seed: int = 0
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
+    precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/precision.py)
 
     def __post_init__(self) -> None:
         for name, minimum in (("steps", 1), ("seq_len", 2), ("batch_size", 1), ("ensemble", 1),
@@ -113,6 +115,9 @@ class Trainer:
     def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: TrainConfig,
                  device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
         self.spec, self.config, self.device = spec, config, torch.device(device)
+        from mbrl_tools.core.precision import resolve_precision
+
+        self.precision = resolve_precision(config.precision, self.device)  # recorded in training.precision
         self.data_paths = [str(p) for p in data_paths]
         self.layout = ObsLayout.from_spec(spec)
         roles = embodiment_groups(spec)
@@ -174,7 +179,8 @@ class Trainer:
 
     def step(self, batch: tuple[torch.Tensor, torch.Tensor]) -> dict[str, float]:
         """One Adam step of the dynamics (and one of the kinematics model, when there is one)."""
-        loss = self.loss(*batch)
+        with autocast(self.precision, self.device):
+            loss = self.loss(*batch).float()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -199,7 +205,7 @@ class Trainer:
                           **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
-            training={"config": cfg, "step": self.loop.step, "best_step": self.loop.stopping.best_step,
+            training={"config": cfg, "precision": self.precision, "step": self.loop.step, "best_step": self.loop.stopping.best_step,
                       "best_validation_loss": self.loop.stopping.best, "stopped_early": self.loop.stopping.stopped,
                       "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
                       "history": self.loop.history},

@@ -17,10 +17,18 @@ from typing import Any, Callable, Iterator, TypeVar
 Job = TypeVar("Job")
 
 
-
 def _init_worker(threads: int) -> None:
-    """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job)."""
-    os.environ["OMP_NUM_THREADS"] = str(threads)  # read by torch when a policy imports it
+    """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job).
+
+    The environment variable alone is too late: a spawned worker first re-imports the
+    parent's `__main__` (the `mbrl` script imports the CLI, hence torch), and OpenMP reads
+    OMP_NUM_THREADS when torch loads, so every worker ran one spinning OpenMP thread per
+    core (2 workers x 2 threads on 2 cores: 11x slower). Set torch's count directly.
+    """
+    os.environ["OMP_NUM_THREADS"] = str(threads)  # for libraries loaded after this point
+    import torch
+
+    torch.set_num_threads(threads)
 
 
 def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterator[tuple[Job, Any]]:

@@ -209,3 +209,15 @@ def test_model_eval_stage_trains_the_baseline_on_given_logs(mbrl, tiny_log, tmp_
         model_eval(out, [tiny_log], horizon=0)
     with pytest.raises(MbrlError, match="given twice"):
         model_eval(out, [tiny_log, tiny_log], baseline_steps=0)
+
+
+def test_bf16_training_runs_and_records_its_precision(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "bf16.pt"
+    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+                        "--steps", "20", "--validation-fraction", "0.34", "--precision", "bf16", *TINY)
+    assert code == 0, err
+    meta = load_checkpoint(out, "dynamics-model")["metadata"]
+    assert meta["training"]["precision"] == "bf16" and meta["training"]["config"]["precision"] == "bf16"
+    assert all(r["validation_loss"] == r["validation_loss"] for r in meta["training"]["history"])  # no NaN
+    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "x.pt",
+                "--precision", "fp8", *TINY)[0] == 2

@@ -1,0 +1,165 @@
+"""The learned model's planning step as one prepared computation (fp32 or bf16).
+
+`FusedStep(model, precision, compile)` takes a deterministic `StructuredDynamics` and
+returns `step(obs [S, D], actions [S, nu]) -> (next_obs [S, D], reward [S])`: input
+normalisation, the per-group MLPs (one matmul + batched matmuls), the rate
+de-normalisation and integration, the task-observation integrators and the reward, with
+no dicts of views and no `nn.Module` dispatch on the hot path.
+
+* Weights are copied once into the compute dtype (bf16 weights are not re-cast per
+  call); call `refresh()` after the model's weights change.
+* bf16: inputs are normalised in fp32 and only then rounded (raw observations near their
+  mean would lose everything to bf16 cancellation); the matmuls run in bf16 with fp32
+  accumulation; the network output is converted to fp32 before it is de-normalised, so
+  state integration, task observations and rewards are fp32.
+* fp32: the same operations as `StructuredDynamics.step` (within 1e-5, not bit-equal:
+  the output bias is folded into the fp32 de-normalisation).
+* `compile=True` wraps the step in `torch.compile` (inductor fuses the ELUs and the
+  elementwise tail into generated loops); it is lazy (the first call of each batch shape
+  compiles, seconds) and falls back to eager with a warning where compiling fails.
+
+`supports(model)` says whether a model can use this path (ensembles, stochastic members
+and GTTP kinematics keep the eager `model.step`).
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import Callable
+
+import torch
+
+from mbrl_tools.models.dynamics import StructuredDynamics
+from mbrl_tools.models.integration import WalkingIntegrator
+from mbrl_tools.core.precision import compute_dtype
+
+RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
+
+
+def elu(x: torch.Tensor) -> torch.Tensor:
+    """ELU as max(x, exp(min(x, 0)) - 1) (= F.elu up to 6e-8 in fp32).
+
+    torch 2.13's CPU `F.elu` goes through a slow `expm1` (1.6 ms on [250, 1536] on one
+    core where `exp` takes 0.2-0.4 ms); this form measured 1.4-1.6x faster in eager mode.
+    Under torch.compile the functional form is fused into one generated loop.
+    """
+    if torch.compiler.is_compiling():
+        return torch.maximum(torch.exp(torch.clamp(x, max=0.0)) - 1.0, x)
+    e = x.clamp(max=0.0).exp_().sub_(1.0)
+    return torch.maximum(e, x, out=e)
+
+
+def supports(model: torch.nn.Module) -> bool:
+    """Deterministic single structured models whose task groups are walking's (or none)."""
+    return (isinstance(model, StructuredDynamics) and not model.stochastic and model.kinematics is None
+            and all(isinstance(i, WalkingIntegrator) for i in model.integrators))
+
+
+class FusedStep:
+    """`step(obs, actions) -> (next_obs, reward)` for a prepared `StructuredDynamics`."""
+
+    def __init__(self, model: StructuredDynamics, reward: RewardFn, precision: str = "fp32",
+                 compile: bool = False):
+        if not supports(model):
+            raise ValueError("FusedStep needs a deterministic StructuredDynamics with walking (or no) task groups")
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"FusedStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}")
+        self.model, self.reward_fn, self.precision = model, reward, precision
+        self.dtype = compute_dtype(precision)
+        self.compiled = False
+        self.refresh()
+        self._fn = self._eager
+        if compile:
+            self._fn = self._compiled()
+
+    @torch.no_grad()
+    def refresh(self) -> None:
+        """(Re)copy the model's weights and statistics into the prepared tensors."""
+        m, net, dt = self.model, self.model.net, self.model.dt
+        cdt = self.dtype
+        self.p, self.dt = m.layout.proprio_size, dt
+        self.groups, self.h0, self.width = net.num_groups, net.hidden[0], net._width
+        self.in_mean, self.in_std = m.input_mean.float().clone(), m.input_std.float().clone()
+        self.w0, self.b0 = net.first_w.detach().to(cdt).clone(), net.first_b.detach().to(cdt).clone()
+        self.hidden = [(w.detach().to(cdt).clone(), b.detach().to(cdt).clone())
+                       for w, b in zip(net.hidden_w, net.hidden_b)]
+        self.out_w = net.out_w.detach().to(cdt).clone()
+        self.out_index = net.out_index.clone()
+        out_b = net.out_b.detach().float().reshape(-1).index_select(0, self.out_index)
+        std, mean = m.output_std.float(), m.output_mean.float()
+        self.scale = (std * dt).clone()  # rate = (y + b) * std + mean; delta = rate * dt
+        self.offset = ((out_b * std + mean) * dt).clone()
+        self.q_index, self.qd_index = m.q_index.clone(), m.qd_index.clone()
+        self.task = []  # (slice of the group, slice of the gyro, midpoint?) per walking integrator
+        for integ in m.integrators:
+            self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
+        self.layout = m.layout
+
+    def params(self) -> tuple:
+        """The prepared tensors and static sizes `_step_core` takes (the same for every
+        model of one architecture, so compiled code is shared and not re-guarded per object)."""
+        return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),
+                tuple(b for _, b in self.hidden), self.out_w, self.out_index, self.scale, self.offset,
+                self.q_index, self.qd_index, self.dt, self.p, self.groups, self.h0, self.width,
+                tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task))
+
+    def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        out = self._fn(obs, actions, *self.params())
+        return out, self.reward_fn(self.layout.unflatten(out))
+
+    def _eager(self, obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
+        return _step_core(obs, actions, *params)
+
+    def _compiled(self) -> Callable:
+        global _COMPILED
+        try:
+            if _COMPILED is None:
+                # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
+                mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
+                _COMPILED = torch.compile(_step_core, dynamic=False, mode=mode)
+            fn = _COMPILED
+        except Exception as exc:  # no compiler backend on this platform
+            warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused step")
+            return self._eager
+        state = {"failed": False}
+
+        def call(obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
+            if not state["failed"]:
+                try:
+                    return fn(obs, actions, *params)
+                except Exception as exc:  # e.g. no C++ compiler: keep planning, eagerly
+                    state["failed"] = True
+                    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using the eager fused step")
+            return _step_core(obs, actions, *params)
+
+        self.compiled = True
+        return call
+
+
+_COMPILED: Callable | None = None  # one compiled `_step_core` per process (one graph per shape/dtype)
+
+
+def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w, out_index, scale, offset,
+               q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple) -> torch.Tensor:
+    """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op)."""
+    from mbrl_tools.models.integration import rotate_by_rate_inverse
+
+    batch = obs.shape[0]
+    proprio = obs[:, :p]
+    x = (torch.cat([proprio, actions], dim=1) - in_mean) / in_std
+    h = elu(torch.addmm(b0, x.to(w0.dtype), w0))
+    h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
+    for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
+        h = elu(torch.bmm(h, w).add_(b))
+    y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
+    y = y.index_select(1, out_index).float()
+    nxt = proprio + (y * scale + offset)
+    nxt = nxt.index_add(1, q_index, nxt[:, qd_index] * dt)
+    parts = [nxt]
+    for g0, g1, y0, y1, midpoint in task:
+        rate = nxt[:, y0:y1]
+        if midpoint:
+            rate = 0.5 * (obs[:, y0:y1] + rate)
+        parts.append(rotate_by_rate_inverse(obs[:, g0:g1], rate, dt))
+    return torch.cat(parts, dim=1) if len(parts) > 1 else nxt
+
