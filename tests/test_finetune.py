@@ -252,6 +252,7 @@ def test_actor_processes_feed_the_learner(tmp_path):
     assert len(LogFile(out / "episodes.h5")) == len(episodes)
 
 
+@pytest.mark.slow  # three processes importing torch and MuJoCo, then a kill: 16-25 s on 2 busy cores
 def test_actor_processes_die_with_a_killed_parent(tmp_path):
     cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "100000", "--actors", "2",
            "--out", str(tmp_path / "killed")]
@@ -259,15 +260,15 @@ def test_actor_processes_die_with_a_killed_parent(tmp_path):
     proc = subprocess.Popen(cmd, env=env,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.time() + 60
-        children = []
-        while time.time() < deadline and len(children) < 2:
-            time.sleep(0.2)
-            children = _children(proc.pid)
+        metrics = tmp_path / "killed" / "metrics.jsonl"
+        deadline = time.time() + 90
+        while time.time() < deadline and not (metrics.exists() and metrics.read_text().count('"actor"') >= 2):
+            time.sleep(0.2)  # wait until the actors run episodes (past their start-up imports)
+        children = _children(proc.pid)
         assert len(children) >= 2, "actor processes did not start"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-        deadline = time.time() + 10
+        deadline = time.time() + 20
         while time.time() < deadline and any(_alive(c) for c in children):
             time.sleep(0.1)
         assert not any(_alive(c) for c in children)
