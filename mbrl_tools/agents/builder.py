@@ -232,10 +232,10 @@ def _checkpoint(task: Task, args: str, threads: int) -> BehaviourPolicy:
 def _run(task: Task, args: str, threads: int) -> BehaviourPolicy:
     if not args:
         raise MbrlError("run policy spec needs a run directory or policy checkpoint, as in run:runs/ant-mpo")
-    from mbrl_tools.policies.checkpoint_policy import MeanPolicy
+    from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
     from mbrl_tools.policies.files import load_gaussian
 
-    return MeanPolicy(task.spec, load_gaussian(args, task.spec)[0])
+    return CheckpointPolicy(task.spec, load_gaussian(args, task.spec)[0], sample=False)
 
 
 def _planner(task: Task, args: str, threads: int) -> BehaviourPolicy:

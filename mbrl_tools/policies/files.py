@@ -6,7 +6,7 @@
 (a run directory stands for its `policy.pt`).
 
 The behaviour-policy spec `run:PATH` (agents/builder.py) acts with such a policy's mean
-(`checkpoint_policy.MeanPolicy`).
+(`checkpoint_policy.CheckpointPolicy` with `sample=False`).
 """
 
 from __future__ import annotations

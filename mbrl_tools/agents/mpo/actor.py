@@ -34,21 +34,6 @@ from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
 from mbrl_tools.policies.gaussian import GaussianPolicy
 
 
-class MeanPolicy:
-    """The behaviour-policy interface over a Gaussian policy's mean (clipped to the bounds)."""
-
-    def __init__(self, policy: GaussianPolicy, low: np.ndarray, high: np.ndarray):
-        self.policy, self.low, self.high = policy, low, high
-
-    def reset(self, env: Environment) -> None:
-        pass
-
-    @torch.no_grad()
-    def act(self, env: Environment, observation: Observation, rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        obs = {g: torch.as_tensor(observation[g], dtype=torch.float32)[None] for g in self.policy.groups}
-        return np.clip(self.policy.mean(obs)[0].double().numpy(), self.low, self.high), 0.0
-
-
 class Actor:
     """One environment and one policy copy; episodes are functions of (weights, index)."""
 
@@ -62,9 +47,8 @@ class Actor:
         self.spec = self.task.spec
         self.env = self.task.make_env(seed=0)
         self.policy = GaussianPolicy.policy(self.spec, self.policy_hidden).eval()
-        low, high = np.asarray(self.spec.action_minimum), np.asarray(self.spec.action_maximum)
         self._sampler = CheckpointPolicy(self.spec, self.policy)
-        self._mean = MeanPolicy(self.policy, low, high)
+        self._mean = CheckpointPolicy(self.spec, self.policy, sample=False)
 
     def __reduce__(self):  # rebuilt from its arguments (the environment is not picklable)
         return (Actor, (self.task_name, self.policy_hidden, self.seed, self.task_config))
