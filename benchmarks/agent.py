@@ -100,7 +100,70 @@ def rows_learner(args) -> list[dict]:
     return rows
 
 
-ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {"learner": rows_learner}
+def rows_mpc_learner(args) -> list[dict]:
+    """`MPCLearner.step` (MPO(+BC) + model multi-step loss + proposal BC) and its split,
+    beside the same MPO step without the model: what the model update adds."""
+    from mbrl_tools.agents.mpc.learner import MPCLearner
+
+    warmup, steps = (1, 3) if args.quick else (3, 10)
+    rows = []
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        spec = ant_spec()
+        data = random_batch(spec, args.batch, args.length)
+        config = MPOConfig.small(bc_weight=0.01)
+        for train_proposal in (False, True):
+            learner = MPCLearner(spec, config, train_proposal=train_proposal)
+            for _ in range(warmup):
+                learner.step(data)
+            parts: dict[str, list[float]] = {}
+            for _ in range(steps):
+                learner.step(data)
+                for key, value in learner.last_timings.items():
+                    parts.setdefault(key, []).append(value)
+            med = {k: statistics.median(v) for k, v in parts.items()}
+            total = sum(med.values())
+            rows.append({"row": "mpc-learn", "preset": "small" + ("+prop" if train_proposal else ""),
+                         "threads": threads, "precision": "fp32", "batch": args.batch, "T": args.length,
+                         "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
+                         "steps_per_s": 1.0 / total, "mpo_ms": 1e3 * med["mpo"], "model_ms": 1e3 * med["model"],
+                         "proposal_ms": 1e3 * med["proposal"]})
+            if not args.json:
+                print_row(rows[-1])
+    return rows
+
+
+def rows_mpc_actor(args) -> list[dict]:
+    """MPC actor step (p_plan 1) vs its planning call: SMC S 250 H 10 over a learned model (Ant)."""
+    from mbrl_tools.agents.mpc.actor import MPCActor, MPCSettings
+    from mbrl_tools.agents.mpc.learner import MPCLearner
+    from mbrl_tools.data.replay import Replay
+    from mbrl_tools.envs.registry import make_task
+    from mbrl_tools.planners.config import PlannerConfig
+
+    steps = 10 if args.quick else 40
+    rows = []
+    for threads in args.threads:
+        torch.set_num_threads(threads)
+        spec = make_task("ant-walk-forward", episode_steps=steps).spec
+        learner = MPCLearner(spec, MPOConfig.small())
+        settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1))
+        actor = MPCActor("ant-walk-forward", (256, 256), 0, {"episode_steps": steps}, settings)
+        replay = Replay(10_000, args.length, seed=0)
+        replay.add(actor.run_episode(learner.published(), 0))  # no model yet: policy steps
+        learner.step(replay.sample(32))
+        info = actor.run_episode(learner.published(), 1).info
+        rows.append({"row": "mpc-actor", "preset": "S250H10", "threads": threads, "precision": "fp32",
+                     "batch": 250, "T": 10, "N": 0, "critic": "-", "steps_per_s": 1e3 / info["actor_ms_per_step"],
+                     "plan_ms": info["plan_ms"], "actor_step_ms": info["actor_ms_per_step"]})
+        if not args.json:
+            print_row(rows[-1])
+    return rows
+
+
+ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {"learner": rows_learner,
+                                                               "mpc_learner": rows_mpc_learner,
+                                                               "mpc_actor": rows_mpc_actor}
 
 
 def print_row(row: dict) -> None:

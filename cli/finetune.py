@@ -34,8 +34,9 @@ def _mpo_options(items: Optional[list[str]]) -> dict:
 
 def finetune_command(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
-    variant: str = typer.Option("mpo", "--variant", help="mpo (α 1, β 0) or mpo-bc (α 1, β --bc-weight). "
-                                "mpc-mpo and mpc-mpo-bc need the MPC actor (not yet available)."),
+    variant: str = typer.Option("mpo", "--variant", help="mpo (α 1, β 0, p_plan 0), mpo-bc (α 1, β --bc-weight, "
+                                "p_plan 0), mpc-mpo (α 1, β 0, p_plan 0.5) or mpc-mpo-bc (α 1, β, p_plan 0.5): "
+                                "the MPC variants learn a model and plan with SMC over it (paper section 5.2)."),
     steps: int = typer.Option(_D.steps, "--steps", help="Environment steps to run to, counting those before a "
                               "--resume; the episode in progress when they are reached is finished."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (" + ", ".join(FILES) + "); default "
@@ -84,16 +85,44 @@ def finetune_command(
     metrics_every: int = typer.Option(_D.metrics_every, "--metrics-every", help="Learner steps per 'learner' line "
                                       "of metrics.jsonl (means over those steps)."),
     device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
+    p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
+                                           "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
+    planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="SMC particles S (paper 250)."),
+    planner_horizon: int = typer.Option(_D.planner_horizon, "--planner-horizon", help="SMC horizon H (paper 10)."),
+    planner_temperature: Optional[float] = typer.Option(None, "--planner-temperature", help="SMC τ (default: "
+                                                        "0.1 on Ant walking tasks, 0.01 otherwise).",
+                                                        show_default=False),
+    value_bootstrap: bool = typer.Option(False, "--value-bootstrap", help="SMC scores advantages with V(s) = "
+                                         "mean of the critic's Q over 10 policy actions."),
+    model: Optional[Path] = typer.Option(None, "--model", help="Start the model from this dynamics checkpoint "
+                                         "(finetuned unless --freeze-model); default: learned from scratch.",
+                                         show_default=False),
+    freeze_model: bool = typer.Option(False, "--freeze-model", help="Never update the --model checkpoint's weights."),
+    model_hidden: str = typer.Option(",".join(map(str, _D.model_hidden)), "--model-hidden",
+                                     help="Hidden sizes of a from-scratch model's per-group MLPs."),
+    model_lr: float = typer.Option(_D.model_lr, "--model-lr", help="Adam learning rate of the model (paper 1e-4)."),
+    model_eval_every: int = typer.Option(_D.model_eval_every, "--model-eval-every", help="Learner steps between "
+                                         "the model's open-loop errors (h 1/5/10) on the next, held-out episode."),
+    train_proposal: bool = typer.Option(False, "--train-proposal", help="Also train the task-agnostic proposal "
+                                        "(proprioception only) by BC on executed actions; written as proposal.pt."),
+    proposal: Optional[Path] = typer.Option(None, "--proposal", help="A pre-trained task-agnostic proposal mixed "
+                                            "into the actor's proposal (weight --proposal-weight).",
+                                            show_default=False),
+    proposal_weight: Optional[str] = typer.Option(None, "--proposal-weight", help="Its mixture weight: W, or "
+                                                  "linear:START,END,STEPS over learner steps (default 0.5 with "
+                                                  "--proposal).", show_default=False),
     mpo: Optional[list[str]] = typer.Option(None, "--mpo", help="Any other MPO learner setting KEY=VALUE "
                                             "(repeatable), e.g. --mpo dual_lr=0.01 --mpo discount=0.995; keys: "
                                             "the fields of agents/mpo/config.py MPOConfig (defaults: the paper's, "
                                             "and Acme's where it is silent).", show_default=False),
 ) -> None:
-    """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1 with
-    p_plan = 0), rate-limited so results do not depend on machine speed. Writes a run
-    directory: run.json, agent.pt (resume state), episodes.h5 (every actor episode, the
-    `collect` log schema), metrics.jsonl (episodes, evaluations of the policy mean,
-    learner statistics) and policy.pt (for plan-eval --proposal / collect --policy checkpoint:)."""
+    """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1); the
+    mpc-* variants also learn a model and plan with SMC over it (p_plan), rate-limited
+    so results do not depend on machine speed. Writes a run directory: run.json, agent.pt
+    (resume state), episodes.h5 (every actor episode, the `collect` log schema),
+    metrics.jsonl (episodes, evaluations of the policy mean, learner statistics, model
+    errors) and policy.pt (for plan-eval --proposal / collect --policy checkpoint:); with
+    --train-proposal also proposal.pt (the task-agnostic proposal)."""
     if device.startswith("cuda"):
         from cli.common import resolve_device
 
@@ -106,17 +135,29 @@ def finetune_command(
         min_replay=min_replay, eval_every=eval_every, eval_episodes=eval_episodes, metrics_every=metrics_every,
         precision=precision, critic_hidden=_hidden(critic_hidden, "--critic-hidden"),
         policy_hidden=_hidden(policy_hidden, "--policy-hidden"), actors=actors,
-        policy=str(policy) if policy is not None else None, device=device, mpo=_mpo_options(mpo))
+        policy=str(policy) if policy is not None else None, device=device, mpo=_mpo_options(mpo),
+        p_plan=p_plan, planner_samples=planner_samples, planner_horizon=planner_horizon,
+        planner_temperature=planner_temperature, value_bootstrap=value_bootstrap,
+        model=str(model) if model is not None else None, freeze_model=freeze_model,
+        model_hidden=_hidden(model_hidden, "--model-hidden"), model_eval_every=model_eval_every,
+        model_lr=model_lr,
+        train_proposal=train_proposal, proposal=str(proposal) if proposal is not None else None,
+        proposal_weight=proposal_weight)
 
     def callback(kind: str, record: dict) -> None:
         if kind == "episode":
             console.print(f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
                           f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
-                          f"{record['learner_steps_per_second']:5.1f} learn/s", highlight=False)
+                          f"{record['learner_steps_per_second']:5.1f} learn/s"
+                          + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
+                             if record.get("planner_steps") else ""), highlight=False)
         elif kind == "eval":
             console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
                           + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
                           highlight=False)
+        elif kind == "model":
+            console.print(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
+                          f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}", highlight=False)
 
     result = finetune(cfg, out, resume=resume, callback=callback)
     last = result.last_eval or {}

@@ -83,13 +83,24 @@ class Variant:
     p_plan: float
     needs: str = ""  # why it cannot run yet (empty: it can)
 
+    @property
+    def mpc(self) -> bool:
+        """An MPC variant: a model is learned and the actor plans (agents/mpc)."""
+        return self.p_plan > 0
 
+
+# The paper's section 5.2: p_plan 0.5 for the MPC variants (it beat 1.0), SMC S 250, H 10.
 VARIANTS: dict[str, Variant] = {
     "mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.0),
     "mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.0),
-    "mpc-mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.5, needs="the MPC actor (next issue)"),
-    "mpc-mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.5, needs="the MPC actor (next issue)"),
+    "mpc-mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.5),
+    "mpc-mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.5),
 }
+
+
+def default_planner_temperature(task: str) -> float:
+    """The paper's best SMC τ (appendix E): 0.1 on the Ant walking tasks, 0.01 elsewhere."""
+    return 0.1 if task.startswith("ant-walk") else 0.01
 
 _MPO_DEFAULTS = MPOConfig()
 
@@ -128,6 +139,20 @@ class FinetuneConfig:
     policy: str | None = None  # a policy checkpoint to start from
     device: str = "cpu"
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
+    # MPC variants (agents/mpc): None means the variant's / task's default
+    p_plan: float | None = None
+    planner_samples: int = 250
+    planner_horizon: int = 10
+    planner_temperature: float | None = None
+    value_bootstrap: bool = False
+    model: str | None = None  # a pre-trained dynamics checkpoint to start from
+    freeze_model: bool = False
+    model_hidden: tuple[int, ...] = (256, 256)
+    model_lr: float = 1e-4  # the paper's Adam learning rate for the model
+    model_eval_every: int = 1000  # learner steps between open-loop model errors
+    train_proposal: bool = False
+    proposal: str | None = None  # a pre-trained task-agnostic proposal mixed into the actor's
+    proposal_weight: str | None = None  # "W" or "linear:START,END,STEPS"; 0.5 with --proposal, else 0
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
@@ -135,7 +160,7 @@ class FinetuneConfig:
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
-        for key in ("critic_hidden", "policy_hidden"):
+        for key in ("critic_hidden", "policy_hidden", "model_hidden"):
             out[key] = list(out[key]) if out[key] is not None else None
         return out
 
@@ -148,6 +173,12 @@ class FinetuneConfig:
             steps_per_update=self.steps_per_update or default_steps_per_update(self.task),
             policy_hidden=tuple(self.policy_hidden or policy_hidden or _MPO_DEFAULTS.policy_hidden),
             critic_hidden=tuple(self.critic_hidden),
+            p_plan=variant.p_plan if self.p_plan is None else float(self.p_plan),
+            planner_temperature=(default_planner_temperature(self.task) if self.planner_temperature is None
+                                 else float(self.planner_temperature)),
+            model_hidden=tuple(self.model_hidden),
+            proposal_weight=(self.proposal_weight if self.proposal_weight is not None
+                             else ("0.5" if self.proposal is not None else "0")),
         )
 
     def mpo_config(self) -> MPOConfig:
@@ -208,10 +239,13 @@ def validate(config: FinetuneConfig) -> None:
                             f"or --seed)")
         if key not in known:
             raise MbrlError(f"--mpo {key}=...: not an MPO config field; known: {', '.join(sorted(known - own))}")
-    for name in ("critic_hidden", "policy_hidden"):
+    for name in ("critic_hidden", "policy_hidden", "model_hidden"):
         sizes = getattr(config, name)
         if sizes is not None and (not sizes or min(sizes) < 1):
             raise MbrlError(f"--{name.replace('_', '-')} needs positive layer sizes, got {list(sizes)}")
+    from mbrl_tools.agents.mpc.parts import validate_mpc_options
+
+    validate_mpc_options(config, variant)
 
 
 def _jsonable(value: Any) -> Any:
@@ -327,20 +361,29 @@ class FinetuneRun:
             start_weights, policy_hidden, parent = load_start_policy(config.policy, self.spec, config.policy_hidden)
             parents.append(parent)
         self.config = config.resolved(policy_hidden)
+        self.mpc = None
+        if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (finetune_mpc)
+            from mbrl_tools.agents.mpc.parts import MPCParts
+
+            self.mpc = MPCParts(self.config, self.spec)
+            parents = parents + self.mpc.parents
         self.parents = parents
         mpo_config = self.config.mpo_config()  # validated by MPOConfig
         paths = {name: self.out / name for name in FILES}
+        paths["proposal.pt"] = self.out / "proposal.pt"
         self.paths = paths
         blob = self._check_out(resume)
-        factory = learner_factory or _default_learner
+        factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
         if start_weights is not None and not blob:  # fresh (or restarted before its first checkpoint)
             self._load_start_weights(start_weights)
         self.limiter = RateLimiter(self.config.steps_per_update, self.config.min_replay,
                                    slack=self.config.steps_per_update)
         self.replay = Replay(self.config.replay_size, self.config.sequence_length, seed=self.config.seed)
-        self.actor = Actor(self.config.task, self.config.policy_hidden, self.config.seed,
-                           self.config.full_task_config())
+        self.actor = (self.mpc.actor() if self.mpc is not None else
+                      Actor(self.config.task, self.config.policy_hidden, self.config.seed,
+                            self.config.full_task_config()))
+        self.next_model_eval = 0
         # counters (all in the checkpoint)
         self.env_steps = 0
         self.episodes = 0
@@ -370,7 +413,7 @@ class FinetuneRun:
                                     "evaluations": "SeedSequence([seed, 0xE7A1, eval_count])"},
                              parents=self.parents, variant=self.config.variant, seed=self.config.seed,
                              config=self.config.to_json(), mpo_config=self.config.mpo_config().to_json(),
-                             p_plan=VARIANTS[self.config.variant].p_plan, files=list(FILES))
+                             p_plan=self.config.p_plan, files=list(FILES))
 
     def _check_out(self, resume: bool) -> dict[str, Any] | None:
         """The checkpoint to resume from (None: a fresh run), after checking it fits."""
@@ -392,7 +435,7 @@ class FinetuneRun:
                             f"not {self.config.variant!r}")
         new = self.config.to_json()
         for key, value in new.items():
-            if key in FinetuneConfig.RESUMABLE:
+            if key in FinetuneConfig.RESUMABLE or key not in old["config"]:  # (runs from before a key existed)
                 continue
             if old["config"].get(key) != value:
                 raise MbrlError(f"{self.out}: cannot resume with {key}={value!r}; the run used "
@@ -416,7 +459,7 @@ class FinetuneRun:
 
     def _start_fresh(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
-        for name in ("episodes.h5", "agent.pt", "policy.pt"):
+        for name in ("episodes.h5", "agent.pt", "policy.pt", "proposal.pt"):
             self.paths[name].unlink(missing_ok=True)  # only when restarting a run killed before its first checkpoint
         write_json_atomic(self.paths["run.json"], {**self._run_metadata(), "resumes": []})
         self.writer = LogWriter(self.paths["episodes.h5"], self._log_metadata())
@@ -434,6 +477,7 @@ class FinetuneRun:
         self.env_steps, self.episodes, self.next_index = c["env_steps"], c["episodes"], c["next_index"]
         self.eval_count, self.next_eval, self.last_eval = c["eval_count"], c["next_eval"], c["last_eval"]
         self.wall_offset = c["wall_time"]
+        self.next_model_eval = c.get("next_model_eval", 0)
         self.episode_order, self.episode_lengths = list(state["episode_order"]), list(state["episode_lengths"])
         self.sums, self.sum_count = dict(state["metric_sums"]), int(state["metric_count"])
         self.replay.set_state(state["replay"])
@@ -464,13 +508,23 @@ class FinetuneRun:
     def weights(self) -> Any:
         """The published actor weights, recomputed only when the learner moved."""
         if self._weights_cache is None or self._weights_cache[0] != self.learner.steps:
-            self._weights_cache = (self.learner.steps, self.learner.actor_weights())
+            publish = getattr(self.learner, "published", self.learner.actor_weights)  # MPC: model, critic, ...
+            self._weights_cache = (self.learner.steps, publish())
         return self._weights_cache[1]
 
     def _finish_episode(self, episode: Episode, weights_version: int, actor: int = 0) -> None:
         episode.info = {**episode.info, "weights_version": weights_version,
                         **({"actor": actor} if self.config.actors > 1 else {})}
         self.writer.write(episode)
+        if self.mpc is not None and self.learner.steps >= self.next_model_eval:
+            from mbrl_tools.agents.mpc.parts import model_record
+
+            record = model_record(self.learner, episode, self.env_steps + episode.length)
+            if record is not None:  # measured before the episode enters the replay: held out
+                k = self.config.model_eval_every
+                self.next_model_eval = (self.learner.steps // k + 1) * k
+                self.metrics.write({**record, "wall_time": self.wall_time()})
+                self.callback("model", record)
         self.replay.add(episode)
         self.env_steps += episode.length
         self.episodes += 1
@@ -547,13 +601,22 @@ class FinetuneRun:
                                         "env_steps": self.env_steps, "learner_steps": self.learner.steps,
                                         "weights": "the actors' (target) policy",
                                         "eval_return_mean": (self.last_eval or {}).get("return_mean")})
-        weights = {k: v.detach().to("cpu").float().clone() for k, v in self.weights().items()}
+        weights = {k: v.detach().to("cpu").float().clone() for k, v in self.learner.actor_weights().items()}
         save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
+        if self.mpc is not None and self.config.train_proposal:
+            from mbrl_tools.agents.mpc.parts import export_proposal
+
+            meta = self._metadata(POLICY_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+                                  embodiment=self.spec.embodiment,
+                                  finetune={"run": str(self.out), "variant": self.config.variant,
+                                            "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                                            "weights": "the task-agnostic proposal (BC on executed actions)"})
+            export_proposal(self.paths["proposal.pt"], self.learner, meta)
 
     def _checkpoint(self) -> None:
         counters = {"env_steps": self.env_steps, "episodes": self.episodes, "next_index": self.next_index,
                     "eval_count": self.eval_count, "next_eval": self.next_eval, "last_eval": self.last_eval,
-                    "wall_time": self.wall_time()}
+                    "wall_time": self.wall_time(), "next_model_eval": self.next_model_eval}
         state = {"learner": self.learner.state_dict(), "replay": self.replay.state(), "counters": counters,
                  "actor": {"seed": self.config.seed, "next_index": self.next_index,
                            "rng": "none: episode i draws from SeedSequence([seed, i])"},

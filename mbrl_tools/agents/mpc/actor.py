@@ -1,0 +1,277 @@
+"""The MPC actor of Alg. 1: per step, the planner's action with probability p_plan, else π's.
+
+`MPCActor(task, policy_hidden, seed, task_config, settings)` holds its own environment
+and its own copies of everything the learner publishes (`MPCLearner.published()`): the
+(target) policy π_θ, the dynamics model m_φ, optionally the (target) critic Q_ψ and the
+task-agnostic proposal ρ_ω with its mixture weight w. Each episode loads them first, so
+planning and acting use the latest published weights. The planner is the ordinary
+`SMCPlanner` over a `LearnedModel` wrapping the actor's model copy (one batched model
+call per horizon step, the task's observation reward), proposing from
+`MixtureProposal(π, ρ, w)`; with `value_bootstrap` it scores advantages
+r + γV(s') − V(s) with V(s) = mean of Q(s, a_i) over 10 actions a_i ~ π(·|s).
+
+At each step x ~ U[0, 1] (the episode's numpy generator): x < p_plan and a model exists ->
+plan (torch generator seeded from the same numpy generator); otherwise sample the
+proposal mixture (for w = 0: a ~ π, exactly the MPO actor). Until the learner has
+fitted its first model (from-scratch runs: before learning starts) every step is a π
+step. Per episode, `info` holds the per-step sources ("action_sources": "0"/"1" per step,
+1 = planner) and the MPC metrics (planner share, ms per plan, SMC's ESS, non-finite
+particles, fallbacks).
+
+The behaviour log-prob (what Retrace's c = λ min(1, π/μ) divides by). The true behaviour
+density is the mixture (1-p) π_b(a) + p q(a), and the planner's q has no closed form. We
+store the density of the component that acted, conditional on the recorded source:
+  - proposal step: log π_b(a), the exact density it was sampled from (π_b = the mixture
+    w ρ + (1-w) π_θ, = π_θ when w = 0);
+  - planner step: log π_b(a) + log S, an upper bound of log q(a): SMC returns the first
+    action of one of S particles whose first actions were drawn i.i.d. from π_b at the
+    real state s_t (resampling only chooses among them), so q(a) ≤ S π_b(a) for any
+    resampling weights.
+Both give c ≤ π/(component density); averaged over the source given the action,
+E[c | a] ≤ λ π(a)/μ(a), Retrace's condition for a safe (contracting) operator, so the
+weights stay in [0, λ] and never over-trust a planner action. In practice planner steps
+get c ≈ λ/S · π/π_b (near zero for S = 250): the trace is cut at planner actions and the
+target bootstraps from V there, while proposal steps keep their ordinary traces. (The
+log-densities are of the executed, clipped action, as for the MPO actor.)
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+
+from mbrl_tools.agents.mpo.actor import MeanPolicy
+from mbrl_tools.agents.mpo.networks import DistributionalCritic, flat_observation
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.recording import episode_seeds, record_episode
+from mbrl_tools.envs.base import Environment, Observation
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.models.learned import LearnedModel
+from mbrl_tools.models.loading import build_model
+from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.planners.smc import SMCPlanner
+from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
+from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
+from mbrl_tools.models.structure import ObsLayout
+
+VALUE_SAMPLES = 10  # the paper's V(s): mean Q over 10 policy actions
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """What the actor needs besides the published weights (picklable)."""
+
+    p_plan: float = 0.5
+    planner: PlannerConfig = field(default_factory=lambda: PlannerConfig("smc", samples=250, horizon=10))
+    value_bootstrap: bool = False
+    critic_hidden: tuple[int, ...] = (512, 512, 256)
+    proposal_hidden: tuple[int, ...] | None = None  # the task-agnostic proposal's, when there is one
+
+
+class MixtureProposal:
+    """w ρ(a|proprio) + (1 - w) π(a|o), batched; w = 0 or no ρ: π alone."""
+
+    def __init__(self, policy: GaussianPolicy, proposal: GaussianPolicy | None = None, weight: float = 0.0):
+        self.policy, self.proposal, self.weight = policy, proposal, float(weight)
+
+    @property
+    def mixes(self) -> bool:
+        return self.proposal is not None and self.weight > 0.0
+
+    def sample(self, observation: dict[str, torch.Tensor], generator: torch.Generator) -> torch.Tensor:
+        a = self.policy.sample(observation, generator)
+        if not self.mixes:
+            return a
+        b = self.proposal.sample(observation, generator)
+        pick = torch.rand(a.shape[:-1], generator=generator, device=a.device) < self.weight
+        return torch.where(pick[..., None], b, a)
+
+    def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        m = self.policy.mean(observation)
+        return m if not self.mixes else self.weight * self.proposal.mean(observation) + (1 - self.weight) * m
+
+    def log_prob(self, observation: dict[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
+        lp = self.policy.log_prob(observation, actions)
+        if not self.mixes:
+            return lp
+        if self.weight >= 1.0:
+            return self.proposal.log_prob(observation, actions)
+        lr = self.proposal.log_prob(observation, actions)
+        return torch.logaddexp(lp + math.log1p(-self.weight), lr + math.log(self.weight))
+
+
+class CriticValue:
+    """V(s) = mean_i Q(s, a_i), a_i ~ π(·|s) clipped, i = 1..10 (a `ValueFunction`)."""
+
+    def __init__(self, spec: Any, critic: DistributionalCritic, policy: GaussianPolicy, low: torch.Tensor,
+                 high: torch.Tensor, samples: int = VALUE_SAMPLES):
+        self.spec, self.critic, self.policy, self.samples = spec, critic, policy, samples
+        self.low, self.high = low, high
+        self.generator = torch.Generator()
+
+    @torch.no_grad()
+    def __call__(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        mean, std = self.policy(observation)
+        noise = torch.randn((self.samples, *mean.shape), generator=self.generator)
+        actions = torch.maximum(torch.minimum(mean + std * noise, self.high), self.low)
+        q = self.critic.mean(self.critic(flat_observation(self.spec, observation, 1), actions))
+        return q.mean(0)
+
+
+class _Behaviour:
+    """The per-step mixture of planner and proposal (the behaviour-policy interface)."""
+
+    def __init__(self, actor: "MPCActor"):
+        self.actor = actor
+        self.reset(None)
+
+    def reset(self, env: Environment | None) -> None:
+        self.sources: list[str] = []
+        self.plan_ms: list[float] = []
+        self.ess: list[float] = []
+        self.nonfinite = 0
+        self.fallbacks = 0
+
+    @torch.no_grad()
+    def act(self, env: Environment, observation: Observation, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+        a = self.actor
+        x = rng.uniform()
+        obs = {g: torch.as_tensor(np.asarray(observation[g]), dtype=torch.float32)[None] for g in a.groups}
+        if a.model is not None and x < a.settings.p_plan:
+            generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
+            if a.value is not None:
+                a.value.generator.manual_seed(int(rng.integers(0, 2**62)))
+            action, info = a.planner.act(a.model, env, observation, generator)
+            self.plan_ms.append(float(info["plan_ms"]))
+            self.ess.append(float(info.get("ess_mean", float("nan"))))
+            self.nonfinite += int(info.get("nonfinite", 0))
+            self.fallbacks += int(bool(info.get("fallback", False)))
+            log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
+            self.sources.append("1")
+            return action, log_prob + math.log(a.settings.planner.samples)
+        self.sources.append("0")
+        mean, std = a.policy(obs)
+        if a.proposal.mixes and rng.uniform() < a.proposal.weight:
+            mean, std = a.task_proposal(obs)
+        mean, std = mean[0].double().numpy(), std[0].double().numpy()
+        action = np.clip(mean + std * rng.normal(size=mean.shape), a.low, a.high)
+        if not a.proposal.mixes:
+            log_prob = float(gaussian_log_prob(torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action)))
+        else:
+            log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
+        return action, log_prob
+
+    def episode_stats(self) -> dict[str, Any]:
+        n = len(self.sources)
+        plans = len(self.plan_ms)
+        return {"action_sources": "".join(self.sources), "planner_share": plans / n if n else 0.0,
+                "planner_steps": plans,
+                "plan_ms": float(np.mean(self.plan_ms)) if plans else float("nan"),
+                "ess_mean": float(np.nanmean(self.ess)) if plans and np.isfinite(self.ess).any() else float("nan"),
+                "nonfinite_particles": self.nonfinite, "planner_fallbacks": self.fallbacks,
+                "proposal_weight": self.actor.proposal.weight if self.actor.proposal.proposal is not None else 0.0}
+
+
+class MPCActor:
+    """One environment; policy, model, critic and proposal copies; episodes are functions of (weights, index)."""
+
+    def __init__(self, task: str, policy_hidden: Sequence[int], seed: int,
+                 task_config: Mapping[str, Any] | None = None, settings: MPCSettings = MPCSettings()):
+        self.task_name, self.task_config = task, dict(task_config or {})
+        self.policy_hidden = tuple(int(h) for h in policy_hidden)
+        self.seed, self.settings = int(seed), settings
+        self.task = make_task(task, **self.task_config)
+        self.spec = self.task.spec
+        self.env = self.task.make_env(seed=0)
+        self.groups = [g.name for g in self.spec.observation_groups]
+        self.layout = ObsLayout.from_spec(self.spec)
+        self.low, self.high = np.asarray(self.spec.action_minimum), np.asarray(self.spec.action_maximum)
+        self.policy = GaussianPolicy.policy(self.spec, self.policy_hidden).eval()
+        self.task_proposal: GaussianPolicy | None = None
+        if settings.proposal_hidden is not None:
+            self.task_proposal = GaussianPolicy.proposal(self.spec, settings.proposal_hidden).eval()
+        self.proposal = MixtureProposal(self.policy, self.task_proposal, 0.0)
+        self.critic: DistributionalCritic | None = None
+        self.value: CriticValue | None = None
+        self.net: torch.nn.Module | None = None
+        self.model: LearnedModel | None = None
+        self._architecture: dict[str, Any] | None = None
+        planner_cfg = settings.planner
+        self.planner = SMCPlanner(self.proposal, planner_cfg)
+        self._behaviour = _Behaviour(self)
+        self._mean = MeanPolicy(self.policy, self.low, self.high)
+
+    def __reduce__(self):
+        return (MPCActor, (self.task_name, self.policy_hidden, self.seed, self.task_config, self.settings))
+
+    # ------------------------------------------------------------------ weights
+
+    def load_weights(self, weights: Mapping[str, Any] | None) -> None:
+        """Load `MPCLearner.published()` (or a plain policy state dict); None keeps the current ones."""
+        if weights is None:
+            return
+        if "policy" not in weights:  # a bare policy state dict
+            weights = {"policy": weights}
+        _load(self.policy, weights["policy"], "policy")
+        model = weights.get("model")
+        if model is not None:
+            arch = dict(weights["model_architecture"])
+            if self.net is None or arch != self._architecture:
+                self.net = build_model(self.spec, placeholder_normalizer(self.layout, self.spec.action_size), arch)
+                self._architecture = arch
+            _load(self.net, model, "model")
+            self.model = LearnedModel(self.net, self.spec)
+        if self.settings.value_bootstrap and weights.get("critic") is not None:
+            if self.critic is None:
+                support = torch.as_tensor(weights["critic"]["support"], dtype=torch.float32)
+                self.critic = DistributionalCritic(self.spec, support, self.settings.critic_hidden).eval()
+                low = torch.as_tensor(self.low, dtype=torch.float32)
+                high = torch.as_tensor(self.high, dtype=torch.float32)
+                self.value = CriticValue(self.spec, self.critic, self.policy, low, high)
+            _load(self.critic, weights["critic"], "critic")
+        self.planner.value = self.value
+        if self.task_proposal is not None and weights.get("proposal") is not None:
+            _load(self.task_proposal, weights["proposal"], "task-agnostic proposal")
+        self.proposal.weight = float(weights.get("proposal_weight", 0.0)) if self.task_proposal is not None else 0.0
+
+    # ------------------------------------------------------------------ episodes
+
+    def run_episode(self, weights: Mapping[str, Any] | None, index: int) -> Episode:
+        """Episode `index` of the run: planner with probability p_plan, else the proposal."""
+        self.load_weights(weights)
+        env_seed, rng = episode_seeds(self.seed, index)
+        start = time.perf_counter()
+        episode = record_episode(self.task, self.env, self._behaviour, env_seed, rng, index)
+        episode.info["actor_ms_per_step"] = (time.perf_counter() - start) * 1e3 / max(episode.length, 1)
+        if not (np.all(np.isfinite(episode.actions)) and np.all(np.isfinite(episode.log_probs))):
+            raise MbrlError(f"episode {index}: the actor produced non-finite actions or log-probs")
+        return episode
+
+    def evaluate(self, weights: Mapping[str, Any] | None, episodes: int, seed: int) -> list[float]:
+        """Returns of the amortized policy (π's mean, no planning); episode i from seed (seed, i)."""
+        self.load_weights(weights)
+        returns = []
+        for i in range(episodes):
+            env_seed, rng = episode_seeds(seed, i)
+            returns.append(record_episode(self.task, self.env, self._mean, env_seed, rng, i).episode_return)
+        return returns
+
+
+def _load(module: torch.nn.Module, state: Mapping[str, Any], what: str) -> None:
+    """Load published weights (any device / float dtype) into an actor copy; refuse ones that do not fit."""
+    state = {k: (torch.as_tensor(v).detach().to("cpu", torch.float32) if torch.as_tensor(v).is_floating_point()
+                 else torch.as_tensor(v).detach().cpu()) for k, v in state.items()}
+    try:
+        missing, unexpected = module.load_state_dict(state, strict=False)
+    except RuntimeError as exc:
+        raise MbrlError(f"published {what} weights do not fit the actor's copy: {str(exc).splitlines()[0]}") from None
+    params = {name for name, _ in module.named_parameters()}
+    if unexpected or params & set(missing):
+        raise MbrlError(f"published {what} weights do not fit the actor's copy: missing "
+                        f"{sorted(params & set(missing))[:3]}, unexpected {sorted(unexpected)[:3]}")

@@ -1,0 +1,152 @@
+"""The MPC variants' parts of a finetune run (mpc-mpo, mpc-mpo-bc): options, learner, actor, metrics.
+
+`stages/finetune.py` owns the run directory and the loop (its config is duck-typed
+here: the stage's `FinetuneConfig`); for a variant with p_plan > 0 it asks this module for
+  - `validate_mpc_options`: one-line refusals (p_plan outside [0, 1], MPC options on a
+    model-free variant, --freeze-model without --model, a bad planner or schedule);
+  - `MPCParts`: the checkpoints (--model: a dynamics model of a fitting embodiment,
+    --proposal: a task-agnostic proposal over the task's proprioception), their parent
+    records, the `MPCLearner` factory and the `MPCActor`;
+  - `model_record`: the model's open-loop error at horizons 1/5/10 on the episode that
+    just arrived, BEFORE it enters the replay (so it is held out: the model has never
+    trained on it), every `model_eval_every` learner steps (metrics kind "model");
+  - `export_proposal`: the trained task-agnostic proposal as a `proposal` checkpoint
+    (proposal.pt; `plan-eval --proposal`, `collect --policy checkpoint:` and transfer load it).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+from mbrl_tools.agents.mpc.actor import MPCActor, MPCSettings
+from mbrl_tools.agents.mpc.learner import MPCLearner
+from mbrl_tools.agents.mpc.model_learning import open_loop_errors
+from mbrl_tools.agents.mpc.schedule import parse_schedule
+from mbrl_tools.core.artifacts import parent_record, save_checkpoint
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.models.loading import KIND as MODEL_KIND
+from mbrl_tools.models.learned import observation_reward
+from mbrl_tools.models.loading import load_model
+from mbrl_tools.models.structure import ObsLayout
+from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.policies.bc_learner import KIND as PROPOSAL_KIND
+from mbrl_tools.policies.bc_learner import load_proposal
+
+MPC_ONLY = ("planner_temperature", "model", "proposal", "proposal_weight")
+MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
+
+
+def planner_config(config: Any) -> PlannerConfig:
+    temperature = config.planner_temperature if config.planner_temperature is not None else 0.01
+    try:
+        return PlannerConfig("smc", samples=config.planner_samples, horizon=config.planner_horizon,
+                             temperature=temperature)
+    except MbrlError as exc:
+        raise MbrlError(f"--planner-*: {exc}") from None
+
+
+def validate_mpc_options(config: Any, variant: Any) -> None:
+    """Refuse bad MPC options in one line each (before any work)."""
+    p = config.p_plan
+    if p is not None:
+        if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
+            raise MbrlError(f"--p-plan must be in [0, 1], got {p}")
+        if not variant.mpc and p != 0:
+            raise MbrlError(f"variant {config.variant} has no planner (p_plan 0); use --variant "
+                            f"mpc-{config.variant} to plan")
+    if not variant.mpc:
+        for name in MPC_ONLY:
+            if getattr(config, name) is not None:
+                raise MbrlError(f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
+        for name in MPC_FLAGS:
+            if getattr(config, name):
+                raise MbrlError(f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
+        return
+    planner_config(config)
+    if config.freeze_model and config.model is None:
+        raise MbrlError("--freeze-model needs a --model checkpoint to freeze")
+    if not config.model_lr > 0:
+        raise MbrlError(f"--model-lr must be positive, got {config.model_lr}")
+    if config.model_eval_every < 1:
+        raise MbrlError(f"--model-eval-every must be at least 1, got {config.model_eval_every}")
+    if config.proposal_weight is not None:
+        parse_schedule(config.proposal_weight)
+        if config.proposal is None and not config.train_proposal:
+            raise MbrlError("--proposal-weight needs a task-agnostic proposal (--proposal CKPT or --train-proposal)")
+
+
+class MPCParts:
+    """Checkpoints, parents, learner factory and actor of one MPC run (config: resolved)."""
+
+    def __init__(self, config: Any, spec: TaskSpec):
+        self.config, self.spec = config, spec
+        self.parents: list[dict[str, Any]] = []
+        try:  # the planner scores particles from predicted observations: refuse tasks it cannot score
+            observation_reward(spec)
+        except MbrlError as exc:
+            raise MbrlError(f"variant {config.variant}: {exc}") from None
+        if config.model is not None:
+            model, _ = load_model(config.model, spec)  # refuses another embodiment / task layout
+            if getattr(model, "stochastic", False) or not hasattr(model, "architecture") or hasattr(model, "members"):
+                raise MbrlError(f"{config.model}: the MPC agent needs a single deterministic model "
+                                f"(not an ensemble or a stochastic model)")
+            self.parents.append(parent_record(config.model, MODEL_KIND))
+        self.proposal_weights = None
+        self.proposal_hidden: tuple[int, ...] | None = (256, 256) if config.train_proposal else None
+        if config.proposal is not None:
+            proposal, meta = load_proposal(config.proposal, spec)
+            proprio = [g.name for g in spec.proprio_groups]
+            if list(proposal.groups) != proprio:
+                raise MbrlError(f"{config.proposal}: is a policy over {list(proposal.groups)}, not a task-agnostic "
+                                f"proposal over {spec.name}'s proprioception {proprio}")
+            self.proposal_weights = {k: v.detach().clone() for k, v in proposal.state_dict().items()}
+            self.proposal_hidden = tuple(proposal.hidden)
+            self.parents.append(parent_record(config.proposal, PROPOSAL_KIND))
+        self.schedule = parse_schedule(config.proposal_weight or "0")
+
+    def learner_factory(self):
+        c = self.config
+        return functools.partial(_make_learner, model_hidden=c.model_hidden, model_lr=c.model_lr,
+                                 model_checkpoint=c.model,
+                                 freeze_model=c.freeze_model, train_proposal=c.train_proposal,
+                                 proposal_hidden=self.proposal_hidden or (256, 256),
+                                 proposal_weights=self.proposal_weights, proposal_schedule=self.schedule,
+                                 publish_critic=c.value_bootstrap)
+
+    def settings(self) -> MPCSettings:
+        c = self.config
+        planner = planner_config(c)
+        if c.value_bootstrap:
+            planner = planner.with_(discount=c.mpo_config().discount)
+        return MPCSettings(p_plan=c.p_plan, planner=planner, value_bootstrap=c.value_bootstrap,
+                           critic_hidden=tuple(c.critic_hidden), proposal_hidden=self.proposal_hidden)
+
+    def actor(self) -> MPCActor:
+        c = self.config
+        return MPCActor(c.task, c.policy_hidden, c.seed, c.full_task_config(), self.settings())
+
+
+def _make_learner(spec: TaskSpec, config: Any, device: str, precision: str, **kwargs: Any) -> MPCLearner:
+    return MPCLearner(spec, config, device=device, precision=precision, **kwargs)
+
+
+def model_record(learner: Any, episode: Episode, env_steps: int) -> dict[str, Any] | None:
+    """Open-loop errors on `episode` (not yet in the replay), or None before the model exists."""
+    model = getattr(getattr(learner, "models", None), "model", None)
+    if model is None:
+        return None
+    errors = open_loop_errors(model, ObsLayout.from_spec(learner.spec), [episode])
+    return {"kind": "model", "learner_steps": learner.steps, "env_steps": env_steps, "episode": episode.index,
+            **errors}
+
+
+def export_proposal(path: Any, learner: Any, metadata: dict[str, Any]) -> None:
+    """Write the learner's task-agnostic proposal as a `proposal` checkpoint."""
+    weights = learner.proposal_weights()
+    if weights is None:
+        return
+    meta = {**metadata, "policy": learner.task_proposal.config()}
+    save_checkpoint(path, meta, {"policy": weights})

@@ -1,0 +1,174 @@
+"""The MPC agent's parts: behaviour log-probs and Retrace, the proposal mixture, schedules, the model learner."""
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_tools.agents.mpc.actor import MixtureProposal, MPCActor, MPCSettings
+from mbrl_tools.agents.mpc.learner import MPCLearner
+from mbrl_tools.agents.mpc.model_learning import ModelLearner, build_agent_model, open_loop_errors
+from mbrl_tools.agents.mpc.schedule import Constant, Linear, parse_schedule
+from mbrl_tools.agents.mpo.config import MPOConfig
+from mbrl_tools.agents.mpo.retrace import retrace_traces
+from mbrl_tools.core.artifacts import make_metadata, save_checkpoint
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.data.replay import Replay
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.models.structure import ObsLayout
+from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.policies.gaussian import GaussianPolicy
+
+TASK, STEPS = "ant-walk-forward", 20
+SMALL = dict(policy_hidden=(16, 16), critic_hidden=(16, 16), seed=1)
+
+
+def _actor(p_plan=0.5, samples=8, **kw):
+    settings = MPCSettings(p_plan=p_plan, planner=PlannerConfig("smc", samples=samples, horizon=2,
+                                                                temperature=0.1), critic_hidden=(16, 16), **kw)
+    return MPCActor(TASK, (16, 16), seed=5, task_config={"episode_steps": STEPS}, settings=settings)
+
+
+def _learner(**kw):
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    return MPCLearner(spec, MPOConfig.small(**SMALL), model_hidden=(16, 16), **kw)
+
+
+@pytest.fixture(scope="module")
+def trained():
+    """A learner after 3 steps on policy-only data, and the replay holding it."""
+    learner, actor = _learner(publish_critic=True), _actor()
+    replay = Replay(10_000, 4, seed=0)
+    for i in range(2):
+        episode = actor.run_episode(learner.published(), i)  # no model yet: all π steps
+        assert episode.info["planner_steps"] == 0 and set(episode.info["action_sources"]) == {"0"}
+        replay.add(episode)
+    for _ in range(3):
+        learner.step(replay.sample(8))
+    return learner, replay
+
+
+def test_retrace_weights_stay_in_0_lambda_with_planner_actions(trained):
+    learner, replay = trained
+    actor = _actor(value_bootstrap=True)
+    episode = actor.run_episode(learner.published(), 7)
+    sources = np.array([c == "1" for c in episode.info["action_sources"]])
+    assert sources.any() and (~sources).any() and episode.info["planner_steps"] == sources.sum()
+    assert 0.2 < episode.info["planner_share"] < 0.8 and episode.info["plan_ms"] > 0
+    obs = {g: torch.as_tensor(v[:-1]) for g, v in episode.observations.items()}
+    actions = torch.as_tensor(episode.actions)
+    with torch.no_grad():
+        log_pi = learner.target_policy.log_prob(obs, actions)
+        log_b = learner.target_policy.log_prob(obs, actions)  # the proposal π_b (w = 0): the actors' π
+    log_mu = torch.as_tensor(episode.log_probs, dtype=torch.float32)
+    # proposal steps store log π_b(a); planner steps log π_b(a) + log S (an upper bound of log q(a))
+    np.testing.assert_allclose(log_mu[~sources], log_b[~sources], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(log_mu[sources], log_b[sources] + math.log(8), rtol=1e-4, atol=1e-3)
+    lam = 0.9
+    c = retrace_traces(log_pi, log_mu, lam)
+    assert torch.all(c >= 0) and torch.all(c <= lam)
+    assert torch.all(c[sources] <= lam / 8 + 1e-6)  # never more trust than 1/S in a planner action
+    # and through the learner, on a batch mixing both sources
+    replay.add(episode)
+    metrics = learner.step(replay.sample(16))
+    assert 0.0 <= metrics["retrace_c_mean"] <= 1.0 and math.isfinite(metrics["model_loss"])
+
+
+def test_actor_is_deterministic_and_p_plan_extremes(trained):
+    learner, _ = trained
+    a = _actor().run_episode(learner.published(), 3)
+    b = _actor().run_episode(learner.published(), 3)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    np.testing.assert_array_equal(a.log_probs, b.log_probs)
+    assert _actor(p_plan=1.0).run_episode(learner.published(), 3).info["planner_share"] == 1.0
+    zero = _actor(p_plan=0.0).run_episode(learner.published(), 3)
+    assert zero.info["planner_steps"] == 0
+
+
+def test_mixture_proposal_density_and_samples():
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    torch.manual_seed(0)
+    pi, rho = GaussianPolicy.policy(spec, (8,)), GaussianPolicy.proposal(spec, (8,))
+    obs = {g.name: torch.randn(5, *g.shape) for g in spec.observation_groups}
+    a = torch.randn(5, spec.action_size) * 0.3
+    mix = MixtureProposal(pi, rho, 0.25)
+    expected = torch.log(0.25 * rho.log_prob(obs, a).exp() + 0.75 * pi.log_prob(obs, a).exp())
+    torch.testing.assert_close(mix.log_prob(obs, a), expected, rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(MixtureProposal(pi, rho, 0.0).log_prob(obs, a), pi.log_prob(obs, a))
+    torch.testing.assert_close(MixtureProposal(pi, rho, 1.0).log_prob(obs, a), rho.log_prob(obs, a))
+    g = torch.Generator().manual_seed(0)
+    assert MixtureProposal(pi, rho, 0.5).sample(obs, g).shape == (5, spec.action_size)
+
+
+def test_schedules():
+    assert Constant(0.3)(10**6) == 0.3
+    anneal = parse_schedule("linear:1,0,100")
+    assert anneal == Linear(1.0, 0.0, 100) and anneal(0) == 1.0 and anneal(50) == 0.5 and anneal(500) == 0.0
+    for bad in ("2", "nan", "linear:1,0", "linear:1,0,0", "x"):
+        with pytest.raises(MbrlError):
+            parse_schedule(bad)
+
+
+def _model_checkpoint(path, task, batch):
+    from mbrl_tools.agents.mpc.model_learning import normalizer_from_arrays
+    from mbrl_tools.models.structure import embodiment_groups
+
+    spec = make_task(task, episode_steps=STEPS).spec
+    layout, roles = ObsLayout.from_spec(spec), embodiment_groups(spec)
+    stats = normalizer_from_arrays(layout.flatten(batch.observations).numpy(), batch.actions, layout,
+                                   spec.control_dt, roles.joint_angles, roles.joint_velocities)
+    model = build_agent_model(spec, (16, 16), stats)
+    meta = make_metadata("dynamics-model", task, spec.to_json(), architecture=model.architecture(),
+                         normalizer=stats.to_json())
+    save_checkpoint(path, meta, {"model": model.state_dict()})
+    return model
+
+
+def test_freeze_model_leaves_weights_bit_identical(trained, tmp_path):
+    _, replay = trained
+    saved = _model_checkpoint(tmp_path / "m.pt", TASK, replay.sample(8))
+    learner = _learner(model_checkpoint=str(tmp_path / "m.pt"), freeze_model=True)
+    for _ in range(3):
+        metrics = learner.step(replay.sample(8))
+    assert math.isfinite(metrics["model_loss"])
+    for k, v in saved.state_dict().items():
+        assert torch.equal(learner.models.model.state_dict()[k], v), k
+    unfrozen = _learner(model_checkpoint=str(tmp_path / "m.pt"))
+    unfrozen.step(replay.sample(8))
+    assert not all(torch.equal(unfrozen.models.model.state_dict()[k], v) for k, v in saved.state_dict().items())
+
+
+def test_model_of_another_embodiment_is_refused(trained, tmp_path):
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    with pytest.raises(MbrlError, match="does not fit"):
+        ModelLearner(spec, checkpoint=str(_op3_model(tmp_path)))
+
+
+def _op3_model(tmp_path):
+    from mbrl_tools.data.recording import episode_seeds, record_episode
+    from mbrl_tools.policies.noise import GaussianNoisePolicy
+
+    task = make_task("op3-walk-forward", episode_steps=6)
+    env = task.make_env(seed=0)
+    seed, rng = episode_seeds(0, 0)
+    replay = Replay(100, 4, seed=0)
+    replay.add(record_episode(task, env, GaussianNoisePolicy(task.spec, 0.3), seed, rng, 0))
+    _model_checkpoint(tmp_path / "op3.pt", "op3-walk-forward", replay.sample(4))
+    return tmp_path / "op3.pt"
+
+
+def test_model_learner_lowers_the_open_loop_error(trained):
+    _, replay = trained
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    learner = ModelLearner(spec, hidden=(32, 32), learning_rate=1e-3, seed=0)
+    held_out = _actor(p_plan=0.0).run_episode(None, 11)
+    learner.step(replay.sample(16))
+    layout = ObsLayout.from_spec(spec)
+    before = open_loop_errors(learner.model, layout, [held_out])
+    for _ in range(60):
+        learner.step(replay.sample(16))
+    after = open_loop_errors(learner.model, layout, [held_out])
+    assert set(before) == {"model_error_h1", "model_error_h5", "model_error_h10"}
+    assert after["model_error_h1"] < before["model_error_h1"]
+    assert after["model_error_h5"] < before["model_error_h5"]

@@ -1,0 +1,205 @@
+"""`mbrl finetune --variant mpc-*` end to end: files and metrics, determinism, kill -9 + resume,
+--model / --freeze-model, refusals, and (slow) MPC+MPO+BC vs MPO at equal env steps."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, save_checkpoint
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.policies.bc_learner import load_proposal
+from mbrl_tools.policies.gaussian import GaussianPolicy
+from mbrl_tools.stages.finetune import read_metrics
+
+# Tiny: 30-step Ant episodes, SMC S 16 H 3, learning from 60 transitions at 4 env steps per update.
+TINY = ["--task", "ant-walk-forward", "--variant", "mpc-mpo-bc", "--episode-steps", "30", "--critic-hidden",
+        "16,16", "--policy-hidden", "16,16", "--model-hidden", "16,16", "--batch-size", "8",
+        "--sequence-length", "4", "--min-replay", "60", "--steps-per-update", "4", "--eval-every", "90",
+        "--eval-episodes", "1", "--metrics-every", "5", "--planner-samples", "16", "--planner-horizon", "3",
+        "--model-eval-every", "5", "--seed", "2"]
+TIMING = ("plan_ms", "actor_ms_per_step", "wall_time")
+
+
+def _records(path):
+    """metrics.jsonl without the wall-clock measurements (the rest must be reproducible)."""
+    return [{k: v for k, v in r.items() if k not in TIMING and not k.startswith("time_")}
+            for r in read_metrics(path)]
+
+
+def _same_logs(a, b):
+    ea, eb = list(LogFile(a).episodes()), list(LogFile(b).episodes())
+    assert [e.index for e in ea] == [e.index for e in eb]
+    for x, y in zip(ea, eb):
+        np.testing.assert_array_equal(x.actions, y.actions)
+        np.testing.assert_array_equal(x.log_probs, y.log_probs)
+        assert x.info["action_sources"] == y.info["action_sources"]
+
+
+def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
+    a, b = tmp_path / "a", tmp_path / "b"
+    code, out, err = mbrl("finetune", *TINY, "--train-proposal", "--steps", "180", "--out", a)
+    assert code == 0, err
+    assert "180 env steps, 45 learner steps, 6 episodes" in out
+    assert mbrl("finetune", *TINY, "--train-proposal", "--steps", "180", "--out", b)[0] == 0
+    assert _records(a / "metrics.jsonl") == _records(b / "metrics.jsonl")
+    _same_logs(a / "episodes.h5", b / "episodes.h5")
+
+    records = list(read_metrics(a / "metrics.jsonl"))
+    episodes = [r for r in records if r["kind"] == "episode"]
+    # no model before learning starts (60 transitions): π acts; afterwards about half the steps plan
+    assert episodes[0]["planner_steps"] == 0 and episodes[0]["planner_share"] == 0.0
+    later = [r for r in episodes if r["learner_steps"] > 0]
+    share = np.mean([r["planner_share"] for r in later])
+    assert 0.25 < share < 0.75, share
+    assert all(r["plan_ms"] > 0 and 1 <= r["ess_mean"] <= 16 and r["nonfinite_particles"] == 0 for r in later)
+    learner = [r for r in records if r["kind"] == "learner"]
+    assert {"model_loss", "proposal_nll", "time_mpo_ms", "time_model_ms", "bc_loss", "critic_loss"} <= set(learner[0])
+    model = [r for r in records if r["kind"] == "model"]
+    assert len(model) >= 3 and all(r["model_error_h1"] > 0 for r in model)
+    assert all(r["learner_steps"] >= i * 5 for i, r in enumerate(model))
+    # the log records the source of every action
+    for episode in LogFile(a / "episodes.h5").episodes():
+        sources = episode.info["action_sources"]
+        assert len(sources) == episode.length and sources.count("1") == episode.info["planner_steps"]
+    run = json.loads((a / "run.json").read_text())
+    assert run["p_plan"] == 0.5 and run["config"]["planner_temperature"] == 0.1  # the Ant walking τ
+    # both exports load as proposals (plan-eval --proposal, transfer)
+    spec = make_task("ant-walk-forward", episode_steps=30).spec
+    policy, _ = load_proposal(a / "policy.pt", spec)
+    proposal, meta = load_proposal(a / "proposal.pt", spec)
+    assert list(proposal.groups) == [g.name for g in spec.proprio_groups]
+    assert meta["parents"][0]["kind"] == "run"
+
+
+def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
+    out = tmp_path / "run"
+    args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "40", "--steps", "240", "--out", out]
+    assert mbrl("finetune", *args)[0] == 0
+    model = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "model"]
+    assert len(model) >= 3
+    assert model[-1]["model_error_h1"] < model[0]["model_error_h1"], [r["model_error_h1"] for r in model]
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
+    args = [*TINY, "--value-bootstrap", "--train-proposal", "--steps", "240"]
+    full = tmp_path / "full"
+    assert mbrl("finetune", *args, "--out", full)[0] == 0
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli", "finetune", *args, "--out", str(killed)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+            path = killed / "metrics.jsonl"
+            if path.exists() and path.read_text().count('"kind": "episode"') >= 4:
+                break
+        assert proc.poll() is None, "the run finished before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert load_checkpoint(killed / "agent.pt", "agent")["state"]["counters"]["env_steps"] < 240
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    assert _records(killed / "metrics.jsonl") == _records(full / "metrics.jsonl")
+    _same_logs(killed / "episodes.h5", full / "episodes.h5")
+
+
+def _model_checkpoint(path, task):
+    """A (random) dynamics checkpoint of `task` in the train-model format."""
+    from mbrl_tools.agents.mpc.model_learning import build_agent_model, placeholder_normalizer
+    from mbrl_tools.models.structure import ObsLayout
+
+    spec = make_task(task).spec
+    stats = placeholder_normalizer(ObsLayout.from_spec(spec), spec.action_size)
+    stats.input_std[:] = 2.0  # not the placeholder, to see that it is the checkpoint's
+    torch.manual_seed(0)
+    model = build_agent_model(spec, (16, 16), stats)
+    save_checkpoint(path, make_metadata("dynamics-model", task, spec.to_json(), architecture=model.architecture(),
+                                        normalizer=stats.to_json()), {"model": model.state_dict()})
+    return model
+
+
+def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
+    model = _model_checkpoint(tmp_path / "m.pt", "ant-walk-forward")
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--model", tmp_path / "m.pt", "--freeze-model", "--steps", "90",
+                        "--out", out)
+    assert code == 0, err
+    state = load_checkpoint(out / "agent.pt", "agent")["state"]["learner"]["model"]["model"]
+    for k, v in model.state_dict().items():
+        assert torch.equal(state[k], v), k
+    run = json.loads((out / "run.json").read_text())
+    assert any(p["kind"] == "dynamics-model" for p in run["parents"])
+    first = next(r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode")
+    assert first["planner_steps"] > 0  # a given model plans from the first step
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--p-plan", "1.5"], "--p-plan must be in [0, 1], got 1.5"),
+    (["--p-plan", "-0.1"], "--p-plan must be in [0, 1]"),
+    (["--p-plan", "nan"], "--p-plan must be a finite number"),
+    (["--planner-temperature", "nan"], "--planner-temperature must be a finite number"),
+    (["--planner-samples", "0"], "planner samples must be an integer of at least 1"),
+    (["--model", "OP3"], "does not fit task 'ant-walk-forward'"),
+    (["--model", "missing.pt"], "missing.pt"),
+    (["--freeze-model"], "--freeze-model needs a --model checkpoint"),
+    (["--proposal-weight", "2"], "--proposal-weight"),
+    (["--proposal", "FULL"], "not a task-agnostic proposal"),
+    (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
+    (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
+])
+def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
+    files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt"}
+    if "OP3" in args:
+        _model_checkpoint(files["OP3"], "op3-walk-forward")
+    if "FULL" in args:
+        spec = make_task("ant-walk-forward").spec
+        policy = GaussianPolicy.policy(spec, (8,))
+        save_checkpoint(files["FULL"], make_metadata("proposal", "ant-walk-forward", spec.to_json(),
+                                                     embodiment="ant", policy=policy.config()),
+                        {"policy": policy.state_dict()})
+    base = dict(zip(TINY[::2], TINY[1::2]), **{"--steps": "60"})
+    flags = [a for a in args if a in ("--freeze-model", "--value-bootstrap")]
+    pairs = [a for a in args if a not in flags]
+    for key, value in zip(pairs[::2], pairs[1::2]):
+        base[key] = str(files.get(value, value))
+    out = tmp_path / "run"
+    code, stdout, err = mbrl("finetune", *[x for kv in base.items() for x in kv], *flags, "--out", out)
+    assert code == 2, err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_mpc_mpo_bc_learns_faster_than_mpo_at_equal_env_steps(tmp_path, mbrl):
+    """Ant walking (a known optimum direction, the task reward known to the planner): after the
+    same env steps and seed, the MPC+MPO+BC actor's returns beat MPO's, and its amortized policy
+    comes close to its actor. Minutes on 2 cores: marked slow."""
+    common = ["--task", "ant-walk-forward", "--episode-steps", "100", "--critic-hidden", "64,64",
+              "--policy-hidden", "64,64", "--batch-size", "32", "--sequence-length", "5", "--min-replay",
+              "300", "--eval-every", "1500", "--eval-episodes", "3", "--metrics-every", "50", "--seed", "0",
+              "--steps", "1500"]
+    mpc = ["--variant", "mpc-mpo-bc", "--model-hidden", "64,64", "--planner-samples", "64",
+           "--planner-horizon", "5", "--bc-weight", "0.1"]
+    assert mbrl("finetune", *common, *mpc, "--out", tmp_path / "mpc")[0] == 0
+    assert mbrl("finetune", *common, "--variant", "mpo", "--out", tmp_path / "mpo")[0] == 0
+
+    def late_returns(path):
+        eps = [r["return"] for r in read_metrics(path / "metrics.jsonl") if r["kind"] == "episode"]
+        return float(np.mean(eps[-5:]))
+
+    assert late_returns(tmp_path / "mpc") > late_returns(tmp_path / "mpo")
+    evals = [r for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "eval"]
+    assert evals[-1]["return_mean"] > 0.5 * late_returns(tmp_path / "mpc")
