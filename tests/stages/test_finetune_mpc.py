@@ -81,11 +81,13 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
 
 def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
     out = tmp_path / "run"
-    args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "40", "--steps", "240", "--out", out]
+    args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "30", "--model-lr", "3e-3", "--steps", "240",
+            "--out", out]
     assert mbrl("finetune", *args)[0] == 0
     model = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "model"]
     assert len(model) >= 3
-    assert model[-1]["model_error_h1"] < model[0]["model_error_h1"], [r["model_error_h1"] for r in model]
+    h1 = [r["model_error_h1"] for r in model]
+    assert h1[-1] < 0.9 * h1[0] and min(h1[-2:]) < min(h1[:2]), h1  # (the paper's 1e-4 is too slow to show in a 10 s test)
 
 
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
