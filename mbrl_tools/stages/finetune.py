@@ -491,7 +491,8 @@ class FinetuneRun:
         log = LogFile(self.paths["episodes.h5"])
         position = {index: p for p, index in enumerate(sorted(self.episode_order))}
         keep = retained_suffix(self.episode_lengths, self.config.replay_size)
-        self.replay.fill(log.episode(position[i]) for i in self.episode_order[len(self.episode_order) - keep:])
+        self.replay.fill(self._observed(log.episode(position[i]))
+                         for i in self.episode_order[len(self.episode_order) - keep:])
         self.metrics = MetricsLog(self.paths["metrics.jsonl"], keep_lines=int(state["metrics_lines"]))
         run = json.loads(self.paths["run.json"].read_text())
         run.setdefault("resumes", []).append({"env_steps": self.env_steps, "learner_steps": self.learner.steps,
@@ -499,6 +500,11 @@ class FinetuneRun:
                                               "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                                               "config": self.config.to_json()})
         write_json_atomic(self.paths["run.json"], run)
+
+    def _observed(self, episode: Episode) -> Episode:
+        if hasattr(self.learner, "observe_episode"):
+            self.learner.observe_episode(episode)
+        return episode
 
     # ------------------------------------------------------------------ pieces of the loop
 
@@ -526,6 +532,8 @@ class FinetuneRun:
                 self.metrics.write({**record, "wall_time": self.wall_time()})
                 self.callback("model", record)
         self.replay.add(episode)
+        if hasattr(self.learner, "observe_episode"):  # MPC on GTTP: poses for the kinematics model
+            self.learner.observe_episode(episode)
         self.env_steps += episode.length
         self.episodes += 1
         self.episode_order.append(episode.index)
@@ -663,6 +671,8 @@ class FinetuneRun:
         results = context.Queue()
         jobs = [context.Queue() for _ in range(n)]
         args = (self.config.task, self.config.policy_hidden, self.config.seed, self.config.full_task_config())
+        if self.mpc is not None:
+            args = self.actor  # an MPCActor pickles as its constructor arguments
         workers = [context.Process(target=_actor_worker, args=(w, args, jobs[w], results, os.getpid()),
                                    daemon=True, name=f"mbrl-actor-{w}") for w in range(n)]
         for p in workers:
@@ -724,7 +734,7 @@ def _actor_worker(worker: int, actor_args: tuple, jobs: Any, results: Any, paren
     import torch
 
     torch.set_num_threads(1)
-    actor = Actor(*actor_args)
+    actor = Actor(*actor_args) if isinstance(actor_args, tuple) else actor_args
     while True:
         try:
             job = jobs.get(timeout=1.0)

@@ -205,3 +205,24 @@ def test_mpc_mpo_bc_learns_faster_than_mpo_at_equal_env_steps(tmp_path, mbrl):
     assert late_returns(tmp_path / "mpc") > late_returns(tmp_path / "mpo")
     evals = [r for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "eval"]
     assert evals[-1]["return_mean"] > 0.5 * late_returns(tmp_path / "mpc")
+
+
+def test_mpc_actor_processes_plan_with_the_published_model(tmp_path, mbrl):
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--actors", "2", "--steps", "150", "--out", out)
+    assert code == 0, err
+    episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
+    assert {r["actor"] for r in episodes} == {0, 1}
+    assert any(r["planner_steps"] > 0 for r in episodes)
+
+
+def test_gttp_run_trains_the_kinematics_model(tmp_path, mbrl):
+    out = tmp_path / "run"
+    args = [*TINY, "--steps", "120"]
+    args[args.index("ant-walk-forward")] = "ant-gttp"
+    code, _, err = mbrl("finetune", *args, "--out", out)
+    assert code == 0, err
+    learner = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "learner"]
+    assert learner and all(np.isfinite(r["kinematics_loss"]) for r in learner)
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["planner_temperature"] == 0.01  # τ off the Ant walking tasks

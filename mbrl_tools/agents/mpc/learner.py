@@ -45,11 +45,12 @@ class MPCLearner:
                  train_proposal: bool = False, proposal_hidden: Sequence[int] = (256, 256),
                  proposal_weights: dict[str, torch.Tensor] | None = None,
                  proposal_schedule: Schedule = Constant(0.0), model_lr: float = 1e-4,
-                 publish_critic: bool = False):
+                 publish_critic: bool = False, replay_size: int = 1_000_000, batch_size: int = 256):
         self.spec, self.config, self.device = spec, config, torch.device(device)
         self.mpo = MPOLearner(spec, config, device=device, precision=precision)
         self.models = ModelLearner(spec, model_hidden, model_lr, seed=config.seed, checkpoint=model_checkpoint,
-                                   freeze=freeze_model, device=device)
+                                   freeze=freeze_model, device=device, capacity=replay_size,
+                                   batch_size=batch_size)
         self.train_proposal, self.schedule, self.publish_critic = train_proposal, proposal_schedule, publish_critic
         self.task_proposal: GaussianPolicy | None = None
         self.proposal_opt: torch.optim.Adam | None = None
@@ -80,6 +81,10 @@ class MPCLearner:
 
     def actor_weights(self) -> dict[str, torch.Tensor]:
         return self.mpo.actor_weights()
+
+    def observe_episode(self, episode: Any) -> None:
+        """Every episode that enters the replay (GTTP: its exact poses train the kinematics model)."""
+        self.models.observe_episode(episode)
 
     def step(self, batch: SequenceBatch) -> dict[str, float]:
         clock = time.perf_counter

@@ -9,9 +9,12 @@ the statistics `fit_normalizer` computes over episodes, here over the batch's wi
 and travel in the model's buffers (state dict, checkpoints, actors). `--model CKPT`
 starts from a trained checkpoint (its normaliser); `freeze=True` never updates it.
 
-GTTP: the kinematics model inside the dynamics needs exact body poses from physics
-states, which replay batches do not carry; it is kept as loaded (trained offline by
-`mbrl train-model`) and not updated here.
+GTTP: the kinematics model inside the dynamics (joint angles -> torso-frame body poses)
+trains beside it, as in `mbrl train-model`: its own Adam (1e-4), one step per learner
+step on a batch of exact poses computed from the physics states of the episodes the
+run has seen (`observe_episode`; replay batches carry no physics states). The pose pool
+drops whole episodes oldest first like the replay (`capacity` transitions), so a resumed
+run that re-observes the replay's episodes has the same pool.
 
 `open_loop_errors` is the validation metric: from every start of an episode, roll the
 model open-loop through the logged actions and report the loss-normalised squared error
@@ -31,6 +34,8 @@ from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.sampler import SequenceBatch
 from mbrl_tools.models.dynamics import StructuredDynamics
+from mbrl_tools.models.dynamics_learner import kinematics_data
+from mbrl_tools.models.kinematics_model import kinematics_loss
 from mbrl_tools.models.loading import build_model, load_model
 from mbrl_tools.models.losses import multistep_loss, open_loop
 from mbrl_tools.models.normalizer import MIN_LOSS_STD, MIN_STD, Normalizer
@@ -89,13 +94,18 @@ class ModelLearner:
 
     def __init__(self, spec: TaskSpec, hidden: Sequence[int] = (256, 256), learning_rate: float = 1e-4,
                  seed: int = 0, checkpoint: str | None = None, freeze: bool = False,
-                 device: str | torch.device = "cpu"):
+                 device: str | torch.device = "cpu", capacity: int = 1_000_000, batch_size: int = 256):
         self.spec, self.device = spec, torch.device(device)
         self.layout = ObsLayout.from_spec(spec)
         self.hidden, self.learning_rate, self.seed, self.freeze = tuple(hidden), float(learning_rate), seed, freeze
         self.checkpoint = checkpoint
         self.model: StructuredDynamics | None = None
         self.optimizer: torch.optim.Adam | None = None
+        self.kin_optimizer: torch.optim.Adam | None = None
+        self.capacity, self.batch_size = int(capacity), int(batch_size)
+        self._poses: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
+        self._pool: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+        self.kin_generator = torch.Generator().manual_seed(seed + 31)
         if checkpoint is not None:
             model, _ = load_model(checkpoint, spec, self.device)
             architecture_of(model)
@@ -108,11 +118,11 @@ class ModelLearner:
         self.hidden = tuple(model.hidden)
         kin = {id(p) for p in model.kinematics.parameters()} if model.kinematics is not None else set()
         params = [p for p in model.parameters() if id(p) not in kin]
-        if model.kinematics is not None:
-            model.kinematics.requires_grad_(False)
         if self.freeze:
             model.requires_grad_(False)
         self.optimizer = torch.optim.Adam(params, lr=self.learning_rate)
+        if model.kinematics is not None and not self.freeze:
+            self.kin_optimizer = torch.optim.Adam(model.kinematics.parameters(), lr=self.learning_rate)
 
     def _tensors(self, batch: SequenceBatch) -> tuple[torch.Tensor, torch.Tensor]:
         obs = self.layout.flatten(batch.observations).to(self.device, torch.float32)
@@ -142,7 +152,36 @@ class ModelLearner:
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
-        return {"model_loss": float(loss.detach())}
+        return {"model_loss": float(loss.detach()), **self._kinematics_step()}
+
+    # -- GTTP: the kinematics model -------------------------------------------------
+    def observe_episode(self, episode: Episode) -> None:
+        """Add an episode's exact torso-frame poses to the kinematics pool (GTTP only)."""
+        from mbrl_tools.models.integration import is_gttp
+
+        if not is_gttp(self.spec):
+            return
+        self._poses.append(kinematics_data(self.spec, [episode], self.device))
+        total = sum(p[0].shape[0] for p in self._poses)
+        while len(self._poses) > 1 and total > self.capacity:
+            total -= self._poses.pop(0)[0].shape[0]
+        self._pool = None
+
+    def _kinematics_step(self) -> dict[str, float]:
+        model = self.model
+        if model is None or model.kinematics is None or self.kin_optimizer is None or not self._poses:
+            return {}
+        if self._pool is None:
+            self._pool = tuple(torch.cat([p[i] for p in self._poses]) for i in range(3))  # type: ignore[assignment]
+        q, pos, quat = self._pool
+        idx = torch.randint(q.shape[0], (self.batch_size,), generator=self.kin_generator).to(self.device)
+        self.kin_optimizer.zero_grad(set_to_none=True)
+        loss = kinematics_loss(model.kinematics, q[idx], pos[idx], quat[idx])
+        if not torch.isfinite(loss):
+            raise MbrlError(f"non-finite kinematics loss ({float(loss)}); the update was not applied")
+        loss.backward()
+        self.kin_optimizer.step()
+        return {"kinematics_loss": float(loss.detach())}
 
     def weights(self) -> dict[str, torch.Tensor] | None:
         """CPU copies of the model's state dict (buffers included: the normaliser), or None."""
@@ -154,7 +193,9 @@ class ModelLearner:
         if self.model is None:
             return {"model": None}
         return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                              "hidden": list(self.hidden)})
+                              "hidden": list(self.hidden), "kin_generator": self.kin_generator.get_state(),
+                              "kin_optimizer": (self.kin_optimizer.state_dict()
+                                                if self.kin_optimizer is not None else None)})
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["model"] is None:
@@ -166,6 +207,10 @@ class ModelLearner:
         assert self.model is not None and self.optimizer is not None
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if state.get("kin_generator") is not None:
+            self.kin_generator.set_state(state["kin_generator"])
+        if self.kin_optimizer is not None and state.get("kin_optimizer") is not None:
+            self.kin_optimizer.load_state_dict(state["kin_optimizer"])
 
 
 @torch.no_grad()

@@ -114,7 +114,8 @@ class MPCParts:
                                  freeze_model=c.freeze_model, train_proposal=c.train_proposal,
                                  proposal_hidden=self.proposal_hidden or (256, 256),
                                  proposal_weights=self.proposal_weights, proposal_schedule=self.schedule,
-                                 publish_critic=c.value_bootstrap)
+                                 publish_critic=c.value_bootstrap, replay_size=c.replay_size,
+                                 batch_size=c.batch_size)
 
     def settings(self) -> MPCSettings:
         c = self.config
