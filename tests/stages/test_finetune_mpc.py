@@ -226,3 +226,21 @@ def test_gttp_run_trains_the_kinematics_model(tmp_path, mbrl):
     assert learner and all(np.isfinite(r["kinematics_loss"]) for r in learner)
     run = json.loads((out / "run.json").read_text())
     assert run["config"]["planner_temperature"] == 0.01  # τ off the Ant walking tasks
+
+
+def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbrl):
+    spec = make_task("ant-walk-forward").spec
+    proposal = GaussianPolicy.proposal(spec, (8,))
+    save_checkpoint(tmp_path / "rho.pt", make_metadata("proposal", "ant-walk-forward", spec.to_json(),
+                                                       embodiment="ant", policy=proposal.config()),
+                    {"policy": proposal.state_dict()})
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--proposal", tmp_path / "rho.pt", "--proposal-weight",
+                        "linear:1,0,20", "--steps", "150", "--out", out)
+    assert code == 0, err
+    records = list(read_metrics(out / "metrics.jsonl"))
+    weights = [r["proposal_weight"] for r in records if r["kind"] == "episode"]
+    assert weights[0] == 1.0 and weights[-1] == 0.0 and weights == sorted(weights, reverse=True)
+    run = json.loads((out / "run.json").read_text())
+    assert any(p["kind"] == "proposal" and p["path"].endswith("rho.pt") for p in run["parents"])
+    assert run["config"]["proposal_weight"] == "linear:1,0,20"
