@@ -218,21 +218,20 @@ def open_loop_errors(model: torch.nn.Module, layout: ObsLayout, episodes: Sequen
                      horizons: Sequence[int] = HORIZONS) -> dict[str, float]:
     """Loss-normalised squared error sum_d ((ŝ - s)/std_d)² after h open-loop steps, mean over
     every start of every episode long enough; NaN for a horizon no episode reaches."""
-    h_max = max(horizons)
     sums = {h: 0.0 for h in horizons}
     counts = {h: 0 for h in horizons}
     was_training = model.training
     model.eval()
+    device = model.loss_std.device
     for episode in episodes:
-        obs = layout.flatten(episode.observations).to(torch.float32)  # [T+1, D]
-        acts = torch.as_tensor(episode.actions, dtype=torch.float32)
+        obs = layout.flatten(episode.observations).to(device, torch.float32)  # [T+1, D]
+        acts = torch.as_tensor(episode.actions, dtype=torch.float32, device=device)
         t = acts.shape[0]
         for h in horizons:
             starts = t - h + 1
             if starts < 1:
                 continue
-            steps = min(h, h_max)
-            windows = torch.stack([acts[s:s + steps] for s in range(starts)])  # [N, h, nu]
+            windows = torch.stack([acts[s:s + h] for s in range(starts)])  # [N, h, nu]
             preds = open_loop(model, obs[:starts], windows)[:, -1]
             err = ((preds - obs[h:h + starts]) / model.loss_std).pow(2).sum(-1)
             sums[h] += float(err.sum())
