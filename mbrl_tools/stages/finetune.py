@@ -1,5 +1,10 @@
 """`mbrl finetune`: learn a policy with MPO(+BC) from actor data (paper section 4, Alg. 1).
 
+The MPC variants (mpc-mpo, mpc-mpo-bc; `agents/mpc`) also learn a dynamics model (and
+optionally a task-agnostic proposal) from the same replay, and their actor plans with
+SMC over the published model with probability p_plan; `agents/mpc/parts.py` builds their
+learner and actor and measures the model ("model" metric records).
+
 One run lives in one directory:
 
     run.json        what was run: task, variant, seed, the full config, parents (with sha256),
@@ -16,6 +21,8 @@ One run lives in one directory:
                     non-finite numbers are null
     policy.pt       the actors' current policy as a `proposal` checkpoint (what
                     `plan-eval --proposal` and `collect --policy checkpoint:` load),
+                    rewritten at every evaluation
+    proposal.pt     (--train-proposal) the task-agnostic proposal, a `proposal` checkpoint,
                     rewritten at every evaluation
 
 The loop (one in-process actor, the default): run an episode with the latest published
@@ -362,7 +369,7 @@ class FinetuneRun:
             parents.append(parent)
         self.config = config.resolved(policy_hidden)
         self.mpc = None
-        if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (finetune_mpc)
+        if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (agents/mpc/parts)
             from mbrl_tools.agents.mpc.parts import MPCParts
 
             self.mpc = MPCParts(self.config, self.spec)
