@@ -185,26 +185,36 @@ def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, me
 
 
 @pytest.mark.slow
-def test_mpc_mpo_bc_learns_faster_than_mpo_at_equal_env_steps(tmp_path, mbrl):
-    """Ant walking (a known optimum direction, the task reward known to the planner): after the
-    same env steps and seed, the MPC+MPO+BC actor's returns beat MPO's, and its amortized policy
-    comes close to its actor. Minutes on 2 cores: marked slow."""
-    common = ["--task", "ant-walk-forward", "--episode-steps", "100", "--critic-hidden", "64,64",
-              "--policy-hidden", "64,64", "--batch-size", "32", "--sequence-length", "5", "--min-replay",
-              "300", "--eval-every", "1500", "--eval-episodes", "3", "--metrics-every", "50", "--seed", "0",
-              "--steps", "1500"]
-    mpc = ["--variant", "mpc-mpo-bc", "--model-hidden", "64,64", "--planner-samples", "64",
-           "--planner-horizon", "5", "--bc-weight", "0.1"]
+def test_mpc_mpo_bc_beats_mpo_at_equal_env_steps(tmp_path, mbrl):
+    """Ant walking backward, the task's reward known to the planner (no env-level point mass
+    exists; the walking reward's optimum, full speed along e_target, is as known). From
+    scratch with one seed and the same env steps: once the model has learned (after 1000
+    transitions), the planner's actions earn more reward per step than the proposal's in
+    the same episodes (what BC amortizes), and the MPC actor's returns beat MPO's.
+    About 5 minutes on 2 shared cores: marked slow."""
+    common = ["--task", "ant-walk-backward", "--episode-steps", "200", "--critic-hidden", "128,128",
+              "--policy-hidden", "128,128", "--batch-size", "64", "--min-replay", "1000", "--eval-every",
+              "3000", "--eval-episodes", "2", "--metrics-every", "50", "--seed", "0", "--steps", "3000"]
+    mpc = ["--variant", "mpc-mpo-bc", "--model-hidden", "128,128", "--planner-samples", "64",
+           "--planner-horizon", "5", "--model-eval-every", "100"]
     assert mbrl("finetune", *common, *mpc, "--out", tmp_path / "mpc")[0] == 0
     assert mbrl("finetune", *common, "--variant", "mpo", "--out", tmp_path / "mpo")[0] == 0
 
+    planner, proposal = [], []
+    for episode in LogFile(tmp_path / "mpc" / "episodes.h5").episodes():
+        if episode.index >= 7:  # a few hundred learner steps after learning started
+            sources = np.array([c == "1" for c in episode.info["action_sources"]])
+            planner.append(episode.rewards[sources].mean())
+            proposal.append(episode.rewards[~sources].mean())
+    assert np.mean(planner) > np.mean(proposal), (planner, proposal)
+
     def late_returns(path):
         eps = [r["return"] for r in read_metrics(path / "metrics.jsonl") if r["kind"] == "episode"]
-        return float(np.mean(eps[-5:]))
+        return float(np.mean(eps[7:]))
 
     assert late_returns(tmp_path / "mpc") > late_returns(tmp_path / "mpo")
-    evals = [r for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "eval"]
-    assert evals[-1]["return_mean"] > 0.5 * late_returns(tmp_path / "mpc")
+    model = [r["model_error_h5"] for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "model"]
+    assert model[-1] < model[0]
 
 
 def test_mpc_actor_processes_plan_with_the_published_model(tmp_path, mbrl):
