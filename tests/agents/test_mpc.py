@@ -146,15 +146,15 @@ def test_model_of_another_embodiment_is_refused(trained, tmp_path):
 
 
 def _op3_model(tmp_path):
-    from mbrl_tools.data.recording import episode_seeds, record_episode
-    from mbrl_tools.policies.noise import GaussianNoisePolicy
+    """A random OP3 dynamics checkpoint (placeholder statistics: no episode needed)."""
+    from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
 
-    task = make_task("op3-walk-forward", episode_steps=6)
-    env = task.make_env(seed=0)
-    seed, rng = episode_seeds(0, 0)
-    replay = Replay(100, 4, seed=0)
-    replay.add(record_episode(task, env, GaussianNoisePolicy(task.spec, 0.3), seed, rng, 0))
-    _model_checkpoint(tmp_path / "op3.pt", "op3-walk-forward", replay.sample(4))
+    spec = make_task("op3-walk-forward").spec
+    stats = placeholder_normalizer(ObsLayout.from_spec(spec), spec.action_size)
+    model = build_agent_model(spec, (8,), stats)
+    save_checkpoint(tmp_path / "op3.pt", make_metadata("dynamics-model", "op3-walk-forward", spec.to_json(),
+                                                       architecture=model.architecture(),
+                                                       normalizer=stats.to_json()), {"model": model.state_dict()})
     return tmp_path / "op3.pt"
 
 
@@ -172,3 +172,13 @@ def test_model_learner_lowers_the_open_loop_error(trained):
     assert set(before) == {"model_error_h1", "model_error_h5", "model_error_h10"}
     assert after["model_error_h1"] < before["model_error_h1"]
     assert after["model_error_h5"] < before["model_error_h5"]
+
+
+def test_a_planner_fallback_cuts_the_trace(trained):
+    learner, _ = trained
+    actor = _actor(p_plan=1.0)
+    actor.planner.act = lambda model, env, obs, g: (np.zeros(8), {"plan_ms": 1.0, "fallback": True, "nonfinite": 8})
+    episode = actor.run_episode(learner.published(), 4)
+    assert episode.info["planner_fallbacks"] == episode.length
+    c = retrace_traces(torch.zeros(episode.length), torch.as_tensor(episode.log_probs), 1.0)
+    assert torch.all(c == 0)

@@ -32,7 +32,9 @@ E[c | a] ≤ λ π(a)/μ(a), Retrace's condition for a safe (contracting) operat
 weights stay in [0, λ] and never over-trust a planner action. In practice planner steps
 get c ≈ λ/S · π/π_b (near zero for S = 250): the trace is cut at planner actions and the
 target bootstraps from V there, while proposal steps keep their ordinary traces. (The
-log-densities are of the executed, clipped action, as for the MPO actor.)
+log-densities are of the executed, clipped action, as for the MPO actor.) A planner
+fallback (every particle non-finite: the proposal's mean, a point mass) stores
+`FALLBACK_LOG_PROB` (1e6, finite so logs stay checkable), which cuts the trace (c = 0).
 """
 
 from __future__ import annotations
@@ -61,6 +63,7 @@ from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
 from mbrl_tools.models.structure import ObsLayout
 
 VALUE_SAMPLES = 10  # the paper's V(s): mean Q over 10 policy actions
+FALLBACK_LOG_PROB = 1e6  # "log μ = +∞" for a deterministic fallback action, kept finite
 
 
 @dataclass(frozen=True)
@@ -154,6 +157,8 @@ class _Behaviour:
             self.fallbacks += int(bool(info.get("fallback", False)))
             log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
             self.sources.append("1")
+            if info.get("fallback", False):
+                return action, FALLBACK_LOG_PROB
             return action, log_prob + math.log(a.settings.planner.samples)
         self.sources.append("0")
         mean, std = a.policy(obs)
