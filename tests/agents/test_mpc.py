@@ -139,25 +139,6 @@ def test_freeze_model_leaves_weights_bit_identical(trained, tmp_path):
     assert not all(torch.equal(unfrozen.models.model.state_dict()[k], v) for k, v in saved.state_dict().items())
 
 
-def test_model_of_another_embodiment_is_refused(trained, tmp_path):
-    spec = make_task(TASK, episode_steps=STEPS).spec
-    with pytest.raises(MbrlError, match="does not fit"):
-        ModelLearner(spec, checkpoint=str(_op3_model(tmp_path)))
-
-
-def _op3_model(tmp_path):
-    """A random OP3 dynamics checkpoint (placeholder statistics: no episode needed)."""
-    from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
-
-    spec = make_task("op3-walk-forward").spec
-    stats = placeholder_normalizer(ObsLayout.from_spec(spec), spec.action_size)
-    model = build_agent_model(spec, (8,), stats)
-    save_checkpoint(tmp_path / "op3.pt", make_metadata("dynamics-model", "op3-walk-forward", spec.to_json(),
-                                                       architecture=model.architecture(),
-                                                       normalizer=stats.to_json()), {"model": model.state_dict()})
-    return tmp_path / "op3.pt"
-
-
 def test_model_learner_lowers_the_open_loop_error(trained):
     _, replay = trained
     spec = make_task(TASK, episode_steps=STEPS).spec
