@@ -1,0 +1,256 @@
+"""`mbrl finetune --variant mpc-*` end to end: files and metrics, determinism, kill -9 + resume,
+--model / --freeze-model, refusals, and (slow) MPC+MPO+BC vs MPO at equal env steps."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import torch
+
+from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, save_checkpoint
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.envs.registry import make_task
+from mbrl_tools.policies.bc_learner import load_proposal
+from mbrl_tools.policies.gaussian import GaussianPolicy
+from mbrl_tools.stages.finetune import read_metrics
+
+# Tiny: 30-step Ant episodes, SMC S 16 H 3, learning from 60 transitions at 4 env steps per update.
+TINY = ["--task", "ant-walk-forward", "--variant", "mpc-mpo-bc", "--episode-steps", "30", "--critic-hidden",
+        "16,16", "--policy-hidden", "16,16", "--model-hidden", "16,16", "--batch-size", "8",
+        "--sequence-length", "4", "--min-replay", "60", "--steps-per-update", "4", "--eval-every", "90",
+        "--eval-episodes", "1", "--metrics-every", "5", "--planner-samples", "16", "--planner-horizon", "3",
+        "--model-eval-every", "5", "--seed", "2"]
+TIMING = ("plan_ms", "actor_ms_per_step", "wall_time")
+
+
+def _records(path):
+    """metrics.jsonl without the wall-clock measurements (the rest must be reproducible)."""
+    return [{k: v for k, v in r.items() if k not in TIMING and not k.startswith("time_")}
+            for r in read_metrics(path)]
+
+
+def _same_logs(a, b):
+    ea, eb = list(LogFile(a).episodes()), list(LogFile(b).episodes())
+    assert [e.index for e in ea] == [e.index for e in eb]
+    for x, y in zip(ea, eb):
+        np.testing.assert_array_equal(x.actions, y.actions)
+        np.testing.assert_array_equal(x.log_probs, y.log_probs)
+        assert x.info["action_sources"] == y.info["action_sources"]
+
+
+def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
+    a, b = tmp_path / "a", tmp_path / "b"
+    code, out, err = mbrl("finetune", *TINY, "--train-proposal", "--steps", "180", "--out", a)
+    assert code == 0, err
+    assert "180 env steps, 45 learner steps, 6 episodes" in out
+    assert mbrl("finetune", *TINY, "--train-proposal", "--steps", "180", "--out", b)[0] == 0
+    assert _records(a / "metrics.jsonl") == _records(b / "metrics.jsonl")
+    _same_logs(a / "episodes.h5", b / "episodes.h5")
+
+    records = list(read_metrics(a / "metrics.jsonl"))
+    episodes = [r for r in records if r["kind"] == "episode"]
+    # no model before learning starts (60 transitions): π acts; afterwards about half the steps plan
+    assert episodes[0]["planner_steps"] == 0 and episodes[0]["planner_share"] == 0.0
+    later = [r for r in episodes if r["learner_steps"] > 0]
+    share = np.mean([r["planner_share"] for r in later])
+    assert 0.25 < share < 0.75, share
+    assert all(r["plan_ms"] > 0 and 1 <= r["ess_mean"] <= 16 and r["nonfinite_particles"] == 0 for r in later)
+    learner = [r for r in records if r["kind"] == "learner"]
+    assert {"model_loss", "proposal_nll", "time_mpo_ms", "time_model_ms", "bc_loss", "critic_loss"} <= set(learner[0])
+    model = [r for r in records if r["kind"] == "model"]
+    assert len(model) >= 3 and all(r["model_error_h1"] > 0 for r in model)
+    assert all(r["learner_steps"] >= i * 5 for i, r in enumerate(model))
+    # the log records the source of every action
+    for episode in LogFile(a / "episodes.h5").episodes():
+        sources = episode.info["action_sources"]
+        assert len(sources) == episode.length and sources.count("1") == episode.info["planner_steps"]
+    run = json.loads((a / "run.json").read_text())
+    assert run["p_plan"] == 0.5 and run["config"]["planner_temperature"] == 0.1  # the Ant walking τ
+    # both exports load as proposals (plan-eval --proposal, transfer)
+    spec = make_task("ant-walk-forward", episode_steps=30).spec
+    policy, _ = load_proposal(a / "policy.pt", spec)
+    proposal, meta = load_proposal(a / "proposal.pt", spec)
+    assert list(proposal.groups) == [g.name for g in spec.proprio_groups]
+    assert meta["parents"][0]["kind"] == "run"
+
+
+def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
+    out = tmp_path / "run"
+    args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "30", "--model-lr", "3e-3", "--steps", "240",
+            "--out", out]
+    assert mbrl("finetune", *args)[0] == 0
+    model = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "model"]
+    assert len(model) >= 3
+    h1 = [r["model_error_h1"] for r in model]
+    assert h1[-1] < 0.9 * h1[0] and min(h1[-2:]) < min(h1[:2]), h1  # (the paper's 1e-4 is too slow to show in a 10 s test)
+
+
+def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
+    args = [*TINY, "--value-bootstrap", "--train-proposal", "--steps", "240"]
+    full = tmp_path / "full"
+    assert mbrl("finetune", *args, "--out", full)[0] == 0
+    killed = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "cli", "finetune", *args, "--out", str(killed)]
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and proc.poll() is None:
+            time.sleep(0.02)
+            path = killed / "metrics.jsonl"
+            if path.exists() and path.read_text().count('"kind": "episode"') >= 4:
+                break
+        assert proc.poll() is None, "the run finished before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert load_checkpoint(killed / "agent.pt", "agent")["state"]["counters"]["env_steps"] < 240
+    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
+    assert resumed.returncode == 0, resumed.stderr
+    assert _records(killed / "metrics.jsonl") == _records(full / "metrics.jsonl")
+    _same_logs(killed / "episodes.h5", full / "episodes.h5")
+
+
+def _model_checkpoint(path, task):
+    """A (random) dynamics checkpoint of `task` in the train-model format."""
+    from mbrl_tools.agents.mpc.model_learning import build_agent_model, placeholder_normalizer
+    from mbrl_tools.models.structure import ObsLayout
+
+    spec = make_task(task).spec
+    stats = placeholder_normalizer(ObsLayout.from_spec(spec), spec.action_size)
+    stats.input_std[:] = 2.0  # not the placeholder, to see that it is the checkpoint's
+    torch.manual_seed(0)
+    model = build_agent_model(spec, (16, 16), stats)
+    save_checkpoint(path, make_metadata("dynamics-model", task, spec.to_json(), architecture=model.architecture(),
+                                        normalizer=stats.to_json()), {"model": model.state_dict()})
+    return model
+
+
+def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
+    model = _model_checkpoint(tmp_path / "m.pt", "ant-walk-forward")
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--model", tmp_path / "m.pt", "--freeze-model", "--steps", "90",
+                        "--out", out)
+    assert code == 0, err
+    state = load_checkpoint(out / "agent.pt", "agent")["state"]["learner"]["model"]["model"]
+    for k, v in model.state_dict().items():
+        assert torch.equal(state[k], v), k
+    run = json.loads((out / "run.json").read_text())
+    assert any(p["kind"] == "dynamics-model" for p in run["parents"])
+    first = next(r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode")
+    assert first["planner_steps"] > 0  # a given model plans from the first step
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--p-plan", "1.5"], "--p-plan must be in [0, 1], got 1.5"),
+    (["--p-plan", "-0.1"], "--p-plan must be in [0, 1]"),
+    (["--p-plan", "nan"], "--p-plan must be a finite number"),
+    (["--planner-temperature", "nan"], "--planner-temperature must be a finite number"),
+    (["--planner-samples", "0"], "planner samples must be an integer of at least 1"),
+    (["--model", "OP3"], "does not fit task 'ant-walk-forward'"),
+    (["--model", "missing.pt"], "missing.pt"),
+    (["--freeze-model"], "--freeze-model needs a --model checkpoint"),
+    (["--proposal-weight", "2"], "--proposal-weight"),
+    (["--proposal", "FULL"], "not a task-agnostic proposal"),
+    (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
+    (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
+])
+def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
+    files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt"}
+    if "OP3" in args:
+        _model_checkpoint(files["OP3"], "op3-walk-forward")
+    if "FULL" in args:
+        spec = make_task("ant-walk-forward").spec
+        policy = GaussianPolicy.policy(spec, (8,))
+        save_checkpoint(files["FULL"], make_metadata("proposal", "ant-walk-forward", spec.to_json(),
+                                                     embodiment="ant", policy=policy.config()),
+                        {"policy": policy.state_dict()})
+    base = dict(zip(TINY[::2], TINY[1::2]), **{"--steps": "60"})
+    flags = [a for a in args if a in ("--freeze-model", "--value-bootstrap")]
+    pairs = [a for a in args if a not in flags]
+    for key, value in zip(pairs[::2], pairs[1::2]):
+        base[key] = str(files.get(value, value))
+    out = tmp_path / "run"
+    code, stdout, err = mbrl("finetune", *[x for kv in base.items() for x in kv], *flags, "--out", out)
+    assert code == 2, err
+    assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_mpc_mpo_bc_beats_mpo_at_equal_env_steps(tmp_path, mbrl):
+    """Ant walking backward, the task's reward known to the planner (no env-level point mass
+    exists; the walking reward's optimum, full speed along e_target, is as known). From
+    scratch with one seed and the same env steps: once the model has learned (after 1000
+    transitions), the planner's actions earn more reward per step than the proposal's in
+    the same episodes (what BC amortizes), and the MPC actor's returns beat MPO's.
+    About 5 minutes on 2 shared cores: marked slow."""
+    common = ["--task", "ant-walk-backward", "--episode-steps", "200", "--critic-hidden", "128,128",
+              "--policy-hidden", "128,128", "--batch-size", "64", "--min-replay", "1000", "--eval-every",
+              "3000", "--eval-episodes", "2", "--metrics-every", "50", "--seed", "0", "--steps", "3000"]
+    mpc = ["--variant", "mpc-mpo-bc", "--model-hidden", "128,128", "--planner-samples", "64",
+           "--planner-horizon", "5", "--model-eval-every", "100"]
+    assert mbrl("finetune", *common, *mpc, "--out", tmp_path / "mpc")[0] == 0
+    assert mbrl("finetune", *common, "--variant", "mpo", "--out", tmp_path / "mpo")[0] == 0
+
+    planner, proposal = [], []
+    for episode in LogFile(tmp_path / "mpc" / "episodes.h5").episodes():
+        if episode.index >= 7:  # a few hundred learner steps after learning started
+            sources = np.array([c == "1" for c in episode.info["action_sources"]])
+            planner.append(episode.rewards[sources].mean())
+            proposal.append(episode.rewards[~sources].mean())
+    assert np.mean(planner) > np.mean(proposal), (planner, proposal)
+
+    def late_returns(path):
+        eps = [r["return"] for r in read_metrics(path / "metrics.jsonl") if r["kind"] == "episode"]
+        return float(np.mean(eps[7:]))
+
+    assert late_returns(tmp_path / "mpc") > late_returns(tmp_path / "mpo")
+    model = [r["model_error_h5"] for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "model"]
+    assert model[-1] < model[0]
+
+
+def test_mpc_actor_processes_plan_with_the_published_model(tmp_path, mbrl):
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--actors", "2", "--steps", "150", "--out", out)
+    assert code == 0, err
+    episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
+    assert {r["actor"] for r in episodes} == {0, 1}
+    assert any(r["planner_steps"] > 0 for r in episodes)
+
+
+def test_gttp_run_trains_the_kinematics_model(tmp_path, mbrl):
+    out = tmp_path / "run"
+    args = [*TINY, "--steps", "120"]
+    args[args.index("ant-walk-forward")] = "ant-gttp"
+    code, _, err = mbrl("finetune", *args, "--out", out)
+    assert code == 0, err
+    learner = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "learner"]
+    assert learner and all(np.isfinite(r["kinematics_loss"]) for r in learner)
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["planner_temperature"] == 0.01  # τ off the Ant walking tasks
+
+
+def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbrl):
+    spec = make_task("ant-walk-forward").spec
+    proposal = GaussianPolicy.proposal(spec, (8,))
+    save_checkpoint(tmp_path / "rho.pt", make_metadata("proposal", "ant-walk-forward", spec.to_json(),
+                                                       embodiment="ant", policy=proposal.config()),
+                    {"policy": proposal.state_dict()})
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--proposal", tmp_path / "rho.pt", "--proposal-weight",
+                        "linear:1,0,20", "--steps", "150", "--out", out)
+    assert code == 0, err
+    records = list(read_metrics(out / "metrics.jsonl"))
+    weights = [r["proposal_weight"] for r in records if r["kind"] == "episode"]
+    assert weights[0] == 1.0 and weights[-1] == 0.0 and weights == sorted(weights, reverse=True)
+    run = json.loads((out / "run.json").read_text())
+    assert any(p["kind"] == "proposal" and p["path"].endswith("rho.pt") for p in run["parents"])
+    assert run["config"]["proposal_weight"] == "linear:1,0,20"
