@@ -47,7 +47,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from mbrl_tools.agents.mpo.actor import MeanPolicy
+from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
 from mbrl_tools.agents.mpo.networks import DistributionalCritic, flat_observation
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
@@ -210,7 +210,7 @@ class MPCActor:
         planner_cfg = settings.planner
         self.planner = SMCPlanner(self.proposal, planner_cfg)
         self._behaviour = _Behaviour(self)
-        self._mean = MeanPolicy(self.policy, self.low, self.high)
+        self._mean = CheckpointPolicy(self.spec, self.policy, sample=False)
 
     def __reduce__(self):
         return (MPCActor, (self.task_name, self.policy_hidden, self.seed, self.task_config, self.settings))
