@@ -9,7 +9,8 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, print_json, progress, task_config
+from cli.common import (CONFIG_HELP, EPISODE_STEPS_HELP, at_least, console, output_file, print_json, progress,
+                        task_config)
 from mbrl_tools.stages.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
@@ -32,6 +33,11 @@ def collect(
     """Run a behaviour policy on a task and log every step (observations, actions, rewards,
     discounts, physics and task state, behaviour log-probs) to an HDF5 file, one episode
     group at a time."""
+    at_least("--episodes", episodes, 1)
+    at_least("--seed", seed, 0)
+    at_least("--workers", workers, 1)
+    output_file(out, resume=resume)
+    config_dict = task_config(episode_steps, config)
     returns: list[float] = []
     steps = 0
     start = time.perf_counter()
@@ -49,7 +55,7 @@ def collect(
                 console.print(f"{len(returns)} episodes done: {status}", highlight=False)  # logs: ~10 lines
 
         result = collect_episodes(task, policy, episodes, out, seed=seed, workers=workers, resume=resume,
-                                  task_config=task_config(episode_steps, config), on_episode=on_episode)
+                                  task_config=config_dict, on_episode=on_episode)
         bar.update(handle, completed=episodes)
     elapsed = time.perf_counter() - start
     summary = LogFile(out).summary()

@@ -10,6 +10,8 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import check_output_path, dumps_json
+from mbrl_tools.core.validation import check_int, check_number
 
 console = Console(stderr=True)
 
@@ -32,6 +34,8 @@ def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dic
     if episode_steps is not None:
         if episode_steps < 1:
             raise MbrlError(f"--episode-steps must be at least 1, got {episode_steps}")
+        if "episode_steps" in config and config["episode_steps"] != episode_steps:
+            raise MbrlError("--episode-steps and --config episode_steps= disagree; give one")
         config["episode_steps"] = episode_steps
     return config
 
@@ -86,10 +90,57 @@ def resolve_device(device: str) -> str:
 
     if device == "auto":
         return "cuda" if torch.cuda.is_available() else "cpu"
-    if device.startswith("cuda") and not torch.cuda.is_available():
-        raise MbrlError(f"--device {device}: CUDA is not available on this machine")
-    return device
+    if device == "cpu":
+        return device
+    if device == "cuda" or device.startswith("cuda:"):
+        index = device.partition(":")[2]
+        if index and not index.isdigit():
+            raise MbrlError(f"--device {device}: expected cuda or cuda:N")
+        if not torch.cuda.is_available():
+            raise MbrlError(f"--device {device}: CUDA is not available on this machine")
+        if index and int(index) >= torch.cuda.device_count():
+            raise MbrlError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+        return device
+    raise MbrlError(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
 
 
 def print_json(data: Any) -> None:
-    print(json.dumps(data, indent=2, sort_keys=False))
+    """Valid JSON on stdout: non-finite numbers are printed as null."""
+    print(dumps_json(data))
+
+
+# -- option checks at the boundary: before any work, one line naming the option ----------
+
+def at_least(option: str, value: int, minimum: int) -> int:
+    """An integer option of at least `minimum` (e.g. --seed 0, --workers 1)."""
+    return check_int(option, value, minimum)
+
+
+def number(option: str, value: float, low: float = float("-inf"), high: float = float("inf"), *,
+           low_open: bool = False, high_open: bool = False) -> float:
+    """A finite float option within its range (NaN and inf refused)."""
+    return check_number(option, value, low, high, low_open=low_open, high_open=high_open)
+
+
+def output_file(path: Any, *, force: bool = False, resume: bool = False, option: str = "--out") -> Any:
+    """An output path checked before any work: not a directory, writable, not overwritten
+    unless --resume / --force."""
+    return check_output_path(path, force=force, resume=resume, option=option)
+
+
+def input_files(option: str, paths: list[Any]) -> list[Any]:
+    """Input files that exist and are files, each given once."""
+    from pathlib import Path
+
+    seen: dict[Any, Any] = {}
+    for path in paths:
+        p = Path(path)
+        if not p.exists():
+            raise MbrlError(f"{option} {p}: no such file")
+        if p.is_dir():
+            raise MbrlError(f"{option} {p} is a directory, not a file")
+        key = p.resolve()
+        if key in seen:
+            raise MbrlError(f"{option} {p}: given twice (as {seen[key]} too); each file may be read once")
+        seen[key] = p
+    return paths

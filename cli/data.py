@@ -7,6 +7,7 @@ from pathlib import Path
 import typer
 
 from cli.common import print_json
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.logs import LogFile
 
 data_app = typer.Typer(help="Inspect HDF5 logs.", no_args_is_help=True)
@@ -17,10 +18,18 @@ def info(
     file: Path = typer.Argument(..., help="An HDF5 log written by `mbrl collect`."),
     json_output: bool = typer.Option(False, "--json", help="Print the summary as JSON."),
 ) -> None:
-    """Episodes, steps, return statistics and the observation/action spec of a log."""
-    summary = LogFile(file).summary()
+    """Episodes, steps, return statistics and the observation/action spec of a log, and
+    every integrity problem (missing dataset, lengths, NaN/inf) per episode: exit status 2
+    when there is one."""
+    log = LogFile(file)
+    summary = log.summary()
+    summary["problems"] = problems = log.integrity()
+    failure = (f"{file}: {len(problems)} of {summary['episodes']} episodes are damaged (see above); "
+               "they are refused by every reader") if problems else None
     if json_output:
         print_json(summary)
+        if failure:
+            raise MbrlError(failure)
         return
     ret = summary["return"]
     typer.echo(f"{summary['path']}: task {summary['task']}, policy {summary['policy']}")
@@ -39,6 +48,10 @@ def info(
     typer.echo(f"  actions: {tuple(spec['action_shape'])} in [{min(spec['action_minimum']):g}, "
                f"{max(spec['action_maximum']):g}]; physics state {summary['physics_state_size']} floats; "
                f"fields: {', '.join(summary['fields'])}")
+    for problem in problems:
+        typer.echo(f"  DAMAGED episode {problem['episode']}: {problem['problem']}")
+    if failure:
+        raise MbrlError(failure)
 
 
 def register(app: typer.Typer) -> None:

@@ -15,7 +15,8 @@ from mbrl_tools.core.errors import MbrlError
 
 app = typer.Typer(
     name="mbrl",
-    help="Model-based planning and planner amortization for continuous control.",
+    help="Model-based planning and planner amortization for continuous control. "
+         "Global option: --debug (anywhere) shows the Python traceback of a failure.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -34,19 +35,61 @@ for _stage in _STAGES:
     _module.register(app)
 
 
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Run the app; returns (and, as a console script, exits with) the status code."""
+    """Run the app; returns (and, as a console script, exits with) the status code.
+
+    One error path for every failure: `error: ...` (one line) on stderr and exit status 2,
+    130 on Ctrl-C; usage errors (a bad option type, a missing option) included. No
+    Python traceback unless the global `--debug` option is given (anywhere in argv).
+    """
+    import click
+
+    args = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in args
+    args = [a for a in args if a != "--debug"]
     try:
-        app(args=argv, prog_name="mbrl")  # standalone: usage errors print and exit 2
+        result = app(args=args, prog_name="mbrl", standalone_mode=False)
+        if result == 130:
+            typer.echo("error: interrupted", err=True)
+        return result if isinstance(result, int) and not isinstance(result, bool) else 0
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    except MbrlError as exc:
-        typer.echo(f"error: {exc}", err=True)
+    except click.exceptions.Exit as exc:
+        if exc.exit_code == 130:  # typer turns Ctrl-C inside a command into Exit(130)
+            typer.echo("error: interrupted", err=True)
+        return exc.exit_code
+    except click.exceptions.NoArgsIsHelpError as exc:  # `mbrl` or `mbrl data` alone
+        typer.echo(exc.ctx.get_help() if exc.ctx else exc.format_message())
+        return 0
+    except click.exceptions.UsageError as exc:
+        command = exc.ctx.command_path if exc.ctx else "mbrl"
+        typer.echo(f"error: {_one_line(exc.format_message())} (see `{command} --help`)", err=True)
         return 2
-    except KeyboardInterrupt:
-        typer.echo("aborted", err=True)
+    except click.exceptions.ClickException as exc:
+        typer.echo(f"error: {_one_line(exc.format_message())}", err=True)
+        return 2
+    except MbrlError as exc:
+        if debug:
+            raise
+        typer.echo(f"error: {_one_line(exc)}", err=True)
+        return 2
+    except (KeyboardInterrupt, click.exceptions.Abort):
+        if debug:
+            raise
+        typer.echo("error: interrupted", err=True)
         return 130
-    return 0
+    except BrokenPipeError:  # `mbrl ... | head`
+        return 0
+    except Exception as exc:  # noqa: BLE001 - the last line of defence: still one line
+        if debug:
+            raise
+        typer.echo(f"error: unexpected {type(exc).__name__}: {_one_line(exc)} "
+                   "(rerun with --debug for the traceback, and please report it)", err=True)
+        return 2
 
 
 def console_main() -> None:

@@ -10,13 +10,19 @@ from rich.table import Table
 
 from rich.console import Console
 
-from cli.common import print_json, progress
-from cli.common import parse_hidden, resolve_device
+from cli.common import at_least, input_files, output_file, parse_hidden, print_json, progress, resolve_device
 from mbrl_tools.stages.model_eval import model_eval as run_model_eval
 
 
 def _at(values: list[float], step: int) -> float:
     return values[min(step, len(values)) - 1]
+
+
+def _fmt(value: float | None) -> str:
+    """A table cell: 4 decimals, or `non-finite` (never a bare nan)."""
+    import math
+
+    return "non-finite" if value is None or not math.isfinite(value) else f"{value:.4f}"
 
 
 def _print_table(report: dict) -> None:
@@ -32,16 +38,21 @@ def _print_table(report: dict) -> None:
     table.add_column(f"task h={min(10, h)}", justify="right")
     for name, r in report["models"].items():
         task = r["nmse_task"]
-        table.add_row(name, *[f"{_at(r['nmse'], s):.4f}" for s in steps],
-                      f"{_at(r['nmse_proprio'], 10):.4f}", f"{_at(task, 10):.4f}" if task else "-")
+        table.add_row(name, *[_fmt(_at(r['nmse'], s)) for s in steps],
+                      _fmt(_at(r['nmse_proprio'], 10)), _fmt(_at(task, 10)) if task else "-")
     console.print(table)
     groups = Table(title=f"RMSE by observation group at h={min(10, h)} (group units)")
     groups.add_column("group")
     for name in report["models"]:
         groups.add_column(name, justify="right")
     for g, kind in report["groups"].items():
-        groups.add_row(f"{g} ({kind[:4]})", *[f"{_at(r['rmse'][g], 10):.4f}" for r in report["models"].values()])
+        groups.add_row(f"{g} ({kind[:4]})", *[_fmt(_at(r['rmse'][g], 10)) for r in report["models"].values()])
     console.print(groups)
+    diverged = [name for name, r in report["models"].items()
+                if any(v is None or v != v or v in (float("inf"), float("-inf")) for v in r["nmse"])]
+    if diverged:
+        typer.echo(f"warning: non-finite predictions from {', '.join(diverged)} (the model diverged on "
+                   "these windows); its errors are not meaningful", err=True)
     for name, r in report["models"].items():
         if "kinematics" in r:
             k = r["kinematics"]
@@ -65,6 +76,19 @@ def model_eval(
     """Open-loop prediction error by horizon step and observation group (task observations
     included) of a dynamics model, next to 'no change' and a plain MLP predicting the whole
     next observation, on the same windows."""
+    at_least("--horizon", horizon, 1)
+    at_least("--windows", windows, 1)
+    at_least("--seed", seed, 0)
+    if baseline_steps is not None:
+        at_least("--baseline-steps", baseline_steps, 0)
+    input_files("--model", [model])
+    input_files("--data", list(data))
+    if train_data:
+        input_files("--train-data", list(train_data))
+    hidden = parse_hidden(baseline_hidden)
+    device = resolve_device(device)
+    if plot is not None:
+        output_file(plot, option="--plot")
     with progress() as bar:
         handle = None
 
@@ -75,13 +99,15 @@ def model_eval(
             bar.update(handle, completed=step, status=f"loss {loss:.4f}")
 
         report = run_model_eval(model, data, horizon, windows, train_data, baseline_steps,
-                                parse_hidden(baseline_hidden), seed, resolve_device(device), plot,
+                                hidden, seed, device, plot,
                                 callback=baseline_progress)
     baseline_info = report["plain_mlp_baseline"]
     if json_output:
         print_json(report)
         return
     _print_table(report)
+    if report.get("plain_mlp_baseline_skipped"):
+        typer.echo(f"plain-MLP baseline skipped: {report['plain_mlp_baseline_skipped']}", err=True)
     if baseline_info:
         typer.echo(f"plain-MLP baseline: {baseline_info['steps']} steps on {baseline_info['episodes']} episodes "
                    f"({baseline_info['data']}), {baseline_info['seconds']} s")

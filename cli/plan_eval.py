@@ -10,9 +10,11 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
-from mbrl_tools.core.artifacts import make_metadata
+from cli.common import (CONFIG_HELP, EPISODE_STEPS_HELP, at_least, console, number, output_file, progress,
+                        task_config)
+from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.stages.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
 from mbrl_tools.agents.builder import PlannerSpec
 from mbrl_tools.planners.config import PlannerConfig
@@ -76,10 +78,19 @@ def plan_eval(
     out: Path = typer.Option(Path("results"), "--out", help="Results directory (results.json + results.md), "
                              "or a .json path (the .md goes beside it)."),
     json_output: bool = typer.Option(False, "--json", help="Print the results JSON instead of the table."),
+    force: bool = typer.Option(False, "--force", help="Replace existing results files at --out."),
 ) -> None:
     """Evaluate planners (SMC, CEM) on the simulator or a learned model, warm-started by a
     Gaussian or a learned proposal; prints and saves a table of returns (mean ± standard
     error over episodes) and planning time per action, one row per configuration."""
+    at_least("--episodes", episodes, 1)
+    at_least("--workers", workers, 1)
+    at_least("--seed", seed, 0)
+    number("--gaussian-std", gaussian_std, 0.0, low_open=True)
+    json_path, md_path = _output_paths(out)
+    for path in (json_path, md_path):  # before any work: results are never lost after the episodes
+        output_file(path, force=force)
+    config_dict = task_config(episode_steps, config)
     sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
               "temperature": _list(temperature, float, "--temperature"),
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
@@ -91,7 +102,24 @@ def plan_eval(
         sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
                       proposal=_proposals(proposal))
         rows = sweep_rows(base, sweeps)
-    json_path, md_path = _output_paths(out)
+    with OutputLock(json_path):
+        _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output)
+
+
+def _parents(rows) -> list[dict]:
+    """Lineage of a results file: every model and proposal checkpoint its rows used."""
+    from pathlib import Path as _P
+
+    parents, seen = [], set()
+    for row in rows:
+        for kind, text in (("dynamics-model", row.spec.model), ("proposal", row.spec.proposal)):
+            if text not in seen and text != "ground-truth" and not text.startswith("gaussian:") and _P(text).is_file():
+                seen.add(text)
+                parents.append(parent_record(text, kind))
+    return parents
+
+
+def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output) -> None:
     start = time.perf_counter()
     returns: list[float] = []
     with progress() as bar:
@@ -109,20 +137,25 @@ def plan_eval(
                               highlight=False)
 
         results = evaluate(task, rows, episodes, seed=seed, workers=workers,
-                           task_config=task_config(episode_steps, config), on_episode=on_episode)
-    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"],
+                           task_config=config_dict, on_episode=on_episode)
+    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"], parents=_parents(rows),
                                         seeds={"base_seed": seed}, seconds=round(time.perf_counter() - start, 1))
-    json_path.parent.mkdir(parents=True, exist_ok=True)
-    json_path.write_text(json.dumps(results, indent=2))
+    text = dumps_json(results)
+    atomic_write_text(json_path, text)
     markdown = to_markdown(results)
     if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
         markdown += "\n" + to_markdown(results, best_only=True)
-    md_path.write_text(markdown)
+    atomic_write_text(md_path, markdown)
     if json_output:
-        print(json.dumps(results, indent=2))
+        print(text)
     else:
         print(markdown)
         print(f"saved {json_path} and {md_path}")
+    for r in results["rows"]:
+        if r.get("nonfinite_particles") or r.get("planner_fallbacks"):
+            console.print(f"warning: {r['label']} ({r['policy_spec']}): {r['nonfinite_particles']} non-finite "
+                          f"particle(s), planner fell back to the proposal at {r.get('planner_fallbacks', 0)} "
+                          "step(s)", highlight=False)
 
 
 def register(app: typer.Typer) -> None:

@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from cli.common import print_json
+from cli.common import at_least, input_files, output_file, print_json
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs import poses as pose_lib
 from mbrl_tools.stages.poses import make_pose_library
 
@@ -21,11 +22,33 @@ def build(
     out: Path = typer.Option(..., "--out", help="HDF5 file to write."),
     from_log: Optional[Path] = typer.Option(None, "--from-log", help="Harvest poses from this log instead."),
     seed: int = typer.Option(0, "--seed", help="Random seed."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out pose library."),
 ) -> None:
     """Make a library of physically plausible target poses (or harvest them from a log)."""
+    at_least("--count", count, 1)
+    at_least("--seed", seed, 0)
+    output_file(out, force=force)
+    if from_log is not None:
+        input_files("--from-log", [from_log])
+    _check_existing_kind(out)
     library = make_pose_library(embodiment, count, out, from_log, seed)
     typer.echo(f"wrote {len(library)} {embodiment} poses to {out} "
                f"({library.metadata.get('trials', library.metadata.get('states'))} candidates)")
+
+
+def _check_existing_kind(out: Path) -> None:
+    """--force replaces a pose library, never another kind of artifact (a log, a checkpoint)."""
+    import h5py
+
+    if not out.exists():
+        return
+    try:
+        with h5py.File(out, "r") as f:
+            kind = f.attrs.get("format", f.attrs.get("schema"))
+        if kind != pose_lib.FORMAT:
+            raise MbrlError(f"{out} is a {kind or 'foreign HDF5'} file, not a pose library; refusing to replace it")
+    except OSError:
+        raise MbrlError(f"{out} exists and is not a pose library; refusing to replace it") from None
 
 
 @poses_app.command("info")

@@ -37,8 +37,13 @@ def tasks(
         print_json({"tasks": rows, "unavailable": skipped})
         return
     table = Table(title="mbrl-tools tasks")
-    for column in ("task", "embodiment", "proprio", "task obs", "action", "control dt", "steps"):
-        table.add_column(column)
+    # The names a user must type are never cut: the task column keeps its full width,
+    # the descriptive columns wrap instead (an 80-column terminal included).
+    width = max([len("task")] + [len(info["name"]) for info in rows])
+    table.add_column("task", no_wrap=True, min_width=width)
+    table.add_column("embodiment", no_wrap=True, min_width=len("embodiment"))
+    for column in ("proprio", "task obs", "action", "control dt", "steps"):
+        table.add_column(column, overflow="fold")
     for info in rows:
         proprio = ", ".join(f"{k} {v[0] if len(v) == 1 else v}" for k, v in info["proprioceptive_groups"].items())
         task_obs = ", ".join(f"{k} {v[0] if len(v) == 1 else v}" for k, v in info["task_groups"].items())

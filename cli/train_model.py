@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from cli.common import parse_hidden, resolve_device, training_progress
+from mbrl_tools.core.errors import MbrlError
+from cli.common import at_least, input_files, number, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_model import TrainConfig, train_model
 
@@ -29,12 +30,25 @@ def train_model_command(
     patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation loss (0: never stop early)."),
     integration: str = typer.Option("midpoint", "--integration", help="Gyro integration of task observations: midpoint (mean of gyro at t and t+1) or next (gyro at t+1, as in the paper)."),
     seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out checkpoint (a fresh run)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
 ) -> None:
     """Train a dynamics model offline: one MLP per proprioceptive group, task observations
     integrated in closed form, open-loop multi-step loss; keeps the weights with the best
     validation loss."""
+    at_least("--steps", steps, 1)
+    at_least("--batch-size", batch_size, 1)
+    at_least("--eval-every", eval_every, 1)
+    at_least("--patience", patience, 0)
+    at_least("--seed", seed, 0)
+    number("--lr", learning_rate, 0.0, 1.0, low_open=True)
+    number("--validation-fraction", validation_fraction, 0.0, 1.0, low_open=True, high_open=True)
+    if force and resume:
+        raise MbrlError("--force starts afresh and --resume continues: give one")
+    output_file(out, force=force, resume=resume)
+    input_files("--data", list(data) + list(extra_data or []))
+    device = resolve_device(device)
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
@@ -42,7 +56,7 @@ def train_model_command(
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:
-        result = train_model(spec, paths, out, config, resume=resume, device=resolve_device(device),
+        result = train_model(spec, paths, out, config, resume=resume, force=force, device=device,
                              callback=callback)
     typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
                f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))

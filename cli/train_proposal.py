@@ -7,7 +7,8 @@ from typing import Optional
 
 import typer
 
-from cli.common import parse_hidden, resolve_device, training_progress
+from mbrl_tools.core.errors import MbrlError
+from cli.common import at_least, input_files, number, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_proposal import ProposalConfig, train_proposal
 
@@ -26,19 +27,32 @@ def train_proposal_command(
     eval_every: int = typer.Option(500, "--eval-every", help="Steps between validation evaluations (each also writes the checkpoint)."),
     patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation NLL (0: never stop early)."),
     seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out checkpoint (a fresh run)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
 ) -> None:
     """Train the task-agnostic proposal (a Gaussian over proprioceptive observations only)
     by maximum likelihood of the logged actions; keeps the weights with the best
     validation negative log-likelihood."""
+    at_least("--steps", steps, 1)
+    at_least("--batch-size", batch_size, 1)
+    at_least("--eval-every", eval_every, 1)
+    at_least("--patience", patience, 0)
+    at_least("--seed", seed, 0)
+    number("--lr", learning_rate, 0.0, 1.0, low_open=True)
+    number("--validation-fraction", validation_fraction, 0.0, 1.0, low_open=True, high_open=True)
+    if force and resume:
+        raise MbrlError("--force starts afresh and --resume continues: give one")
+    output_file(out, force=force, resume=resume)
+    input_files("--data", list(data) + list(extra_data or []))
+    device = resolve_device(device)
     config = ProposalConfig(steps=steps, batch_size=batch_size, hidden=parse_hidden(hidden),
                             learning_rate=learning_rate, validation_fraction=validation_fraction,
                             eval_every=eval_every, patience=patience, seed=seed)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-proposal {task}", steps, "train_nll", "validation_nll", digits=3) as callback:
-        result = train_proposal(spec, paths, out, config, resume=resume, device=resolve_device(device),
+        result = train_proposal(spec, paths, out, config, resume=resume, force=force, device=device,
                                 callback=callback)
     typer.echo(f"{out}: step {result.step}, best validation NLL {result.best_validation_nll:.3f} "
                f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))

@@ -122,8 +122,8 @@ def build_proposal(text: str, spec: TaskSpec) -> Any:
             std = float(text.partition(":")[2])
         except ValueError:
             raise MbrlError(f"proposal {text!r}: expected gaussian:STD with a number") from None
-        if not std > 0:
-            raise MbrlError(f"proposal {text!r}: the std must be positive")
+        if not (np.isfinite(std) and std > 0):
+            raise MbrlError(f"proposal {text!r}: the std must be a finite positive number")
         return FixedGaussianProposal(spec, std)
     from mbrl_tools.policies.bc_learner import load_proposal
 
@@ -190,6 +190,8 @@ def _gaussian(task: Task, args: str, threads: int) -> BehaviourPolicy:
         std = float(args)
     except ValueError:
         raise MbrlError(f"gaussian policy spec needs a number, as in gaussian:1.0 (got {args!r})") from None
+    if not (np.isfinite(std) and std > 0):
+        raise MbrlError(f"gaussian policy spec gaussian:{args}: the std must be a finite positive number")
     return GaussianNoisePolicy(task.spec, std)
 
 

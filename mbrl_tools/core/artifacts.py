@@ -15,6 +15,7 @@ import json
 import os
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -90,10 +91,17 @@ def save_checkpoint(path: str | os.PathLike, metadata: dict[str, Any], state: di
     json.dumps(metadata)  # fail early on non-serialisable metadata
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
-                "metadata": metadata, "state": state}, tmp)
-    os.replace(tmp, path)
+    # A unique temporary name: two writers never share one (each rename is still atomic).
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
+    try:
+        torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
+                    "metadata": metadata, "state": state}, tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
 
 
 def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:
@@ -109,8 +117,34 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
         raise MbrlError(f"{path}: not a readable mbrl-tools checkpoint ({type(exc).__name__})") from None
     if not isinstance(blob, dict) or blob.get("format") != "mbrl-tools/checkpoint":
         raise MbrlError(f"{path}: not an mbrl-tools checkpoint")
+    if not isinstance(blob.get("metadata"), dict) or not isinstance(blob.get("state"), dict):
+        raise MbrlError(f"{path}: damaged mbrl-tools checkpoint (no metadata or state)")
     found = blob["metadata"].get("kind")
     if kind is not None and found != kind:
         raise MbrlError(f"{path}: is a {found!r} checkpoint, expected {kind!r}")
+    bad = _nonfinite_tensor(blob["state"])
+    if bad is not None:
+        raise MbrlError(f"{path}: damaged checkpoint, non-finite values in {bad}")
     return blob
+
+
+def _nonfinite_tensor(state: Any, prefix: str = "state") -> str | None:
+    """The key path of the first floating tensor in `state` holding NaN or inf (None if all finite)."""
+    import torch
+
+    if isinstance(state, torch.Tensor):
+        if state.is_floating_point() and not bool(torch.isfinite(state).all()):
+            return prefix
+        return None
+    if isinstance(state, dict):
+        items = state.items()
+    elif isinstance(state, (list, tuple)):
+        items = enumerate(state)
+    else:
+        return None
+    for key, value in items:
+        found = _nonfinite_tensor(value, f"{prefix}/{key}")
+        if found is not None:
+            return found
+    return None
 

@@ -70,3 +70,111 @@ def spec_parents(policy_spec: str) -> list[dict[str, Any]]:
         elif token and path.is_dir() and (path / "policy.pt").is_file():
             parents.append(parent_record(path / "policy.pt", "policy"))
     return parents
+
+
+# -- JSON that is always JSON -------------------------------------------------------
+
+def json_safe(value: Any) -> Any:
+    """`value` with every non-finite float (NaN, ±inf) replaced by None, recursively."""
+    import math
+
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "item") and hasattr(value, "dtype"):  # numpy / torch scalars
+        return json_safe(value.item())
+    return value
+
+
+def dumps_json(value: Any, indent: int | None = 2) -> str:
+    """Valid JSON (RFC 8259): non-finite numbers become null, never bare NaN/Infinity."""
+    return json.dumps(json_safe(value), indent=indent, allow_nan=False)
+
+
+# -- output paths: checked before any work, never overwritten silently, one writer ----
+
+def check_output_path(path: str | Path, *, force: bool = False, resume: bool = False,
+                      option: str = "--out", what: str = "output") -> Path:
+    """Refuse, before any work, an output path that cannot or must not be written.
+
+    Refused: a directory where a file is meant, a parent that is a file, an unwritable
+    place, and an existing file unless `resume` (it is continued) or `force` (replaced).
+    """
+    import os
+
+    path = Path(path)
+    if path.is_dir():
+        raise MbrlError(f"{option} {path} is a directory; give a file path")
+    parent = path.parent
+    for p in [parent, *parent.parents]:
+        if p.exists():
+            if not p.is_dir():
+                raise MbrlError(f"{option} {path}: {p} is a file, not a directory")
+            if not os.access(p, os.W_OK | os.X_OK):
+                raise MbrlError(f"{option} {path}: {p} is not writable")
+            break
+    if path.exists() and not (resume or force):
+        raise MbrlError(f"{path} exists; pass --force to replace it or choose another {option}")
+    return path
+
+
+class OutputLock:
+    """An exclusive lock (fcntl.flock on `F.lock`) held while one process writes `F`.
+
+    A second writer of the same artifact is refused in one line instead of both running;
+    the lock dies with its process (no stale locks after a kill).
+    """
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.lock_path = self.path.with_name(f".{self.path.name}.lock")
+        self._fd: int | None = None
+
+    def __enter__(self) -> "OutputLock":
+        import fcntl
+        import os
+
+        self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.lock_path, os.O_CREAT | os.O_RDWR, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            os.close(fd)
+            raise MbrlError(f"{self.path}: another mbrl process is writing it; wait for it to finish "
+                            "or choose another --out") from None
+        self._fd = fd
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        import os
+
+        if self._fd is not None:
+            try:
+                os.unlink(self.lock_path)
+            except OSError:
+                pass
+            os.close(self._fd)
+            self._fd = None
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write `text` to a uniquely named temporary file beside `path`, then rename it over."""
+    import os
+    import tempfile
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise

@@ -44,6 +44,8 @@ def _open(path: Path, mode: str) -> h5py.File:
     except FileNotFoundError:
         raise MbrlError(f"{path}: no such file") from None
     except OSError as exc:
+        if "lock" in str(exc).lower():
+            raise MbrlError(f"{path}: another process has it open for writing; try again when it is done") from None
         reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
         raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None
 
@@ -68,6 +70,17 @@ def _check_schema(path: Path, f: h5py.File) -> dict[str, Any]:
     return metadata
 
 
+def _check_finite(episode: Episode) -> None:
+    """Raise ValueError naming the first dataset that holds NaN or inf (one pass per dataset)."""
+    arrays = {f"observations/{k}": v for k, v in episode.observations.items()}
+    arrays.update({key: getattr(episode, key) for key in STEP_FIELDS + STATE_FIELDS})
+    for key, value in arrays.items():
+        finite = np.isfinite(value)
+        if not finite.all():
+            bad = np.argwhere(~finite)[0]
+            raise ValueError(f"{key} holds {int((~finite).sum())} non-finite value(s), the first at step {int(bad[0])}")
+
+
 class LogWriter:
     """Appends finished episodes to a log file, creating it or resuming it."""
 
@@ -76,7 +89,7 @@ class LogWriter:
         if self.path.exists() and not resume:
             raise MbrlError(f"{self.path} exists; pass --resume to continue it or choose another --out")
         if self.path.exists():
-            with _open(self.path, "a") as f:
+            with _open(self.path, "r+") as f:  # r+: never re-create a file that is not a log
                 existing = _check_schema(self.path, f)
                 for key in ("task", "task_config"):
                     if existing.get(key) != metadata.get(key):
@@ -161,13 +174,27 @@ class LogFile:
             except KeyError as exc:
                 raise MbrlError(f"{self.path}: episode {name} is missing a field ({exc})") from None
             attrs = group.attrs
+            attrs_length = attrs.get("length", -1)
             episode = Episode(index=int(attrs["index"]), seed=int(attrs["seed"]), observations=observations,
                               info=json.loads(attrs.get("info", "{}")), **arrays)
         try:
             episode.validate()
+            if int(attrs_length) != episode.length:
+                raise ValueError(f"it has {episode.length} steps, its header says {int(attrs_length)}")
+            _check_finite(episode)
         except ValueError as exc:
             raise MbrlError(f"{self.path}: episode {name} is damaged: {exc}") from None
         return episode
+
+    def integrity(self) -> list[dict[str, Any]]:
+        """Every problem of every complete episode (missing dataset, lengths, non-finite values)."""
+        problems = []
+        for position, name in enumerate(self._names):
+            try:
+                self.episode(position)
+            except MbrlError as exc:
+                problems.append({"episode": name, "problem": str(exc).split(f"episode {name} ", 1)[-1]})
+        return problems
 
     def episodes(self, groups: Sequence[str] | None = None) -> Iterator[Episode]:
         for position in range(len(self)):

@@ -58,11 +58,54 @@ def task_names(available_only: bool = True) -> list[str]:
     return names
 
 
+# The task options a user may set (`--config KEY=VALUE`), with their type and range:
+# checked here, once, so a bad key or value is one line naming it, never a traceback.
+_COMMON_KEYS = {"episode_steps": ("int", 1)}
+_NOISE_KEYS = {"joint_noise": ("float", 0.0), "yaw_noise": ("float", 0.0)}
+CONFIG_KEYS: dict[str, dict[str, tuple[str, Any]]] = {
+    "mbrl_tools.envs.ant.walk": {**_COMMON_KEYS, **_NOISE_KEYS},
+    "mbrl_tools.envs.op3.walk": {**_COMMON_KEYS, **_NOISE_KEYS, "model_path": ("file", None)},
+    "mbrl_tools.envs.gttp": {**_COMMON_KEYS, "poses": ("file", None), "model_path": ("file", None)},
+    "mbrl_tools.envs.suite.tasks": dict(_COMMON_KEYS),
+}
+
+
+def check_task_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
+    """`config` checked against the task's declared options: known keys, types, ranges."""
+    import math
+    import os
+
+    entry = TASKS[name]
+    declared = CONFIG_KEYS.get(entry.module, {})
+    out: dict[str, Any] = {}
+    for key, value in config.items():
+        if key not in declared:
+            known = ", ".join(sorted(declared)) or "none"
+            raise MbrlError(f"unknown task option {key!r} for {name}; known: {known}")
+        kind, low = declared[key]
+        if kind == "int":
+            if isinstance(value, bool) or not isinstance(value, int) or value < low:
+                raise MbrlError(f"task option {key} must be an integer of at least {low}, got {value!r}")
+        elif kind == "float":
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+                    or value < low:
+                raise MbrlError(f"task option {key} must be a finite number of at least {low:g}, got {value!r}")
+            value = float(value)
+        elif kind == "file":
+            if not isinstance(value, str) or not value:
+                raise MbrlError(f"task option {key} must be a path, got {value!r}")
+            if not os.path.exists(value):
+                raise MbrlError(f"task option {key}={value}: no such file or directory")
+        out[key] = value
+    return out
+
+
 def make_task(name: str, **config: Any) -> Task:
     """Build a task by name; `config` overrides its defaults (e.g. episode_steps)."""
     entry = TASKS.get(name)
     if entry is None or importlib.util.find_spec(entry.module) is None:
         known = ", ".join(task_names())
         raise UnknownTaskError(f"unknown task {name!r}; known tasks: {known}")
+    config = check_task_config(name, config)
     factory = getattr(importlib.import_module(entry.module), entry.factory)
     return factory(name=name, **entry.kwargs, **config)

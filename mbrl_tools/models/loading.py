@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 from typing import Any
 
+import numpy as np
 import torch
 
 from mbrl_tools.core.artifacts import load_checkpoint
@@ -51,9 +52,21 @@ def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
     """The best weights of a dynamics checkpoint, on `device`, in eval mode, plus its metadata."""
     blob = load_checkpoint(path, KIND)
     meta = blob["metadata"]
-    trained = TaskSpec.from_json(meta["task_spec"])
+    try:
+        trained = TaskSpec.from_json(meta["task_spec"])
+        task = meta["task"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MbrlError(f"{path}: damaged dynamics checkpoint, its metadata lacks {exc}") from None
     if spec is not None:
-        check_spec(path, trained, meta["task"], spec)
-    model = build_model(trained, Normalizer.from_json(meta["normalizer"]), meta["architecture"])
-    model.load_state_dict(blob["state"]["model"])
+        check_spec(path, trained, task, spec)
+    try:
+        normalizer = Normalizer.from_json(meta["normalizer"])
+        if not all(np.isfinite(v).all() for v in vars(normalizer).values()):
+            raise ValueError("non-finite normaliser statistics")
+        model = build_model(trained, normalizer, meta["architecture"])
+        model.load_state_dict(blob["state"]["model"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:200]
+        raise MbrlError(f"{path}: damaged dynamics checkpoint, weights or metadata do not fit its "
+                        f"architecture ({type(exc).__name__}: {reason})") from None
     return model.to(device).eval(), meta

@@ -166,12 +166,21 @@ def load_proposal(path: str | os.PathLike, spec: TaskSpec | None = None,
     """
     blob = load_checkpoint(path, KIND)
     meta = blob["metadata"]
-    trained = TaskSpec.from_json(meta["task_spec"])
+    try:
+        trained = TaskSpec.from_json(meta["task_spec"])
+        meta["task"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise MbrlError(f"{path}: damaged proposal checkpoint, its metadata lacks {exc}") from None
     if spec is not None:
         errors = spec.compatibility_errors(trained, proprio_only=True)
         if errors:
             raise MbrlError(f"{path}: proposal trained on task {meta['task']!r} does not fit task "
                             f"{spec.name!r}: {'; '.join(errors)}")
-    policy = GaussianPolicy.from_config(trained, meta["policy"])
-    policy.load_state_dict(blob["state"]["policy"])
+    try:
+        policy = GaussianPolicy.from_config(trained, meta["policy"])
+        policy.load_state_dict(blob["state"]["policy"])
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        reason = " ".join(str(exc).split())[:200]
+        raise MbrlError(f"{path}: damaged proposal checkpoint, weights or metadata do not fit its "
+                        f"architecture ({type(exc).__name__}: {reason})") from None
     return policy.to(device).eval(), meta

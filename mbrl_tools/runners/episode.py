@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.recording import episode_seeds, record_episode
 from mbrl_tools.envs.base import Environment, Task
@@ -63,4 +64,10 @@ def run_episode(job: EpisodeJob) -> Episode:
     """Run one full episode of `job` and return its record."""
     task, env, policy = _worker_objects(job)
     env_seed, rng = job.seeds()
-    return record_episode(task, env, policy, env_seed, rng, job.index)
+    try:
+        return record_episode(task, env, policy, env_seed, rng, job.index)
+    except MbrlError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - e.g. dm_control's PhysicsError on non-finite actions
+        message = " ".join(str(exc).split())[:300]
+        raise MbrlError(f"episode {job.index} of {job.policy_spec!r} failed: {type(exc).__name__}: {message}") from None

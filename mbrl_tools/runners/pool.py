@@ -18,8 +18,40 @@ Job = TypeVar("Job")
 
 
 
-def _init_worker(threads: int) -> None:
-    """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job)."""
+def _die_with_parent(parent: int) -> None:
+    """End this worker when its parent dies: PR_SET_PDEATHSIG on Linux, and a watchdog thread."""
+    import signal
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _init_worker(threads: int, parent: int) -> None:
+    """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job).
+
+    Ctrl-C goes to the parent alone (it shuts the pool down and reports once), and a worker
+    never outlives its parent.
+    """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
     os.environ["OMP_NUM_THREADS"] = str(threads)  # read by torch when a policy imports it
 
 
@@ -36,17 +68,20 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     threads = max(1, (os.cpu_count() or 1) // workers)
     # spawn: torch and MuJoCo's thread pools do not survive fork reliably.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                             initargs=(threads,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                               initargs=(threads, os.getpid()))
+    try:
         def share(job: Job) -> Job:
             has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
             return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
 
         futures = {pool.submit(fn, share(job)): job for job in jobs}
-        try:
-            for future in as_completed(futures):
-                yield futures[future], future.result()
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    except BaseException:
+        # A failure, Ctrl-C or a closed generator: stop the workers now, not after their jobs.
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)

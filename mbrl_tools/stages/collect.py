@@ -8,6 +8,7 @@ from typing import Any, Callable
 from mbrl_tools.agents.builder import validate_policy_spec
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import OutputLock, check_output_path, spec_parents
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogWriter
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
@@ -27,13 +28,39 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     if workers < 1:
         raise MbrlError(f"--workers must be at least 1, got {workers}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")
+    check_output_path(out, resume=resume)
     task_config = dict(task_config or {})
     task = cached_task(task_name, task_config)
     validate_policy_spec(policy_spec, task)
+    if parents is None:  # lineage: the checkpoints a planner:/checkpoint:/run: spec names
+        parents = spec_parents(policy_spec)
     metadata = make_metadata(
         "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
         parents=parents, policy=policy_spec, episodes_requested=episodes)
+    with OutputLock(out):
+        return _collect_locked(task_name, task_config, policy_spec, episodes, out, metadata, seed, workers,
+                               resume, on_episode)
+
+
+def _collect_locked(task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
+                    out: str | os.PathLike, metadata: dict[str, Any], seed: int, workers: int, resume: bool,
+                    on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
+    created = not os.path.exists(out)
     writer = LogWriter(out, metadata, resume=resume)
+    try:
+        return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, workers, resume,
+                         on_episode)
+    except BaseException:
+        if created and not writer.completed_indices():
+            os.unlink(out)  # no 0-episode stub that would refuse the rerun as "exists"
+        raise
+
+
+def _run_jobs(writer: LogWriter, task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
+              out: str | os.PathLike, seed: int, workers: int, resume: bool,
+              on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
     if resume and writer.metadata.get("policy") != policy_spec:
         raise MbrlError(f"{out}: cannot resume, it was collected with policy "
                         f"{writer.metadata.get('policy')!r}, not {policy_spec!r}")

@@ -53,11 +53,19 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
     baseline_hidden = check_sizes("plain-MLP baseline hidden", baseline_hidden)
     net, meta = load_model(model, device=device)
     spec = TaskSpec.from_json(meta["task_spec"])
-    episodes = load_episodes(data, spec).episodes
+    episodes = load_episodes(data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})").episodes
     models: dict[str, Any] = {"structured": net, "no-change": NoChange(spec)}
     steps = int(meta["training"]["step"]) if baseline_steps is None else baseline_steps
     check_int("plain-MLP baseline steps", steps, 0)
     baseline_info = None
+    gone = [p["path"] for p in meta.get("parents", []) if not os.path.exists(p["path"])]
+    if steps > 0 and not train_data and baseline_steps is None and gone:
+        # The shipped default: its training logs are not shipped; evaluate it, say so, skip the baseline.
+        skipped = (f"the model's training log {gone[0]} is not here; pass --train-data LOG for the "
+                   "plain-MLP baseline (or --baseline-steps 0 to skip it quietly)")
+        steps = 0
+    else:
+        skipped = None
     if steps > 0:
         if train_data:
             train_eps = load_episodes(train_data, spec).episodes
@@ -75,7 +83,8 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
                          "episodes": len(train_eps), "seconds": round(time.perf_counter() - start, 1)}
     report = evaluate_models(models, spec, episodes, horizon, windows, seed, device)
     report.update({"model": str(model), "data": [str(p) for p in data], "task": meta["task"],
-                   "model_step": meta["training"]["step"], "plain_mlp_baseline": baseline_info})
+                   "model_step": meta["training"]["step"], "plain_mlp_baseline": baseline_info,
+                   "plain_mlp_baseline_skipped": skipped})
     if plot:
         plot_report(report, plot)
     return report

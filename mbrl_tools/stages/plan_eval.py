@@ -111,6 +111,7 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
             "length": _stats([rec["length"] for rec in records]),
             "planning_ms_per_action": _stats([rec.get("planning_ms_per_action", 0.0) for rec in records]),
             "nonfinite_particles": int(sum(rec.get("nonfinite_particles", 0) for rec in records)),
+            "planner_fallbacks": int(sum(rec.get("planner_fallbacks", 0) for rec in records)),
             "per_episode": records,
         }
         if any("targets_reached" in rec for rec in records):
@@ -163,4 +164,10 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
             cells.append(_pm(r.get("targets_reached", {"mean": None, "stderr": None}), 2))
         cells.append(_pm(r["planning_ms_per_action"], 1))
         lines.append("| " + " | ".join(cells) + " |")
+    notes = [f"- {r['label']} ({_params(r)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
+             f"fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)"
+             for r in rows if r.get("nonfinite_particles") or r.get("planner_fallbacks")]
+    if notes:
+        lines += ["", "**Warning**: non-finite predictions (the model diverged); these returns are not the "
+                  "planner's:"] + notes
     return "\n".join(lines) + "\n"

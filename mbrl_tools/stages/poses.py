@@ -7,7 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from mbrl_tools.core.artifacts import make_metadata
+from mbrl_tools.core.artifacts import make_metadata, parent_record
+from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.envs.embodiments import get_embodiment
@@ -45,12 +46,14 @@ def harvest_pose_library(log_path: str | os.PathLike, count: int, seed: int = 0,
 def make_pose_library(embodiment: str, count: int, out: str | os.PathLike,
                       from_log: str | os.PathLike | None = None, seed: int = 0) -> PoseLibrary:
     """Build (or harvest from `from_log`) `count` poses of `embodiment` and save them to `out`."""
-    metadata = make_metadata("poses", f"{embodiment}-gttp", {}, seeds=seed)
+    parents = [parent_record(from_log, "log")] if from_log is not None else []
+    metadata = make_metadata("poses", f"{embodiment}-gttp", {}, seeds=seed, parents=parents)
     if from_log is not None:
         library = harvest_pose_library(from_log, count, seed=seed, metadata=metadata)
         if library.embodiment != embodiment:
             raise MbrlError(f"{from_log}: log is of embodiment {library.embodiment!r}, not {embodiment!r}")
     else:
         library = build_pose_library(embodiment, count, seed=seed, metadata=metadata)
-    library.save(out, joint_names(get_embodiment(embodiment)))
+    with OutputLock(out):
+        library.save(out, joint_names(get_embodiment(embodiment)))
     return library

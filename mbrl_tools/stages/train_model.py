@@ -14,6 +14,7 @@ from typing import Callable, Sequence
 
 import torch
 
+from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.dynamics_learner import TrainConfig, Trainer, TrainResult
 from mbrl_tools.models.loading import KIND
@@ -23,12 +24,13 @@ __all__ = ["TrainConfig", "TrainResult", "train_model"]  # the stage's config co
 
 
 def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
-                config: TrainConfig, resume: bool = False, device: torch.device | str = "cpu",
+                config: TrainConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                 callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
     """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
     resume_from = open_checkpoint_for_run(
-        out, KIND, resume, data_paths, asdict(config), task=spec.name,
+        out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,
         fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
                     "validation_fraction", "integration_scheme"))
     trainer = Trainer(spec, data_paths, config, device, resume_from)
-    return trainer.train(out, callback)  # a finished or stopped run returns as it is
+    with OutputLock(out):  # one writer per checkpoint
+        return trainer.train(out, callback)  # a finished or stopped run returns as it is

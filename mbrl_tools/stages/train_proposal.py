@@ -13,6 +13,7 @@ from typing import Callable, Sequence
 
 import torch
 
+from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.policies.bc_learner import KIND, ProposalConfig, ProposalResult, ProposalTrainer
 from mbrl_tools.training.loop import open_checkpoint_for_run
@@ -21,10 +22,11 @@ __all__ = ["ProposalConfig", "ProposalResult", "train_proposal"]  # the stage's 
 
 
 def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
-                   config: ProposalConfig, resume: bool = False, device: torch.device | str = "cpu",
+                   config: ProposalConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                    callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
     """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
-    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config),
+    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config), force=force,
                                           fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
     trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
-    return trainer.train(out, callback)  # a finished or stopped run returns as it is
+    with OutputLock(out):  # one writer per checkpoint
+        return trainer.train(out, callback)  # a finished or stopped run returns as it is

@@ -26,26 +26,35 @@ from mbrl_tools.core.errors import MbrlError
 
 def open_checkpoint_for_run(out: str | os.PathLike, kind: str, resume: bool, data_paths: Sequence[str | os.PathLike],
                             config: dict[str, Any], fixed_keys: Sequence[str],
-                            task: str | None = None) -> dict[str, Any] | None:
-    """The checkpoint to resume from (None for a fresh run), after checking it fits."""
+                            task: str | None = None, force: bool = False) -> dict[str, Any] | None:
+    """The checkpoint to resume from (None for a fresh run), after checking it fits.
+
+    `force`: a fresh run whose first checkpoint replaces the existing `out` (atomically).
+    """
     out = Path(out)
-    if out.exists() and not resume:
-        raise MbrlError(f"{out} exists; pass --resume to continue it or choose another --out")
+    if out.is_dir():
+        raise MbrlError(f"--out {out} is a directory; give a checkpoint file path")
+    if out.exists() and not resume and not force:
+        raise MbrlError(f"{out} exists; pass --resume to continue it, --force to replace it, or choose another --out")
     if not resume:
         return None
     if not out.exists():
         raise MbrlError(f"{out}: nothing to resume (no such checkpoint)")
     blob = load_checkpoint(out, kind)
     meta = blob["metadata"]
+    if "resume" not in blob["state"] or not isinstance(meta.get("training"), dict) \
+            or not isinstance(meta.get("parents"), list):
+        raise MbrlError(f"{out}: cannot resume, it holds no training state (an exported or shipped checkpoint?); "
+                        "train a new one with another --out")
     if task is not None and meta["task"] != task:
         raise MbrlError(f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {task!r}")
     if [p["sha256"] for p in meta["parents"]] != [parent_record(p, "log")["sha256"] for p in data_paths]:
         raise MbrlError(f"{out}: cannot resume with different --data (checkpoint was trained on "
                         f"{[p['path'] for p in meta['parents']]} with other contents or order)")
-    old = meta["training"]["config"]
+    old = meta["training"].get("config", {})
     for key in fixed_keys:
         new = list(config[key]) if isinstance(config[key], tuple) else config[key]
-        if old[key] != new:
+        if old.get(key) != new:
             raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {old[key]!r}")
     return blob
 
@@ -146,7 +155,12 @@ class TrainingLoop:
             self.step += 1
             for key, value in metrics.items():
                 if not math.isfinite(value):
-                    raise MbrlError(f"training step {self.step}: {key} is {value} (not finite)")
+                    kept = (f"the checkpoint keeps step {self.history[-1]['step']}, the last evaluation"
+                            if self.history and self.checkpoint is not None else "no checkpoint was written")
+                    source = getattr(self.batches, "describe", None)
+                    where = f" on a batch of {source()}" if callable(source) else ""
+                    raise MbrlError(f"training step {self.step}: {key} is {value} (not finite){where}; stopped, "
+                                    f"{kept} (try a smaller --lr)")
                 running.setdefault(key, []).append(value)
             if self.callback:
                 self.callback("step", {"step": self.step, self.train_key: metrics[self.train_key]})
