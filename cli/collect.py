@@ -36,7 +36,7 @@ def collect(
     at_least("--episodes", episodes, 1)
     at_least("--seed", seed, 0)
     at_least("--workers", workers, 1)
-    output_file(out, resume=resume)
+    output_file(out, resume=resume, hint="pass --resume to continue it")
     config_dict = task_config(episode_steps, config)
     returns: list[float] = []
     steps = 0

@@ -122,10 +122,11 @@ def number(option: str, value: float, low: float = float("-inf"), high: float = 
     return check_number(option, value, low, high, low_open=low_open, high_open=high_open)
 
 
-def output_file(path: Any, *, force: bool = False, resume: bool = False, option: str = "--out") -> Any:
+def output_file(path: Any, *, force: bool = False, resume: bool = False, option: str = "--out",
+                hint: str | None = None) -> Any:
     """An output path checked before any work: not a directory, writable, not overwritten
-    unless --resume / --force."""
-    return check_output_path(path, force=force, resume=resume, option=option)
+    unless --resume / --force (`hint` says which the command offers)."""
+    return check_output_path(path, force=force, resume=resume, option=option, hint=hint)
 
 
 def input_files(option: str, paths: list[Any]) -> list[Any]:

@@ -35,6 +35,19 @@ for _stage in _STAGES:
     _module.register(app)
 
 
+try:  # typer >= 0.20 carries its own copy of click, with Exit and Abort in typer.exceptions
+    from typer._click import exceptions as _ce
+    _EXIT: tuple = (typer.Exit,)
+    _ABORT: tuple = (typer.Abort,)
+except ImportError:  # pragma: no cover - older typer on click
+    from click import exceptions as _ce
+    _EXIT = (_ce.Exit,)
+    _ABORT = (_ce.Abort,)
+_NO_ARGS = getattr(_ce, "NoArgsIsHelpError", ())
+_USAGE = _ce.UsageError
+_CLICK = _ce.ClickException
+
+
 def _one_line(text: str) -> str:
     return " ".join(str(text).split())
 
@@ -46,8 +59,6 @@ def main(argv: list[str] | None = None) -> int:
     130 on Ctrl-C; usage errors (a bad option type, a missing option) included. No
     Python traceback unless the global `--debug` option is given (anywhere in argv).
     """
-    import click
-
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]
@@ -58,18 +69,17 @@ def main(argv: list[str] | None = None) -> int:
         return result if isinstance(result, int) and not isinstance(result, bool) else 0
     except SystemExit as exc:
         return exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
-    except click.exceptions.Exit as exc:
+    except _EXIT as exc:
         if exc.exit_code == 130:  # typer turns Ctrl-C inside a command into Exit(130)
             typer.echo("error: interrupted", err=True)
         return exc.exit_code
-    except click.exceptions.NoArgsIsHelpError as exc:  # `mbrl` or `mbrl data` alone
-        typer.echo(exc.ctx.get_help() if exc.ctx else exc.format_message())
+    except _NO_ARGS:  # `mbrl` or `mbrl data` alone: typer has printed the help
         return 0
-    except click.exceptions.UsageError as exc:
+    except _USAGE as exc:
         command = exc.ctx.command_path if exc.ctx else "mbrl"
         typer.echo(f"error: {_one_line(exc.format_message())} (see `{command} --help`)", err=True)
         return 2
-    except click.exceptions.ClickException as exc:
+    except _CLICK as exc:
         typer.echo(f"error: {_one_line(exc.format_message())}", err=True)
         return 2
     except MbrlError as exc:
@@ -77,7 +87,7 @@ def main(argv: list[str] | None = None) -> int:
             raise
         typer.echo(f"error: {_one_line(exc)}", err=True)
         return 2
-    except (KeyboardInterrupt, click.exceptions.Abort):
+    except (KeyboardInterrupt, *_ABORT):
         if debug:
             raise
         typer.echo("error: interrupted", err=True)

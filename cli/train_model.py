@@ -46,7 +46,7 @@ def train_model_command(
     number("--validation-fraction", validation_fraction, 0.0, 1.0, low_open=True, high_open=True)
     if force and resume:
         raise MbrlError("--force starts afresh and --resume continues: give one")
-    output_file(out, force=force, resume=resume)
+    output_file(out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,")
     input_files("--data", list(data) + list(extra_data or []))
     device = resolve_device(device)
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),

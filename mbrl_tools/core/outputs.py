@@ -38,8 +38,7 @@ def check_out(path: str | Path, force: bool) -> Path:
     """Refuse to overwrite an existing output (or its sidecar) unless --force."""
     path = Path(path)
     for p in (path, sidecar_path(path)):
-        if p.exists() and not force:
-            raise MbrlError(f"{p} exists; pass --force to overwrite it")
+        check_output_path(p, force=force, hint="pass --force to overwrite it")
     path.parent.mkdir(parents=True, exist_ok=True)
     return path
 
@@ -97,7 +96,7 @@ def dumps_json(value: Any, indent: int | None = 2) -> str:
 # -- output paths: checked before any work, never overwritten silently, one writer ----
 
 def check_output_path(path: str | Path, *, force: bool = False, resume: bool = False,
-                      option: str = "--out", what: str = "output") -> Path:
+                      option: str = "--out", hint: str | None = None) -> Path:
     """Refuse, before any work, an output path that cannot or must not be written.
 
     Refused: a directory where a file is meant, a parent that is a file, an unwritable
@@ -117,7 +116,7 @@ def check_output_path(path: str | Path, *, force: bool = False, resume: bool = F
                 raise MbrlError(f"{option} {path}: {p} is not writable")
             break
     if path.exists() and not (resume or force):
-        raise MbrlError(f"{path} exists; pass --force to replace it or choose another {option}")
+        raise MbrlError(f"{path} exists; {hint or 'pass --force to replace it'} or choose another {option}")
     return path
 
 

@@ -39,12 +39,14 @@ _EPISODES = "episodes"
 
 
 def _open(path: Path, mode: str) -> h5py.File:
+    if mode != "r" and path.exists() and not h5py.is_hdf5(path):  # h5py's r+ would format a 0-byte file
+        raise MbrlError(f"{path}: not an HDF5 file ({path.stat().st_size} bytes); refusing to write into it")
     try:
         return h5py.File(path, mode)
     except FileNotFoundError:
         raise MbrlError(f"{path}: no such file") from None
     except OSError as exc:
-        if "lock" in str(exc).lower():
+        if "unable to lock file" in str(exc).lower():
             raise MbrlError(f"{path}: another process has it open for writing; try again when it is done") from None
         reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
         raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None

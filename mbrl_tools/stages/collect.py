@@ -30,7 +30,7 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
         raise MbrlError(f"--workers must be at least 1, got {workers}")
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")
-    check_output_path(out, resume=resume)
+    check_output_path(out, resume=resume, hint="pass --resume to continue it")
     task_config = dict(task_config or {})
     task = cached_task(task_name, task_config)
     validate_policy_spec(policy_spec, task)

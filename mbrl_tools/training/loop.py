@@ -155,10 +155,10 @@ class TrainingLoop:
             self.step += 1
             for key, value in metrics.items():
                 if not math.isfinite(value):
-                    kept = (f"the checkpoint keeps step {self.history[-1]['step']}, the last evaluation"
-                            if self.history and self.checkpoint is not None else "no checkpoint was written")
-                    source = getattr(self.batches, "describe", None)
-                    where = f" on a batch of {source()}" if callable(source) else ""
+                    kept = (f"the checkpoint keeps the last good evaluation (step {self.history[-1]['step']})"
+                            if self.history else "nothing was written (before the first evaluation)")
+                    paths = getattr(getattr(self.batches, "__self__", None), "data_paths", None)
+                    where = f" on a batch from {', '.join(map(str, paths))}" if paths else " on a training batch"
                     raise MbrlError(f"training step {self.step}: {key} is {value} (not finite){where}; stopped, "
                                     f"{kept} (try a smaller --lr)")
                 running.setdefault(key, []).append(value)

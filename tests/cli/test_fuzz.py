@@ -119,7 +119,7 @@ CASES: list[tuple[str, list[str]]] = [
     ("collect episodes abc", CO[:4] + ["abc", "--out", "{new}"]),
     ("collect negative seed", CO + ["--seed", "-1", "--out", "{new}"]),
     ("collect workers 0", CO + ["--workers", "0", "--out", "{new}"]),
-    ("collect episode-steps 0", CO[:5] + ["0", "--out", "{new}"]),
+    ("collect episode-steps 0", CO[:5] + ["--episode-steps", "0", "--out", "{new}"]),
     ("collect gaussian:inf", CO + ["--policy", "gaussian:inf", "--out", "{new}"]),
     ("collect gaussian:nan", CO + ["--policy", "gaussian:nan", "--out", "{new}"]),
     ("collect gaussian:-1", CO + ["--policy", "gaussian:-1", "--out", "{new}"]),
@@ -140,8 +140,8 @@ CASES: list[tuple[str, list[str]]] = [
     ("collect planner model missing", CO + ["--policy", "planner:smc,model={missing}", "--out", "{new}"]),
     ("collect planner model bad shape", CO + ["--policy", "planner:smc,model={badshape}", "--out", "{new}"]),
     ("collect config unknown key", CO + ["--config", "nokey=1", "--out", "{new}"]),
-    ("collect config episode_steps=0", CO[:4] + ["--config", "episode_steps=0", "--out", "{new}"]),
-    ("collect config episode_steps=abc", CO[:4] + ["--config", "episode_steps=abc", "--out", "{new}"]),
+    ("collect config episode_steps=0", CO[:5] + ["--config", "episode_steps=0", "--out", "{new}"]),
+    ("collect config episode_steps=abc", CO[:5] + ["--config", "episode_steps=abc", "--out", "{new}"]),
     ("collect config joint_noise=NaN", CO + ["--config", "joint_noise=NaN", "--out", "{new}"]),
     ("collect config joint_noise=-1", CO + ["--config", "joint_noise=-1", "--out", "{new}"]),
     ("collect config no =", CO + ["--config", "foo", "--out", "{new}"]),
@@ -154,7 +154,8 @@ CASES: list[tuple[str, list[str]]] = [
     ("collect resume zero-byte", CO + ["--resume", "--out", "{empty}"]),
     ("collect resume garbage", CO + ["--resume", "--out", "{garbage}"]),
     ("collect resume a checkpoint", CO + ["--resume", "--out", "{text_pt}"]),
-    ("collect resume other policy", CO + ["--resume", "--policy", "uniform", "--out", "{log}"]),
+    ("collect resume other policy", CO[:5] + ["--episode-steps", "5", "--resume", "--policy", "uniform",
+                                              "--out", "{log}"]),
     # data info
     ("data info missing", ["data", "info", "{missing}"]),
     ("data info zero-byte", ["data", "info", "{empty}"]),
@@ -265,6 +266,7 @@ def test_bad_input_is_one_line_exit_2_and_changes_nothing(argv, arts, capsys):
     assert code == 2, (code, err)
     assert "Traceback" not in err
     assert len(lines) == 1 and lines[0].startswith("error: "), err
+    assert "unexpected" not in err, err  # a known failure, not the last line of defence
     assert _hashes(Path(arts["dir"]), SHIPPED) == before
     assert not Path(arts["new"]).exists() and not Path(arts["new"] + ".json").exists()
 
