@@ -11,7 +11,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import check_output_path, dumps_json
-from mbrl_tools.core.validation import check_int, check_number
+from mbrl_tools.core.validation import check_number
 
 console = Console(stderr=True)
 
@@ -113,7 +113,9 @@ def print_json(data: Any) -> None:
 
 def at_least(option: str, value: int, minimum: int) -> int:
     """An integer option of at least `minimum` (e.g. --seed 0, --workers 1)."""
-    return check_int(option, value, minimum)
+    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        raise MbrlError(f"{option} must be at least {minimum}, got {value!r}")
+    return value
 
 
 def number(option: str, value: float, low: float = float("-inf"), high: float = float("inf"), *,

@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from mbrl_tools.core.errors import MbrlError
-from cli.common import at_least, input_files, number, output_file, parse_hidden, resolve_device, training_progress
+from cli.common import at_least, input_files, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_proposal import ProposalConfig, train_proposal
 
@@ -34,13 +34,7 @@ def train_proposal_command(
     """Train the task-agnostic proposal (a Gaussian over proprioceptive observations only)
     by maximum likelihood of the logged actions; keeps the weights with the best
     validation negative log-likelihood."""
-    at_least("--steps", steps, 1)
-    at_least("--batch-size", batch_size, 1)
-    at_least("--eval-every", eval_every, 1)
-    at_least("--patience", patience, 0)
     at_least("--seed", seed, 0)
-    number("--lr", learning_rate, 0.0, 1.0, low_open=True)
-    number("--validation-fraction", validation_fraction, 0.0, 1.0, low_open=True, high_open=True)
     if force and resume:
         raise MbrlError("--force starts afresh and --resume continues: give one")
     output_file(out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,")

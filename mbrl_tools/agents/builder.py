@@ -123,7 +123,7 @@ def build_proposal(text: str, spec: TaskSpec) -> Any:
         except ValueError:
             raise MbrlError(f"proposal {text!r}: expected gaussian:STD with a number") from None
         if not (np.isfinite(std) and std > 0):
-            raise MbrlError(f"proposal {text!r}: the std must be a finite positive number")
+            raise MbrlError(f"proposal {text!r}: needs a finite positive std")
         return FixedGaussianProposal(spec, std)
     from mbrl_tools.policies.bc_learner import load_proposal
 
@@ -191,7 +191,7 @@ def _gaussian(task: Task, args: str, threads: int) -> BehaviourPolicy:
     except ValueError:
         raise MbrlError(f"gaussian policy spec needs a number, as in gaussian:1.0 (got {args!r})") from None
     if not (np.isfinite(std) and std > 0):
-        raise MbrlError(f"gaussian policy spec gaussian:{args}: the std must be a finite positive number")
+        raise MbrlError(f"gaussian policy spec gaussian:{args}: needs a finite positive std")
     return GaussianNoisePolicy(task.spec, std)
 
 
