@@ -39,6 +39,8 @@ class PlannerConfig:
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
                 raise MbrlError(f"planner {name} must be a finite number, got {value!r}")
             object.__setattr__(self, name, float(value))  # 1 and 1.0 serialise alike
+        if not self.temperature > 0:
+            raise MbrlError(f"SMC temperature must be positive, got {self.temperature}")
         if not 1e-6 <= self.temperature <= 1e6:  # weights exp(A/τ): beyond these, A/τ overflows float32
             raise MbrlError(f"SMC temperature must be in [1e-06, 1e+06], got {self.temperature}")
         if not 0 < self.elite <= 1:

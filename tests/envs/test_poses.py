@@ -130,5 +130,10 @@ def test_harvest_from_log(mbrl, tmp_path):
     assert code == 0, err
     lib = poses.load_pose_library(out, "ant")
     assert len(lib) == 10 and lib.metadata["source"] == "log"
-    code, _, err = mbrl("poses", "build", "--embodiment", "op3", "--count", "10", "--out", out, "--from-log", log)
+    assert [p["path"] for p in lib.metadata["parents"]] == [str(log)] and len(lib.metadata["parents"][0]["sha256"]) == 64
+    before = out.read_bytes()
+    code, _, err = mbrl("poses", "build", "--embodiment", "ant", "--count", "5", "--out", out)
+    assert code == 2 and "exists; pass --force" in err and out.read_bytes() == before  # never overwritten
+    code, _, err = mbrl("poses", "build", "--embodiment", "op3", "--count", "10", "--out", tmp_path / "o.h5",
+                        "--from-log", log)
     assert code == 2 and "embodiment" in err
