@@ -8,6 +8,7 @@ the worker before anything imports torch, and passed to the jobs explicitly (the
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -40,6 +41,21 @@ def _die_with_parent(parent: int) -> None:
             time.sleep(1.0)
 
     threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
 
 
 def _init_worker(threads: int, parent: int) -> None:
@@ -75,7 +91,10 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
             has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
             return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
 
-        futures = {pool.submit(fn, share(job)): job for job in jobs}
+        # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
+        # Ctrl-C while they import is the parent's alone: one message, no worker traceback.
+        with _sigint_ignored():
+            futures = {pool.submit(fn, share(job)): job for job in jobs}
         for future in as_completed(futures):
             yield futures[future], future.result()
     except BaseException:
