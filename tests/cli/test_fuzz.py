@@ -251,6 +251,21 @@ CASES: list[tuple[str, list[str]]] = [
     ("plan-eval out exists", PE + ["--out", "{results}"]),
     ("plan-eval out is a directory .json", PE + ["--out", "{dir_json}"]),
     ("plan-eval out under a file", PE + ["--out", "{under_file}.json"]),
+    # the picture and deployment stages
+    ("export missing policy", ["export", "--policy", "{missing}", "--format", "torchscript", "--out", "{new}.ts"]),
+    ("export a model", ["export", "--policy", "{model}", "--format", "torchscript", "--out", "{new}.ts"]),
+    ("export NaN weights", ["export", "--policy", "{nan_proposal}", "--format", "torchscript", "--out", "{new}.ts"]),
+    ("export unknown format", ["export", "--policy", "{proposal}", "--format", "tflite", "--out", "{new}.ts"]),
+    ("export out is a directory", ["export", "--policy", "{proposal}", "--format", "torchscript", "--out", "{dir_json}"]),
+    ("plot missing input", ["plot", "{missing}", "--out", "{new}.png"]),
+    ("plot a log", ["plot", "{log}", "--out", "{new}.png"]),
+    ("plot out under a file", ["plot", "{results}", "--out", "{under_file}.png"]),
+    ("report garbage results", ["report", "{text_pt}", "--out", "{new}.html"]),
+    ("report out is a directory", ["report", "{results}", "--out", "{dir_json}"]),
+    ("video unknown task", ["video", "--task", "nope", "--policy", "uniform", "--out", "{new}.mp4"]),
+    ("video gaussian:inf", ["video", "--task", "ant-walk-forward", "--policy", "gaussian:inf", "--out", "{new}.mp4"]),
+    ("video config unknown key", ["video", "--task", "ant-walk-forward", "--policy", "uniform", "--config", "x=1",
+                                  "--out", "{new}.mp4"]),
 ]
 
 
