@@ -103,6 +103,8 @@ def plan_eval(
                       proposal=_proposals(proposal))
         rows = sweep_rows(base, sweeps)
     with OutputLock(json_path):
+        for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten
+            output_file(path, force=force)
         _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output)
 
 

@@ -27,10 +27,10 @@ def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: st
                 config: TrainConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                 callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
     """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
-    resume_from = open_checkpoint_for_run(
-        out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,
-        fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
-                    "validation_fraction", "integration_scheme"))
-    trainer = Trainer(spec, data_paths, config, device, resume_from)
-    with OutputLock(out):  # one writer per checkpoint
+    with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
+        resume_from = open_checkpoint_for_run(
+            out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,
+            fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
+                        "validation_fraction", "integration_scheme"))
+        trainer = Trainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is

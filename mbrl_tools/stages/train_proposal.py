@@ -25,8 +25,8 @@ def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out:
                    config: ProposalConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                    callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
     """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
-    resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config), force=force,
-                                          fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
-    trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
-    with OutputLock(out):  # one writer per checkpoint
+    with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
+        resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config), force=force,
+                                              fixed_keys=("batch_size", "hidden", "seed", "validation_fraction"))
+        trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is
