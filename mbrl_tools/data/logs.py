@@ -126,6 +126,20 @@ class LogWriter:
 
     def write(self, episode: Episode) -> None:
         episode.validate()
+        try:
+            self._write(episode)
+        except (OSError, RuntimeError) as exc:  # e.g. ENOSPC: the disk is full
+            kept = len(self.completed_indices_or_empty())
+            raise MbrlError(f"{self.path}: could not write episode {episode.index} ({' '.join(str(exc).split())[:120]}); "
+                            f"the {kept} finished episodes are kept: free space and rerun with --resume") from None
+
+    def completed_indices_or_empty(self) -> set[int]:
+        try:
+            return self.completed_indices()
+        except (MbrlError, OSError, RuntimeError):
+            return set()
+
+    def _write(self, episode: Episode) -> None:
         with _open(self.path, "a") as f:
             name = f"{episode.index:06d}"
             if name in f[_EPISODES]:

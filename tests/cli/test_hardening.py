@@ -200,3 +200,31 @@ def test_workers_die_with_their_parent(tmp_path):
     alive = [w for w in workers if Path(f"/proc/{w}").exists()
              and "Z" not in Path(f"/proc/{w}/stat").read_text().rsplit(")", 1)[1][:3]]
     assert not alive, f"workers {alive} outlived their parent"
+
+
+def test_a_full_disk_during_collect_is_one_line_and_keeps_finished_episodes(mbrl, tmp_path, monkeypatch):
+    import errno
+
+    import mbrl_tools.data.logs as logs
+
+    out = tmp_path / "log.h5"
+    base = ["collect", "--task", "ant-walk-forward", "--episodes", "2", "--episode-steps", "3", "--out", out]
+    real = logs.LogWriter._write
+    calls = []
+
+    def full(self, episode):
+        calls.append(episode.index)
+        if len(calls) > 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        real(self, episode)
+
+    monkeypatch.setattr(logs.LogWriter, "_write", full)
+    code, _, err = mbrl(*base)
+    last = err.strip().splitlines()[-1]
+    assert code == 2 and err.count("error:") == 1 and "Traceback" not in err
+    assert last.startswith("error: ") and "No space left" in last and "1 finished episodes are kept" in last
+    monkeypatch.setattr(logs.LogWriter, "_write", real)
+    assert logs.LogFile(out).__len__() == 1
+    code, _, err = mbrl(*base, "--resume")
+    assert code == 0, err
+    assert len(logs.LogFile(out)) == 2
