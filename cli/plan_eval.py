@@ -155,9 +155,9 @@ def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, j
         print(f"saved {json_path} and {md_path}")
     for r in results["rows"]:
         if r.get("nonfinite_particles") or r.get("planner_fallbacks"):
-            console.print(f"warning: {r['label']} ({r['policy_spec']}): {r['nonfinite_particles']} non-finite "
-                          f"particle(s), planner fell back to the proposal at {r.get('planner_fallbacks', 0)} "
-                          "step(s)", highlight=False)
+            typer.echo(f"warning: {r['label']} ({r['policy_spec']}): {r['nonfinite_particles']} non-finite "
+                       f"particle(s), planner fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)",
+                       err=True)
 
 
 def register(app: typer.Typer) -> None:
