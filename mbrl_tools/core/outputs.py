@@ -4,6 +4,11 @@ Plots, videos and exported policies are files that cannot hold a JSON header of 
 own, so each gets a sidecar `F.json` beside `F` (e.g. `curves.png.json`) with the
 artifact metadata of `mbrl_tools.core.artifacts.make_metadata`: the command that made it and
 its parents with their sha256. `mbrl report` reads these sidecars for its lineage.
+
+Every stage's outputs go through the same checks: `check_output_path` before any work
+(a directory, an unwritable place or an existing file without --resume/--force is
+refused), `OutputLock` while writing (one writer per artifact), `atomic_write_text`
+(unique temporary name, then rename), and `dumps_json` (valid JSON: null for NaN/inf).
 """
 
 from __future__ import annotations
