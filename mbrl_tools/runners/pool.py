@@ -8,6 +8,7 @@ the worker before anything imports torch, and passed to the jobs explicitly (the
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -17,14 +18,60 @@ from typing import Any, Callable, Iterator, TypeVar
 Job = TypeVar("Job")
 
 
-def _init_worker(threads: int) -> None:
+
+def _die_with_parent(parent: int) -> None:
+    """End this worker when its parent dies: PR_SET_PDEATHSIG on Linux, and a watchdog thread."""
+    import signal
+    import sys
+    import threading
+    import time
+
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+        except (OSError, AttributeError):
+            pass
+
+    def watch() -> None:
+        while True:
+            if os.getppid() != parent:
+                os._exit(1)
+            time.sleep(1.0)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _init_worker(threads: int, parent: int) -> None:
     """Share the machine's cores among workers: torch threads per process (MuJoCo's via the job).
 
-    The environment variable alone is too late: a spawned worker first re-imports the
-    parent's `__main__` (the `mbrl` script imports the CLI, hence torch), and OpenMP reads
-    OMP_NUM_THREADS when torch loads, so every worker ran one spinning OpenMP thread per
-    core (2 workers x 2 threads on 2 cores: 11x slower). Set torch's count directly.
+    Ctrl-C goes to the parent alone (it shuts the pool down and reports once), and a worker
+    never outlives its parent. The environment variable alone is too late for torch: a
+    spawned worker first re-imports the parent's `__main__` (the `mbrl` script imports the
+    CLI, hence torch), and OpenMP reads OMP_NUM_THREADS when torch loads, so every worker ran
+    one spinning OpenMP thread per core (2 workers x 2 threads on 2 cores: 11x slower).
+    Set torch's count directly.
     """
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _die_with_parent(parent)
     os.environ["OMP_NUM_THREADS"] = str(threads)  # for libraries loaded after this point
     import torch
 
@@ -44,17 +91,23 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     threads = max(1, (os.cpu_count() or 1) // workers)
     # spawn: torch and MuJoCo's thread pools do not survive fork reliably.
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                             initargs=(threads,)) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
+                               initargs=(threads, os.getpid()))
+    try:
         def share(job: Job) -> Job:
             has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
             return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
 
-        futures = {pool.submit(fn, share(job)): job for job in jobs}
-        try:
-            for future in as_completed(futures):
-                yield futures[future], future.result()
-        except BaseException:
-            for future in futures:
-                future.cancel()
-            raise
+        # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
+        # Ctrl-C while they import is the parent's alone: one message, no worker traceback.
+        with _sigint_ignored():
+            futures = {pool.submit(fn, share(job)): job for job in jobs}
+        for future in as_completed(futures):
+            yield futures[future], future.result()
+    except BaseException:
+        # A failure, Ctrl-C or a closed generator: stop the workers now, not after their jobs.
+        for process in list(getattr(pool, "_processes", {}).values()):
+            process.terminate()
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown(wait=True)

@@ -5,9 +5,10 @@ import subprocess
 import sys
 
 PROBE = """
+import os
 import torch  # a spawned worker re-imports the parent's __main__ (the mbrl CLI) first
 from mbrl_tools.runners.pool import _init_worker
-_init_worker(1)
+_init_worker(1, os.getppid())
 print(torch.get_num_threads())
 """
 
