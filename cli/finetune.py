@@ -112,9 +112,9 @@ def finetune_command(
                                                   "linear:START,END,STEPS over learner steps (default 0.5 with "
                                                   "--proposal).", show_default=False),
     mpo: Optional[list[str]] = typer.Option(None, "--mpo", help="Any other MPO learner setting KEY=VALUE "
-                                            "(repeatable), e.g. --mpo dual_lr=0.01 --mpo discount=0.995; keys: "
+                                            "(repeatable), e.g. --mpo dual_lr=1e-4 (the paper's) --mpo discount=0.995; keys: "
                                             "the fields of agents/mpo/config.py MPOConfig (defaults: the paper's, "
-                                            "and Acme's where it is silent).", show_default=False),
+                                            "Acme's where it is silent, and Acme's dual_lr 1e-2).", show_default=False),
 ) -> None:
     """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1); the
     mpc-* variants also learn a model and plan with SMC over it (p_plan), rate-limited

@@ -6,7 +6,12 @@ N = 20 target-policy samples per state, ε = 0.1 (the paper sweeps 0.1, 0.5),
 constraint Acme's rule of thumb is ε_μ / action-dims, so 1e-2 is the least restrictive
 per-dimension choice and lets a freshly initialised policy move), duals as softplus
 parameters initialised as in Acme (θ_η 10, θ_μ 10, θ_Σ 1000), Adam 3e-4 for policy and
-critic and 1e-4 for the duals, hard target copies every 200 steps, a 101-bin critic.
+critic, hard target copies every 200 steps, a 101-bin critic. The duals' Adam uses
+Acme's 1e-2, not the paper's 1e-4: with θ_η initialised at 10, 1e-4 moves the temperature
+about 0.01 per 100 steps, so the E-step weights stayed uniform and the policy did not move
+in 1,000 learner steps of a walker-walk run (measured; about 90k learner steps would pass
+before η fell below 1), while 1e-2 brought η to 0.4 in 1,300 steps and the run learned.
+The paper's value is one `--mpo dual_lr=1e-4` away.
 `critic_v_min/max = None` derives the critic support from the task (see
 `networks.critic_support`). `small()` is a preset for the 2-core machines.
 """
@@ -36,7 +41,7 @@ class MPOConfig:
     target_update_period: int = 200
     policy_lr: float = 3e-4
     critic_lr: float = 3e-4
-    dual_lr: float = 1e-4
+    dual_lr: float = 1e-2  # Acme's; the paper's 1e-4 stalls short runs (see above)
     grad_clip: float = 40.0  # global grad-norm clip per optimiser (Acme: 40); 0 disables
     critic_bins: int = 101
     critic_v_min: float | None = None
