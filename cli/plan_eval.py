@@ -103,11 +103,6 @@ def plan_eval(
     from cli.common import resolve_device
 
     base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=resolve_device(device))
-    if model != "ground-truth":
-        from mbrl_tools.core.precision import cpu_isa, resolve_precision
-
-        console.print(f"learned-model precision: {resolve_precision(precision, base.device)} (requested {precision}; "
-                      f"CPU {cpu_isa()})", highlight=False)
     if table:
         rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)
     else:
@@ -118,6 +113,11 @@ def plan_eval(
         for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten
             output_file(path, force=force)
         _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output)
+    if model != "ground-truth":  # after the work: before it, stderr holds nothing but a possible error
+        from mbrl_tools.core.precision import cpu_isa, resolve_precision
+
+        console.print(f"learned-model precision: {resolve_precision(precision, base.device)} (requested {precision}; "
+                      f"CPU {cpu_isa()})", highlight=False)
 
 
 def _parents(rows) -> list[dict]:

@@ -49,9 +49,6 @@ def train_model_command(
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
                          seed=seed, integration_scheme=integration, precision=precision)
-    from mbrl_tools.core.precision import resolve_precision
-
-    typer.echo(f"precision: {resolve_precision(precision, resolve_device(device))} (requested {precision})", err=True)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:
@@ -59,6 +56,10 @@ def train_model_command(
                              callback=callback)
     typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
                f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))
+    from mbrl_tools.core.precision import resolve_precision
+
+    # after the work: before it, stderr holds nothing but a possible one-line error
+    typer.echo(f"precision: {resolve_precision(precision, device)} (requested {precision})", err=True)
 
 
 def register(app: typer.Typer) -> None:
