@@ -32,6 +32,31 @@ def _mpo_options(items: Optional[list[str]]) -> dict:
         raise type(exc)(str(exc).replace("--config", "--mpo")) from None
 
 
+def config_from_options(o: dict) -> FinetuneConfig:
+    """The FinetuneConfig of `finetune_command`'s options (by name; `mbrl transfer` reuses it)."""
+    o = dict(o)
+    if o["device"].startswith("cuda"):
+        from cli.common import resolve_device
+
+        o["device"] = resolve_device(o["device"])
+    return FinetuneConfig(
+        task=o["task"], variant=o["variant"], steps=o["steps"], seed=o["seed"], episode_steps=o["episode_steps"],
+        task_config={k: v for k, v in task_config(None, o["config"]).items()}, epsilon=o["epsilon"],
+        epsilon_mean=o["epsilon_mean"], epsilon_std=o["epsilon_std"], bc_weight=o["bc_weight"], batch_size=o["batch_size"],
+        sequence_length=o["sequence_length"], steps_per_update=o["steps_per_update"], replay_size=o["replay_size"],
+        min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"], metrics_every=o["metrics_every"],
+        precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
+        policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
+        policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"], mpo=_mpo_options(o["mpo"]),
+        p_plan=o["p_plan"], planner_samples=o["planner_samples"], planner_horizon=o["planner_horizon"],
+        planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
+        model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
+        model_hidden=_hidden(o["model_hidden"], "--model-hidden"), model_eval_every=o["model_eval_every"],
+        model_lr=o["model_lr"],
+        train_proposal=o["train_proposal"], proposal=str(o["proposal"]) if o["proposal"] is not None else None,
+        proposal_weight=o["proposal_weight"])
+
+
 def finetune_command(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
     variant: str = typer.Option("mpo", "--variant", help="mpo (α 1, β 0, p_plan 0), mpo-bc (α 1, β --bc-weight, "
@@ -123,43 +148,29 @@ def finetune_command(
     metrics.jsonl (episodes, evaluations of the policy mean, learner statistics, model
     errors) and policy.pt (for plan-eval --proposal / collect --policy checkpoint:); with
     --train-proposal also proposal.pt (the task-agnostic proposal)."""
-    if device.startswith("cuda"):
-        from cli.common import resolve_device
+    cfg = config_from_options(dict(locals()))
 
-        device = resolve_device(device)
-    cfg = FinetuneConfig(
-        task=task, variant=variant, steps=steps, seed=seed, episode_steps=episode_steps,
-        task_config={k: v for k, v in task_config(None, config).items()}, epsilon=epsilon,
-        epsilon_mean=epsilon_mean, epsilon_std=epsilon_std, bc_weight=bc_weight, batch_size=batch_size,
-        sequence_length=sequence_length, steps_per_update=steps_per_update, replay_size=replay_size,
-        min_replay=min_replay, eval_every=eval_every, eval_episodes=eval_episodes, metrics_every=metrics_every,
-        precision=precision, critic_hidden=_hidden(critic_hidden, "--critic-hidden"),
-        policy_hidden=_hidden(policy_hidden, "--policy-hidden"), actors=actors,
-        policy=str(policy) if policy is not None else None, device=device, mpo=_mpo_options(mpo),
-        p_plan=p_plan, planner_samples=planner_samples, planner_horizon=planner_horizon,
-        planner_temperature=planner_temperature, value_bootstrap=value_bootstrap,
-        model=str(model) if model is not None else None, freeze_model=freeze_model,
-        model_hidden=_hidden(model_hidden, "--model-hidden"), model_eval_every=model_eval_every,
-        model_lr=model_lr,
-        train_proposal=train_proposal, proposal=str(proposal) if proposal is not None else None,
-        proposal_weight=proposal_weight)
+    report(finetune(cfg, out, resume=resume, callback=callback))
 
-    def callback(kind: str, record: dict) -> None:
-        if kind == "episode":
-            console.print(f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
-                          f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
-                          f"{record['learner_steps_per_second']:5.1f} learn/s"
-                          + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
-                             if record.get("planner_steps") else ""), highlight=False)
-        elif kind == "eval":
-            console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
-                          + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
-                          highlight=False)
-        elif kind == "model":
-            console.print(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
-                          f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}", highlight=False)
 
-    result = finetune(cfg, out, resume=resume, callback=callback)
+def callback(kind: str, record: dict) -> None:
+    if kind == "episode":
+        console.print(f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
+                      f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
+                      f"{record['learner_steps_per_second']:5.1f} learn/s"
+                      + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
+                         if record.get("planner_steps") else ""), highlight=False)
+    elif kind == "eval":
+        console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
+                      + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
+                      highlight=False)
+    elif kind == "model":
+        console.print(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
+                      f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}", highlight=False)
+
+
+def report(result) -> None:
+    """The closing line of a run."""
     last = result.last_eval or {}
     typer.echo(f"{result.out}: {result.env_steps} env steps, {result.learner_steps} learner steps, "
                f"{result.episodes} episodes ({result.seconds:.1f} s this run); last eval return "

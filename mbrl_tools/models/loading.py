@@ -70,3 +70,47 @@ def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
         raise MbrlError(f"{path}: damaged dynamics checkpoint, weights or metadata do not fit its "
                         f"architecture ({type(exc).__name__}: {reason})") from None
     return model.to(device).eval(), meta
+
+
+def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.Module, bool]:
+    """`model` (one deterministic StructuredDynamics) rebuilt for another task of its embodiment.
+
+    The proprioceptive networks and their normaliser statistics carry over unchanged; the
+    target's task observations are integrated by the target's own closed-form integrators
+    (`integration.task_integrators`), so only the task part of the loss scale (placeholder
+    ones) and, for a GTTP target, the kinematics model are task-specific. A GTTP source's
+    kinematics model carries over to a GTTP target; otherwise the target gets a fresh one,
+    which the MPC learner trains from the target's exact poses (also under --freeze-model).
+    Returns (model, kinematics_carried).
+    """
+    if not isinstance(model, StructuredDynamics) or model.stochastic:
+        raise MbrlError("transfer needs a single deterministic structured model (not an ensemble or a "
+                        "stochastic model)")
+    errors = target.compatibility_errors(model.spec, proprio_only=True)
+    if errors:
+        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: {'; '.join(errors)}")
+    from mbrl_tools.models.structure import ObsLayout
+
+    src, dst = model.layout, ObsLayout.from_spec(target)
+    loss_std = np.ones(dst.size, np.float32)
+    old = model.loss_std.detach().cpu().numpy()
+    for g in src.proprio_groups:
+        loss_std[dst.slices[g.name]] = old[src.slices[g.name]]
+    normalizer = Normalizer(*(getattr(model, k).detach().cpu().numpy() for k in
+                              ("input_mean", "input_std", "output_mean", "output_std")), loss_std=loss_std)
+    if [g.name for g in src.proprio_groups] != [g.name for g in dst.proprio_groups]:
+        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: proprioceptive "
+                        f"groups in another order")
+    with torch.random.fork_rng(devices=[]):  # a fresh kinematics model is a function of nothing else
+        torch.manual_seed(0)
+        new = build_model(target, normalizer, model.architecture())
+    state = {k: v for k, v in model.state_dict().items() if k != "loss_std"}
+    carried = model.kinematics is not None and new.kinematics is not None
+    if not carried:
+        state = {k: v for k, v in state.items() if not k.startswith("kinematics.")}
+    missing, unexpected = new.load_state_dict(state, strict=False)
+    bad = [k for k in missing if k != "loss_std" and not k.startswith("kinematics.")]
+    if bad or unexpected:
+        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: "
+                        f"weights differ ({(bad + list(unexpected))[:3]})")
+    return new.eval(), carried

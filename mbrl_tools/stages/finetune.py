@@ -351,8 +351,12 @@ class FinetuneRun:
     """One run directory: setup (fresh or resumed), the loop, checkpoints."""
 
     def __init__(self, config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
-                 learner_factory: LearnerFactory | None = None, callback: Callback | None = None):
+                 learner_factory: LearnerFactory | None = None, callback: Callback | None = None,
+                 extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = ()):
+        """`extra_metadata`: more run.json keys (transfer's lineage); `prepared`: files a calling
+        stage already wrote into a fresh `out` (transfer's adapted model), not a reason to refuse it."""
         validate(config)
+        self.extra_metadata, self.prepared = dict(extra_metadata or {}), tuple(prepared)
         self.out = Path(out) if out is not None else Path("runs") / f"{config.task}-{config.variant}-seed{config.seed}"
         self.callback = callback or (lambda kind, record: None)
         task = cached_task(config.task, config.full_task_config())  # unknown task / bad task option: refused here
@@ -420,12 +424,13 @@ class FinetuneRun:
                                     "evaluations": "SeedSequence([seed, 0xE7A1, eval_count])"},
                              parents=self.parents, variant=self.config.variant, seed=self.config.seed,
                              config=self.config.to_json(), mpo_config=self.config.mpo_config().to_json(),
-                             p_plan=self.config.p_plan, files=list(FILES))
+                             p_plan=self.config.p_plan, files=list(FILES), **self.extra_metadata)
 
     def _check_out(self, resume: bool) -> dict[str, Any] | None:
         """The checkpoint to resume from (None: a fresh run), after checking it fits."""
         if not resume:
-            if self.out.exists():
+            if self.out.exists() and not (self.out.is_dir() and self.prepared
+                                          and {p.name for p in self.out.iterdir()} <= set(self.prepared)):
                 raise MbrlError(f"{self.out} exists; pass --resume to continue it or choose another --out")
             return None
         run_json = self.paths["run.json"]
@@ -761,9 +766,10 @@ def _actor_worker(worker: int, actor_args: tuple, jobs: Any, results: Any, paren
 
 
 def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
-             callback: Callback | None = None, learner_factory: LearnerFactory | None = None) -> RunResult:
+             callback: Callback | None = None, learner_factory: LearnerFactory | None = None,
+             extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = ()) -> RunResult:
     """Run (or resume) a finetune run to `config.steps` env steps; see the module docstring."""
-    return FinetuneRun(config, out, resume, learner_factory, callback).run()
+    return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared).run()
 
 
 def read_metrics(path: str | os.PathLike) -> Iterator[dict[str, Any]]:

@@ -106,8 +106,12 @@ class ModelLearner:
         self._poses: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self._pool: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         self.kin_generator = torch.Generator().manual_seed(seed + 31)
+        # A transferred model whose kinematics model is new (`loading.transfer_model`: walking
+        # source, GTTP target) trains it from the target's poses even under --freeze-model.
+        self.train_kinematics = not freeze
         if checkpoint is not None:
-            model, _ = load_model(checkpoint, spec, self.device)
+            model, meta = load_model(checkpoint, spec, self.device)
+            self.train_kinematics = not freeze or meta.get("kinematics_trained") is False
             architecture_of(model)
             self._adopt(model)
         elif freeze:
@@ -121,7 +125,8 @@ class ModelLearner:
         if self.freeze:
             model.requires_grad_(False)
         self.optimizer = torch.optim.Adam(params, lr=self.learning_rate)
-        if model.kinematics is not None and not self.freeze:
+        if model.kinematics is not None and self.train_kinematics:
+            model.kinematics.requires_grad_(True)
             self.kin_optimizer = torch.optim.Adam(model.kinematics.parameters(), lr=self.learning_rate)
 
     def _tensors(self, batch: SequenceBatch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -148,7 +153,7 @@ class ModelLearner:
         if not torch.isfinite(loss):
             raise MbrlError(f"non-finite model loss ({float(loss)}); the update was not applied")
         if self.freeze:
-            return {"model_loss": float(loss.detach())}
+            return {"model_loss": float(loss.detach()), **self._kinematics_step()}
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
