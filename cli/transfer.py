@@ -23,6 +23,8 @@ def transfer_command(
                                          "--from).", show_default=False),
     proposal: Optional[Path] = typer.Option(None, "--proposal", help="Source task-agnostic proposal checkpoint "
                                             "(default with --from: its proposal.pt).", show_default=False),
+    no_proposal: bool = typer.Option(False, "--no-proposal", help="With --from: transfer the run's model only, "
+                                     "not its proposal.pt."),
     frozen: bool = typer.Option(False, "--frozen", help="Model transfer: never update the source model."),
     finetune_model: bool = typer.Option(False, "--finetune", help="Model transfer: finetune the source model "
                                         "(Adam, --model-lr 1e-4)."),
@@ -43,7 +45,7 @@ def transfer_command(
     report(transfer(cfg, options["out"], source_run=None if source_run is None else str(source_run),
                     model=None if model is None else str(model), proposal=None if proposal is None else str(proposal),
                     anneal_steps=anneal_steps, resume=options["resume"], callback=callback, frozen=frozen,
-                    finetune_model=finetune_model))
+                    finetune_model=finetune_model, no_proposal=no_proposal))
 
 
 def _signature() -> None:

@@ -57,7 +57,16 @@ class Run:
 
     @property
     def variant(self) -> str:
-        return str(self.meta.get("variant", "?"))
+        """The run's variant; a transfer run's also names its mode and proposal transfer (one colour each)."""
+        variant = str(self.meta.get("variant", "?"))
+        transfer = self.meta.get("transfer")
+        if isinstance(transfer, dict):
+            variant = str(transfer.get("variant") or variant)
+            if transfer.get("mode"):
+                variant += f" +{transfer['mode']}"
+            if transfer.get("proposal"):
+                variant += " +proposal"
+        return variant
 
     @property
     def seed(self) -> Any:

@@ -79,7 +79,7 @@ def _read_run(run_dir: Path) -> dict[str, Any]:
 
 
 def resolve_sources(source_run: str | None, model: str | None, proposal: str | None,
-                    want_model: bool) -> Sources:
+                    want_model: bool, run_proposal: bool = True) -> Sources:
     """The model and proposal files to transfer (before any check of what they hold)."""
     if source_run is not None and model is not None:
         raise MbrlError("give --from RUN_DIR or --model CKPT, not both")
@@ -96,9 +96,9 @@ def resolve_sources(source_run: str | None, model: str | None, proposal: str | N
             if not (run_dir / "agent.pt").exists():
                 raise MbrlError(f"--from {run_dir}: has no agent.pt (no checkpoint yet)")
             model, model_kind = str(run_dir / "agent.pt"), AGENT_KIND
-        if proposal is None and (run_dir / "proposal.pt").exists():
+        if proposal is None and run_proposal and (run_dir / "proposal.pt").exists():
             proposal = str(run_dir / "proposal.pt")
-        if not want_model and proposal is None:
+        if not want_model and proposal is None and run_proposal:
             raise MbrlError(f"--from {run_dir}: has no proposal.pt (run it with --train-proposal)")
     elif model is not None:
         model_kind = MODEL_KIND
@@ -152,11 +152,14 @@ def _source_record(path: str, kind: str, task: Any) -> dict[str, Any]:
 def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = None, model: str | None = None,
              proposal: str | None = None, mode: str | None = None, anneal_steps: int | None = None,
              resume: bool = False, callback: Any = None, frozen: bool = False,
-             finetune_model: bool = False) -> RunResult:
+             finetune_model: bool = False, no_proposal: bool = False) -> RunResult:
     """Check everything, write RUN/transfer-model.pt, run finetune; see the module docstring.
 
-    `mode` is "frozen" or "finetune" (or give the flags `frozen` / `finetune_model`, as the CLI does).
+    `mode` is "frozen" or "finetune" (or give the flags `frozen` / `finetune_model`, as the CLI does);
+    `no_proposal`: transfer a --from run's model only, not its proposal.pt.
     """
+    if no_proposal and (proposal is not None or source_run is None):
+        raise MbrlError("--no-proposal only leaves out a --from run's proposal.pt (drop --proposal instead)")
     if frozen and finetune_model:
         raise MbrlError("--frozen and --finetune exclude each other: freeze the transferred model or finetune it")
     mode = mode or ("frozen" if frozen else "finetune" if finetune_model else None)
@@ -180,7 +183,7 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         raise MbrlError("model transfer needs --frozen (keep the source model fixed) or --finetune (Adam 1e-4)")
     if not want_model and mode is not None:
         raise MbrlError(f"--{mode} needs a model to transfer (--from an mpc-* run or --model CKPT)")
-    sources = resolve_sources(source_run, model, proposal, want_model)
+    sources = resolve_sources(source_run, model, proposal, want_model, run_proposal=not no_proposal)
     if sources.model is None and sources.proposal is None:
         raise MbrlError("nothing to transfer: give --from RUN_DIR, --model CKPT or --proposal CKPT")
     if not mpc and sources.proposal is None:
@@ -225,9 +228,10 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
                      model=str(out / MODEL_FILE) if adapted is not None else None,
                      freeze_model=mode == "frozen",
                      proposal=sources.proposal, proposal_weight=weight)
-    fresh = not resume and not out.exists()
+    restart = out.is_dir() and {p.name for p in out.iterdir()} <= {MODEL_FILE}  # killed before run.json
+    fresh = not resume and (not out.exists() or restart)
     if adapted is not None and not resume:
-        if out.exists():
+        if not fresh:
             raise MbrlError(f"{out} exists; pass --resume to continue it or choose another --out")
         save_checkpoint(out / MODEL_FILE, adapted_meta, {"model": adapted.state_dict()})
     try:

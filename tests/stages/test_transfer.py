@@ -82,6 +82,18 @@ def test_lineage_in_run_json(mbrl, source, tmp_path):
     assert t["model"]["sha256"] == file_sha256(source / "agent.pt") and t["model"]["task"] == "ant-walk-forward"
     assert t["proposal"]["sha256"] == file_sha256(source / "proposal.pt")
     assert t["proposal"]["path"] == str(source / "proposal.pt")
+    from mbrl_tools.stages.plots import load_run
+
+    assert load_run(out).variant == "mpc-mpo-bc +finetune +proposal"  # its own curve in `mbrl plot`
+
+
+def test_model_only_from_a_run(mbrl, source, tmp_path):
+    out = tmp_path / "m"
+    assert mbrl("transfer", "--task", "ant-walk-backward", "--from", source, "--no-proposal", "--finetune", *TINY,
+                "--steps", "60", "--out", out)[0] == 0
+    run = json.loads((out / "run.json").read_text())
+    assert run["transfer"]["proposal"] is None and run["config"]["proposal"] is None
+    assert run["config"]["proposal_weight"] == "0" and run["config"]["freeze_model"] is False
 
 
 def test_mpo_bc_with_proposal_transfer_does_not_plan(mbrl, source, tmp_path):
@@ -157,6 +169,8 @@ def test_refusals(mbrl, source, tmp_path):
         (["--variant", "mpo", "--proposal", source / "proposal.pt"], "must be one of"),
         (["--from", source, "--frozen", "--anneal-steps", "0"], "at least 1"),
         ([], "nothing to transfer"),
+        (["--variant", "mpo-bc", "--from", source, "--no-proposal"], "nothing to transfer"),
+        (["--proposal", source / "proposal.pt", "--no-proposal"], "--no-proposal only"),
     ]
     for extra, message in cases:
         assert message in _one_line_error(mbrl("transfer", *base, *extra)), extra
