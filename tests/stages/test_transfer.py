@@ -199,11 +199,16 @@ def test_refusals(mbrl, source, tmp_path):
     assert not out.exists()
 
 
-def test_shipped_checkpoints_load_through_transfer(mbrl, tmp_path):
+@pytest.mark.parametrize("task", ["ant-walk-backward", "ant-gttp"])
+def test_shipped_checkpoints_load_through_transfer_and_resume(mbrl, tmp_path, task):
     out = tmp_path / "shipped"
-    code, _, err = mbrl("transfer", "--task", "ant-walk-backward", "--model", "checkpoints/ant-walk/model.pt",
-                        "--proposal", "checkpoints/ant-walk/proposal-forward.pt", "--frozen", "--anneal-steps", "5",
-                        *TINY, "--steps", "60", "--out", out)
+    args = ["transfer", "--task", task, "--model", "checkpoints/ant-walk/model.pt", "--proposal",
+            "checkpoints/ant-walk/proposal-forward.pt", "--frozen", "--anneal-steps", "5", *TINY, "--out", out]
+    code, _, err = mbrl(*args, "--steps", "60")
     assert code == 0, err
     t = json.loads((out / "run.json").read_text())["transfer"]
     assert t["model"]["kind"] == "dynamics-model" and t["proposal"]["kind"] == "proposal"
+    assert t["source_task"] == "ant-walk-forward"
+    code, out_text, err = mbrl(*args, "--steps", "90", "--resume")
+    assert code == 0, err
+    assert "90 env steps" in out_text
