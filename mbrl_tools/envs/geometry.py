@@ -8,9 +8,40 @@ from __future__ import annotations
 import numpy as np
 
 
+def _product_table(rows: list[list[tuple[int, int, float]]]) -> np.ndarray:
+    """[16, len(rows)] weights of the pairwise products a_i b_j in each output."""
+    table = np.zeros((16, len(rows)))
+    for k, terms in enumerate(rows):
+        for i, j, sign in terms:
+            table[4 * i + j, k] += sign
+    return table
+
+
+# Small batches (an environment's single state): the Hamilton product and the rotation
+# matrix as linear maps of the pairwise products, one matmul instead of a dozen ufunc
+# calls whose fixed cost dominates; large batches (planners) keep per-component ufuncs.
+_SMALL = 512  # quaternions (the table wins below ~700 here)
+_MUL = _product_table([
+    [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)],
+    [(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)],
+    [(0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)],
+    [(0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)],
+])
+_MAT = 2.0 * _product_table([
+    [(2, 2, -1), (3, 3, -1)], [(1, 2, 1), (0, 3, -1)], [(1, 3, 1), (0, 2, 1)],
+    [(1, 2, 1), (0, 3, 1)], [(1, 1, -1), (3, 3, -1)], [(2, 3, 1), (0, 1, -1)],
+    [(1, 3, 1), (0, 2, -1)], [(2, 3, 1), (0, 1, 1)], [(1, 1, -1), (2, 2, -1)],
+])
+_EYE = np.eye(3).reshape(9)
+_CONJ = np.array([1.0, -1.0, -1.0, -1.0])
+
+
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b."""
     a, b = np.asarray(a), np.asarray(b)
+    if a.size <= 4 * _SMALL and b.size <= 4 * _SMALL:
+        outer = a[..., :, None] * b[..., None, :]
+        return outer.reshape(outer.shape[:-2] + (16,)) @ _MUL
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
     out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
@@ -23,7 +54,7 @@ def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
     """Conjugate (the inverse of a unit quaternion)."""
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
+    return q * _CONJ
 
 
 def quat_normalize(q: np.ndarray) -> np.ndarray:
@@ -33,6 +64,10 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 def quat_to_mat(q: np.ndarray) -> np.ndarray:
     """Rotation matrices [..., 3, 3] from unit quaternions [..., 4]."""
     q = np.asarray(q)
+    if q.size <= 4 * _SMALL and q.dtype == np.float64:
+        outer = q[..., :, None] * q[..., None, :]
+        flat = outer.reshape(outer.shape[:-2] + (16,)) @ _MAT + _EYE
+        return flat.reshape(q.shape[:-1] + (3, 3))
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
     out = np.empty(q.shape[:-1] + (3, 3), dtype=q.dtype if q.dtype.kind == "f" else np.float64)
     out[..., 0, 0] = 1 - 2 * (y * y + z * z)
@@ -51,6 +86,16 @@ def axis_angle_to_quat(axis: np.ndarray, angle: np.ndarray) -> np.ndarray:
     """Quaternion of a rotation by `angle` [...] about unit `axis` [..., 3]."""
     half = 0.5 * np.asarray(angle)[..., None]
     return np.concatenate([np.cos(half), np.sin(half) * axis], axis=-1)
+
+
+def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """np.cross over the last axis (3-vectors), bit for bit, without its axis juggling."""
+    a, b = np.asarray(a), np.asarray(b)
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    out[..., 0] = a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1]
+    out[..., 1] = a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2]
+    out[..., 2] = a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+    return out
 
 
 def rotate(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:

@@ -132,7 +132,16 @@ class TaskStateLayout:
 
 
 def _pose_bodies(body: Embodiment) -> np.ndarray:
-    return np.concatenate([[body.torso], body.bodies]).astype(int)
+    """Torso then `body.bodies` (cached on the embodiment: the env asks every step)."""
+    cached = body.__dict__.get("_pose_bodies")
+    if cached is None:
+        cached = body.__dict__["_pose_bodies"] = np.concatenate([[body.torso], body.bodies]).astype(int)
+    return cached
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    """np.linalg.norm(x, axis=-1), bit for bit, without its per-call overhead."""
+    return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
 def features_from_kinematics(body: Embodiment, states: np.ndarray, kin: KinematicsBatch) -> PoseFeatures:
@@ -163,16 +172,16 @@ def _canonical(q: np.ndarray) -> np.ndarray:
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle between orientations a and b (the paper's |a (-) b|)."""
     rel = geo.quat_mul(geo.quat_conj(a), b)
-    return 2.0 * np.arctan2(np.linalg.norm(rel[..., 1:], axis=-1), np.abs(rel[..., 0]))
+    return 2.0 * np.arctan2(_norm(rel[..., 1:]), np.abs(rel[..., 0]))
 
 
 def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
     """r_dense [B] of appendix A.2."""
     c = CONSTANTS[embodiment]
-    d = np.linalg.norm(agent.com - target.com, axis=-1)
+    d = _norm(agent.com - target.com)
     angle2 = np.sum(quat_angle(agent.body_quat, target.body_quat) ** 2, axis=-1)
     if embodiment == "ant":
-        d_root = np.linalg.norm(agent.root_pos - target.root_pos, axis=-1)
+        d_root = _norm(agent.root_pos - target.root_pos)
         rel = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
         r_pos = np.exp(-0.85 * np.sum(rel ** 2, axis=(-1, -2)))
         r_quat = np.exp(-4.0 * angle2)
@@ -207,7 +216,7 @@ def task_observation(agent: PoseFeatures, target: PoseFeatures) -> Observation:
 def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
     """The appendix-A.2 planner reward [B], from observation groups only."""
     s = CONSTANTS[embodiment].planner_scale
-    d_root = np.linalg.norm(obs["target_root_pos"], axis=-1)
+    d_root = _norm(obs["target_root_pos"])
     dq = obs["target_joints"]
     joints = 0.6 * np.exp(-2.0 * np.sum(dq ** 2, axis=-1) / dq.shape[-1])
     near = 0.9 * np.exp(-d_root / s) + 0.1 * np.exp(-d_root / (10 * s))

@@ -36,7 +36,7 @@ class KinematicsBatch:
     def point_velocity(self, body: int, point: np.ndarray) -> np.ndarray:
         """World velocity of a world-frame point [B, 3] rigidly attached to `body`."""
         assert self.linvel is not None and self.angvel is not None, "velocities not computed"
-        return self.linvel[:, body] + np.cross(self.angvel[:, body], point - self.xpos[:, body])
+        return self.linvel[:, body] + geo.cross(self.angvel[:, body], point - self.xpos[:, body])
 
 
 class BatchedKinematics:
@@ -136,10 +136,10 @@ class BatchedKinematics:
                 angvel[:, body] = geo.rotate(xmat[:, body], free_vel[1])
                 continue
             w = angvel[:, parent].copy()
-            v = linvel[:, parent] + np.cross(angvel[:, parent], pos - xpos[:, parent])
+            v = linvel[:, parent] + geo.cross(angvel[:, parent], pos - xpos[:, parent])
             for omega, anchor in hinge_terms:
                 w = w + omega
-                v = v + np.cross(omega, pos - anchor)
+                v = v + geo.cross(omega, pos - anchor)
             for lin in slide_terms:
                 v = v + lin
             angvel[:, body] = w
@@ -168,7 +168,7 @@ class BatchedKinematics:
         """Linear velocity [B, 3] of the subtree's centre of mass (mj subtree_linvel)."""
         bodies = self.subtree_bodies(root)
         mass = self._mass[bodies]
-        com_vel = kin.linvel[:, bodies] + np.cross(
+        com_vel = kin.linvel[:, bodies] + geo.cross(
             kin.angvel[:, bodies], kin.xipos[:, bodies] - kin.xpos[:, bodies])
         return np.einsum("b,nbk->nk", mass, com_vel) / mass.sum()
 
