@@ -225,6 +225,8 @@ def validate(config: FinetuneConfig) -> None:
         raise MbrlError(f"--sequence-length must be at least 2, got {config.sequence_length}")
     if config.min_replay < 0:
         raise MbrlError(f"--min-replay must be >= 0, got {config.min_replay}")
+    if config.seed < 0:
+        raise MbrlError(f"--seed must be >= 0, got {config.seed}")
     if config.min_replay > config.replay_size:
         raise MbrlError(f"--min-replay {config.min_replay} exceeds --replay-size {config.replay_size}")
     for name in ("epsilon", "epsilon_mean", "epsilon_std"):

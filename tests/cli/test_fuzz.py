@@ -266,6 +266,23 @@ CASES: list[tuple[str, list[str]]] = [
     ("video gaussian:inf", ["video", "--task", "ant-walk-forward", "--policy", "gaussian:inf", "--out", "{new}.mp4"]),
     ("video config unknown key", ["video", "--task", "ant-walk-forward", "--policy", "uniform", "--config", "x=1",
                                   "--out", "{new}.mp4"]),
+    # the agent stages
+    ("finetune unknown task", ["finetune", "--task", "nope", "--variant", "mpo", "--out", "{new}"]),
+    ("finetune unknown variant", ["finetune", "--task", "walker-walk", "--variant", "sac", "--out", "{new}"]),
+    ("finetune seed -1", ["finetune", "--task", "walker-walk", "--variant", "mpo", "--seed", "-1", "--out", "{new}"]),
+    ("finetune steps 0", ["finetune", "--task", "walker-walk", "--variant", "mpo", "--steps", "0", "--out", "{new}"]),
+    ("finetune epsilon nan", ["finetune", "--task", "walker-walk", "--variant", "mpo", "--epsilon", "nan",
+                              "--out", "{new}"]),
+    ("finetune p-plan 2", ["finetune", "--task", "ant-walk-forward", "--variant", "mpc-mpo", "--p-plan", "2",
+                           "--out", "{new}"]),
+    ("finetune model is a log", ["finetune", "--task", "ant-walk-forward", "--variant", "mpc-mpo", "--model", "{log}",
+                                 "--out", "{new}"]),
+    ("transfer frozen and finetune", ["transfer", "--task", "ant-walk-backward", "--model", "{model}", "--frozen",
+                                      "--finetune", "--out", "{new}"]),
+    ("transfer seed -1", ["transfer", "--task", "ant-walk-backward", "--model", "{model}", "--frozen",
+                          "--seed", "-1", "--out", "{new}"]),
+    ("transfer missing model", ["transfer", "--task", "ant-walk-backward", "--model", "{missing}", "--frozen",
+                                "--out", "{new}"]),
 ]
 
 
