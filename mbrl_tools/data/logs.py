@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import json
 import os
+import time
 from pathlib import Path
 from dataclasses import dataclass
 from typing import Any, Iterator, Literal, Sequence
@@ -38,18 +39,33 @@ SCHEMA_VERSION = 1
 _EPISODES = "episodes"
 
 
+LOCK_WAIT_S = 10.0  # how long to wait for another process's HDF5 file lock
+
+
 def _open(path: Path, mode: str) -> h5py.File:
+    """Open a log; waits up to LOCK_WAIT_S while another process holds the file's lock.
+
+    HDF5 locks a file while it is open: a reader (`mbrl data info`, a test polling a log)
+    holds a shared lock that makes a writer's open fail, and a writer's lock makes readers
+    fail. Both sides open the file only briefly, so waiting is enough and a collection is
+    never stopped by someone reading its log.
+    """
     if mode != "r" and path.exists() and not h5py.is_hdf5(path):  # h5py's r+ would format a 0-byte file
         raise MbrlError(f"{path}: not an HDF5 file ({path.stat().st_size} bytes); refusing to write into it")
-    try:
-        return h5py.File(path, mode)
-    except FileNotFoundError:
-        raise MbrlError(f"{path}: no such file") from None
-    except OSError as exc:
-        if "unable to lock file" in str(exc).lower():
-            raise MbrlError(f"{path}: another process has it open for writing; try again when it is done") from None
-        reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
-        raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None
+    deadline = time.monotonic() + LOCK_WAIT_S
+    while True:
+        try:
+            return h5py.File(path, mode)
+        except FileNotFoundError:
+            raise MbrlError(f"{path}: no such file") from None
+        except OSError as exc:
+            if "unable to lock file" not in str(exc).lower():
+                reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
+                raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None
+            if time.monotonic() > deadline:
+                raise MbrlError(f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                                "try again when it is done") from None
+            time.sleep(0.05)
 
 
 def _check_schema(path: Path, f: h5py.File) -> dict[str, Any]:
