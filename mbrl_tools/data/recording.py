@@ -56,3 +56,12 @@ def record_episode(task: Task, env: Environment, policy: Any, env_seed: int,
         task_states=np.asarray(task_states, dtype=np.float64).reshape(len(task_states), -1),
         info={**env.episode_info(), **(policy.episode_stats() if hasattr(policy, "episode_stats") else {})},
     )
+
+
+def evaluation_returns(task: Task, env: Environment, policy: Any, episodes: int, seed: int) -> list[float]:
+    """Returns of `episodes` episodes of `policy`; episode i starts from seed (seed, i)."""
+    returns = []
+    for i in range(episodes):
+        env_seed, rng = episode_seeds(seed, i)
+        returns.append(record_episode(task, env, policy, env_seed, rng, i).episode_return)
+    return returns

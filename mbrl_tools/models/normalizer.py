@@ -49,6 +49,12 @@ def fit_normalizer(episodes: Sequence[Episode], layout: ObsLayout, dt: float,
     cur = np.concatenate([layout.flatten(e.observations).numpy()[:-1] for e in episodes]).astype(np.float64)
     nxt = np.concatenate([layout.flatten(e.observations).numpy()[1:] for e in episodes]).astype(np.float64)
     actions = np.concatenate([e.actions for e in episodes]).astype(np.float64)
+    return normalizer_statistics(cur, nxt, actions, obs, layout, dt, joint_angles, joint_velocities)
+
+
+def normalizer_statistics(cur: np.ndarray, nxt: np.ndarray, actions: np.ndarray, obs: np.ndarray,
+                          layout: ObsLayout, dt: float, joint_angles: str, joint_velocities: str) -> Normalizer:
+    """Input, output-rate and loss statistics from flat transitions (cur -> nxt under actions)."""
     p = layout.proprio_size
     rate = (nxt[:, :p] - cur[:, :p]) / dt
     q, qd = layout.index(joint_angles), layout.index(joint_velocities)

@@ -51,7 +51,7 @@ from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
 from mbrl_tools.agents.mpo.networks import DistributionalCritic, flat_observation
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.recording import episode_seeds, record_episode
+from mbrl_tools.data.recording import episode_seeds, evaluation_returns, record_episode
 from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.learned import LearnedModel
@@ -261,11 +261,7 @@ class MPCActor:
     def evaluate(self, weights: Mapping[str, Any] | None, episodes: int, seed: int) -> list[float]:
         """Returns of the amortized policy (π's mean, no planning); episode i from seed (seed, i)."""
         self.load_weights(weights)
-        returns = []
-        for i in range(episodes):
-            env_seed, rng = episode_seeds(seed, i)
-            returns.append(record_episode(self.task, self.env, self._mean, env_seed, rng, i).episode_return)
-        return returns
+        return evaluation_returns(self.task, self.env, self._mean, episodes, seed)
 
 
 def _load(module: torch.nn.Module, state: Mapping[str, Any], what: str) -> None:

@@ -38,7 +38,7 @@ from mbrl_tools.models.dynamics_learner import kinematics_data
 from mbrl_tools.models.kinematics_model import kinematics_loss
 from mbrl_tools.models.loading import build_model, load_model
 from mbrl_tools.models.losses import multistep_loss, open_loop
-from mbrl_tools.models.normalizer import MIN_LOSS_STD, MIN_STD, Normalizer
+from mbrl_tools.models.normalizer import Normalizer, normalizer_statistics
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
 HORIZONS = (1, 5, 10)
@@ -49,22 +49,10 @@ def normalizer_from_arrays(obs: np.ndarray, actions: np.ndarray, layout: ObsLayo
     """`fit_normalizer`'s statistics over windows: obs [B, T, D] (flat), actions [B, T-1, nu]."""
     obs = np.asarray(obs, dtype=np.float64)
     actions = np.asarray(actions, dtype=np.float64)
-    p = layout.proprio_size
     cur = obs[:, :-1].reshape(-1, obs.shape[-1])
     nxt = obs[:, 1:].reshape(-1, obs.shape[-1])
-    acts = actions.reshape(-1, actions.shape[-1])
-    rate = (nxt[:, :p] - cur[:, :p]) / dt
-    q, qd = layout.index(joint_angles), layout.index(joint_velocities)
-    rate[:, q] -= nxt[:, qd]
-    inputs = np.concatenate([cur[:, :p], acts], axis=1)
-    all_obs = obs.reshape(-1, obs.shape[-1])
-    return Normalizer(
-        input_mean=inputs.mean(0).astype(np.float32),
-        input_std=np.maximum(inputs.std(0), MIN_STD).astype(np.float32),
-        output_mean=rate.mean(0).astype(np.float32),
-        output_std=np.maximum(rate.std(0), MIN_STD).astype(np.float32),
-        loss_std=np.maximum(all_obs.std(0), MIN_LOSS_STD).astype(np.float32),
-    )
+    return normalizer_statistics(cur, nxt, actions.reshape(-1, actions.shape[-1]), obs.reshape(-1, obs.shape[-1]),
+                                 layout, dt, joint_angles, joint_velocities)
 
 
 def placeholder_normalizer(layout: ObsLayout, action_size: int) -> Normalizer:

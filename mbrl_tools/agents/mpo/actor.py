@@ -26,7 +26,7 @@ import numpy as np
 import torch
 
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.recording import episode_seeds, record_episode
+from mbrl_tools.data.recording import episode_seeds, evaluation_returns, record_episode
 from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
@@ -76,8 +76,4 @@ class Actor:
     def evaluate(self, weights: Mapping[str, torch.Tensor] | None, episodes: int, seed: int) -> list[float]:
         """Returns of `episodes` episodes of the policy mean; episode i starts from seed (seed, i)."""
         self.load_weights(weights)
-        returns = []
-        for i in range(episodes):
-            env_seed, rng = episode_seeds(seed, i)
-            returns.append(record_episode(self.task, self.env, self._mean, env_seed, rng, i).episode_return)
-        return returns
+        return evaluation_returns(self.task, self.env, self._mean, episodes, seed)
