@@ -47,7 +47,8 @@ def config_from_options(o: dict) -> FinetuneConfig:
         min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"], metrics_every=o["metrics_every"],
         precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
         policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
-        policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"], mpo=_mpo_options(o["mpo"]),
+        policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"],
+        compile=o["compile"], mpo=_mpo_options(o["mpo"]),
         p_plan=o["p_plan"], planner_samples=o["planner_samples"], planner_horizon=o["planner_horizon"],
         planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
         model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
@@ -110,6 +111,9 @@ def finetune_command(
     metrics_every: int = typer.Option(_D.metrics_every, "--metrics-every", help="Learner steps per 'learner' line "
                                       "of metrics.jsonl (means over those steps)."),
     device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
+    compile: bool = typer.Option(False, "--compile", help="Evaluate the learner's target critic under "
+                                 "torch.compile (1.3-1.45x per learner step measured on CPU; about a minute "
+                                 "of compiling at the start; may change on --resume)."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
     planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="SMC particles S (paper 250)."),

@@ -145,6 +145,7 @@ class FinetuneConfig:
     actors: int = 1
     policy: str | None = None  # a policy checkpoint to start from
     device: str = "cpu"
+    compile: bool = False  # the learner's target critic under torch.compile (may change on --resume)
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
     p_plan: float | None = None
@@ -163,7 +164,7 @@ class FinetuneConfig:
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
-    RESUMABLE = ("steps", "actors", "device")
+    RESUMABLE = ("steps", "actors", "device", "compile")
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -388,6 +389,8 @@ class FinetuneRun:
         blob = self._check_out(resume)
         factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
+        if self.config.compile and hasattr(self.learner, "enable_compile"):
+            self.learner.enable_compile()
         if start_weights is not None and not blob:  # fresh (or restarted before its first checkpoint)
             self._load_start_weights(start_weights)
         self.limiter = RateLimiter(self.config.steps_per_update, self.config.min_replay,

@@ -171,3 +171,17 @@ def test_critic_learns_a_constant_reward():
         metrics = learner.step(batch)
     assert metrics["q_mean"] == pytest.approx(2.0, abs=0.3)
     assert metrics["retrace_target_mean"] == pytest.approx(2.0, abs=0.3)
+
+
+def test_compiled_target_critic_matches_eager_steps():
+    """--compile changes rounding only: three steps from the same init stay within 1e-4 of eager."""
+    spec, batch = make_spec(), make_batch()
+    eager, compiled = MPOLearner(spec, tiny_config()), MPOLearner(spec, tiny_config())
+    compiled.enable_compile()
+    assert compiled.compiled and not eager.compiled
+    for _ in range(3):
+        m_eager, m_compiled = eager.step(batch), compiled.step(batch)
+    assert abs(m_eager["critic_loss"] - m_compiled["critic_loss"]) < 1e-4
+    assert abs(m_eager["value_mean"] - m_compiled["value_mean"]) < 1e-4
+    for (name, a), b in zip(eager.critic.state_dict().items(), compiled.critic.state_dict().values()):
+        torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4, msg=name)

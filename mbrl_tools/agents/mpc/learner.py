@@ -68,6 +68,10 @@ class MPCLearner:
 
     # the MPOLearner surface the stage uses
     @property
+    def enable_compile(self) -> None:
+        """The MPO learner's compiled target critic (see `MPOLearner.enable_compile`)."""
+        self.mpo.enable_compile()
+
     def steps(self) -> int:
         return self.mpo.steps
 
