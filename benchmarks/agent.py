@@ -1,12 +1,13 @@
 """Benchmark of the MPO agent's learner (and, later, its actors): steps per second.
 
     OMP_NUM_THREADS=1 python benchmarks/agent.py [--quick] [--threads 1,2] [--precisions fp32,bf16]
-                                                 [--rows learner] [--json]
+                                                 [--compile off,on] [--rows learner] [--json]
 
 Learner rows: one `MPOLearner.step` at the paper's batch (256 sequences x T = 10, N = 20
 target-policy samples per state, policy 256x3, critic 512-512-256) and at the `small()`
 preset (critic 256x2) on an Ant-walking-shaped task (40 observations, 8 actions), for each
-thread count and precision, with the split of one step: targets (target policy and target
+thread count, precision and compile setting ("+c": the target critic under torch.compile,
+as `finetune --compile`), with the split of one step: targets (target policy and target
 critic on the N samples and the executed actions), Retrace, critic (online forward and
 loss), policy (forwards, E-step, M-step, BC) and backward+optimiser. Timings are medians
 of timed steps after warm-up; the machine is shared, so compare ratios within one run.
@@ -63,10 +64,12 @@ def cpu_isa() -> str:
 
 
 def time_learner(config: MPOConfig, precision: str, threads: int, batch: int, length: int,
-                 warmup: int, steps: int) -> dict:
+                 warmup: int, steps: int, compile: bool = False) -> dict:
     torch.set_num_threads(threads)
     spec = ant_spec()
     learner = MPOLearner(spec, config, precision=precision)
+    if compile:
+        learner.enable_compile()
     data = random_batch(spec, batch, length)
     for _ in range(warmup):
         learner.step(data)
@@ -77,7 +80,8 @@ def time_learner(config: MPOConfig, precision: str, threads: int, batch: int, le
             parts.setdefault(key, []).append(value)
         totals.append(learner.last_timings["total"])
     median = statistics.median(totals)
-    row = {"row": "learner", "threads": threads, "precision": precision, "batch": batch, "T": length,
+    row = {"row": "learner", "threads": threads, "precision": precision + ("+c" if learner.compiled else ""),
+           "batch": batch, "T": length,
            "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
            "policy": "x".join(map(str, config.policy_hidden)), "steps_per_s": 1.0 / median}
     for key in ("targets", "retrace", "critic", "policy", "optimizer"):
@@ -92,11 +96,12 @@ def rows_learner(args) -> list[dict]:
     for name, config in presets.items():
         for threads in args.threads:
             for precision in args.precisions:
-                row = time_learner(config, precision, threads, args.batch, args.length, warmup, steps)
-                row["preset"] = name
-                rows.append(row)
-                if not args.json:
-                    print_row(row)
+                for compile in args.compile:
+                    row = time_learner(config, precision, threads, args.batch, args.length, warmup, steps, compile)
+                    row["preset"] = name
+                    rows.append(row)
+                    if not args.json:
+                        print_row(row)
     return rows
 
 
@@ -168,7 +173,7 @@ ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {"learner": rows_l
 
 def print_row(row: dict) -> None:
     split = " ".join(f"{k[:-3]} {row[k]:7.1f}" for k in row if k.endswith("_ms"))
-    print(f"{row['row']:8s} {row.get('preset', ''):6s} threads {row['threads']} {row['precision']:4s} "
+    print(f"{row['row']:8s} {row.get('preset', ''):6s} threads {row['threads']} {row['precision']:6s} "
           f"B {row['batch']} T {row['T']} N {row['N']} critic {row['critic']:11s} "
           f"{row['steps_per_s']:7.2f} steps/s | ms: {split}", flush=True)
 
@@ -181,10 +186,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--length", type=int, default=10)
     parser.add_argument("--rows", default=",".join(ROWS), help=f"row kinds: {', '.join(ROWS)}")
+    parser.add_argument("--compile", default="off,on", help="learner rows with the eager and/or the "
+                        "torch.compile'd target critic (finetune --compile): off, on or off,on")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     args.threads = [int(t) for t in args.threads.split(",")]
     args.precisions = args.precisions.split(",")
+    args.compile = [c == "on" for c in args.compile.split(",")]
     if not args.json:
         print(f"torch {torch.__version__}, CPU ISA: {cpu_isa()}", flush=True)
     rows = []
