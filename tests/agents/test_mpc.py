@@ -163,3 +163,13 @@ def test_a_planner_fallback_cuts_the_trace(trained):
     assert episode.info["planner_fallbacks"] == episode.length
     c = retrace_traces(torch.zeros(episode.length), torch.as_tensor(episode.log_probs), 1.0)
     assert torch.all(c == 0)
+
+
+def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained):
+    """finetune --compile on an MPC variant: the MPC learner compiles its MPO learner's target critic."""
+    _, replay = trained
+    learner = _learner()
+    learner.enable_compile()
+    assert learner.mpo.compiled
+    metrics = learner.step(replay.sample(8))
+    assert math.isfinite(metrics["critic_loss"]) and math.isfinite(metrics["model_loss"])

@@ -66,12 +66,12 @@ class MPCLearner:
                 self.task_proposal.requires_grad_(False)
         self.last_timings: dict[str, float] = {}
 
-    # the MPOLearner surface the stage uses
-    @property
     def enable_compile(self) -> None:
         """The MPO learner's compiled target critic (see `MPOLearner.enable_compile`)."""
         self.mpo.enable_compile()
 
+    # the MPOLearner surface the stage uses
+    @property
     def steps(self) -> int:
         return self.mpo.steps
 
