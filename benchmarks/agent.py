@@ -148,17 +148,18 @@ def rows_mpc_actor(args) -> list[dict]:
 
     steps = 10 if args.quick else 40
     rows = []
-    for threads in args.threads:
+    for threads, precision in ((t, p) for t in args.threads for p in args.precisions):
         torch.set_num_threads(threads)
         spec = make_task("ant-walk-forward", episode_steps=steps).spec
         learner = MPCLearner(spec, MPOConfig.small())
-        settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1))
+        settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1),
+                               precision=precision)
         actor = MPCActor("ant-walk-forward", (256, 256), 0, {"episode_steps": steps}, settings)
         replay = Replay(10_000, args.length, seed=0)
         replay.add(actor.run_episode(learner.published(), 0))  # no model yet: policy steps
         learner.step(replay.sample(32))
         info = actor.run_episode(learner.published(), 1).info
-        rows.append({"row": "mpc-actor", "preset": "S250H10", "threads": threads, "precision": "fp32",
+        rows.append({"row": "mpc-actor", "preset": "S250H10", "threads": threads, "precision": precision,
                      "batch": 250, "T": 10, "N": 0, "critic": "-", "steps_per_s": 1e3 / info["actor_ms_per_step"],
                      "plan_ms": info["plan_ms"], "actor_step_ms": info["actor_ms_per_step"]})
         if not args.json:

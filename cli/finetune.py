@@ -96,7 +96,8 @@ def finetune_command(
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
     config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
     precision: str = typer.Option(_D.precision, "--precision", help="fp32, or bf16 (critic forwards under "
-                                  "bfloat16 autocast; losses and optimisers stay fp32)."),
+                                  "bfloat16 autocast, and the MPC actor's model rollouts in the fused bf16 step; "
+                                  "losses, optimisers and integration stay fp32)."),
     critic_hidden: str = typer.Option(",".join(map(str, _M.critic_hidden)), "--critic-hidden",
                                       help="Critic MLP layer sizes, comma-separated (paper: 512,512,256)."),
     policy_hidden: Optional[str] = typer.Option(None, "--policy-hidden", help="Policy MLP layer sizes (default "

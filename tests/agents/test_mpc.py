@@ -173,3 +173,14 @@ def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained):
     assert learner.mpo.compiled
     metrics = learner.step(replay.sample(8))
     assert math.isfinite(metrics["critic_loss"]) and math.isfinite(metrics["model_loss"])
+
+
+def test_bf16_actor_plans_through_the_fused_bf16_step(trained):
+    """finetune --precision bf16: the MPC actor's model rollouts use LearnedModel's fused bf16 step."""
+    learner, _ = trained
+    actor = MPCActor(TASK, (16, 16), seed=5, task_config={"episode_steps": STEPS},
+                     settings=MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=8, horizon=2, temperature=0.1),
+                                          critic_hidden=(16, 16), precision="bf16"))
+    episode = actor.run_episode(learner.published(), 0)
+    assert actor.model.precision == "bf16" and actor.model._fused is not None
+    assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))

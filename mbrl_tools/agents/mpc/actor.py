@@ -75,6 +75,7 @@ class MPCSettings:
     value_bootstrap: bool = False
     critic_hidden: tuple[int, ...] = (512, 512, 256)
     proposal_hidden: tuple[int, ...] | None = None  # the task-agnostic proposal's, when there is one
+    precision: str = "fp32"  # the planner's model rollouts: fp32, or bf16 (LearnedModel's fused step)
 
 
 class MixtureProposal:
@@ -231,7 +232,7 @@ class MPCActor:
                 self.net = build_model(self.spec, placeholder_normalizer(self.layout, self.spec.action_size), arch)
                 self._architecture = arch
             _load(self.net, model, "model")
-            self.model = LearnedModel(self.net, self.spec)
+            self.model = LearnedModel(self.net, self.spec, precision=self.settings.precision)
         if self.settings.value_bootstrap and weights.get("critic") is not None:
             if self.critic is None:
                 support = torch.as_tensor(weights["critic"]["support"], dtype=torch.float32)
