@@ -40,6 +40,8 @@ TASKS: dict[str, TaskEntry] = {
                                    "OP3 walks backward; r = v . e_target + pose regulariser"),
     "op3-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "op3"},
                           "OP3 go-to-target-pose (appendix A.2)"),
+    "point-mass-reach": TaskEntry("mbrl_tools.envs.point.reach", "PointMassReachTask", {},
+                                  "2-D point mass, forces as actions, pushed to a fixed goal; known optimum"),
 }
 for _domain in ("walker", "humanoid"):
     for _name in ("stand", "walk", "run"):
@@ -67,6 +69,7 @@ CONFIG_KEYS: dict[str, dict[str, tuple[str, Any]]] = {
     "mbrl_tools.envs.op3.walk": {**_COMMON_KEYS, **_NOISE_KEYS, "model_path": ("file", None)},
     "mbrl_tools.envs.gttp": {**_COMMON_KEYS, "poses": ("file", None), "model_path": ("file", None)},
     "mbrl_tools.envs.suite.tasks": dict(_COMMON_KEYS),
+    "mbrl_tools.envs.point.reach": dict(_COMMON_KEYS),
 }
 
 

@@ -83,8 +83,14 @@ def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME,
     """
     names = [g.name for g in spec.task_groups]
     integrators: list[TaskIntegrator] = []
+    if not names:
+        return integrators
+    roles = embodiment_groups(spec)
+    if roles.gyro is None or roles.velocimeter is None:
+        raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares no gyro / velocimeter "
+                        f"groups, which its task observation groups {names} would be integrated from")
     if "target_direction" in names:
-        integrators.append(WalkingIntegrator(embodiment_groups(spec).gyro, scheme=scheme))
+        integrators.append(WalkingIntegrator(roles.gyro, scheme=scheme))
     if is_gttp(spec):
         if kinematics is None:
             raise MbrlError(f"task {spec.name}: GTTP task observations need a kinematics model")

@@ -4,7 +4,8 @@
 environment's current observation, steps them all with one [S, nu] action batch per
 call, and scores each step with the task reward computed from the predicted
 observations (walking: v . e_target, OP3 adding its pose regulariser; GTTP: the task's
-observation-only planner reward, `envs.gttp.planner_reward_torch`). State is the flat
+observation-only planner reward, `envs.gttp.planner_reward_torch`; the point mass:
+1 - |p - goal| / |goal| from its position). State is the flat
 observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
@@ -33,6 +34,7 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.ant.walk import walk_reward_torch as ant_walk_reward
 from mbrl_tools.envs.gttp import planner_reward_torch
 from mbrl_tools.envs.op3.walk import walk_reward_torch as op3_walk_reward
+from mbrl_tools.envs.point.reach import reach_reward_torch
 from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.ensemble import Ensemble
@@ -50,6 +52,9 @@ def observation_reward(spec: TaskSpec) -> RewardFn:
     """
     names = {g.name for g in spec.task_groups}
     roles = embodiment_groups(spec)
+    if spec.embodiment == "point-mass" and not names:
+        goal = tuple(spec.config["goal"])
+        return lambda obs: reach_reward_torch(obs[roles.joint_angles], goal)
     if names == {"target_direction"}:
         if spec.embodiment == "op3":
             return lambda obs: op3_walk_reward(obs[roles.velocimeter], obs["target_direction"],
@@ -63,7 +68,8 @@ def observation_reward(spec: TaskSpec) -> RewardFn:
 
 def has_observation_task_reward(spec: TaskSpec) -> bool:
     """Whether `observation_reward` is the task reward itself (False: GTTP's planner reward)."""
-    return {g.name for g in spec.task_groups} == {"target_direction"}
+    names = {g.name for g in spec.task_groups}
+    return names == {"target_direction"} or (spec.embodiment == "point-mass" and not names)
 
 
 @dataclass

@@ -25,14 +25,17 @@ class EmbodimentGroups:
 
     joint_angles: str
     joint_velocities: str
-    gyro: str  # torso angular velocity, torso frame
-    velocimeter: str  # torso linear velocity, torso frame
+    gyro: str | None = None  # torso angular velocity, torso frame (None: the body has no orientation)
+    velocimeter: str | None = None  # torso linear velocity, torso frame
 
 
 # Extend here for a new embodiment (the group names its task spec uses).
 EMBODIMENT_GROUPS: dict[str, EmbodimentGroups] = {
     "ant": EmbodimentGroups("joints_pos", "joints_vel", "sensors_gyro", "sensors_velocimeter"),
     "op3": EmbodimentGroups("joints_pos", "joints_vel", "sensors_gyro", "sensors_velocimeter"),
+    # slide joints: q = the mass's position, qdot its velocity; no torso frame, so no task
+    # observation that needs one (the walking and GTTP integrators refuse it)
+    "point-mass": EmbodimentGroups("position", "velocity"),
 }
 
 
@@ -45,7 +48,7 @@ def embodiment_groups(spec: TaskSpec) -> EmbodimentGroups:
                         f"mbrl_tools/models/structure.py:EMBODIMENT_GROUPS")
     proprio = {g.name: g.size for g in spec.proprio_groups}
     for role, name in vars(roles).items():
-        if name not in proprio:
+        if name is not None and name not in proprio:
             raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares {role}={name!r}, "
                             f"which is not a proprioceptive group of the task ({sorted(proprio)})")
     if proprio[roles.joint_angles] != proprio[roles.joint_velocities]:

@@ -9,7 +9,7 @@ from mbrl_tools.envs.registry import UnknownTaskError, make_task, task_names
 from mbrl_tools.core.spec import TaskSpec
 from trajectories import env_episode
 
-FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "walker-stand", "walker-walk",
+FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "point-mass-reach", "walker-stand", "walker-walk",
                     "walker-run", "humanoid-stand", "humanoid-walk", "humanoid-run"]
 
 

@@ -25,6 +25,9 @@ reward bounds, at γ = 0.99:
                          at most about once per 10 steps (the Ant needs
                          10 steps above threshold; for the OP3, N = 1,
                          this is a declared assumption)                 -> r in [0, 1 + 50/10] -> [0, 600]
+  point-mass-*           r = 1 - |p - goal| / |goal|: 1 at the goal; below
+                         -2 only 1.5 m off, out of reach of 50 steps at
+                         its top speed (2 m/s)                           -> r in [-2, 1] -> [-200, 100]
 Targets outside the support are clipped, counted (`support_clipped_fraction`) and warned
 about once by the learner; `MPOConfig.critic_v_min/max` override the derived support.
 """
@@ -49,6 +52,7 @@ REWARD_BOUNDS: dict[str, tuple[float, float]] = {
     "op3-walk-": (-0.5, 1.1),
     "ant-gttp": (0.0, 6.0),
     "op3-gttp": (0.0, 6.0),
+    "point-mass-": (-2.0, 1.0),
 }
 
 
