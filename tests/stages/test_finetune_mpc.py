@@ -1,5 +1,5 @@
 """`mbrl finetune --variant mpc-*` end to end: files and metrics, determinism, kill -9 + resume,
---model / --freeze-model, refusals, and (slow) MPC+MPO+BC vs MPO at equal env steps."""
+--model / --freeze-model, refusals, and MPC+MPO+BC vs MPO at equal env steps on the point mass."""
 
 import json
 import os
@@ -184,37 +184,60 @@ def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, me
     assert not out.exists()
 
 
-@pytest.mark.slow
-def test_mpc_mpo_bc_beats_mpo_at_equal_env_steps(tmp_path, mbrl):
-    """Ant walking backward, the task's reward known to the planner (no env-level point mass
-    exists; the walking reward's optimum, full speed along e_target, is as known). From
-    scratch with one seed and the same env steps: once the model has learned (after 1000
-    transitions), the planner's actions earn more reward per step than the proposal's in
-    the same episodes (what BC amortizes), and the MPC actor's returns beat MPO's.
-    About 5 minutes on 2 shared cores: marked slow."""
-    common = ["--task", "ant-walk-backward", "--episode-steps", "200", "--critic-hidden", "128,128",
-              "--policy-hidden", "128,128", "--batch-size", "64", "--min-replay", "1000", "--eval-every",
-              "3000", "--eval-episodes", "2", "--metrics-every", "50", "--seed", "0", "--steps", "3000"]
-    mpc = ["--variant", "mpc-mpo-bc", "--model-hidden", "128,128", "--planner-samples", "64",
-           "--planner-horizon", "5", "--model-eval-every", "100"]
-    assert mbrl("finetune", *common, *mpc, "--out", tmp_path / "mpc")[0] == 0
-    assert mbrl("finetune", *common, "--variant", "mpo", "--out", tmp_path / "mpo")[0] == 0
+# point-mass-reach (a task with a known optimum, mbrl_tools/envs/point/reach.py): tiny networks,
+# 2000 env steps (40 episodes of 50 steps), one in-process actor, so each run is a function of its seed.
+POINT_MASS = ["--task", "point-mass-reach", "--critic-hidden", "32,32", "--policy-hidden", "32,32",
+              "--batch-size", "16", "--sequence-length", "5", "--min-replay", "200", "--steps-per-update", "4",
+              "--eval-every", "500", "--eval-episodes", "1", "--metrics-every", "50", "--epsilon-mean", "0.05",
+              "--mpo", "num_samples=10", "--mpo", "target_update_period=10", "--mpo", "policy_lr=1e-3",
+              "--steps", "2000", "--seed", "0"]
+POINT_MASS_MPC = ["--variant", "mpc-mpo-bc", "--bc-weight", "1", "--model-hidden", "32,32", "--model-lr", "1e-3",
+                  "--planner-samples", "16", "--planner-horizon", "5", "--model-eval-every", "100"]
 
-    planner, proposal = [], []
-    for episode in LogFile(tmp_path / "mpc" / "episodes.h5").episodes():
-        if episode.index >= 7:  # a few hundred learner steps after learning started
-            sources = np.array([c == "1" for c in episode.info["action_sources"]])
-            planner.append(episode.rewards[sources].mean())
-            proposal.append(episode.rewards[~sources].mean())
-    assert np.mean(planner) > np.mean(proposal), (planner, proposal)
 
-    def late_returns(path):
-        eps = [r["return"] for r in read_metrics(path / "metrics.jsonl") if r["kind"] == "episode"]
-        return float(np.mean(eps[7:]))
+def test_mpc_mpo_bc_learns_faster_than_mpo_and_amortizes_the_planner(tmp_path, mbrl):
+    """MPC+MPO+BC vs MPO on point-mass-reach, same seed and env steps (the paper's section 5.2
+    findings at a scale a test allows): the MPC actor is far ahead early on, BC brings the
+    amortized policy (π's mean, no planning) to the actor's return by the end, the model's
+    open-loop error falls, and nothing exceeds the known optimum (the LP's 35.90 over 50 steps,
+    with its dual bound).
 
-    assert late_returns(tmp_path / "mpc") > late_returns(tmp_path / "mpo")
-    model = [r["model_error_h5"] for r in read_metrics(tmp_path / "mpc" / "metrics.jsonl") if r["kind"] == "model"]
-    assert model[-1] < model[0]
+    Measured with these options, seeds 0-7 (seed: MPO actor mean return over episodes 5-14 |
+    MPC actor, same episodes | MPC actor, last 10 episodes | MPC policy, last evaluation):
+      0: -3.00 | 18.48 | 24.27 | 22.27     4: -3.49 | 22.47 | 23.45 | 21.00
+      1: -4.79 | 21.62 | 23.74 | 25.26     5: -4.88 | 19.82 | 23.40 | 23.11
+      2: -1.69 | 23.48 | 23.62 | 23.57     6: -1.98 | 17.19 | 24.84 | 24.46
+      3: -6.13 | 20.49 | 22.71 | 22.05     7: -3.75 | 22.19 | 25.15 | 23.13
+    so: early gap >= 18.9 (asserted > 10), policy / actor at the end 0.90-1.06 (asserted
+    >= 0.8), MPC actor and policy 0.58-0.70 of the optimum (asserted >= 0.5). MPO's policy
+    has not started learning by 2000 steps (its evaluations stay within [-4.1, 1.0]); the
+    model's h5 error fell 20-200x. About 10 s per run on an idle 2-core machine, 20-40 s
+    when it is shared."""
+    from mbrl_tools.envs.point.reach import known_optimum
+
+    assert mbrl("finetune", *POINT_MASS, "--variant", "mpo", "--out", tmp_path / "mpo")[0] == 0
+    assert mbrl("finetune", *POINT_MASS, *POINT_MASS_MPC, "--out", tmp_path / "mpc")[0] == 0
+    optimum = known_optimum(50)
+
+    def records(run, kind):
+        return [r for r in read_metrics(tmp_path / run / "metrics.jsonl") if r["kind"] == kind]
+
+    actor = {run: [r["return"] for r in records(run, "episode")] for run in ("mpo", "mpc")}
+    policy = {run: [r["return_mean"] for r in records(run, "eval")] for run in ("mpo", "mpc")}
+    assert len(actor["mpo"]) == len(actor["mpc"]) == 40 and len(policy["mpc"]) == 5
+    early = {run: float(np.mean(returns[5:15])) for run, returns in actor.items()}  # env steps 300-750
+    assert early["mpc"] > early["mpo"] + 10.0, early  # (a): the planner acts well once the model exists
+    assert np.mean(actor["mpc"][-10:]) > np.mean(actor["mpo"][-10:]) + 10.0
+    final_actor, final_policy = float(np.mean(actor["mpc"][-10:])), policy["mpc"][-1]
+    assert final_policy >= 0.8 * final_actor, (final_policy, final_actor)  # (b): amortized
+    assert policy["mpc"][-1] > policy["mpc"][1] + 10.0  # the policy learnt it (not there at 500 steps)
+    for run in ("mpo", "mpc"):  # (c): nothing beats the optimum; MPC gets within reach of it
+        assert max(actor[run] + policy[run]) <= optimum.upper_bound
+    assert min(final_actor, final_policy) >= 0.5 * optimum.best_return, (final_actor, final_policy)
+    model = [r["model_error_h5"] for r in records("mpc", "model")]
+    assert len(model) >= 4 and model[-1] < 0.2 * model[0], model
+    episodes = records("mpc", "episode")[5:]
+    assert 0.4 < np.mean([e["planner_share"] for e in episodes]) < 0.6  # p_plan 0.5
 
 
 def test_mpc_actor_processes_plan_with_the_published_model(tmp_path, mbrl):
