@@ -23,7 +23,8 @@ app = typer.Typer(
 )
 
 _STAGES = ("tasks", "collect", "data", "poses", "train_model", "model_eval",
-           "train_proposal", "plan_eval", "finetune", "transfer", "plot", "video", "report", "export")
+           "train_proposal", "plan_eval", "finetune", "transfer", "transfer_compare", "plot", "runs_table",
+           "video", "report", "export")
 
 for _stage in _STAGES:
     try:

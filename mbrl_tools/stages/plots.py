@@ -7,7 +7,8 @@ Three kinds of input, told apart by their contents:
   the actor (with planning when the variant plans; `episode` records) as solid lines and
   the amortized policy (its mean, no planning; `eval` records) as dashed lines; runs of
   one (task, variant) are seeds: mean ± standard error bands over seeds, on the env-step
-  range that every seed covers.
+  range that every seed covers (`split_policy`: the actor and the policy in two panels
+  per task; `mbrl runs-table` and `mbrl transfer-compare` draw it so).
 * `plan-eval` results files (`results.json`): Table 1 as horizontal bars with standard
   error bars, one panel per file.
 * `model-eval --json` reports: open-loop normalised MSE by horizon, one panel each for
@@ -248,25 +249,33 @@ def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarr
 
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
-                    title: str | None = None) -> dict[str, Any]:
-    """Plot runs grouped by task (panels) and variant (colours); returns a summary."""
+                    title: str | None = None, split_policy: bool = False) -> dict[str, Any]:
+    """Plot runs grouped by task (panels) and variant (colours); returns a summary.
+
+    `split_policy`: two panels per task, the actor's curves and the amortized policy's
+    (for many variants, where one panel of both would be hard to read).
+    """
     if not run_dirs:
         raise MbrlError("no run directories to plot")
     runs = [load_run(p) for p in run_dirs]
     tasks = sorted({r.task for r in runs})
     variants = sorted({r.variant for r in runs})
-    fig, axes = _panels(len(tasks))
+    curves_of = ("actor", "policy") if split_policy else (None,)
+    panels = [(task, which) for task in tasks for which in curves_of]
+    fig, axes = _panels(len(panels))
     plt = _pyplot()
     colours = {v: plt.get_cmap("tab10")(i % 10) for i, v in enumerate(variants)}
     summary: dict[str, Any] = {"tasks": tasks, "variants": variants, "groups": [],
                                "nonfinite_records": sum(r.nonfinite for r in runs)}
-    for ax, task in zip(axes, tasks):
+    for ax, (task, which) in zip(axes, panels):
         for variant in variants:
             group = [r for r in runs if r.task == task and r.variant == variant]
             if not group:
                 continue
             actor = [np.column_stack([r.actor[:, 0], smooth(r.actor[:, 1], smooth_episodes)]) for r in group]
-            for curves, style in ((actor, ACTOR_STYLE), ([r.policy for r in group], POLICY_STYLE)):
+            for name, curves, style in (("actor", actor, ACTOR_STYLE), ("policy", [r.policy for r in group], POLICY_STYLE)):
+                if which is not None and name != which:
+                    continue
                 band = seed_band(curves)
                 if band is None:
                     continue
@@ -274,9 +283,10 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
                 ax.plot(x, mean, style, color=colours[variant], linewidth=1.8)
                 if len(group) > 1:
                     ax.fill_between(x, mean - err, mean + err, color=colours[variant], alpha=0.2, linewidth=0)
-            summary["groups"].append({"task": task, "variant": variant, "seeds": [r.seed for r in group],
-                                      "runs": [str(r.path) for r in group]})
-        ax.set_title(task)
+            if which != "policy":
+                summary["groups"].append({"task": task, "variant": variant, "seeds": [r.seed for r in group],
+                                          "runs": [str(r.path) for r in group]})
+        ax.set_title({None: task, "actor": f"{task}: actor", "policy": f"{task}: amortized policy"}[which])
         ax.set_xlabel("environment steps")
         ax.set_ylabel("episode return")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
@@ -291,10 +301,11 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     parents = []
     for r in runs:
         parents += [parent_record(r.path / "run.json", "run"), parent_record(r.path / "metrics.jsonl", "metrics")]
-    metadata = _metadata("learning-curves", tasks, parents, len(tasks), title, smooth_episodes=smooth_episodes,
-                         groups=summary["groups"], nonfinite_records=summary["nonfinite_records"])
-    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(tasks), metadata)]
-    summary["panels"] = len(tasks)
+    metadata = _metadata("learning-curves", tasks, parents, len(panels), title, smooth_episodes=smooth_episodes,
+                         groups=summary["groups"], nonfinite_records=summary["nonfinite_records"],
+                         split_policy=split_policy)
+    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(panels), metadata)]
+    summary["panels"] = len(panels)
     return summary
 
 

@@ -1,0 +1,175 @@
+"""`mbrl runs-table`: final and area-under-curve returns of runs, mean ± standard error over seeds.
+
+Inputs are finetune / transfer run directories (read by `plots.load_run`). Runs of one
+task and one variant label (`plots.Run.variant`: a transfer run's label also names its
+mode and proposal transfer, e.g. `mpc-mpo-bc +frozen +proposal`) are the seeds of one
+group; groups keep the order in which their first run was given. Per run:
+
+  actor final    mean return of the last `final_episodes` (10) behaviour episodes (the
+                 actor: with planning where the variant plans)
+  actor AUC      area under the piecewise-linear return-vs-env-steps curve through the
+                 episode points, divided by the env steps it spans: the run's mean return
+                 with each point weighted by the env steps it stands for (in return units,
+                 so runs of different lengths compare; one point: its return)
+  policy final   the last evaluation's return (the amortized policy: π's mean, no planning)
+  policy AUC     the same area over the evaluation points (env step 0 included)
+
+and per group the mean ± standard error over its seeds (sample std, ddof 1, / sqrt(n);
+no standard error for one seed). Writes, in the output directory:
+
+  table.json   per group: task, label, seeds, runs, env steps, every run's four values
+               and the four statistics; the definitions above; parents (run.json and
+               metrics.jsonl of every run, sha256)
+  table.md     the same as a Markdown table
+  curves.png   the learning curves (`plots.learning_curves`, the actor and the amortized
+               policy in separate panels), with its sidecar
+
+`mbrl transfer-compare` writes its table with this stage; the issue-10 comparisons
+(several seeds of `mpo` and `mpc-mpo-bc`) are `mbrl runs-table RUN... --out DIR`.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from mbrl_tools.core.artifacts import make_metadata, parent_record
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import atomic_write_text, check_output_path, dumps_json
+from mbrl_tools.stages import plots
+
+FILES = ("table.json", "table.md", "curves.png")
+FINAL_EPISODES = 10
+COLUMNS = (("actor_final", "actor final"), ("actor_auc", "actor AUC"),
+           ("policy_final", "policy final"), ("policy_auc", "policy AUC"))
+DEFINITIONS = {
+    "actor_final": "mean return of the last {n} behaviour episodes",
+    "actor_auc": "area under the episode-return curve over env steps / env steps spanned (mean return)",
+    "policy_final": "return of the last evaluation of the policy mean (no planning)",
+    "policy_auc": "area under the evaluation-return curve over env steps / env steps spanned (mean return)",
+    "stderr": "sample standard deviation over seeds (ddof 1) / sqrt(seeds); null for one seed",
+}
+
+
+def curve_auc(points: np.ndarray) -> float | None:
+    """Trapezoidal area under [n, 2] (env_steps, return) points / env steps spanned; None if empty."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    if len(points) == 0:
+        return None
+    x, y = points[:, 0], points[:, 1]
+    span = x[-1] - x[0]
+    if span <= 0:
+        return float(y.mean())
+    return float(np.sum((x[1:] - x[:-1]) * (y[1:] + y[:-1]) / 2.0) / span)
+
+
+def final_return(points: np.ndarray, last: int) -> float | None:
+    """Mean return of the last `last` points (all of them if fewer); None if empty."""
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 2)
+    return float(points[-last:, 1].mean()) if len(points) else None
+
+
+def mean_stderr(values: Sequence[float | None]) -> dict[str, Any]:
+    """{"mean", "stderr", "n"} over the values that exist (stderr None for fewer than 2)."""
+    v = np.array([x for x in values if x is not None and math.isfinite(x)], dtype=np.float64)
+    if len(v) == 0:
+        return {"mean": None, "stderr": None, "n": 0}
+    stderr = float(v.std(ddof=1) / math.sqrt(len(v))) if len(v) > 1 else None
+    return {"mean": float(v.mean()), "stderr": stderr, "n": int(len(v))}
+
+
+def run_values(run: plots.Run, final_episodes: int = FINAL_EPISODES) -> dict[str, Any]:
+    """The four per-run values (and its env steps) of one run."""
+    ends = ([run.actor[-1, 0]] if len(run.actor) else []) + ([run.policy[-1, 0]] if len(run.policy) else [])
+    return {"run": str(run.path), "seed": run.seed, "env_steps": int(max(ends)) if ends else 0,
+            "episodes": int(len(run.actor)), "evaluations": int(len(run.policy)),
+            "actor_final": final_return(run.actor, final_episodes), "actor_auc": curve_auc(run.actor),
+            "policy_final": final_return(run.policy, 1), "policy_auc": curve_auc(run.policy),
+            "nonfinite_records": run.nonfinite}
+
+
+def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES) -> dict[str, Any]:
+    """The table: one group per (task, variant label) in input order, with per-seed values and statistics."""
+    if not run_dirs:
+        raise MbrlError("no run directories to summarise")
+    if final_episodes < 1:
+        raise MbrlError(f"--final-episodes must be at least 1, got {final_episodes}")
+    runs = [plots.load_run(p) for p in run_dirs]
+    seen: set[str] = set()
+    for r in runs:
+        key = str(r.path.resolve())
+        if key in seen:
+            raise MbrlError(f"{r.path}: given twice")
+        seen.add(key)
+    groups: dict[tuple[str, str], list[plots.Run]] = {}
+    for r in runs:
+        groups.setdefault((r.task, r.variant), []).append(r)
+    rows = []
+    for (task, label), members in groups.items():
+        values = [run_values(r, final_episodes) for r in members]
+        steps = sorted({v["env_steps"] for v in values})
+        rows.append({"task": task, "label": label, "seeds": [v["seed"] for v in values],
+                     "env_steps": steps[0] if len(steps) == 1 else steps, "runs": values,
+                     **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS}})
+    definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes))
+    return {"rows": rows, "final_episodes": final_episodes, "definitions": definitions,
+            "tasks": sorted({r.task for r in runs})}
+
+
+def _pm(stats: dict[str, Any]) -> str:
+    if stats["mean"] is None:
+        return "–"
+    if stats["stderr"] is None:
+        return f"{stats['mean']:.2f}"
+    return f"{stats['mean']:.2f} ± {stats['stderr']:.2f}"
+
+
+def markdown(table: dict[str, Any], title: str | None = None) -> str:
+    """table.md: one line per group."""
+    lines = [f"# {title}", ""] if title else []
+    lines += ["| task | variant | seeds | env steps | " + " | ".join(name for _, name in COLUMNS) + " |",
+              "|---|---|---|---|" + "---|" * len(COLUMNS)]
+    for row in table["rows"]:
+        steps = row["env_steps"]
+        steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
+        lines.append(f"| {row['task']} | {row['label']} | {len(row['seeds'])} | {steps} | "
+                     + " | ".join(_pm(row[key]) for key, _ in COLUMNS) + " |")
+    lines += ["", "mean ± standard error over seeds. " + "; ".join(
+        f"{name}: {table['definitions'][key]}" for key, name in COLUMNS) + "."]
+    return "\n".join(lines) + "\n"
+
+
+def check_outputs(out: str | Path, force: bool) -> Path:
+    """Refuse (before any work) an --out whose table files exist, unless `force`."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise MbrlError(f"--out {out} is a file; give a directory")
+    for name in (*FILES, "curves.png.json"):
+        check_output_path(out / name, force=force, hint="pass --force to replace it")
+    return out
+
+
+def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
+               title: str | None = None, force: bool = False, smooth_episodes: int = 10,
+               extra_metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Write table.json, table.md and curves.png for `run_dirs` into `out`; returns the table."""
+    out = check_outputs(out, force)
+    table = summarize(run_dirs, final_episodes)
+    out.mkdir(parents=True, exist_ok=True)
+    parents = []
+    for row in table["rows"]:
+        for v in row["runs"]:
+            path = Path(v["run"])
+            parents += [parent_record(path / "run.json", "run"), parent_record(path / "metrics.jsonl", "metrics")]
+    title = title or f"{', '.join(table['tasks'])}: final and area-under-curve returns"
+    doc = {"metadata": make_metadata("runs-table", ",".join(table["tasks"]), {}, parents=parents,
+                                     **(extra_metadata or {})), "title": title, **table}
+    atomic_write_text(out / "table.json", dumps_json(doc) + "\n")
+    atomic_write_text(out / "table.md", markdown(table, title))
+    plot = plots.learning_curves([v["run"] for row in table["rows"] for v in row["runs"]], out / "curves.png",
+                                 smooth_episodes=smooth_episodes, title=title, split_policy=True)
+    doc["files"] = [str(out / "table.json"), str(out / "table.md"), *plot["files"]]
+    return doc

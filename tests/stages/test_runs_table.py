@@ -1,0 +1,90 @@
+"""`mbrl runs-table`: final and AUC returns with standard errors, on hand-computed numbers."""
+
+import json
+import math
+
+import pytest
+
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.stages.runs_table import curve_auc, mean_stderr, summarize
+
+
+def _run(root, name, variant, seed, episodes, evals, transfer=None, task="point-mass-reach"):
+    run = root / name
+    run.mkdir(parents=True)
+    lines = [{"kind": "episode", "env_steps": x, "return": y} for x, y in episodes]
+    lines += [{"kind": "learner", "env_steps": 100, "learner_steps": 10, "critic_loss": 1.0}]
+    lines += [{"kind": "eval", "env_steps": x, "return_mean": y, "returns": [y]} for x, y in evals]
+    (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    meta = {"kind": "run", "task": task, "variant": variant, "seed": seed, "config": {}, "parents": []}
+    if transfer is not None:
+        meta["transfer"] = transfer
+    (run / "run.json").write_text(json.dumps(meta))
+    return run
+
+
+@pytest.fixture
+def two_seeds(tmp_path):
+    a = _run(tmp_path, "a0", "mpc-mpo-bc", 0, [(100, 1.0), (200, 3.0), (300, 2.0)], [(0, 0.0), (300, 4.0)])
+    b = _run(tmp_path, "a1", "mpc-mpo-bc", 1, [(100, 3.0), (200, 5.0), (300, 4.0)], [(0, 2.0), (300, 2.0)])
+    return a, b
+
+
+def test_auc_and_standard_error_by_hand():
+    assert curve_auc([[100, 1.0], [200, 3.0], [300, 2.0]]) == pytest.approx((100 * 2 + 100 * 2.5) / 200)  # 2.25
+    assert curve_auc([[0, 0.0], [300, 4.0]]) == pytest.approx(2.0)
+    assert curve_auc([[50, 7.0]]) == 7.0 and curve_auc([]) is None
+    stats = mean_stderr([2.5, 4.5])
+    assert stats == {"mean": 3.5, "stderr": pytest.approx(1.0), "n": 2}
+    three = mean_stderr([1.0, 2.0, 6.0])  # std (ddof 1) = sqrt(7), / sqrt(3)
+    assert three["stderr"] == pytest.approx(math.sqrt(7.0) / math.sqrt(3.0))
+    assert mean_stderr([5.0]) == {"mean": 5.0, "stderr": None, "n": 1}
+    assert mean_stderr([None, float("nan")])["mean"] is None
+
+
+def test_a_group_of_seeds(two_seeds):
+    table = summarize(two_seeds, final_episodes=2)
+    (row,) = table["rows"]
+    assert row["label"] == "mpc-mpo-bc" and row["seeds"] == [0, 1] and row["env_steps"] == 300
+    per_run = [(v["actor_final"], v["actor_auc"], v["policy_final"], v["policy_auc"]) for v in row["runs"]]
+    assert per_run == [(2.5, 2.25, 4.0, 2.0), (4.5, 4.25, 2.0, 2.0)]
+    assert row["actor_final"] == {"mean": 3.5, "stderr": pytest.approx(1.0), "n": 2}
+    assert row["actor_auc"] == {"mean": 3.25, "stderr": pytest.approx(1.0), "n": 2}
+    assert row["policy_final"] == {"mean": 3.0, "stderr": pytest.approx(1.0), "n": 2}
+    assert row["policy_auc"] == {"mean": 2.0, "stderr": 0.0, "n": 2}
+
+
+def test_groups_keep_input_order_and_name_transfer_rows(tmp_path, two_seeds):
+    frozen = _run(tmp_path, "f0", "mpc-mpo-bc", 0, [(100, 9.0)], [],
+                  transfer={"mode": "frozen", "variant": "mpc-mpo-bc", "proposal": {"path": "p.pt"}})
+    mpo = _run(tmp_path, "m0", "mpo", 0, [(100, -1.0), (300, 1.0)], [(0, 0.0)])
+    table = summarize([frozen, *two_seeds, mpo])
+    assert [r["label"] for r in table["rows"]] == ["mpc-mpo-bc +frozen +proposal", "mpc-mpo-bc", "mpo"]
+    first = table["rows"][0]
+    assert first["actor_final"] == {"mean": 9.0, "stderr": None, "n": 1}
+    assert first["policy_final"]["mean"] is None  # no evaluation yet
+    assert table["rows"][2]["actor_final"]["mean"] == 0.0  # fewer episodes than final_episodes: all of them
+
+
+def test_bad_inputs_are_one_line(tmp_path, two_seeds):
+    with pytest.raises(MbrlError, match="given twice"):
+        summarize([two_seeds[0], two_seeds[0]])
+    with pytest.raises(MbrlError, match="not a run directory"):
+        summarize([tmp_path])
+    with pytest.raises(MbrlError, match="final-episodes"):
+        summarize(two_seeds, final_episodes=0)
+
+
+def test_cli_writes_the_table_and_plot_and_never_overwrites_silently(tmp_path, two_seeds, mbrl):
+    out = tmp_path / "table"
+    code, stdout, err = mbrl("runs-table", *two_seeds, "--out", out, "--final-episodes", "2")
+    assert code == 0, err
+    assert "| point-mass-reach | mpc-mpo-bc | 2 | 300 | 3.50 ± 1.00 | 3.25 ± 1.00 | 3.00 ± 1.00 | 2.00 ± 0.00 |" in stdout
+    doc = json.loads((out / "table.json").read_text())
+    assert doc["rows"][0]["actor_auc"]["mean"] == 3.25
+    assert {p["path"].split("/")[-1] for p in doc["metadata"]["parents"]} == {"run.json", "metrics.jsonl"}
+    assert (out / "table.md").read_text() in stdout
+    assert (out / "curves.png").stat().st_size > 0 and (out / "curves.png.json").exists()
+    code, _, err = mbrl("runs-table", *two_seeds, "--out", out)
+    assert code == 2 and "exists" in err and "--force" in err
+    assert mbrl("runs-table", *two_seeds, "--out", out, "--force")[0] == 0
