@@ -39,7 +39,7 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import require, spec_parents, write_sidecar
 
 BACKENDS = ("egl", "osmesa")
-CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4}
+CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4, "point-mass": 1.5}
 GRID_RGBA = (0.15, 0.15, 0.15, 0.8)
 GRID_HALF_SPAN = 8  # metres of floor grid around the robot
 GL_PACKAGES = "libegl1 and libegl-mesa0 (EGL) or libosmesa6 (OSMesa), e.g. apt-get install -y libosmesa6"
