@@ -40,7 +40,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -119,7 +119,6 @@ class Job:
 class CompareResult:
     jobs: list[Job]
     table: dict[str, Any] | None = None
-    ran: list[str] = field(default_factory=list)
 
 
 def _option_name(arg: str) -> str:
@@ -349,7 +348,6 @@ def compare(config: CompareConfig, *, resume: bool = False, dry_run: bool = Fals
                 log.close()
                 del running[pid]
                 job.returncode = code
-                result.ran.append(job.row.name)
                 if code == 0:
                     job.state = "done"
                     callback("done", job)

@@ -172,15 +172,16 @@ class KnownOptimum:
 def response_matrix(task: PointMassReachTask) -> np.ndarray:
     """B [T, T]: x after control step t (row) per unit x force held over step s (column).
 
-    Measured by stepping MuJoCo from rest with one unit impulse per column (linear
-    dynamics: superposition is exact up to rounding; tests replay a plan to check it).
+    Measured by stepping MuJoCo from rest with a unit force over the first step only; the
+    dynamics are linear and time-invariant, so B is Toeplitz (column s = that response
+    delayed by s) and B u is exact up to rounding (tests replay a plan to check it).
     """
     steps = task.spec.episode_steps
     model = task.model
     data = mujoco.MjData(model)
     nsub = task.physics_steps_per_control
     column = np.zeros(steps)
-    for t in range(steps):  # the response to a unit force at step 0; B is Toeplitz (time-invariant)
+    for t in range(steps):
         data.ctrl[:] = (1.0, 0.0) if t == 0 else (0.0, 0.0)
         mujoco.mj_step(model, data, nsub)
         column[t] = data.qpos[0]
