@@ -17,7 +17,10 @@ class ProposalOnly:
     """Samples the proposal at the current observation (or takes its mean); no model call."""
 
     def __init__(self, proposal: Proposal, use_mean: bool = False):
-        self.proposal, self.use_mean = proposal, use_mean
+        self.proposal, self.use_mean = proposal, use_mean  # PlannerConfig.proposal_mode == "mean"
+
+    def reset(self) -> None:
+        """Nothing is carried between calls."""
 
     @torch.no_grad()
     def act(self, model: Model | None, env: Environment | None, observation: Any,

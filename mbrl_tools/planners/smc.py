@@ -7,7 +7,10 @@ with a value function, the advantage r + γV(s') − V(s). The planner returns t
 action of a uniformly drawn surviving particle.
 
 Particles whose observation, reward or value is NaN/inf get weight 0 and are counted
-(`info["nonfinite"]`); if none is left the planner returns the proposal's mean.
+(`info["nonfinite"]`); if none is left the planner returns the proposal's mean. A particle
+whose episode ended (a fall: the model says `terminated`) stays in the pool with reward 0
+from then on (`terminated="keep"`, the default) or, with `terminated="drop"`, gets weight
+0 while any particle that has not ended is left.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import torch
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
-                                      finite_rows, make_generator, to_numpy_action)
+                                      finite_rows, keep_mask, make_generator, to_numpy_action)
 from mbrl_tools.models.interface import Model
 
 
@@ -31,6 +34,9 @@ class SMCPlanner:
     def __init__(self, proposal: Proposal, config: PlannerConfig = PlannerConfig("smc"),
                  value: ValueFunction | None = None):
         self.proposal, self.config, self.value = proposal, config, value
+
+    def reset(self) -> None:
+        """Nothing is carried between calls."""
 
     @torch.no_grad()
     def act(self, model: Model, env: Environment | None, observation: Any,
@@ -62,7 +68,8 @@ class SMCPlanner:
             if not ok.any():
                 action = fallback_action(self.proposal, start_obs, bounds)
                 return to_numpy_action(action), self._info(start_time, timer, nonfinite, ess, fallback=True)
-            log_w = torch.where(ok, advantage / cfg.temperature, -torch.inf)
+            keep = keep_mask(ok, terminated, cfg.terminated)
+            log_w = torch.where(keep, advantage / cfg.temperature, -torch.inf)
             weights = torch.softmax(log_w, dim=0)
             ess.append(float(1.0 / (weights ** 2).sum()))
             index = torch.multinomial(weights, cfg.samples, replacement=True, generator=rng)

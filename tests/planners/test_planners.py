@@ -1,4 +1,4 @@
-"""SMC and CEM on a 1-D point mass with a known optimum; NaN particles; determinism."""
+"""SMC, CEM and MPPI on a 1-D point mass with a known optimum; NaN particles; determinism."""
 
 from __future__ import annotations
 
@@ -11,6 +11,7 @@ from mbrl_tools.planners.base import Proposal
 from mbrl_tools.planners.cem import CEMPlanner
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.models.interface import Model, Transition
+from mbrl_tools.planners.mppi import MPPIPlanner
 from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
@@ -85,7 +86,15 @@ PLANNERS = {
     "smc": lambda: SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=10, temperature=0.05)),
     "cem": lambda: CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=10, iterations=3, elite=0.1,
                                                   sigma=0.5)),
+    "mppi": lambda: MPPIPlanner(PROPOSAL, PlannerConfig("mppi", samples=200, horizon=10, mppi_temperature=0.2,
+                                                    mppi_noise=0.5, mppi_iterations=2)),
 }
+
+
+def fresh(planner, model, observation, seed):
+    """One planning call from a fresh episode (MPPI forgets its warm start)."""
+    planner.reset()
+    return planner.act(model, None, observation, seed)
 
 
 def test_interfaces():
@@ -97,12 +106,12 @@ def test_interfaces():
 @pytest.mark.parametrize("goal", [1.0, -1.0])
 def test_first_action_points_at_the_goal(name, goal):
     planner = PLANNERS[name]()
-    actions = [planner.act(PointMass(goal), None, obs(0.0, 0.0), seed)[0] for seed in range(5)]
+    actions = [fresh(planner, PointMass(goal), obs(0.0, 0.0), seed)[0] for seed in range(5)]
     for action in actions:
         assert action.shape == (1,) and np.isfinite(action).all()
     assert np.mean(actions) * np.sign(goal) > 0.5  # full throttle towards the goal (optimum: ±1)
     # moving fast towards the goal right next to it: brake
-    brake = [planner.act(PointMass(goal), None, obs(goal * 0.9, goal * 1.0), seed)[0] for seed in range(5)]
+    brake = [fresh(planner, PointMass(goal), obs(goal * 0.9, goal * 1.0), seed)[0] for seed in range(5)]
     assert np.mean(brake) * np.sign(goal) < -0.3
 
 
@@ -130,8 +139,9 @@ def test_nan_particles_get_zero_weight_and_are_counted(name):
     bad_per_step = len(range(0, samples, 3)) + len(range(1, samples, 6))  # NaN rewards + inf observations
     if name == "smc":
         assert info["nonfinite"] == horizon * bad_per_step
-    else:  # CEM counts sequences: every third fails at every step, plus the inf-observation ones
-        assert info["nonfinite"] == planner.config.iterations * bad_per_step
+    else:  # CEM and MPPI count sequences: every third fails at every step, plus the inf-observation ones
+        iterations = planner.config.mppi_iterations if name == "mppi" else planner.config.iterations
+        assert info["nonfinite"] == iterations * bad_per_step
     assert not info["fallback"]
 
 
@@ -141,20 +151,20 @@ def test_all_nan_model_falls_back_to_a_finite_action(name):
     action, info = planner.act(NaNModel(1.0, all_nan=True), None, obs(0.0, 0.0), 0)
     assert np.isfinite(action).all() and -1 <= action[0] <= 1
     assert info["nonfinite"] > 0
-    if name == "smc":
+    if name in ("smc", "mppi"):
         assert info["fallback"] and action[0] == 0.0  # the proposal's mean
 
 
 @pytest.mark.parametrize("name", PLANNERS)
 def test_deterministic_given_a_seed(name):
     planner = PLANNERS[name]()
-    a = [planner.act(PointMass(), None, obs(1.0, 0.0), 7)[0] for _ in range(2)]
-    others = [planner.act(PointMass(), None, obs(1.0, 0.0), seed)[0] for seed in range(8, 13)]
+    a = [fresh(planner, PointMass(), obs(1.0, 0.0), 7)[0] for _ in range(2)]
+    others = [fresh(planner, PointMass(), obs(1.0, 0.0), seed)[0] for seed in range(8, 13)]
     np.testing.assert_array_equal(a[0], a[1])
     assert any(not np.array_equal(a[0], b) for b in others)  # the seed matters
     g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
-    np.testing.assert_array_equal(planner.act(PointMass(), None, obs(1.0, 0.0), g1)[0],
-                                  planner.act(PointMass(), None, obs(1.0, 0.0), g2)[0])
+    np.testing.assert_array_equal(fresh(planner, PointMass(), obs(1.0, 0.0), g1)[0],
+                                  fresh(planner, PointMass(), obs(1.0, 0.0), g2)[0])
 
 
 def test_smc_value_function_advantage():
@@ -188,7 +198,133 @@ def test_smc_calls_the_model_once_per_step():
     assert model.calls == 7 * 3  # proposal rollout + I iterations
 
 
+# -- MPPI's own rules ----------------------------------------------------------------------
+
+class RecordingPointMass(PointMass):
+    """Remembers the actions and rewards of every batched step (the sequences MPPI scored)."""
+
+    def __init__(self, goal=1.0):
+        super().__init__(goal)
+        self.actions, self.rewards = [], []
+
+    def step(self, state, actions):
+        out = super().step(state, actions)
+        self.actions.append(actions.clone())
+        self.rewards.append(out.reward.clone())
+        return out
+
+    def scored(self, horizon):
+        """Candidates [S, H, 1] and returns [S] of the last open-loop evaluation."""
+        return torch.stack(self.actions[-horizon:], 1), torch.stack(self.rewards[-horizon:], 1).sum(1)
+
+
+def mppi(**changes):
+    config = dict(samples=200, horizon=6, mppi_iterations=1, mppi_proposal=0.0, mppi_noise=0.5)
+    return MPPIPlanner(PROPOSAL, PlannerConfig("mppi", **{**config, **changes}))
+
+
+def test_mppi_with_a_tiny_temperature_takes_the_best_sampled_sequence():
+    planner, model = mppi(mppi_temperature=1e-6), RecordingPointMass()
+    action, info = planner.act(model, None, obs(0.0, 0.0), 3)
+    candidates, returns = model.scored(6)
+    best = int(torch.argmax(returns))
+    torch.testing.assert_close(planner.plan, candidates[best], rtol=0, atol=1e-9)
+    assert action[0] == pytest.approx(float(candidates[best, 0, 0])) and info["best_return"] == pytest.approx(
+        float(returns[best]))
+    assert info["ess_mean"] == pytest.approx(1.0)
+
+
+def test_mppi_with_a_huge_temperature_averages_the_sampled_sequences():
+    planner, model = mppi(mppi_temperature=1e6), RecordingPointMass()
+    planner.act(model, None, obs(0.0, 0.0), 3)
+    candidates, _ = model.scored(6)
+    torch.testing.assert_close(planner.plan, candidates.mean(0), rtol=0, atol=1e-5)
+    assert candidates.std(0).min() > 0.2  # they were spread: the mean is not any one of them
+    # the weights themselves: softmax(R/λ) over the kept sequences, 0 for the others
+    from mbrl_tools.planners.mppi import mppi_weights
+
+    returns = torch.tensor([1.0, 2.0, float("nan"), 3.0])
+    keep = torch.tensor([True, True, False, True])
+    torch.testing.assert_close(mppi_weights(returns, 1e6, keep), torch.tensor([1 / 3, 1 / 3, 0, 1 / 3], dtype=torch.float64),
+                               rtol=0, atol=1e-5)
+    torch.testing.assert_close(mppi_weights(returns, 1e-6, keep), torch.tensor([0, 0, 0, 1.0], dtype=torch.float64))
+    w = mppi_weights(returns, 1.0, keep)
+    assert w[3] / w[1] == pytest.approx(np.e) and w[2] == 0
+
+
+def test_mppi_warm_starts_from_its_last_plan_shifted_and_reset_forgets_it():
+    planner = mppi(mppi_noise=1e-6, mppi_temperature=1.0)
+    planner.plan = torch.tensor([[0.1], [0.2], [0.3], [0.4], [0.5], [0.6]])
+    action, _ = planner.act(PointMass(), None, obs(0.0, 0.0), 0)
+    assert action[0] == pytest.approx(0.2, abs=1e-5)
+    torch.testing.assert_close(planner.plan, torch.tensor([[0.2], [0.3], [0.4], [0.5], [0.6], [0.0]]),
+                               rtol=0, atol=1e-5)  # the new last step: the bounds' center
+    planner.reset()
+    action, _ = planner.act(PointMass(), None, obs(0.0, 0.0), 0)
+    assert abs(action[0]) < 1e-5  # from the Gaussian proposal's mean rollout: zeros
+
+
+class ConstantProposal:
+    """Samples `value`; its mean is `mean_value` (= value unless given)."""
+
+    def __init__(self, value, mean_value=None):
+        self.value, self.mean_value = value, value if mean_value is None else mean_value
+
+    def sample(self, observation, generator):
+        return torch.full((observation["position"].shape[0], 1), self.value)
+
+    def mean(self, observation):
+        return torch.full((observation["position"].shape[0], 1), self.mean_value)
+
+
+def test_mppi_mixes_in_proposal_sequences():
+    config = PlannerConfig("mppi", samples=50, horizon=4, mppi_proposal=1.0, mppi_temperature=1.0)
+    action, _ = MPPIPlanner(ConstantProposal(0.7), config).act(PointMass(), None, obs(0.0, 0.0), 0)
+    assert action[0] == pytest.approx(0.7)  # every sequence came from the proposal
+    model = RecordingPointMass()
+    config = config.with_(mppi_proposal=0.2)
+    assert config.num_proposal_sequences == 10
+    MPPIPlanner(ConstantProposal(0.7), config).act(model, None, obs(0.0, 0.0), 0)
+    candidates, _ = model.scored(4)
+    assert candidates.shape[0] == 50 and int((candidates == 0.7).all(dim=(1, 2)).sum()) == 10
+
+
+class CliffPointMass(PointMass):
+    """Reward −1 per step while alive; a particle past x = 0.3 falls: terminated, reward 0 after."""
+
+    def start(self, env, observation, num_particles):
+        return torch.cat([super().start(env, observation, num_particles), torch.zeros(num_particles, 1)], 1)
+
+    def step(self, state, actions):
+        out = super().step(state[:, :2], actions)
+        ended = (state[:, 2] > 0) | (out.state[:, 0] > 0.3)
+        reward = torch.where(state[:, 2] > 0, 0.0, -1.0)
+        new = torch.cat([out.state, ended[:, None].float()], 1)
+        return Transition(new, self.observe(new), reward, ended)
+
+
+@pytest.mark.parametrize("name", PLANNERS)
+def test_fallen_particles_are_kept_with_reward_zero_or_dropped(name):
+    """keep (the default): reward 0 after a fall beats −1 alive, so the planner walks off the
+    cliff; drop: fallen particles get weight 0 and the planner stays on the safe side."""
+    final = {}
+    for terminated in ("keep", "drop"):
+        planner = PLANNERS[name]()
+        planner.config = planner.config.with_(terminated=terminated, horizon=5)
+        assert ("terminated" in planner.config.keys()) == (terminated == "drop")
+        model, x, v = CliffPointMass(), 0.0, 0.0
+        planner.reset()
+        for t in range(20):
+            action, info = planner.act(model, None, obs(x, v), t)
+            x, v = model.true_step(x, v, action[0])
+            if x > 0.3:
+                break
+        final[terminated] = x
+    assert final["keep"] > 0.3 and final["drop"] <= 0.3, final
+
+
 def test_proposal_only_samples_and_clips():
+    from mbrl_tools.planners import make_planner
     from mbrl_tools.planners.proposal_only import ProposalOnly
 
     planner = ProposalOnly(FixedGaussianProposal(SPEC, 5.0))
@@ -196,6 +332,12 @@ def test_proposal_only_samples_and_clips():
     assert actions.shape == (50, 1) and (np.abs(actions) <= 1).all() and len(np.unique(actions)) > 2
     mean_action, _ = ProposalOnly(PROPOSAL, use_mean=True).act(None, None, obs(0, 0), 0)
     assert mean_action[0] == 0.0
+    # proposal_mode: the config picks sampling (the default) or the mean
+    shifted = ConstantProposal(-0.9, mean_value=0.3)
+    assert make_planner(shifted, PlannerConfig("none")).act(PointMass(), None, obs(0, 0), 0)[0][0] == pytest.approx(-0.9)
+    assert make_planner(shifted, PlannerConfig("none", proposal_mode="mean")).act(
+        PointMass(), None, obs(0, 0), 0)[0][0] == pytest.approx(0.3)
+    assert PlannerConfig("none", proposal_mode="mean").keys() == ["proposal_mode"] and PlannerConfig("none").keys() == []
 
 
 # -- with the ground-truth simulator on the Ant -------------------------------------------
@@ -209,16 +351,19 @@ def ant():
     return task, SimulatorModel(task, threads=2)
 
 
-@pytest.mark.parametrize("name", ["smc", "cem"])
+@pytest.mark.parametrize("name", ["smc", "cem", "mppi"])
 def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
+    from mbrl_tools.planners import make_planner
+
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
-    planner = (SMCPlanner(proposal, PlannerConfig("smc", samples=16, horizon=3)) if name == "smc" else
-               CEMPlanner(proposal, PlannerConfig("cem", samples=16, horizon=3, iterations=2)))
+    planner = make_planner(proposal, PlannerConfig(name, samples=16, horizon=3, iterations=2, mppi_iterations=2))
     env = task.make_env(seed=1)
     timestep = env.reset()
     state_before = env.physics_state()
+    planner.reset()
     a, info = planner.act(model, env, timestep.observation, 5)
+    planner.reset()
     b, _ = planner.act(model, env, timestep.observation, 5)
     np.testing.assert_array_equal(a, b)
     np.testing.assert_array_equal(env.physics_state(), state_before)  # planning leaves the env alone
