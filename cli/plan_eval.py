@@ -14,14 +14,17 @@ from cli.common import (CONFIG_HELP, EPISODE_STEPS_HELP, at_least, console, numb
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
-from mbrl_tools.stages.plan_eval import evaluate, sweep_rows, table_rows, to_markdown
+from mbrl_tools.stages.plan_eval import (TABLE_PLANNERS, evaluate, resolve_budget, sweep_rows, table_rows,
+                                         to_markdown, with_ground_truth_reward)
 from mbrl_tools.agents.builder import PlannerSpec
 from mbrl_tools.planners.config import PlannerConfig
 
 _D = PlannerConfig()  # the one default of every planner parameter
 
 
-def _list(text: str, kind: type, option: str) -> list:
+def _list(text: str | None, kind: type, option: str) -> list | None:
+    if text is None:  # not given: the budget's (or the planner's default)
+        return None
     try:
         values = [kind(v.strip()) for v in text.split(",") if v.strip()]
     except ValueError:
@@ -50,26 +53,60 @@ def _output_paths(out: Path) -> tuple[Path, Path]:
 
 def plan_eval(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
-    planner: str = typer.Option("smc", "--planner", help="smc, cem or none (proposal alone); comma list to sweep."),
+    planner: str = typer.Option("smc", "--planner", help="smc, cem, mppi or none (proposal alone); comma list to sweep."),
     model: str = typer.Option("ground-truth", "--model", help="ground-truth (the simulator) or a dynamics checkpoint "
                               "from `mbrl train-model`; comma list to sweep."),
     proposal: str = typer.Option("gaussian:1.0", "--proposal", help="gaussian:STD (zero mean) or a proposal checkpoint "
                                  "from `mbrl train-proposal`; comma list to sweep (gaussian:0.5,1,2 sweeps stds)."),
-    episodes: int = typer.Option(10, "--episodes", help="Episodes per row (the same seeds for every row)."),
-    horizon: str = typer.Option(str(_D.horizon), "--horizon", help="Planning horizon H; comma list to sweep."),
-    samples: str = typer.Option(str(_D.samples), "--samples", help="Particles / candidate sequences S; comma list to sweep."),
-    temperature: str = typer.Option(str(_D.temperature), "--temperature", help="SMC temperature τ; comma list to sweep."),
+    episodes: int = typer.Option(10, "--episodes", help="Episodes per row (the same seeds for every row; the paper "
+                                 "averaged 100)."),
+    budget: str = typer.Option("cheap", "--budget", help="Planner compute: cheap (the learning runs' S 250, H 10, the "
+                               "task's τ: 0.1 on Ant walking, 0.01 elsewhere; --table Gaussian std 1) or paper (Table 1: "
+                               "S 2000, H 30; inside --table SMC τ 0.001,0.01,0.1 and Gaussian std 0.5,1,2 swept, best "
+                               "per row). --samples, --horizon, --temperature, --gaussian-std override it. Recorded in "
+                               "the results."),
+    horizon: Optional[str] = typer.Option(None, "--horizon", help="Planning horizon H (default: the budget's); comma "
+                                          "list to sweep.", show_default=False),
+    samples: Optional[str] = typer.Option(None, "--samples", help="Particles / candidate sequences S (default: the "
+                                          "budget's); comma list to sweep.", show_default=False),
+    temperature: Optional[str] = typer.Option(None, "--temperature", help="SMC temperature τ (default: the budget's, "
+                                              "else the task's); comma list to sweep.", show_default=False),
     iterations: str = typer.Option(str(_D.iterations), "--iterations", help="CEM iterations I; comma list to sweep."),
     elite: str = typer.Option(str(_D.elite), "--elite", help="CEM elite fraction E; comma list to sweep."),
     sigma: str = typer.Option(str(_D.sigma), "--sigma", help="CEM initial std σ_init; comma list to sweep."),
-    discount: str = typer.Option(str(_D.discount), "--discount", help="Discount γ of CEM's return (SMC: with a value function only); comma list to sweep."),
+    mppi_temperature: str = typer.Option(str(_D.mppi_temperature), "--mppi-temperature", help="MPPI temperature λ "
+                                         "(weights softmax(R/λ) over sequence returns R); comma list to sweep."),
+    mppi_noise: str = typer.Option(str(_D.mppi_noise), "--mppi-noise", help="MPPI std of the Gaussian perturbations "
+                                   "of the nominal sequence; comma list to sweep."),
+    mppi_iterations: str = typer.Option(str(_D.mppi_iterations), "--mppi-iterations", help="MPPI updates of the "
+                                        "nominal sequence per action; comma list to sweep."),
+    mppi_proposal: str = typer.Option(str(_D.mppi_proposal), "--mppi-proposal", help="Share of MPPI's sequences "
+                                      "sampled from the proposal through the model, in [0, 1]; comma list to sweep."),
+    discount: str = typer.Option(str(_D.discount), "--discount", help="Discount γ of CEM's and MPPI's return (SMC: "
+                                 "with a value function only); comma list to sweep."),
     reward: str = typer.Option("task", "--reward", help="Score particles with the task or the planner reward. Learned "
                                "models predict observations only: task works where observations determine the task reward "
                                "(walking); GTTP needs planner."),
+    ground_truth_reward: Optional[str] = typer.Option(None, "--ground-truth-reward", help="task or planner: the reward "
+                                                      "of the simulator rows only (default: --reward's). On GTTP, "
+                                                      "`--reward planner --ground-truth-reward task` lets the simulator "
+                                                      "rows use the task reward while learned rows use the planner "
+                                                      "reward.", show_default=False),
+    terminated: str = typer.Option(_D.terminated, "--terminated", help="Particles whose episode ended inside the plan "
+                                   "(an OP3 fall in the simulator; learned models never end): keep (they stay in "
+                                   "the resampling pool / among the sequences with reward 0 from the fall) or drop "
+                                   "(weight 0 while any other particle is left)."),
+    proposal_mode: str = typer.Option(_D.proposal_mode, "--proposal-mode", help="Proposal-alone rows: sample the "
+                                      "proposal (the paper's rows) or act with its mean."),
     table: bool = typer.Option(False, "--table", help="Run the paper's Table 1 rows: Gaussian and pre-trained proposal, "
-                               "each alone and with ground truth / learned model x CEM / SMC. Needs --model CKPT and "
-                               "--proposal CKPT; --gaussian-std sets the Gaussian rows."),
-    gaussian_std: float = typer.Option(1.0, "--gaussian-std", help="Std of the Gaussian proposal in --table rows."),
+                               "each alone and with ground truth / learned model x CEM / SMC, plus the near-optimal "
+                               "row (the agent run whose data trained --model / --proposal, from their lineage). Needs "
+                               "--model CKPT and --proposal CKPT; --gaussian-std sets the Gaussian rows."),
+    table_planners: str = typer.Option(",".join(TABLE_PLANNERS), "--table-planners", help="The planners of the --table "
+                                       "rows: any of smc, cem, mppi."),
+    gaussian_std: Optional[str] = typer.Option(None, "--gaussian-std", help="Std(s) of the Gaussian proposal in --table "
+                                               "rows (default: the budget's, 1 or 0.5,1,2); a comma list is swept, "
+                                               "best per row.", show_default=False),
     precision: str = typer.Option("fp32", "--precision", help="Learned-model network precision: fp32 (default; "
                                   "reproduces earlier results), bf16, or auto (bf16 where the CPU has AMX-BF16)."),
     compile: bool = typer.Option(False, "--compile", help="torch.compile the learned-model step (seconds of "
@@ -85,34 +122,53 @@ def plan_eval(
     json_output: bool = typer.Option(False, "--json", help="Print the results JSON instead of the table."),
     force: bool = typer.Option(False, "--force", help="Replace existing results files at --out."),
 ) -> None:
-    """Evaluate planners (SMC, CEM) on the simulator or a learned model, warm-started by a
-    Gaussian or a learned proposal; prints and saves a table of returns (mean ± standard
-    error over episodes) and planning time per action, one row per configuration."""
+    """Evaluate planners (SMC, CEM, MPPI) on the simulator or a learned model, warm-started
+    by a Gaussian or a learned proposal; prints and saves a table of returns (mean ±
+    standard error over episodes) and planning time per action, one row per configuration,
+    with the budget that made it."""
     at_least("--episodes", episodes, 1)
     at_least("--workers", workers, 1)
     at_least("--seed", seed, 0)
-    number("--gaussian-std", gaussian_std, 0.0, low_open=True)
+    stds = _list(gaussian_std, float, "--gaussian-std")
+    for std in stds or []:
+        number("--gaussian-std", std, 0.0, low_open=True)
+    for option, value, allowed in (("--ground-truth-reward", ground_truth_reward, (None, "task", "planner")),
+                                   ("--terminated", terminated, ("keep", "drop")),
+                                   ("--proposal-mode", proposal_mode, ("sample", "mean"))):
+        if value not in allowed:
+            raise MbrlError(f"{option} must be {' or '.join(a for a in allowed if a)}, got {value!r}")
     json_path, md_path = _output_paths(out)
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
         output_file(path, force=force)
     config_dict = task_config(episode_steps, config)
-    sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
-              "temperature": _list(temperature, float, "--temperature"),
+    resolved = resolve_budget(budget, task, table, samples=_list(samples, int, "--samples"),
+                              horizon=_list(horizon, int, "--horizon"),
+                              temperature=_list(temperature, float, "--temperature"), gaussian_std=stds)
+    sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"], "temperature": resolved["temperature"],
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
-              "sigma": _list(sigma, float, "--sigma"), "discount": _list(discount, float, "--discount")}
+              "sigma": _list(sigma, float, "--sigma"), "discount": _list(discount, float, "--discount"),
+              "mppi_temperature": _list(mppi_temperature, float, "--mppi-temperature"),
+              "mppi_noise": _list(mppi_noise, float, "--mppi-noise"),
+              "mppi_iterations": _list(mppi_iterations, int, "--mppi-iterations"),
+              "mppi_proposal": _list(mppi_proposal, float, "--mppi-proposal")}
     from cli.common import resolve_device
 
     base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=resolve_device(device))
+    base = base.with_(terminated=terminated, proposal_mode=proposal_mode)
+    lineage = None
     if table:
-        rows = table_rows(base, model, proposal, f"gaussian:{gaussian_std}", sweeps)
+        rows = table_rows(base, model, proposal, [f"gaussian:{std}" for std in resolved["gaussian_std"]], sweeps,
+                          planners=_list(table_planners, str, "--table-planners"),
+                          ground_truth_reward=ground_truth_reward)
+        lineage = [model, proposal]
     else:
         sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
                       proposal=_proposals(proposal))
-        rows = sweep_rows(base, sweeps)
+        rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
     with OutputLock(json_path):
         for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten
             output_file(path, force=force)
-        _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output)
+        _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output, resolved, lineage)
     if model != "ground-truth":  # after the work: before it, stderr holds nothing but a possible error
         from mbrl_tools.core.precision import cpu_isa, resolve_precision
 
@@ -133,7 +189,7 @@ def _parents(rows) -> list[dict]:
     return parents
 
 
-def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output) -> None:
+def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output, budget, lineage) -> None:
     start = time.perf_counter()
     returns: list[float] = []
     with progress() as bar:
@@ -150,8 +206,8 @@ def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, j
                               f"mean return {np.mean(done[row]):.2f} ({time.perf_counter() - start:.0f} s)",
                               highlight=False)
 
-        results = evaluate(task, rows, episodes, seed=seed, workers=workers,
-                           task_config=config_dict, on_episode=on_episode)
+        results = evaluate(task, rows, episodes, seed=seed, workers=workers, task_config=config_dict,
+                           on_episode=on_episode, budget=budget, lineage=lineage)
     results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"], parents=_parents(rows),
                                         seeds={"base_seed": seed}, seconds=round(time.perf_counter() - start, 1))
     text = dumps_json(results)
@@ -173,4 +229,4 @@ def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, j
 
 
 def register(app: typer.Typer) -> None:
-    app.command("plan-eval", short_help="Planner results table: SMC/CEM x simulator/learned model x proposal.")(plan_eval)
+    app.command("plan-eval", short_help="Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal.")(plan_eval)

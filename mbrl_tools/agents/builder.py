@@ -7,17 +7,22 @@ Behaviour-policy specs (`mbrl collect --policy`, plan-eval rows, episode jobs):
     checkpoint:PATH     a trained proposal/policy checkpoint, sampled
     planner:NAME[,key=value...]   a planner acting over a model (below)
 
-Planner spec: NAME one of smc, cem, none, and keys
+Planner spec: NAME one of smc, cem, mppi, none, and keys
 
     model=ground-truth|CKPT   the simulator, or a learned dynamics checkpoint
     proposal=gaussian:STD|CKPT   zero-mean Gaussian, or a proposal/policy checkpoint
     reward=task|planner       score particles with the task or the planner reward; a learned
                               model predicts observations only, so on a task whose task reward
                               needs simulator state (GTTP) it needs reward=planner
-    samples, horizon          S, H (both planners)
+    samples, horizon          S, H (every planner)
     temperature               τ (SMC)
     iterations, elite, sigma  I, E, σ_init (CEM)
-    discount                  γ (CEM's return; SMC with a value function)
+    mppi_temperature, mppi_noise, mppi_iterations, mppi_proposal
+                              λ, σ of the perturbations, I, fraction of proposal sequences (MPPI)
+    discount                  γ (CEM's and MPPI's return; SMC with a value function)
+    terminated=keep|drop      particles whose episode ended inside the plan (a fall) stay in
+                              the pool with reward 0 (keep, the default) or get weight 0 (drop)
+    proposal_mode=sample|mean none: sample the proposal (the default) or act with its mean
     threads                   MuJoCo threads of the ground-truth model (0: the worker's share)
     precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/precision.py)
     compile=0|1               torch.compile the learned-model step (warm-up: seconds)
@@ -29,7 +34,8 @@ string stays the serialisation (workers and log metadata carry it). A value func
 cannot come from a spec yet (the agent's critic will provide one); `value=` is refused.
 The logged log-probability of a planner's action is the proposal's log-density at the
 executed action at the current observation (the planner's own distribution has no
-closed form); for `none` it is exactly the behaviour log-probability.
+closed form); for `none` it is exactly the behaviour log-probability (with
+proposal_mode=mean the behaviour is deterministic and it is the proposal's density).
 """
 
 from __future__ import annotations
@@ -44,11 +50,9 @@ import torch
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.planners.cem import CEMPlanner
-from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, PLANNERS, PlannerConfig
+from mbrl_tools.planners import make_planner
+from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, PLANNERS, STR_PARAMETERS, PlannerConfig
 from mbrl_tools.models.interface import as_tensor_observation
-from mbrl_tools.planners.proposal_only import ProposalOnly
-from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, UniformPolicy
 
 _SPEC_KEYS = ("model", "proposal", "reward", "threads", "precision", "compile", "device")
@@ -99,11 +103,12 @@ class PlannerSpec:
                 raise MbrlError(f"planner spec option {item!r} is not KEY=VALUE")
             if key == "value":
                 raise MbrlError("planner spec option value=: a value function cannot be loaded from a spec yet "
-                                "(pass one to SMCPlanner/CEMPlanner in code)")
+                                "(pass one to SMCPlanner/CEMPlanner/MPPIPlanner in code)")
             if key not in _KNOWN:
                 raise MbrlError(f"unknown planner spec option {key!r}; known: {', '.join(_KNOWN)}")
             try:
-                values[key] = int(value) if key in _INT_KEYS else float(value) if key in PARAMETERS else value
+                values[key] = (int(value) if key in _INT_KEYS else
+                               float(value) if key in PARAMETERS and key not in STR_PARAMETERS else value)
             except ValueError:
                 raise MbrlError(f"planner spec option {key}={value!r} is not a number") from None
         return cls().with_(**values)
@@ -173,20 +178,19 @@ class PlannerPolicy:
         # the simulator steps on the CPU: only learned models (and their proposals) move
         self.device = torch.device("cpu" if spec.planner == "none" or spec.model == "ground-truth" else spec.device)
         self.proposal = build_proposal(spec.proposal, task.spec, str(self.device))
-        if spec.planner == "none":
-            self.model, self.planner = None, ProposalOnly(self.proposal)
-        else:
+        self.model = None
+        if spec.planner != "none":
             threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
             self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
                                      str(self.device))
-            planner = SMCPlanner if spec.planner == "smc" else CEMPlanner
-            self.planner = planner(self.proposal, spec.config)
+        self.planner = make_planner(self.proposal, spec.config)
         self._plan_ms: list[float] = []
         self._nonfinite = 0
         self._fallbacks = 0
 
     def reset(self, env: Environment) -> None:
         self._plan_ms, self._nonfinite, self._fallbacks = [], 0, 0
+        self.planner.reset()  # MPPI's warm start belongs to one episode
 
     @torch.no_grad()
     def act(self, env: Environment, observation: Observation,

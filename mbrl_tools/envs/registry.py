@@ -1,7 +1,9 @@
 """The task registry: names -> task factories, imported lazily.
 
 `make_task("ant-walk-forward", episode_steps=100)` builds a task; keyword arguments are
-the task's config (recorded in every artifact made from it).
+the task's config (recorded in every artifact made from it). Each entry also holds the
+task's planner defaults (`default_planner_temperature`): they are not part of the task's
+spec, so artifacts made before they existed read the same.
 """
 
 from __future__ import annotations
@@ -19,19 +21,26 @@ class UnknownTaskError(MbrlError):
     pass
 
 
+# The paper's best SMC temperature τ (appendix E, "From scratch results": τ = 0.01 for
+# every task except the Ant walking tasks, where τ = 0.1 worked best).
+DEFAULT_PLANNER_TEMPERATURE = 0.01
+ANT_WALK_PLANNER_TEMPERATURE = 0.1
+
+
 @dataclass(frozen=True)
 class TaskEntry:
     module: str
     factory: str
     kwargs: dict[str, Any] = field(default_factory=dict)
     description: str = ""
+    planner_temperature: float = DEFAULT_PLANNER_TEMPERATURE  # SMC τ when none is given
 
 
 TASKS: dict[str, TaskEntry] = {
     "ant-walk-forward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": 1.0},
-                                  "Ant walks along +x of a corridor; r = v . e_target"),
+                                  "Ant walks along +x of a corridor; r = v . e_target", ANT_WALK_PLANNER_TEMPERATURE),
     "ant-walk-backward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": -1.0},
-                                   "Ant walks along -x of a corridor; r = v . e_target"),
+                                   "Ant walks along -x of a corridor; r = v . e_target", ANT_WALK_PLANNER_TEMPERATURE),
     "ant-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "ant"},
                           "Ant go-to-target-pose (appendix A.2)"),
     "op3-walk-forward": TaskEntry("mbrl_tools.envs.op3.walk", "make_op3_walk_task", {"direction": 1.0},
@@ -46,6 +55,12 @@ for _domain in ("walker", "humanoid"):
         TASKS[f"{_domain}-{_name}"] = TaskEntry(
             "mbrl_tools.envs.suite.tasks", "SuiteTask", {"domain": _domain, "task": _name},
             f"Control Suite {_domain}-{_name}")
+
+
+def default_planner_temperature(name: str) -> float:
+    """The task's default SMC τ: 0.1 on the Ant walking tasks, 0.01 elsewhere (unknown names too)."""
+    entry = TASKS.get(name)
+    return entry.planner_temperature if entry is not None else DEFAULT_PLANNER_TEMPERATURE
 
 
 def task_names(available_only: bool = True) -> list[str]:

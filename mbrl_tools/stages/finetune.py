@@ -67,6 +67,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.registry import default_planner_temperature
 from mbrl_tools.runners.episode import cached_task
 
 RUN_KIND = "run"
@@ -103,11 +104,6 @@ VARIANTS: dict[str, Variant] = {
     "mpc-mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.5),
     "mpc-mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.5),
 }
-
-
-def default_planner_temperature(task: str) -> float:
-    """The paper's best SMC τ (appendix E): 0.1 on the Ant walking tasks, 0.01 elsewhere."""
-    return 0.1 if task.startswith("ant-walk") else 0.01
 
 _MPO_DEFAULTS = MPOConfig()
 

@@ -4,25 +4,80 @@ A row is one planner configuration (`PlannerSpec`); a sweep is the cartesian pro
 comma-separated options; `table_rows` builds the paper's Table 1 rows. Every row runs
 the same episode seeds (episode i's seed derives from (seed, i)), so rows are compared
 on the same initial states. Episodes of all rows are spread over worker processes.
+
+A budget (`resolve_budget`) names the planner compute and the sweeps: `cheap` is the
+learning runs' (S 250, H 10, the task's τ, Gaussian std 1), `paper` the paper's Table 1
+(S 2000, H 30; inside `--table` τ ∈ {0.001, 0.01, 0.1} for SMC and Gaussian std ∈
+{0.5, 1, 2} swept, best per row). The results record it, and `--table` adds the
+"near-optimal" row (`near_optimal`): the last evaluation of the agent run whose data
+trained the model and proposal, found through their lineage.
 """
 
 from __future__ import annotations
 
 import itertools
+import json
 import math
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
 
 from mbrl_tools.agents.builder import PlannerSpec, validate_policy_spec
+from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
-from mbrl_tools.planners.config import PARAMETERS
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.envs.registry import default_planner_temperature
+from mbrl_tools.planners.config import PARAMETERS, PlannerConfig
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 from mbrl_tools.runners.pool import map_jobs
 
 SWEEPABLE = ("model", "proposal") + PARAMETERS
+TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add mppi with --table-planners
+
+# name -> (samples, horizon, SMC τ values in --table (None: the task's τ), Gaussian stds in --table)
+BUDGETS: dict[str, tuple[int, int, tuple[float, ...] | None, tuple[float, ...]]] = {
+    "cheap": (250, 10, None, (1.0,)),  # the learning runs' budget (paper appendix E)
+    "paper": (2000, 30, (0.001, 0.01, 0.1), (0.5, 1.0, 2.0)),  # Table 1 (appendix E.1: best of sweeps)
+}
+NO_AGENT = "n/a (no agent run in lineage)"
+
+
+def resolve_budget(name: str, task: str, table: bool, *, samples: Sequence[int] | None = None,
+                   horizon: Sequence[int] | None = None, temperature: Sequence[float] | None = None,
+                   gaussian_std: Sequence[float] | None = None) -> dict[str, Any]:
+    """The budget's S, H, τ and Gaussian-std lists; values given explicitly override it.
+
+    Outside `--table` the paper budget sweeps nothing (τ: the task's default). CEM's and
+    MPPI's own parameters keep their defaults under both budgets (the paper also swept
+    CEM's E, I and σ_init; pass them as lists to sweep).
+    """
+    if name not in BUDGETS:
+        raise MbrlError(f"--budget must be one of {', '.join(BUDGETS)}, got {name!r}")
+    s, h, temperatures, stds = BUDGETS[name]
+    preset = {"samples": [s], "horizon": [h],
+              "temperature": list(temperatures) if table and temperatures else [default_planner_temperature(task)],
+              "gaussian_std": list(stds)}
+    given = {"samples": samples, "horizon": horizon, "temperature": temperature, "gaussian_std": gaussian_std}
+    resolved = {k: list(given[k]) if given[k] is not None else v for k, v in preset.items()}
+    if not table:
+        resolved.pop("gaussian_std")
+    overridden = [k for k in resolved if given[k] is not None and list(given[k]) != preset[k]]
+    return {"name": name, **resolved, "overridden": overridden}
+
+
+def describe_budget(budget: dict[str, Any]) -> str:
+    """One line: `paper (S 2000, H 30, τ 0.001/0.01/0.1, Gaussian std 0.5/1/2)`."""
+    def values(key: str) -> str:
+        return "/".join(f"{v:g}" for v in budget[key])
+
+    parts = [f"S {values('samples')}", f"H {values('horizon')}", f"τ {values('temperature')}"]
+    if "gaussian_std" in budget:
+        parts.append(f"Gaussian std {values('gaussian_std')}")
+    over = f"; overridden: {', '.join(budget['overridden'])}" if budget.get("overridden") else ""
+    return f"{budget['name']} ({', '.join(parts)}{over})"
 
 
 @dataclass(frozen=True)
@@ -56,19 +111,104 @@ def sweep_rows(base: PlannerSpec, sweeps: dict[str, Sequence[Any]]) -> list[Row]
     return rows
 
 
-def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str,
-               sweeps: dict[str, Sequence[Any]] | None = None) -> list[Row]:
-    """The paper's Table 1: {Gaussian, pre-trained} proposal x {alone, GT/learned x CEM/SMC}."""
+def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str | Sequence[str],
+               sweeps: dict[str, Sequence[Any]] | None = None, planners: Sequence[str] = TABLE_PLANNERS,
+               ground_truth_reward: str | None = None) -> list[Row]:
+    """The paper's Table 1: {Gaussian, pre-trained} proposal x {alone, GT/learned x CEM/SMC}.
+
+    `gaussian`: one or several `gaussian:STD` proposals (their rows share a label, so the
+    best per label is the best std); `planners`: the planner rows (MPPI can join);
+    `ground_truth_reward`: the reward of the simulator rows (None: `base.reward`).
+    """
     if model == "ground-truth" or proposal.startswith("gaussian:"):
         raise MbrlError("--table needs a learned --model CKPT and a pre-trained --proposal CKPT")
+    for planner in planners:
+        if planner not in ("smc", "cem", "mppi"):
+            raise MbrlError(f"--table-planners: {planner!r} is not one of smc, cem, mppi")
     sweeps = {k: v for k, v in (sweeps or {}).items() if k not in ("planner", "model", "proposal")}
+    gaussians = [gaussian] if isinstance(gaussian, str) else list(gaussian)
     rows: list[Row] = []
-    for prop in (gaussian, proposal):
-        rows += sweep_rows(base.with_(planner="none", proposal=prop), {})
+    for props in (gaussians, [proposal]):
+        rows += sweep_rows(base.with_(planner="none"), {"proposal": props})
         for mdl in ("ground-truth", model):
-            for planner in ("cem", "smc"):
-                rows += sweep_rows(base.with_(planner=planner, model=mdl, proposal=prop), sweeps)
-    return rows
+            for planner in planners:
+                rows += sweep_rows(base.with_(planner=planner, model=mdl), {"proposal": props, **sweeps})
+    return with_ground_truth_reward(rows, ground_truth_reward)
+
+
+def with_ground_truth_reward(rows: Sequence[Row], reward: str | None) -> list[Row]:
+    """Rows whose simulator planners score particles with `reward` (None: unchanged)."""
+    if reward is None:
+        return list(rows)
+    out = []
+    for row in rows:
+        if row.spec.planner != "none" and row.spec.model == "ground-truth":
+            row = Row(row.label, row.spec.with_(reward=reward))
+        out.append(row)
+    return out
+
+
+def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
+    """The agents whose data trained `checkpoints`: each finetune run (a directory with
+    metrics.jsonl) found through the checkpoints' parents (and their logs' parents, up to
+    `depth` links), with its last evaluation of the policy mean; none found -> `NO_AGENT`."""
+    runs: list[Path] = []
+    for path in checkpoints:
+        for run in _lineage_runs(Path(path), depth):
+            if run.resolve() not in [r.resolve() for r in runs]:
+                runs.append(run)
+    agents = []
+    for run in runs:
+        evals = [r for r in _read_jsonl(run / "metrics.jsonl") if r.get("kind") == "eval"
+                 and isinstance(r.get("return_mean"), (int, float))]
+        if not evals:
+            continue
+        last = evals[-1]
+        try:
+            episode_steps = json.loads((run / "run.json").read_text())["task_spec"]["episode_steps"]
+        except (OSError, ValueError, KeyError, TypeError):
+            episode_steps = None
+        agents.append({"run": str(run), "env_steps": last.get("env_steps"), "episode_steps": episode_steps,
+                       "episodes": len(last.get("returns") or []),
+                       "return": {"mean": float(last["return_mean"]), "stderr": last.get("return_stderr")}})
+    return {"agents": agents, "text": None if agents else NO_AGENT}
+
+
+def _lineage_runs(path: Path, depth: int) -> list[Path]:
+    if not path.exists():
+        return []
+    if path.is_dir():
+        return [path] if (path / "metrics.jsonl").is_file() else []
+    if (path.parent / "metrics.jsonl").is_file() and (path.parent / "run.json").is_file():
+        return [path.parent]  # agent.pt, policy.pt, proposal.pt, episodes.h5 or run.json of a run
+    if depth <= 0:
+        return []
+    try:
+        if path.suffix in (".h5", ".hdf5"):
+            meta = LogFile(path).metadata
+        else:
+            meta = load_checkpoint(path)["metadata"]
+    except MbrlError:
+        return []
+    parents = [p.get("path") for p in meta.get("parents") or [] if isinstance(p, dict)]
+    parents += [meta["finetune_run"]] if isinstance(meta.get("finetune_run"), str) else []
+    return [run for p in parents if isinstance(p, str) for run in _lineage_runs(Path(p), depth - 1)]
+
+
+def _read_jsonl(path: Path) -> list[dict[str, Any]]:
+    out = []
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        return []
+    for line in lines:
+        try:
+            record = json.loads(line)
+        except ValueError:
+            continue  # a line cut by a kill
+        if isinstance(record, dict):
+            out.append(record)
+    return out
 
 
 def _stats(values: list[float]) -> dict[str, float | None]:
@@ -80,8 +220,12 @@ def _stats(values: list[float]) -> dict[str, float | None]:
 
 def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 0, workers: int = 1,
              task_config: dict[str, Any] | None = None,
-             on_episode: Callable[[int, Episode], None] | None = None) -> dict[str, Any]:
-    """Run `episodes` episodes of every row; returns the results document (JSON-able)."""
+             on_episode: Callable[[int, Episode], None] | None = None,
+             budget: dict[str, Any] | None = None, lineage: Sequence[str] | None = None) -> dict[str, Any]:
+    """Run `episodes` episodes of every row; returns the results document (JSON-able).
+
+    `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
+    agent gives the near-optimal row (`--table`)."""
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     if not rows:
@@ -125,8 +269,13 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     for i, res in enumerate(results):
         res["best_of_label"] = best[res["label"]] == i
     overall = max(range(len(results)), key=lambda i: results[i]["return"]["mean"])
-    return {"task": task_name, "task_spec": task.spec.to_json(), "episodes_per_row": episodes,
-            "seed": seed, "rows": results, "best_row": overall}
+    doc = {"task": task_name, "task_spec": task.spec.to_json(), "episodes_per_row": episodes,
+           "episode_steps": task.spec.episode_steps, "seed": seed, "rows": results, "best_row": overall}
+    if budget is not None:
+        doc["budget"] = dict(budget)
+    if lineage is not None:
+        doc["near_optimal"] = near_optimal(lineage)
+    return doc
 
 
 def _pm(stats: dict[str, float | None], digits: int = 1) -> str:
@@ -137,14 +286,40 @@ def _pm(stats: dict[str, float | None], digits: int = 1) -> str:
     return f"{stats['mean']:.{digits}f} ± {stats['stderr']:.{digits}f}"
 
 
+_SYMBOLS = {"samples": "S", "horizon": "H", "temperature": "τ", "iterations": "I", "elite": "E", "sigma": "σ",
+            "discount": "γ", "mppi_temperature": "λ", "mppi_noise": "σ", "mppi_iterations": "I",
+            "mppi_proposal": "proposal share"}
+
+
 def _params(res: dict[str, Any]) -> str:
-    if res["planner"] == "none":
-        return "-"
-    keys = ["samples", "horizon"] + (["temperature"] if res["planner"] == "smc" else ["iterations", "elite", "sigma"])
-    keys += ["discount"] if res.get("discount", 1.0) != 1.0 else []
-    names = {"samples": "S", "horizon": "H", "temperature": "τ", "iterations": "I", "elite": "E", "sigma": "σ",
-             "discount": "γ"}
-    return " ".join(f"{names[k]}={res[k]:g}" for k in keys)
+    """The row's parameters that matter (`PlannerConfig.keys`), and the Gaussian proposal's std."""
+    config = PlannerConfig(**{k: res[k] for k in PARAMETERS if k in res})
+    parts = []
+    for key in config.keys():
+        value = getattr(config, key)
+        if key == "terminated":
+            parts.append("fallen dropped")
+        elif key == "proposal_mode":
+            parts.append("proposal mean")
+        else:
+            parts.append(f"{_SYMBOLS[key]}={value:g}")
+    if res.get("proposal", "").startswith("gaussian:"):
+        parts.append(f"std={float(res['proposal'].partition(':')[2]):g}")
+    if res["planner"] != "none" and res.get("model") == "ground-truth" and res.get("reward", "task") != "task":
+        parts.append(f"{res['reward']} reward")
+    return " ".join(parts) or "-"
+
+
+def _near_optimal_lines(near: dict[str, Any], cells: int) -> list[str]:
+    blanks = ["-"] * (cells - 3)
+    if not near["agents"]:
+        return ["| near-optimal | " + " | ".join([near["text"] or NO_AGENT, "-"] + blanks) + " |"]
+    lines = []
+    for agent in near["agents"]:
+        where = f"agent {agent['run']}, last evaluation at {agent['env_steps']} env steps"
+        length = f"{agent['episode_steps']}" if agent.get("episode_steps") else "-"
+        lines.append("| near-optimal | " + " | ".join([where, _pm(agent["return"]), length] + blanks[1:]) + " |")
+    return lines
 
 
 def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
@@ -152,9 +327,14 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
     rows = [r for r in results["rows"] if r["best_of_label"]] if best_only else results["rows"]
     gttp = any("targets_reached" in r for r in rows)
     header = ["row", "parameters", "return", "episode length"] + (["targets reached"] if gttp else []) + ["ms / action"]
-    lines = [f"**{results['task']}**: mean ± standard error over {results['episodes_per_row']} episodes per row"
-             + (" (best parameters per row)" if best_only else ""), "",
-             "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    steps = results.get("episode_steps")
+    title = (f"**{results['task']}**: mean ± standard error over {results['episodes_per_row']} episodes per row"
+             + (f" of at most {steps} steps" if steps else "") + (" (best parameters per row)" if best_only else ""))
+    if results.get("budget"):
+        title += f"; budget {describe_budget(results['budget'])}"
+    lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    if results.get("near_optimal") is not None:
+        lines += _near_optimal_lines(results["near_optimal"], len(header))
     for i, r in enumerate(results["rows"]):
         if r not in rows:
             continue
