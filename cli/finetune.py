@@ -48,7 +48,7 @@ def config_from_options(o: dict) -> FinetuneConfig:
         precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
         policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
         policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"], mpo=_mpo_options(o["mpo"]),
-        p_plan=o["p_plan"], planner_samples=o["planner_samples"], planner_horizon=o["planner_horizon"],
+        p_plan=o["p_plan"], planner=o.get("planner", "smc"), planner_samples=o["planner_samples"], planner_horizon=o["planner_horizon"],
         planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
         model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
         model_hidden=_hidden(o["model_hidden"], "--model-hidden"), model_eval_every=o["model_eval_every"],
@@ -112,11 +112,15 @@ def finetune_command(
     device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
-    planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="SMC particles S (paper 250)."),
-    planner_horizon: int = typer.Option(_D.planner_horizon, "--planner-horizon", help="SMC horizon H (paper 10)."),
+    planner: str = typer.Option(_D.planner, "--planner", help="MPC variants: the actor's planner, smc (the paper's), "
+                                "cem or mppi (their defaults from plan-eval; their planner steps store a log-prob "
+                                "that cuts the Retrace trace)."),
+    planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="Planner particles / "
+                                        "sequences S (paper 250)."),
+    planner_horizon: int = typer.Option(_D.planner_horizon, "--planner-horizon", help="Planner horizon H (paper 10)."),
     planner_temperature: Optional[float] = typer.Option(None, "--planner-temperature", help="SMC τ (default: "
-                                                        "0.1 on Ant walking tasks, 0.01 otherwise).",
-                                                        show_default=False),
+                                                        "0.1 on Ant walking tasks, 0.01 otherwise) or MPPI λ "
+                                                        "(default 1).", show_default=False),
     value_bootstrap: bool = typer.Option(False, "--value-bootstrap", help="SMC scores advantages with V(s) = "
                                          "mean of the critic's Q over 10 policy actions."),
     model: Optional[Path] = typer.Option(None, "--model", help="Start the model from this dynamics checkpoint "

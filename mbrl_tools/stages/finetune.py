@@ -144,6 +144,7 @@ class FinetuneConfig:
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
     p_plan: float | None = None
+    planner: str = "smc"  # the actor's planner: smc (the paper's), cem or mppi
     planner_samples: int = 250
     planner_horizon: int = 10
     planner_temperature: float | None = None
@@ -177,8 +178,8 @@ class FinetuneConfig:
             policy_hidden=tuple(self.policy_hidden or policy_hidden or _MPO_DEFAULTS.policy_hidden),
             critic_hidden=tuple(self.critic_hidden),
             p_plan=variant.p_plan if self.p_plan is None else float(self.p_plan),
-            planner_temperature=(default_planner_temperature(self.task) if self.planner_temperature is None
-                                 else float(self.planner_temperature)),
+            planner_temperature=(float(self.planner_temperature) if self.planner_temperature is not None else
+                                 default_planner_temperature(self.task) if self.planner == "smc" else None),
             model_hidden=tuple(self.model_hidden),
             proposal_weight=(self.proposal_weight if self.proposal_weight is not None
                              else ("0.5" if self.proposal is not None else "0")),

@@ -24,8 +24,8 @@ TASK, STEPS = "ant-walk-forward", 20
 SMALL = dict(policy_hidden=(16, 16), critic_hidden=(16, 16), seed=1)
 
 
-def _actor(p_plan=0.5, samples=8, **kw):
-    settings = MPCSettings(p_plan=p_plan, planner=PlannerConfig("smc", samples=samples, horizon=2,
+def _actor(p_plan=0.5, samples=8, planner="smc", **kw):
+    settings = MPCSettings(p_plan=p_plan, planner=PlannerConfig(planner, samples=samples, horizon=2,
                                                                 temperature=0.1), critic_hidden=(16, 16), **kw)
     return MPCActor(TASK, (16, 16), seed=5, task_config={"episode_steps": STEPS}, settings=settings)
 
@@ -163,3 +163,24 @@ def test_a_planner_fallback_cuts_the_trace(trained):
     assert episode.info["planner_fallbacks"] == episode.length
     c = retrace_traces(torch.zeros(episode.length), torch.as_tensor(episode.log_probs), 1.0)
     assert torch.all(c == 0)
+
+
+@pytest.mark.parametrize("planner", ["cem", "mppi"])
+def test_actor_plans_with_cem_or_mppi_and_cuts_their_traces(trained, planner):
+    """--planner cem|mppi: the actor plans with it (MPPI reset each episode, so episodes are
+    functions of their index) and stores FALLBACK_LOG_PROB at its steps (c = 0)."""
+    from mbrl_tools.agents.mpc.actor import FALLBACK_LOG_PROB
+    from mbrl_tools.planners import CEMPlanner, MPPIPlanner
+
+    learner, _ = trained
+    actor = _actor(planner=planner, value_bootstrap=True)
+    assert isinstance(actor.planner, {"cem": CEMPlanner, "mppi": MPPIPlanner}[planner])
+    a = actor.run_episode(learner.published(), 7)
+    assert actor.planner.value is not None  # the critic's V: their terminal value
+    sources = np.array([c == "1" for c in a.info["action_sources"]])
+    assert sources.any() and (~sources).any() and a.info["nonfinite_particles"] == 0
+    assert np.all(a.log_probs[sources] == FALLBACK_LOG_PROB) and np.all(a.log_probs[~sources] < 100)
+    b = actor.run_episode(learner.published(), 7)  # the same actor again: nothing carried over
+    np.testing.assert_array_equal(a.actions, b.actions)
+    c = retrace_traces(torch.zeros(a.length), torch.as_tensor(a.log_probs), 1.0)
+    assert torch.all(c[torch.as_tensor(sources)] == 0)

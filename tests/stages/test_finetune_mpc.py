@@ -79,6 +79,16 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
     assert meta["parents"][0]["kind"] == "run"
 
 
+def test_finetune_planner_mppi_plans_and_is_recorded(tmp_path, mbrl):
+    out = tmp_path / "mppi"
+    code, _, err = mbrl("finetune", *TINY, "--planner", "mppi", "--steps", "120", "--out", out)
+    assert code == 0, err
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["planner"] == "mppi" and run["config"]["planner_temperature"] is None  # MPPI's own λ
+    later = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode" and r["learner_steps"] > 0]
+    assert later and all(r["planner_steps"] > 0 and r["nonfinite_particles"] == 0 for r in later)
+
+
 def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
     out = tmp_path / "run"
     args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "30", "--model-lr", "3e-3", "--steps", "240",
@@ -161,6 +171,10 @@ def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
     (["--proposal", "FULL"], "not a task-agnostic proposal"),
     (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
     (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
+    (["--variant", "mpo", "--planner", "mppi"], "--planner needs an MPC variant"),
+    (["--planner", "pets"], "--planner must be smc, cem or mppi, got 'pets'"),
+    (["--planner", "cem", "--planner-temperature", "0.1"], "--planner-temperature: CEM has no temperature"),
+    (["--planner", "mppi", "--planner-temperature", "0"], "MPPI temperature must be positive"),
 ])
 def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
     files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt"}

@@ -9,6 +9,10 @@ planning and acting use the latest published weights. The planner is the ordinar
 call per horizon step, the task's observation reward), proposing from
 `MixtureProposal(π, ρ, w)`; with `value_bootstrap` it scores advantages
 r + γV(s') − V(s) with V(s) = mean of Q(s, a_i) over 10 actions a_i ~ π(·|s).
+`MPCSettings.planner` may name CEM or MPPI instead (`finetune --planner`; the same
+model, proposal and value function: CEM's and MPPI's terminal value). MPPI's warm start
+is reset at each episode and shifted by one step per planning call, whichever steps π
+took in between.
 
 At each step x ~ U[0, 1] (the episode's numpy generator): x < p_plan and a model exists ->
 plan (torch generator seeded from the same numpy generator); otherwise sample the
@@ -35,6 +39,8 @@ target bootstraps from V there, while proposal steps keep their ordinary traces.
 log-densities are of the executed, clipped action, as for the MPO actor.) A planner
 fallback (every particle non-finite: the proposal's mean, a point mass) stores
 `FALLBACK_LOG_PROB` (1e6, finite so logs stay checkable), which cuts the trace (c = 0).
+So does every CEM or MPPI action: theirs is the first action of an optimised mean
+(a point mass given the samples), whose density has no bound like SMC's S π_b(a).
 """
 
 from __future__ import annotations
@@ -56,8 +62,8 @@ from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.loading import build_model
+from mbrl_tools.planners import make_planner
 from mbrl_tools.planners.config import PlannerConfig
-from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
 from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
 from mbrl_tools.models.structure import ObsLayout
@@ -135,6 +141,7 @@ class _Behaviour:
         self.reset(None)
 
     def reset(self, env: Environment | None) -> None:
+        self.actor.planner.reset()  # MPPI's warm start belongs to one episode
         self.sources: list[str] = []
         self.plan_ms: list[float] = []
         self.ess: list[float] = []
@@ -157,8 +164,8 @@ class _Behaviour:
             self.fallbacks += int(bool(info.get("fallback", False)))
             log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
             self.sources.append("1")
-            if info.get("fallback", False):
-                return action, FALLBACK_LOG_PROB
+            if info.get("fallback", False) or a.settings.planner.planner != "smc":
+                return action, FALLBACK_LOG_PROB  # a point mass, or a density with no bound: cut the trace
             return action, log_prob + math.log(a.settings.planner.samples)
         self.sources.append("0")
         mean, std = a.policy(obs)
@@ -207,8 +214,7 @@ class MPCActor:
         self.net: torch.nn.Module | None = None
         self.model: LearnedModel | None = None
         self._architecture: dict[str, Any] | None = None
-        planner_cfg = settings.planner
-        self.planner = SMCPlanner(self.proposal, planner_cfg)
+        self.planner = make_planner(self.proposal, settings.planner)  # SMC unless --planner cem|mppi
         self._behaviour = _Behaviour(self)
         self._mean = CheckpointPolicy(self.spec, self.policy, sample=False)
 

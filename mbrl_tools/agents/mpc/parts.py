@@ -40,10 +40,21 @@ MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
 def planner_config(config: Any) -> PlannerConfig:
-    temperature = config.planner_temperature if config.planner_temperature is not None else 0.01
+    """The actor's planner: --planner smc|cem|mppi with S, H and --planner-temperature
+    (SMC's τ, default 0.01 here, the task's in a resolved config; MPPI's λ, default its own)."""
+    name = getattr(config, "planner", "smc")  # configs from before the option existed: SMC
+    if name not in ("smc", "cem", "mppi"):
+        raise MbrlError(f"--planner must be smc, cem or mppi, got {name!r}")
+    temperature = config.planner_temperature
+    values: dict[str, Any] = {"samples": config.planner_samples, "horizon": config.planner_horizon}
+    if name == "smc":
+        values["temperature"] = temperature if temperature is not None else 0.01
+    elif name == "mppi" and temperature is not None:
+        values["mppi_temperature"] = temperature
+    elif temperature is not None:
+        raise MbrlError("--planner-temperature: CEM has no temperature (it is SMC's τ or MPPI's λ)")
     try:
-        return PlannerConfig("smc", samples=config.planner_samples, horizon=config.planner_horizon,
-                             temperature=temperature)
+        return PlannerConfig(name, **values)
     except MbrlError as exc:
         raise MbrlError(f"--planner-*: {exc}") from None
 
@@ -58,6 +69,8 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
             raise MbrlError(f"variant {config.variant} has no planner (p_plan 0); use --variant "
                             f"mpc-{config.variant} to plan")
     if not variant.mpc:
+        if getattr(config, "planner", "smc") != "smc":
+            raise MbrlError("--planner needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
         for name in MPC_ONLY:
             if getattr(config, name) is not None:
                 raise MbrlError(f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
