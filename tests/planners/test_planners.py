@@ -373,22 +373,25 @@ def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
 
 @pytest.mark.slow
 def test_ground_truth_smc_walks_forward(ant):
-    """Ground truth + SMC ≫ the Gaussian proposal alone, over 40 steps."""
+    """Ground truth + SMC (and + MPPI) ≫ the Gaussian proposal alone, over 40 steps."""
     from mbrl_tools.planners.proposal_only import ProposalOnly
 
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
     returns = {}
     for name, planner in (("smc", SMCPlanner(proposal, PlannerConfig("smc", samples=50, horizon=5))),
+                          ("mppi", MPPIPlanner(proposal, PlannerConfig("mppi", samples=50, horizon=5))),
                           ("none", ProposalOnly(proposal))):
         env = task.make_env(seed=0)
         timestep, total = env.reset(), 0.0
+        planner.reset()
         for t in range(40):
             action, _ = planner.act(model, env, timestep.observation, t)
             timestep = env.step(action)
             total += timestep.reward
         returns[name] = total
     assert returns["smc"] > returns["none"] + 10.0, returns
+    assert returns["mppi"] > returns["none"] + 10.0, returns
 
 
 def test_simulator_open_loop_rollout_equals_steps(ant):
