@@ -120,7 +120,7 @@ def finetune_command(
     planner_horizon: int = typer.Option(_D.planner_horizon, "--planner-horizon", help="Planner horizon H (paper 10)."),
     planner_temperature: Optional[float] = typer.Option(None, "--planner-temperature", help="SMC τ (default: "
                                                         "0.1 on Ant walking tasks, 0.01 otherwise) or MPPI λ "
-                                                        "(default 1).", show_default=False),
+                                                        "(default 0.1).", show_default=False),
     value_bootstrap: bool = typer.Option(False, "--value-bootstrap", help="SMC scores advantages with V(s) = "
                                          "mean of the critic's Q over 10 policy actions."),
     model: Optional[Path] = typer.Option(None, "--model", help="Start the model from this dynamics checkpoint "

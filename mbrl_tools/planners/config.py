@@ -30,8 +30,10 @@ class PlannerConfig:
     elite: float = 0.15  # E, fraction of candidates kept (CEM)
     sigma: float = 0.5  # σ_init, initial std of the action sequences (CEM)
     discount: float = 1.0  # γ: CEM's and MPPI's return discount; SMC uses it only with a value function
-    mppi_temperature: float = 1.0  # λ: MPPI's weights softmax(R/λ)
-    mppi_noise: float = 0.5  # std of MPPI's Gaussian perturbations of the nominal sequence
+    # MPPI's defaults: the best of λ ∈ {0.1, 0.3, 1} x σ ∈ {0.5, 1} on ant-walk-forward, ground
+    # truth, Gaussian proposal std 1, S 250, H 10 (2 episodes of 50 steps: 47 vs 26 for λ 1, σ 0.5)
+    mppi_temperature: float = 0.1  # λ: MPPI's weights softmax(R/λ)
+    mppi_noise: float = 1.0  # std of MPPI's Gaussian perturbations of the nominal sequence
     mppi_iterations: int = 1  # MPPI updates of the nominal sequence per call
     mppi_proposal: float = 0.1  # fraction of MPPI's S sequences sampled from the proposal through the model
     terminated: str = "keep"  # particles whose episode ended inside the plan: keep (reward 0) or drop (weight 0)
