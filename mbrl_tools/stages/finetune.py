@@ -67,6 +67,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.registry import default_planner_temperature
 from mbrl_tools.runners.episode import cached_task
 
 RUN_KIND = "run"
@@ -103,11 +104,6 @@ VARIANTS: dict[str, Variant] = {
     "mpc-mpo": Variant(alpha=1.0, bc_weight=0.0, p_plan=0.5),
     "mpc-mpo-bc": Variant(alpha=1.0, bc_weight=DEFAULT_BC_WEIGHT, p_plan=0.5),
 }
-
-
-def default_planner_temperature(task: str) -> float:
-    """The paper's best SMC τ (appendix E): 0.1 on the Ant walking tasks, 0.01 elsewhere."""
-    return 0.1 if task.startswith("ant-walk") else 0.01
 
 _MPO_DEFAULTS = MPOConfig()
 
@@ -149,6 +145,7 @@ class FinetuneConfig:
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
     p_plan: float | None = None
+    planner: str = "smc"  # the actor's planner: smc (the paper's), cem or mppi
     planner_samples: int = 250
     planner_horizon: int = 10
     planner_temperature: float | None = None
@@ -182,8 +179,8 @@ class FinetuneConfig:
             policy_hidden=tuple(self.policy_hidden or policy_hidden or _MPO_DEFAULTS.policy_hidden),
             critic_hidden=tuple(self.critic_hidden),
             p_plan=variant.p_plan if self.p_plan is None else float(self.p_plan),
-            planner_temperature=(default_planner_temperature(self.task) if self.planner_temperature is None
-                                 else float(self.planner_temperature)),
+            planner_temperature=(float(self.planner_temperature) if self.planner_temperature is not None else
+                                 default_planner_temperature(self.task) if self.planner == "smc" else None),
             model_hidden=tuple(self.model_hidden),
             proposal_weight=(self.proposal_weight if self.proposal_weight is not None
                              else ("0.5" if self.proposal is not None else "0")),
