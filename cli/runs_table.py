@@ -19,6 +19,9 @@ def runs_table_command(
     smooth: int = typer.Option(10, "--smooth", help="Plot: moving average of the actor's returns over this many "
                                "episodes (1: none)."),
     title: Optional[str] = typer.Option(None, "--title", help="Table and figure title."),
+    max_env_steps: Optional[int] = typer.Option(None, "--max-env-steps", help="Cut every run at this many env "
+                                                "steps (compare runs of different lengths at equal env steps).",
+                                                show_default=False),
     force: bool = typer.Option(False, "--force", help="Overwrite existing table and plot files in --out."),
 ) -> None:
     """A table of runs grouped by task and variant: the actor's and the amortized policy's final
@@ -28,7 +31,8 @@ def runs_table_command(
 
     if smooth < 1:
         raise MbrlError(f"--smooth must be at least 1, got {smooth}")
-    doc = runs_table(runs, out, final_episodes=final_episodes, title=title, force=force, smooth_episodes=smooth)
+    doc = runs_table(runs, out, final_episodes=final_episodes, title=title, force=force, smooth_episodes=smooth,
+                     max_env_steps=max_env_steps)
     from mbrl_tools.stages.runs_table import markdown
 
     typer.echo(markdown(doc, doc["title"]), nl=False)

@@ -78,8 +78,10 @@ def _number(value: Any) -> float:
     return float("nan") if value is None else float(value)
 
 
-def load_run(path: str | Path) -> Run:
-    """Read a run directory; refuse one without run.json / metrics.jsonl, or a bad line."""
+def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
+    """Read a run directory; refuse one without run.json / metrics.jsonl, or a bad line.
+    `max_env_steps`: keep only the records at or before that many env steps (to compare
+    runs of different lengths at equal env steps)."""
     path = Path(path)
     run_json, metrics = path / "run.json", path / "metrics.jsonl"
     for p in (run_json, metrics):
@@ -112,6 +114,8 @@ def load_run(path: str | Path) -> Run:
                 continue
         except (KeyError, TypeError, ValueError) as exc:
             raise MbrlError(f"{metrics}:{number}: {kind} record without a numeric {exc}") from None
+        if max_env_steps is not None and point[0] > max_env_steps:
+            continue
         if all(math.isfinite(v) for v in point):
             target.append(point)
         else:
@@ -249,7 +253,8 @@ def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarr
 
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
-                    title: str | None = None, split_policy: bool = False) -> dict[str, Any]:
+                    title: str | None = None, split_policy: bool = False,
+                    max_env_steps: int | None = None) -> dict[str, Any]:
     """Plot runs grouped by task (panels) and variant (colours); returns a summary.
 
     `split_policy`: two panels per task, the actor's curves and the amortized policy's
@@ -257,7 +262,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     """
     if not run_dirs:
         raise MbrlError("no run directories to plot")
-    runs = [load_run(p) for p in run_dirs]
+    runs = [load_run(p, max_env_steps) for p in run_dirs]
     tasks = sorted({r.task for r in runs})
     variants = sorted({r.variant for r in runs})
     curves_of = ("actor", "policy") if split_policy else (None,)

@@ -91,13 +91,17 @@ def run_values(run: plots.Run, final_episodes: int = FINAL_EPISODES) -> dict[str
             "nonfinite_records": run.nonfinite}
 
 
-def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES) -> dict[str, Any]:
-    """The table: one group per (task, variant label) in input order, with per-seed values and statistics."""
+def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES,
+              max_env_steps: int | None = None) -> dict[str, Any]:
+    """The table: one group per (task, variant label) in input order, with per-seed values and
+    statistics; `max_env_steps` cuts every run there (equal env steps for runs of different lengths)."""
     if not run_dirs:
         raise MbrlError("no run directories to summarise")
     if final_episodes < 1:
         raise MbrlError(f"--final-episodes must be at least 1, got {final_episodes}")
-    runs = [plots.load_run(p) for p in run_dirs]
+    if max_env_steps is not None and max_env_steps < 1:
+        raise MbrlError(f"--max-env-steps must be at least 1, got {max_env_steps}")
+    runs = [plots.load_run(p, max_env_steps) for p in run_dirs]
     seen: set[str] = set()
     for r in runs:
         key = str(r.path.resolve())
@@ -115,7 +119,7 @@ def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISOD
                      "env_steps": steps[0] if len(steps) == 1 else steps, "runs": values,
                      **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS}})
     definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes))
-    return {"rows": rows, "final_episodes": final_episodes, "definitions": definitions,
+    return {"rows": rows, "final_episodes": final_episodes, "max_env_steps": max_env_steps, "definitions": definitions,
             "tasks": sorted({r.task for r in runs})}
 
 
@@ -137,7 +141,8 @@ def markdown(table: dict[str, Any], title: str | None = None) -> str:
         steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
         lines.append(f"| {row['task']} | {row['label']} | {len(row['seeds'])} | {steps} | "
                      + " | ".join(_pm(row[key]) for key, _ in COLUMNS) + " |")
-    lines += ["", "mean ± standard error over seeds. " + "; ".join(
+    cut = table.get("max_env_steps")
+    lines += ["", (f"Every run cut at {cut} env steps. " if cut else "") + "mean ± standard error over seeds. " + "; ".join(
         f"{name}: {table['definitions'][key]}" for key, name in COLUMNS) + "."]
     return "\n".join(lines) + "\n"
 
@@ -154,10 +159,10 @@ def check_outputs(out: str | Path, force: bool) -> Path:
 
 def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
                title: str | None = None, force: bool = False, smooth_episodes: int = 10,
-               extra_metadata: dict[str, Any] | None = None) -> dict[str, Any]:
+               extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None) -> dict[str, Any]:
     """Write table.json, table.md and curves.png for `run_dirs` into `out`; returns the table."""
     out = check_outputs(out, force)
-    table = summarize(run_dirs, final_episodes)
+    table = summarize(run_dirs, final_episodes, max_env_steps)
     out.mkdir(parents=True, exist_ok=True)
     parents = []
     for row in table["rows"]:
@@ -170,6 +175,7 @@ def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episode
     atomic_write_text(out / "table.json", dumps_json(doc) + "\n")
     atomic_write_text(out / "table.md", markdown(table, title))
     plot = plots.learning_curves([v["run"] for row in table["rows"] for v in row["runs"]], out / "curves.png",
-                                 smooth_episodes=smooth_episodes, title=title, split_policy=True)
+                                 smooth_episodes=smooth_episodes, title=title, split_policy=True,
+                                 max_env_steps=max_env_steps)
     doc["files"] = [str(out / "table.json"), str(out / "table.md"), *plot["files"]]
     return doc

@@ -54,6 +54,16 @@ def test_a_group_of_seeds(two_seeds):
     assert row["policy_auc"] == {"mean": 2.0, "stderr": 0.0, "n": 2}
 
 
+def test_max_env_steps_cuts_every_run_there(two_seeds):
+    """--max-env-steps 200: episodes and evaluations after 200 env steps are left out."""
+    (row,) = summarize(two_seeds, final_episodes=2, max_env_steps=200)["rows"]
+    assert row["env_steps"] == 200
+    per_run = [(v["actor_final"], v["actor_auc"], v["policy_final"]) for v in row["runs"]]
+    assert per_run == [(2.0, 2.0, 0.0), (4.0, 4.0, 2.0)]  # (1+3)/2, trapezoid 100..200, eval at 0 only
+    with pytest.raises(MbrlError, match="--max-env-steps must be at least 1"):
+        summarize(two_seeds, max_env_steps=0)
+
+
 def test_groups_keep_input_order_and_name_transfer_rows(tmp_path, two_seeds):
     frozen = _run(tmp_path, "f0", "mpc-mpo-bc", 0, [(100, 9.0)], [],
                   transfer={"mode": "frozen", "variant": "mpc-mpo-bc", "proposal": {"path": "p.pt"}})
