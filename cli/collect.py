@@ -9,8 +9,8 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import (CONFIG_HELP, EPISODE_STEPS_HELP, at_least, console, output_file, print_json, progress,
-                        task_config)
+from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
+                        output_file, print_json, progress, task_config)
 from mbrl_tools.stages.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
@@ -23,7 +23,9 @@ def collect(
     episodes: int = typer.Option(..., "--episodes", help="Number of episodes in the file when done."),
     out: Path = typer.Option(..., "--out", help="HDF5 log file to write (refused if it exists, unless --resume)."),
     seed: int = typer.Option(0, "--seed", help="Base seed; episode i uses a seed derived from (seed, i)."),
-    workers: int = typer.Option(1, "--workers", help="Worker processes; results do not depend on it."),
+    workers: Optional[int] = typer.Option(None, "--workers", help=WORKERS_HELP, show_default=False),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="ADDRESS", help=RAY_HELP, show_default=False),
+    actor_cpus: Optional[float] = typer.Option(None, "--actor-cpus", help=ACTOR_CPUS_HELP, show_default=False),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted file: keep its finished "
                                 "episodes and run the missing ones (same task, policy and seed)."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
@@ -35,7 +37,8 @@ def collect(
     group at a time."""
     at_least("--episodes", episodes, 1)
     at_least("--seed", seed, 0)
-    at_least("--workers", workers, 1)
+    if workers is not None:
+        at_least("--workers", workers, 1)
     output_file(out, resume=resume, hint="pass --resume to continue it")
     config_dict = task_config(episode_steps, config)
     returns: list[float] = []
@@ -55,7 +58,7 @@ def collect(
                 console.print(f"{len(returns)} episodes done: {status}", highlight=False)  # logs: ~10 lines
 
         result = collect_episodes(task, policy, episodes, out, seed=seed, workers=workers, resume=resume,
-                                  task_config=config_dict, on_episode=on_episode)
+                                  task_config=config_dict, on_episode=on_episode, ray=ray, actor_cpus=actor_cpus)
         bar.update(handle, completed=episodes)
     elapsed = time.perf_counter() - start
     summary = LogFile(out).summary()

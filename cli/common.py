@@ -18,6 +18,12 @@ console = Console(stderr=True)
 CONFIG_HELP = ("Task option KEY=VALUE (repeatable), e.g. --config poses=my_poses.h5; "
                "values are parsed as JSON when they can be.")
 EPISODE_STEPS_HELP = "Episode length in control steps (default: the task's own, e.g. 1000 for the Ant)."
+RAY_HELP = ("Run on Ray (pip install -e '.\\[ray]'). ADDRESS: local (a fresh local Ray instance for this run, "
+            "shut down after), auto (the cluster this machine joined with `ray start`), HOST:PORT (a head "
+            "node) or ray://HOST:PORT (Ray client). Every node needs this package installed.")
+ACTOR_CPUS_HELP = "With --ray: CPUs each Ray task / actor reserves (default 1; also its torch threads)."
+WORKERS_HELP = ("Worker processes (default 1); with --ray, Ray tasks in flight at once (default: as many as "
+                "the cluster's CPUs run). Results do not depend on it.")
 
 
 def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dict[str, Any]:

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, parse_hidden, task_config
+from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
 from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, finetune
 
@@ -48,6 +48,7 @@ def config_from_options(o: dict) -> FinetuneConfig:
         precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
         policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
         policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"], mpo=_mpo_options(o["mpo"]),
+        ray=o["ray"], actor_cpus=o["actor_cpus"],
         p_plan=o["p_plan"], planner_samples=o["planner_samples"], planner_horizon=o["planner_horizon"],
         planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
         model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
@@ -102,14 +103,19 @@ def finetune_command(
                                                 f"{','.join(map(str, _M.policy_hidden))}, or the --policy "
                                                 "checkpoint's).", show_default=False),
     actors: int = typer.Option(_D.actors, "--actors", help="Actor processes. 1: in-process and reproducible. "
-                               "N >= 2: N processes fed the latest weights; which weights an episode uses "
-                               "depends on timing, so such runs are NOT reproducible."),
+                               "N >= 2: N processes (Ray actors with --ray) fed the latest weights; which weights "
+                               "an episode uses depends on timing, so such runs are NOT reproducible."),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="ADDRESS", help=RAY_HELP + " The actors become Ray "
+                                      "actors (restarted by Ray if their process dies); the learner stays in this "
+                                      "process.", show_default=False),
+    actor_cpus: Optional[float] = typer.Option(None, "--actor-cpus", help=ACTOR_CPUS_HELP, show_default=False),
     policy: Optional[Path] = typer.Option(None, "--policy", help="Start the policy from this checkpoint (a "
                                           "policy.pt of another run, or any proposal checkpoint over all of the "
                                           "task's observation groups).", show_default=False),
     metrics_every: int = typer.Option(_D.metrics_every, "--metrics-every", help="Learner steps per 'learner' line "
                                       "of metrics.jsonl (means over those steps)."),
-    device: str = typer.Option(_D.device, "--device", help="Learner device: cpu, cuda, cuda:N."),
+    device: str = typer.Option(_D.device, "--device", "--learner-device", help="Learner device: cpu, cuda, "
+                               "cuda:N (the learner runs in this process; actors act on the CPU)."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
     planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="SMC particles S (paper 250)."),
@@ -164,6 +170,9 @@ def callback(kind: str, record: dict) -> None:
         console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
                       + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
                       highlight=False)
+    elif kind == "fault":
+        console.print(f"actor {record['actor']} died at env {record['env_steps']:,} (restart {record['restarts']}): "
+                      f"Ray restarts it and runs episode {record['episode']} again", highlight=False)
     elif kind == "model":
         console.print(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
                       f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}", highlight=False)

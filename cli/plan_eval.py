@@ -9,8 +9,8 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import (CONFIG_HELP, EPISODE_STEPS_HELP, at_least, console, number, output_file, progress,
-                        task_config)
+from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
+                        number, output_file, progress, task_config)
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
@@ -76,7 +76,10 @@ def plan_eval(
                                  "warm-up per worker process)."),
     device: str = typer.Option("cpu", "--device", help="Where learned models and their proposals run: cpu, "
                                "cuda, cuda:N or auto (the simulator always steps on the CPU)."),
-    workers: int = typer.Option(1, "--workers", help="Worker processes (episodes of all rows are spread over them)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help=WORKERS_HELP + " Episodes of all rows are "
+                                          "spread over them.", show_default=False),
+    ray: Optional[str] = typer.Option(None, "--ray", metavar="ADDRESS", help=RAY_HELP, show_default=False),
+    actor_cpus: Optional[float] = typer.Option(None, "--actor-cpus", help=ACTOR_CPUS_HELP, show_default=False),
     seed: int = typer.Option(0, "--seed", help="Base seed; episode i of every row uses a seed derived from (seed, i)."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
     config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
@@ -89,8 +92,10 @@ def plan_eval(
     Gaussian or a learned proposal; prints and saves a table of returns (mean ± standard
     error over episodes) and planning time per action, one row per configuration."""
     at_least("--episodes", episodes, 1)
-    at_least("--workers", workers, 1)
+    if workers is not None:
+        at_least("--workers", workers, 1)
     at_least("--seed", seed, 0)
+
     number("--gaussian-std", gaussian_std, 0.0, low_open=True)
     json_path, md_path = _output_paths(out)
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
@@ -112,7 +117,7 @@ def plan_eval(
     with OutputLock(json_path):
         for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten
             output_file(path, force=force)
-        _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output)
+        _run(task, rows, episodes, seed, (workers, ray, actor_cpus), config_dict, json_path, md_path, json_output)
     if model != "ground-truth":  # after the work: before it, stderr holds nothing but a possible error
         from mbrl_tools.core.precision import cpu_isa, resolve_precision
 
@@ -133,7 +138,7 @@ def _parents(rows) -> list[dict]:
     return parents
 
 
-def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, json_output) -> None:
+def _run(task, rows, episodes, seed, backend, config_dict, json_path, md_path, json_output) -> None:
     start = time.perf_counter()
     returns: list[float] = []
     with progress() as bar:
@@ -150,7 +155,8 @@ def _run(task, rows, episodes, seed, workers, config_dict, json_path, md_path, j
                               f"mean return {np.mean(done[row]):.2f} ({time.perf_counter() - start:.0f} s)",
                               highlight=False)
 
-        results = evaluate(task, rows, episodes, seed=seed, workers=workers,
+        workers, ray, actor_cpus = backend
+        results = evaluate(task, rows, episodes, seed=seed, workers=workers, ray=ray, actor_cpus=actor_cpus,
                            task_config=config_dict, on_episode=on_episode)
     results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"], parents=_parents(rows),
                                         seeds={"base_seed": seed}, seconds=round(time.perf_counter() - start, 1))

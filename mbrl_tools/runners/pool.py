@@ -3,7 +3,8 @@
 `map_jobs(fn, jobs, workers)` yields (job, result) in completion order; with one worker it
 runs in-process. Each worker gets `threads` = cores // workers, set as OMP_NUM_THREADS in
 the worker before anything imports torch, and passed to the jobs explicitly (their
-`threads` field) for MuJoCo. Ray runners will offer the same function later.
+`threads` field) for MuJoCo. `runners/ray_backend.map_tasks` is the same function on Ray;
+`runners/backend.Backend` picks one.
 """
 
 from __future__ import annotations
@@ -78,6 +79,12 @@ def _init_worker(threads: int, parent: int) -> None:
     torch.set_num_threads(threads)
 
 
+def with_threads(job: Job, threads: int) -> Job:
+    """`job` with its `threads` field set, when it has one (a dataclass such as EpisodeJob)."""
+    has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
+    return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
+
+
 def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterator[tuple[Job, Any]]:
     """(job, fn(job)) pairs in completion order; in-process for one worker.
 
@@ -94,14 +101,10 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                                initargs=(threads, os.getpid()))
     try:
-        def share(job: Job) -> Job:
-            has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
-            return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
-
         # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
         # Ctrl-C while they import is the parent's alone: one message, no worker traceback.
         with _sigint_ignored():
-            futures = {pool.submit(fn, share(job)): job for job in jobs}
+            futures = {pool.submit(fn, with_threads(job, threads)): job for job in jobs}
         for future in as_completed(futures):
             yield futures[future], future.result()
     except BaseException:

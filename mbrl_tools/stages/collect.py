@@ -1,4 +1,11 @@
-"""`mbrl collect`: run a behaviour policy for N episodes in parallel and log them to HDF5."""
+"""`mbrl collect`: run a behaviour policy for N episodes in parallel and log them to HDF5.
+
+Episodes run on a `runners.backend.Backend`: local worker processes, or Ray tasks
+(`ray=ADDRESS`); episode i's seed derives from (seed, i), so the file's arrays are the
+same on either. Each episode is written as it finishes, so a killed run keeps its
+finished episodes and `resume` runs only the missing ones; on Ray, a task whose worker or
+node dies is re-run by Ray itself (only the unfinished episodes).
+"""
 
 from __future__ import annotations
 
@@ -11,23 +18,24 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, check_output_path, spec_parents
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogWriter
+from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
-from mbrl_tools.runners.pool import map_jobs
 
 
 def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
-            seed: int = 0, workers: int = 1, resume: bool = False,
+            seed: int = 0, workers: int | None = 1, resume: bool = False,
             task_config: dict[str, Any] | None = None,
             on_episode: Callable[[Episode], None] | None = None,
-            parents: list[dict[str, Any]] | None = None) -> dict[str, Any]:
+            parents: list[dict[str, Any]] | None = None, ray: str | None = None,
+            actor_cpus: float | None = None) -> dict[str, Any]:
     """Collect `episodes` episodes into `out`; returns what was done.
 
     With `resume`, episodes already in `out` are kept and only the missing indices run.
+    `workers`, `ray` and `actor_cpus` choose the backend (`runners.backend.Backend`).
     """
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
-    if workers < 1:
-        raise MbrlError(f"--workers must be at least 1, got {workers}")
+    backend = Backend(workers, ray, actor_cpus)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")
     check_output_path(out, resume=resume, hint="pass --resume to continue it")
@@ -40,17 +48,17 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
         "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
         parents=parents, policy=policy_spec, episodes_requested=episodes)
     with OutputLock(out):
-        return _collect_locked(task_name, task_config, policy_spec, episodes, out, metadata, seed, workers,
+        return _collect_locked(task_name, task_config, policy_spec, episodes, out, metadata, seed, backend,
                                resume, on_episode)
 
 
 def _collect_locked(task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
-                    out: str | os.PathLike, metadata: dict[str, Any], seed: int, workers: int, resume: bool,
+                    out: str | os.PathLike, metadata: dict[str, Any], seed: int, backend: Backend, resume: bool,
                     on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
     created = not os.path.exists(out)
     writer = LogWriter(out, metadata, resume=resume)
     try:
-        return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, workers, resume,
+        return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, backend, resume,
                          on_episode)
     except BaseException:
         if created and not writer.completed_indices():
@@ -59,7 +67,7 @@ def _collect_locked(task_name: str, task_config: dict[str, Any], policy_spec: st
 
 
 def _run_jobs(writer: LogWriter, task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
-              out: str | os.PathLike, seed: int, workers: int, resume: bool,
+              out: str | os.PathLike, seed: int, backend: Backend, resume: bool,
               on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
     if resume and writer.metadata.get("policy") != policy_spec:
         raise MbrlError(f"{out}: cannot resume, it was collected with policy "
@@ -69,7 +77,7 @@ def _run_jobs(writer: LogWriter, task_name: str, task_config: dict[str, Any], po
                         f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
     done = writer.completed_indices()
     jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
-    for _, episode in map_jobs(run_episode, jobs, workers):
+    for _, episode in backend.map(run_episode, jobs):
         writer.write(episode)
         if on_episode is not None:
             on_episode(episode)

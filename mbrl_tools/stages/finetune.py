@@ -35,22 +35,25 @@ Everything is a function of the seed and the options (episode i's seeds derive f
 episodes and metric lines written after the checkpoint are dropped and the replay is
 refilled from episodes.h5.
 
-With `actors >= 2`, that many worker processes run episodes with the latest published
-weights (versioned; each episode records the version it used) and send them back
-through a queue; the rate limiter holds across them. Which weights an episode gets then
-depends on timing: such runs are not reproducible.
+With `actors >= 2`, that many actors run episodes with the latest published weights
+(versioned: the learner's step count; each episode records the version it used) and
+send them back; the rate limiter holds across them (an actor gets its next episode only
+while the limit allows). Which weights an episode gets then depends on timing: such runs
+are not reproducible. The actors are local processes, or Ray actors with `ray=ADDRESS`
+(runners/backend.py, runners/ray_backend.py): the weights go through Ray's object store
+once per version and an actor fetches them only when its version changed; an actor
+whose process dies is restarted by Ray and its episode in flight runs again (a "fault"
+line in metrics.jsonl). With `ray` and one actor, that actor runs remotely and the run is
+the same as in-process. A killed learner leaves a run that `resume` continues, on either
+backend.
 """
 
 from __future__ import annotations
 
-import ctypes
 import datetime as _dt
 import json
 import math
-import multiprocessing
 import os
-import queue
-import signal
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -67,6 +70,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import cached_task
 
 RUN_KIND = "run"
@@ -144,7 +148,9 @@ class FinetuneConfig:
     policy_hidden: tuple[int, ...] | None = None  # MPOConfig's, or the --policy checkpoint's
     actors: int = 1
     policy: str | None = None  # a policy checkpoint to start from
-    device: str = "cpu"
+    device: str = "cpu"  # the learner's (--device / --learner-device)
+    ray: str | None = None  # None: local actor processes; else a Ray address (runners/ray_backend.py)
+    actor_cpus: float | None = None  # Ray: CPUs per actor (None: 1)
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
     p_plan: float | None = None
@@ -163,7 +169,7 @@ class FinetuneConfig:
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
-    RESUMABLE = ("steps", "actors", "device")
+    RESUMABLE = ("steps", "actors", "device", "ray", "actor_cpus")
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -252,6 +258,7 @@ def validate(config: FinetuneConfig) -> None:
         sizes = getattr(config, name)
         if sizes is not None and (not sizes or min(sizes) < 1):
             raise MbrlError(f"--{name.replace('_', '-')} needs positive layer sizes, got {list(sizes)}")
+    Backend(ray=config.ray, actor_cpus=config.actor_cpus)  # --ray ADDRESS, --actor-cpus
     from mbrl_tools.agents.mpc.parts import validate_mpc_options
 
     validate_mpc_options(config, variant)
@@ -655,10 +662,10 @@ class FinetuneRun:
         start = time.perf_counter()
         self._rate_start = (self.env_steps, self.learner.steps, start)
         try:
-            if self.config.actors == 1:
+            if self.config.actors == 1 and self.config.ray is None:
                 self._run_in_process()
             else:
-                self._run_workers()
+                self._run_actors()
             self._maybe_eval(force=True)
             self._checkpoint()
         finally:
@@ -679,92 +686,32 @@ class FinetuneRun:
             self._finish_episode(episode, version)
             self._after_episode()
 
-    def _run_workers(self) -> None:
+    def _run_actors(self) -> None:
+        """`actors` actor processes or Ray actors (runners/backend.py), fed while the rate limit allows."""
         n = self.config.actors
-        context = multiprocessing.get_context("spawn")  # torch and MuJoCo thread pools do not survive fork
-        results = context.Queue()
-        jobs = [context.Queue() for _ in range(n)]
-        args = (self.config.task, self.config.policy_hidden, self.config.seed, self.config.full_task_config())
-        if self.mpc is not None:
-            args = self.actor  # an MPCActor pickles as its constructor arguments
-        workers = [context.Process(target=_actor_worker, args=(w, args, jobs[w], results, os.getpid()),
-                                   daemon=True, name=f"mbrl-actor-{w}") for w in range(n)]
-        for p in workers:
-            p.start()
-        idle, in_flight = list(range(n)), {}
-        try:
+        backend = Backend(ray=self.config.ray, actor_cpus=self.config.actor_cpus)
+        with backend.actors(self.actor, n, on_fault=self._actor_fault) as actors:
+            idle, in_flight = list(range(n)), 0
             while True:
                 while idle and self.env_steps < self.config.steps and (
                         self.replay.num_windows == 0 or self.limiter.actor_may_run(self.env_steps, self.learner.steps)):
-                    w = idle.pop(0)
-                    jobs[w].put((self.next_index, self.learner.steps, self.weights()))
-                    in_flight[w] = self.next_index
+                    actors.submit(idle.pop(0), self.next_index, self.learner.steps, self.weights())
+                    in_flight += 1
                     self.next_index += 1
                 if not in_flight:
                     break
-                kind, w, payload = self._receive(results, workers)
-                if kind == "error":
-                    raise MbrlError(f"actor {w} failed: {payload}")
-                del in_flight[w]
+                w, version, episode = actors.receive()
+                in_flight -= 1
                 idle.append(w)
-                version, episode = payload
                 self._finish_episode(episode, version, actor=w)
                 self._after_episode()
-        finally:
-            for q in jobs:
-                q.put(None)
-            for p in workers:
-                p.join(timeout=2.0)
-                if p.is_alive():
-                    p.terminate()
-                    p.join(timeout=2.0)
 
-    @staticmethod
-    def _receive(results: Any, workers: list[Any]) -> tuple[str, int, Any]:
-        while True:
-            try:
-                return results.get(timeout=1.0)
-            except queue.Empty:
-                dead = [p.name for p in workers if not p.is_alive()]
-                if dead:
-                    raise MbrlError(f"actor process {dead[0]} died (exit code "
-                                    f"{workers[[p.name for p in workers].index(dead[0])].exitcode})") from None
-
-
-def _die_with_parent(parent_pid: int) -> None:
-    """Ask Linux to kill this process when its parent dies (kill -9 included)."""
-    try:
-        libc = ctypes.CDLL("libc.so.6", use_errno=True)
-        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
-        os._exit(1)
-
-
-def _actor_worker(worker: int, actor_args: tuple, jobs: Any, results: Any, parent_pid: int) -> None:
-    """An actor process: run (index, version, weights) jobs until told to stop or orphaned."""
-    _die_with_parent(parent_pid)
-    import torch
-
-    torch.set_num_threads(1)
-    actor = Actor(*actor_args) if isinstance(actor_args, tuple) else actor_args
-    while True:
-        try:
-            job = jobs.get(timeout=1.0)
-        except queue.Empty:
-            if os.getppid() != parent_pid:
-                return
-            continue
-        if job is None:
-            return
-        index, version, weights = job
-        try:
-            episode = actor.run_episode(weights, index)
-        except BaseException as exc:  # noqa: BLE001 - reported to the parent, which stops the run
-            results.put(("error", worker, f"{type(exc).__name__}: {exc}"))
-            return
-        results.put(("episode", worker, (version, episode)))
+    def _actor_fault(self, record: dict[str, Any]) -> None:
+        """A Ray actor's process died: Ray restarts it and its episode runs again (a "fault" line)."""
+        record = {"kind": "fault", "env_steps": self.env_steps, "learner_steps": self.learner.steps, **record,
+                  "wall_time": self.wall_time()}
+        self.metrics.write(record)
+        self.callback("fault", record)
 
 
 def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,

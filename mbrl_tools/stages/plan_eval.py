@@ -3,7 +3,8 @@
 A row is one planner configuration (`PlannerSpec`); a sweep is the cartesian product of
 comma-separated options; `table_rows` builds the paper's Table 1 rows. Every row runs
 the same episode seeds (episode i's seed derives from (seed, i)), so rows are compared
-on the same initial states. Episodes of all rows are spread over worker processes.
+on the same initial states. Episodes of all rows are spread over worker processes or Ray
+tasks (`runners.backend.Backend`); the results do not depend on which.
 """
 
 from __future__ import annotations
@@ -19,8 +20,8 @@ from mbrl_tools.agents.builder import PlannerSpec, validate_policy_spec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.planners.config import PARAMETERS
+from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
-from mbrl_tools.runners.pool import map_jobs
 
 SWEEPABLE = ("model", "proposal") + PARAMETERS
 
@@ -78,12 +79,17 @@ def _stats(values: list[float]) -> dict[str, float | None]:
     return {"mean": mean, "stderr": stderr}
 
 
-def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 0, workers: int = 1,
+def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 0, workers: int | None = 1,
              task_config: dict[str, Any] | None = None,
-             on_episode: Callable[[int, Episode], None] | None = None) -> dict[str, Any]:
-    """Run `episodes` episodes of every row; returns the results document (JSON-able)."""
+             on_episode: Callable[[int, Episode], None] | None = None, ray: str | None = None,
+             actor_cpus: float | None = None) -> dict[str, Any]:
+    """Run `episodes` episodes of every row; returns the results document (JSON-able).
+
+    `workers`, `ray` and `actor_cpus` choose the backend (`runners.backend.Backend`).
+    """
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
+    backend = Backend(workers, ray, actor_cpus)
     if not rows:
         raise MbrlError("nothing to evaluate")
     task_config = dict(task_config or {})
@@ -94,7 +100,7 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     jobs = [EpisodeJob(task_name, task_config, str(row.spec), seed, i) for row in rows for i in range(episodes)]
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
-    for job, episode in map_jobs(run_episode, jobs, workers):
+    for job, episode in backend.map(run_episode, jobs):
         r = row_of[job.policy_spec]
         record = {"episode": episode.index, "seed": episode.seed, "return": episode.episode_return,
                   "length": episode.length, "terminated": episode.terminated, **episode.info}
