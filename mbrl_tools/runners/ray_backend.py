@@ -10,7 +10,8 @@ command is given `--ray`. Addresses (`check_address`):
     local          a fresh local instance for this run (bound to 127.0.0.1, shut down after;
                    a watchdog, runners/reaper.py, ends it if the run is killed)
     auto           the cluster this machine joined (`ray start --head` / `ray start --address`)
-    host:port      a cluster's head node (GCS address)
+    host:port      a cluster's head node (GCS address); a loopback one (127.0.0.1:PORT, a head
+                   started with --node-ip-address=127.0.0.1) keeps this process on loopback too
     ray://host:port  a cluster through the Ray client
 
 In a process that has already joined Ray (library use, the tests) that connection is used
@@ -42,6 +43,7 @@ import re
 import subprocess
 import sys
 import time
+from dataclasses import dataclass
 from typing import Any, Callable, Iterator, TypeVar
 
 from mbrl_tools.core.errors import MbrlError
@@ -65,11 +67,18 @@ def check_address(address: str) -> str:
     raise MbrlError(f"--ray expects local, auto, HOST:PORT or ray://HOST:PORT, got {address!r}")
 
 
-def import_ray(local: bool = False) -> Any:
+def on_loopback(address: str) -> bool:
+    """`local`, or a cluster at a loopback address (127.x, localhost, ::1): all of it on this machine."""
+    host = address[len("ray://"):] if address.startswith("ray://") else address
+    host = host.rsplit(":", 1)[0].strip("[]")
+    return address == "local" or host == "localhost" or host.startswith("127.") or host == "::1"
+
+
+def import_ray(loopback: bool = False) -> Any:
     """The `ray` module, or one line saying how to install it."""
-    if local and "ray" not in sys.modules:
-        # A single-node instance on the loopback interface only (Ray otherwise binds the
-        # machine's network address). Read by Ray at import.
+    if loopback and "ray" not in sys.modules:
+        # This process's Ray node on the loopback interface: Ray otherwise rewrites 127.0.0.1 to
+        # the machine's network address (and a local instance would listen there). Read at import.
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     try:
         import ray
@@ -86,7 +95,7 @@ def task_threads(cpus: float) -> int:
 @contextlib.contextmanager
 def ray_session(address: str, num_cpus: int | None = None) -> Iterator[Any]:
     """Ray, joined for the block: a fresh local instance (`num_cpus` CPUs) or a cluster."""
-    ray = import_ray(local=address == "local")
+    ray = import_ray(loopback=on_loopback(address))
     if ray.is_initialized():
         yield ray
         return
@@ -221,7 +230,7 @@ class _RemoteActor:
 
         start = time.perf_counter()
         if version != self.version:
-            self.actor.load_weights(ray.get(box[0]))
+            self.actor.load_weights(_tensors(ray.get(box[0])))
             self.version = version
         pulled = time.perf_counter()
         episode = self.actor.run_episode(None, index)  # None: the weights just loaded
@@ -232,8 +241,25 @@ class _RemoteActor:
         return os.getpid()
 
 
+def _tensors(weights: Any) -> Any:
+    """Object-store arrays (read-only, zero-copy) as torch tensors of their own."""
+    import numpy as np
+    import torch
+
+    if isinstance(weights, dict):
+        return {k: _tensors(v) for k, v in weights.items()}
+    if isinstance(weights, (list, tuple)):
+        return type(weights)(_tensors(v) for v in weights)
+    if isinstance(weights, np.ndarray):
+        return torch.tensor(weights)  # a copy
+    return weights
+
+
 class RayActors:
     """n Ray actors running the agent's episodes; see the module docstring."""
+
+    RETRY_S = 0.25  # between tries of an episode whose actor is restarting
+    RESTART_TIMEOUT_S = 300.0  # an actor restarting for longer stops the run
 
     def __init__(self, ray: Any, actor: Any, n: int, cpus: float = 1.0,
                  on_fault: Callable[[dict[str, Any]], None] | None = None):
@@ -243,54 +269,87 @@ class RayActors:
         cls = ray.remote(_RemoteActor).options(num_cpus=cpus, max_restarts=MAX_RESTARTS, max_task_retries=0)
         self.handles = [cls.remote(actor, task_threads(cpus)) for _ in range(n)]
         self._published: tuple[int, Any] | None = None  # (version, object ref)
-        self._in_flight: dict[Any, tuple[int, int, int, Any, float]] = {}  # ref -> (w, index, version, weights, t0)
+        self._in_flight: dict[Any, _Call] = {}
+        self._retry: list[_Call] = []  # episodes whose actor is restarting, tried again at `due`
         self.restarts = [0] * n
         self.timings: list[dict[str, float]] = []  # per episode: pull_s, episode_s, round_trip_s
 
     def submit(self, w: int, index: int, version: int, weights: Any) -> None:
         if self._published is None or self._published[0] != version:
             self._published = (version, self.ray.put(plain_weights(weights)))
-        self._start(w, index, version, self._published[1])
+        self._start(_Call(w, index, version, self._published[1]))
 
-    def _start(self, w: int, index: int, version: int, ref: Any) -> None:
-        call = self.handles[w].run.remote(index, version, [ref])  # in a list: not fetched unless needed
-        self._in_flight[call] = (w, index, version, ref, time.perf_counter())
+    def _start(self, call: "_Call") -> None:
+        call.started = time.perf_counter()
+        ref = self.handles[call.w].run.remote(call.index, call.version, [call.weights])  # a list: not fetched
+        self._in_flight[ref] = call
 
     def receive(self) -> tuple[int, int, Any]:
         """(actor, weights version, episode) of the next episode to finish."""
         ray = self.ray
         while True:
-            [call], _ = ray.wait(list(self._in_flight), num_returns=1)
-            w, index, version, ref, t0 = self._in_flight.pop(call)
+            now = time.perf_counter()
+            for call in [c for c in self._retry if c.due <= now]:
+                self._retry.remove(call)
+                self._start(call)
+            timeout = min(c.due for c in self._retry) - now if self._retry else None
+            if not self._in_flight:
+                time.sleep(max(timeout or 0.0, 0.0))
+                continue
+            ready, _ = ray.wait(list(self._in_flight), num_returns=1, timeout=timeout)
+            if not ready:
+                continue
+            call = self._in_flight.pop(ready[0])
             try:
-                got_version, episode, timing = ray.get(call)
-            except ray.exceptions.ActorDiedError as exc:
-                raise MbrlError(f"Ray actor {w} died and was not restarted (at most {MAX_RESTARTS} restarts): "
-                                f"{_first_line(exc)}") from None
-            except ray.exceptions.RayActorError as exc:  # its process died; Ray restarts it
-                self.restarts[w] += 1
-                if self.restarts[w] > MAX_RESTARTS + 1:
-                    raise MbrlError(f"Ray actor {w} keeps failing ({self.restarts[w]} times): "
-                                    f"{_first_line(exc)}") from None
-                self.on_fault({"actor": w, "episode": index, "weights_version": version,
-                               "restarts": self.restarts[w], "error": _first_line(exc)})
-                self._start(w, index, version, ref)  # the same episode again, same weights
+                version, episode, timing = ray.get(ready[0])
+            except ray.exceptions.ActorDiedError as exc:  # out of restarts (or killed for good)
+                raise MbrlError(f"Ray actor {call.w} died and was not restarted (at most {MAX_RESTARTS} "
+                                f"restarts): {_first_line(exc)}") from None
+            except ray.exceptions.RayActorError as exc:  # its process died: Ray restarts the actor
+                self._failed(call, exc)
                 continue
             except ray.exceptions.RayTaskError as exc:
                 cause = exc.cause
                 message = str(cause) if isinstance(cause, MbrlError) else _first_line(cause)
-                raise MbrlError(f"actor {w} failed: {message}") from None
-            self.timings.append({**timing, "round_trip_s": time.perf_counter() - t0})
-            return w, got_version, episode
+                raise MbrlError(f"actor {call.w} failed: {message}") from None
+            self.timings.append({**timing, "round_trip_s": time.perf_counter() - call.started})
+            return call.w, version, episode
+
+    def _failed(self, call: "_Call", exc: BaseException) -> None:
+        """The episode's actor died (a fault, reported once) or is still restarting: try it again soon."""
+        now = time.perf_counter()
+        if call.since is None:
+            call.since = now
+            self.restarts[call.w] += 1
+            self.on_fault({"actor": call.w, "episode": call.index, "weights_version": call.version,
+                           "restarts": self.restarts[call.w], "error": _first_line(exc)})
+        elif now - call.since > self.RESTART_TIMEOUT_S:
+            raise MbrlError(f"Ray actor {call.w} did not come back within {self.RESTART_TIMEOUT_S:g} s: "
+                            f"{_first_line(exc)}")
+        call.due = now + self.RETRY_S
+        self._retry.append(call)  # the same episode, the same weights version
 
     def pids(self) -> list[int]:
         return self.ray.get([h.pid.remote() for h in self.handles])
 
     def close(self) -> None:
-        for call in list(self._in_flight):
+        for ref in list(self._in_flight):
             with contextlib.suppress(Exception):
-                self.ray.cancel(call, force=True)
+                self.ray.cancel(ref, force=True)
         for handle in self.handles:
             with contextlib.suppress(Exception):
                 self.ray.kill(handle, no_restart=True)
         self._in_flight.clear()
+
+
+@dataclass
+class _Call:
+    """One episode asked of an actor."""
+
+    w: int
+    index: int
+    version: int
+    weights: Any  # the object ref of that version's weights
+    started: float = 0.0
+    since: float | None = None  # when its actor was first found dead
+    due: float = 0.0  # when to try again
