@@ -229,13 +229,14 @@ class _RemoteActor:
         import ray
 
         start = time.perf_counter()
-        if version != self.version:
+        fetch = version != self.version
+        if fetch:
             self.actor.load_weights(_tensors(ray.get(box[0])))
             self.version = version
         pulled = time.perf_counter()
         episode = self.actor.run_episode(None, index)  # None: the weights just loaded
         done = time.perf_counter()
-        return version, episode, {"pull_s": pulled - start, "episode_s": done - pulled}
+        return version, episode, {"pulled": int(fetch), "pull_s": pulled - start, "episode_s": done - pulled}
 
     def pid(self) -> int:
         return os.getpid()
@@ -272,11 +273,13 @@ class RayActors:
         self._in_flight: dict[Any, _Call] = {}
         self._retry: list[_Call] = []  # episodes whose actor is restarting, tried again at `due`
         self.restarts = [0] * n
-        self.timings: list[dict[str, float]] = []  # per episode: pull_s, episode_s, round_trip_s
+        self.puts = 0  # weights versions put into the object store
+        self.timings: list[dict[str, float]] = []  # per episode: pulled, pull_s, episode_s, round_trip_s
 
     def submit(self, w: int, index: int, version: int, weights: Any) -> None:
         if self._published is None or self._published[0] != version:
             self._published = (version, self.ray.put(plain_weights(weights)))
+            self.puts += 1
         self._start(_Call(w, index, version, self._published[1]))
 
     def _start(self, call: "_Call") -> None:

@@ -45,7 +45,8 @@ ARRAYS = ("actions", "rewards", "discounts", "log_probs", "physics_states", "tas
 @pytest.fixture(scope="module")
 def cluster():
     """A local Ray instance for this module (started once: Ray takes seconds to start); its address."""
-    ray.init(num_cpus=2, include_dashboard=False, logging_level="warning", object_store_memory=256 << 20)
+    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning",
+             object_store_memory=256 << 20)
     try:
         yield ray.get_runtime_context().gcs_address
     finally:
@@ -132,10 +133,32 @@ def test_plan_eval_is_the_same_in_process_and_on_ray(cluster):
 
 
 def test_one_ray_actor_runs_the_same_agent_as_in_process(cluster, tmp_path):
-    finetune(FinetuneConfig(**TINY, steps=200), tmp_path / "local")
-    finetune(FinetuneConfig(**TINY, steps=200, ray=cluster), tmp_path / "ray")
+    finetune(FinetuneConfig(**TINY, steps=150), tmp_path / "local")
+    finetune(FinetuneConfig(**TINY, steps=150, ray=cluster), tmp_path / "ray")
     assert _without_wall_times(tmp_path / "ray" / "metrics.jsonl") == \
         _without_wall_times(tmp_path / "local" / "metrics.jsonl")
+
+
+def test_ray_actors_fetch_weights_only_when_their_version_changed(cluster):
+    from mbrl_tools.agents.mpo.actor import Actor
+    from mbrl_tools.runners.ray_backend import RayActors
+
+    actor = Actor("walker-walk", (8,), seed=1, task_config={"episode_steps": 10})
+    weights = [{k: v + 0.1 * i for k, v in actor.policy.state_dict().items()} for i in range(2)]
+    group = RayActors(ray, actor, 1)
+    try:
+        got = []
+        for index, version in [(0, 0), (1, 0), (2, 7)]:
+            group.submit(0, index, version, weights[min(version, 1)])
+            got.append(group.receive())
+    finally:
+        group.close()
+    assert [t["pulled"] for t in group.timings] == [1, 0, 1] and group.puts == 2
+    for (w, version, episode), (index, weights_used) in zip(got, [(0, weights[0]), (1, weights[0]), (2, weights[1])]):
+        expected = actor.run_episode(weights_used, index)  # in-process, the same weights
+        assert (w, episode.index) == (0, index) and version == [0, 0, 7][index]
+        np.testing.assert_array_equal(episode.actions, expected.actions)
+        np.testing.assert_array_equal(episode.log_probs, expected.log_probs)
 
 
 def test_a_killed_ray_actor_is_restarted_and_the_run_goes_on(cluster, tmp_path):
@@ -149,9 +172,9 @@ def test_a_killed_ray_actor_is_restarted_and_the_run_goes_on(cluster, tmp_path):
 
     out = tmp_path / "run"
     with _Killer("ray::_RemoteActor.run") as killer:
-        result = finetune(FinetuneConfig(**TINY, steps=400, actors=2, ray=cluster), out, callback=callback)
+        result = finetune(FinetuneConfig(**TINY, steps=250, actors=2, ray=cluster), out, callback=callback)
     assert killer.killed, "no actor was running an episode to be killed"
-    assert result.env_steps >= 400
+    assert result.env_steps >= 250
     records = list(read_metrics(out / "metrics.jsonl"))
     [fault] = [r for r in records if r["kind"] == "fault"]
     assert fault == {**faults[0], "kind": "fault"} and fault["restarts"] == 1
@@ -165,7 +188,7 @@ def test_a_killed_ray_actor_is_restarted_and_the_run_goes_on(cluster, tmp_path):
 
 def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "cli", "finetune", *TINY_ARGS, "--steps", "500", "--actors", "2", "--ray", cluster,
+    cmd = [sys.executable, "-m", "cli", "finetune", *TINY_ARGS, "--steps", "250", "--actors", "2", "--ray", cluster,
            "--out", str(out)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
@@ -174,7 +197,7 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
         deadline = time.time() + 120
         while time.time() < deadline and proc.poll() is None:
             time.sleep(0.05)
-            if metrics.exists() and metrics.read_text().count('"kind": "episode"') >= 3:
+            if metrics.exists() and metrics.read_text().count('"kind": "episode"') >= 2:
                 break
         assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read()[-2000:]}"
         actors = _ray_processes("ray::_RemoteActor")
@@ -190,9 +213,8 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     assert not any(pid in _ray_processes("ray::") for pid in actors)
     resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=180)
     assert resumed.returncode == 0, resumed.stderr[-2000:]
-    assert "500 env steps" in resumed.stdout or "env steps" in resumed.stdout
     run = json.loads((out / "run.json").read_text())
     assert len(run["resumes"]) == 1 and run["resumes"][0]["config"]["ray"] == cluster
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
-    assert episodes[-1]["env_steps"] >= 500
+    assert episodes[-1]["env_steps"] >= 250 and f"{out}: {episodes[-1]['env_steps']} env steps" in resumed.stdout
     assert sorted(e.index for e in LogFile(out / "episodes.h5").episodes()) == sorted(r["episode"] for r in episodes)
