@@ -6,9 +6,10 @@
 One local Ray instance (2 CPUs, 127.0.0.1; its start-up is reported, not counted), then:
 
   collect   env steps/s of `collect` (Gaussian policy) on the pool with 1 and 2 worker
-            processes and on Ray with 1 and 2 tasks in flight. Pool timings include
-            spawning the workers (every command pays it); Ray's include task submission
-            on warm workers (a cluster's are up).
+            processes and on Ray with 1 and 2 tasks in flight, in steady state (from the
+            moment every worker finished its first episode to the last episode); the
+            rate with start-up included (spawning pool workers, Ray workers importing
+            the task) beside it.
   agent     actor env steps/s of `finetune` (MPO, small networks so that the learner is not
             the bottleneck: rate limit 8 env steps per learner step) with 1 actor in-process,
             2 pool actor processes, and 1 and 2 Ray actors; measured between the second
@@ -20,6 +21,8 @@ One local Ray instance (2 CPUs, 127.0.0.1; its start-up is reported, not counted
             episode's time; and an empty task's round trip.
   learner   one MPO learner step at the paper's size (benchmarks/agent.py, 1 thread), for
             the estimate below.
+  mpc-actor env steps/s of one MPC actor planning at every step (SMC S 250 H 10 over a
+            learned Ant model, benchmarks/agent.py, 1 thread).
 
 Timings are on a shared 2-core machine (other jobs run): compare ratios within one run.
 
@@ -59,18 +62,23 @@ def rows_collect(args, address: str) -> list[dict]:
     from mbrl_tools.stages.collect import collect
 
     rows = []
-    with tempfile.TemporaryDirectory() as tmp:  # warm Ray's two workers up (imports, the task), as on a running cluster
-        collect(args.task, "gaussian:1.0", 2, Path(tmp) / "log.h5", ray=address, task_config={"episode_steps": 5})
     runs = [("pool", 1, None), ("pool", 2, None), ("ray", 1, address), ("ray", 2, address)]
     for backend, workers, ray in runs:
+        if ray is not None and workers == 1:  # warm both Ray workers up first (imports, task), as on a running cluster
+            with tempfile.TemporaryDirectory() as tmp:
+                collect(args.task, "gaussian:1.0", 4, Path(tmp) / "log.h5", workers=2, ray=ray,
+                        task_config={"episode_steps": 50})
+        done: list[float] = []
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
             collect(args.task, "gaussian:1.0", args.episodes, Path(tmp) / "log.h5", seed=1, workers=workers,
-                    ray=ray, task_config={"episode_steps": args.episode_steps})
+                    ray=ray, task_config={"episode_steps": args.episode_steps},
+                    on_episode=lambda episode: done.append(time.perf_counter()))
             seconds = time.perf_counter() - start
-        steps = args.episodes * args.episode_steps
+        k = max(workers, 1)  # from the k-th finished episode on: every worker is past its start-up
+        steady = (len(done) - k) * args.episode_steps / max(done[-1] - done[k - 1], 1e-9)
         rows.append({"row": "collect", "backend": backend, "workers": workers, "seconds": seconds,
-                     "env_steps_per_s": steps / seconds})
+                     "env_steps_per_s": steady, "with_start_up": args.episodes * args.episode_steps / seconds})
         print_row(rows[-1], args)
     return rows
 
@@ -95,9 +103,6 @@ def rows_agent(args, address: str) -> list[dict]:
 
 def rows_overhead(args, ray) -> list[dict]:
     """Ray's cost per episode, measured with RayActors on the agent's actor."""
-    import numpy as np
-    import torch
-
     from mbrl_tools.agents.mpo.actor import Actor
     from mbrl_tools.runners.ray_backend import RayActors, plain_weights
 
@@ -141,7 +146,6 @@ def rows_overhead(args, ray) -> list[dict]:
            "weights_put_ms": 1e3 * put, "empty_task_ms": 1e3 * statistics.median(empty),
            "overhead_fraction": total / episode}
     print_row(row, args)
-    del np, torch
     return [row]
 
 
@@ -153,24 +157,66 @@ def rows_learner(args) -> list[dict]:
     row = time_learner(MPOConfig(), "fp32", 1, 256, 10, warmup=1, steps=2 if args.quick else 4)
     row = {"row": "learner", "backend": "cpu, 1 thread", "preset": "paper", "step_ms": 1e3 / row["steps_per_s"]}
     print_row(row, args)
+    return [row, row_checkpoint(args)]
+
+
+def row_checkpoint(args) -> dict:
+    """The learner's part of agent.pt at the paper's size, which finetune writes after every episode."""
+    from agent import ant_spec
+
+    from mbrl_tools.agents.mpo.config import MPOConfig
+    from mbrl_tools.agents.mpo.learner import MPOLearner
+    from mbrl_tools.core.artifacts import save_checkpoint
+
+    learner = MPOLearner(ant_spec(), MPOConfig())
+    times = []
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "agent.pt"
+        for _ in range(3):
+            t = time.perf_counter()
+            save_checkpoint(path, {"kind": "agent"}, {"learner": learner.state_dict()})
+            times.append(time.perf_counter() - t)
+        mb = path.stat().st_size / 1e6
+    row = {"row": "checkpoint", "backend": "agent.pt", "preset": "paper", "mb": mb,
+           "write_ms": 1e3 * statistics.median(times)}
+    print_row(row, args)
+    return row
+
+
+def rows_mpc_actor(args) -> list[dict]:
+    from agent import rows_mpc_actor as measure  # benchmarks/agent.py: SMC S 250 H 10, p_plan 1, 1 thread
+
+    row = measure(argparse.Namespace(quick=True, threads=[1], length=10, json=True))[0]
+    row = {"row": "mpc-actor", "backend": "cpu, 1 thread", "preset": "S250H10 p_plan 1",
+           "env_steps_per_s": row["steps_per_s"], "plan_ms": row["plan_ms"]}
+    print_row(row, args)
     return [row]
 
 
 def estimate(rows: list[dict], actors: int = 64, steps_per_update: int = 8) -> dict:
-    """Actor throughput and learner load at `actors` Ray actors, from the measured rows."""
-    one = next(r for r in rows if r["row"] == "agent" and r["backend"] == "ray" and r["workers"] == 1)
+    """Actor throughput and learner load at `actors` Ray actors (1 CPU each), from the measured rows."""
     overhead = next(r for r in rows if r["row"] == "overhead")
     learner = next(r for r in rows if r["row"] == "learner")
-    # one Ray actor's rate already pays the overhead and the learner's share of a core here;
-    # per actor on its own core: the episode time alone, plus Ray's per-episode costs
-    per_actor = overhead["episode_steps"] / (overhead["episode_ms"] / 1e3) / (1 + overhead["overhead_fraction"])
-    env = actors * per_actor
-    need = env / steps_per_update
+    checkpoint = next(r for r in rows if r["row"] == "checkpoint")
+    mpc = next((r for r in rows if r["row"] == "mpc-actor"), None)
     have = 1e3 / learner["step_ms"]
-    return {"actors": actors, "per_actor_env_steps_per_s": per_actor, "measured_one_ray_actor": one["env_steps_per_s"],
-            "env_steps_per_s": env, "learner_steps_per_s_needed": need, "learner_step_ms_budget": 1e3 / need,
-            "learner_steps_per_s_paper_size_1_cpu": have,
-            "rate_limited_env_steps_per_s": min(env, have * steps_per_update)}
+    out = {"actors": actors, "overhead_fraction": overhead["overhead_fraction"],
+           "learner_steps_per_s_paper_size_1_cpu": have}
+    # per actor on its own core: the episode alone, plus Ray's per-episode costs
+    rates = {"mpo": overhead["episode_steps"] / (overhead["episode_ms"] / 1e3)}
+    if mpc is not None:
+        rates["mpc"] = mpc["env_steps_per_s"]
+    for name, rate in rates.items():
+        per_actor = rate / (1 + overhead["overhead_fraction"])
+        env = actors * per_actor
+        episodes = env / overhead["episode_steps"]  # episodes/s arriving at the learner
+        out[name] = {"per_actor_env_steps_per_s": per_actor, "env_steps_per_s": env,
+                     "learner_steps_per_s_needed": env / steps_per_update,
+                     "learner_step_ms_budget": 1e3 * steps_per_update / env,
+                     "rate_limited_env_steps_per_s": min(env, have * steps_per_update),
+                     "episodes_per_s": episodes, "weights_mb_per_s": episodes * overhead["weights_mb"],
+                     "checkpoint_share": episodes * checkpoint["write_ms"] / 1e3}
+    return out
 
 
 def print_row(row: dict, args) -> None:
@@ -183,7 +229,7 @@ def print_row(row: dict, args) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default="ant-walk-forward")
-    parser.add_argument("--episodes", type=int, default=8)
+    parser.add_argument("--episodes", type=int, default=12)
     parser.add_argument("--episode-steps", type=int, default=250)
     parser.add_argument("--agent-steps", type=int, default=2500)
     parser.add_argument("--overhead-episodes", type=int, default=10)
@@ -191,7 +237,7 @@ def main() -> None:
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     if args.quick:
-        args.episodes, args.episode_steps, args.agent_steps, args.overhead_episodes = 4, 100, 800, 5
+        args.episodes, args.episode_steps, args.agent_steps, args.overhead_episodes = 6, 100, 800, 5
     import torch
 
     torch.set_num_threads(1)
@@ -211,6 +257,7 @@ def main() -> None:
     finally:
         ray.shutdown()
     rows += rows_learner(args)
+    rows += rows_mpc_actor(args)
     est = estimate(rows)
     if args.json:
         print(json.dumps({"rows": rows, "estimate": est}, indent=2))
@@ -224,11 +271,17 @@ def main() -> None:
           f"weights fetch {o['weights_fetch_ms']:.1f} ms + put {o['weights_put_ms']:.1f} ms "
           f"({o['weights_mb']:.2f} MB), = {100 * o['overhead_fraction']:.2f}% of the episode; "
           f"empty task {o['empty_task_ms']:.1f} ms")
-    print(f"\nAt {est['actors']} actors: ~{est['env_steps_per_s']:,.0f} env steps/s "
-          f"({est['per_actor_env_steps_per_s']:.0f} per actor); the learner must do "
-          f"{est['learner_steps_per_s_needed']:.0f} steps/s ({est['learner_step_ms_budget']:.1f} ms per step); "
-          f"a paper-size step takes {1e3 / est['learner_steps_per_s_paper_size_1_cpu']:.0f} ms on 1 CPU thread here, "
-          f"so the rate limiter would hold the actors to ~{est['rate_limited_env_steps_per_s']:,.0f} env steps/s")
+    for name, label in (("mpo", "MPO actors (Gaussian policy)"), ("mpc", "MPC actors (SMC S 250 H 10, p_plan 1)")):
+        if name in est:
+            e = est[name]
+            print(f"\nAt {est['actors']} {label}: ~{e['env_steps_per_s']:,.0f} env steps/s "
+                  f"({e['per_actor_env_steps_per_s']:.1f} per actor); the learner must do "
+                  f"{e['learner_steps_per_s_needed']:,.1f} steps/s ({e['learner_step_ms_budget']:.1f} ms per step); "
+                  f"a paper-size step takes {1e3 / est['learner_steps_per_s_paper_size_1_cpu']:.0f} ms on 1 CPU "
+                  f"thread here, so the rate limiter would hold the actors to "
+                  f"~{e['rate_limited_env_steps_per_s']:,.0f} env steps/s. {e['episodes_per_s']:.1f} episodes/s "
+                  f"arrive ({e['weights_mb_per_s']:.1f} MB/s of weights fetched); agent.pt after each would "
+                  f"take {100 * e['checkpoint_share']:.0f}% of the learner's time")
 
 
 if __name__ == "__main__":
