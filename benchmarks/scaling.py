@@ -26,14 +26,28 @@ One local Ray instance (2 CPUs, 127.0.0.1; its start-up is reported, not counted
 
 Timings are on a shared 2-core machine (other jobs run): compare ratios within one run.
 
-Estimate at 64 actors (the paper's setup), from the numbers measured here (ant-walk-forward,
-Gaussian-policy MPO actor, 1 CPU per actor): see `estimate()`, printed at the end. With r
-the env steps/s of one actor on its own core and o the overhead fraction, 64 Ray actors
-give about 64 r (1 - o) env steps/s; at 8 env steps per learner step the learner must do
-64 r (1 - o) / 8 steps/s, i.e. each learner step may take at most 8 / (64 r (1 - o)) s;
-the measured paper-size learner step says how far from that one CPU learner is (the rate
-limiter then holds the actors back to the learner's pace: actor throughput = 8 x learner
-steps/s). Measured on this machine (2026-12, busy): see the final report of issue 12.
+Estimate at 64 actors (the paper's setup), from one run here (2026-12-14, 2 cores shared with
+other training jobs, load 4-10; `OMP_NUM_THREADS=1 .venv/bin/python benchmarks/scaling.py`,
+ant-walk-forward, 250-step episodes, 1 CPU per actor):
+
+  Ray costs about 9 ms per episode: 6.2 ms for the call (submission, the 250-step episode
+  back through the object store), 1.3 ms for an actor to fetch new weights and 1.9 ms for
+  the learner to put them (the paper's 256x3 policy, 0.58 MB), 2.8% of a 338 ms episode
+  (0.7% of a 1000-step one). A Gaussian-policy MPO actor runs ~740 env steps/s on its own
+  core, so 64 would produce ~46k env steps/s; at the rate limit of 8 env steps per learner
+  step that asks ~5,800 learner steps/s (0.17 ms per step), 184 episodes/s (agent.pt after
+  each: 20 ms, 4.8 MB, i.e. 3.7 s of writing per second) and ~110 MB/s of weight fetches.
+  No learner keeps that pace: a paper-size MPO step (batch 256 x T 10) took 1.6 s on one
+  CPU thread here, so the rate limiter holds the actors to 8 x the learner's steps/s
+  (~5 env steps/s with this learner) and 64 MPO actors would mostly wait; for them the
+  learner (an accelerator, and a checkpoint every K episodes instead of every one) is what
+  to scale, not the actors. MPC actors (SMC S 250, H 10, planning at every step) run ~9
+  env steps/s each: 64 give ~580 env steps/s, ~73 learner steps/s (13.7 ms per step),
+  2.3 episodes/s (agent.pt: 5% of the learner's time) and 1.4 MB/s of weights: Ray's
+  overhead is then negligible, and a learner at ~14 ms per step (a GPU, not one CPU
+  thread) would keep 64 planning actors busy. Throughput rows with 1 and 2 workers on
+  this 2-core machine are bound by its shared cores (the learner runs beside the actors),
+  so they show Ray costing about what the pool does, not the speed-up a cluster gives.
 """
 
 from __future__ import annotations
