@@ -33,7 +33,7 @@ ant-walk-forward, 250-step episodes, 1 CPU per actor):
   Ray costs about 9 ms per episode: 6.2 ms for the call (submission, the 250-step episode
   back through the object store), 1.3 ms for an actor to fetch new weights and 1.9 ms for
   the learner to put them (the paper's 256x3 policy, 0.58 MB), 2.8% of a 338 ms episode
-  (0.7% of a 1000-step one). A Gaussian-policy MPO actor runs ~740 env steps/s on its own
+  (0.7% of a 1000-step one). A Gaussian-policy MPO actor runs ~720 env steps/s on its own
   core, so 64 would produce ~46k env steps/s; at the rate limit of 8 env steps per learner
   step that asks ~5,800 learner steps/s (0.17 ms per step), 184 episodes/s (agent.pt after
   each: 20 ms, 4.8 MB, i.e. 3.7 s of writing per second) and ~110 MB/s of weight fetches.
