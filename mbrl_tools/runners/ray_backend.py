@@ -290,6 +290,8 @@ class RayActors:
     def receive(self) -> tuple[int, int, Any]:
         """(actor, weights version, episode) of the next episode to finish."""
         ray = self.ray
+        if not self._in_flight and not self._retry:
+            raise RuntimeError("receive() with no episode in flight")
         while True:
             now = time.perf_counter()
             for call in [c for c in self._retry if c.due <= now]:

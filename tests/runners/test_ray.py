@@ -27,6 +27,7 @@ except ImportError:
     pytest.skip("Ray is not installed (pip install -e '.[ray]')", allow_module_level=True)
 
 from mbrl_tools.agents.builder import PlannerSpec
+from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.runners.reaper import descendants
 from mbrl_tools.stages.collect import collect
@@ -98,9 +99,10 @@ def _without_wall_times(path):
 
 
 def test_collect_is_the_same_on_the_pool_and_on_ray_even_when_a_worker_dies(cluster, tmp_path):
+    """The pool with one worker (in-process; tests/stages/test_collect.py holds 1 and 2 workers equal)."""
     args = dict(task_name="walker-walk", policy_spec="gaussian:1.0", episodes=4, seed=5,
                 task_config={"episode_steps": 150})
-    collect(out=tmp_path / "pool.h5", workers=2, **args)
+    collect(out=tmp_path / "pool.h5", workers=1, **args)
     with _Killer("ray::_run_task") as killer:  # a worker in the middle of an episode
         killer.armed.set()
         result = collect(out=tmp_path / "ray.h5", ray=cluster, **args)
@@ -191,7 +193,9 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     cmd = [sys.executable, "-m", "cli", "finetune", *TINY_ARGS, "--steps", "250", "--actors", "2", "--ray", cluster,
            "--out", str(out)]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=env)
+    log = tmp_path / "stderr.txt"
+    with open(log, "w") as stderr:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=stderr, env=env)
     try:
         metrics = out / "metrics.jsonl"
         deadline = time.time() + 120
@@ -199,7 +203,7 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
             time.sleep(0.05)
             if metrics.exists() and metrics.read_text().count('"kind": "episode"') >= 2:
                 break
-        assert proc.poll() is None, f"the run ended before it could be killed: {proc.stderr.read()[-2000:]}"
+        assert proc.poll() is None, f"the run ended before it could be killed: {log.read_text()[-2000:]}"
         actors = _ray_processes("ray::_RemoteActor")
         assert len(actors) == 2
         os.kill(proc.pid, signal.SIGKILL)
@@ -211,10 +215,13 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     while time.time() < deadline and any(pid in _ray_processes("ray::") for pid in actors):
         time.sleep(0.2)
     assert not any(pid in _ray_processes("ray::") for pid in actors)
-    resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env, timeout=180)
-    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert load_checkpoint(out / "agent.pt", "agent")["state"]["counters"]["env_steps"] < 250
+    # the learner again, in this process: --resume continues the run on Ray
+    config = FinetuneConfig(**TINY, steps=250, actors=2, ray=cluster)
+    result = finetune(config, out, resume=True)
     run = json.loads((out / "run.json").read_text())
     assert len(run["resumes"]) == 1 and run["resumes"][0]["config"]["ray"] == cluster
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
-    assert episodes[-1]["env_steps"] >= 250 and f"{out}: {episodes[-1]['env_steps']} env steps" in resumed.stdout
+    assert result.env_steps == episodes[-1]["env_steps"] >= 250
     assert sorted(e.index for e in LogFile(out / "episodes.h5").episodes()) == sorted(r["episode"] for r in episodes)
+    assert all(r["weights_version"] <= r["learner_steps"] for r in episodes)
