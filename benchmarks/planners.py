@@ -1,6 +1,7 @@
 """Planner overhead: ms per planning call of SMC and CEM next to the bare work.
 
     .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T] [--model CKPT]
+                                            [--skip-simulator | --skip-learned] [--clock wall|cpu]
 
 On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (2000, 30):
 
@@ -12,10 +13,11 @@ On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (20
   vs the same model + proposal forward passes alone.
 
 Columns: planner ms (median per call), bare ms (the same work alone, calls interleaved
-with the planner's), ratio (target <= 1.25), and where the planner's time went:
-"planner's own" is the time outside the model and the proposal (sampling, weights,
-resampling, elites), and for the simulator the model's split into MuJoCo and the task's
-batched observation/reward functions (which the bare rollout does not compute).
+with the planner's), ratio (target: simulator SMC <= 1.15, issue 13), and where the
+planner's time went: "planner's own" is the time outside the model and the proposal
+(sampling, weights, resampling, elites), and for the simulator the model's split into
+stepping MuJoCo, MuJoCo's fields of the new states (`envs/mujoco_fields.py`) and the
+task's batched observation/reward functions (which the bare rollout does not compute).
 Ratios are measured in one run (the machine is shared: compare ratios, not seconds).
 `--model CKPT` adds the same rows for a trained dynamics checkpoint (models issue).
 """
@@ -83,15 +85,18 @@ class StandInModel(nn.Module):
         return {k: v.index_select(0, indices) for k, v in state.items()}
 
 
+CLOCK = time.perf_counter  # --clock cpu: time.process_time (the process's CPU time)
+
+
 def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) -> tuple[float, float]:
     """Median ms of `plan` and of `bare`, calls interleaved so that load changes hit both."""
     plan(), bare()  # warm up (thread pools, batches, allocator)
     times: tuple[list[float], list[float]] = ([], [])
     for _ in range(repeats):
         for fn, out in ((plan, times[0]), (bare, times[1])):
-            start = time.perf_counter()
+            start = CLOCK()
             fn()
-            out.append((time.perf_counter() - start) * 1e3)
+            out.append((CLOCK() - start) * 1e3)
     return statistics.median(times[0]), statistics.median(times[1])
 
 
@@ -127,12 +132,13 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
             ("SMC", smc, bare_smc),
             ("CEM", cem, lambda: ([bare_smc() for _ in range(CEM_ITERATIONS)], bare_one()))):
         seed, infos = iter(range(10**6)), []
-        model.timings.update(physics_ms=0.0, task_ms=0.0)
+        model.timings.update({k: 0.0 for k in model.timings})
         plan, base = paired_ms(lambda: infos.append(planner.act(model, env, observation, next(seed))[1]),
                                bare_fn, repeats)
         split = {k: v / (repeats + 1) for k, v in model.timings.items()}
         rows.append((f"simulator {name} S={samples} H={horizon}", plan, base,
                      f"planner's own {own_ms(infos):.1f} ms; in model: MuJoCo {split['physics_ms']:.1f} ms, "
+                     f"MuJoCo fields {split.get('fields_ms', 0.0):.1f} ms, "
                      f"task functions {split['task_ms']:.1f} ms"))
     return rows
 
@@ -209,7 +215,13 @@ def main() -> None:
                         "(fp32, bf16, auto) for the --model rows")
     parser.add_argument("--compile", action="store_true", help="also time the --model rows with torch.compile")
     parser.add_argument("--skip-simulator", action="store_true", help="learned-model rows only")
+    parser.add_argument("--skip-learned", action="store_true", help="simulator rows only")
+    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
+                        help="cpu: time calls by the process's CPU time (with --threads 1, less "
+                             "sensitive to other processes on a loaded machine)")
     args = parser.parse_args()
+    global CLOCK
+    CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     torch.set_num_threads(args.threads)
     task = make_task("ant-walk-forward", episode_steps=1000)
     env = task.make_env(seed=0)
@@ -223,12 +235,13 @@ def main() -> None:
 
     print(f"ant-walk-forward, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
           f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
-          "planner and bare calls interleaved")
+          f"planner and bare calls interleaved, {args.clock} clock")
     print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
         rows = [] if args.skip_simulator else simulator_rows(task, env, observation, samples, horizon, repeats,
                                                              args.threads)
-        rows += learned_rows(task, observation, samples, horizon, repeats)
+        if not args.skip_learned:
+            rows += learned_rows(task, observation, samples, horizon, repeats)
         if args.model:
             for precision in args.precision.split(","):
                 for compile in (False, True) if args.compile else (False,):

@@ -22,6 +22,7 @@ import dm_env
 import mujoco
 import numpy as np
 
+from mbrl_tools.envs.mujoco_fields import MujocoFields
 from mbrl_tools.envs.physics_state import get_state
 from mbrl_tools.core.spec import TaskSpec
 
@@ -102,9 +103,16 @@ class Environment:
 
 
 class Task(abc.ABC):
-    """A named task: its spec, an environment factory and batched functions."""
+    """A named task: its spec, an environment factory and batched functions.
+
+    `fields`: where the batched functions get MuJoCo's derived fields of the states they
+    are given (None: the task computes its kinematics itself, in numpy). A planner model
+    computes the fields of the states it stepped there first, on its own threads; the
+    functions then find them (`MujocoFields` remembers the last few batches).
+    """
 
     spec: TaskSpec
+    fields: MujocoFields | None = None
 
     @abc.abstractmethod
     def make_env(self, seed: int) -> Environment:
@@ -123,6 +131,11 @@ class Task(abc.ABC):
                        actions: np.ndarray) -> np.ndarray:
         """The reward planners optimise; by default the task reward."""
         return self.reward(physics_states, task_states, actions)
+
+    def controls(self, actions: np.ndarray) -> np.ndarray:
+        """MuJoCo controls [..., nu] of actions [..., action_size]: what the environment's
+        step writes into `ctrl` (batched); by default the actions themselves."""
+        return actions
 
     def next_task_state(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
         """Deterministic part of the task-state transition; by default constant."""

@@ -1,10 +1,11 @@
 """The embodiment interface of the GTTP tasks and the pose builder.
 
 An `Embodiment` is a compiled robot-on-a-floor model with the indices the tasks need
-(actuated joints, root free joint, bodies, end effectors), its proprioception computed
-two independent ways (batched from state vectors via `BatchedKinematics`, and from a
-live MuJoCo `data` via sensors and MuJoCo's own kinematics, as the environment does),
-its action mapping, and its fall rule. Each robot's lives in its own package
+(actuated joints, root free joint, bodies, end effectors), its proprioception as one
+batched function of MuJoCo's fields (`proprio_fields`: a live MjData in the environment,
+as a batch of one, or a batch of states whose fields `MujocoFields` computed, in the
+planners: one formula, so both give the same bits), its action mapping, and its fall
+rule. Each robot's lives in its own package
 (`envs/ant/embodiment.py`, `envs/op3/embodiment.py`); `envs/embodiments.py` names them.
 """
 
@@ -16,6 +17,7 @@ import mujoco
 import numpy as np
 
 from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
+from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.core.spec import ObsGroup
 
 
@@ -40,7 +42,8 @@ class Embodiment:
     mass_multiplier: float  # m_robot of appendix A.2
 
     def __post_init__(self) -> None:
-        self.kin = BatchedKinematics(self.model)
+        self.kin = BatchedKinematics(self.model)  # numpy, for logged states (poses, kinematics model)
+        self.fields = MujocoFields(self.model)
         self.robot_bodies = self.kin.subtree_bodies(self.root_body)
 
     @property
@@ -48,11 +51,18 @@ class Embodiment:
         return len(self.joint_qpos)
 
     # Implemented by each embodiment.
-    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
+    def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
+        """The proprioceptive groups [B, ...] of a batch of MuJoCo fields (fresh arrays)."""
         raise NotImplementedError
 
+    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], FieldsBatch]:
+        """Proprioception of full physics states [B, n], and their fields."""
+        fields = self.fields.compute(states)
+        return self.proprio_fields(fields), fields
+
     def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        raise NotImplementedError
+        """Proprioception of a live MjData (after a step: its fields are the new state's)."""
+        return {k: v[0] for k, v in self.proprio_fields(FieldsBatch.of_data(data)).items()}
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError

@@ -60,7 +60,7 @@ from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.embodiments import get_embodiment
-from mbrl_tools.envs.kinematics import KinematicsBatch
+from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
@@ -144,72 +144,75 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
-def features_from_kinematics(body: Embodiment, states: np.ndarray, kin: KinematicsBatch) -> PoseFeatures:
-    """Batched features (numpy kinematics) of full physics states."""
-    layout = body.kin.layout
-    bodies = _pose_bodies(body)
+def features_from_fields(body: Embodiment, fields: FieldsBatch, joints_vel: np.ndarray | None = None) -> PoseFeatures:
+    """Features [B, ...] of a batch of MuJoCo fields (a live MjData, or states' `MujocoFields`)."""
+    bodies, take = _pose_bodies(body), FieldsBatch.take
     return PoseFeatures(
-        root_pos=kin.xpos[:, body.torso], body_pos=kin.xpos[:, bodies], body_quat=kin.xquat[:, bodies],
-        com=body.com_batch(kin), app=body.sites_batch(kin, body.end_effectors),
-        joints=layout.get(states, "qpos")[:, body.joint_qpos], joints_vel=layout.get(states, "qvel")[:, body.joint_dof])
-
-
-def features_from_data(body: Embodiment, data: mujoco.MjData, joints_vel: np.ndarray | None = None) -> PoseFeatures:
-    """Features of a live MjData (MuJoCo's own kinematics and subtree COM), batch of 1."""
-    bodies = _pose_bodies(body)
-    vel = data.qvel[body.joint_dof] if joints_vel is None else joints_vel
-    return PoseFeatures(
-        root_pos=data.xpos[body.torso][None].copy(), body_pos=data.xpos[bodies][None].copy(),
-        body_quat=data.xquat[bodies][None].copy(), com=data.subtree_com[body.root_body][None].copy(),
-        app=data.site_xpos[body.end_effectors][None].copy(), joints=data.qpos[body.joint_qpos][None].copy(),
-        joints_vel=np.asarray(vel, dtype=np.float64)[None].copy())
+        root_pos=fields.xpos[:, body.torso], body_pos=take(fields.xpos, bodies), body_quat=take(fields.xquat, bodies),
+        com=fields.subtree_com[:, body.root_body], app=take(fields.site_xpos, body.end_effectors),
+        joints=take(fields.qpos, body.joint_qpos),
+        joints_vel=take(fields.qvel, body.joint_dof) if joints_vel is None else np.asarray(joints_vel, np.float64)[None])
 
 
 def _canonical(q: np.ndarray) -> np.ndarray:
     return q * np.where(q[..., :1] < 0, -1.0, 1.0)
 
 
+def relative_quats(agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
+    """conj(q_b) q_b_ref [B, nb+1, 4]: each pose body's rotation to its target (body frame).
+
+    The dense reward's angles and the task observation's quaternions both read it, so an
+    environment step computes it once."""
+    return geo.quat_mul(geo.quat_conj(agent.body_quat), target.body_quat)
+
+
 def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Rotation angle between orientations a and b (the paper's |a (-) b|)."""
-    rel = geo.quat_mul(geo.quat_conj(a), b)
+    return _rel_angle(geo.quat_mul(geo.quat_conj(a), b))
+
+
+def _rel_angle(rel: np.ndarray) -> np.ndarray:
     return 2.0 * np.arctan2(_norm(rel[..., 1:]), np.abs(rel[..., 0]))
 
 
-def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
-    """r_dense [B] of appendix A.2."""
+def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures,
+                 rel: np.ndarray | None = None) -> np.ndarray:
+    """r_dense [B] of appendix A.2 (`rel`: `relative_quats(agent, target)`, if computed)."""
     c = CONSTANTS[embodiment]
+    if rel is None:
+        rel = relative_quats(agent, target)
     d = _norm(agent.com - target.com)
-    angle2 = np.sum(quat_angle(agent.body_quat, target.body_quat) ** 2, axis=-1)
+    angle2 = np.add.reduce(_rel_angle(rel) ** 2, axis=-1)
     if embodiment == "ant":
         d_root = _norm(agent.root_pos - target.root_pos)
-        rel = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
-        r_pos = np.exp(-0.85 * np.sum(rel ** 2, axis=(-1, -2)))
+        rel_pos = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
+        r_pos = np.exp(-0.85 * np.sum(rel_pos ** 2, axis=(-1, -2)))
         r_quat = np.exp(-4.0 * angle2)
         r_pose = 0.5 * np.exp(-d_root) * (0.4 * r_pos + 0.6 * r_quat) + 0.5 * np.exp(-0.1 * d_root)
     else:
         r_com = np.exp(-40.0 * d ** 2)
-        r_vel = np.exp(-0.1 * np.sum((agent.joints_vel - target.joints_vel) ** 2, axis=-1))
-        rel = (agent.app - agent.root_pos[:, None]) - (target.app - target.root_pos[:, None])
-        r_app = np.exp(-160.0 * np.sum(rel ** 2, axis=(-1, -2)))
+        r_vel = np.exp(-0.1 * np.add.reduce((agent.joints_vel - target.joints_vel) ** 2, axis=-1))
+        rel_app = (agent.app - agent.root_pos[:, None]) - (target.app - target.root_pos[:, None])
+        r_app = np.exp(-160.0 * np.sum(rel_app ** 2, axis=(-1, -2)))
         r_quat = np.exp(-2.0 * angle2)
         r_pose = 0.1 * r_com + 0.1 * r_vel + 0.15 * r_app + 0.65 * r_quat
     md = c.mass_multiplier * d
     return 0.6 * np.exp(-(md / 0.3) ** 2) * r_pose + 0.4 * np.exp(-(md / 2.0) ** 2)
 
 
-def task_observation(agent: PoseFeatures, target: PoseFeatures) -> Observation:
-    """The egocentric `target_*` groups [B, ...]."""
-    torso_quat = agent.body_quat[:, 0]
-    mat = geo.quat_to_mat(torso_quat)
-    rel_pos = geo.rotate_inverse(mat[:, None], target.body_pos[:, 1:] - agent.body_pos[:, 1:])
-    rel_quat = _canonical(geo.quat_mul(geo.quat_conj(agent.body_quat[:, 1:]), target.body_quat[:, 1:]))
+def task_observation(agent: PoseFeatures, target: PoseFeatures, torso_mat: np.ndarray,
+                     rel: np.ndarray | None = None) -> Observation:
+    """The egocentric `target_*` groups [B, ...]; `torso_mat` [B, 3, 3] is the torso's xmat."""
+    if rel is None:
+        rel = relative_quats(agent, target)
+    rel = _canonical(rel)
     batch = agent.joints.shape[0]
     return {
         "target_joints": target.joints - agent.joints,
-        "target_root_pos": geo.rotate_inverse(mat, target.root_pos - agent.root_pos),
-        "target_root_quat": _canonical(geo.quat_mul(geo.quat_conj(torso_quat), target.body_quat[:, 0])),
-        "target_bodies_pos": rel_pos.reshape(batch, -1),
-        "target_bodies_quat": rel_quat.reshape(batch, -1),
+        "target_root_pos": geo.to_frame(torso_mat, target.root_pos - agent.root_pos),
+        "target_root_quat": rel[:, 0],
+        "target_bodies_pos": ((target.body_pos[:, 1:] - agent.body_pos[:, 1:]) @ torso_mat).reshape(batch, -1),
+        "target_bodies_quat": rel[:, 1:].reshape(batch, -1),
     }
 
 
@@ -257,7 +260,8 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
-        self._agent_cache: PoseFeatures | None = None
+        self._agent_cache: tuple[FieldsBatch, PoseFeatures] | None = None
+        self._rel: tuple[PoseFeatures, np.ndarray] | None = None  # (target, relative_quats)
         self._target: PoseFeatures | None = None
 
     # -- target poses --------------------------------------------------------------------
@@ -287,7 +291,7 @@ class _GttpHooks:
         scratch.qpos[:] = qpos
         mujoco.mj_kinematics(body.model, scratch)
         mujoco.mj_comPos(body.model, scratch)
-        target = features_from_data(body, scratch, joints_vel)
+        target = features_from_fields(body, FieldsBatch.of_data(scratch), joints_vel)
         self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
         self._target = self.task.layout.target(self.state)
         physics.ghost_qpos = qpos
@@ -307,20 +311,27 @@ class _GttpHooks:
         physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
         self._agent_cache = None
 
-    def _agent(self, physics: Any) -> PoseFeatures:
-        # Reward and observation of one step read the same post-step physics.
+    def _agent(self, physics: Any) -> tuple[FieldsBatch, PoseFeatures, np.ndarray]:
+        """The post-step physics as a batch of one: fields, features, relative quaternions.
+
+        Reward and observation of one step read the same physics, so it is one pass a step
+        (the quaternions again when the step reached a target and a new one was sampled)."""
         if self._agent_cache is None:
-            self._agent_cache = features_from_data(self.body, physics.data.ptr)
-        return self._agent_cache
+            fields = FieldsBatch.of_data(physics.data.ptr)
+            self._agent_cache = (fields, features_from_fields(self.body, fields))
+            self._rel = None
+        fields, agent = self._agent_cache
+        if self._rel is None or self._rel[0] is not self._target:
+            self._rel = (self._target, relative_quats(agent, self._target))
+        return fields, agent, self._rel[1]
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
-        obs = self.body.proprio_data(physics.data.ptr)
-        task_obs = task_observation(self._agent(physics), self._target)
-        obs.update({k: v[0] for k, v in task_obs.items()})
-        return obs
+        fields, agent, rel = self._agent(physics)
+        return {k: v[0] for k, v in self.task.observe_fields(fields, agent, self._target, rel).items()}
 
     def reward(self, physics: Any) -> float:
-        dense = dense_reward(self.body.name, self._agent(physics), self._target)
+        _, agent, rel = self._agent(physics)
+        dense = dense_reward(self.body.name, agent, self._target, rel)
         counter = self.state[self.task.layout.slices["counter"]]
         self._counter, success = counter_update(self.body.name, dense, counter)
         self._success = bool(success[0])
@@ -385,18 +396,32 @@ class GttpTask(Task):
         return {"targets_reached": int(state[self.layout.slices["reached"]][0])}
 
     # -- batched functions ---------------------------------------------------------------
-    def _agent(self, physics_states: np.ndarray) -> tuple[Observation, PoseFeatures, KinematicsBatch]:
-        states = np.atleast_2d(physics_states)
-        obs, kin = self.body.proprio_batch(states)
-        return obs, features_from_kinematics(self.body, states, kin), kin
+    @property
+    def fields(self) -> MujocoFields:
+        return self.body.fields
 
-    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
-        obs, agent, _ = self._agent(physics_states)
-        obs.update(task_observation(agent, self.layout.target(task_states)))
+    def controls(self, actions: np.ndarray) -> np.ndarray:
+        return self.body.action_to_ctrl(actions)
+
+    def observe_fields(self, fields: FieldsBatch, agent: PoseFeatures, target: PoseFeatures,
+                       rel: np.ndarray) -> Observation:
+        """The observation [B, ...] of fields whose features are `agent` (the env's formula too)."""
+        obs = self.body.proprio_fields(fields)
+        torso_mat = fields.xmat[:, self.body.torso].reshape(-1, 3, 3)
+        obs.update(task_observation(agent, target, torso_mat, rel))
         return obs
 
+    def _agent(self, physics_states: np.ndarray) -> tuple[FieldsBatch, PoseFeatures]:
+        fields = self.body.fields.compute(physics_states)
+        return fields, features_from_fields(self.body, fields)
+
+    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
+        fields, agent = self._agent(physics_states)
+        target = self.layout.target(task_states)
+        return self.observe_fields(fields, agent, target, relative_quats(agent, target))
+
     def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        _, agent, _ = self._agent(physics_states)
+        _, agent = self._agent(physics_states)
         return dense_reward(self.body.name, agent, self.layout.target(task_states))
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -420,8 +445,9 @@ class GttpTask(Task):
         return out
 
     def terminated(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        obs, kin = self.body.proprio_batch(physics_states)
-        return self.body.fallen(kin.xpos[:, self.body.torso, 2], obs["world_zaxis"][:, 2])
+        fields = self.body.fields.compute(physics_states)
+        torso = self.body.torso
+        return self.body.fallen(fields.xpos[:, torso, 2], fields.xmat[:, torso, 8])
 
 
 def make_gttp_task(name: str, embodiment: str, **config: Any) -> GttpTask:

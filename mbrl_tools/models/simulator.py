@@ -37,6 +37,8 @@ INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 _FATAL_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
                                     mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
 
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
+
 
 @dataclass
 class SimulatorState:
@@ -79,9 +81,10 @@ class SimulatorModel:
         self.threads = threads or _default_threads()
         self._reward = task.reward if reward == "task" else task.planner_reward
         self._nsub = task.physics_steps_per_control
-        self._batches: dict[int, mj_batch.Batch] = {}
-        # Cumulative milliseconds in MuJoCo and in the task's batched functions (benchmarks).
-        self.timings = {"physics_ms": 0.0, "task_ms": 0.0}
+        self._batches: dict[int, tuple[mj_batch.Batch, np.ndarray]] = {}
+        # Cumulative milliseconds stepping MuJoCo, computing the task's MuJoCo fields of the
+        # new states, and in the task's batched functions (benchmarks).
+        self.timings = {"physics_ms": 0.0, "fields_ms": 0.0, "task_ms": 0.0}
         self._set_model(mj_model if mj_model is not None else getattr(task, "model"))
 
     def _set_model(self, mj_model: mujoco.MjModel) -> None:
@@ -93,9 +96,11 @@ class SimulatorModel:
             [np.arange(layout.slices[name].start, layout.slices[name].stop) for name in full.slices])
         self._nstate = layout.size
 
-    def _batch(self, n: int) -> mj_batch.Batch:
+    def _batch(self, n: int) -> tuple[mj_batch.Batch, np.ndarray]:
+        """A batch of n simulations and its controls (a view of the state rows)."""
         if n not in self._batches:
-            self._batches[n] = mj_batch.Batch(self._mj_model, n, nthread=min(self.threads, n))
+            batch = mj_batch.Batch(self._mj_model, n, nthread=min(self.threads, n))
+            self._batches[n] = (batch, batch.bind("ctrl"))
         return self._batches[n]
 
     # -- Model interface ----------------------------------------------------------------
@@ -151,39 +156,43 @@ class SimulatorModel:
         act = actions.detach().to("cpu", torch.float64).numpy()  # [S, H, nu]
         failed = state.failed | ~np.isfinite(act).all(axis=(1, 2))
         act = np.where(failed[:, None, None], 0.0, act)
-        b = self._batch(num)
+        controls = np.asarray(self.task.controls(act), np.float64)  # as the environment maps them
+        b, ctrl = self._batch(num)
         b.state[:] = state.rows
         warnings_before = b.warning[:, _FATAL_WARNINGS, 1].copy()
-        tic = time.perf_counter()
-        controls = np.repeat(act, self._nsub, axis=1)  # held constant over the substeps
-        try:
-            record = b.rollout(self._nsub * horizon, control=controls, record=(INTEGRATION,))[INTEGRATION]
-            rows = record[:, self._nsub - 1::self._nsub]  # [S, H, nstate] after each control step
-        except mj_batch.SimulationError as error:  # those rows kept their old state
-            failed[np.asarray(error.ids, dtype=int)] = True
-            rows = np.repeat(b.state.copy()[:, None], horizon, axis=1)
-        failed |= (b.warning[:, _FATAL_WARNINGS, 1] > warnings_before).any(axis=1)
-        toc = time.perf_counter()
-        physics = rows[..., self._full_index]  # [S, H, nphysics]
-        task_states = [state.task_states]
+        fields = self.task.fields
+        task_states, ended = state.task_states, state.terminated
+        rewards, terminated = [], []
         for t in range(horizon):
-            task_states.append(np.asarray(self.task.next_task_state(physics[:, t], task_states[-1]), np.float64))
-        before = np.stack(task_states[:-1], axis=1)  # task state at the start of each step
-        after = np.stack(task_states[1:], axis=1)
-        flat = lambda x: x.reshape(num * horizon, -1)  # noqa: E731
-        reward = np.asarray(self._reward(flat(physics), flat(before), flat(act)), np.float64).reshape(num, horizon)
-        ended = np.asarray(self.task.terminated(flat(physics), flat(after)), bool).reshape(num, horizon)
-        ended = np.logical_or.accumulate(np.concatenate([state.terminated[:, None], ended], axis=1), axis=1)
-        reward = np.where(ended[:, :-1], 0.0, reward)  # no reward after the episode has ended
-        reward = np.where(failed[:, None], np.nan, reward)
-        terminated = ended[:, 1:]
-        observation = self._to_torch(self.task.observe(physics[:, -1], after[:, -1]))
-        self.timings["physics_ms"] += (toc - tic) * 1e3
-        self.timings["task_ms"] += (time.perf_counter() - toc) * 1e3
-        new = SimulatorState(np.ascontiguousarray(rows[:, -1]), after[:, -1].copy(), terminated[:, -1].copy(),
-                             failed, observation)
+            tic = time.perf_counter()
+            ctrl[:] = controls[:, t]  # held constant over the substeps
+            try:
+                b.step(nstep=self._nsub)
+            except mj_batch.SimulationError as error:  # those rows kept their old state
+                failed[np.asarray(error.ids, dtype=int)] = True
+            rows = b.state.copy()
+            physics = np.take(rows, self._full_index, axis=1)
+            toc = time.perf_counter()
+            if fields is not None:  # MuJoCo's fields of the new states, on our threads, for the task
+                fields.compute(physics, threads=self.threads)
+            tac = time.perf_counter()
+            after = np.asarray(self.task.next_task_state(physics, task_states), np.float64)
+            reward = np.asarray(self._reward(physics, task_states, act[:, t]), np.float64)
+            rewards.append(np.where(ended, 0.0, reward))  # no reward after the episode has ended
+            ended = ended | np.asarray(self.task.terminated(physics, after), bool)
+            terminated.append(ended)
+            task_states = after
+            self.timings["physics_ms"] += (toc - tic) * 1e3
+            self.timings["fields_ms"] += (tac - toc) * 1e3
+            self.timings["task_ms"] += (time.perf_counter() - tac) * 1e3
+        tic = time.perf_counter()
+        failed |= (b.warning[:, _FATAL_WARNINGS, 1] > warnings_before).any(axis=1)
+        observation = self._to_torch(self.task.observe(physics, task_states))
+        self.timings["task_ms"] += (time.perf_counter() - tic) * 1e3
+        reward = np.where(failed[:, None], np.nan, np.stack(rewards, axis=1))
+        new = SimulatorState(rows, task_states.copy(), ended.copy(), failed, observation)
         reward_t = torch.as_tensor(reward, dtype=self.dtype, device=self.device)
-        terminated_t = torch.as_tensor(terminated, device=self.device)
+        terminated_t = torch.as_tensor(np.stack(terminated, axis=1), device=self.device)
         if squeeze:
             reward_t, terminated_t = reward_t[:, 0], terminated_t[:, 0]
         return Transition(new, observation, reward_t, terminated_t)
@@ -202,6 +211,7 @@ class SimulatorModel:
         return state.rows[:, self._full_index]
 
     def _to_torch(self, observation: dict[str, np.ndarray]) -> TensorObservation:
-        # np.array copies: the task's arrays may be read-only views of memoised kinematics.
-        return {k: torch.from_numpy(np.array(v, dtype=np.float64)).to(self.device, self.dtype)
+        # np.array copies: the task's arrays may be read-only views of memoised fields.
+        dtype = _NUMPY_DTYPES.get(self.dtype, np.float64)
+        return {k: torch.from_numpy(np.array(v, dtype=dtype)).to(self.device, self.dtype)
                 for k, v in observation.items()}

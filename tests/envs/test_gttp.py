@@ -30,12 +30,13 @@ def test_spec_dimensions(task):
 
 
 def test_batched_equals_env(task):
+    """Bit for bit: both read MuJoCo's fields through one formula (envs/mujoco_fields.py)."""
     env, states, tstates, obs, rewards, actions, discounts = env_episode(task, seed=5, std=0.3)
     batched = task.observe(states, tstates)
     for name in batched:
-        np.testing.assert_allclose(batched[name], np.array([o[name] for o in obs]), atol=1e-8, err_msg=name)
-    np.testing.assert_allclose(task.reward(states[1:], tstates[:-1], actions), rewards, atol=1e-8)
-    np.testing.assert_allclose(task.next_task_state(states[1:], tstates[:-1]), tstates[1:], atol=1e-12)
+        np.testing.assert_array_equal(batched[name], np.array([o[name] for o in obs]), err_msg=name)
+    np.testing.assert_array_equal(task.reward(states[1:], tstates[:-1], actions), rewards)
+    np.testing.assert_array_equal(task.next_task_state(states[1:], tstates[:-1]), tstates[1:])
     np.testing.assert_array_equal(task.terminated(states[1:], tstates[1:]), discounts == 0)
     assert env.episode_info() == {"targets_reached": 0}
     planner = task.planner_reward(states, tstates, None)

@@ -35,12 +35,13 @@ def test_walk_spec(direction):
 
 
 def test_walk_batched_equals_env():
+    """Bit for bit: both read MuJoCo's fields through one formula (envs/mujoco_fields.py)."""
     task = make_task("op3-walk-backward", episode_steps=40)
     _, states, tstates, obs, rewards, actions, discounts = env_episode(task, seed=3, std=0.15)
     batched = task.observe(states, tstates)
     for name in batched:
-        np.testing.assert_allclose(batched[name], np.array([o[name] for o in obs]), atol=1e-8, err_msg=name)
-    np.testing.assert_allclose(task.reward(states[1:], tstates[:-1], actions), rewards, atol=1e-8)
+        np.testing.assert_array_equal(batched[name], np.array([o[name] for o in obs]), err_msg=name)
+    np.testing.assert_array_equal(task.reward(states[1:], tstates[:-1], actions), rewards)
     np.testing.assert_array_equal(task.terminated(states[1:], tstates[1:]), discounts == 0)
 
 

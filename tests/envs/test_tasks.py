@@ -57,13 +57,16 @@ def test_batched_functions_equal_the_environment(name):
     obs, states, task_states, actions, rewards = _trajectory(task, 60)
     batched = task.observe(states, task_states)
     assert set(batched) == {g.name for g in task.spec.observation_groups}
+    # Tasks on MuJoCo's fields (envs/mujoco_fields.py) are bit-equal; numpy kinematics is not.
+    tol = {} if task.fields is not None else {"atol": 1e-9, "rtol": 1e-9}
+    check = np.testing.assert_allclose if tol else np.testing.assert_array_equal
     for group in task.spec.observation_groups:
         env_values = np.array([o[group.name] for o in obs])
         assert batched[group.name].shape == (len(states),) + group.shape
-        np.testing.assert_allclose(batched[group.name], env_values, atol=1e-9, rtol=1e-9, err_msg=group.name)
+        check(batched[group.name], env_values, err_msg=group.name, **tol)
     batched_reward = task.reward(states[1:], task_states[:-1], actions)
     assert batched_reward.shape == rewards.shape
-    np.testing.assert_allclose(batched_reward, rewards, atol=1e-9, rtol=1e-9)
+    check(batched_reward, rewards, **tol)
 
 
 def test_walking_reward_sign_follows_direction():

@@ -29,26 +29,46 @@ def test_is_a_model(task):
     assert isinstance(SimulatorModel(task), Model)
 
 
-def test_rollout_equals_env_step(task, env_after_warmup):
-    """Particles stepped with the env's actions match env.step to 1e-9 (in fact exactly)."""
-    env, timestep = env_after_warmup
-    model = SimulatorModel(task, dtype=torch.float64, threads=2)
-    num, steps = 4, 25
-    actions = np.random.default_rng(1).uniform(-1.2, 1.2, (steps, 8))  # beyond bounds: both clamp
+def _assert_steps_equal_env(model, env, timestep, actions, num):
+    """Particles stepped with the env's actions: physics, observations, rewards bit-equal."""
     state = model.start(env, timestep.observation, num)
     for name, value in timestep.observation.items():
-        np.testing.assert_allclose(model.observe(state)[name].numpy(), np.repeat(value[None], num, 0),
-                                   rtol=0, atol=1e-9, err_msg=name)
-    for t in range(steps):
-        state, obs, reward, terminated = model.step(state, torch.as_tensor(actions[t]).expand(num, 8))
-        timestep = env.step(actions[t])
-        np.testing.assert_allclose(model.physics_states(state), np.repeat(env.physics_state()[None], num, 0),
-                                   rtol=0, atol=1e-9, err_msg=f"physics at step {t}")
+        np.testing.assert_array_equal(model.observe(state)[name].numpy(), np.repeat(value[None], num, 0),
+                                      err_msg=name)
+    for t, action in enumerate(actions):
+        state, obs, reward, terminated = model.step(state, torch.as_tensor(action).expand(num, -1))
+        timestep = env.step(action)
+        np.testing.assert_array_equal(model.physics_states(state), np.repeat(env.physics_state()[None], num, 0),
+                                      err_msg=f"physics at step {t}")
         for name, value in timestep.observation.items():
-            np.testing.assert_allclose(obs[name].numpy(), np.repeat(value[None], num, 0), rtol=0, atol=1e-9,
-                                       err_msg=f"{name} at step {t}")
-        np.testing.assert_allclose(reward.numpy(), timestep.reward, rtol=0, atol=1e-9)
-        assert not terminated.any()
+            np.testing.assert_array_equal(obs[name].numpy(), np.repeat(value[None], num, 0),
+                                          err_msg=f"{name} at step {t}")
+        np.testing.assert_array_equal(reward.numpy(), np.full(num, timestep.reward))
+        np.testing.assert_array_equal(terminated.numpy(), np.full(num, timestep.discount == 0.0))
+        np.testing.assert_array_equal(state.task_states, np.repeat(env.task_state()[None], num, 0))
+        if timestep.last():
+            break
+
+
+def test_rollout_equals_env_step(task, env_after_warmup):
+    """Particles stepped with the env's actions match env.step exactly."""
+    env, timestep = env_after_warmup
+    model = SimulatorModel(task, dtype=torch.float64, threads=2)
+    actions = np.random.default_rng(1).uniform(-1.2, 1.2, (25, 8))  # beyond bounds: both clamp
+    _assert_steps_equal_env(model, env, timestep, actions, num=4)
+
+
+@pytest.mark.parametrize("name", ["ant-gttp", "op3-gttp", "op3-walk-forward"])
+def test_embodiment_tasks_equal_env_step(name):
+    """The task's action -> ctrl map (OP3: servo targets around the walking pose) is the env's."""
+    task = make_task(name, episode_steps=50)
+    env = task.make_env(seed=2)
+    timestep = env.reset()
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        timestep = env.step(rng.uniform(-0.3, 0.3, task.spec.action_size))
+    model = SimulatorModel(task, dtype=torch.float64, threads=2)
+    _assert_steps_equal_env(model, env, timestep, rng.uniform(-0.3, 0.3, (6, task.spec.action_size)), num=2)
 
 
 def test_step_is_functional_and_reorder_moves_whole_particles(task, env_after_warmup):

@@ -18,10 +18,9 @@ from dm_control.locomotion.arenas import Floor
 from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.core.spec import ObsGroup
-from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Observation
 from mbrl_tools.envs.embodiment import Embodiment
-from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
+from mbrl_tools.envs.mujoco_fields import FieldsBatch
 
 ANT_PHYSICS_DT = 0.005
 ANT_CONTROL_DT = 0.02
@@ -51,6 +50,7 @@ class AntBodyIndex:
 
     def __init__(self, physics: Any, walker: ant_walker.Ant):
         bind = physics.bind
+        model = physics.model.ptr
         self.torso = int(bind(walker.root_body).element_id)
         self.feet = np.array(bind(list(walker.end_effectors)).element_id, dtype=int)
         self.site = int(bind(walker.mjcf_model.sensor.velocimeter[0].site).element_id)
@@ -58,27 +58,42 @@ class AntBodyIndex:
         self.qpos = np.array(bind(joints).qposadr, dtype=int)
         self.dof = np.array(bind(joints).dofadr, dtype=int)
         self.bodies = np.array(bind(list(walker.bodies)).element_id, dtype=int)
+        self.velocimeter = _sensor_columns(model, "walker/torso_vel")
+        self.gyro = _sensor_columns(model, "walker/torso_gyro")
+        # dm_control's end_effectors_pos observable reads framepos sensors where the model
+        # has them (the walking tasks); the GTTP model has none and computes the same.
+        ends = [_sensor_columns(model, f"walker/{foot.name}_end_effector") for foot in walker.end_effectors]
+        self.end_effector_sensors = np.concatenate(ends) if all(len(e) for e in ends) else None
+        names = ["walker/torso_vel", "walker/torso_gyro"]
+        if self.end_effector_sensors is not None:
+            names += [f"walker/{foot.name}_end_effector" for foot in walker.end_effectors]
+        self.sensors = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name) for name in names]
 
 
-def ant_proprioception(kin_model: BatchedKinematics, ids: AntBodyIndex,
-                       physics_states: np.ndarray) -> tuple[Observation, Any]:
-    """The 37-D proprioceptive groups for a batch of states, plus the kinematics."""
-    kin = kin_model.compute(physics_states)
-    layout = kin_model.layout
-    qpos = layout.get(np.atleast_2d(physics_states), "qpos")
-    qvel = layout.get(np.atleast_2d(physics_states), "qvel")
-    site_pos, site_mat = kin_model.site_pose(kin, ids.site)
-    torso_mat = kin.xmat[:, ids.torso]
-    feet = kin.xpos[:, ids.feet] - kin.xpos[:, ids.torso, None]
-    obs = {
-        "joints_pos": qpos[:, ids.qpos],
-        "joints_vel": qvel[:, ids.dof],
-        "sensors_velocimeter": geo.rotate_inverse(site_mat, kin.point_velocity(ids.torso, site_pos)),
-        "sensors_gyro": geo.rotate_inverse(site_mat, kin.angvel[:, ids.torso]),
-        "end_effectors_pos": np.einsum("bji,bfj->bfi", torso_mat, feet).reshape(-1, 12),
-        "world_zaxis": torso_mat[:, 2, :],
+def _sensor_columns(model: mujoco.MjModel, name: str) -> np.ndarray:
+    """sensordata columns of a named sensor (empty if the model has no such sensor)."""
+    sensor = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name)
+    if sensor < 0:
+        return np.zeros(0, dtype=int)
+    return int(model.sensor_adr[sensor]) + np.arange(int(model.sensor_dim[sensor]))
+
+
+def ant_proprioception(ids: AntBodyIndex, fields: FieldsBatch) -> Observation:
+    """The 37-D proprioceptive groups of a batch (MuJoCo's fields), as the environment reads them."""
+    torso, take = ids.torso, FieldsBatch.take
+    if ids.end_effector_sensors is not None:
+        ends = take(fields.sensordata, ids.end_effector_sensors)
+    else:
+        feet = take(fields.xpos, ids.feet) - fields.xpos[:, torso, None]
+        ends = (feet @ fields.xmat[:, torso].reshape(-1, 3, 3)).reshape(-1, 12)
+    return {
+        "joints_pos": take(fields.qpos, ids.qpos),
+        "joints_vel": take(fields.qvel, ids.dof),
+        "sensors_velocimeter": take(fields.sensordata, ids.velocimeter),
+        "sensors_gyro": take(fields.sensordata, ids.gyro),
+        "end_effectors_pos": ends,
+        "world_zaxis": fields.xmat[:, torso, 6:9].copy(),
     }
-    return obs, kin
 
 
 class AntEmbodiment(Embodiment):
@@ -99,8 +114,6 @@ class AntEmbodiment(Embodiment):
         freejoint = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE][0]
         root = int(model.jnt_bodyid[freejoint])
         torso = self.ids.torso
-        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "walker/torso_gyro")])
-        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, "walker/torso_vel")])
         super().__init__(
             name="ant", model=model, physics_dt=ANT_PHYSICS_DT, control_dt=ANT_CONTROL_DT,
             proprio_groups=ANT_PROPRIO_GROUPS, root_body=root, torso=torso,
@@ -110,21 +123,8 @@ class AntEmbodiment(Embodiment):
             end_effectors=np.zeros(0, dtype=int),  # the Ant's pose reward has no r_app
             action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=1.0)
 
-    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
-        return ant_proprioception(self.kin, self.ids, states)
-
-    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        torso = self.ids.torso
-        mat = data.xmat[torso].reshape(3, 3)
-        feet = data.xpos[self.ids.feet] - data.xpos[torso]
-        return {
-            "joints_pos": data.qpos[self.joint_qpos].copy(),
-            "joints_vel": data.qvel[self.joint_dof].copy(),
-            "sensors_velocimeter": data.sensordata[self._vel:self._vel + 3].copy(),
-            "sensors_gyro": data.sensordata[self._gyro:self._gyro + 3].copy(),
-            "end_effectors_pos": (feet @ mat).reshape(12),
-            "world_zaxis": mat[2].copy(),
-        }
+    def proprio_fields(self, fields: FieldsBatch) -> Observation:
+        return ant_proprioception(self.ids, fields)
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         return np.clip(action, -1.0, 1.0)

@@ -26,7 +26,8 @@ from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.ant.embodiment import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS, AntBodyIndex,
                                             ant_proprioception, build_ant_walker)
 from mbrl_tools.envs.base import Environment, Observation, Task
-from mbrl_tools.envs.kinematics import BatchedKinematics
+from mbrl_tools.envs.mujoco_fields import MujocoFields
+from mbrl_tools.envs.physics_state import StateLayout
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 
 CORRIDOR_LENGTH = 400.0
@@ -103,7 +104,7 @@ class AntWalkTask(Task):
             recompile_mjcf_every_episode=False)
         physics = self._reference.physics
         self._ids = AntBodyIndex(physics, self._reference.task.walker)
-        self._kin = BatchedKinematics(physics.model.ptr)
+        self.fields = MujocoFields(physics.model.ptr, ("xpos", "xmat", "sensordata"), sensors=self._ids.sensors)
         self.spec = TaskSpec(
             name=name,
             embodiment="ant",
@@ -115,7 +116,7 @@ class AntWalkTask(Task):
             physics_dt=ANT_PHYSICS_DT,
             episode_steps=int(episode_steps),
             task_state_size=3,
-            physics_state_size=self._kin.layout.size,
+            physics_state_size=StateLayout.of(physics.model.ptr).size,
             config={"episode_steps": int(episode_steps), "joint_noise": joint_noise,
                     "yaw_noise": yaw_noise, "direction": direction},
         )
@@ -138,12 +139,14 @@ class AntWalkTask(Task):
         return self.direction.copy()
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
-        obs, kin = ant_proprioception(self._kin, self._ids, physics_states)
-        torso_mat = kin.xmat[:, self._ids.torso]
-        obs["target_direction"] = geo.rotate_inverse(torso_mat, np.atleast_2d(task_states)[:, :3])
+        fields = self.fields.compute(physics_states)
+        obs = ant_proprioception(self._ids, fields)
+        torso_mat = fields.xmat[:, self._ids.torso].reshape(-1, 3, 3)
+        # As `_egocentric_target` and `get_reward` compute them, row by row (same bits).
+        obs["target_direction"] = geo.to_frame(torso_mat, np.atleast_2d(task_states)[:, :3])
         return obs
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
                actions: np.ndarray) -> np.ndarray:
         obs = self.observe(physics_states, task_states)
-        return np.einsum("bi,bi->b", obs["sensors_velocimeter"], obs["target_direction"])
+        return geo.dot_rows(obs["sensors_velocimeter"], obs["target_direction"])

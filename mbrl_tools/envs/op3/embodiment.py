@@ -13,9 +13,8 @@ import mujoco
 import numpy as np
 
 from mbrl_tools.core.spec import ObsGroup
-from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.embodiment import Embodiment
-from mbrl_tools.envs.kinematics import KinematicsBatch
+from mbrl_tools.envs.mujoco_fields import FieldsBatch
 from mbrl_tools.envs.op3.assets import find_op3_dir
 
 OP3_PHYSICS_DT = 0.002
@@ -74,8 +73,8 @@ class Op3Embodiment(Embodiment):
         assert [int(model.actuator_trnid[a, 0]) for a in range(model.nu)] == joints
         self.torso = mujoco.mj_name2id(model, obj.mjOBJ_BODY, "body_link")
         self.torso_site = mujoco.mj_name2id(model, obj.mjOBJ_SITE, "torso")
-        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_gyro")])
-        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_vel")])
+        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_gyro")]) + np.arange(3)
+        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_vel")]) + np.arange(3)
         sites = np.array([mujoco.mj_name2id(model, obj.mjOBJ_SITE, s[0]) for s in _END_EFFECTORS])
         self.model_dir = str(find_op3_dir(model_path))
         super().__init__(
@@ -85,34 +84,17 @@ class Op3Embodiment(Embodiment):
             bodies=np.arange(self.torso + 1, model.nbody), end_effectors=sites,
             action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=4.0)
 
-    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
-        states = np.atleast_2d(states)
-        kin = self.kin.compute(states)
-        qpos = self.kin.layout.get(states, "qpos")
-        qvel = self.kin.layout.get(states, "qvel")
-        site_pos, site_mat = self.kin.site_pose(kin, self.torso_site)
-        torso_mat = kin.xmat[:, self.torso]
-        ends = self.sites_batch(kin, self.end_effectors) - kin.xpos[:, self.torso, None]
-        obs = {
-            "joints_pos": qpos[:, self.joint_qpos],
-            "joints_vel": qvel[:, self.joint_dof],
-            "sensors_velocimeter": geo.rotate_inverse(site_mat, kin.point_velocity(self.torso, site_pos)),
-            "sensors_gyro": geo.rotate_inverse(site_mat, kin.angvel[:, self.torso]),
-            "end_effectors_pos": np.einsum("bji,bfj->bfi", torso_mat, ends).reshape(-1, 15),
-            "world_zaxis": torso_mat[:, 2, :],
-        }
-        return obs, kin
-
-    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        mat = data.xmat[self.torso].reshape(3, 3)
-        ends = data.site_xpos[self.end_effectors] - data.xpos[self.torso]
+    def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
+        torso, take = self.torso, FieldsBatch.take
+        mat = fields.xmat[:, torso].reshape(-1, 3, 3)
+        ends = take(fields.site_xpos, self.end_effectors) - fields.xpos[:, torso, None]
         return {
-            "joints_pos": data.qpos[self.joint_qpos].copy(),
-            "joints_vel": data.qvel[self.joint_dof].copy(),
-            "sensors_velocimeter": data.sensordata[self._vel:self._vel + 3].copy(),
-            "sensors_gyro": data.sensordata[self._gyro:self._gyro + 3].copy(),
-            "end_effectors_pos": (ends @ mat).reshape(15),
-            "world_zaxis": mat[2].copy(),
+            "joints_pos": take(fields.qpos, self.joint_qpos),
+            "joints_vel": take(fields.qvel, self.joint_dof),
+            "sensors_velocimeter": take(fields.sensordata, self._vel),
+            "sensors_gyro": take(fields.sensordata, self._gyro),
+            "end_effectors_pos": (ends @ mat).reshape(-1, 15),
+            "world_zaxis": fields.xmat[:, torso, 6:9].copy(),
         }
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:

@@ -38,6 +38,7 @@ import numpy as np
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
+from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.op3.embodiment import (OP3_CONTROL_DT, OP3_PHYSICS_DT, OP3_PROPRIO_GROUPS, WALK_POSE,
                                             op3_embodiment)
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
@@ -67,10 +68,8 @@ class _WalkHooks:
         physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
-        data = physics.data.ptr
-        obs = self.body.proprio_data(data)
-        obs["target_direction"] = data.xmat[self.body.torso].reshape(3, 3).T @ self.task.direction
-        return obs
+        fields = FieldsBatch.of_data(physics.data.ptr)
+        return {k: v[0] for k, v in self.task.observe_fields(fields, self.task.direction[None]).items()}
 
     def reward(self, physics: Any) -> float:
         obs = self.observation(physics)
@@ -89,7 +88,7 @@ def walk_reward(velocimeter: np.ndarray, target_direction: np.ndarray,
                 joints: np.ndarray) -> np.ndarray:
     """v . e_target plus the small pose regulariser toward WALK_POSE, batched [B]."""
     pose = np.exp(-2.0 * np.sum((joints - WALK_POSE) ** 2, axis=-1) / len(WALK_POSE))
-    return np.einsum("bi,bi->b", velocimeter, target_direction) + WALK_POSE_WEIGHT * pose
+    return np.add.reduce(velocimeter * target_direction, axis=-1) + WALK_POSE_WEIGHT * pose
 
 
 def walk_reward_torch(velocimeter: Any, target_direction: Any, joints: Any) -> Any:
@@ -135,11 +134,22 @@ class Op3WalkTask(Task):
     def current_task_state(self, env: Environment) -> np.ndarray:
         return self.direction.copy()
 
-    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
-        obs, kin = self.body.proprio_batch(physics_states)
-        obs["target_direction"] = geo.rotate_inverse(kin.xmat[:, self.body.torso],
-                                                     np.atleast_2d(task_states)[:, :3])
+    @property
+    def fields(self) -> MujocoFields:
+        return self.body.fields
+
+    def controls(self, actions: np.ndarray) -> np.ndarray:
+        return self.body.action_to_ctrl(actions)
+
+    def observe_fields(self, fields: FieldsBatch, task_states: np.ndarray) -> Observation:
+        """The observation [B, ...] of MuJoCo fields (a live MjData too, as a batch of one)."""
+        obs = self.body.proprio_fields(fields)
+        torso_mat = fields.xmat[:, self.body.torso].reshape(-1, 3, 3)
+        obs["target_direction"] = geo.to_frame(torso_mat, np.atleast_2d(task_states)[:, :3])
         return obs
+
+    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
+        return self.observe_fields(self.body.fields.compute(physics_states), task_states)
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
                actions: np.ndarray) -> np.ndarray:
@@ -147,8 +157,9 @@ class Op3WalkTask(Task):
         return walk_reward(obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"])
 
     def terminated(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        obs, kin = self.body.proprio_batch(physics_states)
-        return self.body.fallen(kin.xpos[:, self.body.torso, 2], obs["world_zaxis"][:, 2])
+        fields = self.body.fields.compute(physics_states)
+        torso = self.body.torso
+        return self.body.fallen(fields.xpos[:, torso, 2], fields.xmat[:, torso, 8])
 
 
 def _action_spec(spec: TaskSpec) -> dm_env.specs.BoundedArray:
