@@ -37,10 +37,13 @@ class Environment:
     terminated by the task (discount 0).
     """
 
-    def __init__(self, task: "Task", dm_environment: Any, key_map: dict[str, str]):
+    def __init__(self, task: "Task", dm_environment: Any, key_map: dict[str, str] | None = None):
+        """`key_map`: dm_control observation key -> group name; None where the wrapped
+        environment already returns each group under its name as float64 of its shape
+        (the `PhysicsEnv` tasks), which is then passed on as it is."""
         self.task = task
         self._env = dm_environment
-        self._key_map = key_map  # dm_control key -> group name
+        self._key_map = key_map
         self._shapes = {g.name: g.shape for g in task.spec.observation_groups}
         self._steps = 0
 
@@ -62,6 +65,8 @@ class Environment:
         return self._env.physics.data.ptr
 
     def _convert(self, timestep: dm_env.TimeStep) -> dm_env.TimeStep:
+        if self._key_map is None:
+            return timestep
         raw = {self._key_map[k]: v for k, v in timestep.observation.items() if k in self._key_map}
         obs = {name: np.asarray(raw[name], dtype=np.float64).reshape(shape) for name, shape in self._shapes.items()}
         return timestep._replace(observation=obs)
@@ -85,11 +90,12 @@ class Environment:
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))
         self._steps += 1
-        if not timestep.last() and self._steps >= self.task.spec.episode_steps:
-            timestep = timestep._replace(step_type=dm_env.StepType.LAST)
+        step_type = timestep.step_type
+        if step_type != dm_env.StepType.LAST and self._steps >= self.task.spec.episode_steps:
+            step_type = dm_env.StepType.LAST
         reward = 0.0 if timestep.reward is None else float(timestep.reward)
         discount = 1.0 if timestep.discount is None else float(timestep.discount)
-        return timestep._replace(reward=reward, discount=discount)
+        return dm_env.TimeStep(step_type, reward, discount, timestep.observation)
 
     def physics_state(self) -> np.ndarray:
         return get_state(self.model, self.data)

@@ -60,9 +60,20 @@ class Embodiment:
         fields = self.fields.compute(states)
         return self.proprio_fields(fields), fields
 
+    def proprio_one(self, data: mujoco.MjData) -> list[float]:
+        """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
+        as one flat list in the groups' order, in Python floats: the same bits, without the
+        cost of numpy calls on a handful of numbers (the environment's step)."""
+        raise NotImplementedError
+
     def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        """Proprioception of a live MjData (after a step: its fields are the new state's)."""
-        return {k: v[0] for k, v in self.proprio_fields(FieldsBatch.of_data(data)).items()}
+        """Proprioception of a live MjData, groups as arrays (views of one)."""
+        values = np.array(self.proprio_one(data))
+        return {group.name: values[a:b] for group, (a, b) in zip(self.proprio_groups, self._group_bounds())}
+
+    def _group_bounds(self) -> list[tuple[int, int]]:
+        ends = np.cumsum([group.size for group in self.proprio_groups]).tolist()
+        return list(zip([0] + ends[:-1], ends))
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -70,6 +81,8 @@ class Embodiment:
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         """Controls that hold the joints at `joint_targets` (pose builder)."""
         raise NotImplementedError
+
+    can_fall = False  # whether `fallen` can be true (the env's step skips it otherwise)
 
     def fallen(self, root_height: np.ndarray, root_zaxis_z: np.ndarray) -> np.ndarray:
         """Whether the robot has fallen; never, by default."""

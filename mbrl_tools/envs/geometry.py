@@ -17,12 +17,10 @@ def _product_table(rows: list[list[tuple[int, int, float]]]) -> np.ndarray:
     return table
 
 
-# The Hamilton product and the rotation matrix as linear maps of the pairwise products:
-# one matmul instead of a dozen ufunc calls whose fixed cost dominates small batches. The
-# product is a matmul per leading index ([..., n, 16] @ [16, 4]), so one state's n
-# quaternions go through the same BLAS call alone or inside a batch: an environment's step
-# and a planner's batch get the same bits (tests/envs/test_gttp.py holds it).
-_SMALL = 512  # quaternions: quat_to_mat's table wins below ~700 here
+# Small batches (an environment's single state): the Hamilton product and the rotation
+# matrix as linear maps of the pairwise products, one matmul instead of a dozen ufunc
+# calls whose fixed cost dominates; large batches (planners) keep per-component ufuncs.
+_SMALL = 512  # quaternions (the table wins below ~700 here)
 _MUL = _product_table([
     [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)],
     [(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)],
@@ -41,8 +39,17 @@ _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Hamilton product a * b."""
     a, b = np.asarray(a), np.asarray(b)
-    outer = a[..., :, None] * b[..., None, :]
-    return outer.reshape(outer.shape[:-2] + (16,)) @ _MUL
+    if a.size <= 4 * _SMALL and b.size <= 4 * _SMALL:
+        outer = a[..., :, None] * b[..., None, :]
+        return outer.reshape(outer.shape[:-2] + (16,)) @ _MUL
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    out[..., 0] = aw * bw - ax * bx - ay * by - az * bz
+    out[..., 1] = aw * bx + ax * bw + ay * bz - az * by
+    out[..., 2] = aw * by - ax * bz + ay * bw + az * bx
+    out[..., 3] = aw * bz + ax * by - ay * bx + az * bw
+    return out
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -110,3 +117,18 @@ def to_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
 def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Row-wise dot products [B] of a, b [B, n], with the bits of `np.dot` on each row."""
     return (a[:, None, :] @ b[:, :, None])[:, 0, 0]
+
+
+def in_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """R^T v for R given as MjData's row-major xmat [B, 9] and v [B, ..., 3].
+
+    Written per component, summed x, y, z in order, so that the same sums in Python floats
+    (an environment's single state) give the same bits (BLAS and einsum use FMA or other
+    orders)."""
+    rows = [mat[:, 3 * j:3 * j + 3].reshape((len(mat),) + (1,) * (vec.ndim - 2) + (3,)) for j in range(3)]
+    return vec[..., 0, None] * rows[0] + vec[..., 1, None] * rows[1] + vec[..., 2, None] * rows[2]
+
+
+def in_frame_one(m: list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """`in_frame` of one vector in Python floats: R^T v for R = m (xmat, 9 floats)."""
+    return (x * m[0] + y * m[3] + z * m[6], x * m[1] + y * m[4] + z * m[7], x * m[2] + y * m[5] + z * m[8])

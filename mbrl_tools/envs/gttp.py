@@ -45,6 +45,13 @@ joint velocities, COM, body positions and quats, appendages), the target's root 
 number of targets reached. `next_task_state` updates the two counters; on success it
 keeps the target (a new one is random and sampled by the environment only), so it equals
 the environment's task state except on steps that reach a target.
+
+Computation: the batched functions read MuJoCo's own fields of the states
+(`envs/mujoco_fields.py`) and evaluate the reward and task observation in numpy
+(`gttp_reward.dense_reward`, `task_observation`); the environment's step reads the same
+fields from its MjData and evaluates them for its one state in Python floats
+(`gttp_reward.OneState`), with the same bits: the planners see exactly what the
+environment gives (tests/envs/test_gttp.py, tests/models/test_simulator_model.py).
 """
 
 from __future__ import annotations
@@ -60,6 +67,7 @@ from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.embodiments import get_embodiment
+from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
@@ -84,19 +92,6 @@ CONSTANTS = {
     "ant": GttpConstants(1.0, 0.8, 10, 50.0, 0.5, 5.0, 4.0),
     "op3": GttpConstants(4.0, 0.65, 1, 50.0, 0.05, 1.0, 1.0),
 }
-
-
-@dataclass
-class PoseFeatures:
-    """What rewards and observations read from one robot configuration; [B, ...]."""
-
-    root_pos: np.ndarray  # torso position [B, 3]
-    body_pos: np.ndarray  # pose bodies (torso first) [B, nb+1, 3]
-    body_quat: np.ndarray  # [B, nb+1, 4]
-    com: np.ndarray  # [B, 3]
-    app: np.ndarray  # appendage sites [B, ne, 3]
-    joints: np.ndarray  # [B, J]
-    joints_vel: np.ndarray  # [B, J]
 
 
 class TaskStateLayout:
@@ -154,68 +149,6 @@ def features_from_fields(body: Embodiment, fields: FieldsBatch, joints_vel: np.n
         joints_vel=take(fields.qvel, body.joint_dof) if joints_vel is None else np.asarray(joints_vel, np.float64)[None])
 
 
-def _canonical(q: np.ndarray) -> np.ndarray:
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
-def relative_quats(agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
-    """conj(q_b) q_b_ref [B, nb+1, 4]: each pose body's rotation to its target (body frame).
-
-    The dense reward's angles and the task observation's quaternions both read it, so an
-    environment step computes it once."""
-    return geo.quat_mul(geo.quat_conj(agent.body_quat), target.body_quat)
-
-
-def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle between orientations a and b (the paper's |a (-) b|)."""
-    return _rel_angle(geo.quat_mul(geo.quat_conj(a), b))
-
-
-def _rel_angle(rel: np.ndarray) -> np.ndarray:
-    return 2.0 * np.arctan2(_norm(rel[..., 1:]), np.abs(rel[..., 0]))
-
-
-def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures,
-                 rel: np.ndarray | None = None) -> np.ndarray:
-    """r_dense [B] of appendix A.2 (`rel`: `relative_quats(agent, target)`, if computed)."""
-    c = CONSTANTS[embodiment]
-    if rel is None:
-        rel = relative_quats(agent, target)
-    d = _norm(agent.com - target.com)
-    angle2 = np.add.reduce(_rel_angle(rel) ** 2, axis=-1)
-    if embodiment == "ant":
-        d_root = _norm(agent.root_pos - target.root_pos)
-        rel_pos = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
-        r_pos = np.exp(-0.85 * np.sum(rel_pos ** 2, axis=(-1, -2)))
-        r_quat = np.exp(-4.0 * angle2)
-        r_pose = 0.5 * np.exp(-d_root) * (0.4 * r_pos + 0.6 * r_quat) + 0.5 * np.exp(-0.1 * d_root)
-    else:
-        r_com = np.exp(-40.0 * d ** 2)
-        r_vel = np.exp(-0.1 * np.add.reduce((agent.joints_vel - target.joints_vel) ** 2, axis=-1))
-        rel_app = (agent.app - agent.root_pos[:, None]) - (target.app - target.root_pos[:, None])
-        r_app = np.exp(-160.0 * np.sum(rel_app ** 2, axis=(-1, -2)))
-        r_quat = np.exp(-2.0 * angle2)
-        r_pose = 0.1 * r_com + 0.1 * r_vel + 0.15 * r_app + 0.65 * r_quat
-    md = c.mass_multiplier * d
-    return 0.6 * np.exp(-(md / 0.3) ** 2) * r_pose + 0.4 * np.exp(-(md / 2.0) ** 2)
-
-
-def task_observation(agent: PoseFeatures, target: PoseFeatures, torso_mat: np.ndarray,
-                     rel: np.ndarray | None = None) -> Observation:
-    """The egocentric `target_*` groups [B, ...]; `torso_mat` [B, 3, 3] is the torso's xmat."""
-    if rel is None:
-        rel = relative_quats(agent, target)
-    rel = _canonical(rel)
-    batch = agent.joints.shape[0]
-    return {
-        "target_joints": target.joints - agent.joints,
-        "target_root_pos": geo.to_frame(torso_mat, target.root_pos - agent.root_pos),
-        "target_root_quat": rel[:, 0],
-        "target_bodies_pos": ((target.body_pos[:, 1:] - agent.body_pos[:, 1:]) @ torso_mat).reshape(batch, -1),
-        "target_bodies_quat": rel[:, 1:].reshape(batch, -1),
-    }
-
-
 def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
     """The appendix-A.2 planner reward [B], from observation groups only."""
     s = CONSTANTS[embodiment].planner_scale
@@ -260,9 +193,15 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
-        self._agent_cache: tuple[FieldsBatch, PoseFeatures] | None = None
-        self._rel: tuple[PoseFeatures, np.ndarray] | None = None  # (target, relative_quats)
+        self._agent_cache: tuple[Any, ...] | None = None  # the post-step physics, as lists
+        self._values: tuple[OneState, float, list[float]] | None = None
+        stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
+        self._bounds = [(g.name, stop - g.size, stop) for g, stop in zip(task.spec.observation_groups, stops)]
         self._target: PoseFeatures | None = None
+        self._one: OneState | None = None  # the current target's single-state functions
+        bodies = _pose_bodies(self.body)
+        self._rows = (int(self.body.torso), bodies.tolist(), int(self.body.root_body),
+                      np.asarray(self.body.end_effectors, dtype=int).tolist())
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -294,6 +233,7 @@ class _GttpHooks:
         target = features_from_fields(body, FieldsBatch.of_data(scratch), joints_vel)
         self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
         self._target = self.task.layout.target(self.state)
+        self._one = OneState(body.name, c.mass_multiplier, self._target)
         physics.ghost_qpos = qpos
 
     # -- episode hooks -------------------------------------------------------------------
@@ -311,35 +251,44 @@ class _GttpHooks:
         physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
         self._agent_cache = None
 
-    def _agent(self, physics: Any) -> tuple[FieldsBatch, PoseFeatures, np.ndarray]:
-        """The post-step physics as a batch of one: fields, features, relative quaternions.
+    def _evaluate(self, physics: Any) -> tuple[float, list[float]]:
+        """(r_dense, task observation) of the post-step physics for the current target.
 
-        Reward and observation of one step read the same physics, so it is one pass a step
-        (the quaternions again when the step reached a target and a new one was sampled)."""
+        One state: Python floats (`gttp_reward.OneState`), the batched functions' bits.
+        Reward and observation of a step read the same physics, so the features are read
+        once a step, and evaluated again only when the step reached a target."""
         if self._agent_cache is None:
-            fields = FieldsBatch.of_data(physics.data.ptr)
-            self._agent_cache = (fields, features_from_fields(self.body, fields))
-            self._rel = None
-        fields, agent = self._agent_cache
-        if self._rel is None or self._rel[0] is not self._target:
-            self._rel = (self._target, relative_quats(agent, self._target))
-        return fields, agent, self._rel[1]
+            data, (torso, bodies, root, ends) = physics.data.ptr, self._rows
+            xpos = data.xpos.tolist()
+            xquat = data.xquat.tolist()
+            self._agent_cache = (
+                xpos[torso], [xpos[b] for b in bodies], [xquat[b] for b in bodies], data.subtree_com[root].tolist(),
+                [data.site_xpos[e].tolist() for e in ends], data.qpos[self.body.joint_qpos].tolist(),
+                data.qvel[self.body.joint_dof].tolist(), data.xmat[torso].tolist())
+            self._values = None
+        if self._values is None or self._values[0] is not self._one:
+            self._values = (self._one, *self._one.step(*self._agent_cache))
+        return self._values[1], self._values[2]
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
-        fields, agent, rel = self._agent(physics)
-        return {k: v[0] for k, v in self.task.observe_fields(fields, agent, self._target, rel).items()}
+        """Proprioception and task groups as views of one array (one conversion a step)."""
+        values = np.array(self.body.proprio_one(physics.data.ptr) + self._evaluate(physics)[1])
+        return {name: values[start:stop] for name, start, stop in self._bounds}
 
     def reward(self, physics: Any) -> float:
-        _, agent, rel = self._agent(physics)
-        dense = dense_reward(self.body.name, agent, self._target, rel)
-        counter = self.state[self.task.layout.slices["counter"]]
-        self._counter, success = counter_update(self.body.name, dense, counter)
-        self._success = bool(success[0])
-        return float(dense[0] + self.task.constants.sparse * self._success)
+        dense, _ = self._evaluate(physics)
+        c = self.task.constants  # counter_update, for one state
+        counter = float(self.state[self.task.layout.slices["counter"]][0])
+        self._counter = counter + 1.0 if dense > c.threshold else 0.0
+        self._success = self._counter >= c.steps
+        return dense + c.sparse * self._success
 
     def terminated(self, physics: Any) -> bool:
-        data = physics.data.ptr
-        return bool(self.body.fallen(data.xpos[self.body.torso, 2], data.xmat[self.body.torso, 8]))
+        if not self.body.can_fall:
+            return False
+        self._evaluate(physics)  # reads the torso's pose (cached)
+        torso_pos, torso_mat = self._agent_cache[0], self._agent_cache[7]
+        return bool(self.body.fallen(torso_pos[2], torso_mat[8]))
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         sl = self.task.layout.slices
@@ -385,7 +334,7 @@ class GttpTask(Task):
         action_spec = dm_env.specs.BoundedArray(self.spec.action_shape, np.float64, self.spec.action_minimum,
                                                 self.spec.action_maximum, name="action")
         env = PhysicsEnv(physics, _GttpHooks(self), self.physics_steps_per_control, seed, action_spec)
-        return Environment(self, env, {g.name: g.name for g in self.spec.observation_groups})
+        return Environment(self, env)  # the hooks return the groups as the spec shapes them
 
     # -- environment hooks ---------------------------------------------------------------
     def current_task_state(self, env: Environment) -> np.ndarray:
@@ -407,8 +356,7 @@ class GttpTask(Task):
                        rel: np.ndarray) -> Observation:
         """The observation [B, ...] of fields whose features are `agent` (the env's formula too)."""
         obs = self.body.proprio_fields(fields)
-        torso_mat = fields.xmat[:, self.body.torso].reshape(-1, 3, 3)
-        obs.update(task_observation(agent, target, torso_mat, rel))
+        obs.update(task_observation(agent, target, fields.xmat[:, self.body.torso], rel))
         return obs
 
     def _agent(self, physics_states: np.ndarray) -> tuple[FieldsBatch, PoseFeatures]:
@@ -422,7 +370,7 @@ class GttpTask(Task):
 
     def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
         _, agent = self._agent(physics_states)
-        return dense_reward(self.body.name, agent, self.layout.target(task_states))
+        return dense_reward(self.body.name, self.constants.mass_multiplier, agent, self.layout.target(task_states))
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         task_states = np.atleast_2d(task_states)

@@ -15,12 +15,16 @@ from __future__ import annotations
 
 from typing import Any, Protocol
 
+import logging
+
 import dm_env
 import mujoco
 import numpy as np
 from dm_control import mujoco as dm_mujoco
+from dm_control.rl.control import PhysicsError
 
 GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
+_RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)
 
 
 class GhostPhysics(dm_mujoco.Physics):
@@ -91,7 +95,7 @@ class PhysicsEnv(dm_env.Environment):
         if self._needs_reset:
             return self.reset()
         self.hooks.before_step(self.physics, np.asarray(action, dtype=np.float64))
-        self.physics.step(self._n_substeps)  # legacy step: derived quantities are post-step
+        self._physics_step()
         reward = float(self.hooks.reward(self.physics))
         done = bool(self.hooks.terminated(self.physics))
         self.hooks.after_step(self.physics, self.random_state)
@@ -100,6 +104,28 @@ class PhysicsEnv(dm_env.Environment):
             self._needs_reset = True
             return dm_env.termination(reward, obs)
         return dm_env.transition(reward, obs)
+
+    def _physics_step(self) -> None:
+        """`physics.step(n_substeps)`: dm_control's legacy step (derived quantities are
+        post-step) and its invalid-state check, without the check's per-call numpy work."""
+        physics = self.physics
+        model, data = physics.model.ptr, physics.data.ptr
+        warnings = data.warning.number
+        before = warnings.tobytes()
+        if model.opt.integrator != _RK4:
+            mujoco.mj_step2(model, data)
+            if self._n_substeps > 1:
+                mujoco.mj_step(model, data, self._n_substeps - 1)
+        else:
+            mujoco.mj_step(model, data, self._n_substeps)
+        mujoco.mj_step1(model, data)
+        if warnings.tobytes() != before:  # as dm_control's check_invalid_state
+            rose = warnings > np.frombuffer(before, dtype=warnings.dtype)
+            message = ("Physics state is invalid. Warning(s) raised: "
+                       + ", ".join(np.compress(rose, list(mujoco.mjtWarning.__members__))))
+            if getattr(physics, "_warnings_cause_exception", True):
+                raise PhysicsError(message)
+            logging.warning(message)
 
     def action_spec(self) -> dm_env.specs.BoundedArray:
         return self._action_spec

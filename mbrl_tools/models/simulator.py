@@ -3,9 +3,14 @@
 Particles are rows of MuJoCo's integration state (mjSTATE_INTEGRATION: the full physics
 state plus controls and `qacc_warmstart`), stepped on a thread pool by
 `mujoco.batch.Batch` for `task.physics_steps_per_control` substeps with the control
-held constant (`step`; `rollout` runs H open-loop steps in one call, for CEM).
+held constant (`step`; `rollout` runs H open-loop steps in one call, for CEM), the
+actions mapped to controls as the environment maps them (`task.controls`).
 Observations, rewards, task-state transitions and termination come from the task's
-batched functions, so the planner sees exactly what the environment would give.
+batched functions, so the planner sees exactly what the environment would give. Where
+the task reads MuJoCo's fields (`task.fields`: body poses, sensors), the model computes
+those of each step's new states on its own threads first (`envs/mujoco_fields.py`: the
+position/velocity stages of a contact-free copy of the model, a few per cent of the
+physics), and the task's functions find them there.
 
 Why the warm start is carried: MuJoCo's constraint solver starts from the previous
 step's accelerations (`qacc_warmstart`); a rollout that starts from zeros drifts from

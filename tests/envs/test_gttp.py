@@ -155,3 +155,53 @@ def test_ghost_renders_target():
     assert with_ghost.shape == (64, 64, 3)
     assert np.abs(with_ghost.astype(int) - moved.astype(int)).sum() > 0
     assert task.body.model.nmocap == 0  # the ghost is not part of the simulated model
+
+
+@pytest.mark.parametrize("embodiment", ["ant", "op3"])
+def test_single_state_path_equals_batched_bit_for_bit(embodiment):
+    """The env's Python-float reward/observation = the planners' numpy batch, on random poses."""
+    from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
+
+    rng = np.random.default_rng(7)
+    nb, ne, nj = (13, 0, 8) if embodiment == "ant" else (21, 5, 20)
+    batch = 200
+
+    def features(base=None, scale=1.0):
+        """Random features, or `base` plus noise of `scale` (near the target: no term vanishes)."""
+        shapes = [(3,), (nb, 3), (nb, 4), (3,), (ne, 3), (nj,), (nj,)]
+        scale = np.broadcast_to(scale, (batch,))
+        values = [rng.normal(size=(batch,) + shape) * scale.reshape((batch,) + (1,) * len(shape)) for shape in shapes]
+        if base is not None:
+            values = [v + getattr(base, f) for v, f in zip(values, PoseFeatures.__dataclass_fields__)]
+        values[2] /= np.linalg.norm(values[2], axis=-1, keepdims=True)
+        return PoseFeatures(*values)
+
+    target = features()
+    agent = features(target, scale=np.geomspace(1e-3, 0.3, batch))
+    agent.root_pos[3], agent.com[3] = target.root_pos[3], target.com[3]  # on target: zero distances
+    agent.body_quat[3], agent.body_pos[3] = target.body_quat[3], target.body_pos[3]
+    torso_mat = rng.normal(size=(batch, 9))
+    mass = gttp.CONSTANTS[embodiment].mass_multiplier
+    dense = dense_reward(embodiment, mass, agent, target)
+    np.testing.assert_array_equal(dense, dense_reward(embodiment, mass, agent, target, relative_quats(agent, target)))
+    obs = task_observation(agent, target, torso_mat)
+    flat = np.concatenate([obs[k] for k in ("target_joints", "target_root_pos", "target_root_quat",
+                                            "target_bodies_pos", "target_bodies_quat")], axis=1)
+    assert (obs["target_bodies_quat"][:, ::4] >= 0).all() and (obs["target_root_quat"][:, 0] >= 0).all()
+    for i in range(batch):
+        one = OneState(embodiment, mass, PoseFeatures(*(getattr(target, f)[i:i + 1] for f in PoseFeatures.__dataclass_fields__)))
+        value, task_obs = one.step(agent.root_pos[i].tolist(), agent.body_pos[i].tolist(), agent.body_quat[i].tolist(),
+                                   agent.com[i].tolist(), agent.app[i].tolist(), agent.joints[i].tolist(),
+                                   agent.joints_vel[i].tolist(), torso_mat[i].tolist())
+        assert value == dense[i], i
+        np.testing.assert_array_equal(np.array(task_obs), flat[i], err_msg=str(i))
+
+
+def test_nonfinite_action_raises_physics_error_as_dm_control_does():
+    from dm_control.rl.control import PhysicsError
+
+    task = make_task("ant-gttp", episode_steps=5)
+    env = task.make_env(0)
+    env.reset()
+    with pytest.raises(PhysicsError, match="mjWARN_BADCTRL"):
+        env.step(np.full(task.spec.action_size, np.nan))

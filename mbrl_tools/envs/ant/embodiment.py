@@ -18,6 +18,7 @@ from dm_control.locomotion.arenas import Floor
 from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.core.spec import ObsGroup
+from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Observation
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.mujoco_fields import FieldsBatch
@@ -85,7 +86,7 @@ def ant_proprioception(ids: AntBodyIndex, fields: FieldsBatch) -> Observation:
         ends = take(fields.sensordata, ids.end_effector_sensors)
     else:
         feet = take(fields.xpos, ids.feet) - fields.xpos[:, torso, None]
-        ends = (feet @ fields.xmat[:, torso].reshape(-1, 3, 3)).reshape(-1, 12)
+        ends = geo.in_frame(fields.xmat[:, torso], feet).reshape(-1, 12)
     return {
         "joints_pos": take(fields.qpos, ids.qpos),
         "joints_vel": take(fields.qvel, ids.dof),
@@ -126,8 +127,21 @@ class AntEmbodiment(Embodiment):
     def proprio_fields(self, fields: FieldsBatch) -> Observation:
         return ant_proprioception(self.ids, fields)
 
+    def proprio_one(self, data: mujoco.MjData) -> list[float]:
+        ids, torso, sensors = self.ids, self.ids.torso, data.sensordata
+        out = data.qpos[ids.qpos].tolist() + data.qvel[ids.dof].tolist()
+        out += sensors[ids.velocimeter].tolist() + sensors[ids.gyro].tolist()
+        m = data.xmat[torso].tolist()
+        if ids.end_effector_sensors is not None:
+            out += sensors[ids.end_effector_sensors].tolist()
+        else:
+            tx, ty, tz = data.xpos[torso].tolist()
+            for x, y, z in data.xpos[ids.feet].tolist():
+                out += geo.in_frame_one(m, x - tx, y - ty, z - tz)
+        return out + m[6:9]
+
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
-        return np.clip(action, -1.0, 1.0)
+        return np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip, without its overhead
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         """PD torques (the Ant's motors are torque actuators)."""

@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from mbrl_tools.core.spec import ObsGroup
+from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.mujoco_fields import FieldsBatch
 from mbrl_tools.envs.op3.assets import find_op3_dir
@@ -86,19 +87,30 @@ class Op3Embodiment(Embodiment):
 
     def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
         torso, take = self.torso, FieldsBatch.take
-        mat = fields.xmat[:, torso].reshape(-1, 3, 3)
         ends = take(fields.site_xpos, self.end_effectors) - fields.xpos[:, torso, None]
         return {
             "joints_pos": take(fields.qpos, self.joint_qpos),
             "joints_vel": take(fields.qvel, self.joint_dof),
             "sensors_velocimeter": take(fields.sensordata, self._vel),
             "sensors_gyro": take(fields.sensordata, self._gyro),
-            "end_effectors_pos": (ends @ mat).reshape(-1, 15),
+            "end_effectors_pos": geo.in_frame(fields.xmat[:, torso], ends).reshape(-1, 15),
             "world_zaxis": fields.xmat[:, torso, 6:9].copy(),
         }
 
+    def proprio_one(self, data: mujoco.MjData) -> list[float]:
+        torso, sensors = self.torso, data.sensordata
+        out = data.qpos[self.joint_qpos].tolist() + data.qvel[self.joint_dof].tolist()
+        out += sensors[self._vel].tolist() + sensors[self._gyro].tolist()
+        m = data.xmat[torso].tolist()
+        tx, ty, tz = data.xpos[torso].tolist()
+        for x, y, z in data.site_xpos[self.end_effectors].tolist():
+            out += geo.in_frame_one(m, x - tx, y - ty, z - tz)
+        return out + m[6:9]
+
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
-        return np.clip(WALK_POSE + ACTION_SCALE * np.clip(action, -1.0, 1.0), -np.pi, np.pi)
+        # np.clip as minimum(maximum()), without its per-call overhead (the env's step)
+        return np.minimum(np.maximum(WALK_POSE + ACTION_SCALE * np.minimum(np.maximum(action, -1.0), 1.0), -np.pi),
+                          np.pi)
 
     def ctrl_to_action(self, ctrl: np.ndarray) -> np.ndarray:
         """The action whose servo targets are `ctrl` (e.g. to hold a pose)."""
@@ -106,6 +118,8 @@ class Op3Embodiment(Embodiment):
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         return np.asarray(joint_targets, dtype=np.float64)
+
+    can_fall = True
 
     def fallen(self, root_height: np.ndarray, root_zaxis_z: np.ndarray) -> np.ndarray:
         return (np.asarray(root_height) < FALL_HEIGHT) | (np.asarray(root_zaxis_z) < FALL_TILT_COS)

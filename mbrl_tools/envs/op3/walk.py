@@ -129,7 +129,7 @@ class Op3WalkTask(Task):
         physics = make_physics(self.body.model)
         env = PhysicsEnv(physics, _WalkHooks(self), self.physics_steps_per_control, seed,
                          _action_spec(self.spec))
-        return Environment(self, env, {g.name: g.name for g in self.spec.observation_groups})
+        return Environment(self, env)  # the hooks return the groups as the spec shapes them
 
     def current_task_state(self, env: Environment) -> np.ndarray:
         return self.direction.copy()
