@@ -108,17 +108,6 @@ def rotate_inverse(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     return np.einsum("...ji,...j->...i", mat, vec)
 
 
-def to_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
-    """mat.T @ vec for batches, mat [B, 3, 3], vec [B, 3], as one matmul per row: the same
-    bits as a single state's `mat.T @ vec` (einsum sums in another order)."""
-    return (vec[:, None, :] @ mat)[:, 0]
-
-
-def dot_rows(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Row-wise dot products [B] of a, b [B, n], with the bits of `np.dot` on each row."""
-    return (a[:, None, :] @ b[:, :, None])[:, 0, 0]
-
-
 def in_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """R^T v for R given as MjData's row-major xmat [B, 9] and v [B, ..., 3].
 
@@ -132,3 +121,8 @@ def in_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
 def in_frame_one(m: list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
     """`in_frame` of one vector in Python floats: R^T v for R = m (xmat, 9 floats)."""
     return (x * m[0] + y * m[3] + z * m[6], x * m[1] + y * m[4] + z * m[7], x * m[2] + y * m[5] + z * m[8])
+
+
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products [B] of 3-vectors [B, 3], x + y + z in order (as in Python floats)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]

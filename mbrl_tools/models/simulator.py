@@ -133,11 +133,12 @@ class SimulatorModel:
                 layout = StateLayout.of(self._mj_model, int(INTEGRATION))
                 row[layout.slices["warmstart"]] = warmstart
         s = int(num_particles)
-        return SimulatorState(
-            rows=np.repeat(row[None], s, axis=0),
-            task_states=np.repeat(np.asarray(task_state, dtype=np.float64).reshape(1, -1), s, axis=0),
-            terminated=np.zeros(s, dtype=bool),
-            failed=np.zeros(s, dtype=bool))
+        one = SimulatorState(rows=row[None], task_states=np.asarray(task_state, dtype=np.float64).reshape(1, -1),
+                             terminated=np.zeros(1, dtype=bool), failed=np.zeros(1, dtype=bool))
+        # S copies of one state: its observation once (the task's functions, not S times)
+        observation = {k: v.expand(s, *v.shape[1:]).contiguous() for k, v in self.observe(one).items()}
+        return SimulatorState(np.repeat(one.rows, s, axis=0), np.repeat(one.task_states, s, axis=0),
+                              np.zeros(s, dtype=bool), np.zeros(s, dtype=bool), observation)
 
     def observe(self, state: SimulatorState) -> TensorObservation:
         if state.observation is None:

@@ -60,8 +60,9 @@ class _AntWalkComposerTask(composer.Task):
         return {"target_direction": self._target_obs}
 
     def _egocentric_target(self, physics) -> np.ndarray:
-        xmat = physics.bind(self._walker.root_body).xmat.reshape(3, 3)
-        return xmat.T @ self._direction
+        # R^T e in Python floats, as geometry.in_frame computes it for the batched functions
+        xmat = physics.bind(self._walker.root_body).xmat.tolist()
+        return np.array(geo.in_frame_one(xmat, *self._direction.tolist()))
 
     def initialize_episode_mjcf(self, random_state):
         self._arena.regenerate(random_state)  # lays out the corridor's floor and walls
@@ -79,8 +80,9 @@ class _AntWalkComposerTask(composer.Task):
         self._walker.apply_action(physics, action, random_state)
 
     def get_reward(self, physics) -> float:
-        velocity = physics.bind(self._walker.mjcf_model.sensor.velocimeter[0]).sensordata
-        return float(np.dot(velocity, self._egocentric_target(physics)))
+        vx, vy, vz = physics.bind(self._walker.mjcf_model.sensor.velocimeter[0]).sensordata.tolist()
+        tx, ty, tz = self._egocentric_target(physics).tolist()
+        return vx * tx + vy * ty + vz * tz  # as geometry.dot3
 
 
 def walk_reward_torch(velocimeter: Any, target_direction: Any) -> Any:
@@ -104,7 +106,7 @@ class AntWalkTask(Task):
             recompile_mjcf_every_episode=False)
         physics = self._reference.physics
         self._ids = AntBodyIndex(physics, self._reference.task.walker)
-        self.fields = MujocoFields(physics.model.ptr, ("xpos", "xmat", "sensordata"), sensors=self._ids.sensors)
+        self.fields = MujocoFields(physics.model.ptr, ("xmat", "sensordata"), sensors=self._ids.sensors)
         self.spec = TaskSpec(
             name=name,
             embodiment="ant",
@@ -141,12 +143,11 @@ class AntWalkTask(Task):
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
         fields = self.fields.compute(physics_states)
         obs = ant_proprioception(self._ids, fields)
-        torso_mat = fields.xmat[:, self._ids.torso].reshape(-1, 3, 3)
-        # As `_egocentric_target` and `get_reward` compute them, row by row (same bits).
-        obs["target_direction"] = geo.to_frame(torso_mat, np.atleast_2d(task_states)[:, :3])
+        # As `_egocentric_target` and `get_reward` compute them (same bits).
+        obs["target_direction"] = geo.in_frame(fields.xmat[:, self._ids.torso], np.atleast_2d(task_states)[:, :3])
         return obs
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
                actions: np.ndarray) -> np.ndarray:
         obs = self.observe(physics_states, task_states)
-        return geo.dot_rows(obs["sensors_velocimeter"], obs["target_direction"])
+        return geo.dot3(obs["sensors_velocimeter"], obs["target_direction"])

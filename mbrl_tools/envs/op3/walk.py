@@ -144,8 +144,7 @@ class Op3WalkTask(Task):
     def observe_fields(self, fields: FieldsBatch, task_states: np.ndarray) -> Observation:
         """The observation [B, ...] of MuJoCo fields (a live MjData too, as a batch of one)."""
         obs = self.body.proprio_fields(fields)
-        torso_mat = fields.xmat[:, self.body.torso].reshape(-1, 3, 3)
-        obs["target_direction"] = geo.to_frame(torso_mat, np.atleast_2d(task_states)[:, :3])
+        obs["target_direction"] = geo.in_frame(fields.xmat[:, self.body.torso], np.atleast_2d(task_states)[:, :3])
         return obs
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
