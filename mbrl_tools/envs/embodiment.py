@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
+from mbrl_tools.envs.kinematics import BatchedKinematics
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.core.spec import ObsGroup
 
@@ -55,25 +55,11 @@ class Embodiment:
         """The proprioceptive groups [B, ...] of a batch of MuJoCo fields (fresh arrays)."""
         raise NotImplementedError
 
-    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], FieldsBatch]:
-        """Proprioception of full physics states [B, n], and their fields."""
-        fields = self.fields.compute(states)
-        return self.proprio_fields(fields), fields
-
     def proprio_one(self, data: mujoco.MjData) -> list[float]:
         """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
         as one flat list in the groups' order, in Python floats: the same bits, without the
         cost of numpy calls on a handful of numbers (the environment's step)."""
         raise NotImplementedError
-
-    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
-        """Proprioception of a live MjData, groups as arrays (views of one)."""
-        values = np.array(self.proprio_one(data))
-        return {group.name: values[a:b] for group, (a, b) in zip(self.proprio_groups, self._group_bounds())}
-
-    def _group_bounds(self) -> list[tuple[int, int]]:
-        ends = np.cumsum([group.size for group in self.proprio_groups]).tolist()
-        return list(zip([0] + ends[:-1], ends))
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -87,14 +73,3 @@ class Embodiment:
     def fallen(self, root_height: np.ndarray, root_zaxis_z: np.ndarray) -> np.ndarray:
         """Whether the robot has fallen; never, by default."""
         return np.zeros(np.shape(root_height), dtype=bool)
-
-    # Shared helpers -----------------------------------------------------------------
-    def com_batch(self, kin: KinematicsBatch) -> np.ndarray:
-        mass = self.model.body_mass[self.robot_bodies]
-        return np.einsum("b,nbk->nk", mass, kin.xipos[:, self.robot_bodies]) / mass.sum()
-
-    def sites_batch(self, kin: KinematicsBatch, sites: np.ndarray) -> np.ndarray:
-        """World positions [B, S, 3] of sites."""
-        m = self.model
-        body = m.site_bodyid[sites]
-        return kin.xpos[:, body] + np.einsum("bsij,sj->bsi", kin.xmat[:, body], m.site_pos[sites])

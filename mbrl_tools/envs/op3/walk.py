@@ -29,7 +29,6 @@ observation is e_target in the egocentric frame (3-D), as for the Ant.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import dm_env
