@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T] [--model CKPT]
                                             [--skip-simulator | --skip-learned] [--clock wall|cpu]
 
-On `ant-walk-forward`, for (S, H) = (250, 10) and the paper's Table 1 budget (2000, 30):
+On `ant-walk-forward` (`--task T` for the simulator rows, e.g. ant-gttp; the learned rows
+need a walking task's groups), for (S, H) = (250, 10) and the paper's Table 1 budget (2000, 30):
 
 * ground-truth simulator model: planner call vs `mujoco.rollout` of the same number of
   physics steps alone (same start state, warm start, random controls held over the
@@ -118,7 +119,8 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
     rng = np.random.default_rng(0)
 
     def bare(n: int) -> Callable[[], Any]:
-        controls = np.repeat(rng.uniform(-1, 1, (n, horizon, 1, task.spec.action_size)), nsub, axis=2)
+        to_ctrl = getattr(task, "controls", lambda actions: actions)  # as the planner's model maps them
+        controls = np.repeat(to_ctrl(rng.uniform(-1, 1, (n, horizon, 1, task.spec.action_size))), nsub, axis=2)
         controls = controls.reshape(n, horizon * nsub, -1)
         states = np.repeat(start[None], n, 0)
         warms = np.repeat(warm[None], n, 0)
@@ -216,6 +218,7 @@ def main() -> None:
     parser.add_argument("--compile", action="store_true", help="also time the --model rows with torch.compile")
     parser.add_argument("--skip-simulator", action="store_true", help="learned-model rows only")
     parser.add_argument("--skip-learned", action="store_true", help="simulator rows only")
+    parser.add_argument("--task", default="ant-walk-forward", help="task of the simulator rows")
     parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
                         help="cpu: time calls by the process's CPU time (with --threads 1, less "
                              "sensitive to other processes on a loaded machine)")
@@ -223,17 +226,17 @@ def main() -> None:
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
     torch.set_num_threads(args.threads)
-    task = make_task("ant-walk-forward", episode_steps=1000)
+    task = make_task(args.task, episode_steps=1000)
     env = task.make_env(seed=0)
     timestep = env.reset()
     rng = np.random.default_rng(0)
     for _ in range(20):  # a walking-like state: feet in contact, warm start populated
-        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size) * (0.3 if "op3" in args.task else 1.0))
     observation = timestep.observation
     budgets = [(250, 10, args.repeats)] + ([] if args.quick else [(2000, 30, 1)])
     from mbrl_tools.core.precision import cpu_isa
 
-    print(f"ant-walk-forward, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+    print(f"{args.task}, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
           f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
           f"planner and bare calls interleaved, {args.clock} clock")
     print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")

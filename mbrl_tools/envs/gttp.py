@@ -310,6 +310,7 @@ class GttpTask(Task):
         pose_path = poses if poses is not None else default_pose_path(embodiment)
         self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
         self.layout = TaskStateLayout(self.body)
+        self._terms_memo: list[dict[str, Any]] = []
         nj, nb = self.body.num_joints, len(self.body.bodies)
         task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
                        ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
@@ -359,18 +360,35 @@ class GttpTask(Task):
         obs.update(task_observation(agent, target, fields.xmat[:, self.body.torso], rel))
         return obs
 
-    def _agent(self, physics_states: np.ndarray) -> tuple[FieldsBatch, PoseFeatures]:
+    def _pose_terms(self, physics_states: np.ndarray, task_states: np.ndarray) -> dict[str, Any]:
+        """Fields, agent and target features, relative quaternions (and, once asked for,
+        r_dense) of a batch. A planner step asks next_task_state, reward and observe about
+        the same states and targets, so the last two batches are remembered (keyed by the
+        fields object, which `MujocoFields` remembers by the states, and the targets' bytes)."""
         fields = self.body.fields.compute(physics_states)
-        return fields, features_from_fields(self.body, fields)
+        task_states = np.atleast_2d(task_states)
+        targets = task_states[:, :self.layout.slices["root_qpos"].start].tobytes()  # not the counters
+        for terms in self._terms_memo:
+            if terms["fields"] is fields and terms["targets"] == targets:
+                return terms
+        # a copy: the features are views, and the caller's array may change after the call
+        agent, target = features_from_fields(self.body, fields), self.layout.target(task_states.copy())
+        terms = {"fields": fields, "targets": targets, "agent": agent, "target": target,
+                 "rel": relative_quats(agent, target)}
+        self._terms_memo = [terms] + self._terms_memo[:1]
+        return terms
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
-        fields, agent = self._agent(physics_states)
-        target = self.layout.target(task_states)
-        return self.observe_fields(fields, agent, target, relative_quats(agent, target))
+        t = self._pose_terms(physics_states, task_states)
+        return self.observe_fields(t["fields"], t["agent"], t["target"], t["rel"])
 
     def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        _, agent = self._agent(physics_states)
-        return dense_reward(self.body.name, self.constants.mass_multiplier, agent, self.layout.target(task_states))
+        t = self._pose_terms(physics_states, task_states)
+        if "dense" not in t:
+            t["dense"] = dense_reward(self.body.name, self.constants.mass_multiplier, t["agent"], t["target"],
+                                      t["rel"])
+            t["dense"].setflags(write=False)
+        return t["dense"]
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         task_states = np.atleast_2d(task_states)
