@@ -23,6 +23,7 @@ mj_step2 then mj_step1, computes the same thing as mj_step: tests hold this).
 
 from __future__ import annotations
 
+import copy
 import os
 import time
 from dataclasses import dataclass
@@ -94,6 +95,13 @@ class SimulatorModel:
 
     def _set_model(self, mj_model: mujoco.MjModel) -> None:
         self._mj_model = mj_model
+        # The batch steps a copy without sensors: nothing here reads the stepped batch's
+        # sensordata (observations come from the task's functions), and sensors do not act
+        # back on the dynamics (no sensor history in these models: the state layout says so),
+        # so the states are the same bits (tests hold it) for less work per substep.
+        self._physics_model = copy.copy(mj_model)
+        if mujoco.mj_stateSize(mj_model, int(mujoco.mjtState.mjSTATE_HISTORY)) == 0:
+            self._physics_model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
         self._batches.clear()
         layout = StateLayout.of(mj_model, int(INTEGRATION))
         full = StateLayout.of(mj_model, int(FULL_PHYSICS))
@@ -104,7 +112,7 @@ class SimulatorModel:
     def _batch(self, n: int) -> tuple[mj_batch.Batch, np.ndarray]:
         """A batch of n simulations and its controls (a view of the state rows)."""
         if n not in self._batches:
-            batch = mj_batch.Batch(self._mj_model, n, nthread=min(self.threads, n))
+            batch = mj_batch.Batch(self._physics_model, n, nthread=min(self.threads, n))
             self._batches[n] = (batch, batch.bind("ctrl"))
         return self._batches[n]
 
