@@ -1,11 +1,11 @@
 """The embodiment interface of the GTTP tasks and the pose builder.
 
 An `Embodiment` is a compiled robot-on-a-floor model with the indices the tasks need
-(actuated joints, root free joint, bodies, end effectors), its proprioception as one
-batched function of MuJoCo's fields (`proprio_fields`: a live MjData in the environment,
-as a batch of one, or a batch of states whose fields `MujocoFields` computed, in the
-planners: one formula, so both give the same bits), its action mapping, and its fall
-rule. Each robot's lives in its own package
+(actuated joints, root free joint, bodies, end effectors), its proprioception from
+MuJoCo's fields written twice with the same bits (`proprio_fields`: numpy, a batch of
+states whose fields `MujocoFields` computed, for the planners; `proprio_one`: Python
+floats, a live MjData, for the environment's step; tests hold them equal), its action
+mapping, and its fall rule. Each robot's lives in its own package
 (`envs/ant/embodiment.py`, `envs/op3/embodiment.py`); `envs/embodiments.py` names them.
 """
 
