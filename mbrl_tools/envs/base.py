@@ -22,6 +22,7 @@ import dm_env
 import mujoco
 import numpy as np
 
+from mbrl_tools.envs.mujoco_fields import MujocoFields
 from mbrl_tools.envs.physics_state import get_state
 from mbrl_tools.core.spec import TaskSpec
 
@@ -36,10 +37,13 @@ class Environment:
     terminated by the task (discount 0).
     """
 
-    def __init__(self, task: "Task", dm_environment: Any, key_map: dict[str, str]):
+    def __init__(self, task: "Task", dm_environment: Any, key_map: dict[str, str] | None = None):
+        """`key_map`: dm_control observation key -> group name; None where the wrapped
+        environment already returns each group under its name as float64 of its shape
+        (the `PhysicsEnv` tasks), which is then passed on as it is."""
         self.task = task
         self._env = dm_environment
-        self._key_map = key_map  # dm_control key -> group name
+        self._key_map = key_map
         self._shapes = {g.name: g.shape for g in task.spec.observation_groups}
         self._steps = 0
 
@@ -61,6 +65,8 @@ class Environment:
         return self._env.physics.data.ptr
 
     def _convert(self, timestep: dm_env.TimeStep) -> dm_env.TimeStep:
+        if self._key_map is None:
+            return timestep
         raw = {self._key_map[k]: v for k, v in timestep.observation.items() if k in self._key_map}
         obs = {name: np.asarray(raw[name], dtype=np.float64).reshape(shape) for name, shape in self._shapes.items()}
         return timestep._replace(observation=obs)
@@ -84,11 +90,12 @@ class Environment:
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))
         self._steps += 1
-        if not timestep.last() and self._steps >= self.task.spec.episode_steps:
-            timestep = timestep._replace(step_type=dm_env.StepType.LAST)
+        step_type = timestep.step_type
+        if step_type != dm_env.StepType.LAST and self._steps >= self.task.spec.episode_steps:
+            step_type = dm_env.StepType.LAST
         reward = 0.0 if timestep.reward is None else float(timestep.reward)
         discount = 1.0 if timestep.discount is None else float(timestep.discount)
-        return timestep._replace(reward=reward, discount=discount)
+        return dm_env.TimeStep(step_type, reward, discount, timestep.observation)
 
     def physics_state(self) -> np.ndarray:
         return get_state(self.model, self.data)
@@ -102,9 +109,16 @@ class Environment:
 
 
 class Task(abc.ABC):
-    """A named task: its spec, an environment factory and batched functions."""
+    """A named task: its spec, an environment factory and batched functions.
+
+    `fields`: where the batched functions get MuJoCo's derived fields of the states they
+    are given (None: the task computes its kinematics itself, in numpy). A planner model
+    computes the fields of the states it stepped there first, on its own threads; the
+    functions then find them (`MujocoFields` remembers the last few batches).
+    """
 
     spec: TaskSpec
+    fields: MujocoFields | None = None
 
     @abc.abstractmethod
     def make_env(self, seed: int) -> Environment:
@@ -123,6 +137,11 @@ class Task(abc.ABC):
                        actions: np.ndarray) -> np.ndarray:
         """The reward planners optimise; by default the task reward."""
         return self.reward(physics_states, task_states, actions)
+
+    def controls(self, actions: np.ndarray) -> np.ndarray:
+        """MuJoCo controls [..., nu] of actions [..., action_size]: what the environment's
+        step writes into `ctrl` (batched); by default the actions themselves."""
+        return actions
 
     def next_task_state(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
         """Deterministic part of the task-state transition; by default constant."""

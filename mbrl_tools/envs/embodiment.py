@@ -1,10 +1,11 @@
 """The embodiment interface of the GTTP tasks and the pose builder.
 
 An `Embodiment` is a compiled robot-on-a-floor model with the indices the tasks need
-(actuated joints, root free joint, bodies, end effectors), its proprioception computed
-two independent ways (batched from state vectors via `BatchedKinematics`, and from a
-live MuJoCo `data` via sensors and MuJoCo's own kinematics, as the environment does),
-its action mapping, and its fall rule. Each robot's lives in its own package
+(actuated joints, root free joint, bodies, end effectors), its proprioception from
+MuJoCo's fields written twice with the same bits (`proprio_fields`: numpy, a batch of
+states whose fields `MujocoFields` computed, for the planners; `proprio_one`: Python
+floats, a live MjData, for the environment's step; tests hold them equal), its action
+mapping, and its fall rule. Each robot's lives in its own package
 (`envs/ant/embodiment.py`, `envs/op3/embodiment.py`); `envs/embodiments.py` names them.
 """
 
@@ -15,7 +16,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mbrl_tools.envs.kinematics import BatchedKinematics, KinematicsBatch
+from mbrl_tools.envs.kinematics import BatchedKinematics
+from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.core.spec import ObsGroup
 
 
@@ -40,7 +42,8 @@ class Embodiment:
     mass_multiplier: float  # m_robot of appendix A.2
 
     def __post_init__(self) -> None:
-        self.kin = BatchedKinematics(self.model)
+        self.kin = BatchedKinematics(self.model)  # numpy, for logged states (poses, kinematics model)
+        self.fields = MujocoFields(self.model)
         self.robot_bodies = self.kin.subtree_bodies(self.root_body)
 
     @property
@@ -48,10 +51,14 @@ class Embodiment:
         return len(self.joint_qpos)
 
     # Implemented by each embodiment.
-    def proprio_batch(self, states: np.ndarray) -> tuple[dict[str, np.ndarray], KinematicsBatch]:
+    def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
+        """The proprioceptive groups [B, ...] of a batch of MuJoCo fields (fresh arrays)."""
         raise NotImplementedError
 
-    def proprio_data(self, data: mujoco.MjData) -> dict[str, np.ndarray]:
+    def proprio_one(self, data: mujoco.MjData) -> list[float]:
+        """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
+        as one flat list in the groups' order, in Python floats: the same bits, without the
+        cost of numpy calls on a handful of numbers (the environment's step)."""
         raise NotImplementedError
 
     def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
@@ -61,17 +68,8 @@ class Embodiment:
         """Controls that hold the joints at `joint_targets` (pose builder)."""
         raise NotImplementedError
 
+    can_fall = False  # whether `fallen` can be true (the env's step skips it otherwise)
+
     def fallen(self, root_height: np.ndarray, root_zaxis_z: np.ndarray) -> np.ndarray:
         """Whether the robot has fallen; never, by default."""
         return np.zeros(np.shape(root_height), dtype=bool)
-
-    # Shared helpers -----------------------------------------------------------------
-    def com_batch(self, kin: KinematicsBatch) -> np.ndarray:
-        mass = self.model.body_mass[self.robot_bodies]
-        return np.einsum("b,nbk->nk", mass, kin.xipos[:, self.robot_bodies]) / mass.sum()
-
-    def sites_batch(self, kin: KinematicsBatch, sites: np.ndarray) -> np.ndarray:
-        """World positions [B, S, 3] of sites."""
-        m = self.model
-        body = m.site_bodyid[sites]
-        return kin.xpos[:, body] + np.einsum("bsij,sj->bsi", kin.xmat[:, body], m.site_pos[sites])

@@ -106,3 +106,23 @@ def rotate(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
 def rotate_inverse(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     """mat.T @ vec: a world-frame vector expressed in the frame `mat`."""
     return np.einsum("...ji,...j->...i", mat, vec)
+
+
+def in_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
+    """R^T v for R given as MjData's row-major xmat [B, 9] and v [B, ..., 3].
+
+    Written per component, summed x, y, z in order, so that the same sums in Python floats
+    (an environment's single state) give the same bits (BLAS and einsum use FMA or other
+    orders)."""
+    rows = [mat[:, 3 * j:3 * j + 3].reshape((len(mat),) + (1,) * (vec.ndim - 2) + (3,)) for j in range(3)]
+    return vec[..., 0, None] * rows[0] + vec[..., 1, None] * rows[1] + vec[..., 2, None] * rows[2]
+
+
+def in_frame_one(m: list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
+    """`in_frame` of one vector in Python floats: R^T v for R = m (xmat, 9 floats)."""
+    return (x * m[0] + y * m[3] + z * m[6], x * m[1] + y * m[4] + z * m[7], x * m[2] + y * m[5] + z * m[8])
+
+
+def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise dot products [B] of 3-vectors [B, 3], x + y + z in order (as in Python floats)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]

@@ -45,6 +45,13 @@ joint velocities, COM, body positions and quats, appendages), the target's root 
 number of targets reached. `next_task_state` updates the two counters; on success it
 keeps the target (a new one is random and sampled by the environment only), so it equals
 the environment's task state except on steps that reach a target.
+
+Computation: the batched functions read MuJoCo's own fields of the states
+(`envs/mujoco_fields.py`) and evaluate the reward and task observation in numpy
+(`gttp_reward.dense_reward`, `task_observation`); the environment's step reads the same
+fields from its MjData and evaluates them for its one state in Python floats
+(`gttp_reward.OneState`), with the same bits: the planners see exactly what the
+environment gives (tests/envs/test_gttp.py, tests/models/test_simulator_model.py).
 """
 
 from __future__ import annotations
@@ -60,7 +67,8 @@ from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.embodiments import get_embodiment
-from mbrl_tools.envs.kinematics import KinematicsBatch
+from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
+from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
@@ -84,19 +92,6 @@ CONSTANTS = {
     "ant": GttpConstants(1.0, 0.8, 10, 50.0, 0.5, 5.0, 4.0),
     "op3": GttpConstants(4.0, 0.65, 1, 50.0, 0.05, 1.0, 1.0),
 }
-
-
-@dataclass
-class PoseFeatures:
-    """What rewards and observations read from one robot configuration; [B, ...]."""
-
-    root_pos: np.ndarray  # torso position [B, 3]
-    body_pos: np.ndarray  # pose bodies (torso first) [B, nb+1, 3]
-    body_quat: np.ndarray  # [B, nb+1, 4]
-    com: np.ndarray  # [B, 3]
-    app: np.ndarray  # appendage sites [B, ne, 3]
-    joints: np.ndarray  # [B, J]
-    joints_vel: np.ndarray  # [B, J]
 
 
 class TaskStateLayout:
@@ -144,73 +139,14 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
-def features_from_kinematics(body: Embodiment, states: np.ndarray, kin: KinematicsBatch) -> PoseFeatures:
-    """Batched features (numpy kinematics) of full physics states."""
-    layout = body.kin.layout
-    bodies = _pose_bodies(body)
+def features_from_fields(body: Embodiment, fields: FieldsBatch, joints_vel: np.ndarray | None = None) -> PoseFeatures:
+    """Features [B, ...] of a batch of MuJoCo fields (a live MjData, or states' `MujocoFields`)."""
+    bodies, take = _pose_bodies(body), FieldsBatch.take
     return PoseFeatures(
-        root_pos=kin.xpos[:, body.torso], body_pos=kin.xpos[:, bodies], body_quat=kin.xquat[:, bodies],
-        com=body.com_batch(kin), app=body.sites_batch(kin, body.end_effectors),
-        joints=layout.get(states, "qpos")[:, body.joint_qpos], joints_vel=layout.get(states, "qvel")[:, body.joint_dof])
-
-
-def features_from_data(body: Embodiment, data: mujoco.MjData, joints_vel: np.ndarray | None = None) -> PoseFeatures:
-    """Features of a live MjData (MuJoCo's own kinematics and subtree COM), batch of 1."""
-    bodies = _pose_bodies(body)
-    vel = data.qvel[body.joint_dof] if joints_vel is None else joints_vel
-    return PoseFeatures(
-        root_pos=data.xpos[body.torso][None].copy(), body_pos=data.xpos[bodies][None].copy(),
-        body_quat=data.xquat[bodies][None].copy(), com=data.subtree_com[body.root_body][None].copy(),
-        app=data.site_xpos[body.end_effectors][None].copy(), joints=data.qpos[body.joint_qpos][None].copy(),
-        joints_vel=np.asarray(vel, dtype=np.float64)[None].copy())
-
-
-def _canonical(q: np.ndarray) -> np.ndarray:
-    return q * np.where(q[..., :1] < 0, -1.0, 1.0)
-
-
-def quat_angle(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Rotation angle between orientations a and b (the paper's |a (-) b|)."""
-    rel = geo.quat_mul(geo.quat_conj(a), b)
-    return 2.0 * np.arctan2(_norm(rel[..., 1:]), np.abs(rel[..., 0]))
-
-
-def dense_reward(embodiment: str, agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
-    """r_dense [B] of appendix A.2."""
-    c = CONSTANTS[embodiment]
-    d = _norm(agent.com - target.com)
-    angle2 = np.sum(quat_angle(agent.body_quat, target.body_quat) ** 2, axis=-1)
-    if embodiment == "ant":
-        d_root = _norm(agent.root_pos - target.root_pos)
-        rel = (agent.body_pos - agent.root_pos[:, None]) - (target.body_pos - target.root_pos[:, None])
-        r_pos = np.exp(-0.85 * np.sum(rel ** 2, axis=(-1, -2)))
-        r_quat = np.exp(-4.0 * angle2)
-        r_pose = 0.5 * np.exp(-d_root) * (0.4 * r_pos + 0.6 * r_quat) + 0.5 * np.exp(-0.1 * d_root)
-    else:
-        r_com = np.exp(-40.0 * d ** 2)
-        r_vel = np.exp(-0.1 * np.sum((agent.joints_vel - target.joints_vel) ** 2, axis=-1))
-        rel = (agent.app - agent.root_pos[:, None]) - (target.app - target.root_pos[:, None])
-        r_app = np.exp(-160.0 * np.sum(rel ** 2, axis=(-1, -2)))
-        r_quat = np.exp(-2.0 * angle2)
-        r_pose = 0.1 * r_com + 0.1 * r_vel + 0.15 * r_app + 0.65 * r_quat
-    md = c.mass_multiplier * d
-    return 0.6 * np.exp(-(md / 0.3) ** 2) * r_pose + 0.4 * np.exp(-(md / 2.0) ** 2)
-
-
-def task_observation(agent: PoseFeatures, target: PoseFeatures) -> Observation:
-    """The egocentric `target_*` groups [B, ...]."""
-    torso_quat = agent.body_quat[:, 0]
-    mat = geo.quat_to_mat(torso_quat)
-    rel_pos = geo.rotate_inverse(mat[:, None], target.body_pos[:, 1:] - agent.body_pos[:, 1:])
-    rel_quat = _canonical(geo.quat_mul(geo.quat_conj(agent.body_quat[:, 1:]), target.body_quat[:, 1:]))
-    batch = agent.joints.shape[0]
-    return {
-        "target_joints": target.joints - agent.joints,
-        "target_root_pos": geo.rotate_inverse(mat, target.root_pos - agent.root_pos),
-        "target_root_quat": _canonical(geo.quat_mul(geo.quat_conj(torso_quat), target.body_quat[:, 0])),
-        "target_bodies_pos": rel_pos.reshape(batch, -1),
-        "target_bodies_quat": rel_quat.reshape(batch, -1),
-    }
+        root_pos=fields.xpos[:, body.torso], body_pos=take(fields.xpos, bodies), body_quat=take(fields.xquat, bodies),
+        com=fields.subtree_com[:, body.root_body], app=take(fields.site_xpos, body.end_effectors),
+        joints=take(fields.qpos, body.joint_qpos),
+        joints_vel=take(fields.qvel, body.joint_dof) if joints_vel is None else np.asarray(joints_vel, np.float64)[None])
 
 
 def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
@@ -257,8 +193,15 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
-        self._agent_cache: PoseFeatures | None = None
+        self._agent_cache: tuple[Any, ...] | None = None  # the post-step physics, as lists
+        self._values: tuple[OneState, float, list[float]] | None = None
+        stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
+        self._bounds = [(g.name, stop - g.size, stop) for g, stop in zip(task.spec.observation_groups, stops)]
         self._target: PoseFeatures | None = None
+        self._one: OneState | None = None  # the current target's single-state functions
+        bodies = _pose_bodies(self.body)
+        self._rows = (int(self.body.torso), bodies.tolist(), int(self.body.root_body),
+                      np.asarray(self.body.end_effectors, dtype=int).tolist())
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -287,9 +230,10 @@ class _GttpHooks:
         scratch.qpos[:] = qpos
         mujoco.mj_kinematics(body.model, scratch)
         mujoco.mj_comPos(body.model, scratch)
-        target = features_from_data(body, scratch, joints_vel)
+        target = features_from_fields(body, FieldsBatch.of_data(scratch), joints_vel)
         self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
         self._target = self.task.layout.target(self.state)
+        self._one = OneState(body.name, c.mass_multiplier, self._target)
         physics.ghost_qpos = qpos
 
     # -- episode hooks -------------------------------------------------------------------
@@ -307,28 +251,44 @@ class _GttpHooks:
         physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
         self._agent_cache = None
 
-    def _agent(self, physics: Any) -> PoseFeatures:
-        # Reward and observation of one step read the same post-step physics.
+    def _evaluate(self, physics: Any) -> tuple[float, list[float]]:
+        """(r_dense, task observation) of the post-step physics for the current target.
+
+        One state: Python floats (`gttp_reward.OneState`), the batched functions' bits.
+        Reward and observation of a step read the same physics, so the features are read
+        once a step, and evaluated again only when the step reached a target."""
         if self._agent_cache is None:
-            self._agent_cache = features_from_data(self.body, physics.data.ptr)
-        return self._agent_cache
+            data, (torso, bodies, root, ends) = physics.data.ptr, self._rows
+            xpos = data.xpos.tolist()
+            xquat = data.xquat.tolist()
+            self._agent_cache = (
+                xpos[torso], [xpos[b] for b in bodies], [xquat[b] for b in bodies], data.subtree_com[root].tolist(),
+                [data.site_xpos[e].tolist() for e in ends], data.qpos[self.body.joint_qpos].tolist(),
+                data.qvel[self.body.joint_dof].tolist(), data.xmat[torso].tolist())
+            self._values = None
+        if self._values is None or self._values[0] is not self._one:
+            self._values = (self._one, *self._one.step(*self._agent_cache))
+        return self._values[1], self._values[2]
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
-        obs = self.body.proprio_data(physics.data.ptr)
-        task_obs = task_observation(self._agent(physics), self._target)
-        obs.update({k: v[0] for k, v in task_obs.items()})
-        return obs
+        """Proprioception and task groups as views of one array (one conversion a step)."""
+        values = np.array(self.body.proprio_one(physics.data.ptr) + self._evaluate(physics)[1])
+        return {name: values[start:stop] for name, start, stop in self._bounds}
 
     def reward(self, physics: Any) -> float:
-        dense = dense_reward(self.body.name, self._agent(physics), self._target)
-        counter = self.state[self.task.layout.slices["counter"]]
-        self._counter, success = counter_update(self.body.name, dense, counter)
-        self._success = bool(success[0])
-        return float(dense[0] + self.task.constants.sparse * self._success)
+        dense, _ = self._evaluate(physics)
+        c = self.task.constants  # counter_update, for one state
+        counter = float(self.state[self.task.layout.slices["counter"]][0])
+        self._counter = counter + 1.0 if dense > c.threshold else 0.0
+        self._success = self._counter >= c.steps
+        return dense + c.sparse * self._success
 
     def terminated(self, physics: Any) -> bool:
-        data = physics.data.ptr
-        return bool(self.body.fallen(data.xpos[self.body.torso, 2], data.xmat[self.body.torso, 8]))
+        if not self.body.can_fall:
+            return False
+        self._evaluate(physics)  # reads the torso's pose (cached)
+        torso_pos, torso_mat = self._agent_cache[0], self._agent_cache[7]
+        return bool(self.body.fallen(torso_pos[2], torso_mat[8]))
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         sl = self.task.layout.slices
@@ -350,6 +310,7 @@ class GttpTask(Task):
         pose_path = poses if poses is not None else default_pose_path(embodiment)
         self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
         self.layout = TaskStateLayout(self.body)
+        self._terms_memo: list[dict[str, Any]] = []
         nj, nb = self.body.num_joints, len(self.body.bodies)
         task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
                        ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
@@ -374,7 +335,7 @@ class GttpTask(Task):
         action_spec = dm_env.specs.BoundedArray(self.spec.action_shape, np.float64, self.spec.action_minimum,
                                                 self.spec.action_maximum, name="action")
         env = PhysicsEnv(physics, _GttpHooks(self), self.physics_steps_per_control, seed, action_spec)
-        return Environment(self, env, {g.name: g.name for g in self.spec.observation_groups})
+        return Environment(self, env)  # the hooks return the groups as the spec shapes them
 
     # -- environment hooks ---------------------------------------------------------------
     def current_task_state(self, env: Environment) -> np.ndarray:
@@ -385,19 +346,49 @@ class GttpTask(Task):
         return {"targets_reached": int(state[self.layout.slices["reached"]][0])}
 
     # -- batched functions ---------------------------------------------------------------
-    def _agent(self, physics_states: np.ndarray) -> tuple[Observation, PoseFeatures, KinematicsBatch]:
-        states = np.atleast_2d(physics_states)
-        obs, kin = self.body.proprio_batch(states)
-        return obs, features_from_kinematics(self.body, states, kin), kin
+    @property
+    def fields(self) -> MujocoFields:
+        return self.body.fields
 
-    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
-        obs, agent, _ = self._agent(physics_states)
-        obs.update(task_observation(agent, self.layout.target(task_states)))
+    def controls(self, actions: np.ndarray) -> np.ndarray:
+        return self.body.action_to_ctrl(actions)
+
+    def observe_fields(self, fields: FieldsBatch, agent: PoseFeatures, target: PoseFeatures,
+                       rel: np.ndarray) -> Observation:
+        """The observation [B, ...] of fields whose features are `agent` (the env's formula too)."""
+        obs = self.body.proprio_fields(fields)
+        obs.update(task_observation(agent, target, fields.xmat[:, self.body.torso], rel))
         return obs
 
+    def _pose_terms(self, physics_states: np.ndarray, task_states: np.ndarray) -> dict[str, Any]:
+        """Fields, agent and target features, relative quaternions (and, once asked for,
+        r_dense) of a batch. A planner step asks next_task_state, reward and observe about
+        the same states and targets, so the last two batches are remembered (keyed by the
+        fields object, which `MujocoFields` remembers by the states, and the targets' bytes)."""
+        fields = self.body.fields.compute(physics_states)
+        task_states = np.atleast_2d(task_states)
+        targets = task_states[:, :self.layout.slices["root_qpos"].start].tobytes()  # not the counters
+        for terms in self._terms_memo:
+            if terms["fields"] is fields and terms["targets"] == targets:
+                return terms
+        # a copy: the features are views, and the caller's array may change after the call
+        agent, target = features_from_fields(self.body, fields), self.layout.target(task_states.copy())
+        terms = {"fields": fields, "targets": targets, "agent": agent, "target": target,
+                 "rel": relative_quats(agent, target)}
+        self._terms_memo = [terms] + self._terms_memo[:1]
+        return terms
+
+    def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
+        t = self._pose_terms(physics_states, task_states)
+        return self.observe_fields(t["fields"], t["agent"], t["target"], t["rel"])
+
     def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        _, agent, _ = self._agent(physics_states)
-        return dense_reward(self.body.name, agent, self.layout.target(task_states))
+        t = self._pose_terms(physics_states, task_states)
+        if "dense" not in t:
+            t["dense"] = dense_reward(self.body.name, self.constants.mass_multiplier, t["agent"], t["target"],
+                                      t["rel"])
+            t["dense"].setflags(write=False)
+        return t["dense"]
 
     def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
         task_states = np.atleast_2d(task_states)
@@ -420,8 +411,9 @@ class GttpTask(Task):
         return out
 
     def terminated(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
-        obs, kin = self.body.proprio_batch(physics_states)
-        return self.body.fallen(kin.xpos[:, self.body.torso, 2], obs["world_zaxis"][:, 2])
+        fields = self.body.fields.compute(physics_states)
+        torso = self.body.torso
+        return self.body.fallen(fields.xpos[:, torso, 2], fields.xmat[:, torso, 8])
 
 
 def make_gttp_task(name: str, embodiment: str, **config: Any) -> GttpTask:
