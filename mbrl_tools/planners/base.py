@@ -109,6 +109,19 @@ class Timer:
             self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
 
+def begin_call(model: Model, env: Any, observation: Any, samples: int, generator: int | torch.Generator
+               ) -> tuple[Timer, torch.Generator, ActionBounds, Any, TensorObservation]:
+    """What every planning call starts with: its timer, generator, action bounds, and the
+    model's start state for `samples` particles with its observation (timed as model_ms)."""
+    timer = Timer()
+    rng = make_generator(generator, model.device)
+    bounds = ActionBounds(model.spec, model.device)
+    with timer("model_ms"):
+        state = model.start(env, observation, samples)
+        start_obs = model.observe(state)
+    return timer, rng, bounds, state, start_obs
+
+
 def to_numpy_action(action: torch.Tensor) -> np.ndarray:
     return action.detach().to("cpu", torch.float64).numpy().copy()
 

@@ -23,8 +23,8 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.config import PlannerConfig
-from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action, keep_mask,
-                                      make_generator, open_loop_returns, proposal_rollout, to_numpy_action)
+from mbrl_tools.planners.base import (begin_call, Proposal, ValueFunction, fallback_action, keep_mask,
+                                      open_loop_returns, proposal_rollout, to_numpy_action)
 from mbrl_tools.models.interface import Model
 
 ALPHA_MEAN = 0.9  # smoothing of the sequence mean
@@ -45,12 +45,8 @@ class CEMPlanner:
     def act(self, model: Model, env: Environment | None, observation: Any,
             generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
-        cfg, timer = self.config, Timer()
-        rng = make_generator(generator, model.device)
-        bounds = ActionBounds(model.spec, model.device)
-        with timer("model_ms"):
-            start = model.start(env, observation, cfg.samples)
-        start_obs = model.observe(start)
+        cfg = self.config
+        timer, rng, bounds, start, start_obs = begin_call(model, env, observation, cfg.samples, generator)
         plan, nonfinite = proposal_rollout(model, start, self.proposal, 1, cfg.horizon, bounds, rng, timer)
         mean = plan[0]  # [H, action]: the actions of one proposal rollout
         std = torch.full_like(mean, cfg.sigma)

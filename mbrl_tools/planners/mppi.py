@@ -29,8 +29,8 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.models.interface import Model
-from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action, keep_mask,
-                                      make_generator, open_loop_returns, proposal_rollout, to_numpy_action)
+from mbrl_tools.planners.base import (ActionBounds, begin_call, Proposal, Timer, ValueFunction, fallback_action,
+                                      keep_mask, open_loop_returns, proposal_rollout, to_numpy_action)
 from mbrl_tools.planners.config import PlannerConfig
 
 
@@ -56,12 +56,8 @@ class MPPIPlanner:
     def act(self, model: Model, env: Environment | None, observation: Any,
             generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
-        cfg, timer = self.config, Timer()
-        rng = make_generator(generator, model.device)
-        bounds = ActionBounds(model.spec, model.device)
-        with timer("model_ms"):
-            start = model.start(env, observation, cfg.samples)
-        start_obs = model.observe(start)
+        cfg = self.config
+        timer, rng, bounds, start, start_obs = begin_call(model, env, observation, cfg.samples, generator)
         mean, nonfinite = self._warm_start(model, start, bounds, rng, timer)
         n_proposal = cfg.num_proposal_sequences
         best, ess, updated = float("nan"), [], False

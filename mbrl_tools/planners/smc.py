@@ -23,8 +23,8 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.config import PlannerConfig
-from mbrl_tools.planners.base import (ActionBounds, Proposal, Timer, ValueFunction, fallback_action,
-                                      finite_rows, keep_mask, make_generator, to_numpy_action)
+from mbrl_tools.planners.base import (begin_call, Proposal, Timer, ValueFunction, fallback_action, finite_rows,
+                                      keep_mask, to_numpy_action)
 from mbrl_tools.models.interface import Model
 
 
@@ -42,13 +42,9 @@ class SMCPlanner:
     def act(self, model: Model, env: Environment | None, observation: Any,
             generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
-        cfg, timer = self.config, Timer()
-        rng = make_generator(generator, model.device)
-        bounds = ActionBounds(model.spec, model.device)
-        with timer("model_ms"):
-            state = model.start(env, observation, cfg.samples)
-            obs = model.observe(state)
-        start_obs = obs
+        cfg = self.config
+        timer, rng, bounds, state, start_obs = begin_call(model, env, observation, cfg.samples, generator)
+        obs = start_obs
         value = self.value(obs) if self.value is not None else None
         first = torch.empty(0)
         nonfinite, ess = 0, []
