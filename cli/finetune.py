@@ -45,6 +45,7 @@ def config_from_options(o: dict) -> FinetuneConfig:
         epsilon_mean=o["epsilon_mean"], epsilon_std=o["epsilon_std"], bc_weight=o["bc_weight"], batch_size=o["batch_size"],
         sequence_length=o["sequence_length"], steps_per_update=o["steps_per_update"], replay_size=o["replay_size"],
         min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"], metrics_every=o["metrics_every"],
+        checkpoint_every=o["checkpoint_every"],
         precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
         policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
         policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"],
@@ -71,8 +72,9 @@ def finetune_command(
     seed: int = typer.Option(_D.seed, "--seed", help="Seed of everything: network init, learner and replay "
                              "sampling, episode i's start and action noise (derived from (seed, i))."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (an "
-                                "episode boundary), bit-for-bit for one actor. Same task, variant and options; "
-                                "only --steps, --actors and --device may change."),
+                                "episode boundary), bit-for-bit for one actor: what was written after it is "
+                                "dropped and runs again. Same task, variant and options; only --steps, --actors, "
+                                "--device, --compile, --ray, --actor-cpus and --checkpoint-every may change."),
     epsilon: float = typer.Option(_M.epsilon, "--epsilon", help="MPO E-step KL bound ε (paper sweeps 0.1, 0.5)."),
     epsilon_mean: float = typer.Option(_M.epsilon_mean, "--epsilon-mean", help="Per-dimension KL bound ε_μ on "
                                        "the policy mean (paper sweeps 5e-4..1e-2)."),
@@ -94,6 +96,12 @@ def finetune_command(
     eval_every: int = typer.Option(_D.eval_every, "--eval-every", help="Environment steps between evaluations "
                                    "of the policy mean (also at the start and the end; each rewrites policy.pt)."),
     eval_episodes: int = typer.Option(_D.eval_episodes, "--eval-episodes", help="Fresh episodes per evaluation."),
+    checkpoint_every: float = typer.Option(_D.checkpoint_every, "--checkpoint-every", metavar="SECONDS",
+                                           help="Write agent.pt (atomically) at the first episode boundary this "
+                                           "many seconds after the last write, and always at each evaluation and "
+                                           "at the end; 0: after every episode. A kill loses at most this much "
+                                           "work: --resume runs it again (the same bits with one actor). May "
+                                           "change on --resume."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
     config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
     precision: str = typer.Option(_D.precision, "--precision", help="fp32, or bf16 (critic forwards under "

@@ -9,8 +9,10 @@ One run lives in one directory:
 
     run.json        what was run: task, variant, seed, the full config, parents (with sha256),
                     code and package versions (artifacts.make_metadata); resumes appended
-    agent.pt        resume state at an episode boundary, written atomically after every
-                    episode: learner.state_dict() (networks, optimisers, duals, torch RNG),
+    agent.pt        resume state at an episode boundary, written atomically (temp file +
+                    os.replace) at the first episode boundary at least checkpoint_every
+                    seconds after the last one, at every evaluation and at the end:
+                    learner.state_dict() (networks, optimisers, duals, torch RNG),
                     the replay's numpy RNG, counters, the order and lengths of the episodes
                     it has seen, the metrics line count and partial metric sums
     episodes.h5     every finished actor episode, in the log schema of `mbrl collect`
@@ -28,12 +30,15 @@ One run lives in one directory:
 The loop (one in-process actor, the default): run an episode with the latest published
 weights -> append it to episodes.h5 and the replay -> run learner steps until
 learner_steps == env_steps // steps_per_update (once min_replay transitions were seen)
--> write metrics -> evaluate the policy mean every eval_every env steps -> checkpoint.
+-> write metrics -> evaluate the policy mean every eval_every env steps -> checkpoint
+when one is due (checkpoint_every seconds; every evaluation; the end).
 Everything is a function of the seed and the options (episode i's seeds derive from
 (seed, i), the replay and learner own their generators), so a run is reproducible and a
-`--resume` after a kill continues it bit-for-bit, losing at most the episode in flight:
-episodes and metric lines written after the checkpoint are dropped and the replay is
-refilled from episodes.h5.
+`--resume` after a kill continues it bit-for-bit from its last checkpoint: episodes and
+metric lines written after the checkpoint are dropped, the replay is refilled from
+episodes.h5, and the dropped episodes run again, the same bits (a kill loses at most
+checkpoint_every seconds of work plus the episode in flight, never data's consistency).
+Where the checkpoints fall (a matter of wall time) never changes what the run computes.
 
 With `actors >= 2`, that many actors run episodes with the latest published weights
 (versioned: the learner's step count; each episode records the version it used) and
@@ -139,6 +144,7 @@ class FinetuneConfig:
     eval_every: int = 10_000
     eval_episodes: int = 5
     metrics_every: int = 100
+    checkpoint_every: float = 60.0  # seconds between agent.pt writes (0: every episode); also at evals and the end
     precision: str = "fp32"
     critic_hidden: tuple[int, ...] = _MPO_DEFAULTS.critic_hidden
     policy_hidden: tuple[int, ...] | None = None  # MPOConfig's, or the --policy checkpoint's
@@ -167,7 +173,7 @@ class FinetuneConfig:
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
-    RESUMABLE = ("steps", "actors", "device", "compile", "ray", "actor_cpus")
+    RESUMABLE = ("steps", "actors", "device", "compile", "ray", "actor_cpus", "checkpoint_every")
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)
@@ -227,6 +233,8 @@ def validate(config: FinetuneConfig) -> None:
         raise MbrlError(f"--steps-per-update must be at least 1, got {config.steps_per_update}")
     if config.sequence_length < 2:
         raise MbrlError(f"--sequence-length must be at least 2, got {config.sequence_length}")
+    if config.checkpoint_every < 0:
+        raise MbrlError(f"--checkpoint-every must be >= 0 seconds, got {config.checkpoint_every}")
     if config.min_replay < 0:
         raise MbrlError(f"--min-replay must be >= 0, got {config.min_replay}")
     if config.seed < 0:
@@ -417,6 +425,7 @@ class FinetuneRun:
         self.sum_count = 0
         self.wall_offset = 0.0
         self._started = time.perf_counter()
+        self._last_checkpoint = self._started  # (the setup below writes one when the run starts fresh)
         self._rate_start = (0, 0, self._started)
         self._weights_cache: tuple[int, Any] | None = None
         self._metadata_cache: dict[str, dict[str, Any]] = {}
@@ -595,9 +604,10 @@ class FinetuneRun:
                 self.metrics.write(record)
                 self.callback("learner", record)
 
-    def _maybe_eval(self, force: bool = False) -> None:
+    def _maybe_eval(self, force: bool = False) -> bool:
+        """Evaluate the policy mean when one is due (or `force`d and none at this step); True if it did."""
         if not (self.env_steps >= self.next_eval or (force and (self.last_eval or {}).get("env_steps") != self.env_steps)):
-            return
+            return False
         returns = self.actor.evaluate(self.weights(), self.config.eval_episodes,
                                       _eval_seed(self.config.seed, self.eval_count))
         n = len(returns)
@@ -611,6 +621,7 @@ class FinetuneRun:
         self.metrics.write(record)
         self._export_policy()
         self.callback("eval", record)
+        return True
 
     def _metadata(self, kind: str, **extra: Any) -> dict[str, Any]:
         """Artifact metadata; the expensive part (versions, git) is computed once per run."""
@@ -655,6 +666,7 @@ class FinetuneRun:
                               config=self.config.to_json(), env_steps=self.env_steps,
                               learner_steps=self.learner.steps)
         save_checkpoint(self.paths["agent.pt"], meta, state)
+        self._last_checkpoint = time.perf_counter()
 
     # ------------------------------------------------------------------ loops
 
@@ -674,9 +686,12 @@ class FinetuneRun:
                          time.perf_counter() - start)
 
     def _after_episode(self) -> None:
+        """Learn, evaluate when due, checkpoint when due: at an evaluation (policy.pt, proposal.pt
+        and agent.pt then agree) or checkpoint_every seconds after the last one."""
         self._learn()
-        self._maybe_eval()
-        self._checkpoint()
+        evaluated = self._maybe_eval()
+        if evaluated or time.perf_counter() - self._last_checkpoint >= self.config.checkpoint_every:
+            self._checkpoint()
 
     def _run_in_process(self) -> None:
         while self.env_steps < self.config.steps:

@@ -145,6 +145,8 @@ def _proposal_checkpoint(path, task_name, groups="all", hidden=(8,)):
     (["--sequence-length", "60"], "--sequence-length 60 is longer than an episode"),
     (["--replay-size", "20"], "--min-replay 100 exceeds --replay-size 20"),
     (["--actors", "0"], "--actors must be at least 1"),
+    (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 0 seconds"),
+    (["--checkpoint-every", "nan"], "--checkpoint-every must be a finite number"),
     (["--mpo", "foo=1"], "--mpo foo=...: not an MPO config field"),
     (["--mpo", "epsilon=0.5"], "set it with its own option (--epsilon"),
     (["--mpo", "dual_lr=-1"], "dual_lr must be positive"),
@@ -232,7 +234,7 @@ def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
 
     config = FinetuneConfig(task="walker-walk", steps=400, seed=1, episode_steps=50, batch_size=8,
                             sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=1000, eval_episodes=1)
+                            eval_every=1000, eval_episodes=1, checkpoint_every=0)  # a checkpoint per episode
     factory = lambda spec, cfg, device, precision: _NaNAfter(MPOLearner(spec, cfg, device, precision), 15)  # noqa: E731
     with pytest.raises(MbrlError, match=r"non-finite critic loss .*the run stopped, .*agent.pt keeps the last good"):
         finetune(config, tmp_path / "run", learner_factory=factory)
@@ -328,3 +330,77 @@ def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_
     finetune(config, run, resume=True)
     assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(tmp_path / "straight" / "metrics.jsonl")
     _assert_same_logs(run / "episodes.h5", tmp_path / "straight" / "episodes.h5")
+
+
+class _Killed(Exception):
+    """Stands for a kill -9: raised from the progress callback, so nothing after it runs."""
+
+
+class _Clock:
+    """A fake time.perf_counter for the finetune stage: 25 s pass per finished episode."""
+
+    def __init__(self):
+        self.now = 1000.0
+
+    def perf_counter(self):
+        return self.now
+
+
+@pytest.mark.parametrize("checkpoint_every, eval_every, checkpointed_at", [
+    (60.0, 1000, 300),   # 25 s per episode: checkpoints after episodes 3 and 6 (env 150, 300), not 7
+    (3600.0, 200, 200),  # none due by time: only the evaluation at env 200 wrote one
+    (0.0, 1000, 350),    # every episode (the behaviour before the cadence)
+])
+def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
+        tmp_path, monkeypatch, checkpoint_every, eval_every, checkpointed_at):
+    import types
+    from dataclasses import replace
+
+    from mbrl_tools.stages import finetune as stage
+
+    clock = _Clock()
+    monkeypatch.setattr(stage, "time", types.SimpleNamespace(perf_counter=clock.perf_counter))
+    config = FinetuneConfig(task="walker-walk", steps=500, seed=6, episode_steps=50, batch_size=8,
+                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
+                            eval_every=eval_every, eval_episodes=1, metrics_every=3, checkpoint_every=checkpoint_every)
+    straight = tmp_path / "straight"
+    finetune(replace(config, checkpoint_every=0.0), straight)  # where checkpoints fall changes nothing computed
+
+    episodes = []
+
+    def killed_after_8(kind, record):
+        if kind == "episode":
+            clock.now += 25.0
+            episodes.append(record["episode"])
+            if len(episodes) == 8:  # episode 8 is in episodes.h5 and metrics.jsonl, then the process dies
+                raise _Killed
+
+    run = tmp_path / "run"
+    with pytest.raises(_Killed):
+        finetune(config, run, callback=killed_after_8)
+    assert load_checkpoint(run / "agent.pt", "agent")["state"]["counters"]["env_steps"] == checkpointed_at
+    assert len(LogFile(run / "episodes.h5")) == 8  # ahead of the checkpoint: dropped on resume, then re-run
+
+    rerun = []
+    finetune(config, run, resume=True, callback=lambda kind, record: rerun.append(record["episode"])
+             if kind == "episode" else None)
+    assert rerun == list(range(checkpointed_at // 50, 10))  # from the checkpoint on, each episode once
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(straight / "metrics.jsonl")
+    _assert_same_logs(run / "episodes.h5", straight / "episodes.h5")
+    a = load_checkpoint(run / "agent.pt", "agent")["state"]
+    b = load_checkpoint(straight / "agent.pt", "agent")["state"]
+    assert a["counters"]["env_steps"] == b["counters"]["env_steps"] == 500 and a["replay"] == b["replay"]
+    for key, value in b["learner"]["policy"].items():
+        assert torch.equal(a["learner"]["policy"][key], value)
+    runs = json.loads((run / "run.json").read_text())
+    assert runs["config"]["checkpoint_every"] == checkpoint_every and len(runs["resumes"]) == 1
+
+
+def test_checkpoint_every_may_change_on_resume_and_is_in_help(tmp_path, mbrl):
+    out = tmp_path / "run"
+    assert mbrl("finetune", *TINY, "--steps", "50", "--out", out)[0] == 0
+    code, stdout, err = mbrl("finetune", *TINY, "--steps", "100", "--checkpoint-every", "0", "--out", out, "--resume")
+    assert code == 0 and "100 env steps" in stdout, err
+    for command in ("finetune", "transfer"):
+        code, stdout, _ = mbrl(command, "--help")
+        assert code == 0 and "--checkpoint-every" in stdout
