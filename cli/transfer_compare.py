@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import console
+from cli.common import console, task_config
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, markdown
 from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe
@@ -18,6 +18,17 @@ def _seeds(text: str) -> tuple[int, ...]:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
         raise MbrlError(f"--seeds expects comma-separated integers, e.g. 0,1, got {text!r}") from None
+
+
+def _config_items(extra: list[str]) -> list[str]:
+    """The --config KEY=VALUE items among the finetune options after `--` (the target task's options)."""
+    items = []
+    for i, arg in enumerate(extra):
+        if arg == "--config" and i + 1 < len(extra):
+            items.append(extra[i + 1])
+        elif arg.startswith("--config="):
+            items.append(arg.split("=", 1)[1])
+    return items
 
 
 def transfer_compare_command(
@@ -57,6 +68,7 @@ def transfer_compare_command(
                            model=str(model) if model is not None else None,
                            proposal=str(proposal) if proposal is not None else None, anneal_steps=anneal_steps,
                            rows=tuple(r.strip() for r in rows.split(",") if r.strip()), extra=tuple(ctx.args),
+                           task_config=task_config(None, _config_items(list(ctx.args))),
                            jobs=jobs, final_episodes=final_episodes)
 
     def callback(event: str, job) -> None:

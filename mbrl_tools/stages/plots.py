@@ -193,10 +193,12 @@ def output_paths(out: str | Path) -> list[Path]:
     return [out.with_suffix(".png"), out.with_suffix(".svg")]
 
 
-def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str, Any]) -> list[Path]:
-    """Write the figure to each path (PNG 120 dpi / SVG) with its sidecar; returns the paths."""
+def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str, Any],
+                bottom: float = 0.0) -> list[Path]:
+    """Write the figure to each path (PNG 120 dpi / SVG) with its sidecar; returns the paths.
+    `bottom`: the figure fraction kept free below the panels (a legend under them)."""
     plt = _pyplot()
-    fig.tight_layout()
+    fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     text = json.dumps(metadata, allow_nan=False)
     for path in paths:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -219,6 +221,29 @@ def _metadata(plot: str, tasks: Sequence[str], parents: list[dict[str, Any]], pa
 
 
 # -- learning curves ---------------------------------------------------------------------
+
+# More variants than this: the legend goes under the panels, in columns, instead of
+# covering the curves of the first panel (transfer-compare's 8 rows).
+LEGEND_INSIDE_MAX_VARIANTS = 2
+LEGEND_COLUMN_WIDTH = 4.0  # inches per legend column under the panels
+LEGEND_ROW_HEIGHT = 0.2  # inches per legend line at font size 8
+
+
+def _legend(fig: Any, ax: Any, handles: list[Any], variants: int) -> float:
+    """A legend in the first panel for a few variants; else under the panels, in as many
+    columns as the figure is wide for; returns the figure fraction it needs at the bottom."""
+    if variants <= LEGEND_INSIDE_MAX_VARIANTS:
+        ax.legend(handles=handles, fontsize=8, loc="best", framealpha=0.85)
+        return 0.0
+    width, height = fig.get_size_inches()
+    columns = max(2, min(4, int(width // LEGEND_COLUMN_WIDTH)))
+    lines = math.ceil(len(handles) / columns)
+    needed = LEGEND_ROW_HEIGHT * lines + 0.25
+    fig.set_size_inches(width, height + needed)
+    fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=columns, frameon=False,
+               bbox_to_anchor=(0.5, 0.0))
+    return needed / (height + needed)
+
 
 def smooth(y: np.ndarray, window: int) -> np.ndarray:
     """Trailing moving average over `window` points (shorter at the start)."""
@@ -299,7 +324,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=v) for v in variants]
     handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
                 plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
-    axes[0].legend(handles=handles, fontsize=8, loc="best", framealpha=0.85)
+    bottom = _legend(fig, axes[0], handles, len(variants))
     n_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds.pop())
     title = title or f"Learning curves: mean ± standard error over {n_text} seed(s)"
     fig.suptitle(title)
@@ -309,7 +334,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     metadata = _metadata("learning-curves", tasks, parents, len(panels), title, smooth_episodes=smooth_episodes,
                          groups=summary["groups"], nonfinite_records=summary["nonfinite_records"],
                          split_policy=split_policy)
-    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(panels), metadata)]
+    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(panels), metadata, bottom)]
     summary["panels"] = len(panels)
     return summary
 

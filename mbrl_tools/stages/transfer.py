@@ -145,6 +145,27 @@ def _check_fits(path: str, task: Any, source: TaskSpec, target: TaskSpec) -> Non
         raise MbrlError(f"{path}: trained on task {task!r}, does not fit task {target.name!r}: {'; '.join(errors)}")
 
 
+def check_proposal(path: str, target: TaskSpec) -> dict[str, Any]:
+    """The metadata of a task-agnostic proposal checkpoint that fits `target` (embodiment,
+    proprioception, actions; a policy over other groups refused), else a one-line MbrlError."""
+    _, meta = load_proposal(path, target)  # refuses another embodiment / proprioception / actions
+    proprio = [g.name for g in target.proprio_groups]
+    groups = list(meta.get("policy", {}).get("groups", []))
+    if groups != proprio:
+        raise MbrlError(f"{path}: is a policy over {groups}, not a task-agnostic proposal over "
+                        f"{target.name}'s proprioception {proprio}")
+    return meta
+
+
+def check_sources(sources: Sources, target: TaskSpec) -> None:
+    """Every check `transfer` makes of its sources against the target, with the same one-line
+    errors, without running anything (`mbrl transfer-compare` calls it before launching rows)."""
+    if sources.model is not None:
+        _load_source_model(sources.model, str(sources.model_kind), target)
+    if sources.proposal is not None:
+        check_proposal(sources.proposal, target)
+
+
 def _source_record(path: str, kind: str, task: Any) -> dict[str, Any]:
     return {"path": str(path), "kind": kind, "sha256": file_sha256(path), "task": task}
 
@@ -213,12 +234,7 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
                                      kinematics_trained=(adapted.kinematics is None or carried))
     weight = None
     if sources.proposal is not None:
-        _, pmeta = load_proposal(sources.proposal, target)  # refuses another embodiment / proprioception
-        proprio = [g.name for g in target.proprio_groups]
-        groups = list(pmeta.get("policy", {}).get("groups", []))
-        if groups != proprio:
-            raise MbrlError(f"{sources.proposal}: is a policy over {groups}, not a task-agnostic proposal over "
-                            f"{target.name}'s proprioception {proprio}")
+        pmeta = check_proposal(sources.proposal, target)
         m = anneal_steps or DEFAULT_ANNEAL_STEPS
         weight = f"linear:1,0,{m}"
         record["anneal_steps"] = m

@@ -24,7 +24,9 @@ once (each child gets OMP_NUM_THREADS=1 unless it is set). Resumable: a run whos
 agent.pt has reached --steps is skipped, one with a run.json is continued with --resume
 (finetune's own resume: bit-for-bit, options checked), others start fresh; rerun the
 command with --resume after an interruption (or with a larger --steps, or more seeds).
-The first failing row stops the launching of new ones. When every run has finished, the
+Before anything runs, the sources are checked against the target task with `mbrl
+transfer`'s own checks (embodiment, proprioceptive groups, actions; the same one-line
+errors). The first failing row stops the launching of new ones. When every run has finished, the
 table and plot of all of them are written by `stages/runs_table.py`: OUT/table.json,
 OUT/table.md, OUT/curves.png (the actor and the amortized policy of every row, mean ±
 standard error over seeds). OUT/compare.json records the sources, the commands and
@@ -40,15 +42,16 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import atomic_write_text, dumps_json
+from mbrl_tools.runners.episode import cached_task
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, runs_table
-from mbrl_tools.stages.transfer import resolve_sources
+from mbrl_tools.stages.transfer import Sources, check_sources, resolve_sources
 
 
 @dataclass(frozen=True)
@@ -96,6 +99,7 @@ class CompareConfig:
     anneal_steps: int | None = None
     rows: tuple[str, ...] = ROW_NAMES
     extra: tuple[str, ...] = ()  # finetune options for every row
+    task_config: dict[str, Any] = field(default_factory=dict)  # the target's --config items among `extra`
     jobs: int = 1
     final_episodes: int = FINAL_EPISODES
 
@@ -182,6 +186,14 @@ def validate(config: CompareConfig) -> tuple[Row, ...]:
                         f"leave them out with --rows")
     if config.anneal_steps is not None and not proposal_rows:
         raise MbrlError("--anneal-steps needs a proposal row")
+    target = cached_task(config.task, dict(config.task_config)).spec  # unknown task / bad --config: refused here
+    model = None
+    if model_rows:  # the file the model rows' `mbrl transfer` loads: --source's agent.pt or --model
+        model = resolve_sources(config.source_run, config.model if config.source_run is None else None, None,
+                                want_model=True, run_proposal=False)
+    # the same checks (and one-line errors) as `mbrl transfer`, before any row starts
+    check_sources(Sources(model.model if model else None, model.model_kind if model else None,
+                          _proposal_file(config) if proposal_rows else None, None, None), target)
     return rows
 
 

@@ -115,3 +115,40 @@ def test_missing_matplotlib_names_the_extra(monkeypatch, runs, tmp_path):
     monkeypatch.delitem(__import__("sys").modules, "matplotlib", raising=False)
     with pytest.raises(MbrlError, match=r"pip install 'mbrl-tools\[plot\]'"):
         plots.learning_curves(runs[:1], tmp_path / "x.png")
+
+
+@pytest.mark.parametrize("variants, outside", [(8, True), (2, False)])
+def test_many_variants_get_a_legend_under_the_panels_in_columns(tmp_path, monkeypatch, variants, outside):
+    """transfer-compare's 8 rows: the legend goes under the panels (not over the curves), in
+    columns, inside the figure; two variants keep it in the first panel."""
+    from mbrl_tools.stages import plots
+
+    names = ["mpo-bc", "mpo-bc +proposal", "mpc-mpo-bc", "mpc-mpo-bc +proposal", "mpc-mpo-bc +finetune",
+             "mpc-mpo-bc +finetune +proposal", "mpc-mpo-bc +frozen", "mpc-mpo-bc +frozen +proposal"][:variants]
+    runs = [write_run(tmp_path / "runs", "ant-walk-backward", name, seed, slope=0.01 * (i + 1))
+            for i, name in enumerate(names) for seed in (0, 1)]
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    plots.learning_curves(runs, tmp_path / "curves.png", split_policy=True)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = figures[0]
+    renderer = FigureCanvasAgg(fig).get_renderer()  # (saving closed the figure; its layout stays)
+    axes = [ax.get_window_extent(renderer) for ax in fig.axes]
+    legends = fig.legends + [leg for ax in fig.axes if (leg := ax.get_legend()) is not None]
+    assert len(legends) == 1
+    box = legends[0].get_window_extent(renderer)
+    labels = [t.get_text() for t in legends[0].get_texts()]
+    assert labels[:variants] == sorted(names) and len(labels) == variants + 2  # + actor / amortized policy
+    figure = fig.bbox
+    assert figure.x0 <= box.x0 and box.x1 <= figure.x1 and figure.y0 <= box.y0 and box.y1 <= figure.y1
+    if outside:
+        assert not any(box.overlaps(a) for a in axes) and box.y1 <= min(a.y0 for a in axes)
+        assert legends[0]._ncols >= 2
+        # the x-axis labels stay visible above it
+        for ax in fig.axes:
+            assert ax.xaxis.label.get_window_extent(renderer).y0 >= box.y1
+    else:
+        assert fig.legends == [] and box.overlaps(axes[0])
+    assert count_panels(tmp_path / "curves.png") == 2

@@ -131,3 +131,46 @@ def test_a_failing_row_stops_the_comparison_with_its_log(tmp_path, source, mbrl)
     assert "row mpo-bc seed 0 failed (exit 2): error: --epsilon must be positive" in err, err
     assert "mpc-mpo-bc seed 0: started" not in err  # nothing new is launched after a failure
     assert not (out / "table.json").exists()
+
+
+def _bad_proposal(source, path):
+    """The source's proposal.pt with a 3-D action spec: same embodiment, actions that do not fit."""
+    import torch
+
+    from mbrl_tools.core.artifacts import save_checkpoint
+
+    blob = torch.load(source / "proposal.pt", weights_only=False)
+    meta = json.loads(json.dumps(blob["metadata"]))
+    meta["task_spec"]["action_shape"] = [3]
+    save_checkpoint(path, meta, blob["state"])
+    return path
+
+
+def test_a_source_that_does_not_fit_the_target_is_refused_before_any_row_starts(tmp_path, source, mbrl):
+    """transfer's own checks, with transfer's one-line error, before the first (from-scratch) row runs."""
+    bad = _bad_proposal(source, tmp_path / "bad-proposal.pt")
+    cases = [  # (transfer-compare options, the `mbrl transfer` of the row that would fail)
+        (["--task", "ant-walk-forward", "--source", source, "--rows", "mpo-bc,frozen"],  # another embodiment
+         ["--task", "ant-walk-forward", "--from", source, "--no-proposal", "--frozen"]),
+        (["--task", TASK, "--proposal", bad, "--rows", "mpo-bc,mpo-bc+proposal"],  # other actions
+         ["--task", TASK, "--variant", "mpo-bc", "--proposal", bad]),
+        (["--task", TASK, "--source", source, "--proposal", bad, "--rows", "mpc-mpo-bc,finetune+proposal"],
+         ["--task", TASK, "--from", source, "--proposal", bad, "--finetune"]),
+    ]
+    for compare_args, transfer_args in cases:
+        out = tmp_path / "cmp"
+        code, _, err = mbrl("transfer-compare", *compare_args, "--seeds", "0", "--steps", "60", "--out", out,
+                            "--", *TINY, "--episode-steps", "20")
+        expected = mbrl("transfer", *transfer_args, *TINY, "--episode-steps", "20", "--steps", "60",
+                        "--out", tmp_path / "t")
+        assert expected[0] == 2 and ("embodiment" in expected[2] or "action shape" in expected[2]), expected
+        assert (code, err) == (2, expected[2]), (compare_args, err)
+        assert not out.exists() and not (tmp_path / "t").exists()  # no row ran, nothing written
+        code, _, err = mbrl("transfer-compare", *compare_args, "--steps", "60", "--out", out, "--dry-run")
+        assert (code, err) == (2, expected[2])
+
+
+def test_the_targets_config_options_reach_the_check(tmp_path, source, mbrl):
+    code, _, err = mbrl("transfer-compare", "--task", TASK, "--source", source, "--steps", "60",
+                        "--out", tmp_path / "cmp", "--dry-run", "--", "--config", "no_such_option=1")
+    assert code == 2 and err.startswith("error: ") and "no_such_option" in err and err.count("\n") == 1, err
