@@ -10,7 +10,8 @@ Three kinds of input, told apart by their contents:
   range that every seed covers (`split_policy`: the actor and the policy in two panels
   per task; `mbrl runs-table` and `mbrl transfer-compare` draw it so).
 * `plan-eval` results files (`results.json`): Table 1 as horizontal bars with standard
-  error bars, one panel per file.
+  error bars, one panel per file, titled with the task and the planner budget, the
+  near-optimal row (the agent's last evaluation; `--table`) on top when the file has one.
 * `model-eval --json` reports: open-loop normalised MSE by horizon, one panel each for
   all groups, proprioception and (when there is one) the task observation.
 
@@ -24,6 +25,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
@@ -33,6 +35,7 @@ import numpy as np
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import require, write_sidecar
+from mbrl_tools.planners.budget import describe_budget
 
 FIGURE_BACKGROUND = "#ececec"
 PANEL_WIDTH, PANEL_HEIGHT = 5.0, 3.6
@@ -229,14 +232,14 @@ LEGEND_COLUMN_WIDTH = 4.0  # inches per legend column under the panels
 LEGEND_ROW_HEIGHT = 0.2  # inches per legend line at font size 8
 
 
-def _legend(fig: Any, ax: Any, handles: list[Any], variants: int) -> float:
-    """A legend in the first panel for a few variants; else under the panels, in as many
-    columns as the figure is wide for; returns the figure fraction it needs at the bottom."""
-    if variants <= LEGEND_INSIDE_MAX_VARIANTS:
+def _legend(fig: Any, ax: Any, handles: list[Any], inside: bool, max_columns: int = 4) -> float:
+    """The legend in panel `ax` (`inside`), or under the panels in as many columns as the
+    figure is wide for; returns the figure fraction it needs at the bottom."""
+    if inside:
         ax.legend(handles=handles, fontsize=8, loc="best", framealpha=0.85)
         return 0.0
     width, height = fig.get_size_inches()
-    columns = max(2, min(4, int(width // LEGEND_COLUMN_WIDTH)))
+    columns = max(2, min(max_columns, len(handles), int(width // LEGEND_COLUMN_WIDTH)))
     lines = math.ceil(len(handles) / columns)
     needed = LEGEND_ROW_HEIGHT * lines + 0.25
     fig.set_size_inches(width, height + needed)
@@ -324,7 +327,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=v) for v in variants]
     handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
                 plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
-    bottom = _legend(fig, axes[0], handles, len(variants))
+    bottom = _legend(fig, axes[0], handles, inside=len(variants) <= LEGEND_INSIDE_MAX_VARIANTS)
     n_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds.pop())
     title = title or f"Learning curves: mean ± standard error over {n_text} seed(s)"
     fig.suptitle(title)
@@ -349,42 +352,78 @@ def _row_label(row: dict[str, Any], params: bool) -> str:
     return row["label"] + " (" + " ".join(f"{names[k]}={row[k]:g}" for k in keys if k in row) + ")"
 
 
+GAUSSIAN_COLOUR, PRETRAINED_COLOUR, NEAR_OPTIMAL_COLOUR = "tab:orange", "tab:blue", "tab:green"
+
+
+def near_optimal_label(agent: dict[str, Any], episode_steps: Any = None) -> str:
+    """`near-optimal (RUN, eval at N env steps)` on two lines, plus the agent's episode length when it
+    differs from the table's (its return is then over other episodes)."""
+    text = f"near-optimal\n({Path(str(agent.get('run', '?'))).name}, eval at {agent.get('env_steps', '?')} env steps"
+    if agent.get("episode_steps") and agent.get("episode_steps") != episode_steps:
+        text += f",\n{agent['episode_steps']}-step episodes"
+    return text + ")"
+
+
+def _bars(doc: dict[str, Any]) -> list[dict[str, Any]]:
+    """A results file's bars, top to bottom: the near-optimal row(s) when the file has one
+    (`plan-eval --table`; "n/a" without an agent in the lineage), then the planner rows."""
+    bars: list[dict[str, Any]] = []
+    near = doc.get("near_optimal")
+    if isinstance(near, dict):
+        for agent in near.get("agents") or []:
+            bars.append({"label": near_optimal_label(agent, doc.get("episode_steps")), "return": agent["return"],
+                         "colour": NEAR_OPTIMAL_COLOUR})
+        if not near.get("agents"):
+            bars.append({"label": "near-optimal", "return": {"mean": None}, "colour": NEAR_OPTIMAL_COLOUR,
+                         "missing": str(near.get("text") or "n/a")})
+    rows = doc["rows"]
+    sweep = len({r["label"] for r in rows}) < len(rows)
+    for r in rows:
+        gaussian = str(r.get("proposal", "")).startswith("gaussian:")
+        bars.append({"label": _row_label(r, sweep), "return": r["return"],
+                     "colour": GAUSSIAN_COLOUR if gaussian else PRETRAINED_COLOUR})
+    return bars
+
+
 def results_bars(results_files: Sequence[str | Path], out: str | Path, *, title: str | None = None) -> dict[str, Any]:
     """Table 1 of each plan-eval results file as bars with standard-error bars."""
     if not results_files:
         raise MbrlError("no results files to plot")
     docs = [_read_json(p) for p in results_files]
-    heights = [max(len(d["rows"]), 1) for d in docs]
-    fig, axes = _panels(len(docs), width=7.5, height=0.9 + 0.38 * max(heights))
+    bars_of = [_bars(d) for d in docs]
+    heights = [max(len(b), 1) for b in bars_of]
+    fig, axes = _panels(len(docs), width=7.5, height=1.1 + 0.38 * max(heights))
     plt = _pyplot()
-    for ax, doc in zip(axes, docs):
-        rows = doc["rows"]
-        sweep = len({r["label"] for r in rows}) < len(rows)
-        labels = [_row_label(r, sweep) for r in rows]
-        means = np.array([_number(r["return"]["mean"]) for r in rows])
-        errs = np.array([_number(r["return"].get("stderr")) for r in rows])
+    for ax, doc, bars in zip(axes, docs, bars_of):
+        means = np.array([_number(b["return"].get("mean")) for b in bars])
+        errs = np.array([_number(b["return"].get("stderr")) for b in bars])
         errs = np.where(np.isfinite(errs), errs, 0.0)
-        colours = ["tab:orange" if str(r.get("proposal", "")).startswith("gaussian:") else "tab:blue" for r in rows]
-        y = np.arange(len(rows))[::-1]
-        ax.barh(y, np.nan_to_num(means), xerr=errs, color=colours, capsize=3, alpha=0.85)
-        for yi, m in zip(y, means):
+        y = np.arange(len(bars))[::-1]
+        ax.barh(y, np.nan_to_num(means), xerr=errs, color=[b["colour"] for b in bars], capsize=3, alpha=0.85)
+        for yi, m, b in zip(y, means, bars):
             if not math.isfinite(m):
-                ax.text(0, yi, " no finite return", va="center", fontsize=8)
-        ax.set_yticks(y, labels, fontsize=8)
+                ax.text(0, yi, " " + b.get("missing", "no finite return"), va="center", fontsize=8)
+        ax.set_yticks(y, [b["label"] for b in bars], fontsize=8)
         ax.axvline(0, color="black", linewidth=0.8)
-        ax.set_title(doc.get("task", "?"))
+        budget = textwrap.wrap(f"budget {describe_budget(doc['budget'])}", 44) if doc.get("budget") else []
+        ax.set_title("\n".join([doc.get("task", "?"), *budget]), fontsize=10)
         ax.set_xlabel(f"episode return (mean ± s.e., {doc.get('episodes_per_row', '?')} episodes per row)")
         ax.grid(True, axis="x", alpha=0.3)
         ax.grid(False, axis="y")
-    handles = [plt.Rectangle((0, 0), 1, 1, color="tab:orange", label="Gaussian proposal"),
-               plt.Rectangle((0, 0), 1, 1, color="tab:blue", label="pre-trained proposal")]
-    axes[0].legend(handles=handles, fontsize=8, loc="best", framealpha=0.9)
+    handles = [plt.Rectangle((0, 0), 1, 1, color=GAUSSIAN_COLOUR, label="Gaussian proposal"),
+               plt.Rectangle((0, 0), 1, 1, color=PRETRAINED_COLOUR, label="pre-trained proposal")]
+    if any(d.get("near_optimal") is not None for d in docs):
+        handles.append(plt.Rectangle((0, 0), 1, 1, color=NEAR_OPTIMAL_COLOUR,
+                                     label="near-optimal: the agent's policy, last evaluation"))
+    bottom = _legend(fig, axes[0], handles, inside=False, max_columns=3)  # under the panels: never over a bar
     tasks = [d.get("task", "?") for d in docs]
     title = title or "Planner evaluation (the paper's Table 1)"
     fig.suptitle(title)
     parents = [parent_record(_json_path(p), "plan-eval results") for p in results_files]
-    metadata = _metadata("plan-eval", tasks, parents, len(docs), title)
-    files = save_figure(fig, output_paths(out), len(docs), metadata)
+    metadata = _metadata("plan-eval", tasks, parents, len(docs), title,
+                         budgets=[describe_budget(d["budget"]) if d.get("budget") else None for d in docs],
+                         near_optimal=[d.get("near_optimal") is not None for d in docs])
+    files = save_figure(fig, output_paths(out), len(docs), metadata, bottom)
     return {"tasks": tasks, "panels": len(docs), "files": [str(p) for p in files]}
 
 

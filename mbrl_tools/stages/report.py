@@ -22,6 +22,7 @@ from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_rec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages import plots
 from mbrl_tools.core.outputs import read_sidecar, write_sidecar
+from mbrl_tools.planners.budget import describe_budget
 
 SECTIONS = ("summary", "results", "video", "artifacts", "commands")
 VIDEO_WARN_BYTES = 25 << 20
@@ -132,7 +133,7 @@ def _results_summary(docs: list[dict[str, Any]]) -> str:
         rows = doc["rows"]
         best = rows[doc["best_row"]] if 0 <= doc.get("best_row", -1) < len(rows) else None
         parts.append(f"<p><b>{_e(doc.get('task'))}</b>: {len(rows)} rows, {_e(doc.get('episodes_per_row'))} "
-                     f"episodes per row (seed {_e(doc.get('seed'))})"
+                     f"episodes per row (seed {_e(doc.get('seed'))}){_e(_budget_text(doc))}"
                      + (f"; best: {_e(best['label'])}, return {_pm(best['return'])}" if best else "") + "</p>")
     return "".join(parts)
 
@@ -141,7 +142,7 @@ def _results_table(doc: dict[str, Any]) -> str:
     gttp = any("targets_reached" in r for r in doc["rows"])
     head = ("<tr><th>row</th><th>policy spec</th><th>return</th><th>episode length</th>"
             + ("<th>targets reached</th>" if gttp else "") + "<th>ms / action</th></tr>")
-    body = []
+    body = _near_optimal_rows(doc, gttp)
     for i, r in enumerate(doc["rows"]):
         mark = " <b>(best)</b>" if i == doc.get("best_row") else ""
         body.append(f"<tr><td>{_e(r['label'])}{mark}</td><td><code>{_e(r.get('policy_spec', ''))}</code></td>"
@@ -149,7 +150,31 @@ def _results_table(doc: dict[str, Any]) -> str:
                     + (f"<td class=num>{_pm(r.get('targets_reached'))}</td>" if gttp else "")
                     + f"<td class=num>{_pm(r.get('planning_ms_per_action'), 1)}</td></tr>")
     return (f"<h3>{_e(doc.get('task'))}</h3><p class=muted>mean ± standard error over "
-            f"{_e(doc.get('episodes_per_row'))} episodes per row</p><table>{head}{''.join(body)}</table>")
+            f"{_e(doc.get('episodes_per_row'))} episodes per row{_e(_budget_text(doc))}</p>"
+            f"<table>{head}{''.join(body)}</table>")
+
+
+def _budget_text(doc: dict[str, Any]) -> str:
+    """`; budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)`, or nothing for files without one."""
+    return f"; budget {describe_budget(doc['budget'])}" if doc.get("budget") else ""
+
+
+def _near_optimal_rows(doc: dict[str, Any], gttp: bool) -> list[str]:
+    """The near-optimal row(s) of a `plan-eval --table` file: the agent's last evaluation, or n/a."""
+    near = doc.get("near_optimal")
+    if not isinstance(near, dict):
+        return []
+    blank = "<td>–</td>" if gttp else ""
+    if not near.get("agents"):
+        return [f"<tr><td>near-optimal</td><td>{_e(near.get('text') or 'n/a')}</td><td class=num>–</td>"
+                f"<td class=num>–</td>{blank}<td class=num>–</td></tr>"]
+    rows = []
+    for agent in near["agents"]:
+        where = (f"agent <code>{_e(agent.get('run'))}</code>, last evaluation at {_e(agent.get('env_steps'))} env "
+                 f"steps ({_e(agent.get('episodes'))} episodes)")
+        rows.append(f"<tr><td>near-optimal</td><td>{where}</td><td class=num>{_pm(agent.get('return'))}</td>"
+                    f"<td class=num>{_e(agent.get('episode_steps') or '–')}</td>{blank}<td class=num>–</td></tr>")
+    return rows
 
 
 def _figure(png: Path, alt: str) -> str:

@@ -75,3 +75,34 @@ def model_eval_file(tmp_path):
     path.write_text(json.dumps({"horizon": h, "windows": 10, "episodes": 2, "task": "ant-gttp",
                                 "groups": {}, "models": models}))
     return path
+
+
+CHEAP_BUDGET = {"name": "cheap", "samples": [250], "horizon": [10], "temperature": [0.1], "gaussian_std": [1.0],
+                "overridden": []}
+
+
+@pytest.fixture
+def table_results_file(tmp_path):
+    """A `plan-eval --table` results file: its budget and a near-optimal row from an agent run."""
+    doc = plan_eval_doc()
+    doc.update(episode_steps=40, budget=CHEAP_BUDGET,
+               near_optimal={"agents": [{"run": "runs/fwd-agent", "env_steps": 50000, "episode_steps": 1000,
+                                         "episodes": 5, "return": {"mean": 12.34, "stderr": 0.56}}], "text": None})
+    path = tmp_path / "table" / "results.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps(doc))
+    return path
+
+
+@pytest.fixture
+def no_agent_results_file(tmp_path):
+    """A `plan-eval --table` results file whose lineage has no agent run (paper budget)."""
+    doc = plan_eval_doc("op3-walk-forward")
+    doc.update(episode_steps=40, budget={"name": "paper", "samples": [2000], "horizon": [30],
+                                         "temperature": [0.001, 0.01, 0.1], "gaussian_std": [0.5, 1.0, 2.0],
+                                         "overridden": []},
+               near_optimal={"agents": [], "text": "n/a (no agent run in lineage)"})
+    path = tmp_path / "no-agent" / "results.json"
+    path.parent.mkdir()
+    path.write_text(json.dumps(doc))
+    return path

@@ -152,3 +152,47 @@ def test_many_variants_get_a_legend_under_the_panels_in_columns(tmp_path, monkey
     else:
         assert fig.legends == [] and box.overlaps(axes[0])
     assert count_panels(tmp_path / "curves.png") == 2
+
+
+def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(tmp_path, monkeypatch, results_file,
+                                                                  table_results_file, no_agent_results_file):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from mbrl_tools.stages import plots
+
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    out = tmp_path / "bars.png"
+    plots.plot([table_results_file, no_agent_results_file, results_file], out)
+    fig = figures[0]
+    FigureCanvasAgg(fig).draw()
+    agent_ax, none_ax, plain_ax = fig.axes
+    def title(ax):  # (task, budget): the budget may be wrapped over lines
+        task, _, budget = ax.get_title().partition("\n")
+        return task, budget.replace("\n", " ")
+
+    assert title(agent_ax) == ("ant-walk-forward", "budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)")
+    assert title(none_ax) == ("op3-walk-forward", "budget paper (S 2000, H 30, τ 0.001/0.01/0.1, "
+                                                  "Gaussian std 0.5/1/2)")
+    assert plain_ax.get_title() == "ant-walk-forward"  # a file without a budget (before budgets existed)
+
+    def bars(ax):  # (label, bar width) top to bottom
+        labels = {round(t.get_position()[1]): t.get_text() for t in ax.get_yticklabels()}
+        widths = {round(p.get_y() + p.get_height() / 2): p.get_width() for p in ax.patches}
+        return [(labels[y], widths.get(y)) for y in sorted(labels, reverse=True)]
+
+    top, *rest = bars(agent_ax)
+    assert top[0].replace("\n", " ") == "near-optimal (fwd-agent, eval at 50000 env steps, 1000-step episodes)"
+    assert top[1] == pytest.approx(12.34)
+    assert [label for label, _ in rest] == [r["label"] for r in json.loads(results_file.read_text())["rows"]]
+    assert bars(none_ax)[0][0] == "near-optimal" and bars(none_ax)[0][1] == 0
+    assert any(t.get_text().strip() == "n/a (no agent run in lineage)" for t in none_ax.texts)
+    assert not any("near-optimal" in label for label, _ in bars(plain_ax))
+    renderer = fig.canvas.get_renderer()  # the legend (with its near-optimal entry) covers no bar
+    (legend,) = fig.legends
+    assert "near-optimal: the agent's policy, last evaluation" in [t.get_text() for t in legend.get_texts()]
+    assert not any(legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer)) for ax in fig.axes)
+    side = json.loads((tmp_path / "bars.png.json").read_text())
+    assert side["budgets"][:2] == [title(agent_ax)[1][len("budget "):], title(none_ax)[1][len("budget "):]]
+    assert side["budgets"][2] is None and side["near_optimal"] == [True, True, False]

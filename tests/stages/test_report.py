@@ -84,3 +84,20 @@ def test_report_of_plan_eval_results(mbrl, results_file, tmp_path):
     assert "mbrl plan-eval --task ant-walk-forward" in text
     code, _, err = mbrl("report", results_file, "--out", out)
     assert code == 2 and "--force" in err
+
+
+def test_report_of_a_table_states_the_budget_and_the_near_optimal_row(mbrl, table_results_file,
+                                                                       no_agent_results_file, tmp_path):
+    out = tmp_path / "r.html"
+    code, _, err = mbrl("report", table_results_file, no_agent_results_file, "--out", out)
+    assert code == 0, err
+    text = out.read_text()
+    for budget in ("budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)",
+                   "budget paper (S 2000, H 30, τ 0.001/0.01/0.1, Gaussian std 0.5/1/2)"):
+        assert text.count(budget) == 2, budget  # the summary and the table's caption
+    assert ("<tr><td>near-optimal</td><td>agent <code>runs/fwd-agent</code>, last evaluation at 50000 env steps "
+            "(5 episodes)</td><td class=num>12.34 ± 0.56</td><td class=num>1000</td><td class=num>–</td></tr>") in text
+    assert "<tr><td>near-optimal</td><td>n/a (no agent run in lineage)</td>" in text
+    # the near-optimal row comes first in its table, as in results.md
+    table = text.split("<h3>ant-walk-forward</h3>")[1]
+    assert table.index("near-optimal") < table.index("Gaussian proposal alone")
