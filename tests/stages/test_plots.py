@@ -115,3 +115,84 @@ def test_missing_matplotlib_names_the_extra(monkeypatch, runs, tmp_path):
     monkeypatch.delitem(__import__("sys").modules, "matplotlib", raising=False)
     with pytest.raises(MbrlError, match=r"pip install 'mbrl-tools\[plot\]'"):
         plots.learning_curves(runs[:1], tmp_path / "x.png")
+
+
+@pytest.mark.parametrize("variants, outside", [(8, True), (2, False)])
+def test_many_variants_get_a_legend_under_the_panels_in_columns(tmp_path, monkeypatch, variants, outside):
+    """transfer-compare's 8 rows: the legend goes under the panels (not over the curves), in
+    columns, inside the figure; two variants keep it in the first panel."""
+    from mbrl_tools.stages import plots
+
+    names = ["mpo-bc", "mpo-bc +proposal", "mpc-mpo-bc", "mpc-mpo-bc +proposal", "mpc-mpo-bc +finetune",
+             "mpc-mpo-bc +finetune +proposal", "mpc-mpo-bc +frozen", "mpc-mpo-bc +frozen +proposal"][:variants]
+    runs = [write_run(tmp_path / "runs", "ant-walk-backward", name, seed, slope=0.01 * (i + 1))
+            for i, name in enumerate(names) for seed in (0, 1)]
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    plots.learning_curves(runs, tmp_path / "curves.png", split_policy=True)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    fig = figures[0]
+    renderer = FigureCanvasAgg(fig).get_renderer()  # (saving closed the figure; its layout stays)
+    axes = [ax.get_window_extent(renderer) for ax in fig.axes]
+    legends = fig.legends + [leg for ax in fig.axes if (leg := ax.get_legend()) is not None]
+    assert len(legends) == 1
+    box = legends[0].get_window_extent(renderer)
+    labels = [t.get_text() for t in legends[0].get_texts()]
+    assert labels[:variants] == sorted(names) and len(labels) == variants + 2  # + actor / amortized policy
+    figure = fig.bbox
+    assert figure.x0 <= box.x0 and box.x1 <= figure.x1 and figure.y0 <= box.y0 and box.y1 <= figure.y1
+    if outside:
+        assert not any(box.overlaps(a) for a in axes) and box.y1 <= min(a.y0 for a in axes)
+        assert legends[0]._ncols >= 2
+        # the x-axis labels stay visible above it
+        for ax in fig.axes:
+            assert ax.xaxis.label.get_window_extent(renderer).y0 >= box.y1
+    else:
+        assert fig.legends == [] and box.overlaps(axes[0])
+    assert count_panels(tmp_path / "curves.png") == 2
+
+
+def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(tmp_path, monkeypatch, results_file,
+                                                                  table_results_file, no_agent_results_file):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    from mbrl_tools.stages import plots
+
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    out = tmp_path / "bars.png"
+    plots.plot([table_results_file, no_agent_results_file, results_file], out)
+    fig = figures[0]
+    FigureCanvasAgg(fig).draw()
+    agent_ax, none_ax, plain_ax = fig.axes
+    def title(ax):  # (task, budget): the budget may be wrapped over lines
+        task, _, budget = ax.get_title().partition("\n")
+        return task, budget.replace("\n", " ")
+
+    assert title(agent_ax) == ("ant-walk-forward", "budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)")
+    assert title(none_ax) == ("op3-walk-forward", "budget paper (S 2000, H 30, τ 0.001/0.01/0.1, "
+                                                  "Gaussian std 0.5/1/2)")
+    assert plain_ax.get_title() == "ant-walk-forward"  # a file without a budget (before budgets existed)
+
+    def bars(ax):  # (label, bar width) top to bottom
+        labels = {round(t.get_position()[1]): t.get_text() for t in ax.get_yticklabels()}
+        widths = {round(p.get_y() + p.get_height() / 2): p.get_width() for p in ax.patches}
+        return [(labels[y], widths.get(y)) for y in sorted(labels, reverse=True)]
+
+    top, *rest = bars(agent_ax)
+    assert top[0].replace("\n", " ") == "near-optimal (fwd-agent, eval at 50000 env steps, 1000-step episodes)"
+    assert top[1] == pytest.approx(12.34)
+    assert [label for label, _ in rest] == [r["label"] for r in json.loads(results_file.read_text())["rows"]]
+    assert bars(none_ax)[0][0] == "near-optimal" and bars(none_ax)[0][1] == 0
+    assert any(t.get_text().strip() == "n/a (no agent run in lineage)" for t in none_ax.texts)
+    assert not any("near-optimal" in label for label, _ in bars(plain_ax))
+    renderer = fig.canvas.get_renderer()  # the legend (with its near-optimal entry) covers no bar
+    (legend,) = fig.legends
+    assert "near-optimal: the agent's policy, last evaluation" in [t.get_text() for t in legend.get_texts()]
+    assert not any(legend.get_window_extent(renderer).overlaps(ax.get_window_extent(renderer)) for ax in fig.axes)
+    side = json.loads((tmp_path / "bars.png.json").read_text())
+    assert side["budgets"][:2] == [title(agent_ax)[1][len("budget "):], title(none_ax)[1][len("budget "):]]
+    assert side["budgets"][2] is None and side["near_optimal"] == [True, True, False]
