@@ -39,8 +39,8 @@ def info(
     if ret["mean"] is not None:
         typer.echo(f"  return mean {ret['mean']:.2f} ± {ret['stderr'] or 0:.2f} (s.e.), "
                    f"std {ret['std']:.2f}, min {ret['min']:.2f}, max {ret['max']:.2f}")
-    for key, value in summary["info_totals"].items():
-        typer.echo(f"  {key}: {value:g} in total")
+    for key, total in summary["info_totals"].items():
+        typer.echo(f"  {key}: {total:g} in total, {summary['info_means'][key]:g} per episode on average")
     spec = summary["spec"]
     groups = ", ".join(f"{g['name']}{tuple(g['shape'])}{'' if g['proprioceptive'] else ' [task]'}"
                        for g in spec["observation_groups"])

@@ -21,6 +21,7 @@ log against the spec the episodes are for and keeps each episode's file position
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -237,11 +238,17 @@ class LogFile:
         returns = np.array([a["return"] for a in self._attrs], dtype=np.float64)
         lengths = np.array([a["length"] for a in self._attrs], dtype=np.int64)
         infos = [json.loads(a.get("info", "{}")) for a in self._attrs]
-        info_totals: dict[str, float] = {}
+        # per-episode numbers: counts read as totals, rates (planner_share, plan_ms) as means;
+        # NaN (e.g. plan_ms of an episode without a planner step) is left out of both
+        info_values: dict[str, list[float]] = {}
         for info in infos:
             for key, value in info.items():
                 if isinstance(value, (int, float)) and not isinstance(value, bool):
-                    info_totals[key] = info_totals.get(key, 0) + value
+                    info_values.setdefault(key, []).append(value)
+        info_totals = {key: float(np.nansum(v)) if any(map(math.isfinite, v)) else float("nan")
+                       for key, v in info_values.items()}
+        info_means = {key: float(np.nanmean(v)) if any(map(math.isfinite, v)) else float("nan")
+                      for key, v in info_values.items()}
         with _open(self.path, "r") as f:
             fields = sorted(f[_EPISODES][self._names[0]].keys()) if self._names else []
             state_size = f[_EPISODES][self._names[0]]["physics_states"].shape[1] if self._names else 0
@@ -261,6 +268,7 @@ class LogFile:
                 "max": float(returns.max()) if n else None,
             },
             "info_totals": info_totals,
+            "info_means": info_means,
             "fields": fields,
             "physics_state_size": int(state_size),
             "has_log_probs": "log_probs" in fields,

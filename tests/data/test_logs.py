@@ -52,6 +52,21 @@ def test_round_trip_keeps_every_field(tmp_path, spec):
     summary = log.summary()
     assert summary["episodes"] == 3 and summary["steps"] == 5 + 6 + 7
     assert summary["info_totals"]["targets_reached"] == 0 + 1 + 2
+    assert summary["info_means"]["targets_reached"] == 1.0
+
+
+def test_summary_info_means_and_totals_skip_nan(tmp_path, spec):
+    """Per-episode rates (plan_ms is NaN in an episode without a planner step) average over
+    the episodes that have them; a NaN must not turn the whole total into NaN."""
+    path = tmp_path / "log.h5"
+    writer = LogWriter(path, _metadata(spec))
+    for i, plan_ms in enumerate((float("nan"), 30.0, 50.0)):
+        episode = _fake_episode(spec, i, 4)
+        episode.info["plan_ms"] = plan_ms
+        writer.write(episode)
+    summary = LogFile(path).summary()
+    assert summary["info_means"]["plan_ms"] == 40.0
+    assert summary["info_totals"]["plan_ms"] == 80.0
 
 
 def test_existing_file_needs_resume_and_same_task(tmp_path, spec):
