@@ -1,6 +1,7 @@
 """Planner overhead: ms per planning call of SMC and CEM next to the bare work.
 
     .venv/bin/python benchmarks/planners.py [--quick] [--repeats N] [--threads T] [--model CKPT]
+                                            [--proposal CKPT] [--precision fp32,bf16] [--compile]
                                             [--skip-simulator | --skip-learned] [--clock wall|cpu]
 
 On `ant-walk-forward` (`--task T` for the simulator rows, e.g. ant-gttp; the learned rows
@@ -20,7 +21,9 @@ planner's time went: "planner's own" is the time outside the model and the propo
 stepping MuJoCo, MuJoCo's fields of the new states (`envs/mujoco_fields.py`) and the
 task's batched observation/reward functions (which the bare rollout does not compute).
 Ratios are measured in one run (the machine is shared: compare ratios, not seconds).
-`--model CKPT` adds the same rows for a trained dynamics checkpoint (models issue).
+`--model CKPT` adds the same rows for a trained dynamics checkpoint (models issue), with
+`--proposal CKPT` a trained proposal, and where SMC fuses the proposal into the model
+step (bf16 or --compile) a row "fused/unfused": the fused call against the unfused loop.
 """
 
 from __future__ import annotations
@@ -174,13 +177,23 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
 
 
 def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: int,
-                    repeats: int, precision: str = "fp32", compile: bool = False) -> list[tuple[str, float, float, str]]:
-    """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal."""
+                    repeats: int, precision: str = "fp32", compile: bool = False,
+                    proposal_checkpoint: str | None = None) -> list[tuple[str, float, float, str]]:
+    """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal (untrained,
+    or `--proposal CKPT`). Where SMC fuses proposal and model step (bf16 / compile:
+    planners/fused.py), an extra row times the fused call against the unfused loop
+    (`SMCPlanner(fuse=False)`, the path before the fusion) on the same model, interleaved."""
     from mbrl_tools.models.learned import LearnedModel
+    from mbrl_tools.planners.fused import fused_plan_step
 
     model = LearnedModel(checkpoint, task.spec, precision=precision, compile=compile)
     tag = f" {model.precision}{'+compile' if compile else ''}"
-    proposal = GaussianPolicy.proposal(task.spec).eval()
+    if proposal_checkpoint:
+        from mbrl_tools.policies.bc_learner import load_proposal
+
+        proposal = load_proposal(proposal_checkpoint, task.spec, "cpu")[0].eval()
+    else:
+        proposal = GaussianPolicy.proposal(task.spec).eval()
     smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
     cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
     g = torch.Generator().manual_seed(0)
@@ -203,7 +216,16 @@ def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: i
                                bare_fn, repeats)
         rows.append((f"learned model {name} S={samples} H={horizon}{tag}", plan, base,
                      f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"
-                     + (f"; CEM/SMC {plan / rows[0][1]:.2f} (target <= 2.2)" if name == "CEM" else "")))
+                     + (f"; CEM/SMC {plan / rows[0][1]:.2f} (target <= 2.2)" if name == "CEM" else "")
+                     + ("; SMC fused proposal + model step" if name == "SMC" and infos[-1].get("fused") else "")))
+    if fused_plan_step(model, proposal) is not None:
+        unfused = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon), fuse=False)
+        seed = iter(range(10**6))
+        plan, base = paired_ms(lambda: smc.act(model, None, observation, next(seed)),
+                               lambda: unfused.act(model, None, observation, next(seed)), repeats)
+        rows.append((f"learned SMC fused/unfused S={samples} H={horizon}{tag}", plan, base,
+                     "bare = the unfused SMC loop (proposal.sample + model.step per step), same model; "
+                     "ratio = fused / unfused (issue 13 target: fused <= 12 ms at S 250 H 10, 1 thread)"))
     return rows
 
 
@@ -213,6 +235,8 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--model", metavar="CKPT", help="also time a trained dynamics checkpoint")
+    parser.add_argument("--proposal", metavar="CKPT", help="a trained proposal checkpoint for the --model rows "
+                        "(default: an untrained paper-size proposal)")
     parser.add_argument("--precision", default="fp32", help="comma list of learned-model precisions "
                         "(fp32, bf16, auto) for the --model rows")
     parser.add_argument("--compile", action="store_true", help="also time the --model rows with torch.compile")
@@ -249,7 +273,7 @@ def main() -> None:
             for precision in args.precision.split(","):
                 for compile in (False, True) if args.compile else (False,):
                     rows += checkpoint_rows(task, observation, args.model, samples, horizon, repeats,
-                                            precision, compile)
+                                            precision, compile, args.proposal)
         for row in rows:
             name, plan, base, note = row
             print(f"{name:38s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)

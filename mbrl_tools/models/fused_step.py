@@ -6,8 +6,10 @@ normalisation, the per-group MLPs (one matmul + batched matmuls), the rate
 de-normalisation and integration, the task-observation integrators and the reward, with
 no dicts of views and no `nn.Module` dispatch on the hot path.
 
-* Weights are copied once into the compute dtype (bf16 weights are not re-cast per
-  call); call `refresh()` after the model's weights change.
+* Weights are copied once per weights version into the compute dtype (bf16 weights are
+  not re-cast per call): every call compares the model's tensors' storage and in-place
+  version counters (bumped by `load_state_dict`, optimiser steps, `copy_`) with the last
+  copy's and refreshes when one changed (`refresh()` forces it).
 * bf16: inputs are normalised in fp32 and only then rounded (raw observations near their
   mean would lose everything to bf16 cancellation); the matmuls run in bf16 with fp32
   accumulation; the network output is converted to fp32 before it is de-normalised, so
@@ -31,22 +33,10 @@ import torch
 
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.integration import WalkingIntegrator
+from mbrl_tools.core.activations import elu  # noqa: F401 (re-exported: the fused step's activation)
 from mbrl_tools.core.precision import compute_dtype
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
-
-
-def elu(x: torch.Tensor) -> torch.Tensor:
-    """ELU as max(x, exp(min(x, 0)) - 1) (= F.elu up to 6e-8 in fp32).
-
-    torch 2.13's CPU `F.elu` goes through a slow `expm1` (1.6 ms on [250, 1536] on one
-    core where `exp` takes 0.2-0.4 ms); this form measured 1.4-1.6x faster in eager mode.
-    Under torch.compile the functional form is fused into one generated loop.
-    """
-    if torch.compiler.is_compiling():
-        return torch.maximum(torch.exp(torch.clamp(x, max=0.0)) - 1.0, x)
-    e = x.clamp(max=0.0).exp_().sub_(1.0)
-    return torch.maximum(e, x, out=e)
 
 
 def supports(model: torch.nn.Module) -> bool:
@@ -67,6 +57,9 @@ class FusedStep:
         self.model, self.reward_fn, self.precision = model, reward, precision
         self.dtype = compute_dtype(precision)
         self.compiled = False
+        self.compile_requested = bool(compile)
+        self._key: tuple = ()
+        self._watched: list[torch.Tensor] = []
         self.refresh()
         self._fn = self._eager
         if compile:
@@ -94,10 +87,18 @@ class FusedStep:
         for integ in m.integrators:
             self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
         self.layout = m.layout
+        self._watched = list(m.parameters()) + list(m.buffers())
+        self._key = self._weights_key()
+
+    def _weights_key(self) -> tuple:
+        return tuple((t.data_ptr(), t._version) for t in self._watched)
 
     def params(self) -> tuple:
         """The prepared tensors and static sizes `_step_core` takes (the same for every
-        model of one architecture, so compiled code is shared and not re-guarded per object)."""
+        model of one architecture, so compiled code is shared and not re-guarded per object);
+        refreshed first if the model's weights changed since the last copy."""
+        if self._weights_key() != self._key:
+            self.refresh()
         return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),
                 tuple(b for _, b in self.hidden), self.out_w, self.out_index, self.scale, self.offset,
                 self.q_index, self.qd_index, self.dt, self.p, self.groups, self.h0, self.width,
@@ -139,6 +140,11 @@ class FusedStep:
 _COMPILED: Callable | None = None  # one compiled `_step_core` per process (one graph per shape/dtype)
 
 
+def _bias_elu(y: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """elu(y + b) in fp32, back in y's dtype (traced code: one generated loop)."""
+    return elu(y.float() + b.float()).to(y.dtype)
+
+
 def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w, out_index, scale, offset,
                q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple) -> torch.Tensor:
     """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op)."""
@@ -147,11 +153,20 @@ def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w,
     batch = obs.shape[0]
     proprio = obs[:, :p]
     x = (torch.cat([proprio, actions], dim=1) - in_mean) / in_std
-    h = elu(torch.addmm(b0, x.to(w0.dtype), w0))
-    h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
-    for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
-        h = elu(torch.bmm(h, w).add_(b))
-    y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
+    if torch.compiler.is_compiling():
+        # traced: bias + ELU (in fp32) + cast become one loop after each library matmul,
+        # and the first one writes the [G, B, h0] layout the bmm reads contiguously
+        h = _bias_elu(torch.mm(x.to(w0.dtype), w0), b0)
+        h = h.view(batch, groups, h0).transpose(0, 1).contiguous()
+        for w, b in zip(hidden_w, hidden_b):
+            h = _bias_elu(torch.bmm(h, w), b)
+        y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
+    else:
+        h = elu(torch.addmm(b0, x.to(w0.dtype), w0))
+        h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
+        for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
+            h = elu(torch.bmm(h, w).add_(b))
+        y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
     y = y.index_select(1, out_index).float()
     nxt = proprio + (y * scale + offset)
     nxt = nxt.index_add(1, q_index, nxt[:, qd_index] * dt)

@@ -110,6 +110,12 @@ class LearnedModel:
             if fused_step.supports(self.net):
                 self._fused = fused_step.FusedStep(self.net, self.reward_fn, self.precision, compile=compile)
 
+    @property
+    def fused(self) -> Any:
+        """The prepared `fused_step.FusedStep` this model steps with, or None (the exact
+        fp32 eager path, or a model the fused step does not support)."""
+        return self._fused
+
     def _flat(self, observation: dict[str, Any]) -> torch.Tensor:
         obs = {k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v) for k, v in observation.items()}
         return self.layout.flatten(obs).to(self.device, torch.float32)

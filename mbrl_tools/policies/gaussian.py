@@ -20,6 +20,7 @@ from typing import Any, Sequence
 import torch
 from torch import nn
 
+from mbrl_tools.core.activations import elu
 from mbrl_tools.core.spec import TaskSpec
 
 MIN_STD = 1e-4
@@ -111,6 +112,10 @@ class GaussianPolicy(nn.Module):
     def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         return self(observation)[0]
 
+    def single_gaussian(self) -> "GaussianPolicy":
+        """The policy `sample` draws from (itself), for planners' fused proposal paths."""
+        return self
+
 
 class FixedGaussianProposal:
     """a ~ N(0, std² I): the paper's baseline proposal (std 0.5, 1 or 2); ignores observations."""
@@ -133,6 +138,62 @@ class FixedGaussianProposal:
     def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         return self._zeros(observation)
 
+    def single_gaussian(self) -> "FixedGaussianProposal":
+        """The proposal `sample` draws from (itself), for planners' fused proposal paths."""
+        return self
+
     def log_prob(self, observation: dict[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
         zeros = self._zeros(observation)
         return gaussian_log_prob(zeros, torch.full_like(zeros, self.std), actions.to(zeros.dtype))
+
+
+class PreparedGaussian:
+    """A `GaussianPolicy`'s weights in a compute dtype, for fused (planning) evaluation.
+
+    Weights are cast once per weights version: `params()` compares each tensor's storage
+    and in-place version counter (bumped by `load_state_dict`, optimiser steps, `copy_`)
+    with the last cast and re-casts only when one changed, so a policy trained or
+    reloaded in place is never stale and an unchanged one is never re-cast per call.
+    Torso weights are stored [in, out] for `addmm`; the head's bias stays fp32 (it is
+    added after the bf16 matmul's output is converted, as are tanh/softplus).
+    """
+
+    def __init__(self, policy: GaussianPolicy, dtype: torch.dtype = torch.float32):
+        self.policy, self.dtype = policy, dtype
+        self._watched = list(policy.parameters()) + [policy.center, policy.half_range]
+        self._key: tuple = ()
+        self._params: tuple = ()
+
+    def params(self) -> tuple:
+        """(torso weights, torso biases, head weight, head bias, center, half_range)."""
+        key = tuple((t.data_ptr(), t._version) for t in self._watched)
+        if key != self._key:
+            self._params = self._cast()
+            self._key = key
+        return self._params
+
+    @torch.no_grad()
+    def _cast(self) -> tuple:
+        linears = [m for m in self.policy.torso if isinstance(m, nn.Linear)]
+        dt = self.dtype
+        ws = tuple(m.weight.detach().t().contiguous().to(dt) for m in linears)
+        bs = tuple(m.bias.detach().to(dt).clone() for m in linears)
+        head = self.policy.head
+        return (ws, bs, head.weight.detach().t().contiguous().to(dt), head.bias.detach().float().clone(),
+                self.policy.center.float().clone(), self.policy.half_range.float().clone())
+
+
+def gaussian_sample_core(x: torch.Tensor, noise: torch.Tensor, ws: tuple, bs: tuple, head_w: torch.Tensor,
+                         head_b: torch.Tensor, center: torch.Tensor, half_range: torch.Tensor) -> torch.Tensor:
+    """`GaussianPolicy.sample` on flat inputs x [B, in] with the noise given, from
+    `PreparedGaussian.params()`: the same formulas, the torso in the weights' dtype
+    (ELU via `core.activations.elu`), the head's output and the sample in fp32."""
+    h = x.to(ws[0].dtype) if ws else x.to(head_w.dtype)
+    for w, b in zip(ws, bs):  # traced: bias + ELU + cast fused into one loop after the matmul
+        h = elu(torch.mm(h, w).float() + b.float()).to(h.dtype) if torch.compiler.is_compiling() \
+            else elu(torch.addmm(b, h, w))
+    out = torch.mm(h, head_w).float() + head_b
+    nu = out.shape[1] // 2
+    mean = center + half_range * torch.tanh(out[:, :nu])
+    std = nn.functional.softplus(out[:, nu:]) + MIN_STD
+    return mean + std * noise

@@ -102,6 +102,11 @@ class MixtureProposal:
         pick = torch.rand(a.shape[:-1], generator=generator, device=a.device) < self.weight
         return torch.where(pick[..., None], b, a)
 
+    def single_gaussian(self) -> GaussianPolicy | None:
+        """π when the mixture does not mix (`sample` is then π's own draw), else None:
+        planners fuse a single Gaussian's sampling into their model step."""
+        return None if self.mixes else self.policy
+
     def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         m = self.policy.mean(observation)
         return m if not self.mixes else self.weight * self.proposal.mean(observation) + (1 - self.weight) * m
