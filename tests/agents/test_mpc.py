@@ -184,6 +184,17 @@ def test_bf16_actor_plans_through_the_fused_bf16_step(trained):
     episode = actor.run_episode(learner.published(), 0)
     assert actor.model.precision == "bf16" and actor.model._fused is not None
     assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))
+    # SMC fused π's sampling into the model step (planners/fused.py), on this episode's weights
+    assert actor.planner._fused_cache.get("fused") is actor.model.fused
+
+
+def test_bf16_actor_with_a_value_function_plans_through_the_fused_step(trained):
+    """The fused SMC step with SMC's advantages r + V(s') - V(s) (value_bootstrap)."""
+    learner, _ = trained
+    actor = _actor(p_plan=1.0, value_bootstrap=True, precision="bf16")
+    episode = actor.run_episode(learner.published(), 1)
+    assert actor.planner.value is not None and actor.planner._fused_cache.get("fused") is actor.model.fused
+    assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))
 
 
 @pytest.mark.parametrize("planner", ["cem", "mppi"])
