@@ -263,7 +263,7 @@ def main() -> None:
     print(f"{args.task}, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
           f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
           f"planner and bare calls interleaved, {args.clock} clock")
-    print(f"{'call':38s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
+    print(f"{'call':50s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
         rows = [] if args.skip_simulator else simulator_rows(task, env, observation, samples, horizon, repeats,
                                                              args.threads)
@@ -276,7 +276,7 @@ def main() -> None:
                                             precision, compile, args.proposal)
         for row in rows:
             name, plan, base, note = row
-            print(f"{name:38s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)
+            print(f"{name:50s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)
 
 
 if __name__ == "__main__":
