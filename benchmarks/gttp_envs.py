@@ -12,8 +12,12 @@ chunks (so that the machine's load hits them alike) and timed by the process's C
   actions mapped to ctrl as the env maps them, restarted where its episodes end; exactly the
   env's trajectory while no episode ends early, as on the Ant, which does not fall).
 
+The same-actions loop is checked first: from the env's first state, its physics state
+after `CHUNK` steps must equal the env's bit for bit (printed: "same trajectory").
+
 Ratios: env/raw (target >= 0.5 on ant-gttp, issue 13) and env/same, the fraction of the
-simulation's own speed the environment keeps (1.0 = no overhead of its own). Also the
+simulation's own speed the environment keeps (1.0 = no overhead of its own); and the
+environment's own time per step, 1/env - 1/same (its Python and wrapper work). Also the
 batched observe+reward throughput (states/s) at batch 256 on fresh states, as the planners
 use it (MuJoCo's fields included).
 
@@ -29,6 +33,7 @@ from typing import Callable
 import mujoco
 import numpy as np
 
+from mbrl_tools.envs.physics_state import get_state
 from mbrl_tools.envs.registry import make_task
 
 CHUNK = 200  # control steps per turn
@@ -96,6 +101,20 @@ def same_actions_loop(task) -> Callable[[int], None]:
     return run
 
 
+def same_trajectory(task, steps: int = CHUNK) -> bool:
+    """Whether `same_actions_loop`'s physics is the env's own after `steps` control steps."""
+    env = task.make_env(0)
+    env.reset()
+    model, data = task.model, mujoco.MjData(task.model)
+    mujoco.mj_setState(model, data, env.physics_state(), mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    actions, controls = _actions(task), _controls(task, _actions(task))
+    for i in range(steps):
+        env.step(actions[i])
+        data.ctrl[:] = controls[i]
+        mujoco.mj_step(model, data, task.physics_steps_per_control)
+    return env.physics_state().tobytes() == get_state(model, data).tobytes()
+
+
 def interleaved_rates(loops: dict[str, Callable[[int], None]], seconds: float, clock) -> dict[str, float]:
     """Control steps per second of each loop, run CHUNK steps at a time in turn."""
     for run in loops.values():
@@ -141,10 +160,12 @@ def main() -> None:
         rates = interleaved_rates({"env": env_loop(task), "raw": raw_loop(task), "same": same_actions_loop(task)},
                                   args.seconds, clock)
         batched = batched_rate(task)
+        own = 1e6 * (1 / rates["env"] - 1 / rates["same"])
         print(f"{name}: env {rates['env']:7.0f} | raw mj_step {rates['raw']:7.0f} | same actions "
-              f"{rates['same']:7.0f} control steps/s ({sub} substeps) | env/raw {rates['env'] / rates['raw']:.2f} "
-              f"| env/same {rates['env'] / rates['same']:.2f} | batched observe+reward {batched:7.0f} states/s "
-              f"(batch 256)", flush=True)
+              f"{rates['same']:7.0f} control steps/s ({sub} substeps; same trajectory: "
+              f"{'yes' if same_trajectory(task) else 'NO'}) | env/raw {rates['env'] / rates['raw']:.2f} "
+              f"| env/same {rates['env'] / rates['same']:.2f} | env's own {own:5.1f} us/step "
+              f"| batched observe+reward {batched:7.0f} states/s (batch 256)", flush=True)
 
 
 if __name__ == "__main__":

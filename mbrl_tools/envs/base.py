@@ -45,6 +45,7 @@ class Environment:
         self._env = dm_environment
         self._key_map = key_map
         self._shapes = {g.name: g.shape for g in task.spec.observation_groups}
+        self._episode_steps = task.spec.episode_steps
         self._steps = 0
 
     @property
@@ -91,7 +92,7 @@ class Environment:
         timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))
         self._steps += 1
         step_type = timestep.step_type
-        if step_type != dm_env.StepType.LAST and self._steps >= self.task.spec.episode_steps:
+        if self._steps >= self._episode_steps:
             step_type = dm_env.StepType.LAST
         reward = 0.0 if timestep.reward is None else float(timestep.reward)
         discount = 1.0 if timestep.discount is None else float(timestep.discount)

@@ -4,7 +4,8 @@ An `Embodiment` is a compiled robot-on-a-floor model with the indices the tasks 
 (actuated joints, root free joint, bodies, end effectors), its proprioception from
 MuJoCo's fields written twice with the same bits (`proprio_fields`: numpy, a batch of
 states whose fields `MujocoFields` computed, for the planners; `proprio_one`: Python
-floats, a live MjData, for the environment's step; tests hold them equal), its action
+floats, the `proprio_entries` of a live MjData, for the environment's step; tests hold
+them equal), its action
 mapping, and its fall rule. Each robot's lives in its own package
 (`envs/ant/embodiment.py`, `envs/op3/embodiment.py`); `envs/embodiments.py` names them.
 """
@@ -16,6 +17,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
+from mbrl_tools.envs import geometry as geo
+from mbrl_tools.envs.data_gather import Entry
 from mbrl_tools.envs.kinematics import BatchedKinematics
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.core.spec import ObsGroup
@@ -55,13 +58,34 @@ class Embodiment:
         """The proprioceptive groups [B, ...] of a batch of MuJoCo fields (fresh arrays)."""
         raise NotImplementedError
 
-    def proprio_one(self, data: mujoco.MjData) -> list[float]:
-        """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
-        as one flat list in the groups' order, in Python floats: the same bits, without the
-        cost of numpy calls on a handful of numbers (the environment's step)."""
-        raise NotImplementedError
+    # What `proprio_one` reads, set by each embodiment: the sensordata columns observed
+    # (velocimeter, gyro, ..., in the groups' order) and the end-effector points whose
+    # torso-frame offsets follow them, as (MjData field, rows); none where sensors give them.
+    # (class defaults, not dataclass fields: set after __init__)
+    proprio_sensors = np.zeros(0, dtype=int)
+    proprio_points = ("xpos", ())
 
-    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+    def proprio_entries(self) -> list[Entry]:
+        """The MjData entries `proprio_one` reads (`data_gather.DataGather`), in its order."""
+        return [("qpos", self.joint_qpos), ("qvel", self.joint_dof), ("sensordata", self.proprio_sensors),
+                ("xmat", [self.torso]), ("xpos", [self.torso]), self.proprio_points]
+
+    def proprio_one(self, values: list[float]) -> list[float]:
+        """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
+        from its `proprio_entries` values, as one flat list in the groups' order (joints,
+        joint velocities, sensors, end-effector points in the torso frame, world z axis),
+        in Python floats: the same bits, without the cost of numpy calls on a handful of
+        numbers (the environment's step)."""
+        n = 2 * self.num_joints + len(self.proprio_sensors)
+        out, m, (tx, ty, tz) = values[:n], values[n:n + 9], values[n + 9:n + 12]
+        in_frame_one = geo.in_frame_one
+        for k in range(n + 12, len(values), 3):
+            x, y, z = values[k:k + 3]
+            out += in_frame_one(m, x - tx, y - ty, z - tz)
+        return out + m[6:9]
+
+    def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """MuJoCo controls of actions [..., nu]; written into `out` where given (an env's ctrl)."""
         raise NotImplementedError
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:

@@ -49,8 +49,9 @@ the environment's task state except on steps that reach a target.
 Computation: the batched functions read MuJoCo's own fields of the states
 (`envs/mujoco_fields.py`) and evaluate the reward and task observation in numpy
 (`gttp_reward.dense_reward`, `task_observation`); the environment's step reads the same
-fields from its MjData and evaluates them for its one state in Python floats
-(`gttp_reward.OneState`), with the same bits: the planners see exactly what the
+fields from its MjData (all of a step's inputs in one call, `data_gather.DataGather`) and
+evaluates them for its one state in Python floats (`gttp_reward.OneState`,
+`Embodiment.proprio_one`), with the same bits: the planners see exactly what the
 environment gives (tests/envs/test_gttp.py, tests/models/test_simulator_model.py).
 """
 
@@ -65,6 +66,7 @@ import numpy as np
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
+from mbrl_tools.envs.data_gather import DataGather
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
@@ -193,15 +195,25 @@ class _GttpHooks:
         self.body = task.body
         self.state = np.zeros(task.layout.size)
         self._scratch = mujoco.MjData(self.body.model)
-        self._agent_cache: tuple[Any, ...] | None = None  # the post-step physics, as lists
+        self._gather: DataGather | None = None  # of the env's MjData, made at the first reset
+        self._ctrl: np.ndarray | None = None  # its ctrl
+        self._read: list[float] | None = None  # the post-step physics, read once a step
         self._values: tuple[OneState, float, list[float]] | None = None
         stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
         self._bounds = [(g.name, stop - g.size, stop) for g, stop in zip(task.spec.observation_groups, stops)]
         self._target: PoseFeatures | None = None
         self._one: OneState | None = None  # the current target's single-state functions
-        bodies = _pose_bodies(self.body)
-        self._rows = (int(self.body.torso), bodies.tolist(), int(self.body.root_body),
-                      np.asarray(self.body.end_effectors, dtype=int).tolist())
+        self._counter_index = task.layout.slices["counter"].start
+
+    def _bind(self, data: mujoco.MjData) -> None:
+        """Read a step's inputs from `data` in one call: `OneState.step`'s, then `proprio_one`'s."""
+        body = self.body
+        one = [entry for b in _pose_bodies(body).tolist() for entry in (("xpos", [b]), ("xquat", [b]))]
+        one += [("subtree_com", [body.root_body]), ("site_xpos", body.end_effectors), ("qpos", body.joint_qpos),
+                ("qvel", body.joint_dof), ("xmat", [body.torso])]
+        self._gather, self._ctrl = DataGather(data, one + body.proprio_entries()), data.ctrl
+        stops = np.cumsum([0, 7 * len(_pose_bodies(body))] + self._gather.sizes[len(one) - 5:len(one)]).tolist()
+        self._slices = [slice(a, b) for a, b in zip(stops[:-1], stops[1:])]  # bodies, com, sites, joints, vel, m
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -239,56 +251,55 @@ class _GttpHooks:
     # -- episode hooks -------------------------------------------------------------------
     def initialize_episode(self, physics: Any, rng: np.random.RandomState) -> None:
         data = physics.data.ptr
+        if self._gather is None or self._gather.data is not data:
+            self._bind(data)
         index = int(rng.randint(len(self.task.library)))
         qpos, _ = self._library_qpos(index, np.zeros(2), rng.uniform(-np.pi, np.pi))
         data.qpos[:] = qpos
         data.ctrl[:] = self.body.hold_ctrl(data, qpos[self.body.joint_qpos]) if self.body.name == "op3" else 0.0
         mujoco.mj_kinematics(self.body.model, data)
-        self._agent_cache = None
+        self._read = None
         self._sample_target(physics, rng, reached=0)
 
     def before_step(self, physics: Any, action: np.ndarray) -> None:
-        physics.data.ptr.ctrl[:] = self.body.action_to_ctrl(action)
-        self._agent_cache = None
+        self.body.action_to_ctrl(action, out=self._ctrl)
+        self._read = None
 
     def _evaluate(self, physics: Any) -> tuple[float, list[float]]:
         """(r_dense, task observation) of the post-step physics for the current target.
 
         One state: Python floats (`gttp_reward.OneState`), the batched functions' bits.
-        Reward and observation of a step read the same physics, so the features are read
+        Reward and observation of a step read the same physics, so its fields are read
         once a step, and evaluated again only when the step reached a target."""
-        if self._agent_cache is None:
-            data, (torso, bodies, root, ends) = physics.data.ptr, self._rows
-            xpos = data.xpos.tolist()
-            xquat = data.xquat.tolist()
-            self._agent_cache = (
-                xpos[torso], [xpos[b] for b in bodies], [xquat[b] for b in bodies], data.subtree_com[root].tolist(),
-                [data.site_xpos[e].tolist() for e in ends], data.qpos[self.body.joint_qpos].tolist(),
-                data.qvel[self.body.joint_dof].tolist(), data.xmat[torso].tolist())
+        if self._read is None:
+            self._read = self._gather.read()
             self._values = None
         if self._values is None or self._values[0] is not self._one:
-            self._values = (self._one, *self._one.step(*self._agent_cache))
+            v = self._read
+            bodies, com, sites, joints, joints_vel, m = (v[s] for s in self._slices)
+            self._values = (self._one, *self._one.step(v[:3], zip(*[iter(bodies)] * 7), com, zip(*[iter(sites)] * 3),
+                                                       joints, joints_vel, m))
         return self._values[1], self._values[2]
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
         """Proprioception and task groups as views of one array (one conversion a step)."""
-        values = np.array(self.body.proprio_one(physics.data.ptr) + self._evaluate(physics)[1])
+        task = self._evaluate(physics)[1]  # reads the physics
+        values = self.body.proprio_one(self._read[self._slices[-1].stop:]) + task
+        values = np.fromiter(values, np.float64, len(values))  # np.array's bits, less per-element work
         return {name: values[start:stop] for name, start, stop in self._bounds}
 
     def reward(self, physics: Any) -> float:
         dense, _ = self._evaluate(physics)
         c = self.task.constants  # counter_update, for one state
-        counter = float(self.state[self.task.layout.slices["counter"]][0])
-        self._counter = counter + 1.0 if dense > c.threshold else 0.0
+        self._counter = float(self.state[self._counter_index]) + 1.0 if dense > c.threshold else 0.0
         self._success = self._counter >= c.steps
         return dense + c.sparse * self._success
 
     def terminated(self, physics: Any) -> bool:
         if not self.body.can_fall:
             return False
-        self._evaluate(physics)  # reads the torso's pose (cached)
-        torso_pos, torso_mat = self._agent_cache[0], self._agent_cache[7]
-        return bool(self.body.fallen(torso_pos[2], torso_mat[8]))
+        self._evaluate(physics)  # reads the torso's pose
+        return bool(self.body.fallen(self._read[2], self._read[self._slices[-1].stop - 1]))  # z, xmat[8]
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         sl = self.task.layout.slices

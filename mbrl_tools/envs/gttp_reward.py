@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Iterable, Sequence
 
 import numpy as np
 
@@ -32,7 +33,7 @@ class PoseFeatures:
     """What rewards and observations read from one robot configuration; [B, ...]."""
 
     root_pos: np.ndarray  # torso position [B, 3]
-    body_pos: np.ndarray  # pose bodies (torso first) [B, nb+1, 3]
+    body_pos: np.ndarray  # pose bodies (torso first: body_pos[:, 0] is root_pos) [B, nb+1, 3]
     body_quat: np.ndarray  # [B, nb+1, 4]
     com: np.ndarray  # [B, 3]
     app: np.ndarray  # appendage sites [B, ne, 3]
@@ -136,8 +137,8 @@ class OneState:
     """The batched functions above for one state and a fixed target, in Python floats.
 
     Built once per target (its features and the target-only parts, as lists); `step`
-    takes the agent's features as lists and returns (r_dense, task observation), equal to
-    `dense_reward` and `task_observation` on the same state as a batch of one. Written
+    takes the agent's features as Python floats and returns (r_dense, task observation),
+    equal to `dense_reward` and `task_observation` on the same state as a batch of one. Written
     out flat (no helper calls per body): the loop over bodies is most of the env's step.
     """
 
@@ -151,41 +152,41 @@ class OneState:
         self.bodies = [(*p, p[0] - rx, p[1] - ry, p[2] - rz, *q) for p, q in zip(one["body_pos"], one["body_quat"])]
         self.app_rel = [(p[0] - rx, p[1] - ry, p[2] - rz) for p in one["app"]]
 
-    def step(self, root: list[float], pos: list[list[float]], quat: list[list[float]], com: list[float],
-             app: list[list[float]], joints: list[float], joints_vel: list[float],
-             m: list[float]) -> tuple[float, list[float]]:
-        """(r_dense, task observation) of the agent's features; `m` is the torso's xmat (9).
+    def step(self, root: Sequence[float], bodies: Iterable[Sequence[float]], com: Sequence[float],
+             app: Iterable[Sequence[float]], joints: Sequence[float], joints_vel: Sequence[float],
+             m: Sequence[float]) -> tuple[float, list[float]]:
+        """(r_dense, task observation) of the agent's features: `bodies` gives each pose
+        body's position and quaternion (7 numbers, torso first), `app` each appendage's
+        position, `m` is the torso's xmat (9).
 
-        The observation is one flat list, the `target_*` groups in the spec's order."""
-        atan2, sqrt, ant, in_frame_one = math.atan2, math.sqrt, self.ant, geo.in_frame_one
+        The observation is one flat list, the `target_*` groups in the spec's order. The
+        torso is the first pose body (its position is `root`), so its terms are the loop's
+        first: the sums over bodies start from 0.0 (0.0 + x is x for the non-negative
+        squares summed), and its egocentric target offset is `target_root_pos`."""
+        atan2, sqrt, ant = math.atan2, math.sqrt, self.ant
+        m0, m1, m2, m3, m4, m5, m6, m7, m8 = m
         rx, ry, rz = root
-        rel: list[float] = []  # canonical relative quaternions, flat
-        bodies_pos: list[float] = []  # of the bodies after the torso
+        rel: list[float] = []  # canonical relative quaternions, flat, torso first
+        ego: list[float] = []  # target minus current position in the torso frame, flat, torso first
         angle2 = posture = 0.0  # sums over the bodies, torso first, in order
-        for k, ((tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz), (aw, ax, ay, az)) in enumerate(
-                zip(self.bodies, pos, quat)):
+        for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in zip(self.bodies, bodies):
             w = aw * bw + ax * bx + ay * by + az * bz
             x = aw * bx - ax * bw - ay * bz + az * by
             y = aw * by + ax * bz - ay * bw - az * bx
             z = aw * bz - ax * by + ay * bx - az * bw
             angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
+            angle2 = angle2 + angle * angle
             rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
             if ant:
                 ex, ey, ez = (px - rx) - ex, (py - ry) - ey, (pz - rz) - ez
-            if k:
-                angle2 = angle2 + angle * angle
-                if ant:
-                    posture = posture + (ex * ex + ey * ey + ez * ez)
-                bodies_pos += in_frame_one(m, tx - px, ty - py, tz - pz)
-            else:  # the torso starts the sums
-                angle2 = angle * angle
-                if ant:
-                    posture = ex * ex + ey * ey + ez * ez
+                posture = posture + (ex * ex + ey * ey + ez * ez)
+            x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
+            ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
         cx, cy, cz = com[0] - self.com[0], com[1] - self.com[1], com[2] - self.com[2]
         d = sqrt(cx * cx + cy * cy + cz * cz)
         md = self.mass * d
         near, far = md / 0.3, md / 2.0
-        if self.ant:
+        if ant:
             dx, dy, dz = rx - self.root[0], ry - self.root[1], rz - self.root[2]
             d_root = sqrt(dx * dx + dy * dy + dz * dz)
             e = np.exp([-0.85 * posture, -4.0 * angle2, -d_root, -0.1 * d_root,
@@ -202,5 +203,4 @@ class OneState:
             r_pose = 0.1 * e[0] + 0.1 * e[1] + 0.15 * e[2] + 0.65 * e[3]
         dense = 0.6 * e[4] * r_pose + 0.4 * e[5]
         task = [t - a for t, a in zip(self.joints, joints)]
-        task += in_frame_one(m, self.root[0] - rx, self.root[1] - ry, self.root[2] - rz)
-        return dense, task + rel[:4] + bodies_pos + rel[4:]  # root quat, then the other bodies
+        return dense, task + ego[:3] + rel[:4] + ego[3:] + rel[4:]  # the root, then the other bodies

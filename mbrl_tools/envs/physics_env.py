@@ -84,6 +84,11 @@ class PhysicsEnv(dm_env.Environment):
         self.random_state = np.random.RandomState(seed)  # `Environment.reseed` seeds it
         self._action_spec = action_spec
         self._needs_reset = True
+        # The physics keeps its MjData for life (reset_context resets it in place): the
+        # step's handles are taken once.
+        self._model, self._data = physics.model.ptr, physics.data.ptr
+        self._warnings = self._data.warning.number  # a view: counts of each mjtWarning
+        self._rk4 = self._model.opt.integrator == _RK4
 
     def reset(self) -> dm_env.TimeStep:
         with self.physics.reset_context():
@@ -102,17 +107,15 @@ class PhysicsEnv(dm_env.Environment):
         obs = self.hooks.observation(self.physics)
         if done:
             self._needs_reset = True
-            return dm_env.termination(reward, obs)
-        return dm_env.transition(reward, obs)
+            return dm_env.TimeStep(dm_env.StepType.LAST, reward, 0.0, obs)  # dm_env.termination
+        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, obs)  # dm_env.transition
 
     def _physics_step(self) -> None:
         """`physics.step(n_substeps)`: dm_control's legacy step (derived quantities are
         post-step) and its invalid-state check, without the check's per-call numpy work."""
-        physics = self.physics
-        model, data = physics.model.ptr, physics.data.ptr
-        warnings = data.warning.number
+        model, data, warnings = self._model, self._data, self._warnings
         before = warnings.tobytes()
-        if model.opt.integrator != _RK4:
+        if not self._rk4:
             mujoco.mj_step2(model, data)
             if self._n_substeps > 1:
                 mujoco.mj_step(model, data, self._n_substeps - 1)
@@ -123,7 +126,7 @@ class PhysicsEnv(dm_env.Environment):
             rose = warnings > np.frombuffer(before, dtype=warnings.dtype)
             message = ("Physics state is invalid. Warning(s) raised: "
                        + ", ".join(np.compress(rose, list(mujoco.mjtWarning.__members__))))
-            if getattr(physics, "_warnings_cause_exception", True):
+            if getattr(self.physics, "_warnings_cause_exception", True):
                 raise PhysicsError(message)
             logging.warning(message)
 

@@ -174,12 +174,14 @@ def test_single_state_path_equals_batched_bit_for_bit(embodiment):
         if base is not None:
             values = [v + getattr(base, f) for v, f in zip(values, PoseFeatures.__dataclass_fields__)]
         values[2] /= np.linalg.norm(values[2], axis=-1, keepdims=True)
+        values[1][:, 0] = values[0]  # the torso is the first pose body
         return PoseFeatures(*values)
 
     target = features()
     agent = features(target, scale=np.geomspace(1e-3, 0.3, batch))
-    agent.root_pos[3], agent.com[3] = target.root_pos[3], target.com[3]  # on target: zero distances
+    agent.com[3] = target.com[3]  # on target: zero distances
     agent.body_quat[3], agent.body_pos[3] = target.body_quat[3], target.body_pos[3]
+    agent.root_pos[3] = agent.body_pos[3, 0]
     torso_mat = rng.normal(size=(batch, 9))
     mass = gttp.CONSTANTS[embodiment].mass_multiplier
     dense = dense_reward(embodiment, mass, agent, target)
@@ -190,9 +192,9 @@ def test_single_state_path_equals_batched_bit_for_bit(embodiment):
     assert (obs["target_bodies_quat"][:, ::4] >= 0).all() and (obs["target_root_quat"][:, 0] >= 0).all()
     for i in range(batch):
         one = OneState(embodiment, mass, PoseFeatures(*(getattr(target, f)[i:i + 1] for f in PoseFeatures.__dataclass_fields__)))
-        value, task_obs = one.step(agent.root_pos[i].tolist(), agent.body_pos[i].tolist(), agent.body_quat[i].tolist(),
-                                   agent.com[i].tolist(), agent.app[i].tolist(), agent.joints[i].tolist(),
-                                   agent.joints_vel[i].tolist(), torso_mat[i].tolist())
+        bodies = np.concatenate([agent.body_pos[i], agent.body_quat[i]], axis=-1).tolist()  # position, quaternion
+        value, task_obs = one.step(agent.root_pos[i].tolist(), bodies, agent.com[i].tolist(), agent.app[i].tolist(),
+                                   agent.joints[i].tolist(), agent.joints_vel[i].tolist(), torso_mat[i].tolist())
         assert value == dense[i], i
         np.testing.assert_array_equal(np.array(task_obs), flat[i], err_msg=str(i))
 

@@ -123,25 +123,17 @@ class AntEmbodiment(Embodiment):
             bodies=np.array([b for b in self.ids.bodies if b != torso], dtype=int),
             end_effectors=np.zeros(0, dtype=int),  # the Ant's pose reward has no r_app
             action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=1.0)
+        ids = self.ids  # what `proprio_one` reads: the end effectors are sensors or the feet
+        if ids.end_effector_sensors is not None:
+            self.proprio_sensors = np.concatenate([ids.velocimeter, ids.gyro, ids.end_effector_sensors])
+        else:
+            self.proprio_sensors, self.proprio_points = np.concatenate([ids.velocimeter, ids.gyro]), ("xpos", ids.feet)
 
     def proprio_fields(self, fields: FieldsBatch) -> Observation:
         return ant_proprioception(self.ids, fields)
 
-    def proprio_one(self, data: mujoco.MjData) -> list[float]:
-        ids, torso, sensors = self.ids, self.ids.torso, data.sensordata
-        out = data.qpos[ids.qpos].tolist() + data.qvel[ids.dof].tolist()
-        out += sensors[ids.velocimeter].tolist() + sensors[ids.gyro].tolist()
-        m = data.xmat[torso].tolist()
-        if ids.end_effector_sensors is not None:
-            out += sensors[ids.end_effector_sensors].tolist()
-        else:
-            tx, ty, tz = data.xpos[torso].tolist()
-            for x, y, z in data.xpos[ids.feet].tolist():
-                out += geo.in_frame_one(m, x - tx, y - ty, z - tz)
-        return out + m[6:9]
-
-    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
-        return np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip, without its overhead
+    def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        return np.minimum(np.maximum(action, -1.0), 1.0, out=out)  # np.clip, without its overhead
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         """PD torques (the Ant's motors are torque actuators)."""

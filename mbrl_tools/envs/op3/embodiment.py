@@ -84,6 +84,7 @@ class Op3Embodiment(Embodiment):
             joint_qpos=model.jnt_qposadr[joints].astype(int), joint_dof=model.jnt_dofadr[joints].astype(int),
             bodies=np.arange(self.torso + 1, model.nbody), end_effectors=sites,
             action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=4.0)
+        self.proprio_sensors, self.proprio_points = np.concatenate([self._vel, self._gyro]), ("site_xpos", sites)
 
     def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
         torso, take = self.torso, FieldsBatch.take
@@ -97,20 +98,10 @@ class Op3Embodiment(Embodiment):
             "world_zaxis": fields.xmat[:, torso, 6:9].copy(),
         }
 
-    def proprio_one(self, data: mujoco.MjData) -> list[float]:
-        torso, sensors = self.torso, data.sensordata
-        out = data.qpos[self.joint_qpos].tolist() + data.qvel[self.joint_dof].tolist()
-        out += sensors[self._vel].tolist() + sensors[self._gyro].tolist()
-        m = data.xmat[torso].tolist()
-        tx, ty, tz = data.xpos[torso].tolist()
-        for x, y, z in data.site_xpos[self.end_effectors].tolist():
-            out += geo.in_frame_one(m, x - tx, y - ty, z - tz)
-        return out + m[6:9]
-
-    def action_to_ctrl(self, action: np.ndarray) -> np.ndarray:
+    def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         # np.clip as minimum(maximum()), without its per-call overhead (the env's step)
         return np.minimum(np.maximum(WALK_POSE + ACTION_SCALE * np.minimum(np.maximum(action, -1.0), 1.0), -np.pi),
-                          np.pi)
+                          np.pi, out=out)
 
     def ctrl_to_action(self, ctrl: np.ndarray) -> np.ndarray:
         """The action whose servo targets are `ctrl` (e.g. to hold a pose)."""
