@@ -12,8 +12,9 @@ chunks (so that the machine's load hits them alike) and timed by the process's C
   actions mapped to ctrl as the env maps them, restarted where its episodes end; exactly the
   env's trajectory while no episode ends early, as on the Ant, which does not fall).
 
-The same-actions loop is checked first: from the env's first state, its physics state
-after `CHUNK` steps must equal the env's bit for bit (printed: "same trajectory").
+The same-actions loop is checked: from the env's first state, its physics state after
+`CHUNK` steps (or the env's first episode end, if sooner) must equal the env's bit for
+bit (printed: "same trajectory").
 
 Ratios: env/raw (target >= 0.5 on ant-gttp, issue 13) and env/same, the fraction of the
 simulation's own speed the environment keeps (1.0 = no overhead of its own); and the
@@ -101,18 +102,21 @@ def same_actions_loop(task) -> Callable[[int], None]:
     return run
 
 
-def same_trajectory(task, steps: int = CHUNK) -> bool:
-    """Whether `same_actions_loop`'s physics is the env's own after `steps` control steps."""
+def same_trajectory(task, steps: int = CHUNK) -> tuple[bool, int]:
+    """Whether `same_actions_loop`'s physics is the env's own, bit for bit, after `steps`
+    control steps or the env's first episode end if sooner (the OP3 falls); and the steps."""
     env = task.make_env(0)
     env.reset()
     model, data = task.model, mujoco.MjData(task.model)
     mujoco.mj_setState(model, data, env.physics_state(), mujoco.mjtState.mjSTATE_FULLPHYSICS)
     actions, controls = _actions(task), _controls(task, _actions(task))
     for i in range(steps):
-        env.step(actions[i])
+        last = env.step(actions[i]).last()
         data.ctrl[:] = controls[i]
         mujoco.mj_step(model, data, task.physics_steps_per_control)
-    return env.physics_state().tobytes() == get_state(model, data).tobytes()
+        if last:
+            break
+    return env.physics_state().tobytes() == get_state(model, data).tobytes(), i + 1
 
 
 def interleaved_rates(loops: dict[str, Callable[[int], None]], seconds: float, clock) -> dict[str, float]:
@@ -161,9 +165,10 @@ def main() -> None:
                                   args.seconds, clock)
         batched = batched_rate(task)
         own = 1e6 * (1 / rates["env"] - 1 / rates["same"])
+        same, steps = same_trajectory(task)
         print(f"{name}: env {rates['env']:7.0f} | raw mj_step {rates['raw']:7.0f} | same actions "
-              f"{rates['same']:7.0f} control steps/s ({sub} substeps; same trajectory: "
-              f"{'yes' if same_trajectory(task) else 'NO'}) | env/raw {rates['env'] / rates['raw']:.2f} "
+              f"{rates['same']:7.0f} control steps/s ({sub} substeps; same trajectory over {steps} steps: "
+              f"{'yes' if same else 'NO'}) | env/raw {rates['env'] / rates['raw']:.2f} "
               f"| env/same {rates['env'] / rates['same']:.2f} | env's own {own:5.1f} us/step "
               f"| batched observe+reward {batched:7.0f} states/s (batch 256)", flush=True)
 

@@ -198,6 +198,7 @@ class _GttpHooks:
         self._gather: DataGather | None = None  # of the env's MjData, made at the first reset
         self._ctrl: np.ndarray | None = None  # its ctrl
         self._read: list[float] | None = None  # the post-step physics, read once a step
+        self._slices: list[slice] = []  # of `_read`: OneState.step's arguments; proprio_one's follow
         self._values: tuple[OneState, float, list[float]] | None = None
         stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
         self._bounds = [(g.name, stop - g.size, stop) for g, stop in zip(task.spec.observation_groups, stops)]
@@ -207,12 +208,13 @@ class _GttpHooks:
 
     def _bind(self, data: mujoco.MjData) -> None:
         """Read a step's inputs from `data` in one call: `OneState.step`'s, then `proprio_one`'s."""
-        body = self.body
-        one = [entry for b in _pose_bodies(body).tolist() for entry in (("xpos", [b]), ("xquat", [b]))]
-        one += [("subtree_com", [body.root_body]), ("site_xpos", body.end_effectors), ("qpos", body.joint_qpos),
+        body, pose_bodies = self.body, _pose_bodies(self.body).tolist()
+        bodies = [entry for b in pose_bodies for entry in (("xpos", [b]), ("xquat", [b]))]
+        rest = [("subtree_com", [body.root_body]), ("site_xpos", body.end_effectors), ("qpos", body.joint_qpos),
                 ("qvel", body.joint_dof), ("xmat", [body.torso])]
-        self._gather, self._ctrl = DataGather(data, one + body.proprio_entries()), data.ctrl
-        stops = np.cumsum([0, 7 * len(_pose_bodies(body))] + self._gather.sizes[len(one) - 5:len(one)]).tolist()
+        self._gather, self._ctrl = DataGather(data, bodies + rest + body.proprio_entries()), data.ctrl
+        sizes = [7 * len(pose_bodies)] + self._gather.sizes[len(bodies):len(bodies) + len(rest)]
+        stops = np.cumsum([0] + sizes).tolist()
         self._slices = [slice(a, b) for a, b in zip(stops[:-1], stops[1:])]  # bodies, com, sites, joints, vel, m
 
     # -- target poses --------------------------------------------------------------------
@@ -277,8 +279,9 @@ class _GttpHooks:
         if self._values is None or self._values[0] is not self._one:
             v = self._read
             bodies, com, sites, joints, joints_vel, m = (v[s] for s in self._slices)
-            self._values = (self._one, *self._one.step(v[:3], zip(*[iter(bodies)] * 7), com, zip(*[iter(sites)] * 3),
-                                                       joints, joints_vel, m))
+            rows = zip(*[iter(bodies)] * 7)  # consecutive 7s: each body's position and quaternion
+            self._values = (self._one, *self._one.step(v[:3], rows, com, zip(*[iter(sites)] * 3), joints,
+                                                       joints_vel, m))
         return self._values[1], self._values[2]
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
