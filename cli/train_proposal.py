@@ -23,6 +23,7 @@ def train_proposal_command(
     hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer sizes of the proposal MLP, comma-separated."),
     batch_size: int = typer.Option(256, "--batch-size", help="(observation, action) pairs per gradient step."),
     learning_rate: float = typer.Option(1e-4, "--lr", help="Adam learning rate (paper: 1e-4)."),
+    weight_decay: float = typer.Option(0.0, "--weight-decay", help="Decoupled weight decay (AdamW) per step, e.g. 1e-2, against overfitting a few episodes; 0 (default): plain Adam, as the paper. Fixed on --resume."),
     validation_fraction: float = typer.Option(0.1, "--validation-fraction", help="Fraction of whole episodes held out for validation."),
     eval_every: int = typer.Option(500, "--eval-every", help="Steps between validation evaluations (each also writes the checkpoint)."),
     patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation NLL (0: never stop early)."),
@@ -41,7 +42,7 @@ def train_proposal_command(
     input_files("--data", list(data) + list(extra_data or []))
     device = resolve_device(device)
     config = ProposalConfig(steps=steps, batch_size=batch_size, hidden=parse_hidden(hidden),
-                            learning_rate=learning_rate, validation_fraction=validation_fraction,
+                            learning_rate=learning_rate, weight_decay=weight_decay, validation_fraction=validation_fraction,
                             eval_every=eval_every, patience=patience, seed=seed)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])

@@ -36,6 +36,7 @@ class ProposalConfig:
     batch_size: int = 256
     hidden: tuple[int, ...] = (256, 256)
     learning_rate: float = 1e-4
+    weight_decay: float = 0.0  # decoupled (AdamW) weight decay; 0: plain Adam, as the paper
     validation_fraction: float = 0.1
     eval_every: int = 500
     patience: int = 10  # evaluations without improvement before stopping; 0: never
@@ -46,6 +47,7 @@ class ProposalConfig:
             check_int(f"proposal training {name}", getattr(self, name), minimum)
         self.hidden = check_sizes("proposal training hidden", self.hidden)
         check_number("proposal training learning_rate", self.learning_rate, 0.0, low_open=True)
+        check_number("proposal training weight_decay", self.weight_decay, 0.0)
         check_number("proposal training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True)
 
 
@@ -87,7 +89,11 @@ class ProposalTrainer:
         self.policy = GaussianPolicy.proposal(spec, config.hidden).to(self.device)
         self.train_data = StepData(train, self.policy.groups, self.device)
         self.val_data = StepData(val, self.policy.groups, self.device)
-        self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
+        if config.weight_decay > 0:  # a small data set: shrink the weights rather than stop early
+            self.optimizer = torch.optim.AdamW(self.policy.parameters(), lr=config.learning_rate,
+                                               weight_decay=config.weight_decay)
+        else:
+            self.optimizer = torch.optim.Adam(self.policy.parameters(), lr=config.learning_rate)
         self.generator = torch.Generator(device=self.device).manual_seed(config.seed)
         self.policy.train()
         self.loop = TrainingLoop(self, self.sample_batch, LoopConfig(config.steps, config.eval_every, config.patience),

@@ -102,7 +102,27 @@ def test_collect_with_a_checkpoint_policy(tmp_path, mbrl):
     ({"learning_rate": float("inf")}, "learning_rate must be a finite number"),
     ({"validation_fraction": -0.1}, r"validation_fraction must be in \[0, 1\)"),
     ({"hidden": (16, 0)}, "hidden needs at least one positive"),
+    ({"weight_decay": -1e-3}, r"weight_decay must be in \[0, inf\]"),
 ])
 def test_proposal_config_refuses_bad_values(change, message):
     with pytest.raises(MbrlError, match=message):
         ProposalConfig(**change)
+
+
+def test_weight_decay_shrinks_the_weights_and_is_fixed_on_resume(tmp_path):
+    """--weight-decay uses decoupled decay (AdamW): the same data, seed and steps end with
+    smaller weights than plain Adam; a resume with another decay is refused."""
+    data = _log(tmp_path / "fwd.h5", "ant-walk-forward", episodes=3, length=50)
+    spec = make_task("ant-walk-forward").spec
+    norms = {}
+    for decay in (0.0, 0.5):
+        out = tmp_path / f"p{decay}.pt"
+        train_proposal(spec, [data], out, ProposalConfig(steps=200, eval_every=100, hidden=(16,), patience=0,
+                                                         learning_rate=1e-2, weight_decay=decay))
+        proposal, meta = load_proposal(out, spec)
+        assert meta["training"]["config"]["weight_decay"] == decay
+        norms[decay] = float(sum(p.detach().pow(2).sum() for p in proposal.parameters()))
+    assert norms[0.5] < 0.8 * norms[0.0]
+    with pytest.raises(MbrlError, match="cannot resume with weight_decay=0.0"):
+        train_proposal(spec, [data], tmp_path / "p0.5.pt",
+                       ProposalConfig(steps=300, eval_every=100, hidden=(16,), patience=0), resume=True)
