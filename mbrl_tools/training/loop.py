@@ -26,10 +26,13 @@ from mbrl_tools.core.errors import MbrlError
 
 def open_checkpoint_for_run(out: str | os.PathLike, kind: str, resume: bool, data_paths: Sequence[str | os.PathLike],
                             config: dict[str, Any], fixed_keys: Sequence[str],
-                            task: str | None = None, force: bool = False) -> dict[str, Any] | None:
+                            task: str | None = None, force: bool = False,
+                            added_later: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """The checkpoint to resume from (None for a fresh run), after checking it fits.
 
     `force`: a fresh run whose first checkpoint replaces the existing `out` (atomically).
+    `added_later`: fixed keys that checkpoints made before them lack, with the value those
+    checkpoints were trained with.
     """
     out = Path(out)
     if out.is_dir():
@@ -54,8 +57,9 @@ def open_checkpoint_for_run(out: str | os.PathLike, kind: str, resume: bool, dat
     old = meta["training"].get("config", {})
     for key in fixed_keys:
         new = list(config[key]) if isinstance(config[key], tuple) else config[key]
-        if old.get(key) != new:
-            raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {old[key]!r}")
+        used = old.get(key, (added_later or {}).get(key))
+        if used != new:
+            raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {used!r}")
     return blob
 
 

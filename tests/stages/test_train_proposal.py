@@ -126,3 +126,22 @@ def test_weight_decay_shrinks_the_weights_and_is_fixed_on_resume(tmp_path):
     with pytest.raises(MbrlError, match="cannot resume with weight_decay=0.0"):
         train_proposal(spec, [data], tmp_path / "p0.5.pt",
                        ProposalConfig(steps=300, eval_every=100, hidden=(16,), patience=0), resume=True)
+
+
+def test_a_checkpoint_from_before_weight_decay_resumes(tmp_path):
+    """Checkpoints written before --weight-decay existed were trained with plain Adam: they
+    resume with the default and are refused with another decay (no KeyError)."""
+    from mbrl_tools.core.artifacts import load_checkpoint, save_checkpoint
+    data = _log(tmp_path / "fwd.h5", "ant-walk-forward", episodes=3, length=50)
+    spec = make_task("ant-walk-forward").spec
+    out = tmp_path / "old.pt"
+    train_proposal(spec, [data], out, ProposalConfig(steps=10, eval_every=10, hidden=(16,), patience=0))
+    blob = load_checkpoint(out, "proposal")
+    del blob["metadata"]["training"]["config"]["weight_decay"]
+    save_checkpoint(out, blob["metadata"], blob["state"])
+    with pytest.raises(MbrlError, match="cannot resume with weight_decay=0.1; the checkpoint used 0.0"):
+        train_proposal(spec, [data], out, ProposalConfig(steps=20, eval_every=10, hidden=(16,), patience=0,
+                                                         weight_decay=0.1), resume=True)
+    result = train_proposal(spec, [data], out, ProposalConfig(steps=20, eval_every=10, hidden=(16,), patience=0),
+                            resume=True)
+    assert result.step == 20
