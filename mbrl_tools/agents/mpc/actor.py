@@ -81,7 +81,11 @@ class MPCSettings:
     value_bootstrap: bool = False
     critic_hidden: tuple[int, ...] = (512, 512, 256)
     proposal_hidden: tuple[int, ...] | None = None  # the task-agnostic proposal's, when there is one
-    precision: str = "fp32"  # the planner's model rollouts: fp32, or bf16 (LearnedModel's fused step)
+    # the planner's rollouts: fp32, or bf16 (LearnedModel's fused step; SMC then also samples the
+    # proposal in bf16 inside it, planners/fused.py: actions within ~0.01 of fp32's on the shipped
+    # checkpoints. The planner step's stored log-prob, log π(a) + log S, is computed in fp32: a bound
+    # that was already approximate, now for a proposal evaluated at bf16 precision.)
+    precision: str = "fp32"
 
 
 class MixtureProposal:
