@@ -84,13 +84,19 @@ class PhysicsEnv(dm_env.Environment):
         self.random_state = np.random.RandomState(seed)  # `Environment.reseed` seeds it
         self._action_spec = action_spec
         self._needs_reset = True
-        # The physics keeps its MjData for life (reset_context resets it in place): the
-        # step's handles are taken once.
-        self._model, self._data = physics.model.ptr, physics.data.ptr
+        self._take_handles()
+
+    def _take_handles(self) -> None:
+        """The step's MuJoCo handles, taken at construction and again at every reset: the
+        physics keeps its MjData for life (reset_context resets it in place), but one that
+        was reloaded (`physics.reload_from_*`) or had its integrator changed must not go on
+        stepping the old MjData."""
+        self._model, self._data = self.physics.model.ptr, self.physics.data.ptr
         self._warnings = self._data.warning.number  # a view: counts of each mjtWarning
         self._rk4 = self._model.opt.integrator == _RK4
 
     def reset(self) -> dm_env.TimeStep:
+        self._take_handles()
         with self.physics.reset_context():
             self.hooks.initialize_episode(self.physics, self.random_state)
         self._needs_reset = False

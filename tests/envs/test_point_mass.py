@@ -4,6 +4,7 @@ reward, the structured model without task groups, the simulator model)."""
 import numpy as np
 import pytest
 import torch
+from dm_control.mujoco import wrapper
 
 from mbrl_tools.envs.point.reach import GOAL, known_optimum, reach_reward, reach_reward_torch
 from mbrl_tools.envs.registry import make_task
@@ -82,3 +83,20 @@ def test_structured_model_and_simulator_plan_on_the_point_mass():
     real = env.step(actions[0].numpy())
     np.testing.assert_array_equal(out.observation["position"][0].numpy(), real.observation["position"])
     assert float(out.reward[0]) == pytest.approx(real.reward, abs=1e-12)
+
+
+def test_a_reloaded_physics_is_the_one_that_steps():
+    """PhysicsEnv takes its MjData handles again at every reset: after a dm_control reload
+    (a new MjData), the env must step the new data, not the old one."""
+    env = make_task("point-mass-reach").make_env(seed=0)
+    env.reset()
+    env.step(np.ones(2))
+    physics = env.physics
+    old = physics.data.ptr
+    physics._reload_from_data(wrapper.MjData(physics.model))  # what dm_control's reload_from_* end in
+    assert physics.data.ptr is not old
+    env.reset()
+    start = float(physics.data.time)
+    env.step(np.ones(2))
+    assert physics.data.time > start
+    np.testing.assert_array_equal(physics.data.qpos, physics.data.ptr.qpos)
