@@ -96,7 +96,9 @@ class FusedStep:
     def params(self) -> tuple:
         """The prepared tensors and static sizes `_step_core` takes (the same for every
         model of one architecture, so compiled code is shared and not re-guarded per object);
-        refreshed first if the model's weights changed since the last copy."""
+        refreshed first if the model's weights changed since the last copy (by storage and
+        in-place version counter: `p.data.copy_()`, `Adam(fused=True)` and
+        `load_state_dict(assign=True)` are not seen; call `refresh()` after those)."""
         if self._weights_key() != self._key:
             self.refresh()
         return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),

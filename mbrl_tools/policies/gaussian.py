@@ -151,9 +151,12 @@ class PreparedGaussian:
     """A `GaussianPolicy`'s weights in a compute dtype, for fused (planning) evaluation.
 
     Weights are cast once per weights version: `params()` compares each tensor's storage
-    and in-place version counter (bumped by `load_state_dict`, optimiser steps, `copy_`)
-    with the last cast and re-casts only when one changed, so a policy trained or
+    and in-place version counter (bumped by `load_state_dict`, the default optimiser steps,
+    `copy_`) with the last cast and re-casts only when one changed, so a policy trained or
     reloaded in place is never stale and an unchanged one is never re-cast per call.
+    Not seen (same storage and counter, or new Parameter objects): `p.data.copy_()`,
+    fused/foreach-kernel optimisers such as `Adam(fused=True)`, `load_state_dict(assign=True)`;
+    after those, build a new PreparedGaussian (the project's own code uses none of them).
     Torso weights are stored [in, out] for `addmm`; the head's bias stays fp32 (it is
     added after the bf16 matmul's output is converted, as are tanh/softplus).
     """
