@@ -30,7 +30,9 @@ def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: st
     with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
         resume_from = open_checkpoint_for_run(
             out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,
+            # the learning rates too: the optimiser's saved state would silently keep the old one
             fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
-                        "validation_fraction", "integration_scheme"))
+                        "validation_fraction", "integration_scheme", "learning_rate",
+                        "kinematics_learning_rate"))
         trainer = Trainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is

@@ -27,7 +27,8 @@ def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out:
     """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
     with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
         resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config), force=force,
-                                              fixed_keys=("batch_size", "hidden", "seed", "validation_fraction", "weight_decay"),
+                                              fixed_keys=("batch_size", "hidden", "seed", "validation_fraction", "weight_decay",
+                                                          "learning_rate"),  # Adam's saved state keeps its lr
                                               added_later={"weight_decay": 0.0})
         trainer = ProposalTrainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is

@@ -72,6 +72,9 @@ def test_refusals(mbrl, tiny_log, tmp_path):
     assert code == 2 and "exists; pass --resume" in err
     code, _, err = mbrl(*base, "--steps", "20", "--resume", "--hidden", "8")
     assert code == 2 and "hidden" in err
+    # Adam's saved state keeps its learning rate: another --lr on resume would be silently ignored
+    code, _, err = mbrl(*base, "--steps", "20", "--resume", "--lr", "0.001")
+    assert code == 2 and "cannot resume with learning_rate=0.001" in err
     code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tmp_path / "nope.h5", "--out",
                         tmp_path / "x.pt")
     assert code == 2 and "no such file" in err

@@ -145,3 +145,15 @@ def test_a_checkpoint_from_before_weight_decay_resumes(tmp_path):
     result = train_proposal(spec, [data], out, ProposalConfig(steps=20, eval_every=10, hidden=(16,), patience=0),
                             resume=True)
     assert result.step == 20
+
+
+def test_resume_refuses_another_learning_rate(tmp_path):
+    """The optimiser's saved state carries its learning rate: a resume with another --lr would
+    silently train with the old one while the metadata recorded the new one; it is refused."""
+    data = _log(tmp_path / "fwd.h5", "ant-walk-forward", episodes=3, length=50)
+    spec = make_task("ant-walk-forward").spec
+    out = tmp_path / "p.pt"
+    train_proposal(spec, [data], out, ProposalConfig(steps=10, eval_every=10, hidden=(16,), patience=0))
+    with pytest.raises(MbrlError, match="cannot resume with learning_rate=0.001; the checkpoint used 0.0001"):
+        train_proposal(spec, [data], out, ProposalConfig(steps=20, eval_every=10, hidden=(16,), patience=0,
+                                                         learning_rate=1e-3), resume=True)
