@@ -25,3 +25,14 @@ def env_episode(task, seed: int, std: float, steps: int | None = None):
         discounts.append(ts.discount)
     return (env, np.array(states), np.array(tstates).reshape(len(states), -1), obs, np.array(rewards),
             np.array(actions), np.array(discounts))
+
+
+def walking_like_start(task, steps: int = 20):
+    """(env, timestep) after `steps` uniform-random actions from seed 0: a moving, non-resting
+    state to start rollouts from (the fused-step and fused-SMC tests share it)."""
+    env = task.make_env(seed=0)
+    timestep = env.reset(seed=0)
+    rng = np.random.default_rng(0)
+    for _ in range(steps):
+        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+    return env, timestep

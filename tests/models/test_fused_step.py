@@ -10,6 +10,7 @@ from mbrl_tools.models.fused_step import FusedStep, supports
 from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.agents.builder import PlannerSpec
 from mbrl_tools.core.precision import resolve_precision
+from trajectories import walking_like_start
 
 CKPT = "checkpoints/ant-walk/model.pt"
 
@@ -17,11 +18,7 @@ CKPT = "checkpoints/ant-walk/model.pt"
 @pytest.fixture(scope="module")
 def setup():
     task = make_task("ant-walk-forward")
-    env = task.make_env(seed=0)
-    timestep = env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    for _ in range(20):  # a walking-like state
-        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+    env, timestep = walking_like_start(task)
     model = LearnedModel(CKPT, task.spec)
     state = model.start(env, timestep.observation, 250)
     actions = torch.rand(10, 250, task.spec.action_size, generator=torch.Generator().manual_seed(0)) * 2 - 1

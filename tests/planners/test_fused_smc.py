@@ -13,6 +13,7 @@ from mbrl_tools.planners.fused import fused_plan_step
 from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.bc_learner import load_proposal
 from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy
+from trajectories import walking_like_start
 
 CKPT = "checkpoints/ant-walk/model.pt"
 PROPOSAL = "checkpoints/ant-walk/proposal-forward.pt"
@@ -21,11 +22,7 @@ PROPOSAL = "checkpoints/ant-walk/proposal-forward.pt"
 @pytest.fixture(scope="module")
 def setup():
     task = make_task("ant-walk-forward")
-    env = task.make_env(seed=0)
-    timestep = env.reset(seed=0)
-    rng = np.random.default_rng(0)
-    for _ in range(20):  # a walking-like state
-        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size))
+    env, timestep = walking_like_start(task)
     proposal = load_proposal(PROPOSAL, task.spec, "cpu")[0].eval()
     return task, timestep.observation, proposal
 
