@@ -55,6 +55,7 @@ def config_from_options(o: dict) -> FinetuneConfig:
         planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
         model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
         model_hidden=_hidden(o["model_hidden"], "--model-hidden"), model_eval_every=o["model_eval_every"],
+        model_eval_data=str(o["model_eval_data"]) if o.get("model_eval_data") is not None else None,
         model_lr=o["model_lr"],
         train_proposal=o["train_proposal"], proposal=str(o["proposal"]) if o["proposal"] is not None else None,
         proposal_weight=o["proposal_weight"])
@@ -151,6 +152,10 @@ def finetune_command(
     model_lr: float = typer.Option(_D.model_lr, "--model-lr", help="Adam learning rate of the model (paper 1e-4)."),
     model_eval_every: int = typer.Option(_D.model_eval_every, "--model-eval-every", help="Learner steps between "
                                          "the model's open-loop errors (h 1/5/10) on the next, held-out episode."),
+    model_eval_data: Optional[Path] = typer.Option(None, "--model-eval-data", help="An HDF5 log of this task "
+                                                   "(e.g. another seed's episodes.h5): the same errors on up to "
+                                                   "10 of its episodes, a fixed held-out set (metrics "
+                                                   "fixed_model_error_h*); default: none.", show_default=False),
     train_proposal: bool = typer.Option(False, "--train-proposal", help="Also train the task-agnostic proposal "
                                         "(proprioception only) by BC on executed actions; written as proposal.pt."),
     proposal: Optional[Path] = typer.Option(None, "--proposal", help="A pre-trained task-agnostic proposal mixed "

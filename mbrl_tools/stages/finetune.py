@@ -167,6 +167,7 @@ class FinetuneConfig:
     model_hidden: tuple[int, ...] = (256, 256)
     model_lr: float = 1e-4  # the paper's Adam learning rate for the model
     model_eval_every: int = 1000  # learner steps between open-loop model errors
+    model_eval_data: str | None = None  # an HDF5 log of the task: a fixed held-out set for those errors
     train_proposal: bool = False
     proposal: str | None = None  # a pre-trained task-agnostic proposal mixed into the actor's
     proposal_weight: str | None = None  # "W" or "linear:START,END,STEPS"; 0.5 with --proposal, else 0
@@ -555,7 +556,8 @@ class FinetuneRun:
         if self.mpc is not None and self.learner.steps >= self.next_model_eval:
             from mbrl_tools.agents.mpc.parts import model_record
 
-            record = model_record(self.learner, episode, self.env_steps + episode.length)
+            record = model_record(self.learner, episode, self.env_steps + episode.length,
+                                  fixed=self.mpc.fixed_episodes)
             if record is not None:  # measured before the episode enters the replay: held out
                 k = self.config.model_eval_every
                 self.next_model_eval = (self.learner.steps // k + 1) * k

@@ -90,14 +90,23 @@ def test_finetune_planner_mppi_plans_and_is_recorded(tmp_path, mbrl):
 
 
 def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
+    held_out = tmp_path / "held-out.h5"  # Gaussian-noise episodes the run never trains on
+    assert mbrl("collect", "--task", "ant-walk-forward", "--policy", "gaussian:0.5", "--episodes", "12",
+                "--episode-steps", "30", "--seed", "5", "--out", held_out)[0] == 0
     out = tmp_path / "run"
     args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "30", "--model-lr", "3e-3", "--steps", "240",
-            "--out", out]
+            "--model-eval-data", held_out, "--out", out]
     assert mbrl("finetune", *args)[0] == 0
     model = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "model"]
     assert len(model) >= 3
     h1 = [r["model_error_h1"] for r in model]
     assert h1[-1] < 0.9 * h1[0] and min(h1[-2:]) < min(h1[:2]), h1  # (the paper's 1e-4 is too slow to show in a 10 s test)
+    fixed = [r["fixed_model_error_h1"] for r in model]  # the fixed set: the same 10 episodes every time
+    assert all(np.isfinite(r["fixed_model_error_h10"]) for r in model)
+    assert fixed[-1] < 0.9 * fixed[0], fixed
+    run = json.loads((out / "run.json").read_text())
+    assert run["config"]["model_eval_data"] == str(held_out)
+    assert any(p["kind"] == "log" and p["path"].endswith("held-out.h5") for p in run["parents"]), run["parents"]
 
 
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
@@ -173,11 +182,18 @@ def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
     (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
     (["--variant", "mpo", "--planner", "mppi"], "--planner needs an MPC variant"),
     (["--planner", "pets"], "--planner must be smc, cem or mppi, got 'pets'"),
+    (["--model-eval-data", "missing.pt"], "missing.pt"),
+    (["--model-eval-data", "OP3LOG"], "does not fit --model-eval-data"),
+    (["--variant", "mpo", "--model-eval-data", "OP3LOG"], "--model-eval-data needs an MPC variant"),
     (["--planner", "cem", "--planner-temperature", "0.1"], "--planner-temperature: CEM has no temperature"),
     (["--planner", "mppi", "--planner-temperature", "0"], "MPPI temperature must be positive"),
 ])
 def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
-    files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt"}
+    files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt",
+             "OP3LOG": tmp_path / "op3.h5"}
+    if "OP3LOG" in args:
+        assert mbrl("collect", "--task", "op3-walk-forward", "--policy", "gaussian:0.1", "--episodes", "1",
+                    "--episode-steps", "3", "--out", files["OP3LOG"])[0] == 0
     if "OP3" in args:
         _model_checkpoint(files["OP3"], "op3-walk-forward")
     if "FULL" in args:

@@ -9,7 +9,10 @@ here: the stage's `FinetuneConfig`); for a variant with p_plan > 0 it asks this 
     records, the `MPCLearner` factory and the `MPCActor`;
   - `model_record`: the model's open-loop error at horizons 1/5/10 on the episode that
     just arrived, BEFORE it enters the replay (so it is held out: the model has never
-    trained on it), every `model_eval_every` learner steps (metrics kind "model");
+    trained on it), every `model_eval_every` learner steps (metrics kind "model"). That
+    episode follows the actor, so its error also tracks how hard the states got; with
+    --model-eval-data LOG the same errors on a fixed held-out set (up to
+    FIXED_EPISODES episodes of that log, evenly spaced) say whether the model got better;
   - `export_proposal`: the trained task-agnostic proposal as a `proposal` checkpoint
     (proposal.pt; `plan-eval --proposal`, `collect --policy checkpoint:` and transfer load it).
 """
@@ -19,6 +22,8 @@ from __future__ import annotations
 import functools
 from typing import Any
 
+import numpy as np
+
 from mbrl_tools.agents.mpc.actor import MPCActor, MPCSettings
 from mbrl_tools.agents.mpc.learner import MPCLearner
 from mbrl_tools.agents.mpc.model_learning import open_loop_errors
@@ -27,6 +32,7 @@ from mbrl_tools.core.artifacts import parent_record, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.data.episode import Episode
+from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.models.loading import KIND as MODEL_KIND
 from mbrl_tools.models.learned import observation_reward
 from mbrl_tools.models.loading import load_model
@@ -35,7 +41,8 @@ from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.policies.bc_learner import KIND as PROPOSAL_KIND
 from mbrl_tools.policies.bc_learner import load_proposal
 
-MPC_ONLY = ("planner_temperature", "model", "proposal", "proposal_weight")
+MPC_ONLY = ("planner_temperature", "model", "proposal", "proposal_weight", "model_eval_data")
+FIXED_EPISODES = 10  # episodes of --model-eval-data kept (evenly spaced): ~1-2 s per evaluation on the Ant
 MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
@@ -119,6 +126,10 @@ class MPCParts:
             self.proposal_hidden = tuple(proposal.hidden)
             self.parents.append(parent_record(config.proposal, PROPOSAL_KIND))
         self.schedule = parse_schedule(config.proposal_weight or "0")
+        self.fixed_episodes: list[Episode] | None = None
+        if config.model_eval_data is not None:
+            self.fixed_episodes = fixed_eval_episodes(config.model_eval_data, spec)
+            self.parents.append(parent_record(config.model_eval_data, "log"))
 
     def learner_factory(self):
         c = self.config
@@ -148,12 +159,27 @@ def _make_learner(spec: TaskSpec, config: Any, device: str, precision: str, **kw
     return MPCLearner(spec, config, device=device, precision=precision, **kwargs)
 
 
-def model_record(learner: Any, episode: Episode, env_steps: int) -> dict[str, Any] | None:
-    """Open-loop errors on `episode` (not yet in the replay), or None before the model exists."""
+def fixed_eval_episodes(path: str, spec: TaskSpec) -> list[Episode]:
+    """Up to FIXED_EPISODES episodes of the log at `path` (evenly spaced), refused unless it fits the task."""
+    logs = load_episodes([path], spec, purpose=f"--model-eval-data (task {spec.name!r})")
+    episodes = [e for e in logs.episodes if e.length >= 2]
+    if not episodes:
+        raise MbrlError(f"--model-eval-data {path}: no episode of at least 2 steps")
+    picks = np.unique(np.linspace(0, len(episodes) - 1, min(FIXED_EPISODES, len(episodes))).round().astype(int))
+    return [episodes[i] for i in picks]
+
+
+def model_record(learner: Any, episode: Episode, env_steps: int,
+                 fixed: list[Episode] | None = None) -> dict[str, Any] | None:
+    """Open-loop errors on `episode` (not yet in the replay) and, given `fixed`, on that fixed
+    held-out set (keys `fixed_model_error_h*`); None before the model exists."""
     model = getattr(getattr(learner, "models", None), "model", None)
     if model is None:
         return None
-    errors = open_loop_errors(model, ObsLayout.from_spec(learner.spec), [episode])
+    layout = ObsLayout.from_spec(learner.spec)
+    errors = open_loop_errors(model, layout, [episode])
+    if fixed:
+        errors.update({f"fixed_{k}": v for k, v in open_loop_errors(model, layout, fixed).items()})
     return {"kind": "model", "learner_steps": learner.steps, "env_steps": env_steps, "episode": episode.index,
             **errors}
 
