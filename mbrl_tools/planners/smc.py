@@ -47,6 +47,16 @@ class SMCPlanner:
     def reset(self) -> None:
         """Nothing is carried between calls."""
 
+    def _start_value(self, start_obs: Any) -> torch.Tensor | None:
+        """V(s_0) once, for every particle: they all start in the same state, so the first
+        advantage's −V(s_0) is one constant (which cancels in the softmax). One estimate per
+        particle would add a different Monte-Carlo error (the critic value's action samples)
+        to each, divided by τ."""
+        if self.value is None:
+            return None
+        one = {k: v[:1] for k, v in start_obs.items()}
+        return self.value(one).to(torch.float64).expand(self.config.samples)
+
     @torch.no_grad()
     def act(self, model: Model, env: Environment | None, observation: Any,
             generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
@@ -57,7 +67,7 @@ class SMCPlanner:
         cfg = self.config
         timer, rng, bounds, state, start_obs = begin_call(model, env, observation, cfg.samples, generator)
         obs = start_obs
-        value = self.value(obs) if self.value is not None else None
+        value = self._start_value(start_obs)
         first = torch.empty(0)
         nonfinite, ess = 0, []
         for t in range(cfg.horizon):
@@ -100,7 +110,7 @@ class SMCPlanner:
         timer, rng, bounds, state, start_obs = begin_call(model, env, observation, cfg.samples, generator)
         obs = state.observation
         index = torch.arange(cfg.samples, device=model.device)
-        value = self.value(start_obs) if self.value is not None else None
+        value = self._start_value(start_obs)
         first = torch.empty(0)
         nonfinite, ess = 0, []
         for t in range(cfg.horizon):

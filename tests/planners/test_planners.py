@@ -181,6 +181,26 @@ def test_smc_value_function_advantage():
     assert np.mean(actions) > 0.5
 
 
+def test_smc_estimates_the_start_value_once_for_all_particles():
+    """Every particle starts in s_0, so −V(s_0) must be one number: a value function whose
+    estimate at s_0 is pure per-row noise (and 0 afterwards) changes nothing."""
+    calls = []
+
+    def noisy_then_zero(o):
+        rows = o["position"].shape[0]
+        calls.append(rows)
+        if len(calls) == 1:
+            return 1e3 * torch.randn(rows, generator=torch.Generator().manual_seed(0))
+        return torch.zeros(rows)
+
+    config = PlannerConfig("smc", samples=200, horizon=3, temperature=0.05, discount=0.99)
+    base = SMCPlanner(PROPOSAL, config)
+    noisy = SMCPlanner(PROPOSAL, config, value=noisy_then_zero)
+    np.testing.assert_array_equal(base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
+                                  noisy.act(PointMass(), None, obs(0.0, 0.0), 1)[0])
+    assert calls[0] == 1 and calls[1:] == [200] * 3, calls
+
+
 def test_cem_terminal_value_is_used():
     # A value that rewards ending far on the negative side overrides the reward's goal at +1.
     planner = CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=5, iterations=3, elite=0.1),
