@@ -141,8 +141,10 @@ def finetune_command(
     planner_temperature: Optional[float] = typer.Option(None, "--planner-temperature", help="SMC τ (default: "
                                                         "0.1 on Ant walking tasks, 0.01 otherwise) or MPPI λ "
                                                         "(default 0.1).", show_default=False),
-    value_bootstrap: bool = typer.Option(False, "--value-bootstrap", help="SMC scores advantages with V(s) = "
-                                         "mean of the critic's Q over 10 policy actions."),
+    value_bootstrap: Optional[bool] = typer.Option(None, "--value-bootstrap/--no-value-bootstrap", help="SMC scores "
+                                                   "advantages with V(s) = mean of the critic's Q over 10 policy "
+                                                   "actions (default: the paper's, on for walking tasks, off for "
+                                                   "GTTP; on --resume, the run's).", show_default=False),
     model: Optional[Path] = typer.Option(None, "--model", help="Start the model from this dynamics checkpoint "
                                          "(finetuned unless --freeze-model); default: learned from scratch.",
                                          show_default=False),

@@ -65,6 +65,12 @@ def default_planner_temperature(name: str) -> float:
     return entry.planner_temperature if entry is not None else DEFAULT_PLANNER_TEMPERATURE
 
 
+def default_value_bootstrap(name: str) -> bool:
+    """Whether the MPC actor's planner bootstraps with the critic by default: the paper's
+    choice (App. E.2), on for the walking tasks (and the suite), off for GTTP."""
+    return "gttp" not in name
+
+
 def task_names(available_only: bool = True) -> list[str]:
     """Registered task names (only those whose module exists, by default)."""
     names = []

@@ -75,7 +75,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.envs.registry import default_planner_temperature
+from mbrl_tools.envs.registry import default_planner_temperature, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import cached_task
 
@@ -161,7 +161,7 @@ class FinetuneConfig:
     planner_samples: int = 250
     planner_horizon: int = 10
     planner_temperature: float | None = None
-    value_bootstrap: bool = False
+    value_bootstrap: bool | None = None  # None: the paper's per task (on for walking, off on GTTP, App. E.2)
     model: str | None = None  # a pre-trained dynamics checkpoint to start from
     freeze_model: bool = False
     model_hidden: tuple[int, ...] = (256, 256)
@@ -195,6 +195,8 @@ class FinetuneConfig:
             planner_temperature=(float(self.planner_temperature) if self.planner_temperature is not None else
                                  default_planner_temperature(self.task) if self.planner == "smc" else None),
             model_hidden=tuple(self.model_hidden),
+            value_bootstrap=(bool(self.value_bootstrap) if self.value_bootstrap is not None
+                             else variant.mpc and default_value_bootstrap(self.task)),
             proposal_weight=(self.proposal_weight if self.proposal_weight is not None
                              else ("0.5" if self.proposal is not None else "0")),
         )
@@ -363,6 +365,15 @@ class RunResult:
     seconds: float
 
 
+def _recorded_option(out: Path, key: str) -> Any:
+    """The value `key` has in `out`'s run.json config, or None (no run yet, unreadable, or a
+    run from before the option existed; the resume check reports a broken run.json)."""
+    try:
+        return json.loads((out / "run.json").read_text())["config"].get(key)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return None
+
+
 class FinetuneRun:
     """One run directory: setup (fresh or resumed), the loop, checkpoints."""
 
@@ -387,6 +398,8 @@ class FinetuneRun:
         if config.policy is not None:
             start_weights, policy_hidden, parent = load_start_policy(config.policy, self.spec, config.policy_hidden)
             parents.append(parent)
+        if resume and config.value_bootstrap is None:  # not given: the run's own (its default may have changed)
+            config = replace(config, value_bootstrap=_recorded_option(self.out, "value_bootstrap"))
         self.config = config.resolved(policy_hidden)
         self.mpc = None
         if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (agents/mpc/parts)

@@ -34,6 +34,7 @@ import numpy as np
 
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.registry import default_value_bootstrap
 from mbrl_tools.core.outputs import require, write_sidecar
 from mbrl_tools.planners.budget import describe_budget
 
@@ -63,6 +64,11 @@ class Run:
     def variant(self) -> str:
         """The run's variant; a transfer run's also names its mode and proposal transfer (one colour each)."""
         variant = str(self.meta.get("variant", "?"))
+        config = self.meta.get("config")
+        if isinstance(config, dict) and variant.startswith("mpc") and isinstance(config.get("value_bootstrap"), bool):
+            if config["value_bootstrap"] != default_value_bootstrap(str(self.meta.get("task", ""))):
+                # the planner's value bootstrap differs from the task's default (--[no-]value-bootstrap)
+                variant += " +value" if config["value_bootstrap"] else " no-value"
         transfer = self.meta.get("transfer")
         if isinstance(transfer, dict):
             variant = str(transfer.get("variant") or variant)

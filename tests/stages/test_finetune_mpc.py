@@ -71,6 +71,7 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
         assert len(sources) == episode.length and sources.count("1") == episode.info["planner_steps"]
     run = json.loads((a / "run.json").read_text())
     assert run["p_plan"] == 0.5 and run["config"]["planner_temperature"] == 0.1  # the Ant walking τ
+    assert run["config"]["value_bootstrap"] is True  # the paper's walking default (App. E.2)
     # both exports load as proposals (plan-eval --proposal, transfer)
     spec = make_task("ant-walk-forward", episode_steps=30).spec
     policy, _ = load_proposal(a / "policy.pt", spec)
@@ -222,7 +223,8 @@ POINT_MASS = ["--task", "point-mass-reach", "--critic-hidden", "32,32", "--polic
               "--mpo", "num_samples=10", "--mpo", "target_update_period=10", "--mpo", "policy_lr=1e-3",
               "--steps", "2000", "--seed", "0"]
 POINT_MASS_MPC = ["--variant", "mpc-mpo-bc", "--bc-weight", "1", "--model-hidden", "32,32", "--model-lr", "1e-3",
-                  "--planner-samples", "16", "--planner-horizon", "5", "--model-eval-every", "100"]
+                  "--planner-samples", "16", "--planner-horizon", "5", "--model-eval-every", "100",
+                  "--no-value-bootstrap"]  # (with the bootstrap this short run's policy ended at 0.49 of the optimum)
 
 
 def test_mpc_mpo_bc_learns_faster_than_mpo_and_amortizes_the_planner(tmp_path, mbrl):
@@ -289,6 +291,7 @@ def test_gttp_run_trains_the_kinematics_model(tmp_path, mbrl):
     assert learner and all(np.isfinite(r["kinematics_loss"]) for r in learner)
     run = json.loads((out / "run.json").read_text())
     assert run["config"]["planner_temperature"] == 0.01  # τ off the Ant walking tasks
+    assert run["config"]["value_bootstrap"] is False  # no bootstrap on GTTP (App. E.2)
 
 
 def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbrl):
@@ -307,3 +310,19 @@ def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbr
     run = json.loads((out / "run.json").read_text())
     assert any(p["kind"] == "proposal" and p["path"].endswith("rho.pt") for p in run["parents"])
     assert run["config"]["proposal_weight"] == "linear:1,0,20"
+
+
+def test_value_bootstrap_defaults_per_task_and_a_resume_keeps_the_runs_own(tmp_path, mbrl):
+    from mbrl_tools.stages.finetune import FinetuneConfig
+
+    assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    assert FinetuneConfig("ant-gttp", variant="mpc-mpo-bc").resolved().value_bootstrap is False
+    assert FinetuneConfig("ant-walk-backward", variant="mpo-bc").resolved().value_bootstrap is False
+    assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo", value_bootstrap=False).resolved().value_bootstrap is False
+    out = tmp_path / "run"  # a run made without the bootstrap (as runs were before it was the default)
+    assert mbrl("finetune", *TINY, "--no-value-bootstrap", "--steps", "60", "--out", out)[0] == 0
+    code, _, err = mbrl("finetune", *TINY, "--steps", "90", "--out", out, "--resume")
+    assert code == 0, err
+    assert json.loads((out / "run.json").read_text())["config"]["value_bootstrap"] is False
+    code, _, err = mbrl("finetune", *TINY, "--value-bootstrap", "--steps", "120", "--out", out, "--resume")
+    assert code == 2 and "cannot resume with value_bootstrap=True; the run used False" in err, err

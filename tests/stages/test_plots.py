@@ -196,3 +196,18 @@ def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(tmp_path, monke
     side = json.loads((tmp_path / "bars.png.json").read_text())
     assert side["budgets"][:2] == [title(agent_ax)[1][len("budget "):], title(none_ax)[1][len("budget "):]]
     assert side["budgets"][2] is None and side["near_optimal"] == [True, True, False]
+
+
+def test_an_mpc_runs_label_names_a_value_bootstrap_off_its_task_default(tmp_path):
+    from mbrl_tools.stages.plots import Run
+
+    def label(task, variant, config):
+        return Run(tmp_path, {"task": task, "variant": variant, "config": config}, np.zeros((0, 2)),
+                   np.zeros((0, 2))).variant
+
+    assert label("ant-walk-backward", "mpc-mpo-bc", {"value_bootstrap": True}) == "mpc-mpo-bc"  # the default
+    assert label("ant-walk-backward", "mpc-mpo-bc", {"value_bootstrap": False}) == "mpc-mpo-bc no-value"
+    assert label("ant-gttp", "mpc-mpo", {"value_bootstrap": True}) == "mpc-mpo +value"
+    assert label("ant-gttp", "mpc-mpo", {"value_bootstrap": False}) == "mpc-mpo"
+    assert label("ant-walk-backward", "mpo-bc", {"value_bootstrap": False}) == "mpo-bc"
+    assert label("ant-walk-backward", "mpc-mpo-bc", {}) == "mpc-mpo-bc"  # unknown: no claim
