@@ -7,7 +7,14 @@ Each stage lives in its own module exposing `register(app)`; library errors
 from __future__ import annotations
 
 import importlib
+import os
 import sys
+
+# Before any stage imports torch (its OpenMP runtime reads these once, at load): waiting
+# threads spin for 1,000 iterations instead of libgomp's 300,000 before they sleep. With the
+# default, two mbrl commands on the same cores (a plan-eval beside a finetune) each ran up to
+# 25x slower; `benchmarks/workers.py --contention` measures it. A user's own value wins.
+os.environ.setdefault("GOMP_SPINCOUNT", "1000")
 
 import typer
 
