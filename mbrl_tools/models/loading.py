@@ -72,7 +72,7 @@ def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
     return model.to(device).eval(), meta
 
 
-def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.Module, bool]:
+def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.Module, bool, list[str]]:
     """`model` (one deterministic StructuredDynamics) rebuilt for another task of its embodiment.
 
     The proprioceptive networks and their normaliser statistics carry over unchanged; the
@@ -81,7 +81,10 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
     ones) and, for a GTTP target, the kinematics model are task-specific. A GTTP source's
     kinematics model carries over to a GTTP target; otherwise the target gets a fresh one,
     which the MPC learner trains from the target's exact poses (also under --freeze-model).
-    Returns (model, kinematics_carried).
+    The loss scale of a task group the source also has (same name and size) carries over;
+    the others are placeholder ones, listed in the returned `refit` for the MPC learner to
+    fit on its first target batch (as a from-scratch model's are: the data's std).
+    Returns (model, kinematics_carried, refit).
     """
     if not isinstance(model, StructuredDynamics) or model.stochastic:
         raise MbrlError("transfer needs a single deterministic structured model (not an ensemble or a "
@@ -96,6 +99,13 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
     old = model.loss_std.detach().cpu().numpy()
     for g in src.proprio_groups:
         loss_std[dst.slices[g.name]] = old[src.slices[g.name]]
+    source_task = {g.name: g.size for g in src.task_groups}
+    refit = []
+    for g in dst.task_groups:
+        if source_task.get(g.name) == g.size:
+            loss_std[dst.slices[g.name]] = old[src.slices[g.name]]
+        else:
+            refit.append(g.name)
     normalizer = Normalizer(*(getattr(model, k).detach().cpu().numpy() for k in
                               ("input_mean", "input_std", "output_mean", "output_std")), loss_std=loss_std)
     if [g.name for g in src.proprio_groups] != [g.name for g in dst.proprio_groups]:
@@ -113,4 +123,4 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
     if bad or unexpected:
         raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: "
                         f"weights differ ({(bad + list(unexpected))[:3]})")
-    return new.eval(), carried
+    return new.eval(), carried, refit

@@ -222,16 +222,19 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
     adapted = None
     if sources.model is not None:
         source_model, meta = _load_source_model(sources.model, sources.model_kind, target)
-        adapted, carried = transfer_model(source_model, target)
+        adapted, carried, refit = transfer_model(source_model, target)
         record["model"] = _source_record(sources.model, sources.model_kind, meta.get("task"))
         record["source_task"] = record["source_task"] or meta.get("task")
         record["kinematics"] = (None if adapted.kinematics is None else
                                 "carried over" if carried else "new, trained from the target's poses")
+        record["task_loss_scale"] = ({"fitted on the first target batch": refit} if refit
+                                     else "carried over" if target.task_groups else None)
         adapted_meta = make_metadata(MODEL_KIND, target.name, target.to_json(),
                                      parents=[{k: v for k, v in record["model"].items() if k != "task"}],
                                      normalizer={k: v.tolist() for k, v in _normalizer(adapted).items()},
                                      architecture=adapted.architecture(), transferred_from=meta.get("task"),
-                                     kinematics_trained=(adapted.kinematics is None or carried))
+                                     kinematics_trained=(adapted.kinematics is None or carried),
+                                     loss_std_refit=refit)
     weight = None
     if sources.proposal is not None:
         pmeta = check_proposal(sources.proposal, target)

@@ -12,7 +12,7 @@ from mbrl_tools.agents.mpc.model_learning import ModelLearner, build_agent_model
 from mbrl_tools.agents.mpc.schedule import Constant, Linear, parse_schedule
 from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.agents.mpo.retrace import retrace_traces
-from mbrl_tools.core.artifacts import make_metadata, save_checkpoint
+from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.replay import Replay
 from mbrl_tools.envs.registry import make_task
@@ -216,3 +216,32 @@ def test_actor_plans_with_cem_or_mppi_and_cuts_their_traces(trained, planner):
     np.testing.assert_array_equal(a.actions, b.actions)
     c = retrace_traces(torch.zeros(a.length), torch.as_tensor(a.log_probs), 1.0)
     assert torch.all(c[torch.as_tensor(sources)] == 0)
+
+
+def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_first_batch(trained, tmp_path):
+    from mbrl_tools.models.normalizer import MIN_LOSS_STD
+
+    _, replay = trained
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    _model_checkpoint(tmp_path / "m.pt", TASK, replay.sample(8))
+    blob = load_checkpoint(tmp_path / "m.pt", "dynamics-model")
+    layout = ObsLayout.from_spec(spec)
+    part = layout.slices["target_direction"]
+    blob["state"]["model"]["loss_std"][part] = 1.0  # as transfer_model leaves a task group the source lacks
+    save_checkpoint(tmp_path / "t.pt", {**blob["metadata"], "loss_std_refit": ["target_direction"]}, blob["state"])
+    before = blob["state"]["model"]["loss_std"].clone()
+    batch = replay.sample(8)
+    learner = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"))
+    learner.step(batch)
+    obs = layout.flatten(batch.observations).to(torch.float64)
+    expected = obs.reshape(-1, layout.size).std(0)[part].clamp_min(MIN_LOSS_STD).float()
+    after = learner.model.loss_std
+    torch.testing.assert_close(after[part], expected)
+    assert not torch.equal(after[part], before[part])
+    mask = torch.ones(layout.size, dtype=torch.bool)
+    mask[part] = False
+    assert torch.equal(after[mask], before[mask])  # the carried scales are untouched
+    assert learner.state_dict()["refit_loss_std"] == []  # once: a resume does not refit again
+    frozen = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
+    frozen.step(batch)
+    assert torch.equal(frozen.model.loss_std, before)

@@ -55,6 +55,8 @@ def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
     frozen, tuned = _model_state(runs["frozen"]), _model_state(runs["finetune"])
     steps = load_checkpoint(runs["frozen"] / "agent.pt", "agent")["metadata"]["learner_steps"]
     assert steps >= 15
+    record = json.loads((runs["frozen"] / "run.json").read_text())["transfer"]
+    assert record["task_loss_scale"] == "carried over"  # walking -> walking: the same task group
     for k, v in _carried(start).items():
         assert torch.equal(frozen[k], v), k  # bit-identical after N learner steps
     assert any(not torch.equal(tuned[k], v) for k, v in _carried(start).items())
@@ -115,7 +117,11 @@ def test_walking_model_plans_on_gttp_through_the_targets_integrator(mbrl, source
     spec = make_task("ant-gttp", episode_steps=30).spec
     model, meta = load_model(out / MODEL_FILE, spec)
     assert model.kinematics is not None and meta["kinematics_trained"] is False
-    assert json.loads((out / "run.json").read_text())["transfer"]["kinematics"].startswith("new")
+    record = json.loads((out / "run.json").read_text())["transfer"]
+    assert record["kinematics"].startswith("new")
+    new_groups = [g.name for g in spec.task_groups]  # none of them in the walking source
+    assert meta["loss_std_refit"] == new_groups and record["task_loss_scale"] == {
+        "fitted on the first target batch": new_groups}
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert sum(r["planner_steps"] for r in episodes) > 0  # it planned on the GTTP task
     learner = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "learner"]

@@ -38,7 +38,7 @@ from mbrl_tools.models.dynamics_learner import kinematics_data
 from mbrl_tools.models.kinematics_model import kinematics_loss
 from mbrl_tools.models.loading import build_model, load_model
 from mbrl_tools.models.losses import multistep_loss, open_loop
-from mbrl_tools.models.normalizer import Normalizer, normalizer_statistics
+from mbrl_tools.models.normalizer import MIN_LOSS_STD, Normalizer, normalizer_statistics
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
 HORIZONS = (1, 5, 10)
@@ -94,12 +94,14 @@ class ModelLearner:
         self._poses: list[tuple[torch.Tensor, torch.Tensor, torch.Tensor]] = []
         self._pool: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         self.kin_generator = torch.Generator().manual_seed(seed + 31)
+        self.refit_loss_std: list[str] = []
         # A transferred model whose kinematics model is new (`loading.transfer_model`: walking
         # source, GTTP target) trains it from the target's poses even under --freeze-model.
         self.train_kinematics = not freeze
         if checkpoint is not None:
             model, meta = load_model(checkpoint, spec, self.device)
             self.train_kinematics = not freeze or meta.get("kinematics_trained") is False
+            self.refit_loss_std = list(meta.get("loss_std_refit") or [])  # a transferred model's new task groups
             architecture_of(model)
             self._adopt(model)
         elif freeze:
@@ -137,6 +139,8 @@ class ModelLearner:
                 model = build_agent_model(self.spec, self.hidden, stats)
             self._adopt(model)
         assert self.model is not None and self.optimizer is not None
+        if self.refit_loss_std and not self.freeze:  # (a frozen model stays bit-identical, buffers too)
+            self._refit_loss_std(obs)
         loss = multistep_loss(self.model, obs, actions, self.model.loss_std)
         if not torch.isfinite(loss):
             raise MbrlError(f"non-finite model loss ({float(loss)}); the update was not applied")
@@ -146,6 +150,17 @@ class ModelLearner:
         loss.backward()
         self.optimizer.step()
         return {"model_loss": float(loss.detach()), **self._kinematics_step()}
+
+    def _refit_loss_std(self, obs: torch.Tensor) -> None:
+        """A transferred model's placeholder task-group loss scales := this batch's std
+        (floored as `normalizer_statistics` floors them), once."""
+        assert self.model is not None
+        std = obs.reshape(-1, obs.shape[-1]).to(torch.float64).std(0)
+        with torch.no_grad():
+            for name in self.refit_loss_std:
+                part = self.layout.slices[name]
+                self.model.loss_std[part] = std[part].clamp_min(MIN_LOSS_STD).to(self.model.loss_std.dtype)
+        self.refit_loss_std = []
 
     # -- GTTP: the kinematics model -------------------------------------------------
     def observe_episode(self, episode: Episode) -> None:
@@ -186,6 +201,7 @@ class ModelLearner:
         if self.model is None:
             return {"model": None}
         return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
+                              "refit_loss_std": list(self.refit_loss_std),
                               "hidden": list(self.hidden), "kin_generator": self.kin_generator.get_state(),
                               "kin_optimizer": (self.kin_optimizer.state_dict()
                                                 if self.kin_optimizer is not None else None)})
@@ -200,6 +216,8 @@ class ModelLearner:
         assert self.model is not None and self.optimizer is not None
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
+        if "refit_loss_std" in state:
+            self.refit_loss_std = list(state["refit_loss_std"])
         if state.get("kin_generator") is not None:
             self.kin_generator.set_state(state["kin_generator"])
         if self.kin_optimizer is not None and state.get("kin_optimizer") is not None:
