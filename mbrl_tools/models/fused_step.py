@@ -117,6 +117,10 @@ class FusedStep:
         global _COMPILED
         try:
             if _COMPILED is None:
+                import torch._dynamo
+
+                config = torch._dynamo.config
+                config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
                 # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
                 mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
                 _COMPILED = torch.compile(_step_core, dynamic=False, mode=mode)
@@ -140,6 +144,10 @@ class FusedStep:
 
 
 _COMPILED: Callable | None = None  # one compiled `_step_core` per process (one graph per shape/dtype)
+# Graphs of `_step_core` per process: one per (batch shape, dtype). Dynamo's default of 8 was
+# reached by one benchmark process (S 250 and 2000, SMC and CEM, fp32 and bf16), after which
+# the step ran eager with only a log line (CEM bf16+compile at S 2000 H 30: 1164 ms, eager speed).
+RECOMPILE_LIMIT = 64
 
 
 def _bias_elu(y: torch.Tensor, b: torch.Tensor) -> torch.Tensor:

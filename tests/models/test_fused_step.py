@@ -103,6 +103,17 @@ def test_compiled_fused_step_matches_eager_fused_step(setup):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
 
 
+def test_the_compiled_step_may_keep_a_graph_per_shape_and_dtype_of_a_sweep(setup):
+    """Dynamo's default of 8 graphs per function ran a benchmark's later rows eagerly."""
+    import torch._dynamo
+
+    from mbrl_tools.models.fused_step import RECOMPILE_LIMIT
+
+    _, model, _, _ = setup
+    FusedStep(model.net, model.reward_fn, "bf16", compile=True)  # compiles lazily, on its first call
+    assert torch._dynamo.config.recompile_limit >= RECOMPILE_LIMIT >= 32
+
+
 def test_plan_eval_records_the_resolved_precision(mbrl, tmp_path):
     import json
 
