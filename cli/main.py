@@ -10,10 +10,12 @@ import importlib
 import os
 import sys
 
-# Before any stage imports torch (its OpenMP runtime reads these once, at load): waiting
+# Before any stage imports torch (its OpenMP runtime reads this once, at load): waiting
 # threads spin for 1,000 iterations instead of libgomp's 300,000 before they sleep. With the
-# default, two mbrl commands on the same cores (a plan-eval beside a finetune) each ran up to
-# 25x slower; `benchmarks/workers.py --contention` measures it. A user's own value wins.
+# default, two mbrl commands on the same 2 cores (a plan-eval beside a finetune) each ran
+# 8-28x slower than alone; with 1,000, 1.8x. The price: a lone 2-thread process's small
+# learned-model ops wait longer for sleeping threads (SMC S 250: 42 -> 54 ms/action).
+# `benchmarks/workers.py --contention` measures both. A user's own GOMP_SPINCOUNT wins.
 os.environ.setdefault("GOMP_SPINCOUNT", "1000")
 
 import typer
