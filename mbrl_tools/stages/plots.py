@@ -306,6 +306,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     colours = {v: plt.get_cmap("tab10")(i % 10) for i, v in enumerate(variants)}
     summary: dict[str, Any] = {"tasks": tasks, "variants": variants, "groups": [],
                                "nonfinite_records": sum(r.nonfinite for r in runs)}
+    tails = False
     for ax, (task, which) in zip(axes, panels):
         for variant in variants:
             group = [r for r in runs if r.task == task and r.variant == variant]
@@ -322,9 +323,17 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
                 ax.plot(x, mean, style, color=colours[variant], linewidth=1.8)
                 if len(group) > 1:
                     ax.fill_between(x, mean - err, mean + err, color=colours[variant], alpha=0.2, linewidth=0)
+                    for c in curves:  # a seed that ran past the common range: its own curve, thin
+                        tail = c[c[:, 0] >= x[-1]] if len(c) else c
+                        if len(tail) > 1:
+                            ax.plot(tail[:, 0], tail[:, 1], style, color=colours[variant], linewidth=0.8, alpha=0.6)
+                            tails = True
             if which != "policy":
+                ends = [float(r.actor[-1, 0]) for r in group if len(r.actor)]
                 summary["groups"].append({"task": task, "variant": variant, "seeds": [r.seed for r in group],
-                                          "runs": [str(r.path) for r in group]})
+                                          "runs": [str(r.path) for r in group],
+                                          "mean_to_env_steps": min(ends) if ends else None,
+                                          "longest_env_steps": max(ends) if ends else None})
         ax.set_title({None: task, "actor": f"{task}: actor", "policy": f"{task}: amortized policy"}[which])
         ax.set_xlabel("environment steps")
         ax.set_ylabel("episode return")
@@ -333,6 +342,9 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=v) for v in variants]
     handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
                 plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
+    if tails:
+        handles.append(plt.Line2D([], [], color="black", linewidth=0.8, alpha=0.6,
+                                  label="thin: one seed beyond the range all seeds reached"))
     bottom = _legend(fig, axes[0], handles, inside=len(variants) <= LEGEND_INSIDE_MAX_VARIANTS)
     n_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds.pop())
     title = title or f"Learning curves: mean ± standard error over {n_text} seed(s)"

@@ -211,3 +211,23 @@ def test_an_mpc_runs_label_names_a_value_bootstrap_off_its_task_default(tmp_path
     assert label("ant-gttp", "mpc-mpo", {"value_bootstrap": False}) == "mpc-mpo"
     assert label("ant-walk-backward", "mpo-bc", {"value_bootstrap": False}) == "mpo-bc"
     assert label("ant-walk-backward", "mpc-mpo-bc", {}) == "mpc-mpo-bc"  # unknown: no claim
+
+
+def test_a_seed_that_ran_longer_is_drawn_past_the_seed_mean_and_the_cut_is_recorded(tmp_path, monkeypatch):
+    from mbrl_tools.stages import plots
+
+    runs = [write_run(tmp_path / "runs", "walker-walk", "mpo-bc", 0, episodes=30),
+            write_run(tmp_path / "runs", "walker-walk", "mpo-bc", 1, episodes=60)]
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    summary = plots.learning_curves(runs, tmp_path / "curves.png")
+    group = summary["groups"][0]
+    assert group["mean_to_env_steps"] == 3000 and group["longest_env_steps"] == 6000
+    ax = figures[0].axes[0]
+    assert max(line.get_xdata().max() for line in ax.get_lines() if len(line.get_xdata())) == 6000
+    labels = [t.get_text() for t in ax.get_legend().get_texts()]
+    assert labels[-1].startswith("thin: one seed beyond")
+    same = plots.learning_curves(runs[:1] + [write_run(tmp_path / "b", "walker-walk", "mpo-bc", 1, episodes=30)],
+                                 tmp_path / "same.png")
+    assert same["groups"][0]["mean_to_env_steps"] == same["groups"][0]["longest_env_steps"] == 3000
