@@ -21,6 +21,8 @@ def plot(
                                "over this many episodes (1: none)."),
     title: Optional[str] = typer.Option(None, "--title", help="Figure title (default: says what is shown)."),
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
+    model_error: bool = typer.Option(False, "--model-error", help="Runs: the learned model's open-loop error "
+                                     "(horizons 1/5/10) against env steps instead of the returns; MPC runs only."),
 ) -> None:
     """Learning curves of runs (one panel per task, the actor solid and the amortized policy
     dashed, mean ± standard error over seeds), a bar chart of plan-eval results (Table 1), or
@@ -31,7 +33,7 @@ def plot(
         raise MbrlError(f"--smooth must be at least 1, got {smooth}")
     for path in output_paths(out):
         check_out(path, force)
-    summary = make_plot(inputs, out, smooth_episodes=smooth, title=title)
+    summary = make_plot(inputs, out, smooth_episodes=smooth, title=title, model_error=model_error)
     for path in summary["files"]:
         typer.echo(f"saved {path} ({summary['kind']}, {summary['panels']} panel(s))")
 

@@ -483,15 +483,90 @@ def model_eval_curves(report_files: Sequence[str | Path], out: str | Path, *,
     return {"tasks": tasks, "panels": len(keys), "files": [str(p) for p in files]}
 
 
+MODEL_ERROR_HORIZONS = (1, 5, 10)
+
+
+def model_records(path: Path) -> list[dict[str, Any]]:
+    """The "model" records of a run's metrics.jsonl (a half-written last line is skipped)."""
+    records = []
+    lines = (path / "metrics.jsonl").read_text().splitlines()
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line) if line.strip() else {}
+        except json.JSONDecodeError:
+            if number == len(lines):
+                break
+            raise MbrlError(f"{path / 'metrics.jsonl'}:{number}: not a JSON object") from None
+        if record.get("kind") == "model":
+            records.append(record)
+    return records
+
+
+def run_model_error_curves(run_dirs: Sequence[str | Path], out: str | Path, *, title: str | None = None,
+                           max_env_steps: int | None = None) -> dict[str, Any]:
+    """The MPC runs' learned-model open-loop errors against env steps: one panel per horizon
+    (1/5/10), one colour per run; solid = the next, held-out actor episode (it follows the
+    actor, so it also tracks how hard the states got), dashed = the fixed held-out set of
+    --model-eval-data where the run has one (whether the model got better)."""
+    runs = [load_run(p, max_env_steps) for p in run_dirs]
+    records = {str(r.path): [m for m in model_records(r.path)
+                             if max_env_steps is None or _number(m.get("env_steps")) <= max_env_steps] for r in runs}
+    missing = [str(r.path) for r in runs if not records[str(r.path)]]
+    if missing:
+        raise MbrlError(f"{missing[0]}: no model records (not an MPC run, or no model yet)")
+    fig, axes = _panels(len(MODEL_ERROR_HORIZONS))
+    plt = _pyplot()
+    labels = [f"{r.task} {r.variant} s{r.seed}" for r in runs]
+    colours = {lab: plt.get_cmap("tab10")(i % 10) for i, lab in enumerate(labels)}
+    fixed_any = False
+    for ax, h in zip(axes, MODEL_ERROR_HORIZONS):
+        for r, label in zip(runs, labels):
+            rows = records[str(r.path)]
+            x = np.array([_number(m["env_steps"]) for m in rows])
+            for key, style in ((f"model_error_h{h}", "-"), (f"fixed_model_error_h{h}", "--")):
+                y = np.array([_number(m.get(key, float("nan"))) for m in rows])
+                ok = np.isfinite(y)
+                if ok.any():
+                    ax.plot(x[ok], y[ok], style, color=colours[label], linewidth=1.5)
+                    fixed_any |= key.startswith("fixed")
+        ax.set_yscale("log")
+        ax.set_title(f"model error, horizon {h}")
+        ax.set_xlabel("environment steps")
+        ax.set_ylabel("loss-normalised squared error")
+        ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
+    handles = [plt.Line2D([], [], color=colours[lab], linewidth=3, label=lab) for lab in labels]
+    handles.append(plt.Line2D([], [], color="black", linestyle="-", label="next actor episode (held out)"))
+    if fixed_any:
+        handles.append(plt.Line2D([], [], color="black", linestyle="--", label="fixed held-out set (--model-eval-data)"))
+    bottom = _legend(fig, axes[0], handles, inside=len(labels) <= LEGEND_INSIDE_MAX_VARIANTS)
+    title = title or "Learned model's open-loop error during the runs"
+    fig.suptitle(title)
+    parents = []
+    for r in runs:
+        parents += [parent_record(r.path / "run.json", "run"), parent_record(r.path / "metrics.jsonl", "metrics")]
+    tasks = sorted({r.task for r in runs})
+    panels = len(MODEL_ERROR_HORIZONS)
+    metadata = _metadata("model-error", tasks, parents, panels, title, fixed_held_out=fixed_any)
+    files = save_figure(fig, output_paths(out), panels, metadata, bottom)
+    return {"tasks": tasks, "panels": panels, "files": [str(p) for p in files], "fixed_held_out": fixed_any}
+
+
 def plot(inputs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
-         title: str | None = None) -> dict[str, Any]:
-    """The plot that the inputs call for (all inputs must be of one kind)."""
+         title: str | None = None, model_error: bool = False) -> dict[str, Any]:
+    """The plot that the inputs call for (all inputs must be of one kind); `model_error`:
+    runs' learned-model errors instead of their returns."""
     if not inputs:
         raise MbrlError("give at least one run directory, results file or model-eval report")
     kinds = {input_kind(p) for p in inputs}
     if len(kinds) > 1:
         raise MbrlError(f"cannot mix inputs of kinds {', '.join(sorted(kinds))} in one plot")
     kind = kinds.pop()
+    if model_error:
+        if kind != "run":
+            raise MbrlError("--model-error plots run directories (MPC finetune/transfer runs)")
+        summary = run_model_error_curves(inputs, out, title=title)
+        summary["kind"] = "model-error"
+        return summary
     if kind == "run":
         summary = learning_curves(inputs, out, smooth_episodes=smooth_episodes, title=title)
     elif kind == "plan-eval":

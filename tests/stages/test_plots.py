@@ -231,3 +231,29 @@ def test_a_seed_that_ran_longer_is_drawn_past_the_seed_mean_and_the_cut_is_recor
     same = plots.learning_curves(runs[:1] + [write_run(tmp_path / "b", "walker-walk", "mpo-bc", 1, episodes=30)],
                                  tmp_path / "same.png")
     assert same["groups"][0]["mean_to_env_steps"] == same["groups"][0]["longest_env_steps"] == 3000
+
+
+def test_model_error_plot_of_mpc_runs_and_its_refusals(mbrl, tmp_path, results_file):
+    def model_lines(fixed):
+        lines = []
+        for i in range(1, 6):
+            record = {"kind": "model", "env_steps": i * 500, "learner_steps": i * 60, "episode": i,
+                      **{f"model_error_h{h}": h / i for h in (1, 5, 10)}}
+            if fixed:
+                record.update({f"fixed_model_error_h{h}": 2 * h / i for h in (1, 5, 10)})
+            lines.append(json.dumps(record))
+        return lines
+
+    a = write_run(tmp_path / "runs", "ant-walk-backward", "mpc-mpo-bc", 0, extra_lines=model_lines(True))
+    b = write_run(tmp_path / "runs", "ant-walk-backward", "mpc-mpo", 0, extra_lines=model_lines(False))
+    out = tmp_path / "err.png"
+    code, stdout, err = mbrl("plot", a, b, "--model-error", "--out", out)
+    assert code == 0, err
+    side = json.loads((tmp_path / "err.png.json").read_text())
+    assert side["plot"] == "model-error" and side["panels"] == 3 and side["fixed_held_out"] is True
+    assert "model-error, 3 panel(s)" in stdout
+    plain = write_run(tmp_path / "runs", "ant-walk-backward", "mpo", 0)
+    code, _, err = mbrl("plot", a, plain, "--model-error", "--out", tmp_path / "x.png")
+    assert code == 2 and "no model records (not an MPC run" in err and err.count("\n") == 1, err
+    code, _, err = mbrl("plot", results_file, "--model-error", "--out", tmp_path / "y.png")
+    assert code == 2 and "--model-error plots run directories" in err, err
