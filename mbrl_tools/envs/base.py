@@ -89,14 +89,18 @@ class Environment:
         random_state.seed(seed)
 
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
-        timestep = self._convert(self._env.step(np.asarray(action, dtype=np.float64)))
+        timestep = self._env.step(np.asarray(action, dtype=np.float64))
+        if self._key_map is not None:
+            timestep = self._convert(timestep)
         self._steps += 1
-        step_type = timestep.step_type
+        step_type, reward, discount, observation = timestep
+        if self._steps < self._episode_steps and type(reward) is float and type(discount) is float:
+            return timestep  # already as below (a PhysicsEnv's step): no second TimeStep
         if self._steps >= self._episode_steps:
             step_type = dm_env.StepType.LAST
-        reward = 0.0 if timestep.reward is None else float(timestep.reward)
-        discount = 1.0 if timestep.discount is None else float(timestep.discount)
-        return dm_env.TimeStep(step_type, reward, discount, timestep.observation)
+        reward = 0.0 if reward is None else float(reward)
+        discount = 1.0 if discount is None else float(discount)
+        return dm_env.TimeStep(step_type, reward, discount, observation)
 
     def physics_state(self) -> np.ndarray:
         return get_state(self.model, self.data)

@@ -17,7 +17,6 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.data_gather import Entry
 from mbrl_tools.envs.kinematics import BatchedKinematics
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
@@ -70,19 +69,21 @@ class Embodiment:
         return [("qpos", self.joint_qpos), ("qvel", self.joint_dof), ("sensordata", self.proprio_sensors),
                 ("xmat", [self.torso]), ("xpos", [self.torso]), self.proprio_points]
 
-    def proprio_one(self, values: list[float]) -> list[float]:
+    def proprio_one(self, values: list[float], start: int = 0) -> list[float]:
         """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
-        from its `proprio_entries` values, as one flat list in the groups' order (joints,
-        joint velocities, sensors, end-effector points in the torso frame, world z axis),
-        in Python floats: the same bits, without the cost of numpy calls on a handful of
-        numbers (the environment's step)."""
-        n = 2 * self.num_joints + len(self.proprio_sensors)
-        out, m, (tx, ty, tz) = values[:n], values[n:n + 9], values[n + 9:n + 12]
-        in_frame_one = geo.in_frame_one
-        for k in range(n + 12, len(values), 3):
-            x, y, z = values[k:k + 3]
-            out += in_frame_one(m, x - tx, y - ty, z - tz)
-        return out + m[6:9]
+        from its `proprio_entries` values (`values[start:]`), as one new flat list in the
+        groups' order (joints, joint velocities, sensors, end-effector points in the torso
+        frame, world z axis), in Python floats: the same bits, without the cost of numpy
+        calls on a handful of numbers (the environment's step)."""
+        n = start + 2 * len(self.joint_qpos) + len(self.proprio_sensors)
+        out = values[start:n]
+        m0, m1, m2, m3, m4, m5, m6, m7, m8, tx, ty, tz = values[n:n + 12]
+        points = iter(values[n + 12:])
+        for x, y, z in zip(points, points, points):  # geometry.in_frame_one of each offset, inlined
+            x, y, z = x - tx, y - ty, z - tz
+            out += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
+        out += (m6, m7, m8)
+        return out
 
     def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """MuJoCo controls of actions [..., nu]; written into `out` where given (an env's ctrl)."""

@@ -198,24 +198,39 @@ class _GttpHooks:
         self._gather: DataGather | None = None  # of the env's MjData, made at the first reset
         self._ctrl: np.ndarray | None = None  # its ctrl
         self._read: list[float] | None = None  # the post-step physics, read once a step
-        self._slices: list[slice] = []  # of `_read`: OneState.step's arguments; proprio_one's follow
+        self._cuts: tuple[int, ...] = ()  # offsets in `_read` of OneState.step's and proprio_one's inputs
         self._values: tuple[OneState, float, list[float]] | None = None
         stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
-        self._bounds = [(g.name, stop - g.size, stop) for g, stop in zip(task.spec.observation_groups, stops)]
+        self._groups = [(g.name, slice(stop - g.size, stop)) for g, stop in zip(task.spec.observation_groups, stops)]
+        self._constants = task.constants
         self._target: PoseFeatures | None = None
         self._one: OneState | None = None  # the current target's single-state functions
         self._counter_index = task.layout.slices["counter"].start
 
     def _bind(self, data: mujoco.MjData) -> None:
-        """Read a step's inputs from `data` in one call: `OneState.step`'s, then `proprio_one`'s."""
+        """Read a step's inputs from `data` in one call: `OneState.step`'s, then `proprio_one`'s.
+
+        Each entry is read once: `OneState.step`'s joints, joint velocities and torso xmat
+        are those of `proprio_one`'s entries (the same MjData values) where these have them."""
         body, pose_bodies = self.body, _pose_bodies(self.body).tolist()
-        bodies = [entry for b in pose_bodies for entry in (("xpos", [b]), ("xquat", [b]))]
-        rest = [("subtree_com", [body.root_body]), ("site_xpos", body.end_effectors), ("qpos", body.joint_qpos),
-                ("qvel", body.joint_dof), ("xmat", [body.torso])]
-        self._gather, self._ctrl = DataGather(data, bodies + rest + body.proprio_entries()), data.ctrl
-        sizes = [7 * len(pose_bodies)] + self._gather.sizes[len(bodies):len(bodies) + len(rest)]
-        stops = np.cumsum([0] + sizes).tolist()
-        self._slices = [slice(a, b) for a, b in zip(stops[:-1], stops[1:])]  # bodies, com, sites, joints, vel, m
+        proprio = body.proprio_entries()
+        wanted = [("qpos", body.joint_qpos), ("qvel", body.joint_dof), ("xmat", [body.torso])]
+
+        def same(a: tuple, b: tuple) -> bool:
+            return a[0] == b[0] and list(a[1]) == list(b[1])
+
+        entries = [entry for b in pose_bodies for entry in (("xpos", [b]), ("xquat", [b]))]
+        entries += [("subtree_com", [body.root_body]), ("site_xpos", body.end_effectors)]
+        entries += [w for w in wanted if not any(same(w, e) for e in proprio)]
+        first = len(entries)  # proprio_one's entries: the rest
+        entries += proprio
+        self._gather, self._ctrl = DataGather(data, entries), data.ctrl
+        starts = np.cumsum([0] + self._gather.sizes).tolist()
+        where = [next(i for i in range(2 * len(pose_bodies) + 2, len(entries)) if same(w, entries[i])) for w in wanted]
+        # starts of com, sites, the sites' end and proprio_one's start; (start, stop) of joints, joints_vel, xmat
+        n = 2 * len(pose_bodies)
+        self._cuts = (starts[n], starts[n + 1], starts[n + 2], starts[first],
+                      *(k for i in where for k in (starts[i], starts[i + 1])))
 
     # -- target poses --------------------------------------------------------------------
     def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
@@ -267,33 +282,36 @@ class _GttpHooks:
         self.body.action_to_ctrl(action, out=self._ctrl)
         self._read = None
 
-    def _evaluate(self, physics: Any) -> tuple[float, list[float]]:
-        """(r_dense, task observation) of the post-step physics for the current target.
+    def _evaluate(self) -> tuple[OneState, float, list[float]]:
+        """(target's OneState, r_dense, task observation) of the post-step physics.
 
         One state: Python floats (`gttp_reward.OneState`), the batched functions' bits.
         Reward and observation of a step read the same physics, so its fields are read
         once a step, and evaluated again only when the step reached a target."""
-        if self._read is None:
-            self._read = self._gather.read()
+        v = self._read
+        if v is None:
+            v = self._read = self._gather.read()
             self._values = None
-        if self._values is None or self._values[0] is not self._one:
-            v = self._read
-            bodies, com, sites, joints, joints_vel, m = (v[s] for s in self._slices)
-            rows = zip(*[iter(bodies)] * 7)  # consecutive 7s: each body's position and quaternion
-            self._values = (self._one, *self._one.step(v[:3], rows, com, zip(*[iter(sites)] * 3), joints,
-                                                       joints_vel, m))
-        return self._values[1], self._values[2]
+        values, one = self._values, self._one
+        if values is None or values[0] is not one:
+            b, c, s, _, j0, j1, jv0, jv1, m0, m1 = self._cuts
+            rows = iter(v[:b])  # consecutive 7s: each body's position and quaternion
+            sites = iter(v[c:s])
+            values = self._values = (one, *one.step(v[:3], zip(rows, rows, rows, rows, rows, rows, rows), v[b:c],
+                                                    zip(sites, sites, sites), v[j0:j1], v[jv0:jv1], v[m0:m1]))
+        return values
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
         """Proprioception and task groups as views of one array (one conversion a step)."""
-        task = self._evaluate(physics)[1]  # reads the physics
-        values = self.body.proprio_one(self._read[self._slices[-1].stop:]) + task
+        task = self._evaluate()[2]  # reads the physics
+        values = self.body.proprio_one(self._read, self._cuts[3])
+        values += task
         values = np.fromiter(values, np.float64, len(values))  # np.array's bits, less per-element work
-        return {name: values[start:stop] for name, start, stop in self._bounds}
+        return {name: values[group] for name, group in self._groups}
 
     def reward(self, physics: Any) -> float:
-        dense, _ = self._evaluate(physics)
-        c = self.task.constants  # counter_update, for one state
+        dense = self._evaluate()[1]
+        c = self._constants  # counter_update, for one state
         self._counter = float(self.state[self._counter_index]) + 1.0 if dense > c.threshold else 0.0
         self._success = self._counter >= c.steps
         return dense + c.sparse * self._success
@@ -301,8 +319,8 @@ class _GttpHooks:
     def terminated(self, physics: Any) -> bool:
         if not self.body.can_fall:
             return False
-        self._evaluate(physics)  # reads the torso's pose
-        return bool(self.body.fallen(self._read[2], self._read[self._slices[-1].stop - 1]))  # z, xmat[8]
+        self._evaluate()  # reads the torso's pose
+        return bool(self.body.fallen(self._read[2], self._read[self._cuts[-1] - 1]))  # z, xmat[8]
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         sl = self.task.layout.slices

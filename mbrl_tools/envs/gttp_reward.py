@@ -124,6 +124,9 @@ def task_observation(agent: PoseFeatures, target: PoseFeatures, torso_mat: np.nd
 
 
 # -- one state (Python floats) ---------------------------------------------------------------
+_exp = np.exp  # numpy's, in both paths (see above)
+
+
 def _in_order(values: list[float]) -> float:
     """Sum first to last (as `_sum_in_order`; the built-in sum starts from 0 and, from
     Python 3.12, compensates)."""
@@ -163,44 +166,62 @@ class OneState:
         torso is the first pose body (its position is `root`), so its terms are the loop's
         first: the sums over bodies start from 0.0 (0.0 + x is x for the non-negative
         squares summed), and its egocentric target offset is `target_root_pos`."""
-        atan2, sqrt, ant = math.atan2, math.sqrt, self.ant
+        atan2, sqrt = math.atan2, math.sqrt
         m0, m1, m2, m3, m4, m5, m6, m7, m8 = m
         rx, ry, rz = root
         rel: list[float] = []  # canonical relative quaternions, flat, torso first
         ego: list[float] = []  # target minus current position in the torso frame, flat, torso first
         angle2 = posture = 0.0  # sums over the bodies, torso first, in order
-        for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in zip(self.bodies, bodies):
-            w = aw * bw + ax * bx + ay * by + az * bz
-            x = aw * bx - ax * bw - ay * bz + az * by
-            y = aw * by + ax * bz - ay * bw - az * bx
-            z = aw * bz - ax * by + ay * bx - az * bw
-            angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
-            angle2 = angle2 + angle * angle
-            rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
-            if ant:
+        pairs = zip(self.bodies, bodies)
+        if self.ant:  # the same loop as below, with the posture term (one test per step, not per body)
+            for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in pairs:
+                w = aw * bw + ax * bx + ay * by + az * bz
+                x = aw * bx - ax * bw - ay * bz + az * by
+                y = aw * by + ax * bz - ay * bw - az * bx
+                z = aw * bz - ax * by + ay * bx - az * bw
+                angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
+                angle2 = angle2 + angle * angle
+                rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
                 ex, ey, ez = (px - rx) - ex, (py - ry) - ey, (pz - rz) - ez
                 posture = posture + (ex * ex + ey * ey + ez * ez)
-            x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
-            ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
-        cx, cy, cz = com[0] - self.com[0], com[1] - self.com[1], com[2] - self.com[2]
+                x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
+                ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
+        else:
+            for (tx, ty, tz, _, _, _, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in pairs:
+                w = aw * bw + ax * bx + ay * by + az * bz
+                x = aw * bx - ax * bw - ay * bz + az * by
+                y = aw * by + ax * bz - ay * bw - az * bx
+                z = aw * bz - ax * by + ay * bx - az * bw
+                angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
+                angle2 = angle2 + angle * angle
+                rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
+                x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
+                ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
+        tcx, tcy, tcz = self.com
+        cx, cy, cz = com[0] - tcx, com[1] - tcy, com[2] - tcz
         d = sqrt(cx * cx + cy * cy + cz * cz)
         md = self.mass * d
         near, far = md / 0.3, md / 2.0
-        if ant:
-            dx, dy, dz = rx - self.root[0], ry - self.root[1], rz - self.root[2]
+        if self.ant:
+            tx, ty, tz = self.root
+            dx, dy, dz = rx - tx, ry - ty, rz - tz
             d_root = sqrt(dx * dx + dy * dy + dz * dz)
-            e = np.exp([-0.85 * posture, -4.0 * angle2, -d_root, -0.1 * d_root,
-                        -(near * near), -(far * far)]).tolist()
-            r_pose = 0.5 * e[2] * (0.4 * e[0] + 0.6 * e[1]) + 0.5 * e[3]
+            e0, e1, e2, e3, e4, e5 = _exp([-0.85 * posture, -4.0 * angle2, -d_root, -0.1 * d_root,
+                                           -(near * near), -(far * far)]).tolist()
+            r_pose = 0.5 * e2 * (0.4 * e0 + 0.6 * e1) + 0.5 * e3
         else:
             vel = _in_order([(v - t) * (v - t) for v, t in zip(joints_vel, self.joints_vel)])
             appendages = []
             for (px, py, pz), (ex, ey, ez) in zip(app, self.app_rel):
                 ex, ey, ez = (px - rx) - ex, (py - ry) - ey, (pz - rz) - ez
                 appendages.append(ex * ex + ey * ey + ez * ez)
-            e = np.exp([-40.0 * (d * d), -0.1 * vel, -160.0 * _in_order(appendages), -2.0 * angle2,
-                        -(near * near), -(far * far)]).tolist()
-            r_pose = 0.1 * e[0] + 0.1 * e[1] + 0.15 * e[2] + 0.65 * e[3]
-        dense = 0.6 * e[4] * r_pose + 0.4 * e[5]
+            e0, e1, e2, e3, e4, e5 = _exp([-40.0 * (d * d), -0.1 * vel, -160.0 * _in_order(appendages),
+                                           -2.0 * angle2, -(near * near), -(far * far)]).tolist()
+            r_pose = 0.1 * e0 + 0.1 * e1 + 0.15 * e2 + 0.65 * e3
+        dense = 0.6 * e4 * r_pose + 0.4 * e5
         task = [t - a for t, a in zip(self.joints, joints)]
-        return dense, task + ego[:3] + rel[:4] + ego[3:] + rel[4:]  # the root, then the other bodies
+        task += ego[:3]  # the root, then the other bodies
+        task += rel[:4]
+        task += ego[3:]
+        task += rel[4:]
+        return dense, task

@@ -25,6 +25,7 @@ from dm_control.rl.control import PhysicsError
 
 GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
 _RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)
+_TimeStep, _MID, _LAST = dm_env.TimeStep, dm_env.StepType.MID, dm_env.StepType.LAST  # looked up once
 
 
 class GhostPhysics(dm_mujoco.Physics):
@@ -113,8 +114,8 @@ class PhysicsEnv(dm_env.Environment):
         obs = self.hooks.observation(self.physics)
         if done:
             self._needs_reset = True
-            return dm_env.TimeStep(dm_env.StepType.LAST, reward, 0.0, obs)  # dm_env.termination
-        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, obs)  # dm_env.transition
+            return _TimeStep(_LAST, reward, 0.0, obs)  # dm_env.termination
+        return _TimeStep(_MID, reward, 1.0, obs)  # dm_env.transition
 
     def _physics_step(self) -> None:
         """`physics.step(n_substeps)`: dm_control's legacy step (derived quantities are
