@@ -295,7 +295,8 @@ class _GttpHooks:
         values, one = self._values, self._one
         if values is None or values[0] is not one:
             b, c, s, _, j0, j1, jv0, jv1, m0, m1 = self._cuts
-            rows = iter(v[:b])  # consecutive 7s: each body's position and quaternion
+            rows = iter(v)  # consecutive 7s from the start: each body's position and quaternion (the
+            # zip with the target's bodies, first, stops after the last body)
             sites = iter(v[c:s])
             values = self._values = (one, *one.step(v[:3], zip(rows, rows, rows, rows, rows, rows, rows), v[b:c],
                                                     zip(sites, sites, sites), v[j0:j1], v[jv0:jv1], v[m0:m1]))

@@ -207,3 +207,28 @@ def test_nonfinite_action_raises_physics_error_as_dm_control_does():
     env.reset()
     with pytest.raises(PhysicsError, match="mjWARN_BADCTRL"):
         env.step(np.full(task.spec.action_size, np.nan))
+
+
+@pytest.mark.parametrize("name", TASKS)
+def test_env_step_fast_paths(name):
+    """The step's shortcuts: `proprio_one` from an offset = from its own list; the
+    PhysicsEnv's TimeStep passed on as the Environment's (float reward and discount,
+    MID until the episode's last step, then LAST)."""
+    task = make_task(name, episode_steps=4)
+    env = task.make_env(0)
+    env.reset()
+    hooks, body = env.raw.hooks, task.body
+    start = hooks._cuts[3]
+    assert body.proprio_one(hooks._read or hooks._gather.read(), start) == \
+        body.proprio_one((hooks._read or hooks._gather.read())[start:])
+    kinds = []
+    for _ in range(4):
+        ts = env.step(np.zeros(task.spec.action_size))
+        assert type(ts.reward) is float and type(ts.discount) is float
+        assert all(v.dtype == np.float64 and v.shape == g.shape and v.flags.writeable
+                   for v, g in zip(ts.observation.values(), task.spec.observation_groups))
+        assert list(ts.observation) == [g.name for g in task.spec.observation_groups]
+        kinds.append(ts.step_type)
+        if ts.last():
+            break
+    assert kinds[-1].last() and all(k.mid() for k in kinds[:-1])

@@ -133,7 +133,10 @@ class AntEmbodiment(Embodiment):
         return ant_proprioception(self.ids, fields)
 
     def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        return np.minimum(np.maximum(action, -1.0), 1.0, out=out)  # np.clip, without its overhead
+        if out is None:
+            return np.minimum(np.maximum(action, -1.0), 1.0)  # np.clip, without its overhead
+        np.maximum(action, -1.0, out=out)  # the same, in place (the env's ctrl: no temporary)
+        return np.minimum(out, 1.0, out=out)
 
     def hold_ctrl(self, data: mujoco.MjData, joint_targets: np.ndarray) -> np.ndarray:
         """PD torques (the Ant's motors are torque actuators)."""
