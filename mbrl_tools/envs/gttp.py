@@ -324,11 +324,10 @@ class _GttpHooks:
         return bool(self.body.fallen(self._read[2], self._read[self._cuts[-1] - 1]))  # z, xmat[8]
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
-        sl = self.task.layout.slices
         if self._success:
-            self._sample_target(physics, rng, reached=int(self.state[sl["reached"]][0]) + 1)
+            self._sample_target(physics, rng, reached=int(self.state[self.task.layout.slices["reached"]][0]) + 1)
         else:
-            self.state[sl["counter"]] = self._counter
+            self.state[self._counter_index] = self._counter
 
 
 class GttpTask(Task):

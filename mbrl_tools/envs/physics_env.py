@@ -106,12 +106,13 @@ class PhysicsEnv(dm_env.Environment):
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         if self._needs_reset:
             return self.reset()
-        self.hooks.before_step(self.physics, np.asarray(action, dtype=np.float64))
+        hooks, physics = self.hooks, self.physics
+        hooks.before_step(physics, np.asarray(action, dtype=np.float64))
         self._physics_step()
-        reward = float(self.hooks.reward(self.physics))
-        done = bool(self.hooks.terminated(self.physics))
-        self.hooks.after_step(self.physics, self.random_state)
-        obs = self.hooks.observation(self.physics)
+        reward = float(hooks.reward(physics))
+        done = bool(hooks.terminated(physics))
+        hooks.after_step(physics, self.random_state)
+        obs = hooks.observation(physics)
         if done:
             self._needs_reset = True
             return _TimeStep(_LAST, reward, 0.0, obs)  # dm_env.termination
