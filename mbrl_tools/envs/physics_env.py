@@ -25,6 +25,7 @@ from dm_control.rl.control import PhysicsError
 
 GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
 _RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)
+_TimeStep, _MID, _LAST = dm_env.TimeStep, dm_env.StepType.MID, dm_env.StepType.LAST  # looked up once
 
 
 class GhostPhysics(dm_mujoco.Physics):
@@ -105,16 +106,17 @@ class PhysicsEnv(dm_env.Environment):
     def step(self, action: np.ndarray) -> dm_env.TimeStep:
         if self._needs_reset:
             return self.reset()
-        self.hooks.before_step(self.physics, np.asarray(action, dtype=np.float64))
+        hooks, physics = self.hooks, self.physics
+        hooks.before_step(physics, np.asarray(action, dtype=np.float64))
         self._physics_step()
-        reward = float(self.hooks.reward(self.physics))
-        done = bool(self.hooks.terminated(self.physics))
-        self.hooks.after_step(self.physics, self.random_state)
-        obs = self.hooks.observation(self.physics)
+        reward = float(hooks.reward(physics))
+        done = bool(hooks.terminated(physics))
+        hooks.after_step(physics, self.random_state)
+        obs = hooks.observation(physics)
         if done:
             self._needs_reset = True
-            return dm_env.TimeStep(dm_env.StepType.LAST, reward, 0.0, obs)  # dm_env.termination
-        return dm_env.TimeStep(dm_env.StepType.MID, reward, 1.0, obs)  # dm_env.transition
+            return _TimeStep(_LAST, reward, 0.0, obs)  # dm_env.termination
+        return _TimeStep(_MID, reward, 1.0, obs)  # dm_env.transition
 
     def _physics_step(self) -> None:
         """`physics.step(n_substeps)`: dm_control's legacy step (derived quantities are
