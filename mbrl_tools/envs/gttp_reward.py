@@ -172,31 +172,20 @@ class OneState:
         rel: list[float] = []  # canonical relative quaternions, flat, torso first
         ego: list[float] = []  # target minus current position in the torso frame, flat, torso first
         angle2 = posture = 0.0  # sums over the bodies, torso first, in order
-        pairs = zip(self.bodies, bodies)
-        if self.ant:  # the same loop as below, with the posture term (one test per step, not per body)
-            for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in pairs:
-                w = aw * bw + ax * bx + ay * by + az * bz
-                x = aw * bx - ax * bw - ay * bz + az * by
-                y = aw * by + ax * bz - ay * bw - az * bx
-                z = aw * bz - ax * by + ay * bx - az * bw
-                angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
-                angle2 = angle2 + angle * angle
-                rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
+        ant = self.ant  # only the Ant's reward has the posture term
+        for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in zip(self.bodies, bodies):
+            w = aw * bw + ax * bx + ay * by + az * bz
+            x = aw * bx - ax * bw - ay * bz + az * by
+            y = aw * by + ax * bz - ay * bw - az * bx
+            z = aw * bz - ax * by + ay * bx - az * bw
+            angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
+            angle2 = angle2 + angle * angle
+            rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
+            if ant:
                 ex, ey, ez = (px - rx) - ex, (py - ry) - ey, (pz - rz) - ez
                 posture = posture + (ex * ex + ey * ey + ez * ez)
-                x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
-                ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
-        else:
-            for (tx, ty, tz, _, _, _, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in pairs:
-                w = aw * bw + ax * bx + ay * by + az * bz
-                x = aw * bx - ax * bw - ay * bz + az * by
-                y = aw * by + ax * bz - ay * bw - az * bx
-                z = aw * bz - ax * by + ay * bx - az * bw
-                angle = 2.0 * atan2(sqrt(x * x + y * y + z * z), abs(w))
-                angle2 = angle2 + angle * angle
-                rel += (-w, -x, -y, -z) if w < 0 else (w, x, y, z)
-                x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
-                ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
+            x, y, z = tx - px, ty - py, tz - pz  # geo.in_frame_one, inlined
+            ego += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)
         tcx, tcy, tcz = self.com
         cx, cy, cz = com[0] - tcx, com[1] - tcy, com[2] - tcz
         d = sqrt(cx * cx + cy * cy + cz * cz)
