@@ -127,9 +127,10 @@ def finetune_command(
                                       "of metrics.jsonl (means over those steps)."),
     device: str = typer.Option(_D.device, "--device", "--learner-device", help="Learner device: cpu, cuda, "
                                "cuda:N (the learner runs in this process; actors act on the CPU)."),
-    compile: bool = typer.Option(False, "--compile", help="Evaluate the learner's target critic under "
-                                 "torch.compile (1.3-1.45x per learner step measured on CPU; about a minute "
-                                 "of compiling at the start; may change on --resume)."),
+    compile: bool = typer.Option(False, "--compile", help="Evaluate the learner's target critic and the MPC "
+                                 "actor's learned-model planning step under torch.compile (1.3-1.45x per "
+                                 "learner step measured on CPU, about 3x per GTTP model step; a minute or "
+                                 "two of compiling at the start; may change on --resume)."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
     planner: str = typer.Option(_D.planner, "--planner", help="MPC variants: the actor's planner, smc (the paper's), "

@@ -6,10 +6,10 @@ stage can refuse an artifact whose spec does not fit the task it is asked to run
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
-import numpy as np
 
 
 @dataclass(frozen=True)
@@ -22,7 +22,7 @@ class ObsGroup:
 
     @property
     def size(self) -> int:
-        return int(np.prod(self.shape))
+        return int(math.prod(self.shape))
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ class TaskSpec:
 
     @property
     def action_size(self) -> int:
-        return int(np.prod(self.action_shape))
+        return int(math.prod(self.action_shape))
 
     def group(self, name: str) -> ObsGroup:
         for g in self.observation_groups:

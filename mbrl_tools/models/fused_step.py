@@ -21,7 +21,9 @@ no dicts of views and no `nn.Module` dispatch on the hot path.
   compiles, seconds) and falls back to eager with a warning where compiling fails.
 
 `supports(model)` says whether a model can use this path (ensembles, stochastic members
-and GTTP kinematics keep the eager `model.step`).
+and GTTP kinematics keep the eager `model.step`). `CompiledModelStep` is the compiled
+route for the single structured models it does not take (GTTP's kinematics model and
+integrators, stochastic means): `model.step` itself under torch.compile (and bf16 autocast).
 """
 
 from __future__ import annotations
@@ -114,36 +116,70 @@ class FusedStep:
         return _step_core(obs, actions, *params)
 
     def _compiled(self) -> Callable:
-        global _COMPILED
-        try:
-            if _COMPILED is None:
-                import torch._dynamo
-
-                config = torch._dynamo.config
-                config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
-                # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
-                mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
-                _COMPILED = torch.compile(_step_core, dynamic=False, mode=mode)
-            fn = _COMPILED
-        except Exception as exc:  # no compiler backend on this platform
-            warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused step")
-            return self._eager
-        state = {"failed": False}
-
-        def call(obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
-            if not state["failed"]:
-                try:
-                    return fn(obs, actions, *params)
-                except Exception as exc:  # e.g. no C++ compiler: keep planning, eagerly
-                    state["failed"] = True
-                    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using the eager fused step")
-            return _step_core(obs, actions, *params)
-
-        self.compiled = True
-        return call
+        # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)
+        mode = "reduce-overhead" if self.in_mean.device.type == "cuda" else None
+        fn = compile_with_fallback(_step_core, mode, "the eager fused step")
+        self.compiled = fn is not _step_core
+        return fn
 
 
-_COMPILED: Callable | None = None  # one compiled `_step_core` per process (one graph per shape/dtype)
+class CompiledModelStep:
+    """`model.step(obs, actions)` (the mean step) under torch.compile, in `precision`
+    (bf16: under autocast, the output in fp32), for the structured models `FusedStep` does
+    not take. ant-gttp at S 250, 1 thread: 3.1 ms against 9.0 for the eager bf16 step
+    (scratch measurement under load, same process). The parameters are graph inputs, so the
+    compiled step reads the current weights at every call: learner updates need no refresh."""
+
+    def __init__(self, model: StructuredDynamics, precision: str = "fp32"):
+        if not isinstance(model, StructuredDynamics):
+            raise ValueError("CompiledModelStep needs a single StructuredDynamics (ensembles stay eager)")
+        if precision not in ("fp32", "bf16"):
+            raise ValueError(f"CompiledModelStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}")
+        self.model, self.bf16 = model, precision == "bf16"
+        self._fn = compile_with_fallback(_model_step_core, None, "the eager model step")
+        self.compiled = self._fn is not _model_step_core
+
+    def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return self._fn(self.model, obs, actions, self.bf16)
+
+
+def _model_step_core(model: StructuredDynamics, obs: torch.Tensor, actions: torch.Tensor, bf16: bool) -> torch.Tensor:
+    """The model's mean step (fp32 out), under bf16 autocast when `bf16`."""
+    if bf16:
+        with torch.autocast(obs.device.type, dtype=torch.bfloat16):
+            return model.step(obs, actions).float()
+    return model.step(obs, actions)
+
+
+_COMPILED: dict[tuple, Callable] = {}  # one compiled function per (core, mode) per process (a graph per shape/dtype)
+
+
+def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> Callable:
+    """`core` under torch.compile (shared per process), falling back to `core` itself with a
+    warning where compiling is unavailable or fails (e.g. no C++ compiler): planning goes on."""
+    try:
+        if (core, mode) not in _COMPILED:
+            import torch._dynamo
+
+            config = torch._dynamo.config
+            config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
+            _COMPILED[core, mode] = torch.compile(core, dynamic=False, mode=mode)
+        fn = _COMPILED[core, mode]
+    except Exception as exc:  # no compiler backend on this platform
+        warnings.warn(f"torch.compile unavailable ({exc}); using {eager_name}")
+        return core
+    state = {"failed": False}
+
+    def call(*args):
+        if not state["failed"]:
+            try:
+                return fn(*args)
+            except Exception as exc:
+                state["failed"] = True
+                warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using {eager_name}")
+        return core(*args)
+
+    return call
 # Graphs of `_step_core` per process: one per (batch shape, dtype). Dynamo's default of 8 was
 # reached by one benchmark process (S 250 and 2000, SMC and CEM, fp32 and bf16), after which
 # the step ran eager with only a log line (CEM bf16+compile at S 2000 H 30: 1164 ms, eager speed).

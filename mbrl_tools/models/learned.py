@@ -17,7 +17,9 @@ benchmarks/models.py measured the two within 0.7x-1.4x of each other run to run,
 
 `precision` ("fp32" default, "bf16", "auto": `mbrl_tools.core.precision`) and `compile`: fp32
 without compile is the eager step above, bit for bit; bf16 (or compile) runs
-`fused_step.FusedStep` where the model supports it (else the eager step under autocast).
+`fused_step.FusedStep` where the model supports it; otherwise `compile` runs the model's own
+step under torch.compile (`fused_step.CompiledModelStep`: GTTP models) and bf16 alone the
+eager step under autocast (ensembles stay eager).
 """
 
 from __future__ import annotations
@@ -37,6 +39,7 @@ from mbrl_tools.envs.op3.walk import walk_reward_torch as op3_walk_reward
 from mbrl_tools.envs.point.reach import reach_reward_torch
 from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model
+from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.ensemble import Ensemble
 from mbrl_tools.models.integration import is_gttp
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
@@ -104,11 +107,14 @@ class LearnedModel:
         self.sample = sample
         self.reward_fn = reward or observation_reward(spec)
         self._fused = None
+        self._compiled = None  # models the fused step does not take, under compile: `CompiledModelStep`
         if self.precision == "bf16" or compile:
             from mbrl_tools.models import fused_step
 
             if fused_step.supports(self.net):
                 self._fused = fused_step.FusedStep(self.net, self.reward_fn, self.precision, compile=compile)
+            elif compile and isinstance(self.net, StructuredDynamics):
+                self._compiled = fused_step.CompiledModelStep(self.net, self.precision)
 
     @property
     def fused(self) -> Any:
@@ -132,7 +138,7 @@ class LearnedModel:
     @torch.no_grad()
     def step(self, state: LearnedState, actions: torch.Tensor):
         actions = torch.as_tensor(actions, device=self.device, dtype=torch.float32)
-        if self._fused is not None or self.precision != "fp32":
+        if self._fused is not None or self._compiled is not None or self.precision != "fp32":
             return self._fast_step(state, actions)
         if isinstance(self.net, Ensemble):
             nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)
@@ -144,13 +150,16 @@ class LearnedModel:
         return Transition(LearnedState(nxt, state.members), obs, reward, terminated)
 
     def _fast_step(self, state: LearnedState, actions: torch.Tensor) -> Transition:
-        """`step` off the exact-fp32 path: the fused step, or the eager step under bf16
-        autocast (ensembles, GTTP); states and rewards stay fp32 either way."""
+        """`step` off the exact-fp32 path: the fused step, the compiled model step (GTTP,
+        under compile), or the eager step under bf16 autocast (ensembles, GTTP without
+        compile); states and rewards stay fp32 either way."""
         from mbrl_tools.core.precision import autocast
 
         reward = None
         if self._fused is not None:
             nxt, reward = self._fused(state.observation, actions)
+        elif self._compiled is not None:
+            nxt = self._compiled(state.observation, actions)
         else:
             with autocast(self.precision, self.device):
                 if isinstance(self.net, Ensemble):

@@ -22,12 +22,11 @@ proposal class) gets None, and the planner keeps its unfused loop.
 
 from __future__ import annotations
 
-import warnings
 from typing import Any, Callable
 
 import torch
 
-from mbrl_tools.models.fused_step import _step_core
+from mbrl_tools.models.fused_step import _step_core, compile_with_fallback
 from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy, PreparedGaussian, gaussian_sample_core
 
 def _plan_core(obs, index, noise, low, high, columns, proposal: tuple | None, std: float, model: tuple):
@@ -40,16 +39,6 @@ def _plan_core(obs, index, noise, low, high, columns, proposal: tuple | None, st
         actions = gaussian_sample_core(x, noise, *proposal)
     actions = torch.maximum(torch.minimum(actions, high), low)
     return actions, _step_core(obs, actions, *model)
-
-
-_COMPILED: dict[str, Callable] = {}  # one compiled `_plan_core` per mode (graphs per shape/dtype inside)
-
-
-def _compiled(mode: str | None) -> Callable:
-    key = str(mode)
-    if key not in _COMPILED:
-        _COMPILED[key] = torch.compile(_plan_core, dynamic=False, mode=mode)
-    return _COMPILED[key]
 
 
 class FusedPlanStep:
@@ -91,25 +80,9 @@ class FusedPlanStep:
         # CPU: the default mode; "max-autotune-no-cudagraphs" (inductor's AMX GEMM templates
         # with the bias + ELU fused in) measured no faster on S 250 and adds ~20 s of autotuning
         mode = "reduce-overhead" if self.device.type == "cuda" else None
-        try:
-            fn = _compiled(mode)
-        except Exception as exc:  # no compiler backend on this platform
-            warnings.warn(f"torch.compile unavailable ({exc}); using the eager fused planning step")
-            return _plan_core
-        state = {"failed": False}
-
-        def call(*args):
-            if not state["failed"]:
-                try:
-                    return fn(*args)
-                except Exception as exc:  # e.g. no C++ compiler: keep planning, eagerly
-                    state["failed"] = True
-                    warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); "
-                                  "using the eager fused planning step")
-            return _plan_core(*args)
-
-        self.compiled = True
-        return call
+        fn = compile_with_fallback(_plan_core, mode, "the eager fused planning step")
+        self.compiled = fn is not _plan_core
+        return fn
 
 
 def _columns(layout: Any, groups: tuple[str, ...], device: torch.device) -> tuple[int, int] | torch.Tensor:

@@ -151,7 +151,7 @@ class FinetuneConfig:
     actors: int = 1
     policy: str | None = None  # a policy checkpoint to start from
     device: str = "cpu"  # the learner's (--device / --learner-device)
-    compile: bool = False  # the learner's target critic under torch.compile (may change on --resume)
+    compile: bool = False  # target critic and MPC planning step under torch.compile (may change on --resume)
     ray: str | None = None  # None: local actor processes; else a Ray address (runners/ray_backend.py)
     actor_cpus: float | None = None  # Ray: CPUs per actor (None: 1)
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)

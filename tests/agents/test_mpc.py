@@ -188,6 +188,21 @@ def test_bf16_actor_plans_through_the_fused_bf16_step(trained):
     assert actor.planner._fused_cache.get("fused") is actor.model.fused
 
 
+def test_compile_setting_reaches_the_actors_learned_model(trained, monkeypatch):
+    """finetune --compile: the MPC actor's planning model is built with compile=True (torch.compile
+    stubbed to the identity: the wiring, not inductor's warm-up)."""
+    from mbrl_tools.models import fused_step
+
+    learner, _ = trained
+    monkeypatch.setattr(fused_step, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    actor = _actor(p_plan=1.0, precision="bf16", compile=True)
+    episode = actor.run_episode(learner.published(), 2)
+    assert actor.model.fused is not None and actor.model.fused.compiled
+    assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))
+    assert not _actor(p_plan=1.0, precision="bf16").settings.compile
+
+
 def test_bf16_actor_with_a_value_function_plans_through_the_fused_step(trained):
     """The fused SMC step with SMC's advantages r + V(s') - V(s) (value_bootstrap)."""
     learner, _ = trained

@@ -126,3 +126,82 @@ def test_plan_eval_records_the_resolved_precision(mbrl, tmp_path):
     assert row["precision"] == "auto" and "precision=auto" in row["policy_spec"]
     assert row["per_episode"][0]["precision"] == resolve_precision("auto")
     assert f"learned-model precision: {resolve_precision('auto')}" in err
+
+
+@pytest.fixture(scope="module")
+def gttp_model():
+    """An untrained ant-gttp model (kinematics model and GTTP integrators: not FusedStep's)."""
+    from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
+    from mbrl_tools.models.loading import build_model
+    from mbrl_tools.models.structure import ObsLayout
+
+    spec = make_task("ant-gttp").spec
+    layout = ObsLayout.from_spec(spec)
+    arch = {"class": "StructuredDynamics", "hidden": [32, 32], "stochastic": False,
+            "integration_scheme": "midpoint", "kinematics_hidden": [32]}
+    torch.manual_seed(0)
+    net = build_model(spec, placeholder_normalizer(layout, spec.action_size), arch).eval()
+    g = torch.Generator().manual_seed(1)
+    obs = torch.randn(16, layout.size, generator=g) * 0.3
+    actions = torch.rand(16, spec.action_size, generator=g) * 2 - 1
+    return spec, net, obs, actions
+
+
+def _eager_next(net, obs, actions, precision):
+    from mbrl_tools.core.precision import autocast
+
+    with torch.no_grad(), autocast(precision):
+        return net.step(obs, actions).float()
+
+
+@pytest.mark.parametrize("precision", ["fp32", "bf16"])
+def test_compile_on_a_gttp_model_steps_through_the_compiled_model_step(gttp_model, monkeypatch, precision):
+    """LearnedModel(compile=True) on a model FusedStep does not take: its own step, compiled
+    (torch.compile stubbed to the identity here: the routing and the arithmetic, not inductor)."""
+    from mbrl_tools.models import fused_step
+    from mbrl_tools.models.learned import LearnedState
+
+    spec, net, obs, actions = gttp_model
+    assert not supports(net)
+    monkeypatch.setattr(fused_step, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: fn)
+    model = LearnedModel(net, spec, precision=precision, compile=True)
+    assert model.fused is None and isinstance(model._compiled, fused_step.CompiledModelStep)
+    assert model._compiled.compiled
+    transition = model.step(LearnedState(obs, None), actions)
+    want = _eager_next(net, obs, actions, precision)
+    torch.testing.assert_close(transition.state.observation, want, rtol=0, atol=0)
+    assert transition.reward.dtype == torch.float32 and transition.reward.shape == (16,)
+    # without compile the fp32 model keeps the exact eager path
+    assert LearnedModel(net, spec, precision=precision)._compiled is None
+
+
+def test_compiled_model_step_falls_back_to_the_eager_step_with_a_warning(gttp_model, monkeypatch):
+    from mbrl_tools.models import fused_step
+
+    _, net, obs, actions = gttp_model
+
+    def broken(*args):
+        raise RuntimeError("no C++ compiler")
+
+    monkeypatch.setattr(fused_step, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", lambda fn, **kw: broken)
+    step = fused_step.CompiledModelStep(net, "fp32")
+    with pytest.warns(UserWarning, match="torch.compile failed .*no C\\+\\+ compiler.*eager model step"):
+        got = step(obs, actions)
+    torch.testing.assert_close(got, _eager_next(net, obs, actions, "fp32"), rtol=0, atol=0)
+    with pytest.raises(ValueError, match="single StructuredDynamics"):
+        fused_step.CompiledModelStep(torch.nn.Linear(2, 2))
+
+
+@pytest.mark.slow  # torch.compile warms up for 10-60 s on these machines
+def test_compiled_gttp_step_matches_eager_and_reads_new_weights(gttp_model):
+    from mbrl_tools.models.fused_step import CompiledModelStep
+
+    spec, net, obs, actions = gttp_model
+    step = CompiledModelStep(net, "fp32")
+    with torch.no_grad():
+        torch.testing.assert_close(step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4)
+        for p in net.parameters():  # a learner update: the compiled graph reads the new weights
+            p.mul_(1.1)
+        torch.testing.assert_close(step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4)

@@ -86,6 +86,9 @@ class MPCSettings:
     # checkpoints. The planner step's stored log-prob, log π(a) + log S, is computed in fp32: a bound
     # that was already approximate, now for a proposal evaluated at bf16 precision.)
     precision: str = "fp32"
+    # the planner's learned-model step under torch.compile (`LearnedModel(compile=True)`: the
+    # compiled fused step on walking models, `CompiledModelStep` on GTTP's); `finetune --compile`
+    compile: bool = False
 
 
 class MixtureProposal:
@@ -247,7 +250,8 @@ class MPCActor:
                 self.net = build_model(self.spec, placeholder_normalizer(self.layout, self.spec.action_size), arch)
                 self._architecture = arch
             _load(self.net, model, "model")
-            self.model = LearnedModel(self.net, self.spec, precision=self.settings.precision)
+            self.model = LearnedModel(self.net, self.spec, precision=self.settings.precision,
+                                      compile=self.settings.compile)
         if self.settings.value_bootstrap and weights.get("critic") is not None:
             if self.critic is None:
                 support = torch.as_tensor(weights["critic"]["support"], dtype=torch.float32)

@@ -148,7 +148,7 @@ class MPCParts:
             planner = planner.with_(discount=c.mpo_config().discount)
         return MPCSettings(p_plan=c.p_plan, planner=planner, value_bootstrap=c.value_bootstrap,
                            critic_hidden=tuple(c.critic_hidden), proposal_hidden=self.proposal_hidden,
-                           precision=c.precision)
+                           precision=c.precision, compile=c.compile)
 
     def actor(self) -> MPCActor:
         c = self.config
