@@ -1,6 +1,7 @@
 """Benchmark of the learned dynamics model's hot path (one command, numbers in one run).
 
     python benchmarks/models.py [--particles 250] [--hidden 256,256] [--threads 2] [--device cpu] [--json]
+    python benchmarks/models.py --fused [--compile] | --gttp   (the fused / GTTP step rows)
 
 Reports, for the Ant structured model (6 per-group MLPs, 45 inputs):
 * one batched model step (network + joint-angle equation + target-direction integrator)
@@ -58,7 +59,14 @@ def main() -> None:
     parser.add_argument("--fused", action="store_true", help="only the fused-step rows (fp32/bf16, eager/compiled) "
                         "against the measured matmul peak (benchmarks/fused_step.py)")
     parser.add_argument("--compile", action="store_true", help="with --fused: also the torch.compile rows")
+    parser.add_argument("--gttp", action="store_true", help="only the ant-gttp model-step rows: eager and "
+                        "compiled (CompiledModelStep), fp32 and bf16 (benchmarks/gttp_model_rows.py)")
     args = parser.parse_args()
+    if args.gttp:
+        import gttp_model_rows
+
+        gttp_model_rows.main(args)
+        return
     if args.fused:
         import fused_step_rows
 
