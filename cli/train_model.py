@@ -35,6 +35,10 @@ def train_model_command(
     precision: str = typer.Option("fp32", "--precision", help="fp32 (default, reproducible), bf16 (autocast, fp32 "
                                   "weights and optimiser), or auto (bf16 where the CPU has AMX-BF16 or the GPU bf16)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
+    compile: bool = typer.Option(False, "--compile", help="Run the multi-step loss (forward and backward) under "
+                                 "torch.compile: 1.45x per step measured on CPU (Ant, 256-256, batch 256, bf16); "
+                                 "about a minute of compiling first; eager, with a warning, where compiling "
+                                 "fails; may change on --resume."),
 ) -> None:
     """Train a dynamics model offline: one MLP per proprioceptive group, task observations
     integrated in closed form, open-loop multi-step loss; keeps the weights with the best
@@ -48,7 +52,7 @@ def train_model_command(
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
-                         seed=seed, integration_scheme=integration, precision=precision)
+                         seed=seed, integration_scheme=integration, precision=precision, compile=compile)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:

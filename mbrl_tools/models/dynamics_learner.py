@@ -63,6 +63,7 @@ class TrainConfig:
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
     precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/precision.py)
+    compile: bool = False  # the multi-step loss (forward and backward) under torch.compile; may change on resume
 
     def __post_init__(self) -> None:
         for name, minimum in (("steps", 1), ("seq_len", 2), ("batch_size", 1), ("ensemble", 1),
@@ -150,6 +151,11 @@ class Trainer:
             self.kin_val = kinematics_data(spec, val, self.device)
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator().manual_seed(config.seed)
+        self.multistep_loss = multistep_loss
+        if config.compile:  # one graph per member module; eager (with a warning) where compiling fails
+            from mbrl_tools.models.fused_step import compile_with_fallback
+
+            self.multistep_loss = compile_with_fallback(multistep_loss, None, "the eager multi-step loss")
         self.model.train()
         self.loop = TrainingLoop(self, self.sample_batch, LoopConfig(config.steps, config.eval_every, config.patience),
                                  evaluate=self.evaluate, metric="validation_loss", weights=self.model.state_dict,
@@ -222,7 +228,7 @@ class Trainer:
     def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         model, cfg = self.model, self.config
         if not isinstance(model, Ensemble):
-            return multistep_loss(model, obs, actions, model.loss_std)
+            return self.multistep_loss(model, obs, actions, model.loss_std)
         masks = member_masks(model.size, obs.shape[0], self.torch_rng, self.device)
         total = obs.new_zeros(())
         for member, mask in zip(model.members, masks):
@@ -230,7 +236,7 @@ class Trainer:
                 total = total + one_step_nll(member, obs, actions, mask)
             else:
                 idx = torch.nonzero(mask).squeeze(1)
-                total = total + multistep_loss(member, obs[idx], actions[idx], member.loss_std)
+                total = total + self.multistep_loss(member, obs[idx], actions[idx], member.loss_std)
         return total
 
     @torch.no_grad()

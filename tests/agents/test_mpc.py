@@ -16,6 +16,7 @@ from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, save_check
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.replay import Replay
 from mbrl_tools.envs.registry import make_task
+from mbrl_tools.models.losses import multistep_loss
 from mbrl_tools.models.structure import ObsLayout
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.policies.gaussian import GaussianPolicy
@@ -165,14 +166,28 @@ def test_a_planner_fallback_cuts_the_trace(trained):
     assert torch.all(c == 0)
 
 
-def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained):
-    """finetune --compile on an MPC variant: the MPC learner compiles its MPO learner's target critic."""
+def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained, monkeypatch):
+    """finetune --compile on an MPC variant: the MPC learner compiles its MPO learner's target
+    critic (for real) and its model learner's multi-step loss (stubbed here: inductor's backward
+    warm-up would add ~40 s; tests/stages/test_train_model.py's slow test compiles that loss)."""
+    from mbrl_tools.models import fused_step
+
     _, replay = trained
+    compiled_losses = []
+
+    def stub(core, mode, eager_name):
+        def wrapped(*args):
+            compiled_losses.append(core)
+            return core(*args)
+        return wrapped
+
+    monkeypatch.setattr(fused_step, "compile_with_fallback", stub)
     learner = _learner()
     learner.enable_compile()
     assert learner.mpo.compiled
     metrics = learner.step(replay.sample(8))
     assert math.isfinite(metrics["critic_loss"]) and math.isfinite(metrics["model_loss"])
+    assert compiled_losses == [multistep_loss]  # the model's update went through the compiled loss
 
 
 def test_bf16_actor_plans_through_the_fused_bf16_step(trained):

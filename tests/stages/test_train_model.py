@@ -224,3 +224,42 @@ def test_bf16_training_runs_and_records_its_precision(mbrl, tiny_log, tmp_path):
     assert all(r["validation_loss"] == r["validation_loss"] for r in meta["training"]["history"])  # no NaN
     assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "x.pt",
                 "--precision", "fp8", *TINY)[0] == 2
+
+
+def test_compile_sends_the_loss_through_torch_compile_with_the_eager_losses(mbrl, tiny_log, tmp_path, monkeypatch):
+    """--compile: every training step's multi-step loss goes through torch.compile (stubbed with a
+    counting identity: the wiring; the slow test below runs inductor); the same losses as
+    without it; recorded in the config; a resume may drop it."""
+    from mbrl_tools.models import fused_step
+
+    calls = []
+
+    def counting_compile(fn, **kwargs):
+        def wrapped(*args):
+            calls.append(1)
+            return fn(*args)
+        return wrapped
+
+    monkeypatch.setattr(fused_step, "_COMPILED", {})
+    monkeypatch.setattr(torch, "compile", counting_compile)
+    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--validation-fraction", "0.34", *TINY]
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    assert mbrl(*base, "--out", a, "--steps", "20", "--compile")[0] == 0
+    assert len(calls) == 20  # one per gradient step; validation stays eager
+    assert mbrl(*base, "--out", b, "--steps", "20")[0] == 0
+    meta_a, meta_b = (load_checkpoint(p, "dynamics-model")["metadata"]["training"] for p in (a, b))
+    assert meta_a["config"]["compile"] is True and meta_b["config"]["compile"] is False
+    assert [h["train_loss"] for h in meta_a["history"]] == [h["train_loss"] for h in meta_b["history"]]
+    code, stdout, err = mbrl(*base, "--out", a, "--steps", "30", "--resume")
+    assert code == 0 and "step 30" in stdout, err
+    assert len(calls) == 20
+
+
+@pytest.mark.slow  # torch.compile warms up for tens of seconds
+def test_compiled_training_matches_eager_training(mbrl, tiny_log, tmp_path):
+    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--validation-fraction", "0.34",
+            "--steps", "10", *TINY]
+    assert mbrl(*base, "--out", tmp_path / "c.pt", "--compile")[0] == 0
+    assert mbrl(*base, "--out", tmp_path / "e.pt")[0] == 0
+    c, e = (load_checkpoint(tmp_path / f, "dynamics-model")["metadata"]["training"]["history"] for f in ("c.pt", "e.pt"))
+    assert c[-1]["validation_loss"] == pytest.approx(e[-1]["validation_loss"], rel=1e-4)

@@ -67,8 +67,10 @@ class MPCLearner:
         self.last_timings: dict[str, float] = {}
 
     def enable_compile(self) -> None:
-        """The MPO learner's compiled target critic (see `MPOLearner.enable_compile`)."""
+        """The MPO learner's compiled target critic (see `MPOLearner.enable_compile`) and the
+        model learner's compiled multi-step loss (`ModelLearner.enable_compile`)."""
         self.mpo.enable_compile()
+        self.models.enable_compile()
 
     # the MPOLearner surface the stage uses
     @property
