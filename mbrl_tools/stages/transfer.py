@@ -33,7 +33,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
-from mbrl_tools.agents.mpc.model_learning import build_agent_model
+from mbrl_tools.agents.mpc.model_learning import model_from_state
 from mbrl_tools.core.artifacts import file_sha256, load_checkpoint, make_metadata, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.spec import TaskSpec
@@ -130,9 +130,8 @@ def _load_source_model(path: str, kind: str, target: TaskSpec) -> tuple[Any, dic
         raise MbrlError(f"{path}: is not an MPC run's checkpoint (no learner model)") from None
     if state.get("model") is None:
         raise MbrlError(f"{path}: the run has no model yet (it stopped before its first learner step)")
-    model = build_agent_model(source, tuple(state["hidden"]))
     try:
-        model.load_state_dict(state["model"])
+        model = model_from_state(source, state)  # the run's recorded architecture (integration, kinematics)
     except RuntimeError as exc:
         raise MbrlError(f"{path}: damaged checkpoint, the model does not fit ({' '.join(str(exc).split())[:200]})") \
             from None
@@ -227,6 +226,7 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         record["source_task"] = record["source_task"] or meta.get("task")
         record["kinematics"] = (None if adapted.kinematics is None else
                                 "carried over" if carried else "new, trained from the target's poses")
+        # (--frozen: fitted beside the model, which stays bit-identical, for its reported loss and errors)
         record["task_loss_scale"] = ({"fitted on the first target batch": refit} if refit
                                      else "carried over" if target.task_groups else None)
         adapted_meta = make_metadata(MODEL_KIND, target.name, target.to_json(),

@@ -273,5 +273,39 @@ def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_firs
     assert torch.equal(after[mask], before[mask])  # the carried scales are untouched
     assert learner.state_dict()["refit_loss_std"] == []  # once: a resume does not refit again
     frozen = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
-    frozen.step(batch)
-    assert torch.equal(frozen.model.loss_std, before)
+    metrics = frozen.step(batch)
+    assert torch.equal(frozen.model.loss_std, before)  # the frozen model's buffers stay bit-identical
+    # ...while its reported loss and errors use the same refit scales as the finetuned model's
+    torch.testing.assert_close(frozen.loss_std(), after)
+    finetuned_before_update = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
+    assert metrics["model_loss"] == pytest.approx(float(multistep_loss(
+        finetuned_before_update.model, *frozen._tensors(batch), after)), rel=1e-6)
+    state = frozen.state_dict()
+    assert state["refit_loss_std"] == [] and torch.equal(state["report_loss_std"], frozen.loss_std())
+    again = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
+    again.load_state_dict(state)
+    assert torch.equal(again.loss_std(), frozen.loss_std())
+
+
+def test_model_learner_state_keeps_the_models_architecture():
+    """A run started from a --model with a non-default architecture (here the paper's `next`
+    gyro integration) is rebuilt with it on resume and by `mbrl transfer --from RUN`."""
+    from mbrl_tools.agents.mpc.model_learning import ModelLearner, model_from_state, placeholder_normalizer
+    from mbrl_tools.models.loading import build_model
+
+    spec = make_task(TASK, episode_steps=STEPS).spec
+    layout = ObsLayout.from_spec(spec)
+    arch = {"class": "StructuredDynamics", "hidden": [16], "integration_scheme": "next"}
+    learner = ModelLearner(spec, (16,))
+    learner._adopt(build_model(spec, placeholder_normalizer(layout, spec.action_size), arch))
+    state = learner.state_dict()
+    assert state["architecture"]["integration_scheme"] == "next"
+    rebuilt = model_from_state(spec, state)
+    assert rebuilt.integration_scheme == "next"
+    for (k, a), b in zip(learner.model.state_dict().items(), rebuilt.state_dict().values()):
+        assert torch.equal(a, b), k
+    resumed = ModelLearner(spec, (16,))
+    resumed.load_state_dict(state)
+    assert resumed.model.integration_scheme == "next"
+    older = {k: v for k, v in state.items() if k != "architecture"}  # saved before it was recorded
+    assert model_from_state(spec, older).integration_scheme == "midpoint"

@@ -63,11 +63,23 @@ def placeholder_normalizer(layout: ObsLayout, action_size: int) -> Normalizer:
                       o(p, np.float32), o(d, np.float32))
 
 
-def build_agent_model(spec: TaskSpec, hidden: Sequence[int], normalizer: Normalizer | None = None) -> StructuredDynamics:
-    """The agent's deterministic structured model (placeholder statistics when none are given)."""
+def build_agent_model(spec: TaskSpec, hidden: Sequence[int], normalizer: Normalizer | None = None,
+                      architecture: dict[str, Any] | None = None) -> StructuredDynamics:
+    """The agent's deterministic structured model (placeholder statistics when none are given):
+    the default one of `hidden`, or a recorded `architecture` (a --model checkpoint's integration
+    scheme and kinematics sizes)."""
     layout = ObsLayout.from_spec(spec)
     normalizer = normalizer or placeholder_normalizer(layout, spec.action_size)
-    return build_model(spec, normalizer, {"class": "StructuredDynamics", "hidden": list(hidden)})
+    return build_model(spec, normalizer, dict(architecture) if architecture is not None
+                       else {"class": "StructuredDynamics", "hidden": list(hidden)})
+
+
+def model_from_state(spec: TaskSpec, state: dict[str, Any]) -> StructuredDynamics:
+    """The model a `ModelLearner.state_dict()` holds, rebuilt with its recorded architecture
+    (states saved before it was recorded: the default architecture of their hidden sizes)."""
+    model = build_agent_model(spec, tuple(state["hidden"]), architecture=state.get("architecture"))
+    model.load_state_dict(state["model"])
+    return model
 
 
 def architecture_of(model: torch.nn.Module) -> dict[str, Any]:
@@ -88,6 +100,9 @@ class ModelLearner:
         self.hidden, self.learning_rate, self.seed, self.freeze = tuple(hidden), float(learning_rate), seed, freeze
         self.checkpoint = checkpoint
         self.multistep_loss = multistep_loss  # `enable_compile` swaps in the compiled one
+        # --freeze-model with task groups the source lacked: their refit scales, kept beside the
+        # model (whose buffers stay bit-identical) for the reported loss and errors only
+        self.report_loss_std: torch.Tensor | None = None
         self.model: StructuredDynamics | None = None
         self.optimizer: torch.optim.Adam | None = None
         self.kin_optimizer: torch.optim.Adam | None = None
@@ -147,9 +162,9 @@ class ModelLearner:
                 model = build_agent_model(self.spec, self.hidden, stats)
             self._adopt(model)
         assert self.model is not None and self.optimizer is not None
-        if self.refit_loss_std and not self.freeze:  # (a frozen model stays bit-identical, buffers too)
+        if self.refit_loss_std:
             self._refit_loss_std(obs)
-        loss = self.multistep_loss(self.model, obs, actions, self.model.loss_std)
+        loss = self.multistep_loss(self.model, obs, actions, self.loss_std())
         if not torch.isfinite(loss):
             raise MbrlError(f"non-finite model loss ({float(loss)}); the update was not applied")
         if self.freeze:
@@ -159,15 +174,26 @@ class ModelLearner:
         self.optimizer.step()
         return {"model_loss": float(loss.detach()), **self._kinematics_step()}
 
+    def loss_std(self) -> torch.Tensor:
+        """Per-dimension weights of the model's loss and open-loop errors: the model's own, or a
+        frozen transferred model's refit ones (`report_loss_std`), so that +Frozen rows report
+        errors on the same scale as +Finetune and from-scratch rows."""
+        assert self.model is not None
+        return self.report_loss_std if self.report_loss_std is not None else self.model.loss_std
+
     def _refit_loss_std(self, obs: torch.Tensor) -> None:
         """A transferred model's placeholder task-group loss scales := this batch's std
-        (floored as `normalizer_statistics` floors them), once."""
+        (floored as `normalizer_statistics` floors them), once: into the model's buffer, or,
+        when it is frozen (bit-identical, buffers too), into `report_loss_std` beside it."""
         assert self.model is not None
         std = obs.reshape(-1, obs.shape[-1]).to(torch.float64).std(0)
         with torch.no_grad():
+            target = self.model.loss_std
+            if self.freeze:
+                target = self.report_loss_std = self.model.loss_std.detach().clone()
             for name in self.refit_loss_std:
                 part = self.layout.slices[name]
-                self.model.loss_std[part] = std[part].clamp_min(MIN_LOSS_STD).to(self.model.loss_std.dtype)
+                target[part] = std[part].clamp_min(MIN_LOSS_STD).to(target.dtype)
         self.refit_loss_std = []
 
     # -- GTTP: the kinematics model -------------------------------------------------
@@ -209,7 +235,8 @@ class ModelLearner:
         if self.model is None:
             return {"model": None}
         return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                              "refit_loss_std": list(self.refit_loss_std),
+                              "refit_loss_std": list(self.refit_loss_std), "architecture": self.model.architecture(),
+                              "report_loss_std": self.report_loss_std,
                               "hidden": list(self.hidden), "kin_generator": self.kin_generator.get_state(),
                               "kin_optimizer": (self.kin_optimizer.state_dict()
                                                 if self.kin_optimizer is not None else None)})
@@ -220,12 +247,14 @@ class ModelLearner:
             return
         if self.model is None:
             self.hidden = tuple(state["hidden"])
-            self._adopt(build_agent_model(self.spec, self.hidden))
+            self._adopt(build_agent_model(self.spec, self.hidden, architecture=state.get("architecture")))
         assert self.model is not None and self.optimizer is not None
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
         if "refit_loss_std" in state:
             self.refit_loss_std = list(state["refit_loss_std"])
+        if state.get("report_loss_std") is not None:
+            self.report_loss_std = state["report_loss_std"].to(self.device)
         if state.get("kin_generator") is not None:
             self.kin_generator.set_state(state["kin_generator"])
         if self.kin_optimizer is not None and state.get("kin_optimizer") is not None:
@@ -234,14 +263,16 @@ class ModelLearner:
 
 @torch.no_grad()
 def open_loop_errors(model: torch.nn.Module, layout: ObsLayout, episodes: Sequence[Episode],
-                     horizons: Sequence[int] = HORIZONS) -> dict[str, float]:
+                     horizons: Sequence[int] = HORIZONS, loss_std: torch.Tensor | None = None) -> dict[str, float]:
     """Loss-normalised squared error sum_d ((ŝ - s)/std_d)² after h open-loop steps, mean over
-    every start of every episode long enough; NaN for a horizon no episode reaches."""
+    every start of every episode long enough; NaN for a horizon no episode reaches. std: the
+    model's loss_std unless `loss_std` is given (`ModelLearner.loss_std()`)."""
     sums = {h: 0.0 for h in horizons}
     counts = {h: 0 for h in horizons}
     was_training = model.training
     model.eval()
-    device = model.loss_std.device
+    loss_std = model.loss_std if loss_std is None else loss_std
+    device = loss_std.device
     for episode in episodes:
         obs = layout.flatten(episode.observations).to(device, torch.float32)  # [T+1, D]
         acts = torch.as_tensor(episode.actions, dtype=torch.float32, device=device)
@@ -252,7 +283,7 @@ def open_loop_errors(model: torch.nn.Module, layout: ObsLayout, episodes: Sequen
                 continue
             windows = torch.stack([acts[s:s + h] for s in range(starts)])  # [N, h, nu]
             preds = open_loop(model, obs[:starts], windows)[:, -1]
-            err = ((preds - obs[h:h + starts]) / model.loss_std).pow(2).sum(-1)
+            err = ((preds - obs[h:h + starts]) / loss_std).pow(2).sum(-1)
             sums[h] += float(err.sum())
             counts[h] += starts
     model.train(was_training)

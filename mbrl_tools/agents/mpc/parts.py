@@ -173,13 +173,15 @@ def model_record(learner: Any, episode: Episode, env_steps: int,
                  fixed: list[Episode] | None = None) -> dict[str, Any] | None:
     """Open-loop errors on `episode` (not yet in the replay) and, given `fixed`, on that fixed
     held-out set (keys `fixed_model_error_h*`); None before the model exists."""
-    model = getattr(getattr(learner, "models", None), "model", None)
+    models = getattr(learner, "models", None)
+    model = getattr(models, "model", None)
     if model is None:
         return None
     layout = ObsLayout.from_spec(learner.spec)
-    errors = open_loop_errors(model, layout, [episode])
+    std = models.loss_std()  # a frozen transferred model's refit scales, like the finetuned rows'
+    errors = open_loop_errors(model, layout, [episode], loss_std=std)
     if fixed:
-        errors.update({f"fixed_{k}": v for k, v in open_loop_errors(model, layout, fixed).items()})
+        errors.update({f"fixed_{k}": v for k, v in open_loop_errors(model, layout, fixed, loss_std=std).items()})
     return {"kind": "model", "learner_steps": learner.steps, "env_steps": env_steps, "episode": episode.index,
             **errors}
 
