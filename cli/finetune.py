@@ -82,7 +82,7 @@ def finetune_command(
     epsilon_std: float = typer.Option(_M.epsilon_std, "--epsilon-std", help="Per-dimension KL bound ε_Σ on the "
                                       "policy std (paper: 1e-5)."),
     bc_weight: Optional[float] = typer.Option(None, "--bc-weight", help=f"β, weight of the BC loss on executed "
-                                              f"actions (mpo-bc only; default {DEFAULT_BC_WEIGHT}; the paper "
+                                              f"actions (mpo-bc and mpc-mpo-bc; default {DEFAULT_BC_WEIGHT}; the paper "
                                               f"tuned it per task over 0.001, 0.01, 0.1, 1).", show_default=False),
     batch_size: int = typer.Option(_D.batch_size, "--batch-size", help="Sequences per learner step (paper: 256)."),
     sequence_length: int = typer.Option(_D.sequence_length, "--sequence-length", help="Observations per sampled "

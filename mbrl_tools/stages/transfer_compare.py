@@ -83,7 +83,8 @@ OWNED = ("--task", "--seed", "--steps", "--out", "--variant", "--from", "--model
          "--finetune", "--no-proposal", "--anneal-steps", "--resume", "--p-plan", "--proposal-weight",
          "--freeze-model", "--train-proposal")
 # MPC-only options that plain `finetune --variant mpo-bc` refuses: left out of that row (value count)
-MPC_ONLY = {"--planner-temperature": 1, "--value-bootstrap": 0, "--no-value-bootstrap": 0}
+MPC_ONLY = {"--planner": 1, "--planner-temperature": 1, "--model-eval-data": 1, "--value-bootstrap": 0,
+            "--no-value-bootstrap": 0}
 MANIFEST = "compare.json"
 
 

@@ -32,7 +32,7 @@ def test_dry_run_prints_every_row_for_every_seed_and_writes_nothing(tmp_path, so
     out = tmp_path / "cmp"
     code, stdout, err = mbrl("transfer-compare", "--task", TASK, "--source", source, "--steps", "300", "--seeds",
                              "0,1", "--out", out, "--anneal-steps", "20", "--dry-run", "--", *TINY,
-                             "--value-bootstrap")
+                             "--value-bootstrap", "--planner", "smc", f"--model-eval-data={source}/episodes.h5")
     assert code == 0, err
     lines = _lines(stdout)
     assert len(lines) == 16 and not out.exists()
@@ -57,7 +57,8 @@ def test_dry_run_prints_every_row_for_every_seed_and_writes_nothing(tmp_path, so
             assert f"--seed {seed} --steps 300" in line and "--critic-hidden 16,16" in line
             assert ("--anneal-steps" in line) == ("proposal" in row)
             # plain `finetune --variant mpo-bc` refuses MPC-only options: left out of that row only
-            assert ("--value-bootstrap" in line) == (row != "mpo-bc"), line
+            for option in ("--value-bootstrap", "--planner smc", "--model-eval-data="):
+                assert (option in line) == (row != "mpo-bc"), line
 
 
 @pytest.mark.parametrize("args, message", [
