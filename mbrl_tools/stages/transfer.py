@@ -243,6 +243,8 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         record["anneal_steps"] = m
         record["proposal"] = _source_record(sources.proposal, PROPOSAL_KIND, pmeta.get("task"))
         record["source_task"] = record["source_task"] or pmeta.get("task")
+    if resume:
+        _check_same_sources(out, record)
     config = replace(base, variant="mpc-mpo-bc", p_plan=None if mpc else 0.0,
                      model=str(out / MODEL_FILE) if adapted is not None else None,
                      freeze_model=mode == "frozen",
@@ -260,6 +262,19 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         if fresh and out.exists() and not (out / "run.json").exists():  # refused before any work: leave nothing
             shutil.rmtree(out, ignore_errors=True)
         raise
+
+
+def _check_same_sources(out: Path, record: dict[str, Any]) -> None:
+    """On --resume: the sources must be the files the run started from (sha256 in run.json)."""
+    try:
+        started = json.loads((out / "run.json").read_text()).get("transfer") or {}
+    except (OSError, ValueError):
+        return  # no readable run.json: finetune's resume refuses it in its own words
+    for part in ("model", "proposal"):
+        old, new = started.get(part), record.get(part)
+        if old and new and old.get("sha256") != new.get("sha256"):
+            raise MbrlError(f"{new['path']}: changed since {out} started from it (sha256 {old.get('sha256', '?')[:12]}... "
+                            f"then, {new['sha256'][:12]}... now); resume with the same {part} source")
 
 
 def _normalizer(model: Any) -> dict[str, Any]:

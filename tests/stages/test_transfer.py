@@ -68,9 +68,13 @@ def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
     schedule = parse_schedule(run["config"]["proposal_weight"])
     assert schedule == Linear(1.0, 0.0, 10) and schedule(0) == 1.0 and schedule(5) == 0.5 and schedule(10) == 0.0
     learner = [r for r in read_metrics(runs["frozen"] / "metrics.jsonl") if r["kind"] == "learner"]
-    weights = [r["proposal_weight"] for r in learner]
-    assert weights == sorted(weights, reverse=True) and 0 < weights[0] < 1
-    assert all(r["proposal_weight"] == 0.0 for r in learner if r["learner_steps"] >= 15)  # reached 0 at M
+    # each learner record is the mean over its 5 steps (--metrics-every) of w(k) = max(0, 1 - k/M), M = 10,
+    # k the learner step just taken: the linear schedule from 1, and 0 from step M on
+    for r in learner:
+        n = r["learner_steps"]
+        expected = sum(max(0.0, 1.0 - k / 10) for k in range(n - 4, n + 1)) / 5
+        assert r["proposal_weight"] == pytest.approx(expected, abs=1e-12), r
+    assert [r["learner_steps"] for r in learner][:3] == [5, 10, 15]
     episodes = [r for r in read_metrics(runs["frozen"] / "metrics.jsonl") if r["kind"] == "episode"]
     assert episodes[-1]["proposal_weight"] == 0.0
 
@@ -178,6 +182,10 @@ def test_refusals(mbrl, source, tmp_path):
         (["--variant", "mpo-bc", "--from", source, "--no-proposal"], "nothing to transfer"),
         (["--proposal", source / "proposal.pt", "--no-proposal"], "--no-proposal only"),
     ]
+    cases += [  # a --model / --proposal inside the target run
+        (["--model", out / MODEL_FILE, "--frozen"], "is the target run itself"),
+        (["--proposal", out / "proposal.pt"], "is the target run itself"),
+    ]
     for extra, message in cases:
         assert message in _one_line_error(mbrl("transfer", *base, *extra)), extra
         assert not out.exists(), extra
@@ -202,6 +210,20 @@ def test_refusals(mbrl, source, tmp_path):
         save_checkpoint(bad, meta, blob["state"])
         line = _one_line_error(mbrl("transfer", *base, "--proposal", bad))
         assert ("shape differs" if key == "groups" else "action shape") in line, line
+    # ... and a dynamics model of other proprioceptive groups / action spec
+    blob = torch.load("checkpoints/ant-walk/model.pt", weights_only=False)
+    for key in ("groups", "action"):
+        meta = json.loads(json.dumps(blob["metadata"]))
+        spec = meta["task_spec"]
+        if key == "groups":
+            group = next(g for g in spec["observation_groups"] if g.get("proprioceptive"))
+            group["shape"] = [group["shape"][0] + 1]
+        else:
+            spec["action_shape"] = [9]
+        bad = tmp_path / f"bad-model-{key}.pt"
+        save_checkpoint(bad, meta, blob["state"])
+        line = _one_line_error(mbrl("transfer", *base, "--model", bad, "--frozen"))
+        assert ("shape differs" if key == "groups" else "action shape") in line, line
     assert not out.exists()
 
 
@@ -218,3 +240,55 @@ def test_shipped_checkpoints_load_through_transfer_and_resume(mbrl, tmp_path, ta
     code, out_text, err = mbrl(*args, "--steps", "90", "--resume")
     assert code == 0, err
     assert "90 env steps" in out_text
+
+
+def test_a_resume_refuses_a_source_that_changed_since_the_run_started(mbrl, source, tmp_path):
+    import shutil
+
+    proposal = tmp_path / "proposal.pt"
+    shutil.copy(source / "proposal.pt", proposal)
+    out = tmp_path / "r"
+    args = ["transfer", "--task", "ant-walk-backward", "--variant", "mpo-bc", "--proposal", proposal,
+            "--anneal-steps", "5", *TINY, "--out", out]
+    assert mbrl(*args, "--steps", "60")[0] == 0
+    blob = torch.load(proposal, weights_only=False)
+    save_checkpoint(proposal, {**blob["metadata"], "note": "retrained"}, blob["state"])  # other bytes, same path
+    line = _one_line_error(mbrl(*args, "--steps", "90", "--resume"))
+    assert f"{proposal}: changed since {out} started from it" in line, line
+
+
+@pytest.fixture(scope="module")
+def gttp_source(tmp_path_factory):
+    """A tiny MPC+MPO+BC run on ant-gttp: a model with a kinematics model, and a proposal."""
+    from cli.main import main
+
+    run = tmp_path_factory.mktemp("transfer-gttp") / "source"
+    assert main(["finetune", "--task", "ant-gttp", "--variant", "mpc-mpo-bc", *TINY, "--train-proposal",
+                 "--steps", "90", "--out", str(run)]) == 0
+    return run
+
+
+def test_gttp_to_gttp_carries_the_kinematics_model_and_gttp_to_walking_drops_it(mbrl, gttp_source, tmp_path):
+    """Same-task transfer (the paper's GTTP -> GTTP control) is allowed; a GTTP model on a walking
+    target keeps its proprioceptive networks and loses the kinematics model it no longer needs."""
+    same = tmp_path / "gttp"
+    code, _, err = mbrl("transfer", "--task", "ant-gttp", "--from", gttp_source, "--frozen", "--anneal-steps", "5",
+                        *TINY, "--steps", "60", "--out", same)
+    assert code == 0, err
+    record = json.loads((same / "run.json").read_text())["transfer"]
+    assert record["source_task"] == "ant-gttp" and record["kinematics"] == "carried over"
+    assert record["task_loss_scale"] == "carried over"
+    source_state, frozen = _model_state(gttp_source), _model_state(same)
+    kinematics = [k for k in source_state if k.startswith("kinematics.")]
+    assert kinematics and all(torch.equal(frozen[k], source_state[k]) for k in kinematics)
+    assert all(torch.equal(frozen[k], source_state[k]) for k in _carried(source_state))  # frozen: bit-identical
+
+    walk = tmp_path / "walk"
+    code, _, err = mbrl("transfer", "--task", "ant-walk-backward", "--from", gttp_source, "--no-proposal",
+                        "--finetune", *TINY, "--steps", "60", "--out", walk)
+    assert code == 0, err
+    record = json.loads((walk / "run.json").read_text())["transfer"]
+    assert record["kinematics"] is None and record["source_task"] == "ant-gttp"
+    start = torch.load(walk / MODEL_FILE, weights_only=False)["state"]["model"]
+    assert not any(k.startswith("kinematics.") for k in start)
+    assert all(torch.equal(start[k], source_state[k]) for k in _carried(start))
