@@ -48,6 +48,18 @@ def info(
     typer.echo(f"  actions: {tuple(spec['action_shape'])} in [{min(spec['action_minimum']):g}, "
                f"{max(spec['action_maximum']):g}]; physics state {summary['physics_state_size']} floats; "
                f"fields: {', '.join(summary['fields'])}")
+    for parent in summary["parents"]:
+        typer.echo(f"  parent: {parent.get('kind')} {parent.get('path')}")
+    transfer = summary["transfer"]
+    if transfer:
+        typer.echo(f"  transfer: {transfer.get('variant')} from task {transfer.get('source_task')}, model "
+                   f"{ {'frozen': 'frozen', 'finetune': 'finetuned'}.get(transfer.get('mode'), 'not transferred')}, "
+                   f"proposal annealed over "
+                   f"{transfer.get('anneal_steps') or '-'} learner steps")
+        for part in ("model", "proposal"):
+            source = transfer.get(part)
+            if source:
+                typer.echo(f"    {part}: {source.get('path')} ({source.get('kind')}, sha256 {source.get('sha256', '')[:12]}...)")
     for problem in problems:
         typer.echo(f"  DAMAGED episode {problem['episode']}: {problem['problem']}")
     if failure:

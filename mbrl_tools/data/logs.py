@@ -275,6 +275,8 @@ class LogFile:
             "spec": self.metadata["task_spec"],
             "policy": self.metadata.get("policy"),
             "seed": self.metadata.get("seeds"),
+            "parents": self.metadata.get("parents", []),
+            "transfer": self.metadata.get("transfer"),  # a `mbrl transfer` run's log: its sources
             "schema_version": SCHEMA_VERSION,
         }
 

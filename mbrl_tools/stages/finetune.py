@@ -496,10 +496,13 @@ class FinetuneRun:
                 module.load_state_dict({k: v.to(next(module.parameters()).device) for k, v in weights.items()})
 
     def _log_metadata(self) -> dict[str, Any]:
+        # a transfer run: its lineage (`transfer`) and the variant it stands for (MPO+BC runs as
+        # mpc-mpo-bc with p_plan 0) travel with the log, for `mbrl data info`
+        variant = (self.extra_metadata.get("transfer") or {}).get("variant") or self.config.variant
         return make_metadata("log", self.config.task, self.spec.to_json(),
                              seeds={"base_seed": self.config.seed, "derivation": "SeedSequence([seed, index])"},
                              parents=[{"path": str(self.paths["run.json"]), "kind": RUN_KIND}],
-                             policy=f"mpo-actor:{self.config.variant}", finetune_run=str(self.out))
+                             policy=f"mpo-actor:{variant}", finetune_run=str(self.out), **self.extra_metadata)
 
     def _start_fresh(self) -> None:
         self.out.mkdir(parents=True, exist_ok=True)
@@ -642,7 +645,8 @@ class FinetuneRun:
         """Artifact metadata; the expensive part (versions, git) is computed once per run."""
         if kind not in self._metadata_cache:
             self._metadata_cache[kind] = make_metadata(kind, self.config.task, self.spec.to_json(),
-                                                       seeds={"seed": self.config.seed})
+                                                       seeds={"seed": self.config.seed},
+                                                       **self.extra_metadata)  # a transfer's lineage
         saved = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         return _jsonable({**self._metadata_cache[kind], "saved": saved, **extra})
 

@@ -91,6 +91,14 @@ def test_lineage_in_run_json(mbrl, source, tmp_path):
     from mbrl_tools.stages.plots import load_run
 
     assert load_run(out).variant == "mpc-mpo-bc +finetune +proposal"  # its own curve in `mbrl plot`
+    # the same lineage in the run's log (`mbrl data info`) and its checkpoints' metadata
+    code, text, err = mbrl("data", "info", out / "episodes.h5")
+    assert code == 0, err
+    assert "transfer: mpc-mpo-bc from task ant-walk-forward, model finetuned, proposal annealed over 7 " in text
+    assert f"proposal: {source / 'proposal.pt'} (proposal, sha256 {t['proposal']['sha256'][:12]}...)" in text
+    assert f"model: {source / 'agent.pt'} (agent, sha256 {t['model']['sha256'][:12]}...)" in text
+    for name, kind in (("agent.pt", "agent"), ("policy.pt", "proposal")):
+        assert load_checkpoint(out / name, kind)["metadata"]["transfer"] == t, name
 
 
 def test_model_only_from_a_run(mbrl, source, tmp_path):
@@ -109,6 +117,7 @@ def test_mpo_bc_with_proposal_transfer_does_not_plan(mbrl, source, tmp_path):
     assert code == 0, err
     run = json.loads((out / "run.json").read_text())
     assert run["p_plan"] == 0.0 and run["transfer"]["variant"] == "mpo-bc" and run["transfer"]["model"] is None
+    assert LogFile(out / "episodes.h5").metadata["policy"] == "mpo-actor:mpo-bc"  # the variant it stands for
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert all(r["planner_steps"] == 0 for r in episodes)
 
