@@ -1,7 +1,7 @@
-"""Benchmark of the MPO agent's learner (and, later, its actors): steps per second.
+"""Benchmark of the agents' learners and the MPC actor: steps per second and their split.
 
     OMP_NUM_THREADS=1 python benchmarks/agent.py [--quick] [--threads 1,2] [--precisions fp32,bf16]
-                                                 [--compile off,on] [--rows learner] [--json]
+                                                 [--compile off,on] [--rows learner,mpc_learner,mpc_actor] [--json]
 
 Learner rows: one `MPOLearner.step` at the paper's batch (256 sequences x T = 10, N = 20
 target-policy samples per state, policy 256x3, critic 512-512-256) and at the `small()`
@@ -12,8 +12,12 @@ critic on the N samples and the executed actions), Retrace, critic (online forwa
 loss), policy (forwards, E-step, M-step, BC) and backward+optimiser. Timings are medians
 of timed steps after warm-up; the machine is shared, so compare ratios within one run.
 
+MPC rows (`mpc_learner`, `mpc_actor`): one `MPCLearner.step` split into its MPO(+BC) part,
+the model's multi-step update and the proposal's BC (small preset, fp32, eager), and an MPC
+actor step at p_plan 1 beside its planning call (SMC S 250 H 10 over a learned model).
+
 Each row kind is a function `rows_<name>(args) -> list[dict]` registered in ROWS: add
-rows (e.g. actor steps/s) by adding a function.
+rows by adding a function.
 """
 
 from __future__ import annotations
@@ -106,8 +110,8 @@ def rows_learner(args) -> list[dict]:
 
 
 def rows_mpc_learner(args) -> list[dict]:
-    """`MPCLearner.step` (MPO(+BC) + model multi-step loss + proposal BC) and its split,
-    beside the same MPO step without the model: what the model update adds."""
+    """`MPCLearner.step` (MPO(+BC) + model multi-step loss + proposal BC) split into those
+    parts (`last_timings`): the model's ms beside the MPO step's is what the model update adds."""
     from mbrl_tools.agents.mpc.learner import MPCLearner
 
     warmup, steps = (1, 3) if args.quick else (3, 10)
