@@ -144,8 +144,9 @@ def finetune_command(
                                                         "(default 0.1).", show_default=False),
     value_bootstrap: Optional[bool] = typer.Option(None, "--value-bootstrap/--no-value-bootstrap", help="SMC scores "
                                                    "advantages with V(s) = mean of the critic's Q over 10 policy "
-                                                   "actions (default: the paper's, on for walking tasks, off for "
-                                                   "GTTP; on --resume, the run's).", show_default=False),
+                                                   "actions (default: the paper's, on for the Ant/OP3 walking tasks, "
+                                                   "off for GTTP and the Control Suite; on --resume, the run's).",
+                                                   show_default=False),
     model: Optional[Path] = typer.Option(None, "--model", help="Start the model from this dynamics checkpoint "
                                          "(finetuned unless --freeze-model); default: learned from scratch.",
                                          show_default=False),

@@ -67,8 +67,10 @@ def default_planner_temperature(name: str) -> float:
 
 def default_value_bootstrap(name: str) -> bool:
     """Whether the MPC actor's planner bootstraps with the critic by default: the paper's
-    choice (App. E.2), on for the walking tasks (and the suite), off for GTTP."""
-    return "gttp" not in name
+    choice, on for the Ant and OP3 walking tasks (App. E.2), off for GTTP (App. E.2) and
+    for the Control Suite (its presented results are without; bootstrapping made no
+    significant difference there) and the point mass."""
+    return name.startswith(("ant-walk", "op3-walk"))
 
 
 def task_names(available_only: bool = True) -> list[str]:

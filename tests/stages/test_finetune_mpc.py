@@ -317,6 +317,9 @@ def test_value_bootstrap_defaults_per_task_and_a_resume_keeps_the_runs_own(tmp_p
 
     assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
     assert FinetuneConfig("ant-gttp", variant="mpc-mpo-bc").resolved().value_bootstrap is False
+    assert FinetuneConfig("op3-walk-forward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    # the Control Suite: the paper's presented results are without the bootstrap
+    assert FinetuneConfig("walker-walk", variant="mpc-mpo-bc").resolved().value_bootstrap is False
     assert FinetuneConfig("ant-walk-backward", variant="mpo-bc").resolved().value_bootstrap is False
     assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo", value_bootstrap=False).resolved().value_bootstrap is False
     out = tmp_path / "run"  # a run made without the bootstrap (as runs were before it was the default)
