@@ -76,6 +76,35 @@ def test_retrace_weights_stay_in_0_lambda_with_planner_actions(trained):
     assert 0.0 <= metrics["retrace_c_mean"] <= 1.0 and math.isfinite(metrics["model_loss"])
 
 
+def test_retrace_weights_stay_in_0_lambda_with_a_pretrained_proposal_mixed_in(trained):
+    """Transfer's actor: π_b = w ρ + (1 - w) π (w 0.5 here). Proposal steps store log π_b(a) of
+    that mixture, planner steps log π_b(a) + log S; Retrace's c stays in [0, λ]."""
+    _, replay = trained
+    learner = _learner(train_proposal=True, proposal_hidden=(16, 16), proposal_schedule=Constant(0.5))
+    for _ in range(3):
+        learner.step(replay.sample(8))
+    published = learner.published()
+    assert published["proposal_weight"] == 0.5
+    actor = _actor(proposal_hidden=(16, 16))
+    episode = actor.run_episode(published, 7)
+    assert actor.proposal.mixes and actor.proposal.weight == 0.5
+    sources = np.array([c == "1" for c in episode.info["action_sources"]])
+    assert sources.any() and (~sources).any()
+    obs = {g: torch.as_tensor(v[:-1]) for g, v in episode.observations.items()}
+    actions = torch.as_tensor(episode.actions)
+    with torch.no_grad():
+        log_pi = actor.policy.log_prob(obs, actions)
+        log_rho = actor.task_proposal.log_prob(obs, actions)
+    log_b = torch.log(0.5 * log_pi.exp() + 0.5 * log_rho.exp())
+    log_mu = torch.as_tensor(episode.log_probs, dtype=torch.float32)
+    np.testing.assert_allclose(log_mu[~sources], log_b[~sources], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(log_mu[sources], log_b[sources] + math.log(8), rtol=1e-4, atol=1e-3)
+    with torch.no_grad():
+        target = learner.target_policy.log_prob(obs, actions)
+    c = retrace_traces(target, log_mu, 0.9)
+    assert torch.all(c >= 0) and torch.all(c <= 0.9)
+
+
 def test_actor_is_deterministic_and_p_plan_extremes(trained):
     learner, _ = trained
     a = _actor().run_episode(learner.published(), 3)
