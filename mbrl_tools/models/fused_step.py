@@ -126,8 +126,8 @@ class FusedStep:
 class CompiledModelStep:
     """`model.step(obs, actions)` (the mean step) under torch.compile, in `precision`
     (bf16: under autocast, the output in fp32), for the structured models `FusedStep` does
-    not take. ant-gttp at S 250, 1 thread: 3.1 ms against 9.0 for the eager bf16 step
-    (scratch measurement under load, same process). The parameters are graph inputs, so the
+    not take. ant-gttp at S 250, 1 thread: 2.1-2.9x over the eager bf16 step
+    (`benchmarks/models.py --gttp`, under load). The parameters are graph inputs, so the
     compiled step reads the current weights at every call: learner updates need no refresh."""
 
     def __init__(self, model: StructuredDynamics, precision: str = "fp32"):
@@ -156,7 +156,9 @@ _COMPILED: dict[tuple, Callable] = {}  # one compiled function per (core, mode) 
 
 def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> Callable:
     """`core` under torch.compile (shared per process), falling back to `core` itself with a
-    warning where compiling is unavailable or fails (e.g. no C++ compiler): planning goes on."""
+    warning where compiling is unavailable or fails (e.g. no C++ compiler): planning or
+    training goes on. Used by the fused step, the fused plan step, `CompiledModelStep` and
+    the compiled multi-step loss (`train-model --compile`, the MPC model learner)."""
     try:
         if (core, mode) not in _COMPILED:
             import torch._dynamo
@@ -180,6 +182,8 @@ def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> 
         return core(*args)
 
     return call
+
+
 # Graphs of `_step_core` per process: one per (batch shape, dtype). Dynamo's default of 8 was
 # reached by one benchmark process (S 250 and 2000, SMC and CEM, fp32 and bf16), after which
 # the step ran eager with only a log line (CEM bf16+compile at S 2000 H 30: 1164 ms, eager speed).
