@@ -63,7 +63,7 @@ class FusedStep:
         self._key: tuple = ()
         self._watched: list[torch.Tensor] = []
         self.refresh()
-        self._fn = self._eager
+        self._fn: Callable = _step_core
         if compile:
             self._fn = self._compiled()
 
@@ -111,9 +111,6 @@ class FusedStep:
     def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self._fn(obs, actions, *self.params())
         return out, self.reward_fn(self.layout.unflatten(out))
-
-    def _eager(self, obs: torch.Tensor, actions: torch.Tensor, *params) -> torch.Tensor:
-        return _step_core(obs, actions, *params)
 
     def _compiled(self) -> Callable:
         # CUDA: "reduce-overhead" replays the step as a CUDA graph (untested here: no GPU)

@@ -173,6 +173,21 @@ def _one_line_error(result):
     return lines[0]
 
 
+def _misfit_copy(path, key, out):
+    """A copy of checkpoint `path` whose task spec has one more dim in a proprioceptive group
+    (key "groups") or a 9-dim action (key "action")."""
+    blob = torch.load(path, weights_only=False)
+    meta = json.loads(json.dumps(blob["metadata"]))
+    spec = meta["task_spec"]
+    if key == "groups":
+        group = next(g for g in spec["observation_groups"] if g.get("proprioceptive"))
+        group["shape"] = [group["shape"][0] + 1]
+    else:
+        spec["action_shape"] = [9]
+    save_checkpoint(out, meta, blob["state"])
+    return out
+
+
 def test_refusals(mbrl, source, tmp_path):
     out = tmp_path / "x"
     base = ["--task", "ant-walk-backward", *TINY, "--steps", "60", "--out", out]
@@ -205,34 +220,13 @@ def test_refusals(mbrl, source, tmp_path):
     line = _one_line_error(mbrl("transfer", "--task", "op3-walk-forward", "--from", source, "--frozen", *TINY,
                                 "--out", out))
     assert "embodiment" in line and not out.exists()
-    # same embodiment, other proprioceptive groups / action spec
-    blob = torch.load(source / "proposal.pt", weights_only=False)
-    for key in ("groups", "action"):
-        meta = json.loads(json.dumps(blob["metadata"]))
-        spec = meta["task_spec"]
-        if key == "groups":
-            group = next(g for g in spec["observation_groups"] if g.get("proprioceptive"))
-            group["shape"] = [group["shape"][0] + 1]
-        else:
-            spec["action_shape"] = [9]
-        bad = tmp_path / f"bad-{key}.pt"
-        save_checkpoint(bad, meta, blob["state"])
-        line = _one_line_error(mbrl("transfer", *base, "--proposal", bad))
-        assert ("shape differs" if key == "groups" else "action shape") in line, line
-    # ... and a dynamics model of other proprioceptive groups / action spec
-    blob = torch.load("checkpoints/ant-walk/model.pt", weights_only=False)
-    for key in ("groups", "action"):
-        meta = json.loads(json.dumps(blob["metadata"]))
-        spec = meta["task_spec"]
-        if key == "groups":
-            group = next(g for g in spec["observation_groups"] if g.get("proprioceptive"))
-            group["shape"] = [group["shape"][0] + 1]
-        else:
-            spec["action_shape"] = [9]
-        bad = tmp_path / f"bad-model-{key}.pt"
-        save_checkpoint(bad, meta, blob["state"])
-        line = _one_line_error(mbrl("transfer", *base, "--model", bad, "--frozen"))
-        assert ("shape differs" if key == "groups" else "action shape") in line, line
+    # same embodiment, other proprioceptive groups / action spec: a proposal, and a dynamics model
+    for option, path, extra in (("--proposal", source / "proposal.pt", []),
+                                ("--model", "checkpoints/ant-walk/model.pt", ["--frozen"])):
+        for key in ("groups", "action"):
+            bad = _misfit_copy(path, key, tmp_path / f"bad-{option[2:]}-{key}.pt")
+            line = _one_line_error(mbrl("transfer", *base, option, bad, *extra))
+            assert ("shape differs" if key == "groups" else "action shape") in line, line
     assert not out.exists()
 
 
