@@ -39,6 +39,10 @@ def config_from_options(o: dict) -> FinetuneConfig:
         from cli.common import resolve_device
 
         o["device"] = resolve_device(o["device"])
+    if o["precision"] == "auto":  # decided here, by this machine's hardware; the run records the result
+        from mbrl_tools.core.precision import resolve_precision
+
+        o["precision"] = resolve_precision("auto", o["device"])
     return FinetuneConfig(
         task=o["task"], variant=o["variant"], steps=o["steps"], seed=o["seed"], episode_steps=o["episode_steps"],
         task_config={k: v for k, v in task_config(None, o["config"]).items()}, epsilon=o["epsilon"],
@@ -105,9 +109,11 @@ def finetune_command(
                                            "change on --resume."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
     config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
-    precision: str = typer.Option(_D.precision, "--precision", help="fp32, or bf16 (critic forwards under "
+    precision: str = typer.Option(_D.precision, "--precision", help="fp32, bf16 (critic forwards under "
                                   "bfloat16 autocast, and the MPC actor's model rollouts in the fused bf16 step; "
-                                  "losses, optimisers and integration stay fp32)."),
+                                  "losses, optimisers and integration stay fp32), or auto (bf16 where the CPU has "
+                                  "AMX-BF16 or the GPU bf16, else fp32; run.json records which). bf16 on a CPU "
+                                  "without native bf16 is emulated, tens of times slower, and warned about."),
     critic_hidden: str = typer.Option(",".join(map(str, _M.critic_hidden)), "--critic-hidden",
                                       help="Critic MLP layer sizes, comma-separated (paper: 512,512,256)."),
     policy_hidden: Optional[str] = typer.Option(None, "--policy-hidden", help="Policy MLP layer sizes (default "
@@ -196,6 +202,8 @@ def callback(kind: str, record: dict) -> None:
         console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
                       + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
                       highlight=False)
+    elif kind == "warning":
+        typer.echo(record["message"], err=True)
     elif kind == "fault":
         console.print(f"actor {record['actor']} died at env {record['env_steps']:,} (restart {record['restarts']}): "
                       f"Ray restarts it and runs episode {record['episode']} again", highlight=False)

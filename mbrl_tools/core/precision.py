@@ -23,16 +23,36 @@ PRECISIONS = ("fp32", "bf16", "auto")
 
 
 @functools.lru_cache(maxsize=1)
-def cpu_has_amx_bf16() -> bool:
-    """Whether this CPU advertises AMX-BF16 (Linux /proc/cpuinfo flags)."""
+def cpu_flags() -> frozenset[str]:
+    """The CPU's feature flags (Linux /proc/cpuinfo; empty where it cannot be read)."""
     try:
         with open("/proc/cpuinfo") as f:
             for line in f:
                 if line.startswith("flags"):
-                    return "amx_bf16" in line.split()
+                    return frozenset(line.split(":", 1)[1].split())
     except OSError:
         pass
-    return False
+    return frozenset()
+
+
+def cpu_has_amx_bf16() -> bool:
+    """Whether this CPU advertises AMX-BF16."""
+    return "amx_bf16" in cpu_flags()
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU has bf16 matmul instructions (AMX-BF16 or AVX512-BF16). Without
+    them torch emulates bf16 matmuls: measured 55x slower than fp32 for 250x256 @ 256x256
+    on an AVX2-only AMD EPYC (torch 2.13, one thread)."""
+    return bool({"amx_bf16", "avx512_bf16"} & cpu_flags())
+
+
+def bf16_warning(precision: str, device: torch.device | str = "cpu") -> str | None:
+    """A one-line warning for bf16 requested on a CPU that emulates it, else None."""
+    if precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16():
+        return None
+    return (f"warning: bf16 on this CPU ({cpu_isa()}, no AMX-BF16 or AVX512-BF16) is emulated: its matmuls "
+            "run tens of times slower than fp32; --precision fp32 (or auto) is the fast choice here")
 
 
 def cpu_isa() -> str:

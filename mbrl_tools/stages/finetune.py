@@ -75,6 +75,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.precision import bf16_warning
 from mbrl_tools.envs.registry import default_planner_temperature, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import cached_task
@@ -413,6 +414,8 @@ class FinetuneRun:
         paths["proposal.pt"] = self.out / "proposal.pt"
         self.paths = paths
         blob = self._check_out(resume)
+        if warning := bf16_warning(self.config.precision, self.config.device):
+            self.callback("warning", {"message": warning})  # after every refusal: the run goes ahead, slowly
         factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
         if self.config.compile and hasattr(self.learner, "enable_compile"):

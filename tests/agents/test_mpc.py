@@ -247,6 +247,23 @@ def test_compile_setting_reaches_the_actors_learned_model(trained, monkeypatch):
     assert not _actor(p_plan=1.0, precision="bf16").settings.compile
 
 
+def test_compile_setting_reaches_the_value_function_and_keeps_its_values(trained, monkeypatch):
+    """finetune --compile with the value bootstrap: V(s) (S x 10 critic forwards per horizon step)
+    goes through compile_with_fallback (stubbed: the wiring), and gives the eager values."""
+    from mbrl_tools.models import fused_step
+
+    learner, _ = trained
+    compiled = []
+    monkeypatch.setattr(fused_step, "compile_with_fallback", lambda core, mode, name: compiled.append(core) or core)
+    eager, traced = (_actor(p_plan=1.0, value_bootstrap=True, compile=c) for c in (False, True))
+    for actor in (eager, traced):
+        actor.load_weights(learner.published())
+        actor.value.generator.manual_seed(3)
+    assert traced.value._values_core in compiled and eager.value._values == eager.value._values_core
+    obs = {g.name: torch.randn(6, *g.shape) for g in eager.spec.observation_groups}
+    assert torch.equal(eager.value(obs), traced.value(obs)) and eager.value(obs).shape == (6,)
+
+
 def test_bf16_actor_with_a_value_function_plans_through_the_fused_step(trained):
     """The fused SMC step with SMC's advantages r + V(s') - V(s) (value_bootstrap)."""
     learner, _ = trained

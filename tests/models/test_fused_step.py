@@ -64,6 +64,23 @@ def test_default_precision_is_the_exact_eager_path(setup):
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
 
 
+@pytest.mark.parametrize("flags, warns", [({"avx2"}, True), ({"avx2", "avx512f"}, True),
+                                          ({"avx512f", "avx512_bf16"}, False), ({"amx_bf16"}, False)])
+def test_bf16_on_a_cpu_without_native_bf16_is_warned_about(monkeypatch, flags, warns):
+    """bf16 matmuls are emulated without AMX-BF16 / AVX512-BF16 (55x slower than fp32 on an
+    AVX2 EPYC): asking for bf16 there gets a one-line warning; fp32 and CUDA never do."""
+    from mbrl_tools.core import precision
+
+    monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
+    message = precision.bf16_warning("bf16", "cpu")
+    assert (message is not None) == warns
+    if warns:
+        assert "\n" not in message and "fp32" in message and message.startswith("warning:")
+    assert precision.bf16_warning("fp32", "cpu") is None
+    assert precision.bf16_warning("bf16", "cuda") is None
+    assert precision.resolve_precision("auto", "cpu") == ("bf16" if "amx_bf16" in flags else "fp32")
+
+
 def test_precision_is_validated_and_auto_resolves():
     assert resolve_precision("auto") in ("fp32", "bf16")
     assert resolve_precision("fp32") == "fp32"

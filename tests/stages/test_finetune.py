@@ -319,6 +319,35 @@ def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
         assert torch.equal(a["learner"]["policy"][key], value)
 
 
+@pytest.mark.parametrize("flags", [{"avx2"}, {"amx_bf16"}])
+def test_a_bf16_run_on_a_cpu_that_emulates_bf16_warns_once_before_its_first_episode(tmp_path, monkeypatch, flags):
+    from mbrl_tools.core import precision
+
+    monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
+    config = FinetuneConfig(task="walker-walk", steps=50, seed=4, episode_steps=50, batch_size=8,
+                            sequence_length=4, min_replay=50, critic_hidden=(16,), policy_hidden=(16,),
+                            eval_every=50, eval_episodes=1, precision="bf16")
+    events = []
+    finetune(config, tmp_path / "run", callback=lambda kind, record: events.append((kind, record)))
+    warnings = [record["message"] for kind, record in events if kind == "warning"]
+    assert len(warnings) == ("amx_bf16" not in flags)
+    if warnings:
+        assert events[0][0] == "warning" and "emulated" in warnings[0]
+
+
+@pytest.mark.parametrize("precision, flags, recorded, warned", [
+    ("auto", {"avx2"}, "fp32", False), ("auto", {"amx_bf16"}, "bf16", False), ("bf16", {"avx2"}, "bf16", True)])
+def test_cli_precision_auto_is_decided_by_the_cpu_and_recorded(tmp_path, mbrl, monkeypatch, precision, flags,
+                                                               recorded, warned):
+    from mbrl_tools.core import precision as module
+
+    monkeypatch.setattr(module, "cpu_flags", lambda: frozenset(flags))
+    code, _, err = mbrl("finetune", *TINY, "--steps", "50", "--precision", precision, "--out", tmp_path / "run")
+    assert code == 0
+    assert json.loads((tmp_path / "run" / "run.json").read_text())["config"]["precision"] == recorded
+    assert ("emulated" in err) == warned
+
+
 def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_path):
     config = FinetuneConfig(task="walker-walk", steps=100, seed=4, episode_steps=50, batch_size=8,
                             sequence_length=4, min_replay=50, critic_hidden=(16,), policy_hidden=(16,),

@@ -129,18 +129,31 @@ class MixtureProposal:
 
 
 class CriticValue:
-    """V(s) = mean_i Q(s, a_i), a_i ~ π(·|s) clipped, i = 1..10 (a `ValueFunction`)."""
+    """V(s) = mean_i Q(s, a_i), a_i ~ π(·|s) clipped, i = 1..10 (a `ValueFunction`).
+
+    SMC calls it once per horizon step on all S particles (S x 10 critic forwards): with
+    the value bootstrap it was 59 % of an eager fp32 planning call. `compile=True`
+    (`finetune --compile`) runs everything after the noise draw under torch.compile."""
 
     def __init__(self, spec: Any, critic: DistributionalCritic, policy: GaussianPolicy, low: torch.Tensor,
-                 high: torch.Tensor, samples: int = VALUE_SAMPLES):
+                 high: torch.Tensor, samples: int = VALUE_SAMPLES, compile: bool = False):
         self.spec, self.critic, self.policy, self.samples = spec, critic, policy, samples
         self.low, self.high = low, high
         self.generator = torch.Generator()
+        self._values = self._values_core
+        if compile:
+            from mbrl_tools.models.fused_step import compile_with_fallback
+
+            self._values = compile_with_fallback(self._values_core, None, "the eager value function")
 
     @torch.no_grad()
     def __call__(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
+        batch = next(iter(observation.values())).shape[:1]
+        noise = torch.randn((self.samples, *batch, self.spec.action_size), generator=self.generator)
+        return self._values(observation, noise)
+
+    def _values_core(self, observation: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
         mean, std = self.policy(observation)
-        noise = torch.randn((self.samples, *mean.shape), generator=self.generator)
         actions = torch.maximum(torch.minimum(mean + std * noise, self.high), self.low)
         q = self.critic.mean(self.critic(flat_observation(self.spec, observation, 1), actions))
         return q.mean(0)
@@ -258,7 +271,8 @@ class MPCActor:
                 self.critic = DistributionalCritic(self.spec, support, self.settings.critic_hidden).eval()
                 low = torch.as_tensor(self.low, dtype=torch.float32)
                 high = torch.as_tensor(self.high, dtype=torch.float32)
-                self.value = CriticValue(self.spec, self.critic, self.policy, low, high)
+                self.value = CriticValue(self.spec, self.critic, self.policy, low, high,
+                                         compile=self.settings.compile)
             _load(self.critic, weights["critic"], "critic")
         self.planner.value = self.value
         if self.task_proposal is not None and weights.get("proposal") is not None:
