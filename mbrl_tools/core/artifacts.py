@@ -1,7 +1,8 @@
 """Artifact metadata and checkpoint files shared by every stage.
 
 Every artifact (log, checkpoint, results) carries: its kind, the task name, config and
-spec, seeds, the code and package versions, the command that made it, and its parents.
+spec, seeds, the code and package versions, the machine (CPU model, vector ISA, cores:
+timings and bf16 speed depend on it), the command that made it, and its parents.
 Checkpoints are `torch.save` dicts {"metadata": <JSON-able dict>, "state": ...}, written
 to a temporary file and renamed, so a kill never leaves a half-written checkpoint.
 """
@@ -33,6 +34,29 @@ def package_versions() -> dict[str, str]:
         except importlib.metadata.PackageNotFoundError:
             pass
     return out
+
+
+def machine_info() -> dict[str, Any]:
+    """The CPU that made an artifact: model name, torch's vector ISA (when torch is loaded), cores."""
+    info: dict[str, Any] = {"cpu": _cpu_model(), "cores": os.cpu_count()}
+    if "torch" in sys.modules:
+        from mbrl_tools.core.precision import cpu_isa
+
+        info["isa"] = cpu_isa()
+    return info
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    import platform
+
+    return platform.processor() or platform.machine()
 
 
 def code_version() -> str:
@@ -73,6 +97,7 @@ def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
         "parents": parents or [],
         "code_version": code_version(),
         "packages": package_versions(),
+        "machine": machine_info(),
         "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **extra,

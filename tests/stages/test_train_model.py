@@ -43,6 +43,11 @@ def test_train_writes_checkpoint_with_metadata_and_loss_decreases(mbrl, tiny_log
     assert len(meta["normalizer"]["input_mean"]) == 37 + 8
     assert meta["parents"][0]["sha256"] and meta["parents"][0]["kind"] == "log"
     assert meta["code_version"]
+    import os
+    import torch
+
+    assert meta["machine"]["cores"] == os.cpu_count() and meta["machine"]["cpu"]
+    assert meta["machine"]["isa"].startswith(torch.backends.cpu.get_cpu_capability())
     history = meta["training"]["history"]
     assert [h["step"] for h in history] == [10, 20, 30, 40]
     assert history[-1]["train_loss"] < history[0]["train_loss"]
