@@ -111,18 +111,21 @@ def rows_learner(args) -> list[dict]:
 
 def rows_mpc_learner(args) -> list[dict]:
     """`MPCLearner.step` (MPO(+BC) + model multi-step loss + proposal BC) split into those
-    parts (`last_timings`): the model's ms beside the MPO step's is what the model update adds."""
+    parts (`last_timings`): the model's ms beside the MPO step's is what the model update adds.
+    "+c": `finetune --compile` (the target critic and the model's multi-step loss compiled)."""
     from mbrl_tools.agents.mpc.learner import MPCLearner
 
-    warmup, steps = (1, 3) if args.quick else (3, 10)
+    warmup, steps = (2, 3) if args.quick else (3, 10)  # a compiled learner compiles in its first step
     rows = []
-    for threads in args.threads:
+    for threads, compile in ((t, c) for t in args.threads for c in args.compile):
         torch.set_num_threads(threads)
         spec = ant_spec()
         data = random_batch(spec, args.batch, args.length)
         config = MPOConfig.small(bc_weight=0.01)
         for train_proposal in (False, True):
             learner = MPCLearner(spec, config, train_proposal=train_proposal)
+            if compile:
+                learner.enable_compile()
             for _ in range(warmup):
                 learner.step(data)
             parts: dict[str, list[float]] = {}
@@ -132,18 +135,21 @@ def rows_mpc_learner(args) -> list[dict]:
                     parts.setdefault(key, []).append(value)
             med = {k: statistics.median(v) for k, v in parts.items()}
             total = sum(med.values())
-            rows.append({"row": "mpc-learn", "preset": "small" + ("+prop" if train_proposal else ""),
+            rows.append({"row": "mpc-learn", "preset": "small" + ("+prop" if train_proposal else "")
+                         + ("+c" if compile else ""),
                          "threads": threads, "precision": "fp32", "batch": args.batch, "T": args.length,
                          "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
                          "steps_per_s": 1.0 / total, "mpo_ms": 1e3 * med["mpo"], "model_ms": 1e3 * med["model"],
-                         "proposal_ms": 1e3 * med["proposal"]})
+                         "proposal_ms": 1e3 * med["proposal"], "model_over_mpo": med["model"] / med["mpo"]})
             if not args.json:
                 print_row(rows[-1])
     return rows
 
 
 def rows_mpc_actor(args) -> list[dict]:
-    """MPC actor step (p_plan 1) vs its planning call: SMC S 250 H 10 over a learned model (Ant)."""
+    """MPC actor step (p_plan 1) vs its planning call: SMC S 250 H 10 over a learned model (Ant),
+    without and with the value bootstrap ("+V": V(s) from the critic at every horizon step);
+    "+c": `finetune --compile` (the planning step and V(s) compiled)."""
     from mbrl_tools.agents.mpc.actor import MPCActor, MPCSettings
     from mbrl_tools.agents.mpc.learner import MPCLearner
     from mbrl_tools.data.replay import Replay
@@ -152,22 +158,30 @@ def rows_mpc_actor(args) -> list[dict]:
 
     steps = 10 if args.quick else 40
     rows = []
-    for threads, precision in ((t, p) for t in args.threads for p in args.precisions):
+    for threads, precision, compile in ((t, p, c) for t in args.threads for p in args.precisions for c in args.compile):
         torch.set_num_threads(threads)
         spec = make_task("ant-walk-forward", episode_steps=steps).spec
-        learner = MPCLearner(spec, MPOConfig.small())
-        settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1),
-                               precision=precision)
-        actor = MPCActor("ant-walk-forward", (256, 256), 0, {"episode_steps": steps}, settings)
+        config = MPOConfig.small()
+        learner = MPCLearner(spec, config, publish_critic=True)
         replay = Replay(10_000, args.length, seed=0)
-        replay.add(actor.run_episode(learner.published(), 0))  # no model yet: policy steps
-        learner.step(replay.sample(32))
-        info = actor.run_episode(learner.published(), 1).info
-        rows.append({"row": "mpc-actor", "preset": "S250H10", "threads": threads, "precision": precision,
-                     "batch": 250, "T": 10, "N": 0, "critic": "-", "steps_per_s": 1e3 / info["actor_ms_per_step"],
-                     "plan_ms": info["plan_ms"], "actor_step_ms": info["actor_ms_per_step"]})
-        if not args.json:
-            print_row(rows[-1])
+        for value in (False, True):
+            settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1),
+                                   precision=precision, compile=compile, value_bootstrap=value,
+                                   critic_hidden=tuple(config.critic_hidden))
+            actor = MPCActor("ant-walk-forward", (256, 256), 0, {"episode_steps": steps}, settings)
+            if not value:
+                replay.add(actor.run_episode(learner.published(), 0))  # no model yet: policy steps
+                learner.step(replay.sample(32))
+            if compile:  # the first planning calls compile: time the second episode
+                actor.run_episode(learner.published(), 1)
+            info = actor.run_episode(learner.published(), 2).info
+            rows.append({"row": "mpc-actor", "preset": "S250H10" + ("+V" if value else "") + ("+c" if compile else ""),
+                         "threads": threads, "precision": precision, "batch": 250, "T": 10, "N": 0,
+                         "critic": "x".join(map(str, config.critic_hidden)) if value else "-",
+                         "steps_per_s": 1e3 / info["actor_ms_per_step"], "plan_ms": info["plan_ms"],
+                         "actor_step_ms": info["actor_ms_per_step"]})
+            if not args.json:
+                print_row(rows[-1])
     return rows
 
 
@@ -191,8 +205,9 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--length", type=int, default=10)
     parser.add_argument("--rows", default=",".join(ROWS), help=f"row kinds: {', '.join(ROWS)}")
-    parser.add_argument("--compile", default="off,on", help="learner rows with the eager and/or the "
-                        "torch.compile'd target critic (finetune --compile): off, on or off,on")
+    parser.add_argument("--compile", default="off,on", help="rows eager and/or as under finetune "
+                        "--compile (learner: target critic; MPC learner: + the model loss; MPC actor: the "
+                        "planning step and V(s)): off, on or off,on")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     args.threads = [int(t) for t in args.threads.split(",")]
