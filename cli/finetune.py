@@ -185,7 +185,8 @@ def finetune_command(
     (resume state), episodes.h5 (every actor episode, the `collect` log schema),
     metrics.jsonl (episodes, evaluations of the policy mean, learner statistics, model
     errors) and policy.pt (for plan-eval --proposal / collect --policy checkpoint:); with
-    --train-proposal also proposal.pt (the task-agnostic proposal)."""
+    --train-proposal also proposal.pt (the task-agnostic proposal); mpc-* variants also
+    model.pt (the learned model: plan-eval --model, model-eval, transfer --model)."""
     cfg = config_from_options(dict(locals()))
 
     report(finetune(cfg, out, resume=resume, callback=callback))

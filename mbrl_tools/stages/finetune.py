@@ -412,6 +412,7 @@ class FinetuneRun:
         mpo_config = self.config.mpo_config()  # validated by MPOConfig
         paths = {name: self.out / name for name in FILES}
         paths["proposal.pt"] = self.out / "proposal.pt"
+        paths["model.pt"] = self.out / "model.pt"
         self.paths = paths
         blob = self._check_out(resume)
         if warning := bf16_warning(self.config.precision, self.config.device):
@@ -674,6 +675,27 @@ class FinetuneRun:
                                             "env_steps": self.env_steps, "learner_steps": self.learner.steps,
                                             "weights": "the task-agnostic proposal (BC on executed actions)"})
             export_proposal(self.paths["proposal.pt"], self.learner, meta)
+        if self.mpc is not None and getattr(self.learner.models, "model", None) is not None:
+            self._export_model()
+
+    def _export_model(self) -> None:
+        """model.pt: the learner's dynamics model as a `dynamics-model` checkpoint (plan-eval
+        --model, model-eval, transfer --model), with the loss scales its errors are reported on."""
+        from mbrl_tools.models.loading import KIND as MODEL_KIND
+
+        models = self.learner.models
+        state = {k: v.detach().to("cpu", copy=True) for k, v in models.model.state_dict().items()}
+        state["loss_std"] = models.loss_std().detach().to("cpu", copy=True)  # a frozen transfer's refit scales
+        normalizer = {k: state[k].tolist() for k in ("input_mean", "input_std", "output_mean", "output_std",
+                                                     "loss_std")}
+        meta = self._metadata(MODEL_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+                              normalizer=normalizer, architecture=models.model.architecture(),
+                              kinematics_trained=True,
+                              finetune={"run": str(self.out), "variant": self.config.variant,
+                                        "env_steps": self.env_steps, "learner_steps": self.learner.steps,
+                                        "weights": "the learner's dynamics model (frozen: the --model's)"
+                                        if self.config.freeze_model else "the learner's dynamics model"})
+        save_checkpoint(self.paths["model.pt"], meta, {"model": state})
 
     def _checkpoint(self) -> None:
         counters = {"env_steps": self.env_steps, "episodes": self.episodes, "next_index": self.next_index,

@@ -23,6 +23,7 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.models.baselines import NoChange
 from mbrl_tools.models.evaluation import evaluate_models, train_plain_mlp
+from mbrl_tools.models.dynamics_learner import TrainConfig
 from mbrl_tools.models.loading import load_model
 
 
@@ -55,11 +56,23 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
     spec = TaskSpec.from_json(meta["task_spec"])
     episodes = load_episodes(data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})").episodes
     models: dict[str, Any] = {"structured": net, "no-change": NoChange(spec)}
-    steps = int(meta["training"]["step"]) if baseline_steps is None else baseline_steps
+    training = meta.get("training")  # train-model's record; absent for a finetune run's model.pt
+    model_step = training["step"] if training else (meta.get("finetune") or {}).get("learner_steps")
+    untrained_default = training is None and baseline_steps is None and not train_data
+    if training is None and baseline_steps is None and train_data:
+        raise MbrlError(f"{model} was not made by train-model (no step count to match): give --baseline-steps N "
+                        "with --train-data")
+    steps = (int(training["step"]) if training else 0) if baseline_steps is None else baseline_steps
     check_int("plain-MLP baseline steps", steps, 0)
+    if steps > 0 and training is None and not train_data:
+        raise MbrlError(f"{model} was not made by train-model (no training record): give --train-data LOG "
+                        "for the plain-MLP baseline")
     baseline_info = None
     gone = [p["path"] for p in meta.get("parents", []) if not os.path.exists(p["path"])]
-    if steps > 0 and not train_data and baseline_steps is None and gone:
+    if untrained_default:
+        skipped = ("the model was not made by train-model: pass --train-data LOG --baseline-steps N for "
+                   "the plain-MLP baseline")
+    elif steps > 0 and not train_data and baseline_steps is None and gone:
         # The shipped default: its training logs are not shipped; evaluate it, say so, skip the baseline.
         skipped = (f"the model's training log {gone[0]} is not here; pass --train-data LOG for the "
                    "plain-MLP baseline (or --baseline-steps 0 to skip it quietly)")
@@ -73,7 +86,7 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
         else:
             train_eps = training_episodes_of(meta, spec)
             source = "checkpoint training episodes"
-        cfg = meta["training"]["config"]
+        cfg = training["config"] if training else vars(TrainConfig())  # a finetune model: the defaults
         start = time.perf_counter()
         report_step = None if callback is None else (lambda s, loss: callback(s, steps, loss))
         models["plain-mlp"] = train_plain_mlp(spec, train_eps, steps, baseline_hidden, cfg["seq_len"],
@@ -83,7 +96,7 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
                          "episodes": len(train_eps), "seconds": round(time.perf_counter() - start, 1)}
     report = evaluate_models(models, spec, episodes, horizon, windows, seed, device)
     report.update({"model": str(model), "data": [str(p) for p in data], "task": meta["task"],
-                   "model_step": meta["training"]["step"], "plain_mlp_baseline": baseline_info,
+                   "model_step": model_step, "plain_mlp_baseline": baseline_info,
                    "plain_mlp_baseline_skipped": skipped})
     if plot:
         plot_report(report, plot)

@@ -78,6 +78,25 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
     proposal, meta = load_proposal(a / "proposal.pt", spec)
     assert list(proposal.groups) == [g.name for g in spec.proprio_groups]
     assert meta["parents"][0]["kind"] == "run"
+    # model.pt: the learner's model as a dynamics checkpoint, the weights agent.pt holds
+    from mbrl_tools.models.loading import load_model
+
+    model, mmeta = load_model(a / "model.pt", spec)
+    agent = load_checkpoint(a / "agent.pt", "agent")["state"]["learner"]["model"]["model"]
+    for key, value in model.state_dict().items():
+        assert torch.equal(value, agent[key]), key
+    assert mmeta["parents"][0]["kind"] == "run" and mmeta["finetune"]["env_steps"] == 180
+    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
+                          "--baseline-steps", "0")
+    assert code == 0, err
+    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
+                          "--train-data", a / "episodes.h5")
+    assert code == 2 and "give --baseline-steps N with --train-data" in err
+    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
+                          "--train-data", a / "episodes.h5", "--baseline-steps", "2", "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["model_step"] == 45 and report["plain_mlp_baseline"]["steps"] == 2
 
 
 def test_finetune_planner_mppi_plans_and_is_recorded(tmp_path, mbrl):
