@@ -43,6 +43,8 @@ def config_from_options(o: dict) -> FinetuneConfig:
         from mbrl_tools.core.precision import resolve_precision
 
         o["precision"] = resolve_precision("auto", o["device"])
+        if str(o["variant"]).startswith("mpc") and resolve_precision("auto", "cpu") == "fp32":
+            o["precision"] = "fp32"  # MPC actors plan on the CPU, which would emulate bf16
     return FinetuneConfig(
         task=o["task"], variant=o["variant"], steps=o["steps"], seed=o["seed"], episode_steps=o["episode_steps"],
         task_config={k: v for k, v in task_config(None, o["config"]).items()}, epsilon=o["epsilon"],
@@ -133,9 +135,10 @@ def finetune_command(
                                       "of metrics.jsonl (means over those steps)."),
     device: str = typer.Option(_D.device, "--device", "--learner-device", help="Learner device: cpu, cuda, "
                                "cuda:N (the learner runs in this process; actors act on the CPU)."),
-    compile: bool = typer.Option(False, "--compile", help="Evaluate the learner's target critic and the MPC "
-                                 "actor's learned-model planning step under torch.compile (1.3-1.45x per "
-                                 "learner step measured on CPU, about 3x per GTTP model step; a minute or "
+    compile: bool = typer.Option(False, "--compile", help="Evaluate the learner's target critic, the model's "
+                                 "multi-step loss, and the MPC actor's learned-model planning step and value "
+                                 "bootstrap V(s) under torch.compile (1.3-1.45x per learner step measured on "
+                                 "CPU, about 3x per GTTP model step, 1.2x per plan with V(s); a minute or "
                                  "two of compiling at the start; may change on --resume)."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),

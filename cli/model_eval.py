@@ -66,7 +66,7 @@ def model_eval(
     horizon: int = typer.Option(30, "--horizon", help="Open-loop prediction horizon H in control steps."),
     windows: int = typer.Option(2000, "--windows", help="At most this many evaluation windows (sampled with --seed when there are more)."),
     train_data: Optional[list[Path]] = typer.Option(None, "--train-data", help="Logs to train the plain-MLP baseline on (default: the checkpoint's own training episodes, validation episodes excluded)."),
-    baseline_steps: Optional[int] = typer.Option(None, "--baseline-steps", help="Gradient steps of the plain-MLP baseline (default: as many as the checkpoint was trained for); 0 skips it."),
+    baseline_steps: Optional[int] = typer.Option(None, "--baseline-steps", help="Gradient steps of the plain-MLP baseline (default: as many as a train-model checkpoint was trained for; a finetune run's model.pt: skipped unless given, with --train-data); 0 skips it."),
     baseline_hidden: str = typer.Option("256,256", "--baseline-hidden", help="Hidden sizes of the plain-MLP baseline."),
     seed: int = typer.Option(0, "--seed", help="Seed of window sampling and baseline training."),
     json_output: bool = typer.Option(False, "--json", help="Print the full report (every step, every group) as JSON."),

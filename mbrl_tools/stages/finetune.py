@@ -26,6 +26,9 @@ One run lives in one directory:
                     rewritten at every evaluation
     proposal.pt     (--train-proposal) the task-agnostic proposal, a `proposal` checkpoint,
                     rewritten at every evaluation
+    model.pt        (mpc-* with planning) the learner's dynamics model, a `dynamics-model`
+                    checkpoint (plan-eval --model, model-eval, transfer --model), rewritten
+                    at every evaluation after the first learner step
 
 The loop (one in-process actor, the default): run an episode with the latest published
 weights -> append it to episodes.h5 and the replay -> run learner steps until
@@ -69,7 +72,7 @@ import numpy as np
 
 from mbrl_tools.agents.mpo.actor import Actor
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.core.artifacts import load_checkpoint, machine_info, make_metadata, parent_record, save_checkpoint
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
@@ -415,8 +418,10 @@ class FinetuneRun:
         paths["model.pt"] = self.out / "model.pt"
         self.paths = paths
         blob = self._check_out(resume)
-        if warning := bf16_warning(self.config.precision, self.config.device):
-            self.callback("warning", {"message": warning})  # after every refusal: the run goes ahead, slowly
+        # MPC actors plan on the CPU whatever the learner's --device: their bf16 is the CPU's
+        device = "cpu" if self.mpc is not None else self.config.device
+        if warning := bf16_warning(self.config.precision, device):
+            self.callback("warning", {"message": warning})  # after the option and --out checks
         factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
         if self.config.compile and hasattr(self.learner, "enable_compile"):
@@ -549,7 +554,7 @@ class FinetuneRun:
         run.setdefault("resumes", []).append({"env_steps": self.env_steps, "learner_steps": self.learner.steps,
                                               "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
                                               "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                                              "config": self.config.to_json()})
+                                              "machine": machine_info(), "config": self.config.to_json()})
         write_json_atomic(self.paths["run.json"], run)
 
     def _observed(self, episode: Episode) -> Episode:
@@ -675,8 +680,10 @@ class FinetuneRun:
                                             "env_steps": self.env_steps, "learner_steps": self.learner.steps,
                                             "weights": "the task-agnostic proposal (BC on executed actions)"})
             export_proposal(self.paths["proposal.pt"], self.learner, meta)
-        if self.mpc is not None and getattr(self.learner.models, "model", None) is not None:
-            self._export_model()
+        models = getattr(self.learner, "models", None)
+        if (self.mpc is not None and self.config.p_plan and self.learner.steps > 0
+                and getattr(models, "model", None) is not None):
+            self._export_model()  # not at step 0 (a transfer's loss scales are refit on the first batch)
 
     def _export_model(self) -> None:
         """model.pt: the learner's dynamics model as a `dynamics-model` checkpoint (plan-eval
@@ -690,10 +697,11 @@ class FinetuneRun:
                                                      "loss_std")}
         meta = self._metadata(MODEL_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
                               normalizer=normalizer, architecture=models.model.architecture(),
-                              kinematics_trained=True,
+                              kinematics_trained=True, loss_std_refit=list(models.refit_loss_std),
                               finetune={"run": str(self.out), "variant": self.config.variant,
                                         "env_steps": self.env_steps, "learner_steps": self.learner.steps,
-                                        "weights": "the learner's dynamics model (frozen: the --model's)"
+                                        "weights": ("the frozen --model's networks (unchanged), with the loss "
+                                                    "scales and any new kinematics model fitted in this run")
                                         if self.config.freeze_model else "the learner's dynamics model"})
         save_checkpoint(self.paths["model.pt"], meta, {"model": state})
 

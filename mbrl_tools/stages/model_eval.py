@@ -54,8 +54,6 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
     baseline_hidden = check_sizes("plain-MLP baseline hidden", baseline_hidden)
     net, meta = load_model(model, device=device)
     spec = TaskSpec.from_json(meta["task_spec"])
-    episodes = load_episodes(data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})").episodes
-    models: dict[str, Any] = {"structured": net, "no-change": NoChange(spec)}
     training = meta.get("training")  # train-model's record; absent for a finetune run's model.pt
     model_step = training["step"] if training else (meta.get("finetune") or {}).get("learner_steps")
     untrained_default = training is None and baseline_steps is None and not train_data
@@ -67,6 +65,8 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
     if steps > 0 and training is None and not train_data:
         raise MbrlError(f"{model} was not made by train-model (no training record): give --train-data LOG "
                         "for the plain-MLP baseline")
+    episodes = load_episodes(data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})").episodes
+    models: dict[str, Any] = {"structured": net, "no-change": NoChange(spec)}
     baseline_info = None
     gone = [p["path"] for p in meta.get("parents", []) if not os.path.exists(p["path"])]
     if untrained_default:

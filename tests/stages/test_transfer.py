@@ -77,6 +77,14 @@ def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
     assert [r["learner_steps"] for r in learner][:3] == [5, 10, 15]
     episodes = [r for r in read_metrics(runs["frozen"] / "metrics.jsonl") if r["kind"] == "episode"]
     assert episodes[-1]["proposal_weight"] == 0.0
+    # model.pt: the frozen networks as a dynamics checkpoint that plan-eval / model-eval / transfer load
+    from mbrl_tools.models.loading import load_model
+
+    exported, meta = load_model(runs["frozen"] / "model.pt")
+    for k, v in _carried(start).items():
+        assert torch.equal(exported.state_dict()[k], v), k
+    assert meta["finetune"]["learner_steps"] == steps and meta["loss_std_refit"] == []
+    assert "frozen --model" in meta["finetune"]["weights"] and meta["transfer"] == record
 
 
 def test_lineage_in_run_json(mbrl, source, tmp_path):
@@ -120,6 +128,7 @@ def test_mpo_bc_with_proposal_transfer_does_not_plan(mbrl, source, tmp_path):
     assert LogFile(out / "episodes.h5").metadata["policy"] == "mpo-actor:mpo-bc"  # the variant it stands for
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert all(r["planner_steps"] == 0 for r in episodes)
+    assert not (out / "model.pt").exists()  # its (unused) model is not exported as if it planned
 
 
 def test_walking_model_plans_on_gttp_through_the_targets_integrator(mbrl, source, tmp_path):
