@@ -37,8 +37,10 @@ def package_versions() -> dict[str, str]:
 
 
 def machine_info() -> dict[str, Any]:
-    """The CPU that made an artifact: model name, torch's vector ISA (when torch is loaded), cores."""
-    info: dict[str, Any] = {"cpu": _cpu_model(), "cores": os.cpu_count()}
+    """The CPU that made an artifact: model name, torch's vector ISA (when torch is loaded), cores
+    (and those this process may run on)."""
+    usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    info: dict[str, Any] = {"cpu": _cpu_model(), "cores": os.cpu_count(), "usable_cores": usable}
     if "torch" in sys.modules:
         from mbrl_tools.core.precision import cpu_isa
 

@@ -47,6 +47,7 @@ def test_train_writes_checkpoint_with_metadata_and_loss_decreases(mbrl, tiny_log
     import torch
 
     assert meta["machine"]["cores"] == os.cpu_count() and meta["machine"]["cpu"]
+    assert 1 <= meta["machine"]["usable_cores"] <= os.cpu_count()
     assert meta["machine"]["isa"].startswith(torch.backends.cpu.get_cpu_capability())
     history = meta["training"]["history"]
     assert [h["step"] for h in history] == [10, 20, 30, 40]
