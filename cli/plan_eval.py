@@ -169,9 +169,10 @@ def plan_eval(
         sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
                       proposal=_proposals(proposal))
         rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
-    from mbrl_tools.core.precision import bf16_warning, resolve_precision as _resolve
+    from mbrl_tools.core.precision import bf16_warning
 
-    if model != "ground-truth" and (warning := bf16_warning(_resolve(precision, base.device), base.device)):
+    # (auto never resolves to bf16 where bf16 is emulated: only the explicit request warns)
+    if model != "ground-truth" and (warning := bf16_warning(precision, base.device)):
         typer.echo(warning, err=True)  # every row was built: the work goes ahead, only slowly
     with OutputLock(json_path):
         for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten

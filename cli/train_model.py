@@ -55,9 +55,9 @@ def train_model_command(
                          seed=seed, integration_scheme=integration, precision=precision, compile=compile)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
-    from mbrl_tools.core.precision import bf16_warning, resolve_precision
+    from mbrl_tools.core.precision import bf16_warning
 
-    if precision in ("bf16", "auto") and (warning := bf16_warning(resolve_precision(precision, device), device)):
+    if warning := bf16_warning(precision, device):  # (auto never picks an emulated bf16)
         typer.echo(warning, err=True)
     with training_progress(f"train-model {task}", steps, "train_loss", "validation_loss") as callback:
         result = train_model(spec, paths, out, config, resume=resume, force=force, device=device,

@@ -689,12 +689,12 @@ class FinetuneRun:
         """model.pt: the learner's dynamics model as a `dynamics-model` checkpoint (plan-eval
         --model, model-eval, transfer --model), with the loss scales its errors are reported on."""
         from mbrl_tools.models.loading import KIND as MODEL_KIND
+        from mbrl_tools.models.normalizer import Normalizer
 
         models = self.learner.models
         state = {k: v.detach().to("cpu", copy=True) for k, v in models.model.state_dict().items()}
         state["loss_std"] = models.loss_std().detach().to("cpu", copy=True)  # a frozen transfer's refit scales
-        normalizer = {k: state[k].tolist() for k in ("input_mean", "input_std", "output_mean", "output_std",
-                                                     "loss_std")}
+        normalizer = Normalizer(**{f.name: state[f.name].numpy() for f in fields(Normalizer)}).to_json()
         meta = self._metadata(MODEL_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
                               normalizer=normalizer, architecture=models.model.architecture(),
                               kinematics_trained=True, loss_std_refit=list(models.refit_loss_std),
