@@ -108,7 +108,7 @@ def plan_eval(
                                                "rows (default: the budget's, 1 or 0.5,1,2); a comma list is swept, "
                                                "best per row.", show_default=False),
     precision: str = typer.Option("fp32", "--precision", help="Learned-model network precision: fp32 (default; "
-                                  "reproduces earlier results), bf16, or auto (bf16 where the CPU has AMX-BF16)."),
+                                  "reproduces earlier results), bf16, or auto (bf16 where it measured faster on this CPU: `mbrl doctor`)."),
     compile: bool = typer.Option(False, "--compile", help="torch.compile the learned-model step (seconds of "
                                  "warm-up per worker process)."),
     device: str = typer.Option("cpu", "--device", help="Where learned models and their proposals run: cpu, "

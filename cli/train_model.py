@@ -33,7 +33,7 @@ def train_model_command(
     force: bool = typer.Option(False, "--force", help="Replace an existing --out checkpoint (a fresh run)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
     precision: str = typer.Option("fp32", "--precision", help="fp32 (default, reproducible), bf16 (autocast, fp32 "
-                                  "weights and optimiser), or auto (bf16 where the CPU has AMX-BF16 or the GPU bf16)."),
+                                  "weights and optimiser), or auto (bf16 where it measured faster on this CPU, or the GPU has bf16: `mbrl doctor`)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
     compile: bool = typer.Option(False, "--compile", help="Run the multi-step loss (forward and backward) under "
                                  "torch.compile: 1.45x per step measured on CPU (Ant, 256-256, batch 256, bf16); "

@@ -1,8 +1,11 @@
 import os
+import tempfile
 
 import pytest
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+# `auto` precision's per-machine cache (mbrl_tools/core/precision.py): the tests' own, never the user's
+os.environ["MBRL_TOOLS_CACHE_DIR"] = tempfile.mkdtemp(prefix="mbrl-tools-test-cache-")
 
 try:  # tests run two per core pair (pytest -n 2): one intra-op thread each avoids oversubscription
     import torch

@@ -22,6 +22,7 @@ from typing import Any
 
 from mbrl_tools import __version__
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.machine import cpu_model as _cpu_model
 
 _PACKAGES = ("numpy", "torch", "mujoco", "dm-control", "h5py", "mbrl-tools")
 
@@ -38,27 +39,19 @@ def package_versions() -> dict[str, str]:
 
 def machine_info() -> dict[str, Any]:
     """The CPU that made an artifact: model name, torch's vector ISA (when torch is loaded), cores
-    (and those this process may run on)."""
+    (and those this process may run on), and (when torch is loaded) the one-thread fp32/bf16
+    matmul rates `auto` precision was decided by on this machine and its pick
+    (`precision.auto_decision`: cached per machine, measured at first use)."""
     usable = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     info: dict[str, Any] = {"cpu": _cpu_model(), "cores": os.cpu_count(), "usable_cores": usable}
     if "torch" in sys.modules:
-        from mbrl_tools.core.precision import cpu_isa
+        from mbrl_tools.core.precision import auto_decision, cpu_isa
 
         info["isa"] = cpu_isa()
+        auto = auto_decision()
+        info["matmul_gflops"] = {"fp32": auto.fp32_gflops, "bf16": auto.bf16_gflops}
+        info["auto_precision"] = auto.precision
     return info
-
-
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    import platform
-
-    return platform.processor() or platform.machine()
 
 
 def code_version() -> str:

@@ -72,13 +72,14 @@ def test_bf16_on_a_cpu_without_native_bf16_is_warned_about(monkeypatch, flags, w
     from mbrl_tools.core import precision
 
     monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
+    monkeypatch.setattr(precision, "measure_rates", lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0})
     message = precision.bf16_warning("bf16", "cpu")
     assert (message is not None) == warns
     if warns:
         assert "\n" not in message and "fp32" in message and message.startswith("warning:")
     assert precision.bf16_warning("fp32", "cpu") is None
     assert precision.bf16_warning("bf16", "cuda") is None
-    assert precision.resolve_precision("auto", "cpu") == ("bf16" if "amx_bf16" in flags else "fp32")
+    assert precision.resolve_precision("auto", "cpu") == ("fp32" if warns else "bf16")  # bf16 2x faster, if native
 
 
 def test_precision_is_validated_and_auto_resolves():

@@ -342,6 +342,8 @@ def test_cli_precision_auto_is_decided_by_the_cpu_and_recorded(tmp_path, mbrl, m
     from mbrl_tools.core import precision as module
 
     monkeypatch.setattr(module, "cpu_flags", lambda: frozenset(flags))
+    # auto is measured (bf16 2x faster here, as on an AMX CPU); the flag check still guards against emulated bf16
+    monkeypatch.setattr(module, "measure_rates", lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0})
     code, _, err = mbrl("finetune", *TINY, "--steps", "50", "--precision", precision, "--out", tmp_path / "run")
     assert code == 0
     assert json.loads((tmp_path / "run" / "run.json").read_text())["config"]["precision"] == recorded
