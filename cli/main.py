@@ -33,7 +33,7 @@ app = typer.Typer(
 
 _STAGES = ("tasks", "collect", "data", "poses", "train_model", "model_eval",
            "train_proposal", "plan_eval", "finetune", "transfer", "transfer_compare", "plot", "runs_table",
-           "video", "report", "export")
+           "video", "report", "export", "doctor")
 
 for _stage in _STAGES:
     try:
