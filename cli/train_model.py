@@ -35,6 +35,8 @@ def train_model_command(
     precision: str = typer.Option("fp32", "--precision", help="fp32 (default, reproducible), bf16 (autocast, fp32 "
                                   "weights and optimiser), or auto (bf16 where it measured faster on this CPU, or the GPU has bf16: `mbrl doctor`)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
+    activation: str = typer.Option("elu", "--activation", help="The group MLPs' activation: elu (default, the "
+                                   "paper's), silu, relu, gelu or tanh; recorded in the checkpoint's architecture."),
     compile: bool = typer.Option(False, "--compile", help="Run the multi-step loss (forward and backward) under "
                                  "torch.compile: 1.45x per step measured on CPU (Ant, 256-256, batch 256, bf16); "
                                  "about a minute of compiling first; eager, with a warning, where compiling "
@@ -52,7 +54,8 @@ def train_model_command(
     config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
                          learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
                          validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
-                         seed=seed, integration_scheme=integration, precision=precision, compile=compile)
+                         seed=seed, integration_scheme=integration, precision=precision, compile=compile,
+                         activation=activation)
     spec = make_task(task).spec
     paths = list(data) + list(extra_data or [])
     from mbrl_tools.core.precision import bf16_warning

@@ -21,6 +21,7 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from mbrl_tools.core.activations import check_activation
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.integration import DEFAULT_SCHEME, is_gttp, task_integrators
 from mbrl_tools.models.kinematics_model import KinematicsModel
@@ -36,9 +37,10 @@ class StructuredDynamics(nn.Module):
 
     def __init__(self, spec: TaskSpec, normalizer: Normalizer, hidden: Sequence[int] = (256, 256),
                  stochastic: bool = False, integration_scheme: str = DEFAULT_SCHEME,
-                 kinematics_hidden: Sequence[int] | None = None):
+                 kinematics_hidden: Sequence[int] | None = None, activation: str = "elu"):
         super().__init__()
         self.spec, self.layout = spec, ObsLayout.from_spec(spec)
+        self.activation = check_activation(activation)  # of the group MLPs (the kinematics model keeps ELU)
         self.dt = float(spec.control_dt)
         self.hidden, self.stochastic = tuple(int(h) for h in hidden), bool(stochastic)
         roles = embodiment_groups(spec)
@@ -54,7 +56,8 @@ class StructuredDynamics(nn.Module):
         self.integrators = task_integrators(spec, integration_scheme, self.kinematics)
         p, nu = self.layout.proprio_size, spec.action_size
         sizes = [g.size for g in self.layout.proprio_groups]
-        self.net = GroupMLP(p + nu, [2 * s for s in sizes] if stochastic else sizes, self.hidden)
+        self.net = GroupMLP(p + nu, [2 * s for s in sizes] if stochastic else sizes, self.hidden,
+                            activation=self.activation)
         for name, value in normalizer.tensors().items():
             self.register_buffer(name, value)
         self.register_buffer("q_index", torch.as_tensor(self.layout.index(roles.joint_angles)), persistent=False)
@@ -76,7 +79,7 @@ class StructuredDynamics(nn.Module):
     def architecture(self) -> dict:
         arch = {"class": "StructuredDynamics", "hidden": list(self.hidden), "stochastic": self.stochastic,
                 "integration_scheme": self.integration_scheme,
-                "groups": [g.name for g in self.layout.proprio_groups], "activation": "elu"}
+                "groups": [g.name for g in self.layout.proprio_groups], "activation": self.activation}
         if self.kinematics is not None:
             arch["kinematics_hidden"] = list(self.kinematics_hidden)
         return arch

@@ -26,6 +26,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import torch
 
+from mbrl_tools.core.activations import check_activation
 from mbrl_tools.core.artifacts import make_metadata, parent_record, save_checkpoint
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import load_episodes
@@ -64,12 +65,14 @@ class TrainConfig:
     kinematics_learning_rate: float = 1e-4
     precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/precision.py)
     compile: bool = False  # the multi-step loss (forward and backward) under torch.compile; may change on resume
+    activation: str = "elu"  # of the group MLPs: core.activations.ACTIVATIONS (ELU: the paper's)
 
     def __post_init__(self) -> None:
         for name, minimum in (("steps", 1), ("seq_len", 2), ("batch_size", 1), ("ensemble", 1),
                               ("validation_windows", 1), ("eval_every", 1), ("patience", 0), ("seed", 0)):
             check_int(f"model training {name}", getattr(self, name), minimum)
         self.hidden = check_sizes("model training hidden", self.hidden)
+        check_activation(self.activation)
         for name in ("learning_rate", "kinematics_learning_rate"):
             check_number(f"model training {name}", getattr(self, name), 0.0, low_open=True)
         check_number("model training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True)
@@ -80,7 +83,7 @@ class TrainConfig:
     def architecture(self) -> dict[str, Any]:
         return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
                 "hidden": list(self.hidden), "stochastic": self.stochastic, "ensemble": self.ensemble,
-                "integration_scheme": self.integration_scheme, "activation": "elu"}
+                "integration_scheme": self.integration_scheme, "activation": self.activation}
 
 
 @dataclass

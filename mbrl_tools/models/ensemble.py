@@ -24,12 +24,12 @@ from mbrl_tools.models.normalizer import Normalizer
 class Ensemble(nn.Module):
     def __init__(self, spec: TaskSpec, normalizer: Normalizer, size: int, hidden: Sequence[int] = (256, 256),
                  stochastic: bool = True, integration_scheme: str = "midpoint",
-                 kinematics_hidden: Sequence[int] | None = None):
+                 kinematics_hidden: Sequence[int] | None = None, activation: str = "elu"):
         super().__init__()
         if size < 1:
             raise ValueError("ensemble size must be >= 1")
         self.members = nn.ModuleList(
-            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme, kinematics_hidden)
+            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme, kinematics_hidden, activation)
             for _ in range(size))
         self.spec, self.layout = spec, self.members[0].layout
         # GTTP: one kinematics model shared by all members (it is deterministic and exact-able).

@@ -16,7 +16,8 @@ no dicts of views and no `nn.Module` dispatch on the hot path.
   state integration, task observations and rewards are fp32.
 * fp32: the same operations as `StructuredDynamics.step` (within 1e-5, not bit-equal:
   the output bias is folded into the fp32 de-normalisation).
-* `compile=True` wraps the step in `torch.compile` (inductor fuses the ELUs and the
+* The activation is the model's (`train-model --activation`, ELU by default), by name.
+* `compile=True` wraps the step in `torch.compile` (inductor fuses the activations and the
   elementwise tail into generated loops); it is lazy (the first call of each batch shape
   compiles, seconds) and falls back to eager with a warning where compiling fails.
 
@@ -35,7 +36,7 @@ import torch
 
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.integration import WalkingIntegrator
-from mbrl_tools.core.activations import elu  # noqa: F401 (re-exported: the fused step's activation)
+from mbrl_tools.core.activations import activation_fn, elu  # noqa: F401 (elu re-exported: the default activation)
 from mbrl_tools.core.precision import compute_dtype
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
@@ -89,6 +90,7 @@ class FusedStep:
         for integ in m.integrators:
             self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
         self.layout = m.layout
+        self.activation = net.activation_name
         self._watched = list(m.parameters()) + list(m.buffers())
         self._key = self._weights_key()
 
@@ -106,7 +108,7 @@ class FusedStep:
         return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),
                 tuple(b for _, b in self.hidden), self.out_w, self.out_index, self.scale, self.offset,
                 self.q_index, self.qd_index, self.dt, self.p, self.groups, self.h0, self.width,
-                tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task))
+                tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task), self.activation)
 
     def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self._fn(obs, actions, *self.params())
@@ -187,32 +189,35 @@ def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> 
 RECOMPILE_LIMIT = 64
 
 
-def _bias_elu(y: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """elu(y + b) in fp32, back in y's dtype (traced code: one generated loop)."""
-    return elu(y.float() + b.float()).to(y.dtype)
+def _bias_act(y: torch.Tensor, b: torch.Tensor, act) -> torch.Tensor:
+    """act(y + b) in fp32, back in y's dtype (traced code: one generated loop)."""
+    return act(y.float() + b.float()).to(y.dtype)
 
 
 def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w, out_index, scale, offset,
-               q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple) -> torch.Tensor:
-    """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op)."""
+               q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple,
+               activation: str = "elu") -> torch.Tensor:
+    """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op).
+    `activation` (a name: a constant of the compiled graph) is the model's (`GroupMLP.activation_name`)."""
     from mbrl_tools.models.integration import rotate_by_rate_inverse
 
     batch = obs.shape[0]
+    act = activation_fn(activation)
     proprio = obs[:, :p]
     x = (torch.cat([proprio, actions], dim=1) - in_mean) / in_std
     if torch.compiler.is_compiling():
-        # traced: bias + ELU (in fp32) + cast become one loop after each library matmul,
+        # traced: bias + activation (in fp32) + cast become one loop after each library matmul,
         # and the first one writes the [G, B, h0] layout the bmm reads contiguously
-        h = _bias_elu(torch.mm(x.to(w0.dtype), w0), b0)
+        h = _bias_act(torch.mm(x.to(w0.dtype), w0), b0, act)
         h = h.view(batch, groups, h0).transpose(0, 1).contiguous()
         for w, b in zip(hidden_w, hidden_b):
-            h = _bias_elu(torch.bmm(h, w), b)
+            h = _bias_act(torch.bmm(h, w), b, act)
         y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
     else:
-        h = elu(torch.addmm(b0, x.to(w0.dtype), w0))
+        h = act(torch.addmm(b0, x.to(w0.dtype), w0))
         h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
         for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
-            h = elu(torch.bmm(h, w).add_(b))
+            h = act(torch.bmm(h, w).add_(b))
         y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
     y = y.index_select(1, out_index).float()
     nxt = proprio + (y * scale + offset)

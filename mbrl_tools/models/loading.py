@@ -34,9 +34,10 @@ def build_model(spec: TaskSpec, normalizer: Normalizer, architecture: dict[str, 
     size = int(architecture.get("ensemble", 1))
     kin_hidden = architecture.get("kinematics_hidden")
     kin_hidden = None if kin_hidden is None else tuple(kin_hidden)
+    activation = architecture.get("activation", "elu")  # checkpoints before issue 25 have no key: ELU
     if architecture.get("class", "StructuredDynamics") == "Ensemble" or size > 1:
-        return Ensemble(spec, normalizer, size, hidden, stochastic, scheme, kin_hidden)
-    return StructuredDynamics(spec, normalizer, hidden, stochastic, scheme, kin_hidden)
+        return Ensemble(spec, normalizer, size, hidden, stochastic, scheme, kin_hidden, activation)
+    return StructuredDynamics(spec, normalizer, hidden, stochastic, scheme, kin_hidden, activation)
 
 
 def check_spec(path: str | os.PathLike, trained: TaskSpec, trained_task: str, target: TaskSpec) -> None:
@@ -65,7 +66,7 @@ def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
             raise ValueError("non-finite normaliser statistics")
         model = build_model(trained, normalizer, meta["architecture"])
         model.load_state_dict(blob["state"]["model"])
-    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+    except (KeyError, TypeError, ValueError, RuntimeError, MbrlError) as exc:  # MbrlError: e.g. its activation
         reason = " ".join(str(exc).split())[:200]
         raise MbrlError(f"{path}: damaged dynamics checkpoint, weights or metadata do not fit its "
                         f"architecture ({type(exc).__name__}: {reason})") from None

@@ -17,6 +17,8 @@ from typing import Sequence
 import torch
 from torch import nn
 
+from mbrl_tools.core.activations import activation_module
+
 
 def _uniform(shape: Sequence[int], fan_in: int, scale: float = 1.0) -> nn.Parameter:
     bound = scale / math.sqrt(fan_in)
@@ -24,10 +26,11 @@ def _uniform(shape: Sequence[int], fan_in: int, scale: float = 1.0) -> nn.Parame
 
 
 class GroupMLP(nn.Module):
-    """G MLPs with a shared input [B, in]; outputs concatenated in group order [B, sum(out)]."""
+    """G MLPs with a shared input [B, in]; outputs concatenated in group order [B, sum(out)];
+    `activation` one of `core.activations.ACTIVATIONS` (ELU, the paper's, by default)."""
 
     def __init__(self, in_size: int, out_sizes: Sequence[int], hidden: Sequence[int],
-                 output_scale: float = 0.1):
+                 output_scale: float = 0.1, activation: str = "elu"):
         super().__init__()
         if not hidden:
             raise ValueError("GroupMLP needs at least one hidden layer")
@@ -51,7 +54,8 @@ class GroupMLP(nn.Module):
         self.out_b = nn.Parameter(out_b * mask)
         index = [i * width + j for i, o in enumerate(self.out_sizes) for j in range(o)]
         self.register_buffer("out_index", torch.tensor(index, dtype=torch.long), persistent=False)
-        self.activation = nn.ELU()
+        self.activation_name = activation
+        self.activation = activation_module(activation)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         batch = x.shape[0]
@@ -78,12 +82,12 @@ class GroupMLP(nn.Module):
             first = nn.Linear(self.in_size, h0)
             first.weight.copy_(self.first_w[:, i * h0:(i + 1) * h0].T)
             first.bias.copy_(self.first_b[i * h0:(i + 1) * h0])
-            layers += [first, nn.ELU()]
+            layers += [first, activation_module(self.activation_name)]
             for w, b in zip(self.hidden_w, self.hidden_b):
                 lin = nn.Linear(w.shape[1], w.shape[2])
                 lin.weight.copy_(w[i].T)
                 lin.bias.copy_(b[i, 0])
-                layers += [lin, nn.ELU()]
+                layers += [lin, activation_module(self.activation_name)]
             out = nn.Linear(self.hidden[-1], o)
             out.weight.copy_(self.out_w[i, :, :o].T)
             out.bias.copy_(self.out_b[i, 0, :o])

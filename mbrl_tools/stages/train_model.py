@@ -33,6 +33,6 @@ def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: st
             # the learning rates too: the optimiser's saved state would silently keep the old one
             fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
                         "validation_fraction", "integration_scheme", "learning_rate",
-                        "kinematics_learning_rate"))
+                        "kinematics_learning_rate", "activation"), added_later={"activation": "elu"})
         trainer = Trainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is

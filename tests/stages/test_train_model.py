@@ -269,3 +269,25 @@ def test_compiled_training_matches_eager_training(mbrl, tiny_log, tmp_path):
     assert mbrl(*base, "--out", tmp_path / "e.pt")[0] == 0
     c, e = (load_checkpoint(tmp_path / f, "dynamics-model")["metadata"]["training"]["history"] for f in ("c.pt", "e.pt"))
     assert c[-1]["validation_loss"] == pytest.approx(e[-1]["validation_loss"], rel=1e-4)
+
+
+def test_activation_option_is_recorded_and_kept_on_resume(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "silu.pt"
+    args = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+            "--validation-fraction", "0.34", *TINY]
+    code, _, err = mbrl(*args, "--steps", "10", "--activation", "silu")
+    assert code == 0, err
+    assert load_checkpoint(out, "dynamics-model")["metadata"]["architecture"]["activation"] == "silu"
+    from mbrl_tools.models.loading import load_model
+
+    assert load_model(out)[0].net.activation_name == "silu"
+    code, _, err = mbrl(*args, "--steps", "20", "--resume", "--activation", "relu")
+    assert code == 2 and "cannot resume with activation='relu'; the checkpoint used 'silu'" in err
+
+
+def test_unknown_activation_is_refused_before_any_work(mbrl, tiny_log, tmp_path):
+    out = tmp_path / "m.pt"
+    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
+                        "--steps", "10", "--activation", "swish", *TINY)
+    assert code == 2 and err.startswith("error: activation must be one of elu, silu") and err.count("\n") == 1
+    assert not out.exists()
