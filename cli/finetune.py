@@ -75,13 +75,16 @@ def finetune_command(
     steps: int = typer.Option(_D.steps, "--steps", help="Environment steps to run to, counting those before a "
                               "--resume; the episode in progress when they are reached is finished."),
     out: Optional[Path] = typer.Option(None, "--out", help="Run directory (" + ", ".join(FILES) + "); default "
-                                       "runs/TASK-VARIANT-seedSEED. Refused if it exists, unless --resume."),
+                                       "runs/TASK-VARIANT-seedSEED. Refused if it exists, unless --resume or --force; one "
+                                       "run at a time writes it (a second is refused)."),
     seed: int = typer.Option(_D.seed, "--seed", help="Seed of everything: network init, learner and replay "
                              "sampling, episode i's start and action noise (derived from (seed, i))."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (an "
                                 "episode boundary), bit-for-bit for one actor: what was written after it is "
                                 "dropped and runs again. Same task, variant and options; only --steps, --actors, "
                                 "--device, --compile, --ray, --actor-cpus and --checkpoint-every may change."),
+    force: bool = typer.Option(False, "--force", help="Start over: delete the run in --out (only a run's own "
+                               "files; anything else there is refused) and run it fresh. Not with --resume."),
     epsilon: float = typer.Option(_M.epsilon, "--epsilon", help="MPO E-step KL bound ε (paper sweeps 0.1, 0.5)."),
     epsilon_mean: float = typer.Option(_M.epsilon_mean, "--epsilon-mean", help="Per-dimension KL bound ε_μ on "
                                        "the policy mean (paper sweeps 5e-4..1e-2)."),
@@ -192,7 +195,7 @@ def finetune_command(
     model.pt (the learned model: plan-eval --model, model-eval, transfer --model)."""
     cfg = config_from_options(dict(locals()))
 
-    report(finetune(cfg, out, resume=resume, callback=callback))
+    report(finetune(cfg, out, resume=resume, callback=callback, force=force))
 
 
 def callback(kind: str, record: dict) -> None:

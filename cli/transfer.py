@@ -11,7 +11,7 @@ import typer
 from cli.finetune import callback, config_from_options, finetune_command, report
 from mbrl_tools.stages.transfer import DEFAULT_ANNEAL_STEPS, OWNED, transfer
 
-_OWN = set(OWNED) | {"variant"}
+_OWN = set(OWNED) | {"variant", "force"}  # (a transfer run is started over by removing its directory)
 
 
 def transfer_command(

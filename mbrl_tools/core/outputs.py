@@ -129,7 +129,10 @@ class OutputLock:
     """An exclusive lock (fcntl.flock on `F.lock`) held while one process writes `F`.
 
     A second writer of the same artifact is refused in one line instead of both running;
-    the lock dies with its process (no stale locks after a kill).
+    the lock dies with its process (no stale locks after a kill). `F` may be a directory
+    (a finetune run): the lock file is `.F.lock` beside it either way. Not re-entrant: a
+    stage that calls another stage on the same output passes the lock on (see
+    `finetune.finetune` / `transfer`), so that two writers in one process are refused too.
     """
 
     def __init__(self, path: str | Path):
@@ -141,19 +144,32 @@ class OutputLock:
         import fcntl
         import os
 
-        try:
-            self.lock_path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.lock_path, os.O_CREAT | os.O_RDWR, 0o644)
-        except OSError as exc:
-            raise MbrlError(f"{self.path}: cannot write there ({exc.strerror})") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError:
+        for _ in range(100):
+            try:
+                self.lock_path.parent.mkdir(parents=True, exist_ok=True)
+                fd = os.open(self.lock_path, os.O_CREAT | os.O_RDWR, 0o644)
+            except OSError as exc:
+                raise MbrlError(f"{self.path}: cannot write there ({exc.strerror})") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:
+                os.close(fd)
+                raise MbrlError(f"{self.path}: another mbrl process is writing it; wait for it to finish "
+                                "or choose another --out") from None
+            # The holder unlinks the lock file as it leaves: a file opened just before that
+            # unlink is locked "successfully" but is no longer the one a third process would
+            # lock. Only a lock on the file that is still at lock_path counts.
+            try:
+                current = os.stat(self.lock_path)
+            except FileNotFoundError:
+                current = None
+            mine = os.fstat(fd)
+            if current is not None and (current.st_dev, current.st_ino) == (mine.st_dev, mine.st_ino):
+                self._fd = fd
+                return self
             os.close(fd)
-            raise MbrlError(f"{self.path}: another mbrl process is writing it; wait for it to finish "
-                            "or choose another --out") from None
-        self._fd = fd
-        return self
+        raise MbrlError(f"{self.path}: its lock file {self.lock_path} keeps being replaced; "
+                        "is another mbrl process starting and stopping on it?")
 
     def __exit__(self, *exc: Any) -> None:
         import os

@@ -62,6 +62,7 @@ import datetime as _dt
 import json
 import math
 import os
+import shutil
 import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
@@ -78,6 +79,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.precision import bf16_warning
 from mbrl_tools.envs.registry import default_planner_temperature, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
@@ -87,6 +89,9 @@ RUN_KIND = "run"
 AGENT_KIND = "agent"
 POLICY_KIND = "proposal"  # what load_proposal (plan-eval --proposal, collect checkpoint:) accepts
 FILES = ("run.json", "agent.pt", "episodes.h5", "metrics.jsonl", "policy.pt")
+# What a run directory may hold besides FILES: what --force deletes (anything else there is
+# not the run's, and --force refuses to delete it)
+RUN_EXTRAS = ("proposal.pt", "model.pt", "snapshots")
 
 # β of mpo-bc when --bc-weight is not given. The paper tuned β per task over
 # {0.001, 0.01, 0.1, 1} and does not list the winners. Without a planner (p_plan = 0) the
@@ -383,12 +388,14 @@ class FinetuneRun:
 
     def __init__(self, config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
                  learner_factory: LearnerFactory | None = None, callback: Callback | None = None,
-                 extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = ()):
+                 extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = (),
+                 force: bool = False):
         """`extra_metadata`: more run.json keys (transfer's lineage); `prepared`: files a calling
-        stage already wrote into a fresh `out` (transfer's adapted model), not a reason to refuse it."""
+        stage already wrote into a fresh `out` (transfer's adapted model), not a reason to refuse it;
+        `force`: start an existing run over (its files deleted). The caller holds `out`'s OutputLock."""
         validate(config)
-        self.extra_metadata, self.prepared = dict(extra_metadata or {}), tuple(prepared)
-        self.out = Path(out) if out is not None else Path("runs") / f"{config.task}-{config.variant}-seed{config.seed}"
+        self.extra_metadata, self.prepared, self.force = dict(extra_metadata or {}), tuple(prepared), force
+        self.out = Path(out) if out is not None else default_out(config)
         self.callback = callback or (lambda kind, record: None)
         task = cached_task(config.task, config.full_task_config())  # unknown task / bad task option: refused here
         self.spec = task.spec
@@ -417,7 +424,7 @@ class FinetuneRun:
         paths["proposal.pt"] = self.out / "proposal.pt"
         paths["model.pt"] = self.out / "model.pt"
         self.paths = paths
-        blob = self._check_out(resume)
+        blob = self._check_out(resume, force)
         # MPC actors plan on the CPU whatever the learner's --device: their bf16 is the CPU's
         device = "cpu" if self.mpc is not None else self.config.device
         if warning := bf16_warning(self.config.precision, device):
@@ -467,12 +474,22 @@ class FinetuneRun:
                              config=self.config.to_json(), mpo_config=self.config.mpo_config().to_json(),
                              p_plan=self.config.p_plan, files=list(FILES), **self.extra_metadata)
 
-    def _check_out(self, resume: bool) -> dict[str, Any] | None:
-        """The checkpoint to resume from (None: a fresh run), after checking it fits."""
+    def _check_out(self, resume: bool, force: bool = False) -> dict[str, Any] | None:
+        """The checkpoint to resume from (None: a fresh run), after checking it fits.
+
+        Never deletes a run's data unasked: a --resume whose agent.pt is missing is started
+        again in place only when no episode was logged yet (killed before its first checkpoint);
+        with episodes, or an unreadable agent.pt, it is refused and --force is the way to start over."""
+        if resume and force:
+            raise MbrlError("--resume and --force exclude each other: --resume continues the run in --out, "
+                            "--force deletes it and starts over")
         if not resume:
             if self.out.exists() and not (self.out.is_dir() and self.prepared
                                           and {p.name for p in self.out.iterdir()} <= set(self.prepared)):
-                raise MbrlError(f"{self.out} exists; pass --resume to continue it or choose another --out")
+                if not force:
+                    raise MbrlError(f"{self.out} exists; pass --resume to continue it, --force to delete it and "
+                                    "start over, or choose another --out")
+                self._delete_run()
             return None
         run_json = self.paths["run.json"]
         if not run_json.exists():
@@ -493,9 +510,53 @@ class FinetuneRun:
             if old["config"].get(key) != value:
                 raise MbrlError(f"{self.out}: cannot resume with {key}={value!r}; the run used "
                                 f"{old['config'].get(key)!r}")
-        if not self.paths["agent.pt"].exists():
-            return {}  # killed before its first checkpoint: start it again in place
-        return load_checkpoint(self.paths["agent.pt"], AGENT_KIND)
+        agent = self.paths["agent.pt"]
+        if not os.path.lexists(agent):
+            logged = self._logged_episodes()
+            if logged == "0 episodes":
+                return {}  # killed before its first checkpoint: start it again in place
+            raise MbrlError(f"{self.out}: cannot resume, agent.pt is missing but episodes.h5 holds {logged} "
+                            f"(also there: {self._contents()}); starting over would delete them: restore "
+                            "agent.pt, or pass --force instead of --resume to delete the run and start over")
+        try:
+            return load_checkpoint(agent, AGENT_KIND)
+        except MbrlError as exc:  # unreadable, damaged, a broken link: the run's state is not there
+            reason = str(exc) if agent.exists() else f"{agent}: a broken symlink (or a symlink loop)"
+            raise MbrlError(f"{reason}; {self.out} cannot be resumed without it (also there: {self._contents()}): "
+                            "restore agent.pt, or pass --force instead of --resume to delete the run and start "
+                            "over") from None
+
+    def _logged_episodes(self) -> str:
+        """How many complete episodes episodes.h5 holds, in words ("0 episodes" also when absent)."""
+        path = self.paths["episodes.h5"]
+        if not os.path.lexists(path):
+            return "0 episodes"
+        try:
+            return f"{len(LogFile(path))} episodes"
+        except Exception:  # noqa: BLE001 - a log cut short or damaged: still not ours to delete
+            return f"an unreadable log ({path.stat().st_size if path.exists() else 0} bytes)"
+
+    def _contents(self) -> str:
+        return ", ".join(sorted(p.name for p in self.out.iterdir())) if self.out.is_dir() else "nothing"
+
+    def _delete_run(self) -> None:
+        """--force: delete an existing run's files (FILES, RUN_EXTRAS, temporaries) before a fresh start;
+        refuses, deleting nothing, a directory that holds anything else (it is not only a run)."""
+        if not self.out.is_dir():
+            raise MbrlError(f"--out {self.out} is a file, not a run directory; --force deletes only runs")
+        known = set(FILES) | set(RUN_EXTRAS) | set(self.prepared)
+        entries = list(self.out.iterdir())
+        foreign = sorted(p.name for p in entries if p.name not in known and not p.name.endswith(".tmp"))
+        if foreign:
+            raise MbrlError(f"{self.out}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes only "
+                            "a run's own files: remove the directory yourself or choose another --out")
+        for p in entries:
+            if p.name in self.prepared:
+                continue
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
 
     def _load_start_weights(self, weights: dict[str, Any]) -> None:
         """Start policy (online and target) from a checkpoint's weights."""
@@ -781,11 +842,27 @@ class FinetuneRun:
         self.callback("fault", record)
 
 
+def default_out(config: FinetuneConfig) -> Path:
+    """The run directory when --out is not given: runs/TASK-VARIANT-seedSEED."""
+    return Path("runs") / f"{config.task}-{config.variant}-seed{config.seed}"
+
+
 def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
              callback: Callback | None = None, learner_factory: LearnerFactory | None = None,
-             extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = ()) -> RunResult:
-    """Run (or resume) a finetune run to `config.steps` env steps; see the module docstring."""
-    return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared).run()
+             extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = (),
+             force: bool = False, locked: bool = False) -> RunResult:
+    """Run (or resume) a finetune run to `config.steps` env steps; see the module docstring.
+
+    One writer per run directory: the run holds `out`'s OutputLock from before its first
+    look at the directory to its end, so a second run (fresh or --resume) on the same `out`
+    is refused in one line instead of deleting what the first writes. `locked`: the caller
+    (transfer) already holds that lock. `force`: delete an existing run and start over."""
+    validate(config)  # bad options are refused before the lock file is made
+    out = Path(out) if out is not None else default_out(config)
+    if locked:
+        return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
+    with OutputLock(out):
+        return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
 
 
 def read_metrics(path: str | os.PathLike) -> Iterator[dict[str, Any]]:

@@ -38,7 +38,7 @@ import numpy as np
 
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import atomic_write_text, check_output_path, dumps_json
+from mbrl_tools.core.outputs import OutputLock, atomic_write_text, check_output_path, dumps_json
 from mbrl_tools.stages import plots
 
 FILES = ("table.json", "table.md", "curves.png")
@@ -160,7 +160,23 @@ def check_outputs(out: str | Path, force: bool) -> Path:
 def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
                title: str | None = None, force: bool = False, smooth_episodes: int = 10,
                extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None) -> dict[str, Any]:
-    """Write table.json, table.md and curves.png for `run_dirs` into `out`; returns the table."""
+    """Write table.json, table.md and curves.png for `run_dirs` into `out`; returns the table.
+
+    One writer per output directory: `out`'s OutputLock is held from the checks to the last
+    file, so two tables written into one directory at once are refused, not interleaved."""
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise MbrlError(f"--out {out} is a file; give a directory")
+    with OutputLock(out):
+        return write_table(run_dirs, out, final_episodes=final_episodes, title=title, force=force,
+                           smooth_episodes=smooth_episodes, extra_metadata=extra_metadata,
+                           max_env_steps=max_env_steps)
+
+
+def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
+                title: str | None = None, force: bool = False, smooth_episodes: int = 10,
+                extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None) -> dict[str, Any]:
+    """`runs_table` for a caller that already holds `out`'s OutputLock (transfer-compare)."""
     out = check_outputs(out, force)
     table = summarize(run_dirs, final_episodes, max_env_steps)
     out.mkdir(parents=True, exist_ok=True)

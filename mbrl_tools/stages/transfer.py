@@ -36,13 +36,14 @@ from typing import Any
 from mbrl_tools.agents.mpc.model_learning import model_from_state
 from mbrl_tools.core.artifacts import file_sha256, load_checkpoint, make_metadata, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.loading import KIND as MODEL_KIND
 from mbrl_tools.models.loading import load_model, transfer_model
 from mbrl_tools.policies.bc_learner import KIND as PROPOSAL_KIND
 from mbrl_tools.policies.bc_learner import load_proposal
 from mbrl_tools.runners.episode import cached_task
-from mbrl_tools.stages.finetune import AGENT_KIND, RUN_KIND, VARIANTS, FinetuneConfig, RunResult, finetune
+from mbrl_tools.stages.finetune import AGENT_KIND, RUN_KIND, VARIANTS, FinetuneConfig, RunResult, finetune, validate
 
 MODEL_FILE = "transfer-model.pt"
 MODES = ("frozen", "finetune")
@@ -243,12 +244,21 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         record["anneal_steps"] = m
         record["proposal"] = _source_record(sources.proposal, PROPOSAL_KIND, pmeta.get("task"))
         record["source_task"] = record["source_task"] or pmeta.get("task")
-    if resume:
-        _check_same_sources(out, record)
     config = replace(base, variant="mpc-mpo-bc", p_plan=None if mpc else 0.0,
                      model=str(out / MODEL_FILE) if adapted is not None else None,
                      freeze_model=mode == "frozen",
                      proposal=sources.proposal, proposal_weight=weight)
+    validate(config)  # refused before the lock file is made
+    with OutputLock(out):  # one writer per run directory, from its first look at `out` to the run's end
+        return _transfer_locked(config, out, record, resume, adapted, adapted_meta if adapted is not None else None,
+                                callback)
+
+
+def _transfer_locked(config: FinetuneConfig, out: Path, record: dict[str, Any], resume: bool, adapted: Any,
+                     adapted_meta: dict[str, Any] | None, callback: Any) -> RunResult:
+    """transfer's writes, under `out`'s lock: transfer-model.pt, then the finetune run."""
+    if resume:
+        _check_same_sources(out, record)
     restart = out.is_dir() and {p.name for p in out.iterdir()} <= {MODEL_FILE}  # killed before run.json
     fresh = not resume and (not out.exists() or restart)
     if adapted is not None and not resume:
@@ -257,7 +267,7 @@ def transfer(base: FinetuneConfig, out: str | Path, *, source_run: str | None = 
         save_checkpoint(out / MODEL_FILE, adapted_meta, {"model": adapted.state_dict()})
     try:
         return finetune(config, out, resume=resume, callback=callback, extra_metadata={"transfer": record},
-                        prepared=(MODEL_FILE,) if fresh else ())
+                        prepared=(MODEL_FILE,) if fresh else (), locked=True)
     except BaseException:
         if fresh and out.exists() and not (out / "run.json").exists():  # refused before any work: leave nothing
             shutil.rmtree(out, ignore_errors=True)

@@ -48,9 +48,9 @@ from typing import Any, Callable, Sequence
 
 from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import atomic_write_text, dumps_json
+from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.runners.episode import cached_task
-from mbrl_tools.stages.runs_table import FINAL_EPISODES, runs_table
+from mbrl_tools.stages.runs_table import FINAL_EPISODES, write_table
 from mbrl_tools.stages.transfer import Sources, check_sources, resolve_sources
 
 
@@ -326,6 +326,13 @@ def compare(config: CompareConfig, *, resume: bool = False, dry_run: bool = Fals
     jobs = plan(config, rows)
     if dry_run:
         return CompareResult(jobs)
+    with OutputLock(Path(config.out)):  # one comparison per --out; its runs lock their own directories
+        return _compare_locked(config, rows, plan(config, rows), resume, callback, poll_seconds)
+
+
+def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job], resume: bool,
+                    callback: Callable[[str, Job], None], poll_seconds: float) -> CompareResult:
+    """compare's work under --out's lock (the jobs planned under it: what is done is read there)."""
     _check_out(config, resume)
     root = Path(config.out)
     (root / "logs").mkdir(parents=True, exist_ok=True)
@@ -387,7 +394,7 @@ def compare(config: CompareConfig, *, resume: bool = False, dry_run: bool = Fals
                         f"{_last_line(failed.log)} (log: {failed.log}); fix it and rerun with --resume")
     extra = {"comparison": str(root / MANIFEST), "source": _manifest(config, jobs)["source"],
              "rows": [r.name for r in rows]}
-    result.table = runs_table([j.out for j in jobs], root, final_episodes=config.final_episodes, force=True,
+    result.table = write_table([j.out for j in jobs], root, final_episodes=config.final_episodes, force=True,
                               title=f"{config.task}: transfer comparison", extra_metadata=extra)
     return result
 

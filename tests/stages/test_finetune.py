@@ -356,11 +356,112 @@ def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_
                             eval_every=50, eval_episodes=1)
     finetune(config, tmp_path / "straight")
     run = tmp_path / "run"
-    finetune(config, run)
-    (run / "agent.pt").unlink()
+
+    def killed_at_first_eval(kind, record):  # after run.json, episodes.h5 and the env-0 eval, before agent.pt
+        if kind == "eval":
+            raise _Killed
+
+    with pytest.raises(_Killed):
+        finetune(config, run, callback=killed_at_first_eval)
+    assert not (run / "agent.pt").exists() and len(LogFile(run / "episodes.h5")) == 0
     finetune(config, run, resume=True)
     assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(tmp_path / "straight" / "metrics.jsonl")
     _assert_same_logs(run / "episodes.h5", tmp_path / "straight" / "episodes.h5")
+
+
+def _snapshot(run):
+    return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in run.iterdir() if not p.is_symlink()}
+
+
+def test_resume_without_a_readable_agent_pt_never_deletes_episodes_and_force_starts_over(tmp_path, mbrl):
+    """Issue 30 case 3: a --resume whose agent.pt was deleted, is a symlink loop or is not a
+    checkpoint is refused in one line naming what is there, where it used to start over and
+    delete the logged episodes; --force (not with --resume) is the way to start over."""
+    run = tmp_path / "run"
+    args = [*TINY, "--steps", "100", "--out", run]
+    assert mbrl("finetune", *args)[0] == 0
+    (run / "agent.pt").unlink()
+    before = _snapshot(run)
+    code, _, err = mbrl("finetune", *args, "--resume")
+    assert code == 2 and err.count("\n") == 1, err
+    assert "agent.pt is missing but episodes.h5 holds 2 episodes" in err and "metrics.jsonl" in err
+    assert "--force instead of --resume" in err
+    os.symlink("agent.pt", run / "agent.pt")  # a symlink loop
+    code, _, err = mbrl("finetune", *args, "--resume")
+    assert code == 2 and "agent.pt: a broken symlink" in err and err.count("\n") == 1, err
+    (run / "agent.pt").unlink()
+    (run / "agent.pt").write_bytes(b"not a checkpoint")
+    code, _, err = mbrl("finetune", *args, "--resume")
+    assert code == 2 and "agent.pt: not a readable mbrl-tools checkpoint" in err and "--force" in err, err
+    assert _snapshot(run) == {**before, "agent.pt": _snapshot(run)["agent.pt"]}  # nothing else touched
+    code, _, err = mbrl("finetune", *args, "--resume", "--force")
+    assert code == 2 and "--resume and --force exclude each other" in err
+    code, _, err = mbrl("finetune", *args)
+    assert code == 2 and "exists; pass --resume to continue it, --force to delete it" in err
+    (run / "notes.txt").write_text("mine")
+    code, _, err = mbrl("finetune", *args, "--force")
+    assert code == 2 and "holds notes.txt, which no run writes" in err and (run / "notes.txt").exists()
+    (run / "notes.txt").unlink()
+    code, stdout, err = mbrl("finetune", *[*TINY, "--steps", "50", "--out", run], "--force")
+    assert code == 0 and "50 env steps" in stdout, err
+    assert len(LogFile(run / "episodes.h5")) == 1
+    assert load_checkpoint(run / "agent.pt", "agent")["state"]["counters"]["env_steps"] == 50
+
+
+def _finetune_process(out, steps, *extra):
+    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", str(steps), "--out", str(out), *extra]
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+
+
+def _episodes_in_checkpoint_and_log(run):
+    state = load_checkpoint(run / "agent.pt", "agent")["state"]
+    return len(state["episode_order"]), len(LogFile(run / "episodes.h5"))
+
+
+def test_a_second_writer_of_a_live_run_is_refused(tmp_path, mbrl):
+    """Issue 30 case 1: `finetune --out R` running, and a fresh `finetune --out R` or a
+    `--resume` started beside it (here: this test's own process) are refused in one line;
+    the live run finishes whole, and the lock goes with it."""
+    run = tmp_path / "run"
+    live = _finetune_process(run, 1500)
+    try:
+        deadline = time.time() + 120
+        while time.time() < deadline and live.poll() is None and not (
+                (run / "metrics.jsonl").exists() and '"kind": "episode"' in (run / "metrics.jsonl").read_text()):
+            time.sleep(0.05)
+        assert live.poll() is None, "the live run ended before the second writer started"
+        for extra in ([], ["--resume"]):
+            code, _, err = mbrl("finetune", *TINY, "--steps", "1500", "--out", run, *extra)
+            assert code == 2 and err == f"error: {run}: another mbrl process is writing it; wait for it to " \
+                                        "finish or choose another --out\n", (extra, err)
+        _, err = live.communicate(timeout=300)
+    finally:
+        if live.poll() is None:
+            live.kill()
+    assert live.returncode == 0, err
+    assert _episodes_in_checkpoint_and_log(run) == (30, 30)
+    assert not (tmp_path / ".run.lock").exists()
+    code, stdout, err = mbrl("finetune", *TINY, "--steps", "1550", "--out", run, "--resume")  # released
+    assert code == 0 and "1550 env steps" in stdout, err
+
+
+def test_two_fresh_runs_started_together_one_runs_and_one_is_refused(tmp_path):
+    """Issue 30 case 2: two `finetune --out R` started at once: one run, one one-line refusal,
+    and the run left behind is whole (resumable), not a log without schema and no agent.pt."""
+    run = tmp_path / "run"
+    procs = [_finetune_process(run, 600) for _ in range(2)]
+    try:
+        results = [p.communicate(timeout=300) for p in procs]
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.kill()
+    codes = sorted(p.returncode for p in procs)
+    assert codes == [0, 2], results
+    err = next(e for p, (_, e) in zip(procs, results) if p.returncode == 2)
+    assert err.count("\n") == 1 and ("another mbrl process is writing it" in err or "exists; pass --resume" in err)
+    assert _episodes_in_checkpoint_and_log(run) == (12, 12)
 
 
 class _Killed(Exception):

@@ -98,3 +98,15 @@ def test_cli_writes_the_table_and_plot_and_never_overwrites_silently(tmp_path, t
     code, _, err = mbrl("runs-table", *two_seeds, "--out", out)
     assert code == 2 and "exists" in err and "--force" in err
     assert mbrl("runs-table", *two_seeds, "--out", out, "--force")[0] == 0
+
+
+def test_a_table_being_written_by_another_process_is_refused(tmp_path, two_seeds, mbrl):
+    """One writer per output directory (issue 30): while another holds --out's lock, nothing is written."""
+    from mbrl_tools.core.outputs import OutputLock
+
+    out = tmp_path / "table"
+    with OutputLock(out):
+        code, _, err = mbrl("runs-table", *two_seeds, "--out", out)
+    assert code == 2 and "another mbrl process is writing it" in err and err.count("\n") == 1, err
+    assert not out.exists()
+    assert mbrl("runs-table", *two_seeds, "--out", out)[0] == 0  # released

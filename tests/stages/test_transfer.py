@@ -304,3 +304,18 @@ def test_gttp_to_gttp_carries_the_kinematics_model_and_gttp_to_walking_drops_it(
     start = torch.load(walk / MODEL_FILE, weights_only=False)["state"]["model"]
     assert not any(k.startswith("kinematics.") for k in start)
     assert all(torch.equal(start[k], source_state[k]) for k in _carried(start))
+
+
+def test_a_run_directory_being_written_by_another_process_is_refused(mbrl, source, tmp_path):
+    """One writer per run directory (issue 30): a live transfer has written its transfer-model.pt
+    and holds the lock; a second transfer on that --out is refused and deletes nothing."""
+    from mbrl_tools.core.outputs import OutputLock
+
+    out = tmp_path / "x"
+    out.mkdir()
+    (out / MODEL_FILE).write_bytes(b"the live run's model")
+    with OutputLock(out):
+        line = _one_line_error(mbrl("transfer", "--task", "ant-walk-backward", "--from", source, "--frozen", *TINY,
+                                    "--steps", "60", "--out", out))
+    assert "another mbrl process is writing it" in line, line
+    assert [p.name for p in out.iterdir()] == [MODEL_FILE] and (out / MODEL_FILE).read_bytes() == b"the live run's model"

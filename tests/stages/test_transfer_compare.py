@@ -175,3 +175,15 @@ def test_the_targets_config_options_reach_the_check(tmp_path, source, mbrl):
     code, _, err = mbrl("transfer-compare", "--task", TASK, "--source", source, "--steps", "60",
                         "--out", tmp_path / "cmp", "--dry-run", "--", "--config", "no_such_option=1")
     assert code == 2 and err.startswith("error: ") and "no_such_option" in err and err.count("\n") == 1, err
+
+
+def test_a_comparison_being_run_by_another_process_is_refused(tmp_path, source, mbrl):
+    """One writer per --out (issue 30): while another holds its lock, no run starts and nothing is written."""
+    from mbrl_tools.core.outputs import OutputLock
+
+    out = tmp_path / "cmp"
+    with OutputLock(out):
+        code, _, err = mbrl("transfer-compare", "--task", TASK, "--source", source, "--seeds", "0", "--out", out,
+                            "--rows", "mpc-mpo-bc", "--steps", "100", "--", *TINY)
+    assert code == 2 and "another mbrl process is writing it" in err and err.count("\n") == 1, err
+    assert not out.exists()
