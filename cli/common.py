@@ -148,7 +148,8 @@ def input_files(option: str, paths: list[Any]) -> list[Any]:
             raise MbrlError(f"{option} {p}: no such file")
         if p.is_dir():
             raise MbrlError(f"{option} {p} is a directory, not a file")
-        key = p.resolve()
+        st = p.stat()
+        key = (st.st_dev, st.st_ino)  # one file by any name: the same path, a symlink or a hard link
         if key in seen:
             raise MbrlError(f"{option} {p}: given twice (as {seen[key]} too); each file may be read once")
         seen[key] = p

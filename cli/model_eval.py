@@ -11,6 +11,7 @@ from rich.table import Table
 from rich.console import Console
 
 from cli.common import at_least, input_files, output_file, parse_hidden, print_json, progress, resolve_device
+from mbrl_tools.core.outputs import check_not_inputs
 from mbrl_tools.stages.model_eval import model_eval as run_model_eval
 
 
@@ -89,6 +90,7 @@ def model_eval(
     device = resolve_device(device)
     if plot is not None:
         output_file(plot, option="--plot")
+        check_not_inputs({"--plot": plot}, {"--model": model, "--data": list(data), "--train-data": train_data})
     with progress() as bar:
         handle = None
 

@@ -13,7 +13,7 @@ from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HE
                         number, output_file, progress, task_config)
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
+from mbrl_tools.core.outputs import OutputLock, atomic_write_text, check_not_inputs, dumps_json
 from mbrl_tools.stages.plan_eval import (TABLE_PLANNERS, evaluate, resolve_budget, sweep_rows, table_rows,
                                          to_markdown, with_ground_truth_reward)
 from mbrl_tools.agents.builder import PlannerSpec
@@ -169,6 +169,9 @@ def plan_eval(
         sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
                       proposal=_proposals(proposal))
         rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
+    # the results are never one of the checkpoints the rows read (path, symlink or hard link)
+    check_not_inputs({"--out": [json_path, md_path]}, {"--model": [r.spec.model for r in rows],
+                                                      "--proposal": [r.spec.proposal for r in rows]})
     from mbrl_tools.core.precision import bf16_warning
 
     # (auto never resolves to bf16 where bf16 is emulated: only the explicit request warns)

@@ -125,6 +125,39 @@ def check_output_path(path: str | Path, *, force: bool = False, resume: bool = F
     return path
 
 
+def same_file(a: str | Path, b: str | Path) -> bool:
+    """Whether `a` and `b` are one file: the same path, a symlink to it or a hard link
+    (os.stat's st_dev and st_ino, links followed). False if either does not exist."""
+    import os
+
+    try:
+        sa, sb = os.stat(a), os.stat(b)
+    except (OSError, ValueError):
+        return False
+    return (sa.st_dev, sa.st_ino) == (sb.st_dev, sb.st_ino)
+
+
+def check_not_inputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
+    """Refuse, before any work, an output that is one of the inputs (by path, symlink or
+    hard link): writing it would replace what is being read. Both map an option name to a
+    path or a list of paths (None entries skipped; names that are no file, such as
+    `ground-truth` or `gaussian:1.0`, match nothing)."""
+    def paths(value: Any) -> list[Path]:
+        if value is None:
+            return []
+        if isinstance(value, (str, Path)):
+            return [Path(value)]
+        return [p for v in value for p in paths(v)]
+
+    for out_option, out_value in outputs.items():
+        for out in paths(out_value):
+            for in_option, in_value in inputs.items():
+                for given in paths(in_value):
+                    if same_file(out, given):
+                        raise MbrlError(f"{out_option} {out} is the same file as {in_option} {given}; "
+                                        "the output would replace its input: choose another " + out_option)
+
+
 class OutputLock:
     """An exclusive lock (fcntl.flock on `F.lock`) held while one process writes `F`.
 

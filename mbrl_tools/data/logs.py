@@ -311,9 +311,13 @@ def load_episodes(paths: Sequence[str | os.PathLike], spec: TaskSpec | None = No
     proprio_only = groups == "proprioceptive"
     if groups not in ("all", "proprioceptive"):
         raise MbrlError(f"groups must be 'all' or 'proprioceptive', got {groups!r}")
-    seen: dict[Path, str] = {}
+    seen: dict[Any, str] = {}
     for path in paths:
-        key = Path(path).resolve()
+        try:  # one file by any name: the same path, a symlink or a hard link
+            st = os.stat(path)
+            key: Any = (st.st_dev, st.st_ino)
+        except OSError:
+            key = Path(path).resolve()
         if key in seen:
             raise MbrlError(f"{path}: given twice (as {seen[key]} too); each log may be read once")
         seen[key] = str(path)

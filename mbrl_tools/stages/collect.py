@@ -15,7 +15,7 @@ from typing import Any, Callable
 from mbrl_tools.agents.builder import validate_policy_spec
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock, check_output_path, spec_parents
+from mbrl_tools.core.outputs import OutputLock, check_not_inputs, check_output_path, spec_parents
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogWriter
 from mbrl_tools.runners.backend import Backend
@@ -39,6 +39,8 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")
     check_output_path(out, resume=resume, hint="pass --resume to continue it")
+    # the checkpoints a checkpoint:/planner:/run: spec reads are never the log written
+    check_not_inputs({"--out": out}, {"--policy": [p["path"] for p in spec_parents(policy_spec)]})
     task_config = dict(task_config or {})
     task = cached_task(task_name, task_config)
     validate_policy_spec(policy_spec, task)

@@ -32,7 +32,7 @@ from torch import nn
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.policies.gaussian import MIN_STD, GaussianPolicy
-from mbrl_tools.core.outputs import require, write_sidecar
+from mbrl_tools.core.outputs import check_not_inputs, require, sidecar_path, write_sidecar
 from mbrl_tools.policies.files import load_gaussian
 
 FORMATS = ("torchscript", "onnx")
@@ -111,6 +111,9 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
     if fmt == "onnx":
         require("onnx", "export", "--format onnx")
         require("onnxruntime", "export", "--format onnx")
+    given = Path(checkpoint)  # a run directory stands for its policy.pt
+    given = given / "policy.pt" if given.is_dir() else given
+    check_not_inputs({"--out": [out, sidecar_path(out)]}, {"--policy": [given, sidecar_path(given)]})
     policy, meta, path = load_gaussian(checkpoint)
     policy = policy.float().cpu().eval()
     layout = observation_layout(policy)

@@ -14,7 +14,7 @@ from typing import Callable, Sequence
 
 import torch
 
-from mbrl_tools.core.outputs import OutputLock
+from mbrl_tools.core.outputs import OutputLock, check_not_inputs
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.models.dynamics_learner import TrainConfig, Trainer, TrainResult
 from mbrl_tools.models.loading import KIND
@@ -26,7 +26,9 @@ __all__ = ["TrainConfig", "TrainResult", "train_model"]  # the stage's config co
 def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                 config: TrainConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                 callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
-    """Train (or resume training of) a dynamics model; the checkpoint lands at `out`."""
+    """Train (or resume training of) a dynamics model; the checkpoint lands at `out` (never one
+    of the logs it reads: refused by path, symlink or hard link before any work)."""
+    check_not_inputs({"--out": out}, {"--data": list(data_paths)})
     with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
         resume_from = open_checkpoint_for_run(
             out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,

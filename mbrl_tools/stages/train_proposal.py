@@ -13,7 +13,7 @@ from typing import Callable, Sequence
 
 import torch
 
-from mbrl_tools.core.outputs import OutputLock
+from mbrl_tools.core.outputs import OutputLock, check_not_inputs
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.policies.bc_learner import KIND, ProposalConfig, ProposalResult, ProposalTrainer
 from mbrl_tools.training.loop import open_checkpoint_for_run
@@ -24,7 +24,9 @@ __all__ = ["ProposalConfig", "ProposalResult", "train_proposal"]  # the stage's 
 def train_proposal(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
                    config: ProposalConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
                    callback: Callable[[str, dict[str, float]], None] | None = None) -> ProposalResult:
-    """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out`."""
+    """Train (or resume) a task-agnostic proposal; the checkpoint lands at `out` (never one of
+    the logs it reads: refused by path, symlink or hard link before any work)."""
+    check_not_inputs({"--out": out}, {"--data": list(data_paths)})
     with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
         resume_from = open_checkpoint_for_run(out, KIND, resume, data_paths, asdict(config), force=force,
                                               fixed_keys=("batch_size", "hidden", "seed", "validation_fraction", "weight_decay",
