@@ -168,3 +168,37 @@ def _nonfinite_tensor(state: Any, prefix: str = "state") -> str | None:
             return found
     return None
 
+
+
+def state_mismatch(expected: Any, found: Any, prefix: str = "state") -> str | None:
+    """The first way `found` (a loaded state) does not fit `expected` (the same structure
+    built fresh), as "missing key K", "unexpected key K" or "K has shape [..], expected [..]"
+    with K's full key path; None when every key and tensor shape fits.
+
+    For a one-line refusal that names the key instead of torch's cut-off "Error(s) in
+    loading state_dict". An empty dict in `expected` (a fresh optimiser's state) fits
+    anything; only dict keys and tensor shapes and dtypes are compared, not values."""
+    import torch
+
+    if isinstance(expected, torch.Tensor) or isinstance(found, torch.Tensor):
+        if not (isinstance(expected, torch.Tensor) and isinstance(found, torch.Tensor)):
+            return f"{prefix} is {type(found).__name__}, expected {type(expected).__name__}"
+        if tuple(expected.shape) != tuple(found.shape):
+            return f"{prefix} has shape {list(found.shape)}, expected {list(expected.shape)}"
+        if expected.dtype != found.dtype:
+            return f"{prefix} is {found.dtype}, expected {expected.dtype}"
+        return None
+    if isinstance(expected, dict) and expected:
+        if not isinstance(found, dict):
+            return f"{prefix} is {type(found).__name__}, expected a dict"
+        missing = [k for k in expected if k not in found]
+        if missing:
+            return f"missing key {prefix}/{missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+        extra = [k for k in found if k not in expected]
+        if extra:
+            return f"unexpected key {prefix}/{extra[0]}" + (f" (and {len(extra) - 1} more)" if len(extra) > 1 else "")
+        for key, value in expected.items():
+            problem = state_mismatch(value, found[key], f"{prefix}/{key}")
+            if problem is not None:
+                return problem
+    return None

@@ -100,6 +100,31 @@ def _check_finite(episode: Episode) -> None:
             raise ValueError(f"{key} holds {int((~finite).sum())} non-finite value(s), the first at step {int(bad[0])}")
 
 
+_DTYPES = {**{k: np.float32 for k in STEP_FIELDS}, **{k: np.float64 for k in STATE_FIELDS}}
+
+
+def _check_spec(episode: Episode, spec: TaskSpec, groups: Sequence[str]) -> None:
+    """Raise ValueError naming the first array of `episode` whose per-step shape or dtype is not
+    what the log's own spec says (what its writer wrote): a reader would otherwise fail later,
+    far from the cause, or train on columns of another meaning."""
+    t = episode.length
+    shapes = {g.name: tuple(g.shape) for g in spec.observation_groups}
+    want: dict[str, tuple[str, tuple[int, ...], Any]] = {
+        name: (f"observation group {name}", (t + 1, *shapes[name]), np.float32) for name in groups if name in shapes}
+    want.update({"actions": ("actions", (t, *spec.action_shape), _DTYPES["actions"]),
+                 "physics_states": ("physics_states", (t + 1, spec.physics_state_size), _DTYPES["physics_states"]),
+                 "task_states": ("task_states", (t + 1, spec.task_state_size), _DTYPES["task_states"])})
+    want.update({k: (k, (t,), _DTYPES[k]) for k in ("rewards", "discounts", "log_probs")})
+    for key, (label, shape, dtype) in want.items():
+        value = episode.observations.get(key) if label.startswith("observation") else getattr(episode, key)
+        if value is None:
+            raise ValueError(f"it has no {label}")
+        if tuple(value.shape) != shape:
+            raise ValueError(f"{label} has shape {list(value.shape)}, the log's spec says {list(shape)}")
+        if value.dtype != dtype:
+            raise ValueError(f"{label} is {value.dtype}, the log's spec says {np.dtype(dtype)}")
+
+
 class LogWriter:
     """Appends finished episodes to a log file, creating it or resuming it."""
 
@@ -212,6 +237,7 @@ class LogFile:
                               info=json.loads(attrs.get("info", "{}")), **arrays)
         try:
             episode.validate()
+            _check_spec(episode, self.spec, names)
             if int(attrs_length) != episode.length:
                 raise ValueError(f"it has {episode.length} steps, its header says {int(attrs_length)}")
             _check_finite(episode)

@@ -73,7 +73,8 @@ import numpy as np
 
 from mbrl_tools.agents.mpo.actor import Actor
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.core.artifacts import load_checkpoint, machine_info, make_metadata, parent_record, save_checkpoint
+from mbrl_tools.core.artifacts import (load_checkpoint, machine_info, make_metadata, parent_record, save_checkpoint,
+                                       state_mismatch)
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
@@ -489,7 +490,7 @@ class FinetuneRun:
                 if not force:
                     raise MbrlError(f"{self.out} exists; pass --resume to continue it, --force to delete it and "
                                     "start over, or choose another --out")
-                self._delete_run()
+                self._run_entries()  # refuses, now, a directory that is not only a run
             return None
         run_json = self.paths["run.json"]
         if not run_json.exists():
@@ -539,9 +540,9 @@ class FinetuneRun:
     def _contents(self) -> str:
         return ", ".join(sorted(p.name for p in self.out.iterdir())) if self.out.is_dir() else "nothing"
 
-    def _delete_run(self) -> None:
-        """--force: delete an existing run's files (FILES, RUN_EXTRAS, temporaries) before a fresh start;
-        refuses, deleting nothing, a directory that holds anything else (it is not only a run)."""
+    def _run_entries(self) -> list[Path]:
+        """What --force deletes in an existing `out` (FILES, RUN_EXTRAS, temporaries); refuses a
+        directory that holds anything else (it is not only a run)."""
         if not self.out.is_dir():
             raise MbrlError(f"--out {self.out} is a file, not a run directory; --force deletes only runs")
         known = set(FILES) | set(RUN_EXTRAS) | set(self.prepared)
@@ -550,9 +551,11 @@ class FinetuneRun:
         if foreign:
             raise MbrlError(f"{self.out}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes only "
                             "a run's own files: remove the directory yourself or choose another --out")
-        for p in entries:
-            if p.name in self.prepared:
-                continue
+        return [p for p in entries if p.name not in self.prepared]
+
+    def _delete_run(self) -> None:
+        """--force: delete the old run, once every check has passed (the fresh start's first write)."""
+        for p in self._run_entries():
             if p.is_dir() and not p.is_symlink():
                 shutil.rmtree(p)
             else:
@@ -563,6 +566,10 @@ class FinetuneRun:
         for name in ("policy", "target_policy"):
             module = getattr(self.learner, name, None)
             if module is not None:
+                problem = state_mismatch(module.state_dict(), weights, "state/policy")
+                if problem is not None:
+                    raise MbrlError(f"{self.config.policy}: its policy weights do not fit the run's policy network "
+                                    f"({problem}); is it a damaged or hand-edited checkpoint?")
                 module.load_state_dict({k: v.to(next(module.parameters()).device) for k, v in weights.items()})
 
     def _log_metadata(self) -> dict[str, Any]:
@@ -575,6 +582,8 @@ class FinetuneRun:
                              policy=f"mpo-actor:{variant}", finetune_run=str(self.out), **self.extra_metadata)
 
     def _start_fresh(self) -> None:
+        if self.force and self.out.is_dir():
+            self._delete_run()
         self.out.mkdir(parents=True, exist_ok=True)
         for name in ("episodes.h5", "agent.pt", "policy.pt", "proposal.pt"):
             self.paths[name].unlink(missing_ok=True)  # only when restarting a run killed before its first checkpoint
@@ -589,7 +598,12 @@ class FinetuneRun:
             self._start_fresh()
             return
         state = blob["state"]
-        self.learner.load_state_dict(state["learner"])
+        try:
+            self.learner.load_state_dict(state["learner"])
+        except (MbrlError, RuntimeError, KeyError, TypeError, ValueError) as exc:
+            problem = state_mismatch(self.learner.state_dict(), state.get("learner"), "state/learner")
+            raise MbrlError(f"{self.paths['agent.pt']}: does not fit this run's learner: "
+                            f"{problem or str(exc).splitlines()[0]}") from None
         c = state["counters"]
         self.env_steps, self.episodes, self.next_index = c["env_steps"], c["episodes"], c["next_index"]
         self.eval_count, self.next_eval, self.last_eval = c["eval_count"], c["next_eval"], c["last_eval"]

@@ -1,5 +1,7 @@
 """HDF5 logs: round trip, validation of foreign or damaged files, the sequence sampler."""
 
+import re
+
 import h5py
 import numpy as np
 import pytest
@@ -191,3 +193,36 @@ def test_load_episodes_proprioceptive_reads_only_those_groups_of_any_task(tmp_pa
         load_episodes([path], spec)
     data = load_episodes([path], spec, groups="proprioceptive")
     assert set(data.episodes[0].observations) == {g.name for g in spec.proprio_groups}
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda g, name: _replace(g["observations"], name, lambda a: np.concatenate([a, a[:, :1]], axis=1)),
+     "observation group {name} has shape [9, {wide}], the log's spec says [9, {size}]"),
+    (lambda g, name: _replace(g["observations"], name, lambda a: a.astype(np.float64)),
+     "observation group {name} is float64, the log's spec says float32"),
+    (lambda g, name: _replace(g, "actions", lambda a: a[:, :-1]), "actions has shape [8, 7], the log's spec says [8, 8]"),
+    (lambda g, name: _replace(g, "physics_states", lambda a: a.astype(np.float32)), "physics_states is float32"),
+])
+def test_an_episode_whose_arrays_do_not_fit_the_spec_is_damaged(tmp_path, spec, mbrl, damage, message):
+    """Issue 30 case 13: one episode's group of the wrong width passed `data info` (exit 0, nothing
+    damaged) and failed train-model with `unexpected ValueError`; now both name the episode and the array."""
+    path = tmp_path / "log.h5"
+    writer = LogWriter(path, _metadata(spec))
+    for i in range(3):
+        writer.write(_fake_episode(spec, i, 8))
+    group = spec.observation_groups[0]
+    with h5py.File(path, "r+") as f:
+        damage(f["episodes"]["000001"], group.name)
+    message = message.format(name=group.name, size=group.size, wide=group.size + 1)
+    code, out, err = mbrl("data", "info", path)
+    assert code == 2 and f"DAMAGED episode 000001: is damaged: {message}" in out, out
+    assert "1 of 3 episodes are damaged" in err
+    with pytest.raises(MbrlError, match=re.escape(f"{path}: episode 000001 is damaged: {message}")):
+        load_episodes([path], spec)
+    LogFile(path).episode(0)  # the others read as before
+
+
+def _replace(parent, key, change):
+    value = change(parent[key][()])
+    del parent[key]
+    parent.create_dataset(key, data=value)

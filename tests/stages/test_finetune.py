@@ -536,3 +536,51 @@ def test_checkpoint_every_may_change_on_resume_and_is_in_help(tmp_path, mbrl):
     for command in ("finetune", "transfer"):
         code, stdout, _ = mbrl(command, "--help")
         assert code == 0 and "--checkpoint-every" in stdout
+
+
+def _first_key(tensors):
+    return next(iter(tensors))
+
+
+@pytest.mark.parametrize("edit, message", [
+    (lambda p: p.__setitem__("bogus", torch.zeros(1)), "unexpected key state/learner/policy/bogus"),
+    (lambda p: p.pop(_first_key(p)), "missing key state/learner/policy/center"),
+    (lambda p: p.__setitem__(_first_key(p), torch.zeros(3, 3)), "state/learner/policy/center has shape [3, 3], "
+                                                                "expected [6]"),
+])
+def test_a_resume_from_an_agent_pt_that_does_not_fit_names_the_file_and_the_key(tmp_path, mbrl, edit, message):
+    """Issue 30 case 11: was `MPO learner state does not fit these networks: Error(s) in loading
+    state_dict for GaussianPolicy:`, cut off, naming neither the file nor the key."""
+    run = tmp_path / "run"
+    args = [*TINY, "--steps", "50", "--out", run]
+    assert mbrl("finetune", *args)[0] == 0
+    blob = torch.load(run / "agent.pt", weights_only=False)
+    edit(blob["state"]["learner"]["policy"])
+    torch.save(blob, run / "agent.pt")
+    before = _snapshot(run)
+    code, _, err = mbrl("finetune", *args, "--resume")
+    assert code == 2 and err == f"error: {run / 'agent.pt'}: does not fit this run's learner: {message}\n", err
+    assert _snapshot(run) == before
+
+
+def test_a_start_policy_with_a_wrong_shape_tensor_names_the_file_and_the_key(tmp_path, mbrl):
+    """Issue 30 case 12: was `unexpected RuntimeError: ... size mismatch ... please report it`."""
+    _proposal_checkpoint(tmp_path / "walker.pt", "walker-walk", hidden=(8,))
+    blob = torch.load(tmp_path / "walker.pt", weights_only=False)
+    blob["state"]["policy"]["torso.0.weight"] = torch.zeros(8, 3)
+    torch.save(blob, tmp_path / "walker.pt")
+    args = dict(zip(TINY[::2], TINY[1::2]))
+    del args["--policy-hidden"]
+    out = tmp_path / "run"
+    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
+                        "--policy", tmp_path / "walker.pt", "--out", out)
+    assert code == 2 and err.count("\n") == 1, err
+    assert (f"{tmp_path / 'walker.pt'}: its policy weights do not fit the run's policy network "
+            "(state/policy/torso.0.weight has shape [8, 3], expected [8, 24])") in err
+    assert not out.exists()
+    # --force onto an existing run: the refusal comes before the old run is deleted
+    assert mbrl("finetune", *TINY, "--steps", "50", "--out", out)[0] == 0
+    before = _snapshot(out)
+    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
+                        "--policy", tmp_path / "walker.pt", "--out", out, "--force")
+    assert code == 2 and "its policy weights do not fit" in err and _snapshot(out) == before
