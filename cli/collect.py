@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
-                        output_file, print_json, progress, task_config)
+                        capped_workers, output_file, print_json, progress, task_config)
 from mbrl_tools.stages.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
@@ -39,6 +39,7 @@ def collect(
     at_least("--seed", seed, 0)
     if workers is not None:
         at_least("--workers", workers, 1)
+    workers = capped_workers(workers, ray)
     output_file(out, resume=resume, hint="pass --resume to continue it")
     config_dict = task_config(episode_steps, config)
     returns: list[float] = []

@@ -6,12 +6,13 @@ import json
 from contextlib import contextmanager
 from typing import Any, Callable, Iterator, Optional
 
+import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import check_output_path, dumps_json
-from mbrl_tools.core.validation import check_number
+from mbrl_tools.core.validation import check_episode_steps, check_number
 
 console = Console(stderr=True)
 
@@ -37,9 +38,12 @@ def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dic
             config[key] = json.loads(value)
         except json.JSONDecodeError:
             config[key] = value
+    if "episode_steps" in config:  # bounded before work: every array of an episode is held in memory
+        check_episode_steps(config["episode_steps"], "--config episode_steps")
     if episode_steps is not None:
         if episode_steps < 1:
             raise MbrlError(f"--episode-steps must be at least 1, got {episode_steps}")
+        check_episode_steps(episode_steps)
         if "episode_steps" in config and config["episode_steps"] != episode_steps:
             raise MbrlError("--episode-steps and --config episode_steps= disagree; give one")
         config["episode_steps"] = episode_steps
@@ -122,6 +126,25 @@ def at_least(option: str, value: int, minimum: int) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
         raise MbrlError(f"{option} must be at least {minimum}, got {value!r}")
     return value
+
+
+def capped_workers(workers: Optional[int], ray: Optional[str] = None) -> Optional[int]:
+    """--workers for the local pool, capped by the usable cores with a one-line warning: more
+    processes only share the same cores, and each holds its own task and model (60 processes,
+    13.6 GB for --workers 1000 before the cap). Ray's --workers (tasks in flight) is left as given."""
+    import os
+
+    if workers is None or ray is not None:
+        return workers
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cores = os.cpu_count() or 1
+    if workers > cores:
+        typer.echo(f"warning: --workers {workers} is more than this machine's {cores} usable cores; "
+                   f"using {cores}", err=True)
+        return cores
+    return workers
 
 
 def number(option: str, value: float, low: float = float("-inf"), high: float = float("inf"), *,

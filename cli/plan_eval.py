@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
-                        number, output_file, progress, task_config)
+                        capped_workers, number, output_file, progress, task_config)
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, check_not_inputs, dumps_json
@@ -132,6 +132,7 @@ def plan_eval(
     at_least("--episodes", episodes, 1)
     if workers is not None:
         at_least("--workers", workers, 1)
+    workers = capped_workers(workers, ray)
     at_least("--seed", seed, 0)
     stds = _list(gaussian_std, float, "--gaussian-std")
     for std in stds or []:

@@ -12,6 +12,8 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs import poses as pose_lib
 from mbrl_tools.stages.poses import make_pose_library
 
+MAX_POSES = 1_000_000  # the shipped libraries hold 3,000 (ant) and 2,000 (op3) poses
+
 poses_app = typer.Typer(help="Build and inspect GTTP pose libraries.", no_args_is_help=True)
 
 
@@ -26,6 +28,9 @@ def build(
 ) -> None:
     """Make a library of physically plausible target poses (or harvest them from a log)."""
     at_least("--count", count, 1)
+    if count > MAX_POSES:
+        raise MbrlError(f"--count {count} is more than {MAX_POSES:,} poses, the most one library is built with "
+                        "(every candidate is held in memory; the shipped libraries hold 2,000-3,000)")
     at_least("--seed", seed, 0)
     output_file(out, force=force)
     if from_log is not None:

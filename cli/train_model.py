@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_fits_memory
 from cli.common import at_least, input_files, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_model import TrainConfig, train_model
@@ -57,6 +58,10 @@ def train_model_command(
                          seed=seed, integration_scheme=integration, precision=precision, compile=compile,
                          activation=activation)
     spec = make_task(task).spec
+    # a batch's windows, their activations and gradients: bounded before the data is read
+    per_window = 4.0 * seq_len * (sum(g.size for g in spec.observation_groups) + spec.action_size
+                                  + 3 * ensemble * len(spec.observation_groups) * sum(config.hidden))
+    check_fits_memory("--batch-size", batch_size, per_window, "window")
     paths = list(data) + list(extra_data or [])
     from mbrl_tools.core.precision import bf16_warning
 

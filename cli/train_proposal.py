@@ -8,6 +8,7 @@ from typing import Optional
 import typer
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_fits_memory
 from cli.common import at_least, input_files, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_proposal import ProposalConfig, train_proposal
@@ -45,6 +46,9 @@ def train_proposal_command(
                             learning_rate=learning_rate, weight_decay=weight_decay, validation_fraction=validation_fraction,
                             eval_every=eval_every, patience=patience, seed=seed)
     spec = make_task(task).spec
+    # a batch's pairs, their activations and gradients: bounded before the data is read
+    per_pair = 4.0 * (sum(g.size for g in spec.observation_groups) + spec.action_size + 3 * sum(config.hidden))
+    check_fits_memory("--batch-size", batch_size, per_pair, "(observation, action) pair")
     paths = list(data) + list(extra_data or [])
     with training_progress(f"train-proposal {task}", steps, "train_nll", "validation_nll", digits=3) as callback:
         result = train_proposal(spec, paths, out, config, resume=resume, force=force, device=device,

@@ -50,6 +50,7 @@ import torch
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_plan_size
 from mbrl_tools.planners import make_planner
 from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, PLANNERS, STR_PARAMETERS, PlannerConfig
 from mbrl_tools.models.interface import as_tensor_observation
@@ -85,6 +86,9 @@ class PlannerSpec:
             raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
             raise MbrlError(f"planner threads must be a non-negative integer, got {self.threads!r}")
+        if self.planner != "none":  # the flags and a planner: spec's keys alike, before any episode
+            check_plan_size(self.config.samples, self.config.horizon,
+                            "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec)")
 
     @property
     def planner(self) -> str:

@@ -21,6 +21,8 @@ from mbrl_tools.data.logs import LogWriter
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
+MAX_EPISODES = 1_000_000  # one log's episodes (10^7 jobs alone held 2.1 GB before the bound)
+
 
 def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
             seed: int = 0, workers: int | None = 1, resume: bool = False,
@@ -35,6 +37,10 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
     """
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
+    if episodes > MAX_EPISODES:
+        raise MbrlError(f"--episodes {episodes} is more than {MAX_EPISODES:,}, the most one log is collected in "
+                        "(its job list is held in memory); collect into several --out logs and give them all "
+                        "to train-model --data")
     backend = Backend(workers, ray, actor_cpus)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")

@@ -100,3 +100,52 @@ def test_the_same_log_twice_through_a_hard_link_is_refused(tmp_path, mbrl, tiny_
         err = _one_line(mbrl("train-model", "--task", "ant-walk-forward", "--data", names["same path"], names[how],
                              "--out", tmp_path / "m.pt", "--steps", "2"))
         assert "given twice" in err, (how, err)
+
+
+# -- bounds checked before work (issue 30 cases 7 and 15) ---------------------------
+
+@pytest.mark.parametrize("args, message", [
+    (["plan-eval", "--task", "ant-walk-forward", "--samples", "100000000", "--episodes", "1"],
+     "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec) = 100000000 x 10"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "planner:smc,samples=99999999999999999999",
+      "--episodes", "1"], "= 99999999999999999999 x 10 = 1e+21 planned steps: at most 4,194,304"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "planner:cem,samples=5000,horizon=1000",
+      "--episodes", "1"], "= 5000 x 1000 = 5e+06 planned steps: at most 4,194,304"),
+    (["finetune", "--task", "ant-walk-forward", "--variant", "mpc-mpo-bc", "--planner-samples", "10000000",
+      "--steps", "10"], "--planner-samples x --planner-horizon = 10000000 x 10"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "10000000"],
+     "--episodes 10000000 is more than 1,000,000"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "1", "--episode-steps",
+      "100000000"], "--episode-steps 100000000 is more than 1,000,000 steps"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "1", "--config",
+      "episode_steps=1e23"], "--config episode_steps must be an integer of at least 1, got 1e+23"),
+    (["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "1", "--config",
+      "episode_steps=2000000"], "--config episode_steps 2000000 is more than 1,000,000 steps"),
+    (["poses", "build", "--embodiment", "ant", "--count", "100000000"], "--count 100000000 is more than 1,000,000"),
+])
+def test_sizes_beyond_what_the_machine_holds_are_refused_before_work(tmp_path, mbrl, args, message):
+    out = tmp_path / ("run" if args[0] == "finetune" else "out.json" if args[0] == "plan-eval" else "out.h5")
+    err = _one_line(mbrl(*args, "--out", out))
+    assert message in err, err
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command, each", [("train-model", "window"), ("train-proposal", "(observation, action) pair")])
+def test_a_batch_beyond_half_the_memory_is_refused_naming_the_limit(tmp_path, mbrl, tiny_log, command, each):
+    err = _one_line(mbrl(command, "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "m.pt",
+                         "--batch-size", "100000000", "--device", "cpu"))
+    assert f"--batch-size 100000000: about" in err and f"bytes a {each}), more than half of this machine's" in err
+    limit = int(err.split("at most ")[1].split(" fits")[0].replace(",", ""))
+    assert 256 < limit < 100000000
+    assert not (tmp_path / "m.pt").exists()
+
+
+def test_workers_are_capped_by_the_usable_cores_with_a_warning(monkeypatch, capsys):
+    from cli.common import capped_workers
+
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0, 1})
+    assert capped_workers(1000) == 2
+    assert capsys.readouterr().err == "warning: --workers 1000 is more than this machine's 2 usable cores; using 2\n"
+    assert capped_workers(2) == 2 and capped_workers(None) is None
+    assert capped_workers(1000, ray="auto") == 1000  # Ray's --workers: tasks in flight on the cluster
+    assert capsys.readouterr().err == ""

@@ -31,6 +31,7 @@ from mbrl_tools.agents.mpc.schedule import parse_schedule
 from mbrl_tools.core.artifacts import parent_record, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.core.validation import check_plan_size
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.models.loading import KIND as MODEL_KIND
@@ -61,9 +62,11 @@ def planner_config(config: Any) -> PlannerConfig:
     elif temperature is not None:
         raise MbrlError("--planner-temperature: CEM has no temperature (it is SMC's τ or MPPI's λ)")
     try:
-        return PlannerConfig(name, **values)
+        planner = PlannerConfig(name, **values)
     except MbrlError as exc:
         raise MbrlError(f"--planner-*: {exc}") from None
+    check_plan_size(planner.samples, planner.horizon, "--planner-samples x --planner-horizon")
+    return planner
 
 
 def validate_mpc_options(config: Any, variant: Any) -> None:
