@@ -35,9 +35,17 @@ Task observations (egocentric, the agent's torso frame; `target_` groups):
   Quaternions have w >= 0.
 
 Target sampling (in the environment only): a library pose, heading = agent heading +
-U(-120, 120) deg, placed at distance U[k a, k b] with k = min(m / 4, 1) (m targets reached
-so far) in the direction agent heading + U(-120, 120) deg from the agent's root. The first
-target (m = 0) is thus in place. Episodes start in a random library pose at the origin.
+U(-120, 120) deg, placed at distance U[k a, k b] with k = min((m + c) / M, 1) (m targets
+reached so far, M = 4 phases) in the direction agent heading + U(-120, 120) deg from the
+agent's root. Episodes start in a random library pose at the origin.
+
+The curriculum offset c (task option `curriculum_offset`, 0..M) is the reading of the
+paper's curriculum. c = 0 is the appendix's formula read literally: the first target lies
+under the robot, and a motionless Ant then earns r_dense >= 0.7 per step, more than the
+paper's near-optimal agent (see README, "GTTP calibration"). c = 1 (the default) starts the
+curriculum at its first phase, so the first target is U[a/4, b/4] away and the paper's
+Table 1 rows hold. Artifacts record c in their task config; ones made before the option
+existed lack the key and read as c = 0 (`LEGACY_CURRICULUM_OFFSET`).
 
 Task state (vector; `TaskStateLayout`): the target's features (root pos/quat, joints,
 joint velocities, COM, body positions and quats, appendages), the target's root qpos
@@ -86,13 +94,18 @@ class GttpConstants:
     dist_min: float  # a
     dist_max: float  # b
     planner_scale: float  # d_root length scale of the planner reward
+    episode_steps: int  # default episode length (control steps), calibrated with the curriculum (README)
     phases: int = 4  # M
     max_turn: float = np.deg2rad(120.0)
 
 
+DEFAULT_CURRICULUM_OFFSET = 1  # c of k = min((m + c) / M, 1): the calibrated reading (README)
+LEGACY_CURRICULUM_OFFSET = 0  # the reading of artifacts that do not record one
+
+
 CONSTANTS = {
-    "ant": GttpConstants(1.0, 0.8, 10, 50.0, 0.5, 5.0, 4.0),
-    "op3": GttpConstants(4.0, 0.65, 1, 50.0, 0.05, 1.0, 1.0),
+    "ant": GttpConstants(1.0, 0.8, 10, 50.0, 0.5, 5.0, 4.0, episode_steps=500),
+    "op3": GttpConstants(4.0, 0.65, 1, 50.0, 0.05, 1.0, 1.0, episode_steps=1000),
 }
 
 
@@ -249,7 +262,7 @@ class _GttpHooks:
         rq = body.root_qpos
         xaxis = data.xmat[body.torso].reshape(3, 3)[:, 0]
         heading = np.arctan2(xaxis[1], xaxis[0])
-        k = min(reached / c.phases, 1.0)
+        k = min((reached + self.task.curriculum_offset) / c.phases, 1.0)
         distance = rng.uniform(k * c.dist_min, k * c.dist_max)
         direction = heading + rng.uniform(-c.max_turn, c.max_turn)
         xy = data.qpos[rq:rq + 2] + distance * np.array([np.cos(direction), np.sin(direction)])
@@ -333,12 +346,23 @@ class _GttpHooks:
 class GttpTask(Task):
     """`ant-gttp` / `op3-gttp`."""
 
-    def __init__(self, name: str, embodiment: str, episode_steps: int = 1000, poses: str | None = None,
-                 model_path: str | None = None):
+    def __init__(self, name: str, embodiment: str, episode_steps: int | None = None,
+                 poses: str | None = None, model_path: str | None = None,
+                 curriculum_offset: int = DEFAULT_CURRICULUM_OFFSET):
         if embodiment not in CONSTANTS:
             raise MbrlError(f"unknown GTTP embodiment {embodiment!r}; choose ant or op3")
-        self.body = get_embodiment(embodiment, model_path)
         self.constants = CONSTANTS[embodiment]
+        if episode_steps is None:
+            episode_steps = self.constants.episode_steps
+        phases = self.constants.phases
+        if isinstance(curriculum_offset, bool) or not isinstance(curriculum_offset, int) \
+                or not 0 <= curriculum_offset <= phases:
+            raise MbrlError(f"task option curriculum_offset must be an integer in 0..{phases} "
+                            f"(k = min((m + offset) / {phases}, 1)), got {curriculum_offset!r}")
+        if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
+            raise MbrlError(f"task option episode_steps must be a positive integer, got {episode_steps!r}")
+        self.curriculum_offset = int(curriculum_offset)
+        self.body = get_embodiment(embodiment, model_path)
         pose_path = poses if poses is not None else default_pose_path(embodiment)
         self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
         self.layout = TaskStateLayout(self.body)
@@ -347,7 +371,8 @@ class GttpTask(Task):
         task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
                        ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
                        ObsGroup("target_bodies_quat", (nb * 4,), False))
-        config: dict[str, Any] = {"episode_steps": int(episode_steps), "poses": str(pose_path)}
+        config: dict[str, Any] = {"episode_steps": int(episode_steps), "poses": str(pose_path),
+                                  "curriculum_offset": self.curriculum_offset}
         if model_path is not None:
             config["model_path"] = str(model_path)
         nu = self.body.model.nu

@@ -90,7 +90,8 @@ _NOISE_KEYS = {"joint_noise": ("float", 0.0), "yaw_noise": ("float", 0.0)}
 CONFIG_KEYS: dict[str, dict[str, tuple[str, Any]]] = {
     "mbrl_tools.envs.ant.walk": {**_COMMON_KEYS, **_NOISE_KEYS},
     "mbrl_tools.envs.op3.walk": {**_COMMON_KEYS, **_NOISE_KEYS, "model_path": ("file", None)},
-    "mbrl_tools.envs.gttp": {**_COMMON_KEYS, "poses": ("file", None), "model_path": ("file", None)},
+    "mbrl_tools.envs.gttp": {**_COMMON_KEYS, "poses": ("file", None), "model_path": ("file", None),
+                             "curriculum_offset": ("int", 0)},  # upper bound (M) checked by the task
     "mbrl_tools.envs.suite.tasks": dict(_COMMON_KEYS),
     "mbrl_tools.envs.point.reach": dict(_COMMON_KEYS),
 }

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs import gttp
 from mbrl_tools.envs.registry import make_task
 from trajectories import env_episode
@@ -114,29 +115,48 @@ def test_reward_falls_moving_away(task):
     assert task.dense_reward(states, tstates)[-1] < 0.01
 
 
-def test_curriculum_distance_and_heading(task):
+@pytest.mark.parametrize("offset", [0, 1, 4])
+def test_curriculum_distance_and_heading(task, offset):
+    """Target m + 1 (after m reached) lies U[k a, k b] away, k = min((m + offset) / M, 1):
+    offset 0 puts the first target under the robot, the default 1 a phase away."""
+    task = make_task(task.spec.name, episode_steps=40, curriculum_offset=offset)
+    assert task.spec.config["curriculum_offset"] == offset
     c = task.constants
     env = task.make_env(9)
     env.reset()
     first = env.task_state()
     agent_xy = env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2].copy()
     rq = task.layout.slices["root_qpos"]
-    assert np.linalg.norm(first[rq][:2] - agent_xy) < 1e-9  # m = 0: in place
+    k0 = min(offset / c.phases, 1.0)
+    d0 = np.linalg.norm(first[rq][:2] - agent_xy)
+    assert k0 * c.dist_min - 1e-9 <= d0 <= k0 * c.dist_max + 1e-9
     distances = []
     for _ in range(6):  # reach targets by standing on them
         state = _put_on_target(env, task)
-        agent_xy = env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2].copy()
         reached = int(state[task.layout.slices["reached"]][0])
         joints = state[task.layout.slices["joints"]]
         for _ in range(c.steps):
             env.step(_holding_action(task, env, joints))
         new = env.task_state()
         assert int(new[task.layout.slices["reached"]][0]) == reached + 1
-        k = min((reached + 1) / c.phases, 1.0)
+        k = min((reached + 1 + offset) / c.phases, 1.0)
         dist = np.linalg.norm(new[rq][:2] - env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2])
         distances.append(dist)
         # the agent moved a little during the hold; allow for it
         assert k * c.dist_min - 0.05 <= dist <= k * c.dist_max + 0.05
+
+
+def test_curriculum_and_episode_length_defaults_and_bad_values():
+    ant = make_task("ant-gttp")
+    assert ant.spec.config["curriculum_offset"] == gttp.DEFAULT_CURRICULUM_OFFSET == 1
+    assert ant.spec.episode_steps == 500 and make_task("op3-gttp").spec.episode_steps == 1000
+    for bad in (5, -1, 1.5, True, "m+1"):
+        with pytest.raises(MbrlError, match="curriculum_offset must be an integer") as info:
+            make_task("ant-gttp", curriculum_offset=bad)
+        assert "\n" not in str(info.value)
+    for bad in (0, -3):
+        with pytest.raises(MbrlError, match="episode_steps must be"):
+            make_task("ant-gttp", episode_steps=bad)
 
 
 def test_ghost_renders_target():
