@@ -5,13 +5,28 @@ N = 20 target-policy samples per state, ε = 0.1 (the paper sweeps 0.1, 0.5),
 ε_Σ = 1e-5, ε_μ = 1e-2 (the top of the paper's sweep 5e-4..1e-2; with a per-dimension
 constraint Acme's rule of thumb is ε_μ / action-dims, so 1e-2 is the least restrictive
 per-dimension choice and lets a freshly initialised policy move), duals as softplus
-parameters initialised as in Acme (θ_η 10, θ_μ 10, θ_Σ 1000), Adam 3e-4 for policy and
+parameters initialised at θ_η 10, θ_μ 10, θ_Σ 10 (see below), Adam 3e-4 for policy and
 critic, hard target copies every 200 steps, a 101-bin critic. The duals' Adam uses
 Acme's 1e-2, not the paper's 1e-4: with θ_η initialised at 10, 1e-4 moves the temperature
 about 0.01 per 100 steps, so the E-step weights stayed uniform and the policy did not move
 in 1,000 learner steps of a walker-walk run (measured; about 90k learner steps would pass
 before η fell below 1), while 1e-2 brought η to 0.4 in 1,300 steps and the run learned.
 The paper's value is one `--mpo dual_lr=1e-4` away.
+
+The std's multiplier starts at α_Σ = softplus(10) ≈ 10, not Acme's softplus(1000). The
+M-step's pull on the std balances the KL penalty where KL_Σ ≈ ((1 - ρ) / (2 α_Σ))² per
+dimension (ρ: the E-step weights' variance over σ², below 1 where the improved policy
+is narrower), so at α_Σ = 1000 KL_Σ sits near 1e-8-1e-7, a hundredth of ε_Σ, and the
+dual climbs down at Adam's ~dual_lr per step: about 1e5 learner steps before the
+constraint is the one in force (measured: the std stayed at softplus(0) = 0.69 in every
+run of 10-50k learner steps). From α_Σ ≈ 10 the dual reaches the equilibrium (tens) in
+a few thousand steps and then holds KL_Σ at ε_Σ. Even then the std moves slowly by design:
+KL_Σ ≈ δ² for a relative change δ of σ, the KL is measured against the target policy,
+which is copied every `target_update_period` (P) steps, so after N learner steps
+σ_N / σ_0 ≥ (1 - √ε_Σ)^(N/P) (about; the constraint is soft). With the paper's ε_Σ = 1e-5
+and P = 200, 20k learner steps allow σ to fall by at most a quarter; runs that must see
+the std settle within a few 10k learner steps need a larger ε_Σ (`--mpo epsilon_std=1e-4`
+allows a factor of e per 100 target copies).
 `critic_v_min/max = None` derives the critic support from the task (see
 `networks.critic_support`). `small()` is a preset for the 2-core machines.
 """
@@ -34,7 +49,7 @@ class MPOConfig:
     epsilon_std: float = 1e-5
     init_log_temperature: float = 10.0
     init_log_alpha_mean: float = 10.0
-    init_log_alpha_std: float = 1000.0
+    init_log_alpha_std: float = 10.0  # Acme: 1000, which freezes the std for ~1e5 steps (above)
     alpha: float = 1.0  # weight of J_MPO
     bc_weight: float = 0.0  # β, weight of J_BC
     retrace_lambda: float = 1.0

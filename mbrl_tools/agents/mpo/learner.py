@@ -250,7 +250,8 @@ class MPOLearner:
                 "value_mean": values.mean(), "retrace_target_mean": targets.mean(),
                 "retrace_c_mean": traces[:, 1:].mean() if traces.shape[1] > 1 else traces.mean(),
                 "support_clipped_fraction": clipped,
-                "policy_std_mean": o_std.mean(), "policy_mean_abs": o_mean.abs().mean(),
+                "policy_std_mean": o_std.mean(), "policy_std_min": o_std.min(),
+                "policy_entropy": L.gaussian_entropy(o_std).mean(), "policy_mean_abs": o_mean.abs().mean(),
                 "grad_norm_critic": norms["critic"], "grad_norm_policy": norms["policy"],
                 "grad_norm_duals": norms["duals"],
             }

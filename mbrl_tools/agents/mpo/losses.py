@@ -117,6 +117,11 @@ def mpo_policy_loss(online_mean: torch.Tensor, online_std: torch.Tensor,
     return PolicyLosses(policy, kl_penalty, alpha, kl_mean, kl_std)
 
 
+def gaussian_entropy(std: torch.Tensor) -> torch.Tensor:
+    """Differential entropy of a diagonal Gaussian [..., D] -> [...]: sum_d log σ_d + D/2 (1 + log 2π)."""
+    return torch.log(std).sum(-1) + 0.5 * std.shape[-1] * (1.0 + math.log(2 * math.pi))
+
+
 def bc_loss(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
     """-mean log π(a_executed | s): behavioural cloning of the executed (planner or policy) actions."""
     return -gaussian_log_prob(mean, std, actions.to(mean.dtype)).mean()
