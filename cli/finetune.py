@@ -50,7 +50,8 @@ def config_from_options(o: dict) -> FinetuneConfig:
         task_config={k: v for k, v in task_config(None, o["config"]).items()}, epsilon=o["epsilon"],
         epsilon_mean=o["epsilon_mean"], epsilon_std=o["epsilon_std"], bc_weight=o["bc_weight"], batch_size=o["batch_size"],
         sequence_length=o["sequence_length"], steps_per_update=o["steps_per_update"], replay_size=o["replay_size"],
-        min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"], metrics_every=o["metrics_every"],
+        min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"],
+        snapshot_every=o["snapshot_every"], metrics_every=o["metrics_every"],
         checkpoint_every=o["checkpoint_every"],
         precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
         policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
@@ -106,6 +107,11 @@ def finetune_command(
     eval_every: int = typer.Option(_D.eval_every, "--eval-every", help="Environment steps between evaluations "
                                    "of the policy mean (also at the start and the end; each rewrites policy.pt)."),
     eval_episodes: int = typer.Option(_D.eval_episodes, "--eval-episodes", help="Fresh episodes per evaluation."),
+    snapshot_every: int = typer.Option(_D.snapshot_every, "--snapshot-every", help="Environment steps between "
+                                       "snapshots: at those evaluations policy.pt (mpc-*: also model.pt, "
+                                       "proposal.pt) is copied to snapshots/NAME-ENVSTEPS.pt, small files to "
+                                       "commit and to log later with `collect --policy checkpoint:FILE`. A "
+                                       "multiple of --eval-every; 0: none."),
     checkpoint_every: float = typer.Option(_D.checkpoint_every, "--checkpoint-every", metavar="SECONDS",
                                            help="Write agent.pt (atomically) at the first episode boundary this "
                                            "many seconds after the last write, and always at each evaluation and "

@@ -18,7 +18,8 @@ One run lives in one directory:
     episodes.h5     every finished actor episode, in the log schema of `mbrl collect`
                     (so a run's data feeds train-model / train-proposal / data info)
     metrics.jsonl   one JSON object per line: "episode" (each finished episode), "eval"
-                    (policy mean on fresh episodes), "learner" (means over the last
+                    (policy mean on fresh episodes, with the policy's std mean / min and
+                    entropy at the last learner step), "learner" (means over the last
                     --metrics-every learner steps of every statistic learner.step returns);
                     non-finite numbers are null
     policy.pt       the actors' current policy as a `proposal` checkpoint (what
@@ -88,6 +89,9 @@ from mbrl_tools.runners.episode import cached_task
 
 RUN_KIND = "run"
 AGENT_KIND = "agent"
+# Eval records carry these of the last learner step (the online policy on its batch), so
+# that the std's course is read beside the returns it explains.
+SPREAD_KEYS = ("policy_std_mean", "policy_std_min", "policy_entropy")
 POLICY_KIND = "proposal"  # what load_proposal (plan-eval --proposal, collect checkpoint:) accepts
 FILES = ("run.json", "agent.pt", "episodes.h5", "metrics.jsonl", "policy.pt")
 # What a run directory may hold besides FILES: what --force deletes (anything else there is
@@ -153,6 +157,7 @@ class FinetuneConfig:
     min_replay: int = 1000
     eval_every: int = 10_000
     eval_episodes: int = 5
+    snapshot_every: int = 0  # env steps between snapshots (a multiple of eval_every; 0: none)
     metrics_every: int = 100
     checkpoint_every: float = 60.0  # seconds between agent.pt writes (0: every episode); also at evals and the end
     precision: str = "fp32"
@@ -250,6 +255,9 @@ def validate(config: FinetuneConfig) -> None:
         raise MbrlError(f"--checkpoint-every must be >= 0 seconds, got {config.checkpoint_every}")
     if config.min_replay < 0:
         raise MbrlError(f"--min-replay must be >= 0, got {config.min_replay}")
+    if config.snapshot_every < 0 or (config.snapshot_every and config.snapshot_every % config.eval_every):
+        raise MbrlError(f"--snapshot-every must be 0 or a positive multiple of --eval-every ({config.eval_every}): "
+                        f"snapshots are taken at evaluations; got {config.snapshot_every}")
     if config.seed < 0:
         raise MbrlError(f"--seed must be >= 0, got {config.seed}")
     if config.min_replay > config.replay_size:
@@ -450,6 +458,8 @@ class FinetuneRun:
         self.episode_order: list[int] = []
         self.episode_lengths: list[int] = []
         self.eval_count = 0
+        self.last_snapshot = -1  # env steps // snapshot_every of the last snapshot
+        self.last_spread: dict[str, float] = {}  # the policy's std and entropy at the last learner step
         self.next_eval = 0
         self.last_eval: dict[str, Any] | None = None
         self.sums: dict[str, float] = {}
@@ -609,6 +619,7 @@ class FinetuneRun:
         self.eval_count, self.next_eval, self.last_eval = c["eval_count"], c["next_eval"], c["last_eval"]
         self.wall_offset = c["wall_time"]
         self.next_model_eval = c.get("next_model_eval", 0)
+        self.last_snapshot, self.last_spread = c.get("last_snapshot", -1), dict(c.get("last_spread", {}))
         self.episode_order, self.episode_lengths = list(state["episode_order"]), list(state["episode_lengths"])
         self.sums, self.sum_count = dict(state["metric_sums"]), int(state["metric_count"])
         self.replay.set_state(state["replay"])
@@ -696,6 +707,7 @@ class FinetuneRun:
             except MbrlError as exc:
                 raise MbrlError(f"{exc} (env step {self.env_steps}); the run stopped, "
                                 f"{self.paths['agent.pt']} keeps the last good checkpoint") from None
+            self.last_spread = {k: float(metrics[k]) for k in SPREAD_KEYS if k in metrics}
             for key, value in metrics.items():
                 self.sums[key] = self.sums.get(key, 0.0) + float(value)
             self.sum_count += 1
@@ -716,12 +728,13 @@ class FinetuneRun:
         record = {"kind": "eval", "env_steps": self.env_steps, "learner_steps": self.learner.steps,
                   "return_mean": float(np.mean(returns)),
                   "return_stderr": float(np.std(returns, ddof=1) / math.sqrt(n)) if n > 1 else None,
-                  "returns": [float(r) for r in returns], "wall_time": self.wall_time()}
+                  "returns": [float(r) for r in returns], **self.last_spread, "wall_time": self.wall_time()}
         self.eval_count += 1
         self.next_eval = (self.env_steps // self.config.eval_every + 1) * self.config.eval_every
         self.last_eval = record
         self.metrics.write(record)
         self._export_policy()
+        self._maybe_snapshot()
         self.callback("eval", record)
         return True
 
@@ -760,6 +773,23 @@ class FinetuneRun:
                 and getattr(models, "model", None) is not None):
             self._export_model()  # not at step 0 (a transfer's loss scales are refit on the first batch)
 
+    def _maybe_snapshot(self) -> None:
+        """Copy the exports just written (policy.pt; mpc-*: model.pt, proposal.pt) to
+        snapshots/NAME-ENVSTEPS.pt when a snapshot is due. Their metadata name the env step;
+        small (about 0.3 MB a policy), they are what outlives a machine."""
+        every = self.config.snapshot_every
+        if not every or self.env_steps // every <= self.last_snapshot:
+            return
+        folder = self.out / "snapshots"
+        folder.mkdir(exist_ok=True)
+        for name in ("policy.pt", "proposal.pt", "model.pt"):
+            source = self.paths.get(name)
+            if source is not None and source.exists():
+                target = folder / f"{source.stem}-{self.env_steps:08d}.pt"
+                shutil.copyfile(source, target.with_suffix(".tmp"))
+                os.replace(target.with_suffix(".tmp"), target)
+        self.last_snapshot = self.env_steps // every
+
     def _export_model(self) -> None:
         """model.pt: the learner's dynamics model as a `dynamics-model` checkpoint (plan-eval
         --model, model-eval, transfer --model), with the loss scales its errors are reported on."""
@@ -783,7 +813,8 @@ class FinetuneRun:
     def _checkpoint(self) -> None:
         counters = {"env_steps": self.env_steps, "episodes": self.episodes, "next_index": self.next_index,
                     "eval_count": self.eval_count, "next_eval": self.next_eval, "last_eval": self.last_eval,
-                    "wall_time": self.wall_time(), "next_model_eval": self.next_model_eval}
+                    "wall_time": self.wall_time(), "next_model_eval": self.next_model_eval,
+                    "last_snapshot": self.last_snapshot, "last_spread": self.last_spread}
         state = {"learner": self.learner.state_dict(), "replay": self.replay.state(), "counters": counters,
                  "actor": {"seed": self.config.seed, "next_index": self.next_index,
                            "rng": "none: episode i draws from SeedSequence([seed, i])"},

@@ -55,6 +55,7 @@ class Run:
     actor: np.ndarray  # [n, 2] env_steps, episode return (behaviour episodes)
     policy: np.ndarray  # [m, 2] env_steps, evaluated return of the policy mean
     nonfinite: int = 0  # records whose return was null/NaN (left out, counted)
+    spread: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # [k, 3] env_steps, std mean, std min
 
     @property
     def task(self) -> str:
@@ -100,7 +101,7 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
         meta = json.loads(run_json.read_text())
     except json.JSONDecodeError as exc:
         raise MbrlError(f"{run_json}: not valid JSON ({exc.msg})") from None
-    actor, policy, nonfinite = [], [], 0
+    actor, policy, spread, nonfinite = [], [], [], 0
     lines = metrics.read_text().splitlines()
     for number, line in enumerate(lines, 1):
         if not line.strip():
@@ -119,6 +120,9 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             elif kind == "eval":
                 point = (_number(record["env_steps"]), _number(record["return_mean"]))
                 target = policy
+                if record.get("policy_std_mean") is not None and (max_env_steps is None or point[0] <= max_env_steps):
+                    spread.append((point[0], _number(record["policy_std_mean"]),
+                                   _number(record.get("policy_std_min"))))
             else:
                 continue
         except (KeyError, TypeError, ValueError) as exc:
@@ -130,7 +134,8 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
         else:
             nonfinite += 1
     as_array = lambda pts: np.asarray(sorted(pts), dtype=np.float64).reshape(-1, 2)  # noqa: E731
-    return Run(path, meta, as_array(actor), as_array(policy), nonfinite)
+    spread_array = np.asarray(sorted(spread), dtype=np.float64).reshape(-1, 3)
+    return Run(path, meta, as_array(actor), as_array(policy), nonfinite, spread_array)
 
 
 def input_kind(path: str | Path) -> str:
@@ -286,6 +291,21 @@ def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarr
     return grid, values.mean(0), values.std(0, ddof=1) / math.sqrt(len(curves))
 
 
+def _std_panel(ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str], colours: dict[str, Any]) -> None:
+    """The policy's std over env steps (mean over seeds of the batch mean; dotted: of the batch minimum)."""
+    for variant in variants:
+        group = [r for r in runs if r.variant == variant and len(r.spread) > 0]
+        for column, style in ((1, ACTOR_STYLE), (2, ":")):
+            band = seed_band([r.spread[:, [0, column]] for r in group])
+            if band is not None:
+                x, mean, _ = band
+                ax.plot(x, mean, style, color=colours[variant], linewidth=1.8 if column == 1 else 1.2)
+    ax.set_title(f"{task}: policy std (solid: mean, dotted: min)")
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("std at the last learner batch")
+    ax.set_yscale("log")
+
+
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
                     title: str | None = None, split_policy: bool = False,
                     max_env_steps: int | None = None) -> dict[str, Any]:
@@ -301,6 +321,8 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     variants = sorted({r.variant for r in runs})
     curves_of = ("actor", "policy") if split_policy else (None,)
     panels = [(task, which) for task in tasks for which in curves_of]
+    # the policy's std beside the returns, where the runs' evaluations record it
+    panels += [(task, "std") for task in tasks if any(len(r.spread) for r in runs if r.task == task)]
     fig, axes = _panels(len(panels))
     plt = _pyplot()
     colours = {v: plt.get_cmap("tab10")(i % 10) for i, v in enumerate(variants)}
@@ -308,6 +330,9 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
                                "nonfinite_records": sum(r.nonfinite for r in runs)}
     tails = False
     for ax, (task, which) in zip(axes, panels):
+        if which == "std":
+            _std_panel(ax, task, [r for r in runs if r.task == task], variants, colours)
+            continue
         for variant in variants:
             group = [r for r in runs if r.task == task and r.variant == variant]
             if not group:
