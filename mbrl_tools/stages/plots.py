@@ -56,6 +56,7 @@ class Run:
     policy: np.ndarray  # [m, 2] env_steps, evaluated return of the policy mean
     nonfinite: int = 0  # records whose return was null/NaN (left out, counted)
     spread: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # [k, 3] env_steps, std mean, std min
+    targets: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # [n, 2] env_steps, GTTP targets reached
 
     @property
     def task(self) -> str:
@@ -101,7 +102,7 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
         meta = json.loads(run_json.read_text())
     except json.JSONDecodeError as exc:
         raise MbrlError(f"{run_json}: not valid JSON ({exc.msg})") from None
-    actor, policy, spread, nonfinite = [], [], [], 0
+    actor, policy, spread, reached, nonfinite = [], [], [], [], 0
     lines = metrics.read_text().splitlines()
     for number, line in enumerate(lines, 1):
         if not line.strip():
@@ -117,6 +118,8 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             if kind == "episode":
                 point = (_number(record["env_steps"]), _number(record["return"]))
                 target = actor
+                if record.get("targets_reached") is not None and (max_env_steps is None or point[0] <= max_env_steps):
+                    reached.append((point[0], _number(record["targets_reached"])))
             elif kind == "eval":
                 point = (_number(record["env_steps"]), _number(record["return_mean"]))
                 target = policy
@@ -135,7 +138,7 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             nonfinite += 1
     as_array = lambda pts: np.asarray(sorted(pts), dtype=np.float64).reshape(-1, 2)  # noqa: E731
     spread_array = np.asarray(sorted(spread), dtype=np.float64).reshape(-1, 3)
-    return Run(path, meta, as_array(actor), as_array(policy), nonfinite, spread_array)
+    return Run(path, meta, as_array(actor), as_array(policy), nonfinite, spread_array, as_array(reached))
 
 
 def input_kind(path: str | Path) -> str:

@@ -13,6 +13,8 @@ group; groups keep the order in which their first run was given. Per run:
                  so runs of different lengths compare; one point: its return)
   policy final   the last evaluation's return (the amortized policy: π's mean, no planning)
   policy AUC     the same area over the evaluation points (env step 0 included)
+  targets final, targets AUC   (GTTP runs) the same two of the behaviour episodes'
+                 targets reached per episode
 
 and per group the mean ± standard error over its seeds (sample std, ddof 1, / sqrt(n);
 no standard error for one seed). Writes, in the output directory:
@@ -45,11 +47,14 @@ FILES = ("table.json", "table.md", "curves.png")
 FINAL_EPISODES = 10
 COLUMNS = (("actor_final", "actor final"), ("actor_auc", "actor AUC"),
            ("policy_final", "policy final"), ("policy_auc", "policy AUC"))
+TARGET_COLUMNS = (("targets_final", "targets final"), ("targets_auc", "targets AUC"))  # where episodes record them
 DEFINITIONS = {
     "actor_final": "mean return of the last {n} behaviour episodes",
     "actor_auc": "area under the episode-return curve over env steps / env steps spanned (mean return)",
     "policy_final": "return of the last evaluation of the policy mean (no planning)",
     "policy_auc": "area under the evaluation-return curve over env steps / env steps spanned (mean return)",
+    "targets_final": "mean targets reached per episode over the last {n} behaviour episodes",
+    "targets_auc": "area under the behaviour episodes' targets-reached curve / env steps spanned",
     "stderr": "sample standard deviation over seeds (ddof 1) / sqrt(seeds); null for one seed",
 }
 
@@ -88,6 +93,7 @@ def run_values(run: plots.Run, final_episodes: int = FINAL_EPISODES) -> dict[str
             "episodes": int(len(run.actor)), "evaluations": int(len(run.policy)),
             "actor_final": final_return(run.actor, final_episodes), "actor_auc": curve_auc(run.actor),
             "policy_final": final_return(run.policy, 1), "policy_auc": curve_auc(run.policy),
+            "targets_final": final_return(run.targets, final_episodes), "targets_auc": curve_auc(run.targets),
             "nonfinite_records": run.nonfinite}
 
 
@@ -117,8 +123,9 @@ def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISOD
         steps = sorted({v["env_steps"] for v in values})
         rows.append({"task": task, "label": label, "seeds": [v["seed"] for v in values],
                      "env_steps": steps[0] if len(steps) == 1 else steps, "runs": values,
-                     **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS}})
-    definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes))
+                     **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS + TARGET_COLUMNS}})
+    definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes),
+                       targets_final=DEFINITIONS["targets_final"].format(n=final_episodes))
     return {"rows": rows, "final_episodes": final_episodes, "max_env_steps": max_env_steps, "definitions": definitions,
             "tasks": sorted({r.task for r in runs})}
 
@@ -134,16 +141,18 @@ def _pm(stats: dict[str, Any]) -> str:
 def markdown(table: dict[str, Any], title: str | None = None) -> str:
     """table.md: one line per group."""
     lines = [f"# {title}", ""] if title else []
-    lines += ["| task | variant | seeds | env steps | " + " | ".join(name for _, name in COLUMNS) + " |",
-              "|---|---|---|---|" + "---|" * len(COLUMNS)]
+    columns = COLUMNS + (TARGET_COLUMNS if any(row.get("targets_final", {}).get("mean") is not None
+                                               for row in table["rows"]) else ())
+    lines += ["| task | variant | seeds | env steps | " + " | ".join(name for _, name in columns) + " |",
+              "|---|---|---|---|" + "---|" * len(columns)]
     for row in table["rows"]:
         steps = row["env_steps"]
         steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
         lines.append(f"| {row['task']} | {row['label']} | {len(row['seeds'])} | {steps} | "
-                     + " | ".join(_pm(row[key]) for key, _ in COLUMNS) + " |")
+                     + " | ".join(_pm(row.get(key, {"mean": None})) for key, _ in columns) + " |")
     cut = table.get("max_env_steps")
     lines += ["", (f"Every run cut at {cut} env steps. " if cut else "") + "mean ± standard error over seeds. " + "; ".join(
-        f"{name}: {table['definitions'][key]}" for key, name in COLUMNS) + "."]
+        f"{name}: {table['definitions'][key]}" for key, name in columns) + "."]
     return "\n".join(lines) + "\n"
 
 

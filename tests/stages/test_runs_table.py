@@ -110,3 +110,22 @@ def test_a_table_being_written_by_another_process_is_refused(tmp_path, two_seeds
     assert code == 2 and "another mbrl process is writing it" in err and err.count("\n") == 1, err
     assert not out.exists()
     assert mbrl("runs-table", *two_seeds, "--out", out)[0] == 0  # released
+
+
+def test_gttp_runs_get_targets_reached_columns(tmp_path):
+    """Episode records with targets_reached (GTTP): final and AUC of targets per episode, by hand;
+    runs of other tasks keep the four return columns only."""
+    from mbrl_tools.stages.runs_table import markdown
+
+    run = _run(tmp_path, "g0", "mpo-bc", 0, [(100, 1.0), (200, 3.0), (300, 2.0)], [(0, 0.0)], task="ant-gttp")
+    lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+    for line, reached in zip([r for r in lines if r["kind"] == "episode"], (0, 2, 4)):
+        line["targets_reached"] = reached
+    (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
+    table = summarize([run], final_episodes=2)
+    (row,) = table["rows"]
+    assert row["runs"][0]["targets_final"] == 3.0  # last two episodes: 2, 4
+    assert row["runs"][0]["targets_auc"] == pytest.approx((100 * 1 + 100 * 3) / 200)
+    assert "targets final" in markdown(table) and "3.00" in markdown(table)
+    other = _run(tmp_path, "p0", "mpo", 0, [(100, 1.0)], [(0, 0.0)])
+    assert "targets" not in markdown(summarize([other]))
