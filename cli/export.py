@@ -24,7 +24,7 @@ def export(
 ) -> None:
     """Export the amortized policy or a task-agnostic proposal as a self-contained TorchScript
     module or ONNX graph (input: the flat observation; outputs: mean, std[, sample]), checked
-    against torch on export (max abs difference reported). ONNX needs the [export] extra."""
+    against torch on export (max abs difference reported). ONNX needs the \\[export] extra."""
     check_out(out, force)
     meta = export_policy(policy, fmt.lower(), out, sample=sample, checks=checks, seed=seed)
     v = meta["verification"]

@@ -26,7 +26,7 @@ def plot(
 ) -> None:
     """Learning curves of runs (one panel per task, the actor solid and the amortized policy
     dashed, mean ± standard error over seeds), a bar chart of plan-eval results (Table 1), or
-    model-eval error by horizon. Needs the [plot] extra (matplotlib)."""
+    model-eval error by horizon. Needs the \\[plot] extra (matplotlib)."""
     if smooth < 1:
         from mbrl_tools.core.errors import MbrlError
 

@@ -22,7 +22,7 @@ def report(
 ) -> None:
     """One HTML page that opens from a file or an attachment: summary, learning curves or the
     results table and chart, an optional video, every artifact's metadata and lineage
-    (parents with sha256), and the commands that made them. Needs the [plot] extra."""
+    (parents with sha256), and the commands that made them. Needs the \\[plot] extra."""
     check_out(out, force)
     meta = make_report(inputs, out, video=video, title=title)
     typer.echo(f"saved {out} ({meta['bytes'] / 1024:.0f} KiB; sections: {', '.join(meta['sections'])})")

@@ -26,7 +26,7 @@ def runs_table_command(
 ) -> None:
     """A table of runs grouped by task and variant: the actor's and the amortized policy's final
     and area-under-curve returns, mean ± standard error over seeds (table.json, table.md),
-    and their learning curves (curves.png). Needs the [plot] extra (matplotlib)."""
+    and their learning curves (curves.png). Needs the \\[plot] extra (matplotlib)."""
     from mbrl_tools.core.errors import MbrlError
 
     if smooth < 1:

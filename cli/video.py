@@ -34,7 +34,7 @@ def video(
 ) -> None:
     """Render episodes of any behaviour policy to an MP4, with a camera that tracks the robot,
     the GTTP target as a ghost and an overlay of step, reward and return. Sets up headless
-    OpenGL itself (EGL, else OSMesa). Needs the [video] extra (av, pillow)."""
+    OpenGL itself (EGL, else OSMesa). Needs the \\[video] extra (av, pillow)."""
     check_out(out, force)
     job = VideoJob(task, policy, str(out), episodes, seed, tuple(sorted(task_config(episode_steps, config).items())),
                    width, height, ghost, overlay, distance, azimuth)

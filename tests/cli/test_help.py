@@ -1,0 +1,12 @@
+"""`--help` texts that rich would otherwise eat: the `[extra]` names of optional features."""
+
+import pytest
+
+
+@pytest.mark.parametrize("command,extra", [("plot", "[plot]"), ("report", "[plot]"), ("runs-table", "[plot]"),
+                                           ("video", "[video]"), ("export", "[export]")])
+def test_help_names_the_extra_it_needs(mbrl, monkeypatch, command, extra):
+    monkeypatch.setenv("COLUMNS", "300")
+    code, out, err = mbrl(command, "--help")
+    assert code == 0, err
+    assert f"the {extra} extra" in " ".join(out.split())
