@@ -9,6 +9,8 @@ import typer
 
 from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
 from mbrl_tools.agents.mpo.config import MPOConfig
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, finetune
 
 _D = FinetuneConfig(task="")
@@ -32,9 +34,24 @@ def _mpo_options(items: Optional[list[str]]) -> dict:
         raise type(exc)(str(exc).replace("--config", "--mpo")) from None
 
 
+MAX_BATCH_STEPS = 1 << 20  # --batch-size x --sequence-length (the paper's 256 x 10 = 2,560)
+
+
+def check_learner_sizes(o: dict) -> None:
+    """Sizes bounded before any work (issue 30): an episode's length, and a learner batch's
+    steps (each is evaluated with the MPO action samples through the critic at once)."""
+    if o.get("episode_steps") is not None:
+        check_episode_steps(o["episode_steps"])
+    batch, length = o.get("batch_size"), o.get("sequence_length")
+    if isinstance(batch, int) and isinstance(length, int) and batch * length > MAX_BATCH_STEPS:
+        raise MbrlError(f"--batch-size x --sequence-length = {batch} x {length} = {batch * length:.3g} steps per "
+                        f"learner batch: at most {MAX_BATCH_STEPS:,} (2^20; the paper's is 256 x 10)")
+
+
 def config_from_options(o: dict) -> FinetuneConfig:
     """The FinetuneConfig of `finetune_command`'s options (by name; `mbrl transfer` reuses it)."""
     o = dict(o)
+    check_learner_sizes(o)
     if o["device"].startswith("cuda"):
         from cli.common import resolve_device
 

@@ -14,6 +14,7 @@ from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HE
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, check_not_inputs, dumps_json
+from mbrl_tools.stages.collect import MAX_EPISODES
 from mbrl_tools.stages.plan_eval import (TABLE_PLANNERS, evaluate, resolve_budget, sweep_rows, table_rows,
                                          to_markdown, with_ground_truth_reward)
 from mbrl_tools.agents.builder import PlannerSpec
@@ -170,6 +171,9 @@ def plan_eval(
         sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
                       proposal=_proposals(proposal))
         rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
+    if len(rows) * episodes > MAX_EPISODES:  # every row's episode jobs are held in memory at once
+        raise MbrlError(f"--episodes {episodes} x {len(rows)} rows = {len(rows) * episodes:,} episodes: at most "
+                        f"{MAX_EPISODES:,} in one plan-eval")
     # the results are never one of the checkpoints the rows read (path, symlink or hard link)
     check_not_inputs({"--out": [json_path, md_path]}, {"--model": [r.spec.model for r in rows],
                                                       "--proposal": [r.spec.proposal for r in rows]})

@@ -149,3 +149,19 @@ def test_workers_are_capped_by_the_usable_cores_with_a_warning(monkeypatch, caps
     assert capped_workers(2) == 2 and capped_workers(None) is None
     assert capped_workers(1000, ray="auto") == 1000  # Ray's --workers: tasks in flight on the cluster
     assert capsys.readouterr().err == ""
+
+
+@pytest.mark.parametrize("args, message", [
+    (["plan-eval", "--task", "ant-walk-forward", "--samples", "4,8", "--episodes", "600000"],
+     "--episodes 600000 x 2 rows = 1,200,000 episodes: at most 1,000,000"),
+    (["finetune", "--task", "walker-walk", "--episode-steps", "100000000"], "--episode-steps 100000000 is more than"),
+    (["finetune", "--task", "walker-walk", "--batch-size", "1000000", "--sequence-length", "10"],
+     "--batch-size x --sequence-length = 1000000 x 10 = 1e+07 steps per learner batch: at most 1,048,576"),
+    (["transfer", "--task", "ant-walk-backward", "--proposal", str(PROPOSAL), "--episode-steps", "100000000"],
+     "--episode-steps 100000000 is more than"),
+])
+def test_episode_and_batch_sizes_of_the_other_commands(tmp_path, mbrl, args, message):
+    out = tmp_path / ("out.json" if args[0] == "plan-eval" else "run")
+    err = _one_line(mbrl(*args, "--out", out))
+    assert message in err, err
+    assert list(tmp_path.iterdir()) == []
