@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mbrl_tools.core.outputs import check_out
+from mbrl_tools.core.outputs import check_not_inputs, check_out
 from mbrl_tools.stages.plots import output_paths, plot as make_plot
 
 
@@ -33,6 +33,7 @@ def plot(
         raise MbrlError(f"--smooth must be at least 1, got {smooth}")
     for path in output_paths(out):
         check_out(path, force)
+    check_not_inputs({"--out": output_paths(out)}, {"input": list(inputs)})
     summary = make_plot(inputs, out, smooth_episodes=smooth, title=title, model_error=model_error)
     for path in summary["files"]:
         typer.echo(f"saved {path} ({summary['kind']}, {summary['panels']} panel(s))")

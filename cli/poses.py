@@ -9,6 +9,7 @@ import typer
 
 from cli.common import at_least, input_files, output_file, print_json
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.outputs import check_not_inputs
 from mbrl_tools.envs import poses as pose_lib
 from mbrl_tools.stages.poses import make_pose_library
 
@@ -35,6 +36,7 @@ def build(
     output_file(out, force=force)
     if from_log is not None:
         input_files("--from-log", [from_log])
+        check_not_inputs({"--out": out}, {"--from-log": from_log})
     _check_existing_kind(out)
     library = make_pose_library(embodiment, count, out, from_log, seed)
     typer.echo(f"wrote {len(library)} {embodiment} poses to {out} "

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from mbrl_tools.core.outputs import check_out
+from mbrl_tools.core.outputs import check_not_inputs, check_out
 from mbrl_tools.stages.report import make_report
 
 
@@ -24,6 +24,7 @@ def report(
     results table and chart, an optional video, every artifact's metadata and lineage
     (parents with sha256), and the commands that made them. Needs the \\[plot] extra."""
     check_out(out, force)
+    check_not_inputs({"--out": out}, {"input": list(inputs), "--video": video})
     meta = make_report(inputs, out, video=video, title=title)
     typer.echo(f"saved {out} ({meta['bytes'] / 1024:.0f} KiB; sections: {', '.join(meta['sections'])})")
 

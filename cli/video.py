@@ -8,7 +8,7 @@ from typing import Optional
 import typer
 
 from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
-from mbrl_tools.core.outputs import check_out
+from mbrl_tools.core.outputs import check_not_inputs, check_out, sidecar_path, spec_parents
 from mbrl_tools.stages.video import VideoJob, make_video
 
 
@@ -36,6 +36,7 @@ def video(
     the GTTP target as a ghost and an overlay of step, reward and return. Sets up headless
     OpenGL itself (EGL, else OSMesa). Needs the \\[video] extra (av, pillow)."""
     check_out(out, force)
+    check_not_inputs({"--out": [out, sidecar_path(out)]}, {"--policy": [p["path"] for p in spec_parents(policy)]})
     job = VideoJob(task, policy, str(out), episodes, seed, tuple(sorted(task_config(episode_steps, config).items())),
                    width, height, ghost, overlay, distance, azimuth)
     with progress() as bar:

@@ -165,3 +165,25 @@ def test_episode_and_batch_sizes_of_the_other_commands(tmp_path, mbrl, args, mes
     err = _one_line(mbrl(*args, "--out", out))
     assert message in err, err
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["plot", "report", "video", "poses"])
+def test_the_picture_and_pose_commands_never_write_onto_an_input(tmp_path, mbrl, tiny_log, command):
+    results = tmp_path / "results.json"
+    results.write_text("{}")
+    source, out, args = {
+        "plot": (results, tmp_path / "r.png", ["plot", results]),
+        "report": (results, tmp_path / "r.html", ["report", results]),
+        "video": (PROPOSAL, tmp_path / "v.mp4", ["video", "--task", "ant-walk-forward", "--policy",
+                                                   f"checkpoint:{tmp_path / 'v.mp4'}"]),
+        "poses": (tiny_log, tmp_path / "poses.h5", ["poses", "build", "--embodiment", "ant", "--count", "3",
+                                                    "--from-log", tmp_path / "poses.h5"]),
+    }[command]
+    shutil.copyfile(source, out)  # the input, named as the output (and given as the input by that name)
+    if command in ("plot", "report"):
+        os.unlink(out)
+        os.link(results, out)  # a hard link of the input
+    before = file_sha256(out)
+    err = _one_line(mbrl(*args, "--out", out, "--force"))
+    assert f"--out {out} is the same file as" in err, err
+    assert file_sha256(out) == before
