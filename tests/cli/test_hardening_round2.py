@@ -187,3 +187,31 @@ def test_the_picture_and_pose_commands_never_write_onto_an_input(tmp_path, mbrl,
     err = _one_line(mbrl(*args, "--out", out, "--force"))
     assert f"--out {out} is the same file as" in err, err
     assert file_sha256(out) == before
+
+
+def test_a_lock_taken_on_a_lock_file_its_holder_just_unlinked_is_taken_again(tmp_path, monkeypatch):
+    """The holder unlinks `.F.lock` as it leaves: a writer that opened the file just before and
+    then locks it would hold an orphan, while a third writer locks a new file. OutputLock
+    re-checks that its lock is the file at the path, and takes that one."""
+    import fcntl
+
+    from mbrl_tools.core.errors import MbrlError
+    from mbrl_tools.core.outputs import OutputLock
+
+    target = tmp_path / "m.pt"
+    real = fcntl.flock
+    calls = []
+
+    def holder_leaves_first(fd, op):
+        if not calls:  # between our open and our flock, the previous holder unlinks its file
+            os.unlink(tmp_path / ".m.pt.lock")
+        calls.append(fd)
+        return real(fd, op)
+
+    monkeypatch.setattr(fcntl, "flock", holder_leaves_first)
+    with OutputLock(target) as lock:
+        assert len(calls) == 2  # the orphan was dropped and the file at the path locked
+        assert os.fstat(lock._fd).st_ino == os.stat(tmp_path / ".m.pt.lock").st_ino
+        with pytest.raises(MbrlError, match="another mbrl process is writing it"):
+            with OutputLock(target):
+                pass
