@@ -27,7 +27,8 @@ from mbrl_tools.core.errors import MbrlError
 app = typer.Typer(
     name="mbrl",
     help="Model-based planning and planner amortization for continuous control. "
-         "Global option: --debug (anywhere) shows the Python traceback of a failure.",
+         "Global options: --debug (anywhere) shows the Python traceback of a failure; "
+         "--version prints the versions of mbrl-tools and the packages results depend on.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -119,6 +120,20 @@ def _stopped(state: dict[str, Any]) -> int:
     return 130
 
 
+def version_line() -> str:
+    """`mbrl --version`: this package's version and those of the packages results depend on."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    def of(name: str) -> str:
+        try:
+            return version(name)
+        except PackageNotFoundError:
+            return "not installed"
+
+    return (f"mbrl-tools {of('mbrl-tools')} (torch {of('torch')}, mujoco {of('mujoco')}, "
+            f"dm-control {of('dm-control')}, Python {sys.version.split()[0]})")
+
+
 def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
     """Run the app; returns (and, as a console script, exits with) the status code.
 
@@ -131,6 +146,9 @@ def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     debug = "--debug" in args
     args = [a for a in args if a != "--debug"]
+    if args[:1] == ["--version"]:
+        typer.echo(version_line())
+        return 0
     state, previous = _stop_on_signals()
     try:
         return _main(args, debug, state)

@@ -10,3 +10,12 @@ def test_help_names_the_extra_it_needs(mbrl, monkeypatch, command, extra):
     code, out, err = mbrl(command, "--help")
     assert code == 0, err
     assert f"the {extra} extra" in " ".join(out.split())
+
+
+def test_version_names_the_package_and_its_dependencies(mbrl):
+    from importlib.metadata import version
+
+    code, out, _ = mbrl("--version")
+    assert code == 0
+    assert out.startswith(f"mbrl-tools {version('mbrl-tools')} (torch {version('torch')}, mujoco ")
+    assert out.count("\n") == 1

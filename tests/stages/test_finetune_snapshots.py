@@ -46,3 +46,11 @@ def test_snapshot_every_not_a_multiple_of_eval_every_is_refused(tmp_path, mbrl, 
     code, _, err = mbrl("finetune", *TINY, "--steps", "200", "--snapshot-every", every, "--out", tmp_path / "r")
     assert code == 2 and err.count("\n") == 1 and "--snapshot-every must be 0 or a positive multiple" in err
     assert not (tmp_path / "r").exists()
+
+
+def test_steps_below_min_replay_warns_that_nothing_will_be_learned(tmp_path, mbrl):
+    code, out, err = mbrl("finetune", *TINY, "--steps", "40", "--out", tmp_path / "r")
+    assert code == 0, err
+    assert "warning: --steps 40 is below --min-replay 100" in err and "0 learner steps" in out
+    code, _, err = mbrl("finetune", *TINY, "--steps", "100", "--out", tmp_path / "s")
+    assert code == 0 and "warning" not in err
