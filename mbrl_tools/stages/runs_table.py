@@ -97,6 +97,21 @@ def run_values(run: plots.Run, final_episodes: int = FINAL_EPISODES) -> dict[str
             "nonfinite_records": run.nonfinite}
 
 
+def _refuse_repeated_seeds(task: str, label: str, members: Sequence[plots.Run]) -> None:
+    """Runs of one group are its seeds: two runs with one seed are not two seeds (they are
+    other settings, or the same run twice), so averaging them would misreport the table."""
+    by_seed: dict[Any, plots.Run] = {}
+    for run in members:
+        first = by_seed.setdefault(run.seed, run)
+        if first is run:
+            continue
+        a, b = first.meta.get("config") or {}, run.meta.get("config") or {}
+        differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in ("steps", "seed"))
+        what = f"they differ in {', '.join(differ)}" if differ else "the same settings"
+        raise MbrlError(f"{first.path} and {run.path} are both seed {run.seed} of {task} {label} ({what}); "
+                        f"a row averages seeds: give each setting its own table or other seeds")
+
+
 def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES,
               max_env_steps: int | None = None) -> dict[str, Any]:
     """The table: one group per (task, variant label) in input order, with per-seed values and
@@ -117,6 +132,8 @@ def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISOD
     groups: dict[tuple[str, str], list[plots.Run]] = {}
     for r in runs:
         groups.setdefault((r.task, r.variant), []).append(r)
+    for (task, label), members in groups.items():
+        _refuse_repeated_seeds(task, label, members)
     rows = []
     for (task, label), members in groups.items():
         values = [run_values(r, final_episodes) for r in members]

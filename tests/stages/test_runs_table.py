@@ -129,3 +129,15 @@ def test_gttp_runs_get_targets_reached_columns(tmp_path):
     assert "targets final" in markdown(table) and "3.00" in markdown(table)
     other = _run(tmp_path, "p0", "mpo", 0, [(100, 1.0)], [(0, 0.0)])
     assert "targets" not in markdown(summarize([other]))
+
+
+def test_two_runs_of_one_seed_in_a_row_are_refused_naming_what_differs(tmp_path):
+    a = _run(tmp_path, "b64", "mpo", 0, [(100, 1.0)], [(0, 0.0)])
+    b = _run(tmp_path, "b256", "mpo", 0, [(100, 2.0)], [(0, 0.0)])
+    for run, batch in ((a, 64), (b, 256)):
+        meta = json.loads((run / "run.json").read_text())
+        meta["config"] = {"batch_size": batch, "seed": 0}
+        (run / "run.json").write_text(json.dumps(meta))
+    with pytest.raises(MbrlError, match="both seed 0 of point-mass-reach mpo .they differ in batch_size") as info:
+        summarize([a, b])
+    assert "\n" not in str(info.value)
