@@ -8,10 +8,9 @@ from typing import Optional
 import typer
 
 from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
-from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
-from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, finetune
+from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
 
 _D = FinetuneConfig(task="")
 _M = MPOConfig()

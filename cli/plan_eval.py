@@ -11,16 +11,11 @@ import typer
 
 from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
                         capped_workers, number, output_file, progress, task_config)
-from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock, atomic_write_text, check_not_inputs, dumps_json
-from mbrl_tools.stages.collect import MAX_EPISODES
-from mbrl_tools.stages.plan_eval import (TABLE_PLANNERS, evaluate, resolve_budget, sweep_rows, table_rows,
-                                         to_markdown, with_ground_truth_reward)
-from mbrl_tools.agents.builder import PlannerSpec
-from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.core.outputs import OutputLock
+from mbrl_tools.stages.plan_eval import PLANNER_DEFAULTS, TABLE_PLANNERS, plan_rows, run_plan_eval
 
-_D = PlannerConfig()  # the one default of every planner parameter
+_D = PLANNER_DEFAULTS  # the one default of every planner parameter
 
 
 def _list(text: str | None, kind: type, option: str) -> list | None:
@@ -33,17 +28,6 @@ def _list(text: str | None, kind: type, option: str) -> list | None:
     if not values:
         raise MbrlError(f"{option} needs at least one value")
     return values
-
-
-def _proposals(text: str) -> list[str]:
-    """Comma-separated proposals; `gaussian:0.5,1,2` is shorthand for three Gaussian stds."""
-    out: list[str] = []
-    for item in [v.strip() for v in text.split(",") if v.strip()]:
-        if out and out[-1].startswith("gaussian:") and item.replace(".", "", 1).isdigit():
-            out.append(f"gaussian:{item}")
-        else:
-            out.append(item)
-    return out
 
 
 def _output_paths(out: Path) -> tuple[Path, Path]:
@@ -147,10 +131,8 @@ def plan_eval(
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
         output_file(path, force=force)
     config_dict = task_config(episode_steps, config)
-    resolved = resolve_budget(budget, task, table, samples=_list(samples, int, "--samples"),
-                              horizon=_list(horizon, int, "--horizon"),
-                              temperature=_list(temperature, float, "--temperature"), gaussian_std=stds)
-    sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"], "temperature": resolved["temperature"],
+    sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
+              "temperature": _list(temperature, float, "--temperature"),
               "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
               "sigma": _list(sigma, float, "--sigma"), "discount": _list(discount, float, "--discount"),
               "mppi_temperature": _list(mppi_temperature, float, "--mppi-temperature"),
@@ -159,64 +141,38 @@ def plan_eval(
               "mppi_proposal": _list(mppi_proposal, float, "--mppi-proposal")}
     from cli.common import resolve_device
 
-    base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=resolve_device(device))
-    base = base.with_(terminated=terminated, proposal_mode=proposal_mode)
-    lineage = None
-    if table:
-        rows = table_rows(base, model, proposal, [f"gaussian:{std}" for std in resolved["gaussian_std"]], sweeps,
-                          planners=_list(table_planners, str, "--table-planners"),
-                          ground_truth_reward=ground_truth_reward)
-        lineage = [model, proposal]
-    else:
-        sweeps.update(planner=_list(planner, str, "--planner"), model=_list(model, str, "--model"),
-                      proposal=_proposals(proposal))
-        rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
-    if len(rows) * episodes > MAX_EPISODES:  # every row's episode jobs are held in memory at once
-        raise MbrlError(f"--episodes {episodes} x {len(rows)} rows = {len(rows) * episodes:,} episodes: at most "
-                        f"{MAX_EPISODES:,} in one plan-eval")
-    # the results are never one of the checkpoints the rows read (path, symlink or hard link)
-    check_not_inputs({"--out": [json_path, md_path]}, {"--model": [r.spec.model for r in rows],
-                                                      "--proposal": [r.spec.proposal for r in rows]})
+    plan = plan_rows(task, table=table, episodes=episodes, budget=budget, model=model, proposal=proposal,
+                     planners=None if table else _list(planner, str, "--planner"),
+                     table_planners=_list(table_planners, str, "--table-planners"), gaussian_std=stds,
+                     sweeps=sweeps, reward=reward, ground_truth_reward=ground_truth_reward, terminated=terminated,
+                     proposal_mode=proposal_mode, precision=precision, compile=compile,
+                     device=resolve_device(device), outputs=(json_path, md_path))
     from mbrl_tools.core.precision import bf16_warning
 
     # (auto never resolves to bf16 where bf16 is emulated: only the explicit request warns)
-    if model != "ground-truth" and (warning := bf16_warning(precision, base.device)):
+    if model != "ground-truth" and (warning := bf16_warning(precision, plan.device)):
         typer.echo(warning, err=True)  # every row was built: the work goes ahead, only slowly
     with OutputLock(json_path):
         for path in (json_path, md_path):  # again under the lock: a run that finished meanwhile is not overwritten
             output_file(path, force=force)
-        _run(task, rows, episodes, seed, (workers, ray, actor_cpus), config_dict, json_path, md_path, json_output,
-             resolved, lineage)
+        _run(task, plan, episodes, seed, (workers, ray, actor_cpus), config_dict, json_path, md_path, json_output)
     if model != "ground-truth":  # after the work: before it, stderr holds nothing but a possible error
         from mbrl_tools.core.precision import cpu_isa, resolve_precision
 
-        console.print(f"learned-model precision: {resolve_precision(precision, base.device)} (requested {precision}; "
-                      f"CPU {cpu_isa()})", highlight=False)
+        console.print(f"learned-model precision: {resolve_precision(precision, plan.device)} (requested "
+                      f"{precision}; CPU {cpu_isa()})", highlight=False)
 
 
-def _parents(rows) -> list[dict]:
-    """Lineage of a results file: every model and proposal checkpoint its rows used."""
-    from pathlib import Path as _P
-
-    parents, seen = [], set()
-    for row in rows:
-        for kind, text in (("dynamics-model", row.spec.model), ("proposal", row.spec.proposal)):
-            if text not in seen and text != "ground-truth" and not text.startswith("gaussian:") and _P(text).is_file():
-                seen.add(text)
-                parents.append(parent_record(text, kind))
-    return parents
-
-
-def _run(task, rows, episodes, seed, backend, config_dict, json_path, md_path, json_output, budget, lineage) -> None:
+def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, json_output) -> None:
+    """The stage's episodes under a progress bar (a line per finished row in logs), then the table."""
     start = time.perf_counter()
-    returns: list[float] = []
+    rows = plan.rows
     with progress() as bar:
         handle = bar.add_task(f"plan-eval {task}", total=len(rows) * episodes, status=f"{len(rows)} rows")
 
         done = [[] for _ in rows]
 
         def on_episode(row: int, episode) -> None:
-            returns.append(episode.episode_return)
             done[row].append(episode.episode_return)
             bar.update(handle, advance=1, status=f"{len(rows)} rows, last return {episode.episode_return:.1f}")
             if len(done[row]) == episodes and not console.is_terminal:  # logs get a line per row
@@ -225,16 +181,9 @@ def _run(task, rows, episodes, seed, backend, config_dict, json_path, md_path, j
                               highlight=False)
 
         workers, ray, actor_cpus = backend
-        results = evaluate(task, rows, episodes, seed=seed, workers=workers, ray=ray, actor_cpus=actor_cpus,
-                           task_config=config_dict, on_episode=on_episode, budget=budget, lineage=lineage)
-    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"], parents=_parents(rows),
-                                        seeds={"base_seed": seed}, seconds=round(time.perf_counter() - start, 1))
-    text = dumps_json(results)
-    atomic_write_text(json_path, text)
-    markdown = to_markdown(results)
-    if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
-        markdown += "\n" + to_markdown(results, best_only=True)
-    atomic_write_text(md_path, markdown)
+        results, text, markdown = run_plan_eval(task, plan, episodes, seed=seed, workers=workers, ray=ray,
+                                                actor_cpus=actor_cpus, task_config=config_dict,
+                                                json_path=json_path, md_path=md_path, on_episode=on_episode)
     if json_output:
         print(text)
     else:

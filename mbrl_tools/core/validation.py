@@ -46,6 +46,7 @@ def check_sizes(what: str, value: Sequence[int]) -> tuple[int, ...]:
 MAX_PLAN_SIZE = 1 << 22
 # steps of one episode: every array of an episode is held in memory (the paper's are 1,000)
 MAX_EPISODE_STEPS = 1_000_000
+MAX_EPISODES = 1_000_000  # episodes of one collect or plan-eval (10^7 jobs alone held 2.1 GB before the bound)
 
 
 def check_plan_size(samples: int, horizon: int, options: str = "--samples x --horizon") -> None:

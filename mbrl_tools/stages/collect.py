@@ -16,12 +16,12 @@ from mbrl_tools.agents.builder import validate_policy_spec
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, check_not_inputs, check_output_path, spec_parents
+from mbrl_tools.core.validation import MAX_EPISODES
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogWriter
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
-MAX_EPISODES = 1_000_000  # one log's episodes (10^7 jobs alone held 2.1 GB before the bound)
 
 
 def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,

@@ -33,6 +33,7 @@ from mbrl_tools.data.logs import LogFile
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget  # noqa: F401 (re-exported)
 from mbrl_tools.planners.config import PARAMETERS, PlannerConfig
 from mbrl_tools.runners.backend import Backend
+from mbrl_tools.core.validation import MAX_EPISODES
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
 SWEEPABLE = ("model", "proposal") + PARAMETERS
@@ -315,3 +316,103 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
         lines += ["", "**Warning**: non-finite predictions (the model diverged); these returns are not the "
                   "planner's:"] + notes
     return "\n".join(lines) + "\n"
+
+
+# -- the stage as the CLI calls it ----------------------------------------------------------
+
+PLANNER_DEFAULTS = PlannerConfig()  # the one default of every planner parameter (the CLI's option defaults)
+
+
+@dataclass(frozen=True)
+class PlanEvalPlan:
+    """What one `plan-eval` will run: its rows, the budget they were resolved from, the
+    checkpoints whose agent run gives the near-optimal row (--table), the learned models' device."""
+
+    rows: list[Row]
+    budget: dict[str, Any]
+    lineage: list[str] | None
+    device: str
+
+
+def proposal_list(text: str) -> list[str]:
+    """Comma-separated proposals; `gaussian:0.5,1,2` is shorthand for three Gaussian stds."""
+    out: list[str] = []
+    for item in [v.strip() for v in text.split(",") if v.strip()]:
+        if out and out[-1].startswith("gaussian:") and item.replace(".", "", 1).isdigit():
+            out.append(f"gaussian:{item}")
+        else:
+            out.append(item)
+    return out
+
+
+def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str, proposal: str,
+              planners: list[str] | None, table_planners: list[str] | None, gaussian_std: list[float] | None,
+              sweeps: dict[str, list | None], reward: str, ground_truth_reward: str | None, terminated: str,
+              proposal_mode: str, precision: str, compile: bool, device: str,
+              outputs: Sequence[Path]) -> PlanEvalPlan:
+    """The rows of a plan-eval, every check made before any episode: the budget resolved
+    (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`), the
+    episode count bounded, and the `outputs` never one of the checkpoints the rows read."""
+    from mbrl_tools.core.outputs import check_not_inputs
+
+    resolved = resolve_budget(budget, task, table, samples=sweeps.pop("samples"), horizon=sweeps.pop("horizon"),
+                              temperature=sweeps.pop("temperature"), gaussian_std=gaussian_std)
+    sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"],
+              "temperature": resolved["temperature"], **sweeps}
+    base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=device)
+    base = base.with_(terminated=terminated, proposal_mode=proposal_mode)
+    lineage = None
+    if table:
+        rows = table_rows(base, model, proposal, [f"gaussian:{std}" for std in resolved["gaussian_std"]], sweeps,
+                          planners=table_planners, ground_truth_reward=ground_truth_reward)
+        lineage = [model, proposal]
+    else:
+        models = [m.strip() for m in model.split(",") if m.strip()]
+        if not models:
+            raise MbrlError("--model needs at least one value")
+        sweeps.update(planner=planners, model=models, proposal=proposal_list(proposal))
+        rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
+    if len(rows) * episodes > MAX_EPISODES:
+        raise MbrlError(f"--episodes {episodes} x {len(rows)} rows = {len(rows) * episodes:,} episodes: at most "
+                        f"{MAX_EPISODES:,} in one plan-eval")
+    check_not_inputs({"--out": list(outputs)}, {"--model": [r.spec.model for r in rows],
+                                                "--proposal": [r.spec.proposal for r in rows]})
+    return PlanEvalPlan(rows, resolved, lineage, device)
+
+
+def results_parents(rows: Sequence[Row]) -> list[dict[str, Any]]:
+    """Lineage of a results file: every model and proposal checkpoint its rows used."""
+    from mbrl_tools.core.artifacts import parent_record
+
+    parents, seen = [], set()
+    for row in rows:
+        for kind, text in (("dynamics-model", row.spec.model), ("proposal", row.spec.proposal)):
+            if text not in seen and text != "ground-truth" and not text.startswith("gaussian:") and Path(text).is_file():
+                seen.add(text)
+                parents.append(parent_record(text, kind))
+    return parents
+
+
+def run_plan_eval(task: str, plan: PlanEvalPlan, episodes: int, *, seed: int, workers: int | None, ray: str | None,
+                  actor_cpus: float | None, task_config: dict[str, Any], json_path: Path, md_path: Path,
+                  on_episode: Callable[[int, Episode], None] | None = None) -> tuple[dict[str, Any], str, str]:
+    """Evaluate the plan's rows and write results.json and results.md (atomically); returns
+    (results, their JSON text, their Markdown)."""
+    import time
+
+    from mbrl_tools.core.artifacts import make_metadata
+    from mbrl_tools.core.outputs import atomic_write_text, dumps_json
+
+    start = time.perf_counter()
+    results = evaluate(task, plan.rows, episodes, seed=seed, workers=workers, ray=ray, actor_cpus=actor_cpus,
+                       task_config=task_config, on_episode=on_episode, budget=plan.budget, lineage=plan.lineage)
+    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"],
+                                        parents=results_parents(plan.rows), seeds={"base_seed": seed},
+                                        seconds=round(time.perf_counter() - start, 1))
+    text = dumps_json(results)
+    atomic_write_text(json_path, text)
+    markdown = to_markdown(results)
+    if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
+        markdown += "\n" + to_markdown(results, best_only=True)
+    atomic_write_text(md_path, markdown)
+    return results, text, markdown
