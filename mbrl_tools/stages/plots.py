@@ -306,7 +306,7 @@ def _std_panel(ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str],
     ax.set_title(f"{task}: policy std (solid: mean, dotted: min)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("std at the last learner batch")
-    ax.set_yscale("log")
+    ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
 
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
