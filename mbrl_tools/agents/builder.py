@@ -24,7 +24,7 @@ Planner spec: NAME one of smc, cem, mppi, none, and keys
                               the pool with reward 0 (keep, the default) or get weight 0 (drop)
     proposal_mode=sample|mean none: sample the proposal (the default) or act with its mean
     threads                   MuJoCo threads of the ground-truth model (0: the worker's share)
-    precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/precision.py)
+    precision=fp32|bf16|auto  learned-model network precision (mbrl_tools/core/precision.py)
     compile=0|1               torch.compile the learned-model step (warm-up: seconds)
     device=cpu|cuda[:N]       where a learned model and its proposal run (ground truth: CPU)
 

@@ -63,7 +63,7 @@ class TrainConfig:
     seed: int = 0
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
-    precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/precision.py)
+    precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/core/precision.py)
     compile: bool = False  # the multi-step loss (forward and backward) under torch.compile; may change on resume
     activation: str = "elu"  # of the group MLPs: core.activations.ACTIVATIONS (ELU: the paper's)
 

@@ -1,4 +1,4 @@
-"""The learned model behind the planners' `Model` interface (mbrl_tools/planners/model.py).
+"""The learned model behind the planners' `Model` interface (mbrl_tools/models/interface.py).
 
 `LearnedModel(checkpoint_or_module, spec, device)` starts S particles from the
 environment's current observation, steps them all with one [S, nu] action batch per
@@ -85,7 +85,7 @@ class LearnedState:
 
 
 class LearnedModel:
-    """A trained dynamics model as planners see it (implements planners.model.Model)."""
+    """A trained dynamics model as planners see it (implements models.interface.Model)."""
 
     def __init__(self, model: torch.nn.Module | str | os.PathLike, spec: TaskSpec,
                  device: torch.device | str = "cpu", evaluation: str = "auto", sample: bool = True,

@@ -8,7 +8,7 @@ so it runs unchanged in-process, in a worker process or on a Ray actor.
 the action bounds, at every step. The stored behaviour log-prob is the Gaussian
 log-density of the EXECUTED (clipped) action under N(μ, σ²), exactly as the
 `gaussian:STD` noise policy and `checkpoint:PATH` policies of `mbrl collect` do
-(mbrl_tools/policies/behaviour.py), so Retrace's importance ratios π(a|o) / b(a|o) compare
+(mbrl_tools/policies/noise.py, checkpoint_policy.py), so Retrace's importance ratios π(a|o) / b(a|o) compare
 two densities evaluated at the same logged action. (Clipping puts mass on the bounds that
 this density ignores; for the tanh-bounded means and moderate stds of a learning policy
 the clipped fraction is small.) Seeds derive from (run seed, episode index) as in
