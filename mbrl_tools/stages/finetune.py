@@ -81,7 +81,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock
+from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json, json_safe
 from mbrl_tools.core.precision import bf16_warning
 from mbrl_tools.envs.registry import default_planner_temperature, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
@@ -291,23 +291,9 @@ def validate(config: FinetuneConfig) -> None:
     validate_mpc_options(config, variant)
 
 
-def _jsonable(value: Any) -> Any:
-    """Non-finite floats -> None (valid JSON), numpy scalars -> Python numbers."""
-    if isinstance(value, dict):
-        return {k: _jsonable(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        return float(value) if math.isfinite(value) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    return value
-
-
 def write_json_atomic(path: Path, data: Any) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
-    os.replace(tmp, path)
+    """`data` as JSON (non-finite numbers as null) written atomically (`core.outputs`)."""
+    atomic_write_text(path, dumps_json(data) + "\n")
 
 
 class MetricsLog:
@@ -330,7 +316,7 @@ class MetricsLog:
         self._file = open(self.path, "a")
 
     def write(self, record: dict[str, Any]) -> None:
-        self._file.write(json.dumps(_jsonable(record), allow_nan=False) + "\n")
+        self._file.write(dumps_json(record, indent=None) + "\n")
         self._file.flush()
         self.lines += 1
 
@@ -750,7 +736,7 @@ class FinetuneRun:
                                                        seeds={"seed": self.config.seed},
                                                        **self.extra_metadata)  # a transfer's lineage
         saved = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
-        return _jsonable({**self._metadata_cache[kind], "saved": saved, **extra})
+        return json_safe({**self._metadata_cache[kind], "saved": saved, **extra})
 
     def _export_policy(self) -> None:
         meta = self._metadata(POLICY_KIND,
