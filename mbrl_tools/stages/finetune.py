@@ -424,11 +424,6 @@ class FinetuneRun:
         device = "cpu" if self.mpc is not None else self.config.device
         if warning := bf16_warning(self.config.precision, device):
             self.callback("warning", {"message": warning})  # after the option and --out checks
-        longest = -(-self.config.steps // self.spec.episode_steps) * self.spec.episode_steps  # whole episodes
-        if longest < self.config.min_replay:
-            self.callback("warning", {"message": f"warning: --steps {self.config.steps} is below --min-replay "
-                                                 f"{self.config.min_replay}: the run collects episodes but makes "
-                                                 f"no learner step (lower --min-replay to learn)"})
         factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
         self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
         if self.config.compile and hasattr(self.learner, "enable_compile"):
@@ -820,6 +815,11 @@ class FinetuneRun:
     # ------------------------------------------------------------------ loops
 
     def run(self) -> RunResult:
+        longest = -(-self.config.steps // self.spec.episode_steps) * self.spec.episode_steps  # whole episodes
+        if longest < self.config.min_replay and self.learner.steps == 0:  # after every check: the work starts
+            self.callback("warning", {"message": f"warning: --steps {self.config.steps} is below --min-replay "
+                                                 f"{self.config.min_replay}: the run collects episodes but makes "
+                                                 f"no learner step (lower --min-replay to learn)"})
         start = time.perf_counter()
         self._rate_start = (self.env_steps, self.learner.steps, start)
         try:
