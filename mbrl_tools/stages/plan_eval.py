@@ -355,6 +355,7 @@ def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str,
     episode count bounded, and the `outputs` never one of the checkpoints the rows read."""
     from mbrl_tools.core.outputs import check_not_inputs
 
+    sweeps = dict(sweeps)  # the caller's stays as given
     resolved = resolve_budget(budget, task, table, samples=sweeps.pop("samples"), horizon=sweeps.pop("horizon"),
                               temperature=sweeps.pop("temperature"), gaussian_std=gaussian_std)
     sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"],
