@@ -69,7 +69,7 @@ def training_progress(title: str, total: int, train_key: str, val_key: str,
     """
     with progress() as bar:
         handle = bar.add_task(title, total=total, status="")
-        last = {val_key: float("nan")}
+        last: dict = {}  # the latest evaluation (none before the first: no number is shown for it)
 
         def callback(kind: str, record: dict) -> None:
             if kind == "eval":
@@ -77,8 +77,9 @@ def training_progress(title: str, total: int, train_key: str, val_key: str,
                 if not console.is_terminal:
                     console.print(f"step {record['step']}: {train_key} {record[train_key]:.{digits}f}  "
                                   f"{val_key} {record[val_key]:.{digits}f}", highlight=False)
+            shown = f"{last[val_key]:.{digits}f}" if val_key in last else "(at the first evaluation)"
             bar.update(handle, completed=record["step"],
-                       status=f"{train_key} {record[train_key]:.{digits}f}  {val_key} {last[val_key]:.{digits}f}")
+                       status=f"{train_key} {record[train_key]:.{digits}f}  {val_key} {shown}")
 
         yield callback
 

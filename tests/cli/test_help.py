@@ -19,3 +19,31 @@ def test_version_names_the_package_and_its_dependencies(mbrl):
     assert code == 0
     assert out.startswith(f"mbrl-tools {version('mbrl-tools')} (torch {version('torch')}, mujoco ")
     assert out.count("\n") == 1
+
+
+def test_training_progress_shows_no_nan_before_the_first_evaluation(monkeypatch):
+    """The train-model bar: the validation loss is said to come, never shown as nan."""
+    import cli.common as common
+
+    statuses = []
+
+    class Bar:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            return False
+
+        def add_task(self, *args, **kwargs):
+            return 0
+
+        def update(self, handle, **fields):
+            statuses.append(fields["status"])
+
+    monkeypatch.setattr(common, "progress", lambda *a, **k: Bar())
+    with common.training_progress("t", 10, "train_loss", "validation_loss") as callback:
+        callback("step", {"step": 1, "train_loss": 0.5})
+        callback("eval", {"step": 2, "train_loss": 0.4, "validation_loss": 0.25})
+        callback("step", {"step": 3, "train_loss": 0.3})
+    assert "nan" not in statuses[0] and "validation_loss (at the first evaluation)" in statuses[0]
+    assert statuses[1].endswith("validation_loss 0.2500") and statuses[2].endswith("validation_loss 0.2500")
