@@ -193,6 +193,12 @@ def planner_reward_torch(embodiment: str) -> Callable[[dict[str, Any]], Any]:
     return reward
 
 
+def observation_reward(spec: TaskSpec) -> Callable[[dict[str, Any]], Any]:
+    """The planner reward (not the task's: that needs simulator state) of a step from its
+    post-step observation groups (torch, batched [B])."""
+    return planner_reward_torch(spec.embodiment)
+
+
 def counter_update(embodiment: str, dense: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(steps above threshold including this one, success flag) [B]."""
     c = CONSTANTS[embodiment]

@@ -2,10 +2,10 @@
 
 `LearnedModel(checkpoint_or_module, spec, device)` starts S particles from the
 environment's current observation, steps them all with one [S, nu] action batch per
-call, and scores each step with the task reward computed from the predicted
-observations (walking: v . e_target, OP3 adding its pose regulariser; GTTP: the task's
-observation-only planner reward, `envs.gttp.planner_reward_torch`; the point mass:
-1 - |p - goal| / |goal| from its position). State is the flat
+call, and scores each step with the reward the task's registry entry names, computed from
+the predicted observations (`envs.registry.observation_reward`; walking: v . e_target, OP3
+adding its pose regulariser; GTTP: the task's observation-only planner reward; the point
+mass: 1 - |p - goal| / |goal| from its position). State is the flat
 observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
@@ -33,46 +33,14 @@ import torch
 
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.envs.ant.walk import walk_reward_torch as ant_walk_reward
-from mbrl_tools.envs.gttp import planner_reward_torch
-from mbrl_tools.envs.op3.walk import walk_reward_torch as op3_walk_reward
-from mbrl_tools.envs.point.reach import reach_reward_torch
+from mbrl_tools.envs.registry import has_observation_task_reward, observation_reward  # noqa: F401 (re-exported)
 from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.ensemble import Ensemble
-from mbrl_tools.models.integration import is_gttp
-from mbrl_tools.models.structure import ObsLayout, embodiment_groups
+from mbrl_tools.models.structure import ObsLayout
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
-
-
-def observation_reward(spec: TaskSpec) -> RewardFn:
-    """The task reward of a step from the post-step observation groups (torch, batched).
-
-    Walking: the task reward itself (its torch twin). GTTP: the task reward needs
-    simulator state, so a learned model scores with the observation-only planner reward.
-    """
-    names = {g.name for g in spec.task_groups}
-    roles = embodiment_groups(spec)
-    if spec.embodiment == "point-mass" and not names:
-        goal = tuple(spec.config["goal"])
-        return lambda obs: reach_reward_torch(obs[roles.joint_angles], goal)
-    if names == {"target_direction"}:
-        if spec.embodiment == "op3":
-            return lambda obs: op3_walk_reward(obs[roles.velocimeter], obs["target_direction"],
-                                               obs[roles.joint_angles])
-        return lambda obs: ant_walk_reward(obs[roles.velocimeter], obs["target_direction"])
-    if is_gttp(spec):
-        return planner_reward_torch(spec.embodiment)
-    raise MbrlError(f"task {spec.name}: no observation-based reward for task groups {sorted(names)} "
-                    f"in the learned model yet")
-
-
-def has_observation_task_reward(spec: TaskSpec) -> bool:
-    """Whether `observation_reward` is the task reward itself (False: GTTP's planner reward)."""
-    names = {g.name for g in spec.task_groups}
-    return names == {"target_direction"} or (spec.embodiment == "point-mass" and not names)
 
 
 @dataclass

@@ -83,7 +83,7 @@ from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json, json_safe
 from mbrl_tools.core.precision import bf16_warning
-from mbrl_tools.envs.registry import default_planner_temperature, default_value_bootstrap
+from mbrl_tools.envs.registry import default_planner_temperature, default_steps_per_update, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import cached_task
 
@@ -129,11 +129,6 @@ VARIANTS: dict[str, Variant] = {
 }
 
 _MPO_DEFAULTS = MPOConfig()
-
-
-def default_steps_per_update(task: str) -> int:
-    """The paper's rate limit: 16 actor steps per learner step on GTTP tasks, 8 on walking (and the suite)."""
-    return 16 if "gttp" in task else 8
 
 
 @dataclass(frozen=True)

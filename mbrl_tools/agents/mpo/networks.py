@@ -12,22 +12,8 @@ Policy: the existing `GaussianPolicy` over all groups (tanh-scaled mean, softplu
 its initial head weights (small, zero bias), as Acme does, so a fresh policy has mean ~0
 and std softplus(0) + 1e-4 ~ 0.69.
 
-Critic support per task (`critic_support`): [r_min, r_max] / (1 - γ) from per-step
-reward bounds, at γ = 0.99:
-  walker-*, humanoid-*   r in [0, 1] (dm_control tolerances)            -> [0, 100]
-  ant-walk-*             r = v . e_target, m/s, negative when walking
-                         the wrong way; the Ant sustains about 3 m/s    -> r in [-1, 3] -> [-100, 300]
-                         (the paper's 0..300 top)
-  op3-walk-*             r = v . e_target + 0.1 pose term; the OP3 is
-                         slower (well under 1 m/s)                      -> r in [-0.5, 1.1] -> [-50, 110]
-  ant-gttp, op3-gttp     r = r_dense (in [0, 1]) + 50 on success; a new
-                         target follows each success, so the bonus comes
-                         at most about once per 10 steps (the Ant needs
-                         10 steps above threshold; for the OP3, N = 1,
-                         this is a declared assumption)                 -> r in [0, 1 + 50/10] -> [0, 600]
-  point-mass-*           r = 1 - |p - goal| / |goal|: 1 at the goal; below
-                         -2 only 1.5 m off, out of reach of 50 steps at
-                         its top speed (2 m/s)                           -> r in [-2, 1] -> [-200, 100]
+Critic support per task (`critic_support`): [r_min, r_max] / (1 - γ) from the task's
+declared per-step reward bounds (`envs.registry`, where the bounds are derived).
 Targets outside the support are clipped, counted (`support_clipped_fraction`) and warned
 about once by the learner; `MPOConfig.critic_v_min/max` override the derived support.
 """
@@ -42,26 +28,13 @@ from torch import nn
 
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.registry import reward_bounds as declared_reward_bounds
 from mbrl_tools.policies.gaussian import GaussianPolicy
-
-# Per-step reward bounds by task-name prefix (see the module docstring for the why).
-REWARD_BOUNDS: dict[str, tuple[float, float]] = {
-    "walker-": (0.0, 1.0),
-    "humanoid-": (0.0, 1.0),
-    "ant-walk-": (-1.0, 3.0),
-    "op3-walk-": (-0.5, 1.1),
-    "ant-gttp": (0.0, 6.0),
-    "op3-gttp": (0.0, 6.0),
-    "point-mass-": (-2.0, 1.0),
-}
 
 
 def task_reward_bounds(spec: TaskSpec) -> tuple[float, float]:
-    """Declared per-step reward bounds (r_min, r_max) of a task, by its name."""
-    for prefix, bounds in REWARD_BOUNDS.items():
-        if spec.name.startswith(prefix):
-            return bounds
-    raise MbrlError(f"no reward bounds known for task {spec.name!r}: set critic_v_min and critic_v_max")
+    """Declared per-step reward bounds (r_min, r_max) of the task, from its registry entry."""
+    return declared_reward_bounds(spec.name)
 
 
 def critic_support(spec: TaskSpec, discount: float, reward_bounds: tuple[float, float] | None = None,

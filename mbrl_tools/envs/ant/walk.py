@@ -93,6 +93,11 @@ def walk_reward_torch(velocimeter: Any, target_direction: Any) -> Any:
     return (velocimeter * target_direction).sum(-1)
 
 
+def observation_reward(spec: TaskSpec) -> Any:
+    """The task reward of a step from its post-step observation groups (torch, batched [B])."""
+    return lambda obs: walk_reward_torch(obs["sensors_velocimeter"], obs["target_direction"])
+
+
 class AntWalkTask(Task):
     """`ant-walk-forward` / `ant-walk-backward`."""
 

@@ -102,6 +102,11 @@ def walk_reward_torch(velocimeter: Any, target_direction: Any, joints: Any) -> A
     return (velocimeter * target_direction).sum(-1) + WALK_POSE_WEIGHT * reg
 
 
+def observation_reward(spec: TaskSpec) -> Any:
+    """The task reward of a step from its post-step observation groups (torch, batched [B])."""
+    return lambda obs: walk_reward_torch(obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"])
+
+
 class Op3WalkTask(Task):
     """`op3-walk-forward` / `op3-walk-backward` on an open floor."""
 

@@ -92,6 +92,12 @@ def reach_reward_torch(position: Any, goal: Any) -> Any:
     return 1.0 - torch.linalg.vector_norm(position - goal_t, dim=-1) / torch.linalg.vector_norm(goal_t)
 
 
+def observation_reward(spec: TaskSpec) -> Any:
+    """The task reward of a step from its post-step observation groups (torch, batched [B])."""
+    goal = tuple(spec.config["goal"])
+    return lambda obs: reach_reward_torch(obs["position"], goal)
+
+
 class _ReachHooks:
     """Episode logic inside `PhysicsEnv`: start at rest at the origin, motors = actions."""
 
