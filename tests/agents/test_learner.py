@@ -185,3 +185,31 @@ def test_compiled_target_critic_matches_eager_steps():
     assert abs(m_eager["value_mean"] - m_compiled["value_mean"]) < 1e-4
     for (name, a), b in zip(eager.critic.state_dict().items(), compiled.critic.state_dict().values()):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4, msg=name)
+
+
+@pytest.mark.parametrize("value", [0.0, 12.5, 61.0, 100.0])
+def test_critic_init_value_sets_where_q_starts(value):
+    """Q of a fresh critic is the given value for any state and action; the default is the
+    support's middle (walker: [0, 100] -> 50)."""
+    spec = make_spec()
+    obs = {k: torch.as_tensor(v[:, 0]) for k, v in make_batch().observations.items()}
+    actions = torch.rand(6, 2) * 2 - 1
+    for init, expected in ((value, value), (None, 50.0)):
+        learner = MPOLearner(spec, tiny_config(critic_init_value=init))
+        from mbrl_tools.agents.mpo.networks import flat_observation
+        q = learner.critic.mean(learner.critic(flat_observation(spec, obs, 1), actions))
+        assert torch.allclose(q, torch.full_like(q, expected), atol=0.5), (init, q)
+
+
+def test_critic_init_value_outside_the_support_is_clipped_into_it():
+    from mbrl_tools.agents.mpo.networks import initial_logits
+    support = torch.linspace(0.0, 100.0, 21)
+    for value, expected in ((-30.0, 0.0), (250.0, 100.0), (33.3, 33.3)):
+        mean = float(torch.softmax(initial_logits(support, value), -1) @ support)
+        assert mean == pytest.approx(expected, abs=0.06)  # at an end, the uniform floor moves it by 1e-3 x 50
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), True, "zero"])
+def test_bad_critic_init_value_is_refused(bad):
+    with pytest.raises(MbrlError, match="critic_init_value must be a finite number"):
+        MPOConfig(critic_init_value=bad)

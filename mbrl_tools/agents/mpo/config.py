@@ -28,7 +28,15 @@ and P = 200, 20k learner steps allow σ to fall by at most a quarter; runs that 
 the std settle within a few 10k learner steps need a larger ε_Σ (`--mpo epsilon_std=1e-4`
 allows a factor of e per 100 target copies).
 `critic_v_min/max = None` derives the critic support from the task (see
-`networks.critic_support`). `small()` is a preset for the 2-core machines.
+`networks.critic_support`). `critic_init_value` sets where a fresh critic's Q starts. By
+default the head is near zero, so the initial distribution is near uniform and Q starts at
+the middle of the support: 300 on GTTP's [0, 600], where the returns the agents see are
+about 40. Hard target copies every P steps, with Retrace traces c cut to ~0.3 by
+off-policy data, shrink that error by about γ^(1 + c + c² ...) = γ^1.4 a copy (measured
+on ant-gttp: Q 300 -> 114 in 16.7k learner steps, 0.985 a copy), so it takes ~4e4
+learner steps to fall to a twentieth. A number v starts the distribution two-hot at v (mean v) for every state and
+action, as DreamerV3 and TD-MPC2 start their critics at 0. `small()` is a preset for the
+2-core machines.
 """
 
 from __future__ import annotations
@@ -61,6 +69,7 @@ class MPOConfig:
     critic_bins: int = 101
     critic_v_min: float | None = None
     critic_v_max: float | None = None
+    critic_init_value: float | None = None  # None: the initial distribution is near uniform (Acme); see below
     policy_hidden: tuple[int, ...] = (256, 256, 256)
     critic_hidden: tuple[int, ...] = (512, 512, 256)
     seed: int = 0  # the learner's torch generator (action samples) and network init
@@ -70,7 +79,7 @@ class MPOConfig:
         object.__setattr__(self, "critic_hidden", tuple(int(h) for h in self.critic_hidden))
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("policy_hidden", "critic_hidden", "critic_v_min", "critic_v_max"):
+            if f.name in ("policy_hidden", "critic_hidden", "critic_v_min", "critic_v_max", "critic_init_value"):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise MbrlError(f"MPO config: {f.name} must be a number, got {value!r}")
@@ -103,6 +112,9 @@ class MPOConfig:
             lo, hi = float(self.critic_v_min), float(self.critic_v_max)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
                 raise MbrlError(f"MPO config: critic support needs finite v_min < v_max, got [{lo}, {hi}]")
+        if self.critic_init_value is not None and (isinstance(self.critic_init_value, bool) or not isinstance(
+                self.critic_init_value, (int, float)) or not math.isfinite(self.critic_init_value)):
+            raise MbrlError(f"MPO config: critic_init_value must be a finite number, got {self.critic_init_value!r}")
 
     @classmethod
     def small(cls, **overrides: Any) -> "MPOConfig":

@@ -60,7 +60,8 @@ def flat_observation(spec: TaskSpec, observation: dict[str, torch.Tensor], batch
 class DistributionalCritic(nn.Module):
     """logits(o, a) over `support`; `q(...)` is the mean under softmax(logits)."""
 
-    def __init__(self, spec: TaskSpec, support: torch.Tensor, hidden: Sequence[int] = (512, 512, 256)):
+    def __init__(self, spec: TaskSpec, support: torch.Tensor, hidden: Sequence[int] = (512, 512, 256),
+                 init_value: float | None = None):
         super().__init__()
         hidden = [int(h) for h in hidden]
         obs_size = sum(g.size for g in spec.observation_groups)
@@ -76,6 +77,9 @@ class DistributionalCritic(nn.Module):
         with torch.no_grad():  # small head: the initial distribution is near uniform
             self.head.weight.mul_(1e-2)
         self.register_buffer("support", support.clone().float())
+        if init_value is not None:
+            with torch.no_grad():
+                self.head.bias.copy_(initial_logits(self.support, float(init_value)))
         # one Linear over [o; a] in effect: initialise it as such (fan-in of both parts)
         bound = 1.0 / math.sqrt(obs_size + spec.action_size)
         for layer in (self.obs_in, self.action_in):
@@ -93,6 +97,23 @@ class DistributionalCritic(nn.Module):
     def mean(self, logits: torch.Tensor) -> torch.Tensor:
         """Q = sum softmax(logits) * z, in fp32."""
         return torch.softmax(logits.float(), dim=-1) @ self.support
+
+
+def initial_logits(support: torch.Tensor, value: float, floor: float = 1e-3) -> torch.Tensor:
+    """Logits whose softmax over `support` has mean `value` (clipped into the support; at its
+    ends within `floor` x the support's range): two-hot at the value, mixed with `floor` of
+    uniform so that every bin keeps a finite logit and a gradient."""
+    z = support.double()
+    lo, hi = float(z[0]), float(z[-1])
+    value = min(max(value, lo), hi)
+    centre = (value - floor * float(z.mean())) / (1.0 - floor)  # two-hot mean that the mixture moves to `value`
+    centre = min(max(centre, lo), hi)
+    k = int(torch.searchsorted(z, torch.tensor([centre], dtype=z.dtype), right=True).clamp(1, len(z) - 1))
+    w = (centre - float(z[k - 1])) / float(z[k] - z[k - 1])
+    probs = torch.full_like(z, floor / len(z))
+    probs[k - 1] += (1.0 - floor) * (1.0 - w)
+    probs[k] += (1.0 - floor) * w
+    return probs.log().float()
 
 
 def make_policy(spec: TaskSpec, hidden: Sequence[int]) -> GaussianPolicy:
