@@ -11,6 +11,7 @@ from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HEL
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
+from mbrl_tools.stages.plan_eval import MODEL_PLANNERS
 
 _D = FinetuneConfig(task="")
 _M = MPOConfig()
@@ -167,9 +168,10 @@ def finetune_command(
                                  "two of compiling at the start; may change on --resume)."),
     p_plan: Optional[float] = typer.Option(None, "--p-plan", help="MPC variants: probability of acting with "
                                            "the planner at a step, in [0, 1] (default 0.5).", show_default=False),
-    planner: str = typer.Option(_D.planner, "--planner", help="MPC variants: the actor's planner, smc (the paper's), "
-                                "cem or mppi (their defaults from plan-eval; their planner steps store a log-prob "
-                                "that cuts the Retrace trace)."),
+    planner: str = typer.Option(_D.planner, "--planner", help="MPC variants: the actor's planner, one of "
+                                f"{', '.join(MODEL_PLANNERS)} (smc: the paper's; the others with their plan-eval "
+                                "defaults; CEM's and MPPI's planner steps store a log-prob that cuts the Retrace "
+                                "trace)."),
     planner_samples: int = typer.Option(_D.planner_samples, "--planner-samples", help="Planner particles / "
                                         "sequences S (paper 250)."),
     planner_horizon: int = typer.Option(_D.planner_horizon, "--planner-horizon", help="Planner horizon H (paper 10)."),

@@ -13,7 +13,8 @@ from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HE
                         capped_workers, number, output_file, progress, task_config)
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock
-from mbrl_tools.stages.plan_eval import PLANNER_DEFAULTS, TABLE_PLANNERS, plan_rows, run_plan_eval
+from mbrl_tools.stages.plan_eval import (MODEL_PLANNERS, PLANNER_DEFAULTS, PLANNER_NAMES, TABLE_PLANNERS, plan_rows,
+                                         run_plan_eval)
 
 _D = PLANNER_DEFAULTS  # the one default of every planner parameter
 
@@ -38,7 +39,8 @@ def _output_paths(out: Path) -> tuple[Path, Path]:
 
 def plan_eval(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
-    planner: str = typer.Option("smc", "--planner", help="smc, cem, mppi or none (proposal alone); comma list to sweep."),
+    planner: str = typer.Option("smc", "--planner", help=f"{', '.join(PLANNER_NAMES[:-1])} or {PLANNER_NAMES[-1]} "
+                                "(none: the proposal alone); comma list to sweep."),
     model: str = typer.Option("ground-truth", "--model", help="ground-truth (the simulator) or a dynamics checkpoint "
                               "from `mbrl train-model`; comma list to sweep."),
     proposal: str = typer.Option("gaussian:1.0", "--proposal", help="gaussian:STD (zero mean) or a proposal checkpoint "
@@ -88,7 +90,7 @@ def plan_eval(
                                "row (the agent run whose data trained --model / --proposal, from their lineage). Needs "
                                "--model CKPT and --proposal CKPT; --gaussian-std sets the Gaussian rows."),
     table_planners: str = typer.Option(",".join(TABLE_PLANNERS), "--table-planners", help="The planners of the --table "
-                                       "rows: any of smc, cem, mppi."),
+                                       f"rows: any of {', '.join(MODEL_PLANNERS)}."),
     gaussian_std: Optional[str] = typer.Option(None, "--gaussian-std", help="Std(s) of the Gaussian proposal in --table "
                                                "rows (default: the budget's, 1 or 0.5,1,2); a comma list is swept, "
                                                "best per row.", show_default=False),
@@ -110,7 +112,7 @@ def plan_eval(
     json_output: bool = typer.Option(False, "--json", help="Print the results JSON instead of the table."),
     force: bool = typer.Option(False, "--force", help="Replace existing results files at --out."),
 ) -> None:
-    """Evaluate planners (SMC, CEM, MPPI) on the simulator or a learned model, warm-started
+    """Evaluate planners (--planner) on the simulator or a learned model, warm-started
     by a Gaussian or a learned proposal; prints and saves a table of returns (mean ±
     standard error over episodes) and planning time per action, one row per configuration,
     with the budget that made it."""
@@ -197,4 +199,4 @@ def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, j
 
 
 def register(app: typer.Typer) -> None:
-    app.command("plan-eval", short_help="Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal.")(plan_eval)
+    app.command("plan-eval", short_help="Planner results table: planners x simulator/learned model x proposal.")(plan_eval)

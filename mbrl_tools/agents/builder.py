@@ -7,14 +7,15 @@ Behaviour-policy specs (`mbrl collect --policy`, plan-eval rows, episode jobs):
     checkpoint:PATH     a trained proposal/policy checkpoint, sampled
     planner:NAME[,key=value...]   a planner acting over a model (below)
 
-Planner spec: NAME one of smc, cem, mppi, none, and keys
+Planner spec: NAME one of the registered planners (`planners/registry.py`: smc, cem,
+mppi, random-shooting, none), and keys
 
     model=ground-truth|CKPT   the simulator, or a learned dynamics checkpoint
     proposal=gaussian:STD|CKPT   zero-mean Gaussian, or a proposal/policy checkpoint
     reward=task|planner       score particles with the task or the planner reward; a learned
                               model predicts observations only, so on a task whose task reward
                               needs simulator state (GTTP) it needs reward=planner
-    samples, horizon          S, H (every planner)
+    samples, horizon          S, H (every planner but none)
     temperature               τ (SMC)
     iterations, elite, sigma  I, E, σ_init (CEM)
     mppi_temperature, mppi_noise, mppi_iterations, mppi_proposal
@@ -29,8 +30,9 @@ Planner spec: NAME one of smc, cem, mppi, none, and keys
     device=cpu|cuda[:N]       where a learned model and its proposal run (ground truth: CPU)
 
 e.g. `planner:smc,model=ground-truth,proposal=gaussian:1.0,samples=250,horizon=10`.
-The planner's numbers are one `PlannerConfig`, parsed and validated once here; the spec
-string stays the serialisation (workers and log metadata carry it). A value function
+The planner's numbers are one `PlannerConfig` (every registered planner's parameters,
+generated from the registry), parsed and validated once here; the spec string stays
+the serialisation (workers and log metadata carry it). A value function
 cannot come from a spec yet (the agent's critic will provide one); `value=` is refused.
 The logged log-probability of a planner's action is the proposal's log-density at the
 executed action at the current observation (the planner's own distribution has no
@@ -51,8 +53,8 @@ from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_plan_size
-from mbrl_tools.planners import make_planner
-from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, PLANNERS, STR_PARAMETERS, PlannerConfig
+from mbrl_tools.planners import make_planner, registry
+from mbrl_tools.planners.config import INT_PARAMETERS, PARAMETERS, STR_PARAMETERS, PlannerConfig
 from mbrl_tools.models.interface import as_tensor_observation
 from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, UniformPolicy
 
@@ -86,7 +88,7 @@ class PlannerSpec:
             raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
             raise MbrlError(f"planner threads must be a non-negative integer, got {self.threads!r}")
-        if self.planner != "none":  # the flags and a planner: spec's keys alike, before any episode
+        if self.uses_model:  # the flags and a planner: spec's keys alike, before any episode
             check_plan_size(self.config.samples, self.config.horizon,
                             "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec)")
 
@@ -94,11 +96,16 @@ class PlannerSpec:
     def planner(self) -> str:
         return self.config.planner
 
+    @property
+    def uses_model(self) -> bool:
+        """The planner plans through `model` (every planner but `none`, the proposal alone)."""
+        return registry.entry(self.planner).uses_model
+
     @classmethod
     def parse(cls, text: str) -> "PlannerSpec":
         name, *items = [part.strip() for part in text.split(",")] if text else [""]
-        if name not in PLANNERS:
-            raise MbrlError(f"planner spec must start with one of {', '.join(PLANNERS)} (got {name!r}), "
+        if name not in registry.names():
+            raise MbrlError(f"planner spec must start with one of {', '.join(registry.names())} (got {name!r}), "
                             "as in planner:smc,model=ground-truth,proposal=gaussian:1.0")
         values: dict[str, Any] = {"planner": name}
         for item in items:
@@ -107,7 +114,7 @@ class PlannerSpec:
                 raise MbrlError(f"planner spec option {item!r} is not KEY=VALUE")
             if key == "value":
                 raise MbrlError("planner spec option value=: a value function cannot be loaded from a spec yet "
-                                "(pass one to SMCPlanner/CEMPlanner/MPPIPlanner in code)")
+                                "(pass one to the planner's class in code)")
             if key not in _KNOWN:
                 raise MbrlError(f"unknown planner spec option {key!r}; known: {', '.join(_KNOWN)}")
             try:
@@ -119,10 +126,10 @@ class PlannerSpec:
 
     def __str__(self) -> str:
         items = [f"model={self.model}", f"proposal={self.proposal}"]
-        if self.planner != "none":
+        if self.uses_model:
             items.append(f"reward={self.reward}")
         items += [f"{k}={getattr(self.config, k)}" for k in self.config.keys()]
-        if self.planner != "none":
+        if self.uses_model:
             items += [f"{k}={getattr(self, k)}" for k, default in _OPTIONAL if getattr(self, k) != default]
         return "planner:" + ",".join([self.planner] + items)
 
@@ -180,10 +187,10 @@ class PlannerPolicy:
     def __init__(self, task: Task, spec: PlannerSpec, threads: int = 0):
         self.task, self.spec = task, spec
         # the simulator steps on the CPU: only learned models (and their proposals) move
-        self.device = torch.device("cpu" if spec.planner == "none" or spec.model == "ground-truth" else spec.device)
+        self.device = torch.device("cpu" if not spec.uses_model or spec.model == "ground-truth" else spec.device)
         self.proposal = build_proposal(spec.proposal, task.spec, str(self.device))
         self.model = None
-        if spec.planner != "none":
+        if spec.uses_model:
             threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
             self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
                                      str(self.device))

@@ -1,26 +1,24 @@
-"""Planners (SMC, CEM, MPPI, the proposal alone) over the `Model` interface of mbrl_tools.models.
+"""Planners (SMC, CEM, MPPI, random shooting, the proposal alone) over the `Model` interface.
 
     model = SimulatorModel(task)                      # or a learned model
-    planner = SMCPlanner(FixedGaussianProposal(task.spec, 1.0), PlannerConfig("smc", samples=250, horizon=10))
+    planner = make_planner(FixedGaussianProposal(task.spec, 1.0), PlannerConfig("smc", samples=250, horizon=10))
     action, info = planner.act(model, env, timestep.observation, seed_or_generator)
+
+Each planner is one module with its own config class and a `PLANNER` entry
+(`registry.py` finds them; every list of planners in the toolkit reads the registry).
+Import a planner's classes from its module (`mbrl_tools.planners.smc`); the few
+re-exported here are the ones older code imports from the package.
 """
 
 from __future__ import annotations
 
 from mbrl_tools.planners.base import Planner, Proposal, ValueFunction
-from mbrl_tools.planners.cem import CEMPlanner
+from mbrl_tools.planners.registry import PlannerEntry, make_planner
 from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.planners.cem import CEMPlanner
 from mbrl_tools.planners.mppi import MPPIPlanner
 from mbrl_tools.planners.proposal_only import ProposalOnly
 from mbrl_tools.planners.smc import SMCPlanner
 
-__all__ = ["CEMPlanner", "MPPIPlanner", "Planner", "PlannerConfig", "Proposal", "ProposalOnly", "SMCPlanner",
-           "ValueFunction", "make_planner"]
-
-
-def make_planner(proposal: Proposal, config: PlannerConfig, value: ValueFunction | None = None) -> Planner:
-    """The planner `config.planner` names (`none`: the proposal alone, sampled or its mean)."""
-    if config.planner == "none":
-        return ProposalOnly(proposal, use_mean=config.proposal_mode == "mean")
-    planner = {"smc": SMCPlanner, "cem": CEMPlanner, "mppi": MPPIPlanner}[config.planner]
-    return planner(proposal, config, value)
+__all__ = ["CEMPlanner", "MPPIPlanner", "Planner", "PlannerConfig", "PlannerEntry", "Proposal", "ProposalOnly",
+           "SMCPlanner", "ValueFunction", "make_planner"]

@@ -16,27 +16,49 @@ never elites while any other finite sequence is left.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.base import Environment
-from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.planners.base import (begin_call, Proposal, ValueFunction, fallback_action, keep_mask,
                                       open_loop_returns, proposal_rollout, to_numpy_action)
 from mbrl_tools.models.interface import Model
+from mbrl_tools.planners.params import SampledParams, param
+from mbrl_tools.planners.registry import PlannerEntry
 
 ALPHA_MEAN = 0.9  # smoothing of the sequence mean
 ALPHA_STD = 0.5  # smoothing of the sequence std
 
 
+@dataclass(frozen=True)
+class CEMConfig(SampledParams):
+    """CEM's parameters: S sequences of H steps, I iterations, the elite fraction E, σ_init."""
+
+    iterations: int = param(2, "I", "CEM iterations I.")
+    elite: float = param(0.15, "E", "CEM elite fraction E, in (0, 1].")
+    sigma: float = param(0.5, "σ", "CEM initial std σ_init of the action sequences.")
+
+    def check(self) -> None:
+        super().check()
+        if not 0 < self.elite <= 1:
+            raise MbrlError(f"CEM elite fraction must be in (0, 1], got {self.elite}")
+        if self.sigma < 0:
+            raise MbrlError(f"CEM sigma must be non-negative, got {self.sigma}")
+
+    @property
+    def num_elites(self) -> int:
+        return max(1, int(round(self.elite * self.samples)))
+
+
 class CEMPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: PlannerConfig = PlannerConfig("cem"),
-                 value: ValueFunction | None = None):
-        self.proposal, self.config, self.value = proposal, config, value
+    def __init__(self, proposal: Proposal, config: Any = CEMConfig(), value: ValueFunction | None = None):
+        self.proposal, self.config, self.value = proposal, CEMConfig.from_values(config), value
 
     def reset(self) -> None:
         """Nothing is carried between calls."""
@@ -73,3 +95,8 @@ class CEMPlanner:
         return to_numpy_action(action), {
             "plan_ms": (time.perf_counter() - start_time) * 1e3, **timer.ms, "nonfinite": nonfinite,
             "fallback": fallback, "best_return": best}
+
+
+PLANNER = PlannerEntry(
+    name="cem", title="CEM", summary="cross-entropy method: open-loop sequences refit to their elite",
+    config=CEMConfig, build=lambda proposal, config, value: CEMPlanner(proposal, config, value), rank=20)

@@ -1,100 +1,94 @@
-"""The planners' parameters: one validated dataclass, from the CLI to the planner to the results.
+"""`PlannerConfig`: the flat record of a planner and every registered planner's parameters.
 
-`PlannerConfig` holds every parameter of SMC, CEM, MPPI and `none` (the proposal alone)
-with one default each; `__post_init__` refuses bad values (NaN and inf included) with an
-`MbrlError` naming the parameter, so a config that exists is a config that runs.
-Parameters at their default that a planner does not always use (discount, terminated,
-proposal_mode) stay out of `keys()`, so spec strings made before they existed read the same.
+Each planner reads its own config class (`SMCConfig`, `CEMConfig`, ... in its module);
+this record is what specs, sweeps and results rows carry: the planner's name and one
+value for every parameter any registered planner declares, so a `plan-eval` sweep
+can set `--iterations` for SMC and CEM rows alike and every results row has the same
+keys. It is a frozen dataclass generated from the registry (`registry.entries()`), so
+a planner's new parameter appears here, in `PARAMETERS` and in the spec parser
+without editing this file. `__post_init__` validates every value with the config
+class that declares it (one `MbrlError` line naming the parameter); `own()` is the
+named planner's config, `keys()` the parameters that matter to it (spec strings,
+tables).
 """
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import field, fields, make_dataclass, replace
 from typing import Any
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.planners import registry
+from mbrl_tools.planners.params import PlannerParams, kind_of
 
-PLANNERS = ("smc", "cem", "mppi", "none")
-TERMINATED = ("keep", "drop")
-PROPOSAL_MODES = ("sample", "mean")
+PLANNERS = registry.names()
 
 
-@dataclass(frozen=True)
-class PlannerConfig:
-    planner: str = "smc"  # smc, cem, mppi, or none (the proposal alone)
-    samples: int = 250  # S: particles (SMC) / candidate sequences (CEM, MPPI)
-    horizon: int = 10  # H
-    temperature: float = 0.1  # τ (SMC; the paper's best for the Ant walking tasks)
-    iterations: int = 2  # I (CEM)
-    elite: float = 0.15  # E, fraction of candidates kept (CEM)
-    sigma: float = 0.5  # σ_init, initial std of the action sequences (CEM)
-    discount: float = 1.0  # γ: CEM's and MPPI's return discount; SMC uses it only with a value function
-    # MPPI's defaults: the best of λ ∈ {0.1, 0.3, 1} x σ ∈ {0.5, 1} on ant-walk-forward, ground
-    # truth, Gaussian proposal std 1, S 250, H 10 (2 episodes of 50 steps: 47 vs 26 for λ 1, σ 0.5)
-    mppi_temperature: float = 0.1  # λ: MPPI's weights softmax(R/λ)
-    mppi_noise: float = 1.0  # std of MPPI's Gaussian perturbations of the nominal sequence
-    mppi_iterations: int = 1  # MPPI updates of the nominal sequence per call
-    mppi_proposal: float = 0.1  # fraction of MPPI's S sequences sampled from the proposal through the model
-    terminated: str = "keep"  # particles whose episode ended inside the plan: keep (reward 0) or drop (weight 0)
-    proposal_mode: str = "sample"  # none: sample the proposal, or act with its mean
+class _Record:
+    """The methods of the generated `PlannerConfig` (see the module docstring)."""
+
+    planner: str
 
     def __post_init__(self) -> None:
-        if self.planner not in PLANNERS:
-            raise MbrlError(f"planner must be one of {', '.join(PLANNERS)}, got {self.planner!r}")
-        for name in INT_PARAMETERS:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise MbrlError(f"planner {name} must be an integer of at least 1, got {value!r}")
-        for name in FLOAT_PARAMETERS:
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise MbrlError(f"planner {name} must be a finite number, got {value!r}")
-            object.__setattr__(self, name, float(value))  # 1 and 1.0 serialise alike
-        for name, what in (("temperature", "SMC temperature"), ("mppi_temperature", "MPPI temperature")):
-            value = getattr(self, name)
-            if not value > 0:
-                raise MbrlError(f"{what} must be positive, got {value}")
-            if not 1e-6 <= value <= 1e6:  # weights exp(A/τ): beyond these, A/τ overflows float32
-                raise MbrlError(f"{what} must be in [1e-06, 1e+06], got {value}")
-        if not 0 < self.elite <= 1:
-            raise MbrlError(f"CEM elite fraction must be in (0, 1], got {self.elite}")
-        if self.sigma < 0:
-            raise MbrlError(f"CEM sigma must be non-negative, got {self.sigma}")
-        if not self.mppi_noise > 0:
-            raise MbrlError(f"MPPI noise must be positive, got {self.mppi_noise}")
-        if not 0 <= self.mppi_proposal <= 1:
-            raise MbrlError(f"MPPI proposal fraction must be in [0, 1], got {self.mppi_proposal}")
-        if not 0 <= self.discount <= 1:
-            raise MbrlError(f"planner discount must be in [0, 1], got {self.discount}")
-        if self.terminated not in TERMINATED:
-            raise MbrlError(f"planner terminated must be keep or drop, got {self.terminated!r}")
-        if self.proposal_mode not in PROPOSAL_MODES:
-            raise MbrlError(f"planner proposal_mode must be sample or mean, got {self.proposal_mode!r}")
+        registry.entry(self.planner)  # a known planner, else one line listing them
+        for e in registry.entries():
+            own = e.config.from_values(self)  # validates the parameters that config declares
+            for f in fields(own):
+                object.__setattr__(self, f.name, getattr(own, f.name))  # ints stay int, 1 -> 1.0 for floats
 
-    @property
-    def num_elites(self) -> int:
-        return max(1, int(round(self.elite * self.samples)))
-
-    @property
-    def num_proposal_sequences(self) -> int:
-        """How many of MPPI's S sequences come from the proposal."""
-        return int(round(self.mppi_proposal * self.samples))
+    def own(self) -> PlannerParams:
+        """The named planner's own config (its parameters, validated)."""
+        return registry.entry(self.planner).config.from_values(self)
 
     def keys(self) -> list[str]:
-        """The parameters that matter to this planner (serialisation, tables)."""
-        if self.planner == "none":
-            return ["proposal_mode"] if self.proposal_mode != PlannerConfig.proposal_mode else []
-        own = {"smc": ["temperature"], "cem": ["iterations", "elite", "sigma"],
-               "mppi": ["mppi_temperature", "mppi_noise", "mppi_iterations", "mppi_proposal"]}[self.planner]
-        optional = [k for k in ("discount", "terminated") if getattr(self, k) != getattr(PlannerConfig, k)]
-        return ["samples", "horizon"] + own + optional
+        """The parameters that matter to this planner (spec strings, tables)."""
+        return self.own().keys()
 
     def with_(self, **changes: Any) -> "PlannerConfig":
-        return replace(self, **changes)
+        return replace(self, **changes)  # type: ignore[type-var]
 
+
+def _parameters() -> list[tuple[str, type, Any]]:
+    """(name, kind, field) of every registered parameter: the required ones in rank order of
+    their planners, then the optional ones (as in spec strings)."""
+    seen: dict[str, Any] = {}
+    for optional in (False, True):
+        for e in registry.entries():
+            for f in fields(e.config):
+                if f.name not in seen and bool(f.metadata["optional"]) == optional:
+                    seen[f.name] = f
+    return [(name, kind_of(f), f) for name, f in seen.items()]
+
+
+def _make_record() -> type:
+    columns = [("planner", str, field(default=PLANNERS[0]))]
+    columns += [(name, kind, field(default=f.default, metadata=f.metadata)) for name, kind, f in _parameters()]
+    cls = make_dataclass("PlannerConfig", columns, bases=(_Record,), frozen=True)
+    cls.__module__, cls.__doc__ = __name__, "The planner's name and every registered planner parameter."
+    return cls
+
+
+PlannerConfig: Any = _make_record()
 
 PARAMETERS = tuple(f.name for f in fields(PlannerConfig))
-INT_PARAMETERS = ("samples", "horizon", "iterations", "mppi_iterations")
-STR_PARAMETERS = ("planner", "terminated", "proposal_mode")
-FLOAT_PARAMETERS = tuple(p for p in PARAMETERS if p not in INT_PARAMETERS + STR_PARAMETERS)
+INT_PARAMETERS = tuple(name for name, kind, _ in _parameters() if kind is int)
+STR_PARAMETERS = ("planner",) + tuple(name for name, kind, _ in _parameters() if kind is str)
+FLOAT_PARAMETERS = tuple(name for name, kind, _ in _parameters() if kind is float)
+
+
+def parameter_field(name: str) -> Any:
+    """The dataclass field of parameter `name` (its symbol, help, choices, labels)."""
+    for f in fields(PlannerConfig):
+        if f.name == name:
+            return f
+    raise MbrlError(f"no planner parameter {name!r}; known: {', '.join(PARAMETERS[1:])}")
+
+
+def table_parameters(config: Any) -> list[str]:
+    """The parameters of a results-table row: `S=250 H=10 τ=0.1`, text values by their labels
+    (`fallen dropped`), as `config.keys()` lists them."""
+    parts = []
+    for key in config.keys():
+        value, meta = getattr(config, key), parameter_field(key).metadata
+        parts.append(meta["labels"].get(value, value) if isinstance(value, str) else f"{meta['symbol']}={value:g}")
+    return parts

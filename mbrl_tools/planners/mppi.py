@@ -22,16 +22,50 @@ while any other finite sequence is left.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import torch
 
+from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.models.interface import Model
 from mbrl_tools.planners.base import (ActionBounds, begin_call, Proposal, Timer, ValueFunction, fallback_action,
                                       keep_mask, open_loop_returns, proposal_rollout, to_numpy_action)
-from mbrl_tools.planners.config import PlannerConfig
+from mbrl_tools.planners.params import SampledParams, param
+from mbrl_tools.planners.registry import PlannerEntry
+
+
+@dataclass(frozen=True)
+class MPPIConfig(SampledParams):
+    """MPPI's parameters: S sequences of H steps, λ, the perturbation std, I, the proposal's share.
+
+    The defaults: the best of λ ∈ {0.1, 0.3, 1} x σ ∈ {0.5, 1} on ant-walk-forward, ground
+    truth, Gaussian proposal std 1, S 250, H 10 (2 episodes of 50 steps: 47 vs 26 for λ 1, σ 0.5).
+    """
+
+    mppi_temperature: float = param(0.1, "λ", "MPPI temperature λ (weights softmax(R/λ) over sequence returns R).")
+    mppi_noise: float = param(1.0, "σ", "MPPI std of the Gaussian perturbations of the nominal sequence.")
+    mppi_iterations: int = param(1, "I", "MPPI updates of the nominal sequence per action.")
+    mppi_proposal: float = param(0.1, "proposal share", "Share of MPPI's sequences sampled from the proposal "
+                                 "through the model, in [0, 1].")
+
+    def check(self) -> None:
+        super().check()
+        if not self.mppi_temperature > 0:
+            raise MbrlError(f"MPPI temperature must be positive, got {self.mppi_temperature}")
+        if not 1e-6 <= self.mppi_temperature <= 1e6:  # weights exp(R/λ): beyond these, R/λ overflows float32
+            raise MbrlError(f"MPPI temperature must be in [1e-06, 1e+06], got {self.mppi_temperature}")
+        if not self.mppi_noise > 0:
+            raise MbrlError(f"MPPI noise must be positive, got {self.mppi_noise}")
+        if not 0 <= self.mppi_proposal <= 1:
+            raise MbrlError(f"MPPI proposal fraction must be in [0, 1], got {self.mppi_proposal}")
+
+    @property
+    def num_proposal_sequences(self) -> int:
+        """How many of MPPI's S sequences come from the proposal."""
+        return int(round(self.mppi_proposal * self.samples))
 
 
 def mppi_weights(returns: torch.Tensor, temperature: float, keep: torch.Tensor) -> torch.Tensor:
@@ -43,9 +77,8 @@ def mppi_weights(returns: torch.Tensor, temperature: float, keep: torch.Tensor) 
 class MPPIPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`; `reset()` per episode."""
 
-    def __init__(self, proposal: Proposal, config: PlannerConfig = PlannerConfig("mppi"),
-                 value: ValueFunction | None = None):
-        self.proposal, self.config, self.value = proposal, config, value
+    def __init__(self, proposal: Proposal, config: Any = MPPIConfig(), value: ValueFunction | None = None):
+        self.proposal, self.config, self.value = proposal, MPPIConfig.from_values(config), value
         self.plan: torch.Tensor | None = None  # the nominal sequence μ after the last call
 
     def reset(self) -> None:
@@ -96,3 +129,9 @@ class MPPIPlanner:
             return plan[0], bad
         tail = bounds.center.to(previous.dtype)[None]
         return torch.cat([previous[1:], tail]), 0
+
+
+PLANNER = PlannerEntry(
+    name="mppi", title="MPPI", summary="model predictive path integral: a warm-started sequence, return-weighted",
+    config=MPPIConfig, build=lambda proposal, config, value: MPPIPlanner(proposal, config, value), rank=30,
+    temperature="mppi_temperature")

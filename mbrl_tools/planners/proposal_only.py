@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -11,13 +12,23 @@ import torch
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.planners.base import ActionBounds, Proposal, fallback_action, make_generator, to_numpy_action
 from mbrl_tools.models.interface import Model, as_tensor_observation
+from mbrl_tools.planners.params import PlannerParams, param
+from mbrl_tools.planners.registry import PlannerEntry
+
+
+@dataclass(frozen=True)
+class ProposalOnlyConfig(PlannerParams):
+    """The proposal alone: sample it (the paper's rows) or act with its mean."""
+
+    proposal_mode: str = param("sample", help="Proposal-alone rows: sample the proposal or act with its mean.",
+                               choices=("sample", "mean"), labels={"mean": "proposal mean"}, optional=True)
 
 
 class ProposalOnly:
     """Samples the proposal at the current observation (or takes its mean); no model call."""
 
     def __init__(self, proposal: Proposal, use_mean: bool = False):
-        self.proposal, self.use_mean = proposal, use_mean  # PlannerConfig.proposal_mode == "mean"
+        self.proposal, self.use_mean = proposal, use_mean  # ProposalOnlyConfig.proposal_mode == "mean"
 
     def reset(self) -> None:
         """Nothing is carried between calls."""
@@ -40,3 +51,9 @@ class ProposalOnly:
             action = fallback_action(self.proposal, obs, bounds)
         info = {"plan_ms": (time.perf_counter() - start) * 1e3, "nonfinite": int(fallback), "fallback": fallback}
         return to_numpy_action(action), info
+
+
+PLANNER = PlannerEntry(
+    name="none", title="the proposal alone", summary="no planner: act with the proposal (sampled, or its mean)",
+    config=ProposalOnlyConfig, rank=90, uses_model=False,
+    build=lambda proposal, config, value: ProposalOnly(proposal, use_mean=config.proposal_mode == "mean"))

@@ -31,13 +31,16 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget  # noqa: F401 (re-exported)
-from mbrl_tools.planners.config import PARAMETERS, PlannerConfig
+from mbrl_tools.planners import registry
+from mbrl_tools.planners.config import PARAMETERS, PlannerConfig, table_parameters
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.core.validation import MAX_EPISODES
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
 SWEEPABLE = ("model", "proposal") + PARAMETERS
-TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add mppi with --table-planners
+TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add others with --table-planners
+PLANNER_NAMES = registry.names()  # every registered planner (planners/registry.py), for the CLI's lists
+MODEL_PLANNERS = registry.names(uses_model=True)  # those that plan through a model: --table-planners, finetune
 
 NO_AGENT = "n/a (no agent run in lineage)"
 
@@ -52,9 +55,11 @@ class Row:
 
 
 def _label(spec: PlannerSpec) -> str:
-    model = "-" if spec.planner == "none" else ("ground truth" if spec.model == "ground-truth" else "learned model")
     proposal = "Gaussian proposal" if spec.proposal.startswith("gaussian:") else "pre-trained proposal"
-    return f"{proposal} alone" if spec.planner == "none" else f"{model} + {spec.planner.upper()}, {proposal}"
+    if not spec.uses_model:
+        return f"{proposal} alone"
+    model = "ground truth" if spec.model == "ground-truth" else "learned model"
+    return f"{model} + {registry.entry(spec.planner).title}, {proposal}"
 
 
 def sweep_rows(base: PlannerSpec, sweeps: dict[str, Sequence[Any]]) -> list[Row]:
@@ -79,14 +84,14 @@ def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str | Seq
     """The paper's Table 1: {Gaussian, pre-trained} proposal x {alone, GT/learned x CEM/SMC}.
 
     `gaussian`: one or several `gaussian:STD` proposals (their rows share a label, so the
-    best per label is the best std); `planners`: the planner rows (MPPI can join);
+    best per label is the best std); `planners`: the planner rows (any of `MODEL_PLANNERS`);
     `ground_truth_reward`: the reward of the simulator rows (None: `base.reward`).
     """
     if model == "ground-truth" or proposal.startswith("gaussian:"):
         raise MbrlError("--table needs a learned --model CKPT and a pre-trained --proposal CKPT")
     for planner in planners:
-        if planner not in ("smc", "cem", "mppi"):
-            raise MbrlError(f"--table-planners: {planner!r} is not one of smc, cem, mppi")
+        if planner not in MODEL_PLANNERS:
+            raise MbrlError(f"--table-planners: {planner!r} is not one of {', '.join(MODEL_PLANNERS)}")
     sweeps = {k: v for k, v in (sweeps or {}).items() if k not in ("planner", "model", "proposal")}
     gaussians = [gaussian] if isinstance(gaussian, str) else list(gaussian)
     rows: list[Row] = []
@@ -104,7 +109,7 @@ def with_ground_truth_reward(rows: Sequence[Row], reward: str | None) -> list[Ro
         return list(rows)
     out = []
     for row in rows:
-        if row.spec.planner != "none" and row.spec.model == "ground-truth":
+        if row.spec.uses_model and row.spec.model == "ground-truth":
             row = Row(row.label, row.spec.with_(reward=reward))
         out.append(row)
     return out
@@ -198,7 +203,7 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     task_config = dict(task_config or {})
     task = cached_task(task_name, task_config)
     for row in rows:  # fail before any work on a checkpoint that does not fit
-        if row.spec.planner == "none" or row.spec.model != "ground-truth":
+        if not row.spec.uses_model or row.spec.model != "ground-truth":
             validate_policy_spec(str(row.spec), task)
     jobs = [EpisodeJob(task_name, task_config, str(row.spec), seed, i) for row in rows for i in range(episodes)]
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
@@ -251,26 +256,15 @@ def _pm(stats: dict[str, float | None], digits: int = 1) -> str:
     return f"{stats['mean']:.{digits}f} ± {stats['stderr']:.{digits}f}"
 
 
-_SYMBOLS = {"samples": "S", "horizon": "H", "temperature": "τ", "iterations": "I", "elite": "E", "sigma": "σ",
-            "discount": "γ", "mppi_temperature": "λ", "mppi_noise": "σ", "mppi_iterations": "I",
-            "mppi_proposal": "proposal share"}
-
-
 def _params(res: dict[str, Any]) -> str:
-    """The row's parameters that matter (`PlannerConfig.keys`), and the Gaussian proposal's std."""
+    """The row's parameters that matter (`PlannerConfig.keys`, shown with the symbols their
+    planner declares: `planners.config.table_parameters`), and the Gaussian proposal's std."""
     config = PlannerConfig(**{k: res[k] for k in PARAMETERS if k in res})
-    parts = []
-    for key in config.keys():
-        value = getattr(config, key)
-        if key == "terminated":
-            parts.append("fallen dropped")
-        elif key == "proposal_mode":
-            parts.append("proposal mean")
-        else:
-            parts.append(f"{_SYMBOLS[key]}={value:g}")
+    parts = table_parameters(config)
     if res.get("proposal", "").startswith("gaussian:"):
         parts.append(f"std={float(res['proposal'].partition(':')[2]):g}")
-    if res["planner"] != "none" and res.get("model") == "ground-truth" and res.get("reward", "task") != "task":
+    simulator = registry.entry(res["planner"]).uses_model and res.get("model") == "ground-truth"
+    if simulator and res.get("reward", "task") != "task":
         parts.append(f"{res['reward']} reward")
     return " ".join(parts) or "-"
 

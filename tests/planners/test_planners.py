@@ -303,7 +303,7 @@ def test_mppi_mixes_in_proposal_sequences():
     assert action[0] == pytest.approx(0.7)  # every sequence came from the proposal
     model = RecordingPointMass()
     config = config.with_(mppi_proposal=0.2)
-    assert config.num_proposal_sequences == 10
+    assert config.own().num_proposal_sequences == 10  # MPPIConfig, the planner's own
     MPPIPlanner(ConstantProposal(0.7), config).act(model, None, obs(0.0, 0.0), 0)
     candidates, _ = model.scored(4)
     assert candidates.shape[0] == 50 and int((candidates == 0.7).all(dim=(1, 2)).sum()) == 10

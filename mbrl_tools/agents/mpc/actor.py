@@ -9,8 +9,9 @@ planning and acting use the latest published weights. The planner is the ordinar
 call per horizon step, the task's observation reward), proposing from
 `MixtureProposal(π, ρ, w)`; with `value_bootstrap` it scores advantages
 r + γV(s') − V(s) with V(s) = mean of Q(s, a_i) over 10 actions a_i ~ π(·|s).
-`MPCSettings.planner` may name CEM or MPPI instead (`finetune --planner`; the same
-model, proposal and value function: CEM's and MPPI's terminal value). MPPI's warm start
+`MPCSettings.planner` may name any registered planner that plans through a model instead
+(`finetune --planner`: CEM, MPPI, random shooting; the same model, proposal and value
+function: their terminal value). MPPI's warm start
 is reset at each episode and shifted by one step per planning call, whichever steps π
 took in between.
 
@@ -41,6 +42,8 @@ fallback (every particle non-finite: the proposal's mean, a point mass) stores
 `FALLBACK_LOG_PROB` (1e6, finite so logs stay checkable), which cuts the trace (c = 0).
 So does every CEM or MPPI action: theirs is the first action of an optimised mean
 (a point mass given the samples), whose density has no bound like SMC's S π_b(a).
+Which planners have the bound is their registry entry's `samples_first_action` (SMC,
+and random shooting, whose action is also one of S first actions drawn from π_b).
 """
 
 from __future__ import annotations
@@ -62,7 +65,7 @@ from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.loading import build_model
-from mbrl_tools.planners import make_planner
+from mbrl_tools.planners import make_planner, registry
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
 from mbrl_tools.agents.mpc.model_learning import placeholder_normalizer
@@ -190,7 +193,7 @@ class _Behaviour:
             self.fallbacks += int(bool(info.get("fallback", False)))
             log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
             self.sources.append("1")
-            if info.get("fallback", False) or a.settings.planner.planner != "smc":
+            if info.get("fallback", False) or not a.samples_first_action:
                 return action, FALLBACK_LOG_PROB  # a point mass, or a density with no bound: cut the trace
             return action, log_prob + math.log(a.settings.planner.samples)
         self.sources.append("0")
@@ -240,7 +243,8 @@ class MPCActor:
         self.net: torch.nn.Module | None = None
         self.model: LearnedModel | None = None
         self._architecture: dict[str, Any] | None = None
-        self.planner = make_planner(self.proposal, settings.planner)  # SMC unless --planner cem|mppi
+        self.planner = make_planner(self.proposal, settings.planner)  # SMC unless --planner names another
+        self.samples_first_action = registry.entry(settings.planner.planner).samples_first_action
         self._behaviour = _Behaviour(self)
         self._mean = CheckpointPolicy(self.spec, self.policy, sample=False)
 

@@ -38,6 +38,7 @@ from mbrl_tools.models.loading import KIND as MODEL_KIND
 from mbrl_tools.models.learned import observation_reward
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.structure import ObsLayout
+from mbrl_tools.planners import registry
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.policies.bc_learner import KIND as PROPOSAL_KIND
 from mbrl_tools.policies.bc_learner import load_proposal
@@ -47,20 +48,28 @@ FIXED_EPISODES = 10  # episodes of --model-eval-data kept (evenly spaced): ~1-2 
 MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
+SMC_TEMPERATURE = 0.01  # SMC's τ in a config that names none (the task's in a resolved config)
+
+
 def planner_config(config: Any) -> PlannerConfig:
-    """The actor's planner: --planner smc|cem|mppi with S, H and --planner-temperature
-    (SMC's τ, default 0.01 here, the task's in a resolved config; MPPI's λ, default its own)."""
+    """The actor's planner: --planner, any registered planner that plans through a model, with
+    S, H and --planner-temperature, which sets the parameter the planner's registry entry
+    names (SMC's τ, default `SMC_TEMPERATURE` here; MPPI's λ, default its own)."""
     name = getattr(config, "planner", "smc")  # configs from before the option existed: SMC
-    if name not in ("smc", "cem", "mppi"):
-        raise MbrlError(f"--planner must be smc, cem or mppi, got {name!r}")
+    choices = registry.names(uses_model=True)
+    if name not in choices:
+        raise MbrlError(f"--planner must be {', '.join(choices[:-1])} or {choices[-1]}, got {name!r}")
+    entry = registry.entry(name)
     temperature = config.planner_temperature
+    if temperature is None and name == "smc":
+        temperature = SMC_TEMPERATURE
     values: dict[str, Any] = {"samples": config.planner_samples, "horizon": config.planner_horizon}
-    if name == "smc":
-        values["temperature"] = temperature if temperature is not None else 0.01
-    elif name == "mppi" and temperature is not None:
-        values["mppi_temperature"] = temperature
-    elif temperature is not None:
-        raise MbrlError("--planner-temperature: CEM has no temperature (it is SMC's τ or MPPI's λ)")
+    if temperature is not None:
+        if entry.temperature is None:
+            with_one = [e.title for e in registry.entries() if e.temperature is not None]
+            raise MbrlError(f"--planner-temperature: {entry.title} has no temperature (it is for "
+                            f"{' and '.join(with_one)})")
+        values[entry.temperature] = temperature
     try:
         planner = PlannerConfig(name, **values)
     except MbrlError as exc:
