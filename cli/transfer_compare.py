@@ -10,14 +10,20 @@ import typer
 from cli.common import console, task_config
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, markdown
-from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe
+from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe, seed_counts
 
 
-def _seeds(text: str) -> tuple[int, ...]:
+def _seeds(text: str | None, option: str = "--seeds") -> tuple[int, ...] | None:
+    if text is None:
+        return None
     try:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise MbrlError(f"--seeds expects comma-separated integers, e.g. 0,1, got {text!r}") from None
+        raise MbrlError(f"{option} expects comma-separated integers, e.g. 0,1, got {text!r}") from None
+
+
+def _names(text: str | None) -> tuple[str, ...] | None:
+    return None if text is None else tuple(r.strip() for r in text.split(",") if r.strip())
 
 
 def _config_items(extra: list[str]) -> list[str]:
@@ -44,17 +50,32 @@ def transfer_compare_command(
                                          "--source).", show_default=False),
     proposal: Optional[Path] = typer.Option(None, "--proposal", help="Source task-agnostic proposal checkpoint "
                                             "(default with --source: its proposal.pt).", show_default=False),
-    seeds: str = typer.Option("0,1", "--seeds", help="Seeds of every row, comma-separated."),
+    seeds: Optional[str] = typer.Option(None, "--seeds", help="The study: seeds of every row, comma-separated "
+                                        "(default: those recorded in --out, else 0,1; a later sitting may add "
+                                        "seeds, not drop any).", show_default=False),
     anneal_steps: Optional[int] = typer.Option(None, "--anneal-steps", help="Proposal rows: the mixture weight "
                                                "goes 1 -> 0 over M learner steps (transfer's default if not "
                                                "given).", show_default=False),
-    rows: str = typer.Option(",".join(ROW_NAMES), "--rows", help="The rows to run, comma-separated."),
+    rows: Optional[str] = typer.Option(None, "--rows", help="The study: its rows, comma-separated, from "
+                                       f"{', '.join(ROW_NAMES)} (default: those recorded in --out, else all).",
+                                       show_default=False),
+    only_rows: Optional[str] = typer.Option(None, "--only-rows", help="This sitting launches only these rows' "
+                                            "unfinished runs (the table still covers the whole study).",
+                                            show_default=False),
+    only_seeds: Optional[str] = typer.Option(None, "--only-seeds", help="This sitting launches only these seeds' "
+                                             "unfinished runs.", show_default=False),
     jobs: int = typer.Option(1, "--jobs", help="Runs at once (child processes; each gets OMP_NUM_THREADS=1 "
                              "unless it is set)."),
     final_episodes: int = typer.Option(FINAL_EPISODES, "--final-episodes", help="Table: the actor's final return "
                                        "is the mean over this many last episodes."),
-    resume: bool = typer.Option(False, "--resume", help="Continue a comparison in --out: finished runs are "
-                                "skipped, unfinished ones resumed (bit-for-bit), missing ones started."),
+    resume: bool = typer.Option(False, "--resume", help="Continue a comparison in --out (a later sitting): "
+                                "finished runs are skipped, unfinished ones with agent.pt resumed (bit-for-bit), "
+                                "missing ones started."),
+    force: bool = typer.Option(False, "--force", help="Start over this sitting's unfinished runs that have no "
+                               "agent.pt to resume from (their directories are deleted: only a run's own files). "
+                               "Finished runs are never rerun."),
+    table_only: bool = typer.Option(False, "--table-only", help="Rebuild table.json, table.md and curves.png from "
+                                    "the finished runs in --out; launch nothing (no source needed)."),
     dry_run: bool = typer.Option(False, "--dry-run", help="Print the commands (and each run's state); run nothing."),
 ) -> None:
     """Run the paper's transfer comparison for one source -> target pair with the same seeds:
@@ -62,25 +83,41 @@ def transfer_compare_command(
     without proposal transfer (`--rows` for a subset), as `mbrl finetune` / `mbrl transfer`
     child processes; then one table (final and area-under-curve returns of the actor and the
     amortized policy, mean ± standard error over seeds) and one plot. Finetune options for
-    every row go after `--`, e.g. `-- --episode-steps 200 --bc-weight 0.1`."""
+    every row go after `--`, e.g. `-- --episode-steps 200 --bc-weight 0.1`.
+
+    A study accumulates over sittings: each sitting (`--resume`, the same task, sources and
+    options after `--`) runs only the runs not yet finished (`--only-rows` / `--only-seeds`: a
+    part of them) and rebuilds the table from every finished run under --out. A run is
+    finished when runs/ROW/seedS has its run.json and a metrics.jsonl whose last evaluation is
+    at env steps >= --steps (and >= the steps the run was last started for): the files to
+    commit; agent.pt and the replay are only needed to continue an unfinished run. Each row
+    shows its seeds as "n of N"; a row with fewer finished seeds than asked is marked
+    incomplete, its statistics over the seeds it has. An unfinished run without agent.pt is
+    refused unless --force."""
     config = CompareConfig(task=task, seeds=_seeds(seeds), steps=steps, out=str(out),
+                           only_rows=_names(only_rows), only_seeds=_seeds(only_seeds, "--only-seeds"),
                            source_run=str(source) if source is not None else None,
                            model=str(model) if model is not None else None,
                            proposal=str(proposal) if proposal is not None else None, anneal_steps=anneal_steps,
-                           rows=tuple(r.strip() for r in rows.split(",") if r.strip()), extra=tuple(ctx.args),
+                           rows=_names(rows), extra=tuple(ctx.args),
                            task_config=task_config(None, _config_items(list(ctx.args))),
                            jobs=jobs, final_episodes=final_episodes)
 
     def callback(event: str, job) -> None:
-        text = {"skip": "done, skipped", "start": "started" + (" (resumed)" if job.state == "resume" else ""),
-                "done": "finished", "failed": f"FAILED (exit {job.returncode}; log {job.log})"}[event]
+        text = {"skip": "done, skipped",
+                "start": "started" + {"resume": " (resumed)", "restart": " over (--force)"}.get(job.state, ""),
+                "done": "finished", "failed": f"FAILED (exit {job.returncode}; log {job.log})",
+                "later": "not in this sitting", "missing": "not finished"}[event]
         console.print(f"{job.row.name} seed {job.seed}: {text}", highlight=False)
 
-    result = compare(config, resume=resume, dry_run=dry_run, callback=callback)
+    result = compare(config, resume=resume, dry_run=dry_run, force=force, table_only=table_only,
+                     callback=callback)
     if dry_run:
         typer.echo(describe(result.jobs), nl=False)
         return
     typer.echo(markdown(result.table, result.table["title"]), nl=False)
+    for line in seed_counts(result.jobs):
+        console.print(line, highlight=False)
     for path in result.table["files"]:
         typer.echo(f"saved {path}")
 

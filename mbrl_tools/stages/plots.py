@@ -311,11 +311,12 @@ def _std_panel(ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str],
 
 def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
                     title: str | None = None, split_policy: bool = False,
-                    max_env_steps: int | None = None) -> dict[str, Any]:
+                    max_env_steps: int | None = None, labels: dict[str, str] | None = None) -> dict[str, Any]:
     """Plot runs grouped by task (panels) and variant (colours); returns a summary.
 
     `split_policy`: two panels per task, the actor's curves and the amortized policy's
-    (for many variants, where one panel of both would be hard to read).
+    (for many variants, where one panel of both would be hard to read). `labels`: a variant's
+    legend text (default: the variant), e.g. with its seed count.
     """
     if not run_dirs:
         raise MbrlError("no run directories to plot")
@@ -367,7 +368,7 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
         ax.set_ylabel("episode return")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     seeds = {len(g["seeds"]) for g in summary["groups"]}
-    handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=v) for v in variants]
+    handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=(labels or {}).get(v, v)) for v in variants]
     handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
                 plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
     if tails:

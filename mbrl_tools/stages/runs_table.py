@@ -17,7 +17,11 @@ group; groups keep the order in which their first run was given. Per run:
                  targets reached per episode
 
 and per group the mean ± standard error over its seeds (sample std, ddof 1, / sqrt(n);
-no standard error for one seed). Writes, in the output directory:
+no standard error for one seed). With `seeds_asked` (transfer-compare, whose rows are each
+asked for the same seeds), every group records the seeds it lacks and table.md shows its
+seed count as "n of N", marking a group with fewer seeds than asked as incomplete: its
+statistics are over the seeds it has, never passed off as the full set. Writes, in the
+output directory:
 
   table.json   per group: task, label, seeds, runs, env steps, every run's four values
                and the four statistics; the definitions above; parents (run.json and
@@ -113,9 +117,10 @@ def _refuse_repeated_seeds(task: str, label: str, members: Sequence[plots.Run]) 
 
 
 def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES,
-              max_env_steps: int | None = None) -> dict[str, Any]:
+              max_env_steps: int | None = None, seeds_asked: Sequence[Any] | None = None) -> dict[str, Any]:
     """The table: one group per (task, variant label) in input order, with per-seed values and
-    statistics; `max_env_steps` cuts every run there (equal env steps for runs of different lengths)."""
+    statistics; `max_env_steps` cuts every run there (equal env steps for runs of different lengths);
+    `seeds_asked`: the seeds every group was asked for (each group's missing ones are recorded)."""
     if not run_dirs:
         raise MbrlError("no run directories to summarise")
     if final_episodes < 1:
@@ -141,10 +146,24 @@ def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISOD
         rows.append({"task": task, "label": label, "seeds": [v["seed"] for v in values],
                      "env_steps": steps[0] if len(steps) == 1 else steps, "runs": values,
                      **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS + TARGET_COLUMNS}})
+        if seeds_asked is not None:
+            missing = [s for s in seeds_asked if s not in rows[-1]["seeds"]]
+            rows[-1].update(seeds_asked=list(seeds_asked), missing_seeds=missing, complete=not missing)
     definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes),
                        targets_final=DEFINITIONS["targets_final"].format(n=final_episodes))
-    return {"rows": rows, "final_episodes": final_episodes, "max_env_steps": max_env_steps, "definitions": definitions,
-            "tasks": sorted({r.task for r in runs})}
+    table = {"rows": rows, "final_episodes": final_episodes, "max_env_steps": max_env_steps,
+             "definitions": definitions, "tasks": sorted({r.task for r in runs})}
+    if seeds_asked is not None:
+        table["seeds_asked"] = list(seeds_asked)
+    return table
+
+
+def seed_count(row: dict[str, Any]) -> str:
+    """A group's seed count: "n", or with the seeds it was asked for "n of N" (+ "incomplete")."""
+    if "seeds_asked" not in row:
+        return str(len(row["seeds"]))
+    text = f"{len(row['seeds'])} of {len(row['seeds_asked'])}"
+    return text if row.get("complete") else f"{text}, incomplete"
 
 
 def _pm(stats: dict[str, Any]) -> str:
@@ -156,7 +175,7 @@ def _pm(stats: dict[str, Any]) -> str:
 
 
 def markdown(table: dict[str, Any], title: str | None = None) -> str:
-    """table.md: one line per group."""
+    """table.md: one line per group (and the table's `notes`, if any, under it)."""
     lines = [f"# {title}", ""] if title else []
     columns = COLUMNS + (TARGET_COLUMNS if any(row.get("targets_final", {}).get("mean") is not None
                                                for row in table["rows"]) else ())
@@ -165,11 +184,16 @@ def markdown(table: dict[str, Any], title: str | None = None) -> str:
     for row in table["rows"]:
         steps = row["env_steps"]
         steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
-        lines.append(f"| {row['task']} | {row['label']} | {len(row['seeds'])} | {steps} | "
+        lines.append(f"| {row['task']} | {row['label']} | {seed_count(row)} | {steps} | "
                      + " | ".join(_pm(row.get(key, {"mean": None})) for key, _ in columns) + " |")
     cut = table.get("max_env_steps")
     lines += ["", (f"Every run cut at {cut} env steps. " if cut else "") + "mean ± standard error over seeds. " + "; ".join(
         f"{name}: {table['definitions'][key]}" for key, name in columns) + "."]
+    if "seeds_asked" in table:
+        lines[-1] += (f" seeds: finished of the {len(table['seeds_asked'])} asked "
+                      f"({', '.join(map(str, table['seeds_asked']))}); an incomplete row's statistics are over the "
+                      f"seeds it has.")
+    lines += [""] + list(table["notes"]) if table.get("notes") else []
     return "\n".join(lines) + "\n"
 
 
@@ -201,10 +225,15 @@ def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episode
 
 def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
                 title: str | None = None, force: bool = False, smooth_episodes: int = 10,
-                extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None) -> dict[str, Any]:
-    """`runs_table` for a caller that already holds `out`'s OutputLock (transfer-compare)."""
+                extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None,
+                seeds_asked: Sequence[Any] | None = None, notes: Sequence[str] = ()) -> dict[str, Any]:
+    """`runs_table` for a caller that already holds `out`'s OutputLock (transfer-compare), which
+    also passes the seeds each row was asked for (`summarize`) and lines to print under the
+    table (`notes`: e.g. the rows not run yet); the plot's legend then names each row's count."""
     out = check_outputs(out, force)
-    table = summarize(run_dirs, final_episodes, max_env_steps)
+    table = summarize(run_dirs, final_episodes, max_env_steps, seeds_asked)
+    if notes:
+        table["notes"] = list(notes)
     out.mkdir(parents=True, exist_ok=True)
     parents = []
     for row in table["rows"]:
@@ -216,8 +245,10 @@ def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episod
                                      **(extra_metadata or {})), "title": title, **table}
     atomic_write_text(out / "table.json", dumps_json(doc) + "\n")
     atomic_write_text(out / "table.md", markdown(table, title))
+    labels = ({row["label"]: f"{row['label']} ({seed_count(row)} seeds)" for row in table["rows"]}
+              if seeds_asked is not None else None)
     plot = plots.learning_curves([v["run"] for row in table["rows"] for v in row["runs"]], out / "curves.png",
                                  smooth_episodes=smooth_episodes, title=title, split_policy=True,
-                                 max_env_steps=max_env_steps)
+                                 max_env_steps=max_env_steps, labels=labels)
     doc["files"] = [str(out / "table.json"), str(out / "table.md"), *plot["files"]]
     return doc

@@ -31,7 +31,9 @@ def test_runs_table_recomputes_from_its_committed_runs(path, monkeypatch):
     runs = [r["run"] for row in committed["rows"] for r in row["runs"]]
     missing = [r for r in runs if not (Path(r) / "metrics.jsonl").is_file()]
     assert not missing, f"{path}: parents not committed: {missing}"
-    table = summarize(runs, committed["final_episodes"], committed["max_env_steps"])
+    table = summarize(runs, committed["final_episodes"], committed["max_env_steps"], committed.get("seeds_asked"))
+    if committed.get("notes"):  # (transfer-compare: the rows not run yet, which no run names)
+        table["notes"] = committed["notes"]
     rows = json.loads(json.dumps(table["rows"]))
     for new, old in zip(rows, committed["rows"], strict=True):  # the committed keys (newer columns aside)
         new["runs"] = [{k: run[k] for k in old_run} for run, old_run in zip(new["runs"], old["runs"], strict=True)]

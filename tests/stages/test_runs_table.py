@@ -141,3 +141,24 @@ def test_two_runs_of_one_seed_in_a_row_are_refused_naming_what_differs(tmp_path)
     with pytest.raises(MbrlError, match="both seed 0 of point-mass-reach mpo .they differ in batch_size") as info:
         summarize([a, b])
     assert "\n" not in str(info.value)
+
+
+def test_seeds_asked_mark_a_row_short_of_seeds(tmp_path):
+    """transfer-compare's rows are asked for the same seeds: a row with fewer is counted "n of N" and
+    marked incomplete (its statistics over the seeds it has); without seeds_asked, nothing changes."""
+    from mbrl_tools.stages.runs_table import markdown
+    from tests.stages.conftest import write_run
+
+    runs = [write_run(tmp_path, "ant-walk-forward", "mpo", s) for s in (0, 1)]
+    runs.append(write_run(tmp_path, "ant-walk-forward", "mpc-mpo-bc", 0))
+    plain = summarize(runs)
+    assert "seeds_asked" not in plain and all("complete" not in row for row in plain["rows"])
+    assert "| ant-walk-forward | mpo | 2 | 3000 |" in markdown(plain)
+    table = summarize(runs, seeds_asked=[0, 1])
+    mpo, mpc = table["rows"]
+    assert (mpo["complete"], mpo["missing_seeds"]) == (True, [])
+    assert (mpc["complete"], mpc["missing_seeds"], mpc["actor_final"]["n"]) == (False, [1], 1)
+    text = markdown(table)
+    assert "| ant-walk-forward | mpo | 2 of 2 | 3000 |" in text
+    assert "| ant-walk-forward | mpc-mpo-bc | 1 of 2, incomplete | 3000 |" in text
+    assert "seeds: finished of the 2 asked (0, 1)" in text

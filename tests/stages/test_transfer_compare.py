@@ -99,7 +99,7 @@ def test_a_tiny_comparison_writes_the_table_and_resumes(tmp_path, source, mbrl):
     assert [r["label"] for r in table["rows"]] == ["mpc-mpo-bc", "mpc-mpo-bc +frozen +proposal"]
     assert all(r["env_steps"] == 100 and r["seeds"] == [0] for r in table["rows"])
     assert table["metadata"]["rows"] == ["mpc-mpo-bc", "frozen+proposal"]
-    assert "| mpc-mpo-bc +frozen +proposal | 1 | 100 |" in stdout
+    assert "| mpc-mpo-bc +frozen +proposal | 1 of 1 | 100 |" in stdout
     assert (out / "curves.png").exists() and (out / "table.md").exists()
     run = json.loads((out / "runs" / "frozen+proposal" / "seed0" / "run.json").read_text())
     assert run["transfer"]["mode"] == "frozen" and run["transfer"]["anneal_steps"] == 20
