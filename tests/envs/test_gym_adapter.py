@@ -2,6 +2,7 @@
 the project's environment (same seed, same actions: same bits), terminated vs truncated,
 registration under the task names, and gymnasium imported by the adapter alone."""
 
+import re
 import subprocess
 import sys
 import warnings
@@ -156,3 +157,13 @@ def test_gymnasium_is_imported_by_the_adapter_alone():
     importers = [p.relative_to(REPO).as_posix() for folder in ("mbrl_tools", "cli") for p in (REPO / folder).rglob("*.py")
                  if "import gymnasium" in p.read_text() or "from gymnasium" in p.read_text()]
     assert importers == ["mbrl_tools/envs/gym_adapter.py"]
+
+
+def test_the_readme_example_runs():
+    blocks = [b for b in re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+              if "gym_adapter" in b]
+    assert len(blocks) == 1 and len(blocks[0].splitlines()) == 5
+    scope = {}
+    exec(blocks[0], scope)
+    assert set(scope["obs"]) >= {"joints_pos", "target_direction"} and scope["truncated"] is False
+    assert scope["timestep"].first() and set(scope["timestep"].observation) >= {"joints_pos", "target_direction"}
