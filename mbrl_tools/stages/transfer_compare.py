@@ -57,7 +57,8 @@ the comparison's task, sources, --anneal-steps and finetune options (after `--`)
 every row's runs are made with the same settings. The first failing run stops the
 launching of new ones; the table is then rebuilt from the finished runs and the failure
 reported. OUT/compare.json records the study, the sources, every run's command and state,
-and one entry per sitting (when, which runs it launched, which finished or failed).
+and one entry per sitting that launched runs (when, its command, which runs it launched,
+which finished or failed).
 """
 
 from __future__ import annotations
@@ -604,7 +605,7 @@ def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job
     pending = [j for j in jobs if j.selected and j.state != "done"]
     sitting: dict[str, Any] = {"created": _now(), "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
                                "launched": [j.name for j in pending], "finished": [], "failed": [], "ended": None}
-    sittings = sittings + [sitting]
+    sittings = sittings + ([sitting] if pending else [])  # a sitting that launched nothing is not one
     atomic_write_text(root / MANIFEST, dumps_json(_manifest(config, jobs, sittings)) + "\n")
     for job in jobs:
         if job.state == "done":

@@ -63,7 +63,8 @@ def test_a_sitting_marks_the_rows_it_left_short(first_sitting):
     assert not (out / "runs" / "mpc-mpo-bc" / "seed1").exists()
 
 
-def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(tmp_path, first_sitting, source, mbrl):  # noqa: F811
+def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(
+        tmp_path, first_sitting, source, mbrl):  # noqa: F811
     out = _commit_only(first_sitting, tmp_path / "clone" / "cmp")  # another machine: a clone of the repository
     seed0 = {row: (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes() for row in ("mpc-mpo-bc", "frozen")}
     before = _rows(out)
@@ -107,7 +108,8 @@ def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(tmp_p
     assert not (committed / "logs").exists()
 
 
-def test_an_unfinished_run_without_agent_pt_is_refused_until_forced(tmp_path, first_sitting, source, mbrl):  # noqa: F811
+def test_an_unfinished_run_without_agent_pt_is_refused_until_forced(
+        tmp_path, first_sitting, source, mbrl):  # noqa: F811
     out = _commit_only(first_sitting, tmp_path / "cmp")
     base = ["transfer-compare", "--task", TASK, "--source", source, "--out", out, "--resume", "--steps", "150"]
     code, _, err = mbrl(*base, "--", *TINY)  # seed 0 ran to 100 of now 150 steps, its agent.pt was not committed
