@@ -294,6 +294,22 @@ def test_actor_plans_with_cem_or_mppi_and_cuts_their_traces(trained, planner):
     assert torch.all(c[torch.as_tensor(sources)] == 0)
 
 
+def test_actor_plans_with_random_shooting_and_bounds_its_density_as_smcs(trained):
+    """--planner random-shooting: its action is one of S first actions drawn from π_b at the real
+    state, so a planner step stores log π_b(a) + log S, as SMC's (not the trace-cutting point mass)."""
+    from mbrl_tools.planners.random_shooting import RandomShootingPlanner
+
+    learner, _ = trained
+    actor = _actor(planner="random-shooting", p_plan=1.0, value_bootstrap=True)
+    assert isinstance(actor.planner, RandomShootingPlanner)
+    episode = actor.run_episode(learner.published(), 3)
+    assert actor.planner.value is not None and set(episode.info["action_sources"]) == {"1"}
+    obs = {g: torch.as_tensor(episode.observations[g][:-1], dtype=torch.float32) for g in actor.groups}
+    with torch.no_grad():
+        log_pi = actor.proposal.log_prob(obs, torch.as_tensor(episode.actions, dtype=torch.float32)).double().numpy()
+    np.testing.assert_allclose(episode.log_probs, log_pi + np.log(8), rtol=0, atol=1e-4)
+
+
 def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_first_batch(trained, tmp_path):
     from mbrl_tools.models.normalizer import MIN_LOSS_STD
 

@@ -1,4 +1,4 @@
-"""SMC, CEM and MPPI on a 1-D point mass with a known optimum; NaN particles; determinism."""
+"""SMC, CEM, MPPI and random shooting on a 1-D point mass with a known optimum; NaN particles; determinism."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from mbrl_tools.planners.cem import CEMPlanner
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.models.interface import Model, Transition
 from mbrl_tools.planners.mppi import MPPIPlanner
+from mbrl_tools.planners.random_shooting import RandomShootingPlanner
 from mbrl_tools.planners.smc import SMCPlanner
 from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
@@ -88,6 +89,8 @@ PLANNERS = {
                                                   sigma=0.5)),
     "mppi": lambda: MPPIPlanner(PROPOSAL, PlannerConfig("mppi", samples=200, horizon=10, mppi_temperature=0.2,
                                                     mppi_noise=0.5, mppi_iterations=2)),
+    "random-shooting": lambda: RandomShootingPlanner(PROPOSAL, PlannerConfig("random-shooting", samples=200,
+                                                                             horizon=10)),
 }
 
 
@@ -139,8 +142,9 @@ def test_nan_particles_get_zero_weight_and_are_counted(name):
     bad_per_step = len(range(0, samples, 3)) + len(range(1, samples, 6))  # NaN rewards + inf observations
     if name == "smc":
         assert info["nonfinite"] == horizon * bad_per_step
-    else:  # CEM and MPPI count sequences: every third fails at every step, plus the inf-observation ones
-        iterations = planner.config.mppi_iterations if name == "mppi" else planner.config.iterations
+    else:  # the others count sequences: every third fails at every step, plus the inf-observation ones
+        iterations = {"mppi": lambda c: c.mppi_iterations, "cem": lambda c: c.iterations}.get(name, lambda c: 1)(
+            planner.config)  # random shooting: one set of rollouts
         assert info["nonfinite"] == iterations * bad_per_step
     assert not info["fallback"]
 
@@ -151,7 +155,7 @@ def test_all_nan_model_falls_back_to_a_finite_action(name):
     action, info = planner.act(NaNModel(1.0, all_nan=True), None, obs(0.0, 0.0), 0)
     assert np.isfinite(action).all() and -1 <= action[0] <= 1
     assert info["nonfinite"] > 0
-    if name in ("smc", "mppi"):
+    if name in ("smc", "mppi", "random-shooting"):
         assert info["fallback"] and action[0] == 0.0  # the proposal's mean
 
 
@@ -371,7 +375,7 @@ def ant():
     return task, SimulatorModel(task, threads=2)
 
 
-@pytest.mark.parametrize("name", ["smc", "cem", "mppi"])
+@pytest.mark.parametrize("name", ["smc", "cem", "mppi", "random-shooting"])
 def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
     from mbrl_tools.planners import make_planner
 

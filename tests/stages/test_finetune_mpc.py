@@ -201,7 +201,7 @@ def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
     (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
     (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
     (["--variant", "mpo", "--planner", "mppi"], "--planner needs an MPC variant"),
-    (["--planner", "pets"], "--planner must be smc, cem or mppi, got 'pets'"),
+    (["--planner", "pets"], "--planner must be smc, cem, mppi or random-shooting, got 'pets'"),
     (["--model-eval-data", "missing.pt"], "missing.pt"),
     (["--model-eval-data", "OP3LOG"], "does not fit --model-eval-data"),
     (["--variant", "mpo", "--model-eval-data", "OP3LOG"], "--model-eval-data needs an MPC variant"),

@@ -21,7 +21,7 @@ def test_planner_spec_round_trip_and_errors():
     cem = PlannerSpec.parse("cem,discount=0.9,sigma=1")
     assert cem.config.discount == 0.9 and "discount=0.9" in str(cem) and "sigma=1.0" in str(cem)
     assert PlannerSpec.parse(str(cem).partition(":")[2]) == cem
-    for text, message in [("xyz", "must start with one of smc, cem, mppi, none"),
+    for text, message in [("xyz", "must start with one of smc, cem, mppi, random-shooting, none"),
                           ("smc,samples=many", "not a number"),
                           ("smc,depth=3", "unknown planner spec option 'depth'"),
                           ("cem,elite=1.5", "elite fraction"),
