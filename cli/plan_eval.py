@@ -199,4 +199,4 @@ def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, j
 
 
 def register(app: typer.Typer) -> None:
-    app.command("plan-eval", short_help="Planner results table: planners x simulator/learned model x proposal.")(plan_eval)
+    app.command("plan-eval", short_help="Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal.")(plan_eval)
