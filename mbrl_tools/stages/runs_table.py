@@ -245,7 +245,8 @@ def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episod
                                      **(extra_metadata or {})), "title": title, **table}
     atomic_write_text(out / "table.json", dumps_json(doc) + "\n")
     atomic_write_text(out / "table.md", markdown(table, title))
-    labels = ({row["label"]: f"{row['label']} ({seed_count(row)} seeds)" for row in table["rows"]}
+    labels = ({row["label"]: f"{row['label']} ({len(row['seeds'])} of {len(row['seeds_asked'])} seeds"
+                             + ("" if row["complete"] else ", incomplete") + ")" for row in table["rows"]}
               if seeds_asked is not None else None)
     plot = plots.learning_curves([v["run"] for row in table["rows"] for v in row["runs"]], out / "curves.png",
                                  smooth_episodes=smooth_episodes, title=title, split_policy=True,

@@ -694,5 +694,5 @@ def seed_counts(jobs: Sequence[Job]) -> list[str]:
         done = [j.seed for j in mine if j.state == "done"]
         missing = [j.seed for j in mine if j.state != "done"]
         lines.append(f"{name}: {len(done)} of {len(mine)} seeds" + (
-            f" (missing {', '.join(map(str, missing))})" if missing else ""))
+            f" (missing seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))})" if missing else ""))
     return lines

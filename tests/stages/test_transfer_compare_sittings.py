@@ -54,8 +54,8 @@ def test_a_sitting_marks_the_rows_it_left_short(first_sitting):
     assert "| point-mass-reach | mpc-mpo-bc | 1 of 2, incomplete | 100 |" in md
     assert "Incomplete rows, their statistics over the seeds they have: mpc-mpo-bc (missing seed 1); " \
            "frozen (missing seed 1)." in md
-    legend = json.loads((out / "curves.png.json").read_text())
-    assert legend["groups"][0]["seeds"] == [0]
+    plot = json.loads((out / "curves.png.json").read_text())
+    assert [g["seeds"] for g in plot["groups"]] == [[0], [0]]
     manifest = json.loads((out / "compare.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["row_names"] == ["mpc-mpo-bc", "frozen"]
     assert [s["launched"] for s in manifest["sittings"]] == [["mpc-mpo-bc/seed0", "frozen/seed0"]]
@@ -82,7 +82,7 @@ def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(
         assert f"{row} seed 0: started" not in err
         assert (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes() == seed0[row]  # never rerun
         assert not (out / "runs" / row / "seed0" / "agent.pt").exists()
-        assert f"{row}: 2 of 2 seeds" in err
+        assert f"{row}: 2 of 2 seeds\n" in err
     rows = _rows(out)
     for label, row in rows.items():
         assert row["seeds"] == [0, 1] and row["complete"] is True and row["missing_seeds"] == []
