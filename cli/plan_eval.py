@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+import inspect
 import time
 from pathlib import Path
 from typing import Optional
@@ -13,8 +15,8 @@ from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HE
                         capped_workers, number, output_file, progress, task_config)
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock
-from mbrl_tools.stages.plan_eval import (MODEL_PLANNERS, PLANNER_DEFAULTS, PLANNER_NAMES, TABLE_PLANNERS, plan_rows,
-                                         run_plan_eval)
+from mbrl_tools.stages.plan_eval import (MODEL_PLANNERS, PLANNER_DEFAULTS, PLANNER_NAMES, SWEPT_PARAMETERS,
+                                         TABLE_PLANNERS, plan_rows, run_plan_eval)
 
 _D = PLANNER_DEFAULTS  # the one default of every planner parameter
 
@@ -37,6 +39,33 @@ def _output_paths(out: Path) -> tuple[Path, Path]:
     return out / "results.json", out / "results.md"
 
 
+def _option(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _with_planner_options(command):
+    """`command` with one comma-list option per planner parameter of `SWEPT_PARAMETERS` (made from
+    the planners' registry: `--iterations`, `--mppi-noise`, ..., after --temperature), passed to it
+    as `parameters` {name: text}: a planner's new parameter is on the command line without
+    editing this file."""
+    signature = inspect.signature(command)
+    params = [p for p in signature.parameters.values() if p.name != "parameters"]
+    at = [p.name for p in params].index("temperature") + 1
+    extra = [inspect.Parameter(name, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation="str",
+                               default=typer.Option(str(default), _option(name), help=f"{help}; comma list to sweep."))
+             for name, _, default, help in SWEPT_PARAMETERS]
+
+    @functools.wraps(command)
+    def with_options(**options):
+        parameters = {name: options.pop(name) for name, *_ in SWEPT_PARAMETERS}
+        return command(**options, parameters=parameters)
+
+    with_options.__signature__ = signature.replace(parameters=params[:at] + extra + params[at:])
+    with_options.__annotations__ = {**command.__annotations__, **{p.name: "str" for p in extra}}
+    return with_options
+
+
+@_with_planner_options
 def plan_eval(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
     planner: str = typer.Option("smc", "--planner", help=f"{', '.join(PLANNER_NAMES[:-1])} or {PLANNER_NAMES[-1]} "
@@ -58,19 +87,6 @@ def plan_eval(
                                           "budget's); comma list to sweep.", show_default=False),
     temperature: Optional[str] = typer.Option(None, "--temperature", help="SMC temperature τ (default: the budget's, "
                                               "else the task's); comma list to sweep.", show_default=False),
-    iterations: str = typer.Option(str(_D.iterations), "--iterations", help="CEM iterations I; comma list to sweep."),
-    elite: str = typer.Option(str(_D.elite), "--elite", help="CEM elite fraction E; comma list to sweep."),
-    sigma: str = typer.Option(str(_D.sigma), "--sigma", help="CEM initial std σ_init; comma list to sweep."),
-    mppi_temperature: str = typer.Option(str(_D.mppi_temperature), "--mppi-temperature", help="MPPI temperature λ "
-                                         "(weights softmax(R/λ) over sequence returns R); comma list to sweep."),
-    mppi_noise: str = typer.Option(str(_D.mppi_noise), "--mppi-noise", help="MPPI std of the Gaussian perturbations "
-                                   "of the nominal sequence; comma list to sweep."),
-    mppi_iterations: str = typer.Option(str(_D.mppi_iterations), "--mppi-iterations", help="MPPI updates of the "
-                                        "nominal sequence per action; comma list to sweep."),
-    mppi_proposal: str = typer.Option(str(_D.mppi_proposal), "--mppi-proposal", help="Share of MPPI's sequences "
-                                      "sampled from the proposal through the model, in [0, 1]; comma list to sweep."),
-    discount: str = typer.Option(str(_D.discount), "--discount", help="Discount γ of CEM's and MPPI's return (SMC: "
-                                 "with a value function only); comma list to sweep."),
     reward: str = typer.Option("task", "--reward", help="Score particles with the task or the planner reward. Learned "
                                "models predict observations only: task works where observations determine the task reward "
                                "(walking); GTTP needs planner."),
@@ -111,6 +127,7 @@ def plan_eval(
                              "or a .json path (the .md goes beside it)."),
     json_output: bool = typer.Option(False, "--json", help="Print the results JSON instead of the table."),
     force: bool = typer.Option(False, "--force", help="Replace existing results files at --out."),
+    parameters: Optional[dict] = None,  # the other planner parameters' options (`_with_planner_options`)
 ) -> None:
     """Evaluate planners (--planner) on the simulator or a learned model, warm-started
     by a Gaussian or a learned proposal; prints and saves a table of returns (mean ±
@@ -133,14 +150,10 @@ def plan_eval(
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
         output_file(path, force=force)
     config_dict = task_config(episode_steps, config)
+    given = parameters if parameters is not None else {name: str(default) for name, _, default, _ in SWEPT_PARAMETERS}
     sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
               "temperature": _list(temperature, float, "--temperature"),
-              "iterations": _list(iterations, int, "--iterations"), "elite": _list(elite, float, "--elite"),
-              "sigma": _list(sigma, float, "--sigma"), "discount": _list(discount, float, "--discount"),
-              "mppi_temperature": _list(mppi_temperature, float, "--mppi-temperature"),
-              "mppi_noise": _list(mppi_noise, float, "--mppi-noise"),
-              "mppi_iterations": _list(mppi_iterations, int, "--mppi-iterations"),
-              "mppi_proposal": _list(mppi_proposal, float, "--mppi-proposal")}
+              **{name: _list(given[name], kind, _option(name)) for name, kind, _, _ in SWEPT_PARAMETERS}}
     from cli.common import resolve_device
 
     plan = plan_rows(task, table=table, episodes=episodes, budget=budget, model=model, proposal=proposal,

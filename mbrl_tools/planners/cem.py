@@ -38,9 +38,9 @@ ALPHA_STD = 0.5  # smoothing of the sequence std
 class CEMConfig(SampledParams):
     """CEM's parameters: S sequences of H steps, I iterations, the elite fraction E, σ_init."""
 
-    iterations: int = param(2, "I", "CEM iterations I.")
-    elite: float = param(0.15, "E", "CEM elite fraction E, in (0, 1].")
-    sigma: float = param(0.5, "σ", "CEM initial std σ_init of the action sequences.")
+    iterations: int = param(2, "I", "CEM iterations I")
+    elite: float = param(0.15, "E", "CEM elite fraction E")
+    sigma: float = param(0.5, "σ", "CEM initial std σ_init")
 
     def check(self) -> None:
         super().check()

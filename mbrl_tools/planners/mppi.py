@@ -45,11 +45,12 @@ class MPPIConfig(SampledParams):
     truth, Gaussian proposal std 1, S 250, H 10 (2 episodes of 50 steps: 47 vs 26 for λ 1, σ 0.5).
     """
 
-    mppi_temperature: float = param(0.1, "λ", "MPPI temperature λ (weights softmax(R/λ) over sequence returns R).")
-    mppi_noise: float = param(1.0, "σ", "MPPI std of the Gaussian perturbations of the nominal sequence.")
-    mppi_iterations: int = param(1, "I", "MPPI updates of the nominal sequence per action.")
+    mppi_temperature: float = param(0.1, "λ", "MPPI temperature λ "
+                                    "(weights softmax(R/λ) over sequence returns R)")
+    mppi_noise: float = param(1.0, "σ", "MPPI std of the Gaussian perturbations of the nominal sequence")
+    mppi_iterations: int = param(1, "I", "MPPI updates of the nominal sequence per action")
     mppi_proposal: float = param(0.1, "proposal share", "Share of MPPI's sequences sampled from the proposal "
-                                 "through the model, in [0, 1].")
+                                 "through the model, in [0, 1]")
 
     def check(self) -> None:
         super().check()

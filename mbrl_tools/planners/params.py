@@ -4,10 +4,10 @@ Each planner module declares a frozen dataclass of the parameters it reads (SMC'
 `SMCConfig`: S, H, τ, γ, terminated), derived from `PlannerParams` (no parameters) or
 `SampledParams` (S, H, γ, terminated: what every model-based planner shares). Each field
 is made by `param`, which records what the rest of the toolkit needs to know about it:
-its symbol in results tables (`S`, `τ`, ...), a one-line help, the allowed values of a
-text parameter and how a table shows the non-default ones, and whether it is optional
-(left out of spec strings while at its default, so specs written before it existed
-read the same). The registry (`registry.py`) refuses a planner whose numeric
+its symbol in results tables (`S`, `τ`, ...), its help (plan-eval's sweep option
+`--NAME` is made from it), the allowed values of a text parameter and how a table shows
+the non-default ones, and whether it is optional (left out of spec strings while at its
+default, so specs written before it existed read the same). The registry (`registry.py`) refuses a planner whose numeric
 parameter has no symbol, so a table cannot fail to render later.
 
 Validation is generic by the default's type, in `__post_init__`: an int is an integer of
@@ -27,9 +27,9 @@ from mbrl_tools.core.errors import MbrlError
 
 def param(default: Any, symbol: str = "", help: str = "", *, choices: Sequence[str] = (),
           labels: Mapping[str, str] | None = None, optional: bool = False) -> Any:
-    """A planner parameter (a dataclass field): `symbol` names it in tables (numbers), `labels`
-    says how a table shows a text value other than the default, `optional` keeps it out of
-    spec strings and tables while at its default."""
+    """A planner parameter (a dataclass field): `symbol` names it in tables (numbers), `help` on
+    the command line (a phrase, no final period), `labels` says how a table shows a text value
+    other than the default, `optional` keeps it out of spec strings and tables while at its default."""
     metadata = {"symbol": symbol, "help": help, "choices": tuple(choices), "labels": dict(labels or {}),
                 "optional": optional}
     return field(default=default, metadata=metadata)
@@ -98,12 +98,12 @@ class SampledParams(PlannerParams):
     """What every model-based planner shares: S sequences or particles of H steps, their
     return's discount, and what becomes of those whose episode ended inside the plan."""
 
-    samples: int = param(250, "S", "Particles (SMC) / candidate sequences (the others) S.")
-    horizon: int = param(10, "H", "Planning horizon H.")
-    discount: float = param(1.0, "γ", "Discount γ of the return (SMC: with a value function only).",
+    samples: int = param(250, "S", "Particles / candidate sequences S")
+    horizon: int = param(10, "H", "Planning horizon H")
+    discount: float = param(1.0, "γ", "Discount γ of the return (SMC: with a value function only)",
                             optional=True)
     terminated: str = param("keep", help="Particles whose episode ended inside the plan: keep (reward 0 from "
-                            "the end) or drop (weight 0 while any other is left).", choices=TERMINATED,
+                            "the end) or drop (weight 0 while any other is left)", choices=TERMINATED,
                             labels={"drop": "fallen dropped"}, optional=True)
 
     def check(self) -> None:

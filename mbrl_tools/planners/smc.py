@@ -42,7 +42,7 @@ from mbrl_tools.core.errors import MbrlError
 class SMCConfig(SampledParams):
     """SMC's parameters: S particles, H steps, the resampling temperature τ (γ: with a value function)."""
 
-    temperature: float = param(0.1, "τ", "SMC temperature τ (resampling weights exp(A/τ)).")
+    temperature: float = param(0.1, "τ", "SMC temperature τ (resampling weights exp(A/τ))")
 
     def check(self) -> None:
         super().check()

@@ -32,7 +32,8 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget  # noqa: F401 (re-exported)
 from mbrl_tools.planners import registry
-from mbrl_tools.planners.config import PARAMETERS, PlannerConfig, table_parameters
+from mbrl_tools.planners.config import FLOAT_PARAMETERS, INT_PARAMETERS, PARAMETERS, PlannerConfig, parameter_field
+from mbrl_tools.planners.config import table_parameters
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.core.validation import MAX_EPISODES
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
@@ -41,6 +42,13 @@ SWEEPABLE = ("model", "proposal") + PARAMETERS
 TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add others with --table-planners
 PLANNER_NAMES = registry.names()  # every registered planner (planners/registry.py), for the CLI's lists
 MODEL_PLANNERS = registry.names(uses_model=True)  # those that plan through a model: --table-planners, finetune
+BUDGET_PARAMETERS = ("samples", "horizon", "temperature")  # defaulted by the budget (`resolve_budget`)
+# (name, int or float, default, help) of every other numeric planner parameter: plan-eval's comma-list
+# sweep options, made from the registry (a planner's new parameter is on the command line by itself)
+SWEPT_PARAMETERS = tuple((name, int if name in INT_PARAMETERS else float, parameter_field(name).default,
+                          parameter_field(name).metadata["help"])
+                         for name in PARAMETERS if name in INT_PARAMETERS + FLOAT_PARAMETERS
+                         and name not in BUDGET_PARAMETERS)
 
 NO_AGENT = "n/a (no agent run in lineage)"
 
