@@ -1,15 +1,19 @@
-"""Entry point of the `mbrl` command: assembles the stage commands into one Typer app.
+"""Entry point of the `mbrl` command: the stage commands as one Typer app.
 
-Each stage lives in its own module exposing `register(app)`; library errors
+Each stage lives in its own module exposing `register(app)`, imported only when its command is
+resolved (LazyGroup), so that `mbrl --help`, `--version` and `doctor` do not pay for torch,
+mujoco and every stage at start-up; library errors
 (`MbrlError`) become a one-line message and exit status 2, never a traceback.
 """
 
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import os
 import signal
 import sys
+from difflib import get_close_matches
 from typing import Any
 
 # Before any stage imports torch (its OpenMP runtime reads this once, at load): waiting
@@ -21,32 +25,10 @@ from typing import Any
 os.environ.setdefault("GOMP_SPINCOUNT", "1000")
 
 import typer
+import typer.main
+from typer.core import TyperCommand, TyperGroup
 
 from mbrl_tools.core.errors import MbrlError
-
-app = typer.Typer(
-    name="mbrl",
-    help="Model-based planning and planner amortization for continuous control. "
-         "Global options: --debug (anywhere) shows the Python traceback of a failure; "
-         "--version prints the versions of mbrl-tools and the packages results depend on.",
-    no_args_is_help=True,
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
-
-_STAGES = ("tasks", "collect", "data", "poses", "train_model", "model_eval",
-           "train_proposal", "plan_eval", "finetune", "transfer", "transfer_compare", "plot", "runs_table",
-           "video", "report", "export", "doctor")
-
-for _stage in _STAGES:
-    try:
-        _module = importlib.import_module(f"cli.{_stage}")
-    except ModuleNotFoundError as exc:
-        if exc.name != f"cli.{_stage}":
-            raise
-        continue
-    _module.register(app)
-
 
 try:  # typer >= 0.20 carries its own copy of click, with Exit and Abort in typer.exceptions
     from typer._click import exceptions as _ce
@@ -59,6 +41,99 @@ except ImportError:  # pragma: no cover - older typer on click
 _NO_ARGS = getattr(_ce, "NoArgsIsHelpError", ())
 _USAGE = _ce.UsageError
 _CLICK = _ce.ClickException
+
+# Every command: name -> (its module under cli/, the line `mbrl --help` shows for it). A command's
+# module (and with it torch, mujoco, dm_control: seconds) is imported only when that command runs or
+# shows its own --help, so `mbrl --help`, `--version` and the light commands start in a fraction of
+# a second. Each module's `register(app)` stays the source of its options; tests/cli/test_lazy_cli.py
+# holds these lines equal to the ones the modules register. The order is the one `--help` lists.
+COMMANDS: dict[str, tuple[str, str]] = {
+    "tasks": ("tasks", "List the tasks and their observation/action specs."),
+    "collect": ("collect", "Log episodes of a behaviour policy (noise, proposal or planner) to HDF5."),
+    "train-model": ("train_model", "Train a structured dynamics (+ kinematics) model from logs."),
+    "model-eval": ("model_eval", "Open-loop error of a dynamics model by horizon and group, vs baselines."),
+    "train-proposal": ("train_proposal", "Train a task-agnostic proposal by behavioural cloning."),
+    "plan-eval": ("plan_eval", "Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal."),
+    "finetune": ("finetune", "Learn a policy with MPO / MPO+BC from actor data (a run directory)."),
+    "transfer": ("transfer", "Finetune on a target task from a source model and/or proposal."),
+    "transfer-compare": ("transfer_compare", "The paper's transfer comparison: 8 rows x seeds, one table, one plot."),
+    "plot": ("plot", "Plots: learning curves, plan-eval bars, model-eval error by horizon."),
+    "runs-table": ("runs_table", "Final / AUC returns of runs, mean ± s.e. over seeds, and their curves."),
+    "video": ("video", "Render episodes of a policy to MP4 (tracking camera, GTTP ghost, overlay)."),
+    "report": ("report", "Self-contained HTML report: plots, video, artifacts, lineage, commands."),
+    "export": ("export", "Export a policy/proposal to TorchScript or ONNX (verified against torch)."),
+    "doctor": ("doctor", "This machine: CPU, bf16 speed, auto precision, threads, GL, extras."),
+    "data": ("data", "Inspect HDF5 logs."),
+    "poses": ("poses", "Build and inspect GTTP pose libraries."),
+}
+
+
+def _available(module: str) -> bool:
+    """Whether cli/<module>.py exists (a trimmed install may lack a stage), without importing it."""
+    return importlib.util.find_spec(f"cli.{module}") is not None
+
+
+def load_command(name: str) -> Any:
+    """The click command of `name`, built from its module's `register(app)`: the module is imported now."""
+    module = importlib.import_module(f"cli.{COMMANDS[name][0]}")
+    holder = typer.Typer(add_completion=False)
+    module.register(holder)
+    return typer.main.get_group(holder).commands[name]
+
+
+class LazyGroup(TyperGroup):
+    """The `mbrl` group: lists every command of COMMANDS, imports a command's module only when it is
+    resolved to run (or to show its own --help). Its own help shows stand-ins carrying the short help."""
+
+    _listing = False
+
+    def list_commands(self, ctx: Any) -> list[str]:
+        return [name for name, (module, _) in COMMANDS.items() if _available(module)]
+
+    def get_command(self, ctx: Any, cmd_name: str) -> Any:
+        if cmd_name in self.commands:
+            return self.commands[cmd_name]
+        if cmd_name not in COMMANDS or not _available(COMMANDS[cmd_name][0]):
+            return None
+        if self._listing:  # `mbrl --help`: the name and its line are enough
+            return TyperCommand(cmd_name, short_help=COMMANDS[cmd_name][1])
+        self.commands[cmd_name] = command = load_command(cmd_name)
+        return command
+
+    def format_help(self, ctx: Any, formatter: Any) -> None:
+        self._listing = True
+        try:
+            super().format_help(ctx, formatter)
+        finally:
+            self._listing = False
+
+    def resolve_command(self, ctx: Any, args: list[str]) -> Any:
+        try:
+            return self._click_resolve_command(ctx, args)
+        except _ce.UsageError as exc:  # a typo: suggest the close names (TyperGroup looks only at loaded ones)
+            matches = get_close_matches(args[0], self.list_commands(ctx)) if args else []
+            if matches:
+                exc.message = f"{exc.message.rstrip('.')}. Did you mean {', '.join(repr(m) for m in matches)}?"
+            raise
+
+
+app = typer.Typer(
+    name="mbrl",
+    cls=LazyGroup,
+    help="Model-based planning and planner amortization for continuous control. "
+         "Global options: --debug (anywhere) shows the Python traceback of a failure; "
+         "--version prints the versions of mbrl-tools and the packages results depend on.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+
+
+@app.callback()
+def _group() -> None:
+    """The group itself does nothing; its commands come from COMMANDS."""
+
+
 
 
 def _one_line(text: str) -> str:
