@@ -66,9 +66,9 @@ class TaskEntry:
     # are without; bootstrapping made no significant difference there) and the point mass
     value_bootstrap: bool = False
     # A learned model's reward: the name of a function of `module`, spec -> (observation
-    # groups -> reward [B], torch), or None where there is none (the Control Suite)
+    # groups -> reward [B], torch), or None where there is none
     observation_reward: str | None = "observation_reward"
-    observation_reward_is_task_reward: bool = True  # False: a planner's stand-in (GTTP)
+    observation_reward_is_task_reward: bool = True  # False: a planner's stand-in (GTTP, most of the Suite)
 
 
 _ANT_WALK = dict(reward_bounds=(-1.0, 3.0), planner_temperature=ANT_WALK_PLANNER_TEMPERATURE, value_bootstrap=True)
@@ -96,7 +96,8 @@ for _domain in ("walker", "humanoid"):
     for _name in ("stand", "walk", "run"):
         TASKS[f"{_domain}-{_name}"] = TaskEntry(
             "mbrl_tools.envs.suite.tasks", "SuiteTask", {"domain": _domain, "task": _name},
-            f"Control Suite {_domain}-{_name}", reward_bounds=(0.0, 1.0), observation_reward=None)
+            f"Control Suite {_domain}-{_name}", reward_bounds=(0.0, 1.0),
+            observation_reward_is_task_reward=(_domain, _name) == ("walker", "stand"))
 
 
 def task_entry(name: str) -> TaskEntry:

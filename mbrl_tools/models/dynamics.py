@@ -6,7 +6,9 @@ For every proprioceptive group k, an MLP m^k sees all proprioception and the act
     s^k_{t+1} = s^k_t + m^k(s_t, a_t) * dt
     q_{t+1}   = q_t + (m^q(s_t, a_t) + qdot_{t+1}) * dt     (joint angles)
 
-with qdot_{t+1} the model's own joint-velocity prediction. Task groups are then
+with qdot_{t+1} the model's own joint-velocity prediction, where the embodiment declares
+joint angles and velocities (`structure.EMBODIMENT_GROUPS`; the Control Suite's do not, so
+their models are plain per group: every group by the first line). Task groups are then
 integrated in closed form (`integration.py`); for GTTP the model owns the kinematics
 model (`self.kinematics`, joint angles -> torso-frame body poses) that the GTTP
 integrator reads, so one state dict holds both. Observations are flat [B, D] tensors in

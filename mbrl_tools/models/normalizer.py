@@ -43,7 +43,7 @@ class Normalizer:
 
 
 def fit_normalizer(episodes: Sequence[Episode], layout: ObsLayout, dt: float,
-                   joint_angles: str, joint_velocities: str) -> Normalizer:
+                   joint_angles: str | None, joint_velocities: str | None) -> Normalizer:
     """Statistics over all transitions of `episodes` (the training split only)."""
     obs = np.concatenate([layout.flatten(e.observations).numpy() for e in episodes]).astype(np.float64)
     cur = np.concatenate([layout.flatten(e.observations).numpy()[:-1] for e in episodes]).astype(np.float64)
@@ -53,7 +53,7 @@ def fit_normalizer(episodes: Sequence[Episode], layout: ObsLayout, dt: float,
 
 
 def normalizer_statistics(cur: np.ndarray, nxt: np.ndarray, actions: np.ndarray, obs: np.ndarray,
-                          layout: ObsLayout, dt: float, joint_angles: str, joint_velocities: str) -> Normalizer:
+                          layout: ObsLayout, dt: float, joint_angles: str | None, joint_velocities: str | None) -> Normalizer:
     """Input, output-rate and loss statistics from flat transitions (cur -> nxt under actions)."""
     p = layout.proprio_size
     rate = (nxt[:, :p] - cur[:, :p]) / dt

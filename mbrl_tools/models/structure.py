@@ -21,10 +21,13 @@ from mbrl_tools.core.errors import MbrlError
 
 @dataclass(frozen=True)
 class EmbodimentGroups:
-    """Names of the proprioceptive groups with a physical role in the model."""
+    """Names of the proprioceptive groups with a physical role in the model.
 
-    joint_angles: str
-    joint_velocities: str
+    Without joint angles (None) the model is plain per group: every group integrates its
+    own predicted rate, with no joint-angle equation (see `dynamics.StructuredDynamics`)."""
+
+    joint_angles: str | None = None
+    joint_velocities: str | None = None
     gyro: str | None = None  # torso angular velocity, torso frame (None: the body has no orientation)
     velocimeter: str | None = None  # torso linear velocity, torso frame
 
@@ -36,6 +39,11 @@ EMBODIMENT_GROUPS: dict[str, EmbodimentGroups] = {
     # slide joints: q = the mass's position, qdot its velocity; no torso frame, so no task
     # observation that needs one (the walking and GTTP integrators refuse it)
     "point-mass": EmbodimentGroups("position", "velocity"),
+    # The Control Suite: plain per-group models. The walker observes body orientations, not
+    # joint angles; the humanoid's `velocity` also holds the free root's 6 DoF, so it is not
+    # the joint-angle group's rate. No torso gyro / velocimeter groups, and no task groups.
+    "walker": EmbodimentGroups(),
+    "humanoid": EmbodimentGroups(),
 }
 
 
@@ -51,7 +59,9 @@ def embodiment_groups(spec: TaskSpec) -> EmbodimentGroups:
         if name is not None and name not in proprio:
             raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares {role}={name!r}, "
                             f"which is not a proprioceptive group of the task ({sorted(proprio)})")
-    if proprio[roles.joint_angles] != proprio[roles.joint_velocities]:
+    if (roles.joint_angles is None) != (roles.joint_velocities is None):
+        raise MbrlError(f"embodiment {spec.embodiment!r}: declare both joint_angles and joint_velocities, or neither")
+    if roles.joint_angles is not None and proprio[roles.joint_angles] != proprio[roles.joint_velocities]:
         raise MbrlError(f"task {spec.name}: {roles.joint_angles} and {roles.joint_velocities} differ in size")
     return roles
 
@@ -82,7 +92,10 @@ class ObsLayout:
     def task_groups(self) -> tuple[ObsGroup, ...]:
         return tuple(g for g in self.groups if not g.proprioceptive)
 
-    def index(self, name: str) -> np.ndarray:
+    def index(self, name: str | None) -> np.ndarray:
+        """Flat positions of group `name` (none for None: a role the embodiment does not have)."""
+        if name is None:
+            return np.arange(0)
         s = self.slices[name]
         return np.arange(s.start, s.stop)
 

@@ -136,7 +136,6 @@ def _proposal_checkpoint(path, task_name, groups="all", hidden=(8,)):
     (["--steps", "0"], "--steps must be at least 1"),
     (["--epsilon", "nan"], "--epsilon must be a finite number"),
     (["--bc-weight", "inf", "--variant", "mpo-bc"], "--bc-weight must be a finite number"),
-    (["--variant", "mpc-mpo"], "no structured-model group mapping for embodiment 'walker'"),
     (["--variant", "mpc-mpo-bc", "--p-plan", "1.5"], "--p-plan must be in [0, 1]"),
     (["--variant", "sac"], "unknown variant 'sac'"),
     (["--bc-weight", "0.1"], "variant mpo has no BC term"),

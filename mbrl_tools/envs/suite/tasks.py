@@ -3,9 +3,17 @@
 Observation groups are the Suite's own (all proprioceptive). The batched reward
 reproduces each task's `get_reward` from states (and, for the humanoid's small-control
 term, the action) using dm_control's own `rewards.tolerance`, which is vectorised.
+
+`observation_reward` is what a learned model scores a step with, from the predicted
+observations alone (torch): the task reward where the observations determine it
+(walker-stand), else a stand-in. The walker's move term reads the root's x velocity
+(`velocity[1]`), where the task reads the centre of mass's; the humanoid's leaves out the
+small-control factor (in [0.8, 1]; it needs the action).
 """
 
 from __future__ import annotations
+
+from typing import Any, Callable
 
 import numpy as np
 from dm_control import suite
@@ -111,3 +119,58 @@ class SuiteTask(Task):
         move = tol(np.linalg.norm(com_vel[:, :2], axis=-1), bounds=(speed, float("inf")), margin=speed,
                    value_at_margin=0, sigmoid="linear")
         return small_control * standing * upright * (5 * move + 1) / 6
+
+
+def tolerance_torch(x: Any, lower: float, upper: float, margin: float, sigmoid: str = "gaussian",
+                    value_at_margin: float = 0.1) -> Any:
+    """Torch twin of dm_control's `rewards.tolerance` for its gaussian and linear sigmoids."""
+    import torch
+
+    in_bounds = (x >= lower) & (x <= upper)
+    if margin == 0:
+        return in_bounds.to(x.dtype)
+    d = torch.where(x < lower, lower - x, x - upper) / margin
+    if sigmoid == "gaussian":
+        scale = float(np.sqrt(-2.0 * np.log(value_at_margin)))
+        value = torch.exp(-0.5 * (d * scale) ** 2)
+    elif sigmoid == "linear":
+        scaled = d * (1.0 - value_at_margin)
+        value = torch.where(scaled.abs() < 1, 1.0 - scaled, torch.zeros_like(scaled))
+    else:
+        raise ValueError(f"tolerance_torch: sigmoid {sigmoid!r} is not one the Suite's tasks use here")
+    return torch.where(in_bounds, torch.ones_like(value), value)
+
+
+def observation_reward(spec: TaskSpec) -> Callable[[dict[str, Any]], Any]:
+    """A step's reward from its post-step observation groups (torch, batched [B]); see the
+    module docstring for where it is the task's own and where a stand-in."""
+    domain, task = spec.embodiment, spec.name.split("-", 1)[1]
+    speed = _MOVE_SPEED[(domain, task)]
+    inf = float("inf")
+    if domain == "walker":
+        height = _STAND_HEIGHT["walker"]
+
+        def walker(obs: dict[str, Any]) -> Any:
+            standing = tolerance_torch(obs["height"][..., 0], height, inf, height / 2)
+            upright_zz = obs["orientations"][..., 0]  # the torso's xx = zz: it turns about y only
+            stand = (3 * standing + (1 + upright_zz) / 2) / 4
+            if speed == 0:
+                return stand
+            move = tolerance_torch(obs["velocity"][..., 1], speed, inf, speed / 2, "linear", 0.5)
+            return stand * (5 * move + 1) / 6
+
+        return walker
+    height = _STAND_HEIGHT["humanoid"]
+
+    def humanoid(obs: dict[str, Any]) -> Any:
+        import torch
+
+        standing = tolerance_torch(obs["head_height"][..., 0], height, inf, height / 4)
+        upright = tolerance_torch(obs["torso_vertical"][..., 2], 0.9, inf, 1.9, "linear", 0.0)
+        com = obs["com_velocity"][..., :2]
+        if speed == 0:
+            return standing * upright * tolerance_torch(com, 0.0, 0.0, 2.0).mean(-1)
+        move = tolerance_torch(torch.linalg.vector_norm(com, dim=-1), speed, inf, speed, "linear", 0.0)
+        return standing * upright * (5 * move + 1) / 6
+
+    return humanoid
