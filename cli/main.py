@@ -224,6 +224,8 @@ def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
     if args[:1] == ["--version"]:
         typer.echo(version_line())
         return 0
+    if hasattr(signal, "SIGXFSZ"):  # a file-size limit (ulimit -f): EFBIG, said in one line, not a core dump
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     state, previous = _stop_on_signals()
     try:
         return _main(args, debug, state)
@@ -272,6 +274,12 @@ def _main(args: list[str], debug: bool, state: dict[str, Any]) -> int:
     except Exception as exc:  # noqa: BLE001 - the last line of defence: still one line
         if debug:
             raise
+        from mbrl_tools.core.writes import disk_full_line
+
+        full = disk_full_line(exc)  # a write no stage wrapped: still said as a full disk
+        if full is not None:
+            typer.echo(f"error: {full}", err=True)
+            return 2
         typer.echo(f"error: unexpected {type(exc).__name__}: {_one_line(exc)} "
                    "(rerun with --debug for the traceback, and please report it)", err=True)
         return 2

@@ -16,13 +16,13 @@ import json
 import os
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any
 
 from mbrl_tools import __version__
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.machine import cpu_model as _cpu_model
+from mbrl_tools.core.writes import atomic_output
 
 _PACKAGES = ("numpy", "torch", "mujoco", "dm-control", "h5py", "mbrl-tools")
 
@@ -105,23 +105,47 @@ def parent_record(path: str | os.PathLike, kind: str) -> dict[str, Any]:
 
 
 def save_checkpoint(path: str | os.PathLike, metadata: dict[str, Any], state: dict[str, Any]) -> None:
-    """Atomically write a checkpoint (temp file + rename)."""
+    """Atomically write a checkpoint (temp file + rename; `core.writes.atomic_output`).
+
+    torch.save is given a file object, not a path: torch's own file writer reports a full
+    disk as "[enforce fail at inline_container.cc:672] ... unexpected pos" without errno,
+    while Python's write raises OSError(ENOSPC); `_Writes` keeps that error so that a full
+    disk is `DiskFullError` (one line naming `path`) on every torch version.
+    """
     import torch
 
     json.dumps(metadata)  # fail early on non-serialisable metadata
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    # A unique temporary name: two writers never share one (each rename is still atomic).
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
-                    "metadata": metadata, "state": state}, tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        writes = _Writes(f)
+        try:
+            torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
+                        "metadata": metadata, "state": state}, writes)
+        except RuntimeError:
+            if writes.error is not None:
+                raise writes.error from None
+            raise
+
+
+class _Writes:
+    """A binary file for torch.save that keeps the first OSError its writes raised."""
+
+    def __init__(self, file: Any):
+        self._file = file
+        self.error: OSError | None = None
+
+    def write(self, data: Any) -> int:
+        try:
+            return self._file.write(data)
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
+
+    def flush(self) -> None:
+        try:
+            self._file.flush()
+        except OSError as exc:
+            self.error = self.error or exc
+            raise
 
 
 def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[str, Any]:

@@ -9,6 +9,8 @@ Every stage's outputs go through the same checks: `check_output_path` before any
 (a directory, an unwritable place or an existing file without --resume/--force is
 refused), `OutputLock` while writing (one writer per artifact), `atomic_write_text`
 (unique temporary name, then rename), and `dumps_json` (valid JSON: null for NaN/inf).
+A full disk met while writing is one line, `no space left on device writing F`
+(`DiskFullError`, from `writing` / `atomic_output`), with nothing half-written left.
 """
 
 from __future__ import annotations
@@ -22,6 +24,8 @@ from typing import Any
 
 from mbrl_tools.core.artifacts import parent_record
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.writes import (  # noqa: F401 - the write helpers stages take from here
+    DiskFullError, atomic_output, atomic_write_text, disk_full_reason, writing)
 
 EXTRAS = {"plot": "matplotlib", "video": "av and pillow", "export": "onnx and onnxruntime"}
 
@@ -49,8 +53,9 @@ def check_out(path: str | Path, force: bool) -> Path:
 
 
 def write_sidecar(path: str | Path, metadata: dict[str, Any]) -> Path:
+    """`F.json` beside `F`, written atomically (a full disk: one line, no half sidecar)."""
     side = sidecar_path(path)
-    side.write_text(json.dumps(metadata, indent=2, allow_nan=False))
+    atomic_write_text(side, json.dumps(metadata, indent=2, allow_nan=False))
     return side
 
 
@@ -214,23 +219,3 @@ class OutputLock:
                 pass
             os.close(self._fd)
             self._fd = None
-
-
-def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write `text` to a uniquely named temporary file beside `path`, then rename it over."""
-    import os
-    import tempfile
-
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise

@@ -24,6 +24,7 @@ import json
 import math
 import os
 import time
+from contextlib import contextmanager
 from pathlib import Path
 from dataclasses import dataclass
 from typing import Any, Iterator, Literal, Sequence
@@ -34,6 +35,8 @@ import numpy as np
 from mbrl_tools.data.episode import STATE_FIELDS, STEP_FIELDS, Episode
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.writes import DiskFullError, unique_temp, writing
+from mbrl_tools.data.journal import JournaledFile, UndoneView, journal_path, undo
 
 SCHEMA = "mbrl-tools/log"
 SCHEMA_VERSION = 1
@@ -56,7 +59,16 @@ def _open(path: Path, mode: str) -> h5py.File:
     deadline = time.monotonic() + LOCK_WAIT_S
     while True:
         try:
+            if mode == "r" and journal_path(path).exists():
+                cut = _open_cut(path)
+                if cut is not None:
+                    return cut
             return h5py.File(path, mode)
+        except BlockingIOError:  # the writer of a journaled append holds the file
+            if time.monotonic() > deadline:
+                raise MbrlError(f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                                "try again when it is done") from None
+            time.sleep(0.05)
         except FileNotFoundError:
             raise MbrlError(f"{path}: no such file") from None
         except OSError as exc:
@@ -67,6 +79,24 @@ def _open(path: Path, mode: str) -> h5py.File:
                 raise MbrlError(f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
                                 "try again when it is done") from None
             time.sleep(0.05)
+
+
+def _open_cut(path: Path) -> h5py.File | None:
+    """A log with an undo journal beside it, read as it was before its last append, or None
+    when that append finished meanwhile. While the append is live its writer holds the
+    file's lock (BlockingIOError: the caller waits); once the lock is free a journal still
+    there means the writer was cut off, and only a resuming writer may repair the file."""
+    try:
+        view = UndoneView(path)
+    except FileNotFoundError:  # the journal went with the append it guarded
+        return None
+    try:
+        f = h5py.File(view, "r")
+    except BaseException:
+        view.close()
+        raise
+    f._mbrl_view = view  # type: ignore[attr-defined]  # the file object lives as long as the h5py file
+    return f
 
 
 def _check_schema(path: Path, f: h5py.File) -> dict[str, Any]:
@@ -126,54 +156,87 @@ def _check_spec(episode: Episode, spec: TaskSpec, groups: Sequence[str]) -> None
 
 
 class LogWriter:
-    """Appends finished episodes to a log file, creating it or resuming it."""
+    """Appends finished episodes to a log file, creating it or resuming it.
+
+    Safe against a write cut half-way (a full disk, a quota, a kill): the file is created
+    only with its first complete episode (header and episode written to a hidden
+    `.F.*.partial` beside it, then renamed), so a run that ends before one leaves no stub
+    that a rerun would refuse; every later change goes through an undo journal
+    (`data.journal`), so a cut append leaves the log as it was before it, and `resume`
+    puts back a log whose last append was cut. A full disk is reported as one line
+    (`core.outputs.DiskFullError`) naming the file and what was kept.
+
+    Callers hold the log's `OutputLock` (collect, finetune): then no other process writes
+    it, and hidden `.partial` files beside it are leftovers of a killed writer.
+    """
 
     def __init__(self, path: str | os.PathLike, metadata: dict[str, Any], resume: bool = False):
         self.path = Path(path)
+        for stale in self.path.parent.glob(f".{self.path.name}.*.partial"):  # a writer killed mid-creation
+            stale.unlink(missing_ok=True)
         if self.path.exists() and not resume:
-            raise MbrlError(f"{self.path} exists; pass --resume to continue it or choose another --out")
-        if self.path.exists():
-            with _open(self.path, "r+") as f:  # r+: never re-create a file that is not a log
-                existing = _check_schema(self.path, f)
-                for key in ("task", "task_config"):
-                    if existing.get(key) != metadata.get(key):
-                        raise MbrlError(f"{self.path}: cannot resume, its {key} is {existing.get(key)!r}, "
-                                        f"this run's is {metadata.get(key)!r}")
-                for name in list(f[_EPISODES]):
-                    if not f[_EPISODES][name].attrs.get("complete", False):
-                        del f[_EPISODES][name]  # the episode that was in flight
-                self.metadata = existing
-        else:
+            cut = " (its last write was cut; --resume repairs it)" if journal_path(self.path).exists() else ""
+            raise MbrlError(f"{self.path} exists{cut}; pass --resume to continue it or choose another --out")
+        if not self.path.exists():
+            if resume and journal_path(self.path).exists():
+                journal_path(self.path).unlink()
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            with h5py.File(self.path, "w") as f:
-                f.attrs["schema"] = SCHEMA
-                f.attrs["schema_version"] = SCHEMA_VERSION
-                f.attrs["metadata"] = json.dumps(metadata)
-                f.create_group(_EPISODES)
-            self.metadata = metadata
+            self.metadata = metadata  # the file is made with the first episode
+            return
+        if not h5py.is_hdf5(self.path):  # h5py's r+ would format a 0-byte file
+            raise MbrlError(f"{self.path}: not an HDF5 file ({self.path.stat().st_size} bytes); "
+                            "refusing to write into it")
+        with writing(self.path):
+            try:
+                undo(self.path)  # a cut append: back to the log as it was before it
+            except ValueError as exc:
+                raise MbrlError(str(exc)) from None
+        with self._update() as f:
+            existing = _check_schema(self.path, f)
+            for key in ("task", "task_config"):
+                if existing.get(key) != metadata.get(key):
+                    raise MbrlError(f"{self.path}: cannot resume, its {key} is {existing.get(key)!r}, "
+                                    f"this run's is {metadata.get(key)!r}")
+            for name in list(f[_EPISODES]):
+                if not f[_EPISODES][name].attrs.get("complete", False):
+                    del f[_EPISODES][name]  # the episode that was in flight
+            self.metadata = existing
 
     def completed_indices(self) -> set[int]:
+        """Indices of the complete episodes (none before the first is written)."""
+        if not self.path.exists():
+            return set()
         with _open(self.path, "r") as f:
             return {int(g.attrs["index"]) for g in f[_EPISODES].values() if g.attrs.get("complete", False)}
 
     def remove(self, indices: set[int] | list[int]) -> None:
         """Delete episodes by index (a resumed agent run drops those written after its checkpoint)."""
-        if not indices:
+        if not indices or not self.path.exists():
             return
-        with _open(self.path, "a") as f:
+        with self._update() as f:
             for index in indices:
                 name = f"{int(index):06d}"
                 if name in f[_EPISODES]:
                     del f[_EPISODES][name]
 
     def write(self, episode: Episode) -> None:
+        """Append one finished episode, whole or not at all."""
         episode.validate()
         try:
-            self._write(episode)
-        except (OSError, RuntimeError) as exc:  # e.g. ENOSPC: the disk is full
+            if self.path.exists():
+                with self._update() as f:
+                    self._write(f, episode)
+            else:
+                self._create(episode)
+        except DiskFullError as exc:
+            kept = len(self.completed_indices_or_empty())
+            raise DiskFullError(exc.path, exc.reason,
+                                f"{kept} finished episode{'s' if kept != 1 else ''} kept: free space and rerun "
+                                + ("with --resume" if kept else "the same command")) from exc.__cause__
+        except (OSError, RuntimeError) as exc:
             kept = len(self.completed_indices_or_empty())
             raise MbrlError(f"{self.path}: could not write episode {episode.index} ({' '.join(str(exc).split())[:120]}); "
-                            f"the {kept} finished episodes are kept: free space and rerun with --resume") from None
+                            f"the {kept} finished episodes are kept: rerun with --resume") from None
 
     def completed_indices_or_empty(self) -> set[int]:
         try:
@@ -181,25 +244,77 @@ class LogWriter:
         except (MbrlError, OSError, RuntimeError):
             return set()
 
-    def _write(self, episode: Episode) -> None:
-        with _open(self.path, "a") as f:
-            name = f"{episode.index:06d}"
-            if name in f[_EPISODES]:
-                del f[_EPISODES][name]
-            group = f[_EPISODES].create_group(name)
-            obs = group.create_group("observations")
-            for key, value in episode.observations.items():
-                obs.create_dataset(key, data=np.asarray(value, dtype=np.float32))
-            for key in STEP_FIELDS:
-                group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float32))
-            for key in STATE_FIELDS:
-                group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float64))
-            group.attrs.update({
-                "index": episode.index, "seed": episode.seed, "length": episode.length,
-                "return": episode.episode_return, "terminated": episode.terminated,
-                "info": json.dumps(episode.info),
-            })
-            group.attrs["complete"] = True  # last: marks the group as whole
+    def _create(self, episode: Episode) -> None:
+        """The log's header and first episode in a hidden file, renamed to the log once whole."""
+        with writing(self.path):
+            tmp = unique_temp(self.path, ".partial")
+            try:
+                target = JournaledFile(tmp, journal=False)
+                try:
+                    with h5py.File(target, "w") as f:
+                        f.attrs["schema"] = SCHEMA
+                        f.attrs["schema_version"] = SCHEMA_VERSION
+                        f.attrs["metadata"] = json.dumps(self.metadata)
+                        f.create_group(_EPISODES)
+                        self._write(f, episode)
+                finally:
+                    target.close()
+                if target.error is not None:
+                    raise target.error
+                os.replace(tmp, self.path)
+            finally:
+                if os.path.exists(tmp):
+                    os.unlink(tmp)
+
+    @contextmanager
+    def _update(self) -> Iterator[h5py.File]:
+        """The log open for update through its undo journal: whole, or put back as it was."""
+        with writing(self.path):
+            deadline = time.monotonic() + LOCK_WAIT_S
+            while True:
+                try:
+                    target = JournaledFile(self.path)
+                    break
+                except BlockingIOError:  # a reader has it open (HDF5's shared lock): it is brief
+                    if time.monotonic() > deadline:
+                        raise MbrlError(f"{self.path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                                        "try again when it is done") from None
+                    time.sleep(0.05)
+            try:
+                try:
+                    with h5py.File(target, "r+") as f:
+                        yield f
+                except BaseException:
+                    if target.error is not None:
+                        raise target.error from None
+                    raise
+                if target.error is not None:
+                    raise target.error
+                target.commit()
+            finally:
+                target.close()
+                if journal_path(self.path).exists():
+                    undo(self.path)
+
+    @staticmethod
+    def _write(f: h5py.File, episode: Episode) -> None:
+        name = f"{episode.index:06d}"
+        if name in f[_EPISODES]:
+            del f[_EPISODES][name]
+        group = f[_EPISODES].create_group(name)
+        obs = group.create_group("observations")
+        for key, value in episode.observations.items():
+            obs.create_dataset(key, data=np.asarray(value, dtype=np.float32))
+        for key in STEP_FIELDS:
+            group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float32))
+        for key in STATE_FIELDS:
+            group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float64))
+        group.attrs.update({
+            "index": episode.index, "seed": episode.seed, "length": episode.length,
+            "return": episode.episode_return, "terminated": episode.terminated,
+            "info": json.dumps(episode.info),
+        })
+        group.attrs["complete"] = True  # last: marks the group as whole
 
 
 class LogFile:

@@ -63,15 +63,12 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
 def _collect_locked(task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
                     out: str | os.PathLike, metadata: dict[str, Any], seed: int, backend: Backend, resume: bool,
                     on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
-    created = not os.path.exists(out)
+    # The writer makes the file with its first complete episode, so a run stopped before one
+    # (a signal, a kill -9, a full disk, a failed job) leaves no stub that a rerun would
+    # refuse as "exists"; a cut append leaves the log as it was (data/journal.py).
     writer = LogWriter(out, metadata, resume=resume)
-    try:
-        return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, backend, resume,
-                         on_episode)
-    except BaseException:
-        if created and not writer.completed_indices():
-            os.unlink(out)  # no 0-episode stub that would refuse the rerun as "exists"
-        raise
+    return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, backend, resume,
+                     on_episode)
 
 
 def _run_jobs(writer: LogWriter, task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,

@@ -81,7 +81,7 @@ from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json, json_safe
+from mbrl_tools.core.outputs import OutputLock, atomic_output, atomic_write_text, dumps_json, json_safe, writing
 from mbrl_tools.core.precision import bf16_warning
 from mbrl_tools.envs.registry import default_planner_temperature, default_steps_per_update, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
@@ -297,22 +297,23 @@ class MetricsLog:
     def __init__(self, path: Path, keep_lines: int | None = None):
         self.path = path
         if keep_lines is None:
-            self.path.write_text("")
+            with writing(self.path):
+                self.path.write_text("")
             self.lines = 0
         else:  # resume: drop what was written after the checkpoint (possibly half a line)
             with open(self.path, "rb") as f:
                 kept = f.read().split(b"\n")[:keep_lines]
             if len(kept) < keep_lines:
                 raise MbrlError(f"{path}: has {len(kept)} lines, the checkpoint counted {keep_lines}")
-            tmp = path.with_name(path.name + ".tmp")
-            tmp.write_bytes(b"".join(line + b"\n" for line in kept))
-            os.replace(tmp, path)
+            with atomic_output(path) as tmp:
+                tmp.write_bytes(b"".join(line + b"\n" for line in kept))
             self.lines = keep_lines
         self._file = open(self.path, "a")
 
     def write(self, record: dict[str, Any]) -> None:
-        self._file.write(dumps_json(record, indent=None) + "\n")
-        self._file.flush()
+        with writing(self.path):  # a full disk: one line (a half line is dropped on --resume)
+            self._file.write(dumps_json(record, indent=None) + "\n")
+            self._file.flush()
         self.lines += 1
 
     def close(self) -> None:
@@ -611,7 +612,7 @@ class FinetuneRun:
         if missing:
             raise MbrlError(f"{self.paths['episodes.h5']}: lacks episodes {sorted(missing)[:5]} the checkpoint has seen")
         self.writer.remove(extra)
-        log = LogFile(self.paths["episodes.h5"])
+        log = LogFile(self.paths["episodes.h5"]) if self.episode_order else None  # made with the first episode
         position = {index: p for p, index in enumerate(sorted(self.episode_order))}
         keep = retained_suffix(self.episode_lengths, self.config.replay_size)
         self.replay.fill(self._observed(log.episode(position[i]))

@@ -212,18 +212,18 @@ def test_a_full_disk_during_collect_is_one_line_and_keeps_finished_episodes(mbrl
     real = logs.LogWriter._write
     calls = []
 
-    def full(self, episode):
+    def full(f, episode):
         calls.append(episode.index)
         if len(calls) > 1:
             raise OSError(errno.ENOSPC, "No space left on device")
-        real(self, episode)
+        real(f, episode)
 
-    monkeypatch.setattr(logs.LogWriter, "_write", full)
+    monkeypatch.setattr(logs.LogWriter, "_write", staticmethod(full))
     code, _, err = mbrl(*base)
     last = err.strip().splitlines()[-1]
     assert code == 2 and err.count("error:") == 1 and "Traceback" not in err
-    assert last.startswith("error: ") and "No space left" in last and "1 finished episodes are kept" in last
-    monkeypatch.setattr(logs.LogWriter, "_write", real)
+    assert last.startswith(f"error: no space left on device writing {out}") and "1 finished episode kept" in last
+    monkeypatch.setattr(logs.LogWriter, "_write", staticmethod(real))
     assert logs.LogFile(out).__len__() == 1
     code, _, err = mbrl(*base, "--resume")
     assert code == 0, err

@@ -111,7 +111,7 @@ def test_not_hdf5_truncated_and_foreign_files_get_one_line_errors(tmp_path, spec
     with pytest.raises(MbrlError, match="not an mbrl-tools log.*images"):
         LogFile(foreign)
     other_version = tmp_path / "v99.h5"
-    LogWriter(other_version, _metadata(spec))
+    LogWriter(other_version, _metadata(spec)).write(_fake_episode(spec, 0, 5))  # the file comes with its first episode
     with h5py.File(other_version, "a") as f:
         f.attrs["schema_version"] = 99
     with pytest.raises(MbrlError, match="schema version 99"):
@@ -170,7 +170,9 @@ def test_load_episodes_refusals_name_the_file(tmp_path, spec):
     with pytest.raises(MbrlError, match="no log files given"):
         load_episodes([], spec)
     empty = tmp_path / "empty.h5"
-    LogWriter(empty, _metadata(spec))
+    emptied = LogWriter(empty, _metadata(spec))  # a log whose only episode was removed (a resumed run's)
+    emptied.write(_fake_episode(spec, 0, 4))
+    emptied.remove({0})
     with pytest.raises(MbrlError, match="no complete episodes in .*empty.h5"):
         load_episodes([empty], spec)
     walker = make_task("walker-walk").spec
