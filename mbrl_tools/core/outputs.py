@@ -53,9 +53,14 @@ def check_out(path: str | Path, force: bool) -> Path:
 
 
 def write_sidecar(path: str | Path, metadata: dict[str, Any]) -> Path:
-    """`F.json` beside `F`, written atomically (a full disk: one line, no half sidecar)."""
+    """`F.json` beside `F`, written atomically. A full disk: one line, and neither the sidecar
+    nor `F` is left (the two are one artifact)."""
     side = sidecar_path(path)
-    atomic_write_text(side, json.dumps(metadata, indent=2, allow_nan=False))
+    try:
+        atomic_write_text(side, json.dumps(metadata, indent=2, allow_nan=False))
+    except DiskFullError:
+        Path(path).unlink(missing_ok=True)  # an artifact without its lineage: a rerun would refuse it as "exists"
+        raise
     return side
 
 

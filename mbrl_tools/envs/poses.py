@@ -80,10 +80,15 @@ class PoseLibrary:
     def save(self, path: str | os.PathLike, names: list[str]) -> None:
         import h5py
 
-        path = Path(path)
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_name(path.name + ".tmp")
-        with h5py.File(tmp, "w") as f:
+        import io
+
+        from mbrl_tools.core.writes import atomic_output
+
+        # Built in memory, then written in one plain write: a full disk is then Python's
+        # OSError(ENOSPC) (one line, `atomic_output`), never HDF5 failing to flush a file it
+        # has open (which has crashed the interpreter at exit).
+        buffer = io.BytesIO()
+        with h5py.File(buffer, "w") as f:
             f.attrs["format"] = FORMAT
             f.attrs["embodiment"] = self.embodiment
             f.attrs["joint_names"] = json.dumps(names)
@@ -94,7 +99,8 @@ class PoseLibrary:
             f.create_dataset("root_quat", data=self.root_quat.astype(np.float32), **opts)
             if np.any(self.joints_vel):
                 f.create_dataset("joints_vel", data=self.joints_vel.astype(np.float32), **opts)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            tmp.write_bytes(buffer.getbuffer())
 
     def summary(self) -> dict[str, Any]:
         return {"path": self.path, "embodiment": self.embodiment, "poses": len(self),

@@ -32,7 +32,7 @@ from torch import nn
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.policies.gaussian import MIN_STD, GaussianPolicy
-from mbrl_tools.core.outputs import check_not_inputs, require, sidecar_path, write_sidecar
+from mbrl_tools.core.outputs import check_not_inputs, require, sidecar_path, write_sidecar, writing
 from mbrl_tools.policies.files import load_gaussian
 
 FORMATS = ("torchscript", "onnx")
@@ -129,34 +129,36 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
     tmp = out.with_name(out.name + ".tmp")
     example = (torch.from_numpy(obs),) + ((torch.from_numpy(noise),) if sample else ())
     try:
-        if fmt == "torchscript":
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                torch.jit.script(module).save(str(tmp))
-                loaded = torch.jit.load(str(tmp))
-            with torch.no_grad():
-                got = [t.numpy() for t in loaded(*example)]
-            runtime = f"torch.jit.load (torch {torch.__version__})"
-        else:
-            import onnx
-            import onnxruntime
+        with writing(out):  # a full disk: one line, no .tmp left (the finally)
+            if fmt == "torchscript":
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    with open(tmp, "wb") as fh:  # a file object: a full disk is Python's OSError(ENOSPC)
+                        torch.jit.save(torch.jit.script(module), fh)
+                    loaded = torch.jit.load(str(tmp))
+                with torch.no_grad():
+                    got = [t.numpy() for t in loaded(*example)]
+                runtime = f"torch.jit.load (torch {torch.__version__})"
+            else:
+                import onnx
+                import onnxruntime
 
-            axes = {name: {0: "batch"} for name in inputs + outputs}
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                torch.onnx.export(module, example, str(tmp), dynamo=False, input_names=inputs,
-                                  output_names=outputs, dynamic_axes=axes, opset_version=ONNX_OPSET)
-            onnx.checker.check_model(onnx.load(str(tmp)))
-            session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
-            feed = {"observation": obs, **({"noise": noise} if sample else {})}
-            got = session.run(outputs, feed)
-            runtime = f"onnxruntime {onnxruntime.__version__}"
-        diffs = _max_diff(got, want, outputs)
-        worst = max(diffs.values())
-        if not worst <= TOLERANCE:  # NaN fails too
-            raise MbrlError(f"exported {fmt} policy differs from torch by {worst:.3g} (> {TOLERANCE:g}) "
-                            f"on {checks} random observations")
-        os.replace(tmp, out)
+                axes = {name: {0: "batch"} for name in inputs + outputs}
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")
+                    torch.onnx.export(module, example, str(tmp), dynamo=False, input_names=inputs,
+                                      output_names=outputs, dynamic_axes=axes, opset_version=ONNX_OPSET)
+                onnx.checker.check_model(onnx.load(str(tmp)))
+                session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
+                feed = {"observation": obs, **({"noise": noise} if sample else {})}
+                got = session.run(outputs, feed)
+                runtime = f"onnxruntime {onnxruntime.__version__}"
+            diffs = _max_diff(got, want, outputs)
+            worst = max(diffs.values())
+            if not worst <= TOLERANCE:  # NaN fails too
+                raise MbrlError(f"exported {fmt} policy differs from torch by {worst:.3g} (> {TOLERANCE:g}) "
+                                f"on {checks} random observations")
+            os.replace(tmp, out)
     finally:
         if tmp.exists():
             tmp.unlink()

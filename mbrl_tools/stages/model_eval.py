@@ -121,5 +121,8 @@ def plot_report(report: Mapping[str, Any], path: str | os.PathLike) -> None:
     ax.legend()
     ax.grid(True, alpha=0.3)
     fig.tight_layout()
-    fig.savefig(Path(path), dpi=120)
+    from mbrl_tools.core.outputs import atomic_output
+
+    with atomic_output(path) as tmp:  # whole or not at all; a full disk: one line
+        fig.savefig(tmp, format=Path(path).suffix.lstrip(".").lower() or "png", dpi=120)
     plt.close(fig)

@@ -35,7 +35,7 @@ import numpy as np
 from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.registry import default_value_bootstrap
-from mbrl_tools.core.outputs import require, write_sidecar
+from mbrl_tools.core.outputs import atomic_output, require, write_sidecar
 from mbrl_tools.planners.budget import describe_budget
 
 FIGURE_BACKGROUND = "#ececec"
@@ -218,14 +218,14 @@ def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str
     fig.tight_layout(rect=(0.0, bottom, 1.0, 1.0))
     text = json.dumps(metadata, allow_nan=False)
     for path in paths:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        if path.suffix.lower() == ".png":
-            info = {"Title": metadata.get("title", ""), "Software": "mbrl-tools",
-                    "mbrl:panels": str(panels), "mbrl:metadata": text}
-            fig.savefig(path, dpi=120, metadata=info, facecolor=fig.get_facecolor())
-        else:
-            fig.savefig(path, metadata={"Title": metadata.get("title", ""), "Description": text},
-                        facecolor=fig.get_facecolor())
+        with atomic_output(path) as tmp:  # whole or not at all; a full disk: one line
+            if path.suffix.lower() == ".png":
+                info = {"Title": metadata.get("title", ""), "Software": "mbrl-tools",
+                        "mbrl:panels": str(panels), "mbrl:metadata": text}
+                fig.savefig(tmp, format="png", dpi=120, metadata=info, facecolor=fig.get_facecolor())
+            else:
+                fig.savefig(tmp, format="svg", metadata={"Title": metadata.get("title", ""), "Description": text},
+                            facecolor=fig.get_facecolor())
         write_sidecar(path, dict(metadata, file=str(path)))
     plt.close(fig)
     return list(paths)

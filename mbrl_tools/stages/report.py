@@ -21,7 +21,7 @@ from typing import Any, Sequence
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages import plots
-from mbrl_tools.core.outputs import read_sidecar, write_sidecar
+from mbrl_tools.core.outputs import atomic_output, read_sidecar, write_sidecar
 from mbrl_tools.planners.budget import describe_budget
 
 SECTIONS = ("summary", "results", "video", "artifacts", "commands")
@@ -286,10 +286,8 @@ def make_report(inputs: Sequence[str | Path], out: str | Path, *, video: str | P
             f"{sections['artifacts']}{sections['commands']}"
             f"<script type=\"application/json\" id=\"mbrl-metadata\">"
             f"{embedded}</script></body></html>")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp_out = out.with_name(out.name + ".tmp")
-    tmp_out.write_text(page, encoding="utf-8")
-    tmp_out.replace(out)
+    with atomic_output(out) as tmp_out:  # whole or not at all; a full disk: one line
+        tmp_out.write_text(page, encoding="utf-8")
     write_sidecar(out, json.loads(json.dumps(metadata, default=str)))
     metadata["bytes"] = out.stat().st_size
     return metadata

@@ -36,7 +36,7 @@ import numpy as np
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.envs.base import Environment, Task
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import require, spec_parents, write_sidecar
+from mbrl_tools.core.outputs import require, spec_parents, write_sidecar, writing
 
 BACKENDS = ("egl", "osmesa")
 CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4, "point-mass": 1.5}
@@ -300,33 +300,34 @@ def _render(job: VideoJob, progress: Callable[[int, int, str], None] | None = No
                          f"--policy {job.policy} --seed {job.seed}")
     episodes, done, start = [], 0, time.perf_counter()
     try:
-        for index in range(job.episodes):
-            env_seed, rng = EpisodeJob(job.task, config, job.policy, job.seed, index).seeds()
-            timestep = env.reset(seed=env_seed)
-            policy.reset(env)
-            total, steps = 0.0, 0
-            while not timestep.last():
-                action, _ = policy.act(env, timestep.observation, rng)
-                timestep = env.step(action)
-                total += timestep.reward
-                steps += 1
-                image = frames_renderer.render()
-                if job.overlay:
-                    lines = [f"{job.task}   episode {index + 1}/{job.episodes}",
-                             f"step {steps}/{task.spec.episode_steps}   t {steps * task.spec.control_dt:.2f} s",
-                             f"reward {timestep.reward:+.3f}   return {total:.2f}"]
-                    image = frames_renderer.overlay(image, lines)
-                writer.write(image)
-                done += 1
-                if progress is not None:
+        with writing(job.out):  # a full disk while encoding: one line (in a child too), no .tmp left
+            for index in range(job.episodes):
+                env_seed, rng = EpisodeJob(job.task, config, job.policy, job.seed, index).seeds()
+                timestep = env.reset(seed=env_seed)
+                policy.reset(env)
+                total, steps = 0.0, 0
+                while not timestep.last():
+                    action, _ = policy.act(env, timestep.observation, rng)
+                    timestep = env.step(action)
+                    total += timestep.reward
+                    steps += 1
+                    image = frames_renderer.render()
+                    if job.overlay:
+                        lines = [f"{job.task}   episode {index + 1}/{job.episodes}",
+                                 f"step {steps}/{task.spec.episode_steps}   t {steps * task.spec.control_dt:.2f} s",
+                                 f"reward {timestep.reward:+.3f}   return {total:.2f}"]
+                        image = frames_renderer.overlay(image, lines)
+                    writer.write(image)
+                    done += 1
+                    if progress is not None:
+                        progress(done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}")
+                info = env.episode_info()
+                episodes.append({"episode": index, "seed": env_seed, "return": total, "length": steps,
+                                 "terminated": timestep.discount == 0.0, **info})
+                if progress is not None:  # the episode may have ended early (a fall)
+                    steps_total -= task.spec.episode_steps - steps
                     progress(done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}")
-            info = env.episode_info()
-            episodes.append({"episode": index, "seed": env_seed, "return": total, "length": steps,
-                             "terminated": timestep.discount == 0.0, **info})
-            if progress is not None:  # the episode may have ended early (a fall)
-                steps_total -= task.spec.episode_steps - steps
-                progress(done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}")
-        writer.close()
+            writer.close()
     except BaseException:
         writer.abort()
         raise
