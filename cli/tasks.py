@@ -67,4 +67,4 @@ def tasks(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("tasks", short_help="List the tasks, their specs and the paths each supports.")(tasks)
+    app.command("tasks", short_help="List the tasks and their observation/action specs.")(tasks)
