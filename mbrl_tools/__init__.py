@@ -7,3 +7,9 @@ import os as _os
 _os.environ.setdefault("MUJOCO_GL", "egl")
 
 __version__ = "0.1.0"
+
+# A pool worker that is still starting dies with its parent (core/lifeline.py); a no-op elsewhere.
+if _os.environ.get("MBRL_WORKER_PARENT"):
+    from mbrl_tools.core.lifeline import bind_early as _bind_early
+
+    _bind_early()

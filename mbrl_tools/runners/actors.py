@@ -23,7 +23,7 @@ import queue
 from typing import Any
 
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.runners.pool import _die_with_parent, _sigint_ignored
+from mbrl_tools.runners.pool import _die_with_parent, _sigint_ignored, _worker_parent_named
 
 
 class ProcessActors:
@@ -36,7 +36,7 @@ class ProcessActors:
         blob = pickle.dumps(actor)  # unpickled (environment built) in the worker, after its set-up
         self.workers = [context.Process(target=_actor_worker, args=(w, blob, self.jobs[w], self.results, os.getpid()),
                                         daemon=True, name=f"mbrl-actor-{w}") for w in range(n)]
-        with _sigint_ignored():  # inherited by the spawned processes while they import
+        with _sigint_ignored(), _worker_parent_named():  # inherited: they die with the parent while they import
             for p in self.workers:
                 p.start()
 

@@ -16,32 +16,12 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import dataclasses
 from typing import Any, Callable, Iterator, TypeVar
 
+from mbrl_tools.core.lifeline import WORKER_PARENT_ENV, die_with_parent
+
+_die_with_parent = die_with_parent  # the name runners/actors.py uses
+
 Job = TypeVar("Job")
 
-
-
-def _die_with_parent(parent: int) -> None:
-    """End this worker when its parent dies: PR_SET_PDEATHSIG on Linux, and a watchdog thread."""
-    import signal
-    import sys
-    import threading
-    import time
-
-    if sys.platform.startswith("linux"):
-        try:
-            import ctypes
-
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
-        except (OSError, AttributeError):
-            pass
-
-    def watch() -> None:
-        while True:
-            if os.getppid() != parent:
-                os._exit(1)
-            time.sleep(1.0)
-
-    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
 
 
 @contextlib.contextmanager
@@ -72,7 +52,7 @@ def _init_worker(threads: int, parent: int) -> None:
     import signal
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _die_with_parent(parent)
+    die_with_parent(parent)  # done already when the package was imported (core/lifeline.py)
     os.environ["OMP_NUM_THREADS"] = str(threads)  # for libraries loaded after this point
     import torch
 
@@ -100,17 +80,50 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     context = multiprocessing.get_context("spawn")
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                                initargs=(threads, os.getpid()))
+    started = set(multiprocessing.active_children())
     try:
         # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
         # Ctrl-C while they import is the parent's alone: one message, no worker traceback.
-        with _sigint_ignored():
+        # They start naming their parent, so that they die with it from their first import
+        # of this package on, long before the initializer runs (core/lifeline.py).
+        with _sigint_ignored(), _worker_parent_named():
             futures = {pool.submit(fn, with_threads(job, threads)): job for job in jobs}
         for future in as_completed(futures):
             yield futures[future], future.result()
     except BaseException:
-        # A failure, Ctrl-C or a closed generator: stop the workers now, not after their jobs.
-        for process in list(getattr(pool, "_processes", {}).values()):
-            process.terminate()
+        # A failure, Ctrl-C or a closed generator: stop the workers now, not after their jobs,
+        # also those a signal caught while they were being started (the pool did not list them yet).
+        _stop(list(getattr(pool, "_processes", {}).values())
+              + [p for p in multiprocessing.active_children() if p not in started])
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)
+
+
+@contextlib.contextmanager
+def _worker_parent_named() -> Iterator[None]:
+    """WORKER_PARENT_ENV set to this process while the pool starts its workers (they inherit it)."""
+    previous = os.environ.get(WORKER_PARENT_ENV)
+    os.environ[WORKER_PARENT_ENV] = str(os.getpid())
+    try:
+        yield
+    finally:
+        if previous is None:
+            os.environ.pop(WORKER_PARENT_ENV, None)
+        else:
+            os.environ[WORKER_PARENT_ENV] = previous
+
+
+def _stop(processes: list[Any], grace_s: float = 1.0) -> None:
+    """SIGTERM every process, then SIGKILL those still running after `grace_s`."""
+    import time
+
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.terminate()
+    deadline = time.monotonic() + grace_s
+    for process in processes:
+        with contextlib.suppress(Exception):
+            process.join(max(0.0, deadline - time.monotonic()))
+            if process.is_alive():
+                process.kill()
