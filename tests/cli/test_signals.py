@@ -17,7 +17,8 @@ from mbrl_tools.data.logs import LogFile
 # tests/stages/test_finetune.py's tiny walker run
 TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
         "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3"]
+        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
+        "--precision", "fp32"]  # pinned: a stopped run resumes bit for bit
 COLLECT = ["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "60", "--episode-steps",
            "200", "--workers", "2"]
 

@@ -23,7 +23,8 @@ from mbrl_tools.stages.finetune import FinetuneConfig, _eval_seed, finetune, rea
 # 8 env steps per learner step.
 TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
         "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3"]
+        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
+        "--precision", "fp32"]  # pinned: the resume and determinism tests compare runs bit for bit
 
 
 def _without_wall_times(path):
