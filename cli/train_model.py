@@ -33,8 +33,9 @@ def train_model_command(
     seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out checkpoint (a fresh run)."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
-    precision: str = typer.Option("fp32", "--precision", help="fp32 (default, reproducible), bf16 (autocast, fp32 "
-                                  "weights and optimiser), or auto (bf16 where it measured faster on this CPU, or the GPU has bf16: `mbrl doctor`)."),
+    precision: str = typer.Option("auto", "--precision", help="auto (default: bf16 where it measured faster on this "
+                                  "CPU, or the GPU has bf16, else fp32: `mbrl doctor`; the checkpoint records which), "
+                                  "fp32 (bit for bit reproducible) or bf16 (autocast, fp32 weights and optimiser)."),
     device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
     activation: str = typer.Option("elu", "--activation", help="The group MLPs' activation: elu (default, the "
                                    "paper's), silu, relu, gelu or tanh; recorded in the checkpoint's architecture."),

@@ -60,7 +60,7 @@ from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, Unif
 
 _SPEC_KEYS = ("model", "proposal", "reward", "threads", "precision", "compile", "device")
 _INT_KEYS = set(INT_PARAMETERS) | {"threads", "compile"}
-_OPTIONAL = (("precision", "fp32"), ("compile", 0), ("device", "cpu"))  # serialised only when not the default
+_OPTIONAL = (("precision", "auto"), ("compile", 0), ("device", "cpu"))  # serialised only when not the default
 _KNOWN = sorted((set(PARAMETERS) - {"planner"}) | set(_SPEC_KEYS))
 
 
@@ -73,7 +73,9 @@ class PlannerSpec:
     proposal: str = "gaussian:1.0"
     reward: str = "task"
     threads: int = 0  # 0: the worker's share of the cores
-    precision: str = "fp32"  # learned models only; fp32 keeps earlier results bit for bit
+    # learned models only. auto: bf16 where it measured faster on this CPU (tests/stages/test_bf16_agreement.py:
+    # bf16 rows agree with fp32 ones within their standard errors); precision=fp32 reproduces results bit for bit
+    precision: str = "auto"
     compile: int = 0
     device: str = "cpu"
 

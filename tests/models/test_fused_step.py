@@ -91,7 +91,9 @@ def test_precision_is_validated_and_auto_resolves():
         PlannerSpec.parse("smc,precision=fp8")
     spec = PlannerSpec.parse("smc,precision=bf16")
     assert spec.precision == "bf16" and "precision=bf16" in str(spec)
-    assert "precision" not in str(PlannerSpec.parse("smc"))  # default spec strings unchanged
+    assert "precision" not in str(PlannerSpec.parse("smc"))  # the default (auto) is not written
+    assert PlannerSpec.parse("smc").precision == "auto"
+    assert PlannerSpec.parse(str(PlannerSpec.parse("smc,precision=fp32"))).precision == "fp32"  # written, kept
 
 
 def test_fused_step_refuses_unsupported_models(setup):
@@ -141,7 +143,7 @@ def test_plan_eval_records_the_resolved_precision(mbrl, tmp_path):
                         "--out", out)
     assert code == 0, err
     row = json.loads(out.read_text())["rows"][0]
-    assert row["precision"] == "auto" and "precision=auto" in row["policy_spec"]
+    assert row["precision"] == "auto" and "precision=" not in row["policy_spec"]  # auto: the spec default
     assert row["per_episode"][0]["precision"] == resolve_precision("auto")
     assert f"learned-model precision: {resolve_precision('auto')}" in err
 
