@@ -213,3 +213,26 @@ def test_critic_init_value_outside_the_support_is_clipped_into_it():
 def test_bad_critic_init_value_is_refused(bad):
     with pytest.raises(MbrlError, match="critic_init_value must be a finite number"):
         MPOConfig(critic_init_value=bad)
+
+
+def test_critic_values_the_executed_action():
+    """Q(o, a) = Q(o, clip(a)) for actions beyond the bounds (the environment executes clip(a));
+    with critic_clip_actions off the critic extrapolates instead."""
+    from mbrl_tools.agents.mpo.networks import flat_observation
+
+    spec = make_spec()
+    obs = flat_observation(spec, {k: torch.as_tensor(v[:, 0]) for k, v in make_batch().observations.items()}, 1)
+    wide = torch.tensor([[2.5, -3.0], [0.3, 1.7], [-0.2, 0.4], [5.0, 5.0], [-1.0, 1.0], [0.0, -9.0]])
+    for clip in (True, False):
+        critic = MPOLearner(spec, tiny_config(critic_clip_actions=clip)).critic
+        with torch.no_grad():
+            for layer in critic.modules():  # weights large enough that actions matter
+                if isinstance(layer, torch.nn.Linear):
+                    layer.weight.normal_()
+            same = torch.allclose(critic(obs, wide), critic(obs, wide.clamp(-1, 1)))
+        assert same == clip
+
+
+def test_critic_clip_actions_must_be_a_bool():
+    with pytest.raises(MbrlError, match="critic_clip_actions must be true or false, got 1"):
+        MPOConfig(critic_clip_actions=1)

@@ -35,8 +35,11 @@ about 40. Hard target copies every P steps, with Retrace traces c cut to ~0.3 by
 off-policy data, shrink that error by about γ^(1 + c + c² ...) = γ^1.4 a copy (measured
 on ant-gttp: Q 300 -> 114 in 16.7k learner steps, 0.985 a copy), so it takes ~4e4
 learner steps to fall to a twentieth. A number v starts the distribution two-hot at v (mean v) for every state and
-action, as DreamerV3 and TD-MPC2 start their critics at 0. `small()` is a preset for the
-2-core machines.
+action, as DreamerV3 and TD-MPC2 start their critics at 0. `critic_clip_actions` (on)
+values an action as the environment executes it, clipped to the bounds; runs made before
+it existed evaluated the N policy samples unclipped (their run.json lacks the key), and on
+walker-walk with ε_Σ 1e-4 the mean std then grew 0.69 -> 1.4 in 145k env steps while the
+MPO run's evaluations collapsed (338 -> 42). `small()` is a preset for the 2-core machines.
 """
 
 from __future__ import annotations
@@ -70,6 +73,7 @@ class MPOConfig:
     critic_v_min: float | None = None
     critic_v_max: float | None = None
     critic_init_value: float | None = None  # None: the initial distribution is near uniform (Acme); see below
+    critic_clip_actions: bool = True  # Q(o, clip(a)): the executed action (networks.DistributionalCritic)
     policy_hidden: tuple[int, ...] = (256, 256, 256)
     critic_hidden: tuple[int, ...] = (512, 512, 256)
     seed: int = 0  # the learner's torch generator (action samples) and network init
@@ -80,6 +84,10 @@ class MPOConfig:
         for f in fields(self):
             value = getattr(self, f.name)
             if f.name in ("policy_hidden", "critic_hidden", "critic_v_min", "critic_v_max", "critic_init_value"):
+                continue
+            if f.name == "critic_clip_actions":
+                if not isinstance(value, bool):
+                    raise MbrlError(f"MPO config: critic_clip_actions must be true or false, got {value!r}")
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise MbrlError(f"MPO config: {f.name} must be a number, got {value!r}")

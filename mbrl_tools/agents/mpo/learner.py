@@ -68,8 +68,8 @@ class MPOLearner:
         with torch.random.fork_rng(devices=[]):  # deterministic init, global RNG untouched
             torch.manual_seed(config.seed)
             self.policy: GaussianPolicy = make_policy(spec, config.policy_hidden).to(self.device)
-            self.critic = DistributionalCritic(spec, support, config.critic_hidden,
-                                               config.critic_init_value).to(self.device)
+            self.critic = DistributionalCritic(spec, support, config.critic_hidden, config.critic_init_value,
+                                               config.critic_clip_actions).to(self.device)
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         nu = spec.action_size

@@ -61,8 +61,17 @@ class DistributionalCritic(nn.Module):
     """logits(o, a) over `support`; `q(...)` is the mean under softmax(logits)."""
 
     def __init__(self, spec: TaskSpec, support: torch.Tensor, hidden: Sequence[int] = (512, 512, 256),
-                 init_value: float | None = None):
+                 init_value: float | None = None, clip_actions: bool = True):
         super().__init__()
+        # The environment executes clip(a) to the action bounds, so Q(o, a) = Q(o, clip(a)): the
+        # critic sees the executed action (as Acme's ClipToSpec before its critic). Unclipped,
+        # the N policy samples beyond the bounds (most of them once σ > 1) are valued where the
+        # critic was never trained, and the E-step can favour them without limit.
+        self.clip_actions = bool(clip_actions)
+        self.register_buffer("action_minimum", torch.tensor(spec.action_minimum, dtype=torch.float32),
+                             persistent=False)
+        self.register_buffer("action_maximum", torch.tensor(spec.action_maximum, dtype=torch.float32),
+                             persistent=False)
         hidden = [int(h) for h in hidden]
         obs_size = sum(g.size for g in spec.observation_groups)
         self.obs_in = nn.Linear(obs_size, hidden[0])
@@ -88,8 +97,11 @@ class DistributionalCritic(nn.Module):
 
     def forward(self, obs_flat: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Logits [*batch, bins] for obs [*batch, D] and actions [*batch, nu], or [S, *batch, bins]
-        for actions [S, *batch, nu] (S actions per state; the observation part is shared)."""
+        for actions [S, *batch, nu] (S actions per state; the observation part is shared).
+        Actions are clipped to the task's bounds first unless `clip_actions` is off."""
         h_obs = self.obs_in(obs_flat)
+        if self.clip_actions:
+            actions = torch.maximum(torch.minimum(actions, self.action_maximum), self.action_minimum)
         h_act = self.action_in(actions.to(h_obs.dtype))
         x = torch.tanh(self.norm(h_obs + h_act))  # broadcasts over a leading sample dimension
         return self.head(self.torso(x))
