@@ -98,5 +98,5 @@ class CEMPlanner:
 
 
 PLANNER = PlannerEntry(
-    name="cem", title="CEM", summary="cross-entropy method: open-loop sequences refit to their elite",
+    name="cem", title="CEM",
     config=CEMConfig, build=lambda proposal, config, value: CEMPlanner(proposal, config, value), rank=20)

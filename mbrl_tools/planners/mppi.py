@@ -133,6 +133,6 @@ class MPPIPlanner:
 
 
 PLANNER = PlannerEntry(
-    name="mppi", title="MPPI", summary="model predictive path integral: a warm-started sequence, return-weighted",
+    name="mppi", title="MPPI",
     config=MPPIConfig, build=lambda proposal, config, value: MPPIPlanner(proposal, config, value), rank=30,
     temperature="mppi_temperature")

@@ -54,6 +54,6 @@ class ProposalOnly:
 
 
 PLANNER = PlannerEntry(
-    name="none", title="the proposal alone", summary="no planner: act with the proposal (sampled, or its mean)",
+    name="none", title="the proposal alone",
     config=ProposalOnlyConfig, rank=90, uses_model=False,
     build=lambda proposal, config, value: ProposalOnly(proposal, use_mean=config.proposal_mode == "mean"))

@@ -91,6 +91,5 @@ class RandomShootingPlanner:
 
 PLANNER = PlannerEntry(
     name="random-shooting", title="random shooting", config=RandomShootingConfig, rank=40,
-    summary="random shooting: the best of S proposal rollouts by model return",
     build=lambda proposal, config, value: RandomShootingPlanner(proposal, config, value),
     samples_first_action=True)

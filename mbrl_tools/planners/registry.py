@@ -35,7 +35,6 @@ class PlannerEntry:
 
     name: str  # in specs and on the command line: planner:NAME, --planner NAME
     title: str  # in results-row labels: "ground truth + SMC, Gaussian proposal"
-    summary: str  # one line for --help
     config: type[PlannerParams]  # the planner's own parameters
     build: Callable[..., Any]  # (proposal, config, value function or None) -> a `base.Planner`
     rank: int  # where it comes in lists: the paper's SMC first, the proposal alone last

@@ -124,6 +124,6 @@ class SMCPlanner:
 
 
 PLANNER = PlannerEntry(
-    name="smc", title="SMC", summary="sequential Monte Carlo: proposal particles resampled by exp(A/τ) (the paper's)",
+    name="smc", title="SMC",
     config=SMCConfig, build=lambda proposal, config, value: SMCPlanner(proposal, config, value), rank=10,
     samples_first_action=True, temperature="temperature")

@@ -78,7 +78,7 @@ def test_an_unknown_planner_is_refused_in_one_line_listing_them():
 
 
 def _entry(name: str, config: type, **kw) -> PlannerEntry:
-    return PlannerEntry(name=name, title=name, summary="", config=config, build=lambda p, c, v: None, rank=50, **kw)
+    return PlannerEntry(name=name, title=name, config=config, build=lambda p, c, v: None, rank=50, **kw)
 
 
 def test_malformed_entries_are_refused():
