@@ -40,6 +40,7 @@ MAGIC = b"MBRLUNDO"
 PAGE = 4096
 _HEADER = struct.Struct("<8sQ")
 _RECORD = struct.Struct("<QQ")
+_pwrite = os.pwrite  # the data writes of an append (the fault tests make them fail)
 
 
 def journal_path(path: str | os.PathLike) -> Path:
@@ -113,7 +114,7 @@ class JournaledFile:
                 self._save(self._pos, self._pos + n)
                 done = 0
                 while done < n:
-                    done += os.pwrite(self._file.fileno(), view[done:], self._pos + done)
+                    done += _pwrite(self._file.fileno(), view[done:], self._pos + done)
             except BaseException as exc:  # ENOSPC, EDQUOT, EFBIG, or a signal's KeyboardInterrupt
                 self.error = exc
         self._pos += n
