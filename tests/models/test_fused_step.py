@@ -93,7 +93,8 @@ def test_precision_is_validated_and_auto_resolves():
     assert spec.precision == "bf16" and "precision=bf16" in str(spec)
     assert "precision" not in str(PlannerSpec.parse("smc"))  # the default (auto) is not written
     assert PlannerSpec.parse("smc").precision == "auto"
-    assert PlannerSpec.parse(str(PlannerSpec.parse("smc,precision=fp32"))).precision == "fp32"  # written, kept
+    fp32 = str(PlannerSpec.parse("smc,precision=fp32"))
+    assert "precision=fp32" in fp32 and PlannerSpec.parse(fp32.removeprefix("planner:")).precision == "fp32"
 
 
 def test_fused_step_refuses_unsupported_models(setup):
