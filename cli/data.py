@@ -6,7 +6,7 @@ from pathlib import Path
 
 import typer
 
-from cli.common import print_json
+from .common import print_json
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.logs import LogFile
 

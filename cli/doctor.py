@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import typer
 
-from cli.common import print_json
+from .common import print_json
 
 
 def doctor(

@@ -70,12 +70,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def _available(module: str) -> bool:
     """Whether cli/<module>.py exists (a trimmed install may lack a stage), without importing it."""
-    return importlib.util.find_spec(f"cli.{module}") is not None
+    return importlib.util.find_spec(f"{__package__}.{module}") is not None
 
 
 def load_command(name: str) -> Any:
     """The click command of `name`, built from its module's `register(app)`: the module is imported now."""
-    module = importlib.import_module(f"cli.{COMMANDS[name][0]}")
+    module = importlib.import_module(f"{__package__}.{COMMANDS[name][0]}")
     holder = typer.Typer(add_completion=False)
     module.register(holder)
     return typer.main.get_group(holder).commands[name]

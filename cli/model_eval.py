@@ -10,7 +10,7 @@ from rich.table import Table
 
 from rich.console import Console
 
-from cli.common import at_least, input_files, output_file, parse_hidden, print_json, progress, resolve_device
+from .common import at_least, input_files, output_file, parse_hidden, print_json, progress, resolve_device
 from mbrl_tools.core.outputs import check_not_inputs
 from mbrl_tools.stages.model_eval import model_eval as run_model_eval
 

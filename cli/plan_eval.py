@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 import typer
 
-from cli.common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
+from .common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
                         capped_workers, number, output_file, progress, task_config)
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock
@@ -154,7 +154,7 @@ def plan_eval(
     sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
               "temperature": _list(temperature, float, "--temperature"),
               **{name: _list(given[name], kind, _option(name)) for name, kind, _, _ in SWEPT_PARAMETERS}}
-    from cli.common import resolve_device
+    from .common import resolve_device
 
     plan = plan_rows(task, table=table, episodes=episodes, budget=budget, model=model, proposal=proposal,
                      planners=None if table else _list(planner, str, "--planner"),

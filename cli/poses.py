@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import at_least, input_files, output_file, print_json
+from .common import at_least, input_files, output_file, print_json
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import check_not_inputs
 from mbrl_tools.envs import poses as pose_lib

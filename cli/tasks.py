@@ -7,7 +7,7 @@ from rich import box
 from rich.console import Console
 from rich.table import Table
 
-from cli.common import print_json
+from .common import print_json
 from mbrl_tools.stages.tasks import task_rows
 
 

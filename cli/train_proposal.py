@@ -9,7 +9,7 @@ import typer
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_fits_memory
-from cli.common import at_least, input_files, output_file, parse_hidden, resolve_device, training_progress
+from .common import at_least, input_files, output_file, parse_hidden, resolve_device, training_progress
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_proposal import ProposalConfig, train_proposal
 

@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import console, task_config
+from .common import console, task_config
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, markdown
 from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe, seed_counts

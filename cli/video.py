@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cli.common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
+from .common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
 from mbrl_tools.core.outputs import check_not_inputs, check_out, sidecar_path, spec_parents
 from mbrl_tools.stages.video import VideoJob, make_video
 
