@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Optional
+from typing import Any, Callable, Optional
 
 import typer
 
 from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
+from cli.progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
@@ -219,28 +220,49 @@ def finetune_command(
     model.pt (the learned model: plan-eval --model, model-eval, transfer --model)."""
     cfg = config_from_options(dict(locals()))
 
-    report(finetune(cfg, out, resume=resume, callback=callback, force=force))
+    report(run_with_progress(f"finetune {task}", cfg.steps,
+                             lambda callback: finetune(cfg, out, resume=resume, callback=callback, force=force)))
 
 
-def callback(kind: str, record: dict) -> None:
-    if kind == "episode":
-        console.print(f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
-                      f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
-                      f"{record['learner_steps_per_second']:5.1f} learn/s"
-                      + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
-                         if record.get("planner_steps") else ""), highlight=False)
-    elif kind == "eval":
-        console.print(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
-                      + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""),
-                      highlight=False)
-    elif kind == "warning":
-        typer.echo(record["message"], err=True)
-    elif kind == "fault":
-        console.print(f"actor {record['actor']} died at env {record['env_steps']:,} (restart {record['restarts']}): "
-                      f"Ray restarts it and runs episode {record['episode']} again", highlight=False)
-    elif kind == "model":
-        console.print(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
-                      f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}", highlight=False)
+def episode_line(record: dict) -> str:
+    """An actor episode's figures: env steps, return, learner steps, env/s, learn/s (and the planner's)."""
+    return (f"env {record['env_steps']:>8,}  return {record['return']:8.2f}  "
+            f"learner {record['learner_steps']:>7,}  {record['env_steps_per_second']:6.0f} env/s  "
+            f"{record['learner_steps_per_second']:5.1f} learn/s"
+            + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
+               if record.get("planner_steps") else ""))
+
+
+def make_callback(reporter: Reporter) -> Callable[[str, dict], None]:
+    """The finetune stage's callback driving `reporter` (env steps toward --steps): episodes
+    move the bar (plain lines: the episode's figures and the time left, now and then);
+    evaluations, model errors, actor faults and warnings are always shown."""
+
+    def callback(kind: str, record: dict) -> None:
+        if kind == "episode":
+            line = episode_line(record)
+            # the stage's rate counts from this process's start (a --resume's step included)
+            reporter.update(record["env_steps"], " ".join(line.split()[2:]), rate=record["env_steps_per_second"],
+                            line=line)
+        elif kind == "eval":
+            reporter.note(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
+                          + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""))
+        elif kind == "warning":
+            typer.echo(record["message"], err=True)
+        elif kind == "fault":
+            reporter.note(f"actor {record['actor']} died at env {record['env_steps']:,} (restart "
+                          f"{record['restarts']}): Ray restarts it and runs episode {record['episode']} again")
+        elif kind == "model":
+            reporter.note(f"model open-loop error at env {record['env_steps']:,}: h1 {record['model_error_h1']:.3g}"
+                          f"  h5 {record['model_error_h5']:.3g}  h10 {record['model_error_h10']:.3g}")
+
+    return callback
+
+
+def run_with_progress(title: str, steps: int, run: Callable[[Callable[[str, dict], None]], Any]) -> Any:
+    """`run(callback)` (a finetune or transfer stage call) under a progress reporter of `steps` env steps."""
+    with Reporter(title, steps, "env steps", console=console) as reporter:
+        return run(make_callback(reporter))
 
 
 def report(result) -> None:

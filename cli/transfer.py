@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from cli.finetune import callback, config_from_options, finetune_command, report
+from cli.finetune import config_from_options, finetune_command, report, run_with_progress
 from mbrl_tools.stages.transfer import DEFAULT_ANNEAL_STEPS, OWNED, transfer
 
 _OWN = set(OWNED) | {"variant", "force"}  # (a transfer run is started over by removing its directory)
@@ -47,10 +47,11 @@ def transfer_command(
     the mode and M. Other options: those of `mbrl finetune`."""
     cfg = config_from_options({"variant": variant, "model": None, "freeze_model": False, "proposal": None,
                                "proposal_weight": None, "p_plan": None, "task": task, **options})
-    report(transfer(cfg, options["out"], source_run=None if source_run is None else str(source_run),
-                    model=None if model is None else str(model), proposal=None if proposal is None else str(proposal),
-                    anneal_steps=anneal_steps, resume=options["resume"], callback=callback, frozen=frozen,
-                    finetune_model=finetune_model, no_proposal=no_proposal))
+    report(run_with_progress(f"transfer {task}", cfg.steps, lambda callback: transfer(
+        cfg, options["out"], source_run=None if source_run is None else str(source_run),
+        model=None if model is None else str(model), proposal=None if proposal is None else str(proposal),
+        anneal_steps=anneal_steps, resume=options["resume"], callback=callback, frozen=frozen,
+        finetune_model=finetune_model, no_proposal=no_proposal)))
 
 
 def _signature() -> None:
