@@ -10,7 +10,8 @@ import numpy as np
 import typer
 
 from .common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
-                        capped_workers, output_file, print_json, progress, task_config)
+                        capped_workers, output_file, print_json, task_config)
+from .progress import Reporter
 from mbrl_tools.stages.collect import collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
@@ -45,8 +46,8 @@ def collect(
     returns: list[float] = []
     steps = 0
     start = time.perf_counter()
-    with progress() as bar:
-        handle = bar.add_task(f"collect {task}", total=episodes, status="")
+    with Reporter(f"collect {task}", episodes, "episodes", start=_kept(out, episodes) if resume else 0,
+                  console=console) as reporter:
 
         def on_episode(episode) -> None:
             nonlocal steps
@@ -54,13 +55,10 @@ def collect(
             returns.append(episode.episode_return)
             rate = steps / max(time.perf_counter() - start, 1e-9)
             status = f"{rate:,.0f} steps/s  mean return {np.mean(returns):.1f}"
-            bar.update(handle, advance=1, status=status)
-            if not console.is_terminal and len(returns) % max(1, episodes // 10) == 0:
-                console.print(f"{len(returns)} episodes done: {status}", highlight=False)  # logs: ~10 lines
+            reporter.update(reporter.start + len(returns), status, line=f"{len(returns)} episodes done: {status}")
 
         result = collect_episodes(task, policy, episodes, out, seed=seed, workers=workers, resume=resume,
                                   task_config=config_dict, on_episode=on_episode, ray=ray, actor_cpus=actor_cpus)
-        bar.update(handle, completed=episodes)
     elapsed = time.perf_counter() - start
     summary = LogFile(out).summary()
     run = {"ran_episodes": result["ran"], "kept_episodes": result["skipped"], "run_steps": steps,
@@ -75,6 +73,15 @@ def collect(
     if ret["mean"] is not None:
         typer.echo(f"return: mean {ret['mean']:.2f} ± {ret['stderr'] or 0:.2f} (s.e.), "
                    f"min {ret['min']:.2f}, max {ret['max']:.2f}")
+
+
+def _kept(out: Path, episodes: int) -> int:
+    """Finished episodes an existing log already has (a --resume's start; 0 if it cannot be read:
+    the stage then says why)."""
+    try:
+        return min(len(LogFile(out)), episodes) if out.is_file() else 0
+    except Exception:  # a damaged log: the stage refuses it with its own message
+        return 0
 
 
 def register(app: typer.Typer) -> None:

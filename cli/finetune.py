@@ -7,8 +7,8 @@ from typing import Any, Callable, Optional
 
 import typer
 
-from cli.common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
-from cli.progress import Reporter
+from .common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
+from .progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
@@ -54,7 +54,7 @@ def config_from_options(o: dict) -> FinetuneConfig:
     o = dict(o)
     check_learner_sizes(o)
     if o["device"].startswith("cuda"):
-        from cli.common import resolve_device
+        from .common import resolve_device
 
         o["device"] = resolve_device(o["device"])
     if o["precision"] == "auto":  # decided here, by this machine's hardware; the run records the result

@@ -12,7 +12,8 @@ import numpy as np
 import typer
 
 from .common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
-                        capped_workers, number, output_file, progress, task_config)
+                        capped_workers, number, output_file, task_config)
+from .progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.stages.plan_eval import (MODEL_PLANNERS, PLANNER_DEFAULTS, PLANNER_NAMES, SWEPT_PARAMETERS,
@@ -182,18 +183,19 @@ def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, j
     """The stage's episodes under a progress bar (a line per finished row in logs), then the table."""
     start = time.perf_counter()
     rows = plan.rows
-    with progress() as bar:
-        handle = bar.add_task(f"plan-eval {task}", total=len(rows) * episodes, status=f"{len(rows)} rows")
-
+    with Reporter(f"plan-eval {task}", len(rows) * episodes, "episodes", start=0, console=console) as reporter:
         done = [[] for _ in rows]
 
         def on_episode(row: int, episode) -> None:
             done[row].append(episode.episode_return)
-            bar.update(handle, advance=1, status=f"{len(rows)} rows, last return {episode.episode_return:.1f}")
-            if len(done[row]) == episodes and not console.is_terminal:  # logs get a line per row
-                console.print(f"row {sum(len(d) == episodes for d in done)}/{len(rows)} done: {rows[row].label}: "
-                              f"mean return {np.mean(done[row]):.2f} ({time.perf_counter() - start:.0f} s)",
-                              highlight=False)
+            status = f"{len(rows)} rows, last return {episode.episode_return:.1f}"
+            if len(done[row]) < episodes:
+                reporter.update(sum(map(len, done)), status)
+            else:  # every finished row is shown (in logs with the time left, on a terminal above the bar)
+                reporter.update(sum(map(len, done)), status, always=True,
+                                line=f"row {sum(len(d) == episodes for d in done)}/{len(rows)} done: "
+                                     f"{rows[row].label}: mean return {np.mean(done[row]):.2f} "
+                                     f"({time.perf_counter() - start:.0f} s)")
 
         workers, ray, actor_cpus = backend
         results, text, markdown = run_plan_eval(task, plan, episodes, seed=seed, workers=workers, ray=ray,

@@ -120,7 +120,7 @@ class Reporter:
         self.percent = percent
         self.clock = clock
         if console is None:
-            from cli.common import console
+            from .common import console
         self.console = console
         self._write = write or self._stderr
         self.start = start
@@ -187,43 +187,67 @@ class Reporter:
                 "status": self.status}
 
     def update(self, done: float, status: str = "", *, rate: Optional[float] = None,
-               line: Optional[str] = None) -> None:
+               line: Optional[str] = None, always: bool = False, hold: bool = False) -> None:
         """`done` units so far (in all, a resume's included). `status`: the command's figures,
         shown beside the bar; `rate`: the stage's own measure of units per second, if it has
         one; `line`: the plain line's text (default: title and status), to which the summary
-        is appended."""
+        is appended; `always`: show this line whatever the throttle (a finished row), above
+        the bar on a terminal; `hold`: do not show this one now (a line with the same figures
+        follows), only at the end if nothing else does."""
         now = self.clock()
         if self.start is None:  # the first update starts the clock: the rate counts from here
             self.start, self._t0 = float(done), now
         self.done, self.status, self._rate = float(done), status, rate
+        text = (line if line is not None else f"{self.title}" + (f": {status}" if status else ""))
         if self._bar is not None:
+            if always:
+                self.note(text)
             self._bar.update(self._handle, completed=self.done, **self._fields())
             return
-        text = (line if line is not None else f"{self.title}" + (f": {status}" if status else ""))
         text = f"{text}  [{self.summary()}]"
-        step = int(self.fraction() * 100 // self.percent) if self.percent > 0 else 0
-        due = (self._last_line_t is None or now - self._last_line_t >= self.interval
-               or step > self._last_line_step)
-        if due:
+        step = self._step()
+        if hold and not always:
+            self._pending = text
+        elif always or self._last_line_t is None or now - self._last_line_t >= self.interval \
+                or step > self._last_line_step:
             self._write(text)
             self._last_line_t, self._last_line_step, self._pending = now, step, None
         else:
             self._pending = text
 
+    def _step(self) -> int:
+        """Which `percent` step the work is in (a plain line is due when it moves on)."""
+        return int(self.fraction() * 100 // self.percent) if self.percent > 0 else 0
+
     def note(self, text: str) -> None:
-        """A line shown in both modes (above the bar on a terminal)."""
+        """A line shown in both modes as it is (above the bar on a terminal): evaluations, faults."""
         if self._bar is not None:
             self.console.print(text, highlight=False, markup=False, soft_wrap=True)
         else:
             self._write(text)
 
-    def note_with_eta(self, text: str) -> None:
-        """`note` with the progress summary appended (in plain lines; the bar shows it already);
-        it counts as a plain progress line for the throttle."""
-        if self._bar is not None:
-            self.note(text)
-            return
-        self._write(f"{text}  [{self.summary()}]")
-        self._last_line_t = self.clock()
-        self._last_line_step = int(self.fraction() * 100 // self.percent) if self.percent > 0 else 0
-        self._pending = None
+
+def training_callback(reporter: Reporter, train_key: str, val_key: str, digits: int = 4,
+                      eval_every: int = 0) -> Callable[[str, dict], None]:
+    """The training loop's callback (`step` and `eval` records) driving `reporter` in steps.
+
+    The status holds the latest training loss and the latest validation loss (said to come at
+    the first evaluation before there is one, never shown as nan); in plain lines each
+    evaluation is shown as `step N: train_loss X  validation_loss Y` with the time left (the
+    step record of an evaluation's step, every `eval_every` and the last, is not shown apart)."""
+    last: dict = {}
+
+    def callback(kind: str, record: dict) -> None:
+        if kind == "eval":
+            last.update(record)
+        shown = f"{last[val_key]:.{digits}f}" if val_key in last else "(at the first evaluation)"
+        status = f"{train_key} {record[train_key]:.{digits}f}  {val_key} {shown}"
+        if kind == "eval":
+            reporter.update(record["step"], status, always=reporter.mode == PLAIN,
+                            line=f"step {record['step']}: {status}")
+        else:
+            step = record["step"]
+            evaluates = step >= reporter.total or (eval_every > 0 and step % eval_every == 0)
+            reporter.update(step, status, line=f"step {step}: {status}", hold=evaluates)
+
+    return callback

@@ -8,7 +8,7 @@ from typing import Optional
 
 import typer
 
-from cli.finetune import config_from_options, finetune_command, report, run_with_progress
+from .finetune import config_from_options, finetune_command, report, run_with_progress
 from mbrl_tools.stages.transfer import DEFAULT_ANNEAL_STEPS, OWNED, transfer
 
 _OWN = set(OWNED) | {"variant", "force"}  # (a transfer run is started over by removing its directory)
