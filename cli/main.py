@@ -49,6 +49,7 @@ _CLICK = _ce.ClickException
 # holds these lines equal to the ones the modules register. The order is the one `--help` lists.
 COMMANDS: dict[str, tuple[str, str]] = {
     "tasks": ("tasks", "List the tasks and their observation/action specs."),
+    "checkpoints": ("checkpoints", "List the built-in checkpoints (builtin:NAME)."),
     "collect": ("collect", "Log episodes of a behaviour policy (noise, proposal or planner) to HDF5."),
     "train-model": ("train_model", "Train a structured dynamics (+ kinematics) model from logs."),
     "model-eval": ("model_eval", "Open-loop error of a dynamics model by horizon and group, vs baselines."),
@@ -241,6 +242,10 @@ def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
 
 def _main(args: list[str], debug: bool, state: dict[str, Any]) -> int:
     try:
+        if any("builtin:" in a for a in args):  # --model builtin:ant-walk etc.: core/builtin.py
+            from mbrl_tools.core.builtin import expand_args
+
+            args = expand_args(args)
         result = app(args=args, prog_name="mbrl", standalone_mode=False)
         if result == 130:
             return _stopped(state)

@@ -148,7 +148,7 @@ class PlannerSpec:
 
 
 def build_proposal(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
-    """`gaussian:STD` -> a fixed zero-mean Gaussian; a path -> a proposal/policy checkpoint."""
+    """`gaussian:STD` -> a fixed zero-mean Gaussian; a path or `builtin:NAME` -> a proposal/policy checkpoint."""
     from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
     if text.startswith("gaussian:"):
@@ -166,13 +166,15 @@ def build_proposal(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
 
 def build_model(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
                 compile: bool = False, device: str = "cpu") -> Any:
-    """`ground-truth` -> the simulator; a path -> a learned dynamics checkpoint."""
+    """`ground-truth` -> the simulator; a path or `builtin:NAME` -> a learned dynamics checkpoint."""
     if text == "ground-truth":
         from mbrl_tools.models.simulator import SimulatorModel
 
         return SimulatorModel(task, reward=reward, threads=threads or None)
+    from mbrl_tools.core.builtin import resolve
     from mbrl_tools.models.learned import LearnedModel, has_observation_task_reward
 
+    text = resolve(text)  # builtin:NAME, a shipped checkpoint
     if not os.path.exists(text):
         raise MbrlError(f"model {text!r}: no such checkpoint (use ground-truth for the simulator)")
     # A learned model scores particles from predicted observations alone: the task reward

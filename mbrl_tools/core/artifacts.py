@@ -14,12 +14,14 @@ import hashlib
 import importlib.metadata
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
 from typing import Any
 
 from mbrl_tools import __version__
+from mbrl_tools.core.builtin import resolve as resolve_builtin
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.machine import cpu_model as _cpu_model
 from mbrl_tools.core.writes import atomic_output
@@ -79,6 +81,33 @@ def file_sha256(path: str | os.PathLike, limit_bytes: int | None = None) -> str:
     return digest.hexdigest()
 
 
+def relative_to_cwd(arg: str, cwd: str | os.PathLike | None = None) -> str:
+    """`arg` with every absolute path under the working directory written relative to it.
+
+    A path may be the whole argument (`/w/runs/a` -> `runs/a`; the directory itself -> `.`)
+    or a value inside it (`--out=/w/m.pt`, `planner:smc,model=/w/m.pt`, `checkpoint:/w/p.pt`).
+    Paths outside the working directory stay absolute: they mean nothing relative to it.
+    """
+    base = os.path.abspath(os.fspath(cwd) if cwd is not None else os.getcwd()).rstrip("/")
+    if not base:  # the working directory is /: every path is under it; keep them absolute
+        return arg
+    pattern = r"(^|[=:,])" + re.escape(base) + r"(/[^,]*|(?=[,:]|$))"
+
+    def relative(match: re.Match[str]) -> str:
+        rest = match.group(2).lstrip("/")
+        return match.group(1) + (rest or ".")
+
+    return re.sub(pattern, relative, arg)
+
+
+def recorded_command(argv: list[str] | None = None, cwd: str | os.PathLike | None = None) -> str:
+    """The command line an artifact records: the program's name and its arguments, with paths
+    under the working directory relative to it (`relative_to_cwd`), so that a record reads
+    the same on another machine and its command reruns from the same directory there."""
+    argv = sys.argv if argv is None else argv
+    return " ".join([Path(argv[0]).name] + [relative_to_cwd(a, cwd) for a in argv[1:]])
+
+
 def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
                   seeds: Any = None, parents: list[dict[str, Any]] | None = None,
                   **extra: Any) -> dict[str, Any]:
@@ -93,7 +122,7 @@ def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
         "code_version": code_version(),
         "packages": package_versions(),
         "machine": machine_info(),
-        "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+        "command": recorded_command(),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **extra,
     }
@@ -152,7 +181,7 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
     """Read a checkpoint written by `save_checkpoint`; refuse other files with a reason."""
     import torch
 
-    path = Path(path)
+    path = Path(resolve_builtin(path))  # builtin:NAME, a shipped checkpoint (core/builtin.py)
     if not path.exists():
         raise MbrlError(f"{path}: no such checkpoint")
     try:

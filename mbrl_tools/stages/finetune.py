@@ -74,8 +74,8 @@ import numpy as np
 
 from mbrl_tools.agents.mpo.actor import Actor
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.core.artifacts import (load_checkpoint, machine_info, make_metadata, parent_record, save_checkpoint,
-                                       state_mismatch)
+from mbrl_tools.core.artifacts import (load_checkpoint, machine_info, make_metadata, parent_record, recorded_command,
+                                       save_checkpoint, state_mismatch)
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
@@ -620,7 +620,7 @@ class FinetuneRun:
         self.metrics = MetricsLog(self.paths["metrics.jsonl"], keep_lines=int(state["metrics_lines"]))
         run = json.loads(self.paths["run.json"].read_text())
         run.setdefault("resumes", []).append({"env_steps": self.env_steps, "learner_steps": self.learner.steps,
-                                              "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+                                              "command": recorded_command(),
                                               "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
                                               "machine": machine_info(), "config": self.config.to_json()})
         write_json_atomic(self.paths["run.json"], run)

@@ -48,7 +48,7 @@ its statistics are over the seeds it has, and rows with no finished seed are lis
 the table as not run yet. `--table-only` rebuilds the table from what is there and
 launches nothing (no source needed).
 
-Each run is one `mbrl` command run as a child process (`python -m cli ...`, its output in
+Each run is one `mbrl` command run as a child process (`python -m mbrl_tools_cli ...`, its output in
 OUT/logs/ROW-seedS.log), so `--dry-run` prints exactly what runs. Each child gets
 OMP_NUM_THREADS=1 unless it is set (with --jobs > 1). Before anything runs, the sources are
 checked against the target task with `mbrl transfer`'s own checks (embodiment,
@@ -76,6 +76,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from mbrl_tools.core.artifacts import recorded_command
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.runners.episode import cached_task
@@ -597,13 +598,22 @@ def _write_table(config: CompareConfig, rows: Sequence[Row], jobs: Sequence[Job]
                        seeds_asked=list(config.seeds or ()), notes=notes)
 
 
+def cli_module() -> str:
+    """The module that runs `mbrl` in a child process: the installed CLI package
+    (`mbrl_tools_cli`, the repository's `cli/` folder under its installed name), else the
+    checkout's `cli` (a source tree run from its root without an install)."""
+    import importlib.util
+
+    return "mbrl_tools_cli" if importlib.util.find_spec("mbrl_tools_cli") is not None else "cli"
+
+
 def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job], sittings: list[dict[str, Any]],
                     callback: Callable[[str, Job], None], poll_seconds: float) -> CompareResult:
     """compare's work under --out's lock (the jobs planned under it: what is done is read there)."""
     root = Path(config.out)
     (root / "logs").mkdir(parents=True, exist_ok=True)
     pending = [j for j in jobs if j.selected and j.state != "done"]
-    sitting: dict[str, Any] = {"created": _now(), "command": " ".join([Path(sys.argv[0]).name] + sys.argv[1:]),
+    sitting: dict[str, Any] = {"created": _now(), "command": recorded_command(),
                                "launched": [j.name for j in pending], "finished": [], "failed": [], "ended": None}
     sittings = sittings + ([sitting] if pending else [])  # a sitting that launched nothing is not one
     atomic_write_text(root / MANIFEST, dumps_json(_manifest(config, jobs, sittings)) + "\n")
@@ -627,7 +637,7 @@ def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job
                 log = open(job.log, "a")
                 log.write(f"$ {job.shell}\n")
                 log.flush()
-                proc = subprocess.Popen([sys.executable, "-m", "cli", *job.args], stdout=log,
+                proc = subprocess.Popen([sys.executable, "-m", cli_module(), *job.args], stdout=log,
                                         stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
                                         preexec_fn=_die_with_parent)
                 running[proc.pid] = (job, proc, log)
