@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import json
+import os
+import threading
 from pathlib import Path
 from typing import Optional
 
 import typer
 
 from .common import console, task_config
+from .progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, markdown
 from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe, seed_counts
@@ -35,6 +39,110 @@ def _config_items(extra: list[str]) -> list[str]:
         elif arg.startswith("--config="):
             items.append(arg.split("=", 1)[1])
     return items
+
+
+def last_env_steps(run_dir: Path, tail: int = 16384) -> Optional[int]:
+    """The env steps of the last record of `run_dir`'s metrics.jsonl that has them (None: no such
+    record yet); reads only the file's last `tail` bytes, so polling a long run stays cheap."""
+    path = run_dir / "metrics.jsonl"
+    try:
+        with open(path, "rb") as f:
+            f.seek(0, os.SEEK_END)
+            size = f.tell()
+            f.seek(max(0, size - tail))
+            lines = f.read().decode("utf-8", "replace").splitlines()
+    except OSError:
+        return None
+    for line in reversed(lines):
+        try:
+            record = json.loads(line)
+        except ValueError:  # a line cut by the tail, or one being written
+            continue
+        if isinstance(record, dict) and isinstance(record.get("env_steps"), int):
+            return record["env_steps"]
+    return None
+
+
+class StudyProgress:
+    """This sitting's progress in env steps over the runs it launches (each toward --steps), with
+    the time left: the runs' metrics.jsonl are read every `poll` seconds by a thread while they
+    run. The runs' own lines go to their logs; these lines (and the start / finish of each run)
+    to stderr, as a bar on a terminal and throttled plain lines elsewhere (cli/progress.py)."""
+
+    def __init__(self, config: CompareConfig, steps: int, poll: float = 5.0):
+        self.config, self.steps, self.poll = config, steps, poll
+        self.lock = threading.Lock()
+        self.reporter: Optional[Reporter] = None
+        self.pending: dict[Path, int] = {}  # run dir -> env steps now (its baseline until it starts)
+        self.running: set[Path] = set()
+        self.finished = 0
+        self.stop = threading.Event()
+        self.thread: Optional[threading.Thread] = None
+        self.tried = False  # whether the first start planned the sitting's runs
+
+    def _open(self) -> None:
+        """At the first run started (the study is planned by then, under --out's lock): the
+        runs this sitting launches and where each starts (a resumed run from its env steps)."""
+        from mbrl_tools.stages.transfer_compare import plan, study
+
+        jobs = plan(study(self.config))
+        for job in jobs:
+            if job.selected and job.state != "done":
+                self.pending[job.out] = min(last_env_steps(job.out) or 0, self.steps) if job.state == "resume" else 0
+        start = sum(self.pending.values())
+        self.reporter = Reporter(f"transfer-compare {self.config.task}", self.steps * max(len(self.pending), 1),
+                                 "env steps", start=start, console=console, interval=None)
+        self.reporter.__enter__()
+        self.thread = threading.Thread(target=self._watch, name="transfer-compare-progress", daemon=True)
+        self.thread.start()
+
+    def _status(self) -> str:
+        return f"{self.finished}/{len(self.pending)} runs finished, {len(self.running)} running"
+
+    def _update(self) -> None:
+        if self.reporter is not None:
+            self.reporter.update(sum(self.pending.values()), self._status())
+
+    def _watch(self) -> None:
+        while not self.stop.wait(self.poll):
+            with self.lock:
+                for out in list(self.running):
+                    reached = last_env_steps(out)
+                    if reached is not None:
+                        self.pending[out] = max(self.pending.get(out, 0), min(reached, self.steps))
+                self._update()
+
+    def event(self, event: str, job, text: str) -> None:
+        """A run's event (compare's callback) and its line, shown in both modes."""
+        with self.lock:
+            if event == "start" and self.reporter is None and not self.tried:
+                self.tried = True
+                try:
+                    self._open()
+                except Exception:  # progress is a display: a study it cannot read still runs
+                    self.reporter = None
+            if self.reporter is None:
+                console.print(text, highlight=False)
+                return
+            self.reporter.note(text)
+            if event == "start":
+                self.running.add(job.out)
+            elif event in ("done", "failed"):
+                self.running.discard(job.out)
+                if event == "done":
+                    self.finished += 1
+                    self.pending[job.out] = self.steps
+                self._update()
+
+    def close(self) -> None:
+        """Stop the watcher and close the bar (the closing line of a plain log)."""
+        self.stop.set()
+        if self.thread is not None:
+            self.thread.join()
+        with self.lock:
+            if self.reporter is not None:
+                self.reporter.__exit__(None, None, None)
+                self.reporter = None
 
 
 def transfer_compare_command(
@@ -103,15 +211,20 @@ def transfer_compare_command(
                            task_config=task_config(None, _config_items(list(ctx.args))),
                            jobs=jobs, final_episodes=final_episodes)
 
+    progress = StudyProgress(config, steps)
+
     def callback(event: str, job) -> None:
         text = {"skip": "done, skipped",
                 "start": "started" + {"resume": " (resumed)", "restart": " over (--force)"}.get(job.state, ""),
                 "done": "finished", "failed": f"FAILED (exit {job.returncode}; log {job.log})",
                 "later": "not in this sitting", "missing": "not finished"}[event]
-        console.print(f"{job.row.name} seed {job.seed}: {text}", highlight=False)
+        progress.event(event, job, f"{job.row.name} seed {job.seed}: {text}")
 
-    result = compare(config, resume=resume, dry_run=dry_run, force=force, table_only=table_only,
-                     callback=callback)
+    try:
+        result = compare(config, resume=resume, dry_run=dry_run, force=force, table_only=table_only,
+                         callback=callback)
+    finally:
+        progress.close()
     if dry_run:
         typer.echo(describe(result.jobs), nl=False)
         return
