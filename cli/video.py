@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from typing import Optional
 
 import typer
+
+# This command renders: mujoco and dm_control pick their GL backend when first imported (next lines),
+# so the headless default is set here, in `mbrl video`'s own process, unless the user chose one.
+os.environ.setdefault("MUJOCO_GL", "egl")
 
 from .common import CONFIG_HELP, EPISODE_STEPS_HELP, console, progress, task_config
 from mbrl_tools.core.outputs import check_not_inputs, check_out, sidecar_path, spec_parents

@@ -2,9 +2,8 @@
 
 import os as _os
 
-# dm_control picks a GL backend at import; without a display its default (GLFW) warns.
-# EGL renders headless; users may still choose another backend (e.g. osmesa).
-_os.environ.setdefault("MUJOCO_GL", "egl")
+# Importing the package changes nothing in os.environ: the headless GL default (MUJOCO_GL=egl
+# unless the user set it) is applied where dm_control is imported and in `mbrl video` (core/gl.py).
 
 __version__ = "0.1.0"
 

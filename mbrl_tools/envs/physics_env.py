@@ -20,8 +20,11 @@ import logging
 import dm_env
 import mujoco
 import numpy as np
-from dm_control import mujoco as dm_mujoco
-from dm_control.rl.control import PhysicsError
+from mbrl_tools.core.gl import headless_gl_default
+
+with headless_gl_default():  # dm_control picks its GL backend at its first import (core/gl.py)
+    from dm_control import mujoco as dm_mujoco
+    from dm_control.rl.control import PhysicsError
 
 GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
 _RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)

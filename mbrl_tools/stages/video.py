@@ -80,7 +80,7 @@ def probe_backend(name: str, timeout: float = 60.0) -> str | None:
 
 def rendering_backend() -> tuple[str, bool]:
     """(backend, usable in this process); raises naming the packages when none works."""
-    current = os.environ.get("MUJOCO_GL", "egl")
+    current = os.environ.get("MUJOCO_GL") or "glfw"  # unset: mujoco picked its own default, GLFW
     failures = {}
     reason = _probe_here()
     if reason is None:

@@ -13,9 +13,12 @@ from typing import Any
 
 import mujoco
 import numpy as np
-from dm_control import mjcf
-from dm_control.locomotion.arenas import Floor
-from dm_control.locomotion.walkers import ant as ant_walker
+from mbrl_tools.core.gl import headless_gl_default
+
+with headless_gl_default():  # dm_control picks its GL backend at its first import (core/gl.py)
+    from dm_control import mjcf
+    from dm_control.locomotion.arenas import Floor
+    from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.core.spec import ObsGroup
 from mbrl_tools.envs import geometry as geo

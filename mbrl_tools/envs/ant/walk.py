@@ -17,10 +17,13 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from dm_control import composer
-from dm_control.composer.observation import observable as observable_lib
-from dm_control.locomotion.arenas import corridors
-from dm_control.locomotion.walkers import ant as ant_walker
+from mbrl_tools.core.gl import headless_gl_default
+
+with headless_gl_default():  # dm_control picks its GL backend at its first import (core/gl.py)
+    from dm_control import composer
+    from dm_control.composer.observation import observable as observable_lib
+    from dm_control.locomotion.arenas import corridors
+    from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.ant.embodiment import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS, AntBodyIndex,

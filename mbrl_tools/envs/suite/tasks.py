@@ -16,8 +16,11 @@ from __future__ import annotations
 from typing import Any, Callable
 
 import numpy as np
-from dm_control import suite
-from dm_control.utils import rewards as dm_rewards
+from mbrl_tools.core.gl import headless_gl_default
+
+with headless_gl_default():  # dm_control picks its GL backend at its first import (core/gl.py)
+    from dm_control import suite
+    from dm_control.utils import rewards as dm_rewards
 
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.kinematics import BatchedKinematics
