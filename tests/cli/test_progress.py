@@ -250,3 +250,62 @@ def test_a_real_command_on_a_terminal_draws_a_bar_with_the_time_left(tmp_path):
     assert "\x1b[" in screen  # a live bar (cursor control), not log lines
     assert "episodes done" not in screen
     assert json.loads(stdout)["run"]["ran_episodes"] == 5  # stdout stays the command's own
+
+
+# -- transfer-compare: env steps over the sitting's runs, read from their metrics ------------------
+
+def _metrics(run: Path, *env_steps: int) -> None:
+    run.mkdir(parents=True, exist_ok=True)
+    with open(run / "metrics.jsonl", "a") as f:
+        for n in env_steps:
+            f.write(json.dumps({"kind": "episode", "env_steps": n, "return": 1.0}) + "\n")
+
+
+def test_last_env_steps_reads_the_tail_of_a_runs_metrics(tmp_path):
+    from cli.transfer_compare import last_env_steps
+
+    assert last_env_steps(tmp_path) is None
+    _metrics(tmp_path, *range(50, 20001, 50))
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        f.write('{"kind": "learner", "env_st')  # a line being written
+    assert last_env_steps(tmp_path, tail=4096) == 20000
+
+
+def test_transfer_compare_counts_the_sittings_runs_from_where_they_start(tmp_path, monkeypatch):
+    import time
+    from types import SimpleNamespace
+
+    import cli.transfer_compare as cli_compare
+    import mbrl_tools.stages.transfer_compare as stage
+
+    runs = {name: tmp_path / name for name in ("done", "resumed", "fresh", "later")}
+    _metrics(runs["resumed"], 100, 200)  # a resumed run: 200 of its 400 steps done before this sitting
+    jobs = [SimpleNamespace(out=runs["done"], selected=True, state="done"),
+            SimpleNamespace(out=runs["resumed"], selected=True, state="resume"),
+            SimpleNamespace(out=runs["fresh"], selected=True, state="fresh"),
+            SimpleNamespace(out=runs["later"], selected=False, state="fresh")]
+    monkeypatch.setattr(stage, "study", lambda config: config)
+    monkeypatch.setattr(stage, "plan", lambda config: jobs)
+    monkeypatch.setenv("MBRL_PROGRESS", "plain")
+    lines = []
+    monkeypatch.setattr(cli_compare.Reporter, "_stderr", staticmethod(lines.append))
+    progress = cli_compare.StudyProgress(SimpleNamespace(task="t"), 400, poll=0.05)
+    progress.event("skip", jobs[0], "done seed 0: done, skipped")  # before any start: no bar yet
+    assert progress.reporter is None
+    progress.event("start", jobs[1], "resumed seed 0: started (resumed)")
+    reporter = progress.reporter
+    assert reporter.total == 800 and reporter.start == 200  # two runs launched, one from 200
+    progress.event("start", jobs[2], "fresh seed 0: started")
+    _metrics(runs["resumed"], 300)
+    _metrics(runs["fresh"], 100)
+    deadline = time.monotonic() + 30
+    while reporter.done < 400 and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert reporter.done == 400  # 300 + 100, read by the watcher
+    progress.event("done", jobs[1], "resumed seed 0: finished")
+    assert reporter.done == 500 and "1/2 runs finished, 1 running" in reporter.status
+    progress.close()
+    assert not progress.thread.is_alive()
+    assert any("resumed seed 0: started (resumed)" == line for line in lines)
+    assert any(line.startswith("transfer-compare t: 1/2 runs finished") and "500/800 env steps" in line
+               and "ETA" in line for line in lines)
