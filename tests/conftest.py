@@ -1,4 +1,5 @@
 import os
+import sys
 import tempfile
 
 import pytest
@@ -8,6 +9,8 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # (an editable install maps the package only under its installed name, mbrl_tools_cli: pyproject.toml)
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 os.environ["PYTHONPATH"] = os.pathsep.join([_ROOT] + [p for p in [os.environ.get("PYTHONPATH")] if p])
+if _ROOT not in sys.path:  # and here, for `from cli...` in tests run by a pytest started elsewhere
+    sys.path.insert(0, _ROOT)
 # `auto` precision's per-machine cache (mbrl_tools/core/precision.py): the tests' own, never the user's
 os.environ["MBRL_TOOLS_CACHE_DIR"] = tempfile.mkdtemp(prefix="mbrl-tools-test-cache-")
 
