@@ -240,10 +240,14 @@ def make_callback(reporter: Reporter) -> Callable[[str, dict], None]:
 
     def callback(kind: str, record: dict) -> None:
         if kind == "episode":
-            line = episode_line(record)
-            # the stage's rate counts from this process's start (a --resume's step included)
-            reporter.update(record["env_steps"], " ".join(line.split()[2:]), rate=record["env_steps_per_second"],
-                            line=line)
+            # the bar shows env steps/s itself; the stage's rate counts from this process's start
+            # (after a --resume, from its resume point)
+            status = (f"return {record['return']:.2f}  learner {record['learner_steps']:,}  "
+                      f"{record['learner_steps_per_second']:.1f} learn/s"
+                      + (f"  plan {record['planner_share']:.0%} {record['plan_ms']:.0f} ms"
+                         if record.get("planner_steps") else ""))
+            reporter.update(record["env_steps"], status, rate=record["env_steps_per_second"],
+                            line=episode_line(record))
         elif kind == "eval":
             reporter.note(f"eval at env {record['env_steps']:,}: policy mean return {record['return_mean']:.2f}"
                           + (f" ± {record['return_stderr']:.2f}" if record["return_stderr"] is not None else ""))

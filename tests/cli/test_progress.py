@@ -309,3 +309,24 @@ def test_transfer_compare_counts_the_sittings_runs_from_where_they_start(tmp_pat
     assert any("resumed seed 0: started (resumed)" == line for line in lines)
     assert any(line.startswith("transfer-compare t: 1/2 runs finished") and "500/800 env steps" in line
                and "ETA" in line for line in lines)
+
+
+FINETUNE = ["finetune", "--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden",
+            "16,16", "--policy-hidden", "16,16", "--batch-size", "8", "--sequence-length", "4", "--min-replay",
+            "50", "--eval-every", "100", "--eval-episodes", "1", "--precision", "fp32"]
+
+
+def test_a_real_finetune_and_its_resume_print_the_time_left_toward_steps(tmp_path, mbrl, monkeypatch):
+    monkeypatch.delenv("MBRL_PROGRESS", raising=False)
+    code, out, err = mbrl(*FINETUNE, "--steps", "100", "--out", tmp_path / "run")
+    assert code == 0, err
+    episodes = [line for line in err.splitlines() if line.startswith("env ")]
+    assert len(episodes) == 2 and "env/s" in episodes[0] and "learn/s" in episodes[0]
+    assert "[50/100 env steps (50%)" in episodes[0] and "ETA" in episodes[0]
+    assert "eval at env 100" in err and "\r" not in err
+    code, out, err = mbrl(*FINETUNE, "--steps", "200", "--resume", "--out", tmp_path / "run")
+    assert code == 0, err
+    episodes = [line for line in err.splitlines() if line.startswith("env ")]
+    # the resumed run starts at 100 of 200 env steps: its first episode is at 75%, with a time left
+    assert "[150/200 env steps (75%)" in episodes[0] and "ETA ?" not in episodes[0]
+    assert "[200/200 env steps (100%)" in episodes[-1] and "ETA 0s" in episodes[-1]
