@@ -244,7 +244,13 @@ class LogWriter:
         except (MbrlError, OSError, RuntimeError):
             return set()
 
-    def _create(self, episode: Episode) -> None:
+    def create(self) -> None:
+        """Make the file now, with its header and no episode (for a caller that needs the log's
+        metadata before any episode); whole or not at all, as every write."""
+        if not self.path.exists():
+            self._create(None)
+
+    def _create(self, episode: Episode | None) -> None:
         """The log's header and first episode in a hidden file, renamed to the log once whole."""
         with writing(self.path):
             tmp = unique_temp(self.path, ".partial")
@@ -256,7 +262,8 @@ class LogWriter:
                         f.attrs["schema_version"] = SCHEMA_VERSION
                         f.attrs["metadata"] = json.dumps(self.metadata)
                         f.create_group(_EPISODES)
-                        self._write(f, episode)
+                        if episode is not None:
+                            self._write(f, episode)
                 finally:
                     target.close()
                 if target.error is not None:

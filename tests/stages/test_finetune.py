@@ -363,7 +363,7 @@ def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_
 
     with pytest.raises(_Killed):
         finetune(config, run, callback=killed_at_first_eval)
-    assert not (run / "agent.pt").exists() and len(LogFile(run / "episodes.h5")) == 0
+    assert not (run / "agent.pt").exists() and not (run / "episodes.h5").exists()  # made with its first episode
     finetune(config, run, resume=True)
     assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(tmp_path / "straight" / "metrics.jsonl")
     _assert_same_logs(run / "episodes.h5", tmp_path / "straight" / "episodes.h5")

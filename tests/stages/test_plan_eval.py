@@ -263,7 +263,7 @@ def test_near_optimal_row_follows_the_lineage_to_an_agent_run(tmp_path):
     log = tmp_path / "data" / "agent.h5"
     log.parent.mkdir()
     LogWriter(log, make_metadata("log", "ant-walk-forward", spec, parents=[{"path": str(run / "run.json")}],
-                                 finetune_run=str(run)))  # writes the file at once
+                                 finetune_run=str(run))).create()  # the header alone
     via_log = _proposal_with_parents(tmp_path / "via-log.pt", [{"path": str(log), "kind": "log"}])
     for checkpoint in (direct, via_log):
         near = near_optimal([checkpoint])
