@@ -1,13 +1,20 @@
 #!/usr/bin/env bash
-# The walker-walk MPO vs MPO+BC table and curves from the committed metrics (issue 24, item 4).
+# The walker-walk tables and curves from the committed metrics (issue 24, item 4).
 #   bash results/walker-pair/make.sh CUT      CUT: env steps that every run reached
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 MBRL=${MBRL:-.venv/bin/mbrl}
 cut=${1:?give the env steps every run reached}
 R=results/walker-pair
-runs=$(ls -d $R/walker-walk-*-s* | sort)
-"$MBRL" runs-table $runs --max-env-steps "$cut" \
+# the pair, with the critic valuing unclipped policy samples (before b2369b4)
+"$MBRL" runs-table $R/walker-walk-mpo-s0 $R/walker-walk-mpo-bc-s0 --max-env-steps "$cut" \
     --title "walker-walk, MPO vs MPO+BC (std fixed, epsilon_std 1e-4), $cut env steps" \
     --out $R/table-$((cut / 1000))k --force
-"$MBRL" plot $runs --title "walker-walk (std fixed): MPO vs MPO+BC" --out $R/curves.png --force
+"$MBRL" plot $R/walker-walk-mpo-s0 $R/walker-walk-mpo-bc-s0 --title "walker-walk (std fixed): MPO vs MPO+BC" \
+    --out $R/curves.png --force
+# MPO again, the critic valuing clip(a)
+"$MBRL" runs-table $R/walker-walk-mpo-clip-s0 --max-env-steps "$cut" \
+    --title "walker-walk, MPO, critic on clipped actions (std fixed, epsilon_std 1e-4), $cut env steps" \
+    --out $R/table-clip-$((cut / 1000))k --force
+"$MBRL" plot $R/walker-walk-mpo-clip-s0 --title "walker-walk MPO, critic on clipped actions" \
+    --out $R/curves-clip.png --force
