@@ -58,9 +58,17 @@ def _finish(proc):
     return proc.returncode, err
 
 
-def _alive_in_group(pgid):
-    out = subprocess.run(["ps", "-o", "pid=,stat=", "-g", str(pgid)], capture_output=True, text=True).stdout
-    return [line for line in out.splitlines() if line.split() and not line.split()[1].startswith("Z")]
+def _alive_in_group(pgid, within: float = 5.0):
+    """The group's live processes once they had `within` seconds to go: a child the kernel or
+    the parent has just signalled (or multiprocessing's resource tracker, which leaves when
+    the parent's pipe closes) can show as running for a moment after the parent's exit."""
+    deadline = time.monotonic() + within
+    while True:
+        out = subprocess.run(["ps", "-o", "pid=,stat=", "-g", str(pgid)], capture_output=True, text=True).stdout
+        alive = [line for line in out.splitlines() if line.split() and not line.split()[1].startswith("Z")]
+        if not alive or time.monotonic() > deadline:
+            return alive
+        time.sleep(0.1)
 
 
 def _one_error_line(err, line):
