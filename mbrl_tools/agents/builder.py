@@ -172,7 +172,8 @@ def build_model(text: str, task: Task, reward: str, threads: int, precision: str
 
         return SimulatorModel(task, reward=reward, threads=threads or None)
     from mbrl_tools.core.builtin import resolve
-    from mbrl_tools.models.learned import LearnedModel, has_observation_task_reward
+    from mbrl_tools.envs.registry import has_observation_task_reward
+    from mbrl_tools.models.learned import LearnedModel
 
     text = resolve(text)  # builtin:NAME, a shipped checkpoint
     if not os.path.exists(text):

@@ -33,7 +33,7 @@ import torch
 
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.envs.registry import has_observation_task_reward, observation_reward  # noqa: F401 (re-exported)
+from mbrl_tools.envs.registry import observation_reward
 from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.dynamics import StructuredDynamics

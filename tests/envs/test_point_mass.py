@@ -8,7 +8,8 @@ from dm_control.mujoco import wrapper
 
 from mbrl_tools.envs.point.reach import GOAL, known_optimum, reach_reward, reach_reward_torch
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.models.learned import LearnedModel, has_observation_task_reward, observation_reward
+from mbrl_tools.envs.registry import has_observation_task_reward, observation_reward
+from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.simulator import SimulatorModel
 from trajectories import env_episode
 

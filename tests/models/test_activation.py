@@ -15,7 +15,7 @@ from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.dynamics_learner import TrainConfig
 from mbrl_tools.models.fused_step import FusedStep
-from mbrl_tools.models.learned import observation_reward
+from mbrl_tools.envs.registry import observation_reward
 from mbrl_tools.models.loading import build_model, load_model
 from mbrl_tools.models.normalizer import Normalizer
 

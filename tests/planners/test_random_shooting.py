@@ -14,26 +14,12 @@ import torch
 
 from mbrl_tools.planners.config import PlannerConfig
 from mbrl_tools.planners.random_shooting import RandomShootingConfig, RandomShootingPlanner
-from test_planners import PROPOSAL, PointMass, obs
-
-
-class Recording(PointMass):
-    """Remembers every batched step's actions and rewards (rows = rollouts: nothing is resampled)."""
-
-    def __init__(self, goal=1.0):
-        super().__init__(goal)
-        self.actions, self.rewards = [], []
-
-    def step(self, state, actions):
-        out = super().step(state, actions)
-        self.actions.append(actions.clone())
-        self.rewards.append(out.reward.clone())
-        return out
+from test_planners import PROPOSAL, PointMass, RecordingPointMass, obs
 
 
 @pytest.mark.parametrize("discount", [1.0, 0.8])
 def test_acts_with_the_first_action_of_the_rollout_with_the_highest_model_return(discount):
-    model = Recording(goal=0.5)
+    model = RecordingPointMass(goal=0.5)
     planner = RandomShootingPlanner(PROPOSAL, RandomShootingConfig(samples=64, horizon=5, discount=discount))
     action, info = planner.act(model, None, obs(0.0, 0.0), 11)
     assert model.calls == 5  # one batched model call per horizon step

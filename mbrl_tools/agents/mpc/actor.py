@@ -132,16 +132,16 @@ class MixtureProposal:
 
 
 class CriticValue:
-    """V(s) = mean_i Q(s, a_i), a_i ~ π(·|s) clipped, i = 1..10 (a `ValueFunction`).
+    """V(s) = mean_i Q(s, a_i), a_i ~ π(·|s), i = 1..10 (a `ValueFunction`; the critic values
+    each a_i clipped to the action bounds, as executed).
 
     SMC calls it once per horizon step on all S particles (S x 10 critic forwards): with
     the value bootstrap it was 59 % of an eager fp32 planning call. `compile=True`
     (`finetune --compile`) runs everything after the noise draw under torch.compile."""
 
-    def __init__(self, spec: Any, critic: DistributionalCritic, policy: GaussianPolicy, low: torch.Tensor,
-                 high: torch.Tensor, samples: int = VALUE_SAMPLES, compile: bool = False):
+    def __init__(self, spec: Any, critic: DistributionalCritic, policy: GaussianPolicy,
+                 samples: int = VALUE_SAMPLES, compile: bool = False):
         self.spec, self.critic, self.policy, self.samples = spec, critic, policy, samples
-        self.low, self.high = low, high
         self.generator = torch.Generator()
         self._values = self._values_core
         if compile:
@@ -157,8 +157,7 @@ class CriticValue:
 
     def _values_core(self, observation: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
         mean, std = self.policy(observation)
-        actions = torch.maximum(torch.minimum(mean + std * noise, self.high), self.low)
-        q = self.critic.mean(self.critic(flat_observation(self.spec, observation, 1), actions))
+        q = self.critic.mean(self.critic(flat_observation(self.spec, observation, 1), mean + std * noise))
         return q.mean(0)
 
 
@@ -273,10 +272,7 @@ class MPCActor:
             if self.critic is None:
                 support = torch.as_tensor(weights["critic"]["support"], dtype=torch.float32)
                 self.critic = DistributionalCritic(self.spec, support, self.settings.critic_hidden).eval()
-                low = torch.as_tensor(self.low, dtype=torch.float32)
-                high = torch.as_tensor(self.high, dtype=torch.float32)
-                self.value = CriticValue(self.spec, self.critic, self.policy, low, high,
-                                         compile=self.settings.compile)
+                self.value = CriticValue(self.spec, self.critic, self.policy, compile=self.settings.compile)
             _load(self.critic, weights["critic"], "critic")
         self.planner.value = self.value
         if self.task_proposal is not None and weights.get("proposal") is not None:

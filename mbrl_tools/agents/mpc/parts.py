@@ -35,7 +35,7 @@ from mbrl_tools.core.validation import check_plan_size
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.models.loading import KIND as MODEL_KIND
-from mbrl_tools.models.learned import observation_reward
+from mbrl_tools.envs.registry import observation_reward
 from mbrl_tools.models.loading import load_model
 from mbrl_tools.models.structure import ObsLayout
 from mbrl_tools.planners import registry

@@ -101,7 +101,7 @@ class DistributionalCritic(nn.Module):
         Actions are clipped to the task's bounds first unless `clip_actions` is off."""
         h_obs = self.obs_in(obs_flat)
         if self.clip_actions:
-            actions = torch.maximum(torch.minimum(actions, self.action_maximum), self.action_minimum)
+            actions = actions.clamp(self.action_minimum, self.action_maximum)
         h_act = self.action_in(actions.to(h_obs.dtype))
         x = torch.tanh(self.norm(h_obs + h_act))  # broadcasts over a leading sample dimension
         return self.head(self.torso(x))
