@@ -67,6 +67,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "data": ("data", "Inspect HDF5 logs."),
     "poses": ("poses", "Build and inspect GTTP pose libraries."),
 }
+# The commands that take --config-file FILE (their options from YAML or JSON: cli/config_file.py).
+CONFIG_FILE_COMMANDS = ("finetune", "transfer", "train-model", "plan-eval")
 
 
 def _available(module: str) -> bool:
@@ -79,7 +81,12 @@ def load_command(name: str) -> Any:
     module = importlib.import_module(f"{__package__}.{COMMANDS[name][0]}")
     holder = typer.Typer(add_completion=False)
     module.register(holder)
-    return typer.main.get_group(holder).commands[name]
+    command = typer.main.get_group(holder).commands[name]
+    if name in CONFIG_FILE_COMMANDS:  # --config-file FILE: cli/config_file.py
+        from .config_file import add_config_file_option
+
+        add_config_file_option(command)
+    return command
 
 
 class LazyGroup(TyperGroup):
@@ -241,6 +248,16 @@ def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
 
 
 def _main(args: list[str], debug: bool, state: dict[str, Any]) -> int:
+    from mbrl_tools.core.artifacts import set_invocation
+
+    set_invocation(["mbrl", *args])  # what artifacts record as their command (in-process calls too)
+    try:
+        return _run(args, debug, state)
+    finally:
+        set_invocation()
+
+
+def _run(args: list[str], debug: bool, state: dict[str, Any]) -> int:
     try:
         if any("builtin:" in a for a in args):  # --model builtin:ant-walk etc.: core/builtin.py
             from mbrl_tools.core.builtin import expand_args

@@ -15,6 +15,7 @@ import importlib.metadata
 import json
 import os
 import re
+import shlex
 import subprocess
 import sys
 from pathlib import Path
@@ -100,12 +101,35 @@ def relative_to_cwd(arg: str, cwd: str | os.PathLike | None = None) -> str:
     return re.sub(pattern, relative, arg)
 
 
+# The command being run, as the CLI was given it (cli/main.py: `mbrl` and its arguments, so an
+# in-process call records its own arguments, not the host program's), and the --config-file it
+# read (cli/config_file.py). Empty outside a CLI command: artifacts then record sys.argv.
+_INVOCATION: dict[str, Any] = {}
+
+
+def set_invocation(argv: list[str] | None = None, config_file: dict[str, Any] | None = None) -> None:
+    """Record the command being run (`argv`: program name first) and/or the config file it read;
+    `set_invocation()` with neither clears both (the command is over)."""
+    if argv is None and config_file is None:
+        _INVOCATION.clear()
+    if argv is not None:
+        _INVOCATION["argv"] = list(argv)
+    if config_file is not None:
+        _INVOCATION["config_file"] = config_file
+
+
 def recorded_command(argv: list[str] | None = None, cwd: str | os.PathLike | None = None) -> str:
     """The command line an artifact records: the program's name and its arguments, with paths
     under the working directory relative to it (`relative_to_cwd`), so that a record reads
-    the same on another machine and its command reruns from the same directory there."""
-    argv = sys.argv if argv is None else argv
-    return " ".join([Path(argv[0]).name] + [relative_to_cwd(a, cwd) for a in argv[1:]])
+    the same on another machine and its command reruns from the same directory there.
+    Arguments with spaces or shell characters are quoted (`shlex.split` reads it back)."""
+    argv = _INVOCATION.get("argv", sys.argv) if argv is None else argv
+    return shlex.join([Path(argv[0]).name] + [relative_to_cwd(a, cwd) for a in argv[1:]])
+
+
+def recorded_config_file() -> dict[str, Any] | None:
+    """The --config-file of the command being run ({path, format, text, options}), or None."""
+    return _INVOCATION.get("config_file")
 
 
 def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
@@ -123,6 +147,7 @@ def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
         "packages": package_versions(),
         "machine": machine_info(),
         "command": recorded_command(),
+        **({"config_file": recorded_config_file()} if recorded_config_file() is not None else {}),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **extra,
     }
