@@ -57,6 +57,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plan-eval": ("plan_eval", "Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal."),
     "finetune": ("finetune", "Learn a policy with MPO / MPO+BC from actor data (a run directory)."),
     "transfer": ("transfer", "Finetune on a target task from a source model and/or proposal."),
+    "rerun": ("rerun", "Make a run again from its run.json (the recorded command, a new --out)."),
     "transfer-compare": ("transfer_compare", "The paper's transfer comparison: 8 rows x seeds, one table, one plot."),
     "plot": ("plot", "Plots: learning curves, plan-eval bars, model-eval error by horizon."),
     "runs-table": ("runs_table", "Final / AUC returns of runs, mean ± s.e. over seeds, and their curves."),

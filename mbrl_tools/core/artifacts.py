@@ -102,20 +102,20 @@ def relative_to_cwd(arg: str, cwd: str | os.PathLike | None = None) -> str:
 
 
 # The command being run, as the CLI was given it (cli/main.py: `mbrl` and its arguments, so an
-# in-process call records its own arguments, not the host program's), and the --config-file it
-# read (cli/config_file.py). Empty outside a CLI command: artifacts then record sys.argv.
+# in-process call records its own arguments, not the host program's), the --config-file it read
+# (cli/config_file.py) and, for `mbrl rerun`, the run.json it re-makes. Empty outside a CLI
+# command: artifacts then record sys.argv.
 _INVOCATION: dict[str, Any] = {}
 
 
-def set_invocation(argv: list[str] | None = None, config_file: dict[str, Any] | None = None) -> None:
-    """Record the command being run (`argv`: program name first) and/or the config file it read;
-    `set_invocation()` with neither clears both (the command is over)."""
-    if argv is None and config_file is None:
+def set_invocation(argv: list[str] | None = None, config_file: dict[str, Any] | None = None,
+                   rerun_of: dict[str, Any] | None = None) -> None:
+    """Record the command being run (`argv`: program name first), the config file it read, the
+    record it re-runs; `set_invocation()` with none of them clears all (the command is over)."""
+    given = {"argv": None if argv is None else list(argv), "config_file": config_file, "rerun_of": rerun_of}
+    if all(v is None for v in given.values()):
         _INVOCATION.clear()
-    if argv is not None:
-        _INVOCATION["argv"] = list(argv)
-    if config_file is not None:
-        _INVOCATION["config_file"] = config_file
+    _INVOCATION.update({k: v for k, v in given.items() if v is not None})
 
 
 def recorded_command(argv: list[str] | None = None, cwd: str | os.PathLike | None = None) -> str:
@@ -130,6 +130,11 @@ def recorded_command(argv: list[str] | None = None, cwd: str | os.PathLike | Non
 def recorded_config_file() -> dict[str, Any] | None:
     """The --config-file of the command being run ({path, format, text, options}), or None."""
     return _INVOCATION.get("config_file")
+
+
+def _invocation_records() -> dict[str, Any]:
+    """The metadata keys of the invocation beyond its command: config_file, rerun_of (when set)."""
+    return {k: _INVOCATION[k] for k in ("config_file", "rerun_of") if k in _INVOCATION}
 
 
 def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
@@ -147,7 +152,7 @@ def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
         "packages": package_versions(),
         "machine": machine_info(),
         "command": recorded_command(),
-        **({"config_file": recorded_config_file()} if recorded_config_file() is not None else {}),
+        **_invocation_records(),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         **extra,
     }

@@ -1,0 +1,128 @@
+"""`mbrl rerun RUN --out NEW`: make a run again from the command its run.json recorded.
+
+The recorded command (artifacts.recorded_command: `mbrl` and its arguments, paths relative to
+the directory it ran in) is executed again with `--out NEW` in place of its own (and without its
+`--force` / `--resume`), from the current directory, so run it where the original ran (or where
+the same relative paths hold). A `--config-file` is replaced by the file's text as the run
+recorded it (written to a temporary file) unless the file still holds that text, so a re-made
+run gets the options the original got. The new run's metadata names the record it re-makes
+(`rerun_of`: path and sha256). At `--precision fp32` a finetune re-made this way writes the
+same metrics.jsonl, wall times aside (tests/cli/test_rerun.py).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import typer
+
+from mbrl_tools.core.artifacts import file_sha256, set_invocation
+from mbrl_tools.core.errors import MbrlError
+
+
+def read_record(run: Path) -> tuple[Path, dict[str, Any]]:
+    """(path, content) of the run.json of `run` (a run directory or the run.json itself)."""
+    path = run / "run.json" if run.is_dir() else run
+    if not path.is_file():
+        raise MbrlError(f"{run}: no run.json (give a run directory of finetune / transfer, or its run.json)")
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise MbrlError(f"{path}: unreadable ({getattr(exc, 'msg', None) or exc})") from None
+    if not isinstance(record, dict) or not isinstance(record.get("command"), str) or not record["command"].strip():
+        raise MbrlError(f"{path}: records no command to run again")
+    return path, record
+
+
+def _without(args: list[str], option: str, takes_value: bool) -> tuple[list[str], list[str]]:
+    """`args` without `option` (and its value: `--out X` or `--out=X`); also the values removed."""
+    kept: list[str] = []
+    values: list[str] = []
+    i = 0
+    while i < len(args):
+        a = args[i]
+        if a == option:
+            if takes_value and i + 1 < len(args):
+                values.append(args[i + 1])
+                i += 1
+        elif takes_value and a.startswith(option + "="):
+            values.append(a[len(option) + 1:])
+        else:
+            kept.append(a)
+        i += 1
+    return kept, values
+
+
+def rerun_args(record_path: Path, record: dict[str, Any], out: Path, force: bool,
+               workdir: Path) -> list[str]:
+    """The arguments of the re-made run: the recorded command with --out `out`; a recorded
+    --config-file becomes a file with the recorded text (in `workdir` when the original changed)."""
+    from .main import COMMANDS
+
+    try:
+        words = shlex.split(record["command"])
+    except ValueError as exc:
+        raise MbrlError(f"{record_path}: its command cannot be split into arguments ({exc})") from None
+    args = words[1:]
+    if not args or args[0] not in COMMANDS or args[0] == "rerun":
+        raise MbrlError(f"{record_path}: its command {record['command']!r} is not an mbrl stage command")
+    args, outs = _without(args, "--out", takes_value=True)
+    if not outs:
+        raise MbrlError(f"{record_path}: its command has no --out to replace: {record['command']!r}")
+    for flag in ("--force", "--resume"):
+        args, _ = _without(args, flag, takes_value=False)
+    config = record.get("config_file")
+    args, files = _without(args, "--config-file", takes_value=True)
+    if files:
+        if not isinstance(config, dict) or not isinstance(config.get("text"), str):
+            raise MbrlError(f"{record_path}: its command read --config-file {files[-1]} but the record lacks the "
+                            "file's text")
+        original = Path(files[-1])
+        try:
+            same = original.is_file() and original.read_text() == config["text"]
+        except (OSError, UnicodeDecodeError):
+            same = False
+        if not same:  # gone or edited since: the text the run was made with
+            suffix = {"yaml": ".yaml", "json": ".json"}.get(config.get("format"), original.suffix or ".yaml")
+            original = workdir / f"config{suffix}"
+            original.write_text(config["text"])
+        args = [args[0], "--config-file", str(original), *args[1:]]
+    return [*args, "--out", str(out), *(["--force"] if force else [])]
+
+
+def rerun(
+    run: Path = typer.Argument(..., help="A run directory (finetune, transfer) or its run.json.", show_default=False),
+    out: Path = typer.Option(..., "--out", help="Where the re-made run goes (refused if it exists, unless --force)."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+    dry_run: bool = typer.Option(False, "--dry-run", help="Print the command that would run, run nothing."),
+) -> None:
+    """Make a run again from its run.json: the recorded command, with --out NEW.
+
+    Run it from the directory the original ran in: recorded paths are relative to it. At
+    --precision fp32 the re-made run's metrics.jsonl equals the original's (wall times aside).
+    """
+    record_path, record = read_record(run)
+    if out.exists() and not force:
+        raise MbrlError(f"--out {out} exists; pass --force to replace it")
+    if out.resolve() == record_path.parent.resolve():
+        raise MbrlError(f"--out {out} is the run being re-made; give another directory")
+    with tempfile.TemporaryDirectory(prefix="mbrl-rerun-") as workdir:
+        args = rerun_args(record_path, record, out, force, Path(workdir))
+        if dry_run:
+            typer.echo(shlex.join(["mbrl", *args]))
+            return
+        typer.echo(f"re-running {record_path}: {shlex.join(['mbrl', *args])}", err=True)
+        from .main import main
+
+        set_invocation(rerun_of={"path": str(record_path), "kind": "run", "sha256": file_sha256(record_path)})
+        code = main(args)
+    if code:
+        raise typer.Exit(code)
+
+
+def register(app: typer.Typer) -> None:
+    app.command("rerun", short_help="Make a run again from its run.json (the recorded command, a new --out).")(rerun)
