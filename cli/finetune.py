@@ -9,6 +9,7 @@ import typer
 
 from .common import ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, console, parse_hidden, task_config
 from .progress import Reporter
+from .tensorboard import run_sink
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
@@ -265,8 +266,8 @@ def make_callback(reporter: Reporter) -> Callable[[str, dict], None]:
 
 def run_with_progress(title: str, steps: int, run: Callable[[Callable[[str, dict], None]], Any]) -> Any:
     """`run(callback)` (a finetune or transfer stage call) under a progress reporter of `steps` env steps."""
-    with Reporter(title, steps, "env steps", console=console) as reporter:
-        return run(make_callback(reporter))
+    with Reporter(title, steps, "env steps", console=console) as reporter, run_sink() as tensorboard:
+        return run(tensorboard(make_callback(reporter)))  # --tensorboard DIR: cli/tensorboard.py
 
 
 def report(result) -> None:

@@ -70,6 +70,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 # The commands that take --config-file FILE (their options from YAML or JSON: cli/config_file.py).
 CONFIG_FILE_COMMANDS = ("finetune", "transfer", "train-model", "plan-eval")
+# The commands that take --tensorboard DIR (their metrics as TensorBoard scalars: cli/tensorboard.py).
+TENSORBOARD_COMMANDS = ("finetune", "transfer", "train-model")
 
 
 def _available(module: str) -> bool:
@@ -87,6 +89,10 @@ def load_command(name: str) -> Any:
         from .config_file import add_config_file_option
 
         add_config_file_option(command)
+    if name in TENSORBOARD_COMMANDS:
+        from .tensorboard import add_tensorboard_option
+
+        add_tensorboard_option(command)
     return command
 
 
@@ -310,7 +316,11 @@ def _run(args: list[str], debug: bool, state: dict[str, Any]) -> int:
 
 def console_main() -> None:
     code = main(keep_handlers=True)
-    # The command is over: a Ctrl-C during the interpreter's exit (atexit joins worker threads)
-    # has nothing left to stop, and would only print a KeyboardInterrupt traceback.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # The command is over: a Ctrl-C or SIGTERM during the interpreter's exit (atexit joins
+    # worker threads, multiprocessing's finalisers release its semaphores) has nothing left to
+    # stop, and would only print a KeyboardInterrupt traceback and cut those finalisers short
+    # (the resource tracker's `leaked semaphore` warning). An ignored signal is not redelivered.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
+    sys.unraisablehook = sys.__unraisablehook__
     sys.exit(code)

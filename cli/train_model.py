@@ -11,6 +11,7 @@ from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_fits_memory
 from .common import at_least, console, input_files, output_file, parse_hidden, resolve_device
 from .progress import Reporter, training_callback
+from .tensorboard import training_sink
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_model import TrainConfig, train_model
 
@@ -70,10 +71,11 @@ def train_model_command(
     if warning := bf16_warning(precision, device):  # (auto never picks an emulated bf16)
         typer.echo(warning, err=True)
     # the first step's record starts the rate's clock: a --resume counts from its checkpoint's step
-    with Reporter(f"train-model {task}", steps, "steps", console=console) as reporter:
+    with Reporter(f"train-model {task}", steps, "steps", console=console) as reporter, \
+            training_sink() as tensorboard:  # --tensorboard DIR: cli/tensorboard.py
         result = train_model(spec, paths, out, config, resume=resume, force=force, device=device,
-                             callback=training_callback(reporter, "train_loss", "validation_loss",
-                                                        eval_every=eval_every))
+                             callback=tensorboard(training_callback(reporter, "train_loss", "validation_loss",
+                                                                    eval_every=eval_every)))
     typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
                f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))
     from mbrl_tools.core.precision import resolve_precision

@@ -1,0 +1,210 @@
+"""`--tensorboard DIR`: the metrics of a finetune / transfer run (metrics.jsonl) or of a
+train-model run (its evaluations) also as TensorBoard scalars, written while the run goes.
+
+Scalars are tagged `KIND/KEY` (`eval/return_mean`, `learner/critic_loss`, `episode/return`;
+train-model: `train/train_loss`, `train/validation_loss`) at step env_steps (train-model: its
+gradient step); every number of a record is one scalar (lists, strings, nulls and wall_time
+are not). A run's sink follows its metrics.jsonl line by line rather than the stage's records,
+so TensorBoard shows what the file holds and nothing else. The writer is torch's own
+(`torch.utils.tensorboard`), which needs the `tensorboard` package (the `tensorboard` extra):
+whoever looks at the events has it anyway.
+
+Outputs follow the artifact rule: a DIR already holding event files is refused unless
+--resume (the events continue: a resumed writer purges the steps after the checkpoint, which
+the resumed run writes again) or --force (its event files are removed first).
+
+The option is added to the commands of main.TENSORBOARD_COMMANDS when cli/main.py builds them;
+its eager callback only remembers DIR and the click context, and the command opens the sink
+(`run_sink()` around finetune's and transfer's progress, `training_sink()` around train-model's),
+which reads --out, --resume and --force from that context.
+"""
+
+from __future__ import annotations
+
+import json
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Callable, Iterator, Optional
+
+import typer
+import typer.main
+
+from mbrl_tools.core.errors import MbrlError
+
+TENSORBOARD_HELP = ("Also write the metrics as TensorBoard scalars to this directory (needs pip install -e "
+                    "'.[tensorboard]'); view them with `tensorboard --logdir DIR`.")
+EVENTS = "events.out.tfevents.*"
+SKIPPED = ("kind", "env_steps", "step", "wall_time")
+
+_REQUEST: dict[str, Any] = {}  # the current command's context, while its --tensorboard is given
+
+Callback = Callable[[str, dict], None]
+
+
+def scalars(record: dict[str, Any], kind: Optional[str] = None) -> dict[str, float]:
+    """{tag: value} of a record: each finite-or-not number (bools and nulls are not numbers)."""
+    kind = kind or str(record.get("kind", "metrics"))
+    return {f"{kind}/{key}": float(value) for key, value in record.items()
+            if key not in SKIPPED and isinstance(value, (int, float)) and not isinstance(value, bool)}
+
+
+def _writer(logdir: Path, purge_step: Optional[int] = None) -> Any:
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError:
+        raise MbrlError("--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'") from None
+    return SummaryWriter(str(logdir), purge_step=purge_step, flush_secs=30)
+
+
+def check_logdir(logdir: Path, *, resume: bool, force: bool) -> None:
+    """Refuse a --tensorboard DIR that is a file, or holds events of another run (unless --resume /
+    --force; --force removes those event files)."""
+    if logdir.exists() and not logdir.is_dir():
+        raise MbrlError(f"--tensorboard {logdir} is a file, not a directory")
+    events = sorted(logdir.glob(EVENTS)) if logdir.is_dir() else []
+    if events and not (resume or force):
+        raise MbrlError(f"--tensorboard {logdir} holds event files of an earlier run; pass --resume to continue "
+                        "them, --force to replace them, or give another directory")
+    if events and force and not resume:
+        for path in events:
+            path.unlink()
+
+
+class MetricsFollower:
+    """Writes the lines a run appends to its metrics.jsonl as scalars; after a --resume, only those
+    past the checkpoint's env steps (read from run.json's last resume), the writer purging the rest."""
+
+    def __init__(self, metrics: Path, logdir: Path, resume: bool):
+        self.metrics, self.logdir, self.resume = metrics, logdir, resume
+        self.offset = 0
+        self.after: Optional[int] = None
+        self.writer: Any = None
+
+    def _open(self) -> None:
+        if self.resume:
+            try:
+                run = json.loads((self.metrics.parent / "run.json").read_text())
+                self.after = int(run["resumes"][-1]["env_steps"])
+            except (OSError, ValueError, KeyError, IndexError, TypeError):
+                self.after = None
+        self.writer = _writer(self.logdir, purge_step=None if self.after is None else self.after + 1)
+
+    def poll(self) -> None:
+        """Write the complete lines appended since the last poll."""
+        if not self.metrics.is_file():
+            return
+        if self.writer is None:
+            self._open()
+        with open(self.metrics, "rb") as f:
+            f.seek(self.offset)
+            chunk = f.read()
+        end = chunk.rfind(b"\n") + 1
+        for line in chunk[:end].splitlines():
+            if not line.strip():
+                continue
+            record = json.loads(line)
+            step = record.get("env_steps")
+            if not isinstance(step, int) or (self.after is not None and step <= self.after):
+                continue
+            for tag, value in scalars(record).items():
+                self.writer.add_scalar(tag, value, step)
+        self.offset += end
+        self.writer.flush()
+
+    def close(self) -> None:
+        if self.writer is not None:
+            self.writer.close()
+
+
+def request_context(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> None:
+    """The eager --tensorboard callback: remember DIR and the context (its --out, --resume and
+    --force are read when the sink opens, after every option has been read)."""
+    _REQUEST.clear()
+    if value is not None and not ctx.resilient_parsing:
+        _REQUEST.update(ctx=ctx, logdir=Path(value))
+
+
+def _requested() -> tuple[Optional[Path], dict[str, Any]]:
+    if "ctx" not in _REQUEST:
+        return None, {}
+    return _REQUEST["logdir"], _REQUEST["ctx"].params
+
+
+@contextmanager
+def run_sink() -> Iterator[Callable[[Callback], Callback]]:
+    """For a finetune / transfer run: a function wrapping the stage's callback so each record
+    also polls the run's metrics.jsonl into the --tensorboard DIR (no-op without the option);
+    the last lines are written and the file closed on leaving, however the run ends."""
+    logdir, params = _requested()
+    if logdir is None:
+        yield lambda callback: callback
+        return
+    check_logdir(logdir, resume=bool(params.get("resume")), force=bool(params.get("force")))
+    follower = MetricsFollower(Path(params["out"]) / "metrics.jsonl", logdir, bool(params.get("resume")))
+
+    def tee(callback: Callback) -> Callback:
+        def both(kind: str, record: dict) -> None:
+            callback(kind, record)
+            if kind != "warning":
+                follower.poll()
+        return both
+
+    try:
+        yield tee
+    finally:
+        try:
+            follower.poll()
+        finally:
+            follower.close()
+            _REQUEST.clear()
+
+
+@contextmanager
+def training_sink() -> Iterator[Callable[[Callback], Callback]]:
+    """For train-model: its evaluation records (those of the checkpoint's training history) as
+    `train/KEY` scalars at their step; after a --resume the steps past the first new one are purged."""
+    logdir, params = _requested()
+    if logdir is None:
+        yield lambda callback: callback
+        return
+    resume = bool(params.get("resume"))
+    check_logdir(logdir, resume=resume, force=bool(params.get("force")))
+    state: dict[str, Any] = {}
+
+    def tee(callback: Callback) -> Callback:
+        def both(kind: str, record: dict) -> None:
+            callback(kind, record)
+            if kind != "eval":
+                return
+            if "writer" not in state:
+                state["writer"] = _writer(logdir, purge_step=int(record["step"]) if resume else None)
+            for tag, value in scalars(record, "train").items():
+                state["writer"].add_scalar(tag, value, int(record["step"]))
+            state["writer"].flush()
+        return both
+
+    try:
+        yield tee
+    finally:
+        if "writer" in state:
+            state["writer"].close()
+        _REQUEST.clear()
+
+
+def _option() -> Any:
+    holder = typer.Typer(add_completion=False)
+
+    @holder.command()
+    def _stand_in(tensorboard: Optional[Path] = typer.Option(
+            None, "--tensorboard", help=TENSORBOARD_HELP, is_eager=True, expose_value=False,
+            callback=request_context, file_okay=False, show_default=False)) -> None:
+        """Only here to give Typer a signature to build the option from."""
+
+    return next(p for p in typer.main.get_command(holder).params if p.name == "tensorboard")
+
+
+def add_tensorboard_option(command: Any) -> Any:
+    """`command` with --tensorboard DIR as its last option (once)."""
+    if not any(p.name == "tensorboard" for p in command.params):
+        command.params.append(_option())
+    return command
