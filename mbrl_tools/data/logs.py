@@ -37,6 +37,7 @@ from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.writes import DiskFullError, unique_temp, writing
 from mbrl_tools.data.journal import JournaledFile, UndoneView, journal_path, undo
+from mbrl_tools.envs.task_files import config_differences
 
 SCHEMA = "mbrl-tools/log"
 SCHEMA_VERSION = 1
@@ -193,10 +194,14 @@ class LogWriter:
                 raise MbrlError(str(exc)) from None
         with self._update() as f:
             existing = _check_schema(self.path, f)
-            for key in ("task", "task_config"):
-                if existing.get(key) != metadata.get(key):
-                    raise MbrlError(f"{self.path}: cannot resume, its {key} is {existing.get(key)!r}, "
-                                    f"this run's is {metadata.get(key)!r}")
+            if existing.get("task") != metadata.get("task"):
+                raise MbrlError(f"{self.path}: cannot resume, its task is {existing.get('task')!r}, "
+                                f"this run's is {metadata.get('task')!r}")
+            differ = config_differences(existing.get("task_config"), metadata.get("task_config"))
+            if differ:  # pose files compare by content, wherever the checkout that wrote the log was
+                raise MbrlError(f"{self.path}: cannot resume, its task_config differs in {', '.join(differ)}: "
+                                f"it is {existing.get('task_config')!r}, this run's is "
+                                f"{metadata.get('task_config')!r}")
             for name in list(f[_EPISODES]):
                 if not f[_EPISODES][name].attrs.get("complete", False):
                     del f[_EPISODES][name]  # the episode that was in flight

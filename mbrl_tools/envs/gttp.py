@@ -80,6 +80,7 @@ from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
+from mbrl_tools.envs import task_files
 from mbrl_tools.envs.poses import PoseLibrary, default_pose_path, load_pose_library
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 from mbrl_tools.core.errors import MbrlError
@@ -369,7 +370,7 @@ class GttpTask(Task):
             raise MbrlError(f"task option episode_steps must be a positive integer, got {episode_steps!r}")
         self.curriculum_offset = int(curriculum_offset)
         self.body = get_embodiment(embodiment, model_path)
-        pose_path = poses if poses is not None else default_pose_path(embodiment)
+        pose_path = task_files.resolve(poses) if poses is not None else default_pose_path(embodiment)
         self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
         self.layout = TaskStateLayout(self.body)
         self._terms_memo: list[dict[str, Any]] = []
@@ -377,7 +378,9 @@ class GttpTask(Task):
         task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
                        ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
                        ObsGroup("target_bodies_quat", (nb * 4,), False))
-        config: dict[str, Any] = {"episode_steps": int(episode_steps), "poses": str(pose_path),
+        # the pose file by a checkout-independent name and its content hash (`task_files`)
+        config: dict[str, Any] = {"episode_steps": int(episode_steps),
+                                  **task_files.record("poses", poses if poses is not None else pose_path),
                                   "curriculum_offset": self.curriculum_offset}
         if model_path is not None:
             config["model_path"] = str(model_path)

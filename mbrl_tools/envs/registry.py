@@ -178,7 +178,8 @@ CONFIG_KEYS: dict[str, dict[str, tuple[str, Any]]] = {
 def check_task_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
     """`config` checked against the task's declared options: known keys, types, ranges."""
     import math
-    import os
+
+    from mbrl_tools.envs.task_files import resolve
 
     entry = TASKS[name]
     declared = CONFIG_KEYS.get(entry.module, {})
@@ -199,7 +200,7 @@ def check_task_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
         elif kind == "file":
             if not isinstance(value, str) or not value:
                 raise MbrlError(f"task option {key} must be a path, got {value!r}")
-            if not os.path.exists(value):
+            if not resolve(value).exists():  # a path, or a built-in file's recorded name
                 raise MbrlError(f"task option {key}={value}: no such file or directory")
         out[key] = value
     return out
