@@ -457,12 +457,13 @@ def results_bars(results_files: Sequence[str | Path], out: str | Path, *, title:
         ax.set_xlabel(f"episode return (mean ± s.e., {doc.get('episodes_per_row', '?')} episodes per row)")
         ax.grid(True, axis="x", alpha=0.3)
         ax.grid(False, axis="y")
-    handles = [plt.Rectangle((0, 0), 1, 1, color=GAUSSIAN_COLOUR, label="Gaussian proposal"),
-               plt.Rectangle((0, 0), 1, 1, color=PRETRAINED_COLOUR, label="pre-trained proposal")]
-    if any(d.get("near_optimal") is not None for d in docs):
-        handles.append(plt.Rectangle((0, 0), 1, 1, color=NEAR_OPTIMAL_COLOUR,
-                                     label="near-optimal: the agent's policy, last evaluation"))
-    bottom = _legend(fig, axes[0], handles, inside=False, max_columns=3)  # under the panels: never over a bar
+    # the legend names only what is drawn: a colour with no finite bar (a near-optimal row that is
+    # "n/a", every Gaussian row NaN) gets no entry
+    drawn = {b["colour"] for bars in bars_of for b in bars if math.isfinite(_number(b["return"].get("mean")))}
+    handles = [plt.Rectangle((0, 0), 1, 1, color=colour, label=label) for colour, label in (
+        (GAUSSIAN_COLOUR, "Gaussian proposal"), (PRETRAINED_COLOUR, "pre-trained proposal"),
+        (NEAR_OPTIMAL_COLOUR, "near-optimal: the agent's policy, last evaluation")) if colour in drawn]
+    bottom = _legend(fig, axes[0], handles, inside=False, max_columns=3) if handles else 0.0  # under the panels
     tasks = [d.get("task", "?") for d in docs]
     title = title or "Planner evaluation (the paper's Table 1)"
     fig.suptitle(title)

@@ -34,6 +34,7 @@ table{border-collapse:collapse;margin:.6em 0;font-size:.92em}th,td{border:1px so
 th{background:#f2f2f2}td.num{text-align:right;font-variant-numeric:tabular-nums}
 img,video{max-width:100%;border:1px solid #ddd}code,pre{font-family:ui-monospace,Menlo,Consolas,monospace;font-size:.88em}
 pre{background:#f7f7f7;padding:.6em;overflow-x:auto;white-space:pre-wrap;word-break:break-all}
+td code{overflow-wrap:anywhere}table.results td:first-child{min-width:16em}
 details{margin:.3em 0}.muted{color:#777}
 """
 
@@ -151,7 +152,7 @@ def _results_table(doc: dict[str, Any]) -> str:
                     + f"<td class=num>{_pm(r.get('planning_ms_per_action'), 1)}</td></tr>")
     return (f"<h3>{_e(doc.get('task'))}</h3><p class=muted>mean ± standard error over "
             f"{_e(doc.get('episodes_per_row'))} episodes per row{_e(_budget_text(doc))}</p>"
-            f"<table>{head}{''.join(body)}</table>")
+            f"<table class=results>{head}{''.join(body)}</table>")
 
 
 def _budget_text(doc: dict[str, Any]) -> str:
@@ -181,18 +182,27 @@ def _figure(png: Path, alt: str) -> str:
     return f'<figure><img alt="{_e(alt)}" src="{_data_uri(png, "image/png")}"></figure>'
 
 
+def _sha(value: Any, none: str) -> str:
+    """The first 16 hex digits of a sha256, or `none` (muted) where there is none to show."""
+    if isinstance(value, str) and value:
+        return f"<code>{_e(value[:16])}…</code>"
+    return f"<span class=muted>{_e(none)}</span>"
+
+
 def _artifacts_section(records: list[dict[str, Any]]) -> str:
     rows = []
     for rec in records:
         meta = rec.get("metadata") or {}
         parents = meta.get("parents") or []
-        plist = "".join(f"<li><code>{_e(p.get('path'))}</code> ({_e(p.get('kind'))}) sha256 "
-                        f"<code>{_e(str(p.get('sha256'))[:16])}…</code></li>" for p in parents if isinstance(p, dict))
+        plist = "".join(f"<li><code>{_e(p.get('path'))}</code> ({_e(p.get('kind'))}) "
+                        + (f"sha256 {_sha(p['sha256'], '')}" if isinstance(p.get("sha256"), str) and p["sha256"]
+                           else "<span class=muted>no sha256 recorded</span>") + "</li>"
+                        for p in parents if isinstance(p, dict))
         details = (f"<details><summary>metadata</summary><pre>{_e(json.dumps(meta, indent=1, default=str))}</pre>"
                    "</details>") if meta else "<span class=muted>no metadata recorded</span>"
         status = " <b>(missing)</b>" if rec.get("missing") else ""
         rows.append(f"<tr><td><code>{_e(rec['path'])}</code>{status}</td><td>{_e(meta.get('kind', rec.get('kind')))}"
-                    f"</td><td><code>{_e(str(rec.get('sha256'))[:16])}…</code></td><td>{_e(meta.get('created', '–'))}"
+                    f"</td><td>{_sha(rec.get('sha256'), 'no file' if rec.get('missing') else '–')}</td><td>{_e(meta.get('created', '–'))}"
                     f"</td><td>{_e(meta.get('code_version', '–'))}</td><td>{'<ul>' + plist + '</ul>' if plist else '–'}"
                     f"</td><td>{details}</td></tr>")
     return ("<table><tr><th>artifact</th><th>kind</th><th>sha256</th><th>created</th><th>code</th>"

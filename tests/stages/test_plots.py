@@ -154,6 +154,28 @@ def test_many_variants_get_a_legend_under_the_panels_in_columns(tmp_path, monkey
     assert count_panels(tmp_path / "curves.png") == 2
 
 
+def test_the_bars_legend_names_only_what_is_drawn(tmp_path, monkeypatch, no_agent_results_file):
+    """A near-optimal row that is "n/a" draws no bar, so the legend has no near-optimal entry; a
+    colour whose every bar is NaN has none either."""
+    from mbrl_tools.stages import plots
+
+    figures = []
+    save = plots.save_figure
+    monkeypatch.setattr(plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1])
+    plots.plot([no_agent_results_file], tmp_path / "bars.png")
+    (legend,) = figures[0].legends
+    assert [t.get_text() for t in legend.get_texts()] == ["Gaussian proposal", "pre-trained proposal"]
+
+    doc = json.loads(no_agent_results_file.read_text())
+    for row in doc["rows"]:
+        if row["proposal"] == "p.pt":
+            row["return"] = {"mean": None, "stderr": None}  # NaN on disk: no pre-trained bar is drawn
+    (tmp_path / "nan.json").write_text(json.dumps(doc))
+    plots.plot([tmp_path / "nan.json"], tmp_path / "nan.png")
+    (legend,) = figures[1].legends
+    assert [t.get_text() for t in legend.get_texts()] == ["Gaussian proposal"]
+
+
 def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(tmp_path, monkeypatch, results_file,
                                                                   table_results_file, no_agent_results_file):
     from matplotlib.backends.backend_agg import FigureCanvasAgg

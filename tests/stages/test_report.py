@@ -101,3 +101,24 @@ def test_report_of_a_table_states_the_budget_and_the_near_optimal_row(mbrl, tabl
     # the near-optimal row comes first in its table, as in results.md
     table = text.split("<h3>ant-walk-forward</h3>")[1]
     assert table.index("near-optimal") < table.index("Gaussian proposal alone")
+
+
+def test_parents_without_a_file_or_hash_show_no_none_and_row_labels_keep_a_width(mbrl, tmp_path):
+    """A parent recorded without sha256 (or with null) reads "no sha256 recorded", a missing file
+    "no file", never `sha256 None...`; results tables give their row labels a minimum width."""
+    from tests.stages.conftest import plan_eval_doc
+
+    doc = plan_eval_doc()
+    doc["metadata"]["parents"] = [{"path": str(tmp_path / "gone.h5"), "kind": "log", "sha256": None},
+                                  {"path": str(tmp_path / "run.json"), "kind": "run"}]
+    results = tmp_path / "results.json"
+    results.write_text(json.dumps(doc))
+    out = tmp_path / "r.html"
+    code, _, err = mbrl("report", results, "--out", out)
+    assert code == 0, err
+    text = out.read_text()
+    artifacts = text[text.index('id=artifacts'):text.index('id=commands')]
+    assert "None" not in artifacts
+    assert artifacts.count("no sha256 recorded") == 2
+    assert "gone.h5</code> <b>(missing)</b>" in artifacts and "no file" in artifacts
+    assert "table.results td:first-child{min-width:16em}" in text and "<table class=results>" in text
