@@ -194,9 +194,10 @@ def run(argv: list[str]) -> dict[str, Any]:
         for rec in policies[d]:
             rec["tag"] = policy_tag(Path(rec["path"]))
         tags = [r["tag"] for r in policies[d]]
-        if len(set(tags)) != len(tags):
-            raise RecipeError(f"--{d}: two policies with the same name {sorted(t for t in tags if tags.count(t) > 1)[0]}"
-                              " (run directory + file stem); give each once")
+        twice = sorted(t for t in tags if tags.count(t) > 1)
+        if twice:
+            raise RecipeError(f"--{d}: two policies with the same name {twice[0]} (run directory + file stem); "
+                              "give each once")
     parts = plan(args, policies)
     out = Path(args.out)
     manifest_path = out / "manifest.json"

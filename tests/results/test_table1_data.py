@@ -56,12 +56,17 @@ def test_full_size_plan_has_300k_per_direction_split_over_policies_and_levels(tm
     assert len({p["path"] for p in parts}) == len(parts)
 
 
-def test_a_policy_of_the_other_direction_is_refused_in_one_line(tmp_path, monkeypatch, capsys):
-    code = _main(_recipe(), monkeypatch, ["--out", str(tmp_path / "d"), "--forward", str(POLICY["backward"]),
+@pytest.mark.parametrize("forward,message", [
+    ([POLICY["backward"]], "a policy of task 'ant-walk-backward', given for ant-walk-forward"),
+    ([POLICY["forward"]] * 2, "--forward: two policies with the same name ant-walk-proposal-forward"),
+    ([POLICY["forward"].with_name("missing.pt")], "missing.pt: no such policy file"),
+], ids=["other-direction", "twice", "missing"])
+def test_bad_policies_are_refused_in_one_line_before_any_work(tmp_path, monkeypatch, capsys, forward, message):
+    code = _main(_recipe(), monkeypatch, ["--out", str(tmp_path / "d"), "--forward", *map(str, forward),
                                           "--backward", str(POLICY["backward"])])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
-    assert "a policy of task 'ant-walk-backward', given for ant-walk-forward" in err
+    assert message in err
     assert not (tmp_path / "d").exists()
 
 
