@@ -38,7 +38,7 @@ def test_finetune_events_equal_metrics_jsonl(mbrl, tmp_path):
     run, logdir = tmp_path / "run", tmp_path / "tb"
     code, _, err = mbrl("finetune", *TINY, "--out", run, "--tensorboard", logdir)
     assert code == 0, err
-    records = read_metrics(run / "metrics.jsonl")
+    records = list(read_metrics(run / "metrics.jsonl"))
     expected = _expected(records, lambda r: r["kind"], "env_steps")
     assert {"eval/return_mean", "episode/return", "learner/critic_loss", "learner/learner_steps"} <= set(expected)
     assert _events(logdir) == expected
@@ -50,6 +50,19 @@ def test_finetune_events_equal_metrics_jsonl(mbrl, tmp_path):
                                               "pass --resume to continue them, --force to replace them, or give "
                                               "another directory\n")
     assert not (tmp_path / "other").exists()
+
+
+def test_a_resumed_finetune_continues_its_events(mbrl, tmp_path):
+    run, logdir = tmp_path / "run", tmp_path / "tb"
+    short = [a if a != "150" else "100" for a in TINY]
+    code, _, err = mbrl("finetune", *short, "--out", run, "--tensorboard", logdir)
+    assert code == 0, err
+    code, _, err = mbrl("finetune", *TINY, "--out", run, "--tensorboard", logdir, "--resume")
+    assert code == 0, err
+    records = list(read_metrics(run / "metrics.jsonl"))
+    assert max(r["env_steps"] for r in records) == 150
+    assert _events(logdir) == _expected(records, lambda r: r["kind"], "env_steps")
+    assert len(list(logdir.glob("events.out.tfevents.*"))) == 2
 
 
 def test_train_model_events_equal_its_history_and_force_replaces_them(mbrl, tmp_path):
