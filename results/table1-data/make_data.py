@@ -233,7 +233,7 @@ def run(argv: list[str]) -> dict[str, Any]:
                     command=collect_command(part, args))
         rate = part["transitions"] / part["seconds"] if part["seconds"] else float("nan")
         print(f"[{k + 1}/{len(parts)}] {part['path']}: {part['transitions']} transitions, {part['seconds']} s "
-              f"({rate:,.0f}/s{' this run' if not ran['skipped'] else ', some kept'}), "
+              f"({rate:,.{0 if rate >= 10 else 2}f}/s{' this run' if not ran['skipped'] else ', some kept'}), "
               f"return {part['return_mean']:.1f}", flush=True)
     seconds = round(time.perf_counter() - start, 1)
 
