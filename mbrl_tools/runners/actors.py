@@ -16,13 +16,13 @@ their parent (PR_SET_PDEATHSIG and a watchdog).
 
 from __future__ import annotations
 
-import multiprocessing
 import os
 import pickle
 import queue
 from typing import Any
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.lifeline import spawn_context
 from mbrl_tools.runners.pool import _die_with_parent, _sigint_ignored, _worker_parent_named
 
 
@@ -30,7 +30,7 @@ class ProcessActors:
     """n spawned actor processes; see the module docstring."""
 
     def __init__(self, actor: Any, n: int):
-        context = multiprocessing.get_context("spawn")  # torch and MuJoCo thread pools do not survive fork
+        context = spawn_context()  # spawn (torch and MuJoCo thread pools do not survive fork), bound to us
         self.results = context.Queue()
         self.jobs = [context.Queue() for _ in range(n)]
         blob = pickle.dumps(actor)  # unpickled (environment built) in the worker, after its set-up

@@ -16,7 +16,7 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import dataclasses
 from typing import Any, Callable, Iterator, TypeVar
 
-from mbrl_tools.core.lifeline import WORKER_PARENT_ENV, die_with_parent
+from mbrl_tools.core.lifeline import WORKER_PARENT_ENV, die_with_parent, spawn_context
 
 _die_with_parent = die_with_parent  # the name runners/actors.py uses
 
@@ -76,8 +76,9 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
         return
     workers = min(workers, len(jobs))
     threads = max(1, (os.cpu_count() or 1) // workers)
-    # spawn: torch and MuJoCo's thread pools do not survive fork reliably.
-    context = multiprocessing.get_context("spawn")
+    # spawn: torch and MuJoCo's thread pools do not survive fork reliably; bound to this
+    # process from the workers' first instruction on (core/lifeline.spawn_context).
+    context = spawn_context()
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
                                initargs=(threads, os.getpid()))
     started = set(multiprocessing.active_children())

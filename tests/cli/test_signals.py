@@ -125,3 +125,25 @@ def test_sigterm_stops_finetune_with_actors_and_it_resumes(tmp_path):
                               "--resume"], capture_output=True, text=True, timeout=120,
                              env=dict(os.environ, OMP_NUM_THREADS="1"))
     assert resumed.returncode == 0, resumed.stderr
+
+
+def test_a_sigterm_while_the_interpreter_exits_after_a_command_prints_nothing(tmp_path):
+    """A SIGTERM that lands in the exit callbacks of a command that used workers: it printed a
+    KeyboardInterrupt traceback (`Exception ignored in sys.unraisablehook`) and cut
+    multiprocessing's finalisers short."""
+    script = tmp_path / "exit_term.py"
+    script.write_text(
+        "import atexit, signal\n"
+        "import cli.main as m\n"
+        "from mbrl_tools.runners.pool import map_jobs\n"
+        "def command(argv=None, *, keep_handlers=False):\n"
+        "    m._stop_on_signals()  # as main() leaves them for the console script\n"
+        "    list(map_jobs(abs, [-1, -2, -3], 2))\n"
+        "    return 0\n"
+        "if __name__ == '__main__':\n"
+        "    m.main = command\n"
+        "    atexit.register(lambda: signal.raise_signal(signal.SIGTERM))  # the first exit callback to run\n"
+        "    m.console_main()\n")
+    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
+                          env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert (done.returncode, done.stderr) == (0, "")
