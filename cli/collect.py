@@ -12,15 +12,13 @@ import typer
 from .common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
                         capped_workers, output_file, print_json, task_config)
 from .progress import Reporter
-from mbrl_tools.stages.collect import collect as collect_episodes
+from mbrl_tools.stages.collect import POLICY_HELP, collect as collect_episodes
 from mbrl_tools.data.logs import LogFile
 
 
 def collect(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
-    policy: str = typer.Option("gaussian:1.0", "--policy",
-                               help="Behaviour policy: gaussian:STD (zero-mean, clipped to the action "
-                                    "bounds), uniform, or a planner/checkpoint spec where available."),
+    policy: str = typer.Option("gaussian:1.0", "--policy", help=POLICY_HELP),
     episodes: int = typer.Option(..., "--episodes", help="Number of episodes in the file when done."),
     out: Path = typer.Option(..., "--out", help="HDF5 log file to write (refused if it exists, unless --resume)."),
     seed: int = typer.Option(0, "--seed", help="Base seed; episode i uses a seed derived from (seed, i)."),

@@ -12,15 +12,12 @@ import numpy as np
 import typer
 
 from .common import (ACTOR_CPUS_HELP, CONFIG_HELP, EPISODE_STEPS_HELP, RAY_HELP, WORKERS_HELP, at_least, console,
-                        capped_workers, number, output_file, task_config)
+                        capped_workers, output_file, task_config)
 from .progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.stages.plan_eval import (MODEL_PLANNERS, PLANNER_DEFAULTS, PLANNER_NAMES, SWEPT_PARAMETERS,
                                          TABLE_PLANNERS, plan_rows, run_plan_eval)
-
-_D = PLANNER_DEFAULTS  # the one default of every planner parameter
-
 
 def _list(text: str | None, kind: type, option: str) -> list | None:
     if text is None:  # not given: the budget's (or the planner's default)
@@ -46,15 +43,17 @@ def _option(name: str) -> str:
 
 def _with_planner_options(command):
     """`command` with one comma-list option per planner parameter of `SWEPT_PARAMETERS` (made from
-    the planners' registry: `--iterations`, `--mppi-noise`, ..., after --temperature), passed to it
-    as `parameters` {name: text}: a planner's new parameter is on the command line without
-    editing this file."""
+    the planners' registry: `--iterations`, `--mppi-noise`, ..., `--terminated`, after
+    --temperature), passed to it as `parameters` {name: text}: a planner's new parameter is on
+    the command line, with its default and help, without editing this file; its config class
+    validates the values."""
     signature = inspect.signature(command)
     params = [p for p in signature.parameters.values() if p.name != "parameters"]
     at = [p.name for p in params].index("temperature") + 1
     extra = [inspect.Parameter(name, inspect.Parameter.POSITIONAL_OR_KEYWORD, annotation="str",
-                               default=typer.Option(str(default), _option(name), help=f"{help}; comma list to sweep."))
-             for name, _, default, help in SWEPT_PARAMETERS]
+                               default=typer.Option(str(default), _option(name), help=f"{help}; comma list to sweep.",
+                                                    metavar="|".join(choices) if choices else None))
+             for name, _, default, help, choices in SWEPT_PARAMETERS]
 
     @functools.wraps(command)
     def with_options(**options):
@@ -69,7 +68,7 @@ def _with_planner_options(command):
 @_with_planner_options
 def plan_eval(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
-    planner: str = typer.Option("smc", "--planner", help=f"{', '.join(PLANNER_NAMES[:-1])} or {PLANNER_NAMES[-1]} "
+    planner: str = typer.Option(PLANNER_DEFAULTS.planner, "--planner", help=f"{', '.join(PLANNER_NAMES[:-1])} or {PLANNER_NAMES[-1]} "
                                 "(none: the proposal alone); comma list to sweep."),
     model: str = typer.Option("ground-truth", "--model", help="ground-truth (the simulator) or a dynamics checkpoint "
                               "from `mbrl train-model`; comma list to sweep."),
@@ -96,12 +95,6 @@ def plan_eval(
                                                       "`--reward planner --ground-truth-reward task` lets the simulator "
                                                       "rows use the task reward while learned rows use the planner "
                                                       "reward.", show_default=False),
-    terminated: str = typer.Option(_D.terminated, "--terminated", help="Particles whose episode ended inside the plan "
-                                   "(an OP3 fall in the simulator; learned models never end): keep (they stay in "
-                                   "the resampling pool / among the sequences with reward 0 from the fall) or drop "
-                                   "(weight 0 while any other particle is left)."),
-    proposal_mode: str = typer.Option(_D.proposal_mode, "--proposal-mode", help="Proposal-alone rows: sample the "
-                                      "proposal (the paper's rows) or act with its mean."),
     table: bool = typer.Option(False, "--table", help="Run the paper's Table 1 rows: Gaussian and pre-trained proposal, "
                                "each alone and with ground truth / learned model x CEM / SMC, plus the near-optimal "
                                "row (the agent run whose data trained --model / --proposal, from their lineage). Needs "
@@ -111,8 +104,10 @@ def plan_eval(
     gaussian_std: Optional[str] = typer.Option(None, "--gaussian-std", help="Std(s) of the Gaussian proposal in --table "
                                                "rows (default: the budget's, 1 or 0.5,1,2); a comma list is swept, "
                                                "best per row.", show_default=False),
-    precision: str = typer.Option("fp32", "--precision", help="Learned-model network precision: fp32 (default; "
-                                  "reproduces earlier results), bf16, or auto (bf16 where it measured faster on this CPU: `mbrl doctor`)."),
+    precision: str = typer.Option("auto", "--precision", help="Learned-model network precision: auto (default: "
+                                  "bf16 where it measured faster on this CPU, `mbrl doctor`; rows agree with fp32 "
+                                  "within their standard errors), fp32 (reproduces a results file bit for bit), "
+                                  "or bf16."),
     compile: bool = typer.Option(False, "--compile", help="torch.compile the learned-model step (seconds of "
                                  "warm-up per worker process)."),
     device: str = typer.Option("cpu", "--device", help="Where learned models and their proposals run: cpu, "
@@ -139,29 +134,21 @@ def plan_eval(
         at_least("--workers", workers, 1)
     workers = capped_workers(workers, ray)
     at_least("--seed", seed, 0)
-    stds = _list(gaussian_std, float, "--gaussian-std")
-    for std in stds or []:
-        number("--gaussian-std", std, 0.0, low_open=True)
-    for option, value, allowed in (("--ground-truth-reward", ground_truth_reward, (None, "task", "planner")),
-                                   ("--terminated", terminated, ("keep", "drop")),
-                                   ("--proposal-mode", proposal_mode, ("sample", "mean"))):
-        if value not in allowed:
-            raise MbrlError(f"{option} must be {' or '.join(a for a in allowed if a)}, got {value!r}")
     json_path, md_path = _output_paths(out)
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
         output_file(path, force=force)
     config_dict = task_config(episode_steps, config)
-    given = parameters if parameters is not None else {name: str(default) for name, _, default, _ in SWEPT_PARAMETERS}
+    given = parameters if parameters is not None else {name: str(default) for name, _, default, *_ in SWEPT_PARAMETERS}
     sweeps = {"samples": _list(samples, int, "--samples"), "horizon": _list(horizon, int, "--horizon"),
               "temperature": _list(temperature, float, "--temperature"),
-              **{name: _list(given[name], kind, _option(name)) for name, kind, _, _ in SWEPT_PARAMETERS}}
+              **{name: _list(given[name], kind, _option(name)) for name, kind, *_ in SWEPT_PARAMETERS}}
     from .common import resolve_device
 
     plan = plan_rows(task, table=table, episodes=episodes, budget=budget, model=model, proposal=proposal,
                      planners=None if table else _list(planner, str, "--planner"),
-                     table_planners=_list(table_planners, str, "--table-planners"), gaussian_std=stds,
-                     sweeps=sweeps, reward=reward, ground_truth_reward=ground_truth_reward, terminated=terminated,
-                     proposal_mode=proposal_mode, precision=precision, compile=compile,
+                     table_planners=_list(table_planners, str, "--table-planners"),
+                     gaussian_std=_list(gaussian_std, float, "--gaussian-std"), sweeps=sweeps, reward=reward,
+                     ground_truth_reward=ground_truth_reward, precision=precision, compile=compile,
                      device=resolve_device(device), outputs=(json_path, md_path))
     from mbrl_tools.core.precision import bf16_warning
 

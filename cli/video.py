@@ -21,7 +21,8 @@ def video(
     task: str = typer.Option(..., "--task", help="Task name (see `mbrl tasks`)."),
     policy: str = typer.Option(..., "--policy", help="Behaviour policy spec: gaussian:STD, uniform, checkpoint:PATH "
                                "(samples a proposal), run:DIR|POLICY.pt (the amortized policy's mean), "
-                               "planner:smc|cem|none,model=...,proposal=...,samples=S,horizon=H."),
+                               "planner:NAME,model=...,proposal=...,samples=S,horizon=H (NAME and the keys: `mbrl collect "
+                               "--help`)."),
     out: Path = typer.Option(..., "--out", help="MP4 file to write (H.264); a sidecar F.mp4.json records "
                              "the episodes, the policy's checkpoints (sha256) and the command."),
     episodes: int = typer.Option(1, "--episodes", help="Episodes to render, one after another."),

@@ -102,8 +102,10 @@ class SampledParams(PlannerParams):
     horizon: int = param(10, "H", "Planning horizon H")
     discount: float = param(1.0, "γ", "Discount γ of the return (SMC: with a value function only)",
                             optional=True)
-    terminated: str = param("keep", help="Particles whose episode ended inside the plan: keep (reward 0 from "
-                            "the end) or drop (weight 0 while any other is left)", choices=TERMINATED,
+    terminated: str = param("keep", help="Particles whose episode ended inside the plan (an OP3 fall in the "
+                            "simulator; learned models never end): keep (they stay in the resampling pool / among "
+                            "the sequences, with reward 0 from the fall) or drop (weight 0 while any other "
+                            "particle is left)", choices=TERMINATED,
                             labels={"drop": "fallen dropped"}, optional=True)
 
     def check(self) -> None:

@@ -20,7 +20,8 @@ from mbrl_tools.planners.registry import PlannerEntry
 class ProposalOnlyConfig(PlannerParams):
     """The proposal alone: sample it (the paper's rows) or act with its mean."""
 
-    proposal_mode: str = param("sample", help="Proposal-alone rows: sample the proposal or act with its mean",
+    proposal_mode: str = param("sample", help="Proposal-alone rows: sample the proposal (the paper's rows) or act "
+                               "with its mean",
                                choices=("sample", "mean"), labels={"mean": "proposal mean"}, optional=True)
 
 

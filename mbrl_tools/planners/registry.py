@@ -6,7 +6,7 @@ know about it (does it plan through a model; is its action one of S first action
 drawn from the proposal; which parameter the MPC actor's `--planner-temperature` sets).
 The registry finds those modules itself (`entries()` imports each module of the package
 once and keeps those with a `PLANNER`), so adding a planner is one new file: the CLI's
-`--planner` lists, spec strings (`agents/builder.py`), the flat `PlannerConfig` of specs
+`--planner` lists, spec strings (`agents/policy_specs.py`), the flat `PlannerConfig` of specs
 and results rows (`config.py`), the results tables' parameter symbols and the MPC actor
 all follow. A planner module imports `params` and `base`, never `config` (the flat
 record is made from the registry). `entries()` refuses a malformed entry (a numeric

@@ -5,7 +5,7 @@
 `mbrl train-proposal`, or the amortized policy `policy.pt` of a finetune/transfer run
 (a run directory stands for its `policy.pt`).
 
-The behaviour-policy spec `run:PATH` (agents/builder.py) acts with such a policy's mean
+The behaviour-policy spec `run:PATH` (agents/policy_specs.py) acts with such a policy's mean
 (`checkpoint_policy.CheckpointPolicy` with `sample=False`).
 """
 

@@ -1,6 +1,6 @@
 """Noise behaviour policies (`gaussian:STD`, `uniform`) and the behaviour-policy interface.
 
-Specs name them (see mbrl_tools/agents/builder.py, which turns every spec into a policy).
+Specs name them (see mbrl_tools/agents/policy_specs.py, which turns every spec into a policy).
 
 A behaviour policy returns the executed action and its log-probability under the
 behaviour distribution (Retrace needs it). For the clipped Gaussian this is the Gaussian

@@ -18,7 +18,7 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.recording import episode_seeds, record_episode
 from mbrl_tools.envs.base import Environment, Task
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.agents.builder import make_policy
+from mbrl_tools.agents.policy_specs import policy_from_spec
 
 
 @dataclass(frozen=True)
@@ -56,7 +56,7 @@ def _worker_objects(job: EpisodeJob) -> tuple[Task, Environment, Any]:
     task = cached_task(job.task_name, job.task_config)
     key = _config_key(job.task_name, job.task_config) + (job.policy_spec, job.threads)
     if key not in _WORKERS:
-        _WORKERS[key] = (task.make_env(seed=0), make_policy(job.policy_spec, task, job.threads))
+        _WORKERS[key] = (task.make_env(seed=0), policy_from_spec(job.policy_spec, task, job.threads))
     return (task, *_WORKERS[key])
 
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 from typing import Any, Callable
 
-from mbrl_tools.agents.builder import validate_policy_spec
+from mbrl_tools.agents.policy_specs import policy_spec_help, validate_policy_spec
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, check_not_inputs, check_output_path, spec_parents
@@ -22,6 +22,9 @@ from mbrl_tools.data.logs import LogWriter
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
+
+
+POLICY_HELP = policy_spec_help()  # `mbrl collect --policy`: the grammar, its planners and keys from the registry
 
 
 def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,

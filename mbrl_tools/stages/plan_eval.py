@@ -25,14 +25,15 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from mbrl_tools.agents.builder import PlannerSpec, validate_policy_spec
+from mbrl_tools.agents.policy_specs import PlannerSpec, gaussian_proposal_std, validate_policy_spec
 from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget  # noqa: F401 (re-exported)
 from mbrl_tools.planners import registry
-from mbrl_tools.planners.config import FLOAT_PARAMETERS, INT_PARAMETERS, PARAMETERS, PlannerConfig, parameter_field
+from mbrl_tools.planners.config import (FLOAT_PARAMETERS, INT_PARAMETERS, PARAMETERS, STR_PARAMETERS, PlannerConfig,
+                                        parameter_field)
 from mbrl_tools.planners.config import table_parameters
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.core.validation import MAX_EPISODES
@@ -43,12 +44,13 @@ TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add others with --table-
 PLANNER_NAMES = registry.names()  # every registered planner (planners/registry.py), for the CLI's lists
 MODEL_PLANNERS = registry.names(uses_model=True)  # those that plan through a model: --table-planners, finetune
 BUDGET_PARAMETERS = ("samples", "horizon", "temperature")  # defaulted by the budget (`resolve_budget`)
-# (name, int or float, default, help) of every other numeric planner parameter: plan-eval's comma-list
-# sweep options, made from the registry (a planner's new parameter is on the command line by itself)
-SWEPT_PARAMETERS = tuple((name, int if name in INT_PARAMETERS else float, parameter_field(name).default,
-                          parameter_field(name).metadata["help"])
-                         for name in PARAMETERS if name in INT_PARAMETERS + FLOAT_PARAMETERS
-                         and name not in BUDGET_PARAMETERS)
+# (name, int, float or str, default, help, choices) of every other planner parameter: plan-eval's comma-list
+# sweep options, made from the registry (a planner's new parameter is on the command line by itself,
+# numbers first, then the text ones); the values are validated by the planner's config class alone
+SWEPT_PARAMETERS = tuple((name, kind, parameter_field(name).default, parameter_field(name).metadata["help"],
+                          parameter_field(name).metadata["choices"])
+                         for kinds, kind in ((INT_PARAMETERS, int), (FLOAT_PARAMETERS, float), (STR_PARAMETERS, str))
+                         for name in PARAMETERS if name in kinds and name not in BUDGET_PARAMETERS + ("planner",))
 
 NO_AGENT = "n/a (no agent run in lineage)"
 
@@ -104,7 +106,7 @@ def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str | Seq
     gaussians = [gaussian] if isinstance(gaussian, str) else list(gaussian)
     rows: list[Row] = []
     for props in (gaussians, [proposal]):
-        rows += sweep_rows(base.with_(planner="none"), {"proposal": props})
+        rows += sweep_rows(base.with_(planner="none"), {"proposal": props, **sweeps})  # (its own parameters only)
         for mdl in ("ground-truth", model):
             for planner in planners:
                 rows += sweep_rows(base.with_(planner=planner, model=mdl), {"proposal": props, **sweeps})
@@ -349,21 +351,35 @@ def proposal_list(text: str) -> list[str]:
 
 def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str, proposal: str,
               planners: list[str] | None, table_planners: list[str] | None, gaussian_std: list[float] | None,
-              sweeps: dict[str, list | None], reward: str, ground_truth_reward: str | None, terminated: str,
-              proposal_mode: str, precision: str, compile: bool, device: str,
-              outputs: Sequence[Path]) -> PlanEvalPlan:
+              sweeps: dict[str, list | None], reward: str, ground_truth_reward: str | None, precision: str,
+              compile: bool, device: str, outputs: Sequence[Path]) -> PlanEvalPlan:
     """The rows of a plan-eval, every check made before any episode: the budget resolved
-    (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`), the
-    episode count bounded, and the `outputs` never one of the checkpoints the rows read."""
+    (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`; `sweeps`:
+    lists of values by planner parameter, None for the budget's or the parameter's default), the
+    episode count bounded, and the `outputs` never one of the checkpoints the rows read. Every
+    value is checked by what defines it (`PlannerSpec`, the planners' config classes), each in
+    one line naming it."""
     from mbrl_tools.core.outputs import check_not_inputs
 
+    for std in gaussian_std or []:  # (outside --table the stds are unused, and still refused when bad)
+        try:
+            gaussian_proposal_std(f"gaussian:{std}")
+        except MbrlError as exc:
+            raise MbrlError(f"--gaussian-std: {exc}") from None
     sweeps = dict(sweeps)  # the caller's stays as given
+    for name, _, default, _, _ in SWEPT_PARAMETERS:
+        if sweeps.get(name) is None:
+            sweeps[name] = [default]
     resolved = resolve_budget(budget, task, table, samples=sweeps.pop("samples"), horizon=sweeps.pop("horizon"),
                               temperature=sweeps.pop("temperature"), gaussian_std=gaussian_std)
     sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"],
               "temperature": resolved["temperature"], **sweeps}
     base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=device)
-    base = base.with_(terminated=terminated, proposal_mode=proposal_mode)
+    if ground_truth_reward is not None:
+        try:
+            base.with_(reward=ground_truth_reward)
+        except MbrlError as exc:
+            raise MbrlError(f"--ground-truth-reward: {exc}") from None
     lineage = None
     if table:
         rows = table_rows(base, model, proposal, [f"gaussian:{std}" for std in resolved["gaussian_std"]], sweeps,

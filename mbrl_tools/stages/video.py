@@ -285,12 +285,12 @@ class VideoJob:
 
 
 def _render(job: VideoJob, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
-    from mbrl_tools.agents.builder import make_policy
+    from mbrl_tools.agents.policy_specs import policy_from_spec
     from mbrl_tools.runners.episode import EpisodeJob, cached_task
 
     config = dict(job.task_config)
     task = cached_task(job.task, config)
-    policy = make_policy(job.policy, task)
+    policy = policy_from_spec(job.policy, task)
     env = task.make_env(seed=0)
     frames_renderer = FrameRenderer(env, job.width, job.height, ghost=job.ghost, distance=job.distance,
                                     azimuth=job.azimuth)

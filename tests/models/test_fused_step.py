@@ -8,7 +8,7 @@ from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.models.fused_step import FusedStep, supports
 from mbrl_tools.models.learned import LearnedModel
-from mbrl_tools.agents.builder import PlannerSpec
+from mbrl_tools.agents.policy_specs import PlannerSpec
 from mbrl_tools.core.precision import resolve_precision
 from trajectories import walking_like_start
 

@@ -77,7 +77,7 @@ def test_fused_learned_model_step_gives_the_unfused_plan():
 
 
 def test_spec_strings_carry_it():
-    from mbrl_tools.agents.builder import PlannerPolicy, PlannerSpec
+    from mbrl_tools.agents.policy_specs import PlannerPolicy, PlannerSpec
     from mbrl_tools.envs.registry import make_task
 
     spec = PlannerSpec.parse("random-shooting,model=ground-truth,proposal=gaussian:0.5,samples=12,horizon=3")
@@ -117,7 +117,7 @@ def test_plan_eval_rows_and_tables_name_it(mbrl, tmp_path):
 
 
 def test_table_planners_accept_it():
-    from mbrl_tools.agents.builder import PlannerSpec
+    from mbrl_tools.agents.policy_specs import PlannerSpec
     from mbrl_tools.stages.plan_eval import MODEL_PLANNERS, table_rows
 
     assert "random-shooting" in MODEL_PLANNERS and "none" not in MODEL_PLANNERS

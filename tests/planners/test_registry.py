@@ -42,7 +42,7 @@ def test_every_planner_builds_from_its_config_and_acts_within_the_bounds(name):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_every_planner_round_trips_through_a_spec_string_and_renders_in_a_table(name):
-    from mbrl_tools.agents.builder import PlannerSpec
+    from mbrl_tools.agents.policy_specs import PlannerSpec
 
     spec = PlannerSpec.parse(name).with_(samples=12, horizon=2)
     again = PlannerSpec.parse(str(spec).partition(":")[2])

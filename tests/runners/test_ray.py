@@ -26,7 +26,7 @@ except ImportError:
         raise
     pytest.skip("Ray is not installed (pip install -e '.[ray]')", allow_module_level=True)
 
-from mbrl_tools.agents.builder import PlannerSpec
+from mbrl_tools.agents.policy_specs import PlannerSpec
 from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.runners.reaper import descendants

@@ -8,7 +8,7 @@ import pytest
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.plan_eval import sweep_rows, table_rows
-from mbrl_tools.agents.builder import PlannerSpec
+from mbrl_tools.agents.policy_specs import PlannerSpec
 
 
 def test_planner_spec_round_trip_and_errors():
@@ -134,13 +134,13 @@ def test_planner_config_refuses_non_finite_numbers():
 
 
 def test_learned_model_refuses_task_reward_that_needs_simulator_state(tmp_path):
-    from mbrl_tools.agents.builder import make_policy
+    from mbrl_tools.agents.policy_specs import policy_from_spec
     from mbrl_tools.envs.registry import make_task
 
     fake = tmp_path / "model.pt"
     fake.write_bytes(b"")  # refused before it is read
     with pytest.raises(MbrlError, match="reward=task: the task reward of ant-gttp needs simulator state"):
-        make_policy(f"planner:smc,model={fake},reward=task", make_task("ant-gttp"))
+        policy_from_spec(f"planner:smc,model={fake},reward=task", make_task("ant-gttp"))
 
 
 # -- budgets, the near-optimal row, the table's open choices ---------------------------------

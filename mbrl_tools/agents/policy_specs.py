@@ -1,4 +1,5 @@
-"""Policy and planner specs -> objects: the one place a spec string becomes a policy.
+"""Policy and planner spec strings -> objects: the one parser of spec strings, and the one
+place a spec string becomes a policy (`policy_from_spec`).
 
 Behaviour-policy specs (`mbrl collect --policy`, plan-eval rows, episode jobs):
 
@@ -90,6 +91,7 @@ class PlannerSpec:
             raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
             raise MbrlError(f"planner threads must be a non-negative integer, got {self.threads!r}")
+        gaussian_proposal_std(self.proposal)  # a Gaussian's std is checked here, a checkpoint where it is loaded
         if self.uses_model:  # the flags and a planner: spec's keys alike, before any episode
             check_plan_size(self.config.samples, self.config.horizon,
                             "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec)")
@@ -147,24 +149,32 @@ class PlannerSpec:
                 "precision": self.precision, "compile": self.compile, "device": self.device}
 
 
-def build_proposal(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
+def gaussian_proposal_std(text: str) -> float | None:
+    """The std of a `gaussian:STD` proposal (refused unless finite and positive); None for a checkpoint."""
+    if not text.startswith("gaussian:"):
+        return None
+    try:
+        std = float(text.partition(":")[2])
+    except ValueError:
+        raise MbrlError(f"proposal {text!r}: expected gaussian:STD with a number") from None
+    if not (np.isfinite(std) and std > 0):
+        raise MbrlError(f"proposal {text!r}: needs a finite positive std")
+    return std
+
+
+def proposal_from_spec(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
     """`gaussian:STD` -> a fixed zero-mean Gaussian; a path or `builtin:NAME` -> a proposal/policy checkpoint."""
     from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
-    if text.startswith("gaussian:"):
-        try:
-            std = float(text.partition(":")[2])
-        except ValueError:
-            raise MbrlError(f"proposal {text!r}: expected gaussian:STD with a number") from None
-        if not (np.isfinite(std) and std > 0):
-            raise MbrlError(f"proposal {text!r}: needs a finite positive std")
+    std = gaussian_proposal_std(text)
+    if std is not None:
         return FixedGaussianProposal(spec, std)
     from mbrl_tools.policies.bc_learner import load_proposal
 
     return load_proposal(text, spec, device)[0]
 
 
-def build_model(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
+def model_from_spec(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
                 compile: bool = False, device: str = "cpu") -> Any:
     """`ground-truth` -> the simulator; a path or `builtin:NAME` -> a learned dynamics checkpoint."""
     if text == "ground-truth":
@@ -193,11 +203,11 @@ class PlannerPolicy:
         self.task, self.spec = task, spec
         # the simulator steps on the CPU: only learned models (and their proposals) move
         self.device = torch.device("cpu" if not spec.uses_model or spec.model == "ground-truth" else spec.device)
-        self.proposal = build_proposal(spec.proposal, task.spec, str(self.device))
+        self.proposal = proposal_from_spec(spec.proposal, task.spec, str(self.device))
         self.model = None
         if spec.uses_model:
             threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
-            self.model = build_model(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
+            self.model = model_from_spec(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
                                      str(self.device))
         self.planner = make_planner(self.proposal, spec.config)
         self._plan_ms: list[float] = []
@@ -269,7 +279,7 @@ POLICY_KINDS: dict[str, PolicyFactory] = {"gaussian": _gaussian, "uniform": _uni
                                           "checkpoint": _checkpoint, "run": _run, "planner": _planner}
 
 
-def make_policy(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPolicy:
+def policy_from_spec(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPolicy:
     """The behaviour policy a spec string names, for `task`; `threads`: the worker's share of cores."""
     kind, _, args = policy_spec.partition(":")
     factory = POLICY_KINDS.get(kind)
@@ -279,6 +289,15 @@ def make_policy(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPoli
     return factory(task, args, threads)
 
 
+def policy_spec_help() -> str:
+    """The spec grammar in one paragraph, for a command's --policy help: the policy kinds, the
+    registered planners and every key of a planner spec (from the registry)."""
+    return ("Behaviour policy spec: gaussian:STD (zero-mean, clipped to the action bounds), uniform, checkpoint:PATH "
+            "(samples a proposal), run:DIR|POLICY.pt (the amortized policy's mean), or "
+            f"planner:NAME[,KEY=VALUE...] with NAME one of {', '.join(registry.names())} and KEY one of "
+            f"{', '.join(_KNOWN)} (the planner parameters as in `mbrl plan-eval --help`).")
+
+
 def validate_policy_spec(policy_spec: str, task: Task) -> None:
     """Fail early (in the parent process) on a spec that cannot be built."""
-    make_policy(policy_spec, task)
+    policy_from_spec(policy_spec, task)
