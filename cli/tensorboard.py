@@ -140,7 +140,15 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
         yield lambda callback: callback
         return
     check_logdir(logdir, resume=bool(params.get("resume")), force=bool(params.get("force")))
-    follower = MetricsFollower(Path(params["out"]) / "metrics.jsonl", logdir, bool(params.get("resume")))
+    out = params.get("out")
+    if out is None:  # finetune's default run directory
+        from types import SimpleNamespace
+
+        from mbrl_tools.stages.finetune import default_out
+
+        out = default_out(SimpleNamespace(task=params.get("task"), variant=params.get("variant"),
+                                          seed=params.get("seed")))
+    follower = MetricsFollower(Path(out) / "metrics.jsonl", logdir, bool(params.get("resume")))
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:

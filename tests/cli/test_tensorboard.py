@@ -52,10 +52,11 @@ def test_finetune_events_equal_metrics_jsonl(mbrl, tmp_path):
     assert not (tmp_path / "other").exists()
 
 
-def test_a_resumed_finetune_continues_its_events(mbrl, tmp_path):
-    run, logdir = tmp_path / "run", tmp_path / "tb"
+def test_a_resumed_finetune_continues_its_events(mbrl, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # the first run goes to finetune's default directory
+    run, logdir = tmp_path / "runs" / "walker-walk-mpo-seed3", tmp_path / "tb"
     short = [a if a != "150" else "100" for a in TINY]
-    code, _, err = mbrl("finetune", *short, "--out", run, "--tensorboard", logdir)
+    code, _, err = mbrl("finetune", *short, "--tensorboard", logdir)
     assert code == 0, err
     code, _, err = mbrl("finetune", *TINY, "--out", run, "--tensorboard", logdir, "--resume")
     assert code == 0, err
