@@ -57,6 +57,8 @@ def test_the_contents_links_resolve_and_every_docs_page_is_linked():
         else:
             assert (ROOT / link).is_file(), link
     assert DOCS and all(f"(docs/{p.name})" in README for p in DOCS)
+    images = re.findall(r"!\[[^\]]+\]\(([^)]+)\)", README)
+    assert images and all((ROOT / image).is_file() for image in images), images
     for page in DOCS:  # and each page leads back
         assert "(../README.md)" in page.read_text(), page.name
 
