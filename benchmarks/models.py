@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--reps", type=int, default=20, help="calls per timed round")
     parser.add_argument("--json", action="store_true")
     parser.add_argument("--fused", action="store_true", help="only the fused-step rows (fp32/bf16, eager/compiled) "
-                        "against the measured matmul peak (benchmarks/fused_step.py)")
+                        "against the measured matmul peak (benchmarks/fused_step_rows.py)")
     parser.add_argument("--compile", action="store_true", help="with --fused: also the torch.compile rows")
     parser.add_argument("--gttp", action="store_true", help="only the ant-gttp model-step rows: eager and "
                         "compiled (CompiledModelStep), fp32 and bf16 (benchmarks/gttp_model_rows.py)")

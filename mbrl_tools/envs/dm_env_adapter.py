@@ -4,7 +4,7 @@ The project's `Environment` already speaks dm_env's `TimeStep`s but is not a
 `dm_env.Environment`: it has no specs, and after a truncated episode it does not start the
 next one on `step`. `DmEnvAdapter` adds both, so agents written against dm_env (Acme and
 its kin) run on any task, and `dm_env.test_utils.EnvironmentTestMixin` checks it
-(tests/envs/test_adapters.py):
+(tests/envs/test_dm_env_adapter.py):
 
 * `observation_spec()`: one float64 `specs.Array` per observation group, keyed by the
   group's name, in the task spec's order; observations are fresh float64 arrays.

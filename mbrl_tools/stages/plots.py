@@ -36,7 +36,9 @@ from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.registry import default_value_bootstrap
 from mbrl_tools.core.outputs import atomic_output, require, write_sidecar
+from mbrl_tools.planners import registry
 from mbrl_tools.planners.budget import describe_budget
+from mbrl_tools.planners.config import parameter_field
 
 FIGURE_BACKGROUND = "#ececec"
 PANEL_WIDTH, PANEL_HEIGHT = 5.0, 3.6
@@ -392,11 +394,15 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
 # -- plan-eval bar chart -----------------------------------------------------------------
 
 def _row_label(row: dict[str, Any], params: bool) -> str:
-    if not params or row.get("planner") == "none":
+    """The row's label, with `params` its S, H and the temperature its planner's registry entry
+    names (SMC's τ, MPPI's λ), in the planners' table symbols."""
+    name = row.get("planner")
+    if not params or name in registry.names(uses_model=False):  # the proposal alone
         return row["label"]
-    keys = ("samples", "horizon", "temperature") if row.get("planner") == "smc" else ("samples", "horizon")
-    names = {"samples": "S", "horizon": "H", "temperature": "τ"}
-    return row["label"] + " (" + " ".join(f"{names[k]}={row[k]:g}" for k in keys if k in row) + ")"
+    temperature = registry.entry(name).temperature if name in registry.names() else None  # (older files' planners)
+    keys = ("samples", "horizon") + ((temperature,) if temperature else ())
+    return row["label"] + " (" + " ".join(f"{parameter_field(k).metadata['symbol']}={row[k]:g}"
+                                          for k in keys if k in row) + ")"
 
 
 GAUSSIAN_COLOUR, PRETRAINED_COLOUR, NEAR_OPTIMAL_COLOUR = "tab:orange", "tab:blue", "tab:green"
