@@ -1,7 +1,8 @@
 """The MPC actor of Alg. 1: per step, the planner's action with probability p_plan, else π's.
 
-`MPCActor(task, policy_hidden, seed, task_config, settings)` holds its own environment
-and its own copies of everything the learner publishes (`MPCLearner.published()`): the
+`MPCActor(task, policy_hidden, seed, task_config, settings)` is the MPO agent's `Actor`
+(`agents/mpo/actor.py`: its own environment, episode seeds, the evaluation of π's mean)
+acting with another behaviour policy, and holds its own copies of everything the learner publishes (`MPCLearner.published()`): the
 (target) policy π_θ, the dynamics model m_φ, optionally the (target) critic Q_ψ and the
 task-agnostic proposal ρ_ω with its mixture weight w. Each episode loads them first, so
 planning and acting use the latest published weights. The planner is the ordinary
@@ -56,13 +57,10 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 import torch
 
-from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
+from mbrl_tools.agents.mpo.actor import Actor
 from mbrl_tools.agents.mpo.networks import DistributionalCritic, flat_observation
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.data.episode import Episode
-from mbrl_tools.data.recording import episode_seeds, evaluation_returns, record_episode
 from mbrl_tools.envs.base import Environment, Observation
-from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.loading import build_model
 from mbrl_tools.planners import make_planner, registry
@@ -175,6 +173,7 @@ class _Behaviour:
         self.ess: list[float] = []
         self.nonfinite = 0
         self.fallbacks = 0
+        self.start = time.perf_counter()  # the episode's first step is next
 
     @torch.no_grad()
     def act(self, env: Environment, observation: Observation, rng: np.random.Generator) -> tuple[np.ndarray, float]:
@@ -210,29 +209,28 @@ class _Behaviour:
     def episode_stats(self) -> dict[str, Any]:
         n = len(self.sources)
         plans = len(self.plan_ms)
+        actor_ms = (time.perf_counter() - self.start) * 1e3 / max(n, 1)
         return {"action_sources": "".join(self.sources), "planner_share": plans / n if n else 0.0,
                 "planner_steps": plans,
                 "plan_ms": float(np.mean(self.plan_ms)) if plans else float("nan"),
                 "ess_mean": float(np.nanmean(self.ess)) if plans and np.isfinite(self.ess).any() else float("nan"),
                 "nonfinite_particles": self.nonfinite, "planner_fallbacks": self.fallbacks,
-                "proposal_weight": self.actor.proposal.weight if self.actor.proposal.proposal is not None else 0.0}
+                "proposal_weight": self.actor.proposal.weight if self.actor.proposal.proposal is not None else 0.0,
+                "actor_ms_per_step": actor_ms}
 
 
-class MPCActor:
-    """One environment; policy, model, critic and proposal copies; episodes are functions of (weights, index)."""
+class MPCActor(Actor):
+    """The MPO `Actor` (its environment, policy copy, seeds and evaluation of π's mean) whose
+    episodes act with the per-step mixture of planner and proposal, and which holds copies of
+    the model, critic and proposal the learner publishes."""
 
     def __init__(self, task: str, policy_hidden: Sequence[int], seed: int,
                  task_config: Mapping[str, Any] | None = None, settings: MPCSettings = MPCSettings()):
-        self.task_name, self.task_config = task, dict(task_config or {})
-        self.policy_hidden = tuple(int(h) for h in policy_hidden)
-        self.seed, self.settings = int(seed), settings
-        self.task = make_task(task, **self.task_config)
-        self.spec = self.task.spec
-        self.env = self.task.make_env(seed=0)
+        super().__init__(task, policy_hidden, seed, task_config)
+        self.settings = settings
         self.groups = [g.name for g in self.spec.observation_groups]
         self.layout = ObsLayout.from_spec(self.spec)
         self.low, self.high = np.asarray(self.spec.action_minimum), np.asarray(self.spec.action_maximum)
-        self.policy = GaussianPolicy.policy(self.spec, self.policy_hidden).eval()
         self.task_proposal: GaussianPolicy | None = None
         if settings.proposal_hidden is not None:
             self.task_proposal = GaussianPolicy.proposal(self.spec, settings.proposal_hidden).eval()
@@ -244,8 +242,7 @@ class MPCActor:
         self._architecture: dict[str, Any] | None = None
         self.planner = make_planner(self.proposal, settings.planner)  # SMC unless --planner names another
         self.samples_first_action = registry.entry(settings.planner.planner).samples_first_action
-        self._behaviour = _Behaviour(self)
-        self._mean = CheckpointPolicy(self.spec, self.policy, sample=False)
+        self._sampler = _Behaviour(self)  # the episodes' behaviour policy (`Actor.run_episode` acts with it)
 
     def __reduce__(self):
         return (MPCActor, (self.task_name, self.policy_hidden, self.seed, self.task_config, self.settings))
@@ -280,22 +277,8 @@ class MPCActor:
         self.proposal.weight = float(weights.get("proposal_weight", 0.0)) if self.task_proposal is not None else 0.0
 
     # ------------------------------------------------------------------ episodes
-
-    def run_episode(self, weights: Mapping[str, Any] | None, index: int) -> Episode:
-        """Episode `index` of the run: planner with probability p_plan, else the proposal."""
-        self.load_weights(weights)
-        env_seed, rng = episode_seeds(self.seed, index)
-        start = time.perf_counter()
-        episode = record_episode(self.task, self.env, self._behaviour, env_seed, rng, index)
-        episode.info["actor_ms_per_step"] = (time.perf_counter() - start) * 1e3 / max(episode.length, 1)
-        if not (np.all(np.isfinite(episode.actions)) and np.all(np.isfinite(episode.log_probs))):
-            raise MbrlError(f"episode {index}: the actor produced non-finite actions or log-probs")
-        return episode
-
-    def evaluate(self, weights: Mapping[str, Any] | None, episodes: int, seed: int) -> list[float]:
-        """Returns of the amortized policy (π's mean, no planning); episode i from seed (seed, i)."""
-        self.load_weights(weights)
-        return evaluation_returns(self.task, self.env, self._mean, episodes, seed)
+    # `run_episode(weights, index)` (planner with probability p_plan, else the proposal: `_Behaviour`)
+    # and `evaluate(weights, episodes, seed)` (π's mean, no planning) are the `Actor`'s.
 
 
 def _load(module: torch.nn.Module, state: Mapping[str, Any], what: str) -> None:
