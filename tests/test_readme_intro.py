@@ -100,3 +100,24 @@ def test_every_mbrl_command_line_names_a_real_command_and_its_options():
                     assert option in known, f"{name}: {option} is not an option of `{line}`"
             checked += 1
     assert checked >= 20
+
+
+def test_the_first_run_is_the_point_mass_against_its_known_optimum(mbrl, tmp_path):
+    """The README's minute-long first run, at one episode (its command, --out and --episodes
+    replaced), and its optimum line: the planner's return lies below the optimum."""
+    import json
+
+    from mbrl_tools.envs.point.reach import known_optimum
+
+    section = README[README.index("A first run in about a minute"):README.index("## From Python")]
+    (block,) = re.findall(r"```bash\n(.*?)```", section, re.S)
+    plan_eval, optimum = block.strip().splitlines()
+    assert "35.90" in section and f"{known_optimum().best_return:.2f}" == "35.90"
+    assert optimum.endswith('print(known_optimum().best_return)"')
+    words = shlex.split(plan_eval)[1:]
+    words[words.index("--out") + 1] = str(tmp_path / "point")
+    words[words.index("--episodes") + 1] = "1"
+    code, _, err = mbrl(*words)
+    assert code == 0, err
+    (row,) = json.loads((tmp_path / "point" / "results.json").read_text())["rows"]
+    assert 20 < row["return"]["mean"] <= known_optimum().upper_bound
