@@ -60,32 +60,31 @@ backend.
 from __future__ import annotations
 
 import datetime as _dt
-import json
 import math
 import os
 import shutil
-import sys
 import time
 from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable
 
 import numpy as np
 
 from mbrl_tools.agents.mpo.actor import Actor
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.core.artifacts import (load_checkpoint, machine_info, make_metadata, parent_record, recorded_command,
-                                       save_checkpoint, state_mismatch)
+from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint, state_mismatch
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 from mbrl_tools.data.replay import RateLimiter, Replay, retained_suffix
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.outputs import OutputLock, atomic_output, atomic_write_text, dumps_json, json_safe, writing
+from mbrl_tools.core.outputs import json_safe
 from mbrl_tools.core.precision import bf16_warning
 from mbrl_tools.envs.registry import default_planner_temperature, default_steps_per_update, default_value_bootstrap
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import cached_task
+from mbrl_tools.runs.directory import RunDirectory
+from mbrl_tools.runs.metrics import read_metrics  # noqa: F401 - the reader of a run's metrics.jsonl, for callers
 
 RUN_KIND = "run"
 AGENT_KIND = "agent"
@@ -286,40 +285,6 @@ def validate(config: FinetuneConfig) -> None:
     validate_mpc_options(config, variant)
 
 
-def write_json_atomic(path: Path, data: Any) -> None:
-    """`data` as JSON (non-finite numbers as null) written atomically (`core.outputs`)."""
-    atomic_write_text(path, dumps_json(data) + "\n")
-
-
-class MetricsLog:
-    """Appends JSON lines, flushed one by one, and counts them (the count goes into checkpoints)."""
-
-    def __init__(self, path: Path, keep_lines: int | None = None):
-        self.path = path
-        if keep_lines is None:
-            with writing(self.path):
-                self.path.write_text("")
-            self.lines = 0
-        else:  # resume: drop what was written after the checkpoint (possibly half a line)
-            with open(self.path, "rb") as f:
-                kept = f.read().split(b"\n")[:keep_lines]
-            if len(kept) < keep_lines:
-                raise MbrlError(f"{path}: has {len(kept)} lines, the checkpoint counted {keep_lines}")
-            with atomic_output(path) as tmp:
-                tmp.write_bytes(b"".join(line + b"\n" for line in kept))
-            self.lines = keep_lines
-        self._file = open(self.path, "a")
-
-    def write(self, record: dict[str, Any]) -> None:
-        with writing(self.path):  # a full disk: one line (a half line is dropped on --resume)
-            self._file.write(dumps_json(record, indent=None) + "\n")
-            self._file.flush()
-        self.lines += 1
-
-    def close(self) -> None:
-        self._file.close()
-
-
 def load_start_policy(path: str | os.PathLike, spec: TaskSpec,
                       hidden: tuple[int, ...] | None) -> tuple[dict[str, Any], tuple[int, ...], dict[str, Any]]:
     """(weights, hidden sizes, parent record) of a --policy checkpoint that fits `spec`."""
@@ -365,15 +330,6 @@ class RunResult:
     seconds: float
 
 
-def _recorded_option(out: Path, key: str) -> Any:
-    """The value `key` has in `out`'s run.json config, or None (no run yet, unreadable, or a
-    run from before the option existed; the resume check reports a broken run.json)."""
-    try:
-        return json.loads((out / "run.json").read_text())["config"].get(key)
-    except (OSError, ValueError, KeyError, TypeError, AttributeError):
-        return None
-
-
 class FinetuneRun:
     """One run directory: setup (fresh or resumed), the loop, checkpoints."""
 
@@ -400,8 +356,10 @@ class FinetuneRun:
         if config.policy is not None:
             start_weights, policy_hidden, parent = load_start_policy(config.policy, self.spec, config.policy_hidden)
             parents.append(parent)
+        self.run_dir = RunDirectory(self.out, FILES, RUN_EXTRAS, self.prepared, checkpoint="agent.pt",
+                                    log="episodes.h5", checkpoint_kind=AGENT_KIND)
         if resume and config.value_bootstrap is None:  # not given: the run's own (its default may have changed)
-            config = replace(config, value_bootstrap=_recorded_option(self.out, "value_bootstrap"))
+            config = replace(config, value_bootstrap=self.run_dir.recorded_option("value_bootstrap"))
         self.config = config.resolved(policy_hidden)
         self.mpc = None
         if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (agents/mpc/parts)
@@ -415,7 +373,8 @@ class FinetuneRun:
         paths["proposal.pt"] = self.out / "proposal.pt"
         paths["model.pt"] = self.out / "model.pt"
         self.paths = paths
-        blob = self._check_out(resume, force)
+        blob = self.run_dir.check(resume, force, self.config.task, self.config.variant, self.config.to_json(),
+                                  FinetuneConfig.RESUMABLE)
         # MPC actors plan on the CPU whatever the learner's --device: their bf16 is the CPU's
         device = "cpu" if self.mpc is not None else self.config.device
         if warning := bf16_warning(self.config.precision, device):
@@ -467,92 +426,6 @@ class FinetuneRun:
                              config=self.config.to_json(), mpo_config=self.config.mpo_config().to_json(),
                              p_plan=self.config.p_plan, files=list(FILES), **self.extra_metadata)
 
-    def _check_out(self, resume: bool, force: bool = False) -> dict[str, Any] | None:
-        """The checkpoint to resume from (None: a fresh run), after checking it fits.
-
-        Never deletes a run's data unasked: a --resume whose agent.pt is missing is started
-        again in place only when no episode was logged yet (killed before its first checkpoint);
-        with episodes, or an unreadable agent.pt, it is refused and --force is the way to start over."""
-        if resume and force:
-            raise MbrlError("--resume and --force exclude each other: --resume continues the run in --out, "
-                            "--force deletes it and starts over")
-        if not resume:
-            if self.out.exists() and not (self.out.is_dir() and self.prepared
-                                          and {p.name for p in self.out.iterdir()} <= set(self.prepared)):
-                if not force:
-                    raise MbrlError(f"{self.out} exists; pass --resume to continue it, --force to delete it and "
-                                    "start over, or choose another --out")
-                self._run_entries()  # refuses, now, a directory that is not only a run
-            return None
-        run_json = self.paths["run.json"]
-        if not run_json.exists():
-            raise MbrlError(f"{self.out}: nothing to resume (no run.json)")
-        try:
-            old = json.loads(run_json.read_text())
-        except (OSError, ValueError) as exc:
-            raise MbrlError(f"{run_json}: unreadable ({exc})") from None
-        if old.get("task") != self.config.task:
-            raise MbrlError(f"{self.out}: cannot resume, it is a run of task {old.get('task')!r}, not {self.config.task!r}")
-        if old.get("variant") != self.config.variant:
-            raise MbrlError(f"{self.out}: cannot resume, it is a run of variant {old.get('variant')!r}, "
-                            f"not {self.config.variant!r}")
-        new = self.config.to_json()
-        for key, value in new.items():
-            if key in FinetuneConfig.RESUMABLE or key not in old["config"]:  # (runs from before a key existed)
-                continue
-            if old["config"].get(key) != value:
-                raise MbrlError(f"{self.out}: cannot resume with {key}={value!r}; the run used "
-                                f"{old['config'].get(key)!r}")
-        agent = self.paths["agent.pt"]
-        if not os.path.lexists(agent):
-            logged = self._logged_episodes()
-            if logged == "0 episodes":
-                return {}  # killed before its first checkpoint: start it again in place
-            raise MbrlError(f"{self.out}: cannot resume, agent.pt is missing but episodes.h5 holds {logged} "
-                            f"(also there: {self._contents()}); starting over would delete them: restore "
-                            "agent.pt, or pass --force instead of --resume to delete the run and start over")
-        try:
-            return load_checkpoint(agent, AGENT_KIND)
-        except MbrlError as exc:  # unreadable, damaged, a broken link: the run's state is not there
-            reason = str(exc) if agent.exists() else f"{agent}: a broken symlink (or a symlink loop)"
-            raise MbrlError(f"{reason}; {self.out} cannot be resumed without it (also there: {self._contents()}): "
-                            "restore agent.pt, or pass --force instead of --resume to delete the run and start "
-                            "over") from None
-
-    def _logged_episodes(self) -> str:
-        """How many complete episodes episodes.h5 holds, in words ("0 episodes" also when absent)."""
-        path = self.paths["episodes.h5"]
-        if not os.path.lexists(path):
-            return "0 episodes"
-        try:
-            return f"{len(LogFile(path))} episodes"
-        except Exception:  # noqa: BLE001 - a log cut short or damaged: still not ours to delete
-            return f"an unreadable log ({path.stat().st_size if path.exists() else 0} bytes)"
-
-    def _contents(self) -> str:
-        return ", ".join(sorted(p.name for p in self.out.iterdir())) if self.out.is_dir() else "nothing"
-
-    def _run_entries(self) -> list[Path]:
-        """What --force deletes in an existing `out` (FILES, RUN_EXTRAS, temporaries); refuses a
-        directory that holds anything else (it is not only a run)."""
-        if not self.out.is_dir():
-            raise MbrlError(f"--out {self.out} is a file, not a run directory; --force deletes only runs")
-        known = set(FILES) | set(RUN_EXTRAS) | set(self.prepared)
-        entries = list(self.out.iterdir())
-        foreign = sorted(p.name for p in entries if p.name not in known and not p.name.endswith(".tmp"))
-        if foreign:
-            raise MbrlError(f"{self.out}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes only "
-                            "a run's own files: remove the directory yourself or choose another --out")
-        return [p for p in entries if p.name not in self.prepared]
-
-    def _delete_run(self) -> None:
-        """--force: delete the old run, once every check has passed (the fresh start's first write)."""
-        for p in self._run_entries():
-            if p.is_dir() and not p.is_symlink():
-                shutil.rmtree(p)
-            else:
-                p.unlink()
-
     def _load_start_weights(self, weights: dict[str, Any]) -> None:
         """Start policy (online and target) from a checkpoint's weights."""
         for name in ("policy", "target_policy"):
@@ -574,14 +447,10 @@ class FinetuneRun:
                              policy=f"mpo-actor:{variant}", finetune_run=str(self.out), **self.extra_metadata)
 
     def _start_fresh(self) -> None:
-        if self.force and self.out.is_dir():
-            self._delete_run()
-        self.out.mkdir(parents=True, exist_ok=True)
-        for name in ("episodes.h5", "agent.pt", "policy.pt", "proposal.pt"):
-            self.paths[name].unlink(missing_ok=True)  # only when restarting a run killed before its first checkpoint
-        write_json_atomic(self.paths["run.json"], {**self._run_metadata(), "resumes": []})
+        # stale files: only when restarting a run killed before its first checkpoint
+        self.metrics = self.run_dir.start(self._run_metadata(), self.force,
+                                          stale=("episodes.h5", "agent.pt", "policy.pt", "proposal.pt"))
         self.writer = LogWriter(self.paths["episodes.h5"], self._log_metadata())
-        self.metrics = MetricsLog(self.paths["metrics.jsonl"])
         self._maybe_eval()
         self._checkpoint()
 
@@ -617,13 +486,8 @@ class FinetuneRun:
         keep = retained_suffix(self.episode_lengths, self.config.replay_size)
         self.replay.fill(self._observed(log.episode(position[i]))
                          for i in self.episode_order[len(self.episode_order) - keep:])
-        self.metrics = MetricsLog(self.paths["metrics.jsonl"], keep_lines=int(state["metrics_lines"]))
-        run = json.loads(self.paths["run.json"].read_text())
-        run.setdefault("resumes", []).append({"env_steps": self.env_steps, "learner_steps": self.learner.steps,
-                                              "command": recorded_command(),
-                                              "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-                                              "machine": machine_info(), "config": self.config.to_json()})
-        write_json_atomic(self.paths["run.json"], run)
+        self.metrics = self.run_dir.resumed(int(state["metrics_lines"]), {
+            "env_steps": self.env_steps, "learner_steps": self.learner.steps, "config": self.config.to_json()})
 
     def _observed(self, episode: Episode) -> Episode:
         if hasattr(self.learner, "observe_episode"):
@@ -893,13 +757,5 @@ def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resum
     out = Path(out) if out is not None else default_out(config)
     if locked:
         return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
-    with OutputLock(out):
+    with RunDirectory(out, FILES).lock():
         return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
-
-
-def read_metrics(path: str | os.PathLike) -> Iterator[dict[str, Any]]:
-    """The records of a metrics.jsonl."""
-    with open(path) as f:
-        for line in f:
-            if line.strip():
-                yield json.loads(line)

@@ -39,6 +39,7 @@ from mbrl_tools.core.outputs import atomic_output, require, write_sidecar
 from mbrl_tools.planners import registry
 from mbrl_tools.planners.budget import describe_budget
 from mbrl_tools.planners.config import parameter_field
+from mbrl_tools.runs.metrics import read_metrics
 
 FIGURE_BACKGROUND = "#ececec"
 PANEL_WIDTH, PANEL_HEIGHT = 5.0, 3.6
@@ -105,16 +106,7 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
     except json.JSONDecodeError as exc:
         raise MbrlError(f"{run_json}: not valid JSON ({exc.msg})") from None
     actor, policy, spread, reached, nonfinite = [], [], [], [], 0
-    lines = metrics.read_text().splitlines()
-    for number, line in enumerate(lines, 1):
-        if not line.strip():
-            continue
-        try:
-            record = json.loads(line)
-        except json.JSONDecodeError:
-            if number == len(lines):  # a run still writing may leave half a last line
-                break
-            raise MbrlError(f"{metrics}:{number}: not a JSON object") from None
+    for record in read_metrics(metrics):  # a run still writing may leave half a last line: skipped
         kind = record.get("kind")
         try:
             if kind == "episode":
@@ -131,7 +123,8 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             else:
                 continue
         except (KeyError, TypeError, ValueError) as exc:
-            raise MbrlError(f"{metrics}:{number}: {kind} record without a numeric {exc}") from None
+            raise MbrlError(f"{metrics}: {kind} record at env step {record.get('env_steps')} without a numeric "
+                            f"{exc}") from None
         if max_env_steps is not None and point[0] > max_env_steps:
             continue
         if all(math.isfinite(v) for v in point):
@@ -524,18 +517,7 @@ MODEL_ERROR_HORIZONS = (1, 5, 10)
 
 def model_records(path: Path) -> list[dict[str, Any]]:
     """The "model" records of a run's metrics.jsonl (a half-written last line is skipped)."""
-    records = []
-    lines = (path / "metrics.jsonl").read_text().splitlines()
-    for number, line in enumerate(lines, 1):
-        try:
-            record = json.loads(line) if line.strip() else {}
-        except json.JSONDecodeError:
-            if number == len(lines):
-                break
-            raise MbrlError(f"{path / 'metrics.jsonl'}:{number}: not a JSON object") from None
-        if record.get("kind") == "model":
-            records.append(record)
-    return records
+    return list(read_metrics(path / "metrics.jsonl", kind="model"))
 
 
 def run_model_error_curves(run_dirs: Sequence[str | Path], out: str | Path, *, title: str | None = None,

@@ -80,6 +80,7 @@ from mbrl_tools.core.artifacts import recorded_command
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.runners.episode import cached_task
+from mbrl_tools.runs.metrics import read_metrics
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, write_table
 from mbrl_tools.stages.transfer import Sources, check_sources, resolve_sources
 
@@ -339,12 +340,8 @@ def run_progress(out: Path) -> tuple[int | None, int | None]:
     reached = None
     metrics = out / "metrics.jsonl"
     if metrics.is_file():
-        for line in metrics.read_text(errors="replace").splitlines():
-            try:
-                record = json.loads(line)
-            except ValueError:  # a killed writer's half line
-                continue
-            if isinstance(record, dict) and record.get("kind") == "eval" and record.get("env_steps") is not None:
+        for record in read_metrics(metrics, kind="eval"):  # a killed writer's half last line is skipped
+            if record.get("env_steps") is not None:
                 reached = max(reached or 0, int(record["env_steps"]))
     return reached, (int(target) if target is not None else None)
 

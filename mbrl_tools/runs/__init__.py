@@ -1,0 +1,1 @@
+"""A run directory (`finetune`, `transfer`): its files, lock, fresh start and resume, and metrics.jsonl."""
