@@ -70,7 +70,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mbrl_tools.agents.mpo.actor import Actor
+from mbrl_tools.agents.learner import Learner
+from mbrl_tools.agents.mpo.parts import MPOParts
 from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint, state_mismatch
 from mbrl_tools.data.episode import Episode
@@ -305,13 +306,7 @@ def load_start_policy(path: str | os.PathLike, spec: TaskSpec,
     return blob["state"]["policy"], trained_hidden, parent_record(path, POLICY_KIND)
 
 
-def _default_learner(spec: TaskSpec, config: MPOConfig, device: str, precision: str) -> Any:
-    from mbrl_tools.agents.mpo.learner import MPOLearner
-
-    return MPOLearner(spec, config, device=device, precision=precision)
-
-
-LearnerFactory = Callable[[TaskSpec, MPOConfig, str, str], Any]
+LearnerFactory = Callable[[TaskSpec, MPOConfig, str, str], Learner]
 Callback = Callable[[str, dict[str, Any]], None]
 
 
@@ -361,12 +356,14 @@ class FinetuneRun:
         if resume and config.value_bootstrap is None:  # not given: the run's own (its default may have changed)
             config = replace(config, value_bootstrap=self.run_dir.recorded_option("value_bootstrap"))
         self.config = config.resolved(policy_hidden)
-        self.mpc = None
-        if VARIANTS[self.config.variant].mpc:  # the model, planner and proposal parts (agents/mpc/parts)
+        variant = VARIANTS[self.config.variant]
+        if variant.mpc:  # the model, planner and proposal parts (agents/mpc/parts)
             from mbrl_tools.agents.mpc.parts import MPCParts
 
-            self.mpc = MPCParts(self.config, self.spec)
-            parents = parents + self.mpc.parents
+            self.parts: MPOParts | Any = MPCParts(self.config, self.spec)
+        else:
+            self.parts = MPOParts(self.config, self.spec)
+        parents = parents + self.parts.parents
         self.parents = parents
         mpo_config = self.config.mpo_config()  # validated by MPOConfig
         paths = {name: self.out / name for name in FILES}
@@ -376,21 +373,19 @@ class FinetuneRun:
         blob = self.run_dir.check(resume, force, self.config.task, self.config.variant, self.config.to_json(),
                                   FinetuneConfig.RESUMABLE)
         # MPC actors plan on the CPU whatever the learner's --device: their bf16 is the CPU's
-        device = "cpu" if self.mpc is not None else self.config.device
+        device = "cpu" if variant.mpc else self.config.device
         if warning := bf16_warning(self.config.precision, device):
             self.callback("warning", {"message": warning})  # after the option and --out checks
-        factory = learner_factory or (self.mpc.learner_factory() if self.mpc is not None else _default_learner)
-        self.learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
-        if self.config.compile and hasattr(self.learner, "enable_compile"):
+        factory = learner_factory or self.parts.learner_factory()
+        self.learner: Learner = factory(self.spec, mpo_config, self.config.device, self.config.precision)
+        if self.config.compile:
             self.learner.enable_compile()
         if start_weights is not None and not blob:  # fresh (or restarted before its first checkpoint)
             self._load_start_weights(start_weights)
         self.limiter = RateLimiter(self.config.steps_per_update, self.config.min_replay,
                                    slack=self.config.steps_per_update)
         self.replay = Replay(self.config.replay_size, self.config.sequence_length, seed=self.config.seed)
-        self.actor = (self.mpc.actor() if self.mpc is not None else
-                      Actor(self.config.task, self.config.policy_hidden, self.config.seed,
-                            self.config.full_task_config()))
+        self.actor = self.parts.actor()
         self.next_model_eval = 0
         # counters (all in the checkpoint)
         self.env_steps = 0
@@ -428,14 +423,12 @@ class FinetuneRun:
 
     def _load_start_weights(self, weights: dict[str, Any]) -> None:
         """Start policy (online and target) from a checkpoint's weights."""
-        for name in ("policy", "target_policy"):
-            module = getattr(self.learner, name, None)
-            if module is not None:
-                problem = state_mismatch(module.state_dict(), weights, "state/policy")
-                if problem is not None:
-                    raise MbrlError(f"{self.config.policy}: its policy weights do not fit the run's policy network "
-                                    f"({problem}); is it a damaged or hand-edited checkpoint?")
-                module.load_state_dict({k: v.to(next(module.parameters()).device) for k, v in weights.items()})
+        for module in (self.learner.policy, self.learner.target_policy):
+            problem = state_mismatch(module.state_dict(), weights, "state/policy")
+            if problem is not None:
+                raise MbrlError(f"{self.config.policy}: its policy weights do not fit the run's policy network "
+                                f"({problem}); is it a damaged or hand-edited checkpoint?")
+            module.load_state_dict({k: v.to(next(module.parameters()).device) for k, v in weights.items()})
 
     def _log_metadata(self) -> dict[str, Any]:
         # a transfer run: its lineage (`transfer`) and the variant it stands for (MPO+BC runs as
@@ -490,8 +483,7 @@ class FinetuneRun:
             "env_steps": self.env_steps, "learner_steps": self.learner.steps, "config": self.config.to_json()})
 
     def _observed(self, episode: Episode) -> Episode:
-        if hasattr(self.learner, "observe_episode"):
-            self.learner.observe_episode(episode)
+        self.learner.observe_episode(episode)
         return episode
 
     # ------------------------------------------------------------------ pieces of the loop
@@ -502,27 +494,25 @@ class FinetuneRun:
     def weights(self) -> Any:
         """The published actor weights, recomputed only when the learner moved."""
         if self._weights_cache is None or self._weights_cache[0] != self.learner.steps:
-            publish = getattr(self.learner, "published", self.learner.actor_weights)  # MPC: model, critic, ...
-            self._weights_cache = (self.learner.steps, publish())
+            self._weights_cache = (self.learner.steps, self.learner.published())  # MPC: model, critic, ...
         return self._weights_cache[1]
 
     def _finish_episode(self, episode: Episode, weights_version: int, actor: int = 0) -> None:
         episode.info = {**episode.info, "weights_version": weights_version,
                         **({"actor": actor} if self.config.actors > 1 else {})}
         self.writer.write(episode)
-        if self.mpc is not None and self.learner.steps >= self.next_model_eval:
+        if self.learner.dynamics() is not None and self.learner.steps >= self.next_model_eval:
             from mbrl_tools.agents.mpc.parts import model_record
 
             record = model_record(self.learner, episode, self.env_steps + episode.length,
-                                  fixed=self.mpc.fixed_episodes)
+                                  fixed=self.parts.fixed_episodes)
             if record is not None:  # measured before the episode enters the replay: held out
                 k = self.config.model_eval_every
                 self.next_model_eval = (self.learner.steps // k + 1) * k
                 self.metrics.write({**record, "wall_time": self.wall_time()})
                 self.callback("model", record)
         self.replay.add(episode)
-        if hasattr(self.learner, "observe_episode"):  # MPC on GTTP: poses for the kinematics model
-            self.learner.observe_episode(episode)
+        self.learner.observe_episode(episode)  # MPC on GTTP: poses for the kinematics model
         self.env_steps += episode.length
         self.episodes += 1
         self.episode_order.append(episode.index)
@@ -605,7 +595,7 @@ class FinetuneRun:
                                         "eval_return_mean": (self.last_eval or {}).get("return_mean")})
         weights = {k: v.detach().to("cpu").float().clone() for k, v in self.learner.actor_weights().items()}
         save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
-        if self.mpc is not None and self.config.train_proposal:
+        if self.config.train_proposal and self.learner.proposal_weights() is not None:
             from mbrl_tools.agents.mpc.parts import export_proposal
 
             meta = self._metadata(POLICY_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
@@ -614,9 +604,8 @@ class FinetuneRun:
                                             "env_steps": self.env_steps, "learner_steps": self.learner.steps,
                                             "weights": "the task-agnostic proposal (BC on executed actions)"})
             export_proposal(self.paths["proposal.pt"], self.learner, meta)
-        models = getattr(self.learner, "models", None)
-        if (self.mpc is not None and self.config.p_plan and self.learner.steps > 0
-                and getattr(models, "model", None) is not None):
+        models = self.learner.dynamics()
+        if self.config.p_plan and self.learner.steps > 0 and models is not None and models.model is not None:
             self._export_model()  # not at step 0 (a transfer's loss scales are refit on the first batch)
 
     def _maybe_snapshot(self) -> None:
@@ -642,7 +631,7 @@ class FinetuneRun:
         from mbrl_tools.models.loading import KIND as MODEL_KIND
         from mbrl_tools.models.normalizer import Normalizer
 
-        models = self.learner.models
+        models = self.learner.dynamics()
         state = {k: v.detach().to("cpu", copy=True) for k, v in models.model.state_dict().items()}
         state["loss_std"] = models.loss_std().detach().to("cpu", copy=True)  # a frozen transfer's refit scales
         normalizer = Normalizer(**{f.name: state[f.name].numpy() for f in fields(Normalizer)}).to_json()

@@ -37,7 +37,8 @@ PROPOSAL_LR = 1e-4
 
 
 class MPCLearner:
-    """MPO(+BC) + model (+ task-agnostic proposal) learner; see the module docstring."""
+    """MPO(+BC) + model (+ task-agnostic proposal) learner (an `agents.learner.Learner`); see the
+    module docstring."""
 
     def __init__(self, spec: TaskSpec, config: MPOConfig, device: str | torch.device = "cpu",
                  precision: str = "fp32", model_hidden: Sequence[int] = (256, 256),
@@ -72,7 +73,7 @@ class MPCLearner:
         self.mpo.enable_compile()
         self.models.enable_compile()
 
-    # the MPOLearner surface the stage uses
+    # the Learner surface (agents/learner.py), the MPO parts from the MPO learner
     @property
     def steps(self) -> int:
         return self.mpo.steps
@@ -87,6 +88,10 @@ class MPCLearner:
 
     def actor_weights(self) -> dict[str, torch.Tensor]:
         return self.mpo.actor_weights()
+
+    def dynamics(self) -> ModelLearner:
+        """The model learner (its `model` is None until the model exists)."""
+        return self.models
 
     def observe_episode(self, episode: Any) -> None:
         """Every episode that enters the replay (GTTP: its exact poses train the kinematics model)."""

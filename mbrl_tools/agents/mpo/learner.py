@@ -53,7 +53,7 @@ PRECISIONS = ("fp32", "bf16")
 
 
 class MPOLearner:
-    """MPO(+BC) learner; see the module docstring for what one `step` does."""
+    """MPO(+BC) learner (an `agents.learner.Learner`); see the module docstring for what one `step` does."""
 
     def __init__(self, spec: TaskSpec, config: MPOConfig, device: str | torch.device = "cpu",
                  precision: str = "fp32"):
@@ -263,6 +263,21 @@ class MPOLearner:
     def actor_weights(self) -> dict[str, torch.Tensor]:
         """The TARGET policy's weights (CPU copies): what actors load into their GaussianPolicy."""
         return {k: v.detach().to("cpu", copy=True) for k, v in self.target_policy.state_dict().items()}
+
+    def published(self) -> dict[str, torch.Tensor]:
+        """What MPO actors load: `actor_weights()`."""
+        return self.actor_weights()
+
+    def observe_episode(self, episode: Any) -> None:
+        """MPO learns from replay batches only."""
+
+    def dynamics(self) -> None:
+        """MPO learns no model."""
+        return None
+
+    def proposal_weights(self) -> None:
+        """MPO trains no task-agnostic proposal."""
+        return None
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume bit-for-bit (copies, safe to keep while training goes on)."""
