@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from dataclasses import fields
 from pathlib import Path
 from typing import Any, Callable, Optional
 
@@ -17,6 +18,8 @@ from mbrl_tools.stages.plan_eval import MODEL_PLANNERS
 
 _D = FinetuneConfig(task="")
 _M = MPOConfig()
+_RESUMABLE = ", ".join(f"--{n.replace('_', '-')}" for n in FinetuneConfig.RESUMABLE[:-1]) + \
+    f" and --{FinetuneConfig.RESUMABLE[-1].replace('_', '-')}"
 
 
 def _hidden(text: Optional[str], option: str) -> Optional[tuple[int, ...]]:
@@ -50,6 +53,22 @@ def check_learner_sizes(o: dict) -> None:
                         f"learner batch: at most {MAX_BATCH_STEPS:,} (2^20; the paper's is 256 x 10)")
 
 
+# How an option's value becomes its FinetuneConfig field (the field of the same name, or
+# OPTION_OF's); every other option passes through unchanged. `tests/cli/test_finetune_options.py`
+# checks that each option of `finetune_command` is one field and each field one option.
+OPTION_OF = {"task_config": "config"}  # field -> option
+COMMAND_ONLY = ("out", "resume", "force")  # options of the command, not of the run
+_path = lambda value: None if value is None else str(value)  # noqa: E731
+_CONVERT: dict[str, Callable[[Any], Any]] = {
+    "task_config": lambda items: dict(task_config(None, items)),
+    "critic_hidden": lambda text: _hidden(text, "--critic-hidden"),
+    "policy_hidden": lambda text: _hidden(text, "--policy-hidden"),
+    "model_hidden": lambda text: _hidden(text, "--model-hidden"),
+    "mpo": lambda items: _mpo_options(items),
+    "policy": _path, "model": _path, "model_eval_data": _path, "proposal": _path,
+}
+
+
 def config_from_options(o: dict) -> FinetuneConfig:
     """The FinetuneConfig of `finetune_command`'s options (by name; `mbrl transfer` reuses it)."""
     o = dict(o)
@@ -64,27 +83,13 @@ def config_from_options(o: dict) -> FinetuneConfig:
         o["precision"] = resolve_precision("auto", o["device"])
         if str(o["variant"]).startswith("mpc") and resolve_precision("auto", "cpu") == "fp32":
             o["precision"] = "fp32"  # MPC actors plan on the CPU, which would emulate bf16
-    return FinetuneConfig(
-        task=o["task"], variant=o["variant"], steps=o["steps"], seed=o["seed"], episode_steps=o["episode_steps"],
-        task_config={k: v for k, v in task_config(None, o["config"]).items()}, epsilon=o["epsilon"],
-        epsilon_mean=o["epsilon_mean"], epsilon_std=o["epsilon_std"], bc_weight=o["bc_weight"], batch_size=o["batch_size"],
-        sequence_length=o["sequence_length"], steps_per_update=o["steps_per_update"], replay_size=o["replay_size"],
-        min_replay=o["min_replay"], eval_every=o["eval_every"], eval_episodes=o["eval_episodes"],
-        snapshot_every=o["snapshot_every"], metrics_every=o["metrics_every"],
-        checkpoint_every=o["checkpoint_every"],
-        precision=o["precision"], critic_hidden=_hidden(o["critic_hidden"], "--critic-hidden"),
-        policy_hidden=_hidden(o["policy_hidden"], "--policy-hidden"), actors=o["actors"],
-        policy=str(o["policy"]) if o["policy"] is not None else None, device=o["device"],
-        compile=o["compile"], mpo=_mpo_options(o["mpo"]), ray=o["ray"], actor_cpus=o["actor_cpus"],
-        p_plan=o["p_plan"], planner=o.get("planner", "smc"), planner_samples=o["planner_samples"],
-        planner_horizon=o["planner_horizon"],
-        planner_temperature=o["planner_temperature"], value_bootstrap=o["value_bootstrap"],
-        model=str(o["model"]) if o["model"] is not None else None, freeze_model=o["freeze_model"],
-        model_hidden=_hidden(o["model_hidden"], "--model-hidden"), model_eval_every=o["model_eval_every"],
-        model_eval_data=str(o["model_eval_data"]) if o.get("model_eval_data") is not None else None,
-        model_lr=o["model_lr"],
-        train_proposal=o["train_proposal"], proposal=str(o["proposal"]) if o["proposal"] is not None else None,
-        proposal_weight=o["proposal_weight"])
+    values = {}
+    for f in fields(FinetuneConfig):
+        option = OPTION_OF.get(f.name, f.name)
+        if option in o:  # (`mbrl transfer` passes only what it has; the rest keep the config's defaults)
+            convert = _CONVERT.get(f.name)
+            values[f.name] = convert(o[option]) if convert is not None else o[option]
+    return FinetuneConfig(**values)
 
 
 def finetune_command(
@@ -101,8 +106,8 @@ def finetune_command(
                              "sampling, episode i's start and action noise (derived from (seed, i))."),
     resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (an "
                                 "episode boundary), bit-for-bit for one actor: what was written after it is "
-                                "dropped and runs again. Same task, variant and options; only --steps, --actors, "
-                                "--device, --compile, --ray, --actor-cpus and --checkpoint-every may change."),
+                                "dropped and runs again. Same task, variant and options; only "
+                                f"{_RESUMABLE} may change."),
     force: bool = typer.Option(False, "--force", help="Start over: delete the run in --out (only a run's own "
                                "files; anything else there is refused) and run it fresh. Not with --resume."),
     epsilon: float = typer.Option(_M.epsilon, "--epsilon", help="MPO E-step KL bound ε (paper sweeps 0.1, 0.5)."),
@@ -139,11 +144,12 @@ def finetune_command(
                                            "change on --resume."),
     episode_steps: Optional[int] = typer.Option(None, "--episode-steps", help=EPISODE_STEPS_HELP),
     config: Optional[list[str]] = typer.Option(None, "--config", help=CONFIG_HELP),
-    precision: str = typer.Option(_D.precision, "--precision", help="fp32, bf16 (critic forwards under "
-                                  "bfloat16 autocast, and the MPC actor's model rollouts in the fused bf16 step; "
-                                  "losses, optimisers and integration stay fp32), or auto (bf16 where the CPU has "
-                                  "AMX-BF16 or the GPU bf16, else fp32; run.json records which). bf16 on a CPU "
-                                  "without native bf16 is emulated, tens of times slower, and warned about."),
+    precision: str = typer.Option("auto", "--precision", help="auto (default: bf16 where it measured faster "
+                                  "on this machine, `mbrl doctor` shows the measurement; run.json records the pick), "
+                                  "fp32 (reproduces a run bit for bit), or bf16 (critic forwards under bfloat16 "
+                                  "autocast, and the MPC actor's model rollouts in the fused bf16 step; losses, "
+                                  "optimisers and integration stay fp32). bf16 on a CPU without native bf16 is "
+                                  "emulated, tens of times slower, and warned about."),
     critic_hidden: str = typer.Option(",".join(map(str, _M.critic_hidden)), "--critic-hidden",
                                       help="Critic MLP layer sizes, comma-separated (paper: 512,512,256)."),
     policy_hidden: Optional[str] = typer.Option(None, "--policy-hidden", help="Policy MLP layer sizes (default "

@@ -1,6 +1,6 @@
 """`mbrl transfer`: a finetune run on a target task started from another run's artifacts (paper 5.3).
 
-A thin stage over `stages/finetune.py` (no second agent loop). It resolves the sources,
+A thin stage over `stages/finetune/` (no second agent loop). It resolves the sources,
 checks they fit the target, and runs finetune with:
 
   model transfer     the source's dynamics model, `--frozen` (never updated) or

@@ -488,7 +488,7 @@ def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
     import types
     from dataclasses import replace
 
-    from mbrl_tools.stages import finetune as stage
+    from mbrl_tools.stages.finetune import loop as stage  # the loop reads the clock
 
     clock = _Clock()
     monkeypatch.setattr(stage, "time", types.SimpleNamespace(perf_counter=clock.perf_counter))
