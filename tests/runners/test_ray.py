@@ -39,7 +39,8 @@ TINY = dict(task="walker-walk", variant="mpo", episode_steps=50, critic_hidden=(
             batch_size=16, sequence_length=5, min_replay=100, eval_every=100, eval_episodes=2, metrics_every=5, seed=3)
 TINY_ARGS = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
              "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-             "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3"]
+             "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
+             "--precision", "fp32"]  # TINY's precision (the CLI's default is auto)
 ARRAYS = ("actions", "rewards", "discounts", "log_probs", "physics_states", "task_states")
 
 
