@@ -26,7 +26,15 @@ COLLECT = ["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--ep
 def _start(tmp_path, *args):
     return subprocess.Popen([sys.executable, "-m", "cli", *map(str, args)], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path)
+                            env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path, preexec_fn=_default_signals)
+
+
+def _default_signals() -> None:
+    """The child starts with default Ctrl-C/SIGTERM dispositions, as from a terminal: an earlier
+    test in the same worker process may have left them ignored, and an ignored disposition is
+    inherited through exec (the CLI then leaves it alone, as it must for `nohup` and `&`)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _wait_for(ready, proc, seconds=120.0):

@@ -58,7 +58,7 @@ def test_a_sitting_marks_the_rows_it_left_short(first_sitting):
     assert [g["seeds"] for g in plot["groups"]] == [[0], [0]]
     manifest = json.loads((out / "compare.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["row_names"] == ["mpc-mpo-bc", "frozen"]
-    assert [s["launched"] for s in manifest["sittings"]] == [["mpc-mpo-bc/seed0", "frozen/seed0"]]
+    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [["frozen/seed0", "mpc-mpo-bc/seed0"]]  # --jobs 2
     assert manifest["sittings"][0]["finished"] == ["mpc-mpo-bc/seed0", "frozen/seed0"]
     assert not (out / "runs" / "mpc-mpo-bc" / "seed1").exists()
 
@@ -93,8 +93,8 @@ def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(
     md = (out / "table.md").read_text()
     assert ", incomplete |" not in md and "Incomplete rows" not in md and "Not run yet" not in md
     manifest = json.loads((out / "compare.json").read_text())
-    assert [s["launched"] for s in manifest["sittings"]] == [["mpc-mpo-bc/seed0", "frozen/seed0"],
-                                                            ["mpc-mpo-bc/seed1", "frozen/seed1"]]
+    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [["frozen/seed0", "mpc-mpo-bc/seed0"],
+                                                                    ["frozen/seed1", "mpc-mpo-bc/seed1"]]
     assert [r["state"] for r in manifest["rows"]] == ["done"] * 4
 
     # --table-only rebuilds the same table from the committed files alone: no source, nothing launched
