@@ -11,7 +11,6 @@ large-matmul bf16 peak (the issue's target: >= 50 %).
 
 from __future__ import annotations
 
-import statistics
 import time
 import warnings
 

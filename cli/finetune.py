@@ -13,7 +13,7 @@ from .progress import Reporter
 from .tensorboard import run_sink
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
-from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, VARIANTS, FinetuneConfig, MPOConfig, finetune
+from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, FinetuneConfig, MPOConfig, finetune
 from mbrl_tools.stages.plan_eval import MODEL_PLANNERS
 
 _D = FinetuneConfig(task="")

@@ -76,7 +76,6 @@ def _command_lines(text: str) -> list[str]:
 
 
 def test_every_mbrl_command_line_names_a_real_command_and_its_options():
-    import typer.main
 
     from cli.main import COMMANDS, load_command
 

@@ -32,7 +32,6 @@ import numpy as np
 import torch
 
 from mbrl_tools.core.spec import TaskSpec
-from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.registry import observation_reward
 from mbrl_tools.models.interface import Transition
 from mbrl_tools.models.loading import load_model

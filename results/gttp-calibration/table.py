@@ -86,7 +86,7 @@ def main() -> None:
     for emb in sorted({k[0] for k in table}):
         p = PAPER[emb]
         lines += [f"## {emb}-gttp", "",
-                  f"| c | L | motionless | Gaussian alone (best std) | GT + SMC | GT + CEM |",
+                  "| c | L | motionless | Gaussian alone (best std) | GT + SMC | GT + CEM |",
                   "|---|---|---|---|---|---|",
                   f"| paper | ? | – | {p['gaussian']} | {p['smc']} | {p['cem']} "
                   f"(near-optimal agent: {p['near_optimal']}) |"]

@@ -134,7 +134,7 @@ def test_sizes_beyond_what_the_machine_holds_are_refused_before_work(tmp_path, m
 def test_a_batch_beyond_half_the_memory_is_refused_naming_the_limit(tmp_path, mbrl, tiny_log, command, each):
     err = _one_line(mbrl(command, "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "m.pt",
                          "--batch-size", "100000000", "--device", "cpu"))
-    assert f"--batch-size 100000000: about" in err and f"bytes a {each}), more than half of this machine's" in err
+    assert "--batch-size 100000000: about" in err and f"bytes a {each}), more than half of this machine's" in err
     limit = int(err.split("at most ")[1].split(" fits")[0].replace(",", ""))
     assert 256 < limit < 100000000
     assert not (tmp_path / "m.pt").exists()

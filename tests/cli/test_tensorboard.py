@@ -1,10 +1,8 @@
 """`--tensorboard DIR` (cli/tensorboard.py): the event file, read back by TensorBoard's own reader,
 holds exactly metrics.jsonl's numbers (finetune) / the training history (train-model)."""
 
-import json
 
 import numpy as np
-import pytest
 from tensorboard.backend.event_processing.event_accumulator import SCALARS, EventAccumulator
 
 from mbrl_tools.core.artifacts import load_checkpoint

@@ -1,6 +1,5 @@
 """The fused learned-model step against the eager one, and the bf16-vs-fp32 bound."""
 
-import numpy as np
 import pytest
 import torch
 

@@ -1,6 +1,5 @@
 """Structured dynamics model: fused networks, model equations, normaliser, ensemble, loading."""
 
-import dataclasses
 
 import numpy as np
 import pytest

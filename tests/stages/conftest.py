@@ -24,7 +24,7 @@ def write_run(root: Path, task: str, variant: str, seed: int, *, episodes: int =
             lines.append({"kind": "eval", "env_steps": steps, "learner_steps": steps // 8,
                           "return_mean": float(np.mean(returns)), "return_stderr": float(np.std(returns) / 3 ** 0.5),
                           "returns": returns, "wall_time": float(i)})
-    text = "\n".join(json.dumps(line) for line in lines) + "\n" + "".join(l + "\n" for l in extra_lines)
+    text = "\n".join(json.dumps(line) for line in lines) + "\n" + "".join(x + "\n" for x in extra_lines)
     (run / "metrics.jsonl").write_text(text)
     (run / "run.json").write_text(json.dumps({"kind": "run", "task": task, "variant": variant, "seed": seed,
                                               "config": {}, "parents": [], "command": f"mbrl finetune --seed {seed}",

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from mbrl_tools.agents.mpc.schedule import Linear, parse_schedule
-from mbrl_tools.core.artifacts import file_sha256, load_checkpoint, make_metadata, save_checkpoint
+from mbrl_tools.core.artifacts import file_sha256, load_checkpoint, save_checkpoint
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.models.integration import task_integrators

@@ -27,7 +27,6 @@ import torch
 
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.recording import episode_seeds, evaluation_returns, record_episode
-from mbrl_tools.envs.base import Environment, Observation
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
