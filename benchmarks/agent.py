@@ -35,25 +35,38 @@ from mbrl_tools.agents.mpo.learner import MPOLearner
 from mbrl_tools.data.sampler import SequenceBatch
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 
-ANT_GROUPS = (("joints_pos", 8), ("joints_vel", 8), ("sensors_velocimeter", 3), ("sensors_gyro", 3),
-              ("end_effectors_pos", 12), ("world_zaxis", 3), ("target_direction", 3))
+ANT_GROUPS = (
+    ("joints_pos", 8),
+    ("joints_vel", 8),
+    ("sensors_velocimeter", 3),
+    ("sensors_gyro", 3),
+    ("end_effectors_pos", 12),
+    ("world_zaxis", 3),
+    ("target_direction", 3),
+)
 
 
 def ant_spec() -> TaskSpec:
     """The ant-walk spec's groups and action shape (built without compiling MuJoCo)."""
     groups = tuple(ObsGroup(n, (s,), n != "target_direction") for n, s in ANT_GROUPS)
-    return TaskSpec("ant-walk-forward", "ant", groups, (8,), (-1.0,) * 8, (1.0,) * 8, 0.02, 0.005, 1000, 3, 0)
+    return TaskSpec(
+        "ant-walk-forward", "ant", groups, (8,), (-1.0,) * 8, (1.0,) * 8, 0.02, 0.005, 1000, 3, 0
+    )
 
 
 def random_batch(spec: TaskSpec, batch: int, length: int, seed: int = 0) -> SequenceBatch:
     rng = np.random.default_rng(seed)
     f = np.float32
     return SequenceBatch(
-        observations={g.name: rng.normal(size=(batch, length, *g.shape)).astype(f) for g in spec.observation_groups},
+        observations={
+            g.name: rng.normal(size=(batch, length, *g.shape)).astype(f)
+            for g in spec.observation_groups
+        },
         actions=rng.uniform(-1, 1, (batch, length - 1, spec.action_size)).astype(f),
         rewards=rng.uniform(0, 2, (batch, length - 1)).astype(f),
         discounts=np.ones((batch, length - 1), f),
-        log_probs=rng.uniform(-8, -4, (batch, length - 1)).astype(f))
+        log_probs=rng.uniform(-8, -4, (batch, length - 1)).astype(f),
+    )
 
 
 def cpu_isa() -> str:
@@ -66,8 +79,16 @@ def cpu_isa() -> str:
     return " ".join([capability] + extra)
 
 
-def time_learner(config: MPOConfig, precision: str, threads: int, batch: int, length: int,
-                 warmup: int, steps: int, compile: bool = False) -> dict:
+def time_learner(
+    config: MPOConfig,
+    precision: str,
+    threads: int,
+    batch: int,
+    length: int,
+    warmup: int,
+    steps: int,
+    compile: bool = False,
+) -> dict:
     torch.set_num_threads(threads)
     spec = ant_spec()
     learner = MPOLearner(spec, config, precision=precision)
@@ -83,10 +104,17 @@ def time_learner(config: MPOConfig, precision: str, threads: int, batch: int, le
             parts.setdefault(key, []).append(value)
         totals.append(learner.last_timings["total"])
     median = statistics.median(totals)
-    row = {"row": "learner", "threads": threads, "precision": precision + ("+c" if learner.compiled else ""),
-           "batch": batch, "T": length,
-           "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
-           "policy": "x".join(map(str, config.policy_hidden)), "steps_per_s": 1.0 / median}
+    row = {
+        "row": "learner",
+        "threads": threads,
+        "precision": precision + ("+c" if learner.compiled else ""),
+        "batch": batch,
+        "T": length,
+        "N": config.num_samples,
+        "critic": "x".join(map(str, config.critic_hidden)),
+        "policy": "x".join(map(str, config.policy_hidden)),
+        "steps_per_s": 1.0 / median,
+    }
     for key in ("targets", "retrace", "critic", "policy", "optimizer"):
         row[f"{key}_ms"] = 1e3 * statistics.median(parts[key])
     return row
@@ -100,7 +128,9 @@ def rows_learner(args) -> list[dict]:
         for threads in args.threads:
             for precision in args.precisions:
                 for compile in args.compile:
-                    row = time_learner(config, precision, threads, args.batch, args.length, warmup, steps, compile)
+                    row = time_learner(
+                        config, precision, threads, args.batch, args.length, warmup, steps, compile
+                    )
                     row["preset"] = name
                     rows.append(row)
                     if not args.json:
@@ -114,7 +144,9 @@ def rows_mpc_learner(args) -> list[dict]:
     "+c": `finetune --compile` (the target critic and the model's multi-step loss compiled)."""
     from mbrl_tools.agents.mpc.learner import MPCLearner
 
-    warmup, steps = (2, 3) if args.quick else (3, 10)  # a compiled learner compiles in its first step
+    warmup, steps = (
+        (2, 3) if args.quick else (3, 10)
+    )  # a compiled learner compiles in its first step
     rows = []
     for threads, compile in ((t, c) for t in args.threads for c in args.compile):
         torch.set_num_threads(threads)
@@ -134,12 +166,25 @@ def rows_mpc_learner(args) -> list[dict]:
                     parts.setdefault(key, []).append(value)
             med = {k: statistics.median(v) for k, v in parts.items()}
             total = sum(med.values())
-            rows.append({"row": "mpc-learn", "preset": "small" + ("+prop" if train_proposal else "")
-                         + ("+c" if compile else ""),
-                         "threads": threads, "precision": "fp32", "batch": args.batch, "T": args.length,
-                         "N": config.num_samples, "critic": "x".join(map(str, config.critic_hidden)),
-                         "steps_per_s": 1.0 / total, "mpo_ms": 1e3 * med["mpo"], "model_ms": 1e3 * med["model"],
-                         "proposal_ms": 1e3 * med["proposal"], "model_over_mpo": med["model"] / med["mpo"]})
+            rows.append(
+                {
+                    "row": "mpc-learn",
+                    "preset": "small"
+                    + ("+prop" if train_proposal else "")
+                    + ("+c" if compile else ""),
+                    "threads": threads,
+                    "precision": "fp32",
+                    "batch": args.batch,
+                    "T": args.length,
+                    "N": config.num_samples,
+                    "critic": "x".join(map(str, config.critic_hidden)),
+                    "steps_per_s": 1.0 / total,
+                    "mpo_ms": 1e3 * med["mpo"],
+                    "model_ms": 1e3 * med["model"],
+                    "proposal_ms": 1e3 * med["proposal"],
+                    "model_over_mpo": med["model"] / med["mpo"],
+                }
+            )
             if not args.json:
                 print_row(rows[-1])
     return rows
@@ -157,16 +202,23 @@ def rows_mpc_actor(args) -> list[dict]:
 
     steps = 10 if args.quick else 40
     rows = []
-    for threads, precision, compile in ((t, p, c) for t in args.threads for p in args.precisions for c in args.compile):
+    for threads, precision, compile in (
+        (t, p, c) for t in args.threads for p in args.precisions for c in args.compile
+    ):
         torch.set_num_threads(threads)
         spec = make_task("ant-walk-forward", episode_steps=steps).spec
         config = MPOConfig.small()
         learner = MPCLearner(spec, config, publish_critic=True)
         replay = Replay(10_000, args.length, seed=0)
         for value in (False, True):
-            settings = MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1),
-                                   precision=precision, compile=compile, value_bootstrap=value,
-                                   critic_hidden=tuple(config.critic_hidden))
+            settings = MPCSettings(
+                p_plan=1.0,
+                planner=PlannerConfig("smc", samples=250, horizon=10, temperature=0.1),
+                precision=precision,
+                compile=compile,
+                value_bootstrap=value,
+                critic_hidden=tuple(config.critic_hidden),
+            )
             actor = MPCActor("ant-walk-forward", (256, 256), 0, {"episode_steps": steps}, settings)
             if not value:
                 replay.add(actor.run_episode(learner.published(), 0))  # no model yet: policy steps
@@ -174,26 +226,41 @@ def rows_mpc_actor(args) -> list[dict]:
             if compile:  # the first planning calls compile: time the second episode
                 actor.run_episode(learner.published(), 1)
             info = actor.run_episode(learner.published(), 2).info
-            rows.append({"row": "mpc-actor", "preset": "S250H10" + ("+V" if value else "") + ("+c" if compile else ""),
-                         "threads": threads, "precision": precision, "batch": 250, "T": 10, "N": 0,
-                         "critic": "x".join(map(str, config.critic_hidden)) if value else "-",
-                         "steps_per_s": 1e3 / info["actor_ms_per_step"], "plan_ms": info["plan_ms"],
-                         "actor_step_ms": info["actor_ms_per_step"]})
+            rows.append(
+                {
+                    "row": "mpc-actor",
+                    "preset": "S250H10" + ("+V" if value else "") + ("+c" if compile else ""),
+                    "threads": threads,
+                    "precision": precision,
+                    "batch": 250,
+                    "T": 10,
+                    "N": 0,
+                    "critic": "x".join(map(str, config.critic_hidden)) if value else "-",
+                    "steps_per_s": 1e3 / info["actor_ms_per_step"],
+                    "plan_ms": info["plan_ms"],
+                    "actor_step_ms": info["actor_ms_per_step"],
+                }
+            )
             if not args.json:
                 print_row(rows[-1])
     return rows
 
 
-ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {"learner": rows_learner,
-                                                               "mpc_learner": rows_mpc_learner,
-                                                               "mpc_actor": rows_mpc_actor}
+ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {
+    "learner": rows_learner,
+    "mpc_learner": rows_mpc_learner,
+    "mpc_actor": rows_mpc_actor,
+}
 
 
 def print_row(row: dict) -> None:
     split = " ".join(f"{k[:-3]} {row[k]:7.1f}" for k in row if k.endswith("_ms"))
-    print(f"{row['row']:8s} {row.get('preset', ''):6s} threads {row['threads']} {row['precision']:6s} "
-          f"B {row['batch']} T {row['T']} N {row['N']} critic {row['critic']:11s} "
-          f"{row['steps_per_s']:7.2f} steps/s | ms: {split}", flush=True)
+    print(
+        f"{row['row']:8s} {row.get('preset', ''):6s} threads {row['threads']} {row['precision']:6s} "
+        f"B {row['batch']} T {row['T']} N {row['N']} critic {row['critic']:11s} "
+        f"{row['steps_per_s']:7.2f} steps/s | ms: {split}",
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -204,9 +271,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--length", type=int, default=10)
     parser.add_argument("--rows", default=",".join(ROWS), help=f"row kinds: {', '.join(ROWS)}")
-    parser.add_argument("--compile", default="off,on", help="rows eager and/or as under finetune "
-                        "--compile (learner: target critic; MPC learner: + the model loss; MPC actor: the "
-                        "planning step and V(s)): off, on or off,on")
+    parser.add_argument(
+        "--compile",
+        default="off,on",
+        help="rows eager and/or as under finetune "
+        "--compile (learner: target critic; MPC learner: + the model loss; MPC actor: the "
+        "planning step and V(s)): off, on or off,on",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     args.threads = [int(t) for t in args.threads.split(",")]

@@ -37,13 +37,21 @@ def raw_loop(task_name: str, episodes: int, steps: int) -> float:
 def collected(task_name: str, episodes: int, steps: int) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        collect(task_name, "gaussian:1.0", episodes, Path(tmp) / "bench.h5", workers=1,
-                task_config={"episode_steps": steps})
+        collect(
+            task_name,
+            "gaussian:1.0",
+            episodes,
+            Path(tmp) / "bench.h5",
+            workers=1,
+            task_config={"episode_steps": steps},
+        )
         return episodes * steps / (time.perf_counter() - start)
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--task", default="ant-walk-forward")
     parser.add_argument("--episodes", type=int, default=4)
     parser.add_argument("--steps", type=int, default=500)
@@ -55,7 +63,9 @@ def main() -> None:
         raw.append(raw_loop(args.task, args.episodes, args.steps))
         logged.append(collected(args.task, args.episodes, args.steps))
     raw_rate, logged_rate = float(np.median(raw)), float(np.median(logged))
-    print(f"task {args.task}: {args.episodes} episodes x {args.steps} steps, median of {args.repeats}")
+    print(
+        f"task {args.task}: {args.episodes} episodes x {args.steps} steps, median of {args.repeats}"
+    )
     print(f"  raw dm_control env.step loop : {raw_rate:8.0f} steps/s")
     print(f"  mbrl collect (1 worker)      : {logged_rate:8.0f} steps/s")
     print(f"  ratio collect / raw          : {logged_rate / raw_rate:8.2f}  (target >= 0.80)")

@@ -44,8 +44,13 @@ def main(args) -> None:
     spec = ant_spec()
     p, nu, d = spec.proprio_size, spec.action_size, spec.proprio_size + 3
     rng = np.random.default_rng(0)
-    norm = Normalizer(rng.normal(size=p + nu).astype(np.float32), np.ones(p + nu, np.float32),
-                      np.zeros(p, np.float32), np.ones(p, np.float32), np.ones(d, np.float32))
+    norm = Normalizer(
+        rng.normal(size=p + nu).astype(np.float32),
+        np.ones(p + nu, np.float32),
+        np.zeros(p, np.float32),
+        np.ones(p, np.float32),
+        np.ones(d, np.float32),
+    )
     torch.manual_seed(0)
     hidden = tuple(int(h) for h in args.hidden.split(","))
     model = StructuredDynamics(spec, norm, hidden).eval()
@@ -56,9 +61,15 @@ def main(args) -> None:
     reward = lambda o: (o["sensors_velocimeter"] * o["target_direction"]).sum(-1)
     flops = model.net.flops_per_sample() * s
     big = {dt: torch.randn(2048, 2048, dtype=dt) for dt in (torch.float32, torch.bfloat16)}
-    same = {dt: (torch.randn(6 * s, hidden[0], dtype=dt), torch.randn(hidden[0], hidden[-1], dtype=dt))
-            for dt in (torch.float32, torch.bfloat16)}
-    cases = {"eager StructuredDynamics.step fp32": lambda: reward(model.layout.unflatten(model.step(obs, act)))}
+    same = {
+        dt: (torch.randn(6 * s, hidden[0], dtype=dt), torch.randn(hidden[0], hidden[-1], dtype=dt))
+        for dt in (torch.float32, torch.bfloat16)
+    }
+    cases = {
+        "eager StructuredDynamics.step fp32": lambda: reward(
+            model.layout.unflatten(model.step(obs, act))
+        )
+    }
     warm = {}
     for precision in ("fp32", "bf16"):
         for compile in (False, True) if args.compile else (False,):
@@ -70,20 +81,38 @@ def main(args) -> None:
             warm[name] = time.perf_counter() - start
             cases[name] = lambda f=fused: f(obs, act)
     with torch.no_grad():
-        peak = {dt: 2 * 2048 ** 3 / (_ms(lambda m=m: m @ m, 2, 3) * 1e-3) / 1e9 for dt, m in big.items()}
-        same_rate = {dt: 2 * 6 * s * hidden[0] * hidden[-1] / (_ms(lambda a=a, b=b: a @ b, args.reps, 5) * 1e-3) / 1e9
-                     for dt, (a, b) in same.items()}
+        peak = {
+            dt: 2 * 2048**3 / (_ms(lambda m=m: m @ m, 2, 3) * 1e-3) / 1e9 for dt, m in big.items()
+        }
+        same_rate = {
+            dt: 2
+            * 6
+            * s
+            * hidden[0]
+            * hidden[-1]
+            / (_ms(lambda a=a, b=b: a @ b, args.reps, 5) * 1e-3)
+            / 1e9
+            for dt, (a, b) in same.items()
+        }
         rows = {name: _ms(fn, args.reps, args.rounds) for name, fn in cases.items()}
     bf16_peak = peak[torch.bfloat16]
-    print(f"Ant structured model step, {s} particles, hidden {hidden}, {torch.get_num_threads()} threads, "
-          f"CPU {cpu_isa()}, torch {torch.__version__}")
+    print(
+        f"Ant structured model step, {s} particles, hidden {hidden}, {torch.get_num_threads()} threads, "
+        f"CPU {cpu_isa()}, torch {torch.__version__}"
+    )
     print(f"FLOPs per step (network, padding included): {flops / 1e6:.1f} MFLOP")
-    print(f"matmul peak 2048^3: fp32 {peak[torch.float32]:.0f} GFLOP/s, bf16 {bf16_peak:.0f} GFLOP/s; "
-          f"[{6 * s},{hidden[0]}]x[{hidden[0]},{hidden[-1]}]: fp32 {same_rate[torch.float32]:.0f}, "
-          f"bf16 {same_rate[torch.bfloat16]:.0f} GFLOP/s")
+    print(
+        f"matmul peak 2048^3: fp32 {peak[torch.float32]:.0f} GFLOP/s, bf16 {bf16_peak:.0f} GFLOP/s; "
+        f"[{6 * s},{hidden[0]}]x[{hidden[0]},{hidden[-1]}]: fp32 {same_rate[torch.float32]:.0f}, "
+        f"bf16 {same_rate[torch.bfloat16]:.0f} GFLOP/s"
+    )
     base = rows["eager StructuredDynamics.step fp32"]
-    print(f"{'step':36s} {'ms':>8s} {'GFLOP/s':>8s} {'% bf16 peak':>11s} {'speed-up':>8s}  first call s")
+    print(
+        f"{'step':36s} {'ms':>8s} {'GFLOP/s':>8s} {'% bf16 peak':>11s} {'speed-up':>8s}  first call s"
+    )
     for name, ms in rows.items():
         rate = flops / (ms * 1e-3) / 1e9
-        print(f"{name:36s} {ms:8.3f} {rate:8.0f} {rate / bf16_peak:10.0%} {base / ms:8.2f}  "
-              f"{warm.get(name, 0.0):.1f}")
+        print(
+            f"{name:36s} {ms:8.3f} {rate:8.0f} {rate / bf16_peak:10.0%} {base / ms:8.2f}  "
+            f"{warm.get(name, 0.0):.1f}"
+        )

@@ -62,6 +62,7 @@ def env_loop(task) -> Callable[[int], None]:
             state["i"] += 1
             if ts.last():
                 env.reset()
+
     return run
 
 
@@ -80,6 +81,7 @@ def raw_loop(task) -> Callable[[int], None]:
             state["n"] += sub
             if state["n"] % 3000 < sub:
                 mujoco.mj_setState(model, data, init, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
     return run
 
 
@@ -99,6 +101,7 @@ def same_actions_loop(task) -> Callable[[int], None]:
             state["i"] += 1
             if state["i"] % episode == 0:
                 mujoco.mj_setState(model, data, init, mujoco.mjtState.mjSTATE_FULLPHYSICS)
+
     return run
 
 
@@ -119,7 +122,9 @@ def same_trajectory(task, steps: int = CHUNK) -> tuple[bool, int]:
     return env.physics_state().tobytes() == get_state(model, data).tobytes(), i + 1
 
 
-def interleaved_rates(loops: dict[str, Callable[[int], None]], seconds: float, clock) -> dict[str, float]:
+def interleaved_rates(
+    loops: dict[str, Callable[[int], None]], seconds: float, clock
+) -> dict[str, float]:
     """Control steps per second of each loop, run CHUNK steps at a time in turn."""
     for run in loops.values():
         run(CHUNK // 4)  # warm up
@@ -139,8 +144,11 @@ def batched_rate(task, batch: int = 256, repeats: int = 5) -> float:
     env.reset()
     rng = np.random.default_rng(0)
     base = np.repeat(env.physics_state()[None], batch, axis=0)
-    states = [base + np.concatenate([np.zeros((batch, 1)), rng.normal(0, 1e-3, (batch, base.shape[1] - 1))], 1)
-              for _ in range(repeats + 1)]  # fresh states each call: no memo
+    states = [
+        base
+        + np.concatenate([np.zeros((batch, 1)), rng.normal(0, 1e-3, (batch, base.shape[1] - 1))], 1)
+        for _ in range(repeats + 1)
+    ]  # fresh states each call: no memo
     tstates = np.repeat(env.task_state()[None], batch, axis=0)
     actions = np.zeros((batch, task.spec.action_size))
     task.observe(states[-1], tstates)  # warm up (the fields' batch is built once)
@@ -161,16 +169,22 @@ def main() -> None:
     for name in ("ant-gttp", "op3-gttp"):
         task = make_task(name)
         sub = task.physics_steps_per_control
-        rates = interleaved_rates({"env": env_loop(task), "raw": raw_loop(task), "same": same_actions_loop(task)},
-                                  args.seconds, clock)
+        rates = interleaved_rates(
+            {"env": env_loop(task), "raw": raw_loop(task), "same": same_actions_loop(task)},
+            args.seconds,
+            clock,
+        )
         batched = batched_rate(task)
         own = 1e6 * (1 / rates["env"] - 1 / rates["same"])
         same, steps = same_trajectory(task)
-        print(f"{name}: env {rates['env']:7.0f} | raw mj_step {rates['raw']:7.0f} | same actions "
-              f"{rates['same']:7.0f} control steps/s ({sub} substeps; same trajectory over {steps} steps: "
-              f"{'yes' if same else 'NO'}) | env/raw {rates['env'] / rates['raw']:.2f} "
-              f"| env/same {rates['env'] / rates['same']:.2f} | env's own {own:5.1f} us/step "
-              f"| batched observe+reward {batched:7.0f} states/s (batch 256)", flush=True)
+        print(
+            f"{name}: env {rates['env']:7.0f} | raw mj_step {rates['raw']:7.0f} | same actions "
+            f"{rates['same']:7.0f} control steps/s ({sub} substeps; same trajectory over {steps} steps: "
+            f"{'yes' if same else 'NO'}) | env/raw {rates['env'] / rates['raw']:.2f} "
+            f"| env/same {rates['env'] / rates['same']:.2f} | env's own {own:5.1f} us/step "
+            f"| batched observe+reward {batched:7.0f} states/s (batch 256)",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

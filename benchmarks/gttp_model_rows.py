@@ -29,8 +29,13 @@ def main(args) -> None:
     spec = make_task("ant-gttp").spec
     layout = ObsLayout.from_spec(spec)
     hidden = [int(h) for h in args.hidden.split(",")]
-    arch = {"class": "StructuredDynamics", "hidden": hidden, "stochastic": False,
-            "integration_scheme": "midpoint", "kinematics_hidden": hidden}
+    arch = {
+        "class": "StructuredDynamics",
+        "hidden": hidden,
+        "stochastic": False,
+        "integration_scheme": "midpoint",
+        "kinematics_hidden": hidden,
+    }
     torch.manual_seed(0)
     net = build_model(spec, placeholder_normalizer(layout, spec.action_size), arch).eval()
     g = torch.Generator().manual_seed(0)
@@ -41,18 +46,26 @@ def main(args) -> None:
         def run():
             with autocast(precision):
                 return net.step(obs, act).float()
+
         return run
 
     compiled = {p: CompiledModelStep(net, p) for p in ("fp32", "bf16")}
-    cases = {"eager fp32": eager("fp32"), "eager bf16": eager("bf16"),
-             "compiled fp32": lambda: compiled["fp32"](obs, act), "compiled bf16": lambda: compiled["bf16"](obs, act)}
+    cases = {
+        "eager fp32": eager("fp32"),
+        "eager bf16": eager("bf16"),
+        "compiled fp32": lambda: compiled["fp32"](obs, act),
+        "compiled bf16": lambda: compiled["bf16"](obs, act),
+    }
     samples: dict[str, list[float]] = {k: [] for k in cases}
     with torch.no_grad():
         for name, fn in cases.items():  # warm-up (the compiled rows compile here: a minute or two)
             start = time.perf_counter()
             fn()
             if name.startswith("compiled"):
-                print(f"  {name}: first call (compiling) {time.perf_counter() - start:.0f} s", flush=True)
+                print(
+                    f"  {name}: first call (compiling) {time.perf_counter() - start:.0f} s",
+                    flush=True,
+                )
             for _ in range(3):
                 fn()
         for _ in range(args.rounds):
@@ -62,7 +75,11 @@ def main(args) -> None:
                     fn()
                 samples[name].append((time.perf_counter() - start) / args.reps * 1e3)
     med = {k: statistics.median(v) for k, v in samples.items()}
-    print(f"ant-gttp structured model + kinematics model, {args.particles} particles, hidden {hidden}, "
-          f"{torch.get_num_threads()} threads; compiled: {all(c.compiled for c in compiled.values())}")
+    print(
+        f"ant-gttp structured model + kinematics model, {args.particles} particles, hidden {hidden}, "
+        f"{torch.get_num_threads()} threads; compiled: {all(c.compiled for c in compiled.values())}"
+    )
     for name, ms in med.items():
-        print(f"  {name:14s}: {ms:7.2f} ms per step   eager bf16 / this {med['eager bf16'] / ms:5.2f}x")
+        print(
+            f"  {name:14s}: {ms:7.2f} ms per step   eager bf16 / this {med['eager bf16'] / ms:5.2f}x"
+        )

@@ -61,8 +61,15 @@ class StandInModel(nn.Module):
         self.proprio = [g.name for g in spec.proprio_groups]
         in_size = spec.proprio_size + spec.action_size
         self.nets = nn.ModuleList(
-            nn.Sequential(nn.Linear(in_size, hidden), nn.ELU(), nn.Linear(hidden, hidden), nn.ELU(),
-                          nn.Linear(hidden, g.size)) for g in spec.proprio_groups)
+            nn.Sequential(
+                nn.Linear(in_size, hidden),
+                nn.ELU(),
+                nn.Linear(hidden, hidden),
+                nn.ELU(),
+                nn.Linear(hidden, g.size),
+            )
+            for g in spec.proprio_groups
+        )
         for net in self.nets:  # small outputs keep the untrained rollouts finite
             nn.init.uniform_(net[-1].weight, -1e-3, 1e-3)
 
@@ -73,7 +80,9 @@ class StandInModel(nn.Module):
     def observe(self, state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         return state
 
-    def forward_groups(self, state: dict[str, torch.Tensor], actions: torch.Tensor) -> list[torch.Tensor]:
+    def forward_groups(
+        self, state: dict[str, torch.Tensor], actions: torch.Tensor
+    ) -> list[torch.Tensor]:
         x = torch.cat([state[g] for g in self.proprio] + [actions], dim=1)
         return [net(x) for net in self.nets]
 
@@ -85,14 +94,18 @@ class StandInModel(nn.Module):
         reward = (new["sensors_velocimeter"] * new["target_direction"]).sum(dim=1)
         return Transition(new, new, reward, torch.zeros(reward.shape[0], dtype=torch.bool))
 
-    def reorder(self, state: dict[str, torch.Tensor], indices: torch.Tensor) -> dict[str, torch.Tensor]:
+    def reorder(
+        self, state: dict[str, torch.Tensor], indices: torch.Tensor
+    ) -> dict[str, torch.Tensor]:
         return {k: v.index_select(0, indices) for k, v in state.items()}
 
 
 CLOCK = time.perf_counter  # --clock cpu: time.process_time (the process's CPU time)
 
 
-def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) -> tuple[float, float]:
+def paired_ms(
+    plan: Callable[[], Any], bare: Callable[[], Any], repeats: int
+) -> tuple[float, float]:
     """Median ms of `plan` and of `bare`, calls interleaved so that load changes hit both."""
     plan(), bare()  # warm up (thread pools, batches, allocator)
     times: tuple[list[float], list[float]] = ([], [])
@@ -106,15 +119,20 @@ def paired_ms(plan: Callable[[], Any], bare: Callable[[], Any], repeats: int) ->
 
 def own_ms(infos: list[dict[str, Any]]) -> float:
     """Median time a call spends outside the model and the proposal (the planner itself)."""
-    return statistics.median(i["plan_ms"] - i.get("model_ms", 0.0) - i.get("proposal_ms", 0.0) for i in infos)
+    return statistics.median(
+        i["plan_ms"] - i.get("model_ms", 0.0) - i.get("proposal_ms", 0.0) for i in infos
+    )
 
 
-def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: int,
-                   threads: int) -> list[tuple[str, float, float, str]]:
+def simulator_rows(
+    task, env, observation, samples: int, horizon: int, repeats: int, threads: int
+) -> list[tuple[str, float, float, str]]:
     model = SimulatorModel(task, threads=threads)
     proposal = FixedGaussianProposal(task.spec, 1.0)
     smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    cem = CEMPlanner(
+        proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS)
+    )
     nsub = task.physics_steps_per_control
     mj_model, data = env.model, [mujoco.MjData(env.model) for _ in range(threads)]
     start = env.physics_state()
@@ -122,37 +140,56 @@ def simulator_rows(task, env, observation, samples: int, horizon: int, repeats: 
     rng = np.random.default_rng(0)
 
     def bare(n: int) -> Callable[[], Any]:
-        to_ctrl = getattr(task, "controls", lambda actions: actions)  # as the planner's model maps them
-        controls = np.repeat(to_ctrl(rng.uniform(-1, 1, (n, horizon, 1, task.spec.action_size))), nsub, axis=2)
+        to_ctrl = getattr(
+            task, "controls", lambda actions: actions
+        )  # as the planner's model maps them
+        controls = np.repeat(
+            to_ctrl(rng.uniform(-1, 1, (n, horizon, 1, task.spec.action_size))), nsub, axis=2
+        )
         controls = controls.reshape(n, horizon * nsub, -1)
         states = np.repeat(start[None], n, 0)
         warms = np.repeat(warm[None], n, 0)
-        return lambda: rollout.rollout(mj_model, data, states, controls, initial_warmstart=warms,
-                                       persistent_pool=True)
+        return lambda: rollout.rollout(
+            mj_model, data, states, controls, initial_warmstart=warms, persistent_pool=True
+        )
 
     bare_smc = bare(samples)
     bare_one = bare(1)
     rows = []
     for name, planner, bare_fn in (
-            ("SMC", smc, bare_smc),
-            ("CEM", cem, lambda: ([bare_smc() for _ in range(CEM_ITERATIONS)], bare_one()))):
+        ("SMC", smc, bare_smc),
+        ("CEM", cem, lambda: ([bare_smc() for _ in range(CEM_ITERATIONS)], bare_one())),
+    ):
         seed, infos = iter(range(10**6)), []
         model.timings.update({k: 0.0 for k in model.timings})
-        plan, base = paired_ms(lambda: infos.append(planner.act(model, env, observation, next(seed))[1]),
-                               bare_fn, repeats)
+        plan, base = paired_ms(
+            lambda: infos.append(planner.act(model, env, observation, next(seed))[1]),
+            bare_fn,
+            repeats,
+        )
         split = {k: v / (repeats + 1) for k, v in model.timings.items()}
-        rows.append((f"simulator {name} S={samples} H={horizon}", plan, base,
-                     f"planner's own {own_ms(infos):.1f} ms; in model: MuJoCo {split['physics_ms']:.1f} ms, "
-                     f"MuJoCo fields {split.get('fields_ms', 0.0):.1f} ms, "
-                     f"task functions {split['task_ms']:.1f} ms"))
+        rows.append(
+            (
+                f"simulator {name} S={samples} H={horizon}",
+                plan,
+                base,
+                f"planner's own {own_ms(infos):.1f} ms; in model: MuJoCo {split['physics_ms']:.1f} ms, "
+                f"MuJoCo fields {split.get('fields_ms', 0.0):.1f} ms, "
+                f"task functions {split['task_ms']:.1f} ms",
+            )
+        )
     return rows
 
 
-def learned_rows(task, observation, samples: int, horizon: int, repeats: int) -> list[tuple[str, float, float, str]]:
+def learned_rows(
+    task, observation, samples: int, horizon: int, repeats: int
+) -> list[tuple[str, float, float, str]]:
     model = StandInModel(task.spec).eval()
     proposal = GaussianPolicy.proposal(task.spec).eval()
     smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    cem = CEMPlanner(
+        proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS)
+    )
     g = torch.Generator().manual_seed(0)
 
     @torch.no_grad()
@@ -166,19 +203,41 @@ def learned_rows(task, observation, samples: int, horizon: int, repeats: int) ->
 
     rows = []
     for name, planner, bare_fn in (
-            ("SMC", smc, lambda: forwards(samples, True)),
-            ("CEM", cem, lambda: ([forwards(samples, False) for _ in range(CEM_ITERATIONS)], forwards(1, True)))):
+        ("SMC", smc, lambda: forwards(samples, True)),
+        (
+            "CEM",
+            cem,
+            lambda: ([forwards(samples, False) for _ in range(CEM_ITERATIONS)], forwards(1, True)),
+        ),
+    ):
         seed, infos = iter(range(10**6)), []
-        plan, base = paired_ms(lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
-                               bare_fn, repeats)
-        rows.append((f"stand-in model {name} S={samples} H={horizon}", plan, base,
-                     f"planner's own {own_ms(infos):.1f} ms; bare = model (+ proposal) forward passes"))
+        plan, base = paired_ms(
+            lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
+            bare_fn,
+            repeats,
+        )
+        rows.append(
+            (
+                f"stand-in model {name} S={samples} H={horizon}",
+                plan,
+                base,
+                f"planner's own {own_ms(infos):.1f} ms; bare = model (+ proposal) forward passes",
+            )
+        )
     return rows
 
 
-def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: int,
-                    repeats: int, precision: str = "fp32", compile: bool = False,
-                    proposal_checkpoint: str | None = None) -> list[tuple[str, float, float, str]]:
+def checkpoint_rows(
+    task,
+    observation,
+    checkpoint: str,
+    samples: int,
+    horizon: int,
+    repeats: int,
+    precision: str = "fp32",
+    compile: bool = False,
+    proposal_checkpoint: str | None = None,
+) -> list[tuple[str, float, float, str]]:
     """A trained dynamics checkpoint (`--model CKPT`) with the paper-size proposal (untrained,
     or `--proposal CKPT`). Where SMC fuses proposal and model step (bf16 / compile:
     planners/fused.py), an extra row times the fused call against the unfused loop
@@ -195,7 +254,9 @@ def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: i
     else:
         proposal = GaussianPolicy.proposal(task.spec).eval()
     smc = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon))
-    cem = CEMPlanner(proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS))
+    cem = CEMPlanner(
+        proposal, PlannerConfig("cem", samples=samples, horizon=horizon, iterations=CEM_ITERATIONS)
+    )
     g = torch.Generator().manual_seed(0)
 
     @torch.no_grad()
@@ -209,23 +270,52 @@ def checkpoint_rows(task, observation, checkpoint: str, samples: int, horizon: i
 
     rows = []
     for name, planner, bare_fn in (
-            ("SMC", smc, lambda: calls(samples, True)),
-            ("CEM", cem, lambda: ([calls(samples, False) for _ in range(CEM_ITERATIONS)], calls(1, True)))):
+        ("SMC", smc, lambda: calls(samples, True)),
+        (
+            "CEM",
+            cem,
+            lambda: ([calls(samples, False) for _ in range(CEM_ITERATIONS)], calls(1, True)),
+        ),
+    ):
         seed, infos = iter(range(10**6)), []
-        plan, base = paired_ms(lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
-                               bare_fn, repeats)
-        rows.append((f"learned model {name} S={samples} H={horizon}{tag}", plan, base,
-                     f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"
-                     + (f"; CEM/SMC {plan / rows[0][1]:.2f} (target <= 2.2)" if name == "CEM" else "")
-                     + ("; SMC fused proposal + model step" if name == "SMC" and infos[-1].get("fused") else "")))
+        plan, base = paired_ms(
+            lambda: infos.append(planner.act(model, None, observation, next(seed))[1]),
+            bare_fn,
+            repeats,
+        )
+        rows.append(
+            (
+                f"learned model {name} S={samples} H={horizon}{tag}",
+                plan,
+                base,
+                f"planner's own {own_ms(infos):.1f} ms; bare = model.step (+ proposal) calls"
+                + (f"; CEM/SMC {plan / rows[0][1]:.2f} (target <= 2.2)" if name == "CEM" else "")
+                + (
+                    "; SMC fused proposal + model step"
+                    if name == "SMC" and infos[-1].get("fused")
+                    else ""
+                ),
+            )
+        )
     if fused_plan_step(model, proposal) is not None:
-        unfused = SMCPlanner(proposal, PlannerConfig("smc", samples=samples, horizon=horizon), fuse=False)
+        unfused = SMCPlanner(
+            proposal, PlannerConfig("smc", samples=samples, horizon=horizon), fuse=False
+        )
         seed = iter(range(10**6))
-        plan, base = paired_ms(lambda: smc.act(model, None, observation, next(seed)),
-                               lambda: unfused.act(model, None, observation, next(seed)), repeats)
-        rows.append((f"learned SMC fused/unfused S={samples} H={horizon}{tag}", plan, base,
-                     "bare = the unfused SMC loop (proposal.sample + model.step per step), same model; "
-                     "ratio = fused / unfused (issue 13 target: fused <= 12 ms at S 250 H 10, 1 thread)"))
+        plan, base = paired_ms(
+            lambda: smc.act(model, None, observation, next(seed)),
+            lambda: unfused.act(model, None, observation, next(seed)),
+            repeats,
+        )
+        rows.append(
+            (
+                f"learned SMC fused/unfused S={samples} H={horizon}{tag}",
+                plan,
+                base,
+                "bare = the unfused SMC loop (proposal.sample + model.step per step), same model; "
+                "ratio = fused / unfused (issue 13 target: fused <= 12 ms at S 250 H 10, 1 thread)",
+            )
+        )
     return rows
 
 
@@ -235,17 +325,30 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=10)
     parser.add_argument("--threads", type=int, default=len(os.sched_getaffinity(0)))
     parser.add_argument("--model", metavar="CKPT", help="also time a trained dynamics checkpoint")
-    parser.add_argument("--proposal", metavar="CKPT", help="a trained proposal checkpoint for the --model rows "
-                        "(default: an untrained paper-size proposal)")
-    parser.add_argument("--precision", default="fp32", help="comma list of learned-model precisions "
-                        "(fp32, bf16, auto) for the --model rows")
-    parser.add_argument("--compile", action="store_true", help="also time the --model rows with torch.compile")
+    parser.add_argument(
+        "--proposal",
+        metavar="CKPT",
+        help="a trained proposal checkpoint for the --model rows "
+        "(default: an untrained paper-size proposal)",
+    )
+    parser.add_argument(
+        "--precision",
+        default="fp32",
+        help="comma list of learned-model precisions (fp32, bf16, auto) for the --model rows",
+    )
+    parser.add_argument(
+        "--compile", action="store_true", help="also time the --model rows with torch.compile"
+    )
     parser.add_argument("--skip-simulator", action="store_true", help="learned-model rows only")
     parser.add_argument("--skip-learned", action="store_true", help="simulator rows only")
     parser.add_argument("--task", default="ant-walk-forward", help="task of the simulator rows")
-    parser.add_argument("--clock", choices=("wall", "cpu"), default="wall",
-                        help="cpu: time calls by the process's CPU time (with --threads 1, less "
-                             "sensitive to other processes on a loaded machine)")
+    parser.add_argument(
+        "--clock",
+        choices=("wall", "cpu"),
+        default="wall",
+        help="cpu: time calls by the process's CPU time (with --threads 1, less "
+        "sensitive to other processes on a loaded machine)",
+    )
     args = parser.parse_args()
     global CLOCK
     CLOCK = time.process_time if args.clock == "cpu" else time.perf_counter
@@ -255,25 +358,41 @@ def main() -> None:
     timestep = env.reset()
     rng = np.random.default_rng(0)
     for _ in range(20):  # a walking-like state: feet in contact, warm start populated
-        timestep = env.step(rng.uniform(-1, 1, task.spec.action_size) * (0.3 if "op3" in args.task else 1.0))
+        timestep = env.step(
+            rng.uniform(-1, 1, task.spec.action_size) * (0.3 if "op3" in args.task else 1.0)
+        )
     observation = timestep.observation
     budgets = [(250, 10, args.repeats)] + ([] if args.quick else [(2000, 30, 1)])
     from mbrl_tools.core.precision import cpu_isa
 
-    print(f"{args.task}, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
-          f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
-          f"planner and bare calls interleaved, {args.clock} clock")
+    print(
+        f"{args.task}, {args.threads} threads, CPU {cpu_isa()}, torch {torch.__version__}, mujoco {mujoco.__version__}, "
+        f"CEM iterations {CEM_ITERATIONS}; median of {args.repeats} calls (1 for S=2000), "
+        f"planner and bare calls interleaved, {args.clock} clock"
+    )
     print(f"{'call':50s} {'planner ms':>11s} {'bare ms':>9s} {'ratio':>6s}  notes")
     for samples, horizon, repeats in budgets:
-        rows = [] if args.skip_simulator else simulator_rows(task, env, observation, samples, horizon, repeats,
-                                                             args.threads)
+        rows = (
+            []
+            if args.skip_simulator
+            else simulator_rows(task, env, observation, samples, horizon, repeats, args.threads)
+        )
         if not args.skip_learned:
             rows += learned_rows(task, observation, samples, horizon, repeats)
         if args.model:
             for precision in args.precision.split(","):
                 for compile in (False, True) if args.compile else (False,):
-                    rows += checkpoint_rows(task, observation, args.model, samples, horizon, repeats,
-                                            precision, compile, args.proposal)
+                    rows += checkpoint_rows(
+                        task,
+                        observation,
+                        args.model,
+                        samples,
+                        horizon,
+                        repeats,
+                        precision,
+                        compile,
+                        args.proposal,
+                    )
         for row in rows:
             name, plan, base, note = row
             print(f"{name:50s} {plan:11.1f} {base:9.1f} {plan / base:6.2f}  {note}", flush=True)

@@ -61,7 +61,9 @@ import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # the local instance on 127.0.0.1 only
+os.environ.setdefault(
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0"
+)  # the local instance on 127.0.0.1 only
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 
@@ -78,21 +80,46 @@ def rows_collect(args, address: str) -> list[dict]:
     rows = []
     runs = [("pool", 1, None), ("pool", 2, None), ("ray", 1, address), ("ray", 2, address)]
     for backend, workers, ray in runs:
-        if ray is not None and workers == 1:  # warm both Ray workers up first (imports, task), as on a running cluster
+        if (
+            ray is not None and workers == 1
+        ):  # warm both Ray workers up first (imports, task), as on a running cluster
             with tempfile.TemporaryDirectory() as tmp:
-                collect(args.task, "gaussian:1.0", 4, Path(tmp) / "log.h5", workers=2, ray=ray,
-                        task_config={"episode_steps": 50})
+                collect(
+                    args.task,
+                    "gaussian:1.0",
+                    4,
+                    Path(tmp) / "log.h5",
+                    workers=2,
+                    ray=ray,
+                    task_config={"episode_steps": 50},
+                )
         done: list[float] = []
         with tempfile.TemporaryDirectory() as tmp:
             start = time.perf_counter()
-            collect(args.task, "gaussian:1.0", args.episodes, Path(tmp) / "log.h5", seed=1, workers=workers,
-                    ray=ray, task_config={"episode_steps": args.episode_steps},
-                    on_episode=lambda episode: done.append(time.perf_counter()))
+            collect(
+                args.task,
+                "gaussian:1.0",
+                args.episodes,
+                Path(tmp) / "log.h5",
+                seed=1,
+                workers=workers,
+                ray=ray,
+                task_config={"episode_steps": args.episode_steps},
+                on_episode=lambda episode: done.append(time.perf_counter()),
+            )
             seconds = time.perf_counter() - start
         k = max(workers, 1)  # from the k-th finished episode on: every worker is past its start-up
         steady = (len(done) - k) * args.episode_steps / max(done[-1] - done[k - 1], 1e-9)
-        rows.append({"row": "collect", "backend": backend, "workers": workers, "seconds": seconds,
-                     "env_steps_per_s": steady, "with_start_up": args.episodes * args.episode_steps / seconds})
+        rows.append(
+            {
+                "row": "collect",
+                "backend": backend,
+                "workers": workers,
+                "seconds": seconds,
+                "env_steps_per_s": steady,
+                "with_start_up": args.episodes * args.episode_steps / seconds,
+            }
+        )
         print_row(rows[-1], args)
     return rows
 
@@ -100,17 +127,40 @@ def rows_collect(args, address: str) -> list[dict]:
 def rows_agent(args, address: str) -> list[dict]:
     from mbrl_tools.stages.finetune import FinetuneConfig, finetune, read_metrics
 
-    base = dict(task=args.task, variant="mpo", steps=args.agent_steps, episode_steps=args.episode_steps,
-                critic_hidden=(64, 64), policy_hidden=(64, 64), batch_size=32, sequence_length=5,
-                min_replay=args.episode_steps, eval_every=10**9, eval_episodes=1, metrics_every=50)
+    base = dict(
+        task=args.task,
+        variant="mpo",
+        steps=args.agent_steps,
+        episode_steps=args.episode_steps,
+        critic_hidden=(64, 64),
+        policy_hidden=(64, 64),
+        batch_size=32,
+        sequence_length=5,
+        min_replay=args.episode_steps,
+        eval_every=10**9,
+        eval_episodes=1,
+        metrics_every=50,
+    )
     rows = []
-    for backend, actors, ray in [("in-process", 1, None), ("pool", 2, None), ("ray", 1, address), ("ray", 2, address)]:
+    for backend, actors, ray in [
+        ("in-process", 1, None),
+        ("pool", 2, None),
+        ("ray", 1, address),
+        ("ray", 2, address),
+    ]:
         with tempfile.TemporaryDirectory() as tmp:
             result = finetune(FinetuneConfig(**base, actors=actors, ray=ray), Path(tmp) / "run")
             records = list(read_metrics(Path(tmp) / "run" / "metrics.jsonl"))
-        rows.append({"row": "agent", "backend": backend, "workers": actors, "seconds": result.seconds,
-                     "env_steps_per_s": _steps_per_second(records),
-                     "learner_steps": result.learner_steps})
+        rows.append(
+            {
+                "row": "agent",
+                "backend": backend,
+                "workers": actors,
+                "seconds": result.seconds,
+                "env_steps_per_s": _steps_per_second(records),
+                "learner_steps": result.learner_steps,
+            }
+        )
         print_row(rows[-1], args)
     return rows
 
@@ -130,7 +180,9 @@ def rows_overhead(args, ray) -> list[dict]:
         group.receive()
         puts = []
         for i in range(1, args.overhead_episodes + 1):
-            weights = {k: v + 1e-6 for k, v in weights.items()}  # new weights each episode, as in the agent
+            weights = {
+                k: v + 1e-6 for k, v in weights.items()
+            }  # new weights each episode, as in the agent
             t = time.perf_counter()
             ray.put(plain_weights(weights))  # what submit does for a new version (measured apart)
             puts.append(time.perf_counter() - t)
@@ -155,10 +207,18 @@ def rows_overhead(args, ray) -> list[dict]:
         ray.get(noop.remote())
         empty.append(time.perf_counter() - t)
     total = call + pull + put
-    row = {"row": "overhead", "backend": "ray", "episode_steps": args.episode_steps, "weights_mb": mb,
-           "episode_ms": 1e3 * episode, "call_ms": 1e3 * call, "weights_fetch_ms": 1e3 * pull,
-           "weights_put_ms": 1e3 * put, "empty_task_ms": 1e3 * statistics.median(empty),
-           "overhead_fraction": total / episode}
+    row = {
+        "row": "overhead",
+        "backend": "ray",
+        "episode_steps": args.episode_steps,
+        "weights_mb": mb,
+        "episode_ms": 1e3 * episode,
+        "call_ms": 1e3 * call,
+        "weights_fetch_ms": 1e3 * pull,
+        "weights_put_ms": 1e3 * put,
+        "empty_task_ms": 1e3 * statistics.median(empty),
+        "overhead_fraction": total / episode,
+    }
     print_row(row, args)
     return [row]
 
@@ -169,7 +229,12 @@ def rows_learner(args) -> list[dict]:
     from mbrl_tools.agents.mpo.config import MPOConfig
 
     row = time_learner(MPOConfig(), "fp32", 1, 256, 10, warmup=1, steps=2 if args.quick else 4)
-    row = {"row": "learner", "backend": "cpu, 1 thread", "preset": "paper", "step_ms": 1e3 / row["steps_per_s"]}
+    row = {
+        "row": "learner",
+        "backend": "cpu, 1 thread",
+        "preset": "paper",
+        "step_ms": 1e3 / row["steps_per_s"],
+    }
     print_row(row, args)
     return [row, row_checkpoint(args)]
 
@@ -191,18 +256,30 @@ def row_checkpoint(args) -> dict:
             save_checkpoint(path, {"kind": "agent"}, {"learner": learner.state_dict()})
             times.append(time.perf_counter() - t)
         mb = path.stat().st_size / 1e6
-    row = {"row": "checkpoint", "backend": "agent.pt", "preset": "paper", "mb": mb,
-           "write_ms": 1e3 * statistics.median(times)}
+    row = {
+        "row": "checkpoint",
+        "backend": "agent.pt",
+        "preset": "paper",
+        "mb": mb,
+        "write_ms": 1e3 * statistics.median(times),
+    }
     print_row(row, args)
     return row
 
 
 def rows_mpc_actor(args) -> list[dict]:
-    from agent import rows_mpc_actor as measure  # benchmarks/agent.py: SMC S 250 H 10, p_plan 1, 1 thread
+    from agent import (
+        rows_mpc_actor as measure,
+    )  # benchmarks/agent.py: SMC S 250 H 10, p_plan 1, 1 thread
 
     row = measure(argparse.Namespace(quick=True, threads=[1], length=10, json=True))[0]
-    row = {"row": "mpc-actor", "backend": "cpu, 1 thread", "preset": "S250H10 p_plan 1",
-           "env_steps_per_s": row["steps_per_s"], "plan_ms": row["plan_ms"]}
+    row = {
+        "row": "mpc-actor",
+        "backend": "cpu, 1 thread",
+        "preset": "S250H10 p_plan 1",
+        "env_steps_per_s": row["steps_per_s"],
+        "plan_ms": row["plan_ms"],
+    }
     print_row(row, args)
     return [row]
 
@@ -214,8 +291,11 @@ def estimate(rows: list[dict], actors: int = 64, steps_per_update: int = 8) -> d
     checkpoint = next(r for r in rows if r["row"] == "checkpoint")
     mpc = next((r for r in rows if r["row"] == "mpc-actor"), None)
     have = 1e3 / learner["step_ms"]
-    out = {"actors": actors, "overhead_fraction": overhead["overhead_fraction"],
-           "learner_steps_per_s_paper_size_1_cpu": have}
+    out = {
+        "actors": actors,
+        "overhead_fraction": overhead["overhead_fraction"],
+        "learner_steps_per_s_paper_size_1_cpu": have,
+    }
     # per actor on its own core: the episode alone, plus Ray's per-episode costs
     rates = {"mpo": overhead["episode_steps"] / (overhead["episode_ms"] / 1e3)}
     if mpc is not None:
@@ -224,19 +304,25 @@ def estimate(rows: list[dict], actors: int = 64, steps_per_update: int = 8) -> d
         per_actor = rate / (1 + overhead["overhead_fraction"])
         env = actors * per_actor
         episodes = env / overhead["episode_steps"]  # episodes/s arriving at the learner
-        out[name] = {"per_actor_env_steps_per_s": per_actor, "env_steps_per_s": env,
-                     "learner_steps_per_s_needed": env / steps_per_update,
-                     "learner_step_ms_budget": 1e3 * steps_per_update / env,
-                     "rate_limited_env_steps_per_s": min(env, have * steps_per_update),
-                     "episodes_per_s": episodes, "weights_mb_per_s": episodes * overhead["weights_mb"],
-                     "checkpoint_share": episodes * checkpoint["write_ms"] / 1e3}
+        out[name] = {
+            "per_actor_env_steps_per_s": per_actor,
+            "env_steps_per_s": env,
+            "learner_steps_per_s_needed": env / steps_per_update,
+            "learner_step_ms_budget": 1e3 * steps_per_update / env,
+            "rate_limited_env_steps_per_s": min(env, have * steps_per_update),
+            "episodes_per_s": episodes,
+            "weights_mb_per_s": episodes * overhead["weights_mb"],
+            "checkpoint_share": episodes * checkpoint["write_ms"] / 1e3,
+        }
     return out
 
 
 def print_row(row: dict, args) -> None:
     if args.json:
         return
-    cells = [f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items() if k != "row"]
+    cells = [
+        f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}" for k, v in row.items() if k != "row"
+    ]
     print(f"{row['row']:9s} " + "  ".join(cells), flush=True)
 
 
@@ -258,8 +344,13 @@ def main() -> None:
     import ray
 
     start = time.perf_counter()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning",
-             object_store_memory=512 << 20)
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        logging_level="warning",
+        object_store_memory=512 << 20,
+    )
     startup = time.perf_counter() - start
     rows = [{"row": "ray-start", "backend": "ray", "seconds": startup}]
     print_row(rows[0], args)
@@ -281,21 +372,28 @@ def main() -> None:
         if r["row"] in ("collect", "agent"):
             print(f"| {r['row']} | {r['backend']} | {r['workers']} | {r['env_steps_per_s']:.0f} |")
     o = next(r for r in rows if r["row"] == "overhead")
-    print(f"\nRay per episode ({o['episode_steps']} steps, {o['episode_ms']:.0f} ms): call {o['call_ms']:.1f} ms, "
-          f"weights fetch {o['weights_fetch_ms']:.1f} ms + put {o['weights_put_ms']:.1f} ms "
-          f"({o['weights_mb']:.2f} MB), = {100 * o['overhead_fraction']:.2f}% of the episode; "
-          f"empty task {o['empty_task_ms']:.1f} ms")
-    for name, label in (("mpo", "MPO actors (Gaussian policy)"), ("mpc", "MPC actors (SMC S 250 H 10, p_plan 1)")):
+    print(
+        f"\nRay per episode ({o['episode_steps']} steps, {o['episode_ms']:.0f} ms): call {o['call_ms']:.1f} ms, "
+        f"weights fetch {o['weights_fetch_ms']:.1f} ms + put {o['weights_put_ms']:.1f} ms "
+        f"({o['weights_mb']:.2f} MB), = {100 * o['overhead_fraction']:.2f}% of the episode; "
+        f"empty task {o['empty_task_ms']:.1f} ms"
+    )
+    for name, label in (
+        ("mpo", "MPO actors (Gaussian policy)"),
+        ("mpc", "MPC actors (SMC S 250 H 10, p_plan 1)"),
+    ):
         if name in est:
             e = est[name]
-            print(f"\nAt {est['actors']} {label}: ~{e['env_steps_per_s']:,.0f} env steps/s "
-                  f"({e['per_actor_env_steps_per_s']:.1f} per actor); the learner must do "
-                  f"{e['learner_steps_per_s_needed']:,.1f} steps/s ({e['learner_step_ms_budget']:.1f} ms per step); "
-                  f"a paper-size step takes {1e3 / est['learner_steps_per_s_paper_size_1_cpu']:.0f} ms on 1 CPU "
-                  f"thread here, so the rate limiter would hold the actors to "
-                  f"~{e['rate_limited_env_steps_per_s']:,.0f} env steps/s. {e['episodes_per_s']:.1f} episodes/s "
-                  f"arrive ({e['weights_mb_per_s']:.1f} MB/s of weights fetched); agent.pt after each would "
-                  f"take {100 * e['checkpoint_share']:.0f}% of the learner's time")
+            print(
+                f"\nAt {est['actors']} {label}: ~{e['env_steps_per_s']:,.0f} env steps/s "
+                f"({e['per_actor_env_steps_per_s']:.1f} per actor); the learner must do "
+                f"{e['learner_steps_per_s_needed']:,.1f} steps/s ({e['learner_step_ms_budget']:.1f} ms per step); "
+                f"a paper-size step takes {1e3 / est['learner_steps_per_s_paper_size_1_cpu']:.0f} ms on 1 CPU "
+                f"thread here, so the rate limiter would hold the actors to "
+                f"~{e['rate_limited_env_steps_per_s']:,.0f} env steps/s. {e['episodes_per_s']:.1f} episodes/s "
+                f"arrive ({e['weights_mb_per_s']:.1f} MB/s of weights fetched); agent.pt after each would "
+                f"take {100 * e['checkpoint_share']:.0f}% of the learner's time"
+            )
 
 
 if __name__ == "__main__":

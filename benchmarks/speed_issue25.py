@@ -43,7 +43,9 @@ MODEL = str(ROOT / "checkpoints/ant-walk/model.pt")
 PROPOSAL = str(ROOT / "checkpoints/ant-walk/proposal-forward.pt")
 
 
-def interleaved(cases: dict[str, Callable[[], Any]], calls: int, rounds: int) -> dict[str, dict[str, float]]:
+def interleaved(
+    cases: dict[str, Callable[[], Any]], calls: int, rounds: int
+) -> dict[str, dict[str, float]]:
     """{case: {"median_ms", "best_ms"}} per call, cases interleaved round by round."""
     for fn in cases.values():
         fn()  # warm-up (compiles, allocator, thread pools)
@@ -60,8 +62,13 @@ def interleaved(cases: dict[str, Callable[[], Any]], calls: int, rounds: int) ->
 def _norm(spec) -> Normalizer:
     p, nu, d = spec.proprio_size, spec.action_size, spec.proprio_size + 3
     rng = np.random.default_rng(0)
-    return Normalizer(rng.normal(size=p + nu).astype(np.float32), np.ones(p + nu, np.float32),
-                      np.zeros(p, np.float32), np.ones(p, np.float32), np.ones(d, np.float32))
+    return Normalizer(
+        rng.normal(size=p + nu).astype(np.float32),
+        np.ones(p + nu, np.float32),
+        np.zeros(p, np.float32),
+        np.ones(p, np.float32),
+        np.ones(d, np.float32),
+    )
 
 
 def activation_rows(args) -> dict[str, Any]:
@@ -83,7 +90,7 @@ def activation_rows(args) -> dict[str, Any]:
     with torch.no_grad():
         rows = interleaved(cases, args.calls, args.rounds)
     for key, row in rows.items():
-        row["vs_elu"] = rows["elu" + key[key.index(" "):]]["median_ms"] / row["median_ms"]
+        row["vs_elu"] = rows["elu" + key[key.index(" ") :]]["median_ms"] / row["median_ms"]
     return rows
 
 
@@ -151,10 +158,16 @@ def main() -> None:
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--rounds", type=int, default=7)
     parser.add_argument("--calls", type=int, default=10, help="model steps per timed round")
-    parser.add_argument("--smc-rounds", type=int, default=10, help="planning calls per SMC case (interleaved)")
+    parser.add_argument(
+        "--smc-rounds", type=int, default=10, help="planning calls per SMC case (interleaved)"
+    )
     parser.add_argument("--train-steps", type=int, default=2, help="gradient steps per timed round")
-    parser.add_argument("--compile", action="store_true", help="add torch.compile rows (a minute of compiling)")
-    parser.add_argument("--skip", default="", help="comma list of sections to skip: activations,smc,training")
+    parser.add_argument(
+        "--compile", action="store_true", help="add torch.compile rows (a minute of compiling)"
+    )
+    parser.add_argument(
+        "--skip", default="", help="comma list of sections to skip: activations,smc,training"
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
     warnings.filterwarnings("ignore", category=DeprecationWarning)
@@ -162,28 +175,45 @@ def main() -> None:
     skip = set(filter(None, args.skip.split(",")))
     rates = precision.measure_rates()
     auto = precision.auto_decision()
-    out: dict[str, Any] = {"cpu": precision.cpu_model(), "isa": precision.cpu_isa(), "torch": torch.__version__,
-                           "threads": args.threads, "matmul_gflops_1thread": rates, "auto": auto.to_json()}
-    print(f"CPU {out['cpu']} ({out['isa']}), torch {out['torch']}, {args.threads} thread(s); one-thread matmuls "
-          f"fp32 {rates['fp32']:.0f} GFLOP/s, bf16 {rates['bf16']:.0f} ({rates['bf16'] / rates['fp32']:.2f}x); "
-          f"--precision auto -> {auto.precision} ({auto.source})", flush=True)
+    out: dict[str, Any] = {
+        "cpu": precision.cpu_model(),
+        "isa": precision.cpu_isa(),
+        "torch": torch.__version__,
+        "threads": args.threads,
+        "matmul_gflops_1thread": rates,
+        "auto": auto.to_json(),
+    }
+    print(
+        f"CPU {out['cpu']} ({out['isa']}), torch {out['torch']}, {args.threads} thread(s); one-thread matmuls "
+        f"fp32 {rates['fp32']:.0f} GFLOP/s, bf16 {rates['bf16']:.0f} ({rates['bf16'] / rates['fp32']:.2f}x); "
+        f"--precision auto -> {auto.precision} ({auto.source})",
+        flush=True,
+    )
     if "activations" not in skip:
         out["activations"] = activation_rows(args)
         print("\nlearned-model step (FusedStep, Ant 6 x 256x256, S 250): ms per step, ratio to ELU")
         for k, r in out["activations"].items():
-            print(f"  {k:<22} {r['median_ms']:7.3f} ms (best {r['best_ms']:.3f})  {r['vs_elu']:.2f}x elu's speed")
+            print(
+                f"  {k:<22} {r['median_ms']:7.3f} ms (best {r['best_ms']:.3f})  {r['vs_elu']:.2f}x elu's speed"
+            )
     if "smc" not in skip:
         out["smc"] = smc_rows(args)
-        print("\nlearned-model SMC (S 250, H 10, shipped model + forward proposal): ms per planning call")
+        print(
+            "\nlearned-model SMC (S 250, H 10, shipped model + forward proposal): ms per planning call"
+        )
         for k, r in out["smc"].items():
-            print(f"  {k:<22} {r['median_ms']:7.1f} ms (best {r['best_ms']:.1f})  "
-                  f"{r['speedup_vs_fp32_eager']:.2f}x fp32 eager")
+            print(
+                f"  {k:<22} {r['median_ms']:7.1f} ms (best {r['best_ms']:.1f})  "
+                f"{r['speedup_vs_fp32_eager']:.2f}x fp32 eager"
+            )
     if "training" not in skip:
         out["training"] = training_rows(args)
         print("\ntrain-model gradient step (Ant 6 x 256x256, batch 256 x T 10, Adam)")
         for k, r in out["training"].items():
-            print(f"  {k:<6} {r['median_ms']:7.1f} ms/step (best {r['best_ms']:.1f}), {r['steps_per_s']:.2f} steps/s"
-                  + (f", {r['speedup']:.2f}x fp32" if "speedup" in r else ""))
+            print(
+                f"  {k:<6} {r['median_ms']:7.1f} ms/step (best {r['best_ms']:.1f}), {r['steps_per_s']:.2f} steps/s"
+                + (f", {r['speedup']:.2f}x fp32" if "speedup" in r else "")
+            )
     if args.json:
         print(json.dumps(out, indent=1))
 

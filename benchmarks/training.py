@@ -33,8 +33,13 @@ def main() -> None:
     spec = ant_spec()
     p, nu, d = spec.proprio_size, spec.action_size, spec.proprio_size + 3
     rng = np.random.default_rng(0)
-    norm = Normalizer(np.zeros(p + nu, np.float32), np.ones(p + nu, np.float32), np.zeros(p, np.float32),
-                      np.ones(p, np.float32), np.ones(d, np.float32))
+    norm = Normalizer(
+        np.zeros(p + nu, np.float32),
+        np.ones(p + nu, np.float32),
+        np.zeros(p, np.float32),
+        np.ones(p, np.float32),
+        np.ones(d, np.float32),
+    )
     obs = torch.as_tensor(rng.normal(size=(256, 10, d)).astype(np.float32))
     obs[..., -3:] = torch.nn.functional.normalize(obs[..., -3:], dim=-1)
     actions = torch.as_tensor(rng.uniform(-1, 1, (256, 9, nu)).astype(np.float32))
@@ -60,9 +65,13 @@ def main() -> None:
                 step()
             times.append((time.perf_counter() - start) / args.steps * 1e3)
     ms = {k: min(v[2]) for k, v in runs.items()}
-    print(f"train-model step, Ant 256x256 x 6 groups, batch 256 x T=10, {args.threads} threads, CPU {cpu_isa()}")
+    print(
+        f"train-model step, Ant 256x256 x 6 groups, batch 256 x T=10, {args.threads} threads, CPU {cpu_isa()}"
+    )
     for precision in runs:
-        print(f"  {precision}: {ms[precision]:8.1f} ms / step   first-step loss {runs[precision][1]:.7g}")
+        print(
+            f"  {precision}: {ms[precision]:8.1f} ms / step   first-step loss {runs[precision][1]:.7g}"
+        )
     print(f"  bf16 speed-up: {ms['fp32'] / ms['bf16']:.2f}x")
 
 

@@ -9,7 +9,9 @@ from mbrl_tools.stages.checkpoints import checkpoint_rows
 
 
 def checkpoints(
-    json_output: bool = typer.Option(False, "--json", help="Print the list as JSON (with each file's path)."),
+    json_output: bool = typer.Option(
+        False, "--json", help="Print the list as JSON (with each file's path)."
+    ),
 ) -> None:
     """List the checkpoints shipped with mbrl-tools, by the name any checkpoint option takes.
 
@@ -26,12 +28,20 @@ def checkpoints(
         typer.echo("this install ships no built-in checkpoints")
         return
     width = max(len(row["name"]) for row in rows)
-    for row in rows:  # two lines each: what to type and its facts, then what it is (fits 80 columns)
-        typer.echo(f"{row['name']:<{width}}  {row['kind']:<14}  {row['task']:<18}  {row['size'] / 1e6:.1f} MB")
+    for (
+        row
+    ) in rows:  # two lines each: what to type and its facts, then what it is (fits 80 columns)
+        typer.echo(
+            f"{row['name']:<{width}}  {row['kind']:<14}  {row['task']:<18}  {row['size'] / 1e6:.1f} MB"
+        )
         typer.echo(f"    {row['description']}")
-    typer.echo("A name goes wherever a checkpoint path does, e.g.\n"
-               "  --model builtin:ant-walk --proposal builtin:ant-walk/proposal-forward")
+    typer.echo(
+        "A name goes wherever a checkpoint path does, e.g.\n"
+        "  --model builtin:ant-walk --proposal builtin:ant-walk/proposal-forward"
+    )
 
 
 def register(app: typer.Typer) -> None:
-    app.command("checkpoints", short_help="List the built-in checkpoints (builtin:NAME).")(checkpoints)
+    app.command("checkpoints", short_help="List the built-in checkpoints (builtin:NAME).")(
+        checkpoints
+    )

@@ -16,15 +16,25 @@ from mbrl_tools.core.validation import check_episode_steps, check_number
 
 console = Console(stderr=True)
 
-CONFIG_HELP = ("Task option KEY=VALUE (repeatable), e.g. --config poses=my_poses.h5; "
-               "values are parsed as JSON when they can be.")
-EPISODE_STEPS_HELP = "Episode length in control steps (default: the task's own, e.g. 1000 for the Ant)."
-RAY_HELP = ("Run on Ray (pip install -e '.\\[ray]'). ADDRESS: local (a fresh local Ray instance for this run, "
-            "shut down after), auto (the cluster this machine joined with `ray start`), HOST:PORT (a head "
-            "node) or ray://HOST:PORT (Ray client). Every node needs this package installed.")
-ACTOR_CPUS_HELP = "With --ray: CPUs each Ray task / actor reserves (default 1; also its torch threads)."
-WORKERS_HELP = ("Worker processes (default 1); with --ray, Ray tasks in flight at once (default: as many as "
-                "the cluster's CPUs run). Results do not depend on it.")
+CONFIG_HELP = (
+    "Task option KEY=VALUE (repeatable), e.g. --config poses=my_poses.h5; "
+    "values are parsed as JSON when they can be."
+)
+EPISODE_STEPS_HELP = (
+    "Episode length in control steps (default: the task's own, e.g. 1000 for the Ant)."
+)
+RAY_HELP = (
+    "Run on Ray (pip install -e '.\\[ray]'). ADDRESS: local (a fresh local Ray instance for this run, "
+    "shut down after), auto (the cluster this machine joined with `ray start`), HOST:PORT (a head "
+    "node) or ray://HOST:PORT (Ray client). Every node needs this package installed."
+)
+ACTOR_CPUS_HELP = (
+    "With --ray: CPUs each Ray task / actor reserves (default 1; also its torch threads)."
+)
+WORKERS_HELP = (
+    "Worker processes (default 1); with --ray, Ray tasks in flight at once (default: as many as "
+    "the cluster's CPUs run). Results do not depend on it."
+)
 
 
 def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dict[str, Any]:
@@ -38,7 +48,9 @@ def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dic
             config[key] = json.loads(value)
         except json.JSONDecodeError:
             config[key] = value
-    if "episode_steps" in config:  # bounded before work: every array of an episode is held in memory
+    if (
+        "episode_steps" in config
+    ):  # bounded before work: every array of an episode is held in memory
         check_episode_steps(config["episode_steps"], "--config episode_steps")
     if episode_steps is not None:
         if episode_steps < 1:
@@ -53,15 +65,21 @@ def task_config(episode_steps: Optional[int], items: Optional[list[str]]) -> dic
 def progress(description: str = "") -> Progress:
     """A progress bar on stderr, silent when stderr is not a terminal."""
     return Progress(
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("{task.fields[status]}"), TimeElapsedColumn(),
-        console=console, disable=not console.is_terminal, transient=False,
+        TextColumn("[bold]{task.description}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("{task.fields[status]}"),
+        TimeElapsedColumn(),
+        console=console,
+        disable=not console.is_terminal,
+        transient=False,
     )
 
 
 @contextmanager
-def training_progress(title: str, total: int, train_key: str, val_key: str,
-                      digits: int = 4) -> Iterator[Callable[[str, dict], None]]:
+def training_progress(
+    title: str, total: int, train_key: str, val_key: str, digits: int = 4
+) -> Iterator[Callable[[str, dict], None]]:
     """A progress bar for a training run and the callback that drives it.
 
     On a terminal the bar shows the step and the latest losses; elsewhere (CI, logs) each
@@ -75,11 +93,19 @@ def training_progress(title: str, total: int, train_key: str, val_key: str,
             if kind == "eval":
                 last.update(record)
                 if not console.is_terminal:
-                    console.print(f"step {record['step']}: {train_key} {record[train_key]:.{digits}f}  "
-                                  f"{val_key} {record[val_key]:.{digits}f}", highlight=False)
-            shown = f"{last[val_key]:.{digits}f}" if val_key in last else "(at the first evaluation)"
-            bar.update(handle, completed=record["step"],
-                       status=f"{train_key} {record[train_key]:.{digits}f}  {val_key} {shown}")
+                    console.print(
+                        f"step {record['step']}: {train_key} {record[train_key]:.{digits}f}  "
+                        f"{val_key} {record[val_key]:.{digits}f}",
+                        highlight=False,
+                    )
+            shown = (
+                f"{last[val_key]:.{digits}f}" if val_key in last else "(at the first evaluation)"
+            )
+            bar.update(
+                handle,
+                completed=record["step"],
+                status=f"{train_key} {record[train_key]:.{digits}f}  {val_key} {shown}",
+            )
 
         yield callback
 
@@ -89,7 +115,9 @@ def parse_hidden(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(int(x) for x in text.split(",") if x.strip())
     except ValueError:
-        raise MbrlError(f"--hidden expects comma-separated layer sizes like 256,256, got {text!r}") from None
+        raise MbrlError(
+            f"--hidden expects comma-separated layer sizes like 256,256, got {text!r}"
+        ) from None
     if not sizes or min(sizes) < 1:
         raise MbrlError(f"--hidden needs at least one positive layer size, got {text!r}")
     return sizes
@@ -110,7 +138,9 @@ def resolve_device(device: str) -> str:
         if not torch.cuda.is_available():
             raise MbrlError(f"--device {device}: CUDA is not available on this machine")
         if index and int(index) >= torch.cuda.device_count():
-            raise MbrlError(f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)")
+            raise MbrlError(
+                f"--device {device}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+            )
         return device
     raise MbrlError(f"--device must be auto, cpu, cuda or cuda:N, got {device!r}")
 
@@ -121,6 +151,7 @@ def print_json(data: Any) -> None:
 
 
 # -- option checks at the boundary: before any work, one line naming the option ----------
+
 
 def at_least(option: str, value: int, minimum: int) -> int:
     """An integer option of at least `minimum` (e.g. --seed 0, --workers 1)."""
@@ -142,20 +173,36 @@ def capped_workers(workers: Optional[int], ray: Optional[str] = None) -> Optiona
     except (AttributeError, OSError):
         cores = os.cpu_count() or 1
     if workers > cores:
-        typer.echo(f"warning: --workers {workers} is more than this machine's {cores} usable cores; "
-                   f"using {cores}", err=True)
+        typer.echo(
+            f"warning: --workers {workers} is more than this machine's {cores} usable cores; "
+            f"using {cores}",
+            err=True,
+        )
         return cores
     return workers
 
 
-def number(option: str, value: float, low: float = float("-inf"), high: float = float("inf"), *,
-           low_open: bool = False, high_open: bool = False) -> float:
+def number(
+    option: str,
+    value: float,
+    low: float = float("-inf"),
+    high: float = float("inf"),
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> float:
     """A finite float option within its range (NaN and inf refused)."""
     return check_number(option, value, low, high, low_open=low_open, high_open=high_open)
 
 
-def output_file(path: Any, *, force: bool = False, resume: bool = False, option: str = "--out",
-                hint: str | None = None) -> Any:
+def output_file(
+    path: Any,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    option: str = "--out",
+    hint: str | None = None,
+) -> Any:
     """An output path checked before any work: not a directory, writable, not overwritten
     unless --resume / --force (`hint` says which the command offers)."""
     return check_output_path(path, force=force, resume=resume, option=option, hint=hint)
@@ -173,8 +220,13 @@ def input_files(option: str, paths: list[Any]) -> list[Any]:
         if p.is_dir():
             raise MbrlError(f"{option} {p} is a directory, not a file")
         st = p.stat()
-        key = (st.st_dev, st.st_ino)  # one file by any name: the same path, a symlink or a hard link
+        key = (
+            st.st_dev,
+            st.st_ino,
+        )  # one file by any name: the same path, a symlink or a hard link
         if key in seen:
-            raise MbrlError(f"{option} {p}: given twice (as {seen[key]} too); each file may be read once")
+            raise MbrlError(
+                f"{option} {p}: given twice (as {seen[key]} too); each file may be read once"
+            )
         seen[key] = p
     return paths

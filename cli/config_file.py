@@ -25,8 +25,10 @@ import typer.main
 
 from mbrl_tools.core.artifacts import relative_to_cwd, set_invocation
 
-CONFIG_FILE_HELP = ("Options from a YAML or JSON file: one mapping of option names (e.g. batch-size: 64) to "
-                    "values; options given on the command line win. Recorded in the artifacts' metadata.")
+CONFIG_FILE_HELP = (
+    "Options from a YAML or JSON file: one mapping of option names (e.g. batch-size: 64) to "
+    "values; options given on the command line win. Recorded in the artifacts' metadata."
+)
 
 
 try:  # typer >= 0.20 carries its own copy of click
@@ -50,31 +52,41 @@ def read_config_file(path: Path) -> tuple[str, str, dict[str, Any]]:
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigFileError(f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})") from None
+        raise ConfigFileError(
+            f"{path}: cannot be read ({getattr(exc, 'strerror', None) or exc})"
+        ) from None
     if suffix == ".json":
         fmt = "json"
         try:
             data = json.loads(text)
         except json.JSONDecodeError as exc:
-            raise ConfigFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+            raise ConfigFileError(
+                f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})"
+            ) from None
     else:
         fmt = "yaml"
         try:
             import yaml
         except ImportError:
-            raise ConfigFileError(f"{path}: reading YAML needs PyYAML (pip install -e '.[config]'), "
-                                  "or give the options as a .json file") from None
+            raise ConfigFileError(
+                f"{path}: reading YAML needs PyYAML (pip install -e '.[config]'), "
+                "or give the options as a .json file"
+            ) from None
         try:
             data = yaml.safe_load(text)
         except yaml.YAMLError as exc:
             mark = getattr(exc, "problem_mark", None)
             where = f"line {mark.line + 1}: " if mark is not None else ""
-            raise ConfigFileError(f"{path}: not valid YAML ({where}{getattr(exc, 'problem', None) or exc})") from None
+            raise ConfigFileError(
+                f"{path}: not valid YAML ({where}{getattr(exc, 'problem', None) or exc})"
+            ) from None
     if data is None:
         data = {}
     if not isinstance(data, dict):
-        raise ConfigFileError(f"{path}: must hold one mapping of option names to values, "
-                              f"found a {type(data).__name__}")
+        raise ConfigFileError(
+            f"{path}: must hold one mapping of option names to values, "
+            f"found a {type(data).__name__}"
+        )
     return fmt, text, data
 
 
@@ -99,13 +111,25 @@ def default_map(command: Any, path: Path, data: dict[str, Any]) -> dict[str, Any
     for key, value in data.items():
         name = "--" + str(key).lstrip("-").replace("_", "-")
         if name not in options:
-            near = get_close_matches(name, [o for o in options if o.startswith("--")], n=1, cutoff=0.6)
-            hint = f"nearest option: {near[0]}" if near else f"see `{command.name} --help` for the options"
-            what = "names another config file" if name == "--config-file" else "is not an option of this command"
+            near = get_close_matches(
+                name, [o for o in options if o.startswith("--")], n=1, cutoff=0.6
+            )
+            hint = (
+                f"nearest option: {near[0]}"
+                if near
+                else f"see `{command.name} --help` for the options"
+            )
+            what = (
+                "names another config file"
+                if name == "--config-file"
+                else "is not an option of this command"
+            )
             raise ConfigFileError(f"{path}: key {key!r} {what} ({hint})")
         if not _scalar_or_list(value):
-            raise ConfigFileError(f"{path}: key {key!r}: give a number, a string, a boolean or a list of them, "
-                                  f"not a {type(value).__name__}")
+            raise ConfigFileError(
+                f"{path}: key {key!r}: give a number, a string, a boolean or a list of them, "
+                f"not a {type(value).__name__}"
+            )
         param, forced = options[name]
         if forced is False:  # `no-resume: true` -> resume False
             value = not value if isinstance(value, bool) else value
@@ -125,8 +149,14 @@ def _apply(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]
     fmt, text, data = read_config_file(Path(value))
     mapping = default_map(ctx.command, Path(value), data)
     ctx.default_map = {**(ctx.default_map or {}), **mapping}
-    set_invocation(config_file={"path": relative_to_cwd(str(value)), "format": fmt, "text": text,
-                                "options": data})
+    set_invocation(
+        config_file={
+            "path": relative_to_cwd(str(value)),
+            "format": fmt,
+            "text": text,
+            "options": data,
+        }
+    )
 
 
 def _option() -> Any:
@@ -134,9 +164,19 @@ def _option() -> Any:
     holder = typer.Typer(add_completion=False)
 
     @holder.command()
-    def _stand_in(config_file: Optional[Path] = typer.Option(
-            None, "--config-file", help=CONFIG_FILE_HELP, is_eager=True, expose_value=False, callback=_apply,
-            exists=True, dir_okay=False, show_default=False)) -> None:
+    def _stand_in(
+        config_file: Optional[Path] = typer.Option(
+            None,
+            "--config-file",
+            help=CONFIG_FILE_HELP,
+            is_eager=True,
+            expose_value=False,
+            callback=_apply,
+            exists=True,
+            dir_okay=False,
+            show_default=False,
+        ),
+    ) -> None:
         """Only here to give Typer a signature to build the option from."""
 
     return next(p for p in typer.main.get_command(holder).params if p.name == "config_file")

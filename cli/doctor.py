@@ -9,8 +9,12 @@ from .common import print_json
 
 def doctor(
     json_output: bool = typer.Option(False, "--json", help="Print the report as JSON."),
-    remeasure: bool = typer.Option(False, "--remeasure", help="Measure again what --precision auto picks on "
-                                   "this machine (and rewrite its cached decision)."),
+    remeasure: bool = typer.Option(
+        False,
+        "--remeasure",
+        help="Measure again what --precision auto picks on "
+        "this machine (and rewrite its cached decision).",
+    ),
 ) -> None:
     """What a user needs to know about this machine: CPU and vector ISA, cores and affinity, measured
     fp32/bf16 matmul rates, the precision `auto` picks and why, threads, the video GL backend, extras."""
@@ -24,4 +28,6 @@ def doctor(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("doctor", short_help="This machine: CPU, bf16 speed, auto precision, threads, GL, extras.")(doctor)
+    app.command(
+        "doctor", short_help="This machine: CPU, bf16 speed, auto precision, threads, GL, extras."
+    )(doctor)

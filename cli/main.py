@@ -32,10 +32,12 @@ from mbrl_tools.core.errors import MbrlError
 
 try:  # typer >= 0.20 carries its own copy of click, with Exit and Abort in typer.exceptions
     from typer._click import exceptions as _ce
+
     _EXIT: tuple = (typer.Exit,)
     _ABORT: tuple = (typer.Abort,)
 except ImportError:  # pragma: no cover - older typer on click
     from click import exceptions as _ce
+
     _EXIT = (_ce.Exit,)
     _ABORT = (_ce.Abort,)
 _NO_ARGS = getattr(_ce, "NoArgsIsHelpError", ())
@@ -50,20 +52,41 @@ _CLICK = _ce.ClickException
 COMMANDS: dict[str, tuple[str, str]] = {
     "tasks": ("tasks", "List the tasks and their observation/action specs."),
     "checkpoints": ("checkpoints", "List the built-in checkpoints (builtin:NAME)."),
-    "collect": ("collect", "Log episodes of a behaviour policy (noise, proposal or planner) to HDF5."),
+    "collect": (
+        "collect",
+        "Log episodes of a behaviour policy (noise, proposal or planner) to HDF5.",
+    ),
     "train-model": ("train_model", "Train a structured dynamics (+ kinematics) model from logs."),
-    "model-eval": ("model_eval", "Open-loop error of a dynamics model by horizon and group, vs baselines."),
+    "model-eval": (
+        "model_eval",
+        "Open-loop error of a dynamics model by horizon and group, vs baselines.",
+    ),
     "train-proposal": ("train_proposal", "Train a task-agnostic proposal by behavioural cloning."),
-    "plan-eval": ("plan_eval", "Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal."),
+    "plan-eval": (
+        "plan_eval",
+        "Planner results table: SMC/CEM/MPPI x simulator/learned model x proposal.",
+    ),
     "finetune": ("finetune", "Learn a policy with MPO / MPO+BC from actor data (a run directory)."),
     "transfer": ("transfer", "Finetune on a target task from a source model and/or proposal."),
     "rerun": ("rerun", "Make a run again from its run.json (the recorded command, a new --out)."),
-    "transfer-compare": ("transfer_compare", "The paper's transfer comparison: 8 rows x seeds, one table, one plot."),
+    "transfer-compare": (
+        "transfer_compare",
+        "The paper's transfer comparison: 8 rows x seeds, one table, one plot.",
+    ),
     "plot": ("plot", "Plots: learning curves, plan-eval bars, model-eval error by horizon."),
-    "runs-table": ("runs_table", "Final / AUC returns of runs, mean ± s.e. over seeds, and their curves."),
-    "video": ("video", "Render episodes of a policy to MP4 (tracking camera, GTTP ghost, overlay)."),
+    "runs-table": (
+        "runs_table",
+        "Final / AUC returns of runs, mean ± s.e. over seeds, and their curves.",
+    ),
+    "video": (
+        "video",
+        "Render episodes of a policy to MP4 (tracking camera, GTTP ghost, overlay).",
+    ),
     "report": ("report", "Self-contained HTML report: plots, video, artifacts, lineage, commands."),
-    "export": ("export", "Export a policy/proposal to TorchScript or ONNX (verified against torch)."),
+    "export": (
+        "export",
+        "Export a policy/proposal to TorchScript or ONNX (verified against torch).",
+    ),
     "doctor": ("doctor", "This machine: CPU, bf16 speed, auto precision, threads, GL, extras."),
     "data": ("data", "Inspect HDF5 logs."),
     "poses": ("poses", "Build and inspect GTTP pose libraries."),
@@ -125,7 +148,9 @@ class LazyGroup(TyperGroup):
     def resolve_command(self, ctx: Any, args: list[str]) -> Any:
         try:
             return self._click_resolve_command(ctx, args)
-        except _ce.UsageError as exc:  # a typo: suggest the close names (TyperGroup looks only at loaded ones)
+        except (
+            _ce.UsageError
+        ) as exc:  # a typo: suggest the close names (TyperGroup looks only at loaded ones)
             matches = get_close_matches(args[0], self.list_commands(ctx)) if args else []
             if matches:
                 exc.message = f"{exc.message.rstrip('.')}. Did you mean {', '.join(repr(m) for m in matches)}?"
@@ -136,8 +161,8 @@ app = typer.Typer(
     name="mbrl",
     cls=LazyGroup,
     help="Model-based planning and planner amortization for continuous control. "
-         "Global options: --debug (anywhere) shows the Python traceback of a failure; "
-         "--version prints the versions of mbrl-tools and the packages results depend on.",
+    "Global options: --debug (anywhere) shows the Python traceback of a failure; "
+    "--version prints the versions of mbrl-tools and the packages results depend on.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -147,8 +172,6 @@ app = typer.Typer(
 @app.callback()
 def _group() -> None:
     """The group itself does nothing; its commands come from COMMANDS."""
-
-
 
 
 def _one_line(text: str) -> str:
@@ -182,8 +205,11 @@ def _stop_on_signals() -> tuple[dict[str, Any], dict[int, Any]]:
     hook = sys.unraisablehook
 
     def unraisable(info: Any) -> None:
-        if (isinstance(info.exc_value, KeyboardInterrupt) and state["signum"] is not None
-                and state["redelivered"] < 10):
+        if (
+            isinstance(info.exc_value, KeyboardInterrupt)
+            and state["signum"] is not None
+            and state["redelivered"] < 10
+        ):
             state["redelivered"] += 1
             state["at"] = -STOP_GRACE_S
             signal.raise_signal(state["signum"])  # the handler raises again, at the next bytecode
@@ -220,8 +246,10 @@ def version_line() -> str:
         except PackageNotFoundError:
             return "not installed"
 
-    return (f"mbrl-tools {of('mbrl-tools')} (torch {of('torch')}, mujoco {of('mujoco')}, "
-            f"dm-control {of('dm-control')}, Python {sys.version.split()[0]})")
+    return (
+        f"mbrl-tools {of('mbrl-tools')} (torch {of('torch')}, mujoco {of('mujoco')}, "
+        f"dm-control {of('dm-control')}, Python {sys.version.split()[0]})"
+    )
 
 
 def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
@@ -239,7 +267,9 @@ def main(argv: list[str] | None = None, *, keep_handlers: bool = False) -> int:
     if args[:1] == ["--version"]:
         typer.echo(version_line())
         return 0
-    if hasattr(signal, "SIGXFSZ"):  # a file-size limit (ulimit -f): EFBIG, said in one line, not a core dump
+    if hasattr(
+        signal, "SIGXFSZ"
+    ):  # a file-size limit (ulimit -f): EFBIG, said in one line, not a core dump
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     state, previous = _stop_on_signals()
     try:
@@ -309,8 +339,11 @@ def _run(args: list[str], debug: bool, state: dict[str, Any]) -> int:
         if full is not None:
             typer.echo(f"error: {full}", err=True)
             return 2
-        typer.echo(f"error: unexpected {type(exc).__name__}: {_one_line(exc)} "
-                   "(rerun with --debug for the traceback, and please report it)", err=True)
+        typer.echo(
+            f"error: unexpected {type(exc).__name__}: {_one_line(exc)} "
+            "(rerun with --debug for the traceback, and please report it)",
+            err=True,
+        )
         return 2
 
 

@@ -12,17 +12,34 @@ from mbrl_tools.stages.plots import output_paths, plot as make_plot
 
 
 def plot(
-    inputs: list[Path] = typer.Argument(..., help="Run directories (finetune/transfer: metrics.jsonl + run.json), "
-                                       "plan-eval results files or directories, or model-eval --json reports; "
-                                       "all of one kind."),
-    out: Path = typer.Option(..., "--out", help="F.png or F.svg; a path without suffix writes both. "
-                             "A sidecar F.png.json records the inputs (with sha256) and the command."),
-    smooth: int = typer.Option(10, "--smooth", help="Learning curves: moving average of the actor's returns "
-                               "over this many episodes (1: none)."),
-    title: Optional[str] = typer.Option(None, "--title", help="Figure title (default: says what is shown)."),
+    inputs: list[Path] = typer.Argument(
+        ...,
+        help="Run directories (finetune/transfer: metrics.jsonl + run.json), "
+        "plan-eval results files or directories, or model-eval --json reports; "
+        "all of one kind.",
+    ),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="F.png or F.svg; a path without suffix writes both. "
+        "A sidecar F.png.json records the inputs (with sha256) and the command.",
+    ),
+    smooth: int = typer.Option(
+        10,
+        "--smooth",
+        help="Learning curves: moving average of the actor's returns "
+        "over this many episodes (1: none).",
+    ),
+    title: Optional[str] = typer.Option(
+        None, "--title", help="Figure title (default: says what is shown)."
+    ),
     force: bool = typer.Option(False, "--force", help="Overwrite existing output files."),
-    model_error: bool = typer.Option(False, "--model-error", help="Runs: the learned model's open-loop error "
-                                     "(horizons 1/5/10) against env steps instead of the returns; MPC runs only."),
+    model_error: bool = typer.Option(
+        False,
+        "--model-error",
+        help="Runs: the learned model's open-loop error "
+        "(horizons 1/5/10) against env steps instead of the returns; MPC runs only.",
+    ),
 ) -> None:
     """Learning curves of runs (one panel per task, the actor solid and the amortized policy
     dashed, mean ± standard error over seeds), a bar chart of plan-eval results (Table 1), or
@@ -40,4 +57,6 @@ def plot(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("plot", short_help="Plots: learning curves, plan-eval bars, model-eval error by horizon.")(plot)
+    app.command(
+        "plot", short_help="Plots: learning curves, plan-eval bars, model-eval error by horizon."
+    )(plot)

@@ -23,15 +23,19 @@ def build(
     embodiment: str = typer.Option(..., "--embodiment", help="ant or op3."),
     count: int = typer.Option(..., "--count", help="Number of poses."),
     out: Path = typer.Option(..., "--out", help="HDF5 file to write."),
-    from_log: Optional[Path] = typer.Option(None, "--from-log", help="Harvest poses from this log instead."),
+    from_log: Optional[Path] = typer.Option(
+        None, "--from-log", help="Harvest poses from this log instead."
+    ),
     seed: int = typer.Option(0, "--seed", help="Random seed."),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out pose library."),
 ) -> None:
     """Make a library of physically plausible target poses (or harvest them from a log)."""
     at_least("--count", count, 1)
     if count > MAX_POSES:
-        raise MbrlError(f"--count {count} is more than {MAX_POSES:,} poses, the most one library is built with "
-                        "(every candidate is held in memory; the shipped libraries hold 2,000-3,000)")
+        raise MbrlError(
+            f"--count {count} is more than {MAX_POSES:,} poses, the most one library is built with "
+            "(every candidate is held in memory; the shipped libraries hold 2,000-3,000)"
+        )
     at_least("--seed", seed, 0)
     output_file(out, force=force)
     if from_log is not None:
@@ -39,8 +43,10 @@ def build(
         check_not_inputs({"--out": out}, {"--from-log": from_log})
     _check_existing_kind(out)
     library = make_pose_library(embodiment, count, out, from_log, seed)
-    typer.echo(f"wrote {len(library)} {embodiment} poses to {out} "
-               f"({library.metadata.get('trials', library.metadata.get('states'))} candidates)")
+    typer.echo(
+        f"wrote {len(library)} {embodiment} poses to {out} "
+        f"({library.metadata.get('trials', library.metadata.get('states'))} candidates)"
+    )
 
 
 def _check_existing_kind(out: Path) -> None:
@@ -53,7 +59,9 @@ def _check_existing_kind(out: Path) -> None:
         with h5py.File(out, "r") as f:
             kind = f.attrs.get("format", f.attrs.get("schema"))
         if kind != pose_lib.FORMAT:
-            raise MbrlError(f"{out} is a {kind or 'foreign HDF5'} file, not a pose library; refusing to replace it")
+            raise MbrlError(
+                f"{out} is a {kind or 'foreign HDF5'} file, not a pose library; refusing to replace it"
+            )
     except OSError:
         raise MbrlError(f"{out} exists and is not a pose library; refusing to replace it") from None
 
@@ -61,7 +69,9 @@ def _check_existing_kind(out: Path) -> None:
 @poses_app.command("info")
 def info(
     file: Path = typer.Argument(..., help="A pose library."),
-    embodiment: Optional[str] = typer.Option(None, "--embodiment", help="Validate for this embodiment."),
+    embodiment: Optional[str] = typer.Option(
+        None, "--embodiment", help="Validate for this embodiment."
+    ),
 ) -> None:
     """Validate a pose file and print its summary as JSON."""
     import h5py

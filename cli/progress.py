@@ -110,10 +110,20 @@ class Reporter:
     not count). Use as a context manager; `update` after each unit of work, `note` for a line
     always shown (evaluations, finished rows)."""
 
-    def __init__(self, title: str, total: float, unit: str = "steps", *, start: Optional[float] = None,
-                 mode: Optional[str] = None, interval: Optional[float] = None, percent: float = DEFAULT_PERCENT,
-                 console: Optional[Console] = None, clock: Callable[[], float] = time.monotonic,
-                 write: Optional[Callable[[str], None]] = None):
+    def __init__(
+        self,
+        title: str,
+        total: float,
+        unit: str = "steps",
+        *,
+        start: Optional[float] = None,
+        mode: Optional[str] = None,
+        interval: Optional[float] = None,
+        percent: float = DEFAULT_PERCENT,
+        console: Optional[Console] = None,
+        clock: Callable[[], float] = time.monotonic,
+        write: Optional[Callable[[str], None]] = None,
+    ):
         self.title, self.total, self.unit = title, float(total), unit
         self.mode = mode or choose_mode()
         self.interval = plain_interval() if interval is None else interval
@@ -156,20 +166,29 @@ class Reporter:
 
     def summary(self) -> str:
         """'400/1,000 steps (40%), 12.5 steps/s, ETA 48s'."""
-        return (f"{_count(self.done)}/{_count(self.total)} {self.unit} ({self.fraction():.0%}), "
-                f"{_rate(self.rate(), self.unit)}, ETA {format_duration(self.eta())}")
+        return (
+            f"{_count(self.done)}/{_count(self.total)} {self.unit} ({self.fraction():.0%}), "
+            f"{_rate(self.rate(), self.unit)}, ETA {format_duration(self.eta())}"
+        )
 
     # -- display ------------------------------------------------------------------------
     def __enter__(self) -> "Reporter":
         if self.mode == BAR:
             self._bar = Progress(
-                TextColumn("[bold]{task.description}"), BarColumn(),
-                TextColumn("{task.fields[counts]}"), TextColumn("{task.fields[rate]}"),
-                TextColumn("ETA {task.fields[eta]}"), TimeElapsedColumn(), TextColumn("{task.fields[status]}"),
-                console=self.console, transient=False)
+                TextColumn("[bold]{task.description}"),
+                BarColumn(),
+                TextColumn("{task.fields[counts]}"),
+                TextColumn("{task.fields[rate]}"),
+                TextColumn("ETA {task.fields[eta]}"),
+                TimeElapsedColumn(),
+                TextColumn("{task.fields[status]}"),
+                console=self.console,
+                transient=False,
+            )
             self._bar.__enter__()
-            self._handle = self._bar.add_task(self.title, total=self.total, completed=self.done,
-                                              **self._fields())
+            self._handle = self._bar.add_task(
+                self.title, total=self.total, completed=self.done, **self._fields()
+            )
         return self
 
     def __exit__(self, exc_type, exc, tb) -> bool:
@@ -182,12 +201,23 @@ class Reporter:
         return False
 
     def _fields(self) -> dict:
-        return {"counts": f"{_count(self.done)}/{_count(self.total)} {self.unit}",
-                "rate": _rate(self.rate(), self.unit), "eta": format_duration(self.eta()),
-                "status": self.status}
+        return {
+            "counts": f"{_count(self.done)}/{_count(self.total)} {self.unit}",
+            "rate": _rate(self.rate(), self.unit),
+            "eta": format_duration(self.eta()),
+            "status": self.status,
+        }
 
-    def update(self, done: float, status: str = "", *, rate: Optional[float] = None,
-               line: Optional[str] = None, always: bool = False, hold: bool = False) -> None:
+    def update(
+        self,
+        done: float,
+        status: str = "",
+        *,
+        rate: Optional[float] = None,
+        line: Optional[str] = None,
+        always: bool = False,
+        hold: bool = False,
+    ) -> None:
         """`done` units so far (in all, a resume's included). `status`: the command's figures,
         shown beside the bar; `rate`: the stage's own measure of units per second, if it has
         one; `line`: the plain line's text (default: title and status), to which the summary
@@ -198,7 +228,7 @@ class Reporter:
         if self.start is None:  # the first update starts the clock: the rate counts from here
             self.start, self._t0 = float(done), now
         self.done, self.status, self._rate = float(done), status, rate
-        text = (line if line is not None else f"{self.title}" + (f": {status}" if status else ""))
+        text = line if line is not None else f"{self.title}" + (f": {status}" if status else "")
         if self._bar is not None:
             if always:
                 self.note(text)
@@ -208,8 +238,12 @@ class Reporter:
         step = self._step()
         if hold and not always:
             self._pending = text
-        elif always or self._last_line_t is None or now - self._last_line_t >= self.interval \
-                or step > self._last_line_step:
+        elif (
+            always
+            or self._last_line_t is None
+            or now - self._last_line_t >= self.interval
+            or step > self._last_line_step
+        ):
             self._write(text)
             self._last_line_t, self._last_line_step, self._pending = now, step, None
         else:
@@ -227,8 +261,9 @@ class Reporter:
             self._write(text)
 
 
-def training_callback(reporter: Reporter, train_key: str, val_key: str, digits: int = 4,
-                      eval_every: int = 0) -> Callable[[str, dict], None]:
+def training_callback(
+    reporter: Reporter, train_key: str, val_key: str, digits: int = 4, eval_every: int = 0
+) -> Callable[[str, dict], None]:
     """The training loop's callback (`step` and `eval` records) driving `reporter` in steps.
 
     The status holds the latest training loss and the latest validation loss (said to come at
@@ -243,8 +278,12 @@ def training_callback(reporter: Reporter, train_key: str, val_key: str, digits: 
         shown = f"{last[val_key]:.{digits}f}" if val_key in last else "(at the first evaluation)"
         status = f"{train_key} {record[train_key]:.{digits}f}  {val_key} {shown}"
         if kind == "eval":
-            reporter.update(record["step"], status, always=reporter.mode == PLAIN,
-                            line=f"step {record['step']}: {status}")
+            reporter.update(
+                record["step"],
+                status,
+                always=reporter.mode == PLAIN,
+                line=f"step {record['step']}: {status}",
+            )
         else:
             step = record["step"]
             evaluates = step >= reporter.total or (eval_every > 0 and step % eval_every == 0)

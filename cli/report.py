@@ -12,11 +12,19 @@ from mbrl_tools.stages.report import make_report
 
 
 def report(
-    inputs: list[Path] = typer.Argument(..., help="Run directories (finetune/transfer) or plan-eval results "
-                                        "files/directories, all of one kind."),
-    out: Path = typer.Option(..., "--out", help="HTML file to write (self-contained: images and video inline)."),
-    video: Optional[Path] = typer.Option(None, "--video", help="An MP4 from `mbrl video` to embed (keep it short: "
-                                         "it is inlined as base64)."),
+    inputs: list[Path] = typer.Argument(
+        ...,
+        help="Run directories (finetune/transfer) or plan-eval results "
+        "files/directories, all of one kind.",
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="HTML file to write (self-contained: images and video inline)."
+    ),
+    video: Optional[Path] = typer.Option(
+        None,
+        "--video",
+        help="An MP4 from `mbrl video` to embed (keep it short: it is inlined as base64).",
+    ),
     title: Optional[str] = typer.Option(None, "--title", help="Page title."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out."),
 ) -> None:
@@ -26,8 +34,13 @@ def report(
     check_out(out, force)
     check_not_inputs({"--out": out}, {"input": list(inputs), "--video": video})
     meta = make_report(inputs, out, video=video, title=title)
-    typer.echo(f"saved {out} ({meta['bytes'] / 1024:.0f} KiB; sections: {', '.join(meta['sections'])})")
+    typer.echo(
+        f"saved {out} ({meta['bytes'] / 1024:.0f} KiB; sections: {', '.join(meta['sections'])})"
+    )
 
 
 def register(app: typer.Typer) -> None:
-    app.command("report", short_help="Self-contained HTML report: plots, video, artifacts, lineage, commands.")(report)
+    app.command(
+        "report",
+        short_help="Self-contained HTML report: plots, video, artifacts, lineage, commands.",
+    )(report)

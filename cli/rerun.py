@@ -28,12 +28,18 @@ def read_record(run: Path) -> tuple[Path, dict[str, Any]]:
     """(path, content) of the run.json of `run` (a run directory or the run.json itself)."""
     path = run / "run.json" if run.is_dir() else run
     if not path.is_file():
-        raise MbrlError(f"{run}: no run.json (give a run directory of finetune / transfer, or its run.json)")
+        raise MbrlError(
+            f"{run}: no run.json (give a run directory of finetune / transfer, or its run.json)"
+        )
     try:
         record = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise MbrlError(f"{path}: unreadable ({getattr(exc, 'msg', None) or exc})") from None
-    if not isinstance(record, dict) or not isinstance(record.get("command"), str) or not record["command"].strip():
+    if (
+        not isinstance(record, dict)
+        or not isinstance(record.get("command"), str)
+        or not record["command"].strip()
+    ):
         raise MbrlError(f"{path}: records no command to run again")
     return path, record
 
@@ -50,15 +56,16 @@ def _without(args: list[str], option: str, takes_value: bool) -> tuple[list[str]
                 values.append(args[i + 1])
                 i += 1
         elif takes_value and a.startswith(option + "="):
-            values.append(a[len(option) + 1:])
+            values.append(a[len(option) + 1 :])
         else:
             kept.append(a)
         i += 1
     return kept, values
 
 
-def rerun_args(record_path: Path, record: dict[str, Any], out: Path, force: bool,
-               workdir: Path) -> list[str]:
+def rerun_args(
+    record_path: Path, record: dict[str, Any], out: Path, force: bool, workdir: Path
+) -> list[str]:
     """The arguments of the re-made run: the recorded command with --out `out`; a recorded
     --config-file becomes a file with the recorded text (in `workdir` when the original changed)."""
     from .main import COMMANDS
@@ -66,28 +73,38 @@ def rerun_args(record_path: Path, record: dict[str, Any], out: Path, force: bool
     try:
         words = shlex.split(record["command"])
     except ValueError as exc:
-        raise MbrlError(f"{record_path}: its command cannot be split into arguments ({exc})") from None
+        raise MbrlError(
+            f"{record_path}: its command cannot be split into arguments ({exc})"
+        ) from None
     args = words[1:]
     if not args or args[0] not in COMMANDS or args[0] == "rerun":
-        raise MbrlError(f"{record_path}: its command {record['command']!r} is not an mbrl stage command")
+        raise MbrlError(
+            f"{record_path}: its command {record['command']!r} is not an mbrl stage command"
+        )
     args, outs = _without(args, "--out", takes_value=True)
     if not outs:
-        raise MbrlError(f"{record_path}: its command has no --out to replace: {record['command']!r}")
+        raise MbrlError(
+            f"{record_path}: its command has no --out to replace: {record['command']!r}"
+        )
     for flag in ("--force", "--resume"):
         args, _ = _without(args, flag, takes_value=False)
     config = record.get("config_file")
     args, files = _without(args, "--config-file", takes_value=True)
     if files:
         if not isinstance(config, dict) or not isinstance(config.get("text"), str):
-            raise MbrlError(f"{record_path}: its command read --config-file {files[-1]} but the record lacks the "
-                            "file's text")
+            raise MbrlError(
+                f"{record_path}: its command read --config-file {files[-1]} but the record lacks the "
+                "file's text"
+            )
         original = Path(files[-1])
         try:
             same = original.is_file() and original.read_text() == config["text"]
         except (OSError, UnicodeDecodeError):
             same = False
         if not same:  # gone or edited since: the text the run was made with
-            suffix = {"yaml": ".yaml", "json": ".json"}.get(config.get("format"), original.suffix or ".yaml")
+            suffix = {"yaml": ".yaml", "json": ".json"}.get(
+                config.get("format"), original.suffix or ".yaml"
+            )
             original = workdir / f"config{suffix}"
             original.write_text(config["text"])
         args = [args[0], "--config-file", str(original), *args[1:]]
@@ -95,10 +112,16 @@ def rerun_args(record_path: Path, record: dict[str, Any], out: Path, force: bool
 
 
 def rerun(
-    run: Path = typer.Argument(..., help="A run directory (finetune, transfer) or its run.json.", show_default=False),
-    out: Path = typer.Option(..., "--out", help="Where the re-made run goes (refused if it exists, unless --force)."),
+    run: Path = typer.Argument(
+        ..., help="A run directory (finetune, transfer) or its run.json.", show_default=False
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Where the re-made run goes (refused if it exists, unless --force)."
+    ),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Print the command that would run, run nothing."),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Print the command that would run, run nothing."
+    ),
 ) -> None:
     """Make a run again from its run.json: the recorded command, with --out NEW.
 
@@ -118,11 +141,16 @@ def rerun(
         typer.echo(f"re-running {record_path}: {shlex.join(['mbrl', *args])}", err=True)
         from .main import main
 
-        set_invocation(rerun_of={"path": str(record_path), "kind": "run", "sha256": file_sha256(record_path)})
+        set_invocation(
+            rerun_of={"path": str(record_path), "kind": "run", "sha256": file_sha256(record_path)}
+        )
         code = main(args)
     if code:
         raise typer.Exit(code)
 
 
 def register(app: typer.Typer) -> None:
-    app.command("rerun", short_help="Make a run again from its run.json (the recorded command, a new --out).")(rerun)
+    app.command(
+        "rerun",
+        short_help="Make a run again from its run.json (the recorded command, a new --out).",
+    )(rerun)

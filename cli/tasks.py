@@ -21,7 +21,9 @@ _SHORT = {"plain per-group": "per-group", "structured + kinematics": "struct+kin
 def tasks(
     json_output: bool = typer.Option(False, "--json", help="Print the full specs as JSON."),
     name: list[str] = typer.Option(None, "--task", help="Only these tasks (repeatable)."),
-    groups: bool = typer.Option(False, "--groups", help="Also list every observation group with its size."),
+    groups: bool = typer.Option(
+        False, "--groups", help="Also list every observation group with its size."
+    ),
 ) -> None:
     """List the tasks: embodiment, observation sizes (proprioceptive + task), actions, timing,
     and the learned-model paths each supports.
@@ -37,7 +39,9 @@ def tasks(
     if json_output:
         print_json({"tasks": rows, "unavailable": skipped})
         return
-    table = Table(title="mbrl-tools tasks", box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0))
+    table = Table(
+        title="mbrl-tools tasks", box=box.SIMPLE_HEAD, pad_edge=False, padding=(0, 1, 0, 0)
+    )
     # The names a user must type are never cut: the task column keeps its full width,
     # the others wrap instead (an 80-column terminal included).
     width = max([len("task")] + [len(info["name"]) for info in rows])
@@ -48,20 +52,30 @@ def tasks(
         table.add_column("groups", overflow="fold")
     for info in rows:
         obs = f"{info['proprioceptive_size']}+{info['task_observation_size']}"
-        cells = [info["name"], obs, str(info["action_shape"][0]), f"{info['control_dt']:g}",
-                 str(info["episode_steps"]), _SHORT.get(info["learned_model"], info["learned_model"]),
-                 info["learned_model_reward"]]
+        cells = [
+            info["name"],
+            obs,
+            str(info["action_shape"][0]),
+            f"{info['control_dt']:g}",
+            str(info["episode_steps"]),
+            _SHORT.get(info["learned_model"], info["learned_model"]),
+            info["learned_model_reward"],
+        ]
         if groups:
             task_obs = _groups(info["task_groups"])
-            cells.append(_groups(info["proprioceptive_groups"]) + (f"; task: {task_obs}" if task_obs else ""))
+            cells.append(
+                _groups(info["proprioceptive_groups"]) + (f"; task: {task_obs}" if task_obs else "")
+            )
         table.add_row(*cells)
     Console().print(table)
-    typer.echo("obs: proprioceptive + task sizes; dt: control step (s).\n"
-               "Every task supports collect, the simulator planners and mpo/mpo-bc.\n"
-               "train-model, learned-model plan-eval and mpc-* use the model shown and plan\n"
-               "with the reward shown (for a stand-in, learned-model plan-eval needs\n"
-               "--reward planner).\n"
-               "`mbrl tasks --help` explains the columns.")
+    typer.echo(
+        "obs: proprioceptive + task sizes; dt: control step (s).\n"
+        "Every task supports collect, the simulator planners and mpo/mpo-bc.\n"
+        "train-model, learned-model plan-eval and mpc-* use the model shown and plan\n"
+        "with the reward shown (for a stand-in, learned-model plan-eval needs\n"
+        "--reward planner).\n"
+        "`mbrl tasks --help` explains the columns."
+    )
     for task_name, reason in skipped.items():
         typer.echo(f"unavailable: {task_name}: {reason}", err=True)
 

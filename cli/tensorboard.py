@@ -31,8 +31,10 @@ import typer.main
 
 from mbrl_tools.core.errors import MbrlError
 
-TENSORBOARD_HELP = ("Also write the metrics as TensorBoard scalars to this directory (needs pip install -e "
-                    "'.[tensorboard]'); view them with `tensorboard --logdir DIR`.")
+TENSORBOARD_HELP = (
+    "Also write the metrics as TensorBoard scalars to this directory (needs pip install -e "
+    "'.[tensorboard]'); view them with `tensorboard --logdir DIR`."
+)
 EVENTS = "events.out.tfevents.*"
 SKIPPED = ("kind", "env_steps", "step", "wall_time")
 
@@ -44,15 +46,20 @@ Callback = Callable[[str, dict], None]
 def scalars(record: dict[str, Any], kind: Optional[str] = None) -> dict[str, float]:
     """{tag: value} of a record: each finite-or-not number (bools and nulls are not numbers)."""
     kind = kind or str(record.get("kind", "metrics"))
-    return {f"{kind}/{key}": float(value) for key, value in record.items()
-            if key not in SKIPPED and isinstance(value, (int, float)) and not isinstance(value, bool)}
+    return {
+        f"{kind}/{key}": float(value)
+        for key, value in record.items()
+        if key not in SKIPPED and isinstance(value, (int, float)) and not isinstance(value, bool)
+    }
 
 
 def _writer(logdir: Path, purge_step: Optional[int] = None) -> Any:
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
-        raise MbrlError("--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'") from None
+        raise MbrlError(
+            "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'"
+        ) from None
     return SummaryWriter(str(logdir), purge_step=purge_step, flush_secs=30)
 
 
@@ -63,8 +70,10 @@ def check_logdir(logdir: Path, *, resume: bool, force: bool) -> None:
         raise MbrlError(f"--tensorboard {logdir} is a file, not a directory")
     events = sorted(logdir.glob(EVENTS)) if logdir.is_dir() else []
     if events and not (resume or force):
-        raise MbrlError(f"--tensorboard {logdir} holds event files of an earlier run; pass --resume to continue "
-                        "them, --force to replace them, or give another directory")
+        raise MbrlError(
+            f"--tensorboard {logdir} holds event files of an earlier run; pass --resume to continue "
+            "them, --force to replace them, or give another directory"
+        )
     if events and force and not resume:
         for path in events:
             path.unlink()
@@ -87,7 +96,9 @@ class MetricsFollower:
                 self.after = int(run["resumes"][-1]["env_steps"])
             except (OSError, ValueError, KeyError, IndexError, TypeError):
                 self.after = None
-        self.writer = _writer(self.logdir, purge_step=None if self.after is None else self.after + 1)
+        self.writer = _writer(
+            self.logdir, purge_step=None if self.after is None else self.after + 1
+        )
 
     def poll(self) -> None:
         """Write the complete lines appended since the last poll."""
@@ -146,8 +157,11 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
 
         from mbrl_tools.stages.finetune import default_out
 
-        out = default_out(SimpleNamespace(task=params.get("task"), variant=params.get("variant"),
-                                          seed=params.get("seed")))
+        out = default_out(
+            SimpleNamespace(
+                task=params.get("task"), variant=params.get("variant"), seed=params.get("seed")
+            )
+        )
     follower = MetricsFollower(Path(out) / "metrics.jsonl", logdir, bool(params.get("resume")))
 
     def tee(callback: Callback) -> Callback:
@@ -155,6 +169,7 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
             callback(kind, record)
             if kind != "warning":
                 follower.poll()
+
         return both
 
     try:
@@ -185,10 +200,13 @@ def training_sink() -> Iterator[Callable[[Callback], Callback]]:
             if kind != "eval":
                 return
             if "writer" not in state:
-                state["writer"] = _writer(logdir, purge_step=int(record["step"]) if resume else None)
+                state["writer"] = _writer(
+                    logdir, purge_step=int(record["step"]) if resume else None
+                )
             for tag, value in scalars(record, "train").items():
                 state["writer"].add_scalar(tag, value, int(record["step"]))
             state["writer"].flush()
+
         return both
 
     try:
@@ -203,9 +221,18 @@ def _option() -> Any:
     holder = typer.Typer(add_completion=False)
 
     @holder.command()
-    def _stand_in(tensorboard: Optional[Path] = typer.Option(
-            None, "--tensorboard", help=TENSORBOARD_HELP, is_eager=True, expose_value=False,
-            callback=request_context, file_okay=False, show_default=False)) -> None:
+    def _stand_in(
+        tensorboard: Optional[Path] = typer.Option(
+            None,
+            "--tensorboard",
+            help=TENSORBOARD_HELP,
+            is_eager=True,
+            expose_value=False,
+            callback=request_context,
+            file_okay=False,
+            show_default=False,
+        ),
+    ) -> None:
         """Only here to give Typer a signature to build the option from."""
 
     return next(p for p in typer.main.get_command(holder).params if p.name == "tensorboard")

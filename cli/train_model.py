@@ -17,34 +17,96 @@ from mbrl_tools.stages.train_model import TrainConfig, train_model
 
 
 def train_model_command(
-    task: str = typer.Option(..., "--task", help="Task the model is for (see `mbrl tasks`); logs must match its spec."),
-    data: list[Path] = typer.Option(..., "--data", help="Log file(s) from `mbrl collect`; repeat --data or list several files."),
-    extra_data: Optional[list[Path]] = typer.Argument(None, help="More log files (same as --data).", show_default=False),
-    out: Path = typer.Option(..., "--out", help="Checkpoint to write (atomically, at every evaluation)."),
-    steps: int = typer.Option(5000, "--steps", help="Total gradient steps (counting steps done before a --resume)."),
-    seq_len: int = typer.Option(10, "--seq-len", help="Window length T of the open-loop multi-step loss (T observations, T-1 actions)."),
-    hidden: str = typer.Option("256,256", "--hidden", help="Hidden layer sizes of every per-group MLP, comma-separated."),
+    task: str = typer.Option(
+        ..., "--task", help="Task the model is for (see `mbrl tasks`); logs must match its spec."
+    ),
+    data: list[Path] = typer.Option(
+        ..., "--data", help="Log file(s) from `mbrl collect`; repeat --data or list several files."
+    ),
+    extra_data: Optional[list[Path]] = typer.Argument(
+        None, help="More log files (same as --data).", show_default=False
+    ),
+    out: Path = typer.Option(
+        ..., "--out", help="Checkpoint to write (atomically, at every evaluation)."
+    ),
+    steps: int = typer.Option(
+        5000, "--steps", help="Total gradient steps (counting steps done before a --resume)."
+    ),
+    seq_len: int = typer.Option(
+        10,
+        "--seq-len",
+        help="Window length T of the open-loop multi-step loss (T observations, T-1 actions).",
+    ),
+    hidden: str = typer.Option(
+        "256,256", "--hidden", help="Hidden layer sizes of every per-group MLP, comma-separated."
+    ),
     batch_size: int = typer.Option(256, "--batch-size", help="Windows per gradient step."),
     learning_rate: float = typer.Option(1e-4, "--lr", help="Adam learning rate."),
-    ensemble: int = typer.Option(1, "--ensemble", help="Ensemble size K (PETS ablation); each member trains on a random half of every batch."),
-    stochastic: bool = typer.Option(False, "--stochastic", help="Gaussian outputs (mean, bounded log-variance) trained with the one-step NLL, instead of the deterministic multi-step loss."),
-    validation_fraction: float = typer.Option(0.1, "--validation-fraction", help="Fraction of episodes (whole episodes) held out for validation."),
-    eval_every: int = typer.Option(250, "--eval-every", help="Steps between validation evaluations (each one also writes the checkpoint)."),
-    patience: int = typer.Option(10, "--patience", help="Stop after this many evaluations without a better validation loss (0: never stop early)."),
-    integration: str = typer.Option("midpoint", "--integration", help="Gyro integration of task observations: midpoint (mean of gyro at t and t+1) or next (gyro at t+1, as in the paper)."),
-    seed: int = typer.Option(0, "--seed", help="Seed of initialisation, validation split and batch sampling."),
-    force: bool = typer.Option(False, "--force", help="Replace an existing --out checkpoint (a fresh run)."),
-    resume: bool = typer.Option(False, "--resume", help="Continue the run in --out from its last checkpoint (same step counter, data and options)."),
-    precision: str = typer.Option("auto", "--precision", help="auto (default: bf16 where it measured faster on this "
-                                  "CPU, or the GPU has bf16, else fp32: `mbrl doctor`; the checkpoint records which), "
-                                  "fp32 (bit for bit reproducible) or bf16 (autocast, fp32 weights and optimiser)."),
-    device: str = typer.Option("auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."),
-    activation: str = typer.Option("elu", "--activation", help="The group MLPs' activation: elu (default, the "
-                                   "paper's), silu, relu, gelu or tanh; recorded in the checkpoint's architecture."),
-    compile: bool = typer.Option(False, "--compile", help="Run the multi-step loss (forward and backward) under "
-                                 "torch.compile: 1.45x per step measured on CPU (Ant, 256-256, batch 256, bf16); "
-                                 "about a minute of compiling first; eager, with a warning, where compiling "
-                                 "fails; may change on --resume."),
+    ensemble: int = typer.Option(
+        1,
+        "--ensemble",
+        help="Ensemble size K (PETS ablation); each member trains on a random half of every batch.",
+    ),
+    stochastic: bool = typer.Option(
+        False,
+        "--stochastic",
+        help="Gaussian outputs (mean, bounded log-variance) trained with the one-step NLL, instead of the deterministic multi-step loss.",
+    ),
+    validation_fraction: float = typer.Option(
+        0.1,
+        "--validation-fraction",
+        help="Fraction of episodes (whole episodes) held out for validation.",
+    ),
+    eval_every: int = typer.Option(
+        250,
+        "--eval-every",
+        help="Steps between validation evaluations (each one also writes the checkpoint).",
+    ),
+    patience: int = typer.Option(
+        10,
+        "--patience",
+        help="Stop after this many evaluations without a better validation loss (0: never stop early).",
+    ),
+    integration: str = typer.Option(
+        "midpoint",
+        "--integration",
+        help="Gyro integration of task observations: midpoint (mean of gyro at t and t+1) or next (gyro at t+1, as in the paper).",
+    ),
+    seed: int = typer.Option(
+        0, "--seed", help="Seed of initialisation, validation split and batch sampling."
+    ),
+    force: bool = typer.Option(
+        False, "--force", help="Replace an existing --out checkpoint (a fresh run)."
+    ),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Continue the run in --out from its last checkpoint (same step counter, data and options).",
+    ),
+    precision: str = typer.Option(
+        "auto",
+        "--precision",
+        help="auto (default: bf16 where it measured faster on this "
+        "CPU, or the GPU has bf16, else fp32: `mbrl doctor`; the checkpoint records which), "
+        "fp32 (bit for bit reproducible) or bf16 (autocast, fp32 weights and optimiser).",
+    ),
+    device: str = typer.Option(
+        "auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."
+    ),
+    activation: str = typer.Option(
+        "elu",
+        "--activation",
+        help="The group MLPs' activation: elu (default, the "
+        "paper's), silu, relu, gelu or tanh; recorded in the checkpoint's architecture.",
+    ),
+    compile: bool = typer.Option(
+        False,
+        "--compile",
+        help="Run the multi-step loss (forward and backward) under "
+        "torch.compile: 1.45x per step measured on CPU (Ant, 256-256, batch 256, bf16); "
+        "about a minute of compiling first; eager, with a warning, where compiling "
+        "fails; may change on --resume.",
+    ),
 ) -> None:
     """Train a dynamics model offline: one MLP per proprioceptive group, task observations
     integrated in closed form, open-loop multi-step loss; keeps the weights with the best
@@ -52,18 +114,39 @@ def train_model_command(
     at_least("--seed", seed, 0)
     if force and resume:
         raise MbrlError("--force starts afresh and --resume continues: give one")
-    output_file(out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,")
+    output_file(
+        out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,"
+    )
     input_files("--data", list(data) + list(extra_data or []))
     device = resolve_device(device)
-    config = TrainConfig(steps=steps, seq_len=seq_len, batch_size=batch_size, hidden=parse_hidden(hidden),
-                         learning_rate=learning_rate, ensemble=ensemble, stochastic=stochastic,
-                         validation_fraction=validation_fraction, eval_every=eval_every, patience=patience,
-                         seed=seed, integration_scheme=integration, precision=precision, compile=compile,
-                         activation=activation)
+    config = TrainConfig(
+        steps=steps,
+        seq_len=seq_len,
+        batch_size=batch_size,
+        hidden=parse_hidden(hidden),
+        learning_rate=learning_rate,
+        ensemble=ensemble,
+        stochastic=stochastic,
+        validation_fraction=validation_fraction,
+        eval_every=eval_every,
+        patience=patience,
+        seed=seed,
+        integration_scheme=integration,
+        precision=precision,
+        compile=compile,
+        activation=activation,
+    )
     spec = make_task(task).spec
     # a batch's windows, their activations and gradients: bounded before the data is read
-    per_window = 4.0 * seq_len * (sum(g.size for g in spec.observation_groups) + spec.action_size
-                                  + 3 * ensemble * len(spec.observation_groups) * sum(config.hidden))
+    per_window = (
+        4.0
+        * seq_len
+        * (
+            sum(g.size for g in spec.observation_groups)
+            + spec.action_size
+            + 3 * ensemble * len(spec.observation_groups) * sum(config.hidden)
+        )
+    )
     check_fits_memory("--batch-size", batch_size, per_window, "window")
     paths = list(data) + list(extra_data or [])
     from mbrl_tools.core.precision import bf16_warning
@@ -71,18 +154,35 @@ def train_model_command(
     if warning := bf16_warning(precision, device):  # (auto never picks an emulated bf16)
         typer.echo(warning, err=True)
     # the first step's record starts the rate's clock: a --resume counts from its checkpoint's step
-    with Reporter(f"train-model {task}", steps, "steps", console=console) as reporter, \
-            training_sink() as tensorboard:  # --tensorboard DIR: cli/tensorboard.py
-        result = train_model(spec, paths, out, config, resume=resume, force=force, device=device,
-                             callback=tensorboard(training_callback(reporter, "train_loss", "validation_loss",
-                                                                    eval_every=eval_every)))
-    typer.echo(f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
-               f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else ""))
+    with (
+        Reporter(f"train-model {task}", steps, "steps", console=console) as reporter,
+        training_sink() as tensorboard,
+    ):  # --tensorboard DIR: cli/tensorboard.py
+        result = train_model(
+            spec,
+            paths,
+            out,
+            config,
+            resume=resume,
+            force=force,
+            device=device,
+            callback=tensorboard(
+                training_callback(reporter, "train_loss", "validation_loss", eval_every=eval_every)
+            ),
+        )
+    typer.echo(
+        f"{out}: step {result.step}, best validation loss {result.best_validation_loss:.4f} "
+        f"at step {result.best_step}" + (" (stopped early)" if result.stopped_early else "")
+    )
     from mbrl_tools.core.precision import resolve_precision
 
     # after the work: before it, stderr holds nothing but a possible one-line error
-    typer.echo(f"precision: {resolve_precision(precision, device)} (requested {precision})", err=True)
+    typer.echo(
+        f"precision: {resolve_precision(precision, device)} (requested {precision})", err=True
+    )
 
 
 def register(app: typer.Typer) -> None:
-    app.command("train-model", short_help="Train a structured dynamics (+ kinematics) model from logs.")(train_model_command)
+    app.command(
+        "train-model", short_help="Train a structured dynamics (+ kinematics) model from logs."
+    )(train_model_command)

@@ -14,7 +14,13 @@ from .common import console, task_config
 from .progress import Reporter
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.runs_table import FINAL_EPISODES, markdown
-from mbrl_tools.stages.transfer_compare import ROW_NAMES, CompareConfig, compare, describe, seed_counts
+from mbrl_tools.stages.transfer_compare import (
+    ROW_NAMES,
+    CompareConfig,
+    compare,
+    describe,
+    seed_counts,
+)
 
 
 def _seeds(text: str | None, option: str = "--seeds") -> tuple[int, ...] | None:
@@ -23,7 +29,9 @@ def _seeds(text: str | None, option: str = "--seeds") -> tuple[int, ...] | None:
     try:
         return tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise MbrlError(f"{option} expects comma-separated integers, e.g. 0,1, got {text!r}") from None
+        raise MbrlError(
+            f"{option} expects comma-separated integers, e.g. 0,1, got {text!r}"
+        ) from None
 
 
 def _names(text: str | None) -> tuple[str, ...] | None:
@@ -73,7 +81,9 @@ class StudyProgress:
         self.config, self.steps, self.poll = config, steps, poll
         self.lock = threading.Lock()
         self.reporter: Optional[Reporter] = None
-        self.pending: dict[Path, int] = {}  # run dir -> env steps now (its baseline until it starts)
+        self.pending: dict[
+            Path, int
+        ] = {}  # run dir -> env steps now (its baseline until it starts)
         self.running: set[Path] = set()
         self.finished = 0
         self.stop = threading.Event()
@@ -88,12 +98,22 @@ class StudyProgress:
         jobs = plan(study(self.config))
         for job in jobs:
             if job.selected and job.state != "done":
-                self.pending[job.out] = min(last_env_steps(job.out) or 0, self.steps) if job.state == "resume" else 0
+                self.pending[job.out] = (
+                    min(last_env_steps(job.out) or 0, self.steps) if job.state == "resume" else 0
+                )
         start = sum(self.pending.values())
-        self.reporter = Reporter(f"transfer-compare {self.config.task}", self.steps * max(len(self.pending), 1),
-                                 "env steps", start=start, console=console, interval=None)
+        self.reporter = Reporter(
+            f"transfer-compare {self.config.task}",
+            self.steps * max(len(self.pending), 1),
+            "env steps",
+            start=start,
+            console=console,
+            interval=None,
+        )
         self.reporter.__enter__()
-        self.thread = threading.Thread(target=self._watch, name="transfer-compare-progress", daemon=True)
+        self.thread = threading.Thread(
+            target=self._watch, name="transfer-compare-progress", daemon=True
+        )
         self.thread.start()
 
     def _status(self) -> str:
@@ -148,43 +168,101 @@ class StudyProgress:
 def transfer_compare_command(
     ctx: typer.Context,
     task: str = typer.Option(..., "--task", help="Target task (see `mbrl tasks`)."),
-    out: Path = typer.Option(..., "--out", help="Comparison directory: runs/ROW/seedS, logs/, compare.json, "
-                             "table.json, table.md, curves.png."),
+    out: Path = typer.Option(
+        ...,
+        "--out",
+        help="Comparison directory: runs/ROW/seedS, logs/, compare.json, "
+        "table.json, table.md, curves.png.",
+    ),
     steps: int = typer.Option(..., "--steps", help="Environment steps of every run."),
-    source: Optional[Path] = typer.Option(None, "--source", help="Source run directory (an mpc-* finetune run, "
-                                          "with proposal.pt for the proposal rows: --train-proposal).",
-                                          show_default=False),
-    model: Optional[Path] = typer.Option(None, "--model", help="Source dynamics-model checkpoint (instead of "
-                                         "--source).", show_default=False),
-    proposal: Optional[Path] = typer.Option(None, "--proposal", help="Source task-agnostic proposal checkpoint "
-                                            "(default with --source: its proposal.pt).", show_default=False),
-    seeds: Optional[str] = typer.Option(None, "--seeds", help="The study: seeds of every row, comma-separated "
-                                        "(default: those recorded in --out, else 0,1; a later sitting may add "
-                                        "seeds, not drop any).", show_default=False),
-    anneal_steps: Optional[int] = typer.Option(None, "--anneal-steps", help="Proposal rows: the mixture weight "
-                                               "goes 1 -> 0 over M learner steps (transfer's default if not "
-                                               "given).", show_default=False),
-    rows: Optional[str] = typer.Option(None, "--rows", help="The study: its rows, comma-separated, from "
-                                       f"{', '.join(ROW_NAMES)} (default: those recorded in --out, else all).",
-                                       show_default=False),
-    only_rows: Optional[str] = typer.Option(None, "--only-rows", help="This sitting launches only these rows' "
-                                            "unfinished runs (the table still covers the whole study).",
-                                            show_default=False),
-    only_seeds: Optional[str] = typer.Option(None, "--only-seeds", help="This sitting launches only these seeds' "
-                                             "unfinished runs.", show_default=False),
-    jobs: int = typer.Option(1, "--jobs", help="Runs at once (child processes; each gets OMP_NUM_THREADS=1 "
-                             "unless it is set)."),
-    final_episodes: int = typer.Option(FINAL_EPISODES, "--final-episodes", help="Table: the actor's final return "
-                                       "is the mean over this many last episodes."),
-    resume: bool = typer.Option(False, "--resume", help="Continue a comparison in --out (a later sitting): "
-                                "finished runs are skipped, unfinished ones with agent.pt resumed (bit-for-bit), "
-                                "missing ones started."),
-    force: bool = typer.Option(False, "--force", help="Start over this sitting's unfinished runs that have no "
-                               "agent.pt to resume from (their directories are deleted: only a run's own files). "
-                               "Finished runs are never rerun."),
-    table_only: bool = typer.Option(False, "--table-only", help="Rebuild table.json, table.md and curves.png from "
-                                    "the finished runs in --out; launch nothing (no source needed)."),
-    dry_run: bool = typer.Option(False, "--dry-run", help="Print the commands (and each run's state); run nothing."),
+    source: Optional[Path] = typer.Option(
+        None,
+        "--source",
+        help="Source run directory (an mpc-* finetune run, "
+        "with proposal.pt for the proposal rows: --train-proposal).",
+        show_default=False,
+    ),
+    model: Optional[Path] = typer.Option(
+        None,
+        "--model",
+        help="Source dynamics-model checkpoint (instead of --source).",
+        show_default=False,
+    ),
+    proposal: Optional[Path] = typer.Option(
+        None,
+        "--proposal",
+        help="Source task-agnostic proposal checkpoint (default with --source: its proposal.pt).",
+        show_default=False,
+    ),
+    seeds: Optional[str] = typer.Option(
+        None,
+        "--seeds",
+        help="The study: seeds of every row, comma-separated "
+        "(default: those recorded in --out, else 0,1; a later sitting may add "
+        "seeds, not drop any).",
+        show_default=False,
+    ),
+    anneal_steps: Optional[int] = typer.Option(
+        None,
+        "--anneal-steps",
+        help="Proposal rows: the mixture weight "
+        "goes 1 -> 0 over M learner steps (transfer's default if not "
+        "given).",
+        show_default=False,
+    ),
+    rows: Optional[str] = typer.Option(
+        None,
+        "--rows",
+        help="The study: its rows, comma-separated, from "
+        f"{', '.join(ROW_NAMES)} (default: those recorded in --out, else all).",
+        show_default=False,
+    ),
+    only_rows: Optional[str] = typer.Option(
+        None,
+        "--only-rows",
+        help="This sitting launches only these rows' "
+        "unfinished runs (the table still covers the whole study).",
+        show_default=False,
+    ),
+    only_seeds: Optional[str] = typer.Option(
+        None,
+        "--only-seeds",
+        help="This sitting launches only these seeds' unfinished runs.",
+        show_default=False,
+    ),
+    jobs: int = typer.Option(
+        1,
+        "--jobs",
+        help="Runs at once (child processes; each gets OMP_NUM_THREADS=1 unless it is set).",
+    ),
+    final_episodes: int = typer.Option(
+        FINAL_EPISODES,
+        "--final-episodes",
+        help="Table: the actor's final return is the mean over this many last episodes.",
+    ),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Continue a comparison in --out (a later sitting): "
+        "finished runs are skipped, unfinished ones with agent.pt resumed (bit-for-bit), "
+        "missing ones started.",
+    ),
+    force: bool = typer.Option(
+        False,
+        "--force",
+        help="Start over this sitting's unfinished runs that have no "
+        "agent.pt to resume from (their directories are deleted: only a run's own files). "
+        "Finished runs are never rerun.",
+    ),
+    table_only: bool = typer.Option(
+        False,
+        "--table-only",
+        help="Rebuild table.json, table.md and curves.png from "
+        "the finished runs in --out; launch nothing (no source needed).",
+    ),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="Print the commands (and each run's state); run nothing."
+    ),
 ) -> None:
     """Run the paper's transfer comparison for one source -> target pair with the same seeds:
     MPO+BC and MPC+MPO+BC from scratch, +Finetune and +Frozen model transfer, each with and
@@ -202,27 +280,47 @@ def transfer_compare_command(
     shows its seeds as "n of N"; a row with fewer finished seeds than asked is marked
     incomplete, its statistics over the seeds it has. An unfinished run without agent.pt is
     refused unless --force."""
-    config = CompareConfig(task=task, seeds=_seeds(seeds), steps=steps, out=str(out),
-                           only_rows=_names(only_rows), only_seeds=_seeds(only_seeds, "--only-seeds"),
-                           source_run=str(source) if source is not None else None,
-                           model=str(model) if model is not None else None,
-                           proposal=str(proposal) if proposal is not None else None, anneal_steps=anneal_steps,
-                           rows=_names(rows), extra=tuple(ctx.args),
-                           task_config=task_config(None, _config_items(list(ctx.args))),
-                           jobs=jobs, final_episodes=final_episodes)
+    config = CompareConfig(
+        task=task,
+        seeds=_seeds(seeds),
+        steps=steps,
+        out=str(out),
+        only_rows=_names(only_rows),
+        only_seeds=_seeds(only_seeds, "--only-seeds"),
+        source_run=str(source) if source is not None else None,
+        model=str(model) if model is not None else None,
+        proposal=str(proposal) if proposal is not None else None,
+        anneal_steps=anneal_steps,
+        rows=_names(rows),
+        extra=tuple(ctx.args),
+        task_config=task_config(None, _config_items(list(ctx.args))),
+        jobs=jobs,
+        final_episodes=final_episodes,
+    )
 
     progress = StudyProgress(config, steps)
 
     def callback(event: str, job) -> None:
-        text = {"skip": "done, skipped",
-                "start": "started" + {"resume": " (resumed)", "restart": " over (--force)"}.get(job.state, ""),
-                "done": "finished", "failed": f"FAILED (exit {job.returncode}; log {job.log})",
-                "later": "not in this sitting", "missing": "not finished"}[event]
+        text = {
+            "skip": "done, skipped",
+            "start": "started"
+            + {"resume": " (resumed)", "restart": " over (--force)"}.get(job.state, ""),
+            "done": "finished",
+            "failed": f"FAILED (exit {job.returncode}; log {job.log})",
+            "later": "not in this sitting",
+            "missing": "not finished",
+        }[event]
         progress.event(event, job, f"{job.row.name} seed {job.seed}: {text}")
 
     try:
-        result = compare(config, resume=resume, dry_run=dry_run, force=force, table_only=table_only,
-                         callback=callback)
+        result = compare(
+            config,
+            resume=resume,
+            dry_run=dry_run,
+            force=force,
+            table_only=table_only,
+            callback=callback,
+        )
     finally:
         progress.close()
     if dry_run:
@@ -236,6 +334,8 @@ def transfer_compare_command(
 
 
 def register(app: typer.Typer) -> None:
-    app.command("transfer-compare", short_help="The paper's transfer comparison: 8 rows x seeds, one table, one plot.",
-                context_settings={"allow_extra_args": True, "ignore_unknown_options": True})(
-        transfer_compare_command)
+    app.command(
+        "transfer-compare",
+        short_help="The paper's transfer comparison: 8 rows x seeds, one table, one plot.",
+        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+    )(transfer_compare_command)

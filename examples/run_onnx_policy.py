@@ -27,7 +27,9 @@ class AntWalk(composer.Task):
     """The Ant in the middle of a 400 m corridor, rewarded for velocity along `direction`."""
 
     def __init__(self, direction: float, groups: list[str]):
-        self._arena = corridors.EmptyCorridor(corridor_width=4.0, corridor_length=400.0, visible_side_planes=False)
+        self._arena = corridors.EmptyCorridor(
+            corridor_width=4.0, corridor_length=400.0, visible_side_planes=False
+        )
         self._walker = ant.Ant()
         self._walker.create_root_joints(self._arena.attach(self._walker))
         self._direction = np.array([direction, 0.0, 0.0])
@@ -71,7 +73,9 @@ def flat_observation(layout: dict, observation: dict) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("policy", help="ONNX file from `mbrl export --format onnx` (its .json beside it)")
+    parser.add_argument(
+        "policy", help="ONNX file from `mbrl export --format onnx` (its .json beside it)"
+    )
     parser.add_argument("--steps", type=int, default=250, help="control steps (0.02 s each)")
     parser.add_argument("--direction", type=float, default=1.0, help="+1 forward, -1 backward")
     parser.add_argument("--seed", type=int, default=0)
@@ -79,15 +83,22 @@ def main() -> None:
     with open(args.policy + ".json") as f:
         layout = json.load(f)["layout"]
     if layout["embodiment"] != "ant":
-        raise SystemExit(f"error: this example drives the Ant; {args.policy} is a {layout['embodiment']} policy")
+        raise SystemExit(
+            f"error: this example drives the Ant; {args.policy} is a {layout['embodiment']} policy"
+        )
     session = onnxruntime.InferenceSession(args.policy, providers=["CPUExecutionProvider"])
     low, high = np.array(layout["action_minimum"]), np.array(layout["action_maximum"])
-    env = composer.Environment(AntWalk(args.direction, [g["name"] for g in layout["groups"]]),
-                               random_state=args.seed, strip_singleton_obs_buffer_dim=True)
+    env = composer.Environment(
+        AntWalk(args.direction, [g["name"] for g in layout["groups"]]),
+        random_state=args.seed,
+        strip_singleton_obs_buffer_dim=True,
+    )
     timestep = env.reset()
     total = 0.0
     for _ in range(args.steps):
-        (mean,) = session.run(["mean"], {"observation": flat_observation(layout, timestep.observation)})
+        (mean,) = session.run(
+            ["mean"], {"observation": flat_observation(layout, timestep.observation)}
+        )
         timestep = env.step(np.clip(mean[0], low, high))
         total += timestep.reward or 0.0
     print(f"return over {args.steps} steps ({args.steps * 0.02:.1f} s): {total:.2f}")

@@ -8,7 +8,9 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 # Tests run `python -m cli` in child processes, some from a tmp_path: the checkout's root on their path
 # (an editable install maps the package only under its installed name, mbrl_tools_cli: pyproject.toml)
 _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-os.environ["PYTHONPATH"] = os.pathsep.join([_ROOT] + [p for p in [os.environ.get("PYTHONPATH")] if p])
+os.environ["PYTHONPATH"] = os.pathsep.join(
+    [_ROOT] + [p for p in [os.environ.get("PYTHONPATH")] if p]
+)
 if _ROOT not in sys.path:  # and here, for `from cli...` in tests run by a pytest started elsewhere
     sys.path.insert(0, _ROOT)
 # `auto` precision's per-machine cache (mbrl_tools/core/precision.py): the tests' own, never the user's

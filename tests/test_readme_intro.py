@@ -17,7 +17,7 @@ DOCS = sorted((ROOT / "docs").glob("*.md"))
 def _section(text: str, heading: str) -> str:
     start = text.index(heading)
     end = text.find("\n## ", start + 1)
-    return text[start:end if end >= 0 else len(text)]
+    return text[start : end if end >= 0 else len(text)]
 
 
 def test_the_python_example_runs_and_is_short():
@@ -47,7 +47,7 @@ def _anchor(heading: str) -> str:
 
 
 def test_the_contents_links_resolve_and_every_docs_page_is_linked():
-    contents = README[README.index("**Contents**"):README.index("## Words used here")]
+    contents = README[README.index("**Contents**") : README.index("## Words used here")]
     anchors = {_anchor(h) for h in re.findall(r"^#{2,3} (.+)$", README, re.M)}
     links = re.findall(r"\]\(([^)]+)\)", contents)
     assert len(links) >= 8
@@ -91,8 +91,10 @@ def test_every_mbrl_command_line_names_a_real_command_and_its_options():
                 assert command is not None, f"{name}: {line}"
                 words = words[1:]
             if "--" in words:  # transfer-compare passes what follows on to finetune
-                words = words[:words.index("--")]
-            known = {opt for p in command.params for opt in (*p.opts, *getattr(p, "secondary_opts", ()))}
+                words = words[: words.index("--")]
+            known = {
+                opt for p in command.params for opt in (*p.opts, *getattr(p, "secondary_opts", ()))
+            }
             for word in words:
                 option = word.split("=", 1)[0]
                 if option.startswith("--"):
@@ -108,7 +110,7 @@ def test_the_first_run_is_the_point_mass_against_its_known_optimum(mbrl, tmp_pat
 
     from mbrl_tools.envs.point.reach import known_optimum
 
-    section = README[README.index("A first run in about a minute"):README.index("## From Python")]
+    section = README[README.index("A first run in about a minute") : README.index("## From Python")]
     (block,) = re.findall(r"```bash\n(.*?)```", section, re.S)
     plan_eval, optimum = block.strip().splitlines()
     assert "35.90" in section and f"{known_optimum().best_return:.2f}" == "35.90"

@@ -13,7 +13,14 @@ def env_episode(task, seed: int, std: float, steps: int | None = None):
     ts = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     low, high = np.array(task.spec.action_minimum), np.array(task.spec.action_maximum)
-    states, tstates, obs, rewards, actions, discounts = [env.physics_state()], [env.task_state()], [ts.observation], [], [], []
+    states, tstates, obs, rewards, actions, discounts = (
+        [env.physics_state()],
+        [env.task_state()],
+        [ts.observation],
+        [],
+        [],
+        [],
+    )
     while not ts.last() and (steps is None or len(actions) < steps):
         a = np.clip(rng.normal(0.0, std, task.spec.action_shape), low, high)
         ts = env.step(a)
@@ -23,8 +30,15 @@ def env_episode(task, seed: int, std: float, steps: int | None = None):
         obs.append(ts.observation)
         rewards.append(ts.reward)
         discounts.append(ts.discount)
-    return (env, np.array(states), np.array(tstates).reshape(len(states), -1), obs, np.array(rewards),
-            np.array(actions), np.array(discounts))
+    return (
+        env,
+        np.array(states),
+        np.array(tstates).reshape(len(states), -1),
+        obs,
+        np.array(rewards),
+        np.array(actions),
+        np.array(discounts),
+    )
 
 
 def walking_like_start(task, steps: int = 20):

@@ -61,7 +61,11 @@ from mbrl_tools.policies.noise import BehaviourPolicy, GaussianNoisePolicy, Unif
 
 _SPEC_KEYS = ("model", "proposal", "reward", "threads", "precision", "compile", "device")
 _INT_KEYS = set(INT_PARAMETERS) | {"threads", "compile"}
-_OPTIONAL = (("precision", "auto"), ("compile", 0), ("device", "cpu"))  # serialised only when not the default
+_OPTIONAL = (
+    ("precision", "auto"),
+    ("compile", 0),
+    ("device", "cpu"),
+)  # serialised only when not the default
 _KNOWN = sorted((set(PARAMETERS) - {"planner"}) | set(_SPEC_KEYS))
 
 
@@ -91,10 +95,15 @@ class PlannerSpec:
             raise MbrlError(f"planner reward must be task or planner, got {self.reward!r}")
         if isinstance(self.threads, bool) or not isinstance(self.threads, int) or self.threads < 0:
             raise MbrlError(f"planner threads must be a non-negative integer, got {self.threads!r}")
-        gaussian_proposal_std(self.proposal)  # a Gaussian's std is checked here, a checkpoint where it is loaded
+        gaussian_proposal_std(
+            self.proposal
+        )  # a Gaussian's std is checked here, a checkpoint where it is loaded
         if self.uses_model:  # the flags and a planner: spec's keys alike, before any episode
-            check_plan_size(self.config.samples, self.config.horizon,
-                            "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec)")
+            check_plan_size(
+                self.config.samples,
+                self.config.horizon,
+                "planner samples x horizon (--samples x --horizon, or samples= x horizon= in a spec)",
+            )
 
     @property
     def planner(self) -> str:
@@ -109,21 +118,30 @@ class PlannerSpec:
     def parse(cls, text: str) -> "PlannerSpec":
         name, *items = [part.strip() for part in text.split(",")] if text else [""]
         if name not in registry.names():
-            raise MbrlError(f"planner spec must start with one of {', '.join(registry.names())} (got {name!r}), "
-                            "as in planner:smc,model=ground-truth,proposal=gaussian:1.0")
+            raise MbrlError(
+                f"planner spec must start with one of {', '.join(registry.names())} (got {name!r}), "
+                "as in planner:smc,model=ground-truth,proposal=gaussian:1.0"
+            )
         values: dict[str, Any] = {"planner": name}
         for item in items:
             key, sep, value = item.partition("=")
             if not sep:
                 raise MbrlError(f"planner spec option {item!r} is not KEY=VALUE")
             if key == "value":
-                raise MbrlError("planner spec option value=: a value function cannot be loaded from a spec yet "
-                                "(pass one to the planner's class in code)")
+                raise MbrlError(
+                    "planner spec option value=: a value function cannot be loaded from a spec yet "
+                    "(pass one to the planner's class in code)"
+                )
             if key not in _KNOWN:
                 raise MbrlError(f"unknown planner spec option {key!r}; known: {', '.join(_KNOWN)}")
             try:
-                values[key] = (int(value) if key in _INT_KEYS else
-                               float(value) if key in PARAMETERS and key not in STR_PARAMETERS else value)
+                values[key] = (
+                    int(value)
+                    if key in _INT_KEYS
+                    else float(value)
+                    if key in PARAMETERS and key not in STR_PARAMETERS
+                    else value
+                )
             except ValueError:
                 raise MbrlError(f"planner spec option {key}={value!r} is not a number") from None
         return cls().with_(**values)
@@ -134,19 +152,31 @@ class PlannerSpec:
             items.append(f"reward={self.reward}")
         items += [f"{k}={getattr(self.config, k)}" for k in self.config.keys()]
         if self.uses_model:
-            items += [f"{k}={getattr(self, k)}" for k, default in _OPTIONAL if getattr(self, k) != default]
+            items += [
+                f"{k}={getattr(self, k)}" for k, default in _OPTIONAL if getattr(self, k) != default
+            ]
         return "planner:" + ",".join([self.planner] + items)
 
     def with_(self, **changes: Any) -> "PlannerSpec":
         """A copy with some spec keys or planner parameters changed (validated)."""
         config = {k: changes.pop(k) for k in list(changes) if k in PARAMETERS}
-        return replace(self, config=self.config.with_(**config) if config else self.config, **changes)
+        return replace(
+            self, config=self.config.with_(**config) if config else self.config, **changes
+        )
 
     def describe(self) -> dict[str, Any]:
         """The flat record of results rows: spec keys and every planner parameter."""
-        return {"planner": self.planner, "model": self.model, "proposal": self.proposal, "reward": self.reward,
-                **{k: v for k, v in asdict(self.config).items() if k != "planner"}, "threads": self.threads,
-                "precision": self.precision, "compile": self.compile, "device": self.device}
+        return {
+            "planner": self.planner,
+            "model": self.model,
+            "proposal": self.proposal,
+            "reward": self.reward,
+            **{k: v for k, v in asdict(self.config).items() if k != "planner"},
+            "threads": self.threads,
+            "precision": self.precision,
+            "compile": self.compile,
+            "device": self.device,
+        }
 
 
 def gaussian_proposal_std(text: str) -> float | None:
@@ -174,8 +204,15 @@ def proposal_from_spec(text: str, spec: TaskSpec, device: str = "cpu") -> Any:
     return load_proposal(text, spec, device)[0]
 
 
-def model_from_spec(text: str, task: Task, reward: str, threads: int, precision: str = "fp32",
-                compile: bool = False, device: str = "cpu") -> Any:
+def model_from_spec(
+    text: str,
+    task: Task,
+    reward: str,
+    threads: int,
+    precision: str = "fp32",
+    compile: bool = False,
+    device: str = "cpu",
+) -> Any:
     """`ground-truth` -> the simulator; a path or `builtin:NAME` -> a learned dynamics checkpoint."""
     if text == "ground-truth":
         from mbrl_tools.models.simulator import SimulatorModel
@@ -191,8 +228,10 @@ def model_from_spec(text: str, task: Task, reward: str, threads: int, precision:
     # A learned model scores particles from predicted observations alone: the task reward
     # where observations determine it (walking), else the planner reward (GTTP).
     if reward == "task" and not has_observation_task_reward(task.spec):
-        raise MbrlError(f"reward=task: the task reward of {task.spec.name} needs simulator state, which a "
-                        "learned model does not predict; use reward=planner (the observation-only planner reward)")
+        raise MbrlError(
+            f"reward=task: the task reward of {task.spec.name} needs simulator state, which a "
+            "learned model does not predict; use reward=planner (the observation-only planner reward)"
+        )
     return LearnedModel(text, task.spec, device=device, precision=precision, compile=compile)
 
 
@@ -202,13 +241,22 @@ class PlannerPolicy:
     def __init__(self, task: Task, spec: PlannerSpec, threads: int = 0):
         self.task, self.spec = task, spec
         # the simulator steps on the CPU: only learned models (and their proposals) move
-        self.device = torch.device("cpu" if not spec.uses_model or spec.model == "ground-truth" else spec.device)
+        self.device = torch.device(
+            "cpu" if not spec.uses_model or spec.model == "ground-truth" else spec.device
+        )
         self.proposal = proposal_from_spec(spec.proposal, task.spec, str(self.device))
         self.model = None
         if spec.uses_model:
             threads = spec.threads or threads  # the spec's, else the worker's share (0: all)
-            self.model = model_from_spec(spec.model, task, spec.reward, threads, spec.precision, bool(spec.compile),
-                                     str(self.device))
+            self.model = model_from_spec(
+                spec.model,
+                task,
+                spec.reward,
+                threads,
+                spec.precision,
+                bool(spec.compile),
+                str(self.device),
+            )
         self.planner = make_planner(self.proposal, spec.config)
         self._plan_ms: list[float] = []
         self._nonfinite = 0
@@ -219,28 +267,36 @@ class PlannerPolicy:
         self.planner.reset()  # MPPI's warm start belongs to one episode
 
     @torch.no_grad()
-    def act(self, env: Environment, observation: Observation,
-            rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
         generator = torch.Generator(device=self.device).manual_seed(int(rng.integers(0, 2**62)))
         action, info = self.planner.act(self.model, env, observation, generator)
         self._plan_ms.append(float(info["plan_ms"]))
         self._nonfinite += int(info.get("nonfinite", 0))
         self._fallbacks += int(bool(info.get("fallback", False)))
         obs = {k: v[None] for k, v in as_tensor_observation(observation, self.device).items()}
-        log_prob = self.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32, device=self.device)[None])
+        log_prob = self.proposal.log_prob(
+            obs, torch.as_tensor(action, dtype=torch.float32, device=self.device)[None]
+        )
         return action, float(log_prob[0])
 
     def episode_stats(self) -> dict[str, Any]:
-        return {"planning_ms_per_action": float(np.mean(self._plan_ms)) if self._plan_ms else 0.0,
-                "precision": getattr(self.model, "precision", "fp32"),
-                "nonfinite_particles": self._nonfinite, "planner_fallbacks": self._fallbacks}
+        return {
+            "planning_ms_per_action": float(np.mean(self._plan_ms)) if self._plan_ms else 0.0,
+            "precision": getattr(self.model, "precision", "fp32"),
+            "nonfinite_particles": self._nonfinite,
+            "planner_fallbacks": self._fallbacks,
+        }
 
 
 def _gaussian(task: Task, args: str, threads: int) -> BehaviourPolicy:
     try:
         std = float(args)
     except ValueError:
-        raise MbrlError(f"gaussian policy spec needs a number, as in gaussian:1.0 (got {args!r})") from None
+        raise MbrlError(
+            f"gaussian policy spec needs a number, as in gaussian:1.0 (got {args!r})"
+        ) from None
     if not (np.isfinite(std) and std > 0):
         raise MbrlError(f"gaussian policy spec gaussian:{args}: needs a finite positive std")
     return GaussianNoisePolicy(task.spec, std)
@@ -254,7 +310,9 @@ def _uniform(task: Task, args: str, threads: int) -> BehaviourPolicy:
 
 def _checkpoint(task: Task, args: str, threads: int) -> BehaviourPolicy:
     if not args:
-        raise MbrlError("checkpoint policy spec needs a path, as in checkpoint:checkpoints/proposal.pt")
+        raise MbrlError(
+            "checkpoint policy spec needs a path, as in checkpoint:checkpoints/proposal.pt"
+        )
     from mbrl_tools.policies.bc_learner import load_proposal
     from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
 
@@ -263,7 +321,9 @@ def _checkpoint(task: Task, args: str, threads: int) -> BehaviourPolicy:
 
 def _run(task: Task, args: str, threads: int) -> BehaviourPolicy:
     if not args:
-        raise MbrlError("run policy spec needs a run directory or policy checkpoint, as in run:runs/ant-mpo")
+        raise MbrlError(
+            "run policy spec needs a run directory or policy checkpoint, as in run:runs/ant-mpo"
+        )
     from mbrl_tools.policies.checkpoint_policy import CheckpointPolicy
     from mbrl_tools.policies.files import load_gaussian
 
@@ -275,8 +335,13 @@ def _planner(task: Task, args: str, threads: int) -> BehaviourPolicy:
 
 
 PolicyFactory = Callable[[Task, str, int], BehaviourPolicy]
-POLICY_KINDS: dict[str, PolicyFactory] = {"gaussian": _gaussian, "uniform": _uniform,
-                                          "checkpoint": _checkpoint, "run": _run, "planner": _planner}
+POLICY_KINDS: dict[str, PolicyFactory] = {
+    "gaussian": _gaussian,
+    "uniform": _uniform,
+    "checkpoint": _checkpoint,
+    "run": _run,
+    "planner": _planner,
+}
 
 
 def policy_from_spec(policy_spec: str, task: Task, threads: int = 0) -> BehaviourPolicy:
@@ -284,18 +349,22 @@ def policy_from_spec(policy_spec: str, task: Task, threads: int = 0) -> Behaviou
     kind, _, args = policy_spec.partition(":")
     factory = POLICY_KINDS.get(kind)
     if factory is None:
-        raise MbrlError(f"unknown policy spec {policy_spec!r}; known kinds: "
-                        f"{', '.join(k + ':...' if k != 'uniform' else k for k in sorted(POLICY_KINDS))}")
+        raise MbrlError(
+            f"unknown policy spec {policy_spec!r}; known kinds: "
+            f"{', '.join(k + ':...' if k != 'uniform' else k for k in sorted(POLICY_KINDS))}"
+        )
     return factory(task, args, threads)
 
 
 def policy_spec_help() -> str:
     """The spec grammar in one paragraph, for a command's --policy help: the policy kinds, the
     registered planners and every key of a planner spec (from the registry)."""
-    return ("Behaviour policy spec: gaussian:STD (zero-mean, clipped to the action bounds), uniform, checkpoint:PATH "
-            "(samples a proposal), run:DIR|POLICY.pt (the amortized policy's mean), or "
-            f"planner:NAME[,KEY=VALUE...] with NAME one of {', '.join(registry.names())} and KEY one of "
-            f"{', '.join(_KNOWN)} (the planner parameters as in `mbrl plan-eval --help`).")
+    return (
+        "Behaviour policy spec: gaussian:STD (zero-mean, clipped to the action bounds), uniform, checkpoint:PATH "
+        "(samples a proposal), run:DIR|POLICY.pt (the amortized policy's mean), or "
+        f"planner:NAME[,KEY=VALUE...] with NAME one of {', '.join(registry.names())} and KEY one of "
+        f"{', '.join(_KNOWN)} (the planner parameters as in `mbrl plan-eval --help`)."
+    )
 
 
 def validate_policy_spec(policy_spec: str, task: Task) -> None:

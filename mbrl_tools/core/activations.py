@@ -27,14 +27,20 @@ ACTIVATIONS = ("elu", "silu", "relu", "gelu", "tanh")
 
 def elu(x: torch.Tensor) -> torch.Tensor:
     """ELU(x) (alpha 1) as max(x, exp(min(x, 0)) - 1), in x's dtype."""
-    if torch.compiler.is_compiling():  # where(x > 0, x, exp(x) - 1): measured the fastest generated loop
+    if (
+        torch.compiler.is_compiling()
+    ):  # where(x > 0, x, exp(x) - 1): measured the fastest generated loop
         return torch.where(x > 0, x, torch.exp(x) - 1.0)
     e = x.clamp(max=0.0).exp_().sub_(1.0)
     return torch.maximum(e, x, out=e)
 
 
 def _silu(x: torch.Tensor) -> torch.Tensor:
-    return torch.nn.functional.silu(x) if torch.compiler.is_compiling() else torch.nn.functional.silu(x, inplace=True)
+    return (
+        torch.nn.functional.silu(x)
+        if torch.compiler.is_compiling()
+        else torch.nn.functional.silu(x, inplace=True)
+    )
 
 
 def _relu(x: torch.Tensor) -> torch.Tensor:
@@ -42,8 +48,19 @@ def _relu(x: torch.Tensor) -> torch.Tensor:
 
 
 _FUNCTIONS: dict[str, Callable[[torch.Tensor], torch.Tensor]] = {
-    "elu": elu, "silu": _silu, "relu": _relu, "gelu": torch.nn.functional.gelu, "tanh": torch.tanh}
-_MODULES: dict[str, type[nn.Module]] = {"elu": nn.ELU, "silu": nn.SiLU, "relu": nn.ReLU, "gelu": nn.GELU, "tanh": nn.Tanh}
+    "elu": elu,
+    "silu": _silu,
+    "relu": _relu,
+    "gelu": torch.nn.functional.gelu,
+    "tanh": torch.tanh,
+}
+_MODULES: dict[str, type[nn.Module]] = {
+    "elu": nn.ELU,
+    "silu": nn.SiLU,
+    "relu": nn.ReLU,
+    "gelu": nn.GELU,
+    "tanh": nn.Tanh,
+}
 
 
 def check_activation(name: str) -> str:

@@ -61,10 +61,19 @@ def code_version() -> str:
     """Package version plus the git commit of the source tree when there is one."""
     root = Path(__file__).resolve().parents[2]
     try:
-        commit = subprocess.run(["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
-                                capture_output=True, text=True, timeout=5, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
-                               capture_output=True, text=True, timeout=5).stdout.strip()
+        commit = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+        ).stdout.strip()
         return f"{__version__}+g{commit}{'.dirty' if dirty else ''}"
     except Exception:
         return __version__
@@ -108,11 +117,18 @@ def relative_to_cwd(arg: str, cwd: str | os.PathLike | None = None) -> str:
 _INVOCATION: dict[str, Any] = {}
 
 
-def set_invocation(argv: list[str] | None = None, config_file: dict[str, Any] | None = None,
-                   rerun_of: dict[str, Any] | None = None) -> None:
+def set_invocation(
+    argv: list[str] | None = None,
+    config_file: dict[str, Any] | None = None,
+    rerun_of: dict[str, Any] | None = None,
+) -> None:
     """Record the command being run (`argv`: program name first), the config file it read, the
     record it re-runs; `set_invocation()` with none of them clears all (the command is over)."""
-    given = {"argv": None if argv is None else list(argv), "config_file": config_file, "rerun_of": rerun_of}
+    given = {
+        "argv": None if argv is None else list(argv),
+        "config_file": config_file,
+        "rerun_of": rerun_of,
+    }
     if all(v is None for v in given.values()):
         _INVOCATION.clear()
     _INVOCATION.update({k: v for k, v in given.items() if v is not None})
@@ -137,9 +153,15 @@ def _invocation_records() -> dict[str, Any]:
     return {k: _INVOCATION[k] for k in ("config_file", "rerun_of") if k in _INVOCATION}
 
 
-def make_metadata(kind: str, task_name: str, task_spec: dict[str, Any], *,
-                  seeds: Any = None, parents: list[dict[str, Any]] | None = None,
-                  **extra: Any) -> dict[str, Any]:
+def make_metadata(
+    kind: str,
+    task_name: str,
+    task_spec: dict[str, Any],
+    *,
+    seeds: Any = None,
+    parents: list[dict[str, Any]] | None = None,
+    **extra: Any,
+) -> dict[str, Any]:
     """The metadata block every artifact carries (JSON-serialisable)."""
     return {
         "kind": kind,
@@ -163,7 +185,9 @@ def parent_record(path: str | os.PathLike, kind: str) -> dict[str, Any]:
     return {"path": str(path), "kind": kind, "sha256": file_sha256(path)}
 
 
-def save_checkpoint(path: str | os.PathLike, metadata: dict[str, Any], state: dict[str, Any]) -> None:
+def save_checkpoint(
+    path: str | os.PathLike, metadata: dict[str, Any], state: dict[str, Any]
+) -> None:
     """Atomically write a checkpoint (temp file + rename; `core.writes.atomic_output`).
 
     torch.save is given a file object, not a path: torch's own file writer reports a full
@@ -177,8 +201,15 @@ def save_checkpoint(path: str | os.PathLike, metadata: dict[str, Any], state: di
     with atomic_output(path) as tmp, open(tmp, "wb") as f:
         writes = _Writes(f)
         try:
-            torch.save({"format": "mbrl-tools/checkpoint", "format_version": 1,
-                        "metadata": metadata, "state": state}, writes)
+            torch.save(
+                {
+                    "format": "mbrl-tools/checkpoint",
+                    "format_version": 1,
+                    "metadata": metadata,
+                    "state": state,
+                },
+                writes,
+            )
         except RuntimeError:
             if writes.error is not None:
                 raise writes.error from None
@@ -217,7 +248,9 @@ def load_checkpoint(path: str | os.PathLike, kind: str | None = None) -> dict[st
     try:
         blob = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as exc:  # noqa: BLE001 - any unreadable file gets one line
-        raise MbrlError(f"{path}: not a readable mbrl-tools checkpoint ({type(exc).__name__})") from None
+        raise MbrlError(
+            f"{path}: not a readable mbrl-tools checkpoint ({type(exc).__name__})"
+        ) from None
     if not isinstance(blob, dict) or blob.get("format") != "mbrl-tools/checkpoint":
         raise MbrlError(f"{path}: not an mbrl-tools checkpoint")
     if not isinstance(blob.get("metadata"), dict) or not isinstance(blob.get("state"), dict):
@@ -252,7 +285,6 @@ def _nonfinite_tensor(state: Any, prefix: str = "state") -> str | None:
     return None
 
 
-
 def state_mismatch(expected: Any, found: Any, prefix: str = "state") -> str | None:
     """The first way `found` (a loaded state) does not fit `expected` (the same structure
     built fresh), as "missing key K", "unexpected key K" or "K has shape [..], expected [..]"
@@ -276,10 +308,14 @@ def state_mismatch(expected: Any, found: Any, prefix: str = "state") -> str | No
             return f"{prefix} is {type(found).__name__}, expected a dict"
         missing = [k for k in expected if k not in found]
         if missing:
-            return f"missing key {prefix}/{missing[0]}" + (f" (and {len(missing) - 1} more)" if len(missing) > 1 else "")
+            return f"missing key {prefix}/{missing[0]}" + (
+                f" (and {len(missing) - 1} more)" if len(missing) > 1 else ""
+            )
         extra = [k for k in found if k not in expected]
         if extra:
-            return f"unexpected key {prefix}/{extra[0]}" + (f" (and {len(extra) - 1} more)" if len(extra) > 1 else "")
+            return f"unexpected key {prefix}/{extra[0]}" + (
+                f" (and {len(extra) - 1} more)" if len(extra) > 1 else ""
+            )
         for key, value in expected.items():
             problem = state_mismatch(value, found[key], f"{prefix}/{key}")
             if problem is not None:

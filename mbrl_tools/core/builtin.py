@@ -27,7 +27,9 @@ from pathlib import Path
 from mbrl_tools.core.errors import MbrlError
 
 PREFIX = "builtin:"
-_NAME = re.compile(r"(?<![\w./-])builtin:([\w.-]*(?:/[\w.-]+)?)")  # the name ends at ',', '=' or the end
+_NAME = re.compile(
+    r"(?<![\w./-])builtin:([\w.-]*(?:/[\w.-]+)?)"
+)  # the name ends at ',', '=' or the end
 
 
 @dataclass(frozen=True)
@@ -70,7 +72,11 @@ def available() -> list[Builtin]:
     for folder in sorted(p for p in base.iterdir() if p.is_dir()):
         files = sorted(folder.glob("*.pt"), key=lambda p: (p.stem != "model", p.stem))
         for file in files:
-            name = f"{PREFIX}{folder.name}" if file.stem == "model" else f"{PREFIX}{folder.name}/{file.stem}"
+            name = (
+                f"{PREFIX}{folder.name}"
+                if file.stem == "model"
+                else f"{PREFIX}{folder.name}/{file.stem}"
+            )
             found.append(Builtin(name, file, file.stat().st_size))
     return found
 
@@ -89,12 +95,14 @@ def resolve(text: str | os.PathLike) -> str:
     text = str(text)
     if not is_builtin(text):
         return text
-    name = text[:-len("/model")] if text.endswith("/model") else text
+    name = text[: -len("/model")] if text.endswith("/model") else text
     known = available()
     for entry in known:
         if entry.name == name:
             return str(entry.path)
-    listed = ", ".join(e.name for e in known) if known else "none (this install ships no checkpoints)"
+    listed = (
+        ", ".join(e.name for e in known) if known else "none (this install ships no checkpoints)"
+    )
     raise MbrlError(f"unknown built-in checkpoint {text!r}; known: {listed}")
 
 

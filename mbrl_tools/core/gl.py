@@ -16,7 +16,10 @@ from contextlib import contextmanager
 from typing import Iterator
 
 DEFAULT_BACKEND = "egl"
-_SET_WITH = ("MUJOCO_GL", "PYOPENGL_PLATFORM")  # dm_control's EGL module sets PYOPENGL_PLATFORM itself
+_SET_WITH = (
+    "MUJOCO_GL",
+    "PYOPENGL_PLATFORM",
+)  # dm_control's EGL module sets PYOPENGL_PLATFORM itself
 
 
 @contextmanager

@@ -47,7 +47,9 @@ def die_with_parent(parent: int) -> None:
         try:
             import ctypes
 
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(
+                1, signal.SIGKILL
+            )  # PR_SET_PDEATHSIG = 1
         except (OSError, AttributeError):
             pass
     if os.getppid() != parent:  # died before the death signal was set: nothing would send it
@@ -70,6 +72,7 @@ def bind_early() -> None:
 
 
 # -- processes bound to their parent from before their first instruction (Linux) ------------
+
 
 def _prctl() -> Any:
     """libc's prctl, or None where there is none (not Linux, no libc.so.6)."""
@@ -105,7 +108,9 @@ def signals_held(signums: tuple[int, ...] | None = None) -> Iterator[None]:
     previous: dict[int, Any] = {}
     for signum in signums:
         handler = signal.getsignal(signum)
-        if handler is signal.SIG_IGN or handler is None:  # ignored, or set outside Python: left alone
+        if (
+            handler is signal.SIG_IGN or handler is None
+        ):  # ignored, or set outside Python: left alone
             continue
         previous[signum] = signal.signal(signum, hold)
     try:
@@ -131,8 +136,14 @@ def _start_child(executable: str, args: list[str], fds: list[int], parent: int, 
         if os.getppid() != parent:
             os._exit(1)
 
-    return subprocess.Popen(args, executable=executable, pass_fds=sorted(set(fds)), close_fds=True,
-                            restore_signals=False, preexec_fn=bind)  # signals as the stdlib leaves them
+    return subprocess.Popen(
+        args,
+        executable=executable,
+        pass_fds=sorted(set(fds)),
+        close_fds=True,
+        restore_signals=False,
+        preexec_fn=bind,
+    )  # signals as the stdlib leaves them
 
 
 _PRCTL = _prctl()
@@ -168,7 +179,9 @@ if _PRCTL is not None:  # Linux: the spawn start method's Popen, process and con
                 child_r, parent_w = os.pipe()
                 cmd = _spawn.get_command_line(tracker_fd=tracker_fd, pipe_handle=child_r)
                 self._fds.extend([child_r, child_w])
-                self._child = _start_child(_spawn.get_executable(), cmd, self._fds, os.getpid(), _PRCTL)
+                self._child = _start_child(
+                    _spawn.get_executable(), cmd, self._fds, os.getpid(), _PRCTL
+                )
                 self.pid = self._child.pid
                 self.sentinel = parent_r
                 with open(parent_w, "wb", closefd=False) as f:

@@ -25,7 +25,12 @@ from typing import Any
 from mbrl_tools.core.artifacts import parent_record
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.writes import (  # noqa: F401 - the write helpers stages take from here
-    DiskFullError, atomic_output, atomic_write_text, disk_full_reason, writing)
+    DiskFullError,
+    atomic_output,
+    atomic_write_text,
+    disk_full_reason,
+    writing,
+)
 
 EXTRAS = {"plot": "matplotlib", "video": "av and pillow", "export": "onnx and onnxruntime"}
 
@@ -35,7 +40,9 @@ def require(module: str, extra: str, what: str) -> ModuleType:
     try:
         return importlib.import_module(module)
     except ImportError:
-        raise MbrlError(f"{what} needs {EXTRAS[extra]}: pip install 'mbrl-tools[{extra}]'") from None
+        raise MbrlError(
+            f"{what} needs {EXTRAS[extra]}: pip install 'mbrl-tools[{extra}]'"
+        ) from None
 
 
 def sidecar_path(path: str | Path) -> Path:
@@ -59,7 +66,9 @@ def write_sidecar(path: str | Path, metadata: dict[str, Any]) -> Path:
     try:
         atomic_write_text(side, json.dumps(metadata, indent=2, allow_nan=False))
     except DiskFullError:
-        Path(path).unlink(missing_ok=True)  # an artifact without its lineage: a rerun would refuse it as "exists"
+        Path(path).unlink(
+            missing_ok=True
+        )  # an artifact without its lineage: a rerun would refuse it as "exists"
         raise
     return side
 
@@ -88,6 +97,7 @@ def spec_parents(policy_spec: str) -> list[dict[str, Any]]:
 
 # -- JSON that is always JSON -------------------------------------------------------
 
+
 def json_safe(value: Any) -> Any:
     """`value` with every non-finite float (NaN, ±inf) replaced by None, recursively."""
     import math
@@ -110,8 +120,15 @@ def dumps_json(value: Any, indent: int | None = 2) -> str:
 
 # -- output paths: checked before any work, never overwritten silently, one writer ----
 
-def check_output_path(path: str | Path, *, force: bool = False, resume: bool = False,
-                      option: str = "--out", hint: str | None = None) -> Path:
+
+def check_output_path(
+    path: str | Path,
+    *,
+    force: bool = False,
+    resume: bool = False,
+    option: str = "--out",
+    hint: str | None = None,
+) -> Path:
     """Refuse, before any work, an output path that cannot or must not be written.
 
     Refused: a directory where a file is meant, a parent that is a file, an unwritable
@@ -131,7 +148,9 @@ def check_output_path(path: str | Path, *, force: bool = False, resume: bool = F
                 raise MbrlError(f"{option} {path}: {p} is not writable")
             break
     if path.exists() and not (resume or force):
-        raise MbrlError(f"{path} exists; {hint or 'pass --force to replace it'} or choose another {option}")
+        raise MbrlError(
+            f"{path} exists; {hint or 'pass --force to replace it'} or choose another {option}"
+        )
     return path
 
 
@@ -152,6 +171,7 @@ def check_not_inputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
     hard link): writing it would replace what is being read. Both map an option name to a
     path or a list of paths (None entries skipped; names that are no file, such as
     `ground-truth` or `gaussian:1.0`, match nothing)."""
+
     def paths(value: Any) -> list[Path]:
         if value is None:
             return []
@@ -164,8 +184,10 @@ def check_not_inputs(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
             for in_option, in_value in inputs.items():
                 for given in paths(in_value):
                     if same_file(out, given):
-                        raise MbrlError(f"{out_option} {out} is the same file as {in_option} {given}; "
-                                        "the output would replace its input: choose another " + out_option)
+                        raise MbrlError(
+                            f"{out_option} {out} is the same file as {in_option} {given}; "
+                            "the output would replace its input: choose another " + out_option
+                        )
 
 
 class OutputLock:
@@ -197,8 +219,10 @@ class OutputLock:
                 fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
             except OSError:
                 os.close(fd)
-                raise MbrlError(f"{self.path}: another mbrl process is writing it; wait for it to finish "
-                                "or choose another --out") from None
+                raise MbrlError(
+                    f"{self.path}: another mbrl process is writing it; wait for it to finish "
+                    "or choose another --out"
+                ) from None
             # The holder unlinks the lock file as it leaves: a file opened just before that
             # unlink is locked "successfully" but is no longer the one a third process would
             # lock. Only a lock on the file that is still at lock_path counts.
@@ -207,12 +231,17 @@ class OutputLock:
             except FileNotFoundError:
                 current = None
             mine = os.fstat(fd)
-            if current is not None and (current.st_dev, current.st_ino) == (mine.st_dev, mine.st_ino):
+            if current is not None and (current.st_dev, current.st_ino) == (
+                mine.st_dev,
+                mine.st_ino,
+            ):
                 self._fd = fd
                 return self
             os.close(fd)
-        raise MbrlError(f"{self.path}: its lock file {self.lock_path} keeps being replaced; "
-                        "is another mbrl process starting and stopping on it?")
+        raise MbrlError(
+            f"{self.path}: its lock file {self.lock_path} keeps being replaced; "
+            "is another mbrl process starting and stopping on it?"
+        )
 
     def __exit__(self, *exc: Any) -> None:
         import os

@@ -65,14 +65,20 @@ def bf16_warning(precision: str, device: torch.device | str = "cpu") -> str | No
     """A one-line warning for bf16 requested on a CPU that emulates it, else None."""
     if precision != "bf16" or torch.device(device).type != "cpu" or cpu_has_native_bf16():
         return None
-    return (f"warning: bf16 on this CPU ({cpu_isa()}, no AMX-BF16 or AVX512-BF16) is emulated: its matmuls "
-            "run tens of times slower than fp32; --precision fp32 (or auto) is the fast choice here")
+    return (
+        f"warning: bf16 on this CPU ({cpu_isa()}, no AMX-BF16 or AVX512-BF16) is emulated: its matmuls "
+        "run tens of times slower than fp32; --precision fp32 (or auto) is the fast choice here"
+    )
 
 
 def cpu_isa() -> str:
     """A short description of the CPU's vector ISA, for benchmark headers."""
     isa = torch.backends.cpu.get_cpu_capability()
-    native = [name for flag, name in (("amx_bf16", "AMX-BF16"), ("avx512_bf16", "AVX512-BF16")) if flag in cpu_flags()]
+    native = [
+        name
+        for flag, name in (("amx_bf16", "AMX-BF16"), ("avx512_bf16", "AVX512-BF16"))
+        if flag in cpu_flags()
+    ]
     return " + ".join([isa, *native])
 
 
@@ -128,8 +134,11 @@ class AutoDecision:
         return dataclasses.asdict(self)
 
 
-def measure_rates(shapes: Sequence[tuple[int, int, int]] = MODEL_SHAPES + CRITIC_SHAPES,
-                  seconds: float = MEASURE_SECONDS, dtypes: Sequence[str] = ("fp32", "bf16")) -> dict[str, float]:
+def measure_rates(
+    shapes: Sequence[tuple[int, int, int]] = MODEL_SHAPES + CRITIC_SHAPES,
+    seconds: float = MEASURE_SECONDS,
+    dtypes: Sequence[str] = ("fp32", "bf16"),
+) -> dict[str, float]:
     """GFLOP/s of one-thread CPU matmuls of `shapes` per precision in `dtypes`.
 
     Each shape's fastest call over the rounds (the dtypes interleaved, so a burst of load
@@ -140,8 +149,16 @@ def measure_rates(shapes: Sequence[tuple[int, int, int]] = MODEL_SHAPES + CRITIC
     torch.set_num_threads(1)
     try:
         gen = torch.Generator().manual_seed(0)
-        pairs = {d: [(torch.randn(m, k, generator=gen).to(compute_dtype(d)),
-                      torch.randn(k, n, generator=gen).to(compute_dtype(d))) for m, k, n in shapes] for d in dtypes}
+        pairs = {
+            d: [
+                (
+                    torch.randn(m, k, generator=gen).to(compute_dtype(d)),
+                    torch.randn(k, n, generator=gen).to(compute_dtype(d)),
+                )
+                for m, k, n in shapes
+            ]
+            for d in dtypes
+        }
         best = {d: [math.inf] * len(shapes) for d in dtypes}
         for d in dtypes:
             for a, b in pairs[d]:
@@ -199,22 +216,35 @@ def auto_decision(refresh: bool = False) -> AutoDecision:
 def _measure_decision(key: str) -> AutoDecision:
     if not cpu_has_native_bf16():
         fp32 = measure_rates(dtypes=("fp32",))["fp32"]
-        return AutoDecision("fp32", f"no AMX-BF16 or AVX512-BF16 on this CPU ({cpu_isa()}): bf16 would be "
-                            "emulated, tens of times slower", round(fp32, 1), None, "measured", key)
+        return AutoDecision(
+            "fp32",
+            f"no AMX-BF16 or AVX512-BF16 on this CPU ({cpu_isa()}): bf16 would be "
+            "emulated, tens of times slower",
+            round(fp32, 1),
+            None,
+            "measured",
+            key,
+        )
     rates = measure_rates()
     fp32, bf16 = rates["fp32"], rates["bf16"]
     ratio = bf16 / fp32
     pick = "bf16" if ratio >= BF16_MARGIN else "fp32"
-    verdict = "faster" if pick == "bf16" else f"not the {BF16_MARGIN}x that would pay for its rounding"
-    reason = (f"one-thread matmuls of the model and critic shapes: bf16 {bf16:.0f} GFLOP/s, fp32 {fp32:.0f} "
-              f"({ratio:.2f}x: {verdict})")
+    verdict = (
+        "faster" if pick == "bf16" else f"not the {BF16_MARGIN}x that would pay for its rounding"
+    )
+    reason = (
+        f"one-thread matmuls of the model and critic shapes: bf16 {bf16:.0f} GFLOP/s, fp32 {fp32:.0f} "
+        f"({ratio:.2f}x: {verdict})"
+    )
     return AutoDecision(pick, reason, round(fp32, 1), round(bf16, 1), "measured", key)
 
 
 def _from_entry(key: str, entry: Any) -> AutoDecision | None:
     """A cached entry as a decision, or None (with a warning) where it is malformed."""
     try:
-        if entry.get("precision") not in ("fp32", "bf16") or not isinstance(entry.get("reason"), str):
+        if entry.get("precision") not in ("fp32", "bf16") or not isinstance(
+            entry.get("reason"), str
+        ):
             raise ValueError("bad precision or reason")
         rates = [entry.get("fp32_gflops"), entry.get("bf16_gflops")]
         if not all(r is None or (isinstance(r, (int, float)) and r > 0) for r in rates):
@@ -248,8 +278,11 @@ def _read_cache() -> dict[str, Any]:
 
 
 def _warn_cache(reason: str) -> None:
-    print(f"warning: precision cache {cache_path()} is unreadable ({reason}); measuring this machine's "
-          "fp32/bf16 matmul rates again", file=sys.stderr)
+    print(
+        f"warning: precision cache {cache_path()} is unreadable ({reason}); measuring this machine's "
+        "fp32/bf16 matmul rates again",
+        file=sys.stderr,
+    )
 
 
 def _write_cache(key: str, decision: AutoDecision) -> None:
@@ -258,7 +291,11 @@ def _write_cache(key: str, decision: AutoDecision) -> None:
     try:
         try:
             blob = json.loads(path.read_text())
-            machines = blob["machines"] if isinstance(blob, dict) and isinstance(blob.get("machines"), dict) else {}
+            machines = (
+                blob["machines"]
+                if isinstance(blob, dict) and isinstance(blob.get("machines"), dict)
+                else {}
+            )
         except (OSError, ValueError, UnicodeDecodeError):
             machines = {}
         entry = {k: v for k, v in decision.to_json().items() if k not in ("source", "key")}
@@ -268,7 +305,9 @@ def _write_cache(key: str, decision: AutoDecision) -> None:
         fd, tmp = tempfile.mkstemp(prefix=".precision.", suffix=".tmp", dir=path.parent)
         try:
             with os.fdopen(fd, "w") as f:
-                json.dump({"version": CACHE_VERSION, "machines": machines}, f, indent=1, sort_keys=True)
+                json.dump(
+                    {"version": CACHE_VERSION, "machines": machines}, f, indent=1, sort_keys=True
+                )
             os.replace(tmp, path)
         finally:
             if os.path.exists(tmp):

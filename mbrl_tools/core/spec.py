@@ -11,7 +11,6 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 
-
 @dataclass(frozen=True)
 class ObsGroup:
     """One named observation group, e.g. `joints_pos` (8,), proprioceptive or task."""

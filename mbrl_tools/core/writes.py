@@ -26,8 +26,11 @@ def atomic_write_text(path: str | Path, text: str) -> None:
         tmp.write_text(text)
 
 
-_FULL = {"ENOSPC": "no space left on device", "EDQUOT": "no space left on device (disk quota exceeded)",
-         "EFBIG": "no space left on device (file size limit exceeded)"}
+_FULL = {
+    "ENOSPC": "no space left on device",
+    "EDQUOT": "no space left on device (disk quota exceeded)",
+    "EFBIG": "no space left on device (file size limit exceeded)",
+}
 
 
 def _full_errnos() -> dict[int, str]:
@@ -50,7 +53,11 @@ def disk_full_reason(exc: BaseException | None) -> str | None:
         if isinstance(exc, (OSError, RuntimeError)):
             text = str(exc)
             for code, words in codes.items():
-                if f"errno = {code}," in text or f"[Errno {code}]" in text or os.strerror(code) in text:
+                if (
+                    f"errno = {code}," in text
+                    or f"[Errno {code}]" in text
+                    or os.strerror(code) in text
+                ):
                     return words
         exc = exc.__cause__ or exc.__context__
     return None
@@ -59,7 +66,9 @@ def disk_full_reason(exc: BaseException | None) -> str | None:
 class DiskFullError(MbrlError):
     """A write that met a full disk: `no space left on device writing F` (and what was kept)."""
 
-    def __init__(self, path: str | Path, reason: str = "no space left on device", note: str | None = None):
+    def __init__(
+        self, path: str | Path, reason: str = "no space left on device", note: str | None = None
+    ):
         self.path, self.reason, self.note = Path(path), reason, note
         super().__init__(f"{reason} writing {path}" + (f"; {note}" if note else ""))
 

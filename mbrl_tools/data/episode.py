@@ -48,7 +48,9 @@ class Episode:
                 raise ValueError(f"{name} has {getattr(self, name).shape[0]} steps, expected {t}")
         for name in STATE_FIELDS:
             if getattr(self, name).shape[0] != t + 1:
-                raise ValueError(f"{name} has {getattr(self, name).shape[0]} rows, expected {t + 1}")
+                raise ValueError(
+                    f"{name} has {getattr(self, name).shape[0]} rows, expected {t + 1}"
+                )
         for name, value in self.observations.items():
             if value.shape[0] != t + 1:
                 raise ValueError(f"observation {name} has {value.shape[0]} rows, expected {t + 1}")

@@ -175,7 +175,7 @@ def _write_all(file: Any, data: bytes) -> None:
     nothing more fits."""
     view = memoryview(data)
     while view:
-        view = view[file.write(view):]
+        view = view[file.write(view) :]
 
 
 def undo(path: str | os.PathLike) -> bool:
@@ -204,7 +204,7 @@ def undo(path: str | os.PathLike) -> bool:
             position += _RECORD.size
             if position + length > len(data):
                 break  # a record cut short: its page was never overwritten
-            os.pwrite(fd, data[position:position + length], offset)
+            os.pwrite(fd, data[position : position + length], offset)
             position += length
         os.ftruncate(fd, size)
         os.fsync(fd)
@@ -230,7 +230,9 @@ class UndoneView:
         except BaseException:
             self._file.close()
             raise
-        magic, self._size = _HEADER.unpack_from(data) if len(data) >= _HEADER.size else (MAGIC, None)
+        magic, self._size = (
+            _HEADER.unpack_from(data) if len(data) >= _HEADER.size else (MAGIC, None)
+        )
         if magic != MAGIC:
             raise ValueError(f"{journal_path(self.path)}: not an mbrl-tools undo journal")
         self._pages: dict[int, bytes] = {}
@@ -240,14 +242,16 @@ class UndoneView:
             position += _RECORD.size
             if position + length > len(data):
                 break
-            self._pages[offset] = data[position:position + length]
+            self._pages[offset] = data[position : position + length]
             position += length
         if self._size is None:
             self._size = os.fstat(self._file.fileno()).st_size
         self._pos = 0
 
     def seek(self, offset: int, whence: int = 0) -> int:
-        self._pos = offset if whence == 0 else self._pos + offset if whence == 1 else self._size + offset
+        self._pos = (
+            offset if whence == 0 else self._pos + offset if whence == 1 else self._size + offset
+        )
         return self._pos
 
     def tell(self) -> int:
@@ -262,14 +266,14 @@ class UndoneView:
             if old is None:
                 continue
             lo, hi = max(page * PAGE, self._pos), min(page * PAGE + len(old), end)
-            out[lo - self._pos:hi - self._pos] = old[lo - page * PAGE:hi - page * PAGE]
+            out[lo - self._pos : hi - self._pos] = old[lo - page * PAGE : hi - page * PAGE]
         self._pos += len(out)
         return bytes(out)
 
     def readinto(self, buffer: Any) -> int:
         view = memoryview(buffer).cast("B")
         data = self.read(len(view))
-        view[:len(data)] = data
+        view[: len(data)] = data
         return len(data)
 
     def write(self, data: Any) -> int:

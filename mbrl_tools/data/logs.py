@@ -55,8 +55,12 @@ def _open(path: Path, mode: str) -> h5py.File:
     fail. Both sides open the file only briefly, so waiting is enough and a collection is
     never stopped by someone reading its log.
     """
-    if mode != "r" and path.exists() and not h5py.is_hdf5(path):  # h5py's r+ would format a 0-byte file
-        raise MbrlError(f"{path}: not an HDF5 file ({path.stat().st_size} bytes); refusing to write into it")
+    if (
+        mode != "r" and path.exists() and not h5py.is_hdf5(path)
+    ):  # h5py's r+ would format a 0-byte file
+        raise MbrlError(
+            f"{path}: not an HDF5 file ({path.stat().st_size} bytes); refusing to write into it"
+        )
     deadline = time.monotonic() + LOCK_WAIT_S
     while True:
         try:
@@ -67,18 +71,24 @@ def _open(path: Path, mode: str) -> h5py.File:
             return h5py.File(path, mode)
         except BlockingIOError:  # the writer of a journaled append holds the file
             if time.monotonic() > deadline:
-                raise MbrlError(f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
-                                "try again when it is done") from None
+                raise MbrlError(
+                    f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                    "try again when it is done"
+                ) from None
             time.sleep(0.05)
         except FileNotFoundError:
             raise MbrlError(f"{path}: no such file") from None
         except OSError as exc:
             if "unable to lock file" not in str(exc).lower():
                 reason = str(exc).split("(")[0].strip().rstrip(",") or type(exc).__name__
-                raise MbrlError(f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})") from None
+                raise MbrlError(
+                    f"{path}: not a readable HDF5 file, or damaged/truncated ({reason})"
+                ) from None
             if time.monotonic() > deadline:
-                raise MbrlError(f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
-                                "try again when it is done") from None
+                raise MbrlError(
+                    f"{path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                    "try again when it is done"
+                ) from None
             time.sleep(0.05)
 
 
@@ -103,13 +113,17 @@ def _open_cut(path: Path) -> h5py.File | None:
 def _check_schema(path: Path, f: h5py.File) -> dict[str, Any]:
     schema = f.attrs.get("schema")
     if schema is None:
-        raise MbrlError(f"{path}: HDF5 file is not an mbrl-tools log (no 'schema' attribute; "
-                        f"top-level keys: {sorted(f.keys())[:5]})")
+        raise MbrlError(
+            f"{path}: HDF5 file is not an mbrl-tools log (no 'schema' attribute; "
+            f"top-level keys: {sorted(f.keys())[:5]})"
+        )
     if schema != SCHEMA:
         raise MbrlError(f"{path}: schema {schema!r} is not {SCHEMA!r}")
     version = int(f.attrs.get("schema_version", -1))
     if version != SCHEMA_VERSION:
-        raise MbrlError(f"{path}: log schema version {version}, this code reads version {SCHEMA_VERSION}")
+        raise MbrlError(
+            f"{path}: log schema version {version}, this code reads version {SCHEMA_VERSION}"
+        )
     try:
         metadata = json.loads(f.attrs["metadata"])
         TaskSpec.from_json(metadata["task_spec"])
@@ -128,7 +142,9 @@ def _check_finite(episode: Episode) -> None:
         finite = np.isfinite(value)
         if not finite.all():
             bad = np.argwhere(~finite)[0]
-            raise ValueError(f"{key} holds {int((~finite).sum())} non-finite value(s), the first at step {int(bad[0])}")
+            raise ValueError(
+                f"{key} holds {int((~finite).sum())} non-finite value(s), the first at step {int(bad[0])}"
+            )
 
 
 _DTYPES = {**{k: np.float32 for k in STEP_FIELDS}, **{k: np.float64 for k in STATE_FIELDS}}
@@ -141,17 +157,34 @@ def _check_spec(episode: Episode, spec: TaskSpec, groups: Sequence[str]) -> None
     t = episode.length
     shapes = {g.name: tuple(g.shape) for g in spec.observation_groups}
     want: dict[str, tuple[str, tuple[int, ...], Any]] = {
-        name: (f"observation group {name}", (t + 1, *shapes[name]), np.float32) for name in groups if name in shapes}
-    want.update({"actions": ("actions", (t, *spec.action_shape), _DTYPES["actions"]),
-                 "physics_states": ("physics_states", (t + 1, spec.physics_state_size), _DTYPES["physics_states"]),
-                 "task_states": ("task_states", (t + 1, spec.task_state_size), _DTYPES["task_states"])})
+        name: (f"observation group {name}", (t + 1, *shapes[name]), np.float32)
+        for name in groups
+        if name in shapes
+    }
+    want.update(
+        {
+            "actions": ("actions", (t, *spec.action_shape), _DTYPES["actions"]),
+            "physics_states": (
+                "physics_states",
+                (t + 1, spec.physics_state_size),
+                _DTYPES["physics_states"],
+            ),
+            "task_states": ("task_states", (t + 1, spec.task_state_size), _DTYPES["task_states"]),
+        }
+    )
     want.update({k: (k, (t,), _DTYPES[k]) for k in ("rewards", "discounts", "log_probs")})
     for key, (label, shape, dtype) in want.items():
-        value = episode.observations.get(key) if label.startswith("observation") else getattr(episode, key)
+        value = (
+            episode.observations.get(key)
+            if label.startswith("observation")
+            else getattr(episode, key)
+        )
         if value is None:
             raise ValueError(f"it has no {label}")
         if tuple(value.shape) != shape:
-            raise ValueError(f"{label} has shape {list(value.shape)}, the log's spec says {list(shape)}")
+            raise ValueError(
+                f"{label} has shape {list(value.shape)}, the log's spec says {list(shape)}"
+            )
         if value.dtype != dtype:
             raise ValueError(f"{label} is {value.dtype}, the log's spec says {np.dtype(dtype)}")
 
@@ -173,11 +206,19 @@ class LogWriter:
 
     def __init__(self, path: str | os.PathLike, metadata: dict[str, Any], resume: bool = False):
         self.path = Path(path)
-        for stale in self.path.parent.glob(f".{self.path.name}.*.partial"):  # a writer killed mid-creation
+        for stale in self.path.parent.glob(
+            f".{self.path.name}.*.partial"
+        ):  # a writer killed mid-creation
             stale.unlink(missing_ok=True)
         if self.path.exists() and not resume:
-            cut = " (its last write was cut; --resume repairs it)" if journal_path(self.path).exists() else ""
-            raise MbrlError(f"{self.path} exists{cut}; pass --resume to continue it or choose another --out")
+            cut = (
+                " (its last write was cut; --resume repairs it)"
+                if journal_path(self.path).exists()
+                else ""
+            )
+            raise MbrlError(
+                f"{self.path} exists{cut}; pass --resume to continue it or choose another --out"
+            )
         if not self.path.exists():
             if resume and journal_path(self.path).exists():
                 journal_path(self.path).unlink()
@@ -185,8 +226,10 @@ class LogWriter:
             self.metadata = metadata  # the file is made with the first episode
             return
         if not h5py.is_hdf5(self.path):  # h5py's r+ would format a 0-byte file
-            raise MbrlError(f"{self.path}: not an HDF5 file ({self.path.stat().st_size} bytes); "
-                            "refusing to write into it")
+            raise MbrlError(
+                f"{self.path}: not an HDF5 file ({self.path.stat().st_size} bytes); "
+                "refusing to write into it"
+            )
         with writing(self.path):
             try:
                 undo(self.path)  # a cut append: back to the log as it was before it
@@ -195,13 +238,19 @@ class LogWriter:
         with self._update() as f:
             existing = _check_schema(self.path, f)
             if existing.get("task") != metadata.get("task"):
-                raise MbrlError(f"{self.path}: cannot resume, its task is {existing.get('task')!r}, "
-                                f"this run's is {metadata.get('task')!r}")
+                raise MbrlError(
+                    f"{self.path}: cannot resume, its task is {existing.get('task')!r}, "
+                    f"this run's is {metadata.get('task')!r}"
+                )
             differ = config_differences(existing.get("task_config"), metadata.get("task_config"))
-            if differ:  # pose files compare by content, wherever the checkout that wrote the log was
-                raise MbrlError(f"{self.path}: cannot resume, its task_config differs in {', '.join(differ)}: "
-                                f"it is {existing.get('task_config')!r}, this run's is "
-                                f"{metadata.get('task_config')!r}")
+            if (
+                differ
+            ):  # pose files compare by content, wherever the checkout that wrote the log was
+                raise MbrlError(
+                    f"{self.path}: cannot resume, its task_config differs in {', '.join(differ)}: "
+                    f"it is {existing.get('task_config')!r}, this run's is "
+                    f"{metadata.get('task_config')!r}"
+                )
             for name in list(f[_EPISODES]):
                 if not f[_EPISODES][name].attrs.get("complete", False):
                     del f[_EPISODES][name]  # the episode that was in flight
@@ -212,7 +261,11 @@ class LogWriter:
         if not self.path.exists():
             return set()
         with _open(self.path, "r") as f:
-            return {int(g.attrs["index"]) for g in f[_EPISODES].values() if g.attrs.get("complete", False)}
+            return {
+                int(g.attrs["index"])
+                for g in f[_EPISODES].values()
+                if g.attrs.get("complete", False)
+            }
 
     def remove(self, indices: set[int] | list[int]) -> None:
         """Delete episodes by index (a resumed agent run drops those written after its checkpoint)."""
@@ -235,13 +288,18 @@ class LogWriter:
                 self._create(episode)
         except DiskFullError as exc:
             kept = len(self.completed_indices_or_empty())
-            raise DiskFullError(exc.path, exc.reason,
-                                f"{kept} finished episode{'s' if kept != 1 else ''} kept: free space and rerun "
-                                + ("with --resume" if kept else "the same command")) from exc.__cause__
+            raise DiskFullError(
+                exc.path,
+                exc.reason,
+                f"{kept} finished episode{'s' if kept != 1 else ''} kept: free space and rerun "
+                + ("with --resume" if kept else "the same command"),
+            ) from exc.__cause__
         except (OSError, RuntimeError) as exc:
             kept = len(self.completed_indices_or_empty())
-            raise MbrlError(f"{self.path}: could not write episode {episode.index} ({' '.join(str(exc).split())[:120]}); "
-                            f"the {kept} finished episodes are kept: rerun with --resume") from None
+            raise MbrlError(
+                f"{self.path}: could not write episode {episode.index} ({' '.join(str(exc).split())[:120]}); "
+                f"the {kept} finished episodes are kept: rerun with --resume"
+            ) from None
 
     def completed_indices_or_empty(self) -> set[int]:
         try:
@@ -289,8 +347,10 @@ class LogWriter:
                     break
                 except BlockingIOError:  # a reader has it open (HDF5's shared lock): it is brief
                     if time.monotonic() > deadline:
-                        raise MbrlError(f"{self.path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
-                                        "try again when it is done") from None
+                        raise MbrlError(
+                            f"{self.path}: another process has held it open for {LOCK_WAIT_S:.0f} s; "
+                            "try again when it is done"
+                        ) from None
                     time.sleep(0.05)
             try:
                 try:
@@ -321,11 +381,16 @@ class LogWriter:
             group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float32))
         for key in STATE_FIELDS:
             group.create_dataset(key, data=np.asarray(getattr(episode, key), dtype=np.float64))
-        group.attrs.update({
-            "index": episode.index, "seed": episode.seed, "length": episode.length,
-            "return": episode.episode_return, "terminated": episode.terminated,
-            "info": json.dumps(episode.info),
-        })
+        group.attrs.update(
+            {
+                "index": episode.index,
+                "seed": episode.seed,
+                "length": episode.length,
+                "return": episode.episode_return,
+                "terminated": episode.terminated,
+                "info": json.dumps(episode.info),
+            }
+        )
         group.attrs["complete"] = True  # last: marks the group as whole
 
 
@@ -336,7 +401,9 @@ class LogFile:
         self.path = Path(path)
         with _open(self.path, "r") as f:
             self.metadata = _check_schema(self.path, f)
-            self._names = sorted(n for n, g in f[_EPISODES].items() if g.attrs.get("complete", False))
+            self._names = sorted(
+                n for n, g in f[_EPISODES].items() if g.attrs.get("complete", False)
+            )
             self._attrs = [dict(f[_EPISODES][n].attrs) for n in self._names]
         self.spec = TaskSpec.from_json(self.metadata["task_spec"])
 
@@ -360,13 +427,20 @@ class LogFile:
                 raise MbrlError(f"{self.path}: episode {name} is missing a field ({exc})") from None
             attrs = group.attrs
             attrs_length = attrs.get("length", -1)
-            episode = Episode(index=int(attrs["index"]), seed=int(attrs["seed"]), observations=observations,
-                              info=json.loads(attrs.get("info", "{}")), **arrays)
+            episode = Episode(
+                index=int(attrs["index"]),
+                seed=int(attrs["seed"]),
+                observations=observations,
+                info=json.loads(attrs.get("info", "{}")),
+                **arrays,
+            )
         try:
             episode.validate()
             _check_spec(episode, self.spec, names)
             if int(attrs_length) != episode.length:
-                raise ValueError(f"it has {episode.length} steps, its header says {int(attrs_length)}")
+                raise ValueError(
+                    f"it has {episode.length} steps, its header says {int(attrs_length)}"
+                )
             _check_finite(episode)
         except ValueError as exc:
             raise MbrlError(f"{self.path}: episode {name} is damaged: {exc}") from None
@@ -379,7 +453,9 @@ class LogFile:
             try:
                 self.episode(position)
             except MbrlError as exc:
-                problems.append({"episode": name, "problem": str(exc).split(f"episode {name} ", 1)[-1]})
+                problems.append(
+                    {"episode": name, "problem": str(exc).split(f"episode {name} ", 1)[-1]}
+                )
         return problems
 
     def episodes(self, groups: Sequence[str] | None = None) -> Iterator[Episode]:
@@ -398,20 +474,29 @@ class LogFile:
             for key, value in info.items():
                 if isinstance(value, (int, float)) and not isinstance(value, bool):
                     info_values.setdefault(key, []).append(value)
-        info_totals = {key: float(np.nansum(v)) if any(map(math.isfinite, v)) else float("nan")
-                       for key, v in info_values.items()}
-        info_means = {key: float(np.nanmean(v)) if any(map(math.isfinite, v)) else float("nan")
-                      for key, v in info_values.items()}
+        info_totals = {
+            key: float(np.nansum(v)) if any(map(math.isfinite, v)) else float("nan")
+            for key, v in info_values.items()
+        }
+        info_means = {
+            key: float(np.nanmean(v)) if any(map(math.isfinite, v)) else float("nan")
+            for key, v in info_values.items()
+        }
         with _open(self.path, "r") as f:
             fields = sorted(f[_EPISODES][self._names[0]].keys()) if self._names else []
-            state_size = f[_EPISODES][self._names[0]]["physics_states"].shape[1] if self._names else 0
+            state_size = (
+                f[_EPISODES][self._names[0]]["physics_states"].shape[1] if self._names else 0
+            )
         n = len(returns)
         return {
             "path": str(self.path),
             "task": self.task,
             "episodes": n,
             "steps": int(lengths.sum()),
-            "episode_lengths": {"min": int(lengths.min()) if n else 0, "max": int(lengths.max()) if n else 0},
+            "episode_lengths": {
+                "min": int(lengths.min()) if n else 0,
+                "max": int(lengths.max()) if n else 0,
+            },
             "terminated_episodes": int(sum(bool(a["terminated"]) for a in self._attrs)),
             "return": {
                 "mean": float(returns.mean()) if n else None,
@@ -438,7 +523,9 @@ class LogFile:
 class LoadedLogs:
     """The complete episodes of several logs, in file order, with the file each came from."""
 
-    spec: TaskSpec  # the spec the episodes were checked against (the first log's when none was given)
+    spec: (
+        TaskSpec  # the spec the episodes were checked against (the first log's when none was given)
+    )
     paths: list[Path]
     episodes: list[Episode]
     files: list[int]  # files[i]: position in `paths` of the log that episodes[i] came from
@@ -446,11 +533,18 @@ class LoadedLogs:
     def ids(self, episodes: Sequence[Episode] | None = None) -> list[list[int]]:
         """[file position, episode index] of `episodes` (default: all), how checkpoints name episodes."""
         file_of = {id(e): f for e, f in zip(self.episodes, self.files)}
-        return [[file_of[id(e)], int(e.index)] for e in (self.episodes if episodes is None else episodes)]
+        return [
+            [file_of[id(e)], int(e.index)]
+            for e in (self.episodes if episodes is None else episodes)
+        ]
 
 
-def load_episodes(paths: Sequence[str | os.PathLike], spec: TaskSpec | None = None,
-                  groups: Literal["all", "proprioceptive"] = "all", purpose: str | None = None) -> LoadedLogs:
+def load_episodes(
+    paths: Sequence[str | os.PathLike],
+    spec: TaskSpec | None = None,
+    groups: Literal["all", "proprioceptive"] = "all",
+    purpose: str | None = None,
+) -> LoadedLogs:
     """Every complete episode of `paths`, in order, after checking each log fits `spec`.
 
     `groups="proprioceptive"` checks (and reads) only the proprioceptive groups and the
@@ -483,7 +577,9 @@ def load_episodes(paths: Sequence[str | os.PathLike], spec: TaskSpec | None = No
     for i, log in enumerate(logs):
         errors = spec.compatibility_errors(log.spec, proprio_only=proprio_only)
         if errors:
-            raise MbrlError(f"{log.path}: log of task {log.task!r} does not fit {target}: {'; '.join(errors)}")
+            raise MbrlError(
+                f"{log.path}: log of task {log.task!r} does not fit {target}: {'; '.join(errors)}"
+            )
         for episode in log.episodes(read):
             episodes.append(episode)
             files.append(i)

@@ -21,8 +21,9 @@ def episode_seeds(base_seed: int, index: int) -> tuple[int, np.random.Generator]
     return int(env_seq.generate_state(1)[0] & 0x7FFFFFFF), np.random.default_rng(policy_seq)
 
 
-def record_episode(task: Task, env: Environment, policy: Any, env_seed: int,
-                   rng: np.random.Generator, index: int) -> Episode:
+def record_episode(
+    task: Task, env: Environment, policy: Any, env_seed: int, rng: np.random.Generator, index: int
+) -> Episode:
     """Run one episode of a behaviour policy (`reset(env)`, `act(env, obs, rng) -> (action,
     log_prob)`) from `env.reset(seed=env_seed)`, recording all the log schema holds."""
     timestep = env.reset(seed=env_seed)
@@ -54,11 +55,16 @@ def record_episode(task: Task, env: Environment, policy: Any, env_seed: int,
         log_probs=np.asarray(log_probs, dtype=np.float32),
         physics_states=np.asarray(physics_states, dtype=np.float64),
         task_states=np.asarray(task_states, dtype=np.float64).reshape(len(task_states), -1),
-        info={**env.episode_info(), **(policy.episode_stats() if hasattr(policy, "episode_stats") else {})},
+        info={
+            **env.episode_info(),
+            **(policy.episode_stats() if hasattr(policy, "episode_stats") else {}),
+        },
     )
 
 
-def evaluation_returns(task: Task, env: Environment, policy: Any, episodes: int, seed: int) -> list[float]:
+def evaluation_returns(
+    task: Task, env: Environment, policy: Any, episodes: int, seed: int
+) -> list[float]:
     """Returns of `episodes` episodes of `policy`; episode i starts from seed (seed, i)."""
     returns = []
     for i in range(episodes):

@@ -48,14 +48,16 @@ class _Rows:
         if self.end + n - self.base > self.data.shape[0]:
             live = self.end - self.start
             if live + n > self.data.shape[0]:
-                grown = np.empty((max(live + n, 2 * self.data.shape[0]), *self.data.shape[1:]), self.data.dtype)
-                grown[:live] = self.data[self.start - self.base:self.end - self.base]
+                grown = np.empty(
+                    (max(live + n, 2 * self.data.shape[0]), *self.data.shape[1:]), self.data.dtype
+                )
+                grown[:live] = self.data[self.start - self.base : self.end - self.base]
                 self.data = grown
             else:
-                self.data[:live] = self.data[self.start - self.base:self.end - self.base]
+                self.data[:live] = self.data[self.start - self.base : self.end - self.base]
             self.base = self.start
         first = self.end
-        self.data[first - self.base:first - self.base + n] = rows
+        self.data[first - self.base : first - self.base + n] = rows
         self.end += n
         return first
 
@@ -111,20 +113,31 @@ class Replay:
         return [h.index for h in self._held]
 
     def _allocate(self, episode: Episode) -> None:
-        reserve = self.capacity + episode.length + 1  # rows: capacity steps plus the episodes' last observations
-        self._obs = {g: _Rows(v.shape[1:], np.float32, reserve + reserve // 8) for g, v in episode.observations.items()}
-        self._steps = {k: _Rows(getattr(episode, k).shape[1:], np.float32, reserve) for k in STEP_KEYS}
+        reserve = (
+            self.capacity + episode.length + 1
+        )  # rows: capacity steps plus the episodes' last observations
+        self._obs = {
+            g: _Rows(v.shape[1:], np.float32, reserve + reserve // 8)
+            for g, v in episode.observations.items()
+        }
+        self._steps = {
+            k: _Rows(getattr(episode, k).shape[1:], np.float32, reserve) for k in STEP_KEYS
+        }
 
     def add(self, episode: Episode) -> None:
         """Append a finished episode, then drop the oldest episodes until at most `capacity` remain."""
         if episode.length > self.capacity:
-            raise MbrlError(f"an episode of {episode.length} steps does not fit a replay of "
-                            f"{self.capacity} transitions; raise the replay size")
+            raise MbrlError(
+                f"an episode of {episode.length} steps does not fit a replay of "
+                f"{self.capacity} transitions; raise the replay size"
+            )
         if not self._obs:
             self._allocate(episode)
         if set(episode.observations) != set(self._obs):
-            raise MbrlError(f"episode observation groups {sorted(episode.observations)} differ from the "
-                            f"replay's {sorted(self._obs)}")
+            raise MbrlError(
+                f"episode observation groups {sorted(episode.observations)} differ from the "
+                f"replay's {sorted(self._obs)}"
+            )
         obs_start = step_start = 0
         for g, rows in self._obs.items():
             obs_start = rows.append(np.asarray(episode.observations[g], dtype=np.float32))
@@ -141,7 +154,9 @@ class Replay:
                 rows.drop(old.length + 1)
             for rows in self._steps.values():
                 rows.drop(old.length)
-        self._window_ends = np.cumsum([window_count(h.length, self.seq_len) for h in self._held], dtype=np.int64)
+        self._window_ends = np.cumsum(
+            [window_count(h.length, self.seq_len) for h in self._held], dtype=np.int64
+        )
         self._window_firsts = np.concatenate([[0], self._window_ends[:-1]]).astype(np.int64)
         self._obs_starts = np.array([h.obs_start for h in self._held], dtype=np.int64)
         self._step_starts = np.array([h.step_start for h in self._held], dtype=np.int64)
@@ -155,8 +170,13 @@ class Replay:
         step_starts = self._step_starts[which] + offset
         any_obs = next(iter(self._obs.values()))
         any_step = next(iter(self._steps.values()))
-        return gather_windows({g: r.data for g, r in self._obs.items()}, {k: r.data for k, r in self._steps.items()},
-                              any_obs.physical(obs_starts), any_step.physical(step_starts), self.seq_len)
+        return gather_windows(
+            {g: r.data for g, r in self._obs.items()},
+            {k: r.data for k, r in self._steps.items()},
+            any_obs.physical(obs_starts),
+            any_step.physical(step_starts),
+            self.seq_len,
+        )
 
     def sample(self, batch_size: int) -> SequenceBatch:
         """`batch_size` windows drawn uniformly (with replacement) with the buffer's own generator."""
@@ -166,8 +186,11 @@ class Replay:
 
     def state(self) -> dict[str, Any]:
         """The generator state and counters (the contents come back through `fill`)."""
-        return {"rng": self.rng.bit_generator.state, "added_episodes": self.added_episodes,
-                "added_transitions": self.added_transitions}
+        return {
+            "rng": self.rng.bit_generator.state,
+            "added_episodes": self.added_episodes,
+            "added_transitions": self.added_transitions,
+        }
 
     def set_state(self, state: dict[str, Any]) -> None:
         self.rng.bit_generator.state = state["rng"]
@@ -205,7 +228,9 @@ class RateLimiter:
         if self.steps_per_update < 1:
             raise MbrlError(f"steps per update must be at least 1, got {self.steps_per_update}")
         if self.min_replay < 0 or self.slack < 0:
-            raise MbrlError(f"min_replay and slack must be >= 0, got {self.min_replay}, {self.slack}")
+            raise MbrlError(
+                f"min_replay and slack must be >= 0, got {self.min_replay}, {self.slack}"
+            )
 
     def target_learner_steps(self, env_steps: int) -> int:
         """Learner steps that should have run after `env_steps` actor steps."""

@@ -29,8 +29,9 @@ class SequenceBatch:
         return int(self.actions.shape[0])
 
 
-def split_episodes(episodes: list[Episode], validation_fraction: float,
-                   seed: int = 0) -> tuple[list[Episode], list[Episode]]:
+def split_episodes(
+    episodes: list[Episode], validation_fraction: float, seed: int = 0
+) -> tuple[list[Episode], list[Episode]]:
     """Split by whole episodes (never windows of one episode on both sides)."""
     if not 0.0 <= validation_fraction < 1.0:
         raise MbrlError(f"validation fraction must be in [0, 1), got {validation_fraction}")
@@ -51,15 +52,22 @@ def window_count(length: int, seq_len: int) -> int:
     return max(0, length + 2 - seq_len)
 
 
-def gather_windows(observations: dict[str, np.ndarray], steps: dict[str, np.ndarray],
-                   start_obs: np.ndarray, start_step: np.ndarray, seq_len: int) -> SequenceBatch:
+def gather_windows(
+    observations: dict[str, np.ndarray],
+    steps: dict[str, np.ndarray],
+    start_obs: np.ndarray,
+    start_step: np.ndarray,
+    seq_len: int,
+) -> SequenceBatch:
     """Windows of flat per-row arrays: observation rows start_obs[b] + (0..T-1) and step rows
     start_step[b] + (0..T-2); the starts must lie `window_count` within their episode."""
     t = np.arange(seq_len)
     obs_idx = np.asarray(start_obs)[:, None] + t
     step_idx = np.asarray(start_step)[:, None] + t[:-1]
-    return SequenceBatch(observations={g: v[obs_idx] for g, v in observations.items()},
-                         **{key: steps[key][step_idx] for key in STEP_KEYS})
+    return SequenceBatch(
+        observations={g: v[obs_idx] for g, v in observations.items()},
+        **{key: steps[key][step_idx] for key in STEP_KEYS},
+    )
 
 
 class SequenceSampler:
@@ -70,14 +78,21 @@ class SequenceSampler:
             raise MbrlError(f"sequence length must be at least 2, got {seq_len}")
         usable = [e for e in episodes if e.length + 1 >= seq_len]
         if not usable:
-            raise MbrlError(f"no episode has {seq_len} observations (longest has "
-                            f"{max((e.length + 1 for e in episodes), default=0)})")
+            raise MbrlError(
+                f"no episode has {seq_len} observations (longest has "
+                f"{max((e.length + 1 for e in episodes), default=0)})"
+            )
         self.seq_len = seq_len
         self._rng = np.random.default_rng(seed)
         groups = list(usable[0].observations)
-        self._obs = {g: np.concatenate([e.observations[g] for e in usable]).astype(np.float32) for g in groups}
-        self._steps = {key: np.concatenate([getattr(e, key) for e in usable]).astype(np.float32)
-                       for key in STEP_KEYS}
+        self._obs = {
+            g: np.concatenate([e.observations[g] for e in usable]).astype(np.float32)
+            for g in groups
+        }
+        self._steps = {
+            key: np.concatenate([getattr(e, key) for e in usable]).astype(np.float32)
+            for key in STEP_KEYS
+        }
         obs_offsets = np.cumsum([0] + [e.length + 1 for e in usable])[:-1]
         step_offsets = np.cumsum([0] + [e.length for e in usable])[:-1]
         starts_obs, starts_step = [], []
@@ -94,8 +109,13 @@ class SequenceSampler:
 
     def windows(self, positions: np.ndarray) -> SequenceBatch:
         """The windows at the given positions in [0, num_windows)."""
-        return gather_windows(self._obs, self._steps, self._start_obs[positions],
-                              self._start_step[positions], self.seq_len)
+        return gather_windows(
+            self._obs,
+            self._steps,
+            self._start_obs[positions],
+            self._start_step[positions],
+            self.seq_len,
+        )
 
     def sample(self, batch_size: int = 256) -> SequenceBatch:
         return self.windows(self._rng.integers(0, self.num_windows, size=batch_size))

@@ -69,7 +69,10 @@ class Environment:
         if self._key_map is None:
             return timestep
         raw = {self._key_map[k]: v for k, v in timestep.observation.items() if k in self._key_map}
-        obs = {name: np.asarray(raw[name], dtype=np.float64).reshape(shape) for name, shape in self._shapes.items()}
+        obs = {
+            name: np.asarray(raw[name], dtype=np.float64).reshape(shape)
+            for name, shape in self._shapes.items()
+        }
         return timestep._replace(observation=obs)
 
     def reset(self, seed: int | None = None) -> dm_env.TimeStep:
@@ -134,12 +137,14 @@ class Task(abc.ABC):
         """Observation groups [B, *shape] for a batch of states [B, nstate], [B, ntask]."""
 
     @abc.abstractmethod
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-               actions: np.ndarray) -> np.ndarray:
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         """Task reward [B] of reaching `physics_states` (post-step) with `actions`."""
 
-    def planner_reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-                       actions: np.ndarray) -> np.ndarray:
+    def planner_reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         """The reward planners optimise; by default the task reward."""
         return self.reward(physics_states, task_states, actions)
 

@@ -48,4 +48,3 @@ class DataGather:
 
     def read(self) -> list[float]:
         return self._span.take(self._index).tolist()
-

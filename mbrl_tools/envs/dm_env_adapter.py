@@ -39,8 +39,10 @@ def resolve_task(task: str | Task, config: dict[str, Any]) -> Task:
     """`task` built from its registry name with `config`, or the given `Task` (then no config)."""
     if isinstance(task, Task):
         if config:
-            raise MbrlError(f"task options {sorted(config)} given with a built task {task.spec.name!r}: "
-                            f"pass the task's name instead")
+            raise MbrlError(
+                f"task options {sorted(config)} given with a built task {task.spec.name!r}: "
+                f"pass the task's name instead"
+            )
         return task
     if not isinstance(task, str):
         raise MbrlError(f"task must be a task name or a Task, got {type(task).__name__}")
@@ -49,15 +51,21 @@ def resolve_task(task: str | Task, config: dict[str, Any]) -> Task:
 
 def check_seed(seed: Any) -> int:
     """`seed` as an int in [0, 2**32), or a one-line error."""
-    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or not 0 <= int(seed) < _MAX_SEED:
+    if (
+        isinstance(seed, bool)
+        or not isinstance(seed, (int, np.integer))
+        or not 0 <= int(seed) < _MAX_SEED
+    ):
         raise MbrlError(f"seed must be an integer in [0, 2**32), got {seed!r}")
     return int(seed)
 
 
 def copy_observation(observation: Observation, task: Task) -> Observation:
     """Fresh float64 arrays of each group, in the spec's order (a caller may keep or modify them)."""
-    return {g.name: np.array(observation[g.name], dtype=np.float64).reshape(g.shape)
-            for g in task.spec.observation_groups}
+    return {
+        g.name: np.array(observation[g.name], dtype=np.float64).reshape(g.shape)
+        for g in task.spec.observation_groups
+    }
 
 
 def close_environment(environment: Environment) -> None:
@@ -72,11 +80,15 @@ def check_action(action: Any, task: Task) -> np.ndarray:
     try:
         array = np.asarray(action, dtype=np.float64)
     except (TypeError, ValueError):
-        raise MbrlError(f"action of task {task.spec.name} must be numbers of shape "
-                        f"{tuple(task.spec.action_shape)}, got {type(action).__name__}") from None
+        raise MbrlError(
+            f"action of task {task.spec.name} must be numbers of shape "
+            f"{tuple(task.spec.action_shape)}, got {type(action).__name__}"
+        ) from None
     if array.size != task.spec.action_size:
-        raise MbrlError(f"action of task {task.spec.name} must have shape {tuple(task.spec.action_shape)}, "
-                        f"got {array.shape}")
+        raise MbrlError(
+            f"action of task {task.spec.name} must have shape {tuple(task.spec.action_shape)}, "
+            f"got {array.shape}"
+        )
     return array.reshape(task.spec.action_shape)
 
 
@@ -90,11 +102,16 @@ class DmEnvAdapter(dm_env.Environment):
         self._seed: int | None = check_seed(seed)
         self.environment: Environment = self.task.make_env(seed=self._seed)
         spec = self.task.spec
-        self._observation_spec = {g.name: specs.Array(g.shape, np.float64, name=g.name)
-                                  for g in spec.observation_groups}
+        self._observation_spec = {
+            g.name: specs.Array(g.shape, np.float64, name=g.name) for g in spec.observation_groups
+        }
         self._action_spec = specs.BoundedArray(
-            tuple(spec.action_shape), np.float64, np.asarray(spec.action_minimum, dtype=np.float64),
-            np.asarray(spec.action_maximum, dtype=np.float64), name="action")
+            tuple(spec.action_shape),
+            np.float64,
+            np.asarray(spec.action_minimum, dtype=np.float64),
+            np.asarray(spec.action_maximum, dtype=np.float64),
+            name="action",
+        )
         self._needs_reset = True
         self._closed = False
 
@@ -115,8 +132,12 @@ class DmEnvAdapter(dm_env.Environment):
         timestep = self.environment.step(check_action(action, self.task))
         if timestep.last():
             self._needs_reset = True
-        return dm_env.TimeStep(timestep.step_type, float(timestep.reward), float(timestep.discount),
-                               copy_observation(timestep.observation, self.task))
+        return dm_env.TimeStep(
+            timestep.step_type,
+            float(timestep.reward),
+            float(timestep.discount),
+            copy_observation(timestep.observation, self.task),
+        )
 
     def observation_spec(self) -> dict[str, specs.Array]:
         return dict(self._observation_spec)

@@ -44,7 +44,9 @@ class Embodiment:
     mass_multiplier: float  # m_robot of appendix A.2
 
     def __post_init__(self) -> None:
-        self.kin = BatchedKinematics(self.model)  # numpy, for logged states (poses, kinematics model)
+        self.kin = BatchedKinematics(
+            self.model
+        )  # numpy, for logged states (poses, kinematics model)
         self.fields = MujocoFields(self.model)
         self.robot_bodies = self.kin.subtree_bodies(self.root_body)
 
@@ -66,8 +68,14 @@ class Embodiment:
 
     def proprio_entries(self) -> list[Entry]:
         """The MjData entries `proprio_one` reads (`data_gather.DataGather`), in its order."""
-        return [("qpos", self.joint_qpos), ("qvel", self.joint_dof), ("sensordata", self.proprio_sensors),
-                ("xmat", [self.torso]), ("xpos", [self.torso]), self.proprio_points]
+        return [
+            ("qpos", self.joint_qpos),
+            ("qvel", self.joint_dof),
+            ("sensordata", self.proprio_sensors),
+            ("xmat", [self.torso]),
+            ("xpos", [self.torso]),
+            self.proprio_points,
+        ]
 
     def proprio_one(self, values: list[float], start: int = 0) -> list[float]:
         """`proprio_fields` of a live MjData (after a step: its fields are the new state's)
@@ -77,8 +85,8 @@ class Embodiment:
         calls on a handful of numbers (the environment's step)."""
         n = start + 2 * len(self.joint_qpos) + len(self.proprio_sensors)
         out = values[start:n]
-        m0, m1, m2, m3, m4, m5, m6, m7, m8, tx, ty, tz = values[n:n + 12]
-        points = iter(values[n + 12:])
+        m0, m1, m2, m3, m4, m5, m6, m7, m8, tx, ty, tz = values[n : n + 12]
+        points = iter(values[n + 12 :])
         for x, y, z in zip(points, points, points):  # geometry.in_frame_one of each offset, inlined
             x, y, z = x - tx, y - ty, z - tz
             out += (x * m0 + y * m3 + z * m6, x * m1 + y * m4 + z * m7, x * m2 + y * m5 + z * m8)

@@ -21,17 +21,27 @@ def _product_table(rows: list[list[tuple[int, int, float]]]) -> np.ndarray:
 # matrix as linear maps of the pairwise products, one matmul instead of a dozen ufunc
 # calls whose fixed cost dominates; large batches (planners) keep per-component ufuncs.
 _SMALL = 512  # quaternions (the table wins below ~700 here)
-_MUL = _product_table([
-    [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)],
-    [(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)],
-    [(0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)],
-    [(0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)],
-])
-_MAT = 2.0 * _product_table([
-    [(2, 2, -1), (3, 3, -1)], [(1, 2, 1), (0, 3, -1)], [(1, 3, 1), (0, 2, 1)],
-    [(1, 2, 1), (0, 3, 1)], [(1, 1, -1), (3, 3, -1)], [(2, 3, 1), (0, 1, -1)],
-    [(1, 3, 1), (0, 2, -1)], [(2, 3, 1), (0, 1, 1)], [(1, 1, -1), (2, 2, -1)],
-])
+_MUL = _product_table(
+    [
+        [(0, 0, 1), (1, 1, -1), (2, 2, -1), (3, 3, -1)],
+        [(0, 1, 1), (1, 0, 1), (2, 3, 1), (3, 2, -1)],
+        [(0, 2, 1), (1, 3, -1), (2, 0, 1), (3, 1, 1)],
+        [(0, 3, 1), (1, 2, 1), (2, 1, -1), (3, 0, 1)],
+    ]
+)
+_MAT = 2.0 * _product_table(
+    [
+        [(2, 2, -1), (3, 3, -1)],
+        [(1, 2, 1), (0, 3, -1)],
+        [(1, 3, 1), (0, 2, 1)],
+        [(1, 2, 1), (0, 3, 1)],
+        [(1, 1, -1), (3, 3, -1)],
+        [(2, 3, 1), (0, 1, -1)],
+        [(1, 3, 1), (0, 2, -1)],
+        [(2, 3, 1), (0, 1, 1)],
+        [(1, 1, -1), (2, 2, -1)],
+    ]
+)
 _EYE = np.eye(3).reshape(9)
 _CONJ = np.array([1.0, -1.0, -1.0, -1.0])
 
@@ -114,13 +124,20 @@ def in_frame(mat: np.ndarray, vec: np.ndarray) -> np.ndarray:
     Written per component, summed x, y, z in order, so that the same sums in Python floats
     (an environment's single state) give the same bits (BLAS and einsum use FMA or other
     orders)."""
-    rows = [mat[:, 3 * j:3 * j + 3].reshape((len(mat),) + (1,) * (vec.ndim - 2) + (3,)) for j in range(3)]
+    rows = [
+        mat[:, 3 * j : 3 * j + 3].reshape((len(mat),) + (1,) * (vec.ndim - 2) + (3,))
+        for j in range(3)
+    ]
     return vec[..., 0, None] * rows[0] + vec[..., 1, None] * rows[1] + vec[..., 2, None] * rows[2]
 
 
 def in_frame_one(m: list[float], x: float, y: float, z: float) -> tuple[float, float, float]:
     """`in_frame` of one vector in Python floats: R^T v for R = m (xmat, 9 floats)."""
-    return (x * m[0] + y * m[3] + z * m[6], x * m[1] + y * m[4] + z * m[7], x * m[2] + y * m[5] + z * m[8])
+    return (
+        x * m[0] + y * m[3] + z * m[6],
+        x * m[1] + y * m[4] + z * m[7],
+        x * m[2] + y * m[5] + z * m[8],
+    )
 
 
 def dot3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -77,7 +77,13 @@ from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.data_gather import DataGather
 from mbrl_tools.envs.embodiment import Embodiment
 from mbrl_tools.envs.embodiments import get_embodiment
-from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
+from mbrl_tools.envs.gttp_reward import (
+    OneState,
+    PoseFeatures,
+    dense_reward,
+    relative_quats,
+    task_observation,
+)
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.envs import task_files
@@ -95,7 +101,9 @@ class GttpConstants:
     dist_min: float  # a
     dist_max: float  # b
     planner_scale: float  # d_root length scale of the planner reward
-    episode_steps: int  # default episode length (control steps), calibrated with the curriculum (README)
+    episode_steps: (
+        int  # default episode length (control steps), calibrated with the curriculum (README)
+    )
     phases: int = 4  # M
     max_turn: float = np.deg2rad(120.0)
 
@@ -115,9 +123,18 @@ class TaskStateLayout:
 
     def __init__(self, body: Embodiment):
         nb, ne, nj = len(body.bodies) + 1, len(body.end_effectors), body.num_joints
-        sizes = [("root_pos", 3), ("body_pos", nb * 3), ("body_quat", nb * 4), ("com", 3),
-                 ("app", ne * 3), ("joints", nj), ("joints_vel", nj), ("root_qpos", 7),
-                 ("counter", 1), ("reached", 1)]
+        sizes = [
+            ("root_pos", 3),
+            ("body_pos", nb * 3),
+            ("body_quat", nb * 4),
+            ("com", 3),
+            ("app", ne * 3),
+            ("joints", nj),
+            ("joints_vel", nj),
+            ("root_qpos", 7),
+            ("counter", 1),
+            ("reached", 1),
+        ]
         self.slices: dict[str, slice] = {}
         offset = 0
         for name, n in sizes:
@@ -128,11 +145,16 @@ class TaskStateLayout:
 
     def target(self, states: np.ndarray) -> PoseFeatures:
         states = np.atleast_2d(states)
-        get = {k: states[:, s].reshape((states.shape[0],) + self._shapes.get(k, (s.stop - s.start,)))
-               for k, s in self.slices.items() if k in PoseFeatures.__dataclass_fields__}
+        get = {
+            k: states[:, s].reshape((states.shape[0],) + self._shapes.get(k, (s.stop - s.start,)))
+            for k, s in self.slices.items()
+            if k in PoseFeatures.__dataclass_fields__
+        }
         return PoseFeatures(**get)
 
-    def pack(self, target: PoseFeatures, root_qpos: np.ndarray, counter: float, reached: float) -> np.ndarray:
+    def pack(
+        self, target: PoseFeatures, root_qpos: np.ndarray, counter: float, reached: float
+    ) -> np.ndarray:
         out = np.zeros(self.size)
         for name in PoseFeatures.__dataclass_fields__:
             out[self.slices[name]] = np.asarray(getattr(target, name))[0].reshape(-1)
@@ -146,7 +168,9 @@ def _pose_bodies(body: Embodiment) -> np.ndarray:
     """Torso then `body.bodies` (cached on the embodiment: the env asks every step)."""
     cached = body.__dict__.get("_pose_bodies")
     if cached is None:
-        cached = body.__dict__["_pose_bodies"] = np.concatenate([[body.torso], body.bodies]).astype(int)
+        cached = body.__dict__["_pose_bodies"] = np.concatenate([[body.torso], body.bodies]).astype(
+            int
+        )
     return cached
 
 
@@ -155,14 +179,22 @@ def _norm(x: np.ndarray) -> np.ndarray:
     return np.sqrt(np.add.reduce(x * x, axis=-1))
 
 
-def features_from_fields(body: Embodiment, fields: FieldsBatch, joints_vel: np.ndarray | None = None) -> PoseFeatures:
+def features_from_fields(
+    body: Embodiment, fields: FieldsBatch, joints_vel: np.ndarray | None = None
+) -> PoseFeatures:
     """Features [B, ...] of a batch of MuJoCo fields (a live MjData, or states' `MujocoFields`)."""
     bodies, take = _pose_bodies(body), FieldsBatch.take
     return PoseFeatures(
-        root_pos=fields.xpos[:, body.torso], body_pos=take(fields.xpos, bodies), body_quat=take(fields.xquat, bodies),
-        com=fields.subtree_com[:, body.root_body], app=take(fields.site_xpos, body.end_effectors),
+        root_pos=fields.xpos[:, body.torso],
+        body_pos=take(fields.xpos, bodies),
+        body_quat=take(fields.xquat, bodies),
+        com=fields.subtree_com[:, body.root_body],
+        app=take(fields.site_xpos, body.end_effectors),
         joints=take(fields.qpos, body.joint_qpos),
-        joints_vel=take(fields.qvel, body.joint_dof) if joints_vel is None else np.asarray(joints_vel, np.float64)[None])
+        joints_vel=take(fields.qvel, body.joint_dof)
+        if joints_vel is None
+        else np.asarray(joints_vel, np.float64)[None],
+    )
 
 
 def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
@@ -170,7 +202,7 @@ def planner_reward_from_obs(embodiment: str, obs: Observation) -> np.ndarray:
     s = CONSTANTS[embodiment].planner_scale
     d_root = _norm(obs["target_root_pos"])
     dq = obs["target_joints"]
-    joints = 0.6 * np.exp(-2.0 * np.sum(dq ** 2, axis=-1) / dq.shape[-1])
+    joints = 0.6 * np.exp(-2.0 * np.sum(dq**2, axis=-1) / dq.shape[-1])
     near = 0.9 * np.exp(-d_root / s) + 0.1 * np.exp(-d_root / (10 * s))
     return 0.5 * near * joints + 0.5 * np.exp(-d_root / (10 * s))
 
@@ -200,7 +232,9 @@ def observation_reward(spec: TaskSpec) -> Callable[[dict[str, Any]], Any]:
     return planner_reward_torch(spec.embodiment)
 
 
-def counter_update(embodiment: str, dense: np.ndarray, counter: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def counter_update(
+    embodiment: str, dense: np.ndarray, counter: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """(steps above threshold including this one, success flag) [B]."""
     c = CONSTANTS[embodiment]
     above = np.where(dense > c.threshold, counter + 1.0, 0.0)
@@ -218,10 +252,15 @@ class _GttpHooks:
         self._gather: DataGather | None = None  # of the env's MjData, made at the first reset
         self._ctrl: np.ndarray | None = None  # its ctrl
         self._read: list[float] | None = None  # the post-step physics, read once a step
-        self._cuts: tuple[int, ...] = ()  # offsets in `_read` of OneState.step's and proprio_one's inputs
+        self._cuts: tuple[
+            int, ...
+        ] = ()  # offsets in `_read` of OneState.step's and proprio_one's inputs
         self._values: tuple[OneState, float, list[float]] | None = None
         stops = np.cumsum([g.size for g in task.spec.observation_groups]).tolist()
-        self._groups = [(g.name, slice(stop - g.size, stop)) for g, stop in zip(task.spec.observation_groups, stops)]
+        self._groups = [
+            (g.name, slice(stop - g.size, stop))
+            for g, stop in zip(task.spec.observation_groups, stops)
+        ]
         self._constants = task.constants
         self._target: PoseFeatures | None = None
         self._one: OneState | None = None  # the current target's single-state functions
@@ -246,21 +285,31 @@ class _GttpHooks:
         entries += proprio
         self._gather, self._ctrl = DataGather(data, entries), data.ctrl
         starts = np.cumsum([0] + self._gather.sizes).tolist()
-        where = [next(i for i in range(2 * len(pose_bodies) + 2, len(entries)) if same(w, entries[i])) for w in wanted]
+        where = [
+            next(i for i in range(2 * len(pose_bodies) + 2, len(entries)) if same(w, entries[i]))
+            for w in wanted
+        ]
         # starts of com, sites, the sites' end and proprio_one's start; (start, stop) of joints, joints_vel, xmat
         n = 2 * len(pose_bodies)
-        self._cuts = (starts[n], starts[n + 1], starts[n + 2], starts[first],
-                      *(k for i in where for k in (starts[i], starts[i + 1])))
+        self._cuts = (
+            starts[n],
+            starts[n + 1],
+            starts[n + 2],
+            starts[first],
+            *(k for i in where for k in (starts[i], starts[i + 1])),
+        )
 
     # -- target poses --------------------------------------------------------------------
-    def _library_qpos(self, index: int, xy: np.ndarray, yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    def _library_qpos(
+        self, index: int, xy: np.ndarray, yaw: float
+    ) -> tuple[np.ndarray, np.ndarray]:
         lib, body = self.task.library, self.body
         qpos = self.body.model.qpos0.copy()
         rq = body.root_qpos
-        qpos[rq:rq + 2] = xy
+        qpos[rq : rq + 2] = xy
         qpos[rq + 2] = lib.root_height[index]
         turn = np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
-        qpos[rq + 3:rq + 7] = geo.quat_normalize(geo.quat_mul(turn, lib.root_quat[index]))
+        qpos[rq + 3 : rq + 7] = geo.quat_normalize(geo.quat_mul(turn, lib.root_quat[index]))
         qpos[body.joint_qpos] = lib.joints[index]
         return qpos, lib.joints_vel[index]
 
@@ -272,15 +321,17 @@ class _GttpHooks:
         k = min((reached + self.task.curriculum_offset) / c.phases, 1.0)
         distance = rng.uniform(k * c.dist_min, k * c.dist_max)
         direction = heading + rng.uniform(-c.max_turn, c.max_turn)
-        xy = data.qpos[rq:rq + 2] + distance * np.array([np.cos(direction), np.sin(direction)])
+        xy = data.qpos[rq : rq + 2] + distance * np.array([np.cos(direction), np.sin(direction)])
         index = int(rng.randint(len(self.task.library)))
-        qpos, joints_vel = self._library_qpos(index, xy, heading + rng.uniform(-c.max_turn, c.max_turn))
+        qpos, joints_vel = self._library_qpos(
+            index, xy, heading + rng.uniform(-c.max_turn, c.max_turn)
+        )
         scratch = self._scratch
         scratch.qpos[:] = qpos
         mujoco.mj_kinematics(body.model, scratch)
         mujoco.mj_comPos(body.model, scratch)
         target = features_from_fields(body, FieldsBatch.of_data(scratch), joints_vel)
-        self.state = self.task.layout.pack(target, qpos[rq:rq + 7], 0.0, float(reached))
+        self.state = self.task.layout.pack(target, qpos[rq : rq + 7], 0.0, float(reached))
         self._target = self.task.layout.target(self.state)
         self._one = OneState(body.name, c.mass_multiplier, self._target)
         physics.ghost_qpos = qpos
@@ -293,7 +344,11 @@ class _GttpHooks:
         index = int(rng.randint(len(self.task.library)))
         qpos, _ = self._library_qpos(index, np.zeros(2), rng.uniform(-np.pi, np.pi))
         data.qpos[:] = qpos
-        data.ctrl[:] = self.body.hold_ctrl(data, qpos[self.body.joint_qpos]) if self.body.name == "op3" else 0.0
+        data.ctrl[:] = (
+            self.body.hold_ctrl(data, qpos[self.body.joint_qpos])
+            if self.body.name == "op3"
+            else 0.0
+        )
         mujoco.mj_kinematics(self.body.model, data)
         self._read = None
         self._sample_target(physics, rng, reached=0)
@@ -315,11 +370,23 @@ class _GttpHooks:
         values, one = self._values, self._one
         if values is None or values[0] is not one:
             b, c, s, _, j0, j1, jv0, jv1, m0, m1 = self._cuts
-            rows = iter(v)  # consecutive 7s from the start: each body's position and quaternion (the
+            rows = iter(
+                v
+            )  # consecutive 7s from the start: each body's position and quaternion (the
             # zip with the target's bodies, first, stops after the last body)
             sites = iter(v[c:s])
-            values = self._values = (one, *one.step(v[:3], zip(rows, rows, rows, rows, rows, rows, rows), v[b:c],
-                                                    zip(sites, sites, sites), v[j0:j1], v[jv0:jv1], v[m0:m1]))
+            values = self._values = (
+                one,
+                *one.step(
+                    v[:3],
+                    zip(rows, rows, rows, rows, rows, rows, rows),
+                    v[b:c],
+                    zip(sites, sites, sites),
+                    v[j0:j1],
+                    v[jv0:jv1],
+                    v[m0:m1],
+                ),
+            )
         return values
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
@@ -327,7 +394,9 @@ class _GttpHooks:
         task = self._evaluate()[2]  # reads the physics
         values = self.body.proprio_one(self._read, self._cuts[3])
         values += task
-        values = np.fromiter(values, np.float64, len(values))  # np.array's bits, less per-element work
+        values = np.fromiter(
+            values, np.float64, len(values)
+        )  # np.array's bits, less per-element work
         return {name: values[group] for name, group in self._groups}
 
     def reward(self, physics: Any) -> float:
@@ -345,7 +414,9 @@ class _GttpHooks:
 
     def after_step(self, physics: Any, rng: np.random.RandomState) -> None:
         if self._success:
-            self._sample_target(physics, rng, reached=int(self.state[self.task.layout.slices["reached"]][0]) + 1)
+            self._sample_target(
+                physics, rng, reached=int(self.state[self.task.layout.slices["reached"]][0]) + 1
+            )
         else:
             self.state[self._counter_index] = self._counter
 
@@ -353,44 +424,77 @@ class _GttpHooks:
 class GttpTask(Task):
     """`ant-gttp` / `op3-gttp`."""
 
-    def __init__(self, name: str, embodiment: str, episode_steps: int | None = None,
-                 poses: str | None = None, model_path: str | None = None,
-                 curriculum_offset: int = DEFAULT_CURRICULUM_OFFSET):
+    def __init__(
+        self,
+        name: str,
+        embodiment: str,
+        episode_steps: int | None = None,
+        poses: str | None = None,
+        model_path: str | None = None,
+        curriculum_offset: int = DEFAULT_CURRICULUM_OFFSET,
+    ):
         if embodiment not in CONSTANTS:
             raise MbrlError(f"unknown GTTP embodiment {embodiment!r}; choose ant or op3")
         self.constants = CONSTANTS[embodiment]
         if episode_steps is None:
             episode_steps = self.constants.episode_steps
         phases = self.constants.phases
-        if isinstance(curriculum_offset, bool) or not isinstance(curriculum_offset, int) \
-                or not 0 <= curriculum_offset <= phases:
-            raise MbrlError(f"task option curriculum_offset must be an integer in 0..{phases} "
-                            f"(k = min((m + offset) / {phases}, 1)), got {curriculum_offset!r}")
-        if isinstance(episode_steps, bool) or not isinstance(episode_steps, int) or episode_steps < 1:
-            raise MbrlError(f"task option episode_steps must be a positive integer, got {episode_steps!r}")
+        if (
+            isinstance(curriculum_offset, bool)
+            or not isinstance(curriculum_offset, int)
+            or not 0 <= curriculum_offset <= phases
+        ):
+            raise MbrlError(
+                f"task option curriculum_offset must be an integer in 0..{phases} "
+                f"(k = min((m + offset) / {phases}, 1)), got {curriculum_offset!r}"
+            )
+        if (
+            isinstance(episode_steps, bool)
+            or not isinstance(episode_steps, int)
+            or episode_steps < 1
+        ):
+            raise MbrlError(
+                f"task option episode_steps must be a positive integer, got {episode_steps!r}"
+            )
         self.curriculum_offset = int(curriculum_offset)
         self.body = get_embodiment(embodiment, model_path)
-        pose_path = task_files.resolve(poses) if poses is not None else default_pose_path(embodiment)
+        pose_path = (
+            task_files.resolve(poses) if poses is not None else default_pose_path(embodiment)
+        )
         self.library: PoseLibrary = load_pose_library(pose_path, embodiment, self.body)
         self.layout = TaskStateLayout(self.body)
         self._terms_memo: list[dict[str, Any]] = []
         nj, nb = self.body.num_joints, len(self.body.bodies)
-        task_groups = (ObsGroup("target_joints", (nj,), False), ObsGroup("target_root_pos", (3,), False),
-                       ObsGroup("target_root_quat", (4,), False), ObsGroup("target_bodies_pos", (nb * 3,), False),
-                       ObsGroup("target_bodies_quat", (nb * 4,), False))
+        task_groups = (
+            ObsGroup("target_joints", (nj,), False),
+            ObsGroup("target_root_pos", (3,), False),
+            ObsGroup("target_root_quat", (4,), False),
+            ObsGroup("target_bodies_pos", (nb * 3,), False),
+            ObsGroup("target_bodies_quat", (nb * 4,), False),
+        )
         # the pose file by a checkout-independent name and its content hash (`task_files`)
-        config: dict[str, Any] = {"episode_steps": int(episode_steps),
-                                  **task_files.record("poses", poses if poses is not None else pose_path),
-                                  "curriculum_offset": self.curriculum_offset}
+        config: dict[str, Any] = {
+            "episode_steps": int(episode_steps),
+            **task_files.record("poses", poses if poses is not None else pose_path),
+            "curriculum_offset": self.curriculum_offset,
+        }
         if model_path is not None:
             config["model_path"] = str(model_path)
         nu = self.body.model.nu
         self.spec = TaskSpec(
-            name=name, embodiment=embodiment, observation_groups=self.body.proprio_groups + task_groups,
-            action_shape=(nu,), action_minimum=tuple(self.body.action_min.tolist()),
-            action_maximum=tuple(self.body.action_max.tolist()), control_dt=self.body.control_dt,
-            physics_dt=self.body.physics_dt, episode_steps=int(episode_steps),
-            task_state_size=self.layout.size, physics_state_size=self.body.kin.layout.size, config=config)
+            name=name,
+            embodiment=embodiment,
+            observation_groups=self.body.proprio_groups + task_groups,
+            action_shape=(nu,),
+            action_minimum=tuple(self.body.action_min.tolist()),
+            action_maximum=tuple(self.body.action_max.tolist()),
+            control_dt=self.body.control_dt,
+            physics_dt=self.body.physics_dt,
+            episode_steps=int(episode_steps),
+            task_state_size=self.layout.size,
+            physics_state_size=self.body.kin.layout.size,
+            config=config,
+        )
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -398,9 +502,16 @@ class GttpTask(Task):
 
     def make_env(self, seed: int) -> Environment:
         physics = make_physics(self.body.model)
-        action_spec = dm_env.specs.BoundedArray(self.spec.action_shape, np.float64, self.spec.action_minimum,
-                                                self.spec.action_maximum, name="action")
-        env = PhysicsEnv(physics, _GttpHooks(self), self.physics_steps_per_control, seed, action_spec)
+        action_spec = dm_env.specs.BoundedArray(
+            self.spec.action_shape,
+            np.float64,
+            self.spec.action_minimum,
+            self.spec.action_maximum,
+            name="action",
+        )
+        env = PhysicsEnv(
+            physics, _GttpHooks(self), self.physics_steps_per_control, seed, action_spec
+        )
         return Environment(self, env)  # the hooks return the groups as the spec shapes them
 
     # -- environment hooks ---------------------------------------------------------------
@@ -419,8 +530,9 @@ class GttpTask(Task):
     def controls(self, actions: np.ndarray) -> np.ndarray:
         return self.body.action_to_ctrl(actions)
 
-    def observe_fields(self, fields: FieldsBatch, agent: PoseFeatures, target: PoseFeatures,
-                       rel: np.ndarray) -> Observation:
+    def observe_fields(
+        self, fields: FieldsBatch, agent: PoseFeatures, target: PoseFeatures, rel: np.ndarray
+    ) -> Observation:
         """The observation [B, ...] of fields whose features are `agent` (the env's formula too)."""
         obs = self.body.proprio_fields(fields)
         obs.update(task_observation(agent, target, fields.xmat[:, self.body.torso], rel))
@@ -433,14 +545,24 @@ class GttpTask(Task):
         fields object, which `MujocoFields` remembers by the states, and the targets' bytes)."""
         fields = self.body.fields.compute(physics_states)
         task_states = np.atleast_2d(task_states)
-        targets = task_states[:, :self.layout.slices["root_qpos"].start].tobytes()  # not the counters
+        targets = task_states[
+            :, : self.layout.slices["root_qpos"].start
+        ].tobytes()  # not the counters
         for terms in self._terms_memo:
             if terms["fields"] is fields and terms["targets"] == targets:
                 return terms
         # a copy: the features are views, and the caller's array may change after the call
-        agent, target = features_from_fields(self.body, fields), self.layout.target(task_states.copy())
-        terms = {"fields": fields, "targets": targets, "agent": agent, "target": target,
-                 "rel": relative_quats(agent, target)}
+        agent, target = (
+            features_from_fields(self.body, fields),
+            self.layout.target(task_states.copy()),
+        )
+        terms = {
+            "fields": fields,
+            "targets": targets,
+            "agent": agent,
+            "target": target,
+            "rel": relative_quats(agent, target),
+        }
         self._terms_memo = [terms] + self._terms_memo[:1]
         return terms
 
@@ -451,19 +573,25 @@ class GttpTask(Task):
     def dense_reward(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:
         t = self._pose_terms(physics_states, task_states)
         if "dense" not in t:
-            t["dense"] = dense_reward(self.body.name, self.constants.mass_multiplier, t["agent"], t["target"],
-                                      t["rel"])
+            t["dense"] = dense_reward(
+                self.body.name, self.constants.mass_multiplier, t["agent"], t["target"], t["rel"]
+            )
             t["dense"].setflags(write=False)
         return t["dense"]
 
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         task_states = np.atleast_2d(task_states)
         dense = self.dense_reward(physics_states, task_states)
-        _, success = counter_update(self.body.name, dense, task_states[:, self.layout.slices["counter"]][:, 0])
+        _, success = counter_update(
+            self.body.name, dense, task_states[:, self.layout.slices["counter"]][:, 0]
+        )
         return dense + self.constants.sparse * success
 
-    def planner_reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-                       actions: np.ndarray) -> np.ndarray:
+    def planner_reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         return planner_reward_from_obs(self.body.name, self.observe(physics_states, task_states))
 
     def next_task_state(self, physics_states: np.ndarray, task_states: np.ndarray) -> np.ndarray:

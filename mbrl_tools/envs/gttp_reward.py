@@ -60,10 +60,15 @@ def relative_quats(agent: PoseFeatures, target: PoseFeatures) -> np.ndarray:
     a, b = agent.body_quat, target.body_quat
     aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
     bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
-    return np.stack([aw * bw + ax * bx + ay * by + az * bz,
-                     aw * bx - ax * bw - ay * bz + az * by,
-                     aw * by + ax * bz - ay * bw - az * bx,
-                     aw * bz - ax * by + ay * bx - az * bw], axis=-1)
+    return np.stack(
+        [
+            aw * bw + ax * bx + ay * by + az * bz,
+            aw * bx - ax * bw - ay * bz + az * by,
+            aw * by + ax * bz - ay * bw - az * bx,
+            aw * bz - ax * by + ay * bx - az * bw,
+        ],
+        axis=-1,
+    )
 
 
 def _angle2(rel: np.ndarray) -> np.ndarray:
@@ -72,15 +77,24 @@ def _angle2(rel: np.ndarray) -> np.ndarray:
     return _sum_in_order(angle * angle)
 
 
-def _posture2(agent_points: np.ndarray, agent_root: np.ndarray, target_points: np.ndarray,
-              target_root: np.ndarray) -> np.ndarray:
+def _posture2(
+    agent_points: np.ndarray,
+    agent_root: np.ndarray,
+    target_points: np.ndarray,
+    target_root: np.ndarray,
+) -> np.ndarray:
     """sum_k |(p_k - p_root) - (p_k_ref - p_root_ref)|^2 [B] over points [B, K, 3]."""
     rel = (agent_points - agent_root[:, None]) - (target_points - target_root[:, None])
     return _sum_in_order(_sq(rel))
 
 
-def dense_reward(embodiment: str, mass_multiplier: float, agent: PoseFeatures, target: PoseFeatures,
-                 rel: np.ndarray | None = None) -> np.ndarray:
+def dense_reward(
+    embodiment: str,
+    mass_multiplier: float,
+    agent: PoseFeatures,
+    target: PoseFeatures,
+    rel: np.ndarray | None = None,
+) -> np.ndarray:
     """r_dense [B] of appendix A.2 (`rel`: `relative_quats(agent, target)`, if computed)."""
     if rel is None:
         rel = relative_quats(agent, target)
@@ -88,7 +102,9 @@ def dense_reward(embodiment: str, mass_multiplier: float, agent: PoseFeatures, t
     angle2 = _angle2(rel)
     if embodiment == "ant":
         d_root = np.sqrt(_sq(agent.root_pos - target.root_pos))
-        r_pos = np.exp(-0.85 * _posture2(agent.body_pos, agent.root_pos, target.body_pos, target.root_pos))
+        r_pos = np.exp(
+            -0.85 * _posture2(agent.body_pos, agent.root_pos, target.body_pos, target.root_pos)
+        )
         r_quat = np.exp(-4.0 * angle2)
         r_pose = 0.5 * np.exp(-d_root) * (0.4 * r_pos + 0.6 * r_quat) + 0.5 * np.exp(-0.1 * d_root)
     else:
@@ -107,8 +123,9 @@ def _canonical(q: np.ndarray) -> np.ndarray:
     return q * np.where(q[..., :1] < 0, -1.0, 1.0)
 
 
-def task_observation(agent: PoseFeatures, target: PoseFeatures, torso_mat: np.ndarray,
-                     rel: np.ndarray | None = None) -> Observation:
+def task_observation(
+    agent: PoseFeatures, target: PoseFeatures, torso_mat: np.ndarray, rel: np.ndarray | None = None
+) -> Observation:
     """The egocentric `target_*` groups [B, ...]; `torso_mat` [B, 9] is the torso's xmat."""
     if rel is None:
         rel = relative_quats(agent, target)
@@ -118,7 +135,9 @@ def task_observation(agent: PoseFeatures, target: PoseFeatures, torso_mat: np.nd
         "target_joints": target.joints - agent.joints,
         "target_root_pos": geo.in_frame(torso_mat, target.root_pos - agent.root_pos),
         "target_root_quat": rel[:, 0],
-        "target_bodies_pos": geo.in_frame(torso_mat, target.body_pos[:, 1:] - agent.body_pos[:, 1:]).reshape(batch, -1),
+        "target_bodies_pos": geo.in_frame(
+            torso_mat, target.body_pos[:, 1:] - agent.body_pos[:, 1:]
+        ).reshape(batch, -1),
         "target_bodies_quat": rel[:, 1:].reshape(batch, -1),
     }
 
@@ -147,17 +166,30 @@ class OneState:
 
     def __init__(self, embodiment: str, mass_multiplier: float, target: PoseFeatures):
         self.ant, self.mass = embodiment == "ant", float(mass_multiplier)
-        one = {name: np.asarray(getattr(target, name))[0].tolist() for name in PoseFeatures.__dataclass_fields__}
+        one = {
+            name: np.asarray(getattr(target, name))[0].tolist()
+            for name in PoseFeatures.__dataclass_fields__
+        }
         self.root, self.com = one["root_pos"], one["com"]
         self.joints, self.joints_vel = one["joints"], one["joints_vel"]
         rx, ry, rz = self.root
         # per pose body: target position, target position - target root, target quaternion
-        self.bodies = [(*p, p[0] - rx, p[1] - ry, p[2] - rz, *q) for p, q in zip(one["body_pos"], one["body_quat"])]
+        self.bodies = [
+            (*p, p[0] - rx, p[1] - ry, p[2] - rz, *q)
+            for p, q in zip(one["body_pos"], one["body_quat"])
+        ]
         self.app_rel = [(p[0] - rx, p[1] - ry, p[2] - rz) for p in one["app"]]
 
-    def step(self, root: Sequence[float], bodies: Iterable[Sequence[float]], com: Sequence[float],
-             app: Iterable[Sequence[float]], joints: Sequence[float], joints_vel: Sequence[float],
-             m: Sequence[float]) -> tuple[float, list[float]]:
+    def step(
+        self,
+        root: Sequence[float],
+        bodies: Iterable[Sequence[float]],
+        com: Sequence[float],
+        app: Iterable[Sequence[float]],
+        joints: Sequence[float],
+        joints_vel: Sequence[float],
+        m: Sequence[float],
+    ) -> tuple[float, list[float]]:
         """(r_dense, task observation) of the agent's features: `bodies` gives each pose
         body's position and quaternion (7 numbers, torso first), `app` each appendage's
         position, `m` is the torso's xmat (9).
@@ -173,7 +205,9 @@ class OneState:
         ego: list[float] = []  # target minus current position in the torso frame, flat, torso first
         angle2 = posture = 0.0  # sums over the bodies, torso first, in order
         ant = self.ant  # only the Ant's reward has the posture term
-        for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in zip(self.bodies, bodies):
+        for (tx, ty, tz, ex, ey, ez, bw, bx, by, bz), (px, py, pz, aw, ax, ay, az) in zip(
+            self.bodies, bodies
+        ):
             w = aw * bw + ax * bx + ay * by + az * bz
             x = aw * bx - ax * bw - ay * bz + az * by
             y = aw * by + ax * bz - ay * bw - az * bx
@@ -195,8 +229,16 @@ class OneState:
             tx, ty, tz = self.root
             dx, dy, dz = rx - tx, ry - ty, rz - tz
             d_root = sqrt(dx * dx + dy * dy + dz * dz)
-            e0, e1, e2, e3, e4, e5 = _exp([-0.85 * posture, -4.0 * angle2, -d_root, -0.1 * d_root,
-                                           -(near * near), -(far * far)]).tolist()
+            e0, e1, e2, e3, e4, e5 = _exp(
+                [
+                    -0.85 * posture,
+                    -4.0 * angle2,
+                    -d_root,
+                    -0.1 * d_root,
+                    -(near * near),
+                    -(far * far),
+                ]
+            ).tolist()
             r_pose = 0.5 * e2 * (0.4 * e0 + 0.6 * e1) + 0.5 * e3
         else:
             vel = _in_order([(v - t) * (v - t) for v, t in zip(joints_vel, self.joints_vel)])
@@ -204,8 +246,16 @@ class OneState:
             for (px, py, pz), (ex, ey, ez) in zip(app, self.app_rel):
                 ex, ey, ez = (px - rx) - ex, (py - ry) - ey, (pz - rz) - ez
                 appendages.append(ex * ex + ey * ey + ez * ez)
-            e0, e1, e2, e3, e4, e5 = _exp([-40.0 * (d * d), -0.1 * vel, -160.0 * _in_order(appendages),
-                                           -2.0 * angle2, -(near * near), -(far * far)]).tolist()
+            e0, e1, e2, e3, e4, e5 = _exp(
+                [
+                    -40.0 * (d * d),
+                    -0.1 * vel,
+                    -160.0 * _in_order(appendages),
+                    -2.0 * angle2,
+                    -(near * near),
+                    -(far * far),
+                ]
+            ).tolist()
             r_pose = 0.1 * e0 + 0.1 * e1 + 0.15 * e2 + 0.65 * e3
         dense = 0.6 * e4 * r_pose + 0.4 * e5
         task = [t - a for t, a in zip(self.joints, joints)]

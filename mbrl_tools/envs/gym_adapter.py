@@ -41,11 +41,18 @@ try:
     import gymnasium
     from gymnasium import spaces
 except ImportError:
-    raise MbrlError("the gymnasium adapter needs gymnasium: pip install 'mbrl-tools[gym]'") from None
+    raise MbrlError(
+        "the gymnasium adapter needs gymnasium: pip install 'mbrl-tools[gym]'"
+    ) from None
 
 from mbrl_tools.envs.base import Environment, Observation, Task
-from mbrl_tools.envs.dm_env_adapter import (check_action, check_seed, close_environment, copy_observation,
-                                             resolve_task)
+from mbrl_tools.envs.dm_env_adapter import (
+    check_action,
+    check_seed,
+    close_environment,
+    copy_observation,
+    resolve_task,
+)
 from mbrl_tools.envs.registry import task_names
 
 ID_NAMESPACE = "mbrl"
@@ -63,18 +70,25 @@ class GymnasiumAdapter(gymnasium.Env):
 
     metadata = {"render_modes": []}
 
-    def __init__(self, task: str | Task, flatten: bool = False, render_mode: str | None = None, **config: Any):
+    def __init__(
+        self, task: str | Task, flatten: bool = False, render_mode: str | None = None, **config: Any
+    ):
         """`task`: a registry name (task options as keyword arguments, e.g. `episode_steps=100`)
         or a built `Task`; `flatten`: one Box observation instead of a Dict of groups."""
         if render_mode is not None:
-            raise MbrlError(f"render_mode {render_mode!r}: the gymnasium adapter does not render "
-                            f"(use `mbrl video`)")
+            raise MbrlError(
+                f"render_mode {render_mode!r}: the gymnasium adapter does not render "
+                f"(use `mbrl video`)"
+            )
         self.render_mode = None
         self.task = resolve_task(task, config)
         self.flatten = bool(flatten)
         self.environment: Environment = self.task.make_env(seed=0)
         spec = self.task.spec
-        boxes = [(g.name, spaces.Box(-np.inf, np.inf, g.shape, np.float64)) for g in spec.observation_groups]
+        boxes = [
+            (g.name, spaces.Box(-np.inf, np.inf, g.shape, np.float64))
+            for g in spec.observation_groups
+        ]
         self.observation_slices: dict[str, slice] = {}
         start = 0
         for g in spec.observation_groups:
@@ -84,9 +98,11 @@ class GymnasiumAdapter(gymnasium.Env):
             self.observation_space = spaces.Box(-np.inf, np.inf, (start,), np.float64)
         else:
             self.observation_space = spaces.Dict(boxes)  # a sequence keeps the spec's order
-        self.action_space = spaces.Box(np.asarray(spec.action_minimum, dtype=np.float32).reshape(spec.action_shape),
-                                       np.asarray(spec.action_maximum, dtype=np.float32).reshape(spec.action_shape),
-                                       dtype=np.float32)
+        self.action_space = spaces.Box(
+            np.asarray(spec.action_minimum, dtype=np.float32).reshape(spec.action_shape),
+            np.asarray(spec.action_maximum, dtype=np.float32).reshape(spec.action_shape),
+            dtype=np.float32,
+        )
         self._started = False  # a reset has seeded the environment
         self._running = False  # an episode is under way
         self._closed = False
@@ -94,15 +110,20 @@ class GymnasiumAdapter(gymnasium.Env):
     def _observation(self, observation: Observation) -> Observation | np.ndarray:
         groups = copy_observation(observation, self.task)
         if self.flatten:
-            return np.concatenate([groups[g.name].reshape(-1) for g in self.task.spec.observation_groups])
+            return np.concatenate(
+                [groups[g.name].reshape(-1) for g in self.task.spec.observation_groups]
+            )
         return groups
 
-    def reset(self, *, seed: int | None = None,
-              options: dict[str, Any] | None = None) -> tuple[Observation | np.ndarray, dict[str, Any]]:
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[Observation | np.ndarray, dict[str, Any]]:
         """Start an episode; `seed` determines it alone (module docstring). No options."""
         if options:
-            raise MbrlError(f"reset options {sorted(options)}: the adapter takes none (task options go to "
-                            f"gymnasium.make)")
+            raise MbrlError(
+                f"reset options {sorted(options)}: the adapter takes none (task options go to "
+                f"gymnasium.make)"
+            )
         if seed is not None:
             seed = check_seed(seed)
         super().reset(seed=seed)
@@ -112,7 +133,9 @@ class GymnasiumAdapter(gymnasium.Env):
         self._started = self._running = True
         return self._observation(timestep.observation), {}
 
-    def step(self, action: Any) -> tuple[Observation | np.ndarray, float, bool, bool, dict[str, Any]]:
+    def step(
+        self, action: Any
+    ) -> tuple[Observation | np.ndarray, float, bool, bool, dict[str, Any]]:
         if not self._running:
             raise MbrlError("step() before reset() or after the episode ended: call reset() first")
         timestep = self.environment.step(check_action(action, self.task))
@@ -122,7 +145,13 @@ class GymnasiumAdapter(gymnasium.Env):
         if timestep.last():
             self._running = False
             info = dict(self.environment.episode_info())
-        return self._observation(timestep.observation), float(timestep.reward), terminated, truncated, info
+        return (
+            self._observation(timestep.observation),
+            float(timestep.reward),
+            terminated,
+            truncated,
+            info,
+        )
 
     def close(self) -> None:
         """Free the simulator; closing again is a no-op (as gymnasium asks)."""

@@ -17,9 +17,15 @@ import numpy as np
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.physics_state import StateLayout
 
-_FREE, _BALL, _SLIDE, _HINGE = (int(t) for t in (
-    mujoco.mjtJoint.mjJNT_FREE, mujoco.mjtJoint.mjJNT_BALL,
-    mujoco.mjtJoint.mjJNT_SLIDE, mujoco.mjtJoint.mjJNT_HINGE))
+_FREE, _BALL, _SLIDE, _HINGE = (
+    int(t)
+    for t in (
+        mujoco.mjtJoint.mjJNT_FREE,
+        mujoco.mjtJoint.mjJNT_BALL,
+        mujoco.mjtJoint.mjJNT_SLIDE,
+        mujoco.mjtJoint.mjJNT_HINGE,
+    )
+)
 
 
 @dataclass
@@ -104,9 +110,9 @@ class BatchedKinematics:
             for j in range(m.body_jntadr[body], m.body_jntadr[body] + m.body_jntnum[body]):
                 jtype, qadr, dadr = m.jnt_type[j], m.jnt_qposadr[j], m.jnt_dofadr[j]
                 if jtype == _FREE:
-                    pos = qpos[:, qadr:qadr + 3].copy()
-                    quat = geo.quat_normalize(qpos[:, qadr + 3:qadr + 7])
-                    free_vel = (qvel[:, dadr:dadr + 3], qvel[:, dadr + 3:dadr + 6])
+                    pos = qpos[:, qadr : qadr + 3].copy()
+                    quat = geo.quat_normalize(qpos[:, qadr + 3 : qadr + 7])
+                    free_vel = (qvel[:, dadr : dadr + 3], qvel[:, dadr + 3 : dadr + 6])
                     continue
                 rot = geo.quat_to_mat(quat)
                 anchor = pos + geo.rotate(rot, m.jnt_pos[j])
@@ -120,11 +126,11 @@ class BatchedKinematics:
                     local = geo.axis_angle_to_quat(m.jnt_axis[j], qpos[:, qadr] - m.qpos0[qadr])
                     hinge_terms.append((axis * qvel[:, dadr, None], anchor))
                 else:  # ball: angular velocity is expressed in the rotated (child) frame
-                    local = geo.quat_normalize(qpos[:, qadr:qadr + 4])
+                    local = geo.quat_normalize(qpos[:, qadr : qadr + 4])
                 quat = geo.quat_mul(quat, local)
                 pos = anchor - geo.rotate(geo.quat_to_mat(quat), m.jnt_pos[j])
                 if jtype == _BALL:
-                    omega = geo.rotate(geo.quat_to_mat(quat), qvel[:, dadr:dadr + 3])
+                    omega = geo.rotate(geo.quat_to_mat(quat), qvel[:, dadr : dadr + 3])
                     hinge_terms.append((omega, anchor))
             xpos[:, body] = pos
             xquat[:, body] = quat
@@ -146,8 +152,9 @@ class BatchedKinematics:
             linvel[:, body] = v
 
         xipos = xpos + geo.rotate(xmat, m.body_ipos[None])
-        return KinematicsBatch(xpos, xquat, xmat, xipos,
-                               angvel if velocities else None, linvel if velocities else None)
+        return KinematicsBatch(
+            xpos, xquat, xmat, xipos, angvel if velocities else None, linvel if velocities else None
+        )
 
     # -- derived quantities ---------------------------------------------------------------
     def site_pose(self, kin: KinematicsBatch, site: int) -> tuple[np.ndarray, np.ndarray]:
@@ -169,7 +176,8 @@ class BatchedKinematics:
         bodies = self.subtree_bodies(root)
         mass = self._mass[bodies]
         com_vel = kin.linvel[:, bodies] + geo.cross(
-            kin.angvel[:, bodies], kin.xipos[:, bodies] - kin.xpos[:, bodies])
+            kin.angvel[:, bodies], kin.xipos[:, bodies] - kin.xpos[:, bodies]
+        )
         return np.einsum("b,nbk->nk", mass, com_vel) / mass.sum()
 
     def subtree_bodies(self, root: int) -> np.ndarray:

@@ -36,12 +36,18 @@ INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 # What observations and rewards read; each is (B, *MjData shape).
 DEFAULT_FIELDS = ("xpos", "xquat", "xmat", "site_xpos", "subtree_com", "sensordata")
 # Flags of the kinematics-only model: what the position/velocity fields do not depend on.
-_DISABLED = (mujoco.mjtDisableBit.mjDSBL_CONTACT, mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
-             mujoco.mjtDisableBit.mjDSBL_EQUALITY, mujoco.mjtDisableBit.mjDSBL_LIMIT,
-             mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS, mujoco.mjtDisableBit.mjDSBL_SPRING,
-             mujoco.mjtDisableBit.mjDSBL_DAMPER, mujoco.mjtDisableBit.mjDSBL_GRAVITY,
-             mujoco.mjtDisableBit.mjDSBL_ACTUATION,
-             mujoco.mjtDisableBit.mjDSBL_AUTORESET)  # a non-finite state gives non-finite fields
+_DISABLED = (
+    mujoco.mjtDisableBit.mjDSBL_CONTACT,
+    mujoco.mjtDisableBit.mjDSBL_CONSTRAINT,
+    mujoco.mjtDisableBit.mjDSBL_EQUALITY,
+    mujoco.mjtDisableBit.mjDSBL_LIMIT,
+    mujoco.mjtDisableBit.mjDSBL_FRICTIONLOSS,
+    mujoco.mjtDisableBit.mjDSBL_SPRING,
+    mujoco.mjtDisableBit.mjDSBL_DAMPER,
+    mujoco.mjtDisableBit.mjDSBL_GRAVITY,
+    mujoco.mjtDisableBit.mjDSBL_ACTUATION,
+    mujoco.mjtDisableBit.mjDSBL_AUTORESET,
+)  # a non-finite state gives non-finite fields
 
 
 class FieldsBatch:
@@ -79,8 +85,12 @@ class FieldsBatch:
 class MujocoFields:
     """MuJoCo's derived fields of one model for batches of full physics states."""
 
-    def __init__(self, model: mujoco.MjModel, names: Iterable[str] = DEFAULT_FIELDS,
-                 sensors: Iterable[int] | None = None):
+    def __init__(
+        self,
+        model: mujoco.MjModel,
+        names: Iterable[str] = DEFAULT_FIELDS,
+        sensors: Iterable[int] | None = None,
+    ):
         """`names`: the MjData fields to hand back; `sensors`: the ids of the sensors whose
         data is read (None: all), the others are left uncomputed (zeros)."""
         self.model = copy.copy(model)
@@ -94,7 +104,11 @@ class MujocoFields:
         integration = StateLayout.of(model, int(INTEGRATION))
         full = StateLayout.of(model, int(FULL_PHYSICS))
         self._full_index = np.concatenate(
-            [np.arange(integration.slices[name].start, integration.slices[name].stop) for name in full.slices])
+            [
+                np.arange(integration.slices[name].start, integration.slices[name].stop)
+                for name in full.slices
+            ]
+        )
         data = mujoco.MjData(model)  # defaults for the rest of the row (eq_active, mocap poses)
         self._default_row = np.empty(integration.size)
         mujoco.mj_getState(model, data, self._default_row, INTEGRATION)

@@ -28,7 +28,11 @@ with headless_gl_default():  # dm_control picks its GL backend at its first impo
 
 GHOST_RGBA = (0.2, 0.45, 1.0, 0.35)
 _RK4 = int(mujoco.mjtIntegrator.mjINT_RK4)
-_TimeStep, _MID, _LAST = dm_env.TimeStep, dm_env.StepType.MID, dm_env.StepType.LAST  # looked up once
+_TimeStep, _MID, _LAST = (
+    dm_env.TimeStep,
+    dm_env.StepType.MID,
+    dm_env.StepType.LAST,
+)  # looked up once
 
 
 class GhostPhysics(dm_mujoco.Physics):
@@ -55,8 +59,9 @@ class GhostPhysics(dm_mujoco.Physics):
         mujoco.mj_kinematics(model, ghost)
         option = mujoco.MjvOption()
         first = scene.ngeom
-        mujoco.mjv_addGeoms(model, ghost, option, mujoco.MjvPerturb(),
-                            int(mujoco.mjtCatBit.mjCAT_DYNAMIC), scene)
+        mujoco.mjv_addGeoms(
+            model, ghost, option, mujoco.MjvPerturb(), int(mujoco.mjtCatBit.mjCAT_DYNAMIC), scene
+        )
         for i in range(first, scene.ngeom):
             scene.geoms[i].rgba[:] = GHOST_RGBA
 
@@ -80,8 +85,14 @@ class EpisodeHooks(Protocol):
 class PhysicsEnv(dm_env.Environment):
     """dm_env loop: one control step = `n_substeps` physics steps."""
 
-    def __init__(self, physics: dm_mujoco.Physics, hooks: EpisodeHooks, n_substeps: int,
-                 seed: int, action_spec: dm_env.specs.BoundedArray):
+    def __init__(
+        self,
+        physics: dm_mujoco.Physics,
+        hooks: EpisodeHooks,
+        n_substeps: int,
+        seed: int,
+        action_spec: dm_env.specs.BoundedArray,
+    ):
         self.physics = physics
         self.hooks = hooks
         self._n_substeps = int(n_substeps)
@@ -135,8 +146,9 @@ class PhysicsEnv(dm_env.Environment):
         mujoco.mj_step1(model, data)
         if warnings.tobytes() != before:  # as dm_control's check_invalid_state
             rose = warnings > np.frombuffer(before, dtype=warnings.dtype)
-            message = ("Physics state is invalid. Warning(s) raised: "
-                       + ", ".join(np.compress(rose, list(mujoco.mjtWarning.__members__))))
+            message = "Physics state is invalid. Warning(s) raised: " + ", ".join(
+                np.compress(rose, list(mujoco.mjtWarning.__members__))
+            )
             if getattr(self.physics, "_warnings_cause_exception", True):
                 raise PhysicsError(message)
             logging.warning(message)

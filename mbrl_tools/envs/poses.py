@@ -48,8 +48,10 @@ def default_pose_path(embodiment: str) -> Path:
 
 def joint_names(body: Embodiment) -> list[str]:
     m = body.model
-    return [mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.actuator_trnid[a, 0])) or ""
-            for a in range(m.nu)]
+    return [
+        mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, int(m.actuator_trnid[a, 0])) or ""
+        for a in range(m.nu)
+    ]
 
 
 def remove_heading(quat: np.ndarray) -> np.ndarray:
@@ -103,14 +105,24 @@ class PoseLibrary:
             tmp.write_bytes(buffer.getbuffer())
 
     def summary(self) -> dict[str, Any]:
-        return {"path": self.path, "embodiment": self.embodiment, "poses": len(self),
-                "joints": int(self.joints.shape[1]),
-                "root_height": {"min": float(self.root_height.min()), "max": float(self.root_height.max())},
-                "has_joints_vel": bool(np.any(self.joints_vel)),
-                "command": self.metadata.get("command"), "source": self.metadata.get("source")}
+        return {
+            "path": self.path,
+            "embodiment": self.embodiment,
+            "poses": len(self),
+            "joints": int(self.joints.shape[1]),
+            "root_height": {
+                "min": float(self.root_height.min()),
+                "max": float(self.root_height.max()),
+            },
+            "has_joints_vel": bool(np.any(self.joints_vel)),
+            "command": self.metadata.get("command"),
+            "source": self.metadata.get("source"),
+        }
 
 
-def load_pose_library(path: str | os.PathLike, embodiment: str, body: Embodiment | None = None) -> PoseLibrary:
+def load_pose_library(
+    path: str | os.PathLike, embodiment: str, body: Embodiment | None = None
+) -> PoseLibrary:
     """Read and validate a pose file for `embodiment`; MbrlError naming what is wrong."""
     import h5py
 
@@ -127,18 +139,26 @@ def load_pose_library(path: str | os.PathLike, embodiment: str, body: Embodiment
             raise MbrlError(f"{path}: poses are for embodiment {found!r}, not {embodiment!r}")
         missing = [k for k in ("joints", "root_height", "root_quat") if k not in f]
         if missing:
-            raise MbrlError(f"{path}: pose file lacks dataset(s) {', '.join(missing)} "
-                            "(needs joints [N,J], root_height [N], root_quat [N,4])")
+            raise MbrlError(
+                f"{path}: pose file lacks dataset(s) {', '.join(missing)} "
+                "(needs joints [N,J], root_height [N], root_quat [N,4])"
+            )
         joints = np.asarray(f["joints"][()], dtype=np.float64)
         height = np.asarray(f["root_height"][()], dtype=np.float64)
         quat = np.asarray(f["root_quat"][()], dtype=np.float64)
-        vel = np.asarray(f["joints_vel"][()], dtype=np.float64) if "joints_vel" in f else np.zeros_like(joints)
+        vel = (
+            np.asarray(f["joints_vel"][()], dtype=np.float64)
+            if "joints_vel" in f
+            else np.zeros_like(joints)
+        )
         names = json.loads(f.attrs["joint_names"]) if "joint_names" in f.attrs else None
         metadata = json.loads(f.attrs["metadata"]) if "metadata" in f.attrs else {}
     body = body or get_embodiment(embodiment)
     n_joints = body.num_joints
     if joints.ndim != 2 or joints.shape[1] != n_joints or joints.shape[0] == 0:
-        raise MbrlError(f"{path}: joints has shape {joints.shape}, expected [N>0, {n_joints}] for {embodiment}")
+        raise MbrlError(
+            f"{path}: joints has shape {joints.shape}, expected [N>0, {n_joints}] for {embodiment}"
+        )
     n = joints.shape[0]
     if height.shape != (n,):
         raise MbrlError(f"{path}: root_height has shape {height.shape}, expected [{n}]")
@@ -147,14 +167,23 @@ def load_pose_library(path: str | os.PathLike, embodiment: str, body: Embodiment
     if vel.shape != joints.shape:
         raise MbrlError(f"{path}: joints_vel has shape {vel.shape}, expected {joints.shape}")
     if names is not None and list(names) != joint_names(body):
-        raise MbrlError(f"{path}: joint_names do not match the {embodiment} actuators "
-                        f"(expected {joint_names(body)})")
-    for name, value in (("joints", joints), ("root_height", height), ("root_quat", quat), ("joints_vel", vel)):
+        raise MbrlError(
+            f"{path}: joint_names do not match the {embodiment} actuators "
+            f"(expected {joint_names(body)})"
+        )
+    for name, value in (
+        ("joints", joints),
+        ("root_height", height),
+        ("root_quat", quat),
+        ("joints_vel", vel),
+    ):
         if not np.all(np.isfinite(value)):
             raise MbrlError(f"{path}: {name} has non-finite values")
     norms = np.linalg.norm(quat, axis=1)
     if np.any(np.abs(norms - 1.0) > 1e-2):
-        raise MbrlError(f"{path}: root_quat rows are not unit quaternions (norms {norms.min():.3g}..{norms.max():.3g})")
+        raise MbrlError(
+            f"{path}: root_quat rows are not unit quaternions (norms {norms.min():.3g}..{norms.max():.3g})"
+        )
     return PoseLibrary(embodiment, joints, height, remove_heading(quat), vel, metadata, str(path))
 
 
@@ -175,12 +204,19 @@ def _op3_joint_targets(rng: np.random.Generator) -> np.ndarray:
     for side, s in (("l", 1.0), ("r", -1.0)):
         h, k = hip + u(-0.1, 0.1), max(knee + u(-0.1, 0.1), 0.0)
         roll = u(-0.1, 0.1)
-        q.update({f"{side}_hip_pitch": s * h, f"{side}_knee": s * k,
-                  f"{side}_ank_pitch": s * (h + k + u(-0.15, 0.15)),
-                  f"{side}_hip_yaw": u(-0.2, 0.2), f"{side}_hip_roll": roll,
-                  f"{side}_ank_roll": -roll + u(-0.05, 0.05),
-                  f"{side}_sho_pitch": u(-1.6, 1.6), f"{side}_sho_roll": s * max(1.3 + u(-0.6, 0.6), 0.3),
-                  f"{side}_el": u(-1.0, 1.0)})
+        q.update(
+            {
+                f"{side}_hip_pitch": s * h,
+                f"{side}_knee": s * k,
+                f"{side}_ank_pitch": s * (h + k + u(-0.15, 0.15)),
+                f"{side}_hip_yaw": u(-0.2, 0.2),
+                f"{side}_hip_roll": roll,
+                f"{side}_ank_roll": -roll + u(-0.05, 0.05),
+                f"{side}_sho_pitch": u(-1.6, 1.6),
+                f"{side}_sho_roll": s * max(1.3 + u(-0.6, 0.6), 0.3),
+                f"{side}_el": u(-1.0, 1.0),
+            }
+        )
     return np.array([q[j] for j in OP3_JOINTS])
 
 
@@ -191,18 +227,25 @@ def _plausible(body: Embodiment, data: mujoco.MjData, floor_bodies: set[int]) ->
     if data.xmat[body.root_body, 8] < UPRIGHT_COS[body.name]:
         return False
     robot = set(body.robot_bodies.tolist())
-    for c in data.contact[:data.ncon]:
+    for c in data.contact[: data.ncon]:
         if c.dist < -0.004:
             return False
         b1, b2 = int(m.geom_bodyid[c.geom1]), int(m.geom_bodyid[c.geom2])
-        if body.name == "op3" and (b1 in robot and b1 not in floor_bodies or b2 in robot and b2 not in floor_bodies):
+        if body.name == "op3" and (
+            b1 in robot and b1 not in floor_bodies or b2 in robot and b2 not in floor_bodies
+        ):
             return False  # only the feet may touch the floor
     return True
 
 
-def build_pose_library(embodiment: str, count: int, seed: int = 0, metadata: dict[str, Any] | None = None,
-                       progress: Callable[[int, int], None] | None = None,
-                       max_trials_factor: int = 20) -> PoseLibrary:
+def build_pose_library(
+    embodiment: str,
+    count: int,
+    seed: int = 0,
+    metadata: dict[str, Any] | None = None,
+    progress: Callable[[int, int], None] | None = None,
+    max_trials_factor: int = 20,
+) -> PoseLibrary:
     """`count` settled, upright, non-penetrating poses from random held joint targets."""
     if count <= 0:
         raise MbrlError(f"--count must be positive, got {count}")
@@ -220,24 +263,42 @@ def build_pose_library(embodiment: str, count: int, seed: int = 0, metadata: dic
     while len(out) < count:
         trials += 1
         if trials > max_trials_factor * count + 100:
-            raise MbrlError(f"only {len(out)} of {count} poses were plausible after {trials} trials")
+            raise MbrlError(
+                f"only {len(out)} of {count} poses were plausible after {trials} trials"
+            )
         targets = _sample_joint_targets(body, rng)
         mujoco.mj_resetData(m, data)
         data.qpos[body.joint_qpos] = targets
         mujoco.mj_kinematics(m, data)
-        lowest = min(data.geom_xpos[g, 2] - m.geom_rbound[g] for g in range(m.ngeom)
-                     if m.geom_bodyid[g] in set(body.robot_bodies.tolist()) and m.geom_contype[g])
+        lowest = min(
+            data.geom_xpos[g, 2] - m.geom_rbound[g]
+            for g in range(m.ngeom)
+            if m.geom_bodyid[g] in set(body.robot_bodies.tolist()) and m.geom_contype[g]
+        )
         data.qpos[rq + 2] += 0.005 - lowest + (data.qpos[rq + 2] - data.xpos[body.root_body, 2])
         for _ in range(steps):
             data.ctrl[:] = body.hold_ctrl(data, targets)
             mujoco.mj_step(m, data)
         mujoco.mj_forward(m, data)
         if _plausible(body, data, feet):
-            out.append((data.qpos[body.joint_qpos].copy(), float(data.qpos[rq + 2]),
-                        data.qpos[rq + 3:rq + 7].copy()))
+            out.append(
+                (
+                    data.qpos[body.joint_qpos].copy(),
+                    float(data.qpos[rq + 2]),
+                    data.qpos[rq + 3 : rq + 7].copy(),
+                )
+            )
             if progress is not None:
                 progress(len(out), trials)
     meta = dict(metadata or {})
-    meta.update(source="random-held-targets", seed=seed, trials=trials, settle_seconds=SETTLE_SECONDS)
-    return PoseLibrary(embodiment, np.array([o[0] for o in out]), np.array([o[1] for o in out]),
-                       remove_heading(np.array([o[2] for o in out])), np.zeros((count, body.num_joints)), meta)
+    meta.update(
+        source="random-held-targets", seed=seed, trials=trials, settle_seconds=SETTLE_SECONDS
+    )
+    return PoseLibrary(
+        embodiment,
+        np.array([o[0] for o in out]),
+        np.array([o[1] for o in out]),
+        remove_heading(np.array([o[2] for o in out])),
+        np.zeros((count, body.num_joints)),
+        meta,
+    )

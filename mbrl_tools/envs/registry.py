@@ -68,36 +68,84 @@ class TaskEntry:
     # A learned model's reward: the name of a function of `module`, spec -> (observation
     # groups -> reward [B], torch), or None where there is none
     observation_reward: str | None = "observation_reward"
-    observation_reward_is_task_reward: bool = True  # False: a planner's stand-in (GTTP, most of the Suite)
+    observation_reward_is_task_reward: bool = (
+        True  # False: a planner's stand-in (GTTP, most of the Suite)
+    )
 
 
-_ANT_WALK = dict(reward_bounds=(-1.0, 3.0), planner_temperature=ANT_WALK_PLANNER_TEMPERATURE, value_bootstrap=True)
+_ANT_WALK = dict(
+    reward_bounds=(-1.0, 3.0),
+    planner_temperature=ANT_WALK_PLANNER_TEMPERATURE,
+    value_bootstrap=True,
+)
 _OP3_WALK = dict(reward_bounds=(-0.5, 1.1), value_bootstrap=True)
-_GTTP = dict(reward_bounds=(0.0, 6.0), steps_per_update=GTTP_STEPS_PER_UPDATE, observation_reward_is_task_reward=False)
+_GTTP = dict(
+    reward_bounds=(0.0, 6.0),
+    steps_per_update=GTTP_STEPS_PER_UPDATE,
+    observation_reward_is_task_reward=False,
+)
 
 TASKS: dict[str, TaskEntry] = {
-    "ant-walk-forward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": 1.0},
-                                  "Ant walks along +x of a corridor; r = v . e_target", **_ANT_WALK),
-    "ant-walk-backward": TaskEntry("mbrl_tools.envs.ant.walk", "AntWalkTask", {"direction": -1.0},
-                                   "Ant walks along -x of a corridor; r = v . e_target", **_ANT_WALK),
-    "ant-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "ant"},
-                          "Ant go-to-target-pose (appendix A.2)", **_GTTP),
-    "op3-walk-forward": TaskEntry("mbrl_tools.envs.op3.walk", "make_op3_walk_task", {"direction": 1.0},
-                                  "OP3 walks forward; r = v . e_target + pose regulariser", **_OP3_WALK),
-    "op3-walk-backward": TaskEntry("mbrl_tools.envs.op3.walk", "make_op3_walk_task", {"direction": -1.0},
-                                   "OP3 walks backward; r = v . e_target + pose regulariser", **_OP3_WALK),
-    "op3-gttp": TaskEntry("mbrl_tools.envs.gttp", "make_gttp_task", {"embodiment": "op3"},
-                          "OP3 go-to-target-pose (appendix A.2)", **_GTTP),
-    "point-mass-reach": TaskEntry("mbrl_tools.envs.point.reach", "PointMassReachTask", {},
-                                  "2-D point mass, forces as actions, pushed to a fixed goal; known optimum",
-                                  reward_bounds=(-2.0, 1.0)),
+    "ant-walk-forward": TaskEntry(
+        "mbrl_tools.envs.ant.walk",
+        "AntWalkTask",
+        {"direction": 1.0},
+        "Ant walks along +x of a corridor; r = v . e_target",
+        **_ANT_WALK,
+    ),
+    "ant-walk-backward": TaskEntry(
+        "mbrl_tools.envs.ant.walk",
+        "AntWalkTask",
+        {"direction": -1.0},
+        "Ant walks along -x of a corridor; r = v . e_target",
+        **_ANT_WALK,
+    ),
+    "ant-gttp": TaskEntry(
+        "mbrl_tools.envs.gttp",
+        "make_gttp_task",
+        {"embodiment": "ant"},
+        "Ant go-to-target-pose (appendix A.2)",
+        **_GTTP,
+    ),
+    "op3-walk-forward": TaskEntry(
+        "mbrl_tools.envs.op3.walk",
+        "make_op3_walk_task",
+        {"direction": 1.0},
+        "OP3 walks forward; r = v . e_target + pose regulariser",
+        **_OP3_WALK,
+    ),
+    "op3-walk-backward": TaskEntry(
+        "mbrl_tools.envs.op3.walk",
+        "make_op3_walk_task",
+        {"direction": -1.0},
+        "OP3 walks backward; r = v . e_target + pose regulariser",
+        **_OP3_WALK,
+    ),
+    "op3-gttp": TaskEntry(
+        "mbrl_tools.envs.gttp",
+        "make_gttp_task",
+        {"embodiment": "op3"},
+        "OP3 go-to-target-pose (appendix A.2)",
+        **_GTTP,
+    ),
+    "point-mass-reach": TaskEntry(
+        "mbrl_tools.envs.point.reach",
+        "PointMassReachTask",
+        {},
+        "2-D point mass, forces as actions, pushed to a fixed goal; known optimum",
+        reward_bounds=(-2.0, 1.0),
+    ),
 }
 for _domain in ("walker", "humanoid"):
     for _name in ("stand", "walk", "run"):
         TASKS[f"{_domain}-{_name}"] = TaskEntry(
-            "mbrl_tools.envs.suite.tasks", "SuiteTask", {"domain": _domain, "task": _name},
-            f"Control Suite {_domain}-{_name}", reward_bounds=(0.0, 1.0),
-            observation_reward_is_task_reward=(_domain, _name) == ("walker", "stand"))
+            "mbrl_tools.envs.suite.tasks",
+            "SuiteTask",
+            {"domain": _domain, "task": _name},
+            f"Control Suite {_domain}-{_name}",
+            reward_bounds=(0.0, 1.0),
+            observation_reward_is_task_reward=(_domain, _name) == ("walker", "stand"),
+        )
 
 
 def task_entry(name: str) -> TaskEntry:
@@ -130,7 +178,9 @@ def reward_bounds(name: str) -> tuple[float, float]:
     """The task's declared per-step reward bounds, or a one-line error saying how to set a support."""
     entry = TASKS.get(name)
     if entry is None or entry.reward_bounds is None:
-        raise MbrlError(f"no reward bounds known for task {name!r}: set critic_v_min and critic_v_max")
+        raise MbrlError(
+            f"no reward bounds known for task {name!r}: set critic_v_min and critic_v_max"
+        )
     return entry.reward_bounds
 
 
@@ -140,15 +190,21 @@ def observation_reward(spec: TaskSpec) -> Callable[[dict[str, Any]], Any]:
     entry = TASKS.get(spec.name)
     if entry is None or entry.observation_reward is None:
         groups = sorted(g.name for g in spec.task_groups)
-        raise MbrlError(f"task {spec.name}: no observation-based reward for task groups {groups} "
-                        f"in the learned model yet")
+        raise MbrlError(
+            f"task {spec.name}: no observation-based reward for task groups {groups} "
+            f"in the learned model yet"
+        )
     return getattr(importlib.import_module(entry.module), entry.observation_reward)(spec)
 
 
 def has_observation_task_reward(spec: TaskSpec) -> bool:
     """Whether `observation_reward(spec)` is the task reward itself (False: GTTP's planner reward)."""
     entry = TASKS.get(spec.name)
-    return entry is not None and entry.observation_reward is not None and entry.observation_reward_is_task_reward
+    return (
+        entry is not None
+        and entry.observation_reward is not None
+        and entry.observation_reward_is_task_reward
+    )
 
 
 def task_names(available_only: bool = True) -> list[str]:
@@ -168,8 +224,12 @@ _NOISE_KEYS = {"joint_noise": ("float", 0.0), "yaw_noise": ("float", 0.0)}
 CONFIG_KEYS: dict[str, dict[str, tuple[str, Any]]] = {
     "mbrl_tools.envs.ant.walk": {**_COMMON_KEYS, **_NOISE_KEYS},
     "mbrl_tools.envs.op3.walk": {**_COMMON_KEYS, **_NOISE_KEYS, "model_path": ("file", None)},
-    "mbrl_tools.envs.gttp": {**_COMMON_KEYS, "poses": ("file", None), "model_path": ("file", None),
-                             "curriculum_offset": ("int", 0)},  # upper bound (M) checked by the task
+    "mbrl_tools.envs.gttp": {
+        **_COMMON_KEYS,
+        "poses": ("file", None),
+        "model_path": ("file", None),
+        "curriculum_offset": ("int", 0),
+    },  # upper bound (M) checked by the task
     "mbrl_tools.envs.suite.tasks": dict(_COMMON_KEYS),
     "mbrl_tools.envs.point.reach": dict(_COMMON_KEYS),
 }
@@ -191,11 +251,19 @@ def check_task_config(name: str, config: dict[str, Any]) -> dict[str, Any]:
         kind, low = declared[key]
         if kind == "int":
             if isinstance(value, bool) or not isinstance(value, int) or value < low:
-                raise MbrlError(f"task option {key} must be an integer of at least {low}, got {value!r}")
+                raise MbrlError(
+                    f"task option {key} must be an integer of at least {low}, got {value!r}"
+                )
         elif kind == "float":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
-                    or value < low:
-                raise MbrlError(f"task option {key} must be a finite number of at least {low:g}, got {value!r}")
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, (int, float))
+                or not math.isfinite(value)
+                or value < low
+            ):
+                raise MbrlError(
+                    f"task option {key} must be a finite number of at least {low:g}, got {value!r}"
+                )
             value = float(value)
         elif kind == "file":
             if not isinstance(value, str) or not value:

@@ -26,7 +26,9 @@ from typing import Any, Mapping
 from mbrl_tools.core.artifacts import file_sha256
 
 BUILTIN_DIR = Path(__file__).resolve().parent / "data"
-BUILTIN_PREFIX = "mbrl_tools/envs/data/"  # the built-in files' recorded names, relative to the package's parent
+BUILTIN_PREFIX = (
+    "mbrl_tools/envs/data/"  # the built-in files' recorded names, relative to the package's parent
+)
 FILE_OPTIONS = ("poses",)  # task options whose file is recorded with its content hash
 HASH_SUFFIX = "_sha256"
 
@@ -49,7 +51,10 @@ def builtin_name(path: str | os.PathLike) -> str | None:
     if resolved is not None and resolved.parent == BUILTIN_DIR and resolved.is_file():
         return BUILTIN_PREFIX + resolved.name
     parts = PurePosixPath(text.replace(os.sep, "/")).parts
-    if tuple(parts[-4:-1]) == ("mbrl_tools", "envs", "data") and (BUILTIN_DIR / parts[-1]).is_file():
+    if (
+        tuple(parts[-4:-1]) == ("mbrl_tools", "envs", "data")
+        and (BUILTIN_DIR / parts[-1]).is_file()
+    ):
         return BUILTIN_PREFIX + parts[-1]
     return None
 
@@ -61,7 +66,7 @@ def resolve(value: str | os.PathLike) -> Path:
     if path.exists():
         return path
     name = builtin_name(value)
-    return BUILTIN_DIR / name[len(BUILTIN_PREFIX):] if name is not None else path
+    return BUILTIN_DIR / name[len(BUILTIN_PREFIX) :] if name is not None else path
 
 
 def content_sha256(path: str | os.PathLike) -> str:
@@ -112,7 +117,9 @@ def _name(value: Any) -> Any:
     return (builtin_name(value) or value) if isinstance(value, str) else value
 
 
-def config_differences(recorded: Mapping[str, Any] | None, current: Mapping[str, Any] | None) -> list[str]:
+def config_differences(
+    recorded: Mapping[str, Any] | None, current: Mapping[str, Any] | None
+) -> list[str]:
     """The option keys in which two task configs differ (an empty list: they match).
 
     File options (`FILE_OPTIONS`) compare by content, their hash entries only through

@@ -36,7 +36,9 @@ class NoChange(nn.Module):
 class PlainMLPDynamics(nn.Module):
     """One MLP for the whole next observation (residual, normalised)."""
 
-    def __init__(self, spec: TaskSpec, episodes: Sequence[Episode], hidden: Sequence[int] = (256, 256)):
+    def __init__(
+        self, spec: TaskSpec, episodes: Sequence[Episode], hidden: Sequence[int] = (256, 256)
+    ):
         super().__init__()
         self.spec, self.layout = spec, ObsLayout.from_spec(spec)
         obs = [self.layout.flatten(e.observations).numpy().astype(np.float64) for e in episodes]
@@ -44,8 +46,10 @@ class PlainMLPDynamics(nn.Module):
         delta = np.concatenate([o[1:] - o[:-1] for o in obs])
         inputs = np.concatenate([cur, np.concatenate([e.actions for e in episodes])], axis=1)
         stats = {
-            "input_mean": inputs.mean(0), "input_std": np.maximum(inputs.std(0), MIN_STD),
-            "delta_mean": delta.mean(0), "delta_std": np.maximum(delta.std(0), MIN_STD * spec.control_dt),
+            "input_mean": inputs.mean(0),
+            "input_std": np.maximum(inputs.std(0), MIN_STD),
+            "delta_mean": delta.mean(0),
+            "delta_std": np.maximum(delta.std(0), MIN_STD * spec.control_dt),
             "loss_std": np.maximum(np.concatenate(obs).std(0), MIN_LOSS_STD),
         }
         for name, value in stats.items():

@@ -37,12 +37,21 @@ LOGVAR_MIN, LOGVAR_MAX = -10.0, 1.0
 class StructuredDynamics(nn.Module):
     """s_{t+1} = m(s_t, a_t) over flat observations [B, D] and actions [B, nu]."""
 
-    def __init__(self, spec: TaskSpec, normalizer: Normalizer, hidden: Sequence[int] = (256, 256),
-                 stochastic: bool = False, integration_scheme: str = DEFAULT_SCHEME,
-                 kinematics_hidden: Sequence[int] | None = None, activation: str = "elu"):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        normalizer: Normalizer,
+        hidden: Sequence[int] = (256, 256),
+        stochastic: bool = False,
+        integration_scheme: str = DEFAULT_SCHEME,
+        kinematics_hidden: Sequence[int] | None = None,
+        activation: str = "elu",
+    ):
         super().__init__()
         self.spec, self.layout = spec, ObsLayout.from_spec(spec)
-        self.activation = check_activation(activation)  # of the group MLPs (the kinematics model keeps ELU)
+        self.activation = check_activation(
+            activation
+        )  # of the group MLPs (the kinematics model keeps ELU)
         self.dt = float(spec.control_dt)
         self.hidden, self.stochastic = tuple(int(h) for h in hidden), bool(stochastic)
         roles = embodiment_groups(spec)
@@ -52,18 +61,31 @@ class StructuredDynamics(nn.Module):
             q = self.layout.index(roles.joint_angles)
             stats = normalizer.tensors()
             bodies = self.layout.slices["target_bodies_pos"]
-            self.kinematics = KinematicsModel(len(q), (bodies.stop - bodies.start) // 3, self.kinematics_hidden,
-                                              stats["input_mean"][q], stats["input_std"][q])
+            self.kinematics = KinematicsModel(
+                len(q),
+                (bodies.stop - bodies.start) // 3,
+                self.kinematics_hidden,
+                stats["input_mean"][q],
+                stats["input_std"][q],
+            )
         self.integration_scheme = integration_scheme
         self.integrators = task_integrators(spec, integration_scheme, self.kinematics)
         p, nu = self.layout.proprio_size, spec.action_size
         sizes = [g.size for g in self.layout.proprio_groups]
-        self.net = GroupMLP(p + nu, [2 * s for s in sizes] if stochastic else sizes, self.hidden,
-                            activation=self.activation)
+        self.net = GroupMLP(
+            p + nu,
+            [2 * s for s in sizes] if stochastic else sizes,
+            self.hidden,
+            activation=self.activation,
+        )
         for name, value in normalizer.tensors().items():
             self.register_buffer(name, value)
-        self.register_buffer("q_index", torch.as_tensor(self.layout.index(roles.joint_angles)), persistent=False)
-        self.register_buffer("qd_index", torch.as_tensor(self.layout.index(roles.joint_velocities)), persistent=False)
+        self.register_buffer(
+            "q_index", torch.as_tensor(self.layout.index(roles.joint_angles)), persistent=False
+        )
+        self.register_buffer(
+            "qd_index", torch.as_tensor(self.layout.index(roles.joint_velocities)), persistent=False
+        )
         if stochastic:
             mean_idx, lv_idx, offset = [], [], 0
             for s in sizes:
@@ -79,14 +101,21 @@ class StructuredDynamics(nn.Module):
         self.integrators = task_integrators(self.spec, self.integration_scheme, kinematics)
 
     def architecture(self) -> dict:
-        arch = {"class": "StructuredDynamics", "hidden": list(self.hidden), "stochastic": self.stochastic,
-                "integration_scheme": self.integration_scheme,
-                "groups": [g.name for g in self.layout.proprio_groups], "activation": self.activation}
+        arch = {
+            "class": "StructuredDynamics",
+            "hidden": list(self.hidden),
+            "stochastic": self.stochastic,
+            "integration_scheme": self.integration_scheme,
+            "groups": [g.name for g in self.layout.proprio_groups],
+            "activation": self.activation,
+        }
         if self.kinematics is not None:
             arch["kinematics_hidden"] = list(self.kinematics_hidden)
         return arch
 
-    def rate_distribution(self, obs: torch.Tensor, action: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor | None]:
+    def rate_distribution(
+        self, obs: torch.Tensor, action: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Normalised rate predictions [B, P] (and bounded log-variances when stochastic)."""
         x = torch.cat([obs[:, : self.layout.proprio_size], action], dim=1)
         y = self.net((x - self.input_mean) / self.input_std)
@@ -120,12 +149,19 @@ class StructuredDynamics(nn.Module):
         parts = [nxt] + [task[g.name].reshape(lead, g.size) for g in self.layout.task_groups]
         return torch.cat(parts, dim=1)
 
-    def step(self, obs: torch.Tensor, action: torch.Tensor, sample: bool = False,
-             generator: torch.Generator | None = None) -> torch.Tensor:
+    def step(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        sample: bool = False,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """One model step. Stochastic members sample only when `sample` (else their mean)."""
         mean, logvar = self.rate_distribution(obs, action)
         if sample and logvar is not None:
-            noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+            noise = torch.randn(
+                mean.shape, generator=generator, device=mean.device, dtype=mean.dtype
+            )
             mean = mean + torch.exp(0.5 * logvar) * noise
         return self.integrate(obs, mean)
 

@@ -37,7 +37,12 @@ from mbrl_tools.core.precision import autocast
 from mbrl_tools.core.validation import check_int, check_number, check_sizes
 from mbrl_tools.models.loading import KIND, build_model
 from mbrl_tools.models.ensemble import Ensemble, member_masks
-from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_errors, kinematics_loss, torso_frame_poses
+from mbrl_tools.models.kinematics_model import (
+    KinematicsModel,
+    kinematics_errors,
+    kinematics_loss,
+    torso_frame_poses,
+)
 from mbrl_tools.models.losses import multistep_loss, one_step_nll
 from mbrl_tools.models.normalizer import Normalizer, fit_normalizer
 from mbrl_tools.training.loop import LoopConfig, TrainingLoop
@@ -63,27 +68,46 @@ class TrainConfig:
     seed: int = 0
     integration_scheme: str = "midpoint"
     kinematics_learning_rate: float = 1e-4
-    precision: str = "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/core/precision.py)
+    precision: str = (
+        "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/core/precision.py)
+    )
     compile: bool = False  # the multi-step loss (forward and backward) under torch.compile; may change on resume
     activation: str = "elu"  # of the group MLPs: core.activations.ACTIVATIONS (ELU: the paper's)
 
     def __post_init__(self) -> None:
-        for name, minimum in (("steps", 1), ("seq_len", 2), ("batch_size", 1), ("ensemble", 1),
-                              ("validation_windows", 1), ("eval_every", 1), ("patience", 0), ("seed", 0)):
+        for name, minimum in (
+            ("steps", 1),
+            ("seq_len", 2),
+            ("batch_size", 1),
+            ("ensemble", 1),
+            ("validation_windows", 1),
+            ("eval_every", 1),
+            ("patience", 0),
+            ("seed", 0),
+        ):
             check_int(f"model training {name}", getattr(self, name), minimum)
         self.hidden = check_sizes("model training hidden", self.hidden)
         check_activation(self.activation)
         for name in ("learning_rate", "kinematics_learning_rate"):
             check_number(f"model training {name}", getattr(self, name), 0.0, low_open=True)
-        check_number("model training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True)
+        check_number(
+            "model training validation_fraction", self.validation_fraction, 0.0, 1.0, high_open=True
+        )
         if self.integration_scheme not in INTEGRATION_SCHEMES:
-            raise MbrlError(f"integration scheme must be {' or '.join(INTEGRATION_SCHEMES)}, "
-                            f"got {self.integration_scheme!r}")
+            raise MbrlError(
+                f"integration scheme must be {' or '.join(INTEGRATION_SCHEMES)}, "
+                f"got {self.integration_scheme!r}"
+            )
 
     def architecture(self) -> dict[str, Any]:
-        return {"class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
-                "hidden": list(self.hidden), "stochastic": self.stochastic, "ensemble": self.ensemble,
-                "integration_scheme": self.integration_scheme, "activation": self.activation}
+        return {
+            "class": "Ensemble" if self.ensemble > 1 or self.stochastic else "StructuredDynamics",
+            "hidden": list(self.hidden),
+            "stochastic": self.stochastic,
+            "ensemble": self.ensemble,
+            "integration_scheme": self.integration_scheme,
+            "activation": self.activation,
+        }
 
 
 @dataclass
@@ -95,8 +119,9 @@ class TrainResult:
     history: list[dict[str, float]] = field(default_factory=list)
 
 
-def kinematics_data(spec: TaskSpec, episodes: Sequence[Episode],
-                    device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+def kinematics_data(
+    spec: TaskSpec, episodes: Sequence[Episode], device: torch.device | str
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Joint angles [N, nj] (as observed) and exact torso-frame body poses [N, nb, 3/4]."""
     from mbrl_tools.envs.embodiments import get_embodiment
 
@@ -109,19 +134,31 @@ def kinematics_data(spec: TaskSpec, episodes: Sequence[Episode],
     return tuple(torch.as_tensor(x, device=device) for x in (q, pos, quat))  # type: ignore[return-value]
 
 
-def batch_tensors(batch: SequenceBatch, layout: ObsLayout, device: torch.device | str) -> tuple[torch.Tensor, torch.Tensor]:
-    return layout.flatten(batch.observations).to(device), torch.as_tensor(batch.actions, device=device)
+def batch_tensors(
+    batch: SequenceBatch, layout: ObsLayout, device: torch.device | str
+) -> tuple[torch.Tensor, torch.Tensor]:
+    return layout.flatten(batch.observations).to(device), torch.as_tensor(
+        batch.actions, device=device
+    )
 
 
 class Trainer:
     """The dynamics learner (a `training.loop.Learner`): model, optimisers, samplers, RNG state."""
 
-    def __init__(self, spec: TaskSpec, data_paths: Sequence[str | os.PathLike], config: TrainConfig,
-                 device: torch.device | str = "cpu", resume_from: dict[str, Any] | None = None):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        data_paths: Sequence[str | os.PathLike],
+        config: TrainConfig,
+        device: torch.device | str = "cpu",
+        resume_from: dict[str, Any] | None = None,
+    ):
         self.spec, self.config, self.device = spec, config, torch.device(device)
         from mbrl_tools.core.precision import resolve_precision
 
-        self.precision = resolve_precision(config.precision, self.device)  # recorded in training.precision
+        self.precision = resolve_precision(
+            config.precision, self.device
+        )  # recorded in training.precision
         self.data_paths = [str(p) for p in data_paths]
         self.layout = ObsLayout.from_spec(spec)
         roles = embodiment_groups(spec)
@@ -129,47 +166,74 @@ class Trainer:
         train, val = split_episodes(data.episodes, config.validation_fraction, config.seed)
         self.validation_ids = data.ids(val)
         if not val:
-            raise MbrlError("validation split is empty: give more episodes or a larger validation fraction")
+            raise MbrlError(
+                "validation split is empty: give more episodes or a larger validation fraction"
+            )
         self.num_train_episodes, self.num_val_episodes = len(train), len(val)
         self.train_sampler = SequenceSampler(train, config.seq_len, seed=config.seed)
         val_sampler = SequenceSampler(val, config.seq_len, seed=config.seed + 1)
         n_val = min(config.validation_windows, val_sampler.num_windows)
-        positions = np.random.default_rng(config.seed + 1).choice(val_sampler.num_windows, n_val, replace=False)
-        self.val_obs, self.val_actions = batch_tensors(val_sampler.windows(np.sort(positions)), self.layout, self.device)
+        positions = np.random.default_rng(config.seed + 1).choice(
+            val_sampler.num_windows, n_val, replace=False
+        )
+        self.val_obs, self.val_actions = batch_tensors(
+            val_sampler.windows(np.sort(positions)), self.layout, self.device
+        )
         if resume_from is not None:
             self.normalizer = Normalizer.from_json(resume_from["metadata"]["normalizer"])
         else:
-            self.normalizer = fit_normalizer(train, self.layout, spec.control_dt, roles.joint_angles,
-                                             roles.joint_velocities)
+            self.normalizer = fit_normalizer(
+                train, self.layout, spec.control_dt, roles.joint_angles, roles.joint_velocities
+            )
         torch.manual_seed(config.seed)
         self.model = build_model(spec, self.normalizer, config.architecture()).to(self.device)
         self.kinematics: KinematicsModel | None = getattr(self.model, "kinematics", None)
-        kin_params = {id(p) for p in self.kinematics.parameters()} if self.kinematics is not None else set()
-        self.optimizer = torch.optim.Adam([p for p in self.model.parameters() if id(p) not in kin_params],
-                                          lr=config.learning_rate)
+        kin_params = (
+            {id(p) for p in self.kinematics.parameters()} if self.kinematics is not None else set()
+        )
+        self.optimizer = torch.optim.Adam(
+            [p for p in self.model.parameters() if id(p) not in kin_params], lr=config.learning_rate
+        )
         self.kin_optimizer = None
         if self.kinematics is not None:
-            self.kin_optimizer = torch.optim.Adam(self.kinematics.parameters(), lr=config.kinematics_learning_rate)
+            self.kin_optimizer = torch.optim.Adam(
+                self.kinematics.parameters(), lr=config.kinematics_learning_rate
+            )
             self.kin_train = kinematics_data(spec, train, self.device)
             self.kin_val = kinematics_data(spec, val, self.device)
         self.rng = np.random.default_rng(config.seed)
         self.torch_rng = torch.Generator().manual_seed(config.seed)
         self.multistep_loss = multistep_loss
-        if config.compile:  # one graph per member module; eager (with a warning) where compiling fails
+        if (
+            config.compile
+        ):  # one graph per member module; eager (with a warning) where compiling fails
             from mbrl_tools.models.fused_step import compile_with_fallback
 
-            self.multistep_loss = compile_with_fallback(multistep_loss, None, "the eager multi-step loss")
+            self.multistep_loss = compile_with_fallback(
+                multistep_loss, None, "the eager multi-step loss"
+            )
         self.model.train()
-        self.loop = TrainingLoop(self, self.sample_batch, LoopConfig(config.steps, config.eval_every, config.patience),
-                                 evaluate=self.evaluate, metric="validation_loss", weights=self.model.state_dict,
-                                 checkpoint=None, train_key="train_loss")
+        self.loop = TrainingLoop(
+            self,
+            self.sample_batch,
+            LoopConfig(config.steps, config.eval_every, config.patience),
+            evaluate=self.evaluate,
+            metric="validation_loss",
+            weights=self.model.state_dict,
+            checkpoint=None,
+            train_key="train_loss",
+        )
         if resume_from is not None:
             self.loop.restore(resume_from["state"]["resume"], resume_from["state"]["model"])
 
     # -- Learner interface (mbrl_tools.training.loop) --------------------------------
     def state_dict(self) -> dict[str, Any]:
-        state = {"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                 "numpy_rng": self.rng.bit_generator.state, "torch_rng": self.torch_rng.get_state()}
+        state = {
+            "model": self.model.state_dict(),
+            "optimizer": self.optimizer.state_dict(),
+            "numpy_rng": self.rng.bit_generator.state,
+            "torch_rng": self.torch_rng.get_state(),
+        }
         if self.kin_optimizer is not None:
             state["kinematics_optimizer"] = self.kin_optimizer.state_dict()
         return state
@@ -183,7 +247,9 @@ class Trainer:
         self.torch_rng.set_state(state["torch_rng"])
 
     def sample_batch(self) -> tuple[torch.Tensor, torch.Tensor]:
-        positions = self.rng.integers(0, self.train_sampler.num_windows, size=self.config.batch_size)
+        positions = self.rng.integers(
+            0, self.train_sampler.num_windows, size=self.config.batch_size
+        )
         return batch_tensors(self.train_sampler.windows(positions), self.layout, self.device)
 
     def step(self, batch: tuple[torch.Tensor, torch.Tensor]) -> dict[str, float]:
@@ -208,16 +274,32 @@ class Trainer:
         cfg = asdict(self.config)
         cfg["hidden"] = list(cfg["hidden"])
         return make_metadata(
-            KIND, self.spec.name, self.spec.to_json(), seeds={"train": self.config.seed},
+            KIND,
+            self.spec.name,
+            self.spec.to_json(),
+            seeds={"train": self.config.seed},
             parents=[parent_record(p, "log") for p in self.data_paths],
-            architecture={**self.config.architecture(),
-                          **({"kinematics_hidden": list(self.model_kinematics_hidden())} if self.kinematics else {})},
+            architecture={
+                **self.config.architecture(),
+                **(
+                    {"kinematics_hidden": list(self.model_kinematics_hidden())}
+                    if self.kinematics
+                    else {}
+                ),
+            },
             normalizer=self.normalizer.to_json(),
             observation_layout=[[g.name, g.size] for g in self.layout.groups],
-            training={"config": cfg, "precision": self.precision, "step": self.loop.step, "best_step": self.loop.stopping.best_step,
-                      "best_validation_loss": self.loop.stopping.best, "stopped_early": self.loop.stopping.stopped,
-                      "train_episodes": self.num_train_episodes, "validation_episodes": self.validation_ids,
-                      "history": self.loop.history},
+            training={
+                "config": cfg,
+                "precision": self.precision,
+                "step": self.loop.step,
+                "best_step": self.loop.stopping.best_step,
+                "best_validation_loss": self.loop.stopping.best,
+                "stopped_early": self.loop.stopping.stopped,
+                "train_episodes": self.num_train_episodes,
+                "validation_episodes": self.validation_ids,
+                "history": self.loop.history,
+            },
         )
 
     def model_kinematics_hidden(self) -> tuple[int, ...]:
@@ -225,7 +307,11 @@ class Trainer:
         return member.kinematics_hidden
 
     def save(self, path: str | os.PathLike) -> None:
-        save_checkpoint(path, self.metadata(), {"model": self.loop.best_state, "resume": self.loop.resume_state()})
+        save_checkpoint(
+            path,
+            self.metadata(),
+            {"model": self.loop.best_state, "resume": self.loop.resume_state()},
+        )
 
     # -- losses --------------------------------------------------------------------
     def loss(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -250,8 +336,10 @@ class Trainer:
         chunks = torch.split(torch.arange(self.val_obs.shape[0], device=self.device), 512)
         losses = []
         for m in members:
-            total = sum(float(multistep_loss(m, self.val_obs[c], self.val_actions[c], m.loss_std)) * len(c)
-                        for c in chunks)
+            total = sum(
+                float(multistep_loss(m, self.val_obs[c], self.val_actions[c], m.loss_std)) * len(c)
+                for c in chunks
+            )
             losses.append(total / self.val_obs.shape[0])
         self.model.train()
         return float(np.mean(losses))
@@ -260,7 +348,9 @@ class Trainer:
         """One Adam step of the kinematics model on a random batch of training poses."""
         assert self.kinematics is not None and self.kin_optimizer is not None
         q, pos, quat = self.kin_train
-        idx = torch.as_tensor(self.rng.integers(0, q.shape[0], size=self.config.batch_size), device=self.device)
+        idx = torch.as_tensor(
+            self.rng.integers(0, q.shape[0], size=self.config.batch_size), device=self.device
+        )
         self.kin_optimizer.zero_grad(set_to_none=True)  # drops the dynamics loss's gradients too
         loss = kinematics_loss(self.kinematics, q[idx], pos[idx], quat[idx])
         loss.backward()
@@ -273,12 +363,21 @@ class Trainer:
         q, pos, quat = self.kin_val
         self.kinematics.eval()
         out = {"kinematics_validation_loss": float(kinematics_loss(self.kinematics, q, pos, quat))}
-        out.update({f"kinematics_validation_{k}": v for k, v in kinematics_errors(self.kinematics, q, pos, quat).items()})
+        out.update(
+            {
+                f"kinematics_validation_{k}": v
+                for k, v in kinematics_errors(self.kinematics, q, pos, quat).items()
+            }
+        )
         self.kinematics.train()
         return out
 
     # -- running -------------------------------------------------------------------
-    def train(self, out: str | os.PathLike, callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
+    def train(
+        self,
+        out: str | os.PathLike,
+        callback: Callable[[str, dict[str, float]], None] | None = None,
+    ) -> TrainResult:
         """Run until `config.steps` (total, counting resumed steps) or early stopping."""
         self.loop.checkpoint = lambda loop: self.save(out)
         self.loop.callback = callback
@@ -287,5 +386,10 @@ class Trainer:
 
     def result(self) -> TrainResult:
         loop = self.loop
-        return TrainResult(loop.step, loop.stopping.best_step, loop.stopping.best, loop.stopping.stopped,
-                           list(loop.history))
+        return TrainResult(
+            loop.step,
+            loop.stopping.best_step,
+            loop.stopping.best,
+            loop.stopping.stopped,
+            list(loop.history),
+        )

@@ -22,15 +22,32 @@ from mbrl_tools.models.normalizer import Normalizer
 
 
 class Ensemble(nn.Module):
-    def __init__(self, spec: TaskSpec, normalizer: Normalizer, size: int, hidden: Sequence[int] = (256, 256),
-                 stochastic: bool = True, integration_scheme: str = "midpoint",
-                 kinematics_hidden: Sequence[int] | None = None, activation: str = "elu"):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        normalizer: Normalizer,
+        size: int,
+        hidden: Sequence[int] = (256, 256),
+        stochastic: bool = True,
+        integration_scheme: str = "midpoint",
+        kinematics_hidden: Sequence[int] | None = None,
+        activation: str = "elu",
+    ):
         super().__init__()
         if size < 1:
             raise ValueError("ensemble size must be >= 1")
         self.members = nn.ModuleList(
-            StructuredDynamics(spec, normalizer, hidden, stochastic, integration_scheme, kinematics_hidden, activation)
-            for _ in range(size))
+            StructuredDynamics(
+                spec,
+                normalizer,
+                hidden,
+                stochastic,
+                integration_scheme,
+                kinematics_hidden,
+                activation,
+            )
+            for _ in range(size)
+        )
         self.spec, self.layout = spec, self.members[0].layout
         # GTTP: one kinematics model shared by all members (it is deterministic and exact-able).
         self.kinematics = self.members[0].kinematics
@@ -46,14 +63,23 @@ class Ensemble(nn.Module):
     def architecture(self) -> dict:
         return {**self.members[0].architecture(), "class": "Ensemble", "ensemble": self.size}
 
-    def step(self, obs: torch.Tensor, action: torch.Tensor, sample: bool = True,
-             members: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
+    def step(
+        self,
+        obs: torch.Tensor,
+        action: torch.Tensor,
+        sample: bool = True,
+        members: torch.Tensor | None = None,
+        generator: torch.Generator | None = None,
+    ) -> torch.Tensor:
         """One step of every particle on its own member (TS-infinity)."""
         k, b = self.size, obs.shape[0]
         if members is None:
             bounds = [(i * b) // k for i in range(k + 1)]
-            outs = [m.step(obs[lo:hi], action[lo:hi], sample=sample, generator=generator)
-                    for m, lo, hi in zip(self.members, bounds[:-1], bounds[1:]) if hi > lo]
+            outs = [
+                m.step(obs[lo:hi], action[lo:hi], sample=sample, generator=generator)
+                for m, lo, hi in zip(self.members, bounds[:-1], bounds[1:])
+                if hi > lo
+            ]
             return torch.cat(outs, dim=0)
         out = torch.empty_like(obs)
         for i, m in enumerate(self.members):
@@ -65,8 +91,12 @@ class Ensemble(nn.Module):
     forward = step
 
 
-def member_masks(size: int, batch: int, generator: torch.Generator | None = None,
-                 device: torch.device | str | None = None) -> torch.Tensor:
+def member_masks(
+    size: int,
+    batch: int,
+    generator: torch.Generator | None = None,
+    device: torch.device | str | None = None,
+) -> torch.Tensor:
     """[K, B] 0/1 masks: each member's own random half of the batch."""
     scores = torch.rand(size, batch, generator=generator).to(device)
     order = scores.argsort(dim=1)

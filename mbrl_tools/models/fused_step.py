@@ -44,19 +44,32 @@ RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
 def supports(model: torch.nn.Module) -> bool:
     """Deterministic single structured models whose task groups are walking's (or none)."""
-    return (isinstance(model, StructuredDynamics) and not model.stochastic and model.kinematics is None
-            and all(isinstance(i, WalkingIntegrator) for i in model.integrators))
+    return (
+        isinstance(model, StructuredDynamics)
+        and not model.stochastic
+        and model.kinematics is None
+        and all(isinstance(i, WalkingIntegrator) for i in model.integrators)
+    )
 
 
 class FusedStep:
     """`step(obs, actions) -> (next_obs, reward)` for a prepared `StructuredDynamics`."""
 
-    def __init__(self, model: StructuredDynamics, reward: RewardFn, precision: str = "fp32",
-                 compile: bool = False):
+    def __init__(
+        self,
+        model: StructuredDynamics,
+        reward: RewardFn,
+        precision: str = "fp32",
+        compile: bool = False,
+    ):
         if not supports(model):
-            raise ValueError("FusedStep needs a deterministic StructuredDynamics with walking (or no) task groups")
+            raise ValueError(
+                "FusedStep needs a deterministic StructuredDynamics with walking (or no) task groups"
+            )
         if precision not in ("fp32", "bf16"):
-            raise ValueError(f"FusedStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}")
+            raise ValueError(
+                f"FusedStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}"
+            )
         self.model, self.reward_fn, self.precision = model, reward, precision
         self.dtype = compute_dtype(precision)
         self.compiled = False
@@ -76,9 +89,14 @@ class FusedStep:
         self.p, self.dt = m.layout.proprio_size, dt
         self.groups, self.h0, self.width = net.num_groups, net.hidden[0], net._width
         self.in_mean, self.in_std = m.input_mean.float().clone(), m.input_std.float().clone()
-        self.w0, self.b0 = net.first_w.detach().to(cdt).clone(), net.first_b.detach().to(cdt).clone()
-        self.hidden = [(w.detach().to(cdt).clone(), b.detach().to(cdt).clone())
-                       for w, b in zip(net.hidden_w, net.hidden_b)]
+        self.w0, self.b0 = (
+            net.first_w.detach().to(cdt).clone(),
+            net.first_b.detach().to(cdt).clone(),
+        )
+        self.hidden = [
+            (w.detach().to(cdt).clone(), b.detach().to(cdt).clone())
+            for w, b in zip(net.hidden_w, net.hidden_b)
+        ]
         self.out_w = net.out_w.detach().to(cdt).clone()
         self.out_index = net.out_index.clone()
         out_b = net.out_b.detach().float().reshape(-1).index_select(0, self.out_index)
@@ -88,7 +106,13 @@ class FusedStep:
         self.q_index, self.qd_index = m.q_index.clone(), m.qd_index.clone()
         self.task = []  # (slice of the group, slice of the gyro, midpoint?) per walking integrator
         for integ in m.integrators:
-            self.task.append((m.layout.slices[integ.group], m.layout.slices[integ.gyro], integ.scheme == "midpoint"))
+            self.task.append(
+                (
+                    m.layout.slices[integ.group],
+                    m.layout.slices[integ.gyro],
+                    integ.scheme == "midpoint",
+                )
+            )
         self.layout = m.layout
         self.activation = net.activation_name
         self._watched = list(m.parameters()) + list(m.buffers())
@@ -105,12 +129,31 @@ class FusedStep:
         `load_state_dict(assign=True)` are not seen; call `refresh()` after those)."""
         if self._weights_key() != self._key:
             self.refresh()
-        return (self.in_mean, self.in_std, self.w0, self.b0, tuple(w for w, _ in self.hidden),
-                tuple(b for _, b in self.hidden), self.out_w, self.out_index, self.scale, self.offset,
-                self.q_index, self.qd_index, self.dt, self.p, self.groups, self.h0, self.width,
-                tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task), self.activation)
+        return (
+            self.in_mean,
+            self.in_std,
+            self.w0,
+            self.b0,
+            tuple(w for w, _ in self.hidden),
+            tuple(b for _, b in self.hidden),
+            self.out_w,
+            self.out_index,
+            self.scale,
+            self.offset,
+            self.q_index,
+            self.qd_index,
+            self.dt,
+            self.p,
+            self.groups,
+            self.h0,
+            self.width,
+            tuple((g.start, g.stop, y.start, y.stop, mid) for g, y, mid in self.task),
+            self.activation,
+        )
 
-    def __call__(self, obs: torch.Tensor, actions: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, obs: torch.Tensor, actions: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor]:
         out = self._fn(obs, actions, *self.params())
         return out, self.reward_fn(self.layout.unflatten(out))
 
@@ -131,9 +174,13 @@ class CompiledModelStep:
 
     def __init__(self, model: StructuredDynamics, precision: str = "fp32"):
         if not isinstance(model, StructuredDynamics):
-            raise ValueError("CompiledModelStep needs a single StructuredDynamics (ensembles stay eager)")
+            raise ValueError(
+                "CompiledModelStep needs a single StructuredDynamics (ensembles stay eager)"
+            )
         if precision not in ("fp32", "bf16"):
-            raise ValueError(f"CompiledModelStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}")
+            raise ValueError(
+                f"CompiledModelStep precision must be fp32 or bf16 (resolve auto first), not {precision!r}"
+            )
         self.model, self.bf16 = model, precision == "bf16"
         self._fn = compile_with_fallback(_model_step_core, None, "the eager model step")
         self.compiled = self._fn is not _model_step_core
@@ -142,7 +189,9 @@ class CompiledModelStep:
         return self._fn(self.model, obs, actions, self.bf16)
 
 
-def _model_step_core(model: StructuredDynamics, obs: torch.Tensor, actions: torch.Tensor, bf16: bool) -> torch.Tensor:
+def _model_step_core(
+    model: StructuredDynamics, obs: torch.Tensor, actions: torch.Tensor, bf16: bool
+) -> torch.Tensor:
     """The model's mean step (fp32 out), under bf16 autocast when `bf16`."""
     if bf16:
         with torch.autocast(obs.device.type, dtype=torch.bfloat16):
@@ -150,7 +199,9 @@ def _model_step_core(model: StructuredDynamics, obs: torch.Tensor, actions: torc
     return model.step(obs, actions)
 
 
-_COMPILED: dict[tuple, Callable] = {}  # one compiled function per (core, mode) per process (a graph per shape/dtype)
+_COMPILED: dict[
+    tuple, Callable
+] = {}  # one compiled function per (core, mode) per process (a graph per shape/dtype)
 
 
 def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> Callable:
@@ -177,7 +228,9 @@ def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> 
                 return fn(*args)
             except Exception as exc:
                 state["failed"] = True
-                warnings.warn(f"torch.compile failed ({type(exc).__name__}: {exc}); using {eager_name}")
+                warnings.warn(
+                    f"torch.compile failed ({type(exc).__name__}: {exc}); using {eager_name}"
+                )
         return core(*args)
 
     return call
@@ -194,9 +247,29 @@ def _bias_act(y: torch.Tensor, b: torch.Tensor, act) -> torch.Tensor:
     return act(y.float() + b.float()).to(y.dtype)
 
 
-def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w, out_index, scale, offset,
-               q_index, qd_index, dt: float, p: int, groups: int, h0: int, width: int, task: tuple,
-               activation: str = "elu") -> torch.Tensor:
+def _step_core(
+    obs,
+    actions,
+    in_mean,
+    in_std,
+    w0,
+    b0,
+    hidden_w,
+    hidden_b,
+    out_w,
+    out_index,
+    scale,
+    offset,
+    q_index,
+    qd_index,
+    dt: float,
+    p: int,
+    groups: int,
+    h0: int,
+    width: int,
+    task: tuple,
+    activation: str = "elu",
+) -> torch.Tensor:
     """Next flat observation [B, D] (fp32) of the prepared model; no reward (a cheap eager op).
     `activation` (a name: a constant of the compiled graph) is the model's (`GroupMLP.activation_name`)."""
     from mbrl_tools.models.integration import rotate_by_rate_inverse
@@ -216,7 +289,9 @@ def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w,
     else:
         h = act(torch.addmm(b0, x.to(w0.dtype), w0))
         h = h.view(batch, groups, h0).transpose(0, 1)  # [G, B, h0], no copy
-        for w, b in zip(hidden_w, hidden_b):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
+        for w, b in zip(
+            hidden_w, hidden_b
+        ):  # bmm + bias: bf16 baddbmm measured ~1.5x slower than bmm
             h = act(torch.bmm(h, w).add_(b))
         y = torch.bmm(h, out_w).transpose(0, 1).reshape(batch, groups * width)
     y = y.index_select(1, out_index).float()
@@ -229,4 +304,3 @@ def _step_core(obs, actions, in_mean, in_std, w0, b0, hidden_w, hidden_b, out_w,
             rate = 0.5 * (obs[:, y0:y1] + rate)
         parts.append(rotate_by_rate_inverse(obs[:, g0:g1], rate, dt))
     return torch.cat(parts, dim=1) if len(parts) > 1 else nxt
-

@@ -33,17 +33,28 @@ Obs = Mapping[str, torch.Tensor]
 # joint angles [..., nj] -> (positions [..., nb, 3], unit quaternions [..., nb, 4]), torso frame
 KinematicsFn = Callable[[torch.Tensor], tuple[torch.Tensor, torch.Tensor]]
 
-GTTP_GROUPS = ("target_joints", "target_root_pos", "target_root_quat", "target_bodies_pos", "target_bodies_quat")
+GTTP_GROUPS = (
+    "target_joints",
+    "target_root_pos",
+    "target_root_quat",
+    "target_bodies_pos",
+    "target_bodies_quat",
+)
 
 
 def quat_mul(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     """Hamilton product a * b of (w, x, y, z) quaternions [..., 4] (broadcasting)."""
     aw, ax, ay, az = a.unbind(-1)
     bw, bx, by, bz = b.unbind(-1)
-    return torch.stack([aw * bw - ax * bx - ay * by - az * bz,
-                        aw * bx + ax * bw + ay * bz - az * by,
-                        aw * by - ax * bz + ay * bw + az * bx,
-                        aw * bz + ax * by - ay * bx + az * bw], dim=-1)
+    return torch.stack(
+        [
+            aw * bw - ax * bx - ay * by - az * bz,
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+        ],
+        dim=-1,
+    )
 
 
 def quat_conj(q: torch.Tensor) -> torch.Tensor:
@@ -73,8 +84,9 @@ def quat_from_rate(rate: torch.Tensor, dt: float) -> torch.Tensor:
     return torch.cat([cos, r * half_sinc], dim=-1)
 
 
-def torso_motion(obs: Obs, next_proprio: Obs, dt: float, roles: EmbodimentGroups,
-                 scheme: str = "midpoint") -> tuple[torch.Tensor, torch.Tensor]:
+def torso_motion(
+    obs: Obs, next_proprio: Obs, dt: float, roles: EmbodimentGroups, scheme: str = "midpoint"
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Euler-integrated torso motion over one step: rotation dq [B, 4] (R_{t+1} = R_t dR)
     and translation d [B, 3] in the torso frame of t."""
     w1, v1 = next_proprio[roles.gyro], next_proprio[roles.velocimeter]
@@ -85,9 +97,15 @@ def torso_motion(obs: Obs, next_proprio: Obs, dt: float, roles: EmbodimentGroups
     return dq, d
 
 
-def integrate_gttp(obs: Obs, next_proprio: Obs, roles: EmbodimentGroups, dq: torch.Tensor, d: torch.Tensor,
-                   poses_t: tuple[torch.Tensor, torch.Tensor],
-                   poses_next: tuple[torch.Tensor, torch.Tensor]) -> dict[str, torch.Tensor]:
+def integrate_gttp(
+    obs: Obs,
+    next_proprio: Obs,
+    roles: EmbodimentGroups,
+    dq: torch.Tensor,
+    d: torch.Tensor,
+    poses_t: tuple[torch.Tensor, torch.Tensor],
+    poses_next: tuple[torch.Tensor, torch.Tensor],
+) -> dict[str, torch.Tensor]:
     """The GTTP task groups at t+1 [B, ...] from the groups at t, the joint angles at t+1,
     the torso motion (dq, d; `torso_motion`) and the torso-frame body poses
     (pos [B, nb, 3], quat [B, nb, 4]) at t and t+1. Exact for the true motion and poses."""
@@ -101,7 +119,8 @@ def integrate_gttp(obs: Obs, next_proprio: Obs, roles: EmbodimentGroups, dq: tor
     new_bodies_pos = quat_rotate(inv_b, bodies_pos + x0 - d[:, None]) - x1
     new_bodies_quat = quat_mul(quat_conj(y1), quat_mul(inv_b, quat_mul(y0, bodies_quat)))
     return {
-        "target_joints": obs["target_joints"] - (next_proprio[roles.joint_angles] - obs[roles.joint_angles]),
+        "target_joints": obs["target_joints"]
+        - (next_proprio[roles.joint_angles] - obs[roles.joint_angles]),
         "target_root_pos": quat_rotate(inv, obs["target_root_pos"] - d),
         "target_root_quat": canonical(quat_mul(inv, obs["target_root_quat"])),
         "target_bodies_pos": new_bodies_pos.reshape(batch, -1),
@@ -123,4 +142,6 @@ class GttpIntegrator:
         q0, q1 = obs[self.roles.joint_angles], next_proprio[self.roles.joint_angles]
         pos, quat = self.kinematics(torch.stack([q0, q1]))  # one batched call for t and t+1
         dq, d = torso_motion(obs, next_proprio, dt, self.roles, self.scheme)
-        return integrate_gttp(obs, next_proprio, self.roles, dq, d, (pos[0], quat[0]), (pos[1], quat[1]))
+        return integrate_gttp(
+            obs, next_proprio, self.roles, dq, d, (pos[0], quat[0]), (pos[1], quat[1])
+        )

@@ -75,8 +75,9 @@ def is_gttp(spec: TaskSpec) -> bool:
     return all(g in names for g in GTTP_GROUPS)
 
 
-def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME,
-                     kinematics: KinematicsFn | None = None) -> list[TaskIntegrator]:
+def task_integrators(
+    spec: TaskSpec, scheme: str = DEFAULT_SCHEME, kinematics: KinematicsFn | None = None
+) -> list[TaskIntegrator]:
     """Integrators producing every task group of `spec`, or an error naming the uncovered ones.
 
     GTTP specs need `kinematics` (joint angles -> torso-frame body positions, quaternions).
@@ -87,8 +88,10 @@ def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME,
         return integrators
     roles = embodiment_groups(spec)
     if roles.gyro is None or roles.velocimeter is None:
-        raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares no gyro / velocimeter "
-                        f"groups, which its task observation groups {names} would be integrated from")
+        raise MbrlError(
+            f"task {spec.name}: embodiment {spec.embodiment!r} declares no gyro / velocimeter "
+            f"groups, which its task observation groups {names} would be integrated from"
+        )
     if "target_direction" in names:
         integrators.append(WalkingIntegrator(roles.gyro, scheme=scheme))
     if is_gttp(spec):
@@ -98,6 +101,8 @@ def task_integrators(spec: TaskSpec, scheme: str = DEFAULT_SCHEME,
     covered = {g for i in integrators for g in i.groups}
     missing = [n for n in names if n not in covered]
     if missing:
-        raise MbrlError(f"task {spec.name}: no closed-form integrator for task observation groups "
-                        f"{missing} (supported: walking's target_direction and the GTTP target_* groups)")
+        raise MbrlError(
+            f"task {spec.name}: no closed-form integrator for task observation groups "
+            f"{missing} (supported: walking's target_direction and the GTTP target_* groups)"
+        )
     return integrators

@@ -48,8 +48,12 @@ class Model(Protocol):
     spec: TaskSpec
     device: torch.device
 
-    def start(self, env: Environment | None, observation: dict[str, np.ndarray] | TensorObservation,
-              num_particles: int) -> Any:
+    def start(
+        self,
+        env: Environment | None,
+        observation: dict[str, np.ndarray] | TensorObservation,
+        num_particles: int,
+    ) -> Any:
         """S identical particles at the current situation.
 
         The simulator reads `env` (its full integration state); a learned model reads
@@ -66,8 +70,15 @@ class Model(Protocol):
         """Particles `indices` [S'] (long) of `state`, in that order (resampling)."""
 
 
-def as_tensor_observation(observation: dict[str, Any], device: torch.device | str = "cpu",
-                          dtype: torch.dtype = torch.float32) -> TensorObservation:
+def as_tensor_observation(
+    observation: dict[str, Any],
+    device: torch.device | str = "cpu",
+    dtype: torch.dtype = torch.float32,
+) -> TensorObservation:
     """Numpy or torch observation dict -> torch tensors on `device` (no copy if possible)."""
-    return {k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v,
-                               device=device).to(dtype) for k, v in observation.items()}
+    return {
+        k: torch.as_tensor(
+            np.asarray(v) if not isinstance(v, torch.Tensor) else v, device=device
+        ).to(dtype)
+        for k, v in observation.items()
+    }

@@ -28,7 +28,9 @@ def quaternion_distance(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return 1.0 - (a * b).sum(-1).abs()
 
 
-def torso_frame_poses(body: Embodiment, physics_states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def torso_frame_poses(
+    body: Embodiment, physics_states: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Exact poses of `body.bodies` relative to the torso [B, nb, 3], [B, nb, 4] (w >= 0).
 
     Position R_torso^T (p_b - p_torso); orientation conj(Q_torso) Q_b: what the GTTP
@@ -43,12 +45,22 @@ def torso_frame_poses(body: Embodiment, physics_states: np.ndarray) -> tuple[np.
 
 
 class KinematicsModel(nn.Module):
-    def __init__(self, num_joints: int, num_bodies: int, hidden: Sequence[int] = (256, 256),
-                 joint_mean: torch.Tensor | None = None, joint_std: torch.Tensor | None = None):
+    def __init__(
+        self,
+        num_joints: int,
+        num_bodies: int,
+        hidden: Sequence[int] = (256, 256),
+        joint_mean: torch.Tensor | None = None,
+        joint_std: torch.Tensor | None = None,
+    ):
         super().__init__()
         self.num_bodies = int(num_bodies)
-        self.register_buffer("joint_mean", torch.zeros(num_joints) if joint_mean is None else joint_mean.float())
-        self.register_buffer("joint_std", torch.ones(num_joints) if joint_std is None else joint_std.float())
+        self.register_buffer(
+            "joint_mean", torch.zeros(num_joints) if joint_mean is None else joint_mean.float()
+        )
+        self.register_buffer(
+            "joint_std", torch.ones(num_joints) if joint_std is None else joint_std.float()
+        )
         self.position_net = mlp(num_joints, 3 * num_bodies, tuple(hidden), output_scale=1.0)
         self.orientation_net = mlp(num_joints, 4 * num_bodies, tuple(hidden), output_scale=1.0)
         with torch.no_grad():  # start near the identity rotation
@@ -59,23 +71,31 @@ class KinematicsModel(nn.Module):
         x = (joints - self.joint_mean) / self.joint_std
         lead = joints.shape[:-1]
         pos = self.position_net(x).view(*lead, self.num_bodies, 3)
-        quat = torch.nn.functional.normalize(self.orientation_net(x).view(*lead, self.num_bodies, 4), dim=-1)
+        quat = torch.nn.functional.normalize(
+            self.orientation_net(x).view(*lead, self.num_bodies, 4), dim=-1
+        )
         return pos, quat
 
 
-def kinematics_loss(model: KinematicsModel, joints: torch.Tensor, positions: torch.Tensor,
-                    quaternions: torch.Tensor) -> torch.Tensor:
+def kinematics_loss(
+    model: KinematicsModel, joints: torch.Tensor, positions: torch.Tensor, quaternions: torch.Tensor
+) -> torch.Tensor:
     """Squared position error + quaternion distance, summed over bodies, averaged over samples."""
     pos, quat = model(joints)
-    per_sample = (pos - positions).pow(2).sum((-1, -2)) + quaternion_distance(quat, quaternions).sum(-1)
+    per_sample = (pos - positions).pow(2).sum((-1, -2)) + quaternion_distance(
+        quat, quaternions
+    ).sum(-1)
     return per_sample.mean()
 
 
 @torch.no_grad()
-def kinematics_errors(model: KinematicsModel, joints: torch.Tensor, positions: torch.Tensor,
-                      quaternions: torch.Tensor) -> dict[str, float]:
+def kinematics_errors(
+    model: KinematicsModel, joints: torch.Tensor, positions: torch.Tensor, quaternions: torch.Tensor
+) -> dict[str, float]:
     """Position RMSE (m, per coordinate) and mean rotation error (degrees) over all bodies."""
     pos, quat = model(joints)
     dot = (quat * quaternions).sum(-1).abs().clamp(max=1.0)
-    return {"position_rmse": float((pos - positions).pow(2).mean().sqrt()),
-            "rotation_error_deg": float(torch.rad2deg(2.0 * torch.acos(dot)).mean())}
+    return {
+        "position_rmse": float((pos - positions).pow(2).mean().sqrt()),
+        "rotation_error_deg": float(torch.rad2deg(2.0 * torch.acos(dot)).mean()),
+    }

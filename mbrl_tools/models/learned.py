@@ -54,9 +54,17 @@ class LearnedState:
 class LearnedModel:
     """A trained dynamics model as planners see it (implements models.interface.Model)."""
 
-    def __init__(self, model: torch.nn.Module | str | os.PathLike, spec: TaskSpec,
-                 device: torch.device | str = "cpu", evaluation: str = "auto", sample: bool = True,
-                 reward: RewardFn | None = None, precision: str = "fp32", compile: bool = False):
+    def __init__(
+        self,
+        model: torch.nn.Module | str | os.PathLike,
+        spec: TaskSpec,
+        device: torch.device | str = "cpu",
+        evaluation: str = "auto",
+        sample: bool = True,
+        reward: RewardFn | None = None,
+        precision: str = "fp32",
+        compile: bool = False,
+    ):
         from mbrl_tools.core.precision import resolve_precision
 
         self.device = torch.device(device)
@@ -74,12 +82,16 @@ class LearnedModel:
         self.sample = sample
         self.reward_fn = reward or observation_reward(spec)
         self._fused = None
-        self._compiled = None  # models the fused step does not take, under compile: `CompiledModelStep`
+        self._compiled = (
+            None  # models the fused step does not take, under compile: `CompiledModelStep`
+        )
         if self.precision == "bf16" or compile:
             from mbrl_tools.models import fused_step
 
             if fused_step.supports(self.net):
-                self._fused = fused_step.FusedStep(self.net, self.reward_fn, self.precision, compile=compile)
+                self._fused = fused_step.FusedStep(
+                    self.net, self.reward_fn, self.precision, compile=compile
+                )
             elif compile and isinstance(self.net, StructuredDynamics):
                 self._compiled = fused_step.CompiledModelStep(self.net, self.precision)
 
@@ -90,7 +102,10 @@ class LearnedModel:
         return self._fused
 
     def _flat(self, observation: dict[str, Any]) -> torch.Tensor:
-        obs = {k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v) for k, v in observation.items()}
+        obs = {
+            k: torch.as_tensor(np.asarray(v) if not isinstance(v, torch.Tensor) else v)
+            for k, v in observation.items()
+        }
         return self.layout.flatten(obs).to(self.device, torch.float32)
 
     def start(self, env: Any, observation: dict[str, Any], num_particles: int) -> LearnedState:
@@ -99,7 +114,9 @@ class LearnedModel:
             flat = flat.expand(num_particles, -1).clone()
         members = None
         if isinstance(self.net, Ensemble):
-            members = (torch.arange(num_particles, device=self.device) * self.net.size) // num_particles
+            members = (
+                torch.arange(num_particles, device=self.device) * self.net.size
+            ) // num_particles
         return LearnedState(flat, members)
 
     @torch.no_grad()
@@ -108,7 +125,9 @@ class LearnedModel:
         if self._fused is not None or self._compiled is not None or self.precision != "fp32":
             return self._fast_step(state, actions)
         if isinstance(self.net, Ensemble):
-            nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)
+            nxt = self.net.step(
+                state.observation, actions, sample=self.sample, members=state.members
+            )
         else:
             nxt = self.net.step(state.observation, actions)
         obs = self.layout.unflatten(nxt)
@@ -130,7 +149,9 @@ class LearnedModel:
         else:
             with autocast(self.precision, self.device):
                 if isinstance(self.net, Ensemble):
-                    nxt = self.net.step(state.observation, actions, sample=self.sample, members=state.members)
+                    nxt = self.net.step(
+                        state.observation, actions, sample=self.sample, members=state.members
+                    )
                 else:
                     nxt = self.net.step(state.observation, actions)
             nxt = nxt.float()
@@ -144,4 +165,6 @@ class LearnedModel:
 
     def reorder(self, state: LearnedState, indices: torch.Tensor) -> LearnedState:
         idx = indices.to(self.device)
-        return LearnedState(state.observation[idx], None if state.members is None else state.members[idx])
+        return LearnedState(
+            state.observation[idx], None if state.members is None else state.members[idx]
+        )

@@ -26,7 +26,9 @@ from mbrl_tools.models.normalizer import Normalizer
 KIND = "dynamics-model"
 
 
-def build_model(spec: TaskSpec, normalizer: Normalizer, architecture: dict[str, Any]) -> torch.nn.Module:
+def build_model(
+    spec: TaskSpec, normalizer: Normalizer, architecture: dict[str, Any]
+) -> torch.nn.Module:
     """A fresh StructuredDynamics or Ensemble as described by `architecture`."""
     hidden = tuple(architecture.get("hidden", (256, 256)))
     scheme = architecture.get("integration_scheme", "midpoint")
@@ -34,22 +36,29 @@ def build_model(spec: TaskSpec, normalizer: Normalizer, architecture: dict[str, 
     size = int(architecture.get("ensemble", 1))
     kin_hidden = architecture.get("kinematics_hidden")
     kin_hidden = None if kin_hidden is None else tuple(kin_hidden)
-    activation = architecture.get("activation", "elu")  # checkpoints before issue 25 have no key: ELU
+    activation = architecture.get(
+        "activation", "elu"
+    )  # checkpoints before issue 25 have no key: ELU
     if architecture.get("class", "StructuredDynamics") == "Ensemble" or size > 1:
         return Ensemble(spec, normalizer, size, hidden, stochastic, scheme, kin_hidden, activation)
     return StructuredDynamics(spec, normalizer, hidden, stochastic, scheme, kin_hidden, activation)
 
 
-def check_spec(path: str | os.PathLike, trained: TaskSpec, trained_task: str, target: TaskSpec) -> None:
+def check_spec(
+    path: str | os.PathLike, trained: TaskSpec, trained_task: str, target: TaskSpec
+) -> None:
     """Refuse, naming the mismatch, a model whose spec does not fit the target task."""
     errors = target.compatibility_errors(trained)
     if errors:
-        raise MbrlError(f"{path}: model trained on task {trained_task!r} does not fit task "
-                        f"{target.name!r}: {'; '.join(errors)}")
+        raise MbrlError(
+            f"{path}: model trained on task {trained_task!r} does not fit task "
+            f"{target.name!r}: {'; '.join(errors)}"
+        )
 
 
-def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
-               device: torch.device | str = "cpu") -> tuple[torch.nn.Module, dict[str, Any]]:
+def load_model(
+    path: str | os.PathLike, spec: TaskSpec | None = None, device: torch.device | str = "cpu"
+) -> tuple[torch.nn.Module, dict[str, Any]]:
     """The best weights of a dynamics checkpoint, on `device`, in eval mode, plus its metadata."""
     blob = load_checkpoint(path, KIND)
     meta = blob["metadata"]
@@ -66,14 +75,24 @@ def load_model(path: str | os.PathLike, spec: TaskSpec | None = None,
             raise ValueError("non-finite normaliser statistics")
         model = build_model(trained, normalizer, meta["architecture"])
         model.load_state_dict(blob["state"]["model"])
-    except (KeyError, TypeError, ValueError, RuntimeError, MbrlError) as exc:  # MbrlError: e.g. its activation
+    except (
+        KeyError,
+        TypeError,
+        ValueError,
+        RuntimeError,
+        MbrlError,
+    ) as exc:  # MbrlError: e.g. its activation
         reason = " ".join(str(exc).split())[:200]
-        raise MbrlError(f"{path}: damaged dynamics checkpoint, weights or metadata do not fit its "
-                        f"architecture ({type(exc).__name__}: {reason})") from None
+        raise MbrlError(
+            f"{path}: damaged dynamics checkpoint, weights or metadata do not fit its "
+            f"architecture ({type(exc).__name__}: {reason})"
+        ) from None
     return model.to(device).eval(), meta
 
 
-def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.Module, bool, list[str]]:
+def transfer_model(
+    model: torch.nn.Module, target: TaskSpec
+) -> tuple[torch.nn.Module, bool, list[str]]:
     """`model` (one deterministic StructuredDynamics) rebuilt for another task of its embodiment.
 
     The proprioceptive networks and their normaliser statistics carry over unchanged; the
@@ -88,11 +107,15 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
     Returns (model, kinematics_carried, refit).
     """
     if not isinstance(model, StructuredDynamics) or model.stochastic:
-        raise MbrlError("transfer needs a single deterministic structured model (not an ensemble or a "
-                        "stochastic model)")
+        raise MbrlError(
+            "transfer needs a single deterministic structured model (not an ensemble or a "
+            "stochastic model)"
+        )
     errors = target.compatibility_errors(model.spec, proprio_only=True)
     if errors:
-        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: {'; '.join(errors)}")
+        raise MbrlError(
+            f"model of task {model.spec.name!r} does not fit task {target.name!r}: {'; '.join(errors)}"
+        )
     from mbrl_tools.models.structure import ObsLayout
 
     src, dst = model.layout, ObsLayout.from_spec(target)
@@ -107,12 +130,21 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
             loss_std[dst.slices[g.name]] = old[src.slices[g.name]]
         else:
             refit.append(g.name)
-    normalizer = Normalizer(*(getattr(model, k).detach().cpu().numpy() for k in
-                              ("input_mean", "input_std", "output_mean", "output_std")), loss_std=loss_std)
+    normalizer = Normalizer(
+        *(
+            getattr(model, k).detach().cpu().numpy()
+            for k in ("input_mean", "input_std", "output_mean", "output_std")
+        ),
+        loss_std=loss_std,
+    )
     if [g.name for g in src.proprio_groups] != [g.name for g in dst.proprio_groups]:
-        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: proprioceptive "
-                        f"groups in another order")
-    with torch.random.fork_rng(devices=[]):  # a fresh kinematics model is a function of nothing else
+        raise MbrlError(
+            f"model of task {model.spec.name!r} does not fit task {target.name!r}: proprioceptive "
+            f"groups in another order"
+        )
+    with torch.random.fork_rng(
+        devices=[]
+    ):  # a fresh kinematics model is a function of nothing else
         torch.manual_seed(0)
         new = build_model(target, normalizer, model.architecture())
     state = {k: v for k, v in model.state_dict().items() if k != "loss_std"}
@@ -122,6 +154,8 @@ def transfer_model(model: torch.nn.Module, target: TaskSpec) -> tuple[torch.nn.M
     missing, unexpected = new.load_state_dict(state, strict=False)
     bad = [k for k in missing if k != "loss_std" and not k.startswith("kinematics.")]
     if bad or unexpected:
-        raise MbrlError(f"model of task {model.spec.name!r} does not fit task {target.name!r}: "
-                        f"weights differ ({(bad + list(unexpected))[:3]})")
+        raise MbrlError(
+            f"model of task {model.spec.name!r} does not fit task {target.name!r}: "
+            f"weights differ ({(bad + list(unexpected))[:3]})"
+        )
     return new.eval(), carried, refit

@@ -20,14 +20,18 @@ def open_loop(model, obs0: torch.Tensor, actions: torch.Tensor, **step_kwargs) -
     return torch.stack(preds, dim=1)
 
 
-def multistep_loss(model, obs: torch.Tensor, actions: torch.Tensor, loss_std: torch.Tensor) -> torch.Tensor:
+def multistep_loss(
+    model, obs: torch.Tensor, actions: torch.Tensor, loss_std: torch.Tensor
+) -> torch.Tensor:
     """J_m = 1/(T-1) sum_{i=2..T} ||(s_hat_i - s_i)/std||^2, averaged over the batch."""
     preds = open_loop(model, obs[:, 0], actions)
     err = (preds - obs[:, 1:]) / loss_std
     return err.pow(2).sum(-1).mean()
 
 
-def one_step_nll(member, obs: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
+def one_step_nll(
+    member, obs: torch.Tensor, actions: torch.Tensor, mask: torch.Tensor | None = None
+) -> torch.Tensor:
     """Gaussian NLL of the normalised one-step rate targets of every transition in the windows.
 
     `mask` [B] selects the windows this ensemble member trains on (PETS: half the batch).

@@ -29,12 +29,22 @@ class GroupMLP(nn.Module):
     """G MLPs with a shared input [B, in]; outputs concatenated in group order [B, sum(out)];
     `activation` one of `core.activations.ACTIVATIONS` (ELU, the paper's, by default)."""
 
-    def __init__(self, in_size: int, out_sizes: Sequence[int], hidden: Sequence[int],
-                 output_scale: float = 0.1, activation: str = "elu"):
+    def __init__(
+        self,
+        in_size: int,
+        out_sizes: Sequence[int],
+        hidden: Sequence[int],
+        output_scale: float = 0.1,
+        activation: str = "elu",
+    ):
         super().__init__()
         if not hidden:
             raise ValueError("GroupMLP needs at least one hidden layer")
-        self.in_size, self.out_sizes, self.hidden = int(in_size), tuple(int(o) for o in out_sizes), tuple(hidden)
+        self.in_size, self.out_sizes, self.hidden = (
+            int(in_size),
+            tuple(int(o) for o in out_sizes),
+            tuple(hidden),
+        )
         g, h0, width = len(self.out_sizes), self.hidden[0], max(self.out_sizes)
         self.num_groups, self._width = g, width
         self.first_w = _uniform((in_size, g * h0), in_size)
@@ -80,8 +90,8 @@ class GroupMLP(nn.Module):
         for i, o in enumerate(self.out_sizes):
             layers: list[nn.Module] = []
             first = nn.Linear(self.in_size, h0)
-            first.weight.copy_(self.first_w[:, i * h0:(i + 1) * h0].T)
-            first.bias.copy_(self.first_b[i * h0:(i + 1) * h0])
+            first.weight.copy_(self.first_w[:, i * h0 : (i + 1) * h0].T)
+            first.bias.copy_(self.first_b[i * h0 : (i + 1) * h0])
             layers += [first, activation_module(self.activation_name)]
             for w, b in zip(self.hidden_w, self.hidden_b):
                 lin = nn.Linear(w.shape[1], w.shape[2])
@@ -107,7 +117,9 @@ class SeparateMLPs(nn.Module):
         return torch.cat([net(x) for net in self.nets], dim=1)
 
 
-def mlp(in_size: int, out_size: int, hidden: Sequence[int], output_scale: float = 0.1) -> nn.Sequential:
+def mlp(
+    in_size: int, out_size: int, hidden: Sequence[int], output_scale: float = 0.1
+) -> nn.Sequential:
     """A plain ELU MLP with a small-initialised output layer."""
     layers: list[nn.Module] = []
     for a, b in zip((in_size,) + tuple(hidden), tuple(hidden)):

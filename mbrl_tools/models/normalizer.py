@@ -39,21 +39,43 @@ class Normalizer:
         return cls(**{k: np.asarray(v, dtype=np.float32) for k, v in data.items()})
 
     def tensors(self, device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
-        return {k: torch.as_tensor(np.asarray(v), dtype=torch.float32, device=device) for k, v in vars(self).items()}
+        return {
+            k: torch.as_tensor(np.asarray(v), dtype=torch.float32, device=device)
+            for k, v in vars(self).items()
+        }
 
 
-def fit_normalizer(episodes: Sequence[Episode], layout: ObsLayout, dt: float,
-                   joint_angles: str | None, joint_velocities: str | None) -> Normalizer:
+def fit_normalizer(
+    episodes: Sequence[Episode],
+    layout: ObsLayout,
+    dt: float,
+    joint_angles: str | None,
+    joint_velocities: str | None,
+) -> Normalizer:
     """Statistics over all transitions of `episodes` (the training split only)."""
-    obs = np.concatenate([layout.flatten(e.observations).numpy() for e in episodes]).astype(np.float64)
-    cur = np.concatenate([layout.flatten(e.observations).numpy()[:-1] for e in episodes]).astype(np.float64)
-    nxt = np.concatenate([layout.flatten(e.observations).numpy()[1:] for e in episodes]).astype(np.float64)
+    obs = np.concatenate([layout.flatten(e.observations).numpy() for e in episodes]).astype(
+        np.float64
+    )
+    cur = np.concatenate([layout.flatten(e.observations).numpy()[:-1] for e in episodes]).astype(
+        np.float64
+    )
+    nxt = np.concatenate([layout.flatten(e.observations).numpy()[1:] for e in episodes]).astype(
+        np.float64
+    )
     actions = np.concatenate([e.actions for e in episodes]).astype(np.float64)
     return normalizer_statistics(cur, nxt, actions, obs, layout, dt, joint_angles, joint_velocities)
 
 
-def normalizer_statistics(cur: np.ndarray, nxt: np.ndarray, actions: np.ndarray, obs: np.ndarray,
-                          layout: ObsLayout, dt: float, joint_angles: str | None, joint_velocities: str | None) -> Normalizer:
+def normalizer_statistics(
+    cur: np.ndarray,
+    nxt: np.ndarray,
+    actions: np.ndarray,
+    obs: np.ndarray,
+    layout: ObsLayout,
+    dt: float,
+    joint_angles: str | None,
+    joint_velocities: str | None,
+) -> Normalizer:
     """Input, output-rate and loss statistics from flat transitions (cur -> nxt under actions)."""
     p = layout.proprio_size
     rate = (nxt[:, :p] - cur[:, :p]) / dt

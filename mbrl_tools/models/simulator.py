@@ -40,8 +40,15 @@ from mbrl_tools.models.interface import TensorObservation, Transition
 
 INTEGRATION = mujoco.mjtState.mjSTATE_INTEGRATION
 # Warnings after which MuJoCo resets a simulation: its particle is no longer valid.
-_FATAL_WARNINGS = [int(w) for w in (mujoco.mjtWarning.mjWARN_BADQACC, mujoco.mjtWarning.mjWARN_BADQPOS,
-                                    mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADCTRL)]
+_FATAL_WARNINGS = [
+    int(w)
+    for w in (
+        mujoco.mjtWarning.mjWARN_BADQACC,
+        mujoco.mjtWarning.mjWARN_BADQPOS,
+        mujoco.mjtWarning.mjWARN_BADQVEL,
+        mujoco.mjtWarning.mjWARN_BADCTRL,
+    )
+]
 
 _NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
@@ -75,9 +82,16 @@ class SimulatorModel:
     that compare against the environment).
     """
 
-    def __init__(self, task: Task, *, reward: str = "task", threads: int | None = None,
-                 dtype: torch.dtype = torch.float32, device: torch.device | str = "cpu",
-                 mj_model: mujoco.MjModel | None = None):
+    def __init__(
+        self,
+        task: Task,
+        *,
+        reward: str = "task",
+        threads: int | None = None,
+        dtype: torch.dtype = torch.float32,
+        device: torch.device | str = "cpu",
+        mj_model: mujoco.MjModel | None = None,
+    ):
         if reward not in ("task", "planner"):
             raise ValueError(f"reward must be 'task' or 'planner', got {reward!r}")
         self.task = task
@@ -106,7 +120,8 @@ class SimulatorModel:
         layout = StateLayout.of(mj_model, int(INTEGRATION))
         full = StateLayout.of(mj_model, int(FULL_PHYSICS))
         self._full_index = np.concatenate(
-            [np.arange(layout.slices[name].start, layout.slices[name].stop) for name in full.slices])
+            [np.arange(layout.slices[name].start, layout.slices[name].stop) for name in full.slices]
+        )
         self._nstate = layout.size
 
     def _batch(self, n: int) -> tuple[mj_batch.Batch, np.ndarray]:
@@ -117,7 +132,9 @@ class SimulatorModel:
         return self._batches[n]
 
     # -- Model interface ----------------------------------------------------------------
-    def start(self, env: Environment | None, observation: Any, num_particles: int) -> SimulatorState:
+    def start(
+        self, env: Environment | None, observation: Any, num_particles: int
+    ) -> SimulatorState:
         """S copies of the environment's current integration state (observation unused)."""
         if env is None:
             raise ValueError("the simulator model plans from an environment's state; got env=None")
@@ -127,8 +144,14 @@ class SimulatorModel:
         mujoco.mj_getState(env.model, env.data, row, INTEGRATION)
         return self.start_from_states(row, env.task_state(), num_particles, integration=True)
 
-    def start_from_states(self, physics_state: np.ndarray, task_state: np.ndarray, num_particles: int,
-                          warmstart: np.ndarray | None = None, integration: bool = False) -> SimulatorState:
+    def start_from_states(
+        self,
+        physics_state: np.ndarray,
+        task_state: np.ndarray,
+        num_particles: int,
+        warmstart: np.ndarray | None = None,
+        integration: bool = False,
+    ) -> SimulatorState:
         """S particles from a logged FULLPHYSICS state (optionally with its warm start),
         or from an mjSTATE_INTEGRATION row when `integration` is true."""
         physics_state = np.asarray(physics_state, dtype=np.float64)
@@ -141,16 +164,29 @@ class SimulatorModel:
                 layout = StateLayout.of(self._mj_model, int(INTEGRATION))
                 row[layout.slices["warmstart"]] = warmstart
         s = int(num_particles)
-        one = SimulatorState(rows=row[None], task_states=np.asarray(task_state, dtype=np.float64).reshape(1, -1),
-                             terminated=np.zeros(1, dtype=bool), failed=np.zeros(1, dtype=bool))
+        one = SimulatorState(
+            rows=row[None],
+            task_states=np.asarray(task_state, dtype=np.float64).reshape(1, -1),
+            terminated=np.zeros(1, dtype=bool),
+            failed=np.zeros(1, dtype=bool),
+        )
         # S copies of one state: its observation once (the task's functions, not S times)
-        observation = {k: v.expand(s, *v.shape[1:]).contiguous() for k, v in self.observe(one).items()}
-        return SimulatorState(np.repeat(one.rows, s, axis=0), np.repeat(one.task_states, s, axis=0),
-                              np.zeros(s, dtype=bool), np.zeros(s, dtype=bool), observation)
+        observation = {
+            k: v.expand(s, *v.shape[1:]).contiguous() for k, v in self.observe(one).items()
+        }
+        return SimulatorState(
+            np.repeat(one.rows, s, axis=0),
+            np.repeat(one.task_states, s, axis=0),
+            np.zeros(s, dtype=bool),
+            np.zeros(s, dtype=bool),
+            observation,
+        )
 
     def observe(self, state: SimulatorState) -> TensorObservation:
         if state.observation is None:
-            state.observation = self._to_torch(self.task.observe(self.physics_states(state), state.task_states))
+            state.observation = self._to_torch(
+                self.task.observe(self.physics_states(state), state.task_states)
+            )
         return state.observation
 
     def step(self, state: SimulatorState, actions: torch.Tensor) -> Transition:
@@ -187,7 +223,9 @@ class SimulatorModel:
             rows = b.state.copy()
             physics = np.take(rows, self._full_index, axis=1)
             toc = time.perf_counter()
-            if fields is not None:  # MuJoCo's fields of the new states, on our threads, for the task
+            if (
+                fields is not None
+            ):  # MuJoCo's fields of the new states, on our threads, for the task
                 fields.compute(physics, threads=self.threads)
             tac = time.perf_counter()
             after = np.asarray(self.task.next_task_state(physics, task_states), np.float64)
@@ -216,8 +254,9 @@ class SimulatorModel:
         obs = None
         if state.observation is not None:  # index_select, not v[indices]: see planners/base.py
             obs = {k: v.index_select(0, indices) for k, v in state.observation.items()}
-        return SimulatorState(state.rows[idx], state.task_states[idx], state.terminated[idx],
-                              state.failed[idx], obs)
+        return SimulatorState(
+            state.rows[idx], state.task_states[idx], state.terminated[idx], state.failed[idx], obs
+        )
 
     # -- helpers ------------------------------------------------------------------------
     def physics_states(self, state: SimulatorState) -> np.ndarray:
@@ -227,5 +266,7 @@ class SimulatorModel:
     def _to_torch(self, observation: dict[str, np.ndarray]) -> TensorObservation:
         # np.array copies: the task's arrays may be read-only views of memoised fields.
         dtype = _NUMPY_DTYPES.get(self.dtype, np.float64)
-        return {k: torch.from_numpy(np.array(v, dtype=dtype)).to(self.device, self.dtype)
-                for k, v in observation.items()}
+        return {
+            k: torch.from_numpy(np.array(v, dtype=dtype)).to(self.device, self.dtype)
+            for k, v in observation.items()
+        }

@@ -28,7 +28,9 @@ class EmbodimentGroups:
 
     joint_angles: str | None = None
     joint_velocities: str | None = None
-    gyro: str | None = None  # torso angular velocity, torso frame (None: the body has no orientation)
+    gyro: str | None = (
+        None  # torso angular velocity, torso frame (None: the body has no orientation)
+    )
     velocimeter: str | None = None  # torso linear velocity, torso frame
 
 
@@ -51,18 +53,29 @@ def embodiment_groups(spec: TaskSpec) -> EmbodimentGroups:
     """The declared roles for `spec.embodiment`, checked against the spec's groups."""
     roles = EMBODIMENT_GROUPS.get(spec.embodiment)
     if roles is None:
-        raise MbrlError(f"no structured-model group mapping for embodiment {spec.embodiment!r} "
-                        f"(known: {sorted(EMBODIMENT_GROUPS)}); add one to "
-                        f"mbrl_tools/models/structure.py:EMBODIMENT_GROUPS")
+        raise MbrlError(
+            f"no structured-model group mapping for embodiment {spec.embodiment!r} "
+            f"(known: {sorted(EMBODIMENT_GROUPS)}); add one to "
+            f"mbrl_tools/models/structure.py:EMBODIMENT_GROUPS"
+        )
     proprio = {g.name: g.size for g in spec.proprio_groups}
     for role, name in vars(roles).items():
         if name is not None and name not in proprio:
-            raise MbrlError(f"task {spec.name}: embodiment {spec.embodiment!r} declares {role}={name!r}, "
-                            f"which is not a proprioceptive group of the task ({sorted(proprio)})")
+            raise MbrlError(
+                f"task {spec.name}: embodiment {spec.embodiment!r} declares {role}={name!r}, "
+                f"which is not a proprioceptive group of the task ({sorted(proprio)})"
+            )
     if (roles.joint_angles is None) != (roles.joint_velocities is None):
-        raise MbrlError(f"embodiment {spec.embodiment!r}: declare both joint_angles and joint_velocities, or neither")
-    if roles.joint_angles is not None and proprio[roles.joint_angles] != proprio[roles.joint_velocities]:
-        raise MbrlError(f"task {spec.name}: {roles.joint_angles} and {roles.joint_velocities} differ in size")
+        raise MbrlError(
+            f"embodiment {spec.embodiment!r}: declare both joint_angles and joint_velocities, or neither"
+        )
+    if (
+        roles.joint_angles is not None
+        and proprio[roles.joint_angles] != proprio[roles.joint_velocities]
+    ):
+        raise MbrlError(
+            f"task {spec.name}: {roles.joint_angles} and {roles.joint_velocities} differ in size"
+        )
     return roles
 
 

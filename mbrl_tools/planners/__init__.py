@@ -20,5 +20,15 @@ from mbrl_tools.planners.mppi import MPPIPlanner
 from mbrl_tools.planners.proposal_only import ProposalOnly
 from mbrl_tools.planners.smc import SMCPlanner
 
-__all__ = ["CEMPlanner", "MPPIPlanner", "Planner", "PlannerConfig", "PlannerEntry", "Proposal", "ProposalOnly",
-           "SMCPlanner", "ValueFunction", "make_planner"]
+__all__ = [
+    "CEMPlanner",
+    "MPPIPlanner",
+    "Planner",
+    "PlannerConfig",
+    "PlannerEntry",
+    "Proposal",
+    "ProposalOnly",
+    "SMCPlanner",
+    "ValueFunction",
+    "make_planner",
+]

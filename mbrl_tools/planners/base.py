@@ -42,14 +42,18 @@ class Planner(Protocol):
     """`act` plans one action from the current situation; `reset` starts an episode
     (MPPI forgets its warm start; SMC and CEM keep nothing between calls)."""
 
-    def act(self, model: Any, env: Any, observation: Any, generator: Seed) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self, model: Any, env: Any, observation: Any, generator: Seed
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         """(action [action_size] float64, info: plan_ms, nonfinite, fallback, ...)."""
 
     def reset(self) -> None:
         """Forget everything carried from earlier calls."""
 
 
-def make_generator(seed_or_generator: int | torch.Generator, device: torch.device) -> torch.Generator:
+def make_generator(
+    seed_or_generator: int | torch.Generator, device: torch.device
+) -> torch.Generator:
     """A torch.Generator on `device`: the one given, or a new one seeded with an int."""
     if isinstance(seed_or_generator, torch.Generator):
         return seed_or_generator
@@ -66,7 +70,9 @@ class ActionBounds:
         self.high = torch.as_tensor(spec.action_maximum, device=device, dtype=dtype)
 
     def clip(self, actions: torch.Tensor) -> torch.Tensor:
-        return torch.maximum(torch.minimum(actions, self.high.to(actions.dtype)), self.low.to(actions.dtype))
+        return torch.maximum(
+            torch.minimum(actions, self.high.to(actions.dtype)), self.low.to(actions.dtype)
+        )
 
     @property
     def center(self) -> torch.Tensor:
@@ -83,7 +89,9 @@ def finite_rows(observation: TensorObservation, *values: torch.Tensor) -> torch.
     return torch.isfinite(torch.cat(tensors, dim=1).sum(dim=1))
 
 
-def fallback_action(proposal: Proposal, observation: TensorObservation, bounds: ActionBounds) -> torch.Tensor:
+def fallback_action(
+    proposal: Proposal, observation: TensorObservation, bounds: ActionBounds
+) -> torch.Tensor:
     """The proposal's mean at the first particle's observation, or the bounds' center."""
     try:
         mean = proposal.mean({k: v[:1] for k, v in observation.items()})[0]
@@ -109,8 +117,9 @@ class Timer:
             self.ms[name] = self.ms.get(name, 0.0) + (time.perf_counter() - start) * 1e3
 
 
-def begin_call(model: Model, env: Any, observation: Any, samples: int, generator: int | torch.Generator
-               ) -> tuple[Timer, torch.Generator, ActionBounds, Any, TensorObservation]:
+def begin_call(
+    model: Model, env: Any, observation: Any, samples: int, generator: int | torch.Generator
+) -> tuple[Timer, torch.Generator, ActionBounds, Any, TensorObservation]:
     """What every planning call starts with: its timer, generator, action bounds, and the
     model's start state for `samples` particles with its observation (timed as model_ms)."""
     timer = Timer()
@@ -137,9 +146,17 @@ def keep_mask(ok: torch.Tensor, ended: torch.Tensor, terminated: str) -> torch.T
     return ok
 
 
-def proposal_rollout(model: Model, start: Any, proposal: Proposal, count: int, horizon: int,
-                     bounds: ActionBounds, rng: torch.Generator, timer: Timer,
-                     use_mean: bool = False) -> tuple[torch.Tensor, int]:
+def proposal_rollout(
+    model: Model,
+    start: Any,
+    proposal: Proposal,
+    count: int,
+    horizon: int,
+    bounds: ActionBounds,
+    rng: torch.Generator,
+    timer: Timer,
+    use_mean: bool = False,
+) -> tuple[torch.Tensor, int]:
     """Actions [count, H, action] of `count` closed-loop proposal rollouts from the first
     start particle (samples, or the proposal's mean); non-finite entries -> the bounds'
     center, and the number of (sequence, step) pairs that had one."""
@@ -158,8 +175,14 @@ def proposal_rollout(model: Model, start: Any, proposal: Proposal, count: int, h
     return actions, int(bad.any(dim=2).sum())
 
 
-def open_loop_returns(model: Model, start: Any, candidates: torch.Tensor, discount: float,
-                      value: ValueFunction | None, timer: Timer) -> tuple[torch.Tensor, torch.Tensor]:
+def open_loop_returns(
+    model: Model,
+    start: Any,
+    candidates: torch.Tensor,
+    discount: float,
+    value: ValueFunction | None,
+    timer: Timer,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """Returns [S] of open-loop sequences [S, H, action] (NaN where anything was non-finite)
     and [S] bool: the particle's episode ended inside the plan.
 
@@ -188,5 +211,5 @@ def open_loop_returns(model: Model, start: Any, candidates: torch.Tensor, discou
     if value is not None:
         terminal = torch.where(terminated[:, -1], 0.0, value(obs).to(torch.float64))
         ok &= torch.isfinite(terminal)
-        total = total + discount ** horizon * terminal
+        total = total + discount**horizon * terminal
     return torch.where(ok, total, torch.nan), terminated[:, -1].to(torch.bool)

@@ -24,8 +24,16 @@ import torch
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.base import Environment
-from mbrl_tools.planners.base import (begin_call, Proposal, ValueFunction, fallback_action, keep_mask,
-                                      open_loop_returns, proposal_rollout, to_numpy_action)
+from mbrl_tools.planners.base import (
+    begin_call,
+    Proposal,
+    ValueFunction,
+    fallback_action,
+    keep_mask,
+    open_loop_returns,
+    proposal_rollout,
+    to_numpy_action,
+)
 from mbrl_tools.models.interface import Model
 from mbrl_tools.planners.params import SampledParams, param
 from mbrl_tools.planners.registry import PlannerEntry
@@ -57,26 +65,41 @@ class CEMConfig(SampledParams):
 class CEMPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: Any = CEMConfig(), value: ValueFunction | None = None):
+    def __init__(
+        self, proposal: Proposal, config: Any = CEMConfig(), value: ValueFunction | None = None
+    ):
         self.proposal, self.config, self.value = proposal, CEMConfig.from_values(config), value
 
     def reset(self) -> None:
         """Nothing is carried between calls."""
 
     @torch.no_grad()
-    def act(self, model: Model, env: Environment | None, observation: Any,
-            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self,
+        model: Model,
+        env: Environment | None,
+        observation: Any,
+        generator: int | torch.Generator,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
         cfg = self.config
-        timer, rng, bounds, start, start_obs = begin_call(model, env, observation, cfg.samples, generator)
-        plan, nonfinite = proposal_rollout(model, start, self.proposal, 1, cfg.horizon, bounds, rng, timer)
+        timer, rng, bounds, start, start_obs = begin_call(
+            model, env, observation, cfg.samples, generator
+        )
+        plan, nonfinite = proposal_rollout(
+            model, start, self.proposal, 1, cfg.horizon, bounds, rng, timer
+        )
         mean = plan[0]  # [H, action]: the actions of one proposal rollout
         std = torch.full_like(mean, cfg.sigma)
         best = float("nan")
         for _ in range(cfg.iterations):
-            noise = torch.randn((cfg.samples,) + tuple(mean.shape), generator=rng, device=mean.device)
+            noise = torch.randn(
+                (cfg.samples,) + tuple(mean.shape), generator=rng, device=mean.device
+            )
             candidates = bounds.clip(mean + std * noise)  # [S, H, action]
-            returns, ended = open_loop_returns(model, start, candidates, cfg.discount, self.value, timer)
+            returns, ended = open_loop_returns(
+                model, start, candidates, cfg.discount, self.value, timer
+            )
             ok = torch.isfinite(returns)
             nonfinite += int((~ok).sum())
             if not ok.any():
@@ -93,10 +116,18 @@ class CEMPlanner:
         if fallback:
             action = fallback_action(self.proposal, start_obs, bounds)
         return to_numpy_action(action), {
-            "plan_ms": (time.perf_counter() - start_time) * 1e3, **timer.ms, "nonfinite": nonfinite,
-            "fallback": fallback, "best_return": best}
+            "plan_ms": (time.perf_counter() - start_time) * 1e3,
+            **timer.ms,
+            "nonfinite": nonfinite,
+            "fallback": fallback,
+            "best_return": best,
+        }
 
 
 PLANNER = PlannerEntry(
-    name="cem", title="CEM",
-    config=CEMConfig, build=lambda proposal, config, value: CEMPlanner(proposal, config, value), rank=20)
+    name="cem",
+    title="CEM",
+    config=CEMConfig,
+    build=lambda proposal, config, value: CEMPlanner(proposal, config, value),
+    rank=20,
+)

@@ -34,7 +34,9 @@ class _Record:
         for e in registry.entries():
             own = e.config.from_values(self)  # validates the parameters that config declares
             for f in fields(own):
-                object.__setattr__(self, f.name, getattr(own, f.name))  # ints stay int, 1 -> 1.0 for floats
+                object.__setattr__(
+                    self, f.name, getattr(own, f.name)
+                )  # ints stay int, 1 -> 1.0 for floats
 
     def own(self) -> PlannerParams:
         """The named planner's own config (its parameters, validated)."""
@@ -62,9 +64,15 @@ def _parameters() -> list[tuple[str, type, Any]]:
 
 def _make_record() -> type:
     columns = [("planner", str, field(default=PLANNERS[0]))]
-    columns += [(name, kind, field(default=f.default, metadata=f.metadata)) for name, kind, f in _parameters()]
+    columns += [
+        (name, kind, field(default=f.default, metadata=f.metadata))
+        for name, kind, f in _parameters()
+    ]
     cls = make_dataclass("PlannerConfig", columns, bases=(_Record,), frozen=True)
-    cls.__module__, cls.__doc__ = __name__, "The planner's name and every registered planner parameter."
+    cls.__module__, cls.__doc__ = (
+        __name__,
+        "The planner's name and every registered planner parameter.",
+    )
     return cls
 
 
@@ -90,5 +98,9 @@ def table_parameters(config: Any) -> list[str]:
     parts = []
     for key in config.keys():
         value, meta = getattr(config, key), parameter_field(key).metadata
-        parts.append(meta["labels"].get(value, value) if isinstance(value, str) else f"{meta['symbol']}={value:g}")
+        parts.append(
+            meta["labels"].get(value, value)
+            if isinstance(value, str)
+            else f"{meta['symbol']}={value:g}"
+        )
     return parts

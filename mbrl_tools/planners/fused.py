@@ -27,15 +27,27 @@ from typing import Any, Callable
 import torch
 
 from mbrl_tools.models.fused_step import _step_core, compile_with_fallback
-from mbrl_tools.policies.gaussian import FixedGaussianProposal, GaussianPolicy, PreparedGaussian, gaussian_sample_core
+from mbrl_tools.policies.gaussian import (
+    FixedGaussianProposal,
+    GaussianPolicy,
+    PreparedGaussian,
+    gaussian_sample_core,
+)
 
-def _plan_core(obs, index, noise, low, high, columns, proposal: tuple | None, std: float, model: tuple):
+
+def _plan_core(
+    obs, index, noise, low, high, columns, proposal: tuple | None, std: float, model: tuple
+):
     """(actions, next_obs) of the gathered particles; see the module docstring."""
     obs = obs.index_select(0, index)
     if proposal is None:
         actions = std * noise
     else:
-        x = obs[:, columns[0]:columns[1]] if isinstance(columns, tuple) else obs.index_select(1, columns)
+        x = (
+            obs[:, columns[0] : columns[1]]
+            if isinstance(columns, tuple)
+            else obs.index_select(1, columns)
+        )
         actions = gaussian_sample_core(x, noise, *proposal)
     actions = torch.maximum(torch.minimum(actions, high), low)
     return actions, _step_core(obs, actions, *model)
@@ -67,13 +79,28 @@ class FusedPlanStep:
 
     def noise(self, count: int, generator: torch.Generator) -> torch.Tensor:
         """The standard-normal draw `proposal.sample` makes for `count` particles."""
-        return torch.randn((count, self.action_size), generator=generator, device=self.device, dtype=self.noise_dtype)
+        return torch.randn(
+            (count, self.action_size),
+            generator=generator,
+            device=self.device,
+            dtype=self.noise_dtype,
+        )
 
-    def __call__(self, obs: torch.Tensor, index: torch.Tensor,
-                 noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def __call__(
+        self, obs: torch.Tensor, index: torch.Tensor, noise: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         proposal = self.prepared.params() if self.prepared is not None else None
-        actions, nxt = self._fn(obs, index, noise, self.low, self.high, self.columns, proposal, self.std,
-                                self.fused.params())
+        actions, nxt = self._fn(
+            obs,
+            index,
+            noise,
+            self.low,
+            self.high,
+            self.columns,
+            proposal,
+            self.std,
+            self.fused.params(),
+        )
         return actions, nxt, self.reward_fn(self.layout.unflatten(nxt)).float()
 
     def _compile(self) -> Callable:
@@ -85,7 +112,9 @@ class FusedPlanStep:
         return fn
 
 
-def _columns(layout: Any, groups: tuple[str, ...], device: torch.device) -> tuple[int, int] | torch.Tensor:
+def _columns(
+    layout: Any, groups: tuple[str, ...], device: torch.device
+) -> tuple[int, int] | torch.Tensor:
     """The flat-observation columns of the proposal's input groups, in its order: a
     (start, stop) range where they are contiguous (a slice, no gather), else an index."""
     index = [i for g in groups for i in range(layout.slices[g].start, layout.slices[g].stop)]
@@ -105,7 +134,9 @@ def fused_plan_step(model: Any, proposal: Any, cache: dict | None = None) -> Fus
     gaussian = single()
     if not isinstance(gaussian, (GaussianPolicy, FixedGaussianProposal)):
         return None
-    if isinstance(gaussian, GaussianPolicy) and not all(g in model.layout.slices for g in gaussian.groups):
+    if isinstance(gaussian, GaussianPolicy) and not all(
+        g in model.layout.slices for g in gaussian.groups
+    ):
         return None
     if cache is not None and cache.get("fused") is fused and cache.get("proposal") is gaussian:
         return cache["step"]

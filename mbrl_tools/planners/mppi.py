@@ -31,8 +31,18 @@ import torch
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.models.interface import Model
-from mbrl_tools.planners.base import (ActionBounds, begin_call, Proposal, Timer, ValueFunction, fallback_action,
-                                      keep_mask, open_loop_returns, proposal_rollout, to_numpy_action)
+from mbrl_tools.planners.base import (
+    ActionBounds,
+    begin_call,
+    Proposal,
+    Timer,
+    ValueFunction,
+    fallback_action,
+    keep_mask,
+    open_loop_returns,
+    proposal_rollout,
+    to_numpy_action,
+)
 from mbrl_tools.planners.params import SampledParams, param
 from mbrl_tools.planners.registry import PlannerEntry
 
@@ -45,19 +55,29 @@ class MPPIConfig(SampledParams):
     truth, Gaussian proposal std 1, S 250, H 10 (2 episodes of 50 steps: 47 vs 26 for λ 1, σ 0.5).
     """
 
-    mppi_temperature: float = param(0.1, "λ", "MPPI temperature λ "
-                                    "(weights softmax(R/λ) over sequence returns R)")
-    mppi_noise: float = param(1.0, "σ", "MPPI std of the Gaussian perturbations of the nominal sequence")
+    mppi_temperature: float = param(
+        0.1, "λ", "MPPI temperature λ (weights softmax(R/λ) over sequence returns R)"
+    )
+    mppi_noise: float = param(
+        1.0, "σ", "MPPI std of the Gaussian perturbations of the nominal sequence"
+    )
     mppi_iterations: int = param(1, "I", "MPPI updates of the nominal sequence per action")
-    mppi_proposal: float = param(0.1, "proposal share", "Share of MPPI's sequences sampled from the proposal "
-                                 "through the model, in [0, 1]")
+    mppi_proposal: float = param(
+        0.1,
+        "proposal share",
+        "Share of MPPI's sequences sampled from the proposal through the model, in [0, 1]",
+    )
 
     def check(self) -> None:
         super().check()
         if not self.mppi_temperature > 0:
             raise MbrlError(f"MPPI temperature must be positive, got {self.mppi_temperature}")
-        if not 1e-6 <= self.mppi_temperature <= 1e6:  # weights exp(R/λ): beyond these, R/λ overflows float32
-            raise MbrlError(f"MPPI temperature must be in [1e-06, 1e+06], got {self.mppi_temperature}")
+        if (
+            not 1e-6 <= self.mppi_temperature <= 1e6
+        ):  # weights exp(R/λ): beyond these, R/λ overflows float32
+            raise MbrlError(
+                f"MPPI temperature must be in [1e-06, 1e+06], got {self.mppi_temperature}"
+            )
         if not self.mppi_noise > 0:
             raise MbrlError(f"MPPI noise must be positive, got {self.mppi_noise}")
         if not 0 <= self.mppi_proposal <= 1:
@@ -78,7 +98,9 @@ def mppi_weights(returns: torch.Tensor, temperature: float, keep: torch.Tensor) 
 class MPPIPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`; `reset()` per episode."""
 
-    def __init__(self, proposal: Proposal, config: Any = MPPIConfig(), value: ValueFunction | None = None):
+    def __init__(
+        self, proposal: Proposal, config: Any = MPPIConfig(), value: ValueFunction | None = None
+    ):
         self.proposal, self.config, self.value = proposal, MPPIConfig.from_values(config), value
         self.plan: torch.Tensor | None = None  # the nominal sequence μ after the last call
 
@@ -87,29 +109,46 @@ class MPPIPlanner:
         self.plan = None
 
     @torch.no_grad()
-    def act(self, model: Model, env: Environment | None, observation: Any,
-            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self,
+        model: Model,
+        env: Environment | None,
+        observation: Any,
+        generator: int | torch.Generator,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
         cfg = self.config
-        timer, rng, bounds, start, start_obs = begin_call(model, env, observation, cfg.samples, generator)
+        timer, rng, bounds, start, start_obs = begin_call(
+            model, env, observation, cfg.samples, generator
+        )
         mean, nonfinite = self._warm_start(model, start, bounds, rng, timer)
         n_proposal = cfg.num_proposal_sequences
         best, ess, updated = float("nan"), [], False
         for _ in range(cfg.mppi_iterations):
-            noise = torch.randn((cfg.samples - n_proposal,) + tuple(mean.shape), generator=rng, device=mean.device)
+            noise = torch.randn(
+                (cfg.samples - n_proposal,) + tuple(mean.shape), generator=rng, device=mean.device
+            )
             candidates = bounds.clip(mean + cfg.mppi_noise * noise)  # [S - n, H, action]
             if n_proposal:
-                sampled, bad = proposal_rollout(model, start, self.proposal, n_proposal, cfg.horizon, bounds, rng,
-                                                timer)
-                candidates, nonfinite = torch.cat([candidates, sampled.to(candidates.dtype)]), nonfinite + bad
-            returns, ended = open_loop_returns(model, start, candidates, cfg.discount, self.value, timer)
+                sampled, bad = proposal_rollout(
+                    model, start, self.proposal, n_proposal, cfg.horizon, bounds, rng, timer
+                )
+                candidates, nonfinite = (
+                    torch.cat([candidates, sampled.to(candidates.dtype)]),
+                    nonfinite + bad,
+                )
+            returns, ended = open_loop_returns(
+                model, start, candidates, cfg.discount, self.value, timer
+            )
             ok = torch.isfinite(returns)
             nonfinite += int((~ok).sum())
             if not ok.any():
                 continue
-            weights = mppi_weights(returns, cfg.mppi_temperature, keep_mask(ok, ended, cfg.terminated))
+            weights = mppi_weights(
+                returns, cfg.mppi_temperature, keep_mask(ok, ended, cfg.terminated)
+            )
             mean = (weights[:, None, None] * candidates.to(torch.float64)).sum(dim=0).to(mean.dtype)
-            ess.append(float(1.0 / (weights ** 2).sum()))
+            ess.append(float(1.0 / (weights**2).sum()))
             best, updated = float(torch.where(ok, returns, -torch.inf).max()), True
         self.plan = mean
         action = bounds.clip(mean[0])
@@ -117,22 +156,34 @@ class MPPIPlanner:
         if fallback:
             action = fallback_action(self.proposal, start_obs, bounds)
         return to_numpy_action(action), {
-            "plan_ms": (time.perf_counter() - start_time) * 1e3, **timer.ms, "nonfinite": nonfinite,
-            "fallback": fallback, "best_return": best, "ess_mean": float(np.mean(ess)) if ess else float("nan")}
+            "plan_ms": (time.perf_counter() - start_time) * 1e3,
+            **timer.ms,
+            "nonfinite": nonfinite,
+            "fallback": fallback,
+            "best_return": best,
+            "ess_mean": float(np.mean(ess)) if ess else float("nan"),
+        }
 
-    def _warm_start(self, model: Model, start: Any, bounds: ActionBounds, rng: torch.Generator,
-                    timer: Timer) -> tuple[torch.Tensor, int]:
+    def _warm_start(
+        self, model: Model, start: Any, bounds: ActionBounds, rng: torch.Generator, timer: Timer
+    ) -> tuple[torch.Tensor, int]:
         """μ [H, action]: the last plan shifted by one step, else the proposal's mean rollout."""
         horizon = self.config.horizon
         previous = self.plan
         if previous is None or previous.shape[0] != horizon or previous.device != bounds.low.device:
-            plan, bad = proposal_rollout(model, start, self.proposal, 1, horizon, bounds, rng, timer, use_mean=True)
+            plan, bad = proposal_rollout(
+                model, start, self.proposal, 1, horizon, bounds, rng, timer, use_mean=True
+            )
             return plan[0], bad
         tail = bounds.center.to(previous.dtype)[None]
         return torch.cat([previous[1:], tail]), 0
 
 
 PLANNER = PlannerEntry(
-    name="mppi", title="MPPI",
-    config=MPPIConfig, build=lambda proposal, config, value: MPPIPlanner(proposal, config, value), rank=30,
-    temperature="mppi_temperature")
+    name="mppi",
+    title="MPPI",
+    config=MPPIConfig,
+    build=lambda proposal, config, value: MPPIPlanner(proposal, config, value),
+    rank=30,
+    temperature="mppi_temperature",
+)

@@ -25,13 +25,25 @@ from typing import Any, Mapping, Sequence
 from mbrl_tools.core.errors import MbrlError
 
 
-def param(default: Any, symbol: str = "", help: str = "", *, choices: Sequence[str] = (),
-          labels: Mapping[str, str] | None = None, optional: bool = False) -> Any:
+def param(
+    default: Any,
+    symbol: str = "",
+    help: str = "",
+    *,
+    choices: Sequence[str] = (),
+    labels: Mapping[str, str] | None = None,
+    optional: bool = False,
+) -> Any:
     """A planner parameter (a dataclass field): `symbol` names it in tables (numbers), `help` on
     the command line (a phrase, no final period), `labels` says how a table shows a text value
     other than the default, `optional` keeps it out of spec strings and tables while at its default."""
-    metadata = {"symbol": symbol, "help": help, "choices": tuple(choices), "labels": dict(labels or {}),
-                "optional": optional}
+    metadata = {
+        "symbol": symbol,
+        "help": help,
+        "choices": tuple(choices),
+        "labels": dict(labels or {}),
+        "optional": optional,
+    }
     return field(default=default, metadata=metadata)
 
 
@@ -42,7 +54,9 @@ def kind_of(f: Field) -> type:
         for kind in (int, float, str):
             if isinstance(default, kind):
                 return kind
-    raise TypeError(f"planner parameter {f.name}: the default {default!r} is not an int, float or str")
+    raise TypeError(
+        f"planner parameter {f.name}: the default {default!r} is not an int, float or str"
+    )
 
 
 @dataclass(frozen=True)
@@ -54,13 +68,21 @@ class PlannerParams:
             value, kind = getattr(self, f.name), kind_of(f)
             if kind is int:
                 if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                    raise MbrlError(f"planner {f.name} must be an integer of at least 1, got {value!r}")
+                    raise MbrlError(
+                        f"planner {f.name} must be an integer of at least 1, got {value!r}"
+                    )
             elif kind is float:
-                if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                if (
+                    isinstance(value, bool)
+                    or not isinstance(value, (int, float))
+                    or not math.isfinite(value)
+                ):
                     raise MbrlError(f"planner {f.name} must be a finite number, got {value!r}")
                 object.__setattr__(self, f.name, float(value))
             elif value not in f.metadata["choices"]:
-                raise MbrlError(f"planner {f.name} must be {' or '.join(f.metadata['choices'])}, got {value!r}")
+                raise MbrlError(
+                    f"planner {f.name} must be {' or '.join(f.metadata['choices'])}, got {value!r}"
+                )
         self.check()
 
     def check(self) -> None:
@@ -76,14 +98,22 @@ class PlannerParams:
         `PlannerConfig` of specs and results rows, or a config of this class)."""
         if isinstance(values, cls):
             return values
-        get = values.get if isinstance(values, Mapping) else lambda name, default: getattr(values, name, default)
+        get = (
+            values.get
+            if isinstance(values, Mapping)
+            else lambda name, default: getattr(values, name, default)
+        )
         return cls(**{f.name: get(f.name, f.default) for f in fields(cls)})
 
     def keys(self) -> list[str]:
         """The parameters that matter (spec strings, tables): the required ones in field order,
         then the optional ones that are not at their default."""
         required = [f.name for f in fields(self) if not f.metadata["optional"]]
-        optional = [f.name for f in fields(self) if f.metadata["optional"] and getattr(self, f.name) != f.default]
+        optional = [
+            f.name
+            for f in fields(self)
+            if f.metadata["optional"] and getattr(self, f.name) != f.default
+        ]
         return required + optional
 
     def with_(self, **changes: Any) -> "PlannerParams":
@@ -100,13 +130,19 @@ class SampledParams(PlannerParams):
 
     samples: int = param(250, "S", "Particles / candidate sequences S")
     horizon: int = param(10, "H", "Planning horizon H")
-    discount: float = param(1.0, "γ", "Discount γ of the return (SMC: with a value function only)",
-                            optional=True)
-    terminated: str = param("keep", help="Particles whose episode ended inside the plan (an OP3 fall in the "
-                            "simulator; learned models never end): keep (they stay in the resampling pool / among "
-                            "the sequences, with reward 0 from the fall) or drop (weight 0 while any other "
-                            "particle is left)", choices=TERMINATED,
-                            labels={"drop": "fallen dropped"}, optional=True)
+    discount: float = param(
+        1.0, "γ", "Discount γ of the return (SMC: with a value function only)", optional=True
+    )
+    terminated: str = param(
+        "keep",
+        help="Particles whose episode ended inside the plan (an OP3 fall in the "
+        "simulator; learned models never end): keep (they stay in the resampling pool / among "
+        "the sequences, with reward 0 from the fall) or drop (weight 0 while any other "
+        "particle is left)",
+        choices=TERMINATED,
+        labels={"drop": "fallen dropped"},
+        optional=True,
+    )
 
     def check(self) -> None:
         if not 0 <= self.discount <= 1:

@@ -30,22 +30,39 @@ from mbrl_tools.planners.fused import FusedPlanStep
 class Particles:
     """S particles from the current state; see the module docstring."""
 
-    def __init__(self, model: Model, env: Any, observation: Any, proposal: Proposal, samples: int,
-                 generator: Seed, fused: FusedPlanStep | None = None):
+    def __init__(
+        self,
+        model: Model,
+        env: Any,
+        observation: Any,
+        proposal: Proposal,
+        samples: int,
+        generator: Seed,
+        fused: FusedPlanStep | None = None,
+    ):
         self.model, self.proposal, self.samples, self.fused = model, proposal, samples, fused
         self.timer, self.rng, self.bounds, self.state, self.start_obs = begin_call(
-            model, env, observation, samples, generator)
-        self._obs: Any = self.state.observation if fused is not None else self.start_obs  # flat when fused
+            model, env, observation, samples, generator
+        )
+        self._obs: Any = (
+            self.state.observation if fused is not None else self.start_obs
+        )  # flat when fused
         self._index: torch.Tensor | None = None  # a reorder not applied yet
         self._no_end = torch.zeros(samples, dtype=torch.bool, device=model.device)
 
     def step(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """(actions [S, action], reward [S], terminated [S]) of one proposal step of every particle."""
         if self.fused is not None:
-            index = self._index if self._index is not None else torch.arange(self.samples, device=self.model.device)
+            index = (
+                self._index
+                if self._index is not None
+                else torch.arange(self.samples, device=self.model.device)
+            )
             self._index = None
             with self.timer("model_ms"):
-                actions, self._obs, reward = self.fused(self._obs, index, self.fused.noise(self.samples, self.rng))
+                actions, self._obs, reward = self.fused(
+                    self._obs, index, self.fused.noise(self.samples, self.rng)
+                )
             return actions, reward, self._no_end
         if self._index is not None:
             self.state = self.model.reorder(self.state, self._index)

@@ -27,7 +27,13 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.models.interface import Model
-from mbrl_tools.planners.base import Proposal, ValueFunction, fallback_action, keep_mask, to_numpy_action
+from mbrl_tools.planners.base import (
+    Proposal,
+    ValueFunction,
+    fallback_action,
+    keep_mask,
+    to_numpy_action,
+)
 from mbrl_tools.planners.fused import fused_plan_step
 from mbrl_tools.planners.params import SampledParams
 from mbrl_tools.planners.particles import Particles
@@ -42,21 +48,41 @@ class RandomShootingConfig(SampledParams):
 class RandomShootingPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: Any = RandomShootingConfig(),
-                 value: ValueFunction | None = None):
-        self.proposal, self.config, self.value = proposal, RandomShootingConfig.from_values(config), value
+    def __init__(
+        self,
+        proposal: Proposal,
+        config: Any = RandomShootingConfig(),
+        value: ValueFunction | None = None,
+    ):
+        self.proposal, self.config, self.value = (
+            proposal,
+            RandomShootingConfig.from_values(config),
+            value,
+        )
         self._fused_cache: dict = {}
 
     def reset(self) -> None:
         """Nothing is carried between calls."""
 
     @torch.no_grad()
-    def act(self, model: Model, env: Environment | None, observation: Any,
-            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self,
+        model: Model,
+        env: Environment | None,
+        observation: Any,
+        generator: int | torch.Generator,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
         cfg = self.config
-        particles = Particles(model, env, observation, self.proposal, cfg.samples, generator,
-                              fused_plan_step(model, self.proposal, self._fused_cache))
+        particles = Particles(
+            model,
+            env,
+            observation,
+            self.proposal,
+            cfg.samples,
+            generator,
+            fused_plan_step(model, self.proposal, self._fused_cache),
+        )
         bounds = particles.bounds
         returns = torch.zeros(cfg.samples, dtype=torch.float64, device=model.device)
         ok = torch.ones(cfg.samples, dtype=torch.bool, device=model.device)
@@ -69,27 +95,44 @@ class RandomShootingPlanner:
             reward = reward.to(torch.float64)
             ok &= particles.finite(reward)
             ended |= terminated
-            returns = returns + cfg.discount ** t * torch.where(ok, reward, 0.0)
+            returns = returns + cfg.discount**t * torch.where(ok, reward, 0.0)
         if self.value is not None:
-            terminal = torch.where(ended, 0.0, self.value(particles.observation()).to(torch.float64))
+            terminal = torch.where(
+                ended, 0.0, self.value(particles.observation()).to(torch.float64)
+            )
             ok &= torch.isfinite(terminal)
-            returns = returns + cfg.discount ** cfg.horizon * torch.where(ok, terminal, 0.0)
+            returns = returns + cfg.discount**cfg.horizon * torch.where(ok, terminal, 0.0)
         nonfinite = int((~ok).sum())
         if not ok.any():
             action = fallback_action(self.proposal, particles.start_obs, bounds)
-            return to_numpy_action(action), self._info(start_time, particles, nonfinite, True, float("nan"))
+            return to_numpy_action(action), self._info(
+                start_time, particles, nonfinite, True, float("nan")
+            )
         scores = torch.where(keep_mask(ok, ended, cfg.terminated), returns, -torch.inf)
         best = int(torch.argmax(scores))
-        return to_numpy_action(first[best]), self._info(start_time, particles, nonfinite, False, float(scores[best]))
+        return to_numpy_action(first[best]), self._info(
+            start_time, particles, nonfinite, False, float(scores[best])
+        )
 
     @staticmethod
-    def _info(start_time: float, particles: Particles, nonfinite: int, fallback: bool,
-              best: float) -> dict[str, Any]:
-        return {"plan_ms": (time.perf_counter() - start_time) * 1e3, **particles.timer.ms, "nonfinite": nonfinite,
-                "fallback": fallback, "best_return": best, **particles.info()}
+    def _info(
+        start_time: float, particles: Particles, nonfinite: int, fallback: bool, best: float
+    ) -> dict[str, Any]:
+        return {
+            "plan_ms": (time.perf_counter() - start_time) * 1e3,
+            **particles.timer.ms,
+            "nonfinite": nonfinite,
+            "fallback": fallback,
+            "best_return": best,
+            **particles.info(),
+        }
 
 
 PLANNER = PlannerEntry(
-    name="random-shooting", title="random shooting", config=RandomShootingConfig, rank=40,
+    name="random-shooting",
+    title="random shooting",
+    config=RandomShootingConfig,
+    rank=40,
     build=lambda proposal, config, value: RandomShootingPlanner(proposal, config, value),
-    samples_first_action=True)
+    samples_first_action=True,
+)

@@ -57,7 +57,9 @@ def entries() -> tuple[PlannerEntry, ...]:
         found = []
         for info in pkgutil.iter_modules(package.__path__):
             if info.name not in _SUPPORT:
-                entry = getattr(importlib.import_module(f"{package.__name__}.{info.name}"), "PLANNER", None)
+                entry = getattr(
+                    importlib.import_module(f"{package.__name__}.{info.name}"), "PLANNER", None
+                )
                 if isinstance(entry, PlannerEntry):
                     found.append(entry)
         _ENTRIES = _checked(sorted(found, key=lambda e: (e.rank, e.name)))
@@ -75,14 +77,20 @@ def _checked(found: list[PlannerEntry]) -> tuple[PlannerEntry, ...]:
         for f in fields(e.config):
             kind = kind_of(f)
             if kind is not str and not f.metadata.get("symbol"):
-                raise TypeError(f"planner {e.name}: parameter {f.name} has no table symbol (param(..., symbol))")
+                raise TypeError(
+                    f"planner {e.name}: parameter {f.name} has no table symbol (param(..., symbol))"
+                )
             if kind is str and not f.metadata.get("choices"):
                 raise TypeError(f"planner {e.name}: text parameter {f.name} lists no choices")
             first = declared.setdefault(f.name, (f.default, e.name))
             if first[0] != f.default or type(first[0]) is not type(f.default):
-                raise TypeError(f"parameter {f.name}: default {f.default!r} in {e.name}, {first[0]!r} in {first[1]}")
+                raise TypeError(
+                    f"parameter {f.name}: default {f.default!r} in {e.name}, {first[0]!r} in {first[1]}"
+                )
         if e.temperature is not None and e.temperature not in {f.name for f in fields(e.config)}:
-            raise TypeError(f"planner {e.name}: temperature names no parameter of its config ({e.temperature})")
+            raise TypeError(
+                f"planner {e.name}: temperature names no parameter of its config ({e.temperature})"
+            )
     return tuple(found)
 
 

@@ -30,7 +30,14 @@ import torch
 
 from mbrl_tools.envs.base import Environment
 from mbrl_tools.models.interface import Model
-from mbrl_tools.planners.base import Proposal, Timer, ValueFunction, fallback_action, keep_mask, to_numpy_action
+from mbrl_tools.planners.base import (
+    Proposal,
+    Timer,
+    ValueFunction,
+    fallback_action,
+    keep_mask,
+    to_numpy_action,
+)
 from mbrl_tools.planners.fused import fused_plan_step
 from mbrl_tools.planners.params import SampledParams, param
 from mbrl_tools.planners.particles import Particles
@@ -48,15 +55,22 @@ class SMCConfig(SampledParams):
         super().check()
         if not self.temperature > 0:
             raise MbrlError(f"SMC temperature must be positive, got {self.temperature}")
-        if not 1e-6 <= self.temperature <= 1e6:  # weights exp(A/τ): beyond these, A/τ overflows float32
+        if (
+            not 1e-6 <= self.temperature <= 1e6
+        ):  # weights exp(A/τ): beyond these, A/τ overflows float32
             raise MbrlError(f"SMC temperature must be in [1e-06, 1e+06], got {self.temperature}")
 
 
 class SMCPlanner:
     """`act(model, env, observation, seed_or_generator) -> (action, info)`."""
 
-    def __init__(self, proposal: Proposal, config: Any = SMCConfig(), value: ValueFunction | None = None,
-                 fuse: bool = True):
+    def __init__(
+        self,
+        proposal: Proposal,
+        config: Any = SMCConfig(),
+        value: ValueFunction | None = None,
+        fuse: bool = True,
+    ):
         self.proposal, self.config, self.value = proposal, SMCConfig.from_values(config), value
         self.fuse = fuse  # False: always the unfused path (tests and benchmarks compare the two)
         self._fused_cache: dict = {}
@@ -75,8 +89,13 @@ class SMCPlanner:
         return self.value(one).to(torch.float64).expand(self.config.samples)
 
     @torch.no_grad()
-    def act(self, model: Model, env: Environment | None, observation: Any,
-            generator: int | torch.Generator) -> tuple[np.ndarray, dict[str, Any]]:
+    def act(
+        self,
+        model: Model,
+        env: Environment | None,
+        observation: Any,
+        generator: int | torch.Generator,
+    ) -> tuple[np.ndarray, dict[str, Any]]:
         start_time = time.perf_counter()
         cfg = self.config
         fused = fused_plan_step(model, self.proposal, self._fused_cache) if self.fuse else None
@@ -91,17 +110,21 @@ class SMCPlanner:
                 first = actions
             advantage = reward.to(torch.float64)
             if self.value is not None:
-                next_value = torch.where(terminated, 0.0, self.value(particles.observation()).to(torch.float64))
+                next_value = torch.where(
+                    terminated, 0.0, self.value(particles.observation()).to(torch.float64)
+                )
                 advantage = advantage + cfg.discount * next_value - value
             ok = particles.finite(advantage)
             nonfinite += int((~ok).sum())
             if not ok.any():
                 action = fallback_action(self.proposal, start_obs, bounds)
-                return to_numpy_action(action), self._info(start_time, particles, nonfinite, ess, fallback=True)
+                return to_numpy_action(action), self._info(
+                    start_time, particles, nonfinite, ess, fallback=True
+                )
             keep = keep_mask(ok, terminated, cfg.terminated)
             log_w = torch.where(keep, advantage / cfg.temperature, -torch.inf)
             weights = torch.softmax(log_w, dim=0)
-            ess.append(1.0 / (weights ** 2).sum())  # a tensor: no sync per step
+            ess.append(1.0 / (weights**2).sum())  # a tensor: no sync per step
             index = torch.multinomial(weights, cfg.samples, replacement=True, generator=rng)
             particles.resample(index)
             first = first.index_select(0, index)  # not first[index]: see base.py
@@ -111,19 +134,36 @@ class SMCPlanner:
         action = first[pick[0]]
         if not torch.isfinite(action).all():  # cannot happen with a finite proposal; be safe
             action = fallback_action(self.proposal, start_obs, bounds)
-        return to_numpy_action(action), self._info(start_time, particles, nonfinite, ess, fallback=False)
+        return to_numpy_action(action), self._info(
+            start_time, particles, nonfinite, ess, fallback=False
+        )
 
     @staticmethod
-    def _info(start_time: float, particles: Particles, nonfinite: int, ess: list[torch.Tensor],
-              fallback: bool) -> dict[str, Any]:
+    def _info(
+        start_time: float,
+        particles: Particles,
+        nonfinite: int,
+        ess: list[torch.Tensor],
+        fallback: bool,
+    ) -> dict[str, Any]:
         timer: Timer = particles.timer
         ess_values = [float(e) for e in ess]
-        return {"plan_ms": (time.perf_counter() - start_time) * 1e3, **timer.ms, "nonfinite": nonfinite,
-                "fallback": fallback, "ess_mean": float(np.mean(ess_values)) if ess_values else float("nan"),
-                **particles.info()}
+        return {
+            "plan_ms": (time.perf_counter() - start_time) * 1e3,
+            **timer.ms,
+            "nonfinite": nonfinite,
+            "fallback": fallback,
+            "ess_mean": float(np.mean(ess_values)) if ess_values else float("nan"),
+            **particles.info(),
+        }
 
 
 PLANNER = PlannerEntry(
-    name="smc", title="SMC",
-    config=SMCConfig, build=lambda proposal, config, value: SMCPlanner(proposal, config, value), rank=10,
-    samples_first_action=True, temperature="temperature")
+    name="smc",
+    title="SMC",
+    config=SMCConfig,
+    build=lambda proposal, config, value: SMCPlanner(proposal, config, value),
+    rank=10,
+    samples_first_action=True,
+    temperature="temperature",
+)

@@ -30,12 +30,19 @@ class CheckpointPolicy:
         pass
 
     @torch.no_grad()
-    def act(self, env: Environment, observation: Observation,
-            rng: np.random.Generator) -> tuple[np.ndarray, float]:
-        obs = {g: torch.as_tensor(observation[g], dtype=torch.float32)[None] for g in self.policy.groups}
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
+        obs = {
+            g: torch.as_tensor(observation[g], dtype=torch.float32)[None]
+            for g in self.policy.groups
+        }
         mean, std = self.policy(obs)
         mean, std = mean[0].double().numpy(), std[0].double().numpy()
-        action = np.clip(mean + std * rng.normal(size=mean.shape) if self.sample else mean, self.low, self.high)
-        log_prob = gaussian_log_prob(torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action))
+        action = np.clip(
+            mean + std * rng.normal(size=mean.shape) if self.sample else mean, self.low, self.high
+        )
+        log_prob = gaussian_log_prob(
+            torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action)
+        )
         return action, float(log_prob)
-

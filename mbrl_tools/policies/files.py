@@ -30,24 +30,32 @@ def policy_file(path: str | Path) -> Path:
     return path
 
 
-def load_gaussian(path: str | Path, spec: TaskSpec | None = None) -> tuple[GaussianPolicy, dict[str, Any], Path]:
+def load_gaussian(
+    path: str | Path, spec: TaskSpec | None = None
+) -> tuple[GaussianPolicy, dict[str, Any], Path]:
     """(policy in eval mode, checkpoint metadata, the file read); refuses one that does not fit `spec`."""
     path = policy_file(path)
     blob = load_checkpoint(path)
     meta, state = blob["metadata"], blob["state"]
     if not isinstance(meta.get("policy"), dict) or "policy" not in state or "task_spec" not in meta:
-        raise MbrlError(f"{path}: a {meta.get('kind')!r} checkpoint without a Gaussian policy "
-                        "(metadata 'policy' and 'task_spec', state 'policy')")
+        raise MbrlError(
+            f"{path}: a {meta.get('kind')!r} checkpoint without a Gaussian policy "
+            "(metadata 'policy' and 'task_spec', state 'policy')"
+        )
     trained = TaskSpec.from_json(meta["task_spec"])
     policy = GaussianPolicy.from_config(trained, meta["policy"])
     if spec is not None:
         proprio_only = all(trained.group(g).proprioceptive for g in policy.groups)
         errors = spec.compatibility_errors(trained, proprio_only=proprio_only)
         if errors:
-            raise MbrlError(f"{path}: policy trained on task {meta.get('task')!r} does not fit task "
-                            f"{spec.name!r}: {'; '.join(errors)}")
+            raise MbrlError(
+                f"{path}: policy trained on task {meta.get('task')!r} does not fit task "
+                f"{spec.name!r}: {'; '.join(errors)}"
+            )
     try:
         policy.load_state_dict(state["policy"])
     except RuntimeError as exc:
-        raise MbrlError(f"{path}: policy weights do not fit its config ({str(exc).splitlines()[0]})") from None
+        raise MbrlError(
+            f"{path}: policy weights do not fit its config ({str(exc).splitlines()[0]})"
+        ) from None
     return policy.eval(), meta, path

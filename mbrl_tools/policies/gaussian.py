@@ -27,11 +27,13 @@ MIN_STD = 1e-4
 _LOG_SQRT_2PI = 0.5 * math.log(2 * math.pi)
 
 
-def _batch_shape(spec: TaskSpec, observation: dict[str, torch.Tensor]) -> tuple[torch.Size, torch.Tensor]:
+def _batch_shape(
+    spec: TaskSpec, observation: dict[str, torch.Tensor]
+) -> tuple[torch.Size, torch.Tensor]:
     """Leading batch shape of an observation dict, and one of its tensors (device/dtype)."""
     name, value = next(iter(observation.items()))
     ndim = len(spec.group(name).shape)
-    return value.shape[:value.dim() - ndim], value
+    return value.shape[: value.dim() - ndim], value
 
 
 def gaussian_log_prob(mean: torch.Tensor, std: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
@@ -85,7 +87,7 @@ class GaussianPolicy(nn.Module):
         parts = []
         for name in self.groups:
             value = observation[name]
-            batch = value.shape[:value.dim() - len(self._shapes[name])]
+            batch = value.shape[: value.dim() - len(self._shapes[name])]
             parts.append(value.reshape(*batch, -1))
         return torch.cat(parts, dim=-1).to(self.head.weight.dtype)
 
@@ -93,9 +95,13 @@ class GaussianPolicy(nn.Module):
         """(mean, std), each [*batch, action_size]."""
         out = self.head(self.torso(self._inputs(observation)))
         loc, scale = out.chunk(2, dim=-1)
-        return self.center + self.half_range * torch.tanh(loc), nn.functional.softplus(scale) + MIN_STD
+        return self.center + self.half_range * torch.tanh(loc), nn.functional.softplus(
+            scale
+        ) + MIN_STD
 
-    def distribution(self, observation: dict[str, torch.Tensor]) -> torch.distributions.Distribution:
+    def distribution(
+        self, observation: dict[str, torch.Tensor]
+    ) -> torch.distributions.Distribution:
         mean, std = self(observation)
         return torch.distributions.Independent(torch.distributions.Normal(mean, std), 1)
 
@@ -104,7 +110,9 @@ class GaussianPolicy(nn.Module):
         mean, std = self(observation)
         return gaussian_log_prob(mean, std, actions.to(mean.dtype))
 
-    def sample(self, observation: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self, observation: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         mean, std = self(observation)
         noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
         return mean + std * noise
@@ -131,9 +139,13 @@ class FixedGaussianProposal:
         dtype = like.dtype if like.is_floating_point() else torch.float32
         return torch.zeros(*batch, self.spec.action_size, device=like.device, dtype=dtype)
 
-    def sample(self, observation: dict[str, torch.Tensor], generator: torch.Generator | None = None) -> torch.Tensor:
+    def sample(
+        self, observation: dict[str, torch.Tensor], generator: torch.Generator | None = None
+    ) -> torch.Tensor:
         zeros = self._zeros(observation)
-        return self.std * torch.randn(zeros.shape, generator=generator, device=zeros.device, dtype=zeros.dtype)
+        return self.std * torch.randn(
+            zeros.shape, generator=generator, device=zeros.device, dtype=zeros.dtype
+        )
 
     def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         return self._zeros(observation)
@@ -182,19 +194,36 @@ class PreparedGaussian:
         ws = tuple(m.weight.detach().t().contiguous().to(dt) for m in linears)
         bs = tuple(m.bias.detach().to(dt).clone() for m in linears)
         head = self.policy.head
-        return (ws, bs, head.weight.detach().t().contiguous().to(dt), head.bias.detach().float().clone(),
-                self.policy.center.float().clone(), self.policy.half_range.float().clone())
+        return (
+            ws,
+            bs,
+            head.weight.detach().t().contiguous().to(dt),
+            head.bias.detach().float().clone(),
+            self.policy.center.float().clone(),
+            self.policy.half_range.float().clone(),
+        )
 
 
-def gaussian_sample_core(x: torch.Tensor, noise: torch.Tensor, ws: tuple, bs: tuple, head_w: torch.Tensor,
-                         head_b: torch.Tensor, center: torch.Tensor, half_range: torch.Tensor) -> torch.Tensor:
+def gaussian_sample_core(
+    x: torch.Tensor,
+    noise: torch.Tensor,
+    ws: tuple,
+    bs: tuple,
+    head_w: torch.Tensor,
+    head_b: torch.Tensor,
+    center: torch.Tensor,
+    half_range: torch.Tensor,
+) -> torch.Tensor:
     """`GaussianPolicy.sample` on flat inputs x [B, in] with the noise given, from
     `PreparedGaussian.params()`: the same formulas, the torso in the weights' dtype
     (ELU via `core.activations.elu`), the head's output and the sample in fp32."""
     h = x.to(ws[0].dtype) if ws else x.to(head_w.dtype)
     for w, b in zip(ws, bs):  # traced: bias + ELU + cast fused into one loop after the matmul
-        h = elu(torch.mm(h, w).float() + b.float()).to(h.dtype) if torch.compiler.is_compiling() \
+        h = (
+            elu(torch.mm(h, w).float() + b.float()).to(h.dtype)
+            if torch.compiler.is_compiling()
             else elu(torch.addmm(b, h, w))
+        )
     out = torch.mm(h, head_w).float() + head_b
     nu = out.shape[1] // 2
     mean = center + half_range * torch.tanh(out[:, :nu])

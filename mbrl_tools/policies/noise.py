@@ -22,8 +22,9 @@ from mbrl_tools.core.errors import MbrlError
 class BehaviourPolicy(Protocol):
     def reset(self, env: Environment) -> None: ...
 
-    def act(self, env: Environment, observation: Observation,
-            rng: np.random.Generator) -> tuple[np.ndarray, float]: ...
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]: ...
 
 
 class GaussianNoisePolicy:
@@ -39,11 +40,13 @@ class GaussianNoisePolicy:
     def reset(self, env: Environment) -> None:
         pass
 
-    def act(self, env: Environment, observation: Observation,
-            rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
         action = np.clip(rng.normal(0.0, self.std, size=self.low.shape), self.low, self.high)
         log_prob = -0.5 * np.sum((action / self.std) ** 2) - action.size * (
-            math.log(self.std) + 0.5 * math.log(2 * math.pi))
+            math.log(self.std) + 0.5 * math.log(2 * math.pi)
+        )
         return action, float(log_prob)
 
 
@@ -58,6 +61,7 @@ class UniformPolicy:
     def reset(self, env: Environment) -> None:
         pass
 
-    def act(self, env: Environment, observation: Observation,
-            rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
         return rng.uniform(self.low, self.high), self._log_prob

@@ -30,13 +30,25 @@ class ProcessActors:
     """n spawned actor processes; see the module docstring."""
 
     def __init__(self, actor: Any, n: int):
-        context = spawn_context()  # spawn (torch and MuJoCo thread pools do not survive fork), bound to us
+        context = (
+            spawn_context()
+        )  # spawn (torch and MuJoCo thread pools do not survive fork), bound to us
         self.results = context.Queue()
         self.jobs = [context.Queue() for _ in range(n)]
         blob = pickle.dumps(actor)  # unpickled (environment built) in the worker, after its set-up
-        self.workers = [context.Process(target=_actor_worker, args=(w, blob, self.jobs[w], self.results, os.getpid()),
-                                        daemon=True, name=f"mbrl-actor-{w}") for w in range(n)]
-        with _sigint_ignored(), _worker_parent_named():  # inherited: they die with the parent while they import
+        self.workers = [
+            context.Process(
+                target=_actor_worker,
+                args=(w, blob, self.jobs[w], self.results, os.getpid()),
+                daemon=True,
+                name=f"mbrl-actor-{w}",
+            )
+            for w in range(n)
+        ]
+        with (
+            _sigint_ignored(),
+            _worker_parent_named(),
+        ):  # inherited: they die with the parent while they import
             for p in self.workers:
                 p.start()
 
@@ -51,7 +63,9 @@ class ProcessActors:
             except queue.Empty:
                 dead = [p for p in self.workers if not p.is_alive()]
                 if dead:
-                    raise MbrlError(f"actor process {dead[0].name} died (exit code {dead[0].exitcode})") from None
+                    raise MbrlError(
+                        f"actor process {dead[0].name} died (exit code {dead[0].exitcode})"
+                    ) from None
         if kind == "error":
             raise MbrlError(f"actor {w} failed: {payload}")
         version, episode = payload

@@ -30,13 +30,20 @@ Job = TypeVar("Job")
 
 @dataclass(frozen=True)
 class Backend:
-    workers: int | None = None  # pool: worker processes (None: 1); Ray: tasks in flight (None: no cap)
-    ray: str | None = None  # None: the local pool; else a Ray address (local, auto, HOST:PORT, ray://...)
-    actor_cpus: float | None = None  # Ray: CPUs per task / actor (None: 1); the pool shares the cores
+    workers: int | None = (
+        None  # pool: worker processes (None: 1); Ray: tasks in flight (None: no cap)
+    )
+    ray: str | None = (
+        None  # None: the local pool; else a Ray address (local, auto, HOST:PORT, ray://...)
+    )
+    actor_cpus: float | None = (
+        None  # Ray: CPUs per task / actor (None: 1); the pool shares the cores
+    )
 
     def __post_init__(self) -> None:
-        if self.workers is not None and (isinstance(self.workers, bool) or not isinstance(self.workers, int)
-                                         or self.workers < 1):
+        if self.workers is not None and (
+            isinstance(self.workers, bool) or not isinstance(self.workers, int) or self.workers < 1
+        ):
             raise MbrlError(f"--workers must be at least 1, got {self.workers!r}")
         if self.ray is not None:
             from mbrl_tools.runners.ray_backend import check_address
@@ -44,9 +51,14 @@ class Backend:
             object.__setattr__(self, "ray", check_address(self.ray))
         if self.actor_cpus is not None:
             if self.ray is None:
-                raise MbrlError("--actor-cpus needs --ray (local worker processes share the machine's cores)")
-            if not (isinstance(self.actor_cpus, (int, float)) and math.isfinite(self.actor_cpus)
-                    and self.actor_cpus > 0):
+                raise MbrlError(
+                    "--actor-cpus needs --ray (local worker processes share the machine's cores)"
+                )
+            if not (
+                isinstance(self.actor_cpus, (int, float))
+                and math.isfinite(self.actor_cpus)
+                and self.actor_cpus > 0
+            ):
                 raise MbrlError(f"--actor-cpus must be a positive number, got {self.actor_cpus!r}")
 
     @property
@@ -69,7 +81,9 @@ class Backend:
         return map_tasks(fn, jobs, self.ray, self.cpus, self.workers)
 
     @contextlib.contextmanager
-    def actors(self, actor: Any, n: int, on_fault: Callable[[dict[str, Any]], None] | None = None) -> Iterator[Any]:
+    def actors(
+        self, actor: Any, n: int, on_fault: Callable[[dict[str, Any]], None] | None = None
+    ) -> Iterator[Any]:
         """n copies of the agent's `actor` running episodes (submit / receive); stopped after the block."""
         if self.ray is None:
             from mbrl_tools.runners.actors import ProcessActors

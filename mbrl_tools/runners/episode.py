@@ -28,7 +28,9 @@ class EpisodeJob:
     policy_spec: str = "gaussian:1.0"
     base_seed: int = 0
     index: int = 0
-    threads: int = 0  # the worker's share of the cores (torch, MuJoCo); 0: as many as the process may use
+    threads: int = (
+        0  # the worker's share of the cores (torch, MuJoCo); 0: as many as the process may use
+    )
 
     def seeds(self) -> tuple[int, np.random.Generator]:
         """(environment seed, policy generator) of this episode."""
@@ -56,7 +58,10 @@ def _worker_objects(job: EpisodeJob) -> tuple[Task, Environment, Any]:
     task = cached_task(job.task_name, job.task_config)
     key = _config_key(job.task_name, job.task_config) + (job.policy_spec, job.threads)
     if key not in _WORKERS:
-        _WORKERS[key] = (task.make_env(seed=0), policy_from_spec(job.policy_spec, task, job.threads))
+        _WORKERS[key] = (
+            task.make_env(seed=0),
+            policy_from_spec(job.policy_spec, task, job.threads),
+        )
     return (task, *_WORKERS[key])
 
 
@@ -70,4 +75,6 @@ def run_episode(job: EpisodeJob) -> Episode:
         raise
     except Exception as exc:  # noqa: BLE001 - e.g. dm_control's PhysicsError on non-finite actions
         message = " ".join(str(exc).split())[:300]
-        raise MbrlError(f"episode {job.index} of {job.policy_spec!r} failed: {type(exc).__name__}: {message}") from None
+        raise MbrlError(
+            f"episode {job.index} of {job.policy_spec!r} failed: {type(exc).__name__}: {message}"
+        ) from None

@@ -23,7 +23,6 @@ _die_with_parent = die_with_parent  # the name runners/actors.py uses
 Job = TypeVar("Job")
 
 
-
 @contextlib.contextmanager
 def _sigint_ignored() -> Iterator[None]:
     import signal
@@ -61,7 +60,9 @@ def _init_worker(threads: int, parent: int) -> None:
 
 def with_threads(job: Job, threads: int) -> Job:
     """`job` with its `threads` field set, when it has one (a dataclass such as EpisodeJob)."""
-    has = dataclasses.is_dataclass(job) and any(f.name == "threads" for f in dataclasses.fields(job))
+    has = dataclasses.is_dataclass(job) and any(
+        f.name == "threads" for f in dataclasses.fields(job)
+    )
     return dataclasses.replace(job, threads=threads) if has else job  # type: ignore[type-var]
 
 
@@ -79,8 +80,12 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     # spawn: torch and MuJoCo's thread pools do not survive fork reliably; bound to this
     # process from the workers' first instruction on (core/lifeline.spawn_context).
     context = spawn_context()
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_init_worker,
-                               initargs=(threads, os.getpid()))
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=context,
+        initializer=_init_worker,
+        initargs=(threads, os.getpid()),
+    )
     started = set(multiprocessing.active_children())
     try:
         # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
@@ -94,8 +99,10 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     except BaseException:
         # A failure, Ctrl-C or a closed generator: stop the workers now, not after their jobs,
         # also those a signal caught while they were being started (the pool did not list them yet).
-        _stop(list(getattr(pool, "_processes", {}).values())
-              + [p for p in multiprocessing.active_children() if p not in started])
+        _stop(
+            list(getattr(pool, "_processes", {}).values())
+            + [p for p in multiprocessing.active_children() if p not in started]
+        )
         pool.shutdown(wait=False, cancel_futures=True)
         raise
     pool.shutdown(wait=True)

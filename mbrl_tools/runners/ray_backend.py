@@ -54,14 +54,16 @@ Job = TypeVar("Job")
 INSTALL_HINT = "pip install -e '.[ray]'"
 MAX_RETRIES = 3  # re-runs of a task whose worker process or node died
 MAX_RESTARTS = 3  # restarts of an actor whose process died
-LOCAL_OBJECT_STORE = 1 << 30  # bytes of shared memory of a local instance (Ray's default: 30% of RAM)
+LOCAL_OBJECT_STORE = (
+    1 << 30
+)  # bytes of shared memory of a local instance (Ray's default: 30% of RAM)
 _HOST_PORT = re.compile(r"^(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.-]+):[0-9]{1,5}$")
 
 
 def check_address(address: str) -> str:
     """A valid --ray value (see the module docstring), or one line saying what is expected."""
     text = address.strip()
-    rest = text[len("ray://"):] if text.startswith("ray://") else text
+    rest = text[len("ray://") :] if text.startswith("ray://") else text
     if text in ("local", "auto") or _HOST_PORT.match(rest):
         return text
     raise MbrlError(f"--ray expects local, auto, HOST:PORT or ray://HOST:PORT, got {address!r}")
@@ -69,7 +71,7 @@ def check_address(address: str) -> str:
 
 def on_loopback(address: str) -> bool:
     """`local`, or a cluster at a loopback address (127.x, localhost, ::1): all of it on this machine."""
-    host = address[len("ray://"):] if address.startswith("ray://") else address
+    host = address[len("ray://") :] if address.startswith("ray://") else address
     host = host.rsplit(":", 1)[0].strip("[]")
     return address == "local" or host == "localhost" or host.startswith("127.") or host == "::1"
 
@@ -101,19 +103,29 @@ def ray_session(address: str, num_cpus: int | None = None) -> Iterator[Any]:
         return
     kwargs: dict[str, Any] = {"logging_level": logging.WARNING}
     if address == "local":
-        kwargs.update(address="local", num_cpus=max(num_cpus or 1, os.cpu_count() or 1), include_dashboard=False,
-                      object_store_memory=LOCAL_OBJECT_STORE)
+        kwargs.update(
+            address="local",
+            num_cpus=max(num_cpus or 1, os.cpu_count() or 1),
+            include_dashboard=False,
+            object_store_memory=LOCAL_OBJECT_STORE,
+        )
     else:
         kwargs["address"] = address
     reaper = None
     try:
         if address == "local":
-            reaper = subprocess.Popen([sys.executable, "-m", "mbrl_tools.runners.reaper", str(os.getpid())],
-                                      stdin=subprocess.DEVNULL)
+            reaper = subprocess.Popen(
+                [sys.executable, "-m", "mbrl_tools.runners.reaper", str(os.getpid())],
+                stdin=subprocess.DEVNULL,
+            )
         ray.init(**kwargs)
     except Exception as exc:  # noqa: BLE001 - Ray raises ConnectionError, RuntimeError, ValueError, ...
         _stop(reaper)
-        what = "start a local Ray instance" if address == "local" else f"connect to the Ray cluster at {address}"
+        what = (
+            "start a local Ray instance"
+            if address == "local"
+            else f"connect to the Ray cluster at {address}"
+        )
         raise MbrlError(f"--ray {address}: cannot {what}: {_first_line(exc)}") from None
     try:
         yield ray
@@ -159,8 +171,13 @@ def _run_task(fn: Callable[[Any], Any], job: Any, threads: int) -> Any:
     return fn(job)
 
 
-def map_tasks(fn: Callable[[Job], Any], jobs: list[Job], address: str, cpus: float = 1.0,
-              in_flight: int | None = None) -> Iterator[tuple[Job, Any]]:
+def map_tasks(
+    fn: Callable[[Job], Any],
+    jobs: list[Job],
+    address: str,
+    cpus: float = 1.0,
+    in_flight: int | None = None,
+) -> Iterator[tuple[Job, Any]]:
     """(job, fn(job)) pairs in completion order, each job a Ray task of `cpus` CPUs.
 
     `in_flight` caps the tasks submitted at once (None: all; Ray runs as many as the
@@ -169,10 +186,14 @@ def map_tasks(fn: Callable[[Job], Any], jobs: list[Job], address: str, cpus: flo
     if not jobs:
         return
     threads = task_threads(cpus)
-    local_cpus = math.ceil(cpus * (min(in_flight, len(jobs)) if in_flight else 1))  # with the machine's cores
+    local_cpus = math.ceil(
+        cpus * (min(in_flight, len(jobs)) if in_flight else 1)
+    )  # with the machine's cores
     with ray_session(address, local_cpus) as ray:
         check_cpus(ray, cpus, "--actor-cpus per task")
-        remote = ray.remote(_run_task).options(num_cpus=cpus, max_retries=MAX_RETRIES, retry_exceptions=False)
+        remote = ray.remote(_run_task).options(
+            num_cpus=cpus, max_retries=MAX_RETRIES, retry_exceptions=False
+        )
         queued = list(jobs)
         pending: dict[Any, Any] = {}
         try:
@@ -199,10 +220,13 @@ def _get(ray: Any, ref: Any, what: str) -> Any:
             raise MbrlError(str(cause)) from None
         raise MbrlError(f"{what} failed on Ray: {_first_line(cause)}") from None
     except ray.exceptions.RayError as exc:  # a worker or node lost more often than MAX_RETRIES
-        raise MbrlError(f"{what}: lost on Ray after {MAX_RETRIES} retries: {_first_line(exc)}") from None
+        raise MbrlError(
+            f"{what}: lost on Ray after {MAX_RETRIES} retries: {_first_line(exc)}"
+        ) from None
 
 
 # --------------------------------------------------------------------------------- actors
+
 
 def plain_weights(weights: Any) -> Any:
     """Published weights with every tensor as a CPU float32/int numpy array (zero-copy in the store)."""
@@ -221,7 +245,9 @@ class _RemoteActor:
 
     def __init__(self, actor: Any, threads: int):
         _set_threads(threads)
-        self.actor = actor  # unpickled: rebuilt from its constructor arguments (environment included)
+        self.actor = (
+            actor  # unpickled: rebuilt from its constructor arguments (environment included)
+        )
         self.version: int | None = None
 
     def run(self, index: int, version: int, box: list[Any]) -> tuple[int, Any, dict[str, float]]:
@@ -236,7 +262,11 @@ class _RemoteActor:
         pulled = time.perf_counter()
         episode = self.actor.run_episode(None, index)  # None: the weights just loaded
         done = time.perf_counter()
-        return version, episode, {"pulled": int(fetch), "pull_s": pulled - start, "episode_s": done - pulled}
+        return (
+            version,
+            episode,
+            {"pulled": int(fetch), "pull_s": pulled - start, "episode_s": done - pulled},
+        )
 
     def pid(self) -> int:
         return os.getpid()
@@ -262,19 +292,29 @@ class RayActors:
     RETRY_S = 0.25  # between tries of an episode whose actor is restarting
     RESTART_TIMEOUT_S = 300.0  # an actor restarting for longer stops the run
 
-    def __init__(self, ray: Any, actor: Any, n: int, cpus: float = 1.0,
-                 on_fault: Callable[[dict[str, Any]], None] | None = None):
+    def __init__(
+        self,
+        ray: Any,
+        actor: Any,
+        n: int,
+        cpus: float = 1.0,
+        on_fault: Callable[[dict[str, Any]], None] | None = None,
+    ):
         check_cpus(ray, n * cpus, f"--actors {n} x --actor-cpus {cpus:g}")
         self.ray, self.n = ray, n
         self.on_fault = on_fault or (lambda record: None)
-        cls = ray.remote(_RemoteActor).options(num_cpus=cpus, max_restarts=MAX_RESTARTS, max_task_retries=0)
+        cls = ray.remote(_RemoteActor).options(
+            num_cpus=cpus, max_restarts=MAX_RESTARTS, max_task_retries=0
+        )
         self.handles = [cls.remote(actor, task_threads(cpus)) for _ in range(n)]
         self._published: tuple[int, Any] | None = None  # (version, object ref)
         self._in_flight: dict[Any, _Call] = {}
         self._retry: list[_Call] = []  # episodes whose actor is restarting, tried again at `due`
         self.restarts = [0] * n
         self.puts = 0  # weights versions put into the object store
-        self.timings: list[dict[str, float]] = []  # per episode: pulled, pull_s, episode_s, round_trip_s
+        self.timings: list[
+            dict[str, float]
+        ] = []  # per episode: pulled, pull_s, episode_s, round_trip_s
 
     def submit(self, w: int, index: int, version: int, weights: Any) -> None:
         if self._published is None or self._published[0] != version:
@@ -284,7 +324,9 @@ class RayActors:
 
     def _start(self, call: "_Call") -> None:
         call.started = time.perf_counter()
-        ref = self.handles[call.w].run.remote(call.index, call.version, [call.weights])  # a list: not fetched
+        ref = self.handles[call.w].run.remote(
+            call.index, call.version, [call.weights]
+        )  # a list: not fetched
         self._in_flight[ref] = call
 
     def receive(self) -> tuple[int, int, Any]:
@@ -308,8 +350,10 @@ class RayActors:
             try:
                 version, episode, timing = ray.get(ready[0])
             except ray.exceptions.ActorDiedError as exc:  # out of restarts (or killed for good)
-                raise MbrlError(f"Ray actor {call.w} died and was not restarted (at most {MAX_RESTARTS} "
-                                f"restarts): {_first_line(exc)}") from None
+                raise MbrlError(
+                    f"Ray actor {call.w} died and was not restarted (at most {MAX_RESTARTS} "
+                    f"restarts): {_first_line(exc)}"
+                ) from None
             except ray.exceptions.RayActorError as exc:  # its process died: Ray restarts the actor
                 self._failed(call, exc)
                 continue
@@ -326,11 +370,20 @@ class RayActors:
         if call.since is None:
             call.since = now
             self.restarts[call.w] += 1
-            self.on_fault({"actor": call.w, "episode": call.index, "weights_version": call.version,
-                           "restarts": self.restarts[call.w], "error": _first_line(exc)})
+            self.on_fault(
+                {
+                    "actor": call.w,
+                    "episode": call.index,
+                    "weights_version": call.version,
+                    "restarts": self.restarts[call.w],
+                    "error": _first_line(exc),
+                }
+            )
         elif now - call.since > self.RESTART_TIMEOUT_S:
-            raise MbrlError(f"Ray actor {call.w} did not come back within {self.RESTART_TIMEOUT_S:g} s: "
-                            f"{_first_line(exc)}")
+            raise MbrlError(
+                f"Ray actor {call.w} did not come back within {self.RESTART_TIMEOUT_S:g} s: "
+                f"{_first_line(exc)}"
+            )
         call.due = now + self.RETRY_S
         self._retry.append(call)  # the same episode, the same weights version
 

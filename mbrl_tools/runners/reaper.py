@@ -29,7 +29,7 @@ def _stat(pid: int) -> tuple[int, int] | None:
             text = f.read()
     except OSError:
         return None
-    fields = text[text.rfind(")") + 2:].split()  # after "pid (comm) "
+    fields = text[text.rfind(")") + 2 :].split()  # after "pid (comm) "
     if fields[0] == "Z":
         return None
     return int(fields[1]), int(fields[19])

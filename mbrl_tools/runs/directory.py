@@ -45,9 +45,16 @@ class RunDirectory:
     `prepared`: files a calling stage already wrote into a fresh directory (transfer's
     adapted model), not a reason to refuse it and never deleted."""
 
-    def __init__(self, path: str | os.PathLike, files: Iterable[str], extras: Iterable[str] = (),
-                 prepared: Iterable[str] = (), checkpoint: str = "agent.pt", log: str = "episodes.h5",
-                 checkpoint_kind: str = "agent"):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        files: Iterable[str],
+        extras: Iterable[str] = (),
+        prepared: Iterable[str] = (),
+        checkpoint: str = "agent.pt",
+        log: str = "episodes.h5",
+        checkpoint_kind: str = "agent",
+    ):
         self.path = Path(path)
         self.files, self.extras, self.prepared = tuple(files), tuple(extras), tuple(prepared)
         self.checkpoint, self.log, self.checkpoint_kind = checkpoint, log, checkpoint_kind
@@ -92,74 +99,112 @@ class RunDirectory:
             return f"an unreadable log ({path.stat().st_size if path.exists() else 0} bytes)"
 
     def contents(self) -> str:
-        return ", ".join(sorted(p.name for p in self.path.iterdir())) if self.path.is_dir() else "nothing"
+        return (
+            ", ".join(sorted(p.name for p in self.path.iterdir()))
+            if self.path.is_dir()
+            else "nothing"
+        )
 
     # ------------------------------------------------------------------ checks
 
-    def check(self, resume: bool, force: bool, task: str, variant: str, config: dict[str, Any],
-              resumable: Iterable[str]) -> dict[str, Any] | None:
+    def check(
+        self,
+        resume: bool,
+        force: bool,
+        task: str,
+        variant: str,
+        config: dict[str, Any],
+        resumable: Iterable[str],
+    ) -> dict[str, Any] | None:
         """The checkpoint to resume from (None: a fresh run; {}: a run killed before its first
         checkpoint, to start again in place), after checking it fits `task`, `variant` and
         `config` (run.json's config; keys in `resumable`, and keys run.json lacks, may differ)."""
         if resume and force:
-            raise MbrlError("--resume and --force exclude each other: --resume continues the run in --out, "
-                            "--force deletes it and starts over")
+            raise MbrlError(
+                "--resume and --force exclude each other: --resume continues the run in --out, "
+                "--force deletes it and starts over"
+            )
         if not resume:
-            if self.path.exists() and not (self.path.is_dir() and self.prepared
-                                           and {p.name for p in self.path.iterdir()} <= set(self.prepared)):
+            if self.path.exists() and not (
+                self.path.is_dir()
+                and self.prepared
+                and {p.name for p in self.path.iterdir()} <= set(self.prepared)
+            ):
                 if not force:
-                    raise MbrlError(f"{self.path} exists; pass --resume to continue it, --force to delete it and "
-                                    "start over, or choose another --out")
+                    raise MbrlError(
+                        f"{self.path} exists; pass --resume to continue it, --force to delete it and "
+                        "start over, or choose another --out"
+                    )
                 self._entries()  # refuses, now, a directory that is not only a run
             return None
         if not (self.path / "run.json").exists():
             raise MbrlError(f"{self.path}: nothing to resume (no run.json)")
         old = self.run_json()
         if old.get("task") != task:
-            raise MbrlError(f"{self.path}: cannot resume, it is a run of task {old.get('task')!r}, not {task!r}")
+            raise MbrlError(
+                f"{self.path}: cannot resume, it is a run of task {old.get('task')!r}, not {task!r}"
+            )
         if old.get("variant") != variant:
-            raise MbrlError(f"{self.path}: cannot resume, it is a run of variant {old.get('variant')!r}, "
-                            f"not {variant!r}")
+            raise MbrlError(
+                f"{self.path}: cannot resume, it is a run of variant {old.get('variant')!r}, "
+                f"not {variant!r}"
+            )
         resumable = set(resumable)
         for key, value in config.items():
             if key in resumable or key not in old["config"]:  # (runs from before a key existed)
                 continue
             if old["config"].get(key) != value:
-                raise MbrlError(f"{self.path}: cannot resume with {key}={value!r}; the run used "
-                                f"{old['config'].get(key)!r}")
+                raise MbrlError(
+                    f"{self.path}: cannot resume with {key}={value!r}; the run used "
+                    f"{old['config'].get(key)!r}"
+                )
         agent = self.path / self.checkpoint
         if not os.path.lexists(agent):
             logged = self.logged_episodes()
             if logged == "0 episodes":
                 return {}  # killed before its first checkpoint: start it again in place
-            raise MbrlError(f"{self.path}: cannot resume, {self.checkpoint} is missing but {self.log} holds "
-                            f"{logged} (also there: {self.contents()}); starting over would delete them: restore "
-                            f"{self.checkpoint}, or pass --force instead of --resume to delete the run and start "
-                            "over")
+            raise MbrlError(
+                f"{self.path}: cannot resume, {self.checkpoint} is missing but {self.log} holds "
+                f"{logged} (also there: {self.contents()}); starting over would delete them: restore "
+                f"{self.checkpoint}, or pass --force instead of --resume to delete the run and start "
+                "over"
+            )
         try:
             return load_checkpoint(agent, self.checkpoint_kind)
         except MbrlError as exc:  # unreadable, damaged, a broken link: the run's state is not there
-            reason = str(exc) if agent.exists() else f"{agent}: a broken symlink (or a symlink loop)"
-            raise MbrlError(f"{reason}; {self.path} cannot be resumed without it (also there: {self.contents()}): "
-                            f"restore {self.checkpoint}, or pass --force instead of --resume to delete the run and "
-                            "start over") from None
+            reason = (
+                str(exc) if agent.exists() else f"{agent}: a broken symlink (or a symlink loop)"
+            )
+            raise MbrlError(
+                f"{reason}; {self.path} cannot be resumed without it (also there: {self.contents()}): "
+                f"restore {self.checkpoint}, or pass --force instead of --resume to delete the run and "
+                "start over"
+            ) from None
 
     def _entries(self) -> list[Path]:
         """What --force deletes (files, extras, temporaries); refuses a directory that holds
         anything else (it is not only a run)."""
         if not self.path.is_dir():
-            raise MbrlError(f"--out {self.path} is a file, not a run directory; --force deletes only runs")
+            raise MbrlError(
+                f"--out {self.path} is a file, not a run directory; --force deletes only runs"
+            )
         known = set(self.files) | set(self.extras) | set(self.prepared)
         entries = list(self.path.iterdir())
-        foreign = sorted(p.name for p in entries if p.name not in known and not p.name.endswith(".tmp"))
+        foreign = sorted(
+            p.name for p in entries if p.name not in known and not p.name.endswith(".tmp")
+        )
         if foreign:
-            raise MbrlError(f"{self.path}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes "
-                            "only a run's own files: remove the directory yourself or choose another --out")
+            raise MbrlError(
+                f"{self.path}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes "
+                "only a run's own files: remove the directory yourself or choose another --out"
+            )
         return [p for p in entries if p.name not in self.prepared]
 
     # ------------------------------------------------------------------ writing
 
-    def start(self, run_metadata: dict[str, Any], force: bool, stale: Iterable[str] = ()) -> MetricsLog:
+    def start(
+        self, run_metadata: dict[str, Any], force: bool, stale: Iterable[str] = ()
+    ) -> MetricsLog:
         """A fresh run: delete the old one (`force`, after every check), make the directory,
         remove `stale` files (a run restarted before its first checkpoint), write run.json;
         returns the emptied metrics log."""
@@ -180,10 +225,14 @@ class RunDirectory:
         (`record` plus the command, time and machine) appended to run.json's "resumes"."""
         metrics = MetricsLog(self.path / METRICS_FILE, keep_lines=metrics_lines)
         run = json.loads((self.path / "run.json").read_text())
-        run.setdefault("resumes", []).append({
-            **{k: record[k] for k in ("env_steps", "learner_steps") if k in record},
-            "command": recorded_command(),
-            "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-            "machine": machine_info(), **{k: v for k, v in record.items() if k not in ("env_steps", "learner_steps")}})
+        run.setdefault("resumes", []).append(
+            {
+                **{k: record[k] for k in ("env_steps", "learner_steps") if k in record},
+                "command": recorded_command(),
+                "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+                "machine": machine_info(),
+                **{k: v for k, v in record.items() if k not in ("env_steps", "learner_steps")},
+            }
+        )
         write_json_atomic(self.path / "run.json", run)
         return metrics

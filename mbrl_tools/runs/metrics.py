@@ -35,7 +35,9 @@ class MetricsLog:
             with open(self.path, "rb") as f:
                 kept = f.read().split(b"\n")[:keep_lines]
             if len(kept) < keep_lines:
-                raise MbrlError(f"{path}: has {len(kept)} lines, the checkpoint counted {keep_lines}")
+                raise MbrlError(
+                    f"{path}: has {len(kept)} lines, the checkpoint counted {keep_lines}"
+                )
             with atomic_output(path) as tmp:
                 tmp.write_bytes(b"".join(line + b"\n" for line in kept))
             self.lines = keep_lines
@@ -57,7 +59,9 @@ def read_metrics(path: str | os.PathLike, kind: str | None = None) -> Iterator[d
     path = Path(path)
     text = path.read_text(errors="replace")
     lines = text.split("\n")
-    last = len(lines) - 1  # the text after the last newline: "" for a complete file, else a cut line
+    last = (
+        len(lines) - 1
+    )  # the text after the last newline: "" for a complete file, else a cut line
     for number, line in enumerate(lines):
         if not line.strip():
             continue

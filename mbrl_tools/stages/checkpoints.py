@@ -16,8 +16,11 @@ from mbrl_tools.core.artifacts import load_checkpoint
 def _describe(meta: dict[str, Any]) -> str:
     """One line on what a checkpoint is, from its metadata (architecture, data, best score and when)."""
     training = meta.get("training") or {}
-    when = (f" at step {training['best_step']}/{training['step']}"
-            if training.get("best_step") is not None and training.get("step") is not None else "")
+    when = (
+        f" at step {training['best_step']}/{training['step']}"
+        if training.get("best_step") is not None and training.get("step") is not None
+        else ""
+    )
     if meta.get("kind") == "dynamics-model":
         arch = meta.get("architecture") or {}
         hidden = "x".join(str(h) for h in arch.get("hidden", []))
@@ -37,6 +40,14 @@ def checkpoint_rows() -> list[dict[str, Any]]:
     rows = []
     for entry in builtin.available():
         meta = load_checkpoint(entry.path)["metadata"]
-        rows.append({"name": entry.name, "kind": meta.get("kind"), "task": meta.get("task"),
-                     "path": str(entry.path), "size": entry.size, "description": _describe(meta)})
+        rows.append(
+            {
+                "name": entry.name,
+                "kind": meta.get("kind"),
+                "task": meta.get("task"),
+                "path": str(entry.path),
+                "size": entry.size,
+                "description": _describe(meta),
+            }
+        )
     return rows

@@ -23,16 +23,26 @@ from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
 
+POLICY_HELP = (
+    policy_spec_help()
+)  # `mbrl collect --policy`: the grammar, its planners and keys from the registry
 
-POLICY_HELP = policy_spec_help()  # `mbrl collect --policy`: the grammar, its planners and keys from the registry
 
-
-def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathLike, *,
-            seed: int = 0, workers: int | None = 1, resume: bool = False,
-            task_config: dict[str, Any] | None = None,
-            on_episode: Callable[[Episode], None] | None = None,
-            parents: list[dict[str, Any]] | None = None, ray: str | None = None,
-            actor_cpus: float | None = None) -> dict[str, Any]:
+def collect(
+    task_name: str,
+    policy_spec: str,
+    episodes: int,
+    out: str | os.PathLike,
+    *,
+    seed: int = 0,
+    workers: int | None = 1,
+    resume: bool = False,
+    task_config: dict[str, Any] | None = None,
+    on_episode: Callable[[Episode], None] | None = None,
+    parents: list[dict[str, Any]] | None = None,
+    ray: str | None = None,
+    actor_cpus: float | None = None,
+) -> dict[str, Any]:
     """Collect `episodes` episodes into `out`; returns what was done.
 
     With `resume`, episodes already in `out` are kept and only the missing indices run.
@@ -41,9 +51,11 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     if episodes > MAX_EPISODES:
-        raise MbrlError(f"--episodes {episodes} is more than {MAX_EPISODES:,}, the most one log is collected in "
-                        "(its job list is held in memory); collect into several --out logs and give them all "
-                        "to train-model --data")
+        raise MbrlError(
+            f"--episodes {episodes} is more than {MAX_EPISODES:,}, the most one log is collected in "
+            "(its job list is held in memory); collect into several --out logs and give them all "
+            "to train-model --data"
+        )
     backend = Backend(workers, ray, actor_cpus)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise MbrlError(f"--seed must be a non-negative integer, got {seed!r}")
@@ -56,35 +68,87 @@ def collect(task_name: str, policy_spec: str, episodes: int, out: str | os.PathL
     if parents is None:  # lineage: the checkpoints a planner:/checkpoint:/run: spec names
         parents = spec_parents(policy_spec)
     metadata = make_metadata(
-        "log", task_name, task.spec.to_json(), seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
-        parents=parents, policy=policy_spec, episodes_requested=episodes)
+        "log",
+        task_name,
+        task.spec.to_json(),
+        seeds={"base_seed": seed, "derivation": "SeedSequence([seed, index])"},
+        parents=parents,
+        policy=policy_spec,
+        episodes_requested=episodes,
+    )
     with OutputLock(out):
-        return _collect_locked(task_name, task_config, policy_spec, episodes, out, metadata, seed, backend,
-                               resume, on_episode)
+        return _collect_locked(
+            task_name,
+            task_config,
+            policy_spec,
+            episodes,
+            out,
+            metadata,
+            seed,
+            backend,
+            resume,
+            on_episode,
+        )
 
 
-def _collect_locked(task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
-                    out: str | os.PathLike, metadata: dict[str, Any], seed: int, backend: Backend, resume: bool,
-                    on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
+def _collect_locked(
+    task_name: str,
+    task_config: dict[str, Any],
+    policy_spec: str,
+    episodes: int,
+    out: str | os.PathLike,
+    metadata: dict[str, Any],
+    seed: int,
+    backend: Backend,
+    resume: bool,
+    on_episode: Callable[[Episode], None] | None,
+) -> dict[str, Any]:
     # The writer makes the file with its first complete episode, so a run stopped before one
     # (a signal, a kill -9, a full disk, a failed job) leaves no stub that a rerun would
     # refuse as "exists"; a cut append leaves the log as it was (data/journal.py).
     writer = LogWriter(out, metadata, resume=resume)
-    return _run_jobs(writer, task_name, task_config, policy_spec, episodes, out, seed, backend, resume,
-                     on_episode)
+    return _run_jobs(
+        writer,
+        task_name,
+        task_config,
+        policy_spec,
+        episodes,
+        out,
+        seed,
+        backend,
+        resume,
+        on_episode,
+    )
 
 
-def _run_jobs(writer: LogWriter, task_name: str, task_config: dict[str, Any], policy_spec: str, episodes: int,
-              out: str | os.PathLike, seed: int, backend: Backend, resume: bool,
-              on_episode: Callable[[Episode], None] | None) -> dict[str, Any]:
+def _run_jobs(
+    writer: LogWriter,
+    task_name: str,
+    task_config: dict[str, Any],
+    policy_spec: str,
+    episodes: int,
+    out: str | os.PathLike,
+    seed: int,
+    backend: Backend,
+    resume: bool,
+    on_episode: Callable[[Episode], None] | None,
+) -> dict[str, Any]:
     if resume and writer.metadata.get("policy") != policy_spec:
-        raise MbrlError(f"{out}: cannot resume, it was collected with policy "
-                        f"{writer.metadata.get('policy')!r}, not {policy_spec!r}")
+        raise MbrlError(
+            f"{out}: cannot resume, it was collected with policy "
+            f"{writer.metadata.get('policy')!r}, not {policy_spec!r}"
+        )
     if resume and writer.metadata.get("seeds", {}).get("base_seed") != seed:
-        raise MbrlError(f"{out}: cannot resume, it was collected with --seed "
-                        f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}")
+        raise MbrlError(
+            f"{out}: cannot resume, it was collected with --seed "
+            f"{writer.metadata.get('seeds', {}).get('base_seed')}, not {seed}"
+        )
     done = writer.completed_indices()
-    jobs = [EpisodeJob(task_name, task_config, policy_spec, seed, i) for i in range(episodes) if i not in done]
+    jobs = [
+        EpisodeJob(task_name, task_config, policy_spec, seed, i)
+        for i in range(episodes)
+        if i not in done
+    ]
     for _, episode in backend.map(run_episode, jobs):
         writer.write(episode)
         if on_episode is not None:

@@ -52,15 +52,20 @@ class _MeanStd(nn.Module):
     def mean_std(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         out = self.head(self.torso(observation))
         loc, scale = out.chunk(2, dim=-1)
-        return self.center + self.half_range * torch.tanh(loc), nn.functional.softplus(scale) + self.min_std
+        return self.center + self.half_range * torch.tanh(loc), nn.functional.softplus(
+            scale
+        ) + self.min_std
 
     def forward(self, observation: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         return self.mean_std(observation)
 
 
 class _Sampler(_MeanStd):
-    def forward(self, observation: torch.Tensor,  # type: ignore[override]
-                noise: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    def forward(
+        self,
+        observation: torch.Tensor,  # type: ignore[override]
+        noise: torch.Tensor,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         mean, std = self.mean_std(observation)
         return mean, std, mean + std * noise
 
@@ -70,25 +75,41 @@ def observation_layout(policy: GaussianPolicy) -> dict[str, Any]:
     groups, offset = [], 0
     for name in policy.groups:
         group = policy.spec.group(name)
-        groups.append({"name": name, "shape": list(group.shape), "size": group.size, "offset": offset,
-                       "proprioceptive": group.proprioceptive})
+        groups.append(
+            {
+                "name": name,
+                "shape": list(group.shape),
+                "size": group.size,
+                "offset": offset,
+                "proprioceptive": group.proprioceptive,
+            }
+        )
         offset += group.size
     spec = policy.spec
-    return {"observation_size": offset, "groups": groups, "action_size": spec.action_size,
-            "action_minimum": list(spec.action_minimum), "action_maximum": list(spec.action_maximum),
-            "control_dt": spec.control_dt, "task": spec.name, "embodiment": spec.embodiment}
+    return {
+        "observation_size": offset,
+        "groups": groups,
+        "action_size": spec.action_size,
+        "action_minimum": list(spec.action_minimum),
+        "action_maximum": list(spec.action_maximum),
+        "control_dt": spec.control_dt,
+        "task": spec.name,
+        "embodiment": spec.embodiment,
+    }
 
 
 def _split(policy: GaussianPolicy, flat: torch.Tensor) -> dict[str, torch.Tensor]:
     out, offset = {}, 0
     for name in policy.groups:
         group = policy.spec.group(name)
-        out[name] = flat[:, offset:offset + group.size].reshape(-1, *group.shape)
+        out[name] = flat[:, offset : offset + group.size].reshape(-1, *group.shape)
         offset += group.size
     return out
 
 
-def _reference(policy: GaussianPolicy, obs: np.ndarray, noise: np.ndarray, sample: bool) -> list[np.ndarray]:
+def _reference(
+    policy: GaussianPolicy, obs: np.ndarray, noise: np.ndarray, sample: bool
+) -> list[np.ndarray]:
     with torch.no_grad():
         mean, std = policy(_split(policy, torch.from_numpy(obs)))
     outs = [mean.numpy(), std.numpy()]
@@ -98,11 +119,21 @@ def _reference(policy: GaussianPolicy, obs: np.ndarray, noise: np.ndarray, sampl
 
 
 def _max_diff(got: list[np.ndarray], want: list[np.ndarray], names: list[str]) -> dict[str, float]:
-    return {n: float(np.max(np.abs(np.asarray(g, dtype=np.float64) - w))) for n, g, w in zip(names, got, want)}
+    return {
+        n: float(np.max(np.abs(np.asarray(g, dtype=np.float64) - w)))
+        for n, g, w in zip(names, got, want)
+    }
 
 
-def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: bool = False,
-                  checks: int = 100, seed: int = 0) -> dict[str, Any]:
+def export_policy(
+    checkpoint: str | Path,
+    fmt: str,
+    out: str | Path,
+    *,
+    sample: bool = False,
+    checks: int = 100,
+    seed: int = 0,
+) -> dict[str, Any]:
     """Export, load back, compare with torch on `checks` random observations; write F.json."""
     if fmt not in FORMATS:
         raise MbrlError(f"unknown --format {fmt!r}; choose {' or '.join(FORMATS)}")
@@ -113,7 +144,9 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
         require("onnxruntime", "export", "--format onnx")
     given = Path(checkpoint)  # a run directory stands for its policy.pt
     given = given / "policy.pt" if given.is_dir() else given
-    check_not_inputs({"--out": [out, sidecar_path(out)]}, {"--policy": [given, sidecar_path(given)]})
+    check_not_inputs(
+        {"--out": [out, sidecar_path(out)]}, {"--policy": [given, sidecar_path(given)]}
+    )
     policy, meta, path = load_gaussian(checkpoint)
     policy = policy.float().cpu().eval()
     layout = observation_layout(policy)
@@ -133,7 +166,9 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
             if fmt == "torchscript":
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    with open(tmp, "wb") as fh:  # a file object: a full disk is Python's OSError(ENOSPC)
+                    with open(
+                        tmp, "wb"
+                    ) as fh:  # a file object: a full disk is Python's OSError(ENOSPC)
                         torch.jit.save(torch.jit.script(module), fh)
                     loaded = torch.jit.load(str(tmp))
                 with torch.no_grad():
@@ -146,8 +181,16 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
                 axes = {name: {0: "batch"} for name in inputs + outputs}
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore")
-                    torch.onnx.export(module, example, str(tmp), dynamo=False, input_names=inputs,
-                                      output_names=outputs, dynamic_axes=axes, opset_version=ONNX_OPSET)
+                    torch.onnx.export(
+                        module,
+                        example,
+                        str(tmp),
+                        dynamo=False,
+                        input_names=inputs,
+                        output_names=outputs,
+                        dynamic_axes=axes,
+                        opset_version=ONNX_OPSET,
+                    )
                 onnx.checker.check_model(onnx.load(str(tmp)))
                 session = onnxruntime.InferenceSession(str(tmp), providers=["CPUExecutionProvider"])
                 feed = {"observation": obs, **({"noise": noise} if sample else {})}
@@ -156,25 +199,45 @@ def export_policy(checkpoint: str | Path, fmt: str, out: str | Path, *, sample: 
             diffs = _max_diff(got, want, outputs)
             worst = max(diffs.values())
             if not worst <= TOLERANCE:  # NaN fails too
-                raise MbrlError(f"exported {fmt} policy differs from torch by {worst:.3g} (> {TOLERANCE:g}) "
-                                f"on {checks} random observations")
+                raise MbrlError(
+                    f"exported {fmt} policy differs from torch by {worst:.3g} (> {TOLERANCE:g}) "
+                    f"on {checks} random observations"
+                )
             os.replace(tmp, out)
     finally:
         if tmp.exists():
             tmp.unlink()
-    verification = {"observations": checks, "seed": seed, "runtime": runtime, "max_abs_diff": diffs,
-                    "tolerance": TOLERANCE}
+    verification = {
+        "observations": checks,
+        "seed": seed,
+        "runtime": runtime,
+        "max_abs_diff": diffs,
+        "tolerance": TOLERANCE,
+    }
     metadata = make_metadata(
-        "exported policy", meta.get("task", layout["task"]), policy.spec.to_json(),
-        parents=[parent_record(path, str(meta.get("kind", "checkpoint")))], file=str(out), format=fmt,
-        opset=ONNX_OPSET if fmt == "onnx" else None, inputs=inputs, outputs=outputs, layout=layout,
-        policy=policy.config(), source_kind=meta.get("kind"), verification=verification,
-        note="observation: the groups concatenated in layout order (float32); actions: clip to the bounds")
+        "exported policy",
+        meta.get("task", layout["task"]),
+        policy.spec.to_json(),
+        parents=[parent_record(path, str(meta.get("kind", "checkpoint")))],
+        file=str(out),
+        format=fmt,
+        opset=ONNX_OPSET if fmt == "onnx" else None,
+        inputs=inputs,
+        outputs=outputs,
+        layout=layout,
+        policy=policy.config(),
+        source_kind=meta.get("kind"),
+        verification=verification,
+        note="observation: the groups concatenated in layout order (float32); actions: clip to the bounds",
+    )
     write_sidecar(out, metadata)
     return metadata
 
 
-def flatten_observation(layout: dict[str, Any], observation: dict[str, np.ndarray],
-                        dtype: Optional[type] = np.float32) -> np.ndarray:
+def flatten_observation(
+    layout: dict[str, Any], observation: dict[str, np.ndarray], dtype: Optional[type] = np.float32
+) -> np.ndarray:
     """A dict of groups -> the flat [D] vector an exported policy takes."""
-    return np.concatenate([np.asarray(observation[g["name"]], dtype=dtype).reshape(-1) for g in layout["groups"]])
+    return np.concatenate(
+        [np.asarray(observation[g["name"]], dtype=dtype).reshape(-1) for g in layout["groups"]]
+    )

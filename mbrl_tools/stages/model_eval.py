@@ -32,17 +32,27 @@ def training_episodes_of(meta: Mapping[str, Any], spec: TaskSpec) -> list[Episod
     paths = [parent["path"] for parent in meta["parents"]]
     for path in paths:
         if not os.path.exists(path):
-            raise MbrlError(f"the model's training log {path} is gone; pass --train-data for the plain-MLP baseline")
+            raise MbrlError(
+                f"the model's training log {path} is gone; pass --train-data for the plain-MLP baseline"
+            )
     held = {tuple(v) for v in meta["training"]["validation_episodes"]}
     data = load_episodes(paths, spec)
     return [e for e, (f, i) in zip(data.episodes, data.ids()) if (f, i) not in held]
 
 
-def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], horizon: int = 30, windows: int = 2000,
-               train_data: Sequence[str | os.PathLike] | None = None, baseline_steps: int | None = None,
-               baseline_hidden: Sequence[int] = (256, 256), seed: int = 0, device: torch.device | str = "cpu",
-               plot: str | os.PathLike | None = None,
-               callback: Callable[[int, int, float], None] | None = None) -> dict[str, Any]:
+def model_eval(
+    model: str | os.PathLike,
+    data: Sequence[str | os.PathLike],
+    horizon: int = 30,
+    windows: int = 2000,
+    train_data: Sequence[str | os.PathLike] | None = None,
+    baseline_steps: int | None = None,
+    baseline_hidden: Sequence[int] = (256, 256),
+    seed: int = 0,
+    device: torch.device | str = "cpu",
+    plot: str | os.PathLike | None = None,
+    callback: Callable[[int, int, float], None] | None = None,
+) -> dict[str, Any]:
     """The report of `model`, 'no-change' and (unless 0 baseline steps) the plain MLP on `data`.
 
     `callback(step, total, loss)` follows the baseline's training. The report holds, per
@@ -58,24 +68,34 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
     model_step = training["step"] if training else (meta.get("finetune") or {}).get("learner_steps")
     untrained_default = training is None and baseline_steps is None and not train_data
     if training is None and baseline_steps is None and train_data:
-        raise MbrlError(f"{model} was not made by train-model (no step count to match): give --baseline-steps N "
-                        "with --train-data")
+        raise MbrlError(
+            f"{model} was not made by train-model (no step count to match): give --baseline-steps N "
+            "with --train-data"
+        )
     steps = (int(training["step"]) if training else 0) if baseline_steps is None else baseline_steps
     check_int("plain-MLP baseline steps", steps, 0)
     if steps > 0 and training is None and not train_data:
-        raise MbrlError(f"{model} was not made by train-model (no training record): give --train-data LOG "
-                        "for the plain-MLP baseline")
-    episodes = load_episodes(data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})").episodes
+        raise MbrlError(
+            f"{model} was not made by train-model (no training record): give --train-data LOG "
+            "for the plain-MLP baseline"
+        )
+    episodes = load_episodes(
+        data, spec, purpose=f"the model {model} (trained on task {meta['task']!r})"
+    ).episodes
     models: dict[str, Any] = {"structured": net, "no-change": NoChange(spec)}
     baseline_info = None
     gone = [p["path"] for p in meta.get("parents", []) if not os.path.exists(p["path"])]
     if untrained_default:
-        skipped = ("the model was not made by train-model: pass --train-data LOG --baseline-steps N for "
-                   "the plain-MLP baseline")
+        skipped = (
+            "the model was not made by train-model: pass --train-data LOG --baseline-steps N for "
+            "the plain-MLP baseline"
+        )
     elif steps > 0 and not train_data and baseline_steps is None and gone:
         # The shipped default: its training logs are not shipped; evaluate it, say so, skip the baseline.
-        skipped = (f"the model's training log {gone[0]} is not here; pass --train-data LOG for the "
-                   "plain-MLP baseline (or --baseline-steps 0 to skip it quietly)")
+        skipped = (
+            f"the model's training log {gone[0]} is not here; pass --train-data LOG for the "
+            "plain-MLP baseline (or --baseline-steps 0 to skip it quietly)"
+        )
         steps = 0
     else:
         skipped = None
@@ -86,18 +106,41 @@ def model_eval(model: str | os.PathLike, data: Sequence[str | os.PathLike], hori
         else:
             train_eps = training_episodes_of(meta, spec)
             source = "checkpoint training episodes"
-        cfg = training["config"] if training else vars(TrainConfig())  # a finetune model: the defaults
+        cfg = (
+            training["config"] if training else vars(TrainConfig())
+        )  # a finetune model: the defaults
         start = time.perf_counter()
         report_step = None if callback is None else (lambda s, loss: callback(s, steps, loss))
-        models["plain-mlp"] = train_plain_mlp(spec, train_eps, steps, baseline_hidden, cfg["seq_len"],
-                                              cfg["batch_size"], cfg["learning_rate"], seed, device,
-                                              callback=report_step)
-        baseline_info = {"steps": steps, "hidden": list(baseline_hidden), "data": source,
-                         "episodes": len(train_eps), "seconds": round(time.perf_counter() - start, 1)}
+        models["plain-mlp"] = train_plain_mlp(
+            spec,
+            train_eps,
+            steps,
+            baseline_hidden,
+            cfg["seq_len"],
+            cfg["batch_size"],
+            cfg["learning_rate"],
+            seed,
+            device,
+            callback=report_step,
+        )
+        baseline_info = {
+            "steps": steps,
+            "hidden": list(baseline_hidden),
+            "data": source,
+            "episodes": len(train_eps),
+            "seconds": round(time.perf_counter() - start, 1),
+        }
     report = evaluate_models(models, spec, episodes, horizon, windows, seed, device)
-    report.update({"model": str(model), "data": [str(p) for p in data], "task": meta["task"],
-                   "model_step": model_step, "plain_mlp_baseline": baseline_info,
-                   "plain_mlp_baseline_skipped": skipped})
+    report.update(
+        {
+            "model": str(model),
+            "data": [str(p) for p in data],
+            "task": meta["task"],
+            "model_step": model_step,
+            "plain_mlp_baseline": baseline_info,
+            "plain_mlp_baseline_skipped": skipped,
+        }
+    )
     if plot:
         plot_report(report, plot)
     return report
@@ -107,6 +150,7 @@ def plot_report(report: Mapping[str, Any], path: str | os.PathLike) -> None:
     """A PNG of every model's normalised MSE against the horizon step (needs matplotlib)."""
     try:
         import matplotlib
+
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
     except ImportError:

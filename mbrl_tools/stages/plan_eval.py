@@ -32,8 +32,14 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget  # noqa: F401 (re-exported)
 from mbrl_tools.planners import registry
-from mbrl_tools.planners.config import (FLOAT_PARAMETERS, INT_PARAMETERS, PARAMETERS, STR_PARAMETERS, PlannerConfig,
-                                        parameter_field)
+from mbrl_tools.planners.config import (
+    FLOAT_PARAMETERS,
+    INT_PARAMETERS,
+    PARAMETERS,
+    STR_PARAMETERS,
+    PlannerConfig,
+    parameter_field,
+)
 from mbrl_tools.planners.config import table_parameters
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.core.validation import MAX_EPISODES
@@ -41,16 +47,32 @@ from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 
 SWEEPABLE = ("model", "proposal") + PARAMETERS
 TABLE_PLANNERS = ("cem", "smc")  # the paper's Table 1; add others with --table-planners
-PLANNER_NAMES = registry.names()  # every registered planner (planners/registry.py), for the CLI's lists
-MODEL_PLANNERS = registry.names(uses_model=True)  # those that plan through a model: --table-planners, finetune
-BUDGET_PARAMETERS = ("samples", "horizon", "temperature")  # defaulted by the budget (`resolve_budget`)
+PLANNER_NAMES = (
+    registry.names()
+)  # every registered planner (planners/registry.py), for the CLI's lists
+MODEL_PLANNERS = registry.names(
+    uses_model=True
+)  # those that plan through a model: --table-planners, finetune
+BUDGET_PARAMETERS = (
+    "samples",
+    "horizon",
+    "temperature",
+)  # defaulted by the budget (`resolve_budget`)
 # (name, int, float or str, default, help, choices) of every other planner parameter: plan-eval's comma-list
 # sweep options, made from the registry (a planner's new parameter is on the command line by itself,
 # numbers first, then the text ones); the values are validated by the planner's config class alone
-SWEPT_PARAMETERS = tuple((name, kind, parameter_field(name).default, parameter_field(name).metadata["help"],
-                          parameter_field(name).metadata["choices"])
-                         for kinds, kind in ((INT_PARAMETERS, int), (FLOAT_PARAMETERS, float), (STR_PARAMETERS, str))
-                         for name in PARAMETERS if name in kinds and name not in BUDGET_PARAMETERS + ("planner",))
+SWEPT_PARAMETERS = tuple(
+    (
+        name,
+        kind,
+        parameter_field(name).default,
+        parameter_field(name).metadata["help"],
+        parameter_field(name).metadata["choices"],
+    )
+    for kinds, kind in ((INT_PARAMETERS, int), (FLOAT_PARAMETERS, float), (STR_PARAMETERS, str))
+    for name in PARAMETERS
+    if name in kinds and name not in BUDGET_PARAMETERS + ("planner",)
+)
 
 NO_AGENT = "n/a (no agent run in lineage)"
 
@@ -65,7 +87,9 @@ class Row:
 
 
 def _label(spec: PlannerSpec) -> str:
-    proposal = "Gaussian proposal" if spec.proposal.startswith("gaussian:") else "pre-trained proposal"
+    proposal = (
+        "Gaussian proposal" if spec.proposal.startswith("gaussian:") else "pre-trained proposal"
+    )
     if not spec.uses_model:
         return f"{proposal} alone"
     model = "ground truth" if spec.model == "ground-truth" else "learned model"
@@ -88,9 +112,15 @@ def sweep_rows(base: PlannerSpec, sweeps: dict[str, Sequence[Any]]) -> list[Row]
     return rows
 
 
-def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str | Sequence[str],
-               sweeps: dict[str, Sequence[Any]] | None = None, planners: Sequence[str] = TABLE_PLANNERS,
-               ground_truth_reward: str | None = None) -> list[Row]:
+def table_rows(
+    base: PlannerSpec,
+    model: str,
+    proposal: str,
+    gaussian: str | Sequence[str],
+    sweeps: dict[str, Sequence[Any]] | None = None,
+    planners: Sequence[str] = TABLE_PLANNERS,
+    ground_truth_reward: str | None = None,
+) -> list[Row]:
     """The paper's Table 1: {Gaussian, pre-trained} proposal x {alone, GT/learned x CEM/SMC}.
 
     `gaussian`: one or several `gaussian:STD` proposals (their rows share a label, so the
@@ -101,15 +131,21 @@ def table_rows(base: PlannerSpec, model: str, proposal: str, gaussian: str | Seq
         raise MbrlError("--table needs a learned --model CKPT and a pre-trained --proposal CKPT")
     for planner in planners:
         if planner not in MODEL_PLANNERS:
-            raise MbrlError(f"--table-planners: {planner!r} is not one of {', '.join(MODEL_PLANNERS)}")
+            raise MbrlError(
+                f"--table-planners: {planner!r} is not one of {', '.join(MODEL_PLANNERS)}"
+            )
     sweeps = {k: v for k, v in (sweeps or {}).items() if k not in ("planner", "model", "proposal")}
     gaussians = [gaussian] if isinstance(gaussian, str) else list(gaussian)
     rows: list[Row] = []
     for props in (gaussians, [proposal]):
-        rows += sweep_rows(base.with_(planner="none"), {"proposal": props, **sweeps})  # (its own parameters only)
+        rows += sweep_rows(
+            base.with_(planner="none"), {"proposal": props, **sweeps}
+        )  # (its own parameters only)
         for mdl in ("ground-truth", model):
             for planner in planners:
-                rows += sweep_rows(base.with_(planner=planner, model=mdl), {"proposal": props, **sweeps})
+                rows += sweep_rows(
+                    base.with_(planner=planner, model=mdl), {"proposal": props, **sweeps}
+                )
     return with_ground_truth_reward(rows, ground_truth_reward)
 
 
@@ -136,8 +172,11 @@ def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
                 runs.append(run)
     agents = []
     for run in runs:
-        evals = [r for r in _read_jsonl(run / "metrics.jsonl") if r.get("kind") == "eval"
-                 and isinstance(r.get("return_mean"), (int, float))]
+        evals = [
+            r
+            for r in _read_jsonl(run / "metrics.jsonl")
+            if r.get("kind") == "eval" and isinstance(r.get("return_mean"), (int, float))
+        ]
         if not evals:
             continue
         last = evals[-1]
@@ -145,9 +184,15 @@ def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
             episode_steps = json.loads((run / "run.json").read_text())["task_spec"]["episode_steps"]
         except (OSError, ValueError, KeyError, TypeError):
             episode_steps = None
-        agents.append({"run": str(run), "env_steps": last.get("env_steps"), "episode_steps": episode_steps,
-                       "episodes": len(last.get("returns") or []),
-                       "return": {"mean": float(last["return_mean"]), "stderr": last.get("return_stderr")}})
+        agents.append(
+            {
+                "run": str(run),
+                "env_steps": last.get("env_steps"),
+                "episode_steps": episode_steps,
+                "episodes": len(last.get("returns") or []),
+                "return": {"mean": float(last["return_mean"]), "stderr": last.get("return_stderr")},
+            }
+        )
     return {"agents": agents, "text": None if agents else NO_AGENT}
 
 
@@ -195,11 +240,20 @@ def _stats(values: list[float]) -> dict[str, float | None]:
     return {"mean": mean, "stderr": stderr}
 
 
-def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 0, workers: int | None = 1,
-             task_config: dict[str, Any] | None = None,
-             on_episode: Callable[[int, Episode], None] | None = None,
-             budget: dict[str, Any] | None = None, lineage: Sequence[str] | None = None,
-             ray: str | None = None, actor_cpus: float | None = None) -> dict[str, Any]:
+def evaluate(
+    task_name: str,
+    rows: Sequence[Row],
+    episodes: int,
+    *,
+    seed: int = 0,
+    workers: int | None = 1,
+    task_config: dict[str, Any] | None = None,
+    on_episode: Callable[[int, Episode], None] | None = None,
+    budget: dict[str, Any] | None = None,
+    lineage: Sequence[str] | None = None,
+    ray: str | None = None,
+    actor_cpus: float | None = None,
+) -> dict[str, Any]:
     """Run `episodes` episodes of every row; returns the results document (JSON-able).
 
     `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
@@ -215,13 +269,23 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     for row in rows:  # fail before any work on a checkpoint that does not fit
         if not row.spec.uses_model or row.spec.model != "ground-truth":
             validate_policy_spec(str(row.spec), task)
-    jobs = [EpisodeJob(task_name, task_config, str(row.spec), seed, i) for row in rows for i in range(episodes)]
+    jobs = [
+        EpisodeJob(task_name, task_config, str(row.spec), seed, i)
+        for row in rows
+        for i in range(episodes)
+    ]
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
     for job, episode in backend.map(run_episode, jobs):
         r = row_of[job.policy_spec]
-        record = {"episode": episode.index, "seed": episode.seed, "return": episode.episode_return,
-                  "length": episode.length, "terminated": episode.terminated, **episode.info}
+        record = {
+            "episode": episode.index,
+            "seed": episode.seed,
+            "return": episode.episode_return,
+            "length": episode.length,
+            "terminated": episode.terminated,
+            **episode.info,
+        }
         per_row[r].append(record)
         if on_episode is not None:
             on_episode(r, episode)
@@ -233,7 +297,9 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
             "episodes": len(records),
             "return": _stats([rec["return"] for rec in records]),
             "length": _stats([rec["length"] for rec in records]),
-            "planning_ms_per_action": _stats([rec.get("planning_ms_per_action", 0.0) for rec in records]),
+            "planning_ms_per_action": _stats(
+                [rec.get("planning_ms_per_action", 0.0) for rec in records]
+            ),
             "nonfinite_particles": int(sum(rec.get("nonfinite_particles", 0) for rec in records)),
             "planner_fallbacks": int(sum(rec.get("planner_fallbacks", 0) for rec in records)),
             "per_episode": records,
@@ -249,8 +315,15 @@ def evaluate(task_name: str, rows: Sequence[Row], episodes: int, *, seed: int = 
     for i, res in enumerate(results):
         res["best_of_label"] = best[res["label"]] == i
     overall = max(range(len(results)), key=lambda i: results[i]["return"]["mean"])
-    doc = {"task": task_name, "task_spec": task.spec.to_json(), "episodes_per_row": episodes,
-           "episode_steps": task.spec.episode_steps, "seed": seed, "rows": results, "best_row": overall}
+    doc = {
+        "task": task_name,
+        "task_spec": task.spec.to_json(),
+        "episodes_per_row": episodes,
+        "episode_steps": task.spec.episode_steps,
+        "seed": seed,
+        "rows": results,
+        "best_row": overall,
+    }
     if budget is not None:
         doc["budget"] = dict(budget)
     if lineage is not None:
@@ -287,7 +360,11 @@ def _near_optimal_lines(near: dict[str, Any], cells: int) -> list[str]:
     for agent in near["agents"]:
         where = f"agent {agent['run']}, last evaluation at {agent['env_steps']} env steps"
         length = f"{agent['episode_steps']}" if agent.get("episode_steps") else "-"
-        lines.append("| near-optimal | " + " | ".join([where, _pm(agent["return"]), length] + blanks[1:]) + " |")
+        lines.append(
+            "| near-optimal | "
+            + " | ".join([where, _pm(agent["return"]), length] + blanks[1:])
+            + " |"
+        )
     return lines
 
 
@@ -295,10 +372,17 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
     """The results as a Markdown table: mean ± standard error over episodes."""
     rows = [r for r in results["rows"] if r["best_of_label"]] if best_only else results["rows"]
     gttp = any("targets_reached" in r for r in rows)
-    header = ["row", "parameters", "return", "episode length"] + (["targets reached"] if gttp else []) + ["ms / action"]
+    header = (
+        ["row", "parameters", "return", "episode length"]
+        + (["targets reached"] if gttp else [])
+        + ["ms / action"]
+    )
     steps = results.get("episode_steps")
-    title = (f"**{results['task']}**: mean ± standard error over {results['episodes_per_row']} episodes per row"
-             + (f" of at most {steps} steps" if steps else "") + (" (best parameters per row)" if best_only else ""))
+    title = (
+        f"**{results['task']}**: mean ± standard error over {results['episodes_per_row']} episodes per row"
+        + (f" of at most {steps} steps" if steps else "")
+        + (" (best parameters per row)" if best_only else "")
+    )
     if results.get("budget"):
         title += f"; budget {describe_budget(results['budget'])}"
     lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -313,18 +397,26 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
             cells.append(_pm(r.get("targets_reached", {"mean": None, "stderr": None}), 2))
         cells.append(_pm(r["planning_ms_per_action"], 1))
         lines.append("| " + " | ".join(cells) + " |")
-    notes = [f"- {r['label']} ({_params(r)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
-             f"fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)"
-             for r in rows if r.get("nonfinite_particles") or r.get("planner_fallbacks")]
+    notes = [
+        f"- {r['label']} ({_params(r)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
+        f"fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)"
+        for r in rows
+        if r.get("nonfinite_particles") or r.get("planner_fallbacks")
+    ]
     if notes:
-        lines += ["", "**Warning**: non-finite predictions (the model diverged); these returns are not the "
-                  "planner's:"] + notes
+        lines += [
+            "",
+            "**Warning**: non-finite predictions (the model diverged); these returns are not the "
+            "planner's:",
+        ] + notes
     return "\n".join(lines) + "\n"
 
 
 # -- the stage as the CLI calls it ----------------------------------------------------------
 
-PLANNER_DEFAULTS = PlannerConfig()  # the one default of every planner parameter (the CLI's option defaults)
+PLANNER_DEFAULTS = (
+    PlannerConfig()
+)  # the one default of every planner parameter (the CLI's option defaults)
 
 
 @dataclass(frozen=True)
@@ -349,10 +441,25 @@ def proposal_list(text: str) -> list[str]:
     return out
 
 
-def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str, proposal: str,
-              planners: list[str] | None, table_planners: list[str] | None, gaussian_std: list[float] | None,
-              sweeps: dict[str, list | None], reward: str, ground_truth_reward: str | None, precision: str,
-              compile: bool, device: str, outputs: Sequence[Path]) -> PlanEvalPlan:
+def plan_rows(
+    task: str,
+    *,
+    table: bool,
+    episodes: int,
+    budget: str,
+    model: str,
+    proposal: str,
+    planners: list[str] | None,
+    table_planners: list[str] | None,
+    gaussian_std: list[float] | None,
+    sweeps: dict[str, list | None],
+    reward: str,
+    ground_truth_reward: str | None,
+    precision: str,
+    compile: bool,
+    device: str,
+    outputs: Sequence[Path],
+) -> PlanEvalPlan:
     """The rows of a plan-eval, every check made before any episode: the budget resolved
     (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`; `sweeps`:
     lists of values by planner parameter, None for the budget's or the parameter's default), the
@@ -361,7 +468,9 @@ def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str,
     one line naming it."""
     from mbrl_tools.core.outputs import check_not_inputs
 
-    for std in gaussian_std or []:  # (outside --table the stds are unused, and still refused when bad)
+    for std in (
+        gaussian_std or []
+    ):  # (outside --table the stds are unused, and still refused when bad)
         try:
             gaussian_proposal_std(f"gaussian:{std}")
         except MbrlError as exc:
@@ -370,10 +479,21 @@ def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str,
     for name, _, default, _, _ in SWEPT_PARAMETERS:
         if sweeps.get(name) is None:
             sweeps[name] = [default]
-    resolved = resolve_budget(budget, task, table, samples=sweeps.pop("samples"), horizon=sweeps.pop("horizon"),
-                              temperature=sweeps.pop("temperature"), gaussian_std=gaussian_std)
-    sweeps = {"samples": resolved["samples"], "horizon": resolved["horizon"],
-              "temperature": resolved["temperature"], **sweeps}
+    resolved = resolve_budget(
+        budget,
+        task,
+        table,
+        samples=sweeps.pop("samples"),
+        horizon=sweeps.pop("horizon"),
+        temperature=sweeps.pop("temperature"),
+        gaussian_std=gaussian_std,
+    )
+    sweeps = {
+        "samples": resolved["samples"],
+        "horizon": resolved["horizon"],
+        "temperature": resolved["temperature"],
+        **sweeps,
+    }
     base = PlannerSpec(reward=reward, precision=precision, compile=int(compile), device=device)
     if ground_truth_reward is not None:
         try:
@@ -382,8 +502,15 @@ def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str,
             raise MbrlError(f"--ground-truth-reward: {exc}") from None
     lineage = None
     if table:
-        rows = table_rows(base, model, proposal, [f"gaussian:{std}" for std in resolved["gaussian_std"]], sweeps,
-                          planners=table_planners, ground_truth_reward=ground_truth_reward)
+        rows = table_rows(
+            base,
+            model,
+            proposal,
+            [f"gaussian:{std}" for std in resolved["gaussian_std"]],
+            sweeps,
+            planners=table_planners,
+            ground_truth_reward=ground_truth_reward,
+        )
         lineage = [model, proposal]
     else:
         models = [m.strip() for m in model.split(",") if m.strip()]
@@ -392,10 +519,14 @@ def plan_rows(task: str, *, table: bool, episodes: int, budget: str, model: str,
         sweeps.update(planner=planners, model=models, proposal=proposal_list(proposal))
         rows = with_ground_truth_reward(sweep_rows(base, sweeps), ground_truth_reward)
     if len(rows) * episodes > MAX_EPISODES:
-        raise MbrlError(f"--episodes {episodes} x {len(rows)} rows = {len(rows) * episodes:,} episodes: at most "
-                        f"{MAX_EPISODES:,} in one plan-eval")
-    check_not_inputs({"--out": list(outputs)}, {"--model": [r.spec.model for r in rows],
-                                                "--proposal": [r.spec.proposal for r in rows]})
+        raise MbrlError(
+            f"--episodes {episodes} x {len(rows)} rows = {len(rows) * episodes:,} episodes: at most "
+            f"{MAX_EPISODES:,} in one plan-eval"
+        )
+    check_not_inputs(
+        {"--out": list(outputs)},
+        {"--model": [r.spec.model for r in rows], "--proposal": [r.spec.proposal for r in rows]},
+    )
     return PlanEvalPlan(rows, resolved, lineage, device)
 
 
@@ -406,15 +537,31 @@ def results_parents(rows: Sequence[Row]) -> list[dict[str, Any]]:
     parents, seen = [], set()
     for row in rows:
         for kind, text in (("dynamics-model", row.spec.model), ("proposal", row.spec.proposal)):
-            if text not in seen and text != "ground-truth" and not text.startswith("gaussian:") and Path(text).is_file():
+            if (
+                text not in seen
+                and text != "ground-truth"
+                and not text.startswith("gaussian:")
+                and Path(text).is_file()
+            ):
                 seen.add(text)
                 parents.append(parent_record(text, kind))
     return parents
 
 
-def run_plan_eval(task: str, plan: PlanEvalPlan, episodes: int, *, seed: int, workers: int | None, ray: str | None,
-                  actor_cpus: float | None, task_config: dict[str, Any], json_path: Path, md_path: Path,
-                  on_episode: Callable[[int, Episode], None] | None = None) -> tuple[dict[str, Any], str, str]:
+def run_plan_eval(
+    task: str,
+    plan: PlanEvalPlan,
+    episodes: int,
+    *,
+    seed: int,
+    workers: int | None,
+    ray: str | None,
+    actor_cpus: float | None,
+    task_config: dict[str, Any],
+    json_path: Path,
+    md_path: Path,
+    on_episode: Callable[[int, Episode], None] | None = None,
+) -> tuple[dict[str, Any], str, str]:
     """Evaluate the plan's rows and write results.json and results.md (atomically); returns
     (results, their JSON text, their Markdown)."""
     import time
@@ -423,11 +570,27 @@ def run_plan_eval(task: str, plan: PlanEvalPlan, episodes: int, *, seed: int, wo
     from mbrl_tools.core.outputs import atomic_write_text, dumps_json
 
     start = time.perf_counter()
-    results = evaluate(task, plan.rows, episodes, seed=seed, workers=workers, ray=ray, actor_cpus=actor_cpus,
-                       task_config=task_config, on_episode=on_episode, budget=plan.budget, lineage=plan.lineage)
-    results["metadata"] = make_metadata("plan-eval results", task, results["task_spec"],
-                                        parents=results_parents(plan.rows), seeds={"base_seed": seed},
-                                        seconds=round(time.perf_counter() - start, 1))
+    results = evaluate(
+        task,
+        plan.rows,
+        episodes,
+        seed=seed,
+        workers=workers,
+        ray=ray,
+        actor_cpus=actor_cpus,
+        task_config=task_config,
+        on_episode=on_episode,
+        budget=plan.budget,
+        lineage=plan.lineage,
+    )
+    results["metadata"] = make_metadata(
+        "plan-eval results",
+        task,
+        results["task_spec"],
+        parents=results_parents(plan.rows),
+        seeds={"base_seed": seed},
+        seconds=round(time.perf_counter() - start, 1),
+    )
     text = dumps_json(results)
     atomic_write_text(json_path, text)
     markdown = to_markdown(results)

@@ -49,6 +49,7 @@ ACTOR_STYLE, POLICY_STYLE = "-", "--"
 
 # -- inputs ------------------------------------------------------------------------------
 
+
 @dataclass
 class Run:
     """One finetune/transfer run directory: its run.json and its metrics.jsonl curves."""
@@ -58,8 +59,12 @@ class Run:
     actor: np.ndarray  # [n, 2] env_steps, episode return (behaviour episodes)
     policy: np.ndarray  # [m, 2] env_steps, evaluated return of the policy mean
     nonfinite: int = 0  # records whose return was null/NaN (left out, counted)
-    spread: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # [k, 3] env_steps, std mean, std min
-    targets: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)))  # [n, 2] env_steps, GTTP targets reached
+    spread: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 3))
+    )  # [k, 3] env_steps, std mean, std min
+    targets: np.ndarray = field(
+        default_factory=lambda: np.zeros((0, 2))
+    )  # [n, 2] env_steps, GTTP targets reached
 
     @property
     def task(self) -> str:
@@ -70,7 +75,11 @@ class Run:
         """The run's variant; a transfer run's also names its mode and proposal transfer (one colour each)."""
         variant = str(self.meta.get("variant", "?"))
         config = self.meta.get("config")
-        if isinstance(config, dict) and variant.startswith("mpc") and isinstance(config.get("value_bootstrap"), bool):
+        if (
+            isinstance(config, dict)
+            and variant.startswith("mpc")
+            and isinstance(config.get("value_bootstrap"), bool)
+        ):
             if config["value_bootstrap"] != default_value_bootstrap(str(self.meta.get("task", ""))):
                 # the planner's value bootstrap differs from the task's default (--[no-]value-bootstrap)
                 variant += " +value" if config["value_bootstrap"] else " no-value"
@@ -112,19 +121,30 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             if kind == "episode":
                 point = (_number(record["env_steps"]), _number(record["return"]))
                 target = actor
-                if record.get("targets_reached") is not None and (max_env_steps is None or point[0] <= max_env_steps):
+                if record.get("targets_reached") is not None and (
+                    max_env_steps is None or point[0] <= max_env_steps
+                ):
                     reached.append((point[0], _number(record["targets_reached"])))
             elif kind == "eval":
                 point = (_number(record["env_steps"]), _number(record["return_mean"]))
                 target = policy
-                if record.get("policy_std_mean") is not None and (max_env_steps is None or point[0] <= max_env_steps):
-                    spread.append((point[0], _number(record["policy_std_mean"]),
-                                   _number(record.get("policy_std_min"))))
+                if record.get("policy_std_mean") is not None and (
+                    max_env_steps is None or point[0] <= max_env_steps
+                ):
+                    spread.append(
+                        (
+                            point[0],
+                            _number(record["policy_std_mean"]),
+                            _number(record.get("policy_std_min")),
+                        )
+                    )
             else:
                 continue
         except (KeyError, TypeError, ValueError) as exc:
-            raise MbrlError(f"{metrics}: {kind} record at env step {record.get('env_steps')} without a numeric "
-                            f"{exc}") from None
+            raise MbrlError(
+                f"{metrics}: {kind} record at env step {record.get('env_steps')} without a numeric "
+                f"{exc}"
+            ) from None
         if max_env_steps is not None and point[0] > max_env_steps:
             continue
         if all(math.isfinite(v) for v in point):
@@ -133,7 +153,9 @@ def load_run(path: str | Path, max_env_steps: int | None = None) -> Run:
             nonfinite += 1
     as_array = lambda pts: np.asarray(sorted(pts), dtype=np.float64).reshape(-1, 2)  # noqa: E731
     spread_array = np.asarray(sorted(spread), dtype=np.float64).reshape(-1, 3)
-    return Run(path, meta, as_array(actor), as_array(policy), nonfinite, spread_array, as_array(reached))
+    return Run(
+        path, meta, as_array(actor), as_array(policy), nonfinite, spread_array, as_array(reached)
+    )
 
 
 def input_kind(path: str | Path) -> str:
@@ -144,7 +166,9 @@ def input_kind(path: str | Path) -> str:
             return "run"
         if (path / "results.json").is_file():
             return "plan-eval"
-        raise MbrlError(f"{path}: neither a run directory (metrics.jsonl) nor a plan-eval directory (results.json)")
+        raise MbrlError(
+            f"{path}: neither a run directory (metrics.jsonl) nor a plan-eval directory (results.json)"
+        )
     doc = _read_json(path)
     if isinstance(doc, dict) and "rows" in doc and "best_row" in doc:
         return "plan-eval"
@@ -172,6 +196,7 @@ def _json_path(path: str | Path) -> Path:
 
 # -- figure helpers ----------------------------------------------------------------------
 
+
 def _pyplot():
     matplotlib = require("matplotlib", "plot", "mbrl plot")
     matplotlib.use("Agg")
@@ -184,8 +209,13 @@ def _panels(n: int, width: float = PANEL_WIDTH, height: float = PANEL_HEIGHT):
     plt = _pyplot()
     cols = min(n, MAX_COLUMNS)
     rows = math.ceil(n / cols)
-    fig, axes = plt.subplots(rows, cols, figsize=(width * cols, height * rows + 0.6), squeeze=False,
-                             facecolor=FIGURE_BACKGROUND)
+    fig, axes = plt.subplots(
+        rows,
+        cols,
+        figsize=(width * cols, height * rows + 0.6),
+        squeeze=False,
+        facecolor=FIGURE_BACKGROUND,
+    )
     flat = list(axes.ravel())
     for ax in flat[n:]:
         fig.delaxes(ax)
@@ -201,12 +231,15 @@ def output_paths(out: str | Path) -> list[Path]:
     if out.suffix.lower() in (".png", ".svg"):
         return [out]
     if out.suffix:
-        raise MbrlError(f"--out {out}: plots are written as .png or .svg (or give no suffix for both)")
+        raise MbrlError(
+            f"--out {out}: plots are written as .png or .svg (or give no suffix for both)"
+        )
     return [out.with_suffix(".png"), out.with_suffix(".svg")]
 
 
-def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str, Any],
-                bottom: float = 0.0) -> list[Path]:
+def save_figure(
+    fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str, Any], bottom: float = 0.0
+) -> list[Path]:
     """Write the figure to each path (PNG 120 dpi / SVG) with its sidecar; returns the paths.
     `bottom`: the figure fraction kept free below the panels (a legend under them)."""
     plt = _pyplot()
@@ -215,21 +248,45 @@ def save_figure(fig: Any, paths: Sequence[Path], panels: int, metadata: dict[str
     for path in paths:
         with atomic_output(path) as tmp:  # whole or not at all; a full disk: one line
             if path.suffix.lower() == ".png":
-                info = {"Title": metadata.get("title", ""), "Software": "mbrl-tools",
-                        "mbrl:panels": str(panels), "mbrl:metadata": text}
-                fig.savefig(tmp, format="png", dpi=120, metadata=info, facecolor=fig.get_facecolor())
+                info = {
+                    "Title": metadata.get("title", ""),
+                    "Software": "mbrl-tools",
+                    "mbrl:panels": str(panels),
+                    "mbrl:metadata": text,
+                }
+                fig.savefig(
+                    tmp, format="png", dpi=120, metadata=info, facecolor=fig.get_facecolor()
+                )
             else:
-                fig.savefig(tmp, format="svg", metadata={"Title": metadata.get("title", ""), "Description": text},
-                            facecolor=fig.get_facecolor())
+                fig.savefig(
+                    tmp,
+                    format="svg",
+                    metadata={"Title": metadata.get("title", ""), "Description": text},
+                    facecolor=fig.get_facecolor(),
+                )
         write_sidecar(path, dict(metadata, file=str(path)))
     plt.close(fig)
     return list(paths)
 
 
-def _metadata(plot: str, tasks: Sequence[str], parents: list[dict[str, Any]], panels: int,
-              title: str, **extra: Any) -> dict[str, Any]:
-    return make_metadata("plot", ",".join(sorted(set(tasks))), {}, parents=parents, plot=plot,
-                         panels=panels, title=title, **extra)
+def _metadata(
+    plot: str,
+    tasks: Sequence[str],
+    parents: list[dict[str, Any]],
+    panels: int,
+    title: str,
+    **extra: Any,
+) -> dict[str, Any]:
+    return make_metadata(
+        "plot",
+        ",".join(sorted(set(tasks))),
+        {},
+        parents=parents,
+        plot=plot,
+        panels=panels,
+        title=title,
+        **extra,
+    )
 
 
 # -- learning curves ---------------------------------------------------------------------
@@ -252,8 +309,14 @@ def _legend(fig: Any, ax: Any, handles: list[Any], inside: bool, max_columns: in
     lines = math.ceil(len(handles) / columns)
     needed = LEGEND_ROW_HEIGHT * lines + 0.25
     fig.set_size_inches(width, height + needed)
-    fig.legend(handles=handles, fontsize=8, loc="lower center", ncol=columns, frameon=False,
-               bbox_to_anchor=(0.5, 0.0))
+    fig.legend(
+        handles=handles,
+        fontsize=8,
+        loc="lower center",
+        ncol=columns,
+        frameon=False,
+        bbox_to_anchor=(0.5, 0.0),
+    )
     return needed / (height + needed)
 
 
@@ -267,7 +330,9 @@ def smooth(y: np.ndarray, window: int) -> np.ndarray:
     return (c[idx] - c[lo]) / (idx - lo)
 
 
-def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+def seed_band(
+    curves: Sequence[np.ndarray], points: int = 100
+) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
     """Mean and standard error over seeds of [n, 2] curves, on the common env-step range.
 
     Each curve is linearly interpolated onto `points` env steps spanning the range that
@@ -289,7 +354,9 @@ def seed_band(curves: Sequence[np.ndarray], points: int = 100) -> tuple[np.ndarr
     return grid, values.mean(0), values.std(0, ddof=1) / math.sqrt(len(curves))
 
 
-def _std_panel(ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str], colours: dict[str, Any]) -> None:
+def _std_panel(
+    ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str], colours: dict[str, Any]
+) -> None:
     """The policy's std over env steps (mean over seeds of the batch mean; dotted: of the batch minimum)."""
     for variant in variants:
         group = [r for r in runs if r.variant == variant and len(r.spread) > 0]
@@ -297,16 +364,25 @@ def _std_panel(ax: Any, task: str, runs: Sequence[Run], variants: Sequence[str],
             band = seed_band([r.spread[:, [0, column]] for r in group])
             if band is not None:
                 x, mean, _ = band
-                ax.plot(x, mean, style, color=colours[variant], linewidth=1.8 if column == 1 else 1.2)
+                ax.plot(
+                    x, mean, style, color=colours[variant], linewidth=1.8 if column == 1 else 1.2
+                )
     ax.set_title(f"{task}: policy std (solid: mean, dotted: min)")
     ax.set_xlabel("environment steps")
     ax.set_ylabel("std at the last learner batch")
     ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
 
 
-def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
-                    title: str | None = None, split_policy: bool = False,
-                    max_env_steps: int | None = None, labels: dict[str, str] | None = None) -> dict[str, Any]:
+def learning_curves(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    smooth_episodes: int = 10,
+    title: str | None = None,
+    split_policy: bool = False,
+    max_env_steps: int | None = None,
+    labels: dict[str, str] | None = None,
+) -> dict[str, Any]:
     """Plot runs grouped by task (panels) and variant (colours); returns a summary.
 
     `split_policy`: two panels per task, the actor's curves and the amortized policy's
@@ -321,12 +397,18 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
     curves_of = ("actor", "policy") if split_policy else (None,)
     panels = [(task, which) for task in tasks for which in curves_of]
     # the policy's std beside the returns, where the runs' evaluations record it
-    panels += [(task, "std") for task in tasks if any(len(r.spread) for r in runs if r.task == task)]
+    panels += [
+        (task, "std") for task in tasks if any(len(r.spread) for r in runs if r.task == task)
+    ]
     fig, axes = _panels(len(panels))
     plt = _pyplot()
     colours = {v: plt.get_cmap("tab10")(i % 10) for i, v in enumerate(variants)}
-    summary: dict[str, Any] = {"tasks": tasks, "variants": variants, "groups": [],
-                               "nonfinite_records": sum(r.nonfinite for r in runs)}
+    summary: dict[str, Any] = {
+        "tasks": tasks,
+        "variants": variants,
+        "groups": [],
+        "nonfinite_records": sum(r.nonfinite for r in runs),
+    }
     tails = False
     for ax, (task, which) in zip(axes, panels):
         if which == "std":
@@ -336,8 +418,14 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
             group = [r for r in runs if r.task == task and r.variant == variant]
             if not group:
                 continue
-            actor = [np.column_stack([r.actor[:, 0], smooth(r.actor[:, 1], smooth_episodes)]) for r in group]
-            for name, curves, style in (("actor", actor, ACTOR_STYLE), ("policy", [r.policy for r in group], POLICY_STYLE)):
+            actor = [
+                np.column_stack([r.actor[:, 0], smooth(r.actor[:, 1], smooth_episodes)])
+                for r in group
+            ]
+            for name, curves, style in (
+                ("actor", actor, ACTOR_STYLE),
+                ("policy", [r.policy for r in group], POLICY_STYLE),
+            ):
                 if which is not None and name != which:
                     continue
                 band = seed_band(curves)
@@ -346,45 +434,97 @@ def learning_curves(run_dirs: Sequence[str | Path], out: str | Path, *, smooth_e
                 x, mean, err = band
                 ax.plot(x, mean, style, color=colours[variant], linewidth=1.8)
                 if len(group) > 1:
-                    ax.fill_between(x, mean - err, mean + err, color=colours[variant], alpha=0.2, linewidth=0)
+                    ax.fill_between(
+                        x, mean - err, mean + err, color=colours[variant], alpha=0.2, linewidth=0
+                    )
                     for c in curves:  # a seed that ran past the common range: its own curve, thin
                         tail = c[c[:, 0] >= x[-1]] if len(c) else c
                         if len(tail) > 1:
-                            ax.plot(tail[:, 0], tail[:, 1], style, color=colours[variant], linewidth=0.8, alpha=0.6)
+                            ax.plot(
+                                tail[:, 0],
+                                tail[:, 1],
+                                style,
+                                color=colours[variant],
+                                linewidth=0.8,
+                                alpha=0.6,
+                            )
                             tails = True
             if which != "policy":
                 ends = [float(r.actor[-1, 0]) for r in group if len(r.actor)]
-                summary["groups"].append({"task": task, "variant": variant, "seeds": [r.seed for r in group],
-                                          "runs": [str(r.path) for r in group],
-                                          "mean_to_env_steps": min(ends) if ends else None,
-                                          "longest_env_steps": max(ends) if ends else None})
-        ax.set_title({None: task, "actor": f"{task}: actor", "policy": f"{task}: amortized policy"}[which])
+                summary["groups"].append(
+                    {
+                        "task": task,
+                        "variant": variant,
+                        "seeds": [r.seed for r in group],
+                        "runs": [str(r.path) for r in group],
+                        "mean_to_env_steps": min(ends) if ends else None,
+                        "longest_env_steps": max(ends) if ends else None,
+                    }
+                )
+        ax.set_title(
+            {None: task, "actor": f"{task}: actor", "policy": f"{task}: amortized policy"}[which]
+        )
         ax.set_xlabel("environment steps")
         ax.set_ylabel("episode return")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     seeds = {len(g["seeds"]) for g in summary["groups"]}
-    handles = [plt.Line2D([], [], color=colours[v], linewidth=3, label=(labels or {}).get(v, v)) for v in variants]
-    handles += [plt.Line2D([], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"),
-                plt.Line2D([], [], color="black", linestyle=POLICY_STYLE, label="amortized policy (mean, no planning)")]
+    handles = [
+        plt.Line2D([], [], color=colours[v], linewidth=3, label=(labels or {}).get(v, v))
+        for v in variants
+    ]
+    handles += [
+        plt.Line2D(
+            [], [], color="black", linestyle=ACTOR_STYLE, label="actor (behaviour episodes)"
+        ),
+        plt.Line2D(
+            [],
+            [],
+            color="black",
+            linestyle=POLICY_STYLE,
+            label="amortized policy (mean, no planning)",
+        ),
+    ]
     if tails:
-        handles.append(plt.Line2D([], [], color="black", linewidth=0.8, alpha=0.6,
-                                  label="thin: one seed beyond the range all seeds reached"))
+        handles.append(
+            plt.Line2D(
+                [],
+                [],
+                color="black",
+                linewidth=0.8,
+                alpha=0.6,
+                label="thin: one seed beyond the range all seeds reached",
+            )
+        )
     bottom = _legend(fig, axes[0], handles, inside=len(variants) <= LEGEND_INSIDE_MAX_VARIANTS)
     n_text = f"{min(seeds)}–{max(seeds)}" if len(seeds) > 1 else str(seeds.pop())
     title = title or f"Learning curves: mean ± standard error over {n_text} seed(s)"
     fig.suptitle(title)
     parents = []
     for r in runs:
-        parents += [parent_record(r.path / "run.json", "run"), parent_record(r.path / "metrics.jsonl", "metrics")]
-    metadata = _metadata("learning-curves", tasks, parents, len(panels), title, smooth_episodes=smooth_episodes,
-                         groups=summary["groups"], nonfinite_records=summary["nonfinite_records"],
-                         split_policy=split_policy)
-    summary["files"] = [str(p) for p in save_figure(fig, output_paths(out), len(panels), metadata, bottom)]
+        parents += [
+            parent_record(r.path / "run.json", "run"),
+            parent_record(r.path / "metrics.jsonl", "metrics"),
+        ]
+    metadata = _metadata(
+        "learning-curves",
+        tasks,
+        parents,
+        len(panels),
+        title,
+        smooth_episodes=smooth_episodes,
+        groups=summary["groups"],
+        nonfinite_records=summary["nonfinite_records"],
+        split_policy=split_policy,
+    )
+    summary["files"] = [
+        str(p) for p in save_figure(fig, output_paths(out), len(panels), metadata, bottom)
+    ]
     summary["panels"] = len(panels)
     return summary
 
 
 # -- plan-eval bar chart -----------------------------------------------------------------
+
 
 def _row_label(row: dict[str, Any], params: bool) -> str:
     """The row's label, with `params` its S, H and the temperature its planner's registry entry
@@ -392,10 +532,16 @@ def _row_label(row: dict[str, Any], params: bool) -> str:
     name = row.get("planner")
     if not params or name in registry.names(uses_model=False):  # the proposal alone
         return row["label"]
-    temperature = registry.entry(name).temperature if name in registry.names() else None  # (older files' planners)
+    temperature = (
+        registry.entry(name).temperature if name in registry.names() else None
+    )  # (older files' planners)
     keys = ("samples", "horizon") + ((temperature,) if temperature else ())
-    return row["label"] + " (" + " ".join(f"{parameter_field(k).metadata['symbol']}={row[k]:g}"
-                                          for k in keys if k in row) + ")"
+    return (
+        row["label"]
+        + " ("
+        + " ".join(f"{parameter_field(k).metadata['symbol']}={row[k]:g}" for k in keys if k in row)
+        + ")"
+    )
 
 
 GAUSSIAN_COLOUR, PRETRAINED_COLOUR, NEAR_OPTIMAL_COLOUR = "tab:orange", "tab:blue", "tab:green"
@@ -417,21 +563,39 @@ def _bars(doc: dict[str, Any]) -> list[dict[str, Any]]:
     near = doc.get("near_optimal")
     if isinstance(near, dict):
         for agent in near.get("agents") or []:
-            bars.append({"label": near_optimal_label(agent, doc.get("episode_steps")), "return": agent["return"],
-                         "colour": NEAR_OPTIMAL_COLOUR})
+            bars.append(
+                {
+                    "label": near_optimal_label(agent, doc.get("episode_steps")),
+                    "return": agent["return"],
+                    "colour": NEAR_OPTIMAL_COLOUR,
+                }
+            )
         if not near.get("agents"):
-            bars.append({"label": "near-optimal", "return": {"mean": None}, "colour": NEAR_OPTIMAL_COLOUR,
-                         "missing": str(near.get("text") or "n/a")})
+            bars.append(
+                {
+                    "label": "near-optimal",
+                    "return": {"mean": None},
+                    "colour": NEAR_OPTIMAL_COLOUR,
+                    "missing": str(near.get("text") or "n/a"),
+                }
+            )
     rows = doc["rows"]
     sweep = len({r["label"] for r in rows}) < len(rows)
     for r in rows:
         gaussian = str(r.get("proposal", "")).startswith("gaussian:")
-        bars.append({"label": _row_label(r, sweep), "return": r["return"],
-                     "colour": GAUSSIAN_COLOUR if gaussian else PRETRAINED_COLOUR})
+        bars.append(
+            {
+                "label": _row_label(r, sweep),
+                "return": r["return"],
+                "colour": GAUSSIAN_COLOUR if gaussian else PRETRAINED_COLOUR,
+            }
+        )
     return bars
 
 
-def results_bars(results_files: Sequence[str | Path], out: str | Path, *, title: str | None = None) -> dict[str, Any]:
+def results_bars(
+    results_files: Sequence[str | Path], out: str | Path, *, title: str | None = None
+) -> dict[str, Any]:
     """Table 1 of each plan-eval results file as bars with standard-error bars."""
     if not results_files:
         raise MbrlError("no results files to plot")
@@ -445,39 +609,73 @@ def results_bars(results_files: Sequence[str | Path], out: str | Path, *, title:
         errs = np.array([_number(b["return"].get("stderr")) for b in bars])
         errs = np.where(np.isfinite(errs), errs, 0.0)
         y = np.arange(len(bars))[::-1]
-        ax.barh(y, np.nan_to_num(means), xerr=errs, color=[b["colour"] for b in bars], capsize=3, alpha=0.85)
+        ax.barh(
+            y,
+            np.nan_to_num(means),
+            xerr=errs,
+            color=[b["colour"] for b in bars],
+            capsize=3,
+            alpha=0.85,
+        )
         for yi, m, b in zip(y, means, bars):
             if not math.isfinite(m):
                 ax.text(0, yi, " " + b.get("missing", "no finite return"), va="center", fontsize=8)
         ax.set_yticks(y, [b["label"] for b in bars], fontsize=8)
         ax.axvline(0, color="black", linewidth=0.8)
-        budget = textwrap.wrap(f"budget {describe_budget(doc['budget'])}", 44) if doc.get("budget") else []
+        budget = (
+            textwrap.wrap(f"budget {describe_budget(doc['budget'])}", 44)
+            if doc.get("budget")
+            else []
+        )
         ax.set_title("\n".join([doc.get("task", "?"), *budget]), fontsize=10)
-        ax.set_xlabel(f"episode return (mean ± s.e., {doc.get('episodes_per_row', '?')} episodes per row)")
+        ax.set_xlabel(
+            f"episode return (mean ± s.e., {doc.get('episodes_per_row', '?')} episodes per row)"
+        )
         ax.grid(True, axis="x", alpha=0.3)
         ax.grid(False, axis="y")
     # the legend names only what is drawn: a colour with no finite bar (a near-optimal row that is
     # "n/a", every Gaussian row NaN) gets no entry
-    drawn = {b["colour"] for bars in bars_of for b in bars if math.isfinite(_number(b["return"].get("mean")))}
-    handles = [plt.Rectangle((0, 0), 1, 1, color=colour, label=label) for colour, label in (
-        (GAUSSIAN_COLOUR, "Gaussian proposal"), (PRETRAINED_COLOUR, "pre-trained proposal"),
-        (NEAR_OPTIMAL_COLOUR, "near-optimal: the agent's policy, last evaluation")) if colour in drawn]
-    bottom = _legend(fig, axes[0], handles, inside=False, max_columns=3) if handles else 0.0  # under the panels
+    drawn = {
+        b["colour"]
+        for bars in bars_of
+        for b in bars
+        if math.isfinite(_number(b["return"].get("mean")))
+    }
+    handles = [
+        plt.Rectangle((0, 0), 1, 1, color=colour, label=label)
+        for colour, label in (
+            (GAUSSIAN_COLOUR, "Gaussian proposal"),
+            (PRETRAINED_COLOUR, "pre-trained proposal"),
+            (NEAR_OPTIMAL_COLOUR, "near-optimal: the agent's policy, last evaluation"),
+        )
+        if colour in drawn
+    ]
+    bottom = (
+        _legend(fig, axes[0], handles, inside=False, max_columns=3) if handles else 0.0
+    )  # under the panels
     tasks = [d.get("task", "?") for d in docs]
     title = title or "Planner evaluation (the paper's Table 1)"
     fig.suptitle(title)
     parents = [parent_record(_json_path(p), "plan-eval results") for p in results_files]
-    metadata = _metadata("plan-eval", tasks, parents, len(docs), title,
-                         budgets=[describe_budget(d["budget"]) if d.get("budget") else None for d in docs],
-                         near_optimal=[d.get("near_optimal") is not None for d in docs])
+    metadata = _metadata(
+        "plan-eval",
+        tasks,
+        parents,
+        len(docs),
+        title,
+        budgets=[describe_budget(d["budget"]) if d.get("budget") else None for d in docs],
+        near_optimal=[d.get("near_optimal") is not None for d in docs],
+    )
     files = save_figure(fig, output_paths(out), len(docs), metadata, bottom)
     return {"tasks": tasks, "panels": len(docs), "files": [str(p) for p in files]}
 
 
 # -- model-eval error curves -------------------------------------------------------------
 
-def model_eval_curves(report_files: Sequence[str | Path], out: str | Path, *,
-                      title: str | None = None) -> dict[str, Any]:
+
+def model_eval_curves(
+    report_files: Sequence[str | Path], out: str | Path, *, title: str | None = None
+) -> dict[str, Any]:
     """Normalised MSE by horizon of each model in `model-eval --json` reports."""
     if not report_files:
         raise MbrlError("no model-eval reports to plot")
@@ -497,7 +695,13 @@ def model_eval_curves(report_files: Sequence[str | Path], out: str | Path, *,
                 if not len(values):
                     continue
                 tag = f"{name}" + (f" [{Path(report_files[i]).stem}]" if len(reports) > 1 else "")
-                ax.plot(np.arange(1, len(values) + 1), values, styles[i % 4], color=colours[name], label=tag)
+                ax.plot(
+                    np.arange(1, len(values) + 1),
+                    values,
+                    styles[i % 4],
+                    color=colours[name],
+                    label=tag,
+                )
         ax.set_yscale("log")
         ax.set_title(label)
         ax.set_xlabel("prediction horizon (control steps)")
@@ -520,15 +724,26 @@ def model_records(path: Path) -> list[dict[str, Any]]:
     return list(read_metrics(path / "metrics.jsonl", kind="model"))
 
 
-def run_model_error_curves(run_dirs: Sequence[str | Path], out: str | Path, *, title: str | None = None,
-                           max_env_steps: int | None = None) -> dict[str, Any]:
+def run_model_error_curves(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    title: str | None = None,
+    max_env_steps: int | None = None,
+) -> dict[str, Any]:
     """The MPC runs' learned-model open-loop errors against env steps: one panel per horizon
     (1/5/10), one colour per run; solid = the next, held-out actor episode (it follows the
     actor, so it also tracks how hard the states got), dashed = the fixed held-out set of
     --model-eval-data where the run has one (whether the model got better)."""
     runs = [load_run(p, max_env_steps) for p in run_dirs]
-    records = {str(r.path): [m for m in model_records(r.path)
-                             if max_env_steps is None or _number(m.get("env_steps")) <= max_env_steps] for r in runs}
+    records = {
+        str(r.path): [
+            m
+            for m in model_records(r.path)
+            if max_env_steps is None or _number(m.get("env_steps")) <= max_env_steps
+        ]
+        for r in runs
+    }
     missing = [str(r.path) for r in runs if not records[str(r.path)]]
     if missing:
         raise MbrlError(f"{missing[0]}: no model records (not an MPC run, or no model yet)")
@@ -553,24 +768,48 @@ def run_model_error_curves(run_dirs: Sequence[str | Path], out: str | Path, *, t
         ax.set_ylabel("loss-normalised squared error")
         ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
     handles = [plt.Line2D([], [], color=colours[lab], linewidth=3, label=lab) for lab in labels]
-    handles.append(plt.Line2D([], [], color="black", linestyle="-", label="next actor episode (held out)"))
+    handles.append(
+        plt.Line2D([], [], color="black", linestyle="-", label="next actor episode (held out)")
+    )
     if fixed_any:
-        handles.append(plt.Line2D([], [], color="black", linestyle="--", label="fixed held-out set (--model-eval-data)"))
+        handles.append(
+            plt.Line2D(
+                [],
+                [],
+                color="black",
+                linestyle="--",
+                label="fixed held-out set (--model-eval-data)",
+            )
+        )
     bottom = _legend(fig, axes[0], handles, inside=len(labels) <= LEGEND_INSIDE_MAX_VARIANTS)
     title = title or "Learned model's open-loop error during the runs"
     fig.suptitle(title)
     parents = []
     for r in runs:
-        parents += [parent_record(r.path / "run.json", "run"), parent_record(r.path / "metrics.jsonl", "metrics")]
+        parents += [
+            parent_record(r.path / "run.json", "run"),
+            parent_record(r.path / "metrics.jsonl", "metrics"),
+        ]
     tasks = sorted({r.task for r in runs})
     panels = len(MODEL_ERROR_HORIZONS)
     metadata = _metadata("model-error", tasks, parents, panels, title, fixed_held_out=fixed_any)
     files = save_figure(fig, output_paths(out), panels, metadata, bottom)
-    return {"tasks": tasks, "panels": panels, "files": [str(p) for p in files], "fixed_held_out": fixed_any}
+    return {
+        "tasks": tasks,
+        "panels": panels,
+        "files": [str(p) for p in files],
+        "fixed_held_out": fixed_any,
+    }
 
 
-def plot(inputs: Sequence[str | Path], out: str | Path, *, smooth_episodes: int = 10,
-         title: str | None = None, model_error: bool = False) -> dict[str, Any]:
+def plot(
+    inputs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    smooth_episodes: int = 10,
+    title: str | None = None,
+    model_error: bool = False,
+) -> dict[str, Any]:
     """The plot that the inputs call for (all inputs must be of one kind); `model_error`:
     runs' learned-model errors instead of their returns."""
     if not inputs:

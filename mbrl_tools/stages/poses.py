@@ -12,19 +12,28 @@ from mbrl_tools.core.outputs import OutputLock
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.data.logs import load_episodes
 from mbrl_tools.envs.embodiments import get_embodiment
-from mbrl_tools.envs.poses import UPRIGHT_COS, PoseLibrary, build_pose_library, joint_names, remove_heading
+from mbrl_tools.envs.poses import (
+    UPRIGHT_COS,
+    PoseLibrary,
+    build_pose_library,
+    joint_names,
+    remove_heading,
+)
 
 
-def harvest_pose_library(log_path: str | os.PathLike, count: int, seed: int = 0,
-                         metadata: dict[str, Any] | None = None) -> PoseLibrary:
+def harvest_pose_library(
+    log_path: str | os.PathLike, count: int, seed: int = 0, metadata: dict[str, Any] | None = None
+) -> PoseLibrary:
     """Poses sampled uniformly from the physics states of a log (upright, not fallen)."""
     log = load_episodes([log_path])
     embodiment = log.spec.embodiment
     body = get_embodiment(embodiment)
     layout = body.kin.layout
     if log.spec.physics_state_size != layout.size:
-        raise MbrlError(f"{log_path}: physics states of size {log.spec.physics_state_size}, "
-                        f"expected {layout.size} for {embodiment}")
+        raise MbrlError(
+            f"{log_path}: physics states of size {log.spec.physics_state_size}, "
+            f"expected {layout.size} for {embodiment}"
+        )
     states = np.concatenate([ep.physics_states for ep in log.episodes], axis=0)
     qpos = layout.get(states, "qpos")
     qvel = layout.get(states, "qvel")
@@ -39,19 +48,32 @@ def harvest_pose_library(log_path: str | os.PathLike, count: int, seed: int = 0,
     rq = body.root_qpos
     meta = dict(metadata or {})
     meta.update(source="log", log=str(log_path), seed=seed, states=int(len(states)))
-    return PoseLibrary(embodiment, qpos[pick][:, body.joint_qpos], qpos[pick, rq + 2],
-                       remove_heading(qpos[pick, rq + 3:rq + 7]), qvel[pick][:, body.joint_dof], meta)
+    return PoseLibrary(
+        embodiment,
+        qpos[pick][:, body.joint_qpos],
+        qpos[pick, rq + 2],
+        remove_heading(qpos[pick, rq + 3 : rq + 7]),
+        qvel[pick][:, body.joint_dof],
+        meta,
+    )
 
 
-def make_pose_library(embodiment: str, count: int, out: str | os.PathLike,
-                      from_log: str | os.PathLike | None = None, seed: int = 0) -> PoseLibrary:
+def make_pose_library(
+    embodiment: str,
+    count: int,
+    out: str | os.PathLike,
+    from_log: str | os.PathLike | None = None,
+    seed: int = 0,
+) -> PoseLibrary:
     """Build (or harvest from `from_log`) `count` poses of `embodiment` and save them to `out`."""
     parents = [parent_record(from_log, "log")] if from_log is not None else []
     metadata = make_metadata("poses", f"{embodiment}-gttp", {}, seeds=seed, parents=parents)
     if from_log is not None:
         library = harvest_pose_library(from_log, count, seed=seed, metadata=metadata)
         if library.embodiment != embodiment:
-            raise MbrlError(f"{from_log}: log is of embodiment {library.embodiment!r}, not {embodiment!r}")
+            raise MbrlError(
+                f"{from_log}: log is of embodiment {library.embodiment!r}, not {embodiment!r}"
+            )
     else:
         library = build_pose_library(embodiment, count, seed=seed, metadata=metadata)
     with OutputLock(out):

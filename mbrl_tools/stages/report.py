@@ -65,6 +65,7 @@ def _pm(stats: dict[str, Any] | None, digits: int = 2) -> str:
 
 # -- lineage -----------------------------------------------------------------------------
 
+
 def artifact_metadata(path: Path) -> dict[str, Any] | None:
     """The metadata an artifact carries: a sidecar, a checkpoint's, a JSON document's, a log's."""
     side = read_sidecar(path)
@@ -78,8 +79,11 @@ def artifact_metadata(path: Path) -> dict[str, Any] | None:
         if path.suffix == ".json":
             doc = json.loads(path.read_text())
             if isinstance(doc, dict):
-                return doc.get("metadata") if isinstance(doc.get("metadata"), dict) else (
-                    doc if "parents" in doc or "command" in doc else None)
+                return (
+                    doc.get("metadata")
+                    if isinstance(doc.get("metadata"), dict)
+                    else (doc if "parents" in doc or "command" in doc else None)
+                )
         if path.suffix in (".h5", ".hdf5"):
             import h5py
 
@@ -101,7 +105,11 @@ def lineage(roots: Sequence[tuple[Path, str]], depth: int = 4) -> list[dict[str,
         if key in seen:
             continue
         meta = artifact_metadata(path)
-        record = parent_record(path, kind) if path.is_file() else {"path": key, "kind": kind, "sha256": None}
+        record = (
+            parent_record(path, kind)
+            if path.is_file()
+            else {"path": key, "kind": kind, "sha256": None}
+        )
         record.update(metadata=meta, missing=not path.exists())
         seen[key] = record
         if meta and level < depth:
@@ -113,19 +121,26 @@ def lineage(roots: Sequence[tuple[Path, str]], depth: int = 4) -> list[dict[str,
 
 # -- sections ----------------------------------------------------------------------------
 
+
 def _run_summary(runs: list[plots.Run]) -> str:
     rows = []
     for r in runs:
         actor = r.actor[-10:, 1].mean() if len(r.actor) else None
         policy = r.policy[-1, 1] if len(r.policy) else None
-        ends = ([r.actor[-1, 0]] if len(r.actor) else []) + ([r.policy[-1, 0]] if len(r.policy) else [])
+        ends = ([r.actor[-1, 0]] if len(r.actor) else []) + (
+            [r.policy[-1, 0]] if len(r.policy) else []
+        )
         steps = max(ends, default=None)
-        rows.append(f"<tr><td>{_e(r.path)}</td><td>{_e(r.task)}</td><td>{_e(r.variant)}</td><td>{_e(r.seed)}</td>"
-                    f"<td class=num>{_fmt(steps, 0)}</td><td class=num>{_fmt(actor)}</td>"
-                    f"<td class=num>{_fmt(policy)}</td><td class=num>{r.nonfinite}</td></tr>")
-    return ("<table><tr><th>run</th><th>task</th><th>variant</th><th>seed</th><th>env steps</th>"
-            "<th>actor return (last 10 episodes)</th><th>policy return (last eval)</th>"
-            "<th>non-finite records</th></tr>" + "".join(rows) + "</table>")
+        rows.append(
+            f"<tr><td>{_e(r.path)}</td><td>{_e(r.task)}</td><td>{_e(r.variant)}</td><td>{_e(r.seed)}</td>"
+            f"<td class=num>{_fmt(steps, 0)}</td><td class=num>{_fmt(actor)}</td>"
+            f"<td class=num>{_fmt(policy)}</td><td class=num>{r.nonfinite}</td></tr>"
+        )
+    return (
+        "<table><tr><th>run</th><th>task</th><th>variant</th><th>seed</th><th>env steps</th>"
+        "<th>actor return (last 10 episodes)</th><th>policy return (last eval)</th>"
+        "<th>non-finite records</th></tr>" + "".join(rows) + "</table>"
+    )
 
 
 def _results_summary(docs: list[dict[str, Any]]) -> str:
@@ -133,26 +148,36 @@ def _results_summary(docs: list[dict[str, Any]]) -> str:
     for doc in docs:
         rows = doc["rows"]
         best = rows[doc["best_row"]] if 0 <= doc.get("best_row", -1) < len(rows) else None
-        parts.append(f"<p><b>{_e(doc.get('task'))}</b>: {len(rows)} rows, {_e(doc.get('episodes_per_row'))} "
-                     f"episodes per row (seed {_e(doc.get('seed'))}){_e(_budget_text(doc))}"
-                     + (f"; best: {_e(best['label'])}, return {_pm(best['return'])}" if best else "") + "</p>")
+        parts.append(
+            f"<p><b>{_e(doc.get('task'))}</b>: {len(rows)} rows, {_e(doc.get('episodes_per_row'))} "
+            f"episodes per row (seed {_e(doc.get('seed'))}){_e(_budget_text(doc))}"
+            + (f"; best: {_e(best['label'])}, return {_pm(best['return'])}" if best else "")
+            + "</p>"
+        )
     return "".join(parts)
 
 
 def _results_table(doc: dict[str, Any]) -> str:
     gttp = any("targets_reached" in r for r in doc["rows"])
-    head = ("<tr><th>row</th><th>policy spec</th><th>return</th><th>episode length</th>"
-            + ("<th>targets reached</th>" if gttp else "") + "<th>ms / action</th></tr>")
+    head = (
+        "<tr><th>row</th><th>policy spec</th><th>return</th><th>episode length</th>"
+        + ("<th>targets reached</th>" if gttp else "")
+        + "<th>ms / action</th></tr>"
+    )
     body = _near_optimal_rows(doc, gttp)
     for i, r in enumerate(doc["rows"]):
         mark = " <b>(best)</b>" if i == doc.get("best_row") else ""
-        body.append(f"<tr><td>{_e(r['label'])}{mark}</td><td><code>{_e(r.get('policy_spec', ''))}</code></td>"
-                    f"<td class=num>{_pm(r['return'])}</td><td class=num>{_pm(r.get('length'), 0)}</td>"
-                    + (f"<td class=num>{_pm(r.get('targets_reached'))}</td>" if gttp else "")
-                    + f"<td class=num>{_pm(r.get('planning_ms_per_action'), 1)}</td></tr>")
-    return (f"<h3>{_e(doc.get('task'))}</h3><p class=muted>mean ± standard error over "
-            f"{_e(doc.get('episodes_per_row'))} episodes per row{_e(_budget_text(doc))}</p>"
-            f"<table class=results>{head}{''.join(body)}</table>")
+        body.append(
+            f"<tr><td>{_e(r['label'])}{mark}</td><td><code>{_e(r.get('policy_spec', ''))}</code></td>"
+            f"<td class=num>{_pm(r['return'])}</td><td class=num>{_pm(r.get('length'), 0)}</td>"
+            + (f"<td class=num>{_pm(r.get('targets_reached'))}</td>" if gttp else "")
+            + f"<td class=num>{_pm(r.get('planning_ms_per_action'), 1)}</td></tr>"
+        )
+    return (
+        f"<h3>{_e(doc.get('task'))}</h3><p class=muted>mean ± standard error over "
+        f"{_e(doc.get('episodes_per_row'))} episodes per row{_e(_budget_text(doc))}</p>"
+        f"<table class=results>{head}{''.join(body)}</table>"
+    )
 
 
 def _budget_text(doc: dict[str, Any]) -> str:
@@ -167,14 +192,20 @@ def _near_optimal_rows(doc: dict[str, Any], gttp: bool) -> list[str]:
         return []
     blank = "<td>–</td>" if gttp else ""
     if not near.get("agents"):
-        return [f"<tr><td>near-optimal</td><td>{_e(near.get('text') or 'n/a')}</td><td class=num>–</td>"
-                f"<td class=num>–</td>{blank}<td class=num>–</td></tr>"]
+        return [
+            f"<tr><td>near-optimal</td><td>{_e(near.get('text') or 'n/a')}</td><td class=num>–</td>"
+            f"<td class=num>–</td>{blank}<td class=num>–</td></tr>"
+        ]
     rows = []
     for agent in near["agents"]:
-        where = (f"agent <code>{_e(agent.get('run'))}</code>, last evaluation at {_e(agent.get('env_steps'))} env "
-                 f"steps ({_e(agent.get('episodes'))} episodes)")
-        rows.append(f"<tr><td>near-optimal</td><td>{where}</td><td class=num>{_pm(agent.get('return'))}</td>"
-                    f"<td class=num>{_e(agent.get('episode_steps') or '–')}</td>{blank}<td class=num>–</td></tr>")
+        where = (
+            f"agent <code>{_e(agent.get('run'))}</code>, last evaluation at {_e(agent.get('env_steps'))} env "
+            f"steps ({_e(agent.get('episodes'))} episodes)"
+        )
+        rows.append(
+            f"<tr><td>near-optimal</td><td>{where}</td><td class=num>{_pm(agent.get('return'))}</td>"
+            f"<td class=num>{_e(agent.get('episode_steps') or '–')}</td>{blank}<td class=num>–</td></tr>"
+        )
     return rows
 
 
@@ -194,19 +225,36 @@ def _artifacts_section(records: list[dict[str, Any]]) -> str:
     for rec in records:
         meta = rec.get("metadata") or {}
         parents = meta.get("parents") or []
-        plist = "".join(f"<li><code>{_e(p.get('path'))}</code> ({_e(p.get('kind'))}) "
-                        + (f"sha256 {_sha(p['sha256'], '')}" if isinstance(p.get("sha256"), str) and p["sha256"]
-                           else "<span class=muted>no sha256 recorded</span>") + "</li>"
-                        for p in parents if isinstance(p, dict))
-        details = (f"<details><summary>metadata</summary><pre>{_e(json.dumps(meta, indent=1, default=str))}</pre>"
-                   "</details>") if meta else "<span class=muted>no metadata recorded</span>"
+        plist = "".join(
+            f"<li><code>{_e(p.get('path'))}</code> ({_e(p.get('kind'))}) "
+            + (
+                f"sha256 {_sha(p['sha256'], '')}"
+                if isinstance(p.get("sha256"), str) and p["sha256"]
+                else "<span class=muted>no sha256 recorded</span>"
+            )
+            + "</li>"
+            for p in parents
+            if isinstance(p, dict)
+        )
+        details = (
+            (
+                f"<details><summary>metadata</summary><pre>{_e(json.dumps(meta, indent=1, default=str))}</pre>"
+                "</details>"
+            )
+            if meta
+            else "<span class=muted>no metadata recorded</span>"
+        )
         status = " <b>(missing)</b>" if rec.get("missing") else ""
-        rows.append(f"<tr><td><code>{_e(rec['path'])}</code>{status}</td><td>{_e(meta.get('kind', rec.get('kind')))}"
-                    f"</td><td>{_sha(rec.get('sha256'), 'no file' if rec.get('missing') else '–')}</td><td>{_e(meta.get('created', '–'))}"
-                    f"</td><td>{_e(meta.get('code_version', '–'))}</td><td>{'<ul>' + plist + '</ul>' if plist else '–'}"
-                    f"</td><td>{details}</td></tr>")
-    return ("<table><tr><th>artifact</th><th>kind</th><th>sha256</th><th>created</th><th>code</th>"
-            "<th>parents</th><th></th></tr>" + "".join(rows) + "</table>")
+        rows.append(
+            f"<tr><td><code>{_e(rec['path'])}</code>{status}</td><td>{_e(meta.get('kind', rec.get('kind')))}"
+            f"</td><td>{_sha(rec.get('sha256'), 'no file' if rec.get('missing') else '–')}</td><td>{_e(meta.get('created', '–'))}"
+            f"</td><td>{_e(meta.get('code_version', '–'))}</td><td>{'<ul>' + plist + '</ul>' if plist else '–'}"
+            f"</td><td>{details}</td></tr>"
+        )
+    return (
+        "<table><tr><th>artifact</th><th>kind</th><th>sha256</th><th>created</th><th>code</th>"
+        "<th>parents</th><th></th></tr>" + "".join(rows) + "</table>"
+    )
 
 
 def _commands_section(records: list[dict[str, Any]], own: str) -> str:
@@ -223,16 +271,24 @@ def _commands_section(records: list[dict[str, Any]], own: str) -> str:
 
 # -- the page ----------------------------------------------------------------------------
 
-def make_report(inputs: Sequence[str | Path], out: str | Path, *, video: str | Path | None = None,
-                title: str | None = None) -> dict[str, Any]:
+
+def make_report(
+    inputs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    video: str | Path | None = None,
+    title: str | None = None,
+) -> dict[str, Any]:
     """Write the HTML report (+ sidecar); returns its metadata."""
     if not inputs:
         raise MbrlError("give at least one run directory or plan-eval results file")
     inputs = [Path(p) for p in inputs]
     kinds = {plots.input_kind(p) for p in inputs}
     if kinds - {"run", "plan-eval"} or len(kinds) > 1:
-        raise MbrlError("mbrl report takes run directories or plan-eval results files (one kind at a time), "
-                        f"got {', '.join(sorted(kinds))}")
+        raise MbrlError(
+            "mbrl report takes run directories or plan-eval results files (one kind at a time), "
+            f"got {', '.join(sorted(kinds))}"
+        )
     kind = kinds.pop()
     out = Path(out)
     sections: dict[str, str] = {}
@@ -244,10 +300,13 @@ def make_report(inputs: Sequence[str | Path], out: str | Path, *, video: str | P
             tasks = sorted({r.task for r in runs})
             sections["summary"] = _run_summary(runs)
             plots.learning_curves(inputs, png)
-            sections["results"] = ("<h2 id=results>Learning curves</h2>" + _figure(png, "learning curves")
-                                   + "<p class=muted>solid: the actor's episodes (with planning when the variant "
-                                     "plans); dashed: the amortized policy's evaluations (its mean, no planning); "
-                                     "bands: ± standard error over seeds.</p>")
+            sections["results"] = (
+                "<h2 id=results>Learning curves</h2>"
+                + _figure(png, "learning curves")
+                + "<p class=muted>solid: the actor's episodes (with planning when the variant "
+                "plans); dashed: the amortized policy's evaluations (its mean, no planning); "
+                "bands: ± standard error over seeds.</p>"
+            )
             for r in runs:
                 roots += [(r.path / "run.json", "run"), (r.path / "metrics.jsonl", "metrics")]
                 for name in ("policy.pt", "agent.pt"):
@@ -258,8 +317,11 @@ def make_report(inputs: Sequence[str | Path], out: str | Path, *, video: str | P
             tasks = sorted({d.get("task", "?") for d in docs})
             sections["summary"] = _results_summary(docs)
             plots.results_bars(inputs, png)
-            sections["results"] = ("<h2 id=results>Results</h2>" + _figure(png, "plan-eval bar chart")
-                                   + "".join(_results_table(d) for d in docs))
+            sections["results"] = (
+                "<h2 id=results>Results</h2>"
+                + _figure(png, "plan-eval bar chart")
+                + "".join(_results_table(d) for d in docs)
+            )
             roots += [(plots._json_path(p), "plan-eval results") for p in inputs]
         if video is not None:
             video = Path(video)
@@ -267,35 +329,57 @@ def make_report(inputs: Sequence[str | Path], out: str | Path, *, video: str | P
                 raise MbrlError(f"--video {video}: no such file")
             size = video.stat().st_size
             side = read_sidecar(video) or {}
-            caption = (f"{side.get('task', '')} — policy <code>{_e(side.get('policy_spec', '?'))}</code>, "
-                       f"{side.get('frames', '?')} frames, returns "
-                       + ", ".join(f"{e['return']:.1f}" for e in side.get("episodes", []))) if side else _e(video)
-            sections["video"] = (f"<h2 id=video>Video</h2><video controls loop muted playsinline>"
-                                 f"<source type=\"video/mp4\" src=\"{_data_uri(video, 'video/mp4')}\"></video>"
-                                 f"<p class=muted>{caption}</p>"
-                                 + ("<p><b>note:</b> a large video makes a large page.</p>"
-                                    if size > VIDEO_WARN_BYTES else ""))
+            caption = (
+                (
+                    f"{side.get('task', '')} — policy <code>{_e(side.get('policy_spec', '?'))}</code>, "
+                    f"{side.get('frames', '?')} frames, returns "
+                    + ", ".join(f"{e['return']:.1f}" for e in side.get("episodes", []))
+                )
+                if side
+                else _e(video)
+            )
+            sections["video"] = (
+                f"<h2 id=video>Video</h2><video controls loop muted playsinline>"
+                f'<source type="video/mp4" src="{_data_uri(video, "video/mp4")}"></video>'
+                f"<p class=muted>{caption}</p>"
+                + (
+                    "<p><b>note:</b> a large video makes a large page.</p>"
+                    if size > VIDEO_WARN_BYTES
+                    else ""
+                )
+            )
             roots.append((video, "video"))
     records = lineage(roots)
-    metadata = make_metadata("report", ",".join(tasks), {}, parents=[parent_record(p, k) for p, k in roots
-                                                                       if p.is_file()],
-                             file=str(out), inputs=[str(p) for p in inputs], sections=[
-                                 s for s in SECTIONS if s in sections or s in ("artifacts", "commands")])
-    sections["artifacts"] = ("<h2 id=artifacts>Artifacts and lineage</h2><p class=muted>every input, and what "
-                             "each was made from (parents, sha256), as recorded in its metadata</p>"
-                             + _artifacts_section(records))
-    sections["commands"] = "<h2 id=commands>Commands</h2>" + _commands_section(records, metadata["command"])
+    metadata = make_metadata(
+        "report",
+        ",".join(tasks),
+        {},
+        parents=[parent_record(p, k) for p, k in roots if p.is_file()],
+        file=str(out),
+        inputs=[str(p) for p in inputs],
+        sections=[s for s in SECTIONS if s in sections or s in ("artifacts", "commands")],
+    )
+    sections["artifacts"] = (
+        "<h2 id=artifacts>Artifacts and lineage</h2><p class=muted>every input, and what "
+        "each was made from (parents, sha256), as recorded in its metadata</p>"
+        + _artifacts_section(records)
+    )
+    sections["commands"] = "<h2 id=commands>Commands</h2>" + _commands_section(
+        records, metadata["command"]
+    )
     title = title or f"mbrl-tools report: {', '.join(tasks)}"
     nav = " · ".join(f'<a href="#{s}">{s}</a>' for s in SECTIONS if s in sections or s == "summary")
     embedded = json.dumps(metadata, default=str).replace("</", "<\\/")
-    page = (f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>{_e(title)}</title>"
-            f"<meta name=viewport content=\"width=device-width, initial-scale=1\"><style>{_STYLE}</style></head><body>"
-            f"<h1>{_e(title)}</h1><p class=muted>made {_e(metadata['created'])} by mbrl-tools "
-            f"{_e(metadata['code_version'])} · {nav}</p>"
-            f"<h2 id=summary>Summary</h2>{sections['summary']}{sections['results']}{sections.get('video', '')}"
-            f"{sections['artifacts']}{sections['commands']}"
-            f"<script type=\"application/json\" id=\"mbrl-metadata\">"
-            f"{embedded}</script></body></html>")
+    page = (
+        f"<!DOCTYPE html><html lang=en><head><meta charset=utf-8><title>{_e(title)}</title>"
+        f'<meta name=viewport content="width=device-width, initial-scale=1"><style>{_STYLE}</style></head><body>'
+        f"<h1>{_e(title)}</h1><p class=muted>made {_e(metadata['created'])} by mbrl-tools "
+        f"{_e(metadata['code_version'])} · {nav}</p>"
+        f"<h2 id=summary>Summary</h2>{sections['summary']}{sections['results']}{sections.get('video', '')}"
+        f"{sections['artifacts']}{sections['commands']}"
+        f'<script type="application/json" id="mbrl-metadata">'
+        f"{embedded}</script></body></html>"
+    )
     with atomic_output(out) as tmp_out:  # whole or not at all; a full disk: one line
         tmp_out.write_text(page, encoding="utf-8")
     write_sidecar(out, json.loads(json.dumps(metadata, default=str)))

@@ -49,9 +49,16 @@ from mbrl_tools.stages import plots
 
 FILES = ("table.json", "table.md", "curves.png")
 FINAL_EPISODES = 10
-COLUMNS = (("actor_final", "actor final"), ("actor_auc", "actor AUC"),
-           ("policy_final", "policy final"), ("policy_auc", "policy AUC"))
-TARGET_COLUMNS = (("targets_final", "targets final"), ("targets_auc", "targets AUC"))  # where episodes record them
+COLUMNS = (
+    ("actor_final", "actor final"),
+    ("actor_auc", "actor AUC"),
+    ("policy_final", "policy final"),
+    ("policy_auc", "policy AUC"),
+)
+TARGET_COLUMNS = (
+    ("targets_final", "targets final"),
+    ("targets_auc", "targets AUC"),
+)  # where episodes record them
 DEFINITIONS = {
     "actor_final": "mean return of the last {n} behaviour episodes",
     "actor_auc": "area under the episode-return curve over env steps / env steps spanned (mean return)",
@@ -92,13 +99,23 @@ def mean_stderr(values: Sequence[float | None]) -> dict[str, Any]:
 
 def run_values(run: plots.Run, final_episodes: int = FINAL_EPISODES) -> dict[str, Any]:
     """The four per-run values (and its env steps) of one run."""
-    ends = ([run.actor[-1, 0]] if len(run.actor) else []) + ([run.policy[-1, 0]] if len(run.policy) else [])
-    return {"run": str(run.path), "seed": run.seed, "env_steps": int(max(ends)) if ends else 0,
-            "episodes": int(len(run.actor)), "evaluations": int(len(run.policy)),
-            "actor_final": final_return(run.actor, final_episodes), "actor_auc": curve_auc(run.actor),
-            "policy_final": final_return(run.policy, 1), "policy_auc": curve_auc(run.policy),
-            "targets_final": final_return(run.targets, final_episodes), "targets_auc": curve_auc(run.targets),
-            "nonfinite_records": run.nonfinite}
+    ends = ([run.actor[-1, 0]] if len(run.actor) else []) + (
+        [run.policy[-1, 0]] if len(run.policy) else []
+    )
+    return {
+        "run": str(run.path),
+        "seed": run.seed,
+        "env_steps": int(max(ends)) if ends else 0,
+        "episodes": int(len(run.actor)),
+        "evaluations": int(len(run.policy)),
+        "actor_final": final_return(run.actor, final_episodes),
+        "actor_auc": curve_auc(run.actor),
+        "policy_final": final_return(run.policy, 1),
+        "policy_auc": curve_auc(run.policy),
+        "targets_final": final_return(run.targets, final_episodes),
+        "targets_auc": curve_auc(run.targets),
+        "nonfinite_records": run.nonfinite,
+    }
 
 
 def _refuse_repeated_seeds(task: str, label: str, members: Sequence[plots.Run]) -> None:
@@ -110,14 +127,22 @@ def _refuse_repeated_seeds(task: str, label: str, members: Sequence[plots.Run]) 
         if first is run:
             continue
         a, b = first.meta.get("config") or {}, run.meta.get("config") or {}
-        differ = sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in ("steps", "seed"))
+        differ = sorted(
+            k for k in set(a) | set(b) if a.get(k) != b.get(k) and k not in ("steps", "seed")
+        )
         what = f"they differ in {', '.join(differ)}" if differ else "the same settings"
-        raise MbrlError(f"{first.path} and {run.path} are both seed {run.seed} of {task} {label} ({what}); "
-                        f"a row averages seeds: give each setting its own table or other seeds")
+        raise MbrlError(
+            f"{first.path} and {run.path} are both seed {run.seed} of {task} {label} ({what}); "
+            f"a row averages seeds: give each setting its own table or other seeds"
+        )
 
 
-def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISODES,
-              max_env_steps: int | None = None, seeds_asked: Sequence[Any] | None = None) -> dict[str, Any]:
+def summarize(
+    run_dirs: Sequence[str | Path],
+    final_episodes: int = FINAL_EPISODES,
+    max_env_steps: int | None = None,
+    seeds_asked: Sequence[Any] | None = None,
+) -> dict[str, Any]:
     """The table: one group per (task, variant label) in input order, with per-seed values and
     statistics; `max_env_steps` cuts every run there (equal env steps for runs of different lengths);
     `seeds_asked`: the seeds every group was asked for (each group's missing ones are recorded)."""
@@ -143,16 +168,36 @@ def summarize(run_dirs: Sequence[str | Path], final_episodes: int = FINAL_EPISOD
     for (task, label), members in groups.items():
         values = [run_values(r, final_episodes) for r in members]
         steps = sorted({v["env_steps"] for v in values})
-        rows.append({"task": task, "label": label, "seeds": [v["seed"] for v in values],
-                     "env_steps": steps[0] if len(steps) == 1 else steps, "runs": values,
-                     **{key: mean_stderr([v[key] for v in values]) for key, _ in COLUMNS + TARGET_COLUMNS}})
+        rows.append(
+            {
+                "task": task,
+                "label": label,
+                "seeds": [v["seed"] for v in values],
+                "env_steps": steps[0] if len(steps) == 1 else steps,
+                "runs": values,
+                **{
+                    key: mean_stderr([v[key] for v in values])
+                    for key, _ in COLUMNS + TARGET_COLUMNS
+                },
+            }
+        )
         if seeds_asked is not None:
             missing = [s for s in seeds_asked if s not in rows[-1]["seeds"]]
-            rows[-1].update(seeds_asked=list(seeds_asked), missing_seeds=missing, complete=not missing)
-    definitions = dict(DEFINITIONS, actor_final=DEFINITIONS["actor_final"].format(n=final_episodes),
-                       targets_final=DEFINITIONS["targets_final"].format(n=final_episodes))
-    table = {"rows": rows, "final_episodes": final_episodes, "max_env_steps": max_env_steps,
-             "definitions": definitions, "tasks": sorted({r.task for r in runs})}
+            rows[-1].update(
+                seeds_asked=list(seeds_asked), missing_seeds=missing, complete=not missing
+            )
+    definitions = dict(
+        DEFINITIONS,
+        actor_final=DEFINITIONS["actor_final"].format(n=final_episodes),
+        targets_final=DEFINITIONS["targets_final"].format(n=final_episodes),
+    )
+    table = {
+        "rows": rows,
+        "final_episodes": final_episodes,
+        "max_env_steps": max_env_steps,
+        "definitions": definitions,
+        "tasks": sorted({r.task for r in runs}),
+    }
     if seeds_asked is not None:
         table["seeds_asked"] = list(seeds_asked)
     return table
@@ -177,22 +222,37 @@ def _pm(stats: dict[str, Any]) -> str:
 def markdown(table: dict[str, Any], title: str | None = None) -> str:
     """table.md: one line per group (and the table's `notes`, if any, under it)."""
     lines = [f"# {title}", ""] if title else []
-    columns = COLUMNS + (TARGET_COLUMNS if any(row.get("targets_final", {}).get("mean") is not None
-                                               for row in table["rows"]) else ())
-    lines += ["| task | variant | seeds | env steps | " + " | ".join(name for _, name in columns) + " |",
-              "|---|---|---|---|" + "---|" * len(columns)]
+    columns = COLUMNS + (
+        TARGET_COLUMNS
+        if any(row.get("targets_final", {}).get("mean") is not None for row in table["rows"])
+        else ()
+    )
+    lines += [
+        "| task | variant | seeds | env steps | " + " | ".join(name for _, name in columns) + " |",
+        "|---|---|---|---|" + "---|" * len(columns),
+    ]
     for row in table["rows"]:
         steps = row["env_steps"]
         steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
-        lines.append(f"| {row['task']} | {row['label']} | {seed_count(row)} | {steps} | "
-                     + " | ".join(_pm(row.get(key, {"mean": None})) for key, _ in columns) + " |")
+        lines.append(
+            f"| {row['task']} | {row['label']} | {seed_count(row)} | {steps} | "
+            + " | ".join(_pm(row.get(key, {"mean": None})) for key, _ in columns)
+            + " |"
+        )
     cut = table.get("max_env_steps")
-    lines += ["", (f"Every run cut at {cut} env steps. " if cut else "") + "mean ± standard error over seeds. " + "; ".join(
-        f"{name}: {table['definitions'][key]}" for key, name in columns) + "."]
+    lines += [
+        "",
+        (f"Every run cut at {cut} env steps. " if cut else "")
+        + "mean ± standard error over seeds. "
+        + "; ".join(f"{name}: {table['definitions'][key]}" for key, name in columns)
+        + ".",
+    ]
     if "seeds_asked" in table:
-        lines[-1] += (f" seeds: finished of the {len(table['seeds_asked'])} asked "
-                      f"({', '.join(map(str, table['seeds_asked']))}); an incomplete row's statistics are over the "
-                      f"seeds it has.")
+        lines[-1] += (
+            f" seeds: finished of the {len(table['seeds_asked'])} asked "
+            f"({', '.join(map(str, table['seeds_asked']))}); an incomplete row's statistics are over the "
+            f"seeds it has."
+        )
     lines += [""] + list(table["notes"]) if table.get("notes") else []
     return "\n".join(lines) + "\n"
 
@@ -207,9 +267,17 @@ def check_outputs(out: str | Path, force: bool) -> Path:
     return out
 
 
-def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
-               title: str | None = None, force: bool = False, smooth_episodes: int = 10,
-               extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None) -> dict[str, Any]:
+def runs_table(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    final_episodes: int = FINAL_EPISODES,
+    title: str | None = None,
+    force: bool = False,
+    smooth_episodes: int = 10,
+    extra_metadata: dict[str, Any] | None = None,
+    max_env_steps: int | None = None,
+) -> dict[str, Any]:
     """Write table.json, table.md and curves.png for `run_dirs` into `out`; returns the table.
 
     One writer per output directory: `out`'s OutputLock is held from the checks to the last
@@ -218,15 +286,31 @@ def runs_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episode
     if out.exists() and not out.is_dir():
         raise MbrlError(f"--out {out} is a file; give a directory")
     with OutputLock(out):
-        return write_table(run_dirs, out, final_episodes=final_episodes, title=title, force=force,
-                           smooth_episodes=smooth_episodes, extra_metadata=extra_metadata,
-                           max_env_steps=max_env_steps)
+        return write_table(
+            run_dirs,
+            out,
+            final_episodes=final_episodes,
+            title=title,
+            force=force,
+            smooth_episodes=smooth_episodes,
+            extra_metadata=extra_metadata,
+            max_env_steps=max_env_steps,
+        )
 
 
-def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episodes: int = FINAL_EPISODES,
-                title: str | None = None, force: bool = False, smooth_episodes: int = 10,
-                extra_metadata: dict[str, Any] | None = None, max_env_steps: int | None = None,
-                seeds_asked: Sequence[Any] | None = None, notes: Sequence[str] = ()) -> dict[str, Any]:
+def write_table(
+    run_dirs: Sequence[str | Path],
+    out: str | Path,
+    *,
+    final_episodes: int = FINAL_EPISODES,
+    title: str | None = None,
+    force: bool = False,
+    smooth_episodes: int = 10,
+    extra_metadata: dict[str, Any] | None = None,
+    max_env_steps: int | None = None,
+    seeds_asked: Sequence[Any] | None = None,
+    notes: Sequence[str] = (),
+) -> dict[str, Any]:
     """`runs_table` for a caller that already holds `out`'s OutputLock (transfer-compare), which
     also passes the seeds each row was asked for (`summarize`) and lines to print under the
     table (`notes`: e.g. the rows not run yet); the plot's legend then names each row's count."""
@@ -239,17 +323,38 @@ def write_table(run_dirs: Sequence[str | Path], out: str | Path, *, final_episod
     for row in table["rows"]:
         for v in row["runs"]:
             path = Path(v["run"])
-            parents += [parent_record(path / "run.json", "run"), parent_record(path / "metrics.jsonl", "metrics")]
+            parents += [
+                parent_record(path / "run.json", "run"),
+                parent_record(path / "metrics.jsonl", "metrics"),
+            ]
     title = title or f"{', '.join(table['tasks'])}: final and area-under-curve returns"
-    doc = {"metadata": make_metadata("runs-table", ",".join(table["tasks"]), {}, parents=parents,
-                                     **(extra_metadata or {})), "title": title, **table}
+    doc = {
+        "metadata": make_metadata(
+            "runs-table", ",".join(table["tasks"]), {}, parents=parents, **(extra_metadata or {})
+        ),
+        "title": title,
+        **table,
+    }
     atomic_write_text(out / "table.json", dumps_json(doc) + "\n")
     atomic_write_text(out / "table.md", markdown(table, title))
-    labels = ({row["label"]: f"{row['label']} ({len(row['seeds'])} of {len(row['seeds_asked'])} seeds"
-                             + ("" if row["complete"] else ", incomplete") + ")" for row in table["rows"]}
-              if seeds_asked is not None else None)
-    plot = plots.learning_curves([v["run"] for row in table["rows"] for v in row["runs"]], out / "curves.png",
-                                 smooth_episodes=smooth_episodes, title=title, split_policy=True,
-                                 max_env_steps=max_env_steps, labels=labels)
+    labels = (
+        {
+            row["label"]: f"{row['label']} ({len(row['seeds'])} of {len(row['seeds_asked'])} seeds"
+            + ("" if row["complete"] else ", incomplete")
+            + ")"
+            for row in table["rows"]
+        }
+        if seeds_asked is not None
+        else None
+    )
+    plot = plots.learning_curves(
+        [v["run"] for row in table["rows"] for v in row["runs"]],
+        out / "curves.png",
+        smooth_episodes=smooth_episodes,
+        title=title,
+        split_policy=True,
+        max_env_steps=max_env_steps,
+        labels=labels,
+    )
     doc["files"] = [str(out / "table.json"), str(out / "table.md"), *plot["files"]]
     return doc

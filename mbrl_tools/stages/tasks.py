@@ -57,6 +57,8 @@ def task_rows(names: Sequence[str] | None = None) -> tuple[list[dict[str, Any]],
         info["description"] = TASKS[name].description
         info["learned_model"] = model_kind(spec)
         info["learned_model_reward"] = model_reward(spec)
-        info["learned_model_paths"] = info["learned_model"] != "none" and info["learned_model_reward"] != "none"
+        info["learned_model_paths"] = (
+            info["learned_model"] != "none" and info["learned_model_reward"] != "none"
+        )
         rows.append(info)
     return rows, skipped

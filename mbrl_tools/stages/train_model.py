@@ -20,21 +20,50 @@ from mbrl_tools.models.dynamics_learner import TrainConfig, Trainer, TrainResult
 from mbrl_tools.models.loading import KIND
 from mbrl_tools.training.loop import open_checkpoint_for_run
 
-__all__ = ["TrainConfig", "TrainResult", "train_model"]  # the stage's config comes with it, for cli/
+__all__ = [
+    "TrainConfig",
+    "TrainResult",
+    "train_model",
+]  # the stage's config comes with it, for cli/
 
 
-def train_model(spec: TaskSpec, data_paths: Sequence[str | os.PathLike], out: str | os.PathLike,
-                config: TrainConfig, resume: bool = False, force: bool = False, device: torch.device | str = "cpu",
-                callback: Callable[[str, dict[str, float]], None] | None = None) -> TrainResult:
+def train_model(
+    spec: TaskSpec,
+    data_paths: Sequence[str | os.PathLike],
+    out: str | os.PathLike,
+    config: TrainConfig,
+    resume: bool = False,
+    force: bool = False,
+    device: torch.device | str = "cpu",
+    callback: Callable[[str, dict[str, float]], None] | None = None,
+) -> TrainResult:
     """Train (or resume training of) a dynamics model; the checkpoint lands at `out` (never one
     of the logs it reads: refused by path, symlink or hard link before any work)."""
     check_not_inputs({"--out": out}, {"--data": list(data_paths)})
     with OutputLock(out):  # one writer per checkpoint; the checks run under the lock
         resume_from = open_checkpoint_for_run(
-            out, KIND, resume, data_paths, asdict(config), force=force, task=spec.name,
+            out,
+            KIND,
+            resume,
+            data_paths,
+            asdict(config),
+            force=force,
+            task=spec.name,
             # the learning rates too: the optimiser's saved state would silently keep the old one
-            fixed_keys=("seq_len", "batch_size", "hidden", "ensemble", "stochastic", "seed",
-                        "validation_fraction", "integration_scheme", "learning_rate",
-                        "kinematics_learning_rate", "activation"), added_later={"activation": "elu"})
+            fixed_keys=(
+                "seq_len",
+                "batch_size",
+                "hidden",
+                "ensemble",
+                "stochastic",
+                "seed",
+                "validation_fraction",
+                "integration_scheme",
+                "learning_rate",
+                "kinematics_learning_rate",
+                "activation",
+            ),
+            added_later={"activation": "elu"},
+        )
         trainer = Trainer(spec, data_paths, config, device, resume_from)
         return trainer.train(out, callback)  # a finished or stopped run returns as it is

@@ -104,25 +104,73 @@ ROWS = (
     Row("mpc-mpo-bc", "MPC+MPO+BC (scratch)", "mpc-mpo-bc"),
     Row("mpc-mpo-bc+proposal", "MPC+MPO+BC + proposal transfer", "mpc-mpo-bc", proposal=True),
     Row("finetune", "+Finetune (model transfer)", "mpc-mpo-bc", model="finetune"),
-    Row("finetune+proposal", "+Finetune + proposal transfer", "mpc-mpo-bc", model="finetune", proposal=True),
+    Row(
+        "finetune+proposal",
+        "+Finetune + proposal transfer",
+        "mpc-mpo-bc",
+        model="finetune",
+        proposal=True,
+    ),
     Row("frozen", "+Frozen (model transfer)", "mpc-mpo-bc", model="frozen"),
-    Row("frozen+proposal", "+Frozen + proposal transfer", "mpc-mpo-bc", model="frozen", proposal=True),
+    Row(
+        "frozen+proposal",
+        "+Frozen + proposal transfer",
+        "mpc-mpo-bc",
+        model="frozen",
+        proposal=True,
+    ),
 )
 ROW_NAMES = tuple(r.name for r in ROWS)
 DEFAULT_SEEDS = (0, 1)
 # options the comparison sets itself, refused after `--`
-OWNED = ("--task", "--seed", "--steps", "--out", "--variant", "--from", "--model", "--proposal", "--frozen",
-         "--finetune", "--no-proposal", "--anneal-steps", "--resume", "--force", "--p-plan", "--proposal-weight",
-         "--freeze-model", "--train-proposal")
+OWNED = (
+    "--task",
+    "--seed",
+    "--steps",
+    "--out",
+    "--variant",
+    "--from",
+    "--model",
+    "--proposal",
+    "--frozen",
+    "--finetune",
+    "--no-proposal",
+    "--anneal-steps",
+    "--resume",
+    "--force",
+    "--p-plan",
+    "--proposal-weight",
+    "--freeze-model",
+    "--train-proposal",
+)
 # MPC-only options that plain `finetune --variant mpo-bc` refuses: left out of that row (value count)
-MPC_ONLY = {"--planner": 1, "--planner-temperature": 1, "--model-eval-data": 1, "--value-bootstrap": 0,
-            "--no-value-bootstrap": 0}
+MPC_ONLY = {
+    "--planner": 1,
+    "--planner-temperature": 1,
+    "--model-eval-data": 1,
+    "--value-bootstrap": 0,
+    "--no-value-bootstrap": 0,
+}
 MANIFEST = "compare.json"
 # what a finetune / transfer run directory holds: all that --force deletes (anything else there is refused)
-RUN_ENTRIES = ("run.json", "agent.pt", "episodes.h5", "metrics.jsonl", "policy.pt", "proposal.pt", "model.pt",
-               "snapshots", "transfer-model.pt")
-STATE_NOTES = {"done": "# done: skipped", "resume": "# resumed", "fresh": "",
-               "stale": "# unfinished and no agent.pt: refused without --force", "restart": "# started over (--force)"}
+RUN_ENTRIES = (
+    "run.json",
+    "agent.pt",
+    "episodes.h5",
+    "metrics.jsonl",
+    "policy.pt",
+    "proposal.pt",
+    "model.pt",
+    "snapshots",
+    "transfer-model.pt",
+)
+STATE_NOTES = {
+    "done": "# done: skipped",
+    "resume": "# resumed",
+    "fresh": "",
+    "stale": "# unfinished and no agent.pt: refused without --force",
+    "restart": "# started over (--force)",
+}
 
 
 @dataclass(frozen=True)
@@ -140,7 +188,9 @@ class CompareConfig:
     anneal_steps: int | None = None
     rows: tuple[str, ...] | None = None
     extra: tuple[str, ...] = ()  # finetune options for every row
-    task_config: dict[str, Any] = field(default_factory=dict)  # the target's --config items among `extra`
+    task_config: dict[str, Any] = field(
+        default_factory=dict
+    )  # the target's --config items among `extra`
     jobs: int = 1
     final_episodes: int = FINAL_EPISODES
     only_rows: tuple[str, ...] | None = None
@@ -223,9 +273,11 @@ def study(config: CompareConfig) -> CompareConfig:
         for option, given, old in (("--rows", rows, recorded[0]), ("--seeds", seeds, recorded[1])):
             dropped = [x for x in old if x not in given]
             if dropped and old:
-                raise MbrlError(f"{option} leaves out {', '.join(map(str, dropped))} of the comparison in "
-                                f"{config.out} ({option} {','.join(map(str, old))}); a study only grows: run a "
-                                f"part of it with --only-rows / --only-seeds")
+                raise MbrlError(
+                    f"{option} leaves out {', '.join(map(str, dropped))} of the comparison in "
+                    f"{config.out} ({option} {','.join(map(str, old))}); a study only grows: run a "
+                    f"part of it with --only-rows / --only-seeds"
+                )
     return replace(config, rows=tuple(rows), seeds=tuple(seeds))
 
 
@@ -244,22 +296,30 @@ def _validate_options(config: CompareConfig) -> tuple[Row, ...]:
         raise MbrlError(f"--anneal-steps must be at least 1, got {config.anneal_steps}")
     unknown = [r for r in names if r not in ROW_NAMES]
     if unknown or not names or len(set(names)) != len(names):
-        raise MbrlError(f"--rows: unknown or repeated rows {unknown or list(names)}; choose from "
-                        f"{', '.join(ROW_NAMES)}")
+        raise MbrlError(
+            f"--rows: unknown or repeated rows {unknown or list(names)}; choose from "
+            f"{', '.join(ROW_NAMES)}"
+        )
     if config.only_rows is not None:
         outside = [r for r in config.only_rows if r not in names]
         if not config.only_rows or outside:
-            raise MbrlError(f"--only-rows: {', '.join(outside) or 'none given'} not among the comparison's rows "
-                            f"({', '.join(names)}); add rows to the study with --rows")
+            raise MbrlError(
+                f"--only-rows: {', '.join(outside) or 'none given'} not among the comparison's rows "
+                f"({', '.join(names)}); add rows to the study with --rows"
+            )
     if config.only_seeds is not None:
         outside = [s for s in config.only_seeds if s not in seeds]
         if not config.only_seeds or outside:
-            raise MbrlError(f"--only-seeds: {', '.join(map(str, outside)) or 'none given'} not among the "
-                            f"comparison's seeds ({','.join(map(str, seeds))}); add seeds with --seeds")
+            raise MbrlError(
+                f"--only-seeds: {', '.join(map(str, outside)) or 'none given'} not among the "
+                f"comparison's seeds ({','.join(map(str, seeds))}); add seeds with --seeds"
+            )
     for arg in config.extra:
         if _option_name(arg) in OWNED:
-            raise MbrlError(f"{_option_name(arg)} after --: transfer-compare sets it itself (options after -- are "
-                            f"finetune options for every row)")
+            raise MbrlError(
+                f"{_option_name(arg)} after --: transfer-compare sets it itself (options after -- are "
+                f"finetune options for every row)"
+            )
     return tuple(r for r in ROWS if r.name in names)
 
 
@@ -273,43 +333,85 @@ def validate(config: CompareConfig) -> tuple[Row, ...]:
     has_model = config.model is not None
     has_proposal = config.proposal is not None
     if config.source_run is not None:
-        sources = resolve_sources(config.source_run, None, None, want_model=bool(model_rows), run_proposal=False)
+        sources = resolve_sources(
+            config.source_run, None, None, want_model=bool(model_rows), run_proposal=False
+        )
         has_model = has_model or sources.model is not None
         has_proposal = has_proposal or (Path(config.source_run) / "proposal.pt").exists()
     for path, option in ((config.model, "--model"), (config.proposal, "--proposal")):
         if path is not None and not Path(path).is_file():
             raise MbrlError(f"{option} {path}: no such file")
     if model_rows and not has_model:
-        raise MbrlError(f"rows {', '.join(model_rows)} transfer a model: give --source (an mpc-* run) or --model, "
-                        f"or leave them out with --rows")
+        raise MbrlError(
+            f"rows {', '.join(model_rows)} transfer a model: give --source (an mpc-* run) or --model, "
+            f"or leave them out with --rows"
+        )
     if proposal_rows and not has_proposal:
-        where = f"{config.source_run} has no proposal.pt (run it with --train-proposal)" if config.source_run \
+        where = (
+            f"{config.source_run} has no proposal.pt (run it with --train-proposal)"
+            if config.source_run
             else "no --proposal given"
-        raise MbrlError(f"rows {', '.join(proposal_rows)} transfer a proposal but {where}; give --proposal or "
-                        f"leave them out with --rows")
+        )
+        raise MbrlError(
+            f"rows {', '.join(proposal_rows)} transfer a proposal but {where}; give --proposal or "
+            f"leave them out with --rows"
+        )
     if config.anneal_steps is not None and not proposal_rows:
         raise MbrlError("--anneal-steps needs a proposal row")
-    target = cached_task(config.task, dict(config.task_config)).spec  # unknown task / bad --config: refused here
+    target = cached_task(
+        config.task, dict(config.task_config)
+    ).spec  # unknown task / bad --config: refused here
     model = None
     if model_rows:  # the file the model rows' `mbrl transfer` loads: --source's agent.pt or --model
-        model = resolve_sources(config.source_run, config.model if config.source_run is None else None, None,
-                                want_model=True, run_proposal=False)
+        model = resolve_sources(
+            config.source_run,
+            config.model if config.source_run is None else None,
+            None,
+            want_model=True,
+            run_proposal=False,
+        )
     # the same checks (and one-line errors) as `mbrl transfer`, before any row starts
-    check_sources(Sources(model.model if model else None, model.model_kind if model else None,
-                          _proposal_file(config) if proposal_rows else None, None, None), target)
+    check_sources(
+        Sources(
+            model.model if model else None,
+            model.model_kind if model else None,
+            _proposal_file(config) if proposal_rows else None,
+            None,
+            None,
+        ),
+        target,
+    )
     return rows
 
 
 def _proposal_file(config: CompareConfig) -> str:
-    return str(config.proposal) if config.proposal is not None else str(Path(str(config.source_run)) / "proposal.pt")
+    return (
+        str(config.proposal)
+        if config.proposal is not None
+        else str(Path(str(config.source_run)) / "proposal.pt")
+    )
 
 
 def _arguments(config: CompareConfig, row: Row, seed: int, out: Path) -> list[str]:
     """The `mbrl` arguments of one run (without --resume)."""
-    args = [row.command, "--task", config.task, "--variant", row.variant, "--seed", str(seed),
-            "--steps", str(config.steps), "--out", str(out)]
+    args = [
+        row.command,
+        "--task",
+        config.task,
+        "--variant",
+        row.variant,
+        "--seed",
+        str(seed),
+        "--steps",
+        str(config.steps),
+        "--out",
+        str(out),
+    ]
     if row.model is not None and config.source_run is not None:
-        args += ["--from", str(config.source_run)]  # its learner's model (and, by default, its proposal.pt)
+        args += [
+            "--from",
+            str(config.source_run),
+        ]  # its learner's model (and, by default, its proposal.pt)
         if not row.proposal:
             args.append("--no-proposal")
         elif config.proposal is not None:
@@ -335,12 +437,16 @@ def run_progress(out: Path) -> tuple[int | None, int | None]:
     last started or resumed for, from run.json); None where there is none."""
     meta = _read_json(out / "run.json")
     resumes = meta.get("resumes") or []
-    config = (resumes[-1].get("config") if resumes and isinstance(resumes[-1], dict) else None) or meta.get("config")
+    config = (
+        resumes[-1].get("config") if resumes and isinstance(resumes[-1], dict) else None
+    ) or meta.get("config")
     target = config.get("steps") if isinstance(config, dict) else None
     reached = None
     metrics = out / "metrics.jsonl"
     if metrics.is_file():
-        for record in read_metrics(metrics, kind="eval"):  # a killed writer's half last line is skipped
+        for record in read_metrics(
+            metrics, kind="eval"
+        ):  # a killed writer's half last line is skipped
             if record.get("env_steps") is not None:
                 reached = max(reached or 0, int(record["env_steps"]))
     return reached, (int(target) if target is not None else None)
@@ -358,20 +464,33 @@ def _check_identity(out: Path, task: str, row: Row, seed: int) -> None:
     """Refuse a run directory that holds another row's, seed's or task's run (it would be counted as this one)."""
     meta = _read_json(out / "run.json")
     transfer = meta.get("transfer") if isinstance(meta.get("transfer"), dict) else None
-    have = ((transfer.get("variant"), transfer.get("mode"), bool(transfer.get("proposal"))) if transfer
-            else (meta.get("variant"), None, False))
+    have = (
+        (transfer.get("variant"), transfer.get("mode"), bool(transfer.get("proposal")))
+        if transfer
+        else (meta.get("variant"), None, False)
+    )
     want = (row.variant, row.model, row.proposal)
     problems = [f"task {meta.get('task')!r}, not {task!r}"] if meta.get("task") != task else []
     problems += [f"seed {meta.get('seed')!r}, not {seed}"] if meta.get("seed") != seed else []
     if have != want:
-        problems.append(f"variant {have[0]!r} transfer mode {have[1]!r} proposal {have[2]}, not row {row.name}'s "
-                        f"{want[0]!r} {want[1]!r} {want[2]}")
+        problems.append(
+            f"variant {have[0]!r} transfer mode {have[1]!r} proposal {have[2]}, not row {row.name}'s "
+            f"{want[0]!r} {want[1]!r} {want[2]}"
+        )
     if problems:
-        raise MbrlError(f"{out}: its run.json is of {'; '.join(problems)}; move it out of the comparison")
+        raise MbrlError(
+            f"{out}: its run.json is of {'; '.join(problems)}; move it out of the comparison"
+        )
 
 
-def run_state(out: Path, steps: int, *, task: str | None = None, row: Row | None = None,
-              seed: int | None = None) -> str:
+def run_state(
+    out: Path,
+    steps: int,
+    *,
+    task: str | None = None,
+    row: Row | None = None,
+    seed: int | None = None,
+) -> str:
     """'done', 'resume', 'fresh' or 'stale' (see the module docstring) of the run in `out`; with
     `task`, `row` and `seed`, a run.json of another run there is refused."""
     if out.exists() and not out.is_dir():
@@ -384,16 +503,21 @@ def run_state(out: Path, steps: int, *, task: str | None = None, row: Row | None
         return "resume" if (out / "agent.pt").exists() else "stale"
     leftovers = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     if [p for p in leftovers if p != "transfer-model.pt" and not p.startswith(".")]:
-        raise MbrlError(f"{out}: exists but is not a run (no run.json: {', '.join(leftovers[:3])}); remove it")
+        raise MbrlError(
+            f"{out}: exists but is not a run (no run.json: {', '.join(leftovers[:3])}); remove it"
+        )
     return "fresh"
 
 
 def _selected(config: CompareConfig, row: Row, seed: int) -> bool:
-    return ((config.only_rows is None or row.name in config.only_rows)
-            and (config.only_seeds is None or seed in config.only_seeds))
+    return (config.only_rows is None or row.name in config.only_rows) and (
+        config.only_seeds is None or seed in config.only_seeds
+    )
 
 
-def plan(config: CompareConfig, rows: Sequence[Row] | None = None, *, force: bool = False) -> list[Job]:
+def plan(
+    config: CompareConfig, rows: Sequence[Row] | None = None, *, force: bool = False
+) -> list[Job]:
     """Every run of the study with its command and state, in row order then seed order
     (`config` with its study filled in, see `study`). `force`: this sitting's stale runs
     are started over ('restart')."""
@@ -410,19 +534,34 @@ def plan(config: CompareConfig, rows: Sequence[Row] | None = None, *, force: boo
                 state = "restart"
             args = _arguments(config, row, seed, out) + (["--resume"] if state == "resume" else [])
             reached = run_progress(out)[0] if (out / "run.json").is_file() else None
-            jobs.append(Job(row, seed, out, args, state, root / "logs" / f"{row.name}-seed{seed}.log", selected,
-                            reached))
+            jobs.append(
+                Job(
+                    row,
+                    seed,
+                    out,
+                    args,
+                    state,
+                    root / "logs" / f"{row.name}-seed{seed}.log",
+                    selected,
+                    reached,
+                )
+            )
     return jobs
 
 
 def _run_entries(out: Path) -> list[Path]:
     """What --force deletes in a run directory; refuses one that holds anything no run writes."""
     entries = list(out.iterdir())
-    foreign = sorted(p.name for p in entries if p.name not in RUN_ENTRIES and not p.name.startswith(".")
-                     and not p.name.endswith(".tmp"))
+    foreign = sorted(
+        p.name
+        for p in entries
+        if p.name not in RUN_ENTRIES and not p.name.startswith(".") and not p.name.endswith(".tmp")
+    )
     if foreign:
-        raise MbrlError(f"{out}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes only a run's "
-                        f"own files: move them away or delete the directory yourself")
+        raise MbrlError(
+            f"{out}: holds {', '.join(foreign[:5])}, which no run writes; --force deletes only a run's "
+            f"own files: move them away or delete the directory yourself"
+        )
     return entries
 
 
@@ -432,23 +571,47 @@ def _refuse_stale(jobs: Sequence[Job], steps: int) -> None:
     if not stale:
         return
     first = stale[0]
-    reached = f"evaluated to env step {first.reached}" if first.reached is not None else "no evaluation"
-    more = f" ({len(stale) - 1} more: {', '.join(j.name for j in stale[1:4])}{', ...' if len(stale) > 4 else ''})" \
-        if len(stale) > 1 else ""
-    raise MbrlError(f"{first.out}: unfinished ({reached}, --steps {steps}) and no agent.pt to resume from{more}; "
-                    f"pass --force to start this sitting's such runs over (--only-rows {first.row.name} "
-                    f"--only-seeds {first.seed} for this one alone), or delete the directory")
+    reached = (
+        f"evaluated to env step {first.reached}" if first.reached is not None else "no evaluation"
+    )
+    more = (
+        f" ({len(stale) - 1} more: {', '.join(j.name for j in stale[1:4])}{', ...' if len(stale) > 4 else ''})"
+        if len(stale) > 1
+        else ""
+    )
+    raise MbrlError(
+        f"{first.out}: unfinished ({reached}, --steps {steps}) and no agent.pt to resume from{more}; "
+        f"pass --force to start this sitting's such runs over (--only-rows {first.row.name} "
+        f"--only-seeds {first.seed} for this one alone), or delete the directory"
+    )
 
 
-def _manifest(config: CompareConfig, jobs: list[Job], sittings: list[dict[str, Any]]) -> dict[str, Any]:
-    return {"task": config.task, "seeds": list(config.seeds or ()), "row_names": list(config.rows or ()),
-            "steps": config.steps,
-            "source": {"run": config.source_run, "model": config.model, "proposal": config.proposal},
-            "anneal_steps": config.anneal_steps, "extra": list(config.extra),
-            "rows": [{"name": j.row.name, "label": j.row.label, "seed": j.seed, "out": str(j.out),
-                      "command": j.shell, "state": j.state, "env_steps": j.reached, "returncode": j.returncode}
-                     for j in jobs],
-            "sittings": sittings}
+def _manifest(
+    config: CompareConfig, jobs: list[Job], sittings: list[dict[str, Any]]
+) -> dict[str, Any]:
+    return {
+        "task": config.task,
+        "seeds": list(config.seeds or ()),
+        "row_names": list(config.rows or ()),
+        "steps": config.steps,
+        "source": {"run": config.source_run, "model": config.model, "proposal": config.proposal},
+        "anneal_steps": config.anneal_steps,
+        "extra": list(config.extra),
+        "rows": [
+            {
+                "name": j.row.name,
+                "label": j.row.label,
+                "seed": j.seed,
+                "out": str(j.out),
+                "command": j.shell,
+                "state": j.state,
+                "env_steps": j.reached,
+                "returncode": j.returncode,
+            }
+            for j in jobs
+        ],
+        "sittings": sittings,
+    }
 
 
 def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
@@ -459,19 +622,31 @@ def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
         raise MbrlError(f"--out {root} is a file; give a directory")
     manifest = root / MANIFEST
     if root.exists() and any(root.iterdir()) and not resume:
-        raise MbrlError(f"{root} exists; pass --resume to continue the comparison (finished runs are skipped) "
-                        f"or choose another --out")
+        raise MbrlError(
+            f"{root} exists; pass --resume to continue the comparison (finished runs are skipped) "
+            f"or choose another --out"
+        )
     if not manifest.exists():
         return []
     old = _read_json(manifest)
     if resume:
-        for key, now in (("task", config.task),
-                         ("source", {"run": config.source_run, "model": config.model, "proposal": config.proposal}),
-                         ("anneal_steps", config.anneal_steps), ("extra", list(config.extra))):
+        for key, now in (
+            ("task", config.task),
+            (
+                "source",
+                {"run": config.source_run, "model": config.model, "proposal": config.proposal},
+            ),
+            ("anneal_steps", config.anneal_steps),
+            ("extra", list(config.extra)),
+        ):
             if key in old and old.get(key) != now:
-                what = {"extra": "finetune options after --", "anneal_steps": "--anneal-steps"}.get(key, key)
-                raise MbrlError(f"{root}: cannot resume with {what} {now!r}; the comparison used {old.get(key)!r} "
-                                f"(every run of a row is made with the same settings)")
+                what = {"extra": "finetune options after --", "anneal_steps": "--anneal-steps"}.get(
+                    key, key
+                )
+                raise MbrlError(
+                    f"{root}: cannot resume with {what} {now!r}; the comparison used {old.get(key)!r} "
+                    f"(every run of a row is made with the same settings)"
+                )
     return list(old.get("sittings") or [])
 
 
@@ -526,15 +701,24 @@ def _now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
 
 
-def compare(config: CompareConfig, *, resume: bool = False, dry_run: bool = False, force: bool = False,
-            table_only: bool = False, callback: Callable[[str, Job], None] | None = None,
-            poll_seconds: float = 0.2) -> CompareResult:
+def compare(
+    config: CompareConfig,
+    *,
+    resume: bool = False,
+    dry_run: bool = False,
+    force: bool = False,
+    table_only: bool = False,
+    callback: Callable[[str, Job], None] | None = None,
+    poll_seconds: float = 0.2,
+) -> CompareResult:
     """Run (or print, with `dry_run`) this sitting of the comparison and rebuild its table;
     `table_only`: rebuild the table only. See the module docstring."""
     callback = callback or (lambda event, job: None)
     if table_only:
         if dry_run or force or config.only_rows is not None or config.only_seeds is not None:
-            raise MbrlError("--table-only launches nothing: not with --dry-run, --force, --only-rows or --only-seeds")
+            raise MbrlError(
+                "--table-only launches nothing: not with --dry-run, --force, --only-rows or --only-seeds"
+            )
         return table_only_compare(config, callback)
     config = study(config)
     rows = validate(config)
@@ -542,14 +726,18 @@ def compare(config: CompareConfig, *, resume: bool = False, dry_run: bool = Fals
     if dry_run:
         return CompareResult(jobs)
     _refuse_stale(jobs, config.steps)
-    with OutputLock(Path(config.out)):  # one comparison per --out; its runs lock their own directories
+    with OutputLock(
+        Path(config.out)
+    ):  # one comparison per --out; its runs lock their own directories
         sittings = _check_out(config, resume)
         jobs = plan(config, rows, force=force)  # what is done is read under the lock
         _refuse_stale(jobs, config.steps)
         return _compare_locked(config, rows, jobs, sittings, callback, poll_seconds)
 
 
-def table_only_compare(config: CompareConfig, callback: Callable[[str, Job], None] | None = None) -> CompareResult:
+def table_only_compare(
+    config: CompareConfig, callback: Callable[[str, Job], None] | None = None
+) -> CompareResult:
     """--table-only: the table of the study's finished runs in --out; no source is needed, nothing runs."""
     callback = callback or (lambda event, job: None)
     config = study(config)
@@ -561,38 +749,65 @@ def table_only_compare(config: CompareConfig, callback: Callable[[str, Job], Non
     with OutputLock(root):
         old = _read_json(root / MANIFEST) if (root / MANIFEST).is_file() else {}
         if old.get("task", config.task) != config.task:
-            raise MbrlError(f"{root}: is a comparison on task {old.get('task')!r}, not {config.task!r}")
+            raise MbrlError(
+                f"{root}: is a comparison on task {old.get('task')!r}, not {config.task!r}"
+            )
         jobs = plan(config, rows)
         for job in jobs:
             callback("skip" if job.state == "done" else "missing", job)
         if not any(j.state == "done" for j in jobs):
-            raise MbrlError(f"{root}: no finished run of the comparison yet (--steps {config.steps}); nothing to "
-                            f"tabulate")
-        source = old.get("source") or {"run": config.source_run, "model": config.model, "proposal": config.proposal}
+            raise MbrlError(
+                f"{root}: no finished run of the comparison yet (--steps {config.steps}); nothing to "
+                f"tabulate"
+            )
+        source = old.get("source") or {
+            "run": config.source_run,
+            "model": config.model,
+            "proposal": config.proposal,
+        }
         return CompareResult(jobs, _write_table(config, rows, jobs, source))
 
 
-def _write_table(config: CompareConfig, rows: Sequence[Row], jobs: Sequence[Job],
-                 source: dict[str, Any]) -> dict[str, Any]:
+def _write_table(
+    config: CompareConfig, rows: Sequence[Row], jobs: Sequence[Job], source: dict[str, Any]
+) -> dict[str, Any]:
     """table.json / table.md / curves.png of the study's finished runs, each row's seeds counted against
     the seeds asked; rows with none finished are named under the table."""
     root = Path(config.out)
     done = [j for j in jobs if j.state == "done"]
-    missing = {row.name: [j.seed for j in jobs if j.row is row and j.state != "done"] for row in rows}
+    missing = {
+        row.name: [j.seed for j in jobs if j.row is row and j.state != "done"] for row in rows
+    }
     notes = []
     empty = [name for name, seeds in missing.items() if len(seeds) == len(config.seeds or ())]
     if empty:
         notes.append(f"Not run yet (0 of {len(config.seeds or ())} seeds): {', '.join(empty)}.")
-    partial = [f"{name} (missing seed{'s' if len(s) > 1 else ''} {', '.join(map(str, s))})"
-               for name, s in missing.items() if s and name not in empty]
+    partial = [
+        f"{name} (missing seed{'s' if len(s) > 1 else ''} {', '.join(map(str, s))})"
+        for name, s in missing.items()
+        if s and name not in empty
+    ]
     if partial:
-        notes.append(f"Incomplete rows, their statistics over the seeds they have: {'; '.join(partial)}.")
-    extra = {"comparison": str(root / MANIFEST), "source": source, "rows": [r.name for r in rows],
-             "steps": config.steps,
-             "row_seeds": {row.name: [j.seed for j in done if j.row is row] for row in rows}}
-    return write_table([j.out for j in done], root, final_episodes=config.final_episodes, force=True,
-                       title=f"{config.task}: transfer comparison", extra_metadata=extra,
-                       seeds_asked=list(config.seeds or ()), notes=notes)
+        notes.append(
+            f"Incomplete rows, their statistics over the seeds they have: {'; '.join(partial)}."
+        )
+    extra = {
+        "comparison": str(root / MANIFEST),
+        "source": source,
+        "rows": [r.name for r in rows],
+        "steps": config.steps,
+        "row_seeds": {row.name: [j.seed for j in done if j.row is row] for row in rows},
+    }
+    return write_table(
+        [j.out for j in done],
+        root,
+        final_episodes=config.final_episodes,
+        force=True,
+        title=f"{config.task}: transfer comparison",
+        extra_metadata=extra,
+        seeds_asked=list(config.seeds or ()),
+        notes=notes,
+    )
 
 
 def cli_module() -> str:
@@ -604,15 +819,29 @@ def cli_module() -> str:
     return "mbrl_tools_cli" if importlib.util.find_spec("mbrl_tools_cli") is not None else "cli"
 
 
-def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job], sittings: list[dict[str, Any]],
-                    callback: Callable[[str, Job], None], poll_seconds: float) -> CompareResult:
+def _compare_locked(
+    config: CompareConfig,
+    rows: tuple[Row, ...],
+    jobs: list[Job],
+    sittings: list[dict[str, Any]],
+    callback: Callable[[str, Job], None],
+    poll_seconds: float,
+) -> CompareResult:
     """compare's work under --out's lock (the jobs planned under it: what is done is read there)."""
     root = Path(config.out)
     (root / "logs").mkdir(parents=True, exist_ok=True)
     pending = [j for j in jobs if j.selected and j.state != "done"]
-    sitting: dict[str, Any] = {"created": _now(), "command": recorded_command(),
-                               "launched": [j.name for j in pending], "finished": [], "failed": [], "ended": None}
-    sittings = sittings + ([sitting] if pending else [])  # a sitting that launched nothing is not one
+    sitting: dict[str, Any] = {
+        "created": _now(),
+        "command": recorded_command(),
+        "launched": [j.name for j in pending],
+        "finished": [],
+        "failed": [],
+        "ended": None,
+    }
+    sittings = sittings + (
+        [sitting] if pending else []
+    )  # a sitting that launched nothing is not one
     atomic_write_text(root / MANIFEST, dumps_json(_manifest(config, jobs, sittings)) + "\n")
     for job in jobs:
         if job.state == "done":
@@ -634,9 +863,14 @@ def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job
                 log = open(job.log, "a")
                 log.write(f"$ {job.shell}\n")
                 log.flush()
-                proc = subprocess.Popen([sys.executable, "-m", cli_module(), *job.args], stdout=log,
-                                        stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
-                                        preexec_fn=_die_with_parent)
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", cli_module(), *job.args],
+                    stdout=log,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                    env=env,
+                    preexec_fn=_die_with_parent,
+                )
                 running[proc.pid] = (job, proc, log)
                 callback("start", job)
             if failed is not None:
@@ -679,8 +913,10 @@ def _compare_locked(config: CompareConfig, rows: tuple[Row, ...], jobs: list[Job
         result.table = _write_table(config, rows, jobs, source)
     if failed is not None:
         made = "; the table has the finished runs" if result.table is not None else ""
-        raise MbrlError(f"row {failed.row.name} seed {failed.seed} failed (exit {failed.returncode}): "
-                        f"{_last_line(failed.log)} (log: {failed.log}){made}; fix it and rerun with --resume")
+        raise MbrlError(
+            f"row {failed.row.name} seed {failed.seed} failed (exit {failed.returncode}): "
+            f"{_last_line(failed.log)} (log: {failed.log}){made}; fix it and rerun with --resume"
+        )
     return result
 
 
@@ -688,7 +924,11 @@ def describe(jobs: list[Job]) -> str:
     """The dry run's text: one command per run, with its state."""
     lines = []
     for job in jobs:
-        note = STATE_NOTES[job.state] if job.selected or job.state == "done" else "# not in this sitting"
+        note = (
+            STATE_NOTES[job.state]
+            if job.selected or job.state == "done"
+            else "# not in this sitting"
+        )
         lines.append(f"{job.shell}  {note}".rstrip())
     return "\n".join(lines) + "\n"
 
@@ -700,6 +940,12 @@ def seed_counts(jobs: Sequence[Job]) -> list[str]:
         mine = [j for j in jobs if j.row.name == name]
         done = [j.seed for j in mine if j.state == "done"]
         missing = [j.seed for j in mine if j.state != "done"]
-        lines.append(f"{name}: {len(done)} of {len(mine)} seeds" + (
-            f" (missing seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))})" if missing else ""))
+        lines.append(
+            f"{name}: {len(done)} of {len(mine)} seeds"
+            + (
+                f" (missing seed{'s' if len(missing) > 1 else ''} {', '.join(map(str, missing))})"
+                if missing
+                else ""
+            )
+        )
     return lines

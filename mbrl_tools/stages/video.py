@@ -42,13 +42,18 @@ BACKENDS = ("egl", "osmesa")
 CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4, "point-mass": 1.5}
 GRID_RGBA = (0.15, 0.15, 0.15, 0.8)
 GRID_HALF_SPAN = 8  # metres of floor grid around the robot
-GL_PACKAGES = "libegl1 and libegl-mesa0 (EGL) or libosmesa6 (OSMesa), e.g. apt-get install -y libosmesa6"
+GL_PACKAGES = (
+    "libegl1 and libegl-mesa0 (EGL) or libosmesa6 (OSMesa), e.g. apt-get install -y libosmesa6"
+)
 _TINY = "<mujoco><worldbody><geom size='1'/></worldbody></mujoco>"
-_PROBE = ("import mujoco; r = mujoco.Renderer(mujoco.MjModel.from_xml_string(\"" + _TINY + "\"), 16, 16); "
-          "r.update_scene(mujoco.MjData(r.model)); r.render(); r.close()")
+_PROBE = (
+    'import mujoco; r = mujoco.Renderer(mujoco.MjModel.from_xml_string("' + _TINY + '"), 16, 16); '
+    "r.update_scene(mujoco.MjData(r.model)); r.render(); r.close()"
+)
 
 
 # -- OpenGL backend ----------------------------------------------------------------------
+
 
 def _probe_here() -> str | None:
     """None when the backend this process uses can make a context, else the reason."""
@@ -68,8 +73,9 @@ def probe_backend(name: str, timeout: float = 60.0) -> str | None:
     """None when MUJOCO_GL=`name` makes a context in a fresh process, else the reason."""
     env = dict(os.environ, MUJOCO_GL=name, PYOPENGL_PLATFORM=name)
     try:
-        done = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True,
-                              timeout=timeout)
+        done = subprocess.run(
+            [sys.executable, "-c", _PROBE], env=env, capture_output=True, text=True, timeout=timeout
+        )
     except subprocess.TimeoutExpired:
         return "timed out"
     if done.returncode == 0:
@@ -99,6 +105,7 @@ def rendering_backend() -> tuple[str, bool]:
 
 # -- frames ------------------------------------------------------------------------------
 
+
 def torso_body(task: Task, model: Any) -> int:
     """The body the camera tracks: the embodiment's torso, else a body named *torso, else 1."""
     import mujoco
@@ -126,12 +133,23 @@ def _untextured_floor(model: Any) -> tuple[np.ndarray, np.ndarray] | None:
 class FrameRenderer:
     """Renders an `Environment`'s current state from a torso-tracking camera."""
 
-    def __init__(self, env: Environment, width: int = 480, height: int = 360, *, ghost: bool = True,
-                 distance: float | None = None, azimuth: float = 135.0, elevation: float = -20.0):
+    def __init__(
+        self,
+        env: Environment,
+        width: int = 480,
+        height: int = 360,
+        *,
+        ghost: bool = True,
+        distance: float | None = None,
+        azimuth: float = 135.0,
+        elevation: float = -20.0,
+    ):
         import mujoco
 
         if width < 16 or height < 16 or width % 2 or height % 2:
-            raise MbrlError(f"video size must be even and at least 16x16 (H.264 yuv420p), got {width}x{height}")
+            raise MbrlError(
+                f"video size must be even and at least 16x16 (H.264 yuv420p), got {width}x{height}"
+            )
         self.env = env
         self.size = (width, height)
         model = env.model
@@ -141,7 +159,9 @@ class FrameRenderer:
         self.camera.trackbodyid = torso_body(env.task, model)
         self.camera.fixedcamid = -1
         embodiment = env.task.spec.embodiment
-        self.camera.distance = distance if distance is not None else CAMERA_DISTANCE.get(embodiment, 4.0)
+        self.camera.distance = (
+            distance if distance is not None else CAMERA_DISTANCE.get(embodiment, 4.0)
+        )
         self.camera.azimuth = azimuth
         self.camera.elevation = elevation
         self.ghost = ghost
@@ -164,9 +184,19 @@ class FrameRenderer:
                 size = np.zeros(3)
                 size[axis], size[other], size[2] = 0.01, (hi[other] - lo[other]) / 2, 0.001
                 centre_line = np.zeros(3)
-                centre_line[axis], centre_line[other], centre_line[2] = value, (hi[other] + lo[other]) / 2, pos[2]
-                mujoco.mjv_initGeom(scene.geoms[scene.ngeom], int(mujoco.mjtGeom.mjGEOM_BOX), size,
-                                    centre_line, identity, np.asarray(GRID_RGBA, dtype=np.float32))
+                centre_line[axis], centre_line[other], centre_line[2] = (
+                    value,
+                    (hi[other] + lo[other]) / 2,
+                    pos[2],
+                )
+                mujoco.mjv_initGeom(
+                    scene.geoms[scene.ngeom],
+                    int(mujoco.mjtGeom.mjGEOM_BOX),
+                    size,
+                    centre_line,
+                    identity,
+                    np.asarray(GRID_RGBA, dtype=np.float32),
+                )
                 scene.ngeom += 1
 
     def _make_renderer(self) -> None:
@@ -209,8 +239,14 @@ class FrameRenderer:
                 self._font = ImageFont.load_default()
         picture = Image.fromarray(image)
         draw = ImageDraw.Draw(picture)
-        draw.multiline_text((6, 4), "\n".join(lines), font=self._font, fill=(255, 255, 255),
-                            stroke_width=max(1, height // 180), stroke_fill=(0, 0, 0))
+        draw.multiline_text(
+            (6, 4),
+            "\n".join(lines),
+            font=self._font,
+            fill=(255, 255, 255),
+            stroke_width=max(1, height // 180),
+            stroke_fill=(0, 0, 0),
+        )
         return np.asarray(picture)
 
     def close(self) -> None:
@@ -218,6 +254,7 @@ class FrameRenderer:
 
 
 # -- encoding ----------------------------------------------------------------------------
+
 
 class VideoWriter:
     """H.264 MP4 via PyAV, written to a temporary file and renamed on close."""
@@ -230,7 +267,9 @@ class VideoWriter:
         self.container = av.open(str(self.tmp), "w", format="mp4")
         if comment:
             self.container.metadata["comment"] = comment
-        self.stream = self.container.add_stream("libx264", rate=Fraction(fps).limit_denominator(1000))
+        self.stream = self.container.add_stream(
+            "libx264", rate=Fraction(fps).limit_denominator(1000)
+        )
         self.stream.width, self.stream.height = width, height
         self.stream.pix_fmt = "yuv420p"
         self.stream.options = {"crf": "23", "preset": "medium"}
@@ -268,6 +307,7 @@ def read_video(path: str | Path) -> tuple[np.ndarray, float]:
 
 # -- the stage ---------------------------------------------------------------------------
 
+
 @dataclass(frozen=True)
 class VideoJob:
     task: str
@@ -284,7 +324,9 @@ class VideoJob:
     azimuth: float = 135.0
 
 
-def _render(job: VideoJob, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
+def _render(
+    job: VideoJob, progress: Callable[[int, int, str], None] | None = None
+) -> dict[str, Any]:
     from mbrl_tools.agents.policy_specs import policy_from_spec
     from mbrl_tools.runners.episode import EpisodeJob, cached_task
 
@@ -292,15 +334,23 @@ def _render(job: VideoJob, progress: Callable[[int, int, str], None] | None = No
     task = cached_task(job.task, config)
     policy = policy_from_spec(job.policy, task)
     env = task.make_env(seed=0)
-    frames_renderer = FrameRenderer(env, job.width, job.height, ghost=job.ghost, distance=job.distance,
-                                    azimuth=job.azimuth)
+    frames_renderer = FrameRenderer(
+        env, job.width, job.height, ghost=job.ghost, distance=job.distance, azimuth=job.azimuth
+    )
     fps = 1.0 / task.spec.control_dt
     steps_total = job.episodes * task.spec.episode_steps
-    writer = VideoWriter(job.out, fps, job.width, job.height, comment=f"mbrl video --task {job.task} "
-                         f"--policy {job.policy} --seed {job.seed}")
+    writer = VideoWriter(
+        job.out,
+        fps,
+        job.width,
+        job.height,
+        comment=f"mbrl video --task {job.task} --policy {job.policy} --seed {job.seed}",
+    )
     episodes, done, start = [], 0, time.perf_counter()
     try:
-        with writing(job.out):  # a full disk while encoding: one line (in a child too), no .tmp left
+        with writing(
+            job.out
+        ):  # a full disk while encoding: one line (in a child too), no .tmp left
             for index in range(job.episodes):
                 env_seed, rng = EpisodeJob(job.task, config, job.policy, job.seed, index).seeds()
                 timestep = env.reset(seed=env_seed)
@@ -313,34 +363,65 @@ def _render(job: VideoJob, progress: Callable[[int, int, str], None] | None = No
                     steps += 1
                     image = frames_renderer.render()
                     if job.overlay:
-                        lines = [f"{job.task}   episode {index + 1}/{job.episodes}",
-                                 f"step {steps}/{task.spec.episode_steps}   t {steps * task.spec.control_dt:.2f} s",
-                                 f"reward {timestep.reward:+.3f}   return {total:.2f}"]
+                        lines = [
+                            f"{job.task}   episode {index + 1}/{job.episodes}",
+                            f"step {steps}/{task.spec.episode_steps}   t {steps * task.spec.control_dt:.2f} s",
+                            f"reward {timestep.reward:+.3f}   return {total:.2f}",
+                        ]
                         image = frames_renderer.overlay(image, lines)
                     writer.write(image)
                     done += 1
                     if progress is not None:
-                        progress(done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}")
+                        progress(
+                            done,
+                            steps_total,
+                            f"episode {index + 1}/{job.episodes} return {total:.1f}",
+                        )
                 info = env.episode_info()
-                episodes.append({"episode": index, "seed": env_seed, "return": total, "length": steps,
-                                 "terminated": timestep.discount == 0.0, **info})
+                episodes.append(
+                    {
+                        "episode": index,
+                        "seed": env_seed,
+                        "return": total,
+                        "length": steps,
+                        "terminated": timestep.discount == 0.0,
+                        **info,
+                    }
+                )
                 if progress is not None:  # the episode may have ended early (a fall)
                     steps_total -= task.spec.episode_steps - steps
-                    progress(done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}")
+                    progress(
+                        done, steps_total, f"episode {index + 1}/{job.episodes} return {total:.1f}"
+                    )
             writer.close()
     except BaseException:
         writer.abort()
         raise
     finally:
         frames_renderer.close()
-    return {"task_spec": task.spec.to_json(), "frames": writer.frames, "fps": fps, "episodes": episodes,
-            "has_ghost": frames_renderer.has_ghost, "seconds": round(time.perf_counter() - start, 1)}
+    return {
+        "task_spec": task.spec.to_json(),
+        "frames": writer.frames,
+        "fps": fps,
+        "episodes": episodes,
+        "has_ghost": frames_renderer.has_ghost,
+        "seconds": round(time.perf_counter() - start, 1),
+    }
 
 
 def _child(job: VideoJob, queue: Any) -> None:
     try:
-        queue.put(("ok", _render(job, lambda d, n, s: print(f"frame {d}/{n}: {s}", file=sys.stderr)
-                                 if d % 100 == 0 else None)))
+        queue.put(
+            (
+                "ok",
+                _render(
+                    job,
+                    lambda d, n, s: (
+                        print(f"frame {d}/{n}: {s}", file=sys.stderr) if d % 100 == 0 else None
+                    ),
+                ),
+            )
+        )
     except MbrlError as exc:
         queue.put(("error", str(exc)))
     except BaseException as exc:  # noqa: BLE001 - reported to the parent as one line
@@ -368,7 +449,9 @@ def _render_in_child(job: VideoJob, backend: str) -> dict[str, Any]:
     return payload
 
 
-def make_video(job: VideoJob, progress: Callable[[int, int, str], None] | None = None) -> dict[str, Any]:
+def make_video(
+    job: VideoJob, progress: Callable[[int, int, str], None] | None = None
+) -> dict[str, Any]:
     """Render `job` to `job.out` (+ sidecar); returns the summary written to the sidecar."""
     if job.episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {job.episodes}")
@@ -380,9 +463,21 @@ def make_video(job: VideoJob, progress: Callable[[int, int, str], None] | None =
     result = _render(job, progress) if here else _render_in_child(job, backend)
     returns = [e["return"] for e in result["episodes"]]
     metadata = make_metadata(
-        "video", job.task, result.pop("task_spec"), seeds={"base_seed": job.seed}, parents=spec_parents(job.policy),
-        policy_spec=job.policy, file=str(job.out), gl_backend=backend, encoder="PyAV libx264 (H.264, yuv420p)",
-        width=job.width, height=job.height, ghost=job.ghost, overlay=job.overlay,
-        return_mean=float(np.mean(returns)), **result)
+        "video",
+        job.task,
+        result.pop("task_spec"),
+        seeds={"base_seed": job.seed},
+        parents=spec_parents(job.policy),
+        policy_spec=job.policy,
+        file=str(job.out),
+        gl_backend=backend,
+        encoder="PyAV libx264 (H.264, yuv420p)",
+        width=job.width,
+        height=job.height,
+        ghost=job.ghost,
+        overlay=job.overlay,
+        return_mean=float(np.mean(returns)),
+        **result,
+    )
     write_sidecar(job.out, json.loads(json.dumps(metadata)))
     return metadata

@@ -24,10 +24,17 @@ from mbrl_tools.core.artifacts import load_checkpoint, parent_record
 from mbrl_tools.core.errors import MbrlError
 
 
-def open_checkpoint_for_run(out: str | os.PathLike, kind: str, resume: bool, data_paths: Sequence[str | os.PathLike],
-                            config: dict[str, Any], fixed_keys: Sequence[str],
-                            task: str | None = None, force: bool = False,
-                            added_later: dict[str, Any] | None = None) -> dict[str, Any] | None:
+def open_checkpoint_for_run(
+    out: str | os.PathLike,
+    kind: str,
+    resume: bool,
+    data_paths: Sequence[str | os.PathLike],
+    config: dict[str, Any],
+    fixed_keys: Sequence[str],
+    task: str | None = None,
+    force: bool = False,
+    added_later: dict[str, Any] | None = None,
+) -> dict[str, Any] | None:
     """The checkpoint to resume from (None for a fresh run), after checking it fits.
 
     `force`: a fresh run whose first checkpoint replaces the existing `out` (atomically).
@@ -38,28 +45,43 @@ def open_checkpoint_for_run(out: str | os.PathLike, kind: str, resume: bool, dat
     if out.is_dir():
         raise MbrlError(f"--out {out} is a directory; give a checkpoint file path")
     if out.exists() and not resume and not force:
-        raise MbrlError(f"{out} exists; pass --resume to continue it, --force to replace it, or choose another --out")
+        raise MbrlError(
+            f"{out} exists; pass --resume to continue it, --force to replace it, or choose another --out"
+        )
     if not resume:
         return None
     if not out.exists():
         raise MbrlError(f"{out}: nothing to resume (no such checkpoint)")
     blob = load_checkpoint(out, kind)
     meta = blob["metadata"]
-    if "resume" not in blob["state"] or not isinstance(meta.get("training"), dict) \
-            or not isinstance(meta.get("parents"), list):
-        raise MbrlError(f"{out}: cannot resume, it holds no training state (an exported or shipped checkpoint?); "
-                        "train a new one with another --out")
+    if (
+        "resume" not in blob["state"]
+        or not isinstance(meta.get("training"), dict)
+        or not isinstance(meta.get("parents"), list)
+    ):
+        raise MbrlError(
+            f"{out}: cannot resume, it holds no training state (an exported or shipped checkpoint?); "
+            "train a new one with another --out"
+        )
     if task is not None and meta["task"] != task:
-        raise MbrlError(f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {task!r}")
-    if [p["sha256"] for p in meta["parents"]] != [parent_record(p, "log")["sha256"] for p in data_paths]:
-        raise MbrlError(f"{out}: cannot resume with different --data (checkpoint was trained on "
-                        f"{[p['path'] for p in meta['parents']]} with other contents or order)")
+        raise MbrlError(
+            f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {task!r}"
+        )
+    if [p["sha256"] for p in meta["parents"]] != [
+        parent_record(p, "log")["sha256"] for p in data_paths
+    ]:
+        raise MbrlError(
+            f"{out}: cannot resume with different --data (checkpoint was trained on "
+            f"{[p['path'] for p in meta['parents']]} with other contents or order)"
+        )
     old = meta["training"].get("config", {})
     for key in fixed_keys:
         new = list(config[key]) if isinstance(config[key], tuple) else config[key]
         used = old.get(key, (added_later or {}).get(key))
         if used != new:
-            raise MbrlError(f"{out}: cannot resume with {key}={new!r}; the checkpoint used {used!r}")
+            raise MbrlError(
+                f"{out}: cannot resume with {key}={new!r}; the checkpoint used {used!r}"
+            )
     return blob
 
 
@@ -118,12 +140,19 @@ class TrainingLoop:
     reached `steps` or stopped early returns as it is and writes nothing.
     """
 
-    def __init__(self, learner: Learner, batches: Callable[[], Any], config: LoopConfig, *,
-                 evaluate: Callable[[], dict[str, float]] | None = None, metric: str = "validation_loss",
-                 weights: Callable[[], dict[str, Any]] | None = None,
-                 checkpoint: Callable[["TrainingLoop"], None] | None = None,
-                 callback: Callable[[str, dict[str, float]], None] | None = None,
-                 train_key: str = "train_loss"):
+    def __init__(
+        self,
+        learner: Learner,
+        batches: Callable[[], Any],
+        config: LoopConfig,
+        *,
+        evaluate: Callable[[], dict[str, float]] | None = None,
+        metric: str = "validation_loss",
+        weights: Callable[[], dict[str, Any]] | None = None,
+        checkpoint: Callable[["TrainingLoop"], None] | None = None,
+        callback: Callable[[str, dict[str, float]], None] | None = None,
+        train_key: str = "train_loss",
+    ):
         if config.steps < 1 or config.eval_every < 0 or config.patience < 0:
             raise MbrlError(f"training needs steps >= 1, eval_every >= 0, patience >= 0: {config}")
         self.learner, self.batches, self.config = learner, batches, config
@@ -136,8 +165,12 @@ class TrainingLoop:
 
     # -- state ---------------------------------------------------------------------
     def resume_state(self) -> dict[str, Any]:
-        return {**self.learner.state_dict(), "step": self.step, "early_stopping": self.stopping.state(),
-                "history": self.history}
+        return {
+            **self.learner.state_dict(),
+            "step": self.step,
+            "early_stopping": self.stopping.state(),
+            "history": self.history,
+        }
 
     def restore(self, resume: dict[str, Any], best_state: Any) -> None:
         self.learner.load_state_dict(resume)
@@ -159,12 +192,21 @@ class TrainingLoop:
             self.step += 1
             for key, value in metrics.items():
                 if not math.isfinite(value):
-                    kept = (f"the checkpoint keeps the last good evaluation (step {self.history[-1]['step']})"
-                            if self.history else "nothing was written (before the first evaluation)")
+                    kept = (
+                        f"the checkpoint keeps the last good evaluation (step {self.history[-1]['step']})"
+                        if self.history
+                        else "nothing was written (before the first evaluation)"
+                    )
                     paths = getattr(getattr(self.batches, "__self__", None), "data_paths", None)
-                    where = f" on a batch from {', '.join(map(str, paths))}" if paths else " on a training batch"
-                    raise MbrlError(f"training step {self.step}: {key} is {value} (not finite){where}; stopped, "
-                                    f"{kept} (try a smaller --lr)")
+                    where = (
+                        f" on a batch from {', '.join(map(str, paths))}"
+                        if paths
+                        else " on a training batch"
+                    )
+                    raise MbrlError(
+                        f"training step {self.step}: {key} is {value} (not finite){where}; stopped, "
+                        f"{kept} (try a smaller --lr)"
+                    )
                 running.setdefault(key, []).append(value)
             if self.callback:
                 self.callback("step", {"step": self.step, self.train_key: metrics[self.train_key]})
@@ -177,7 +219,10 @@ class TrainingLoop:
                 record.update(evaluation)
                 running = {}
                 self.history.append(record)
-                if self.stopping.update(self.step, record[self.metric]) and self.weights is not None:
+                if (
+                    self.stopping.update(self.step, record[self.metric])
+                    and self.weights is not None
+                ):
                     self.best_state = copy.deepcopy(self.weights())
                 if self.checkpoint is not None:
                     self.checkpoint(self)

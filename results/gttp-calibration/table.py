@@ -38,8 +38,13 @@ def _cell(row: dict) -> dict:
     episodes = row["per_episode"]
     mean, stderr = _stats([e["return"] for e in episodes])
     targets, _ = _stats([e.get("targets_reached", 0) for e in episodes])
-    return {"return": mean, "stderr": stderr, "targets": targets, "episodes": len(episodes),
-            "std": _std(row["proposal"])}
+    return {
+        "return": mean,
+        "stderr": stderr,
+        "targets": targets,
+        "episodes": len(episodes),
+        "std": _std(row["proposal"]),
+    }
 
 
 def _std(proposal: str) -> float | None:
@@ -76,26 +81,38 @@ def _fmt(cell: dict | None) -> str:
 
 def main() -> None:
     table = collect()
-    lines = ["# GTTP calibration: the task's reading against the paper's Table 1", "",
-             "Made by `python3 results/gttp-calibration/table.py` from `cells/*/results.json` "
-             "(`bash results/gttp-calibration/run.sh` makes the cells). Each cell: mean return ± "
-             "standard error; targets reached per episode (t); episodes (n). Seed 21; ground truth "
-             "rows at the cheap budget (S 250, H 10, τ 0.01; CEM I 2, E 0.15, σ 0.5), Gaussian std 1; "
-             "the paper's rows are S 2000, H 30, best of sweeps, 100 episodes. c: curriculum offset, "
-             "k = min((m + c) / 4, 1); L: episode length in control steps.", ""]
+    lines = [
+        "# GTTP calibration: the task's reading against the paper's Table 1",
+        "",
+        "Made by `python3 results/gttp-calibration/table.py` from `cells/*/results.json` "
+        "(`bash results/gttp-calibration/run.sh` makes the cells). Each cell: mean return ± "
+        "standard error; targets reached per episode (t); episodes (n). Seed 21; ground truth "
+        "rows at the cheap budget (S 250, H 10, τ 0.01; CEM I 2, E 0.15, σ 0.5), Gaussian std 1; "
+        "the paper's rows are S 2000, H 30, best of sweeps, 100 episodes. c: curriculum offset, "
+        "k = min((m + c) / 4, 1); L: episode length in control steps.",
+        "",
+    ]
     for emb in sorted({k[0] for k in table}):
         p = PAPER[emb]
-        lines += [f"## {emb}-gttp", "",
-                  "| c | L | motionless | Gaussian alone (best std) | GT + SMC | GT + CEM |",
-                  "|---|---|---|---|---|---|",
-                  f"| paper | ? | – | {p['gaussian']} | {p['smc']} | {p['cem']} "
-                  f"(near-optimal agent: {p['near_optimal']}) |"]
+        lines += [
+            f"## {emb}-gttp",
+            "",
+            "| c | L | motionless | Gaussian alone (best std) | GT + SMC | GT + CEM |",
+            "|---|---|---|---|---|---|",
+            f"| paper | ? | – | {p['gaussian']} | {p['smc']} | {p['cem']} "
+            f"(near-optimal agent: {p['near_optimal']}) |",
+        ]
         for key in sorted(k for k in table if k[0] == emb):
             cells = table[key]
-            lines.append(f"| {key[1]} | {key[2]} | " + " | ".join(_fmt(cells.get(c)) for c in COLUMNS) + " |")
+            lines.append(
+                f"| {key[1]} | {key[2]} | " + " | ".join(_fmt(cells.get(c)) for c in COLUMNS) + " |"
+            )
         lines.append("")
     (HERE / "table.md").write_text("\n".join(lines))
-    doc = [{"embodiment": k[0], "curriculum_offset": k[1], "episode_steps": k[2], **v} for k, v in sorted(table.items())]
+    doc = [
+        {"embodiment": k[0], "curriculum_offset": k[1], "episode_steps": k[2], **v}
+        for k, v in sorted(table.items())
+    ]
     (HERE / "table.json").write_text(json.dumps({"paper": PAPER, "rows": doc}, indent=1) + "\n")
     print("\n".join(lines))
 

@@ -75,15 +75,21 @@ def check_policy(path: Path, task: str) -> dict[str, Any]:
     if path.is_dir():
         path = path / "policy.pt"
     if any(c in str(path) for c in ",=:"):  # a policy spec's separators
-        raise RecipeError(f"{path}: a policy path may not hold ',', '=' or ':' (it goes inside a policy spec)")
+        raise RecipeError(
+            f"{path}: a policy path may not hold ',', '=' or ':' (it goes inside a policy spec)"
+        )
     if not path.is_file():
         raise RecipeError(f"{path}: no such policy file")
     try:
         meta = load_checkpoint(path)["metadata"]
     except Exception as exc:  # a file that is no checkpoint: say which, in one line
-        raise RecipeError(f"{path}: not a checkpoint ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})")
+        raise RecipeError(
+            f"{path}: not a checkpoint ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+        )
     if meta.get("kind") != "proposal" or not isinstance(meta.get("policy"), dict):
-        raise RecipeError(f"{path}: a {meta.get('kind')!r} checkpoint, not a policy (kind 'proposal')")
+        raise RecipeError(
+            f"{path}: a {meta.get('kind')!r} checkpoint, not a policy (kind 'proposal')"
+        )
     if meta.get("task") != task:
         raise RecipeError(f"{path}: a policy of task {meta.get('task')!r}, given for {task}")
     record = parent_record(relative_to_cwd(str(path.resolve())), "policy")
@@ -97,17 +103,29 @@ def split(total: int, parts: int) -> list[int]:
     return [total // parts + (i < total % parts) for i in range(parts)]
 
 
-def plan(args: argparse.Namespace, policies: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+def plan(
+    args: argparse.Namespace, policies: dict[str, list[dict[str, Any]]]
+) -> list[dict[str, Any]]:
     """Every log to collect: direction, file, policy spec, level, episodes, seed."""
     L = args.episode_steps
     parts: list[dict[str, Any]] = []
 
-    def add(direction: str, name: str, spec: str, level: str, episodes: int, policy: str | None) -> None:
+    def add(
+        direction: str, name: str, spec: str, level: str, episodes: int, policy: str | None
+    ) -> None:
         if episodes > 0:
-            parts.append({"direction": direction, "task": f"ant-walk-{direction}",
-                          "path": str(Path(args.out) / direction / f"{name}.h5"), "policy_spec": spec,
-                          "level": level, "policy": policy, "episodes": episodes,
-                          "seed": args.seed * 1000 + len(parts)})
+            parts.append(
+                {
+                    "direction": direction,
+                    "task": f"ant-walk-{direction}",
+                    "path": str(Path(args.out) / direction / f"{name}.h5"),
+                    "policy_spec": spec,
+                    "level": level,
+                    "policy": policy,
+                    "episodes": episodes,
+                    "seed": args.seed * 1000 + len(parts),
+                }
+            )
 
     for direction in DIRECTIONS:
         pols = policies[direction]
@@ -116,47 +134,108 @@ def plan(args: argparse.Namespace, policies: dict[str, list[dict[str, Any]]]) ->
         rest = max(math.ceil(args.transitions / L) - gauss - smc, len(pols) * len(LEVELS))
         add(direction, "gaussian-1", "gaussian:1.0", "gaussian", gauss, None)
         for pol, n in zip(pols, split(smc, len(pols))):
-            spec = (f"planner:smc,model=ground-truth,proposal={pol['path']},samples={args.smc_samples},"
-                    f"horizon={args.smc_horizon},threads=1")
+            spec = (
+                f"planner:smc,model=ground-truth,proposal={pol['path']},samples={args.smc_samples},"
+                f"horizon={args.smc_horizon},threads=1"
+            )
             add(direction, f"{pol['tag']}-smc", spec, "smc", n, pol["path"])
         counts = split(rest, len(pols) * len(LEVELS))
         for i, pol in enumerate(pols):
-            add(direction, f"{pol['tag']}-mean", f"run:{pol['path']}", "mean", counts[2 * i], pol["path"])
-            add(direction, f"{pol['tag']}-sample", f"checkpoint:{pol['path']}", "sample", counts[2 * i + 1],
-                pol["path"])
+            add(
+                direction,
+                f"{pol['tag']}-mean",
+                f"run:{pol['path']}",
+                "mean",
+                counts[2 * i],
+                pol["path"],
+            )
+            add(
+                direction,
+                f"{pol['tag']}-sample",
+                f"checkpoint:{pol['path']}",
+                "sample",
+                counts[2 * i + 1],
+                pol["path"],
+            )
     return parts
 
 
 def collect_command(part: dict[str, Any], args: argparse.Namespace) -> str:
     """The `mbrl collect` line that writes this part's log on its own."""
-    return shlex.join(["mbrl", "collect", "--task", part["task"], "--policy", part["policy_spec"],
-                       "--episodes", str(part["episodes"]), "--episode-steps", str(args.episode_steps),
-                       "--seed", str(part["seed"]), "--out", part["path"]])
+    return shlex.join(
+        [
+            "mbrl",
+            "collect",
+            "--task",
+            part["task"],
+            "--policy",
+            part["policy_spec"],
+            "--episodes",
+            str(part["episodes"]),
+            "--episode-steps",
+            str(args.episode_steps),
+            "--seed",
+            str(part["seed"]),
+            "--out",
+            part["path"],
+        ]
+    )
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--out", required=True, help="Output folder (refused if it holds this plan's files, "
-                   "unless --resume or --force).")
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    p.add_argument(
+        "--out",
+        required=True,
+        help="Output folder (refused if it holds this plan's files, unless --resume or --force).",
+    )
     for d in DIRECTIONS:
-        p.add_argument(f"--{d}", nargs="+", type=Path, default=None, metavar="POLICY",
-                       help=f"Policies (policy.pt, snapshots, run directories) of ant-walk-{d} "
-                            "(default: the committed ones).")
-    p.add_argument("--transitions", type=int, default=300_000, help="Transitions per direction (default 300,000).")
-    p.add_argument("--episode-steps", type=int, default=1000, help="Episode length (default 1000, the task's).")
-    p.add_argument("--gaussian-share", type=float, default=0.1, help="Share of gaussian:1.0 episodes (0.1).")
-    p.add_argument("--smc-share", type=float, default=0.0,
-                   help="Share of ground-truth SMC episodes with the policies as proposals (0; slow: "
-                        "samples x horizon simulator steps per action).")
+        p.add_argument(
+            f"--{d}",
+            nargs="+",
+            type=Path,
+            default=None,
+            metavar="POLICY",
+            help=f"Policies (policy.pt, snapshots, run directories) of ant-walk-{d} "
+            "(default: the committed ones).",
+        )
+    p.add_argument(
+        "--transitions",
+        type=int,
+        default=300_000,
+        help="Transitions per direction (default 300,000).",
+    )
+    p.add_argument(
+        "--episode-steps", type=int, default=1000, help="Episode length (default 1000, the task's)."
+    )
+    p.add_argument(
+        "--gaussian-share", type=float, default=0.1, help="Share of gaussian:1.0 episodes (0.1)."
+    )
+    p.add_argument(
+        "--smc-share",
+        type=float,
+        default=0.0,
+        help="Share of ground-truth SMC episodes with the policies as proposals (0; slow: "
+        "samples x horizon simulator steps per action).",
+    )
     p.add_argument("--smc-samples", type=int, default=250, help="SMC samples S (250).")
     p.add_argument("--smc-horizon", type=int, default=10, help="SMC horizon H (10).")
-    p.add_argument("--seed", type=int, default=0, help="Base seed; part k of the plan uses seed*1000 + k.")
+    p.add_argument(
+        "--seed", type=int, default=0, help="Base seed; part k of the plan uses seed*1000 + k."
+    )
     p.add_argument("--workers", type=int, default=1, help="Worker processes per collect (1).")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--resume", action="store_true", help="Keep the finished episodes of an interrupted run.")
-    g.add_argument("--force", action="store_true", help="Delete this plan's logs and manifest, then collect.")
-    p.add_argument("--dry-run", action="store_true", help="Print the plan and its commands; collect nothing.")
+    g.add_argument(
+        "--resume", action="store_true", help="Keep the finished episodes of an interrupted run."
+    )
+    g.add_argument(
+        "--force", action="store_true", help="Delete this plan's logs and manifest, then collect."
+    )
+    p.add_argument(
+        "--dry-run", action="store_true", help="Print the plan and its commands; collect nothing."
+    )
     return p.parse_args(argv)
 
 
@@ -171,7 +250,9 @@ def check_args(args: argparse.Namespace) -> None:
         if not (math.isfinite(v) and 0 <= v < 1):
             raise RecipeError(f"--{name.replace('_', '-')} must be in [0, 1), got {v}")
     if args.gaussian_share + args.smc_share >= 1:
-        raise RecipeError("--gaussian-share + --smc-share must leave a share for the policies (sum < 1)")
+        raise RecipeError(
+            "--gaussian-share + --smc-share must leave a share for the policies (sum < 1)"
+        )
     if args.seed < 0 or args.seed > 10**6:
         raise RecipeError(f"--seed must be in [0, 1e6], got {args.seed}")
     if args.workers < 1:
@@ -188,28 +269,35 @@ def run(argv: list[str]) -> dict[str, Any]:
         given = getattr(args, d)
         files = given if given is not None else committed_policies(d)
         if not files:
-            raise RecipeError(f"no committed ant-walk-{d} policies (results/*/ant-walk-{d}-*/policy.pt or "
-                              f"snapshots/policy-*.pt); pass --{d} POLICY...")
+            raise RecipeError(
+                f"no committed ant-walk-{d} policies (results/*/ant-walk-{d}-*/policy.pt or "
+                f"snapshots/policy-*.pt); pass --{d} POLICY..."
+            )
         policies[d] = [check_policy(Path(f), f"ant-walk-{d}") for f in files]
         for rec in policies[d]:
             rec["tag"] = policy_tag(Path(rec["path"]))
         tags = [r["tag"] for r in policies[d]]
         twice = sorted(t for t in tags if tags.count(t) > 1)
         if twice:
-            raise RecipeError(f"--{d}: two policies with the same name {twice[0]} (run directory + file stem); "
-                              "give each once")
+            raise RecipeError(
+                f"--{d}: two policies with the same name {twice[0]} (run directory + file stem); "
+                "give each once"
+            )
     parts = plan(args, policies)
     out = Path(args.out)
     manifest_path = out / "manifest.json"
-    existing = [p["path"] for p in parts if Path(p["path"]).exists()] + \
-        ([str(manifest_path)] if manifest_path.exists() else [])
+    existing = [p["path"] for p in parts if Path(p["path"]).exists()] + (
+        [str(manifest_path)] if manifest_path.exists() else []
+    )
     if args.dry_run:
         for part in parts:
             print(collect_command(part, args))
         return {"parts": parts}
     if existing and not (args.resume or args.force):
-        raise RecipeError(f"{out}: holds this recipe's files already ({existing[0]}, ...); "
-                          "pass --resume to continue it or --force to remake it")
+        raise RecipeError(
+            f"{out}: holds this recipe's files already ({existing[0]}, ...); "
+            "pass --resume to continue it or --force to remake it"
+        )
     if args.force:
         for path in existing:
             Path(path).unlink()
@@ -222,51 +310,113 @@ def run(argv: list[str]) -> dict[str, Any]:
     for k, part in enumerate(parts):
         Path(part["path"]).parent.mkdir(parents=True, exist_ok=True)
         t0, cpu0 = time.perf_counter(), time.process_time()
-        ran = collect(part["task"], part["policy_spec"], part["episodes"], part["path"], seed=part["seed"],
-                      workers=args.workers, resume=args.resume,
-                      task_config={"episode_steps": args.episode_steps})
+        ran = collect(
+            part["task"],
+            part["policy_spec"],
+            part["episodes"],
+            part["path"],
+            seed=part["seed"],
+            workers=args.workers,
+            resume=args.resume,
+            task_config={"episode_steps": args.episode_steps},
+        )
         summary = LogFile(part["path"]).summary()
-        part.update(transitions=summary["steps"], episodes_in_log=summary["episodes"],
-                    terminated_episodes=summary["terminated_episodes"], return_mean=summary["return"]["mean"],
-                    ran_episodes=ran["ran"], seconds=round(time.perf_counter() - t0, 1),
-                    cpu_seconds=round(time.process_time() - cpu0, 1), sha256=file_sha256(part["path"]),
-                    command=collect_command(part, args))
+        part.update(
+            transitions=summary["steps"],
+            episodes_in_log=summary["episodes"],
+            terminated_episodes=summary["terminated_episodes"],
+            return_mean=summary["return"]["mean"],
+            ran_episodes=ran["ran"],
+            seconds=round(time.perf_counter() - t0, 1),
+            cpu_seconds=round(time.process_time() - cpu0, 1),
+            sha256=file_sha256(part["path"]),
+            command=collect_command(part, args),
+        )
         rate = part["transitions"] / part["seconds"] if part["seconds"] else float("nan")
-        print(f"[{k + 1}/{len(parts)}] {part['path']}: {part['transitions']} transitions, {part['seconds']} s "
-              f"({rate:,.{0 if rate >= 10 else 2}f}/s{' this run' if not ran['skipped'] else ', some kept'}), "
-              f"return {part['return_mean']:.1f}", flush=True)
+        print(
+            f"[{k + 1}/{len(parts)}] {part['path']}: {part['transitions']} transitions, {part['seconds']} s "
+            f"({rate:,.{0 if rate >= 10 else 2}f}/s{' this run' if not ran['skipped'] else ', some kept'}), "
+            f"return {part['return_mean']:.1f}",
+            flush=True,
+        )
     seconds = round(time.perf_counter() - start, 1)
 
     directions: dict[str, Any] = {}
     for d in DIRECTIONS:
         mine = [p for p in parts if p["direction"] == d]
         directions[d] = {
-            "task": f"ant-walk-{d}", "policies": policies[d],
+            "task": f"ant-walk-{d}",
+            "policies": policies[d],
             "transitions": sum(p["transitions"] for p in mine),
-            "transitions_by_level": {lv: sum(p["transitions"] for p in mine if p["level"] == lv)
-                                     for lv in ("gaussian", "smc") + LEVELS},
+            "transitions_by_level": {
+                lv: sum(p["transitions"] for p in mine if p["level"] == lv)
+                for lv in ("gaussian", "smc") + LEVELS
+            },
             "proposal_data": [p["path"] for p in mine if p["level"] in ("sample", "smc")],
         }
     model_data = [p["path"] for p in parts]
     manifest = {
-        "kind": "data-recipe", "command": recorded_command(), "code_version": code_version(),
-        "machine": machine_info(), "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "config": {k: v for k, v in vars(args).items() if k not in DIRECTIONS and k not in ("force", "dry_run")},
-        "seconds": seconds, "transitions": sum(p["transitions"] for p in parts),
-        "directions": directions, "logs": parts, "model_data": model_data,
+        "kind": "data-recipe",
+        "command": recorded_command(),
+        "code_version": code_version(),
+        "machine": machine_info(),
+        "created": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "config": {
+            k: v
+            for k, v in vars(args).items()
+            if k not in DIRECTIONS and k not in ("force", "dry_run")
+        },
+        "seconds": seconds,
+        "transitions": sum(p["transitions"] for p in parts),
+        "directions": directions,
+        "logs": parts,
+        "model_data": model_data,
         "train_commands": [
-            shlex.join(["mbrl", "train-model", "--task", "ant-walk-forward", "--data", *model_data,
-                        "--out", "model.pt", "--eval-every", "500", "--patience", "10"]),
-            *[shlex.join(["mbrl", "train-proposal", "--task", f"ant-walk-{d}", "--data",
-                          *directions[d]["proposal_data"], "--out", f"proposal-{d}.pt",
-                          "--eval-every", "500", "--patience", "10"]) for d in DIRECTIONS]],
+            shlex.join(
+                [
+                    "mbrl",
+                    "train-model",
+                    "--task",
+                    "ant-walk-forward",
+                    "--data",
+                    *model_data,
+                    "--out",
+                    "model.pt",
+                    "--eval-every",
+                    "500",
+                    "--patience",
+                    "10",
+                ]
+            ),
+            *[
+                shlex.join(
+                    [
+                        "mbrl",
+                        "train-proposal",
+                        "--task",
+                        f"ant-walk-{d}",
+                        "--data",
+                        *directions[d]["proposal_data"],
+                        "--out",
+                        f"proposal-{d}.pt",
+                        "--eval-every",
+                        "500",
+                        "--patience",
+                        "10",
+                    ]
+                )
+                for d in DIRECTIONS
+            ],
+        ],
     }
     tmp = manifest_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")
     tmp.replace(manifest_path)
     per = {d: directions[d]["transitions"] for d in DIRECTIONS}
-    print(f"{manifest_path}: {manifest['transitions']} transitions ({per}) in {seconds} s "
-          f"({manifest['transitions'] / seconds:,.0f}/s)")
+    print(
+        f"{manifest_path}: {manifest['transitions']} transitions ({per}) in {seconds} s "
+        f"({manifest['transitions'] / seconds:,.0f}/s)"
+    )
     return manifest
 
 

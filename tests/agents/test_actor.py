@@ -15,7 +15,7 @@ def _weights(spec, hidden, seed, std_bias=0.0):
     torch.manual_seed(seed)
     policy = GaussianPolicy.policy(spec, hidden)
     with torch.no_grad():
-        policy.head.bias[spec.action_size:] += std_bias  # wider Gaussian: some actions get clipped
+        policy.head.bias[spec.action_size :] += std_bias  # wider Gaussian: some actions get clipped
     return {k: v.clone() for k, v in policy.state_dict().items()}
 
 
@@ -34,11 +34,15 @@ def test_log_probs_are_the_policy_density_of_the_executed_actions(tmp_path):
     np.testing.assert_allclose(episode.log_probs, expected, rtol=1e-4, atol=1e-4)
     low, high = np.array(spec.action_minimum), np.array(spec.action_maximum)
     assert np.all(episode.actions >= low) and np.all(episode.actions <= high)
-    assert np.any(np.isin(episode.actions, [low[0], high[0]])), "the wide policy should hit the bounds"
+    assert np.any(np.isin(episode.actions, [low[0], high[0]])), (
+        "the wide policy should hit the bounds"
+    )
     assert not np.allclose(episode.actions, mean.numpy())  # sampled, not the mean
 
     path = tmp_path / "episodes.h5"
-    writer = LogWriter(path, make_metadata("log", "walker-walk", spec.to_json(), policy="mpo-actor"))
+    writer = LogWriter(
+        path, make_metadata("log", "walker-walk", spec.to_json(), policy="mpo-actor")
+    )
     writer.write(episode)
     back = LogFile(path).episode(0)
     for key in ("actions", "rewards", "discounts", "log_probs", "physics_states", "task_states"):
@@ -52,7 +56,9 @@ def test_episodes_are_functions_of_weights_and_index():
     actor = Actor("ant-walk-forward", (8,), seed=1, task_config={"episode_steps": 20})
     weights = _weights(actor.spec, (8,), 1)
     a = actor.run_episode(weights, 2)
-    actor.run_episode(_weights(actor.spec, (8,), 9), 7)  # another episode in between changes nothing
+    actor.run_episode(
+        _weights(actor.spec, (8,), 9), 7
+    )  # another episode in between changes nothing
     b = actor.run_episode(weights, 2)
     copy = pickle.loads(pickle.dumps(actor))  # what a worker process or Ray actor gets
     c = copy.run_episode(weights, 2)

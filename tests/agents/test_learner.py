@@ -16,7 +16,9 @@ from mbrl_tools.core.errors import MbrlError
 
 def make_spec(name: str = "walker-walk") -> TaskSpec:
     groups = (ObsGroup("joints", (3,), True), ObsGroup("target", (2, 2), False))
-    return TaskSpec(name, name.split("-")[0], groups, (2,), (-1.0, -1.0), (1.0, 1.0), 0.025, 0.0025, 1000, 0, 10)
+    return TaskSpec(
+        name, name.split("-")[0], groups, (2,), (-1.0, -1.0), (1.0, 1.0), 0.025, 0.0025, 1000, 0, 10
+    )
 
 
 def make_batch(seed: int = 0, b: int = 6, t: int = 5, reward_scale: float = 1.0) -> SequenceBatch:
@@ -26,14 +28,25 @@ def make_batch(seed: int = 0, b: int = 6, t: int = 5, reward_scale: float = 1.0)
     discounts = np.ones((b, t - 1), f)
     discounts[0, -1] = 0.0  # one sequence ends in a termination
     return SequenceBatch(
-        observations={"joints": rng.normal(size=(b, t, 3)).astype(f), "target": rng.normal(size=(b, t, 2, 2)).astype(f)},
-        actions=actions, rewards=(reward_scale * rng.uniform(0, 1, (b, t - 1))).astype(f),
-        discounts=discounts, log_probs=rng.uniform(-3, -1, (b, t - 1)).astype(f))
+        observations={
+            "joints": rng.normal(size=(b, t, 3)).astype(f),
+            "target": rng.normal(size=(b, t, 2, 2)).astype(f),
+        },
+        actions=actions,
+        rewards=(reward_scale * rng.uniform(0, 1, (b, t - 1))).astype(f),
+        discounts=discounts,
+        log_probs=rng.uniform(-3, -1, (b, t - 1)).astype(f),
+    )
 
 
 def tiny_config(**changes) -> MPOConfig:
-    base = dict(policy_hidden=(16, 16), critic_hidden=(16, 16), num_samples=5, target_update_period=2,
-                critic_bins=21)
+    base = dict(
+        policy_hidden=(16, 16),
+        critic_hidden=(16, 16),
+        num_samples=5,
+        target_update_period=2,
+        critic_bins=21,
+    )
     base.update(changes)
     return MPOConfig(**base)
 
@@ -59,10 +72,18 @@ def test_config_refuses_bad_values_with_one_line():
 
 
 def test_critic_support_per_task():
-    assert critic_support(make_spec("walker-walk"), 0.99)[[0, -1]].tolist() == pytest.approx([0.0, 100.0])
-    assert critic_support(make_spec("ant-walk-forward"), 0.99)[[0, -1]].tolist() == pytest.approx([-100.0, 300.0])
-    assert critic_support(make_spec("ant-gttp"), 0.99)[[0, -1]].tolist() == pytest.approx([0.0, 600.0])
-    assert critic_support(make_spec("walker-walk"), 0.9, bins=11).tolist() == pytest.approx(list(range(0, 11)))
+    assert critic_support(make_spec("walker-walk"), 0.99)[[0, -1]].tolist() == pytest.approx(
+        [0.0, 100.0]
+    )
+    assert critic_support(make_spec("ant-walk-forward"), 0.99)[[0, -1]].tolist() == pytest.approx(
+        [-100.0, 300.0]
+    )
+    assert critic_support(make_spec("ant-gttp"), 0.99)[[0, -1]].tolist() == pytest.approx(
+        [0.0, 600.0]
+    )
+    assert critic_support(make_spec("walker-walk"), 0.9, bins=11).tolist() == pytest.approx(
+        list(range(0, 11))
+    )
     with pytest.raises(MbrlError, match="critic_v_min"):
         critic_support(make_spec("cartpole-swingup"), 0.99)
 
@@ -73,12 +94,32 @@ def test_step_returns_finite_metrics_changes_weights_and_copies_targets():
     target0 = snapshot(learner.target_policy)
     metrics = learner.step(make_batch(0))
     assert learner.steps == 1
-    for key in ("critic_loss", "policy_loss", "bc_loss", "temperature_loss", "alpha_loss", "temperature",
-                "alpha_mean", "alpha_std", "kl_mean", "kl_std", "kl_nonparametric_rel", "q_mean", "q_min",
-                "q_max", "retrace_target_mean", "support_clipped_fraction", "policy_std_mean",
-                "grad_norm_critic", "grad_norm_policy", "grad_norm_duals"):
+    for key in (
+        "critic_loss",
+        "policy_loss",
+        "bc_loss",
+        "temperature_loss",
+        "alpha_loss",
+        "temperature",
+        "alpha_mean",
+        "alpha_std",
+        "kl_mean",
+        "kl_std",
+        "kl_nonparametric_rel",
+        "q_mean",
+        "q_min",
+        "q_max",
+        "retrace_target_mean",
+        "support_clipped_fraction",
+        "policy_std_mean",
+        "grad_norm_critic",
+        "grad_norm_policy",
+        "grad_norm_duals",
+    ):
         assert np.isfinite(metrics[key]), key
-    assert not same(policy0, snapshot(learner.policy)) and not same(critic0, snapshot(learner.critic))
+    assert not same(policy0, snapshot(learner.policy)) and not same(
+        critic0, snapshot(learner.critic)
+    )
     assert same(target0, snapshot(learner.target_policy))  # no copy before step 2
     assert not same(snapshot(learner.policy), snapshot(learner.target_policy))
     learner.step(make_batch(1))
@@ -94,8 +135,9 @@ def test_step_returns_finite_metrics_changes_weights_and_copies_targets():
 
 
 def test_bc_only_and_duals_clipped_at_minus_18():
-    learner = MPOLearner(make_spec(), tiny_config(alpha=0.0, bc_weight=1.0, init_log_alpha_mean=-17.99,
-                                                  dual_lr=1.0))
+    learner = MPOLearner(
+        make_spec(), tiny_config(alpha=0.0, bc_weight=1.0, init_log_alpha_mean=-17.99, dual_lr=1.0)
+    )
     metrics = learner.step(make_batch(0))
     assert metrics["policy_total_loss"] == pytest.approx(metrics["bc_loss"])
     assert learner.log_alpha_mean.min().item() >= -18.0
@@ -114,7 +156,9 @@ def test_state_dict_round_trip_gives_bit_identical_next_steps():
     assert b.steps == 3
     got = [b.step(make_batch(10 + i)) for i in range(2)]
     assert got == expected
-    assert same(snapshot(a.policy), snapshot(b.policy)) and same(snapshot(a.target_critic), snapshot(b.target_critic))
+    assert same(snapshot(a.policy), snapshot(b.policy)) and same(
+        snapshot(a.target_critic), snapshot(b.target_critic)
+    )
     with pytest.raises(MbrlError, match="different MPO config"):
         MPOLearner(make_spec(), tiny_config(epsilon=0.5)).load_state_dict(state)
 
@@ -122,16 +166,29 @@ def test_state_dict_round_trip_gives_bit_identical_next_steps():
 def test_nan_reward_raises_naming_the_critic_loss_and_leaves_weights_unchanged():
     learner = MPOLearner(make_spec(), tiny_config())
     learner.step(make_batch(0))
-    before = [snapshot(m) for m in (learner.policy, learner.critic, learner.target_policy, learner.target_critic)]
-    duals = [t.detach().clone() for t in (learner.log_temperature, learner.log_alpha_mean, learner.log_alpha_std)]
+    before = [
+        snapshot(m)
+        for m in (learner.policy, learner.critic, learner.target_policy, learner.target_critic)
+    ]
+    duals = [
+        t.detach().clone()
+        for t in (learner.log_temperature, learner.log_alpha_mean, learner.log_alpha_std)
+    ]
     batch = make_batch(1)
     batch.rewards[2, 1] = np.nan
     with pytest.raises(MbrlError, match="non-finite critic loss"):
         learner.step(batch)
-    after = [snapshot(m) for m in (learner.policy, learner.critic, learner.target_policy, learner.target_critic)]
+    after = [
+        snapshot(m)
+        for m in (learner.policy, learner.critic, learner.target_policy, learner.target_critic)
+    ]
     assert all(same(x, y) for x, y in zip(before, after))
-    assert all(torch.equal(d, t) for d, t in zip(duals, (learner.log_temperature, learner.log_alpha_mean,
-                                                         learner.log_alpha_std)))
+    assert all(
+        torch.equal(d, t)
+        for d, t in zip(
+            duals, (learner.log_temperature, learner.log_alpha_mean, learner.log_alpha_std)
+        )
+    )
     assert learner.steps == 1
 
 
@@ -160,7 +217,9 @@ def test_bf16_step_is_finite_and_close_to_fp32():
 
 def test_critic_learns_a_constant_reward():
     """r = 1 always, no termination: Q converges to the fixed point 1 / (1 - γ) = 2 at γ = 0.5."""
-    config = tiny_config(critic_v_min=0.0, critic_v_max=10.0, discount=0.5, critic_lr=3e-3, target_update_period=10)
+    config = tiny_config(
+        critic_v_min=0.0, critic_v_max=10.0, discount=0.5, critic_lr=3e-3, target_update_period=10
+    )
     learner = MPOLearner(make_spec(), config)
     batch = make_batch(0, b=16, t=3)
     batch.rewards[:] = 1.0
@@ -183,7 +242,9 @@ def test_compiled_target_critic_matches_eager_steps():
         m_eager, m_compiled = eager.step(batch), compiled.step(batch)
     assert abs(m_eager["critic_loss"] - m_compiled["critic_loss"]) < 1e-4
     assert abs(m_eager["value_mean"] - m_compiled["value_mean"]) < 1e-4
-    for (name, a), b in zip(eager.critic.state_dict().items(), compiled.critic.state_dict().values()):
+    for (name, a), b in zip(
+        eager.critic.state_dict().items(), compiled.critic.state_dict().values()
+    ):
         torch.testing.assert_close(a, b, atol=1e-4, rtol=1e-4, msg=name)
 
 
@@ -197,16 +258,20 @@ def test_critic_init_value_sets_where_q_starts(value):
     for init, expected in ((value, value), (None, 50.0)):
         learner = MPOLearner(spec, tiny_config(critic_init_value=init))
         from mbrl_tools.agents.mpo.networks import flat_observation
+
         q = learner.critic.mean(learner.critic(flat_observation(spec, obs, 1), actions))
         assert torch.allclose(q, torch.full_like(q, expected), atol=0.5), (init, q)
 
 
 def test_critic_init_value_outside_the_support_is_clipped_into_it():
     from mbrl_tools.agents.mpo.networks import initial_logits
+
     support = torch.linspace(0.0, 100.0, 21)
     for value, expected in ((-30.0, 0.0), (250.0, 100.0), (33.3, 33.3)):
         mean = float(torch.softmax(initial_logits(support, value), -1) @ support)
-        assert mean == pytest.approx(expected, abs=0.06)  # at an end, the uniform floor moves it by 1e-3 x 50
+        assert mean == pytest.approx(
+            expected, abs=0.06
+        )  # at an end, the uniform floor moves it by 1e-3 x 50
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), True, "zero"])
@@ -221,8 +286,12 @@ def test_critic_values_the_executed_action():
     from mbrl_tools.agents.mpo.networks import flat_observation
 
     spec = make_spec()
-    obs = flat_observation(spec, {k: torch.as_tensor(v[:, 0]) for k, v in make_batch().observations.items()}, 1)
-    wide = torch.tensor([[2.5, -3.0], [0.3, 1.7], [-0.2, 0.4], [5.0, 5.0], [-1.0, 1.0], [0.0, -9.0]])
+    obs = flat_observation(
+        spec, {k: torch.as_tensor(v[:, 0]) for k, v in make_batch().observations.items()}, 1
+    )
+    wide = torch.tensor(
+        [[2.5, -3.0], [0.3, 1.7], [-0.2, 0.4], [5.0, 5.0], [-1.0, 1.0], [0.0, -9.0]]
+    )
     for clip in (True, False):
         critic = MPOLearner(spec, tiny_config(critic_clip_actions=clip)).critic
         with torch.no_grad():

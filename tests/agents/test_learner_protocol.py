@@ -21,9 +21,20 @@ def spec():
 
 
 def test_the_protocol_names_what_the_stage_asks():
-    assert set(MEMBERS) >= {"steps", "policy", "target_policy", "step", "observe_episode", "actor_weights",
-                            "published", "dynamics", "proposal_weights", "enable_compile", "state_dict",
-                            "load_state_dict"}
+    assert set(MEMBERS) >= {
+        "steps",
+        "policy",
+        "target_policy",
+        "step",
+        "observe_episode",
+        "actor_weights",
+        "published",
+        "dynamics",
+        "proposal_weights",
+        "enable_compile",
+        "state_dict",
+        "load_state_dict",
+    }
 
 
 @pytest.mark.parametrize("cls", [MPOLearner, MPCLearner])

@@ -34,11 +34,15 @@ def test_categorical_td_loss_is_the_cross_entropy_against_two_hot():
     logits = torch.randn(5, 41, generator=torch.Generator().manual_seed(1))
     targets = torch.tensor([0.5, -3.0, 7.25, 29.0, 100.0])
     expected = -(L.two_hot(targets, SUPPORT) * torch.log_softmax(logits, -1)).sum(-1).mean()
-    assert float(L.categorical_td_loss(logits, targets, SUPPORT)) == pytest.approx(float(expected), rel=1e-6)
+    assert float(L.categorical_td_loss(logits, targets, SUPPORT)) == pytest.approx(
+        float(expected), rel=1e-6
+    )
     # a one-hot-ish prediction at the target bin has near-zero loss
     sharp = torch.full((1, 41), -1e4)
     sharp[0, 15] = 0.0
-    assert float(L.categorical_td_loss(sharp, torch.tensor([5.0]), SUPPORT)) == pytest.approx(0.0, abs=1e-6)
+    assert float(L.categorical_td_loss(sharp, torch.tensor([5.0]), SUPPORT)) == pytest.approx(
+        0.0, abs=1e-6
+    )
 
 
 def test_dual_value_is_softplus_plus_1e8():
@@ -61,7 +65,9 @@ def test_temperature_loss_closed_forms():
     weights, loss = L.mpo_estep(q, torch.tensor(1.0), eps)
     assert float(loss) == pytest.approx(eps + math.log(2.0), rel=1e-6)
     assert torch.allclose(weights[:, 0], torch.tensor([0.25, 0.75]))
-    assert float(L.nonparametric_kl(weights)) == pytest.approx(0.25 * math.log(0.5) + 0.75 * math.log(1.5))
+    assert float(L.nonparametric_kl(weights)) == pytest.approx(
+        0.25 * math.log(0.5) + 0.75 * math.log(1.5)
+    )
 
 
 def test_temperature_minimiser_makes_the_improved_policy_kl_equal_epsilon():
@@ -86,13 +92,21 @@ def test_kl_and_dual_losses_closed_forms():
     alpha_std = torch.tensor([5.0, 7.0], requires_grad=True)
     actions = torch.tensor([[[0.2, 0.0]]])  # [N=1, B=1, D=2]
     weights = torch.ones(1, 1)
-    out = L.mpo_policy_loss(o_mean, o_std, t_mean, t_std, actions, weights, alpha_mean, alpha_std, 1e-2, 1e-5)
-    kl_mu = torch.tensor([0.3 ** 2 / (2 * 0.25), 0.0])
+    out = L.mpo_policy_loss(
+        o_mean, o_std, t_mean, t_std, actions, weights, alpha_mean, alpha_std, 1e-2, 1e-5
+    )
+    kl_mu = torch.tensor([0.3**2 / (2 * 0.25), 0.0])
     kl_sigma = torch.tensor([0.0, math.log(2.0) + 0.16 / (2 * 0.64) - 0.5])
-    assert torch.allclose(out.kl_mean, kl_mu, atol=1e-6) and torch.allclose(out.kl_std, kl_sigma, atol=1e-6)
-    assert out.kl_penalty.item() == pytest.approx((alpha_mean * kl_mu).sum().item() + (alpha_std * kl_sigma).sum().item(), rel=1e-6)
+    assert torch.allclose(out.kl_mean, kl_mu, atol=1e-6) and torch.allclose(
+        out.kl_std, kl_sigma, atol=1e-6
+    )
+    assert out.kl_penalty.item() == pytest.approx(
+        (alpha_mean * kl_mu).sum().item() + (alpha_std * kl_sigma).sum().item(), rel=1e-6
+    )
     assert out.alpha.item() == pytest.approx(
-        (alpha_mean * (1e-2 - kl_mu)).sum().item() + (alpha_std * (1e-5 - kl_sigma)).sum().item(), rel=1e-6)
+        (alpha_mean * (1e-2 - kl_mu)).sum().item() + (alpha_std * (1e-5 - kl_sigma)).sum().item(),
+        rel=1e-6,
+    )
 
     def normal_logpdf(x, m, s):
         return -0.5 * ((x - m) / s) ** 2 - math.log(s) - 0.5 * math.log(2 * math.pi)
@@ -103,7 +117,9 @@ def test_kl_and_dual_losses_closed_forms():
     assert out.policy.item() == pytest.approx(-(log_mu + log_sigma), rel=1e-6)
     # stop-gradients: α gets ε - KL only through the dual loss; the penalty moves only the policy
     out.alpha.backward(retain_graph=True)
-    assert torch.allclose(alpha_mean.grad, 1e-2 - kl_mu) and torch.allclose(alpha_std.grad, 1e-5 - kl_sigma)
+    assert torch.allclose(alpha_mean.grad, 1e-2 - kl_mu) and torch.allclose(
+        alpha_std.grad, 1e-5 - kl_sigma
+    )
     assert o_mean.grad is None and o_std.grad is None
     alpha_mean.grad = None
     out.kl_penalty.backward()
@@ -125,7 +141,9 @@ def test_mpo_on_a_bandit_moves_toward_the_best_action_within_the_trust_region():
     gen = torch.Generator().manual_seed(0)
     mean = torch.zeros(1, 1, requires_grad=True)
     raw_std = torch.zeros(1, 1, requires_grad=True)
-    thetas = [torch.tensor([1.0], requires_grad=True) for _ in range(2)] + [torch.tensor([10.0], requires_grad=True)]
+    thetas = [torch.tensor([1.0], requires_grad=True) for _ in range(2)] + [
+        torch.tensor([10.0], requires_grad=True)
+    ]
     opt = torch.optim.Adam([mean, raw_std], lr=1e-2)
     dual_opt = torch.optim.Adam(thetas, lr=5e-2)
     std_of = lambda raw: torch.nn.functional.softplus(raw) + 1e-4  # noqa: E731
@@ -133,11 +151,21 @@ def test_mpo_on_a_bandit_moves_toward_the_best_action_within_the_trust_region():
     for _ in range(25):
         t_mean, t_std = mean.detach().clone(), std_of(raw_std).detach()
         actions = t_mean + t_std * torch.randn((64, 1, 1), generator=gen)
-        q = -(actions[..., 0] - a_star) ** 2
+        q = -((actions[..., 0] - a_star) ** 2)
         for _ in range(100):
             weights, temperature_loss = L.mpo_estep(q, L.dual_value(thetas[0]), eps)
-            out = L.mpo_policy_loss(mean, std_of(raw_std), t_mean, t_std, actions, weights,
-                                    L.dual_value(thetas[1]), L.dual_value(thetas[2]), eps_mu, eps_sigma)
+            out = L.mpo_policy_loss(
+                mean,
+                std_of(raw_std),
+                t_mean,
+                t_std,
+                actions,
+                weights,
+                L.dual_value(thetas[1]),
+                L.dual_value(thetas[2]),
+                eps_mu,
+                eps_sigma,
+            )
             opt.zero_grad()
             dual_opt.zero_grad()
             (out.policy + out.kl_penalty + temperature_loss + out.alpha).backward()

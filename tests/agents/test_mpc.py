@@ -26,8 +26,12 @@ SMALL = dict(policy_hidden=(16, 16), critic_hidden=(16, 16), seed=1)
 
 
 def _actor(p_plan=0.5, samples=8, planner="smc", **kw):
-    settings = MPCSettings(p_plan=p_plan, planner=PlannerConfig(planner, samples=samples, horizon=2,
-                                                                temperature=0.1), critic_hidden=(16, 16), **kw)
+    settings = MPCSettings(
+        p_plan=p_plan,
+        planner=PlannerConfig(planner, samples=samples, horizon=2, temperature=0.1),
+        critic_hidden=(16, 16),
+        **kw,
+    )
     return MPCActor(TASK, (16, 16), seed=5, task_config={"episode_steps": STEPS}, settings=settings)
 
 
@@ -61,7 +65,9 @@ def test_retrace_weights_stay_in_0_lambda_with_planner_actions(trained):
     actions = torch.as_tensor(episode.actions)
     with torch.no_grad():
         log_pi = learner.target_policy.log_prob(obs, actions)
-        log_b = learner.target_policy.log_prob(obs, actions)  # the proposal π_b (w = 0): the actors' π
+        log_b = learner.target_policy.log_prob(
+            obs, actions
+        )  # the proposal π_b (w = 0): the actors' π
     log_mu = torch.as_tensor(episode.log_probs, dtype=torch.float32)
     # proposal steps store log π_b(a); planner steps log π_b(a) + log S (an upper bound of log q(a))
     np.testing.assert_allclose(log_mu[~sources], log_b[~sources], rtol=1e-4, atol=1e-3)
@@ -80,7 +86,9 @@ def test_retrace_weights_stay_in_0_lambda_with_a_pretrained_proposal_mixed_in(tr
     """Transfer's actor: π_b = w ρ + (1 - w) π (w 0.5 here). Proposal steps store log π_b(a) of
     that mixture, planner steps log π_b(a) + log S; Retrace's c stays in [0, λ]."""
     _, replay = trained
-    learner = _learner(train_proposal=True, proposal_hidden=(16, 16), proposal_schedule=Constant(0.5))
+    learner = _learner(
+        train_proposal=True, proposal_hidden=(16, 16), proposal_schedule=Constant(0.5)
+    )
     for _ in range(3):
         learner.step(replay.sample(8))
     published = learner.published()
@@ -134,7 +142,12 @@ def test_mixture_proposal_density_and_samples():
 def test_schedules():
     assert Constant(0.3)(10**6) == 0.3
     anneal = parse_schedule("linear:1,0,100")
-    assert anneal == Linear(1.0, 0.0, 100) and anneal(0) == 1.0 and anneal(50) == 0.5 and anneal(500) == 0.0
+    assert (
+        anneal == Linear(1.0, 0.0, 100)
+        and anneal(0) == 1.0
+        and anneal(50) == 0.5
+        and anneal(500) == 0.0
+    )
     for bad in ("2", "nan", "linear:1,0", "linear:1,0,0", "x"):
         with pytest.raises(MbrlError):
             parse_schedule(bad)
@@ -146,11 +159,22 @@ def _model_checkpoint(path, task, batch):
 
     spec = make_task(task, episode_steps=STEPS).spec
     layout, roles = ObsLayout.from_spec(spec), embodiment_groups(spec)
-    stats = normalizer_from_arrays(layout.flatten(batch.observations).numpy(), batch.actions, layout,
-                                   spec.control_dt, roles.joint_angles, roles.joint_velocities)
+    stats = normalizer_from_arrays(
+        layout.flatten(batch.observations).numpy(),
+        batch.actions,
+        layout,
+        spec.control_dt,
+        roles.joint_angles,
+        roles.joint_velocities,
+    )
     model = build_agent_model(spec, (16, 16), stats)
-    meta = make_metadata("dynamics-model", task, spec.to_json(), architecture=model.architecture(),
-                         normalizer=stats.to_json())
+    meta = make_metadata(
+        "dynamics-model",
+        task,
+        spec.to_json(),
+        architecture=model.architecture(),
+        normalizer=stats.to_json(),
+    )
     save_checkpoint(path, meta, {"model": model.state_dict()})
     return model
 
@@ -166,7 +190,9 @@ def test_freeze_model_leaves_weights_bit_identical(trained, tmp_path):
         assert torch.equal(learner.models.model.state_dict()[k], v), k
     unfrozen = _learner(model_checkpoint=str(tmp_path / "m.pt"))
     unfrozen.step(replay.sample(8))
-    assert not all(torch.equal(unfrozen.models.model.state_dict()[k], v) for k, v in saved.state_dict().items())
+    assert not all(
+        torch.equal(unfrozen.models.model.state_dict()[k], v) for k, v in saved.state_dict().items()
+    )
 
 
 def test_model_learner_lowers_the_open_loop_error(trained):
@@ -188,7 +214,10 @@ def test_model_learner_lowers_the_open_loop_error(trained):
 def test_a_planner_fallback_cuts_the_trace(trained):
     learner, _ = trained
     actor = _actor(p_plan=1.0)
-    actor.planner.act = lambda model, env, obs, g: (np.zeros(8), {"plan_ms": 1.0, "fallback": True, "nonfinite": 8})
+    actor.planner.act = lambda model, env, obs, g: (
+        np.zeros(8),
+        {"plan_ms": 1.0, "fallback": True, "nonfinite": 8},
+    )
     episode = actor.run_episode(learner.published(), 4)
     assert episode.info["planner_fallbacks"] == episode.length
     c = retrace_traces(torch.zeros(episode.length), torch.as_tensor(episode.log_probs), 1.0)
@@ -208,6 +237,7 @@ def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained, m
         def wrapped(*args):
             compiled_losses.append(core)
             return core(*args)
+
         return wrapped
 
     monkeypatch.setattr(fused_step, "compile_with_fallback", stub)
@@ -222,9 +252,18 @@ def test_enable_compile_reaches_the_mpo_learner_and_steps_stay_finite(trained, m
 def test_bf16_actor_plans_through_the_fused_bf16_step(trained):
     """finetune --precision bf16: the MPC actor's model rollouts use LearnedModel's fused bf16 step."""
     learner, _ = trained
-    actor = MPCActor(TASK, (16, 16), seed=5, task_config={"episode_steps": STEPS},
-                     settings=MPCSettings(p_plan=1.0, planner=PlannerConfig("smc", samples=8, horizon=2, temperature=0.1),
-                                          critic_hidden=(16, 16), precision="bf16"))
+    actor = MPCActor(
+        TASK,
+        (16, 16),
+        seed=5,
+        task_config={"episode_steps": STEPS},
+        settings=MPCSettings(
+            p_plan=1.0,
+            planner=PlannerConfig("smc", samples=8, horizon=2, temperature=0.1),
+            critic_hidden=(16, 16),
+            precision="bf16",
+        ),
+    )
     episode = actor.run_episode(learner.published(), 0)
     assert actor.model.precision == "bf16" and actor.model._fused is not None
     assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))
@@ -254,7 +293,9 @@ def test_compile_setting_reaches_the_value_function_and_keeps_its_values(trained
 
     learner, _ = trained
     compiled = []
-    monkeypatch.setattr(fused_step, "compile_with_fallback", lambda core, mode, name: compiled.append(core) or core)
+    monkeypatch.setattr(
+        fused_step, "compile_with_fallback", lambda core, mode, name: compiled.append(core) or core
+    )
     eager, traced = (_actor(p_plan=1.0, value_bootstrap=True, compile=c) for c in (False, True))
     for actor in (eager, traced):
         actor.load_weights(learner.published())
@@ -269,7 +310,10 @@ def test_bf16_actor_with_a_value_function_plans_through_the_fused_step(trained):
     learner, _ = trained
     actor = _actor(p_plan=1.0, value_bootstrap=True, precision="bf16")
     episode = actor.run_episode(learner.published(), 1)
-    assert actor.planner.value is not None and actor.planner._fused_cache.get("fused") is actor.model.fused
+    assert (
+        actor.planner.value is not None
+        and actor.planner._fused_cache.get("fused") is actor.model.fused
+    )
     assert episode.info["planner_steps"] > 0 and np.all(np.isfinite(episode.actions))
 
 
@@ -304,13 +348,21 @@ def test_actor_plans_with_random_shooting_and_bounds_its_density_as_smcs(trained
     assert isinstance(actor.planner, RandomShootingPlanner)
     episode = actor.run_episode(learner.published(), 3)
     assert actor.planner.value is not None and set(episode.info["action_sources"]) == {"1"}
-    obs = {g: torch.as_tensor(episode.observations[g][:-1], dtype=torch.float32) for g in actor.groups}
+    obs = {
+        g: torch.as_tensor(episode.observations[g][:-1], dtype=torch.float32) for g in actor.groups
+    }
     with torch.no_grad():
-        log_pi = actor.proposal.log_prob(obs, torch.as_tensor(episode.actions, dtype=torch.float32)).double().numpy()
+        log_pi = (
+            actor.proposal.log_prob(obs, torch.as_tensor(episode.actions, dtype=torch.float32))
+            .double()
+            .numpy()
+        )
     np.testing.assert_allclose(episode.log_probs, log_pi + np.log(8), rtol=0, atol=1e-4)
 
 
-def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_first_batch(trained, tmp_path):
+def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_first_batch(
+    trained, tmp_path
+):
     from mbrl_tools.models.normalizer import MIN_LOSS_STD
 
     _, replay = trained
@@ -319,8 +371,14 @@ def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_firs
     blob = load_checkpoint(tmp_path / "m.pt", "dynamics-model")
     layout = ObsLayout.from_spec(spec)
     part = layout.slices["target_direction"]
-    blob["state"]["model"]["loss_std"][part] = 1.0  # as transfer_model leaves a task group the source lacks
-    save_checkpoint(tmp_path / "t.pt", {**blob["metadata"], "loss_std_refit": ["target_direction"]}, blob["state"])
+    blob["state"]["model"]["loss_std"][part] = (
+        1.0  # as transfer_model leaves a task group the source lacks
+    )
+    save_checkpoint(
+        tmp_path / "t.pt",
+        {**blob["metadata"], "loss_std_refit": ["target_direction"]},
+        blob["state"],
+    )
     before = blob["state"]["model"]["loss_std"].clone()
     batch = replay.sample(8)
     learner = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"))
@@ -336,14 +394,20 @@ def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_firs
     assert learner.state_dict()["refit_loss_std"] == []  # once: a resume does not refit again
     frozen = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
     metrics = frozen.step(batch)
-    assert torch.equal(frozen.model.loss_std, before)  # the frozen model's buffers stay bit-identical
+    assert torch.equal(
+        frozen.model.loss_std, before
+    )  # the frozen model's buffers stay bit-identical
     # ...while its reported loss and errors use the same refit scales as the finetuned model's
     torch.testing.assert_close(frozen.loss_std(), after)
     finetuned_before_update = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
-    assert metrics["model_loss"] == pytest.approx(float(multistep_loss(
-        finetuned_before_update.model, *frozen._tensors(batch), after)), rel=1e-6)
+    assert metrics["model_loss"] == pytest.approx(
+        float(multistep_loss(finetuned_before_update.model, *frozen._tensors(batch), after)),
+        rel=1e-6,
+    )
     state = frozen.state_dict()
-    assert state["refit_loss_std"] == [] and torch.equal(state["report_loss_std"], frozen.loss_std())
+    assert state["refit_loss_std"] == [] and torch.equal(
+        state["report_loss_std"], frozen.loss_std()
+    )
     again = ModelLearner(spec, checkpoint=str(tmp_path / "t.pt"), freeze=True)
     again.load_state_dict(state)
     assert torch.equal(again.loss_std(), frozen.loss_std())
@@ -352,7 +416,11 @@ def test_a_transferred_models_new_task_groups_get_their_loss_scale_from_the_firs
 def test_model_learner_state_keeps_the_models_architecture():
     """A run started from a --model with a non-default architecture (here the paper's `next`
     gyro integration) is rebuilt with it on resume and by `mbrl transfer --from RUN`."""
-    from mbrl_tools.agents.mpc.model_learning import ModelLearner, model_from_state, placeholder_normalizer
+    from mbrl_tools.agents.mpc.model_learning import (
+        ModelLearner,
+        model_from_state,
+        placeholder_normalizer,
+    )
     from mbrl_tools.models.loading import build_model
 
     spec = make_task(TASK, episode_steps=STEPS).spec

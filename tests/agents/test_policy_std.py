@@ -23,15 +23,38 @@ STEPS, PERIOD, EPS_STD = 800, 10, 1e-3
 
 
 def bandit_spec() -> TaskSpec:
-    return TaskSpec("bandit", "bandit", (ObsGroup("state", (1,), True),), (1,), (-1.0,), (1.0,), 0.01, 0.01, 1, 0, 0)
+    return TaskSpec(
+        "bandit",
+        "bandit",
+        (ObsGroup("state", (1,), True),),
+        (1,),
+        (-1.0,),
+        (1.0,),
+        0.01,
+        0.01,
+        1,
+        0,
+        0,
+    )
 
 
 def run_bandit(reward, **changes) -> tuple[float, float]:
     """(σ at the start, σ after STEPS learner steps) of the target policy on a one-state bandit
     whose episodes are one action long (discount 0: Q(a) = r(a)), on-policy batches."""
-    config = MPOConfig(**{"policy_hidden": (32,), "critic_hidden": (64, 64), "num_samples": 16,
-                          "target_update_period": PERIOD, "critic_bins": 51, "critic_v_min": 0.0,
-                          "critic_v_max": 100.0, "epsilon_std": EPS_STD, "critic_lr": 3e-3, **changes})
+    config = MPOConfig(
+        **{
+            "policy_hidden": (32,),
+            "critic_hidden": (64, 64),
+            "num_samples": 16,
+            "target_update_period": PERIOD,
+            "critic_bins": 51,
+            "critic_v_min": 0.0,
+            "critic_v_max": 100.0,
+            "epsilon_std": EPS_STD,
+            "critic_lr": 3e-3,
+            **changes,
+        }
+    )
     learner = MPOLearner(bandit_spec(), config)
     rng = np.random.default_rng(0)
     b = 64
@@ -46,10 +69,18 @@ def run_bandit(reward, **changes) -> tuple[float, float]:
         with torch.no_grad():
             mean, std = (x.numpy()[0] for x in learner.target_policy({"state": torch.zeros(1, 1)}))
         actions = (mean + std * rng.standard_normal((b, 1, 1))).astype(np.float32)
-        log_mu = (-0.5 * ((actions - mean) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi)).sum(-1)
-        learner.step(SequenceBatch(observations={"state": obs}, actions=actions,
-                                   rewards=reward(actions[..., 0]).astype(np.float32),
-                                   discounts=np.zeros((b, 1), np.float32), log_probs=log_mu.astype(np.float32)))
+        log_mu = (
+            -0.5 * ((actions - mean) / std) ** 2 - np.log(std) - 0.5 * math.log(2 * math.pi)
+        ).sum(-1)
+        learner.step(
+            SequenceBatch(
+                observations={"state": obs},
+                actions=actions,
+                rewards=reward(actions[..., 0]).astype(np.float32),
+                discounts=np.zeros((b, 1), np.float32),
+                log_probs=log_mu.astype(np.float32),
+            )
+        )
     return sigma0, target_std()
 
 
@@ -63,8 +94,12 @@ def test_std_falls_at_the_rate_the_constraint_allows_where_the_optimum_is_narrow
     floor = (1 - math.sqrt(EPS_STD)) ** copies  # what the constraint lets it fall to (0.076 here)
     half_rate = (1 - 0.5 * math.sqrt(EPS_STD)) ** copies  # at half that rate per copy (0.28)
     ratio = sigma / sigma0
-    assert ratio < half_rate, f"std fell only to {ratio:.3f} of its start; the constraint allows {floor:.3f}"
-    assert ratio > floor ** 2, f"std fell to {ratio:.4f}, at more than twice the rate the constraint allows"
+    assert ratio < half_rate, (
+        f"std fell only to {ratio:.3f} of its start; the constraint allows {floor:.3f}"
+    )
+    assert ratio > floor**2, (
+        f"std fell to {ratio:.4f}, at more than twice the rate the constraint allows"
+    )
 
 
 def test_std_stays_where_every_action_is_as_good():

@@ -15,10 +15,16 @@ def _episode(index: int, length: int, nu: int = 2) -> Episode:
     obs = np.stack([np.full(length + 1, index, np.float32), t], axis=1)
     steps = np.arange(length, dtype=np.float32)
     return Episode(
-        index=index, seed=index, observations={"pos": obs, "vel": obs[:, :1] * 10},
-        actions=np.stack([steps + 1000 * index] * nu, axis=1), rewards=steps + 0.5 + 1000 * index,
-        discounts=np.ones(length, np.float32), log_probs=-steps - 1000 * index,
-        physics_states=np.zeros((length + 1, 3)), task_states=np.zeros((length + 1, 0)))
+        index=index,
+        seed=index,
+        observations={"pos": obs, "vel": obs[:, :1] * 10},
+        actions=np.stack([steps + 1000 * index] * nu, axis=1),
+        rewards=steps + 0.5 + 1000 * index,
+        discounts=np.ones(length, np.float32),
+        log_probs=-steps - 1000 * index,
+        physics_states=np.zeros((length + 1, 3)),
+        task_states=np.zeros((length + 1, 0)),
+    )
 
 
 def _assert_windows_are_episode_slices(batch, episodes, seq_len):
@@ -28,10 +34,14 @@ def _assert_windows_are_episode_slices(batch, episodes, seq_len):
         e = by_index[int(obs[0, 0])]
         start = int(obs[0, 1])
         assert np.all(obs[:, 0] == e.index), "window crosses an episode boundary"
-        np.testing.assert_array_equal(obs, e.observations["pos"][start:start + seq_len])
-        np.testing.assert_array_equal(batch.observations["vel"][b], e.observations["vel"][start:start + seq_len])
+        np.testing.assert_array_equal(obs, e.observations["pos"][start : start + seq_len])
+        np.testing.assert_array_equal(
+            batch.observations["vel"][b], e.observations["vel"][start : start + seq_len]
+        )
         for key in ("actions", "rewards", "discounts", "log_probs"):
-            np.testing.assert_array_equal(getattr(batch, key)[b], getattr(e, key)[start:start + seq_len - 1])
+            np.testing.assert_array_equal(
+                getattr(batch, key)[b], getattr(e, key)[start : start + seq_len - 1]
+            )
 
 
 def test_fifo_drops_whole_oldest_episodes():
@@ -46,7 +56,7 @@ def test_fifo_drops_whole_oldest_episodes():
             held.pop(0)
         assert replay.episode_indices == held
         assert len(replay) == sum(lengths[i] for i in held) <= 25
-        assert replay.episode_indices[-retained_suffix(lengths[:e.index + 1], 25):] == held
+        assert replay.episode_indices[-retained_suffix(lengths[: e.index + 1], 25) :] == held
     # episodes 3 and 4 remain (7 + 9 = 16; adding 12 would be 28 > 25)
     assert held == [3, 4]
     assert replay.added_episodes == 5 and replay.added_transitions == sum(lengths)
@@ -54,7 +64,9 @@ def test_fifo_drops_whole_oldest_episodes():
 
 def test_windows_never_cross_episodes_and_match_the_arrays():
     replay = Replay(capacity=60, seq_len=5, seed=1)
-    episodes = [_episode(i, n) for i, n in enumerate([8, 2, 3, 15, 4, 20, 6])]  # 2 and 3 are too short (<4 steps)
+    episodes = [
+        _episode(i, n) for i, n in enumerate([8, 2, 3, 15, 4, 20, 6])
+    ]  # 2 and 3 are too short (<4 steps)
     for e in episodes:
         replay.add(e)
     held = [e for e in episodes if e.index in replay.episode_indices]

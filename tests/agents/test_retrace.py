@@ -30,10 +30,16 @@ def test_three_steps_without_termination():
     assert g0 == pytest.approx(5.01472)
 
 
-@pytest.mark.parametrize("terminal, expected", [
-    (1, [1 + 0.9 * (2 - 0.6 + 0.4 * 2.0), 2.0, 6.6]),  # terminates after the second action
-    (2, [1 + 0.9 * (2 - 0.6 + 0.4 * 5.06), 2 + 0.9 * (3 - 2.0 + 0.8 * 3.0), 3.0]),  # after the third
-])
+@pytest.mark.parametrize(
+    "terminal, expected",
+    [
+        (1, [1 + 0.9 * (2 - 0.6 + 0.4 * 2.0), 2.0, 6.6]),  # terminates after the second action
+        (
+            2,
+            [1 + 0.9 * (2 - 0.6 + 0.4 * 5.06), 2 + 0.9 * (3 - 2.0 + 0.8 * 3.0), 3.0],
+        ),  # after the third
+    ],
+)
 def test_three_steps_with_termination(terminal, expected):
     discounts = [1.0, 1.0, 1.0]
     discounts[terminal] = 0.0
@@ -49,7 +55,7 @@ def test_on_policy_with_consistent_q_is_the_n_step_return():
     targets, c = retrace_targets(r, torch.ones(2, 5), v[:, :-1], v, logp, logp, 0.99, 1.0)
     assert torch.allclose(c, torch.ones(2, 5))
     for t in range(5):
-        expected = sum(0.99 ** k * r[:, t + k] for k in range(5 - t)) + 0.99 ** (5 - t) * v[:, 5]
+        expected = sum(0.99**k * r[:, t + k] for k in range(5 - t)) + 0.99 ** (5 - t) * v[:, 5]
         assert torch.allclose(targets[:, t], expected, atol=1e-5)
 
 

@@ -24,7 +24,12 @@ import pytest
 import mbrl_tools.data.journal as journal
 from mbrl_tools.core.artifacts import load_checkpoint, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.writes import DiskFullError, atomic_write_text, disk_full_line, disk_full_reason
+from mbrl_tools.core.writes import (
+    DiskFullError,
+    atomic_write_text,
+    disk_full_line,
+    disk_full_reason,
+)
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.data.logs import LogFile, LogWriter
 
@@ -45,13 +50,22 @@ META = {"task": "point-mass-reach", "task_config": {}, "task_spec": SPEC.to_json
 def _episode(index: int, length: int = 20) -> Episode:
     """An episode of the point-mass spec, values from a seeded generator."""
     rng = np.random.default_rng(index)
-    obs = {g.name: rng.normal(size=(length + 1, *g.shape)).astype(np.float32) for g in SPEC.observation_groups}
-    return Episode(index=index, seed=index, observations=obs,
-                   actions=rng.normal(size=(length, SPEC.action_size)).astype(np.float32),
-                   rewards=np.ones(length, np.float32), discounts=np.ones(length, np.float32),
-                   log_probs=np.zeros(length, np.float32),
-                   physics_states=rng.normal(size=(length + 1, SPEC.physics_state_size)),
-                   task_states=np.zeros((length + 1, SPEC.task_state_size)), info={})
+    obs = {
+        g.name: rng.normal(size=(length + 1, *g.shape)).astype(np.float32)
+        for g in SPEC.observation_groups
+    }
+    return Episode(
+        index=index,
+        seed=index,
+        observations=obs,
+        actions=rng.normal(size=(length, SPEC.action_size)).astype(np.float32),
+        rewards=np.ones(length, np.float32),
+        discounts=np.ones(length, np.float32),
+        log_probs=np.zeros(length, np.float32),
+        physics_states=rng.normal(size=(length + 1, SPEC.physics_state_size)),
+        task_states=np.zeros((length + 1, SPEC.task_state_size)),
+        info={},
+    )
 
 
 def _no_space_after(monkeypatch, calls: int) -> None:
@@ -71,21 +85,30 @@ def test_disk_full_is_recognised_by_errno_by_text_and_through_causes():
     assert disk_full_reason(OSError(errno.ENOSPC, "x")) == "no space left on device"
     assert "quota" in disk_full_reason(OSError(errno.EDQUOT, "x"))
     assert "file size limit" in disk_full_reason(OSError(errno.EFBIG, "x"))
-    assert disk_full_reason(RuntimeError("Can't decrement id ref count (file write failed: errno = 28, ...)"))
+    assert disk_full_reason(
+        RuntimeError("Can't decrement id ref count (file write failed: errno = 28, ...)")
+    )
     try:  # torch's own writer: "[enforce fail at inline_container.cc]" with the OSError only as its context
         try:
             raise OSError(errno.ENOSPC, "No space left on device")
         except OSError:
-            raise RuntimeError("[enforce fail at inline_container.cc:672] . unexpected pos 704 vs 598")
+            raise RuntimeError(
+                "[enforce fail at inline_container.cc:672] . unexpected pos 704 vs 598"
+            )
     except RuntimeError as exc:
         assert disk_full_reason(exc) == "no space left on device"
-    assert disk_full_reason(OSError(errno.EACCES, "x")) is None and disk_full_reason(ValueError("x")) is None
+    assert (
+        disk_full_reason(OSError(errno.EACCES, "x")) is None
+        and disk_full_reason(ValueError("x")) is None
+    )
     assert disk_full_line(OSError(errno.ENOSPC, "No space", "/x/f.png")) == FULL + "/x/f.png"
     assert str(DiskFullError("/x/m.pt")) == FULL + "/x/m.pt"
 
 
 @pytest.mark.parametrize("cut_after", range(0, 40, 3))
-def test_an_append_cut_anywhere_leaves_the_log_bit_for_bit_as_before(tmp_path, monkeypatch, cut_after):
+def test_an_append_cut_anywhere_leaves_the_log_bit_for_bit_as_before(
+    tmp_path, monkeypatch, cut_after
+):
     """Case 6: a disk filling during an append left a log no command could open."""
     path = tmp_path / "log.h5"
     writer = LogWriter(path, META)
@@ -96,7 +119,10 @@ def test_an_append_cut_anywhere_leaves_the_log_bit_for_bit_as_before(tmp_path, m
     try:
         writer.write(_episode(2, length=400))
     except DiskFullError as exc:
-        assert str(exc) == f"{FULL}{path}; 2 finished episodes kept: free space and rerun with --resume"
+        assert (
+            str(exc)
+            == f"{FULL}{path}; 2 finished episodes kept: free space and rerun with --resume"
+        )
         assert path.read_bytes() == before and not journal.journal_path(path).exists()
     else:  # the append needed fewer writes than `cut_after`: whole
         assert len(LogFile(path)) == 3
@@ -116,12 +142,18 @@ def test_a_log_cut_by_a_kill_reads_as_before_and_resume_repairs_it(tmp_path, mon
         writer.write(_episode(i))
     before = path.read_bytes()
     _no_space_after(monkeypatch, 6)
-    monkeypatch.setattr(logs, "undo", lambda p: False)  # as if killed: the journal stays, the file is cut
+    monkeypatch.setattr(
+        logs, "undo", lambda p: False
+    )  # as if killed: the journal stays, the file is cut
     with pytest.raises(DiskFullError):
         writer.write(_episode(3, length=400))
     monkeypatch.undo()
     assert journal.journal_path(path).exists() and path.read_bytes() != before
-    assert [e.index for e in LogFile(path).episodes()] == [0, 1, 2]  # through the journal, nothing written
+    assert [e.index for e in LogFile(path).episodes()] == [
+        0,
+        1,
+        2,
+    ]  # through the journal, nothing written
     with pytest.raises(MbrlError, match="its last write was cut; --resume repairs it"):
         LogWriter(path, META)
     LogWriter(path, META, resume=True)
@@ -132,7 +164,9 @@ def test_a_log_cut_before_its_first_episode_leaves_nothing(tmp_path, monkeypatch
     """Case 5: a 6 KB stub that a rerun refused and no command could read."""
     path = tmp_path / "log.h5"
     _no_space_after(monkeypatch, 2)
-    with pytest.raises(DiskFullError, match="0 finished episodes kept: free space and rerun the same command"):
+    with pytest.raises(
+        DiskFullError, match="0 finished episodes kept: free space and rerun the same command"
+    ):
         LogWriter(path, META).write(_episode(0))
     assert list(tmp_path.iterdir()) == []
     monkeypatch.undo()
@@ -181,8 +215,25 @@ def test_training_onto_a_full_disk_is_one_line(tmp_path, mbrl, monkeypatch, poin
 
     monkeypatch.setattr(artifacts._Writes, "write", full)
     out = tmp_path / "m.pt"
-    code, _, err = mbrl(command, "--task", "point-mass-reach", "--data", point_log, "--out", out, "--steps", "2",
-                        "--eval-every", "1", "--batch-size", "4", "--device", "cpu", "--hidden", "8")
+    code, _, err = mbrl(
+        command,
+        "--task",
+        "point-mass-reach",
+        "--data",
+        point_log,
+        "--out",
+        out,
+        "--steps",
+        "2",
+        "--eval-every",
+        "1",
+        "--batch-size",
+        "4",
+        "--device",
+        "cpu",
+        "--hidden",
+        "8",
+    )
     assert (code, err) == (2, f"error: {FULL}{out}\n")
     assert list(tmp_path.iterdir()) == []
 
@@ -203,6 +254,7 @@ def test_an_unwrapped_write_is_still_one_line(mbrl, monkeypatch, point_log, tmp_
 def _limit_file_size(limit: int):
     def limit_it() -> None:
         resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
     return limit_it
 
 
@@ -211,17 +263,38 @@ def test_collect_under_a_real_file_size_limit_is_one_line_and_resumes(tmp_path):
     """End to end with no injection: `ulimit -f` makes the kernel refuse the write (EFBIG; the
     CLI ignores SIGXFSZ, which would otherwise kill it with a core dump)."""
     out = tmp_path / "log.h5"
-    args = [str(MBRL), "collect", "--task", "point-mass-reach", "--episodes", "5", "--out", str(out)]
+    args = [
+        str(MBRL),
+        "collect",
+        "--task",
+        "point-mass-reach",
+        "--episodes",
+        "5",
+        "--out",
+        str(out),
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    limited = subprocess.run(args, capture_output=True, text=True, env=env, preexec_fn=_limit_file_size(30_000),
-                             timeout=300)
+    limited = subprocess.run(
+        args,
+        capture_output=True,
+        text=True,
+        env=env,
+        preexec_fn=_limit_file_size(30_000),
+        timeout=300,
+    )
     assert limited.returncode == 2, limited.stderr
     line = limited.stderr.strip().splitlines()[-1]
-    assert line.startswith(f"error: no space left on device (file size limit exceeded) writing {out}; "), line
+    assert line.startswith(
+        f"error: no space left on device (file size limit exceeded) writing {out}; "
+    ), line
     assert "Traceback" not in limited.stderr and "finished episode" in line
     kept = len(LogFile(out))
-    assert 1 <= kept < 5 and sorted(p.name for p in tmp_path.iterdir()) == ["log.h5"]  # no temporaries
-    resumed = subprocess.run(args + ["--resume"], capture_output=True, text=True, env=env, timeout=300)
+    assert 1 <= kept < 5 and sorted(p.name for p in tmp_path.iterdir()) == [
+        "log.h5"
+    ]  # no temporaries
+    resumed = subprocess.run(
+        args + ["--resume"], capture_output=True, text=True, env=env, timeout=300
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert len(LogFile(out)) == 5
 
@@ -230,7 +303,10 @@ def _children(pid: int) -> list[int]:
     kids = []
     for d in Path("/proc").iterdir():
         try:
-            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid:
+            if (
+                d.name.isdigit()
+                and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == pid
+            ):
                 kids.append(int(d.name))
         except (OSError, IndexError, ValueError):
             pass
@@ -250,21 +326,48 @@ def test_workers_still_starting_die_with_a_killed_parent_and_leave_no_stub(tmp_p
     """Case 8: kill -9 to `collect --workers 2` while its workers import: they were orphaned for
     seconds and a 0-episode stub refused the rerun."""
     out = tmp_path / "log.h5"
-    parent = subprocess.Popen([str(MBRL), "collect", "--task", "point-mass-reach", "--episodes", "4", "--workers", "2",
-                               "--out", str(out)], stderr=subprocess.DEVNULL, env=dict(os.environ, OMP_NUM_THREADS="1"))
+    parent = subprocess.Popen(
+        [
+            str(MBRL),
+            "collect",
+            "--task",
+            "point-mass-reach",
+            "--episodes",
+            "4",
+            "--workers",
+            "2",
+            "--out",
+            str(out),
+        ],
+        stderr=subprocess.DEVNULL,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
     deadline, workers = time.monotonic() + 120, []
     while time.monotonic() < deadline and parent.poll() is None and not workers:
-        workers = [k for k in _children(parent.pid)
-                   if b"multiprocessing.spawn" in Path(f"/proc/{k}/cmdline").read_bytes()]
+        workers = [
+            k
+            for k in _children(parent.pid)
+            if b"multiprocessing.spawn" in Path(f"/proc/{k}/cmdline").read_bytes()
+        ]
         time.sleep(0.005)
     assert workers, "the workers never started"
     parent.send_signal(signal.SIGKILL)
     parent.wait()
-    deadline = time.monotonic() + 20  # their start-up to this package's first import, on a loaded machine
+    deadline = (
+        time.monotonic() + 20
+    )  # their start-up to this package's first import, on a loaded machine
     while time.monotonic() < deadline and any(map(_alive, workers)):
         time.sleep(0.05)
     assert not [w for w in workers if _alive(w)], "workers outlived their killed parent"
     assert not out.exists() or len(LogFile(out)) > 0  # no 0-episode stub
-    code, _, err = mbrl("collect", "--task", "point-mass-reach", "--episodes", "4", "--out", out,
-                        *(["--resume"] if out.exists() else []))
+    code, _, err = mbrl(
+        "collect",
+        "--task",
+        "point-mass-reach",
+        "--episodes",
+        "4",
+        "--out",
+        out,
+        *(["--resume"] if out.exists() else []),
+    )
     assert code == 0, err

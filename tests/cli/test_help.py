@@ -3,8 +3,16 @@
 import pytest
 
 
-@pytest.mark.parametrize("command,extra", [("plot", "[plot]"), ("report", "[plot]"), ("runs-table", "[plot]"),
-                                           ("video", "[video]"), ("export", "[export]")])
+@pytest.mark.parametrize(
+    "command,extra",
+    [
+        ("plot", "[plot]"),
+        ("report", "[plot]"),
+        ("runs-table", "[plot]"),
+        ("video", "[video]"),
+        ("export", "[export]"),
+    ],
+)
 def test_help_names_the_extra_it_needs(mbrl, monkeypatch, command, extra):
     monkeypatch.setenv("COLUMNS", "300")
     code, out, err = mbrl(command, "--help")
@@ -46,4 +54,6 @@ def test_training_progress_shows_no_nan_before_the_first_evaluation(monkeypatch)
         callback("eval", {"step": 2, "train_loss": 0.4, "validation_loss": 0.25})
         callback("step", {"step": 3, "train_loss": 0.3})
     assert "nan" not in statuses[0] and "validation_loss (at the first evaluation)" in statuses[0]
-    assert statuses[1].endswith("validation_loss 0.2500") and statuses[2].endswith("validation_loss 0.2500")
+    assert statuses[1].endswith("validation_loss 0.2500") and statuses[2].endswith(
+        "validation_loss 0.2500"
+    )

@@ -16,10 +16,17 @@ HEAVY = ("torch", "mujoco", "dm_control", "h5py", "mbrl_tools.stages", "mbrl_too
 
 def _modules_after(*argv: str) -> set[str]:
     """Which of HEAVY (and cli.* stage modules) a fresh interpreter holds after `mbrl ARGV`."""
-    code = ("import sys; from cli.main import main; code = main(sys.argv[1:]); "
-            "print('MODULES', code, ' '.join(sorted(sys.modules)))")
-    out = subprocess.run([sys.executable, "-c", code, *argv], capture_output=True, text=True, check=True,
-                         env={**os.environ, "COLUMNS": "120"}).stdout
+    code = (
+        "import sys; from cli.main import main; code = main(sys.argv[1:]); "
+        "print('MODULES', code, ' '.join(sorted(sys.modules)))"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code, *argv],
+        capture_output=True,
+        text=True,
+        check=True,
+        env={**os.environ, "COLUMNS": "120"},
+    ).stdout
     line = next(line for line in out.splitlines() if line.startswith("MODULES "))
     _, status, *names = line.split()
     assert status == "0", out
@@ -44,9 +51,14 @@ def test_every_registering_module_is_listed():
     """A new cli/<stage>.py with register(app) must get its COMMANDS line (or it would be unreachable)."""
     from cli.main import COMMANDS
 
-    registering = {path.stem for path in CLI.glob("*.py")
-                   if any(isinstance(node, ast.FunctionDef) and node.name == "register"
-                          for node in ast.parse(path.read_text()).body)}
+    registering = {
+        path.stem
+        for path in CLI.glob("*.py")
+        if any(
+            isinstance(node, ast.FunctionDef) and node.name == "register"
+            for node in ast.parse(path.read_text()).body
+        )
+    }
     assert registering == {module for module, _ in COMMANDS.values()}
 
 
@@ -67,11 +79,16 @@ def test_the_listed_lines_are_the_registered_ones(mbrl, monkeypatch):
                 if option.startswith("--"):
                     assert option in out, (name, option)
     code, out, _ = mbrl("--help")
-    assert code == 0 and all(name in out and " ".join(line.split()) in " ".join(out.split())
-                             for name, (_, line) in COMMANDS.items())
+    assert code == 0 and all(
+        name in out and " ".join(line.split()) in " ".join(out.split())
+        for name, (_, line) in COMMANDS.items()
+    )
 
 
 def test_a_mistyped_command_is_refused_with_the_close_names(mbrl):
     code, _, err = mbrl("tsks")
     assert code == 2
-    assert err.startswith("error: No such command 'tsks'. Did you mean 'tasks'?") and err.count("\n") == 1
+    assert (
+        err.startswith("error: No such command 'tsks'. Did you mean 'tasks'?")
+        and err.count("\n") == 1
+    )

@@ -72,10 +72,23 @@ def test_plan_eval_planner_default_and_lists_come_from_the_registry():
 @pytest.mark.parametrize("name", PLANNER_PARAMETERS)
 def test_plan_eval_refuses_a_bad_value_of_each_planner_parameter_in_one_line(name, mbrl, tmp_path):
     out = tmp_path / "r.json"
-    code, _, err = mbrl("plan-eval", "--task", "point-mass-reach", "--planner", _owner(name), "--episodes", "1",
-                        "--" + name.replace("_", "-"), _bad(name), "--out", out)
+    code, _, err = mbrl(
+        "plan-eval",
+        "--task",
+        "point-mass-reach",
+        "--planner",
+        _owner(name),
+        "--episodes",
+        "1",
+        "--" + name.replace("_", "-"),
+        _bad(name),
+        "--out",
+        out,
+    )
     lines = err.strip().splitlines()
-    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: ") and name in lines[0], err
+    assert code == 2 and len(lines) == 1 and lines[0].startswith("error: ") and name in lines[0], (
+        err
+    )
     assert not out.exists()
 
 
@@ -83,12 +96,18 @@ def test_plan_eval_refuses_a_bad_value_of_each_planner_parameter_in_one_line(nam
 def test_the_planner_spec_grammar_reads_validates_and_serialises_each_parameter(name):
     planner, f = _owner(name), parameter_field(name)
     kind = kind_of(f)
-    value = {int: "3", float: "0.25", str: next((c for c in f.metadata["choices"] if c != f.default), f.default)}[kind]
+    value = {
+        int: "3",
+        float: "0.25",
+        str: next((c for c in f.metadata["choices"] if c != f.default), f.default),
+    }[kind]
     spec = PlannerSpec.parse(f"{planner},samples=8,horizon=2,{name}={value}")
     assert getattr(spec.config, name) == kind(value)
     assert f"{name}={kind(value)}" in str(spec)  # a value off its default is in the spec string
     again = PlannerSpec.parse(str(spec).removeprefix("planner:"))
-    assert str(again) == str(spec) and again.config.own() == spec.config.own()  # all that the planner reads
+    assert (
+        str(again) == str(spec) and again.config.own() == spec.config.own()
+    )  # all that the planner reads
     assert spec.describe()[name] == kind(value)  # and in every results row (JSON)
     json.dumps(spec.describe())
     with pytest.raises(MbrlError, match=name):
@@ -110,8 +129,10 @@ def test_results_rows_carry_every_planner_parameter():
 # -- train-model: a hand copy of TrainConfig -------------------------------------------------
 
 # TrainConfig fields that have no train-model option, and why; every other field must have one
-NOT_ON_THE_COMMAND_LINE = {"validation_windows": "a fixed evaluation size",
-                           "kinematics_learning_rate": "GTTP's kinematics model keeps the library's default"}
+NOT_ON_THE_COMMAND_LINE = {
+    "validation_windows": "a fixed evaluation size",
+    "kinematics_learning_rate": "GTTP's kinematics model keeps the library's default",
+}
 OPTION_NAMES = {"learning_rate": "--lr", "integration_scheme": "--integration"}
 # defaults that differ on purpose: the library reproduces bit for bit, the command picks the fast path
 CLI_DEFAULTS = {"precision": "auto"}
@@ -144,9 +165,23 @@ def test_train_model_passes_every_option_into_its_config(mbrl, tmp_path, monkeyp
     monkeypatch.setattr(cli.train_model, "train_model", fake_train_model)
     log = tmp_path / "log.h5"
     log.write_bytes(b"")  # never read: the stand-in stops first
-    values = {"steps": 7, "seq_len": 3, "batch_size": 5, "hidden": (8, 4), "learning_rate": 0.003, "ensemble": 2,
-              "stochastic": True, "validation_fraction": 0.25, "eval_every": 6, "patience": 2, "seed": 4,
-              "integration_scheme": "next", "precision": "bf16", "compile": True, "activation": "tanh"}
+    values = {
+        "steps": 7,
+        "seq_len": 3,
+        "batch_size": 5,
+        "hidden": (8, 4),
+        "learning_rate": 0.003,
+        "ensemble": 2,
+        "stochastic": True,
+        "validation_fraction": 0.25,
+        "eval_every": 6,
+        "patience": 2,
+        "seed": 4,
+        "integration_scheme": "next",
+        "precision": "bf16",
+        "compile": True,
+        "activation": "tanh",
+    }
     assert set(values) == {f.name for f in fields(TrainConfig)} - set(NOT_ON_THE_COMMAND_LINE)
     args = []
     for name, value in values.items():
@@ -155,8 +190,18 @@ def test_train_model_passes_every_option_into_its_config(mbrl, tmp_path, monkeyp
             args.append(option)
         else:
             args += [option, ",".join(map(str, value)) if isinstance(value, tuple) else str(value)]
-    code, _, err = mbrl("train-model", "--task", "point-mass-reach", "--data", log, "--out", tmp_path / "m.pt",
-                        "--device", "cpu", *args)
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        "point-mass-reach",
+        "--data",
+        log,
+        "--out",
+        tmp_path / "m.pt",
+        "--device",
+        "cpu",
+        *args,
+    )
     assert code == 2 and "stopped before training" in err
     config = seen["config"]
     for name, value in values.items():

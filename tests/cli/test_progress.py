@@ -14,8 +14,17 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from cli.progress import (BAR, PLAIN, Reporter, choose_mode, format_duration, plain_interval, rate_so_far,
-                          time_left, training_callback)
+from cli.progress import (
+    BAR,
+    PLAIN,
+    Reporter,
+    choose_mode,
+    format_duration,
+    plain_interval,
+    rate_so_far,
+    time_left,
+    training_callback,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -40,17 +49,29 @@ class Stream:
 
 def plain(total, *, start=0, interval=60.0, percent=10.0, unit="steps"):
     clock, lines = Clock(), []
-    reporter = Reporter("job", total, unit, start=start, mode=PLAIN, interval=interval, percent=percent,
-                        clock=clock, write=lines.append)
+    reporter = Reporter(
+        "job",
+        total,
+        unit,
+        start=start,
+        mode=PLAIN,
+        interval=interval,
+        percent=percent,
+        clock=clock,
+        write=lines.append,
+    )
     return reporter, clock, lines
 
 
 # -- the arithmetic -------------------------------------------------------------------------
 
+
 def test_known_rates_give_the_known_time_left():
     assert rate_so_far(500, 0, 10.0) == 50.0
     assert time_left(500, 1000, 50.0) == 10.0
-    assert time_left(1000, 1000, None) == 0.0 and time_left(1200, 1000, 5.0) == 0.0  # done (an episode past)
+    assert (
+        time_left(1000, 1000, None) == 0.0 and time_left(1200, 1000, 5.0) == 0.0
+    )  # done (an episode past)
     assert time_left(10, 1000, None) is None and time_left(10, 1000, 0.0) is None
     assert rate_so_far(0, 0, 10.0) is None and rate_so_far(5, 0, 0.0) is None
     reporter, clock, _ = plain(1000)
@@ -69,7 +90,9 @@ def test_a_resumed_run_counts_from_its_resume_point():
 
 
 def test_without_a_start_the_first_update_starts_the_clock():
-    reporter = Reporter("job", 900, "steps", mode=PLAIN, clock=(clock := Clock()), write=lambda _: None)
+    reporter = Reporter(
+        "job", 900, "steps", mode=PLAIN, clock=(clock := Clock()), write=lambda _: None
+    )
     clock.t += 100.0  # setup (a checkpoint read) before the first step: not counted
     reporter.update(601)  # a resumed training run's first step
     assert reporter.rate() is None and reporter.eta() is None
@@ -81,23 +104,46 @@ def test_without_a_start_the_first_update_starts_the_clock():
 def test_a_stage_rate_is_used_when_given():
     reporter, clock, _ = plain(10_000, start=0)
     clock.t += 1.0
-    reporter.update(1000, rate=50.0)  # finetune's env steps/s, measured by the stage since its start
+    reporter.update(
+        1000, rate=50.0
+    )  # finetune's env steps/s, measured by the stage since its start
     assert reporter.eta() == pytest.approx(180.0)
 
 
-@pytest.mark.parametrize("seconds, text", [(None, "?"), (float("nan"), "?"), (0, "0s"), (42.4, "42s"),
-                                           (185, "3m05s"), (7620, "2h07m"), (100800, "1d04h")])
+@pytest.mark.parametrize(
+    "seconds, text",
+    [
+        (None, "?"),
+        (float("nan"), "?"),
+        (0, "0s"),
+        (42.4, "42s"),
+        (185, "3m05s"),
+        (7620, "2h07m"),
+        (100800, "1d04h"),
+    ],
+)
 def test_durations_read_short(seconds, text):
     assert format_duration(seconds) == text
 
 
 # -- which display ----------------------------------------------------------------------------
 
-@pytest.mark.parametrize("tty, env, mode", [
-    (True, {}, BAR), (False, {}, PLAIN), (True, {"CI": "true"}, PLAIN), (True, {"CI": "1"}, PLAIN),
-    (True, {"CI": "0"}, BAR), (True, {"CI": ""}, BAR), (True, {"TERM": "dumb"}, PLAIN),
-    (False, {"MBRL_PROGRESS": "bar"}, BAR), (True, {"MBRL_PROGRESS": "plain"}, PLAIN),
-    (True, {"CI": "1", "MBRL_PROGRESS": "bar"}, BAR)])
+
+@pytest.mark.parametrize(
+    "tty, env, mode",
+    [
+        (True, {}, BAR),
+        (False, {}, PLAIN),
+        (True, {"CI": "true"}, PLAIN),
+        (True, {"CI": "1"}, PLAIN),
+        (True, {"CI": "0"}, BAR),
+        (True, {"CI": ""}, BAR),
+        (True, {"TERM": "dumb"}, PLAIN),
+        (False, {"MBRL_PROGRESS": "bar"}, BAR),
+        (True, {"MBRL_PROGRESS": "plain"}, PLAIN),
+        (True, {"CI": "1", "MBRL_PROGRESS": "bar"}, BAR),
+    ],
+)
 def test_a_bar_on_a_terminal_plain_lines_in_logs_and_under_ci(tty, env, mode):
     assert choose_mode(Stream(tty), env) == mode
 
@@ -114,6 +160,7 @@ def test_the_plain_interval_comes_from_the_environment():
 
 # -- throttling -------------------------------------------------------------------------------
 
+
 def test_plain_lines_come_every_percent_step_not_every_update():
     reporter, clock, lines = plain(1000, interval=1e9)
     with reporter:
@@ -122,7 +169,9 @@ def test_plain_lines_come_every_percent_step_not_every_update():
             reporter.update(done, f"loss {done}")
     assert len(lines) == 11  # the first, then 10%, 20%, ..., 100%
     assert lines[0].startswith("job: loss 1  [1/1,000 steps (0%)")
-    assert lines[-1].startswith("job: loss 1000  [1,000/1,000 steps (100%)") and "ETA 0s" in lines[-1]
+    assert (
+        lines[-1].startswith("job: loss 1000  [1,000/1,000 steps (100%)") and "ETA 0s" in lines[-1]
+    )
     assert all("\r" not in line and "\n" not in line for line in lines)
 
 
@@ -134,7 +183,9 @@ def test_plain_lines_come_every_interval_on_slow_work():
             reporter.update(done)
     # the first update, then one a minute; the last update (not due) is printed at the end
     assert len(lines) == 1 + 4 + 1
-    assert "300/1,000,000 steps" in lines[-1] and "1 steps/s" in lines[-1] and "ETA 11d" in lines[-1]
+    assert (
+        "300/1,000,000 steps" in lines[-1] and "1 steps/s" in lines[-1] and "ETA 11d" in lines[-1]
+    )
 
 
 def test_an_always_line_is_shown_at_once_and_restarts_the_throttle():
@@ -162,17 +213,25 @@ def test_the_bar_shows_the_time_left_on_a_terminal():
     out = io.StringIO()
     console = Console(file=out, force_terminal=True, width=200)
     clock = Clock()
-    with Reporter("collect t", 10, "episodes", start=0, mode=BAR, console=console, clock=clock) as reporter:
+    with Reporter(
+        "collect t", 10, "episodes", start=0, mode=BAR, console=console, clock=clock
+    ) as reporter:
         clock.t += 4.0
         reporter.update(2, "mean return 1.0")
         reporter.update(3, "", line="row 1/2 done", always=True)
         reporter.note("eval at env 300: policy mean return 1.00")
     text = out.getvalue()
-    assert "collect t" in text and "3/10 episodes" in text and "ETA" in text and "0.75 episodes/s" in text
+    assert (
+        "collect t" in text
+        and "3/10 episodes" in text
+        and "ETA" in text
+        and "0.75 episodes/s" in text
+    )
     assert "row 1/2 done" in text and "eval at env 300" in text
 
 
 # -- the commands' callbacks ------------------------------------------------------------------
+
 
 def test_training_shows_each_evaluation_once_with_the_time_left():
     reporter, clock, lines = plain(20, interval=1e9, percent=100.0)
@@ -183,10 +242,14 @@ def test_training_shows_each_evaluation_once_with_the_time_left():
             callback("step", {"step": step, "train_loss": 0.5})
             if step % 10 == 0:
                 callback("eval", {"step": step, "train_loss": 0.4, "validation_loss": 0.25})
-    assert lines[0].startswith("step 1: train_loss 0.5000  validation_loss (at the first evaluation)")
+    assert lines[0].startswith(
+        "step 1: train_loss 0.5000  validation_loss (at the first evaluation)"
+    )
     evals = [line for line in lines if "validation_loss 0.2500" in line]
-    assert [line.split("  [")[0] for line in evals] == ["step 10: train_loss 0.4000  validation_loss 0.2500",
-                                                        "step 20: train_loss 0.4000  validation_loss 0.2500"]
+    assert [line.split("  [")[0] for line in evals] == [
+        "step 10: train_loss 0.4000  validation_loss 0.2500",
+        "step 20: train_loss 0.4000  validation_loss 0.2500",
+    ]
     assert len(lines) == 3 and "ETA 10s" in evals[0] and "nan" not in "".join(lines)
 
 
@@ -199,8 +262,16 @@ def test_finetune_keeps_its_episode_figures_and_evaluations_in_plain_lines():
         callback("eval", {"env_steps": 4000, "return_mean": 1.5, "return_stderr": 0.25})
         for i in range(1, 31):
             clock.t += 5.0
-            callback("episode", {"env_steps": 4000 + 100 * i, "return": 2.0, "learner_steps": 12 * i,
-                                 "env_steps_per_second": 20.0, "learner_steps_per_second": 2.4})
+            callback(
+                "episode",
+                {
+                    "env_steps": 4000 + 100 * i,
+                    "return": 2.0,
+                    "learner_steps": 12 * i,
+                    "env_steps_per_second": 20.0,
+                    "learner_steps_per_second": 2.4,
+                },
+            )
     assert lines[0] == "eval at env 4,000: policy mean return 1.50 ± 0.25"
     episodes = lines[1:]
     assert 3 <= len(episodes) <= 8  # throttled: not one line per episode (30)
@@ -213,12 +284,17 @@ def test_finetune_keeps_its_episode_figures_and_evaluations_in_plain_lines():
 
 # -- real commands, one per mode ----------------------------------------------------------------
 
+
 def test_a_real_command_in_a_log_prints_plain_lines_with_the_time_left(tmp_path, mbrl, monkeypatch):
     monkeypatch.delenv("MBRL_PROGRESS", raising=False)
-    code, out, err = mbrl("collect", "--task", "point-mass-reach", "--episodes", "5", "--out", tmp_path / "a.h5")
+    code, out, err = mbrl(
+        "collect", "--task", "point-mass-reach", "--episodes", "5", "--out", tmp_path / "a.h5"
+    )
     assert code == 0, err
     lines = [line for line in err.splitlines() if "episodes done" in line]
-    assert lines and lines[-1].startswith("5 episodes done: ") and "steps/s  mean return" in lines[-1]
+    assert (
+        lines and lines[-1].startswith("5 episodes done: ") and "steps/s  mean return" in lines[-1]
+    )
     assert "[5/5 episodes (100%)" in lines[-1] and "ETA 0s" in lines[-1]
     assert "ETA" in lines[0] and "\r" not in err and "\x1b[" not in err
 
@@ -228,9 +304,26 @@ def test_a_real_command_on_a_terminal_draws_a_bar_with_the_time_left(tmp_path):
     env.update(COLUMNS="200", LINES="40", TERM="xterm-256color", OMP_NUM_THREADS="1")
     master, slave = pty.openpty()
     try:
-        proc = subprocess.Popen([sys.executable, "-m", "cli", "collect", "--task", "point-mass-reach",
-                                 "--episodes", "5", "--out", str(tmp_path / "a.h5"), "--json"],
-                                cwd=ROOT, env=env, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=slave)
+        proc = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "cli",
+                "collect",
+                "--task",
+                "point-mass-reach",
+                "--episodes",
+                "5",
+                "--out",
+                str(tmp_path / "a.h5"),
+                "--json",
+            ],
+            cwd=ROOT,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=slave,
+        )
         os.close(slave)
         chunks = []
         while True:
@@ -253,6 +346,7 @@ def test_a_real_command_on_a_terminal_draws_a_bar_with_the_time_left(tmp_path):
 
 
 # -- transfer-compare: env steps over the sitting's runs, read from their metrics ------------------
+
 
 def _metrics(run: Path, *env_steps: int) -> None:
     run.mkdir(parents=True, exist_ok=True)
@@ -279,11 +373,15 @@ def test_transfer_compare_counts_the_sittings_runs_from_where_they_start(tmp_pat
     import mbrl_tools.stages.transfer_compare as stage
 
     runs = {name: tmp_path / name for name in ("done", "resumed", "fresh", "later")}
-    _metrics(runs["resumed"], 100, 200)  # a resumed run: 200 of its 400 steps done before this sitting
-    jobs = [SimpleNamespace(out=runs["done"], selected=True, state="done"),
-            SimpleNamespace(out=runs["resumed"], selected=True, state="resume"),
-            SimpleNamespace(out=runs["fresh"], selected=True, state="fresh"),
-            SimpleNamespace(out=runs["later"], selected=False, state="fresh")]
+    _metrics(
+        runs["resumed"], 100, 200
+    )  # a resumed run: 200 of its 400 steps done before this sitting
+    jobs = [
+        SimpleNamespace(out=runs["done"], selected=True, state="done"),
+        SimpleNamespace(out=runs["resumed"], selected=True, state="resume"),
+        SimpleNamespace(out=runs["fresh"], selected=True, state="fresh"),
+        SimpleNamespace(out=runs["later"], selected=False, state="fresh"),
+    ]
     monkeypatch.setattr(stage, "study", lambda config: config)
     monkeypatch.setattr(stage, "plan", lambda config: jobs)
     monkeypatch.setenv("MBRL_PROGRESS", "plain")
@@ -307,16 +405,44 @@ def test_transfer_compare_counts_the_sittings_runs_from_where_they_start(tmp_pat
     progress.close()
     assert not progress.thread.is_alive()
     assert any("resumed seed 0: started (resumed)" == line for line in lines)
-    assert any(line.startswith("transfer-compare t: 1/2 runs finished") and "500/800 env steps" in line
-               and "ETA" in line for line in lines)
+    assert any(
+        line.startswith("transfer-compare t: 1/2 runs finished")
+        and "500/800 env steps" in line
+        and "ETA" in line
+        for line in lines
+    )
 
 
-FINETUNE = ["finetune", "--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden",
-            "16,16", "--policy-hidden", "16,16", "--batch-size", "8", "--sequence-length", "4", "--min-replay",
-            "50", "--eval-every", "100", "--eval-episodes", "1", "--precision", "fp32"]
+FINETUNE = [
+    "finetune",
+    "--task",
+    "walker-walk",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "50",
+    "--critic-hidden",
+    "16,16",
+    "--policy-hidden",
+    "16,16",
+    "--batch-size",
+    "8",
+    "--sequence-length",
+    "4",
+    "--min-replay",
+    "50",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "1",
+    "--precision",
+    "fp32",
+]
 
 
-def test_a_real_finetune_and_its_resume_print_the_time_left_toward_steps(tmp_path, mbrl, monkeypatch):
+def test_a_real_finetune_and_its_resume_print_the_time_left_toward_steps(
+    tmp_path, mbrl, monkeypatch
+):
     monkeypatch.delenv("MBRL_PROGRESS", raising=False)
     code, out, err = mbrl(*FINETUNE, "--steps", "100", "--out", tmp_path / "run")
     assert code == 0, err

@@ -7,10 +7,30 @@ from mbrl_tools.core.artifacts import file_sha256
 from mbrl_tools.stages.finetune import read_metrics
 
 # tests/stages/test_finetune.py's tiny walker run, half of it from a config file
-FILE = {"task": "walker-walk", "variant": "mpo", "episode-steps": 50, "critic-hidden": "32,32",
-        "policy-hidden": "32,32", "batch-size": 16, "sequence-length": 5, "min-replay": 100}
-ARGS = ["--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
-        "--precision", "fp32", "--steps", "150"]
+FILE = {
+    "task": "walker-walk",
+    "variant": "mpo",
+    "episode-steps": 50,
+    "critic-hidden": "32,32",
+    "policy-hidden": "32,32",
+    "batch-size": 16,
+    "sequence-length": 5,
+    "min-replay": 100,
+}
+ARGS = [
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "2",
+    "--metrics-every",
+    "5",
+    "--seed",
+    "3",
+    "--precision",
+    "fp32",
+    "--steps",
+    "150",
+]
 
 
 def _without_wall_times(path):
@@ -23,7 +43,10 @@ def test_a_rerun_finetune_gives_the_same_metrics(mbrl, tmp_path, monkeypatch):
     code, _, err = mbrl("finetune", "--config-file", "tiny.json", *ARGS, "--out", "a")
     assert code == 0, err
     original = json.loads((tmp_path / "a" / "run.json").read_text())
-    assert original["command"] == "mbrl finetune --config-file tiny.json " + " ".join(ARGS) + " --out a"
+    assert (
+        original["command"]
+        == "mbrl finetune --config-file tiny.json " + " ".join(ARGS) + " --out a"
+    )
     assert original["config_file"]["options"] == FILE and original["config"]["batch_size"] == 16
 
     # the file changes after the run: the re-made run uses the text the run recorded
@@ -35,40 +58,61 @@ def test_a_rerun_finetune_gives_the_same_metrics(mbrl, tmp_path, monkeypatch):
     assert len(records) == 9 and [r["kind"] for r in records].count("learner") == 3
     assert _without_wall_times(tmp_path / "b" / "metrics.jsonl") == records
     remade = json.loads((tmp_path / "b" / "run.json").read_text())
-    assert {k: v for k, v in remade["config"].items() if k != "out"} == \
-        {k: v for k, v in original["config"].items() if k != "out"}
+    assert {k: v for k, v in remade["config"].items() if k != "out"} == {
+        k: v for k, v in original["config"].items() if k != "out"
+    }
     assert remade["config_file"]["text"] == original["config_file"]["text"]
-    assert remade["rerun_of"] == {"path": "a/run.json", "kind": "run",
-                                  "sha256": file_sha256(tmp_path / "a" / "run.json")}
+    assert remade["rerun_of"] == {
+        "path": "a/run.json",
+        "kind": "run",
+        "sha256": file_sha256(tmp_path / "a" / "run.json"),
+    }
     assert remade["command"].endswith(" ".join(ARGS) + " --out b")
 
     # b exists now: refused in one line; --dry-run prints the command and runs nothing
     code, out, err = mbrl("rerun", "a", "--out", "b")
     assert (code, out, err) == (2, "", "error: --out b exists; pass --force to replace it\n")
-    (tmp_path / "tiny.json").write_text(json.dumps(FILE))  # the recorded text again: the file itself is used
+    (tmp_path / "tiny.json").write_text(
+        json.dumps(FILE)
+    )  # the recorded text again: the file itself is used
     code, out, _ = mbrl("rerun", "a", "--out", "c", "--dry-run")
-    assert code == 0 and out == "mbrl finetune --config-file tiny.json " + " ".join(ARGS) + " --out c\n"
+    assert (
+        code == 0
+        and out == "mbrl finetune --config-file tiny.json " + " ".join(ARGS) + " --out c\n"
+    )
     assert not (tmp_path / "c").exists()
 
 
 def test_records_that_cannot_be_rerun_are_refused_in_one_line(mbrl, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     code, _, err = mbrl("rerun", "nowhere", "--out", "b")
-    assert code == 2 and err == ("error: nowhere: no run.json (give a run directory of finetune / transfer, "
-                                 "or its run.json)\n")
+    assert code == 2 and err == (
+        "error: nowhere: no run.json (give a run directory of finetune / transfer, "
+        "or its run.json)\n"
+    )
     (tmp_path / "r").mkdir()
     for content, message in [
         ("{", "r/run.json: unreadable ("),
         ('{"kind": "run"}', "r/run.json: records no command to run again"),
-        ('{"command": "python train.py --out x"}', "r/run.json: its command 'python train.py --out x' is not an "
-                                                   "mbrl stage command"),
-        ('{"command": "mbrl finetune --task point-mass-reach"}', "r/run.json: its command has no --out to replace"),
-        ('{"command": "mbrl finetune --config-file c.yaml --out r"}', "r/run.json: its command read --config-file "
-                                                                     "c.yaml but the record lacks the file's text"),
+        (
+            '{"command": "python train.py --out x"}',
+            "r/run.json: its command 'python train.py --out x' is not an mbrl stage command",
+        ),
+        (
+            '{"command": "mbrl finetune --task point-mass-reach"}',
+            "r/run.json: its command has no --out to replace",
+        ),
+        (
+            '{"command": "mbrl finetune --config-file c.yaml --out r"}',
+            "r/run.json: its command read --config-file "
+            "c.yaml but the record lacks the file's text",
+        ),
     ]:
         (tmp_path / "r" / "run.json").write_text(content)
         code, out, err = mbrl("rerun", "r", "--out", "b")
-        assert code == 2 and out == "" and err.startswith("error: " + message) and err.count("\n") == 1, err
+        assert (
+            code == 2 and out == "" and err.startswith("error: " + message) and err.count("\n") == 1
+        ), err
     code, _, err = mbrl("rerun", "r", "--out", "r")
     assert code == 2 and "--out r exists" in err
     code, _, err = mbrl("rerun", "r", "--out", "r", "--force")

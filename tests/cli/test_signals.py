@@ -15,18 +15,60 @@ import pytest
 from mbrl_tools.data.logs import LogFile
 
 # tests/stages/test_finetune.py's tiny walker run
-TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
-        "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
-        "--precision", "fp32"]  # pinned: a stopped run resumes bit for bit
-COLLECT = ["collect", "--task", "ant-walk-forward", "--policy", "uniform", "--episodes", "60", "--episode-steps",
-           "200", "--workers", "2"]
+TINY = [
+    "--task",
+    "walker-walk",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "50",
+    "--critic-hidden",
+    "32,32",
+    "--policy-hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--sequence-length",
+    "5",
+    "--min-replay",
+    "100",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "2",
+    "--metrics-every",
+    "5",
+    "--seed",
+    "3",
+    "--precision",
+    "fp32",
+]  # pinned: a stopped run resumes bit for bit
+COLLECT = [
+    "collect",
+    "--task",
+    "ant-walk-forward",
+    "--policy",
+    "uniform",
+    "--episodes",
+    "60",
+    "--episode-steps",
+    "200",
+    "--workers",
+    "2",
+]
 
 
 def _start(tmp_path, *args):
-    return subprocess.Popen([sys.executable, "-m", "cli", *map(str, args)], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"), cwd=tmp_path, preexec_fn=_default_signals)
+    return subprocess.Popen(
+        [sys.executable, "-m", "cli", *map(str, args)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+        cwd=tmp_path,
+        preexec_fn=_default_signals,
+    )
 
 
 def _default_signals() -> None:
@@ -49,7 +91,9 @@ def _wait_for(ready, proc, seconds=120.0):
         except (MbrlError, OSError):  # not written yet
             pass
         time.sleep(0.1)
-    raise AssertionError(f"the command ended or stalled before it could be signalled: {proc.poll()}")
+    raise AssertionError(
+        f"the command ended or stalled before it could be signalled: {proc.poll()}"
+    )
 
 
 def _episodes(out, n):
@@ -72,8 +116,14 @@ def _alive_in_group(pgid, within: float = 5.0):
     the parent's pipe closes) can show as running for a moment after the parent's exit."""
     deadline = time.monotonic() + within
     while True:
-        out = subprocess.run(["ps", "-o", "pid=,stat=", "-g", str(pgid)], capture_output=True, text=True).stdout
-        alive = [line for line in out.splitlines() if line.split() and not line.split()[1].startswith("Z")]
+        out = subprocess.run(
+            ["ps", "-o", "pid=,stat=", "-g", str(pgid)], capture_output=True, text=True
+        ).stdout
+        alive = [
+            line
+            for line in out.splitlines()
+            if line.split() and not line.split()[1].startswith("Z")
+        ]
         if not alive or time.monotonic() > deadline:
             return alive
         time.sleep(0.1)
@@ -97,9 +147,24 @@ def test_sigterm_stops_collect_like_ctrl_c_and_the_log_resumes(tmp_path):
     indices = sorted(e.index for e in LogFile(out).episodes())
     assert 2 <= len(indices) < 60
     wanted = indices[-1] + 1  # (episodes finish out of order: some below the last may be missing)
-    resumed = subprocess.run([sys.executable, "-m", "cli", *COLLECT[:6], str(wanted), "--episode-steps", "200",
-                              "--out", str(out), "--resume"], capture_output=True, text=True, timeout=120,
-                             env=dict(os.environ, OMP_NUM_THREADS="1"))
+    resumed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            *COLLECT[:6],
+            str(wanted),
+            "--episode-steps",
+            "200",
+            "--out",
+            str(out),
+            "--resume",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
     assert resumed.returncode == 0, resumed.stderr
     assert f"this run: {wanted - len(indices)} episodes" in resumed.stdout, resumed.stdout
     assert sorted(e.index for e in LogFile(out).episodes()) == list(range(wanted))
@@ -129,9 +194,24 @@ def test_sigterm_stops_finetune_with_actors_and_it_resumes(tmp_path):
     assert code == 143, err
     _one_error_line(err, "error: terminated (SIGTERM)")
     assert _alive_in_group(proc.pid) == []
-    resumed = subprocess.run([sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "100", "--out", str(run),
-                              "--resume"], capture_output=True, text=True, timeout=120,
-                             env=dict(os.environ, OMP_NUM_THREADS="1"))
+    resumed = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "cli",
+            "finetune",
+            *TINY,
+            "--steps",
+            "100",
+            "--out",
+            str(run),
+            "--resume",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
     assert resumed.returncode == 0, resumed.stderr
 
 
@@ -151,7 +231,13 @@ def test_a_sigterm_while_the_interpreter_exits_after_a_command_prints_nothing(tm
         "if __name__ == '__main__':\n"
         "    m.main = command\n"
         "    atexit.register(lambda: signal.raise_signal(signal.SIGTERM))  # the first exit callback to run\n"
-        "    m.console_main()\n")
-    done = subprocess.run([sys.executable, str(script)], capture_output=True, text=True, timeout=300,
-                          env=dict(os.environ, OMP_NUM_THREADS="1"))
+        "    m.console_main()\n"
+    )
+    done = subprocess.run(
+        [sys.executable, str(script)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
     assert (done.returncode, done.stderr) == (0, "")

@@ -17,12 +17,20 @@ SHIPPED = ROOT / "checkpoints" / "ant-walk"
 def test_names_resolve_to_the_shipped_files():
     assert builtin.root() == ROOT / "checkpoints"
     assert [e.name for e in builtin.available()] == [
-        "builtin:ant-walk", "builtin:ant-walk/proposal-backward", "builtin:ant-walk/proposal-forward"]
+        "builtin:ant-walk",
+        "builtin:ant-walk/proposal-backward",
+        "builtin:ant-walk/proposal-forward",
+    ]
     assert builtin.resolve("builtin:ant-walk") == str(SHIPPED / "model.pt")
     assert builtin.resolve("builtin:ant-walk/model") == str(SHIPPED / "model.pt")
-    assert builtin.resolve("builtin:ant-walk/proposal-forward") == str(SHIPPED / "proposal-forward.pt")
+    assert builtin.resolve("builtin:ant-walk/proposal-forward") == str(
+        SHIPPED / "proposal-forward.pt"
+    )
     assert builtin.resolve("runs/m.pt") == "runs/m.pt"  # not a name: unchanged
-    assert load_checkpoint("builtin:ant-walk/proposal-backward")["metadata"]["task"] == "ant-walk-backward"
+    assert (
+        load_checkpoint("builtin:ant-walk/proposal-backward")["metadata"]["task"]
+        == "ant-walk-backward"
+    )
 
 
 def test_an_unknown_name_is_one_line_listing_the_known_ones():
@@ -30,18 +38,36 @@ def test_an_unknown_name_is_one_line_listing_the_known_ones():
         builtin.resolve("builtin:ant-run")
     message = str(err.value)
     assert "\n" not in message and "'builtin:ant-run'" in message
-    assert "known: builtin:ant-walk, builtin:ant-walk/proposal-backward, builtin:ant-walk/proposal-forward" in message
+    assert (
+        "known: builtin:ant-walk, builtin:ant-walk/proposal-backward, builtin:ant-walk/proposal-forward"
+        in message
+    )
 
 
 def test_names_expand_inside_specs_but_never_in_out():
     model, forward = str(SHIPPED / "model.pt"), str(SHIPPED / "proposal-forward.pt")
-    args = ["--model", "ground-truth,builtin:ant-walk", "--proposal=builtin:ant-walk/proposal-forward",
-            "--policy", "planner:smc,model=builtin:ant-walk,proposal=builtin:ant-walk/proposal-forward",
-            "checkpoint:builtin:ant-walk/proposal-forward", "--out", "builtin:ant-walk", "dir/builtin:x"]
+    args = [
+        "--model",
+        "ground-truth,builtin:ant-walk",
+        "--proposal=builtin:ant-walk/proposal-forward",
+        "--policy",
+        "planner:smc,model=builtin:ant-walk,proposal=builtin:ant-walk/proposal-forward",
+        "checkpoint:builtin:ant-walk/proposal-forward",
+        "--out",
+        "builtin:ant-walk",
+        "dir/builtin:x",
+    ]
     assert builtin.expand_args(args) == [
-        "--model", f"ground-truth,{model}", f"--proposal={forward}",
-        "--policy", f"planner:smc,model={model},proposal={forward}",
-        f"checkpoint:{forward}", "--out", "builtin:ant-walk", "dir/builtin:x"]
+        "--model",
+        f"ground-truth,{model}",
+        f"--proposal={forward}",
+        "--policy",
+        f"planner:smc,model={model},proposal={forward}",
+        f"checkpoint:{forward}",
+        "--out",
+        "builtin:ant-walk",
+        "dir/builtin:x",
+    ]
 
 
 def test_mbrl_checkpoints_lists_name_kind_task_size_and_what(mbrl):
@@ -55,22 +81,61 @@ def test_mbrl_checkpoints_lists_name_kind_task_size_and_what(mbrl):
     assert "StructuredDynamics" in rows["builtin:ant-walk"]["description"]
     code, out, err = mbrl("checkpoints")
     assert code == 0, err
-    assert out.splitlines()[0].split()[:4] == ["builtin:ant-walk", "dynamics-model", "ant-walk-forward", "1.9"]
+    assert out.splitlines()[0].split()[:4] == [
+        "builtin:ant-walk",
+        "dynamics-model",
+        "ant-walk-forward",
+        "1.9",
+    ]
     assert max(len(line) for line in out.splitlines()) <= 80  # a terminal's width
 
 
 def test_plan_eval_takes_builtin_names_and_records_the_files(tmp_path, mbrl):
     out = tmp_path / "r"
-    code, _, err = mbrl("plan-eval", "--task", "ant-walk-forward", "--planner", "smc", "--model", "builtin:ant-walk",
-                        "--proposal", "builtin:ant-walk/proposal-forward", "--episodes", "1", "--episode-steps", "3",
-                        "--samples", "8", "--horizon", "2", "--precision", "fp32", "--out", out)
+    code, _, err = mbrl(
+        "plan-eval",
+        "--task",
+        "ant-walk-forward",
+        "--planner",
+        "smc",
+        "--model",
+        "builtin:ant-walk",
+        "--proposal",
+        "builtin:ant-walk/proposal-forward",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "3",
+        "--samples",
+        "8",
+        "--horizon",
+        "2",
+        "--precision",
+        "fp32",
+        "--out",
+        out,
+    )
     assert code == 0, err
     results = json.loads((out / "results.json").read_text())
     (row,) = results["rows"]
-    assert row["model"] == str(SHIPPED / "model.pt") and row["proposal"] == str(SHIPPED / "proposal-forward.pt")
+    assert row["model"] == str(SHIPPED / "model.pt") and row["proposal"] == str(
+        SHIPPED / "proposal-forward.pt"
+    )
     text = json.dumps(results)
-    assert file_sha256(SHIPPED / "model.pt") in text and file_sha256(SHIPPED / "proposal-forward.pt") in text
-    code, _, err = mbrl("plan-eval", "--task", "ant-walk-forward", "--model", "builtin:ant-walk/nope",
-                        "--out", tmp_path / "bad")
-    assert code == 2 and err.startswith("error: unknown built-in checkpoint 'builtin:ant-walk/nope'; known: ")
+    assert (
+        file_sha256(SHIPPED / "model.pt") in text
+        and file_sha256(SHIPPED / "proposal-forward.pt") in text
+    )
+    code, _, err = mbrl(
+        "plan-eval",
+        "--task",
+        "ant-walk-forward",
+        "--model",
+        "builtin:ant-walk/nope",
+        "--out",
+        tmp_path / "bad",
+    )
+    assert code == 2 and err.startswith(
+        "error: unknown built-in checkpoint 'builtin:ant-walk/nope'; known: "
+    )
     assert not (tmp_path / "bad").exists()

@@ -26,8 +26,14 @@ print(json.dumps({"package": after_package == before, "envs": dict(os.environ) =
 
 
 def _fresh(env: dict[str, str]) -> dict:
-    done = subprocess.run([sys.executable, "-c", _CHECK], env=env, cwd=ROOT, capture_output=True, text=True,
-                          timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", _CHECK],
+        env=env,
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stderr
     assert "GLFWError" not in done.stderr, done.stderr
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -36,7 +42,9 @@ def _fresh(env: dict[str, str]) -> dict:
 def test_import_changes_no_environment_and_dm_control_renders_headless():
     env = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
     found = _fresh(env)
-    assert found["package"] and found["envs"], "importing mbrl_tools (or its environments) changed os.environ"
+    assert found["package"] and found["envs"], (
+        "importing mbrl_tools (or its environments) changed os.environ"
+    )
     assert found["backend"] == "egl" and not [w for w in found["warnings"] if "GLFW" in w]
 
 
@@ -52,8 +60,10 @@ def test_paths_under_the_working_directory_are_recorded_relative(tmp_path):
     assert relative_to_cwd(f"{cwd}/runs/a", cwd) == "runs/a"
     assert relative_to_cwd(cwd, cwd) == "."
     assert relative_to_cwd(f"--out={cwd}/m.pt", cwd) == "--out=m.pt"
-    assert (relative_to_cwd(f"planner:smc,model={cwd}/m.pt,proposal=gaussian:1.0", cwd)
-            == "planner:smc,model=m.pt,proposal=gaussian:1.0")
+    assert (
+        relative_to_cwd(f"planner:smc,model={cwd}/m.pt,proposal=gaussian:1.0", cwd)
+        == "planner:smc,model=m.pt,proposal=gaussian:1.0"
+    )
     assert relative_to_cwd(f"checkpoint:{cwd}/p.pt", cwd) == "checkpoint:p.pt"
     assert relative_to_cwd(f"ground-truth,{cwd}/m.pt", cwd) == "ground-truth,m.pt"
     # outside it, or a sibling whose name merely starts the same: kept absolute
@@ -66,6 +76,8 @@ def test_paths_under_the_working_directory_are_recorded_relative(tmp_path):
 
 def test_artifact_metadata_records_the_relative_command(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    monkeypatch.setattr(sys, "argv", ["/x/bin/mbrl", "collect", "--out", str(tmp_path / "logs" / "a.h5")])
+    monkeypatch.setattr(
+        sys, "argv", ["/x/bin/mbrl", "collect", "--out", str(tmp_path / "logs" / "a.h5")]
+    )
     meta = make_metadata("log", "point-mass-reach", {"config": {}})
     assert meta["command"] == "mbrl collect --out logs/a.h5"

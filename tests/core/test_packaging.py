@@ -22,18 +22,35 @@ def test_the_explicit_package_list_is_every_package_under_mbrl_tools():
 
 
 def test_cli_installs_as_mbrl_tools_cli_and_checkpoints_as_package_data():
-    assert SETUPTOOLS["package-dir"] == {"mbrl_tools_cli": "cli", "mbrl_tools.checkpoints": "checkpoints"}
+    assert SETUPTOOLS["package-dir"] == {
+        "mbrl_tools_cli": "cli",
+        "mbrl_tools.checkpoints": "checkpoints",
+    }
     assert PROJECT["scripts"]["mbrl"] == "mbrl_tools_cli.main:console_main"
-    shipped = {p.relative_to(ROOT / "checkpoints").as_posix() for p in (ROOT / "checkpoints").glob("*/*.pt")}
+    shipped = {
+        p.relative_to(ROOT / "checkpoints").as_posix()
+        for p in (ROOT / "checkpoints").glob("*/*.pt")
+    }
     patterns = SETUPTOOLS["package-data"]["mbrl_tools.checkpoints"]
-    covered = {p.relative_to(ROOT / "checkpoints").as_posix()
-               for pattern in patterns for p in (ROOT / "checkpoints").glob(pattern)}
-    assert covered == shipped and {e.path.name for e in builtin.available()} <= {Path(s).name for s in shipped}
-    assert sum((ROOT / "checkpoints" / s).stat().st_size for s in shipped) < 10e6  # a wheel of a few MB
+    covered = {
+        p.relative_to(ROOT / "checkpoints").as_posix()
+        for pattern in patterns
+        for p in (ROOT / "checkpoints").glob(pattern)
+    }
+    assert covered == shipped and {e.path.name for e in builtin.available()} <= {
+        Path(s).name for s in shipped
+    }
+    assert (
+        sum((ROOT / "checkpoints" / s).stat().st_size for s in shipped) < 10e6
+    )  # a wheel of a few MB
 
 
 def test_cli_files_import_each_other_relatively():
     """An absolute `cli.` import would fail in a wheel install, where the package is mbrl_tools_cli."""
-    absolute = re.compile(r"^\s*(from cli[. ]|import cli\b)|import_module\(f?[\"']cli\.|find_spec\(f?[\"']cli\.", re.M)
-    offenders = [p.name for p in sorted((ROOT / "cli").glob("*.py")) if absolute.search(p.read_text())]
+    absolute = re.compile(
+        r"^\s*(from cli[. ]|import cli\b)|import_module\(f?[\"']cli\.|find_spec\(f?[\"']cli\.", re.M
+    )
+    offenders = [
+        p.name for p in sorted((ROOT / "cli").glob("*.py")) if absolute.search(p.read_text())
+    ]
     assert offenders == []

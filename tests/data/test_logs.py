@@ -17,14 +17,22 @@ from mbrl_tools.core.errors import MbrlError
 def _fake_episode(spec, index, length, offset=0.0):
     """An episode whose values encode (episode, step) so windows can be checked."""
     t = np.arange(length + 1, dtype=np.float64)
-    obs = {g.name: np.tile((index * 1000 + t + offset)[:, None], g.size).astype(np.float32)
-           for g in spec.observation_groups}
-    return Episode(index=index, seed=index, observations=obs,
-                   actions=np.tile((index * 1000 + t[:-1])[:, None], spec.action_size).astype(np.float32),
-                   rewards=np.ones(length, np.float32), discounts=np.ones(length, np.float32),
-                   log_probs=-np.ones(length, np.float32),
-                   physics_states=np.zeros((length + 1, spec.physics_state_size)),
-                   task_states=np.zeros((length + 1, spec.task_state_size)), info={"targets_reached": index})
+    obs = {
+        g.name: np.tile((index * 1000 + t + offset)[:, None], g.size).astype(np.float32)
+        for g in spec.observation_groups
+    }
+    return Episode(
+        index=index,
+        seed=index,
+        observations=obs,
+        actions=np.tile((index * 1000 + t[:-1])[:, None], spec.action_size).astype(np.float32),
+        rewards=np.ones(length, np.float32),
+        discounts=np.ones(length, np.float32),
+        log_probs=-np.ones(length, np.float32),
+        physics_states=np.zeros((length + 1, spec.physics_state_size)),
+        task_states=np.zeros((length + 1, spec.task_state_size)),
+        info={"targets_reached": index},
+    )
 
 
 @pytest.fixture(scope="module")
@@ -46,7 +54,14 @@ def test_round_trip_keeps_every_field(tmp_path, spec):
     assert len(log) == 3 and log.task == "ant-walk-forward" and log.spec == spec
     for original, read in zip(written, log.episodes()):
         assert read.index == original.index and read.length == original.length
-        for name in ("actions", "rewards", "discounts", "log_probs", "physics_states", "task_states"):
+        for name in (
+            "actions",
+            "rewards",
+            "discounts",
+            "log_probs",
+            "physics_states",
+            "task_states",
+        ):
             np.testing.assert_array_equal(getattr(read, name), getattr(original, name))
         for group in original.observations:
             np.testing.assert_array_equal(read.observations[group], original.observations[group])
@@ -111,7 +126,9 @@ def test_not_hdf5_truncated_and_foreign_files_get_one_line_errors(tmp_path, spec
     with pytest.raises(MbrlError, match="not an mbrl-tools log.*images"):
         LogFile(foreign)
     other_version = tmp_path / "v99.h5"
-    LogWriter(other_version, _metadata(spec)).write(_fake_episode(spec, 0, 5))  # the file comes with its first episode
+    LogWriter(other_version, _metadata(spec)).write(
+        _fake_episode(spec, 0, 5)
+    )  # the file comes with its first episode
     with h5py.File(other_version, "a") as f:
         f.attrs["schema_version"] = 99
     with pytest.raises(MbrlError, match="schema version 99"):
@@ -170,42 +187,69 @@ def test_load_episodes_refusals_name_the_file(tmp_path, spec):
     with pytest.raises(MbrlError, match="no log files given"):
         load_episodes([], spec)
     empty = tmp_path / "empty.h5"
-    emptied = LogWriter(empty, _metadata(spec))  # a log whose only episode was removed (a resumed run's)
+    emptied = LogWriter(
+        empty, _metadata(spec)
+    )  # a log whose only episode was removed (a resumed run's)
     emptied.write(_fake_episode(spec, 0, 4))
     emptied.remove({0})
     with pytest.raises(MbrlError, match="no complete episodes in .*empty.h5"):
         load_episodes([empty], spec)
     walker = make_task("walker-walk").spec
-    with pytest.raises(MbrlError, match=r"good.h5: log of task 'ant-walk-forward' does not fit task 'walker-walk'"):
+    with pytest.raises(
+        MbrlError, match=r"good.h5: log of task 'ant-walk-forward' does not fit task 'walker-walk'"
+    ):
         load_episodes([good], walker)
     other = tmp_path / "walker.h5"
     LogWriter(other, _metadata(walker, task="walker-walk")).write(_fake_episode(walker, 0, 4))
-    with pytest.raises(MbrlError, match=r"walker.h5: .*does not fit task 'ant-walk-forward'.*embodiment") as info:
+    with pytest.raises(
+        MbrlError, match=r"walker.h5: .*does not fit task 'ant-walk-forward'.*embodiment"
+    ) as info:
         load_episodes([good, other])  # without a spec, every log must fit the first
     assert "\n" not in str(info.value)
     with pytest.raises(MbrlError, match="does not fit a proposal for 'walker-walk'"):
-        load_episodes([good], walker, groups="proprioceptive", purpose="a proposal for 'walker-walk'")
+        load_episodes(
+            [good], walker, groups="proprioceptive", purpose="a proposal for 'walker-walk'"
+        )
 
 
 def test_load_episodes_proprioceptive_reads_only_those_groups_of_any_task(tmp_path, spec):
     gttp = make_task("ant-gttp").spec  # the same body and actions, other task observations
     path = tmp_path / "gttp.h5"
     LogWriter(path, _metadata(gttp, task="ant-gttp")).write(_fake_episode(gttp, 0, 4))
-    with pytest.raises(MbrlError, match="does not fit task 'ant-walk-forward'.*observation groups differ"):
+    with pytest.raises(
+        MbrlError, match="does not fit task 'ant-walk-forward'.*observation groups differ"
+    ):
         load_episodes([path], spec)
     data = load_episodes([path], spec, groups="proprioceptive")
     assert set(data.episodes[0].observations) == {g.name for g in spec.proprio_groups}
 
 
-@pytest.mark.parametrize("damage, message", [
-    (lambda g, name: _replace(g["observations"], name, lambda a: np.concatenate([a, a[:, :1]], axis=1)),
-     "observation group {name} has shape [9, {wide}], the log's spec says [9, {size}]"),
-    (lambda g, name: _replace(g["observations"], name, lambda a: a.astype(np.float64)),
-     "observation group {name} is float64, the log's spec says float32"),
-    (lambda g, name: _replace(g, "actions", lambda a: a[:, :-1]), "actions has shape [8, 7], the log's spec says [8, 8]"),
-    (lambda g, name: _replace(g, "physics_states", lambda a: a.astype(np.float32)), "physics_states is float32"),
-])
-def test_an_episode_whose_arrays_do_not_fit_the_spec_is_damaged(tmp_path, spec, mbrl, damage, message):
+@pytest.mark.parametrize(
+    "damage, message",
+    [
+        (
+            lambda g, name: _replace(
+                g["observations"], name, lambda a: np.concatenate([a, a[:, :1]], axis=1)
+            ),
+            "observation group {name} has shape [9, {wide}], the log's spec says [9, {size}]",
+        ),
+        (
+            lambda g, name: _replace(g["observations"], name, lambda a: a.astype(np.float64)),
+            "observation group {name} is float64, the log's spec says float32",
+        ),
+        (
+            lambda g, name: _replace(g, "actions", lambda a: a[:, :-1]),
+            "actions has shape [8, 7], the log's spec says [8, 8]",
+        ),
+        (
+            lambda g, name: _replace(g, "physics_states", lambda a: a.astype(np.float32)),
+            "physics_states is float32",
+        ),
+    ],
+)
+def test_an_episode_whose_arrays_do_not_fit_the_spec_is_damaged(
+    tmp_path, spec, mbrl, damage, message
+):
     """Issue 30 case 13: one episode's group of the wrong width passed `data info` (exit 0, nothing
     damaged) and failed train-model with `unexpected ValueError`; now both name the episode and the array."""
     path = tmp_path / "log.h5"

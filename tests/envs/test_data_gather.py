@@ -13,12 +13,20 @@ from mbrl_tools.envs.registry import make_task
 def test_gather_copies_the_entries_in_order_and_follows_the_data():
     model = make_task("ant-gttp").model
     data = mujoco.MjData(model)
-    entries = [("xquat", [3, 2]), ("qvel", [5, 0]), ("xmat", [2]), ("sensordata", [1]), ("qpos", [])]
+    entries = [
+        ("xquat", [3, 2]),
+        ("qvel", [5, 0]),
+        ("xmat", [2]),
+        ("sensordata", [1]),
+        ("qpos", []),
+    ]
     gather = DataGather(data, entries)
     assert gather.sizes == [8, 2, 9, 1, 0]
 
     def expected():
-        return np.concatenate([data.xquat[[3, 2]].ravel(), data.qvel[[5, 0]], data.xmat[2], data.sensordata[[1]]])
+        return np.concatenate(
+            [data.xquat[[3, 2]].ravel(), data.qvel[[5, 0]], data.xmat[2], data.sensordata[[1]]]
+        )
 
     data.qvel[:] = np.arange(model.nv) + 0.5
     for _ in range(3):  # the view is of the live data: each read sees the latest step

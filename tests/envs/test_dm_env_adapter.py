@@ -44,8 +44,9 @@ del _name, _case
 
 
 def test_the_suite_runs_for_every_task():
-    assert sorted(k for k in globals() if k.startswith("TestDmEnvSuite_")) == \
-        sorted("TestDmEnvSuite_" + n.replace("-", "_") for n in TASKS)
+    assert sorted(k for k in globals() if k.startswith("TestDmEnvSuite_")) == sorted(
+        "TestDmEnvSuite_" + n.replace("-", "_") for n in TASKS
+    )
 
 
 @pytest.mark.parametrize("name", TASKS)
@@ -54,8 +55,10 @@ def test_specs_are_the_task_specs(name):
     spec = env.task.spec
     obs_spec = env.observation_spec()
     assert list(obs_spec) == [g.name for g in spec.observation_groups]
-    assert all(obs_spec[g.name].shape == g.shape and obs_spec[g.name].dtype == np.float64
-               for g in spec.observation_groups)
+    assert all(
+        obs_spec[g.name].shape == g.shape and obs_spec[g.name].dtype == np.float64
+        for g in spec.observation_groups
+    )
     action = env.action_spec()
     assert action.shape == tuple(spec.action_shape) and action.dtype == np.float64
     np.testing.assert_array_equal(action.minimum, spec.action_minimum)
@@ -78,8 +81,11 @@ def test_episodes_equal_the_project_environments(name):
             np.testing.assert_array_equal(timestep.observation[g], expected.observation[g])
         for action in _actions(env.action_spec(), steps, seed=episode):
             timestep, expected = env.step(action), project.step(action)
-            assert (timestep.step_type, timestep.reward, timestep.discount) == \
-                (expected.step_type, expected.reward, expected.discount)
+            assert (timestep.step_type, timestep.reward, timestep.discount) == (
+                expected.step_type,
+                expected.reward,
+                expected.discount,
+            )
             for g in timestep.observation:
                 np.testing.assert_array_equal(timestep.observation[g], expected.observation[g])
             if timestep.last():
@@ -92,8 +98,11 @@ def test_the_time_limit_is_last_with_discount_1_and_the_next_step_starts_an_epis
     first = env.step(np.ones(2))  # a fresh environment: the step is a reset
     assert first.first()
     ends = [env.step(np.ones(2)) for _ in range(3)]
-    assert [(t.step_type, t.discount) for t in ends] == \
-        [(dm_env.StepType.MID, 1.0), (dm_env.StepType.MID, 1.0), (dm_env.StepType.LAST, 1.0)]
+    assert [(t.step_type, t.discount) for t in ends] == [
+        (dm_env.StepType.MID, 1.0),
+        (dm_env.StepType.MID, 1.0),
+        (dm_env.StepType.LAST, 1.0),
+    ]
     again = env.step(np.ones(2))
     assert again.first()
     np.testing.assert_array_equal(again.observation["position"], first.observation["position"])

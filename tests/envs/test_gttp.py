@@ -24,8 +24,13 @@ def test_spec_dimensions(task):
     sizes = {g.name: g.size for g in spec.task_groups}
     nj = 8 if spec.embodiment == "ant" else 20
     nb = 12 if spec.embodiment == "ant" else 20
-    assert sizes == {"target_joints": nj, "target_root_pos": 3, "target_root_quat": 4,
-                     "target_bodies_pos": 3 * nb, "target_bodies_quat": 4 * nb}
+    assert sizes == {
+        "target_joints": nj,
+        "target_root_pos": 3,
+        "target_root_quat": 4,
+        "target_bodies_pos": 3 * nb,
+        "target_bodies_quat": 4 * nb,
+    }
     assert spec.proprio_size == (37 if spec.embodiment == "ant" else 64)
     assert spec.task_state_size == task.layout.size
 
@@ -41,8 +46,14 @@ def test_batched_equals_env(task):
     np.testing.assert_array_equal(task.terminated(states[1:], tstates[1:]), discounts == 0)
     assert env.episode_info() == {"targets_reached": 0}
     planner = task.planner_reward(states, tstates, None)
-    np.testing.assert_allclose(planner, gttp.planner_reward_from_obs(task.spec.embodiment, {
-        k: np.array([o[k] for o in obs]) for k in ("target_root_pos", "target_joints")}), atol=1e-8)
+    np.testing.assert_allclose(
+        planner,
+        gttp.planner_reward_from_obs(
+            task.spec.embodiment,
+            {k: np.array([o[k] for o in obs]) for k in ("target_root_pos", "target_joints")},
+        ),
+        atol=1e-8,
+    )
 
 
 def _put_on_target(env, task):
@@ -51,7 +62,7 @@ def _put_on_target(env, task):
     sl = task.layout.slices
     data, body = env.data, task.body
     data.qvel[:] = 0.0
-    data.qpos[body.root_qpos:body.root_qpos + 7] = state[sl["root_qpos"]]
+    data.qpos[body.root_qpos : body.root_qpos + 7] = state[sl["root_qpos"]]
     data.qpos[body.joint_qpos] = state[sl["joints"]]
     mujoco.mj_forward(env.model, data)
     return state
@@ -82,7 +93,9 @@ def test_on_target_dense_max_then_sparse_after_n_steps(task):
     assert env.episode_info()["targets_reached"] == 1
     new = env.task_state()
     assert new[task.layout.slices["counter"]][0] == 0
-    assert not np.allclose(new[task.layout.slices["root_qpos"]], state[task.layout.slices["root_qpos"]])
+    assert not np.allclose(
+        new[task.layout.slices["root_qpos"]], state[task.layout.slices["root_qpos"]]
+    )
 
 
 def test_sparse_counter_in_batched_functions(task):
@@ -96,7 +109,9 @@ def test_sparse_counter_in_batched_functions(task):
         r = task.reward(here, s, np.zeros((1, task.spec.action_size)))[0]
         assert (r > task.constants.sparse) == (step == n)
         s = task.next_task_state(here, s)
-    assert s[0, task.layout.slices["reached"]][0] == 1 and s[0, task.layout.slices["counter"]][0] == 0
+    assert (
+        s[0, task.layout.slices["reached"]][0] == 1 and s[0, task.layout.slices["counter"]][0] == 0
+    )
 
 
 def test_reward_falls_moving_away(task):
@@ -125,7 +140,7 @@ def test_curriculum_distance_and_heading(task, offset):
     env = task.make_env(9)
     env.reset()
     first = env.task_state()
-    agent_xy = env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2].copy()
+    agent_xy = env.data.qpos[task.body.root_qpos : task.body.root_qpos + 2].copy()
     rq = task.layout.slices["root_qpos"]
     k0 = min(offset / c.phases, 1.0)
     d0 = np.linalg.norm(first[rq][:2] - agent_xy)
@@ -140,7 +155,9 @@ def test_curriculum_distance_and_heading(task, offset):
         new = env.task_state()
         assert int(new[task.layout.slices["reached"]][0]) == reached + 1
         k = min((reached + 1 + offset) / c.phases, 1.0)
-        dist = np.linalg.norm(new[rq][:2] - env.data.qpos[task.body.root_qpos:task.body.root_qpos + 2])
+        dist = np.linalg.norm(
+            new[rq][:2] - env.data.qpos[task.body.root_qpos : task.body.root_qpos + 2]
+        )
         distances.append(dist)
         # the agent moved a little during the hold; allow for it
         assert k * c.dist_min - 0.05 <= dist <= k * c.dist_max + 0.05
@@ -180,7 +197,13 @@ def test_ghost_renders_target():
 @pytest.mark.parametrize("embodiment", ["ant", "op3"])
 def test_single_state_path_equals_batched_bit_for_bit(embodiment):
     """The env's Python-float reward/observation = the planners' numpy batch, on random poses."""
-    from mbrl_tools.envs.gttp_reward import OneState, PoseFeatures, dense_reward, relative_quats, task_observation
+    from mbrl_tools.envs.gttp_reward import (
+        OneState,
+        PoseFeatures,
+        dense_reward,
+        relative_quats,
+        task_observation,
+    )
 
     rng = np.random.default_rng(7)
     nb, ne, nj = (13, 0, 8) if embodiment == "ant" else (21, 5, 20)
@@ -190,9 +213,14 @@ def test_single_state_path_equals_batched_bit_for_bit(embodiment):
         """Random features, or `base` plus noise of `scale` (near the target: no term vanishes)."""
         shapes = [(3,), (nb, 3), (nb, 4), (3,), (ne, 3), (nj,), (nj,)]
         scale = np.broadcast_to(scale, (batch,))
-        values = [rng.normal(size=(batch,) + shape) * scale.reshape((batch,) + (1,) * len(shape)) for shape in shapes]
+        values = [
+            rng.normal(size=(batch,) + shape) * scale.reshape((batch,) + (1,) * len(shape))
+            for shape in shapes
+        ]
         if base is not None:
-            values = [v + getattr(base, f) for v, f in zip(values, PoseFeatures.__dataclass_fields__)]
+            values = [
+                v + getattr(base, f) for v, f in zip(values, PoseFeatures.__dataclass_fields__)
+            ]
         values[2] /= np.linalg.norm(values[2], axis=-1, keepdims=True)
         values[1][:, 0] = values[0]  # the torso is the first pose body
         return PoseFeatures(*values)
@@ -205,16 +233,46 @@ def test_single_state_path_equals_batched_bit_for_bit(embodiment):
     torso_mat = rng.normal(size=(batch, 9))
     mass = gttp.CONSTANTS[embodiment].mass_multiplier
     dense = dense_reward(embodiment, mass, agent, target)
-    np.testing.assert_array_equal(dense, dense_reward(embodiment, mass, agent, target, relative_quats(agent, target)))
+    np.testing.assert_array_equal(
+        dense, dense_reward(embodiment, mass, agent, target, relative_quats(agent, target))
+    )
     obs = task_observation(agent, target, torso_mat)
-    flat = np.concatenate([obs[k] for k in ("target_joints", "target_root_pos", "target_root_quat",
-                                            "target_bodies_pos", "target_bodies_quat")], axis=1)
-    assert (obs["target_bodies_quat"][:, ::4] >= 0).all() and (obs["target_root_quat"][:, 0] >= 0).all()
+    flat = np.concatenate(
+        [
+            obs[k]
+            for k in (
+                "target_joints",
+                "target_root_pos",
+                "target_root_quat",
+                "target_bodies_pos",
+                "target_bodies_quat",
+            )
+        ],
+        axis=1,
+    )
+    assert (obs["target_bodies_quat"][:, ::4] >= 0).all() and (
+        obs["target_root_quat"][:, 0] >= 0
+    ).all()
     for i in range(batch):
-        one = OneState(embodiment, mass, PoseFeatures(*(getattr(target, f)[i:i + 1] for f in PoseFeatures.__dataclass_fields__)))
-        bodies = np.concatenate([agent.body_pos[i], agent.body_quat[i]], axis=-1).tolist()  # position, quaternion
-        value, task_obs = one.step(agent.root_pos[i].tolist(), bodies, agent.com[i].tolist(), agent.app[i].tolist(),
-                                   agent.joints[i].tolist(), agent.joints_vel[i].tolist(), torso_mat[i].tolist())
+        one = OneState(
+            embodiment,
+            mass,
+            PoseFeatures(
+                *(getattr(target, f)[i : i + 1] for f in PoseFeatures.__dataclass_fields__)
+            ),
+        )
+        bodies = np.concatenate(
+            [agent.body_pos[i], agent.body_quat[i]], axis=-1
+        ).tolist()  # position, quaternion
+        value, task_obs = one.step(
+            agent.root_pos[i].tolist(),
+            bodies,
+            agent.com[i].tolist(),
+            agent.app[i].tolist(),
+            agent.joints[i].tolist(),
+            agent.joints_vel[i].tolist(),
+            torso_mat[i].tolist(),
+        )
         assert value == dense[i], i
         np.testing.assert_array_equal(np.array(task_obs), flat[i], err_msg=str(i))
 
@@ -239,14 +297,17 @@ def test_env_step_fast_paths(name):
     env.reset()
     hooks, body = env.raw.hooks, task.body
     start = hooks._cuts[3]
-    assert body.proprio_one(hooks._read or hooks._gather.read(), start) == \
-        body.proprio_one((hooks._read or hooks._gather.read())[start:])
+    assert body.proprio_one(hooks._read or hooks._gather.read(), start) == body.proprio_one(
+        (hooks._read or hooks._gather.read())[start:]
+    )
     kinds = []
     for _ in range(4):
         ts = env.step(np.zeros(task.spec.action_size))
         assert type(ts.reward) is float and type(ts.discount) is float
-        assert all(v.dtype == np.float64 and v.shape == g.shape and v.flags.writeable
-                   for v, g in zip(ts.observation.values(), task.spec.observation_groups))
+        assert all(
+            v.dtype == np.float64 and v.shape == g.shape and v.flags.writeable
+            for v, g in zip(ts.observation.values(), task.spec.observation_groups)
+        )
         assert list(ts.observation) == [g.name for g in task.spec.observation_groups]
         kinds.append(ts.step_type)
         if ts.last():

@@ -23,7 +23,10 @@ REPO = Path(__file__).resolve().parents[2]
 
 # The one warning check_env gives every MuJoCo observation space (gymnasium's own MuJoCo
 # environments included): observations are unbounded.
-_UNBOUNDED = ("A Box observation space minimum value is -infinity", "A Box observation space maximum value is infinity")
+_UNBOUNDED = (
+    "A Box observation space minimum value is -infinity",
+    "A Box observation space maximum value is infinity",
+)
 
 
 def _actions(task, count, seed=0):
@@ -98,7 +101,9 @@ def test_a_fall_terminates_with_the_episode_info(name):
         _, _, terminated, truncated, info = env.step(action)
         if terminated or truncated:
             break
-    assert terminated and not truncated and count < 200  # random actions topple the OP3 in ~30 steps
+    assert (
+        terminated and not truncated and count < 200
+    )  # random actions topple the OP3 in ~30 steps
     assert info == env.environment.episode_info()
 
 
@@ -107,7 +112,9 @@ def test_the_flat_observation_is_the_groups_in_spec_order():
     groups, _ = GymnasiumAdapter(task).reset(seed=4)
     flat_env = GymnasiumAdapter("ant-gttp", flatten=True, episode_steps=5)
     flat, _ = flat_env.reset(seed=4)
-    np.testing.assert_array_equal(flat, np.concatenate([groups[g.name] for g in task.spec.observation_groups]))
+    np.testing.assert_array_equal(
+        flat, np.concatenate([groups[g.name] for g in task.spec.observation_groups])
+    )
     for g in task.spec.observation_groups:
         np.testing.assert_array_equal(flat[flat_env.observation_slices[g.name]], groups[g.name])
 
@@ -152,18 +159,33 @@ def test_gymnasium_is_imported_by_the_adapter_alone():
         "try:\n    import mbrl_tools.envs.gym_adapter\n"
         "except Exception as e:\n    print(type(e).__name__, e)\n"
     )
-    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True)
-    assert out.stdout == "MbrlError the gymnasium adapter needs gymnasium: pip install 'mbrl-tools[gym]'\n"
-    importers = [p.relative_to(REPO).as_posix() for folder in ("mbrl_tools", "cli") for p in (REPO / folder).rglob("*.py")
-                 if "import gymnasium" in p.read_text() or "from gymnasium" in p.read_text()]
+    out = subprocess.run(
+        [sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, check=True
+    )
+    assert (
+        out.stdout
+        == "MbrlError the gymnasium adapter needs gymnasium: pip install 'mbrl-tools[gym]'\n"
+    )
+    importers = [
+        p.relative_to(REPO).as_posix()
+        for folder in ("mbrl_tools", "cli")
+        for p in (REPO / folder).rglob("*.py")
+        if "import gymnasium" in p.read_text() or "from gymnasium" in p.read_text()
+    ]
     assert importers == ["mbrl_tools/envs/gym_adapter.py"]
 
 
 def test_the_readme_example_runs():
-    blocks = [b for b in re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
-              if "gym_adapter" in b]
+    blocks = [
+        b
+        for b in re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+        if "gym_adapter" in b
+    ]
     assert len(blocks) == 1 and len(blocks[0].splitlines()) == 5
     scope = {}
     exec(blocks[0], scope)
     assert set(scope["obs"]) >= {"joints_pos", "target_direction"} and scope["truncated"] is False
-    assert scope["timestep"].first() and set(scope["timestep"].observation) >= {"joints_pos", "target_direction"}
+    assert scope["timestep"].first() and set(scope["timestep"].observation) >= {
+        "joints_pos",
+        "target_direction",
+    }

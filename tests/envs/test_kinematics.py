@@ -36,8 +36,12 @@ def test_bodies_sites_and_subtree_velocity_match_mujoco(domain):
         np.testing.assert_allclose(kin.xpos[i], data.xpos, atol=1e-10)
         np.testing.assert_allclose(kin.xmat[i].reshape(-1, 9), data.xmat, atol=1e-10)
         np.testing.assert_allclose(kin.xipos[i], data.xipos, atol=1e-10)
-        np.testing.assert_allclose(kin_model.subtree_com(kin, torso)[i], data.subtree_com[torso], atol=1e-10)
-        np.testing.assert_allclose(kin_model.subtree_linvel(kin, torso)[i], data.subtree_linvel[torso], atol=1e-9)
+        np.testing.assert_allclose(
+            kin_model.subtree_com(kin, torso)[i], data.subtree_com[torso], atol=1e-10
+        )
+        np.testing.assert_allclose(
+            kin_model.subtree_linvel(kin, torso)[i], data.subtree_linvel[torso], atol=1e-9
+        )
         for site in range(model.nsite):
             pos, mat = kin_model.site_pose(kin, site)
             np.testing.assert_allclose(pos[i], data.site_xpos[site], atol=1e-10)

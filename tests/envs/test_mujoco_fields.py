@@ -23,7 +23,9 @@ def _random_states(model, rng, n=7):
 def _forward(model, state):
     data = mujoco.MjData(model)
     mujoco.mj_setState(model, data, state, mujoco.mjtState.mjSTATE_FULLPHYSICS)
-    mujoco.mj_forward(model, data)  # contacts, constraints and all: the fields do not depend on them
+    mujoco.mj_forward(
+        model, data
+    )  # contacts, constraints and all: the fields do not depend on them
     return data
 
 
@@ -36,7 +38,9 @@ def test_fields_equal_mj_forward_bit_for_bit(name):
     for i, state in enumerate(states):
         data = _forward(model, state)
         for field in DEFAULT_FIELDS + ("qpos", "qvel"):
-            np.testing.assert_array_equal(getattr(fields, field)[i], getattr(data, field), err_msg=field)
+            np.testing.assert_array_equal(
+                getattr(fields, field)[i], getattr(data, field), err_msg=field
+            )
 
 
 def test_unread_sensors_are_skipped_and_read_ones_exact():
@@ -45,9 +49,13 @@ def test_unread_sensors_are_skipped_and_read_ones_exact():
     assert 0 < read.sum() < model.nsensor  # velocimeter, gyro, end effectors out of 36
     states = _random_states(model, np.random.default_rng(1))
     fields = task.fields.compute(states)
-    columns = np.concatenate([model.sensor_adr[s] + np.arange(model.sensor_dim[s]) for s in np.flatnonzero(read)])
+    columns = np.concatenate(
+        [model.sensor_adr[s] + np.arange(model.sensor_dim[s]) for s in np.flatnonzero(read)]
+    )
     for i, state in enumerate(states):
-        np.testing.assert_array_equal(fields.sensordata[i, columns], _forward(model, state).sensordata[columns])
+        np.testing.assert_array_equal(
+            fields.sensordata[i, columns], _forward(model, state).sensordata[columns]
+        )
 
 
 def test_thread_count_and_memo():
@@ -79,4 +87,6 @@ def test_of_data_is_a_batch_of_one_view():
     fields = FieldsBatch.of_data(env.data)
     assert fields.xpos.shape == (1, task.model.nbody, 3)
     assert np.shares_memory(fields.xpos, env.data.xpos)
-    np.testing.assert_array_equal(FieldsBatch.take(fields.qpos, np.array([2, 0])), env.data.qpos[None, [2, 0]])
+    np.testing.assert_array_equal(
+        FieldsBatch.take(fields.qpos, np.array([2, 0])), env.data.qpos[None, [2, 0]]
+    )

@@ -28,7 +28,13 @@ def test_walk_spec(direction):
     spec = task.spec
     assert spec.proprio_size == 64
     assert [g.name for g in spec.proprio_groups] == [
-        "joints_pos", "joints_vel", "sensors_velocimeter", "sensors_gyro", "end_effectors_pos", "world_zaxis"]
+        "joints_pos",
+        "joints_vel",
+        "sensors_velocimeter",
+        "sensors_gyro",
+        "end_effectors_pos",
+        "world_zaxis",
+    ]
     assert spec.group("target_direction").shape == (3,)
     assert spec.control_dt == pytest.approx(0.03) and task.physics_steps_per_control == 15
     assert spec.action_shape == (20,) and set(spec.action_minimum) == {-1.0}

@@ -32,7 +32,9 @@ def test_the_optimum_is_achieved_by_its_plan_and_bounded_by_its_dual():
     assert 35.0 < opt.best_return < 36.5  # 50 steps, ~0.9 s to get to the goal 0.5 m away
     plan = iter(opt.controls)
     replayed, ys = _episode_return(task, lambda obs: np.array([next(plan), 0.0]))
-    assert replayed == pytest.approx(opt.best_return, abs=1e-9)  # the dynamics are linear: B u is exact
+    assert replayed == pytest.approx(
+        opt.best_return, abs=1e-9
+    )  # the dynamics are linear: B u is exact
     assert np.all(ys == 0.0)
     assert np.all(np.abs(opt.controls) <= 1.0) and opt.controls[0] == pytest.approx(1.0)
 
@@ -42,13 +44,18 @@ def test_no_policy_beats_the_bound_and_a_good_controller_comes_close():
     opt = known_optimum(task.spec.episode_steps)
     goal = np.asarray(GOAL)
     pd = lambda obs: np.clip(8.0 * (goal - obs["position"]) - 4.0 * obs["velocity"], -1, 1)  # noqa: E731
-    returns = {"pd": _episode_return(task, pd)[0], "zero": _episode_return(task, lambda obs: np.zeros(2))[0]}
+    returns = {
+        "pd": _episode_return(task, pd)[0],
+        "zero": _episode_return(task, lambda obs: np.zeros(2))[0],
+    }
     rng = np.random.default_rng(0)
     returns["random"] = _episode_return(task, lambda obs: np.clip(rng.normal(0, 0.7, 2), -1, 1))[0]
     for name, value in returns.items():
         assert value <= opt.upper_bound, (name, value)
     assert returns["zero"] == 0.0  # the mass never moves: r = 1 - |goal| / |goal|
-    assert returns["pd"] > 0.9 * opt.best_return and returns["random"] < 0.5 * opt.best_return, returns
+    assert returns["pd"] > 0.9 * opt.best_return and returns["random"] < 0.5 * opt.best_return, (
+        returns
+    )
 
 
 def test_learned_model_reward_is_the_task_reward():
@@ -58,8 +65,11 @@ def test_learned_model_reward_is_the_task_reward():
     fn = observation_reward(task.spec)
     batch = {k: torch.as_tensor(np.array([o[k] for o in obs[1:]])) for k in obs[0]}
     np.testing.assert_allclose(fn(batch).numpy(), rewards, rtol=1e-12, atol=1e-12)
-    np.testing.assert_allclose(reach_reward_torch(batch["position"], GOAL).numpy(),
-                               reach_reward(batch["position"].numpy(), GOAL), rtol=1e-12)
+    np.testing.assert_allclose(
+        reach_reward_torch(batch["position"], GOAL).numpy(),
+        reach_reward(batch["position"].numpy(), GOAL),
+        rtol=1e-12,
+    )
 
 
 def test_structured_model_and_simulator_plan_on_the_point_mass():
@@ -82,7 +92,9 @@ def test_structured_model_and_simulator_plan_on_the_point_mass():
     actions = torch.tensor([[1.0, -0.5]] * 3, dtype=torch.float64)
     out = sim.step(sim.start(env, ts.observation, 3), actions)
     real = env.step(actions[0].numpy())
-    np.testing.assert_array_equal(out.observation["position"][0].numpy(), real.observation["position"])
+    np.testing.assert_array_equal(
+        out.observation["position"][0].numpy(), real.observation["position"]
+    )
     assert float(out.reward[0]) == pytest.approx(real.reward, abs=1e-12)
 
 
@@ -94,7 +106,9 @@ def test_a_reloaded_physics_is_the_one_that_steps():
     env.step(np.ones(2))
     physics = env.physics
     old = physics.data.ptr
-    physics._reload_from_data(wrapper.MjData(physics.model))  # what dm_control's reload_from_* end in
+    physics._reload_from_data(
+        wrapper.MjData(physics.model)
+    )  # what dm_control's reload_from_* end in
     assert physics.data.ptr is not old
     env.reset()
     start = float(physics.data.time)

@@ -29,7 +29,7 @@ def test_build_poses_are_plausible(embodiment, tmp_path):
         mujoco.mj_resetData(body.model, data)
         rq = body.root_qpos
         data.qpos[rq + 2] = back.root_height[i]
-        data.qpos[rq + 3:rq + 7] = back.root_quat[i]
+        data.qpos[rq + 3 : rq + 7] = back.root_quat[i]
         data.qpos[body.joint_qpos] = back.joints[i]
         for _ in range(100):
             data.ctrl[:] = body.hold_ctrl(data, back.joints[i])
@@ -41,7 +41,7 @@ def test_build_poses_are_plausible(embodiment, tmp_path):
 @pytest.mark.parametrize("embodiment", ["ant", "op3"])
 def test_shipped_default_library(embodiment):
     path = poses.default_pose_path(embodiment)
-    assert path.stat().st_size < 5 * 2 ** 20
+    assert path.stat().st_size < 5 * 2**20
     lib = poses.load_pose_library(path, embodiment)
     assert len(lib) >= 1000
     assert lib.metadata["command"].startswith("mbrl poses build")
@@ -78,16 +78,22 @@ def test_user_file_loads_and_gets_heading_removed(tmp_path):
     assert not lib.joints_vel.any()
 
 
-@pytest.mark.parametrize("mutate, message", [
-    (lambda d: d.pop("root_quat"), "lacks dataset(s) root_quat"),
-    (lambda d: d.update(joints=np.zeros((4, 19))), "joints has shape (4, 19)"),
-    (lambda d: d.update(root_height=np.zeros(3)), "root_height has shape (3,)"),
-    (lambda d: d.update(root_quat=np.ones((4, 4))), "not unit quaternions"),
-    (lambda d: d.update(joints_vel=np.zeros((4, 3))), "joints_vel has shape"),
-    (lambda d: d["joints"].__setitem__((0, 0), np.nan), "joints has non-finite"),
-    (lambda d: d.update(attrs={"embodiment": "ant"}), "embodiment 'ant', not 'op3'"),
-    (lambda d: d.update(attrs={"joint_names": json.dumps(["a"] * 20)}), "joint_names do not match"),
-])
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.pop("root_quat"), "lacks dataset(s) root_quat"),
+        (lambda d: d.update(joints=np.zeros((4, 19))), "joints has shape (4, 19)"),
+        (lambda d: d.update(root_height=np.zeros(3)), "root_height has shape (3,)"),
+        (lambda d: d.update(root_quat=np.ones((4, 4))), "not unit quaternions"),
+        (lambda d: d.update(joints_vel=np.zeros((4, 3))), "joints_vel has shape"),
+        (lambda d: d["joints"].__setitem__((0, 0), np.nan), "joints has non-finite"),
+        (lambda d: d.update(attrs={"embodiment": "ant"}), "embodiment 'ant', not 'op3'"),
+        (
+            lambda d: d.update(attrs={"joint_names": json.dumps(["a"] * 20)}),
+            "joint_names do not match",
+        ),
+    ],
+)
 def test_bad_user_files(tmp_path, mutate, message):
     fields = _good()
     mutate(fields)
@@ -107,11 +113,15 @@ def test_not_hdf5_and_missing(tmp_path):
 
 def test_cli_build_info_and_task_option(mbrl, tmp_path):
     out = tmp_path / "ant.h5"
-    code, stdout, err = mbrl("poses", "build", "--embodiment", "ant", "--count", "5", "--out", out, "--seed", "3")
+    code, stdout, err = mbrl(
+        "poses", "build", "--embodiment", "ant", "--count", "5", "--out", out, "--seed", "3"
+    )
     assert code == 0, err
     code, stdout, _ = mbrl("poses", "info", out)
     info = json.loads(stdout)
-    assert info["poses"] == 5 and info["embodiment"] == "ant" and info["command"]  # in-process: argv is pytest's
+    assert (
+        info["poses"] == 5 and info["embodiment"] == "ant" and info["command"]
+    )  # in-process: argv is pytest's
     from mbrl_tools.envs.registry import make_task
 
     task = make_task("ant-gttp", episode_steps=5, poses=str(out))
@@ -122,18 +132,45 @@ def test_cli_build_info_and_task_option(mbrl, tmp_path):
 
 def test_harvest_from_log(mbrl, tmp_path):
     log = tmp_path / "log.h5"
-    code, _, err = mbrl("collect", "--task", "ant-gttp", "--policy", "gaussian:0.3", "--episodes", "1",
-                        "--episode-steps", "20", "--out", log)
+    code, _, err = mbrl(
+        "collect",
+        "--task",
+        "ant-gttp",
+        "--policy",
+        "gaussian:0.3",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "20",
+        "--out",
+        log,
+    )
     assert code == 0, err
     out = tmp_path / "harvested.h5"
-    code, _, err = mbrl("poses", "build", "--embodiment", "ant", "--count", "10", "--out", out, "--from-log", log)
+    code, _, err = mbrl(
+        "poses", "build", "--embodiment", "ant", "--count", "10", "--out", out, "--from-log", log
+    )
     assert code == 0, err
     lib = poses.load_pose_library(out, "ant")
     assert len(lib) == 10 and lib.metadata["source"] == "log"
-    assert [p["path"] for p in lib.metadata["parents"]] == [str(log)] and len(lib.metadata["parents"][0]["sha256"]) == 64
+    assert [p["path"] for p in lib.metadata["parents"]] == [str(log)] and len(
+        lib.metadata["parents"][0]["sha256"]
+    ) == 64
     before = out.read_bytes()
     code, _, err = mbrl("poses", "build", "--embodiment", "ant", "--count", "5", "--out", out)
-    assert code == 2 and "exists; pass --force" in err and out.read_bytes() == before  # never overwritten
-    code, _, err = mbrl("poses", "build", "--embodiment", "op3", "--count", "10", "--out", tmp_path / "o.h5",
-                        "--from-log", log)
+    assert (
+        code == 2 and "exists; pass --force" in err and out.read_bytes() == before
+    )  # never overwritten
+    code, _, err = mbrl(
+        "poses",
+        "build",
+        "--embodiment",
+        "op3",
+        "--count",
+        "10",
+        "--out",
+        tmp_path / "o.h5",
+        "--from-log",
+        log,
+    )
     assert code == 2 and "embodiment" in err

@@ -9,7 +9,12 @@ import pytest
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.envs import registry
-from mbrl_tools.envs.registry import TASKS, default_steps_per_update, default_value_bootstrap, reward_bounds
+from mbrl_tools.envs.registry import (
+    TASKS,
+    default_steps_per_update,
+    default_value_bootstrap,
+    reward_bounds,
+)
 
 ROOT = Path(__file__).resolve().parents[2]
 # Substrings that only a test of a task's name would put in a string literal.
@@ -27,10 +32,14 @@ def test_every_task_declares_its_facts():
 def test_the_papers_per_task_defaults():
     # App. E.1: 16 actor steps per learner step on GTTP, 8 on walking; App. E.2: the critic
     # bootstrap on for walking, off for GTTP and the suite.
-    assert {n: default_steps_per_update(n) for n in ("ant-gttp", "op3-gttp", "ant-walk-forward", "walker-walk")} \
-        == {"ant-gttp": 16, "op3-gttp": 16, "ant-walk-forward": 8, "walker-walk": 8}
-    assert [default_value_bootstrap(n) for n in ("ant-walk-backward", "op3-walk-forward", "ant-gttp", "walker-walk")] \
-        == [True, True, False, False]
+    assert {
+        n: default_steps_per_update(n)
+        for n in ("ant-gttp", "op3-gttp", "ant-walk-forward", "walker-walk")
+    } == {"ant-gttp": 16, "op3-gttp": 16, "ant-walk-forward": 8, "walker-walk": 8}
+    assert [
+        default_value_bootstrap(n)
+        for n in ("ant-walk-backward", "op3-walk-forward", "ant-gttp", "walker-walk")
+    ] == [True, True, False, False]
 
 
 def test_critic_support_comes_from_the_registry():
@@ -45,8 +54,12 @@ def test_critic_support_comes_from_the_registry():
 
 def test_a_task_without_bounds_is_refused_in_one_line(monkeypatch):
     entry = TASKS["walker-walk"]
-    monkeypatch.setitem(TASKS, "walker-custom", registry.TaskEntry(entry.module, entry.factory, entry.kwargs))
-    with pytest.raises(MbrlError, match="no reward bounds known for task 'walker-custom': set critic_v_min"):
+    monkeypatch.setitem(
+        TASKS, "walker-custom", registry.TaskEntry(entry.module, entry.factory, entry.kwargs)
+    )
+    with pytest.raises(
+        MbrlError, match="no reward bounds known for task 'walker-custom': set critic_v_min"
+    ):
         reward_bounds("walker-custom")
     with pytest.raises(MbrlError, match="unknown task 'nope'"):
         registry.task_entry("nope")
@@ -58,28 +71,46 @@ def _name_tests(path: Path, root: Path = ROOT) -> list[str]:
 
     def names_task(node: ast.AST) -> bool:
         values = [node] if not isinstance(node, (ast.Tuple, ast.List, ast.Set)) else list(node.elts)
-        return any(isinstance(v, ast.Constant) and isinstance(v.value, str)
-                   and any(part in v.value for part in TASK_NAME_PARTS) for v in values)
+        return any(
+            isinstance(v, ast.Constant)
+            and isinstance(v.value, str)
+            and any(part in v.value for part in TASK_NAME_PARTS)
+            for v in values
+        )
 
     found = []
     for node in ast.walk(tree):
-        if isinstance(node, ast.Compare) and (names_task(node.left) or any(names_task(c) for c in node.comparators)):
+        if isinstance(node, ast.Compare) and (
+            names_task(node.left) or any(names_task(c) for c in node.comparators)
+        ):
             found.append(f"{path.relative_to(root)}:{node.lineno}")
-        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
-                and node.func.attr in ("startswith", "endswith") and any(names_task(a) for a in node.args):
+        elif (
+            isinstance(node, ast.Call)
+            and isinstance(node.func, ast.Attribute)
+            and node.func.attr in ("startswith", "endswith")
+            and any(names_task(a) for a in node.args)
+        ):
             found.append(f"{path.relative_to(root)}:{node.lineno}")
     return found
 
 
 def test_no_code_outside_envs_tests_a_task_name():
-    files = [p for p in sorted((ROOT / "mbrl_tools").rglob("*.py")) if "envs" not in p.relative_to(ROOT).parts]
+    files = [
+        p
+        for p in sorted((ROOT / "mbrl_tools").rglob("*.py"))
+        if "envs" not in p.relative_to(ROOT).parts
+    ]
     files += sorted((ROOT / "cli").rglob("*.py"))
     found = [place for path in files for place in _name_tests(path)]
-    assert not found, f"task facts keyed by name outside envs/ (put them on the registry entry): {found}"
+    assert not found, (
+        f"task facts keyed by name outside envs/ (put them on the registry entry): {found}"
+    )
 
 
 def test_the_name_scan_finds_a_name_test(tmp_path):
     probe = tmp_path / "probe.py"
-    probe.write_text('def f(task):\n    return 16 if "gttp" in task else 8\n\n'
-                     'def g(name):\n    return name.startswith(("ant-walk", "op3-walk"))\n')
+    probe.write_text(
+        'def f(task):\n    return 16 if "gttp" in task else 8\n\n'
+        'def g(name):\n    return name.startswith(("ant-walk", "op3-walk"))\n'
+    )
     assert sorted(_name_tests(probe, tmp_path)) == ["probe.py:2", "probe.py:5"]

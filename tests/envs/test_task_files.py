@@ -43,18 +43,23 @@ def test_config_differences_match_pose_files_by_content(tmp_path):
     assert task_files.config_differences({**old, "poses_sha256": sha}, new) == []
     copy = tmp_path / "copy.h5"
     shutil.copy(default_pose_path("ant"), copy)  # the same content at a user's path
-    assert task_files.config_differences({**new, "poses": str(copy), "poses_sha256": sha}, new) == []
+    assert (
+        task_files.config_differences({**new, "poses": str(copy), "poses_sha256": sha}, new) == []
+    )
     assert task_files.config_differences({**old, "poses": str(copy)}, new) == []
     # another library: by its hash, by the file that an old record names, or by name when unreadable
     assert task_files.config_differences({**new, "poses_sha256": "0" * 64}, new) == ["poses"]
     op3 = str(default_pose_path("op3"))
     assert task_files.config_differences({**old, "poses": op3}, new) == ["poses"]
     assert task_files.config_differences({**old, "poses": "/gone/my_poses.h5"}, new) == ["poses"]
-    assert task_files.config_differences({**old, "poses": ELSEWHERE.replace("ant_", "my_")}, new) == ["poses"]
+    assert task_files.config_differences(
+        {**old, "poses": ELSEWHERE.replace("ant_", "my_")}, new
+    ) == ["poses"]
     # the other options still compare by equality; a missing one differs
     assert task_files.config_differences({**new, "episode_steps": 6}, new) == ["episode_steps"]
-    assert task_files.config_differences({k: v for k, v in new.items() if k != "curriculum_offset"},
-                                         new) == ["curriculum_offset"]
+    assert task_files.config_differences(
+        {k: v for k, v in new.items() if k != "curriculum_offset"}, new
+    ) == ["curriculum_offset"]
 
 
 def _move_log_to_another_checkout(path, sha: bool) -> None:
@@ -83,12 +88,43 @@ def test_a_log_from_another_checkout_resumes_and_another_library_is_refused(tmp_
         for key in src:
             dst[key] = src[key][()][:-1]  # one pose fewer: another library
     with pytest.raises(MbrlError, match=r"cannot resume, its task_config differs in poses"):
-        collect("ant-gttp", "uniform", 3, log, resume=True, task_config={"episode_steps": 3, "poses": str(other)})
+        collect(
+            "ant-gttp",
+            "uniform",
+            3,
+            log,
+            resume=True,
+            task_config={"episode_steps": 3, "poses": str(other)},
+        )
 
 
-FINETUNE = ["finetune", "--task", "ant-gttp", "--variant", "mpo", "--episode-steps", "10", "--critic-hidden", "8,8",
-            "--policy-hidden", "8,8", "--batch-size", "4", "--sequence-length", "3", "--min-replay", "10",
-            "--eval-every", "20", "--eval-episodes", "1", "--seed", "3", "--precision", "fp32"]
+FINETUNE = [
+    "finetune",
+    "--task",
+    "ant-gttp",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "10",
+    "--critic-hidden",
+    "8,8",
+    "--policy-hidden",
+    "8,8",
+    "--batch-size",
+    "4",
+    "--sequence-length",
+    "3",
+    "--min-replay",
+    "10",
+    "--eval-every",
+    "20",
+    "--eval-episodes",
+    "1",
+    "--seed",
+    "3",
+    "--precision",
+    "fp32",
+]
 
 
 @pytest.mark.slow

@@ -9,8 +9,17 @@ from mbrl_tools.envs.registry import UnknownTaskError, make_task, task_names
 from mbrl_tools.core.spec import TaskSpec
 from trajectories import env_episode
 
-FOUNDATION_TASKS = ["ant-walk-forward", "ant-walk-backward", "point-mass-reach", "walker-stand", "walker-walk",
-                    "walker-run", "humanoid-stand", "humanoid-walk", "humanoid-run"]
+FOUNDATION_TASKS = [
+    "ant-walk-forward",
+    "ant-walk-backward",
+    "point-mass-reach",
+    "walker-stand",
+    "walker-walk",
+    "walker-run",
+    "humanoid-stand",
+    "humanoid-walk",
+    "humanoid-run",
+]
 
 
 def _trajectory(task, steps, seed=0, std=0.7):
@@ -33,7 +42,13 @@ def test_unknown_task_is_refused_with_the_known_names():
 def test_ant_proprioception_is_the_papers_37_dimensions():
     spec = make_task("ant-walk-forward").spec
     assert [g.name for g in spec.proprio_groups] == [
-        "joints_pos", "joints_vel", "sensors_velocimeter", "sensors_gyro", "end_effectors_pos", "world_zaxis"]
+        "joints_pos",
+        "joints_vel",
+        "sensors_velocimeter",
+        "sensors_gyro",
+        "end_effectors_pos",
+        "world_zaxis",
+    ]
     assert spec.proprio_size == 37
     assert [(g.name, g.shape) for g in spec.task_groups] == [("target_direction", (3,))]
     assert spec.control_dt == pytest.approx(0.02) and spec.physics_dt == pytest.approx(0.005)

@@ -20,7 +20,10 @@ def setup():
     env, timestep = walking_like_start(task)
     model = LearnedModel(CKPT, task.spec)
     state = model.start(env, timestep.observation, 250)
-    actions = torch.rand(10, 250, task.spec.action_size, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    actions = (
+        torch.rand(10, 250, task.spec.action_size, generator=torch.Generator().manual_seed(0)) * 2
+        - 1
+    )
     return task, model, state, actions
 
 
@@ -63,22 +66,35 @@ def test_default_precision_is_the_exact_eager_path(setup):
     assert torch.equal(a[0], b[0]) and torch.equal(a[1], b[1])
 
 
-@pytest.mark.parametrize("flags, warns", [({"avx2"}, True), ({"avx2", "avx512f"}, True),
-                                          ({"avx512f", "avx512_bf16"}, False), ({"amx_bf16"}, False)])
+@pytest.mark.parametrize(
+    "flags, warns",
+    [
+        ({"avx2"}, True),
+        ({"avx2", "avx512f"}, True),
+        ({"avx512f", "avx512_bf16"}, False),
+        ({"amx_bf16"}, False),
+    ],
+)
 def test_bf16_on_a_cpu_without_native_bf16_is_warned_about(monkeypatch, flags, warns):
     """bf16 matmuls are emulated without AMX-BF16 / AVX512-BF16 (55x slower than fp32 on an
     AVX2 EPYC): asking for bf16 there gets a one-line warning; fp32 and CUDA never do."""
     from mbrl_tools.core import precision
 
     monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
-    monkeypatch.setattr(precision, "measure_rates", lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0})
+    monkeypatch.setattr(
+        precision,
+        "measure_rates",
+        lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0},
+    )
     message = precision.bf16_warning("bf16", "cpu")
     assert (message is not None) == warns
     if warns:
         assert "\n" not in message and "fp32" in message and message.startswith("warning:")
     assert precision.bf16_warning("fp32", "cpu") is None
     assert precision.bf16_warning("bf16", "cuda") is None
-    assert precision.resolve_precision("auto", "cpu") == ("fp32" if warns else "bf16")  # bf16 2x faster, if native
+    assert precision.resolve_precision("auto", "cpu") == (
+        "fp32" if warns else "bf16"
+    )  # bf16 2x faster, if native
 
 
 def test_precision_is_validated_and_auto_resolves():
@@ -93,7 +109,10 @@ def test_precision_is_validated_and_auto_resolves():
     assert "precision" not in str(PlannerSpec.parse("smc"))  # the default (auto) is not written
     assert PlannerSpec.parse("smc").precision == "auto"
     fp32 = str(PlannerSpec.parse("smc,precision=fp32"))
-    assert "precision=fp32" in fp32 and PlannerSpec.parse(fp32.removeprefix("planner:")).precision == "fp32"
+    assert (
+        "precision=fp32" in fp32
+        and PlannerSpec.parse(fp32.removeprefix("planner:")).precision == "fp32"
+    )
 
 
 def test_fused_step_refuses_unsupported_models(setup):
@@ -110,8 +129,12 @@ def test_fused_step_refuses_unsupported_models(setup):
 def _normalizer(net):
     from mbrl_tools.models.normalizer import Normalizer
 
-    return Normalizer(*(getattr(net, n).numpy() for n in ("input_mean", "input_std", "output_mean", "output_std",
-                                                          "loss_std")))
+    return Normalizer(
+        *(
+            getattr(net, n).numpy()
+            for n in ("input_mean", "input_std", "output_mean", "output_std", "loss_std")
+        )
+    )
 
 
 @pytest.mark.slow  # torch.compile warms up for 10-40 s on these machines
@@ -119,7 +142,9 @@ def test_compiled_fused_step_matches_eager_fused_step(setup):
     _, model, state, actions = setup
     eager = FusedStep(model.net, model.reward_fn, "fp32")
     compiled = FusedStep(model.net, model.reward_fn, "fp32", compile=True)
-    for got, want in zip(compiled(state.observation, actions[0]), eager(state.observation, actions[0])):
+    for got, want in zip(
+        compiled(state.observation, actions[0]), eager(state.observation, actions[0])
+    ):
         torch.testing.assert_close(got, want, rtol=0, atol=1e-5)
 
 
@@ -130,7 +155,9 @@ def test_the_compiled_step_may_keep_a_graph_per_shape_and_dtype_of_a_sweep(setup
     from mbrl_tools.models.fused_step import RECOMPILE_LIMIT
 
     _, model, _, _ = setup
-    FusedStep(model.net, model.reward_fn, "bf16", compile=True)  # compiles lazily, on its first call
+    FusedStep(
+        model.net, model.reward_fn, "bf16", compile=True
+    )  # compiles lazily, on its first call
     assert torch._dynamo.config.recompile_limit >= RECOMPILE_LIMIT >= 32
 
 
@@ -138,12 +165,30 @@ def test_plan_eval_records_the_resolved_precision(mbrl, tmp_path):
     import json
 
     out = tmp_path / "r.json"
-    code, _, err = mbrl("plan-eval", "--task", "ant-walk-forward", "--model", CKPT, "--samples", "16",
-                        "--horizon", "3", "--episodes", "1", "--episode-steps", "3", "--precision", "auto",
-                        "--out", out)
+    code, _, err = mbrl(
+        "plan-eval",
+        "--task",
+        "ant-walk-forward",
+        "--model",
+        CKPT,
+        "--samples",
+        "16",
+        "--horizon",
+        "3",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "3",
+        "--precision",
+        "auto",
+        "--out",
+        out,
+    )
     assert code == 0, err
     row = json.loads(out.read_text())["rows"][0]
-    assert row["precision"] == "auto" and "precision=" not in row["policy_spec"]  # auto: the spec default
+    assert (
+        row["precision"] == "auto" and "precision=" not in row["policy_spec"]
+    )  # auto: the spec default
     assert row["per_episode"][0]["precision"] == resolve_precision("auto")
     assert f"learned-model precision: {resolve_precision('auto')}" in err
 
@@ -157,8 +202,13 @@ def gttp_model():
 
     spec = make_task("ant-gttp").spec
     layout = ObsLayout.from_spec(spec)
-    arch = {"class": "StructuredDynamics", "hidden": [32, 32], "stochastic": False,
-            "integration_scheme": "midpoint", "kinematics_hidden": [32]}
+    arch = {
+        "class": "StructuredDynamics",
+        "hidden": [32, 32],
+        "stochastic": False,
+        "integration_scheme": "midpoint",
+        "kinematics_hidden": [32],
+    }
     torch.manual_seed(0)
     net = build_model(spec, placeholder_normalizer(layout, spec.action_size), arch).eval()
     g = torch.Generator().manual_seed(1)
@@ -175,7 +225,9 @@ def _eager_next(net, obs, actions, precision):
 
 
 @pytest.mark.parametrize("precision", ["fp32", "bf16"])
-def test_compile_on_a_gttp_model_steps_through_the_compiled_model_step(gttp_model, monkeypatch, precision):
+def test_compile_on_a_gttp_model_steps_through_the_compiled_model_step(
+    gttp_model, monkeypatch, precision
+):
     """LearnedModel(compile=True) on a model FusedStep does not take: its own step, compiled
     (torch.compile stubbed to the identity here: the routing and the arithmetic, not inductor)."""
     from mbrl_tools.models import fused_step
@@ -207,7 +259,9 @@ def test_compiled_model_step_falls_back_to_the_eager_step_with_a_warning(gttp_mo
     monkeypatch.setattr(fused_step, "_COMPILED", {})
     monkeypatch.setattr(torch, "compile", lambda fn, **kw: broken)
     step = fused_step.CompiledModelStep(net, "fp32")
-    with pytest.warns(UserWarning, match="torch.compile failed .*no C\\+\\+ compiler.*eager model step"):
+    with pytest.warns(
+        UserWarning, match="torch.compile failed .*no C\\+\\+ compiler.*eager model step"
+    ):
         got = step(obs, actions)
     torch.testing.assert_close(got, _eager_next(net, obs, actions, "fp32"), rtol=0, atol=0)
     with pytest.raises(ValueError, match="single StructuredDynamics"):
@@ -221,7 +275,11 @@ def test_compiled_gttp_step_matches_eager_and_reads_new_weights(gttp_model):
     spec, net, obs, actions = gttp_model
     step = CompiledModelStep(net, "fp32")
     with torch.no_grad():
-        torch.testing.assert_close(step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(
+            step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4
+        )
         for p in net.parameters():  # a learner update: the compiled graph reads the new weights
             p.mul_(1.1)
-        torch.testing.assert_close(step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4)
+        torch.testing.assert_close(
+            step(obs, actions), _eager_next(net, obs, actions, "fp32"), rtol=1e-4, atol=1e-4
+        )

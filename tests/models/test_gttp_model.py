@@ -12,13 +12,29 @@ from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.embodiments import get_embodiment
 from mbrl_tools.envs.gttp import planner_reward_from_obs
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.models.gttp_integration import GTTP_GROUPS, GttpIntegrator, integrate_gttp, torso_motion
+from mbrl_tools.models.gttp_integration import (
+    GTTP_GROUPS,
+    GttpIntegrator,
+    integrate_gttp,
+    torso_motion,
+)
 from mbrl_tools.models.kinematics_model import KinematicsModel, kinematics_loss, torso_frame_poses
 from mbrl_tools.envs.gttp import planner_reward_torch as gttp_planner_reward
 from mbrl_tools.models.learned import LearnedModel
 from mbrl_tools.models.structure import EMBODIMENT_GROUPS
 
-TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "10", "--lr", "3e-3"]
+TINY = [
+    "--hidden",
+    "16",
+    "--batch-size",
+    "16",
+    "--seq-len",
+    "4",
+    "--eval-every",
+    "10",
+    "--lr",
+    "3e-3",
+]
 
 
 @pytest.fixture(scope="module")
@@ -49,7 +65,10 @@ def transitions(path, body):
         s1.append(e.physics_states[1:][same])
 
     def cat(dicts):
-        return {k: torch.as_tensor(np.concatenate([d[k] for d in dicts]), dtype=torch.float64) for k in dicts[0]}
+        return {
+            k: torch.as_tensor(np.concatenate([d[k] for d in dicts]), dtype=torch.float64)
+            for k in dicts[0]
+        }
 
     def cat_poses(ps):
         return tuple(torch.as_tensor(np.concatenate([p[i] for p in ps])) for i in range(2))
@@ -73,7 +92,9 @@ def test_integrator_is_exact_given_true_motion_and_poses(logs, embodiment):
     k0, k1 = body.kin.compute(s0, velocities=False), body.kin.compute(s1, velocities=False)
     q0, q1 = k0.xquat[:, body.torso], k1.xquat[:, body.torso]
     dq = torch.as_tensor(geo.quat_mul(geo.quat_conj(q0), q1))
-    d = torch.as_tensor(geo.rotate_inverse(geo.quat_to_mat(q0), k1.xpos[:, body.torso] - k0.xpos[:, body.torso]))
+    d = torch.as_tensor(
+        geo.rotate_inverse(geo.quat_to_mat(q0), k1.xpos[:, body.torso] - k0.xpos[:, body.torso])
+    )
     out = integrate_gttp(cur, nxt, roles, dq, d, p0, p1)
     for g in GTTP_GROUPS:  # float32 observations: exact to their rounding
         assert float(group_error(g, out[g], nxt[g]).max()) < 1e-6, g
@@ -114,7 +135,10 @@ def test_integrator_with_learned_kinematics(logs):
         with torch.no_grad():
             f = GttpIntegrator(roles, lambda j: tuple(x.double() for x in model(j.float())))
             out = f(cur, nxt, make_task("ant-gttp").spec.control_dt)
-        return {g: float(group_error(g, out[g], nxt[g]).mean()) for g in ("target_bodies_pos", "target_bodies_quat")}
+        return {
+            g: float(group_error(g, out[g], nxt[g]).mean())
+            for g in ("target_bodies_pos", "target_bodies_quat")
+        }
 
     before, loss0 = integrator_error(), float(kinematics_loss(model, q, pos, quat).detach())
     opt = torch.optim.Adam(model.parameters(), lr=3e-3)
@@ -136,23 +160,43 @@ def test_torch_planner_reward_matches_task(logs, embodiment):
     task = make_task(f"{embodiment}-gttp")
     e = next(LogFile(logs[embodiment]).episodes())
     expected = task.planner_reward(e.physics_states, e.task_states, None)
-    np.testing.assert_allclose(planner_reward_from_obs(embodiment, e.observations), expected, rtol=1e-5, atol=1e-6)
-    got = gttp_planner_reward(embodiment)({k: torch.as_tensor(v) for k, v in e.observations.items()})
+    np.testing.assert_allclose(
+        planner_reward_from_obs(embodiment, e.observations), expected, rtol=1e-5, atol=1e-6
+    )
+    got = gttp_planner_reward(embodiment)(
+        {k: torch.as_tensor(v) for k, v in e.observations.items()}
+    )
     np.testing.assert_allclose(got.numpy(), expected, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("embodiment", ["ant", "op3"])
 def test_train_model_holds_kinematics_and_learned_model_steps(mbrl, logs, tmp_path, embodiment):
     task, out = f"{embodiment}-gttp", tmp_path / "m.pt"
-    code, _, err = mbrl("train-model", "--task", task, "--data", logs[embodiment], "--out", out, "--steps", "30",
-                        "--validation-fraction", "0.34", *TINY)
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        task,
+        "--data",
+        logs[embodiment],
+        "--out",
+        out,
+        "--steps",
+        "30",
+        "--validation-fraction",
+        "0.34",
+        *TINY,
+    )
     assert code == 0, err
     blob = load_checkpoint(out, "dynamics-model")
     assert any(k.startswith("kinematics.") for k in blob["state"]["model"])
     assert "kinematics_optimizer" in blob["state"]["resume"]
     history = blob["metadata"]["training"]["history"]
-    for key in ("kinematics_train_loss", "kinematics_validation_loss", "kinematics_validation_position_rmse",
-                "kinematics_validation_rotation_error_deg"):
+    for key in (
+        "kinematics_train_loss",
+        "kinematics_validation_loss",
+        "kinematics_validation_position_rmse",
+        "kinematics_validation_rotation_error_deg",
+    ):
         assert all(np.isfinite(h[key]) for h in history), key
     assert history[-1]["kinematics_validation_loss"] < history[0]["kinematics_validation_loss"]
 
@@ -184,29 +228,82 @@ def test_resume_restores_kinematics_optimizer(mbrl, logs, tmp_path):
 
 def test_gttp_ensemble_shares_one_kinematics_model(mbrl, logs, tmp_path):
     out = tmp_path / "e.pt"
-    assert mbrl("train-model", "--task", "ant-gttp", "--data", logs["ant"], "--out", out, "--steps", "10",
-                "--ensemble", "2", "--stochastic", *TINY)[0] == 0
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "ant-gttp",
+            "--data",
+            logs["ant"],
+            "--out",
+            out,
+            "--steps",
+            "10",
+            "--ensemble",
+            "2",
+            "--stochastic",
+            *TINY,
+        )[0]
+        == 0
+    )
     spec = make_task("ant-gttp").spec
     model = LearnedModel(out, spec)
-    assert model.net.members[0].kinematics is model.net.members[1].kinematics is model.net.kinematics
+    assert (
+        model.net.members[0].kinematics is model.net.members[1].kinematics is model.net.kinematics
+    )
     from mbrl_tools.data.logs import LogFile
 
     e = next(LogFile(logs["ant"]).episodes())
-    tr = model.step(model.start(None, {k: v[0] for k, v in e.observations.items()}, 4), torch.zeros(4, 8))
+    tr = model.step(
+        model.start(None, {k: v[0] for k, v in e.observations.items()}, 4), torch.zeros(4, 8)
+    )
     assert torch.isfinite(tr.reward).all()
 
 
 def test_model_eval_on_gttp_reports_task_groups_and_kinematics(mbrl, logs, tmp_path):
     out = tmp_path / "m.pt"
-    assert mbrl("train-model", "--task", "op3-gttp", "--data", logs["op3"], "--out", out, "--steps", "10",
-                *TINY)[0] == 0
-    code, stdout, err = mbrl("model-eval", "--model", out, "--data", logs["op3"], "--horizon", "3", "--json",
-                             "--baseline-steps", "0")
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "op3-gttp",
+            "--data",
+            logs["op3"],
+            "--out",
+            out,
+            "--steps",
+            "10",
+            *TINY,
+        )[0]
+        == 0
+    )
+    code, stdout, err = mbrl(
+        "model-eval",
+        "--model",
+        out,
+        "--data",
+        logs["op3"],
+        "--horizon",
+        "3",
+        "--json",
+        "--baseline-steps",
+        "0",
+    )
     assert code == 0, err
     r = json.loads(stdout)["models"]["structured"]
     assert set(r["rmse"]) >= set(GTTP_GROUPS) and r["nmse_task"] is not None
     assert r["kinematics"]["position_rmse"] > 0 and r["kinematics"]["rotation_error_deg"] > 0
-    code, stdout, _ = mbrl("model-eval", "--model", out, "--data", logs["op3"], "--horizon", "3", "--baseline-steps", "0")
+    code, stdout, _ = mbrl(
+        "model-eval",
+        "--model",
+        out,
+        "--data",
+        logs["op3"],
+        "--horizon",
+        "3",
+        "--baseline-steps",
+        "0",
+    )
     assert code == 0 and "kinematics model" in stdout
 
 
@@ -218,11 +315,16 @@ def test_learned_model_on_op3_walking(mbrl, tmp_path, task):
 
     log, out = tmp_path / "w.h5", tmp_path / "w.pt"
     collect(task, "gaussian:0.5", 4, log, seed=0, task_config={"episode_steps": 20})
-    assert mbrl("train-model", "--task", task, "--data", log, "--out", out, "--steps", "10", *TINY)[0] == 0
+    assert (
+        mbrl("train-model", "--task", task, "--data", log, "--out", out, "--steps", "10", *TINY)[0]
+        == 0
+    )
     spec = make_task(task).spec
     model = LearnedModel(out, spec)
     e = next(LogFile(log).episodes())
-    tr = model.step(model.start(None, {k: v[0] for k, v in e.observations.items()}, 5), torch.zeros(5, 20))
+    tr = model.step(
+        model.start(None, {k: v[0] for k, v in e.observations.items()}, 5), torch.zeros(5, 20)
+    )
     obs = {k: v.numpy() for k, v in model.observe(tr.state).items()}
     expected = walk_reward(obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"])
     np.testing.assert_allclose(tr.reward.numpy(), expected, rtol=1e-4, atol=1e-5)

@@ -7,7 +7,11 @@ import pytest
 import torch
 
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.models.integration import WalkingIntegrator, rotate_by_rate_inverse, task_integrators
+from mbrl_tools.models.integration import (
+    WalkingIntegrator,
+    rotate_by_rate_inverse,
+    task_integrators,
+)
 
 DT = 0.02
 
@@ -87,7 +91,9 @@ def test_walking_integrator_matches_logged_transitions(ant_transitions, group):
     spec, cur, nxt = ant_transitions
     errors = {}
     for scheme in ("midpoint", "next"):
-        pred = WalkingIntegrator("sensors_gyro", group=group, scheme=scheme)(cur, nxt, spec.control_dt)[group]
+        pred = WalkingIntegrator("sensors_gyro", group=group, scheme=scheme)(
+            cur, nxt, spec.control_dt
+        )[group]
         errors[scheme] = (pred - nxt[group]).norm(dim=-1)
     no_change = (cur[group] - nxt[group]).norm(dim=-1)
     assert errors["midpoint"].mean() < 0.005
@@ -104,6 +110,8 @@ def test_task_integrators_cover_walking_and_name_unknown_groups(ant_transitions)
 
     spec = ant_transitions[0]
     assert [i.groups for i in task_integrators(spec)] == [("target_direction",)]
-    odd = dataclasses.replace(spec, observation_groups=spec.observation_groups + (ObsGroup("mystery", (2,), False),))
+    odd = dataclasses.replace(
+        spec, observation_groups=spec.observation_groups + (ObsGroup("mystery", (2,), False),)
+    )
     with pytest.raises(MbrlError, match="mystery"):
         task_integrators(odd)

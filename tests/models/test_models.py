@@ -1,6 +1,5 @@
 """Structured dynamics model: fused networks, model equations, normaliser, ensemble, loading."""
 
-
 import numpy as np
 import pytest
 import torch
@@ -15,21 +14,44 @@ from mbrl_tools.models.networks import GroupMLP
 from mbrl_tools.models.normalizer import Normalizer
 from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 
-GROUPS = (("joints_pos", 8), ("joints_vel", 8), ("sensors_velocimeter", 3), ("sensors_gyro", 3),
-          ("end_effectors_pos", 12), ("world_zaxis", 3))
+GROUPS = (
+    ("joints_pos", 8),
+    ("joints_vel", 8),
+    ("sensors_velocimeter", 3),
+    ("sensors_gyro", 3),
+    ("end_effectors_pos", 12),
+    ("world_zaxis", 3),
+)
 
 
 def ant_spec(name="ant-walk-forward", embodiment="ant") -> TaskSpec:
-    groups = tuple(ObsGroup(n, (s,), True) for n, s in GROUPS) + (ObsGroup("target_direction", (3,), False),)
-    return TaskSpec(name=name, embodiment=embodiment, observation_groups=groups, action_shape=(8,),
-                    action_minimum=(-1.0,) * 8, action_maximum=(1.0,) * 8, control_dt=0.02, physics_dt=0.005,
-                    episode_steps=100, task_state_size=3, physics_state_size=10)
+    groups = tuple(ObsGroup(n, (s,), True) for n, s in GROUPS) + (
+        ObsGroup("target_direction", (3,), False),
+    )
+    return TaskSpec(
+        name=name,
+        embodiment=embodiment,
+        observation_groups=groups,
+        action_shape=(8,),
+        action_minimum=(-1.0,) * 8,
+        action_maximum=(1.0,) * 8,
+        control_dt=0.02,
+        physics_dt=0.005,
+        episode_steps=100,
+        task_state_size=3,
+        physics_state_size=10,
+    )
 
 
 def unit_normalizer(spec: TaskSpec) -> Normalizer:
     p, nu, d = spec.proprio_size, spec.action_size, sum(g.size for g in spec.observation_groups)
-    return Normalizer(np.zeros(p + nu, np.float32), np.ones(p + nu, np.float32), np.zeros(p, np.float32),
-                      np.ones(p, np.float32), np.ones(d, np.float32))
+    return Normalizer(
+        np.zeros(p + nu, np.float32),
+        np.ones(p + nu, np.float32),
+        np.zeros(p, np.float32),
+        np.ones(p, np.float32),
+        np.ones(d, np.float32),
+    )
 
 
 def random_obs(spec: TaskSpec, b: int, seed: int = 0) -> torch.Tensor:
@@ -79,6 +101,7 @@ def test_model_equations_with_a_zero_network():
     assert torch.allclose(nxt[:, 16:37], obs[:, 16:37])
     # gyro unchanged: the target direction rotates by the current gyro over dt
     from mbrl_tools.models.integration import rotate_by_rate_inverse
+
     gyro = obs[:, layout.slices["sensors_gyro"]]
     assert torch.allclose(nxt[:, -3:], rotate_by_rate_inverse(obs[:, -3:], gyro, 0.02), atol=1e-6)
 
@@ -115,7 +138,9 @@ def test_open_loop_feeds_predictions_back():
     model = StructuredDynamics(spec, unit_normalizer(spec), hidden=(8,))
     obs, acts = random_obs(spec, 2), torch.zeros(2, 3, 8)
     preds = open_loop(model, obs, acts)
-    assert torch.allclose(preds[:, 2], model.step(model.step(model.step(obs, acts[:, 0]), acts[:, 1]), acts[:, 2]))
+    assert torch.allclose(
+        preds[:, 2], model.step(model.step(model.step(obs, acts[:, 0]), acts[:, 1]), acts[:, 2])
+    )
 
 
 def test_ensemble_ts_infinity_split_and_member_halves():
@@ -124,7 +149,7 @@ def test_ensemble_ts_infinity_split_and_member_halves():
     obs, act = random_obs(spec, 9), torch.zeros(9, 8)
     out = ens.step(obs, act, sample=False)
     for i, m in enumerate(ens.members):  # particles 3i..3i+2 belong to member i
-        assert torch.allclose(out[3 * i:3 * i + 3], m.step(obs[3 * i:3 * i + 3], act[:3]))
+        assert torch.allclose(out[3 * i : 3 * i + 3], m.step(obs[3 * i : 3 * i + 3], act[:3]))
     members = torch.tensor([2, 0, 1, 2, 0, 1, 2, 0, 1])
     out2 = ens.step(obs, act, sample=False, members=members)
     assert torch.allclose(out2[0], ens.members[2].step(obs[:1], act[:1])[0])
@@ -158,9 +183,21 @@ def test_plain_mlp_baseline_predicts_whole_observation():
     from mbrl_tools.data.episode import Episode
 
     spec = ant_spec()
-    obs = {g.name: np.random.default_rng(0).normal(size=(6, g.size)).astype(np.float32) for g in spec.observation_groups}
-    ep = Episode(0, 0, obs, np.zeros((5, 8), np.float32), np.zeros(5, np.float32), np.ones(5, np.float32),
-                 np.zeros(5, np.float32), np.zeros((6, 10)), np.zeros((6, 3)))
+    obs = {
+        g.name: np.random.default_rng(0).normal(size=(6, g.size)).astype(np.float32)
+        for g in spec.observation_groups
+    }
+    ep = Episode(
+        0,
+        0,
+        obs,
+        np.zeros((5, 8), np.float32),
+        np.zeros(5, np.float32),
+        np.ones(5, np.float32),
+        np.zeros(5, np.float32),
+        np.zeros((6, 10)),
+        np.zeros((6, 3)),
+    )
     model = PlainMLPDynamics(spec, [ep], hidden=(8,))
     out = model.step(random_obs(spec, 4), torch.zeros(4, 8))
     assert out.shape == (4, 40)
@@ -206,9 +243,15 @@ def test_learned_model_implements_the_planner_interface():
     assert torch.allclose(tr.reward, expected)
     moved = model.reorder(tr.state, torch.tensor([5, 5, 0, 1, 2, 3]))
     assert moved.members.tolist() == [1, 1, 0, 0, 0, 1]  # members travel with trajectories
-    sep = LearnedModel(Ensemble(spec, unit_normalizer(spec), 1, hidden=(8,), stochastic=False), spec,
-                       evaluation="separate")
-    assert sep.step(sep.start(None, obs, 3), torch.zeros(3, 8)).observation["joints_pos"].shape == (3, 8)
+    sep = LearnedModel(
+        Ensemble(spec, unit_normalizer(spec), 1, hidden=(8,), stochastic=False),
+        spec,
+        evaluation="separate",
+    )
+    assert sep.step(sep.start(None, obs, 3), torch.zeros(3, 8)).observation["joints_pos"].shape == (
+        3,
+        8,
+    )
 
 
 def test_quaternion_distance_is_sign_invariant():

@@ -23,6 +23,7 @@ def fresh(monkeypatch, tmp_path):
         def measure(shapes=None, seconds=None, dtypes=("fp32", "bf16")):
             calls.append(tuple(dtypes))
             return {d: {"fp32": fp32, "bf16": bf16}[d] for d in dtypes}
+
         monkeypatch.setattr(precision, "measure_rates", measure)
 
     return rates, calls
@@ -31,7 +32,9 @@ def fresh(monkeypatch, tmp_path):
 NATIVE = frozenset({"avx2", "avx512f", "avx512_bf16"})
 
 
-@pytest.mark.parametrize("fp32, bf16, picked", [(68.0, 139.0, "bf16"), (88.0, 90.0, "fp32"), (88.0, 40.0, "fp32")])
+@pytest.mark.parametrize(
+    "fp32, bf16, picked", [(68.0, 139.0, "bf16"), (88.0, 90.0, "fp32"), (88.0, 40.0, "fp32")]
+)
 def test_auto_picks_bf16_only_where_it_measures_faster(fresh, monkeypatch, fp32, bf16, picked):
     rates, calls = fresh
     monkeypatch.setattr(precision, "cpu_flags", lambda: NATIVE)
@@ -74,9 +77,19 @@ def test_the_decision_is_cached_per_machine_and_read_back_without_measuring(fres
     assert precision.auto_decision(refresh=True).source == "measured" and len(calls) == 3
 
 
-@pytest.mark.parametrize("content", ["{not json", "[1, 2]", '{"machines": {"KEY": {"precision": "fp16"}}}',
-                                     b"\xff\xfe\x00garbage", "directory"])
-def test_a_corrupt_or_unreadable_cache_warns_once_and_measures_again(fresh, monkeypatch, capsys, content):
+@pytest.mark.parametrize(
+    "content",
+    [
+        "{not json",
+        "[1, 2]",
+        '{"machines": {"KEY": {"precision": "fp16"}}}',
+        b"\xff\xfe\x00garbage",
+        "directory",
+    ],
+)
+def test_a_corrupt_or_unreadable_cache_warns_once_and_measures_again(
+    fresh, monkeypatch, capsys, content
+):
     rates, calls = fresh
     monkeypatch.setattr(precision, "cpu_flags", lambda: NATIVE)
     rates(68.0, 139.0)
@@ -93,7 +106,9 @@ def test_a_corrupt_or_unreadable_cache_warns_once_and_measures_again(fresh, monk
     assert err.startswith("warning: precision cache") and "\n" not in err and "again" in err
     assert [p.name for p in path.parent.iterdir()] == ["precision.json"]  # no temporary file left
     if content != "directory":  # rewritten as a valid cache
-        assert json.loads(path.read_text())["machines"][precision.machine_key()]["precision"] == "bf16"
+        assert (
+            json.loads(path.read_text())["machines"][precision.machine_key()]["precision"] == "bf16"
+        )
 
 
 def test_measure_rates_times_one_thread_briefly_and_restores_the_thread_count():
@@ -111,5 +126,7 @@ def test_artifact_metadata_records_the_rates_auto_was_decided_by(fresh, monkeypa
     monkeypatch.setattr(precision, "cpu_flags", lambda: NATIVE)
     rates(68.0, 139.0)
     info = machine_info()
-    assert info["matmul_gflops"] == {"fp32": 68.0, "bf16": 139.0} and info["auto_precision"] == "bf16"
+    assert (
+        info["matmul_gflops"] == {"fp32": 68.0, "bf16": 139.0} and info["auto_precision"] == "bf16"
+    )
     assert "AVX512-BF16" in info["isa"]

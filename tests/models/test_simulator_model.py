@@ -33,16 +33,21 @@ def _assert_steps_equal_env(model, env, timestep, actions, num):
     """Particles stepped with the env's actions: physics, observations, rewards bit-equal."""
     state = model.start(env, timestep.observation, num)
     for name, value in timestep.observation.items():
-        np.testing.assert_array_equal(model.observe(state)[name].numpy(), np.repeat(value[None], num, 0),
-                                      err_msg=name)
+        np.testing.assert_array_equal(
+            model.observe(state)[name].numpy(), np.repeat(value[None], num, 0), err_msg=name
+        )
     for t, action in enumerate(actions):
         state, obs, reward, terminated = model.step(state, torch.as_tensor(action).expand(num, -1))
         timestep = env.step(action)
-        np.testing.assert_array_equal(model.physics_states(state), np.repeat(env.physics_state()[None], num, 0),
-                                      err_msg=f"physics at step {t}")
+        np.testing.assert_array_equal(
+            model.physics_states(state),
+            np.repeat(env.physics_state()[None], num, 0),
+            err_msg=f"physics at step {t}",
+        )
         for name, value in timestep.observation.items():
-            np.testing.assert_array_equal(obs[name].numpy(), np.repeat(value[None], num, 0),
-                                          err_msg=f"{name} at step {t}")
+            np.testing.assert_array_equal(
+                obs[name].numpy(), np.repeat(value[None], num, 0), err_msg=f"{name} at step {t}"
+            )
         np.testing.assert_array_equal(reward.numpy(), np.full(num, timestep.reward))
         np.testing.assert_array_equal(terminated.numpy(), np.full(num, timestep.discount == 0.0))
         np.testing.assert_array_equal(state.task_states, np.repeat(env.task_state()[None], num, 0))
@@ -68,7 +73,9 @@ def test_embodiment_tasks_equal_env_step(name):
     for _ in range(3):
         timestep = env.step(rng.uniform(-0.3, 0.3, task.spec.action_size))
     model = SimulatorModel(task, dtype=torch.float64, threads=2)
-    _assert_steps_equal_env(model, env, timestep, rng.uniform(-0.3, 0.3, (6, task.spec.action_size)), num=2)
+    _assert_steps_equal_env(
+        model, env, timestep, rng.uniform(-0.3, 0.3, (6, task.spec.action_size)), num=2
+    )
 
 
 def test_step_is_functional_and_reorder_moves_whole_particles(task, env_after_warmup):
@@ -105,8 +112,9 @@ def test_nonfinite_action_fails_only_its_particle(task, env_after_warmup):
 def test_start_from_logged_state_with_warmstart(task, env_after_warmup):
     env, timestep = env_after_warmup
     model = SimulatorModel(task, dtype=torch.float64)
-    logged = model.start_from_states(env.physics_state(), env.task_state(), 2,
-                                     warmstart=env.data.qacc_warmstart.copy())
+    logged = model.start_from_states(
+        env.physics_state(), env.task_state(), 2, warmstart=env.data.qacc_warmstart.copy()
+    )
     live = model.start(env, timestep.observation, 2)
     actions = torch.full((2, 8), 0.3, dtype=torch.float64)
     a, b = model.step(logged, actions), model.step(live, actions)

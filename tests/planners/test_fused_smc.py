@@ -41,12 +41,17 @@ def test_fused_step_is_the_unfused_proposal_sample_and_model_step(setup):
     step = fused_plan_step(model, proposal)
     assert step is not None and step.prepared is not None
     state = exact.start(None, observation, 64)
-    state = exact.step(state, torch.rand(64, task.spec.action_size) * 2 - 1).state  # particles that differ
+    state = exact.step(
+        state, torch.rand(64, task.spec.action_size) * 2 - 1
+    ).state  # particles that differ
     index = torch.randint(64, (64,), generator=torch.Generator().manual_seed(1))
-    actions, nxt, reward = step(state.observation, index, step.noise(64, torch.Generator().manual_seed(2)))
+    actions, nxt, reward = step(
+        state.observation, index, step.noise(64, torch.Generator().manual_seed(2))
+    )
     gathered = exact.reorder(state, index)
     want_actions = ActionBounds(task.spec, "cpu").clip(
-        proposal.sample(exact.observe(gathered), torch.Generator().manual_seed(2)))
+        proposal.sample(exact.observe(gathered), torch.Generator().manual_seed(2))
+    )
     want = exact.step(gathered, want_actions)
     torch.testing.assert_close(actions, want_actions, rtol=0, atol=1e-5)
     torch.testing.assert_close(nxt, want.state.observation, rtol=0, atol=1e-4)
@@ -100,7 +105,9 @@ def test_bf16_fused_step_stays_close_to_fp32(setup):
     g32, g16 = torch.Generator().manual_seed(0), torch.Generator().manual_seed(0)
     worst_action, rewards = 0.0, []
     for _ in range(10):  # closed loop, same noise, no resampling
-        a32 = ActionBounds(task.spec, "cpu").clip(proposal.sample(exact.layout.unflatten(obs32), g32))
+        a32 = ActionBounds(task.spec, "cpu").clip(
+            proposal.sample(exact.layout.unflatten(obs32), g32)
+        )
         t32 = exact.step(type(state)(obs32, None), a32)
         a16, obs16, r16 = step(obs16, index, step.noise(250, g16))
         obs32 = t32.state.observation
@@ -136,16 +143,21 @@ def test_fused_step_follows_in_place_weight_updates(setup):
     state = model.start(None, observation, 16)
     index, noise = torch.arange(16), torch.randn(16, task.spec.action_size)
     before, nxt_before, _ = step(state.observation, index, noise)
-    with torch.no_grad():  # new weights for both networks, in place (as load_state_dict and optimisers do)
+    with (
+        torch.no_grad()
+    ):  # new weights for both networks, in place (as load_state_dict and optimisers do)
         policy.head.bias.add_(0.3)
         model.net.net.first_b.add_(0.5)
     after, nxt_after, _ = step(state.observation, index, noise)
-    want = ActionBounds(task.spec, "cpu").clip(policy.mean(model.observe(state)) + (policy(model.observe(state))[1]
-                                                                                    * noise))
+    want = ActionBounds(task.spec, "cpu").clip(
+        policy.mean(model.observe(state)) + (policy(model.observe(state))[1] * noise)
+    )
     assert not torch.allclose(before, after)
     torch.testing.assert_close(after, want, rtol=0, atol=1e-5)
     exact = LearnedModel(model.net, task.spec)
-    torch.testing.assert_close(nxt_after, exact.step(state, after).state.observation, rtol=0, atol=1e-4)
+    torch.testing.assert_close(
+        nxt_after, exact.step(state, after).state.observation, rtol=0, atol=1e-4
+    )
     assert not torch.allclose(nxt_before, nxt_after)
 
 
@@ -155,11 +167,14 @@ def test_mixing_proposals_and_unsupported_models_are_not_fused(setup):
 
     model = _fp32_fused(task)
     policy = GaussianPolicy.policy(task.spec).eval()
-    assert fused_plan_step(model, MixtureProposal(policy, proposal, 0.0)) is not None  # not mixing: π alone
+    assert (
+        fused_plan_step(model, MixtureProposal(policy, proposal, 0.0)) is not None
+    )  # not mixing: π alone
     assert fused_plan_step(model, MixtureProposal(policy, proposal, 0.5)) is None
     assert fused_plan_step(model, object()) is None
-    a, info = SMCPlanner(MixtureProposal(policy, proposal, 0.5), PlannerConfig("smc", samples=16, horizon=2)).act(
-        model, None, observation, 0)
+    a, info = SMCPlanner(
+        MixtureProposal(policy, proposal, 0.5), PlannerConfig("smc", samples=16, horizon=2)
+    ).act(model, None, observation, 0)
     assert "fused" not in info and np.isfinite(a).all()
 
 
@@ -172,8 +187,9 @@ def test_policy_over_task_groups_gathers_its_columns(setup):
     state = model.start(None, observation, 8)
     noise = torch.randn(8, task.spec.action_size)
     actions, _, _ = step(state.observation, torch.arange(8), noise)
-    want = ActionBounds(task.spec, "cpu").clip(policy.mean(model.observe(state)) + policy(model.observe(state))[1]
-                                               * noise)
+    want = ActionBounds(task.spec, "cpu").clip(
+        policy.mean(model.observe(state)) + policy(model.observe(state))[1] * noise
+    )
     torch.testing.assert_close(actions, want, rtol=0, atol=1e-5)
 
 
@@ -186,5 +202,9 @@ def test_compiled_fused_smc_step_matches_the_eager_one(setup):
     eager = fused_plan_step(LearnedModel(CKPT, task.spec, precision="bf16"), proposal)
     state = model.start(None, observation, 250)
     index, noise = torch.arange(250), torch.randn(250, task.spec.action_size)
-    for got, want in zip(compiled(state.observation, index, noise), eager(state.observation, index, noise)):
-        torch.testing.assert_close(got, want, rtol=0, atol=0.05)  # bf16 roundings differ by op order
+    for got, want in zip(
+        compiled(state.observation, index, noise), eager(state.observation, index, noise)
+    ):
+        torch.testing.assert_close(
+            got, want, rtol=0, atol=0.05
+        )  # bf16 roundings differ by op order

@@ -18,10 +18,18 @@ from mbrl_tools.policies.gaussian import FixedGaussianProposal
 
 DT = 0.2
 SPEC = TaskSpec(
-    name="point-mass", embodiment="point", control_dt=DT, physics_dt=DT, episode_steps=50,
+    name="point-mass",
+    embodiment="point",
+    control_dt=DT,
+    physics_dt=DT,
+    episode_steps=50,
     observation_groups=(ObsGroup("position", (1,), True), ObsGroup("velocity", (1,), True)),
-    action_shape=(1,), action_minimum=(-1.0,), action_maximum=(1.0,), task_state_size=0,
-    physics_state_size=2)
+    action_shape=(1,),
+    action_minimum=(-1.0,),
+    action_maximum=(1.0,),
+    task_state_size=0,
+    physics_state_size=2,
+)
 
 
 class PointMass:
@@ -47,7 +55,9 @@ class PointMass:
         v = state[:, 1] + DT * u
         x = state[:, 0] + DT * v
         new = torch.stack([x, v], dim=1)
-        return Transition(new, self.observe(new), -(x - self.goal) ** 2, torch.zeros(len(x), dtype=torch.bool))
+        return Transition(
+            new, self.observe(new), -((x - self.goal) ** 2), torch.zeros(len(x), dtype=torch.bool)
+        )
 
     def reorder(self, state, indices):
         return state[indices]
@@ -68,12 +78,12 @@ class NaNModel(PointMass):
     def step(self, state, actions):
         out = super().step(state, actions)
         bad = torch.zeros(len(state), dtype=torch.bool)
-        bad[::self.every] = True
+        bad[:: self.every] = True
         if self.all_nan:
             bad[:] = True
         reward = torch.where(bad, torch.nan, out.reward)
         new = out.state.clone()
-        new[1::2 * self.every, 1] = torch.inf  # some particles: inf observation instead
+        new[1 :: 2 * self.every, 1] = torch.inf  # some particles: inf observation instead
         reward = torch.where(torch.isinf(new[:, 1]), 0.0, reward)
         return Transition(new, self.observe(new), reward, out.terminated)
 
@@ -84,13 +94,21 @@ def obs(x: float, v: float) -> dict[str, np.ndarray]:
 
 PROPOSAL = FixedGaussianProposal(SPEC, std=1.0)
 PLANNERS = {
-    "smc": lambda: SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=10, temperature=0.05)),
-    "cem": lambda: CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=10, iterations=3, elite=0.1,
-                                                  sigma=0.5)),
-    "mppi": lambda: MPPIPlanner(PROPOSAL, PlannerConfig("mppi", samples=200, horizon=10, mppi_temperature=0.2,
-                                                    mppi_noise=0.5, mppi_iterations=2)),
-    "random-shooting": lambda: RandomShootingPlanner(PROPOSAL, PlannerConfig("random-shooting", samples=200,
-                                                                             horizon=10)),
+    "smc": lambda: SMCPlanner(
+        PROPOSAL, PlannerConfig("smc", samples=200, horizon=10, temperature=0.05)
+    ),
+    "cem": lambda: CEMPlanner(
+        PROPOSAL, PlannerConfig("cem", samples=200, horizon=10, iterations=3, elite=0.1, sigma=0.5)
+    ),
+    "mppi": lambda: MPPIPlanner(
+        PROPOSAL,
+        PlannerConfig(
+            "mppi", samples=200, horizon=10, mppi_temperature=0.2, mppi_noise=0.5, mppi_iterations=2
+        ),
+    ),
+    "random-shooting": lambda: RandomShootingPlanner(
+        PROPOSAL, PlannerConfig("random-shooting", samples=200, horizon=10)
+    ),
 }
 
 
@@ -114,7 +132,9 @@ def test_first_action_points_at_the_goal(name, goal):
         assert action.shape == (1,) and np.isfinite(action).all()
     assert np.mean(actions) * np.sign(goal) > 0.5  # full throttle towards the goal (optimum: ±1)
     # moving fast towards the goal right next to it: brake
-    brake = [fresh(planner, PointMass(goal), obs(goal * 0.9, goal * 1.0), seed)[0] for seed in range(5)]
+    brake = [
+        fresh(planner, PointMass(goal), obs(goal * 0.9, goal * 1.0), seed)[0] for seed in range(5)
+    ]
     assert np.mean(brake) * np.sign(goal) < -0.3
 
 
@@ -139,12 +159,15 @@ def test_nan_particles_get_zero_weight_and_are_counted(name):
     action, info = planner.act(model, None, obs(0.0, 0.0), 0)
     assert np.isfinite(action).all() and action[0] > 0.5  # still plans with the good particles
     samples, horizon = planner.config.samples, planner.config.horizon
-    bad_per_step = len(range(0, samples, 3)) + len(range(1, samples, 6))  # NaN rewards + inf observations
+    bad_per_step = len(range(0, samples, 3)) + len(
+        range(1, samples, 6)
+    )  # NaN rewards + inf observations
     if name == "smc":
         assert info["nonfinite"] == horizon * bad_per_step
     else:  # the others count sequences: every third fails at every step, plus the inf-observation ones
-        iterations = {"mppi": lambda c: c.mppi_iterations, "cem": lambda c: c.iterations}.get(name, lambda c: 1)(
-            planner.config)  # random shooting: one set of rollouts
+        iterations = {"mppi": lambda c: c.mppi_iterations, "cem": lambda c: c.iterations}.get(
+            name, lambda c: 1
+        )(planner.config)  # random shooting: one set of rollouts
         assert info["nonfinite"] == iterations * bad_per_step
     assert not info["fallback"]
 
@@ -167,20 +190,30 @@ def test_deterministic_given_a_seed(name):
     np.testing.assert_array_equal(a[0], a[1])
     assert any(not np.array_equal(a[0], b) for b in others)  # the seed matters
     g1, g2 = torch.Generator().manual_seed(3), torch.Generator().manual_seed(3)
-    np.testing.assert_array_equal(fresh(planner, PointMass(), obs(1.0, 0.0), g1)[0],
-                                  fresh(planner, PointMass(), obs(1.0, 0.0), g2)[0])
+    np.testing.assert_array_equal(
+        fresh(planner, PointMass(), obs(1.0, 0.0), g1)[0],
+        fresh(planner, PointMass(), obs(1.0, 0.0), g2)[0],
+    )
 
 
 def test_smc_value_function_advantage():
     """With a value function that knows the future (−(x−goal)² / (1−γ)), SMC with H=1
     still heads for the goal; a constant value changes nothing (advantage = reward)."""
     base = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=3, temperature=0.05))
-    const = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=3, temperature=0.05),
-                       value=lambda o: torch.full((o["position"].shape[0],), 5.0))
-    np.testing.assert_array_equal(base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
-                                  const.act(PointMass(), None, obs(0.0, 0.0), 1)[0])
-    value = SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=200, horizon=1, temperature=0.05),
-                       value=lambda o: -10 * (o["position"][:, 0] + 2 * o["velocity"][:, 0] - 1.0) ** 2)
+    const = SMCPlanner(
+        PROPOSAL,
+        PlannerConfig("smc", samples=200, horizon=3, temperature=0.05),
+        value=lambda o: torch.full((o["position"].shape[0],), 5.0),
+    )
+    np.testing.assert_array_equal(
+        base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
+        const.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
+    )
+    value = SMCPlanner(
+        PROPOSAL,
+        PlannerConfig("smc", samples=200, horizon=1, temperature=0.05),
+        value=lambda o: -10 * (o["position"][:, 0] + 2 * o["velocity"][:, 0] - 1.0) ** 2,
+    )
     actions = [value.act(PointMass(), None, obs(0.0, 0.0), s)[0][0] for s in range(5)]
     assert np.mean(actions) > 0.5
 
@@ -200,15 +233,20 @@ def test_smc_estimates_the_start_value_once_for_all_particles():
     config = PlannerConfig("smc", samples=200, horizon=3, temperature=0.05, discount=0.99)
     base = SMCPlanner(PROPOSAL, config)
     noisy = SMCPlanner(PROPOSAL, config, value=noisy_then_zero)
-    np.testing.assert_array_equal(base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
-                                  noisy.act(PointMass(), None, obs(0.0, 0.0), 1)[0])
+    np.testing.assert_array_equal(
+        base.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
+        noisy.act(PointMass(), None, obs(0.0, 0.0), 1)[0],
+    )
     assert calls[0] == 1 and calls[1:] == [200] * 3, calls
 
 
 def test_cem_terminal_value_is_used():
     # A value that rewards ending far on the negative side overrides the reward's goal at +1.
-    planner = CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=200, horizon=5, iterations=3, elite=0.1),
-                         value=lambda o: -100.0 * o["position"][:, 0])
+    planner = CEMPlanner(
+        PROPOSAL,
+        PlannerConfig("cem", samples=200, horizon=5, iterations=3, elite=0.1),
+        value=lambda o: -100.0 * o["position"][:, 0],
+    )
     actions = [planner.act(PointMass(1.0), None, obs(0.0, 0.0), s)[0][0] for s in range(3)]
     assert np.mean(actions) < -0.5
 
@@ -218,11 +256,14 @@ def test_smc_calls_the_model_once_per_step():
     SMCPlanner(PROPOSAL, PlannerConfig("smc", samples=50, horizon=7)).act(model, None, obs(0, 0), 0)
     assert model.calls == 7
     model = PointMass()
-    CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=50, horizon=7, iterations=2)).act(model, None, obs(0, 0), 0)
+    CEMPlanner(PROPOSAL, PlannerConfig("cem", samples=50, horizon=7, iterations=2)).act(
+        model, None, obs(0, 0), 0
+    )
     assert model.calls == 7 * 3  # proposal rollout + I iterations
 
 
 # -- MPPI's own rules ----------------------------------------------------------------------
+
 
 class RecordingPointMass(PointMass):
     """Remembers the actions and rewards of every batched step (the sequences MPPI scored)."""
@@ -239,7 +280,9 @@ class RecordingPointMass(PointMass):
 
     def scored(self, horizon):
         """Candidates [S, H, 1] and returns [S] of the last open-loop evaluation."""
-        return torch.stack(self.actions[-horizon:], 1), torch.stack(self.rewards[-horizon:], 1).sum(1)
+        return torch.stack(self.actions[-horizon:], 1), torch.stack(self.rewards[-horizon:], 1).sum(
+            1
+        )
 
 
 def mppi(**changes):
@@ -253,8 +296,9 @@ def test_mppi_with_a_tiny_temperature_takes_the_best_sampled_sequence():
     candidates, returns = model.scored(6)
     best = int(torch.argmax(returns))
     torch.testing.assert_close(planner.plan, candidates[best], rtol=0, atol=1e-9)
-    assert action[0] == pytest.approx(float(candidates[best, 0, 0])) and info["best_return"] == pytest.approx(
-        float(returns[best]))
+    assert action[0] == pytest.approx(float(candidates[best, 0, 0])) and info[
+        "best_return"
+    ] == pytest.approx(float(returns[best]))
     assert info["ess_mean"] == pytest.approx(1.0)
 
 
@@ -269,9 +313,15 @@ def test_mppi_with_a_huge_temperature_averages_the_sampled_sequences():
 
     returns = torch.tensor([1.0, 2.0, float("nan"), 3.0])
     keep = torch.tensor([True, True, False, True])
-    torch.testing.assert_close(mppi_weights(returns, 1e6, keep), torch.tensor([1 / 3, 1 / 3, 0, 1 / 3], dtype=torch.float64),
-                               rtol=0, atol=1e-5)
-    torch.testing.assert_close(mppi_weights(returns, 1e-6, keep), torch.tensor([0, 0, 0, 1.0], dtype=torch.float64))
+    torch.testing.assert_close(
+        mppi_weights(returns, 1e6, keep),
+        torch.tensor([1 / 3, 1 / 3, 0, 1 / 3], dtype=torch.float64),
+        rtol=0,
+        atol=1e-5,
+    )
+    torch.testing.assert_close(
+        mppi_weights(returns, 1e-6, keep), torch.tensor([0, 0, 0, 1.0], dtype=torch.float64)
+    )
     w = mppi_weights(returns, 1.0, keep)
     assert w[3] / w[1] == pytest.approx(np.e) and w[2] == 0
 
@@ -281,8 +331,9 @@ def test_mppi_warm_starts_from_its_last_plan_shifted_and_reset_forgets_it():
     planner.plan = torch.tensor([[0.1], [0.2], [0.3], [0.4], [0.5], [0.6]])
     action, _ = planner.act(PointMass(), None, obs(0.0, 0.0), 0)
     assert action[0] == pytest.approx(0.2, abs=1e-5)
-    torch.testing.assert_close(planner.plan, torch.tensor([[0.2], [0.3], [0.4], [0.5], [0.6], [0.0]]),
-                               rtol=0, atol=1e-5)  # the new last step: the bounds' center
+    torch.testing.assert_close(
+        planner.plan, torch.tensor([[0.2], [0.3], [0.4], [0.5], [0.6], [0.0]]), rtol=0, atol=1e-5
+    )  # the new last step: the bounds' center
     planner.reset()
     action, _ = planner.act(PointMass(), None, obs(0.0, 0.0), 0)
     assert abs(action[0]) < 1e-5  # from the Gaussian proposal's mean rollout: zeros
@@ -317,7 +368,9 @@ class CliffPointMass(PointMass):
     """Reward −1 per step while alive; a particle past x = 0.3 falls: terminated, reward 0 after."""
 
     def start(self, env, observation, num_particles):
-        return torch.cat([super().start(env, observation, num_particles), torch.zeros(num_particles, 1)], 1)
+        return torch.cat(
+            [super().start(env, observation, num_particles), torch.zeros(num_particles, 1)], 1
+        )
 
     def step(self, state, actions):
         out = super().step(state[:, :2], actions)
@@ -358,13 +411,20 @@ def test_proposal_only_samples_and_clips():
     assert mean_action[0] == 0.0
     # proposal_mode: the config picks sampling (the default) or the mean
     shifted = ConstantProposal(-0.9, mean_value=0.3)
-    assert make_planner(shifted, PlannerConfig("none")).act(PointMass(), None, obs(0, 0), 0)[0][0] == pytest.approx(-0.9)
+    assert make_planner(shifted, PlannerConfig("none")).act(PointMass(), None, obs(0, 0), 0)[0][
+        0
+    ] == pytest.approx(-0.9)
     assert make_planner(shifted, PlannerConfig("none", proposal_mode="mean")).act(
-        PointMass(), None, obs(0, 0), 0)[0][0] == pytest.approx(0.3)
-    assert PlannerConfig("none", proposal_mode="mean").keys() == ["proposal_mode"] and PlannerConfig("none").keys() == []
+        PointMass(), None, obs(0, 0), 0
+    )[0][0] == pytest.approx(0.3)
+    assert (
+        PlannerConfig("none", proposal_mode="mean").keys() == ["proposal_mode"]
+        and PlannerConfig("none").keys() == []
+    )
 
 
 # -- with the ground-truth simulator on the Ant -------------------------------------------
+
 
 @pytest.fixture(scope="module")
 def ant():
@@ -381,7 +441,9 @@ def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
 
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
-    planner = make_planner(proposal, PlannerConfig(name, samples=16, horizon=3, iterations=2, mppi_iterations=2))
+    planner = make_planner(
+        proposal, PlannerConfig(name, samples=16, horizon=3, iterations=2, mppi_iterations=2)
+    )
     env = task.make_env(seed=1)
     timestep = env.reset()
     state_before = env.physics_state()
@@ -390,7 +452,9 @@ def test_simulator_planning_on_the_ant_is_deterministic_and_bounded(ant, name):
     planner.reset()
     b, _ = planner.act(model, env, timestep.observation, 5)
     np.testing.assert_array_equal(a, b)
-    np.testing.assert_array_equal(env.physics_state(), state_before)  # planning leaves the env alone
+    np.testing.assert_array_equal(
+        env.physics_state(), state_before
+    )  # planning leaves the env alone
     assert a.shape == (8,) and np.isfinite(a).all() and (np.abs(a) <= 1).all()
     assert info["nonfinite"] == 0 and info["model_ms"] > 0
 
@@ -403,9 +467,11 @@ def test_ground_truth_smc_walks_forward(ant):
     task, model = ant
     proposal = FixedGaussianProposal(task.spec, 1.0)
     returns = {}
-    for name, planner in (("smc", SMCPlanner(proposal, PlannerConfig("smc", samples=50, horizon=5))),
-                          ("mppi", MPPIPlanner(proposal, PlannerConfig("mppi", samples=50, horizon=5))),
-                          ("none", ProposalOnly(proposal))):
+    for name, planner in (
+        ("smc", SMCPlanner(proposal, PlannerConfig("smc", samples=50, horizon=5))),
+        ("mppi", MPPIPlanner(proposal, PlannerConfig("mppi", samples=50, horizon=5))),
+        ("none", ProposalOnly(proposal)),
+    ):
         env = task.make_env(seed=0)
         timestep, total = env.reset(), 0.0
         planner.reset()

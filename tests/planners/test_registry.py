@@ -46,7 +46,9 @@ def test_every_planner_round_trips_through_a_spec_string_and_renders_in_a_table(
 
     spec = PlannerSpec.parse(name).with_(samples=12, horizon=2)
     again = PlannerSpec.parse(str(spec).partition(":")[2])
-    assert str(again) == str(spec) and again.config.own() == spec.config.own()  # all that the planner reads
+    assert (
+        str(again) == str(spec) and again.config.own() == spec.config.own()
+    )  # all that the planner reads
     parts = table_parameters(spec.config)
     assert len(parts) == len(spec.config.keys()) and all(p for p in parts)
     if registry.entry(name).uses_model:
@@ -57,7 +59,9 @@ def test_the_flat_config_has_every_registered_parameter_once():
     declared = {f.name for e in registry.entries() for f in fields(e.config)}
     assert set(PARAMETERS) == declared | {"planner"} and len(PARAMETERS) == len(set(PARAMETERS))
     config = PlannerConfig("cem", samples=8, horizon=2, discount=1)
-    assert isinstance(config.discount, float) and pickle.loads(pickle.dumps(config)) == config  # actors get it
+    assert (
+        isinstance(config.discount, float) and pickle.loads(pickle.dumps(config)) == config
+    )  # actors get it
 
 
 def test_every_planner_parameter_has_a_plan_eval_option(mbrl):
@@ -73,12 +77,16 @@ def test_every_planner_parameter_has_a_plan_eval_option(mbrl):
 def test_an_unknown_planner_is_refused_in_one_line_listing_them():
     from mbrl_tools.core.errors import MbrlError
 
-    with pytest.raises(MbrlError, match="planner must be one of smc, cem, mppi, random-shooting, none, got 'pets'"):
+    with pytest.raises(
+        MbrlError, match="planner must be one of smc, cem, mppi, random-shooting, none, got 'pets'"
+    ):
         PlannerConfig("pets")
 
 
 def _entry(name: str, config: type, **kw) -> PlannerEntry:
-    return PlannerEntry(name=name, title=name, config=config, build=lambda p, c, v: None, rank=50, **kw)
+    return PlannerEntry(
+        name=name, title=name, config=config, build=lambda p, c, v: None, rank=50, **kw
+    )
 
 
 def test_malformed_entries_are_refused():
@@ -98,11 +106,16 @@ def test_malformed_entries_are_refused():
     class LongerHorizon(SampledParams):
         horizon: int = param(30, "H")
 
-    cases = [([_entry("x", NoSymbol)], "depth has no table symbol"),
-             ([_entry("x", OtherDefault), _entry("x", OtherDefault)], "the same name"),
-             ([_entry("x", NoChoices)], "lists no choices"),
-             ([_entry("x", OtherDefault), _entry("y", LongerHorizon)], "parameter horizon: default 30 in y"),
-             ([_entry("x", OtherDefault, temperature="tau")], "temperature names no parameter")]
+    cases = [
+        ([_entry("x", NoSymbol)], "depth has no table symbol"),
+        ([_entry("x", OtherDefault), _entry("x", OtherDefault)], "the same name"),
+        ([_entry("x", NoChoices)], "lists no choices"),
+        (
+            [_entry("x", OtherDefault), _entry("y", LongerHorizon)],
+            "parameter horizon: default 30 in y",
+        ),
+        ([_entry("x", OtherDefault, temperature="tau")], "temperature names no parameter"),
+    ]
     for found, message in cases:
         with pytest.raises(TypeError, match=message):
             registry._checked(found)

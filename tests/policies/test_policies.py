@@ -9,16 +9,30 @@ from mbrl_tools.planners.base import Proposal
 from mbrl_tools.policies.gaussian import MIN_STD, FixedGaussianProposal, GaussianPolicy
 
 SPEC = TaskSpec(
-    name="toy", embodiment="toy", control_dt=0.02, physics_dt=0.005, episode_steps=10,
-    observation_groups=(ObsGroup("joints_pos", (4,), True), ObsGroup("feet", (2, 3), True),
-                        ObsGroup("target", (3,), False)),
-    action_shape=(3,), action_minimum=(-1.0, 0.0, -2.0), action_maximum=(1.0, 2.0, 0.0),
-    task_state_size=3, physics_state_size=10)
+    name="toy",
+    embodiment="toy",
+    control_dt=0.02,
+    physics_dt=0.005,
+    episode_steps=10,
+    observation_groups=(
+        ObsGroup("joints_pos", (4,), True),
+        ObsGroup("feet", (2, 3), True),
+        ObsGroup("target", (3,), False),
+    ),
+    action_shape=(3,),
+    action_minimum=(-1.0, 0.0, -2.0),
+    action_maximum=(1.0, 2.0, 0.0),
+    task_state_size=3,
+    physics_state_size=10,
+)
 
 
 def observation(*batch, scale=1.0, seed=0):
     g = torch.Generator().manual_seed(seed)
-    return {grp.name: scale * torch.randn(*batch, *grp.shape, generator=g) for grp in SPEC.observation_groups}
+    return {
+        grp.name: scale * torch.randn(*batch, *grp.shape, generator=g)
+        for grp in SPEC.observation_groups
+    }
 
 
 def test_groups_of_policy_and_proposal():
@@ -53,7 +67,9 @@ def test_std_floor_and_mean_scaling():
         policy.head.weight.zero_()
         policy.head.bias.copy_(torch.tensor([0.0, 0.0, 0.0, -1e4, -1e4, -1e4]))
     mean, std = policy(observation(3))
-    torch.testing.assert_close(mean, torch.tensor([[0.0, 1.0, -1.0]]).expand(3, 3))  # bounds' centers
+    torch.testing.assert_close(
+        mean, torch.tensor([[0.0, 1.0, -1.0]]).expand(3, 3)
+    )  # bounds' centers
     torch.testing.assert_close(std, torch.full((3, 3), MIN_STD))
 
 
@@ -66,8 +82,9 @@ def test_log_prob_equals_torch_normal():
     torch.testing.assert_close(policy.log_prob(obs, actions), expected)
     torch.testing.assert_close(policy.distribution(obs).log_prob(actions), expected)
     fixed = FixedGaussianProposal(SPEC, 0.5)
-    torch.testing.assert_close(fixed.log_prob(obs, actions),
-                               torch.distributions.Normal(0.0, 0.5).log_prob(actions).sum(-1))
+    torch.testing.assert_close(
+        fixed.log_prob(obs, actions), torch.distributions.Normal(0.0, 0.5).log_prob(actions).sum(-1)
+    )
 
 
 def test_log_prob_is_differentiable_for_bc():

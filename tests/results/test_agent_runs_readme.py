@@ -15,7 +15,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 README = ROOT / "results" / "agent-runs" / "README.md"
-_LINE = re.compile(r"^- (?P<targets>(`[^`]+`(, | and )?)+): `(?P<command>mbrl (plot|runs-table) [^`]+)`")
+_LINE = re.compile(
+    r"^- (?P<targets>(`[^`]+`(, | and )?)+): `(?P<command>mbrl (plot|runs-table) [^`]+)`"
+)
 
 
 def _entries() -> list[tuple[str, str]]:
@@ -28,7 +30,9 @@ def _entries() -> list[tuple[str, str]]:
         targets = re.findall(r"`([^`]+)`", m["targets"])
         first = targets[0]
         for t in targets:  # `table-x-100k/`, `-60k/`: the later ones share the first one's stem
-            entries.append((first[: first.rindex("-")] + t if t.startswith("-") else t, m["command"]))
+            entries.append(
+                (first[: first.rindex("-")] + t if t.startswith("-") else t, m["command"])
+            )
     return entries
 
 
@@ -39,8 +43,13 @@ def _command_runs(command: str) -> set[str]:
         if w.startswith("-") or w.startswith("["):
             break
         args.append(w)
-    out = subprocess.run(["bash", "-c", "shopt -s nullglob; printf '%s\\n' " + " ".join(args)], cwd=ROOT,
-                         capture_output=True, text=True, check=True).stdout
+    out = subprocess.run(
+        ["bash", "-c", "shopt -s nullglob; printf '%s\\n' " + " ".join(args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
     return {line.rstrip("/") for line in out.splitlines()}
 
 
@@ -59,11 +68,15 @@ ENTRIES = _entries()
 def test_the_readme_lists_the_committed_plots_and_tables():
     listed = {t.rstrip("/") for t, _ in ENTRIES}
     here = ROOT / "results" / "agent-runs"
-    committed = {p.name for p in here.glob("*.png")} | {p.name for p in here.glob("table-*") if p.is_dir()}
+    committed = {p.name for p in here.glob("*.png")} | {
+        p.name for p in here.glob("table-*") if p.is_dir()
+    }
     assert committed <= listed, f"not in the README: {sorted(committed - listed)}"
 
 
 @pytest.mark.parametrize("target,command", ENTRIES, ids=[t for t, _ in ENTRIES])
 def test_a_readme_command_names_the_runs_its_file_holds(target, command):
     assert shlex.split(command)  # a command a shell reads
-    assert _command_runs(command) == _file_runs(target), f"{target}: the README's command names other runs"
+    assert _command_runs(command) == _file_runs(target), (
+        f"{target}: the README's command names other runs"
+    )

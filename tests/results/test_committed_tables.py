@@ -16,8 +16,11 @@ import pytest
 from mbrl_tools.stages.runs_table import markdown, summarize
 
 ROOT = Path(__file__).resolve().parents[2]
-RUNS_TABLES = sorted(p for p in ROOT.glob("results/**/table.json")
-                     if json.loads(p.read_text()).get("metadata", {}).get("kind") == "runs-table")
+RUNS_TABLES = sorted(
+    p
+    for p in ROOT.glob("results/**/table.json")
+    if json.loads(p.read_text()).get("metadata", {}).get("kind") == "runs-table"
+)
 
 
 def test_there_are_committed_tables_to_check():
@@ -31,15 +34,25 @@ def test_runs_table_recomputes_from_its_committed_runs(path, monkeypatch):
     runs = [r["run"] for row in committed["rows"] for r in row["runs"]]
     missing = [r for r in runs if not (Path(r) / "metrics.jsonl").is_file()]
     assert not missing, f"{path}: parents not committed: {missing}"
-    table = summarize(runs, committed["final_episodes"], committed["max_env_steps"], committed.get("seeds_asked"))
+    table = summarize(
+        runs, committed["final_episodes"], committed["max_env_steps"], committed.get("seeds_asked")
+    )
     if committed.get("notes"):  # (transfer-compare: the rows not run yet, which no run names)
         table["notes"] = committed["notes"]
     rows = json.loads(json.dumps(table["rows"]))
-    for new, old in zip(rows, committed["rows"], strict=True):  # the committed keys (newer columns aside)
-        new["runs"] = [{k: run[k] for k in old_run} for run, old_run in zip(new["runs"], old["runs"], strict=True)]
-        assert {k: new[k] for k in old} == old, f"{path}: row {old['label']} differs from its parents"
-    assert markdown(table, committed.get("title")) == (path.parent / "table.md").read_text(), \
+    for new, old in zip(
+        rows, committed["rows"], strict=True
+    ):  # the committed keys (newer columns aside)
+        new["runs"] = [
+            {k: run[k] for k in old_run}
+            for run, old_run in zip(new["runs"], old["runs"], strict=True)
+        ]
+        assert {k: new[k] for k in old} == old, (
+            f"{path}: row {old['label']} differs from its parents"
+        )
+    assert markdown(table, committed.get("title")) == (path.parent / "table.md").read_text(), (
         f"{path.parent / 'table.md'} differs from what its table.json's runs give"
+    )
 
 
 def test_gttp_calibration_table_recomputes(tmp_path):
@@ -50,4 +63,6 @@ def test_gttp_calibration_table_recomputes(tmp_path):
     os.symlink(here / "cells", copy / "cells")
     subprocess.run([sys.executable, str(copy / "table.py")], check=True, capture_output=True)
     assert (copy / "table.md").read_text() == (here / "table.md").read_text()
-    assert json.loads((copy / "table.json").read_text()) == json.loads((here / "table.json").read_text())
+    assert json.loads((copy / "table.json").read_text()) == json.loads(
+        (here / "table.json").read_text()
+    )

@@ -19,11 +19,15 @@ from mbrl_tools.core.artifacts import file_sha256
 from mbrl_tools.data.logs import LogFile
 
 ROOT = Path(__file__).resolve().parents[2]
-POLICY = {d: ROOT / "checkpoints" / "ant-walk" / f"proposal-{d}.pt" for d in ("forward", "backward")}
+POLICY = {
+    d: ROOT / "checkpoints" / "ant-walk" / f"proposal-{d}.pt" for d in ("forward", "backward")
+}
 
 
 def _recipe():
-    spec = importlib.util.spec_from_file_location("make_data", ROOT / "results" / "table1-data" / "make_data.py")
+    spec = importlib.util.spec_from_file_location(
+        "make_data", ROOT / "results" / "table1-data" / "make_data.py"
+    )
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     return module
@@ -34,15 +38,32 @@ def _main(recipe, monkeypatch, argv: list[str]) -> int:
     return recipe.main()
 
 
-TINY = ["--transitions", "80", "--episode-steps", "20", "--gaussian-share", "0.25", "--smc-share", "0.25",
-        "--smc-samples", "4", "--smc-horizon", "2",
-        "--forward", str(POLICY["forward"]), "--backward", str(POLICY["backward"])]
+TINY = [
+    "--transitions",
+    "80",
+    "--episode-steps",
+    "20",
+    "--gaussian-share",
+    "0.25",
+    "--smc-share",
+    "0.25",
+    "--smc-samples",
+    "4",
+    "--smc-horizon",
+    "2",
+    "--forward",
+    str(POLICY["forward"]),
+    "--backward",
+    str(POLICY["backward"]),
+]
 
 
 def test_full_size_plan_has_300k_per_direction_split_over_policies_and_levels(tmp_path):
     recipe = _recipe()
     args = recipe.parse(["--out", str(tmp_path / "d")])
-    pols = {d: [{"path": f"p/{d}{i}.pt", "tag": f"{d}{i}"} for i in range(3)] for d in recipe.DIRECTIONS}
+    pols = {
+        d: [{"path": f"p/{d}{i}.pt", "tag": f"{d}{i}"} for i in range(3)] for d in recipe.DIRECTIONS
+    }
     parts = recipe.plan(args, pols)
     for d in recipe.DIRECTIONS:
         mine = [p for p in parts if p["direction"] == d]
@@ -50,20 +71,43 @@ def test_full_size_plan_has_300k_per_direction_split_over_policies_and_levels(tm
         for p in mine:
             episodes[p["level"]] += p["episodes"]
         assert sum(episodes.values()) * args.episode_steps == 300_000
-        assert episodes == {"gaussian": 30, "mean": 135, "sample": 135}  # 10 % Gaussian, no SMC by default
+        assert episodes == {
+            "gaussian": 30,
+            "mean": 135,
+            "sample": 135,
+        }  # 10 % Gaussian, no SMC by default
         assert sorted(p["episodes"] for p in mine if p["level"] == "sample") == [45, 45, 45]
     assert len({p["seed"] for p in parts}) == len(parts)  # every log its own episodes
     assert len({p["path"] for p in parts}) == len(parts)
 
 
-@pytest.mark.parametrize("forward,message", [
-    ([POLICY["backward"]], "a policy of task 'ant-walk-backward', given for ant-walk-forward"),
-    ([POLICY["forward"]] * 2, "--forward: two policies with the same name ant-walk-proposal-forward"),
-    ([POLICY["forward"].with_name("missing.pt")], "missing.pt: no such policy file"),
-], ids=["other-direction", "twice", "missing"])
-def test_bad_policies_are_refused_in_one_line_before_any_work(tmp_path, monkeypatch, capsys, forward, message):
-    code = _main(_recipe(), monkeypatch, ["--out", str(tmp_path / "d"), "--forward", *map(str, forward),
-                                          "--backward", str(POLICY["backward"])])
+@pytest.mark.parametrize(
+    "forward,message",
+    [
+        ([POLICY["backward"]], "a policy of task 'ant-walk-backward', given for ant-walk-forward"),
+        (
+            [POLICY["forward"]] * 2,
+            "--forward: two policies with the same name ant-walk-proposal-forward",
+        ),
+        ([POLICY["forward"].with_name("missing.pt")], "missing.pt: no such policy file"),
+    ],
+    ids=["other-direction", "twice", "missing"],
+)
+def test_bad_policies_are_refused_in_one_line_before_any_work(
+    tmp_path, monkeypatch, capsys, forward, message
+):
+    code = _main(
+        _recipe(),
+        monkeypatch,
+        [
+            "--out",
+            str(tmp_path / "d"),
+            "--forward",
+            *map(str, forward),
+            "--backward",
+            str(POLICY["backward"]),
+        ],
+    )
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1
     assert message in err
@@ -79,17 +123,28 @@ def test_tiny_recipe_counts_parents_and_refusal(tmp_path, monkeypatch, capsys, m
     for d in recipe.DIRECTIONS:
         # 4 episodes x 20 steps: Gaussian, SMC, mean, sample (the Ant never terminates early)
         assert manifest["directions"][d]["transitions"] == 80
-        assert manifest["directions"][d]["transitions_by_level"] == {"gaussian": 20, "smc": 20, "mean": 20,
-                                                                     "sample": 20}
-        assert [Path(p).name for p in manifest["directions"][d]["proposal_data"]] == \
-            [f"ant-walk-proposal-{d}-smc.h5", f"ant-walk-proposal-{d}-sample.h5"]
-    assert len(manifest["logs"]) == 8 and manifest["model_data"] == [p["path"] for p in manifest["logs"]]
+        assert manifest["directions"][d]["transitions_by_level"] == {
+            "gaussian": 20,
+            "smc": 20,
+            "mean": 20,
+            "sample": 20,
+        }
+        assert [Path(p).name for p in manifest["directions"][d]["proposal_data"]] == [
+            f"ant-walk-proposal-{d}-smc.h5",
+            f"ant-walk-proposal-{d}-sample.h5",
+        ]
+    assert len(manifest["logs"]) == 8 and manifest["model_data"] == [
+        p["path"] for p in manifest["logs"]
+    ]
     sha = {d: file_sha256(POLICY[d]) for d in POLICY}
     for part in manifest["logs"]:
         log = LogFile(part["path"])
         meta = log.metadata
         assert log.summary()["steps"] == part["transitions"] == 20
-        assert meta["policy"] == part["policy_spec"] and meta["task"] == f"ant-walk-{part['direction']}"
+        assert (
+            meta["policy"] == part["policy_spec"]
+            and meta["task"] == f"ant-walk-{part['direction']}"
+        )
         assert part["sha256"] == file_sha256(part["path"])
         parents = {(Path(p["path"]).resolve(), p["sha256"]) for p in meta["parents"]}
         if part["level"] == "gaussian":

@@ -21,8 +21,10 @@ import pytest
 import mbrl_tools.core.lifeline as lifeline
 from mbrl_tools.runners.pool import map_jobs
 
-linux_only = pytest.mark.skipif(lifeline._BOUND_CONTEXT is None or not sys.platform.startswith("linux"),
-                                reason="PR_SET_PDEATHSIG and /proc are Linux's")
+linux_only = pytest.mark.skipif(
+    lifeline._BOUND_CONTEXT is None or not sys.platform.startswith("linux"),
+    reason="PR_SET_PDEATHSIG and /proc are Linux's",
+)
 
 
 def _workers(parent: int) -> list[int]:
@@ -30,8 +32,11 @@ def _workers(parent: int) -> list[int]:
     found = []
     for d in Path("/proc").iterdir():
         try:
-            if d.name.isdigit() and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == parent \
-                    and b"--multiprocessing-fork" in (d / "cmdline").read_bytes():
+            if (
+                d.name.isdigit()
+                and int((d / "stat").read_text().rsplit(")", 1)[1].split()[1]) == parent
+                and b"--multiprocessing-fork" in (d / "cmdline").read_bytes()
+            ):
                 found.append(int(d.name))
         except (OSError, IndexError, ValueError):
             pass
@@ -51,19 +56,28 @@ def test_workers_die_with_a_killed_parent_while_python_itself_starts(tmp_path):
     as a slow CPython start is): a kill -9 of the parent then ends them at once."""
     slow = tmp_path / "slow"
     slow.mkdir()
-    (slow / "sitecustomize.py").write_text(textwrap.dedent("""\
+    (slow / "sitecustomize.py").write_text(
+        textwrap.dedent("""\
         import sys, time
         if "--multiprocessing-fork" in sys.argv:
             time.sleep(60)
-        """))
-    (tmp_path / "parent.py").write_text(textwrap.dedent("""\
+        """)
+    )
+    (tmp_path / "parent.py").write_text(
+        textwrap.dedent("""\
         from mbrl_tools.runners.pool import map_jobs
         if __name__ == "__main__":
             list(map_jobs(abs, [-1, -2, -3], 2))
-        """))
-    env = dict(os.environ, OMP_NUM_THREADS="1",
-               PYTHONPATH=os.pathsep.join([str(slow), os.environ.get("PYTHONPATH", "")]))
-    parent = subprocess.Popen([sys.executable, str(tmp_path / "parent.py")], env=env, stderr=subprocess.PIPE)
+        """)
+    )
+    env = dict(
+        os.environ,
+        OMP_NUM_THREADS="1",
+        PYTHONPATH=os.pathsep.join([str(slow), os.environ.get("PYTHONPATH", "")]),
+    )
+    parent = subprocess.Popen(
+        [sys.executable, str(tmp_path / "parent.py")], env=env, stderr=subprocess.PIPE
+    )
     try:
         deadline, workers = time.monotonic() + 120, []
         while time.monotonic() < deadline and parent.poll() is None and len(workers) < 2:
@@ -72,7 +86,9 @@ def test_workers_die_with_a_killed_parent_while_python_itself_starts(tmp_path):
         assert len(workers) == 2, "the workers never started"
         parent.kill()
         parent.wait()
-        deadline = time.monotonic() + 5  # the kernel's SIGKILL: milliseconds; the sleep holds them 60 s
+        deadline = (
+            time.monotonic() + 5
+        )  # the kernel's SIGKILL: milliseconds; the sleep holds them 60 s
         while time.monotonic() < deadline and any(map(_alive, workers)):
             time.sleep(0.02)
         assert not [w for w in workers if _alive(w)], "workers outlived their killed parent"
@@ -109,7 +125,10 @@ def test_a_sigterm_while_a_worker_starts_is_held_until_it_has_its_start_data(mon
         signal.signal(signal.SIGTERM, previous)
     assert len(started) == 1  # stopped before the second worker was started
     started[0].wait(timeout=30)
-    assert started[0].returncode in (-signal.SIGTERM, -signal.SIGKILL)  # stopped by the pool, not by an EOFError
+    assert started[0].returncode in (
+        -signal.SIGTERM,
+        -signal.SIGKILL,
+    )  # stopped by the pool, not by an EOFError
     err = capfd.readouterr().err
     assert "EOFError" not in err and "Traceback" not in err, err
 

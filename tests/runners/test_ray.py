@@ -18,7 +18,9 @@ import time
 import numpy as np
 import pytest
 
-os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")  # before Ray is imported: bind 127.0.0.1 only
+os.environ.setdefault(
+    "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0"
+)  # before Ray is imported: bind 127.0.0.1 only
 try:
     import ray
 except ImportError:
@@ -35,20 +37,61 @@ from mbrl_tools.stages.finetune import FinetuneConfig, finetune, read_metrics
 from mbrl_tools.stages.plan_eval import evaluate, sweep_rows
 
 # the tiny agent of tests/stages/test_finetune.py: 50-step walker episodes, learning from 100 transitions
-TINY = dict(task="walker-walk", variant="mpo", episode_steps=50, critic_hidden=(32, 32), policy_hidden=(32, 32),
-            batch_size=16, sequence_length=5, min_replay=100, eval_every=100, eval_episodes=2, metrics_every=5, seed=3)
-TINY_ARGS = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
-             "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-             "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
-             "--precision", "fp32"]  # TINY's precision (the CLI's default is auto)
+TINY = dict(
+    task="walker-walk",
+    variant="mpo",
+    episode_steps=50,
+    critic_hidden=(32, 32),
+    policy_hidden=(32, 32),
+    batch_size=16,
+    sequence_length=5,
+    min_replay=100,
+    eval_every=100,
+    eval_episodes=2,
+    metrics_every=5,
+    seed=3,
+)
+TINY_ARGS = [
+    "--task",
+    "walker-walk",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "50",
+    "--critic-hidden",
+    "32,32",
+    "--policy-hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--sequence-length",
+    "5",
+    "--min-replay",
+    "100",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "2",
+    "--metrics-every",
+    "5",
+    "--seed",
+    "3",
+    "--precision",
+    "fp32",
+]  # TINY's precision (the CLI's default is auto)
 ARRAYS = ("actions", "rewards", "discounts", "log_probs", "physics_states", "task_states")
 
 
 @pytest.fixture(scope="module")
 def cluster():
     """A local Ray instance for this module (started once: Ray takes seconds to start); its address."""
-    ray.init(address="local", num_cpus=2, include_dashboard=False, logging_level="warning",
-             object_store_memory=256 << 20)
+    ray.init(
+        address="local",
+        num_cpus=2,
+        include_dashboard=False,
+        logging_level="warning",
+        object_store_memory=256 << 20,
+    )
     try:
         yield ray.get_runtime_context().gcs_address
     finally:
@@ -74,7 +117,12 @@ class _Killer(threading.Thread):
 
     def __init__(self, title):
         super().__init__(daemon=True)
-        self.title, self.killed, self.armed, self.stop = title, [], threading.Event(), threading.Event()
+        self.title, self.killed, self.armed, self.stop = (
+            title,
+            [],
+            threading.Event(),
+            threading.Event(),
+        )
 
     def run(self):
         self.armed.wait()
@@ -101,8 +149,13 @@ def _without_wall_times(path):
 
 def test_collect_is_the_same_on_the_pool_and_on_ray_even_when_a_worker_dies(cluster, tmp_path):
     """The pool with one worker (in-process; tests/stages/test_collect.py holds 1 and 2 workers equal)."""
-    args = dict(task_name="walker-walk", policy_spec="gaussian:1.0", episodes=4, seed=5,
-                task_config={"episode_steps": 150})
+    args = dict(
+        task_name="walker-walk",
+        policy_spec="gaussian:1.0",
+        episodes=4,
+        seed=5,
+        task_config={"episode_steps": 150},
+    )
     collect(out=tmp_path / "pool.h5", workers=1, **args)
     with _Killer("ray::_run_task") as killer:  # a worker in the middle of an episode
         killer.armed.set()
@@ -115,21 +168,33 @@ def test_collect_is_the_same_on_the_pool_and_on_ray_even_when_a_worker_dies(clus
         a, b = pool.episode(i), on_ray.episode(i)
         assert (a.index, a.seed, a.episode_return) == (b.index, b.seed, b.episode_return)
         for name in ARRAYS:
-            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=f"episode {i} {name}")
+            np.testing.assert_array_equal(
+                getattr(a, name), getattr(b, name), err_msg=f"episode {i} {name}"
+            )
         for group in a.observations:
             np.testing.assert_array_equal(a.observations[group], b.observations[group])
 
 
 def test_plan_eval_is_the_same_in_process_and_on_ray(cluster):
-    rows = sweep_rows(PlannerSpec(), {"planner": ["none", "smc"], "model": ["ground-truth"],
-                                      "proposal": ["gaussian:0.5"], "samples": [8], "horizon": [3]})
+    rows = sweep_rows(
+        PlannerSpec(),
+        {
+            "planner": ["none", "smc"],
+            "model": ["ground-truth"],
+            "proposal": ["gaussian:0.5"],
+            "samples": [8],
+            "horizon": [3],
+        },
+    )
     kwargs = dict(seed=2, task_config={"episode_steps": 20})
     local = evaluate("walker-walk", rows, 2, **kwargs)
     on_ray = evaluate("walker-walk", rows, 2, ray=cluster, actor_cpus=0.5, **kwargs)
 
     def outcome(results):
-        return [[(e["episode"], e["seed"], e["return"], e["length"]) for e in row["per_episode"]]
-                for row in results["rows"]]
+        return [
+            [(e["episode"], e["seed"], e["return"], e["length"]) for e in row["per_episode"]]
+            for row in results["rows"]
+        ]
 
     assert outcome(on_ray) == outcome(local)
     assert [len(r) for r in outcome(local)] == [2, 2]
@@ -138,8 +203,9 @@ def test_plan_eval_is_the_same_in_process_and_on_ray(cluster):
 def test_one_ray_actor_runs_the_same_agent_as_in_process(cluster, tmp_path):
     finetune(FinetuneConfig(**TINY, steps=150), tmp_path / "local")
     finetune(FinetuneConfig(**TINY, steps=150, ray=cluster), tmp_path / "ray")
-    assert _without_wall_times(tmp_path / "ray" / "metrics.jsonl") == \
-        _without_wall_times(tmp_path / "local" / "metrics.jsonl")
+    assert _without_wall_times(tmp_path / "ray" / "metrics.jsonl") == _without_wall_times(
+        tmp_path / "local" / "metrics.jsonl"
+    )
 
 
 def test_ray_actors_fetch_weights_only_when_their_version_changed(cluster):
@@ -157,7 +223,9 @@ def test_ray_actors_fetch_weights_only_when_their_version_changed(cluster):
     finally:
         group.close()
     assert [t["pulled"] for t in group.timings] == [1, 0, 1] and group.puts == 2
-    for (w, version, episode), (index, weights_used) in zip(got, [(0, weights[0]), (1, weights[0]), (2, weights[1])]):
+    for (w, version, episode), (index, weights_used) in zip(
+        got, [(0, weights[0]), (1, weights[0]), (2, weights[1])]
+    ):
         expected = actor.run_episode(weights_used, index)  # in-process, the same weights
         assert (w, episode.index) == (0, index) and version == [0, 0, 7][index]
         np.testing.assert_array_equal(episode.actions, expected.actions)
@@ -175,7 +243,9 @@ def test_a_killed_ray_actor_is_restarted_and_the_run_goes_on(cluster, tmp_path):
 
     out = tmp_path / "run"
     with _Killer("ray::_RemoteActor.run") as killer:
-        result = finetune(FinetuneConfig(**TINY, steps=250, actors=2, ray=cluster), out, callback=callback)
+        result = finetune(
+            FinetuneConfig(**TINY, steps=250, actors=2, ray=cluster), out, callback=callback
+        )
     assert killer.killed, "no actor was running an episode to be killed"
     assert result.env_steps >= 250
     records = list(read_metrics(out / "metrics.jsonl"))
@@ -191,8 +261,21 @@ def test_a_killed_ray_actor_is_restarted_and_the_run_goes_on(cluster, tmp_path):
 
 def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "cli", "finetune", *TINY_ARGS, "--steps", "250", "--actors", "2", "--ray", cluster,
-           "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "finetune",
+        *TINY_ARGS,
+        "--steps",
+        "250",
+        "--actors",
+        "2",
+        "--ray",
+        cluster,
+        "--out",
+        str(out),
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     log = tmp_path / "stderr.txt"
     with open(log, "w") as stderr:
@@ -204,7 +287,9 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
             time.sleep(0.05)
             if metrics.exists() and metrics.read_text().count('"kind": "episode"') >= 2:
                 break
-        assert proc.poll() is None, f"the run ended before it could be killed: {log.read_text()[-2000:]}"
+        assert proc.poll() is None, (
+            f"the run ended before it could be killed: {log.read_text()[-2000:]}"
+        )
         actors = _ray_processes("ray::_RemoteActor")
         assert len(actors) == 2
         os.kill(proc.pid, signal.SIGKILL)
@@ -224,5 +309,7 @@ def test_a_killed_learner_on_ray_resumes(cluster, tmp_path):
     assert len(run["resumes"]) == 1 and run["resumes"][0]["config"]["ray"] == cluster
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert result.env_steps == episodes[-1]["env_steps"] >= 250
-    assert sorted(e.index for e in LogFile(out / "episodes.h5").episodes()) == sorted(r["episode"] for r in episodes)
+    assert sorted(e.index for e in LogFile(out / "episodes.h5").episodes()) == sorted(
+        r["episode"] for r in episodes
+    )
     assert all(r["weights_version"] <= r["learner_steps"] for r in episodes)

@@ -15,5 +15,7 @@ print(torch.get_num_threads())
 
 def test_worker_initializer_limits_torch_threads_after_torch_is_imported():
     env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "MKL_NUM_THREADS")}
-    out = subprocess.run([sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", PROBE], env=env, capture_output=True, text=True, check=True
+    )
     assert out.stdout.strip() == "1"

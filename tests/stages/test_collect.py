@@ -15,8 +15,10 @@ from mbrl_tools.core.errors import MbrlError
 
 
 def _arrays(path):
-    return [(e.index, e.actions, e.rewards, e.log_probs, e.physics_states, e.observations["joints_pos"])
-            for e in LogFile(path).episodes()]
+    return [
+        (e.index, e.actions, e.rewards, e.log_probs, e.physics_states, e.observations["joints_pos"])
+        for e in LogFile(path).episodes()
+    ]
 
 
 def _assert_same_contents(a, b):
@@ -30,8 +32,19 @@ def _assert_same_contents(a, b):
 def test_collect_is_independent_of_worker_count(tmp_path, mbrl):
     two = tmp_path / "two.h5"
     one = tmp_path / "one.h5"
-    args = ["collect", "--task", "ant-walk-forward", "--policy", "gaussian:1.0", "--episodes", "4",
-            "--episode-steps", "50", "--seed", "3"]
+    args = [
+        "collect",
+        "--task",
+        "ant-walk-forward",
+        "--policy",
+        "gaussian:1.0",
+        "--episodes",
+        "4",
+        "--episode-steps",
+        "50",
+        "--seed",
+        "3",
+    ]
     code, out, err = mbrl(*args, "--workers", "2", "--out", two)
     assert code == 0, err
     assert "4 episodes, 200 steps" in out
@@ -53,23 +66,41 @@ def test_collect_is_independent_of_worker_count(tmp_path, mbrl):
 
 def test_different_seeds_differ(tmp_path, mbrl):
     a, b = tmp_path / "a.h5", tmp_path / "b.h5"
-    base = ["collect", "--task", "walker-walk", "--policy", "uniform", "--episodes", "1", "--episode-steps", "5"]
+    base = [
+        "collect",
+        "--task",
+        "walker-walk",
+        "--policy",
+        "uniform",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "5",
+    ]
     assert mbrl(*base, "--seed", "1", "--out", a)[0] == 0
     assert mbrl(*base, "--seed", "2", "--out", b)[0] == 0
     assert not np.array_equal(LogFile(a).episode(0).actions, LogFile(b).episode(0).actions)
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--task", "ant-fly"], "unknown task 'ant-fly'"),
-    (["--policy", "gaussian:abc"], "gaussian policy spec needs a number"),
-    (["--policy", "gaussian:-1"], "positive std"),
-    (["--policy", "teleport:3"], "unknown policy spec 'teleport:3'"),
-    (["--episodes", "0"], "--episodes must be at least 1"),
-    (["--episode-steps", "0"], "--episode-steps must be at least 1"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "ant-fly"], "unknown task 'ant-fly'"),
+        (["--policy", "gaussian:abc"], "gaussian policy spec needs a number"),
+        (["--policy", "gaussian:-1"], "positive std"),
+        (["--policy", "teleport:3"], "unknown policy spec 'teleport:3'"),
+        (["--episodes", "0"], "--episodes must be at least 1"),
+        (["--episode-steps", "0"], "--episode-steps must be at least 1"),
+    ],
+)
 def test_bad_input_is_one_line_error(tmp_path, mbrl, args, message):
-    base = {"--task": "ant-walk-forward", "--policy": "uniform", "--episodes": "1",
-            "--out": str(tmp_path / "x.h5"), "--episode-steps": "3"}
+    base = {
+        "--task": "ant-walk-forward",
+        "--policy": "uniform",
+        "--episodes": "1",
+        "--out": str(tmp_path / "x.h5"),
+        "--episode-steps": "3",
+    }
     for key, value in zip(args[::2], args[1::2]):
         base[key] = value
     flat = [item for pair in base.items() for item in pair]
@@ -103,8 +134,24 @@ def test_tasks_json_lists_specs(mbrl):
 
 def test_kill_9_keeps_finished_episodes_and_resume_completes(tmp_path):
     path = tmp_path / "killed.h5"
-    cmd = [sys.executable, "-m", "cli", "collect", "--task", "ant-walk-forward", "--policy", "gaussian:0.5",
-           "--episodes", "16", "--episode-steps", "250", "--seed", "5", "--out", str(path)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "collect",
+        "--task",
+        "ant-walk-forward",
+        "--policy",
+        "gaussian:0.5",
+        "--episodes",
+        "16",
+        "--episode-steps",
+        "250",
+        "--seed",
+        "5",
+        "--out",
+        str(path),
+    ]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     finished = 0
     deadline = time.time() + 120

@@ -47,10 +47,18 @@ def test_doctor_text_names_the_precision_auto_picks_and_why(mbrl, own_cache, mon
     monkeypatch.setenv("MUJOCO_GL", "no-such-backend")
     code, out, _ = mbrl("doctor")
     assert code == 0
-    lines = {line.split("  ", 1)[0]: line.split("  ", 1)[1].strip() for line in out.strip().splitlines()}
-    assert lines["--precision auto"].startswith("fp32 on the CPU") and "emulated" in lines["--precision auto"]
+    lines = {
+        line.split("  ", 1)[0]: line.split("  ", 1)[1].strip() for line in out.strip().splitlines()
+    }
+    assert (
+        lines["--precision auto"].startswith("fp32 on the CPU")
+        and "emulated" in lines["--precision auto"]
+    )
     assert "emulated" in lines["matmul, 1 thread"]
-    assert lines["video (MUJOCO_GL)"].startswith("no-such-backend") and "NOT found" in lines["video (MUJOCO_GL)"]
+    assert (
+        lines["video (MUJOCO_GL)"].startswith("no-such-backend")
+        and "NOT found" in lines["video (MUJOCO_GL)"]
+    )
     assert "cpu" in lines and "optional extras" in lines
 
 

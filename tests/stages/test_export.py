@@ -29,13 +29,21 @@ def test_onnx_matches_torch_on_100_random_observations(mbrl, tmp_path):
     from mbrl_tools.policies.files import load_gaussian
 
     out = tmp_path / "policy.onnx"
-    code, stdout, err = mbrl("export", "--policy", PROPOSAL, "--format", "onnx", "--out", out, "--sample")
+    code, stdout, err = mbrl(
+        "export", "--policy", PROPOSAL, "--format", "onnx", "--out", out, "--sample"
+    )
     assert code == 0, err
     assert "max abs difference" in stdout
     side = json.loads((tmp_path / "policy.onnx.json").read_text())
     layout = side["layout"]
-    assert [g["name"] for g in layout["groups"]] == ["joints_pos", "joints_vel", "sensors_velocimeter",
-                                                      "sensors_gyro", "end_effectors_pos", "world_zaxis"]
+    assert [g["name"] for g in layout["groups"]] == [
+        "joints_pos",
+        "joints_vel",
+        "sensors_velocimeter",
+        "sensors_gyro",
+        "end_effectors_pos",
+        "world_zaxis",
+    ]
     assert layout["observation_size"] == 37 and layout["action_minimum"] == [-1.0] * 8
     assert side["parents"][0]["sha256"] and side["verification"]["observations"] == 100
     assert max(side["verification"]["max_abs_diff"].values()) < 1e-5
@@ -69,13 +77,24 @@ def test_torchscript_is_self_contained_and_equal(mbrl, tmp_path):
 
 
 def test_refusals(mbrl, tmp_path):
-    code, _, err = mbrl("export", "--policy", ROOT / "checkpoints" / "ant-walk" / "model.pt", "--format", "onnx",
-                        "--out", tmp_path / "m.onnx")
+    code, _, err = mbrl(
+        "export",
+        "--policy",
+        ROOT / "checkpoints" / "ant-walk" / "model.pt",
+        "--format",
+        "onnx",
+        "--out",
+        tmp_path / "m.onnx",
+    )
     assert code == 2 and "without a Gaussian policy" in err and not (tmp_path / "m.onnx").exists()
-    code, _, err = mbrl("export", "--policy", PROPOSAL, "--format", "tflite", "--out", tmp_path / "p.x")
+    code, _, err = mbrl(
+        "export", "--policy", PROPOSAL, "--format", "tflite", "--out", tmp_path / "p.x"
+    )
     assert code == 2 and "torchscript or onnx" in err
     (tmp_path / "p.ts").write_text("x")
-    code, _, err = mbrl("export", "--policy", PROPOSAL, "--format", "torchscript", "--out", tmp_path / "p.ts")
+    code, _, err = mbrl(
+        "export", "--policy", PROPOSAL, "--format", "torchscript", "--out", tmp_path / "p.ts"
+    )
     assert code == 2 and "--force" in err
 
 
@@ -84,9 +103,24 @@ def test_example_runs_the_onnx_policy_without_mbrl_tools(mbrl, tmp_path):
     out = tmp_path / "policy.onnx"
     assert mbrl("export", "--policy", PROPOSAL, "--format", "onnx", "--out", out)[0] == 0
     env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "egl"))
-    code = ("import sys, runpy; sys.modules['mbrl_tools'] = None; sys.argv = sys.argv[1:]; "
-            "runpy.run_path(sys.argv[0], run_name='__main__')")
-    done = subprocess.run([sys.executable, "-c", code, str(ROOT / "examples" / "run_onnx_policy.py"), str(out),
-                           "--steps", "5"], capture_output=True, text=True, env=env, timeout=120)
+    code = (
+        "import sys, runpy; sys.modules['mbrl_tools'] = None; sys.argv = sys.argv[1:]; "
+        "runpy.run_path(sys.argv[0], run_name='__main__')"
+    )
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            code,
+            str(ROOT / "examples" / "run_onnx_policy.py"),
+            str(out),
+            "--steps",
+            "5",
+        ],
+        capture_output=True,
+        text=True,
+        env=env,
+        timeout=120,
+    )
     assert done.returncode == 0, done.stderr
     assert "return over 5 steps" in done.stdout

@@ -21,10 +21,34 @@ from mbrl_tools.stages.finetune import FinetuneConfig, _eval_seed, finetune, rea
 
 # Tiny networks and short episodes: 50-step walker episodes, learning from 100 transitions,
 # 8 env steps per learner step.
-TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
-        "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-        "--eval-every", "100", "--eval-episodes", "2", "--metrics-every", "5", "--seed", "3",
-        "--precision", "fp32"]  # pinned: the resume and determinism tests compare runs bit for bit
+TINY = [
+    "--task",
+    "walker-walk",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "50",
+    "--critic-hidden",
+    "32,32",
+    "--policy-hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--sequence-length",
+    "5",
+    "--min-replay",
+    "100",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "2",
+    "--metrics-every",
+    "5",
+    "--seed",
+    "3",
+    "--precision",
+    "fp32",
+]  # pinned: the resume and determinism tests compare runs bit for bit
 
 
 def _without_wall_times(path):
@@ -58,10 +82,19 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
     assert kinds.count("episode") == 4 and kinds.count("eval") == 3  # env 0, 100, 200
     assert kinds.count("learner") == 25 // 5
     episode = next(r for r in records if r["kind"] == "episode")
-    assert {"env_steps", "learner_steps", "return", "length", "episode", "weights_version"} <= set(episode)
+    assert {"env_steps", "learner_steps", "return", "length", "episode", "weights_version"} <= set(
+        episode
+    )
     learner = next(r for r in records if r["kind"] == "learner")
-    assert {"critic_loss", "policy_loss", "temperature", "kl_mean", "q_mean", "learner_steps",
-            "env_steps"} <= set(learner)
+    assert {
+        "critic_loss",
+        "policy_loss",
+        "temperature",
+        "kl_mean",
+        "q_mean",
+        "learner_steps",
+        "env_steps",
+    } <= set(learner)
     evals = [r for r in records if r["kind"] == "eval"]
     assert [r["env_steps"] for r in evals] == [0, 100, 200] and len(evals[0]["returns"]) == 2
     # learner steps follow the rate limit: 0 before 100 transitions, then env_steps // 8
@@ -70,22 +103,53 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
             assert r["learner_steps"] == (0 if r["env_steps"] < 100 else r["env_steps"] // 8)
 
     run = json.loads((a / "run.json").read_text())
-    assert (run["kind"], run["task"], run["variant"], run["seed"]) == ("run", "walker-walk", "mpo", 3)
+    assert (run["kind"], run["task"], run["variant"], run["seed"]) == (
+        "run",
+        "walker-walk",
+        "mpo",
+        3,
+    )
     assert run["config"]["batch_size"] == 16 and run["config"]["steps_per_update"] == 8
     assert run["mpo_config"]["bc_weight"] == 0.0 and run["mpo_config"]["alpha"] == 1.0
     agent = load_checkpoint(a / "agent.pt", "agent")
-    assert agent["state"]["counters"]["env_steps"] == 200 and agent["state"]["learner"]["steps"] == 25
+    assert (
+        agent["state"]["counters"]["env_steps"] == 200 and agent["state"]["learner"]["steps"] == 25
+    )
     assert agent["state"]["metrics_lines"] == len(records)
 
     # episodes.h5 is an ordinary log; policy.pt drives `collect --policy checkpoint:`
     log = LogFile(a / "episodes.h5")
     assert len(log) == 4 and log.task == "walker-walk"
-    code, out, err = mbrl("collect", "--task", "walker-walk", "--policy", f"checkpoint:{a / 'policy.pt'}",
-                          "--episodes", "1", "--episode-steps", "20", "--out", tmp_path / "c.h5")
+    code, out, err = mbrl(
+        "collect",
+        "--task",
+        "walker-walk",
+        "--policy",
+        f"checkpoint:{a / 'policy.pt'}",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "20",
+        "--out",
+        tmp_path / "c.h5",
+    )
     assert code == 0, err
     assert LogFile(tmp_path / "c.h5").episode(0).length == 20
-    code, out, err = mbrl("plan-eval", "--task", "walker-walk", "--planner", "none", "--proposal", a / "policy.pt",
-                          "--episodes", "1", "--episode-steps", "10", "--out", tmp_path / "pe")
+    code, out, err = mbrl(
+        "plan-eval",
+        "--task",
+        "walker-walk",
+        "--planner",
+        "none",
+        "--proposal",
+        a / "policy.pt",
+        "--episodes",
+        "1",
+        "--episode-steps",
+        "10",
+        "--out",
+        tmp_path / "pe",
+    )
     assert code == 0 and "pre-trained proposal alone" in out, err
 
 
@@ -113,7 +177,9 @@ def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
     assert load_checkpoint(killed / "agent.pt", "agent")["state"]["counters"]["env_steps"] < 350
     resumed = subprocess.run(cmd + ["--resume"], capture_output=True, text=True, env=env)
     assert resumed.returncode == 0, resumed.stderr
-    assert _without_wall_times(killed / "metrics.jsonl") == _without_wall_times(full / "metrics.jsonl")
+    assert _without_wall_times(killed / "metrics.jsonl") == _without_wall_times(
+        full / "metrics.jsonl"
+    )
     _assert_same_logs(killed / "episodes.h5", full / "episodes.h5")
     assert len(json.loads((killed / "run.json").read_text())["resumes"]) == 1
     # resuming a finished run to more steps continues it
@@ -127,40 +193,59 @@ def _proposal_checkpoint(path, task_name, groups="all", hidden=(8,)):
         policy = GaussianPolicy.policy(spec, hidden)
     else:  # over some groups only, as a task-agnostic proposal is
         policy = GaussianPolicy(spec, [spec.observation_groups[0].name], hidden)
-    save_checkpoint(path, make_metadata("proposal", task_name, spec.to_json(), embodiment=spec.embodiment,
-                                        policy=policy.config()), {"policy": policy.state_dict()})
+    save_checkpoint(
+        path,
+        make_metadata(
+            "proposal",
+            task_name,
+            spec.to_json(),
+            embodiment=spec.embodiment,
+            policy=policy.config(),
+        ),
+        {"policy": policy.state_dict()},
+    )
     return policy
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--task", "ant-fly"], "unknown task 'ant-fly'"),
-    (["--steps", "0"], "--steps must be at least 1"),
-    (["--epsilon", "nan"], "--epsilon must be a finite number"),
-    (["--bc-weight", "inf", "--variant", "mpo-bc"], "--bc-weight must be a finite number"),
-    (["--variant", "mpc-mpo-bc", "--p-plan", "1.5"], "--p-plan must be in [0, 1]"),
-    (["--variant", "sac"], "unknown variant 'sac'"),
-    (["--bc-weight", "0.1"], "variant mpo has no BC term"),
-    (["--precision", "fp16"], "--precision must be fp32 or bf16"),
-    (["--critic-hidden", "0"], "--critic-hidden needs at least one positive layer size"),
-    (["--sequence-length", "60"], "--sequence-length 60 is longer than an episode"),
-    (["--replay-size", "20"], "--min-replay 100 exceeds --replay-size 20"),
-    (["--actors", "0"], "--actors must be at least 1"),
-    (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 0 seconds"),
-    (["--checkpoint-every", "nan"], "--checkpoint-every must be a finite number"),
-    (["--mpo", "foo=1"], "--mpo foo=...: not an MPO config field"),
-    (["--mpo", "epsilon=0.5"], "set it with its own option (--epsilon"),
-    (["--mpo", "dual_lr=-1"], "dual_lr must be positive"),
-    (["--policy", "missing.pt"], "no such checkpoint"),
-    (["--policy", "ANT"], "does not fit task 'walker-walk'"),
-    (["--policy", "PROPRIO"], "a task-agnostic proposal does not fit"),
-    (["--policy", "WALKER", "--policy-hidden", "16"], "differs from the --policy checkpoint's [8]"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--task", "ant-fly"], "unknown task 'ant-fly'"),
+        (["--steps", "0"], "--steps must be at least 1"),
+        (["--epsilon", "nan"], "--epsilon must be a finite number"),
+        (["--bc-weight", "inf", "--variant", "mpo-bc"], "--bc-weight must be a finite number"),
+        (["--variant", "mpc-mpo-bc", "--p-plan", "1.5"], "--p-plan must be in [0, 1]"),
+        (["--variant", "sac"], "unknown variant 'sac'"),
+        (["--bc-weight", "0.1"], "variant mpo has no BC term"),
+        (["--precision", "fp16"], "--precision must be fp32 or bf16"),
+        (["--critic-hidden", "0"], "--critic-hidden needs at least one positive layer size"),
+        (["--sequence-length", "60"], "--sequence-length 60 is longer than an episode"),
+        (["--replay-size", "20"], "--min-replay 100 exceeds --replay-size 20"),
+        (["--actors", "0"], "--actors must be at least 1"),
+        (["--checkpoint-every", "-1"], "--checkpoint-every must be >= 0 seconds"),
+        (["--checkpoint-every", "nan"], "--checkpoint-every must be a finite number"),
+        (["--mpo", "foo=1"], "--mpo foo=...: not an MPO config field"),
+        (["--mpo", "epsilon=0.5"], "set it with its own option (--epsilon"),
+        (["--mpo", "dual_lr=-1"], "dual_lr must be positive"),
+        (["--policy", "missing.pt"], "no such checkpoint"),
+        (["--policy", "ANT"], "does not fit task 'walker-walk'"),
+        (["--policy", "PROPRIO"], "a task-agnostic proposal does not fit"),
+        (
+            ["--policy", "WALKER", "--policy-hidden", "16"],
+            "differs from the --policy checkpoint's [8]",
+        ),
+    ],
+)
 def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
     _proposal_checkpoint(tmp_path / "ant.pt", "ant-walk-forward")
     _proposal_checkpoint(tmp_path / "proprio.pt", "walker-walk", groups="some")
     _proposal_checkpoint(tmp_path / "walker.pt", "walker-walk")
-    files = {"ANT": tmp_path / "ant.pt", "PROPRIO": tmp_path / "proprio.pt", "WALKER": tmp_path / "walker.pt",
-             "missing.pt": tmp_path / "missing.pt"}
+    files = {
+        "ANT": tmp_path / "ant.pt",
+        "PROPRIO": tmp_path / "proprio.pt",
+        "WALKER": tmp_path / "walker.pt",
+        "missing.pt": tmp_path / "missing.pt",
+    }
     base = dict(zip(TINY[::2], TINY[1::2]), **{"--steps": "100"})
     if "--policy" in args:
         del base["--policy-hidden"]
@@ -180,7 +265,10 @@ def test_existing_out_and_mismatched_resume_are_refused(tmp_path, mbrl):
     before = {p.name: p.stat().st_mtime_ns for p in out.iterdir()}
     for extra, message in [
         ([], "exists; pass --resume"),
-        (["--resume", "--task", "walker-run"], "it is a run of task 'walker-walk', not 'walker-run'"),
+        (
+            ["--resume", "--task", "walker-run"],
+            "it is a run of task 'walker-walk', not 'walker-run'",
+        ),
         (["--resume", "--variant", "mpo-bc"], "it is a run of variant 'mpo'"),
         (["--resume", "--batch-size", "8"], "cannot resume with batch_size=8; the run used 16"),
         (["--resume", "--seed", "4"], "cannot resume with seed=4"),
@@ -189,8 +277,15 @@ def test_existing_out_and_mismatched_resume_are_refused(tmp_path, mbrl):
         flags = [x for x in extra if x == "--resume"]
         rest = [x for x in extra if x != "--resume"]
         args.update(dict(zip(rest[::2], rest[1::2])))
-        code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "100",
-                            "--out", out, *flags)
+        code, _, err = mbrl(
+            "finetune",
+            *[x for kv in args.items() for x in kv],
+            "--steps",
+            "100",
+            "--out",
+            out,
+            *flags,
+        )
         assert code == 2 and message in err and err.count("\n") == 1, (extra, err)
     assert {p.name: p.stat().st_mtime_ns for p in out.iterdir()} == before
     code, _, err = mbrl("finetune", *TINY, "--steps", "100", "--out", tmp_path / "none", "--resume")
@@ -202,8 +297,18 @@ def test_start_from_a_policy_checkpoint(tmp_path, mbrl):
     args = dict(zip(TINY[::2], TINY[1::2]))
     del args["--policy-hidden"]
     out = tmp_path / "run"
-    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
-                        "--policy", tmp_path / "walker.pt", "--mpo", "dual_lr=0.01", "--out", out)
+    code, _, err = mbrl(
+        "finetune",
+        *[x for kv in args.items() for x in kv],
+        "--steps",
+        "50",
+        "--policy",
+        tmp_path / "walker.pt",
+        "--mpo",
+        "dual_lr=0.01",
+        "--out",
+        out,
+    )
     assert code == 0, err
     run = json.loads((out / "run.json").read_text())
     assert run["mpo_config"]["dual_lr"] == 0.01 and run["config"]["mpo"] == {"dual_lr": 0.01}
@@ -232,19 +337,48 @@ class _NaNAfter:
 def test_nan_loss_stops_the_run_and_keeps_the_last_checkpoint(tmp_path):
     from mbrl_tools.agents.mpo.learner import MPOLearner
 
-    config = FinetuneConfig(task="walker-walk", steps=400, seed=1, episode_steps=50, batch_size=8,
-                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=1000, eval_episodes=1, checkpoint_every=0)  # a checkpoint per episode
-    factory = lambda spec, cfg, device, precision: _NaNAfter(MPOLearner(spec, cfg, device, precision), 15)  # noqa: E731
-    with pytest.raises(MbrlError, match=r"non-finite critic loss .*the run stopped, .*agent.pt keeps the last good"):
+    config = FinetuneConfig(
+        task="walker-walk",
+        steps=400,
+        seed=1,
+        episode_steps=50,
+        batch_size=8,
+        sequence_length=4,
+        min_replay=100,
+        critic_hidden=(16,),
+        policy_hidden=(16,),
+        eval_every=1000,
+        eval_episodes=1,
+        checkpoint_every=0,
+    )  # a checkpoint per episode
+    factory = lambda spec, cfg, device, precision: _NaNAfter(
+        MPOLearner(spec, cfg, device, precision), 15
+    )  # noqa: E731
+    with pytest.raises(
+        MbrlError, match=r"non-finite critic loss .*the run stopped, .*agent.pt keeps the last good"
+    ):
         finetune(config, tmp_path / "run", learner_factory=factory)
     state = load_checkpoint(tmp_path / "run" / "agent.pt", "agent")["state"]
-    assert state["learner"]["steps"] == 12 and state["counters"]["env_steps"] == 100  # the boundary before
+    assert (
+        state["learner"]["steps"] == 12 and state["counters"]["env_steps"] == 100
+    )  # the boundary before
 
 
 def test_actor_processes_feed_the_learner(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "200", "--actors", "2", "--out", str(out)]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "finetune",
+        *TINY,
+        "--steps",
+        "200",
+        "--actors",
+        "2",
+        "--out",
+        str(out),
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
     done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -256,15 +390,27 @@ def test_actor_processes_feed_the_learner(tmp_path):
 
 @pytest.mark.slow  # three processes importing torch and MuJoCo, then a kill: 16-25 s on 2 busy cores
 def test_actor_processes_die_with_a_killed_parent(tmp_path):
-    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", "100000", "--actors", "2",
-           "--out", str(tmp_path / "killed")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "finetune",
+        *TINY,
+        "--steps",
+        "100000",
+        "--actors",
+        "2",
+        "--out",
+        str(tmp_path / "killed"),
+    ]
     env = dict(os.environ, OMP_NUM_THREADS="1")
-    proc = subprocess.Popen(cmd, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         metrics = tmp_path / "killed" / "metrics.jsonl"
         deadline = time.time() + 90
-        while time.time() < deadline and not (metrics.exists() and metrics.read_text().count('"actor"') >= 2):
+        while time.time() < deadline and not (
+            metrics.exists() and metrics.read_text().count('"actor"') >= 2
+        ):
             time.sleep(0.2)  # wait until the actors run episodes (past their start-up imports)
         children = _children(proc.pid)
         assert len(children) >= 2, "actor processes did not start"
@@ -280,7 +426,9 @@ def test_actor_processes_die_with_a_killed_parent(tmp_path):
 
 
 def _children(pid):
-    out = subprocess.run(["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True).stdout
+    out = subprocess.run(
+        ["ps", "-o", "pid=", "--ppid", str(pid)], capture_output=True, text=True
+    ).stdout
     return [int(x) for x in out.split()]
 
 
@@ -296,9 +444,21 @@ def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
     """As if killed just before a checkpoint: episodes.h5 and metrics.jsonl ran ahead of agent.pt."""
     import shutil
 
-    config = FinetuneConfig(task="walker-walk", steps=300, seed=2, episode_steps=50, batch_size=8,
-                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=100, eval_episodes=1, metrics_every=3, replay_size=120)
+    config = FinetuneConfig(
+        task="walker-walk",
+        steps=300,
+        seed=2,
+        episode_steps=50,
+        batch_size=8,
+        sequence_length=4,
+        min_replay=100,
+        critic_hidden=(16,),
+        policy_hidden=(16,),
+        eval_every=100,
+        eval_episodes=1,
+        metrics_every=3,
+        replay_size=120,
+    )
     straight = tmp_path / "straight"
     finetune(config, straight)
     run = tmp_path / "run"
@@ -310,7 +470,9 @@ def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
     with open(run / "metrics.jsonl", "a") as f:
         f.write('{"kind": "episode", "env_ste')  # half a line
     finetune(config, run, resume=True)  # replay_size 120: refilled with the last two episodes only
-    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(straight / "metrics.jsonl")
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(
+        straight / "metrics.jsonl"
+    )
     _assert_same_logs(run / "episodes.h5", straight / "episodes.h5")
     a = load_checkpoint(run / "agent.pt", "agent")["state"]
     b = load_checkpoint(straight / "agent.pt", "agent")["state"]
@@ -320,13 +482,26 @@ def test_resume_drops_what_was_written_after_the_checkpoint(tmp_path):
 
 
 @pytest.mark.parametrize("flags", [{"avx2"}, {"amx_bf16"}])
-def test_a_bf16_run_on_a_cpu_that_emulates_bf16_warns_once_before_its_first_episode(tmp_path, monkeypatch, flags):
+def test_a_bf16_run_on_a_cpu_that_emulates_bf16_warns_once_before_its_first_episode(
+    tmp_path, monkeypatch, flags
+):
     from mbrl_tools.core import precision
 
     monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
-    config = FinetuneConfig(task="walker-walk", steps=50, seed=4, episode_steps=50, batch_size=8,
-                            sequence_length=4, min_replay=50, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=50, eval_episodes=1, precision="bf16")
+    config = FinetuneConfig(
+        task="walker-walk",
+        steps=50,
+        seed=4,
+        episode_steps=50,
+        batch_size=8,
+        sequence_length=4,
+        min_replay=50,
+        critic_hidden=(16,),
+        policy_hidden=(16,),
+        eval_every=50,
+        eval_episodes=1,
+        precision="bf16",
+    )
     events = []
     finetune(config, tmp_path / "run", callback=lambda kind, record: events.append((kind, record)))
     warnings = [record["message"] for kind, record in events if kind == "warning"]
@@ -335,45 +510,80 @@ def test_a_bf16_run_on_a_cpu_that_emulates_bf16_warns_once_before_its_first_epis
         assert events[0][0] == "warning" and "emulated" in warnings[0]
 
 
-@pytest.mark.parametrize("precision, flags, recorded, warned", [
-    ("auto", {"avx2"}, "fp32", False), ("auto", {"amx_bf16"}, "bf16", False), ("bf16", {"avx2"}, "bf16", True)])
-def test_cli_precision_auto_is_decided_by_the_cpu_and_recorded(tmp_path, mbrl, monkeypatch, precision, flags,
-                                                               recorded, warned):
+@pytest.mark.parametrize(
+    "precision, flags, recorded, warned",
+    [
+        ("auto", {"avx2"}, "fp32", False),
+        ("auto", {"amx_bf16"}, "bf16", False),
+        ("bf16", {"avx2"}, "bf16", True),
+    ],
+)
+def test_cli_precision_auto_is_decided_by_the_cpu_and_recorded(
+    tmp_path, mbrl, monkeypatch, precision, flags, recorded, warned
+):
     from mbrl_tools.core import precision as module
 
     monkeypatch.setattr(module, "cpu_flags", lambda: frozenset(flags))
     # auto is measured (bf16 2x faster here, as on an AMX CPU); the flag check still guards against emulated bf16
-    monkeypatch.setattr(module, "measure_rates", lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0})
-    code, _, err = mbrl("finetune", *TINY, "--steps", "50", "--precision", precision, "--out", tmp_path / "run")
+    monkeypatch.setattr(
+        module, "measure_rates", lambda dtypes=("fp32", "bf16"), **_: {"fp32": 70.0, "bf16": 140.0}
+    )
+    code, _, err = mbrl(
+        "finetune", *TINY, "--steps", "50", "--precision", precision, "--out", tmp_path / "run"
+    )
     assert code == 0
-    assert json.loads((tmp_path / "run" / "run.json").read_text())["config"]["precision"] == recorded
+    assert (
+        json.loads((tmp_path / "run" / "run.json").read_text())["config"]["precision"] == recorded
+    )
     assert ("emulated" in err) == warned
 
 
 def test_resume_of_a_run_killed_before_its_first_checkpoint_starts_it_again(tmp_path):
-    config = FinetuneConfig(task="walker-walk", steps=100, seed=4, episode_steps=50, batch_size=8,
-                            sequence_length=4, min_replay=50, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=50, eval_episodes=1)
+    config = FinetuneConfig(
+        task="walker-walk",
+        steps=100,
+        seed=4,
+        episode_steps=50,
+        batch_size=8,
+        sequence_length=4,
+        min_replay=50,
+        critic_hidden=(16,),
+        policy_hidden=(16,),
+        eval_every=50,
+        eval_episodes=1,
+    )
     finetune(config, tmp_path / "straight")
     run = tmp_path / "run"
 
-    def killed_at_first_eval(kind, record):  # after run.json, episodes.h5 and the env-0 eval, before agent.pt
+    def killed_at_first_eval(
+        kind, record
+    ):  # after run.json, episodes.h5 and the env-0 eval, before agent.pt
         if kind == "eval":
             raise _Killed
 
     with pytest.raises(_Killed):
         finetune(config, run, callback=killed_at_first_eval)
-    assert not (run / "agent.pt").exists() and not (run / "episodes.h5").exists()  # made with its first episode
+    assert (
+        not (run / "agent.pt").exists() and not (run / "episodes.h5").exists()
+    )  # made with its first episode
     finetune(config, run, resume=True)
-    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(tmp_path / "straight" / "metrics.jsonl")
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(
+        tmp_path / "straight" / "metrics.jsonl"
+    )
     _assert_same_logs(run / "episodes.h5", tmp_path / "straight" / "episodes.h5")
 
 
 def _snapshot(run):
-    return {p.name: (p.stat().st_size, p.stat().st_mtime_ns) for p in run.iterdir() if not p.is_symlink()}
+    return {
+        p.name: (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in run.iterdir()
+        if not p.is_symlink()
+    }
 
 
-def test_resume_without_a_readable_agent_pt_never_deletes_episodes_and_force_starts_over(tmp_path, mbrl):
+def test_resume_without_a_readable_agent_pt_never_deletes_episodes_and_force_starts_over(
+    tmp_path, mbrl
+):
     """Issue 30 case 3: a --resume whose agent.pt was deleted, is a symlink loop or is not a
     checkpoint is refused in one line naming what is there, where it used to start over and
     delete the logged episodes; --force (not with --resume) is the way to start over."""
@@ -392,15 +602,22 @@ def test_resume_without_a_readable_agent_pt_never_deletes_episodes_and_force_sta
     (run / "agent.pt").unlink()
     (run / "agent.pt").write_bytes(b"not a checkpoint")
     code, _, err = mbrl("finetune", *args, "--resume")
-    assert code == 2 and "agent.pt: not a readable mbrl-tools checkpoint" in err and "--force" in err, err
-    assert _snapshot(run) == {**before, "agent.pt": _snapshot(run)["agent.pt"]}  # nothing else touched
+    assert (
+        code == 2 and "agent.pt: not a readable mbrl-tools checkpoint" in err and "--force" in err
+    ), err
+    assert _snapshot(run) == {
+        **before,
+        "agent.pt": _snapshot(run)["agent.pt"],
+    }  # nothing else touched
     code, _, err = mbrl("finetune", *args, "--resume", "--force")
     assert code == 2 and "--resume and --force exclude each other" in err
     code, _, err = mbrl("finetune", *args)
     assert code == 2 and "exists; pass --resume to continue it, --force to delete it" in err
     (run / "notes.txt").write_text("mine")
     code, _, err = mbrl("finetune", *args, "--force")
-    assert code == 2 and "holds notes.txt, which no run writes" in err and (run / "notes.txt").exists()
+    assert (
+        code == 2 and "holds notes.txt, which no run writes" in err and (run / "notes.txt").exists()
+    )
     (run / "notes.txt").unlink()
     code, stdout, err = mbrl("finetune", *[*TINY, "--steps", "50", "--out", run], "--force")
     assert code == 0 and "50 env steps" in stdout, err
@@ -409,9 +626,25 @@ def test_resume_without_a_readable_agent_pt_never_deletes_episodes_and_force_sta
 
 
 def _finetune_process(out, steps, *extra):
-    cmd = [sys.executable, "-m", "cli", "finetune", *TINY, "--steps", str(steps), "--out", str(out), *extra]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=dict(os.environ, OMP_NUM_THREADS="1"))
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "finetune",
+        *TINY,
+        "--steps",
+        str(steps),
+        "--out",
+        str(out),
+        *extra,
+    ]
+    return subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+    )
 
 
 def _episodes_in_checkpoint_and_log(run):
@@ -427,14 +660,24 @@ def test_a_second_writer_of_a_live_run_is_refused(tmp_path, mbrl):
     live = _finetune_process(run, 1500)
     try:
         deadline = time.time() + 120
-        while time.time() < deadline and live.poll() is None and not (
-                (run / "metrics.jsonl").exists() and '"kind": "episode"' in (run / "metrics.jsonl").read_text()):
+        while (
+            time.time() < deadline
+            and live.poll() is None
+            and not (
+                (run / "metrics.jsonl").exists()
+                and '"kind": "episode"' in (run / "metrics.jsonl").read_text()
+            )
+        ):
             time.sleep(0.05)
         assert live.poll() is None, "the live run ended before the second writer started"
         for extra in ([], ["--resume"]):
             code, _, err = mbrl("finetune", *TINY, "--steps", "1500", "--out", run, *extra)
-            assert code == 2 and err == f"error: {run}: another mbrl process is writing it; wait for it to " \
-                                        "finish or choose another --out\n", (extra, err)
+            assert (
+                code == 2
+                and err
+                == f"error: {run}: another mbrl process is writing it; wait for it to "
+                "finish or choose another --out\n"
+            ), (extra, err)
         _, err = live.communicate(timeout=300)
     finally:
         if live.poll() is None:
@@ -442,7 +685,9 @@ def test_a_second_writer_of_a_live_run_is_refused(tmp_path, mbrl):
     assert live.returncode == 0, err
     assert _episodes_in_checkpoint_and_log(run) == (30, 30)
     assert not (tmp_path / ".run.lock").exists()
-    code, stdout, err = mbrl("finetune", *TINY, "--steps", "1550", "--out", run, "--resume")  # released
+    code, stdout, err = mbrl(
+        "finetune", *TINY, "--steps", "1550", "--out", run, "--resume"
+    )  # released
     assert code == 0 and "1550 env steps" in stdout, err
 
 
@@ -460,7 +705,9 @@ def test_two_fresh_runs_started_together_one_runs_and_one_is_refused(tmp_path):
     codes = sorted(p.returncode for p in procs)
     assert codes == [0, 2], results
     err = next(e for p, (_, e) in zip(procs, results) if p.returncode == 2)
-    assert err.count("\n") == 1 and ("another mbrl process is writing it" in err or "exists; pass --resume" in err)
+    assert err.count("\n") == 1 and (
+        "another mbrl process is writing it" in err or "exists; pass --resume" in err
+    )
     assert _episodes_in_checkpoint_and_log(run) == (12, 12)
 
 
@@ -478,13 +725,21 @@ class _Clock:
         return self.now
 
 
-@pytest.mark.parametrize("checkpoint_every, eval_every, checkpointed_at", [
-    (60.0, 1000, 300),   # 25 s per episode: checkpoints after episodes 3 and 6 (env 150, 300), not 7
-    (3600.0, 200, 200),  # none due by time: only the evaluation at env 200 wrote one
-    (0.0, 1000, 350),    # every episode (the behaviour before the cadence)
-])
+@pytest.mark.parametrize(
+    "checkpoint_every, eval_every, checkpointed_at",
+    [
+        (
+            60.0,
+            1000,
+            300,
+        ),  # 25 s per episode: checkpoints after episodes 3 and 6 (env 150, 300), not 7
+        (3600.0, 200, 200),  # none due by time: only the evaluation at env 200 wrote one
+        (0.0, 1000, 350),  # every episode (the behaviour before the cadence)
+    ],
+)
 def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
-        tmp_path, monkeypatch, checkpoint_every, eval_every, checkpointed_at):
+    tmp_path, monkeypatch, checkpoint_every, eval_every, checkpointed_at
+):
     import types
     from dataclasses import replace
 
@@ -492,11 +747,25 @@ def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
 
     clock = _Clock()
     monkeypatch.setattr(stage, "time", types.SimpleNamespace(perf_counter=clock.perf_counter))
-    config = FinetuneConfig(task="walker-walk", steps=500, seed=6, episode_steps=50, batch_size=8,
-                            sequence_length=4, min_replay=100, critic_hidden=(16,), policy_hidden=(16,),
-                            eval_every=eval_every, eval_episodes=1, metrics_every=3, checkpoint_every=checkpoint_every)
+    config = FinetuneConfig(
+        task="walker-walk",
+        steps=500,
+        seed=6,
+        episode_steps=50,
+        batch_size=8,
+        sequence_length=4,
+        min_replay=100,
+        critic_hidden=(16,),
+        policy_hidden=(16,),
+        eval_every=eval_every,
+        eval_episodes=1,
+        metrics_every=3,
+        checkpoint_every=checkpoint_every,
+    )
     straight = tmp_path / "straight"
-    finetune(replace(config, checkpoint_every=0.0), straight)  # where checkpoints fall changes nothing computed
+    finetune(
+        replace(config, checkpoint_every=0.0), straight
+    )  # where checkpoints fall changes nothing computed
 
     episodes = []
 
@@ -504,24 +773,44 @@ def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
         if kind == "episode":
             clock.now += 25.0
             episodes.append(record["episode"])
-            if len(episodes) == 8:  # episode 8 is in episodes.h5 and metrics.jsonl, then the process dies
+            if (
+                len(episodes) == 8
+            ):  # episode 8 is in episodes.h5 and metrics.jsonl, then the process dies
                 raise _Killed
 
     run = tmp_path / "run"
     with pytest.raises(_Killed):
         finetune(config, run, callback=killed_after_8)
-    assert load_checkpoint(run / "agent.pt", "agent")["state"]["counters"]["env_steps"] == checkpointed_at
-    assert len(LogFile(run / "episodes.h5")) == 8  # ahead of the checkpoint: dropped on resume, then re-run
+    assert (
+        load_checkpoint(run / "agent.pt", "agent")["state"]["counters"]["env_steps"]
+        == checkpointed_at
+    )
+    assert (
+        len(LogFile(run / "episodes.h5")) == 8
+    )  # ahead of the checkpoint: dropped on resume, then re-run
 
     rerun = []
-    finetune(config, run, resume=True, callback=lambda kind, record: rerun.append(record["episode"])
-             if kind == "episode" else None)
-    assert rerun == list(range(checkpointed_at // 50, 10))  # from the checkpoint on, each episode once
-    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(straight / "metrics.jsonl")
+    finetune(
+        config,
+        run,
+        resume=True,
+        callback=lambda kind, record: (
+            rerun.append(record["episode"]) if kind == "episode" else None
+        ),
+    )
+    assert rerun == list(
+        range(checkpointed_at // 50, 10)
+    )  # from the checkpoint on, each episode once
+    assert _without_wall_times(run / "metrics.jsonl") == _without_wall_times(
+        straight / "metrics.jsonl"
+    )
     _assert_same_logs(run / "episodes.h5", straight / "episodes.h5")
     a = load_checkpoint(run / "agent.pt", "agent")["state"]
     b = load_checkpoint(straight / "agent.pt", "agent")["state"]
-    assert a["counters"]["env_steps"] == b["counters"]["env_steps"] == 500 and a["replay"] == b["replay"]
+    assert (
+        a["counters"]["env_steps"] == b["counters"]["env_steps"] == 500
+        and a["replay"] == b["replay"]
+    )
     for key, value in b["learner"]["policy"].items():
         assert torch.equal(a["learner"]["policy"][key], value)
     runs = json.loads((run / "run.json").read_text())
@@ -531,7 +820,9 @@ def test_a_kill_between_checkpoints_loses_nothing_and_reruns_the_same_episodes(
 def test_checkpoint_every_may_change_on_resume_and_is_in_help(tmp_path, mbrl):
     out = tmp_path / "run"
     assert mbrl("finetune", *TINY, "--steps", "50", "--out", out)[0] == 0
-    code, stdout, err = mbrl("finetune", *TINY, "--steps", "100", "--checkpoint-every", "0", "--out", out, "--resume")
+    code, stdout, err = mbrl(
+        "finetune", *TINY, "--steps", "100", "--checkpoint-every", "0", "--out", out, "--resume"
+    )
     assert code == 0 and "100 env steps" in stdout, err
     for command in ("finetune", "transfer"):
         code, stdout, _ = mbrl(command, "--help")
@@ -542,13 +833,23 @@ def _first_key(tensors):
     return next(iter(tensors))
 
 
-@pytest.mark.parametrize("edit, message", [
-    (lambda p: p.__setitem__("bogus", torch.zeros(1)), "unexpected key state/learner/policy/bogus"),
-    (lambda p: p.pop(_first_key(p)), "missing key state/learner/policy/center"),
-    (lambda p: p.__setitem__(_first_key(p), torch.zeros(3, 3)), "state/learner/policy/center has shape [3, 3], "
-                                                                "expected [6]"),
-])
-def test_a_resume_from_an_agent_pt_that_does_not_fit_names_the_file_and_the_key(tmp_path, mbrl, edit, message):
+@pytest.mark.parametrize(
+    "edit, message",
+    [
+        (
+            lambda p: p.__setitem__("bogus", torch.zeros(1)),
+            "unexpected key state/learner/policy/bogus",
+        ),
+        (lambda p: p.pop(_first_key(p)), "missing key state/learner/policy/center"),
+        (
+            lambda p: p.__setitem__(_first_key(p), torch.zeros(3, 3)),
+            "state/learner/policy/center has shape [3, 3], expected [6]",
+        ),
+    ],
+)
+def test_a_resume_from_an_agent_pt_that_does_not_fit_names_the_file_and_the_key(
+    tmp_path, mbrl, edit, message
+):
     """Issue 30 case 11: was `MPO learner state does not fit these networks: Error(s) in loading
     state_dict for GaussianPolicy:`, cut off, naming neither the file nor the key."""
     run = tmp_path / "run"
@@ -559,7 +860,10 @@ def test_a_resume_from_an_agent_pt_that_does_not_fit_names_the_file_and_the_key(
     torch.save(blob, run / "agent.pt")
     before = _snapshot(run)
     code, _, err = mbrl("finetune", *args, "--resume")
-    assert code == 2 and err == f"error: {run / 'agent.pt'}: does not fit this run's learner: {message}\n", err
+    assert (
+        code == 2
+        and err == f"error: {run / 'agent.pt'}: does not fit this run's learner: {message}\n"
+    ), err
     assert _snapshot(run) == before
 
 
@@ -572,15 +876,34 @@ def test_a_start_policy_with_a_wrong_shape_tensor_names_the_file_and_the_key(tmp
     args = dict(zip(TINY[::2], TINY[1::2]))
     del args["--policy-hidden"]
     out = tmp_path / "run"
-    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
-                        "--policy", tmp_path / "walker.pt", "--out", out)
+    code, _, err = mbrl(
+        "finetune",
+        *[x for kv in args.items() for x in kv],
+        "--steps",
+        "50",
+        "--policy",
+        tmp_path / "walker.pt",
+        "--out",
+        out,
+    )
     assert code == 2 and err.count("\n") == 1, err
-    assert (f"{tmp_path / 'walker.pt'}: its policy weights do not fit the run's policy network "
-            "(state/policy/torso.0.weight has shape [8, 3], expected [8, 24])") in err
+    assert (
+        f"{tmp_path / 'walker.pt'}: its policy weights do not fit the run's policy network "
+        "(state/policy/torso.0.weight has shape [8, 3], expected [8, 24])"
+    ) in err
     assert not out.exists()
     # --force onto an existing run: the refusal comes before the old run is deleted
     assert mbrl("finetune", *TINY, "--steps", "50", "--out", out)[0] == 0
     before = _snapshot(out)
-    code, _, err = mbrl("finetune", *[x for kv in args.items() for x in kv], "--steps", "50",
-                        "--policy", tmp_path / "walker.pt", "--out", out, "--force")
+    code, _, err = mbrl(
+        "finetune",
+        *[x for kv in args.items() for x in kv],
+        "--steps",
+        "50",
+        "--policy",
+        tmp_path / "walker.pt",
+        "--out",
+        out,
+        "--force",
+    )
     assert code == 2 and "its policy weights do not fit" in err and _snapshot(out) == before

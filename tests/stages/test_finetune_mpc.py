@@ -20,18 +20,51 @@ from mbrl_tools.policies.gaussian import GaussianPolicy
 from mbrl_tools.stages.finetune import read_metrics
 
 # Tiny: 30-step Ant episodes, SMC S 16 H 3, learning from 60 transitions at 4 env steps per update.
-TINY = ["--task", "ant-walk-forward", "--variant", "mpc-mpo-bc", "--episode-steps", "30", "--critic-hidden",
-        "16,16", "--policy-hidden", "16,16", "--model-hidden", "16,16", "--batch-size", "8",
-        "--sequence-length", "4", "--min-replay", "60", "--steps-per-update", "4", "--eval-every", "90",
-        "--eval-episodes", "1", "--metrics-every", "5", "--planner-samples", "16", "--planner-horizon", "3",
-        "--model-eval-every", "5", "--seed", "2"]
+TINY = [
+    "--task",
+    "ant-walk-forward",
+    "--variant",
+    "mpc-mpo-bc",
+    "--episode-steps",
+    "30",
+    "--critic-hidden",
+    "16,16",
+    "--policy-hidden",
+    "16,16",
+    "--model-hidden",
+    "16,16",
+    "--batch-size",
+    "8",
+    "--sequence-length",
+    "4",
+    "--min-replay",
+    "60",
+    "--steps-per-update",
+    "4",
+    "--eval-every",
+    "90",
+    "--eval-episodes",
+    "1",
+    "--metrics-every",
+    "5",
+    "--planner-samples",
+    "16",
+    "--planner-horizon",
+    "3",
+    "--model-eval-every",
+    "5",
+    "--seed",
+    "2",
+]
 TIMING = ("plan_ms", "actor_ms_per_step", "wall_time")
 
 
 def _records(path):
     """metrics.jsonl without the wall-clock measurements (the rest must be reproducible)."""
-    return [{k: v for k, v in r.items() if k not in TIMING and not k.startswith("time_")}
-            for r in read_metrics(path)]
+    return [
+        {k: v for k, v in r.items() if k not in TIMING and not k.startswith("time_")}
+        for r in read_metrics(path)
+    ]
 
 
 def _same_logs(a, b):
@@ -59,16 +92,28 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
     later = [r for r in episodes if r["learner_steps"] > 0]
     share = np.mean([r["planner_share"] for r in later])
     assert 0.25 < share < 0.75, share
-    assert all(r["plan_ms"] > 0 and 1 <= r["ess_mean"] <= 16 and r["nonfinite_particles"] == 0 for r in later)
+    assert all(
+        r["plan_ms"] > 0 and 1 <= r["ess_mean"] <= 16 and r["nonfinite_particles"] == 0
+        for r in later
+    )
     learner = [r for r in records if r["kind"] == "learner"]
-    assert {"model_loss", "proposal_nll", "time_mpo_ms", "time_model_ms", "bc_loss", "critic_loss"} <= set(learner[0])
+    assert {
+        "model_loss",
+        "proposal_nll",
+        "time_mpo_ms",
+        "time_model_ms",
+        "bc_loss",
+        "critic_loss",
+    } <= set(learner[0])
     model = [r for r in records if r["kind"] == "model"]
     assert len(model) >= 3 and all(r["model_error_h1"] > 0 for r in model)
     assert all(r["learner_steps"] >= i * 5 for i, r in enumerate(model))
     # the log records the source of every action
     for episode in LogFile(a / "episodes.h5").episodes():
         sources = episode.info["action_sources"]
-        assert len(sources) == episode.length and sources.count("1") == episode.info["planner_steps"]
+        assert (
+            len(sources) == episode.length and sources.count("1") == episode.info["planner_steps"]
+        )
     run = json.loads((a / "run.json").read_text())
     assert run["p_plan"] == 0.5 and run["config"]["planner_temperature"] == 0.1  # the Ant walking τ
     assert run["config"]["value_bootstrap"] is True  # the paper's walking default (App. E.2)
@@ -86,14 +131,44 @@ def test_mpc_run_is_reproducible_and_records_its_planner(tmp_path, mbrl):
     for key, value in model.state_dict().items():
         assert torch.equal(value, agent[key]), key
     assert mmeta["parents"][0]["kind"] == "run" and mmeta["finetune"]["env_steps"] == 180
-    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
-                          "--baseline-steps", "0")
+    code, out, err = mbrl(
+        "model-eval",
+        "--model",
+        a / "model.pt",
+        "--data",
+        a / "episodes.h5",
+        "--horizon",
+        "3",
+        "--baseline-steps",
+        "0",
+    )
     assert code == 0, err
-    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
-                          "--train-data", a / "episodes.h5")
+    code, out, err = mbrl(
+        "model-eval",
+        "--model",
+        a / "model.pt",
+        "--data",
+        a / "episodes.h5",
+        "--horizon",
+        "3",
+        "--train-data",
+        a / "episodes.h5",
+    )
     assert code == 2 and "give --baseline-steps N with --train-data" in err
-    code, out, err = mbrl("model-eval", "--model", a / "model.pt", "--data", a / "episodes.h5", "--horizon", "3",
-                          "--train-data", a / "episodes.h5", "--baseline-steps", "2", "--json")
+    code, out, err = mbrl(
+        "model-eval",
+        "--model",
+        a / "model.pt",
+        "--data",
+        a / "episodes.h5",
+        "--horizon",
+        "3",
+        "--train-data",
+        a / "episodes.h5",
+        "--baseline-steps",
+        "2",
+        "--json",
+    )
     assert code == 0, err
     report = json.loads(out)
     assert report["model_step"] == 45 and report["plain_mlp_baseline"]["steps"] == 2
@@ -104,29 +179,70 @@ def test_finetune_planner_mppi_plans_and_is_recorded(tmp_path, mbrl):
     code, _, err = mbrl("finetune", *TINY, "--planner", "mppi", "--steps", "120", "--out", out)
     assert code == 0, err
     run = json.loads((out / "run.json").read_text())
-    assert run["config"]["planner"] == "mppi" and run["config"]["planner_temperature"] is None  # MPPI's own λ
-    later = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode" and r["learner_steps"] > 0]
+    assert (
+        run["config"]["planner"] == "mppi" and run["config"]["planner_temperature"] is None
+    )  # MPPI's own λ
+    later = [
+        r
+        for r in read_metrics(out / "metrics.jsonl")
+        if r["kind"] == "episode" and r["learner_steps"] > 0
+    ]
     assert later and all(r["planner_steps"] > 0 and r["nonfinite_particles"] == 0 for r in later)
 
 
 def test_model_error_falls_during_a_tiny_run(tmp_path, mbrl):
     held_out = tmp_path / "held-out.h5"  # Gaussian-noise episodes the run never trains on
-    assert mbrl("collect", "--task", "ant-walk-forward", "--policy", "gaussian:0.5", "--episodes", "12",
-                "--episode-steps", "30", "--seed", "5", "--out", held_out)[0] == 0
+    assert (
+        mbrl(
+            "collect",
+            "--task",
+            "ant-walk-forward",
+            "--policy",
+            "gaussian:0.5",
+            "--episodes",
+            "12",
+            "--episode-steps",
+            "30",
+            "--seed",
+            "5",
+            "--out",
+            held_out,
+        )[0]
+        == 0
+    )
     out = tmp_path / "run"
-    args = [*TINY, "--steps-per-update", "1", "--model-eval-every", "30", "--model-lr", "3e-3", "--steps", "240",
-            "--model-eval-data", held_out, "--out", out]
+    args = [
+        *TINY,
+        "--steps-per-update",
+        "1",
+        "--model-eval-every",
+        "30",
+        "--model-lr",
+        "3e-3",
+        "--steps",
+        "240",
+        "--model-eval-data",
+        held_out,
+        "--out",
+        out,
+    ]
     assert mbrl("finetune", *args)[0] == 0
     model = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "model"]
     assert len(model) >= 3
     h1 = [r["model_error_h1"] for r in model]
-    assert h1[-1] < 0.9 * h1[0] and min(h1[-2:]) < min(h1[:2]), h1  # (the paper's 1e-4 is too slow to show in a 10 s test)
-    fixed = [r["fixed_model_error_h1"] for r in model]  # the fixed set: the same 10 episodes every time
+    assert h1[-1] < 0.9 * h1[0] and min(h1[-2:]) < min(h1[:2]), (
+        h1
+    )  # (the paper's 1e-4 is too slow to show in a 10 s test)
+    fixed = [
+        r["fixed_model_error_h1"] for r in model
+    ]  # the fixed set: the same 10 episodes every time
     assert all(np.isfinite(r["fixed_model_error_h10"]) for r in model)
     assert fixed[-1] < 0.9 * fixed[0], fixed
     run = json.loads((out / "run.json").read_text())
     assert run["config"]["model_eval_data"] == str(held_out)
-    assert any(p["kind"] == "log" and p["path"].endswith("held-out.h5") for p in run["parents"]), run["parents"]
+    assert any(p["kind"] == "log" and p["path"].endswith("held-out.h5") for p in run["parents"]), (
+        run["parents"]
+    )
 
 
 def test_kill_9_then_resume_equals_an_uninterrupted_run(tmp_path, mbrl):
@@ -167,16 +283,34 @@ def _model_checkpoint(path, task):
     stats.input_std[:] = 2.0  # not the placeholder, to see that it is the checkpoint's
     torch.manual_seed(0)
     model = build_agent_model(spec, (16, 16), stats)
-    save_checkpoint(path, make_metadata("dynamics-model", task, spec.to_json(), architecture=model.architecture(),
-                                        normalizer=stats.to_json()), {"model": model.state_dict()})
+    save_checkpoint(
+        path,
+        make_metadata(
+            "dynamics-model",
+            task,
+            spec.to_json(),
+            architecture=model.architecture(),
+            normalizer=stats.to_json(),
+        ),
+        {"model": model.state_dict()},
+    )
     return model
 
 
 def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
     model = _model_checkpoint(tmp_path / "m.pt", "ant-walk-forward")
     out = tmp_path / "run"
-    code, _, err = mbrl("finetune", *TINY, "--model", tmp_path / "m.pt", "--freeze-model", "--steps", "90",
-                        "--out", out)
+    code, _, err = mbrl(
+        "finetune",
+        *TINY,
+        "--model",
+        tmp_path / "m.pt",
+        "--freeze-model",
+        "--steps",
+        "90",
+        "--out",
+        out,
+    )
     assert code == 0, err
     state = load_checkpoint(out / "agent.pt", "agent")["state"]["learner"]["model"]["model"]
     for k, v in model.state_dict().items():
@@ -187,48 +321,85 @@ def test_freeze_model_keeps_the_checkpoint_bit_identical(tmp_path, mbrl):
     assert first["planner_steps"] > 0  # a given model plans from the first step
 
 
-@pytest.mark.parametrize("args, message", [
-    (["--p-plan", "1.5"], "--p-plan must be in [0, 1], got 1.5"),
-    (["--p-plan", "-0.1"], "--p-plan must be in [0, 1]"),
-    (["--p-plan", "nan"], "--p-plan must be a finite number"),
-    (["--planner-temperature", "nan"], "--planner-temperature must be a finite number"),
-    (["--planner-samples", "0"], "planner samples must be an integer of at least 1"),
-    (["--model", "OP3"], "does not fit task 'ant-walk-forward'"),
-    (["--model", "missing.pt"], "missing.pt"),
-    (["--freeze-model"], "--freeze-model needs a --model checkpoint"),
-    (["--proposal-weight", "2"], "--proposal-weight"),
-    (["--proposal", "FULL"], "not a task-agnostic proposal"),
-    (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
-    (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
-    (["--variant", "mpo", "--planner", "mppi"], "--planner needs an MPC variant"),
-    (["--planner", "pets"], "--planner must be smc, cem, mppi or random-shooting, got 'pets'"),
-    (["--model-eval-data", "missing.pt"], "missing.pt"),
-    (["--model-eval-data", "OP3LOG"], "does not fit --model-eval-data"),
-    (["--variant", "mpo", "--model-eval-data", "OP3LOG"], "--model-eval-data needs an MPC variant"),
-    (["--planner", "cem", "--planner-temperature", "0.1"], "--planner-temperature: CEM has no temperature"),
-    (["--planner", "mppi", "--planner-temperature", "0"], "MPPI temperature must be positive"),
-])
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--p-plan", "1.5"], "--p-plan must be in [0, 1], got 1.5"),
+        (["--p-plan", "-0.1"], "--p-plan must be in [0, 1]"),
+        (["--p-plan", "nan"], "--p-plan must be a finite number"),
+        (["--planner-temperature", "nan"], "--planner-temperature must be a finite number"),
+        (["--planner-samples", "0"], "planner samples must be an integer of at least 1"),
+        (["--model", "OP3"], "does not fit task 'ant-walk-forward'"),
+        (["--model", "missing.pt"], "missing.pt"),
+        (["--freeze-model"], "--freeze-model needs a --model checkpoint"),
+        (["--proposal-weight", "2"], "--proposal-weight"),
+        (["--proposal", "FULL"], "not a task-agnostic proposal"),
+        (["--variant", "mpo", "--p-plan", "0.5"], "variant mpo has no planner"),
+        (["--variant", "mpo", "--value-bootstrap"], "--value-bootstrap needs an MPC variant"),
+        (["--variant", "mpo", "--planner", "mppi"], "--planner needs an MPC variant"),
+        (["--planner", "pets"], "--planner must be smc, cem, mppi or random-shooting, got 'pets'"),
+        (["--model-eval-data", "missing.pt"], "missing.pt"),
+        (["--model-eval-data", "OP3LOG"], "does not fit --model-eval-data"),
+        (
+            ["--variant", "mpo", "--model-eval-data", "OP3LOG"],
+            "--model-eval-data needs an MPC variant",
+        ),
+        (
+            ["--planner", "cem", "--planner-temperature", "0.1"],
+            "--planner-temperature: CEM has no temperature",
+        ),
+        (["--planner", "mppi", "--planner-temperature", "0"], "MPPI temperature must be positive"),
+    ],
+)
 def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, message):
-    files = {"missing.pt": tmp_path / "missing.pt", "OP3": tmp_path / "op3.pt", "FULL": tmp_path / "full.pt",
-             "OP3LOG": tmp_path / "op3.h5"}
+    files = {
+        "missing.pt": tmp_path / "missing.pt",
+        "OP3": tmp_path / "op3.pt",
+        "FULL": tmp_path / "full.pt",
+        "OP3LOG": tmp_path / "op3.h5",
+    }
     if "OP3LOG" in args:
-        assert mbrl("collect", "--task", "op3-walk-forward", "--policy", "gaussian:0.1", "--episodes", "1",
-                    "--episode-steps", "3", "--out", files["OP3LOG"])[0] == 0
+        assert (
+            mbrl(
+                "collect",
+                "--task",
+                "op3-walk-forward",
+                "--policy",
+                "gaussian:0.1",
+                "--episodes",
+                "1",
+                "--episode-steps",
+                "3",
+                "--out",
+                files["OP3LOG"],
+            )[0]
+            == 0
+        )
     if "OP3" in args:
         _model_checkpoint(files["OP3"], "op3-walk-forward")
     if "FULL" in args:
         spec = make_task("ant-walk-forward").spec
         policy = GaussianPolicy.policy(spec, (8,))
-        save_checkpoint(files["FULL"], make_metadata("proposal", "ant-walk-forward", spec.to_json(),
-                                                     embodiment="ant", policy=policy.config()),
-                        {"policy": policy.state_dict()})
+        save_checkpoint(
+            files["FULL"],
+            make_metadata(
+                "proposal",
+                "ant-walk-forward",
+                spec.to_json(),
+                embodiment="ant",
+                policy=policy.config(),
+            ),
+            {"policy": policy.state_dict()},
+        )
     base = dict(zip(TINY[::2], TINY[1::2]), **{"--steps": "60"})
     flags = [a for a in args if a in ("--freeze-model", "--value-bootstrap")]
     pairs = [a for a in args if a not in flags]
     for key, value in zip(pairs[::2], pairs[1::2]):
         base[key] = str(files.get(value, value))
     out = tmp_path / "run"
-    code, stdout, err = mbrl("finetune", *[x for kv in base.items() for x in kv], *flags, "--out", out)
+    code, stdout, err = mbrl(
+        "finetune", *[x for kv in base.items() for x in kv], *flags, "--out", out
+    )
     assert code == 2, err
     assert err.startswith("error: ") and message in err and err.count("\n") == 1, err
     assert not out.exists()
@@ -236,14 +407,57 @@ def test_bad_input_is_one_line_error_and_writes_nothing(tmp_path, mbrl, args, me
 
 # point-mass-reach (a task with a known optimum, mbrl_tools/envs/point/reach.py): tiny networks,
 # 2000 env steps (40 episodes of 50 steps), one in-process actor, so each run is a function of its seed.
-POINT_MASS = ["--task", "point-mass-reach", "--critic-hidden", "32,32", "--policy-hidden", "32,32",
-              "--batch-size", "16", "--sequence-length", "5", "--min-replay", "200", "--steps-per-update", "4",
-              "--eval-every", "500", "--eval-episodes", "1", "--metrics-every", "50", "--epsilon-mean", "0.05",
-              "--mpo", "num_samples=10", "--mpo", "target_update_period=10", "--mpo", "policy_lr=1e-3",
-              "--steps", "2000", "--seed", "0"]
-POINT_MASS_MPC = ["--variant", "mpc-mpo-bc", "--bc-weight", "1", "--model-hidden", "32,32", "--model-lr", "1e-3",
-                  "--planner-samples", "16", "--planner-horizon", "5", "--model-eval-every", "100",
-                  "--no-value-bootstrap"]  # (with the bootstrap this short run's policy ended at 0.49 of the optimum)
+POINT_MASS = [
+    "--task",
+    "point-mass-reach",
+    "--critic-hidden",
+    "32,32",
+    "--policy-hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--sequence-length",
+    "5",
+    "--min-replay",
+    "200",
+    "--steps-per-update",
+    "4",
+    "--eval-every",
+    "500",
+    "--eval-episodes",
+    "1",
+    "--metrics-every",
+    "50",
+    "--epsilon-mean",
+    "0.05",
+    "--mpo",
+    "num_samples=10",
+    "--mpo",
+    "target_update_period=10",
+    "--mpo",
+    "policy_lr=1e-3",
+    "--steps",
+    "2000",
+    "--seed",
+    "0",
+]
+POINT_MASS_MPC = [
+    "--variant",
+    "mpc-mpo-bc",
+    "--bc-weight",
+    "1",
+    "--model-hidden",
+    "32,32",
+    "--model-lr",
+    "1e-3",
+    "--planner-samples",
+    "16",
+    "--planner-horizon",
+    "5",
+    "--model-eval-every",
+    "100",
+    "--no-value-bootstrap",
+]  # (with the bootstrap this short run's policy ended at 0.49 of the optimum)
 
 
 def test_mpc_mpo_bc_learns_faster_than_mpo_and_amortizes_the_planner(tmp_path, mbrl):
@@ -276,12 +490,18 @@ def test_mpc_mpo_bc_learns_faster_than_mpo_and_amortizes_the_planner(tmp_path, m
     actor = {run: [r["return"] for r in records(run, "episode")] for run in ("mpo", "mpc")}
     policy = {run: [r["return_mean"] for r in records(run, "eval")] for run in ("mpo", "mpc")}
     assert len(actor["mpo"]) == len(actor["mpc"]) == 40 and len(policy["mpc"]) == 5
-    early = {run: float(np.mean(returns[5:15])) for run, returns in actor.items()}  # env steps 300-750
-    assert early["mpc"] > early["mpo"] + 10.0, early  # (a): the planner acts well once the model exists
+    early = {
+        run: float(np.mean(returns[5:15])) for run, returns in actor.items()
+    }  # env steps 300-750
+    assert early["mpc"] > early["mpo"] + 10.0, (
+        early
+    )  # (a): the planner acts well once the model exists
     assert np.mean(actor["mpc"][-10:]) > np.mean(actor["mpo"][-10:]) + 10.0
     final_actor, final_policy = float(np.mean(actor["mpc"][-10:])), policy["mpc"][-1]
     assert final_policy >= 0.8 * final_actor, (final_policy, final_actor)  # (b): amortized
-    assert policy["mpc"][-1] > policy["mpc"][1] + 10.0  # the policy learnt it (not there at 500 steps)
+    assert (
+        policy["mpc"][-1] > policy["mpc"][1] + 10.0
+    )  # the policy learnt it (not there at 500 steps)
     for run in ("mpo", "mpc"):  # (c): nothing beats the optimum; MPC gets within reach of it
         assert max(actor[run] + policy[run]) <= optimum.upper_bound
     assert min(final_actor, final_policy) >= 0.5 * optimum.best_return, (final_actor, final_policy)
@@ -316,12 +536,30 @@ def test_gttp_run_trains_the_kinematics_model(tmp_path, mbrl):
 def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbrl):
     spec = make_task("ant-walk-forward").spec
     proposal = GaussianPolicy.proposal(spec, (8,))
-    save_checkpoint(tmp_path / "rho.pt", make_metadata("proposal", "ant-walk-forward", spec.to_json(),
-                                                       embodiment="ant", policy=proposal.config()),
-                    {"policy": proposal.state_dict()})
+    save_checkpoint(
+        tmp_path / "rho.pt",
+        make_metadata(
+            "proposal",
+            "ant-walk-forward",
+            spec.to_json(),
+            embodiment="ant",
+            policy=proposal.config(),
+        ),
+        {"policy": proposal.state_dict()},
+    )
     out = tmp_path / "run"
-    code, _, err = mbrl("finetune", *TINY, "--proposal", tmp_path / "rho.pt", "--proposal-weight",
-                        "linear:1,0,20", "--steps", "150", "--out", out)
+    code, _, err = mbrl(
+        "finetune",
+        *TINY,
+        "--proposal",
+        tmp_path / "rho.pt",
+        "--proposal-weight",
+        "linear:1,0,20",
+        "--steps",
+        "150",
+        "--out",
+        out,
+    )
     assert code == 0, err
     records = list(read_metrics(out / "metrics.jsonl"))
     weights = [r["proposal_weight"] for r in records if r["kind"] == "episode"]
@@ -334,17 +572,30 @@ def test_a_pretrained_proposal_is_mixed_in_with_a_scheduled_weight(tmp_path, mbr
 def test_value_bootstrap_defaults_per_task_and_a_resume_keeps_the_runs_own(tmp_path, mbrl):
     from mbrl_tools.stages.finetune import FinetuneConfig
 
-    assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    assert (
+        FinetuneConfig("ant-walk-backward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    )
     assert FinetuneConfig("ant-gttp", variant="mpc-mpo-bc").resolved().value_bootstrap is False
-    assert FinetuneConfig("op3-walk-forward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    assert (
+        FinetuneConfig("op3-walk-forward", variant="mpc-mpo-bc").resolved().value_bootstrap is True
+    )
     # the Control Suite: the paper's presented results are without the bootstrap
     assert FinetuneConfig("walker-walk", variant="mpc-mpo-bc").resolved().value_bootstrap is False
     assert FinetuneConfig("ant-walk-backward", variant="mpo-bc").resolved().value_bootstrap is False
-    assert FinetuneConfig("ant-walk-backward", variant="mpc-mpo", value_bootstrap=False).resolved().value_bootstrap is False
-    out = tmp_path / "run"  # a run made without the bootstrap (as runs were before it was the default)
+    assert (
+        FinetuneConfig("ant-walk-backward", variant="mpc-mpo", value_bootstrap=False)
+        .resolved()
+        .value_bootstrap
+        is False
+    )
+    out = (
+        tmp_path / "run"
+    )  # a run made without the bootstrap (as runs were before it was the default)
     assert mbrl("finetune", *TINY, "--no-value-bootstrap", "--steps", "60", "--out", out)[0] == 0
     code, _, err = mbrl("finetune", *TINY, "--steps", "90", "--out", out, "--resume")
     assert code == 0, err
     assert json.loads((out / "run.json").read_text())["config"]["value_bootstrap"] is False
-    code, _, err = mbrl("finetune", *TINY, "--value-bootstrap", "--steps", "120", "--out", out, "--resume")
+    code, _, err = mbrl(
+        "finetune", *TINY, "--value-bootstrap", "--steps", "120", "--out", out, "--resume"
+    )
     assert code == 2 and "cannot resume with value_bootstrap=True; the run used False" in err, err

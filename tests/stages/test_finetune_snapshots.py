@@ -8,14 +8,39 @@ from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.stages.finetune import SPREAD_KEYS, read_metrics
 
-TINY = ["--task", "walker-walk", "--variant", "mpo", "--episode-steps", "50", "--critic-hidden", "32,32",
-        "--policy-hidden", "32,32", "--batch-size", "16", "--sequence-length", "5", "--min-replay", "100",
-        "--eval-every", "100", "--eval-episodes", "1", "--metrics-every", "5", "--seed", "3"]
+TINY = [
+    "--task",
+    "walker-walk",
+    "--variant",
+    "mpo",
+    "--episode-steps",
+    "50",
+    "--critic-hidden",
+    "32,32",
+    "--policy-hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--sequence-length",
+    "5",
+    "--min-replay",
+    "100",
+    "--eval-every",
+    "100",
+    "--eval-episodes",
+    "1",
+    "--metrics-every",
+    "5",
+    "--seed",
+    "3",
+]
 
 
 def test_snapshots_name_their_env_step_and_log_with_collect(tmp_path, mbrl):
     run = tmp_path / "run"
-    code, _, err = mbrl("finetune", *TINY, "--steps", "400", "--snapshot-every", "200", "--out", run)
+    code, _, err = mbrl(
+        "finetune", *TINY, "--steps", "400", "--snapshot-every", "200", "--out", run
+    )
     assert code == 0, err
     names = sorted(p.name for p in (run / "snapshots").iterdir())
     assert names == ["policy-00000000.pt", "policy-00000200.pt", "policy-00000400.pt"]
@@ -26,8 +51,19 @@ def test_snapshots_name_their_env_step_and_log_with_collect(tmp_path, mbrl):
     last = load_checkpoint(run / "snapshots" / "policy-00000400.pt", "proposal")["state"]
     assert all(torch.equal(final["policy"][k], last["policy"][k]) for k in final["policy"])
     log = tmp_path / "snap.h5"
-    code, _, err = mbrl("collect", "--task", "walker-walk", "--episode-steps", "20", "--episodes", "2",
-                        "--policy", f"checkpoint:{run / 'snapshots' / 'policy-00000200.pt'}", "--out", log)
+    code, _, err = mbrl(
+        "collect",
+        "--task",
+        "walker-walk",
+        "--episode-steps",
+        "20",
+        "--episodes",
+        "2",
+        "--policy",
+        f"checkpoint:{run / 'snapshots' / 'policy-00000200.pt'}",
+        "--out",
+        log,
+    )
     assert code == 0, err
     assert len(LogFile(log)) == 2
 
@@ -37,14 +73,22 @@ def test_snapshots_name_their_env_step_and_log_with_collect(tmp_path, mbrl):
         assert set(SPREAD_KEYS) <= set(r)
         assert 0 < r["policy_std_min"] <= r["policy_std_mean"]
         # entropy of a diagonal Gaussian of 6 dims at std ~ softplus(0): 6 (log 0.69 + 1.42)
-        assert r["policy_entropy"] == pytest.approx(6 * (0.5 * (1 + 1.8378770664) + torch.log(
-            torch.tensor(r["policy_std_mean"])).item()), abs=0.3)
+        assert r["policy_entropy"] == pytest.approx(
+            6 * (0.5 * (1 + 1.8378770664) + torch.log(torch.tensor(r["policy_std_mean"])).item()),
+            abs=0.3,
+        )
 
 
 @pytest.mark.parametrize("every", ["150", "-100"])
 def test_snapshot_every_not_a_multiple_of_eval_every_is_refused(tmp_path, mbrl, every):
-    code, _, err = mbrl("finetune", *TINY, "--steps", "200", "--snapshot-every", every, "--out", tmp_path / "r")
-    assert code == 2 and err.count("\n") == 1 and "--snapshot-every must be 0 or a positive multiple" in err
+    code, _, err = mbrl(
+        "finetune", *TINY, "--steps", "200", "--snapshot-every", every, "--out", tmp_path / "r"
+    )
+    assert (
+        code == 2
+        and err.count("\n") == 1
+        and "--snapshot-every must be 0 or a positive multiple" in err
+    )
     assert not (tmp_path / "r").exists()
 
 

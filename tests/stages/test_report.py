@@ -41,8 +41,18 @@ def _tiny_video(path):
     for i in range(5):
         writer.write(np.full((32, 32, 3), 40 * i, np.uint8))
     writer.close()
-    write_sidecar(path, {"kind": "video", "task": "ant-walk-forward", "policy_spec": "gaussian:1.0", "frames": 5,
-                         "episodes": [{"return": 1.5}], "parents": [], "command": "mbrl video --task ant-walk-forward"})
+    write_sidecar(
+        path,
+        {
+            "kind": "video",
+            "task": "ant-walk-forward",
+            "policy_spec": "gaussian:1.0",
+            "frames": 5,
+            "episodes": [{"return": 1.5}],
+            "parents": [],
+            "command": "mbrl video --task ant-walk-forward",
+        },
+    )
 
 
 def _parse(path):
@@ -70,7 +80,9 @@ def test_report_of_runs_has_every_section_and_no_external_links(mbrl, runs, tmp_
     assert meta["kind"] == "report" and len(meta["parents"]) == 2 * len(runs) + 1
     for p in meta["parents"]:
         assert p["sha256"][:16] in text  # lineage: every input named with its hash
-    assert "mbrl finetune --seed 1" in text and "mbrl video --task ant-walk-forward" in text  # commands
+    assert (
+        "mbrl finetune --seed 1" in text and "mbrl video --task ant-walk-forward" in text
+    )  # commands
 
 
 def test_report_of_plan_eval_results(mbrl, results_file, tmp_path):
@@ -86,17 +98,22 @@ def test_report_of_plan_eval_results(mbrl, results_file, tmp_path):
     assert code == 2 and "--force" in err
 
 
-def test_report_of_a_table_states_the_budget_and_the_near_optimal_row(mbrl, table_results_file,
-                                                                       no_agent_results_file, tmp_path):
+def test_report_of_a_table_states_the_budget_and_the_near_optimal_row(
+    mbrl, table_results_file, no_agent_results_file, tmp_path
+):
     out = tmp_path / "r.html"
     code, _, err = mbrl("report", table_results_file, no_agent_results_file, "--out", out)
     assert code == 0, err
     text = out.read_text()
-    for budget in ("budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)",
-                   "budget paper (S 2000, H 30, τ 0.001/0.01/0.1, Gaussian std 0.5/1/2)"):
+    for budget in (
+        "budget cheap (S 250, H 10, τ 0.1, Gaussian std 1)",
+        "budget paper (S 2000, H 30, τ 0.001/0.01/0.1, Gaussian std 0.5/1/2)",
+    ):
         assert text.count(budget) == 2, budget  # the summary and the table's caption
-    assert ("<tr><td>near-optimal</td><td>agent <code>runs/fwd-agent</code>, last evaluation at 50000 env steps "
-            "(5 episodes)</td><td class=num>12.34 ± 0.56</td><td class=num>1000</td><td class=num>–</td></tr>") in text
+    assert (
+        "<tr><td>near-optimal</td><td>agent <code>runs/fwd-agent</code>, last evaluation at 50000 env steps "
+        "(5 episodes)</td><td class=num>12.34 ± 0.56</td><td class=num>1000</td><td class=num>–</td></tr>"
+    ) in text
     assert "<tr><td>near-optimal</td><td>n/a (no agent run in lineage)</td>" in text
     # the near-optimal row comes first in its table, as in results.md
     table = text.split("<h3>ant-walk-forward</h3>")[1]
@@ -109,16 +126,20 @@ def test_parents_without_a_file_or_hash_show_no_none_and_row_labels_keep_a_width
     from tests.stages.conftest import plan_eval_doc
 
     doc = plan_eval_doc()
-    doc["metadata"]["parents"] = [{"path": str(tmp_path / "gone.h5"), "kind": "log", "sha256": None},
-                                  {"path": str(tmp_path / "run.json"), "kind": "run"}]
+    doc["metadata"]["parents"] = [
+        {"path": str(tmp_path / "gone.h5"), "kind": "log", "sha256": None},
+        {"path": str(tmp_path / "run.json"), "kind": "run"},
+    ]
     results = tmp_path / "results.json"
     results.write_text(json.dumps(doc))
     out = tmp_path / "r.html"
     code, _, err = mbrl("report", results, "--out", out)
     assert code == 0, err
     text = out.read_text()
-    artifacts = text[text.index('id=artifacts'):text.index('id=commands')]
+    artifacts = text[text.index("id=artifacts") : text.index("id=commands")]
     assert "None" not in artifacts
     assert artifacts.count("no sha256 recorded") == 2
     assert "gone.h5</code> <b>(missing)</b>" in artifacts and "no file" in artifacts
-    assert "table.results td:first-child{min-width:16em}" in text and "<table class=results>" in text
+    assert (
+        "table.results td:first-child{min-width:16em}" in text and "<table class=results>" in text
+    )

@@ -16,7 +16,14 @@ def _run(root, name, variant, seed, episodes, evals, transfer=None, task="point-
     lines += [{"kind": "learner", "env_steps": 100, "learner_steps": 10, "critic_loss": 1.0}]
     lines += [{"kind": "eval", "env_steps": x, "return_mean": y, "returns": [y]} for x, y in evals]
     (run / "metrics.jsonl").write_text("".join(json.dumps(line) + "\n" for line in lines))
-    meta = {"kind": "run", "task": task, "variant": variant, "seed": seed, "config": {}, "parents": []}
+    meta = {
+        "kind": "run",
+        "task": task,
+        "variant": variant,
+        "seed": seed,
+        "config": {},
+        "parents": [],
+    }
     if transfer is not None:
         meta["transfer"] = transfer
     (run / "run.json").write_text(json.dumps(meta))
@@ -25,13 +32,29 @@ def _run(root, name, variant, seed, episodes, evals, transfer=None, task="point-
 
 @pytest.fixture
 def two_seeds(tmp_path):
-    a = _run(tmp_path, "a0", "mpc-mpo-bc", 0, [(100, 1.0), (200, 3.0), (300, 2.0)], [(0, 0.0), (300, 4.0)])
-    b = _run(tmp_path, "a1", "mpc-mpo-bc", 1, [(100, 3.0), (200, 5.0), (300, 4.0)], [(0, 2.0), (300, 2.0)])
+    a = _run(
+        tmp_path,
+        "a0",
+        "mpc-mpo-bc",
+        0,
+        [(100, 1.0), (200, 3.0), (300, 2.0)],
+        [(0, 0.0), (300, 4.0)],
+    )
+    b = _run(
+        tmp_path,
+        "a1",
+        "mpc-mpo-bc",
+        1,
+        [(100, 3.0), (200, 5.0), (300, 4.0)],
+        [(0, 2.0), (300, 2.0)],
+    )
     return a, b
 
 
 def test_auc_and_standard_error_by_hand():
-    assert curve_auc([[100, 1.0], [200, 3.0], [300, 2.0]]) == pytest.approx((100 * 2 + 100 * 2.5) / 200)  # 2.25
+    assert curve_auc([[100, 1.0], [200, 3.0], [300, 2.0]]) == pytest.approx(
+        (100 * 2 + 100 * 2.5) / 200
+    )  # 2.25
     assert curve_auc([[0, 0.0], [300, 4.0]]) == pytest.approx(2.0)
     assert curve_auc([[50, 7.0]]) == 7.0 and curve_auc([]) is None
     stats = mean_stderr([2.5, 4.5])
@@ -46,7 +69,9 @@ def test_a_group_of_seeds(two_seeds):
     table = summarize(two_seeds, final_episodes=2)
     (row,) = table["rows"]
     assert row["label"] == "mpc-mpo-bc" and row["seeds"] == [0, 1] and row["env_steps"] == 300
-    per_run = [(v["actor_final"], v["actor_auc"], v["policy_final"], v["policy_auc"]) for v in row["runs"]]
+    per_run = [
+        (v["actor_final"], v["actor_auc"], v["policy_final"], v["policy_auc"]) for v in row["runs"]
+    ]
     assert per_run == [(2.5, 2.25, 4.0, 2.0), (4.5, 4.25, 2.0, 2.0)]
     assert row["actor_final"] == {"mean": 3.5, "stderr": pytest.approx(1.0), "n": 2}
     assert row["actor_auc"] == {"mean": 3.25, "stderr": pytest.approx(1.0), "n": 2}
@@ -59,21 +84,37 @@ def test_max_env_steps_cuts_every_run_there(two_seeds):
     (row,) = summarize(two_seeds, final_episodes=2, max_env_steps=200)["rows"]
     assert row["env_steps"] == 200
     per_run = [(v["actor_final"], v["actor_auc"], v["policy_final"]) for v in row["runs"]]
-    assert per_run == [(2.0, 2.0, 0.0), (4.0, 4.0, 2.0)]  # (1+3)/2, trapezoid 100..200, eval at 0 only
+    assert per_run == [
+        (2.0, 2.0, 0.0),
+        (4.0, 4.0, 2.0),
+    ]  # (1+3)/2, trapezoid 100..200, eval at 0 only
     with pytest.raises(MbrlError, match="--max-env-steps must be at least 1"):
         summarize(two_seeds, max_env_steps=0)
 
 
 def test_groups_keep_input_order_and_name_transfer_rows(tmp_path, two_seeds):
-    frozen = _run(tmp_path, "f0", "mpc-mpo-bc", 0, [(100, 9.0)], [],
-                  transfer={"mode": "frozen", "variant": "mpc-mpo-bc", "proposal": {"path": "p.pt"}})
+    frozen = _run(
+        tmp_path,
+        "f0",
+        "mpc-mpo-bc",
+        0,
+        [(100, 9.0)],
+        [],
+        transfer={"mode": "frozen", "variant": "mpc-mpo-bc", "proposal": {"path": "p.pt"}},
+    )
     mpo = _run(tmp_path, "m0", "mpo", 0, [(100, -1.0), (300, 1.0)], [(0, 0.0)])
     table = summarize([frozen, *two_seeds, mpo])
-    assert [r["label"] for r in table["rows"]] == ["mpc-mpo-bc +frozen +proposal", "mpc-mpo-bc", "mpo"]
+    assert [r["label"] for r in table["rows"]] == [
+        "mpc-mpo-bc +frozen +proposal",
+        "mpc-mpo-bc",
+        "mpo",
+    ]
     first = table["rows"][0]
     assert first["actor_final"] == {"mean": 9.0, "stderr": None, "n": 1}
     assert first["policy_final"]["mean"] is None  # no evaluation yet
-    assert table["rows"][2]["actor_final"]["mean"] == 0.0  # fewer episodes than final_episodes: all of them
+    assert (
+        table["rows"][2]["actor_final"]["mean"] == 0.0
+    )  # fewer episodes than final_episodes: all of them
 
 
 def test_bad_inputs_are_one_line(tmp_path, two_seeds):
@@ -89,10 +130,16 @@ def test_cli_writes_the_table_and_plot_and_never_overwrites_silently(tmp_path, t
     out = tmp_path / "table"
     code, stdout, err = mbrl("runs-table", *two_seeds, "--out", out, "--final-episodes", "2")
     assert code == 0, err
-    assert "| point-mass-reach | mpc-mpo-bc | 2 | 300 | 3.50 ± 1.00 | 3.25 ± 1.00 | 3.00 ± 1.00 | 2.00 ± 0.00 |" in stdout
+    assert (
+        "| point-mass-reach | mpc-mpo-bc | 2 | 300 | 3.50 ± 1.00 | 3.25 ± 1.00 | 3.00 ± 1.00 | 2.00 ± 0.00 |"
+        in stdout
+    )
     doc = json.loads((out / "table.json").read_text())
     assert doc["rows"][0]["actor_auc"]["mean"] == 3.25
-    assert {p["path"].split("/")[-1] for p in doc["metadata"]["parents"]} == {"run.json", "metrics.jsonl"}
+    assert {p["path"].split("/")[-1] for p in doc["metadata"]["parents"]} == {
+        "run.json",
+        "metrics.jsonl",
+    }
     assert (out / "table.md").read_text() in stdout
     assert (out / "curves.png").stat().st_size > 0 and (out / "curves.png.json").exists()
     code, _, err = mbrl("runs-table", *two_seeds, "--out", out)
@@ -117,7 +164,15 @@ def test_gttp_runs_get_targets_reached_columns(tmp_path):
     runs of other tasks keep the four return columns only."""
     from mbrl_tools.stages.runs_table import markdown
 
-    run = _run(tmp_path, "g0", "mpo-bc", 0, [(100, 1.0), (200, 3.0), (300, 2.0)], [(0, 0.0)], task="ant-gttp")
+    run = _run(
+        tmp_path,
+        "g0",
+        "mpo-bc",
+        0,
+        [(100, 1.0), (200, 3.0), (300, 2.0)],
+        [(0, 0.0)],
+        task="ant-gttp",
+    )
     lines = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
     for line, reached in zip([r for r in lines if r["kind"] == "episode"], (0, 2, 4)):
         line["targets_reached"] = reached
@@ -138,7 +193,9 @@ def test_two_runs_of_one_seed_in_a_row_are_refused_naming_what_differs(tmp_path)
         meta = json.loads((run / "run.json").read_text())
         meta["config"] = {"batch_size": batch, "seed": 0}
         (run / "run.json").write_text(json.dumps(meta))
-    with pytest.raises(MbrlError, match="both seed 0 of point-mass-reach mpo .they differ in batch_size") as info:
+    with pytest.raises(
+        MbrlError, match="both seed 0 of point-mass-reach mpo .they differ in batch_size"
+    ) as info:
         summarize([a, b])
     assert "\n" not in str(info.value)
 

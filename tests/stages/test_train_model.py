@@ -16,7 +16,18 @@ from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.core.spec import ObsGroup
 from mbrl_tools.core.errors import MbrlError
 
-TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "10", "--lr", "3e-3"]
+TINY = [
+    "--hidden",
+    "16",
+    "--batch-size",
+    "16",
+    "--seq-len",
+    "4",
+    "--eval-every",
+    "10",
+    "--lr",
+    "3e-3",
+]
 
 
 @pytest.fixture(scope="module")
@@ -30,8 +41,20 @@ def tiny_log(tmp_path_factory):
 
 def test_train_writes_checkpoint_with_metadata_and_loss_decreases(mbrl, tiny_log, tmp_path):
     out = tmp_path / "m.pt"
-    code, stdout, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
-                             "--steps", "40", "--validation-fraction", "0.34", *TINY)
+    code, stdout, err = mbrl(
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        out,
+        "--steps",
+        "40",
+        "--validation-fraction",
+        "0.34",
+        *TINY,
+    )
     assert code == 0, err
     assert "step 40" in stdout
     meta = load_checkpoint(out, "dynamics-model")["metadata"]
@@ -39,7 +62,13 @@ def test_train_writes_checkpoint_with_metadata_and_loss_decreases(mbrl, tiny_log
     assert meta["task"] == "ant-walk-forward"
     assert meta["task_spec"]["embodiment"] == "ant"
     assert meta["architecture"]["hidden"] == [16]
-    assert set(meta["normalizer"]) == {"input_mean", "input_std", "output_mean", "output_std", "loss_std"}
+    assert set(meta["normalizer"]) == {
+        "input_mean",
+        "input_std",
+        "output_mean",
+        "output_std",
+        "loss_std",
+    }
     assert len(meta["normalizer"]["input_mean"]) == 37 + 8
     assert meta["parents"][0]["sha256"] and meta["parents"][0]["kind"] == "log"
     assert meta["code_version"]
@@ -81,8 +110,15 @@ def test_refusals(mbrl, tiny_log, tmp_path):
     # Adam's saved state keeps its learning rate: another --lr on resume would be silently ignored
     code, _, err = mbrl(*base, "--steps", "20", "--resume", "--lr", "0.001")
     assert code == 2 and "cannot resume with learning_rate=0.001" in err
-    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tmp_path / "nope.h5", "--out",
-                        tmp_path / "x.pt")
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tmp_path / "nope.h5",
+        "--out",
+        tmp_path / "x.pt",
+    )
     assert code == 2 and "no such file" in err
 
 
@@ -91,9 +127,15 @@ def test_data_whose_spec_differs_is_refused_naming_the_mismatch(tiny_log):
     from mbrl_tools.data.logs import load_episodes
 
     spec = make_task("ant-walk-forward").spec
-    other = dataclasses.replace(spec, name="other", observation_groups=spec.observation_groups[:-1]
-                                + (ObsGroup("target_direction", (4,), False),))
-    with pytest.raises(MbrlError, match=r"does not fit task 'other'.*shape differs for \['target_direction'\]"):
+    other = dataclasses.replace(
+        spec,
+        name="other",
+        observation_groups=spec.observation_groups[:-1]
+        + (ObsGroup("target_direction", (4,), False),),
+    )
+    with pytest.raises(
+        MbrlError, match=r"does not fit task 'other'.*shape differs for \['target_direction'\]"
+    ):
         load_episodes([tiny_log], other)
 
 
@@ -103,8 +145,21 @@ def test_model_loads_only_onto_a_fitting_task(mbrl, tiny_log, tmp_path):
     from mbrl_tools.models.dynamics import StructuredDynamics
 
     out = tmp_path / "m.pt"
-    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "10",
-                *TINY)[0] == 0
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "ant-walk-forward",
+            "--data",
+            tiny_log,
+            "--out",
+            out,
+            "--steps",
+            "10",
+            *TINY,
+        )[0]
+        == 0
+    )
     spec = make_task("ant-walk-backward").spec
     model, meta = load_model(out, spec)  # same spec, other direction: fine
     assert isinstance(model, StructuredDynamics) and not model.training
@@ -118,8 +173,21 @@ def test_stochastic_ensemble_trains_and_reloads(mbrl, tiny_log, tmp_path):
     from mbrl_tools.models.ensemble import Ensemble
 
     out = tmp_path / "e.pt"
-    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
-                        "--steps", "10", "--ensemble", "2", "--stochastic", *TINY)
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        out,
+        "--steps",
+        "10",
+        "--ensemble",
+        "2",
+        "--stochastic",
+        *TINY,
+    )
     assert code == 0, err
     model, meta = load_model(out)
     assert isinstance(model, Ensemble) and model.size == 2 and model.stochastic
@@ -128,10 +196,35 @@ def test_stochastic_ensemble_trains_and_reloads(mbrl, tiny_log, tmp_path):
 
 def test_model_eval_reports_structured_and_both_baselines(mbrl, tiny_log, tmp_path):
     out = tmp_path / "m.pt"
-    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "20",
-                *TINY)[0] == 0
-    code, stdout, err = mbrl("model-eval", "--model", out, "--data", tiny_log, "--horizon", "5", "--json",
-                             "--baseline-steps", "5", "--baseline-hidden", "16")
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "ant-walk-forward",
+            "--data",
+            tiny_log,
+            "--out",
+            out,
+            "--steps",
+            "20",
+            *TINY,
+        )[0]
+        == 0
+    )
+    code, stdout, err = mbrl(
+        "model-eval",
+        "--model",
+        out,
+        "--data",
+        tiny_log,
+        "--horizon",
+        "5",
+        "--json",
+        "--baseline-steps",
+        "5",
+        "--baseline-hidden",
+        "16",
+    )
     assert code == 0, err
     report = json.loads(stdout)
     assert set(report["models"]) == {"structured", "no-change", "plain-mlp"}
@@ -139,17 +232,36 @@ def test_model_eval_reports_structured_and_both_baselines(mbrl, tiny_log, tmp_pa
     assert len(r["nmse"]) == 5 and set(r["rmse"]) >= {"joints_pos", "target_direction"}
     assert report["models"]["no-change"]["nmse"][0] > 0
     assert report["plain_mlp_baseline"]["data"] == "checkpoint training episodes"
-    code, stdout, _ = mbrl("model-eval", "--model", out, "--data", tiny_log, "--horizon", "3", "--baseline-steps", "0")
+    code, stdout, _ = mbrl(
+        "model-eval", "--model", out, "--data", tiny_log, "--horizon", "3", "--baseline-steps", "0"
+    )
     assert code == 0 and "structured" in stdout and "plain-mlp" not in stdout
 
 
 @pytest.mark.slow
 def test_kill_9_then_resume_continues_from_last_checkpoint(tiny_log, tmp_path):
     out = tmp_path / "k.pt"
-    cmd = [sys.executable, "-m", "cli", "train-model", "--task", "ant-walk-forward", "--data", str(tiny_log),
-           "--out", str(out), "--steps", "100000", *TINY]
-    proc = subprocess.Popen(cmd, cwd=Path(__file__).resolve().parents[2], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL)
+    cmd = [
+        sys.executable,
+        "-m",
+        "cli",
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        str(tiny_log),
+        "--out",
+        str(out),
+        "--steps",
+        "100000",
+        *TINY,
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=Path(__file__).resolve().parents[2],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     deadline = time.time() + 120
     while time.time() < deadline:
         if out.exists():
@@ -164,24 +276,34 @@ def test_kill_9_then_resume_continues_from_last_checkpoint(tiny_log, tmp_path):
     saved = load_checkpoint(out)["state"]["resume"]["step"]
     assert saved >= 30 and saved % 10 == 0
     target = saved + 20
-    resumed = subprocess.run(cmd[:-len(TINY) - 2] + ["--steps", str(target), *TINY, "--resume"],
-                             cwd=Path(__file__).resolve().parents[2], capture_output=True, text=True)
+    resumed = subprocess.run(
+        cmd[: -len(TINY) - 2] + ["--steps", str(target), *TINY, "--resume"],
+        cwd=Path(__file__).resolve().parents[2],
+        capture_output=True,
+        text=True,
+    )
     assert resumed.returncode == 0, resumed.stderr
     resume = load_checkpoint(out)["state"]["resume"]
     assert resume["step"] == target
     assert [h["step"] for h in resume["history"]][-3:] == [saved, saved + 10, saved + 20]
 
 
-@pytest.mark.parametrize("change, message", [
-    ({"steps": 0}, "steps must be an integer of at least 1, got 0"),
-    ({"seq_len": 1}, "seq_len must be an integer of at least 2"),
-    ({"learning_rate": float("nan")}, "learning_rate must be a finite number, got nan"),
-    ({"learning_rate": 0.0}, r"learning_rate must be in \(0, inf\]"),
-    ({"validation_fraction": 1.0}, r"validation_fraction must be in \[0, 1\)"),
-    ({"hidden": ()}, "hidden needs at least one positive"),
-    ({"patience": -1}, "patience must be an integer of at least 0"),
-    ({"integration_scheme": "euler"}, "integration scheme must be midpoint or next, got 'euler'"),
-])
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"steps": 0}, "steps must be an integer of at least 1, got 0"),
+        ({"seq_len": 1}, "seq_len must be an integer of at least 2"),
+        ({"learning_rate": float("nan")}, "learning_rate must be a finite number, got nan"),
+        ({"learning_rate": 0.0}, r"learning_rate must be in \(0, inf\]"),
+        ({"validation_fraction": 1.0}, r"validation_fraction must be in \[0, 1\)"),
+        ({"hidden": ()}, "hidden needs at least one positive"),
+        ({"patience": -1}, "patience must be an integer of at least 0"),
+        (
+            {"integration_scheme": "euler"},
+            "integration scheme must be midpoint or next, got 'euler'",
+        ),
+    ],
+)
 def test_train_config_refuses_bad_values(change, message):
     from mbrl_tools.models.dynamics_learner import TrainConfig
 
@@ -191,10 +313,20 @@ def test_train_config_refuses_bad_values(change, message):
 
 
 def test_cli_bad_options_are_one_line_errors(mbrl, tiny_log, tmp_path):
-    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "m.pt"]
-    for option, message in ((["--eval-every", "0"], "eval_every must be an integer of at least 1"),
-                            (["--lr", "inf"], "learning_rate must be a finite number"),
-                            (["--integration", "euler"], "integration scheme must be midpoint or next")):
+    base = [
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        tmp_path / "m.pt",
+    ]
+    for option, message in (
+        (["--eval-every", "0"], "eval_every must be an integer of at least 1"),
+        (["--lr", "inf"], "learning_rate must be a finite number"),
+        (["--integration", "euler"], "integration scheme must be midpoint or next"),
+    ):
         code, _, err = mbrl(*base, *option)
         assert code == 2 and message in err and err.count("\n") == 1, err
     code, _, err = mbrl(*base, tiny_log)  # --data and the extra argument name the same file
@@ -206,11 +338,32 @@ def test_model_eval_stage_trains_the_baseline_on_given_logs(mbrl, tiny_log, tmp_
     from mbrl_tools.stages.model_eval import model_eval
 
     out = tmp_path / "m.pt"
-    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out, "--steps", "10",
-                *TINY)[0] == 0
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "ant-walk-forward",
+            "--data",
+            tiny_log,
+            "--out",
+            out,
+            "--steps",
+            "10",
+            *TINY,
+        )[0]
+        == 0
+    )
     seen = []
-    report = model_eval(out, [tiny_log], horizon=3, windows=50, train_data=[tiny_log], baseline_steps=4,
-                        baseline_hidden=(8,), callback=lambda step, total, loss: seen.append((step, total)))
+    report = model_eval(
+        out,
+        [tiny_log],
+        horizon=3,
+        windows=50,
+        train_data=[tiny_log],
+        baseline_steps=4,
+        baseline_hidden=(8,),
+        callback=lambda step, total, loss: seen.append((step, total)),
+    )
     assert seen == [(1, 4), (2, 4), (3, 4), (4, 4)]
     assert report["plain_mlp_baseline"]["data"] == [str(tiny_log)] and report["windows"] == 50
     assert len(report["models"]["plain-mlp"]["nmse"]) == 3
@@ -222,17 +375,51 @@ def test_model_eval_stage_trains_the_baseline_on_given_logs(mbrl, tiny_log, tmp_
 
 def test_bf16_training_runs_and_records_its_precision(mbrl, tiny_log, tmp_path):
     out = tmp_path / "bf16.pt"
-    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
-                        "--steps", "20", "--validation-fraction", "0.34", "--precision", "bf16", *TINY)
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        out,
+        "--steps",
+        "20",
+        "--validation-fraction",
+        "0.34",
+        "--precision",
+        "bf16",
+        *TINY,
+    )
     assert code == 0, err
     meta = load_checkpoint(out, "dynamics-model")["metadata"]
-    assert meta["training"]["precision"] == "bf16" and meta["training"]["config"]["precision"] == "bf16"
-    assert all(r["validation_loss"] == r["validation_loss"] for r in meta["training"]["history"])  # no NaN
-    assert mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", tmp_path / "x.pt",
-                "--precision", "fp8", *TINY)[0] == 2
+    assert (
+        meta["training"]["precision"] == "bf16"
+        and meta["training"]["config"]["precision"] == "bf16"
+    )
+    assert all(
+        r["validation_loss"] == r["validation_loss"] for r in meta["training"]["history"]
+    )  # no NaN
+    assert (
+        mbrl(
+            "train-model",
+            "--task",
+            "ant-walk-forward",
+            "--data",
+            tiny_log,
+            "--out",
+            tmp_path / "x.pt",
+            "--precision",
+            "fp8",
+            *TINY,
+        )[0]
+        == 2
+    )
 
 
-def test_compile_sends_the_loss_through_torch_compile_with_the_eager_losses(mbrl, tiny_log, tmp_path, monkeypatch):
+def test_compile_sends_the_loss_through_torch_compile_with_the_eager_losses(
+    mbrl, tiny_log, tmp_path, monkeypatch
+):
     """--compile: every training step's multi-step loss goes through torch.compile (stubbed with a
     counting identity: the wiring; the slow test below runs inductor); the same losses as
     without it; recorded in the config; a resume may drop it."""
@@ -244,18 +431,30 @@ def test_compile_sends_the_loss_through_torch_compile_with_the_eager_losses(mbrl
         def wrapped(*args):
             calls.append(1)
             return fn(*args)
+
         return wrapped
 
     monkeypatch.setattr(fused_step, "_COMPILED", {})
     monkeypatch.setattr(torch, "compile", counting_compile)
-    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--validation-fraction", "0.34", *TINY]
+    base = [
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--validation-fraction",
+        "0.34",
+        *TINY,
+    ]
     a, b = tmp_path / "a.pt", tmp_path / "b.pt"
     assert mbrl(*base, "--out", a, "--steps", "20", "--compile")[0] == 0
     assert len(calls) == 20  # one per gradient step; validation stays eager
     assert mbrl(*base, "--out", b, "--steps", "20")[0] == 0
     meta_a, meta_b = (load_checkpoint(p, "dynamics-model")["metadata"]["training"] for p in (a, b))
     assert meta_a["config"]["compile"] is True and meta_b["config"]["compile"] is False
-    assert [h["train_loss"] for h in meta_a["history"]] == [h["train_loss"] for h in meta_b["history"]]
+    assert [h["train_loss"] for h in meta_a["history"]] == [
+        h["train_loss"] for h in meta_b["history"]
+    ]
     code, stdout, err = mbrl(*base, "--out", a, "--steps", "30", "--resume")
     assert code == 0 and "step 30" in stdout, err
     assert len(calls) == 20
@@ -263,21 +462,46 @@ def test_compile_sends_the_loss_through_torch_compile_with_the_eager_losses(mbrl
 
 @pytest.mark.slow  # torch.compile warms up for tens of seconds
 def test_compiled_training_matches_eager_training(mbrl, tiny_log, tmp_path):
-    base = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--validation-fraction", "0.34",
-            "--steps", "10", *TINY]
+    base = [
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--validation-fraction",
+        "0.34",
+        "--steps",
+        "10",
+        *TINY,
+    ]
     assert mbrl(*base, "--out", tmp_path / "c.pt", "--compile")[0] == 0
     assert mbrl(*base, "--out", tmp_path / "e.pt")[0] == 0
-    c, e = (load_checkpoint(tmp_path / f, "dynamics-model")["metadata"]["training"]["history"] for f in ("c.pt", "e.pt"))
+    c, e = (
+        load_checkpoint(tmp_path / f, "dynamics-model")["metadata"]["training"]["history"]
+        for f in ("c.pt", "e.pt")
+    )
     assert c[-1]["validation_loss"] == pytest.approx(e[-1]["validation_loss"], rel=1e-4)
 
 
 def test_activation_option_is_recorded_and_kept_on_resume(mbrl, tiny_log, tmp_path):
     out = tmp_path / "silu.pt"
-    args = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
-            "--validation-fraction", "0.34", *TINY]
+    args = [
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        out,
+        "--validation-fraction",
+        "0.34",
+        *TINY,
+    ]
     code, _, err = mbrl(*args, "--steps", "10", "--activation", "silu")
     assert code == 0, err
-    assert load_checkpoint(out, "dynamics-model")["metadata"]["architecture"]["activation"] == "silu"
+    assert (
+        load_checkpoint(out, "dynamics-model")["metadata"]["architecture"]["activation"] == "silu"
+    )
     from mbrl_tools.models.loading import load_model
 
     assert load_model(out)[0].net.activation_name == "silu"
@@ -287,7 +511,23 @@ def test_activation_option_is_recorded_and_kept_on_resume(mbrl, tiny_log, tmp_pa
 
 def test_unknown_activation_is_refused_before_any_work(mbrl, tiny_log, tmp_path):
     out = tmp_path / "m.pt"
-    code, _, err = mbrl("train-model", "--task", "ant-walk-forward", "--data", tiny_log, "--out", out,
-                        "--steps", "10", "--activation", "swish", *TINY)
-    assert code == 2 and err.startswith("error: activation must be one of elu, silu") and err.count("\n") == 1
+    code, _, err = mbrl(
+        "train-model",
+        "--task",
+        "ant-walk-forward",
+        "--data",
+        tiny_log,
+        "--out",
+        out,
+        "--steps",
+        "10",
+        "--activation",
+        "swish",
+        *TINY,
+    )
+    assert (
+        code == 2
+        and err.startswith("error: activation must be one of elu, silu")
+        and err.count("\n") == 1
+    )
     assert not out.exists()

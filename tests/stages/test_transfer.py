@@ -17,10 +17,38 @@ from mbrl_tools.stages.finetune import read_metrics
 from mbrl_tools.stages.transfer import MODEL_FILE, _load_source_model
 
 # Tiny: 30-step Ant episodes, SMC S 8 H 2, learning from 60 transitions at 4 env steps per update.
-TINY = ["--episode-steps", "30", "--critic-hidden", "16,16", "--policy-hidden", "16,16", "--model-hidden", "16,16",
-        "--batch-size", "8", "--sequence-length", "4", "--min-replay", "60", "--steps-per-update", "4",
-        "--eval-every", "1000", "--eval-episodes", "1", "--metrics-every", "5", "--planner-samples", "8",
-        "--planner-horizon", "2", "--model-eval-every", "1000", "--seed", "1"]
+TINY = [
+    "--episode-steps",
+    "30",
+    "--critic-hidden",
+    "16,16",
+    "--policy-hidden",
+    "16,16",
+    "--model-hidden",
+    "16,16",
+    "--batch-size",
+    "8",
+    "--sequence-length",
+    "4",
+    "--min-replay",
+    "60",
+    "--steps-per-update",
+    "4",
+    "--eval-every",
+    "1000",
+    "--eval-episodes",
+    "1",
+    "--metrics-every",
+    "5",
+    "--planner-samples",
+    "8",
+    "--planner-horizon",
+    "2",
+    "--model-eval-every",
+    "1000",
+    "--seed",
+    "1",
+]
 
 
 @pytest.fixture(scope="module")
@@ -29,8 +57,24 @@ def source(tmp_path_factory):
     from cli.main import main
 
     run = tmp_path_factory.mktemp("transfer") / "source"
-    assert main(["finetune", "--task", "ant-walk-forward", "--variant", "mpc-mpo-bc", *TINY, "--train-proposal",
-                 "--steps", "90", "--out", str(run)]) == 0
+    assert (
+        main(
+            [
+                "finetune",
+                "--task",
+                "ant-walk-forward",
+                "--variant",
+                "mpc-mpo-bc",
+                *TINY,
+                "--train-proposal",
+                "--steps",
+                "90",
+                "--out",
+                str(run),
+            ]
+        )
+        == 0
+    )
     assert (run / "agent.pt").exists() and (run / "proposal.pt").exists()
     return run
 
@@ -43,12 +87,27 @@ def _carried(state):
     return {k: v for k, v in state.items() if not k.startswith("kinematics.") and k != "loss_std"}
 
 
-def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(mbrl, source, tmp_path):
+def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
+    mbrl, source, tmp_path
+):
     runs = {}
     for mode in ("frozen", "finetune"):
         runs[mode] = tmp_path / mode
-        code, out, err = mbrl("transfer", "--task", "ant-walk-backward", "--from", source, f"--{mode}",
-                              "--anneal-steps", "10", *TINY, "--steps", "120", "--out", runs[mode])
+        code, out, err = mbrl(
+            "transfer",
+            "--task",
+            "ant-walk-backward",
+            "--from",
+            source,
+            f"--{mode}",
+            "--anneal-steps",
+            "10",
+            *TINY,
+            "--steps",
+            "120",
+            "--out",
+            runs[mode],
+        )
         assert code == 0, err
         assert "learner steps" in out
     start = torch.load(runs["frozen"] / MODEL_FILE, weights_only=False)["state"]["model"]
@@ -66,7 +125,12 @@ def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
 
     run = json.loads((runs["frozen"] / "run.json").read_text())
     schedule = parse_schedule(run["config"]["proposal_weight"])
-    assert schedule == Linear(1.0, 0.0, 10) and schedule(0) == 1.0 and schedule(5) == 0.5 and schedule(10) == 0.0
+    assert (
+        schedule == Linear(1.0, 0.0, 10)
+        and schedule(0) == 1.0
+        and schedule(5) == 0.5
+        and schedule(10) == 0.0
+    )
     learner = [r for r in read_metrics(runs["frozen"] / "metrics.jsonl") if r["kind"] == "learner"]
     # each learner record is the mean over its 5 steps (--metrics-every) of w(k) = max(0, 1 - k/M), M = 10,
     # k the learner step just taken: the linear schedule from 1, and 0 from step M on
@@ -89,11 +153,34 @@ def test_frozen_model_is_bit_identical_finetuned_one_changes_and_weight_anneals(
 
 def test_lineage_in_run_json(mbrl, source, tmp_path):
     out = tmp_path / "t"
-    assert mbrl("transfer", "--task", "ant-walk-backward", "--from", source, "--finetune", "--anneal-steps", "7",
-                *TINY, "--steps", "60", "--out", out)[0] == 0
+    assert (
+        mbrl(
+            "transfer",
+            "--task",
+            "ant-walk-backward",
+            "--from",
+            source,
+            "--finetune",
+            "--anneal-steps",
+            "7",
+            *TINY,
+            "--steps",
+            "60",
+            "--out",
+            out,
+        )[0]
+        == 0
+    )
     t = json.loads((out / "run.json").read_text())["transfer"]
-    assert t["source_task"] == "ant-walk-forward" and t["mode"] == "finetune" and t["anneal_steps"] == 7
-    assert t["model"]["sha256"] == file_sha256(source / "agent.pt") and t["model"]["task"] == "ant-walk-forward"
+    assert (
+        t["source_task"] == "ant-walk-forward"
+        and t["mode"] == "finetune"
+        and t["anneal_steps"] == 7
+    )
+    assert (
+        t["model"]["sha256"] == file_sha256(source / "agent.pt")
+        and t["model"]["task"] == "ant-walk-forward"
+    )
     assert t["proposal"]["sha256"] == file_sha256(source / "proposal.pt")
     assert t["proposal"]["path"] == str(source / "proposal.pt")
     from mbrl_tools.stages.plots import load_run
@@ -102,8 +189,14 @@ def test_lineage_in_run_json(mbrl, source, tmp_path):
     # the same lineage in the run's log (`mbrl data info`) and its checkpoints' metadata
     code, text, err = mbrl("data", "info", out / "episodes.h5")
     assert code == 0, err
-    assert "transfer: mpc-mpo-bc from task ant-walk-forward, model finetuned, proposal annealed over 7 " in text
-    assert f"proposal: {source / 'proposal.pt'} (proposal, sha256 {t['proposal']['sha256'][:12]}...)" in text
+    assert (
+        "transfer: mpc-mpo-bc from task ant-walk-forward, model finetuned, proposal annealed over 7 "
+        in text
+    )
+    assert (
+        f"proposal: {source / 'proposal.pt'} (proposal, sha256 {t['proposal']['sha256'][:12]}...)"
+        in text
+    )
     assert f"model: {source / 'agent.pt'} (agent, sha256 {t['model']['sha256'][:12]}...)" in text
     for name, kind in (("agent.pt", "agent"), ("policy.pt", "proposal")):
         assert load_checkpoint(out / name, kind)["metadata"]["transfer"] == t, name
@@ -111,8 +204,23 @@ def test_lineage_in_run_json(mbrl, source, tmp_path):
 
 def test_model_only_from_a_run(mbrl, source, tmp_path):
     out = tmp_path / "m"
-    assert mbrl("transfer", "--task", "ant-walk-backward", "--from", source, "--no-proposal", "--finetune", *TINY,
-                "--steps", "60", "--out", out)[0] == 0
+    assert (
+        mbrl(
+            "transfer",
+            "--task",
+            "ant-walk-backward",
+            "--from",
+            source,
+            "--no-proposal",
+            "--finetune",
+            *TINY,
+            "--steps",
+            "60",
+            "--out",
+            out,
+        )[0]
+        == 0
+    )
     run = json.loads((out / "run.json").read_text())
     assert run["transfer"]["proposal"] is None and run["config"]["proposal"] is None
     assert run["config"]["proposal_weight"] == "0" and run["config"]["freeze_model"] is False
@@ -120,12 +228,32 @@ def test_model_only_from_a_run(mbrl, source, tmp_path):
 
 def test_mpo_bc_with_proposal_transfer_does_not_plan(mbrl, source, tmp_path):
     out = tmp_path / "mpobc"
-    code, _, err = mbrl("transfer", "--task", "ant-walk-backward", "--variant", "mpo-bc", "--proposal",
-                        source / "proposal.pt", "--anneal-steps", "5", *TINY, "--steps", "90", "--out", out)
+    code, _, err = mbrl(
+        "transfer",
+        "--task",
+        "ant-walk-backward",
+        "--variant",
+        "mpo-bc",
+        "--proposal",
+        source / "proposal.pt",
+        "--anneal-steps",
+        "5",
+        *TINY,
+        "--steps",
+        "90",
+        "--out",
+        out,
+    )
     assert code == 0, err
     run = json.loads((out / "run.json").read_text())
-    assert run["p_plan"] == 0.0 and run["transfer"]["variant"] == "mpo-bc" and run["transfer"]["model"] is None
-    assert LogFile(out / "episodes.h5").metadata["policy"] == "mpo-actor:mpo-bc"  # the variant it stands for
+    assert (
+        run["p_plan"] == 0.0
+        and run["transfer"]["variant"] == "mpo-bc"
+        and run["transfer"]["model"] is None
+    )
+    assert (
+        LogFile(out / "episodes.h5").metadata["policy"] == "mpo-actor:mpo-bc"
+    )  # the variant it stands for
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert all(r["planner_steps"] == 0 for r in episodes)
     assert not (out / "model.pt").exists()  # its (unused) model is not exported as if it planned
@@ -133,8 +261,19 @@ def test_mpo_bc_with_proposal_transfer_does_not_plan(mbrl, source, tmp_path):
 
 def test_walking_model_plans_on_gttp_through_the_targets_integrator(mbrl, source, tmp_path):
     out = tmp_path / "gttp"
-    code, _, err = mbrl("transfer", "--task", "ant-gttp", "--from", source, "--frozen", *TINY, "--steps", "90",
-                        "--out", out)
+    code, _, err = mbrl(
+        "transfer",
+        "--task",
+        "ant-gttp",
+        "--from",
+        source,
+        "--frozen",
+        *TINY,
+        "--steps",
+        "90",
+        "--out",
+        out,
+    )
     assert code == 0, err
     spec = make_task("ant-gttp", episode_steps=30).spec
     model, meta = load_model(out / MODEL_FILE, spec)
@@ -143,11 +282,14 @@ def test_walking_model_plans_on_gttp_through_the_targets_integrator(mbrl, source
     assert record["kinematics"].startswith("new")
     new_groups = [g.name for g in spec.task_groups]  # none of them in the walking source
     assert meta["loss_std_refit"] == new_groups and record["task_loss_scale"] == {
-        "fitted on the first target batch": new_groups}
+        "fitted on the first target batch": new_groups
+    }
     episodes = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "episode"]
     assert sum(r["planner_steps"] for r in episodes) > 0  # it planned on the GTTP task
     learner = [r for r in read_metrics(out / "metrics.jsonl") if r["kind"] == "learner"]
-    assert all(r["kinematics_loss"] > 0 for r in learner)  # the new kinematics model learns under --frozen
+    assert all(
+        r["kinematics_loss"] > 0 for r in learner
+    )  # the new kinematics model learns under --frozen
     # the carried networks stayed frozen; the kinematics model did not
     start, end = model.state_dict(), _model_state(out)
     assert all(torch.equal(end[k], v) for k, v in _carried(start).items())
@@ -163,9 +305,16 @@ def test_walking_model_plans_on_gttp_through_the_targets_integrator(mbrl, source
     with torch.no_grad():
         nxt = model.step(obs, actions)
         wl = walking.layout
-        wobs = torch.cat([obs[:, :layout.proprio_size], torch.zeros(5, wl.size - wl.proprio_size)], 1)
-        torch.testing.assert_close(nxt[:, :layout.proprio_size], walking.step(wobs, actions)[:, :wl.proprio_size])
-        cur, nxt_p = layout.unflatten(obs), layout.unflatten(nxt[:, :layout.proprio_size], proprio_only=True)
+        wobs = torch.cat(
+            [obs[:, : layout.proprio_size], torch.zeros(5, wl.size - wl.proprio_size)], 1
+        )
+        torch.testing.assert_close(
+            nxt[:, : layout.proprio_size], walking.step(wobs, actions)[:, : wl.proprio_size]
+        )
+        cur, nxt_p = (
+            layout.unflatten(obs),
+            layout.unflatten(nxt[:, : layout.proprio_size], proprio_only=True),
+        )
         expected = {}
         for integrator in task_integrators(spec, model.integration_scheme, model.kinematics):
             expected.update(integrator(cur, nxt_p, spec.control_dt))
@@ -223,15 +372,39 @@ def test_refusals(mbrl, source, tmp_path):
         assert message in _one_line_error(mbrl("transfer", *base, *extra)), extra
         assert not out.exists(), extra
     # the source is the target run itself
-    assert "target run itself" in _one_line_error(mbrl("transfer", "--task", "ant-walk-backward", "--from", source,
-                                                       "--frozen", *TINY, "--out", source))
+    assert "target run itself" in _one_line_error(
+        mbrl(
+            "transfer",
+            "--task",
+            "ant-walk-backward",
+            "--from",
+            source,
+            "--frozen",
+            *TINY,
+            "--out",
+            source,
+        )
+    )
     # another embodiment
-    line = _one_line_error(mbrl("transfer", "--task", "op3-walk-forward", "--from", source, "--frozen", *TINY,
-                                "--out", out))
+    line = _one_line_error(
+        mbrl(
+            "transfer",
+            "--task",
+            "op3-walk-forward",
+            "--from",
+            source,
+            "--frozen",
+            *TINY,
+            "--out",
+            out,
+        )
+    )
     assert "embodiment" in line and not out.exists()
     # same embodiment, other proprioceptive groups / action spec: a proposal, and a dynamics model
-    for option, path, extra in (("--proposal", source / "proposal.pt", []),
-                                ("--model", "checkpoints/ant-walk/model.pt", ["--frozen"])):
+    for option, path, extra in (
+        ("--proposal", source / "proposal.pt", []),
+        ("--model", "checkpoints/ant-walk/model.pt", ["--frozen"]),
+    ):
         for key in ("groups", "action"):
             bad = _misfit_copy(path, key, tmp_path / f"bad-{option[2:]}-{key}.pt")
             line = _one_line_error(mbrl("transfer", *base, option, bad, *extra))
@@ -242,8 +415,21 @@ def test_refusals(mbrl, source, tmp_path):
 @pytest.mark.parametrize("task", ["ant-walk-backward", "ant-gttp"])
 def test_shipped_checkpoints_load_through_transfer_and_resume(mbrl, tmp_path, task):
     out = tmp_path / "shipped"
-    args = ["transfer", "--task", task, "--model", "checkpoints/ant-walk/model.pt", "--proposal",
-            "checkpoints/ant-walk/proposal-forward.pt", "--frozen", "--anneal-steps", "5", *TINY, "--out", out]
+    args = [
+        "transfer",
+        "--task",
+        task,
+        "--model",
+        "checkpoints/ant-walk/model.pt",
+        "--proposal",
+        "checkpoints/ant-walk/proposal-forward.pt",
+        "--frozen",
+        "--anneal-steps",
+        "5",
+        *TINY,
+        "--out",
+        out,
+    ]
     code, _, err = mbrl(*args, "--steps", "60")
     assert code == 0, err
     t = json.loads((out / "run.json").read_text())["transfer"]
@@ -260,11 +446,25 @@ def test_a_resume_refuses_a_source_that_changed_since_the_run_started(mbrl, sour
     proposal = tmp_path / "proposal.pt"
     shutil.copy(source / "proposal.pt", proposal)
     out = tmp_path / "r"
-    args = ["transfer", "--task", "ant-walk-backward", "--variant", "mpo-bc", "--proposal", proposal,
-            "--anneal-steps", "5", *TINY, "--out", out]
+    args = [
+        "transfer",
+        "--task",
+        "ant-walk-backward",
+        "--variant",
+        "mpo-bc",
+        "--proposal",
+        proposal,
+        "--anneal-steps",
+        "5",
+        *TINY,
+        "--out",
+        out,
+    ]
     assert mbrl(*args, "--steps", "60")[0] == 0
     blob = torch.load(proposal, weights_only=False)
-    save_checkpoint(proposal, {**blob["metadata"], "note": "retrained"}, blob["state"])  # other bytes, same path
+    save_checkpoint(
+        proposal, {**blob["metadata"], "note": "retrained"}, blob["state"]
+    )  # other bytes, same path
     line = _one_line_error(mbrl(*args, "--steps", "90", "--resume"))
     assert f"{proposal}: changed since {out} started from it" in line, line
 
@@ -275,17 +475,48 @@ def gttp_source(tmp_path_factory):
     from cli.main import main
 
     run = tmp_path_factory.mktemp("transfer-gttp") / "source"
-    assert main(["finetune", "--task", "ant-gttp", "--variant", "mpc-mpo-bc", *TINY, "--train-proposal",
-                 "--steps", "90", "--out", str(run)]) == 0
+    assert (
+        main(
+            [
+                "finetune",
+                "--task",
+                "ant-gttp",
+                "--variant",
+                "mpc-mpo-bc",
+                *TINY,
+                "--train-proposal",
+                "--steps",
+                "90",
+                "--out",
+                str(run),
+            ]
+        )
+        == 0
+    )
     return run
 
 
-def test_gttp_to_gttp_carries_the_kinematics_model_and_gttp_to_walking_drops_it(mbrl, gttp_source, tmp_path):
+def test_gttp_to_gttp_carries_the_kinematics_model_and_gttp_to_walking_drops_it(
+    mbrl, gttp_source, tmp_path
+):
     """Same-task transfer (the paper's GTTP -> GTTP control) is allowed; a GTTP model on a walking
     target keeps its proprioceptive networks and loses the kinematics model it no longer needs."""
     same = tmp_path / "gttp"
-    code, _, err = mbrl("transfer", "--task", "ant-gttp", "--from", gttp_source, "--frozen", "--anneal-steps", "5",
-                        *TINY, "--steps", "60", "--out", same)
+    code, _, err = mbrl(
+        "transfer",
+        "--task",
+        "ant-gttp",
+        "--from",
+        gttp_source,
+        "--frozen",
+        "--anneal-steps",
+        "5",
+        *TINY,
+        "--steps",
+        "60",
+        "--out",
+        same,
+    )
     assert code == 0, err
     record = json.loads((same / "run.json").read_text())["transfer"]
     assert record["source_task"] == "ant-gttp" and record["kinematics"] == "carried over"
@@ -293,11 +524,25 @@ def test_gttp_to_gttp_carries_the_kinematics_model_and_gttp_to_walking_drops_it(
     source_state, frozen = _model_state(gttp_source), _model_state(same)
     kinematics = [k for k in source_state if k.startswith("kinematics.")]
     assert kinematics and all(torch.equal(frozen[k], source_state[k]) for k in kinematics)
-    assert all(torch.equal(frozen[k], source_state[k]) for k in _carried(source_state))  # frozen: bit-identical
+    assert all(
+        torch.equal(frozen[k], source_state[k]) for k in _carried(source_state)
+    )  # frozen: bit-identical
 
     walk = tmp_path / "walk"
-    code, _, err = mbrl("transfer", "--task", "ant-walk-backward", "--from", gttp_source, "--no-proposal",
-                        "--finetune", *TINY, "--steps", "60", "--out", walk)
+    code, _, err = mbrl(
+        "transfer",
+        "--task",
+        "ant-walk-backward",
+        "--from",
+        gttp_source,
+        "--no-proposal",
+        "--finetune",
+        *TINY,
+        "--steps",
+        "60",
+        "--out",
+        walk,
+    )
     assert code == 0, err
     record = json.loads((walk / "run.json").read_text())["transfer"]
     assert record["kinematics"] is None and record["source_task"] == "ant-gttp"
@@ -315,7 +560,22 @@ def test_a_run_directory_being_written_by_another_process_is_refused(mbrl, sourc
     out.mkdir()
     (out / MODEL_FILE).write_bytes(b"the live run's model")
     with OutputLock(out):
-        line = _one_line_error(mbrl("transfer", "--task", "ant-walk-backward", "--from", source, "--frozen", *TINY,
-                                    "--steps", "60", "--out", out))
+        line = _one_line_error(
+            mbrl(
+                "transfer",
+                "--task",
+                "ant-walk-backward",
+                "--from",
+                source,
+                "--frozen",
+                *TINY,
+                "--steps",
+                "60",
+                "--out",
+                out,
+            )
+        )
     assert "another mbrl process is writing it" in line, line
-    assert [p.name for p in out.iterdir()] == [MODEL_FILE] and (out / MODEL_FILE).read_bytes() == b"the live run's model"
+    assert [p.name for p in out.iterdir()] == [MODEL_FILE] and (
+        out / MODEL_FILE
+    ).read_bytes() == b"the live run's model"

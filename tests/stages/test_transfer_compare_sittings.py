@@ -38,8 +38,32 @@ def first_sitting(tmp_path_factory, source):  # noqa: F811
     from cli.main import main
 
     work = tmp_path_factory.mktemp("sitting1") / "cmp"
-    assert main(["transfer-compare", "--task", TASK, "--source", str(source), "--rows", ROWS, "--seeds", "0,1",
-                 "--only-seeds", "0", "--steps", "100", "--jobs", "2", "--out", str(work), "--", *TINY]) == 0
+    assert (
+        main(
+            [
+                "transfer-compare",
+                "--task",
+                TASK,
+                "--source",
+                str(source),
+                "--rows",
+                ROWS,
+                "--seeds",
+                "0,1",
+                "--only-seeds",
+                "0",
+                "--steps",
+                "100",
+                "--jobs",
+                "2",
+                "--out",
+                str(work),
+                "--",
+                *TINY,
+            ]
+        )
+        == 0
+    )
     return work
 
 
@@ -52,25 +76,49 @@ def test_a_sitting_marks_the_rows_it_left_short(first_sitting):
         assert row["complete"] is False
     md = (out / "table.md").read_text()
     assert "| point-mass-reach | mpc-mpo-bc | 1 of 2, incomplete | 100 |" in md
-    assert "Incomplete rows, their statistics over the seeds they have: mpc-mpo-bc (missing seed 1); " \
-           "frozen (missing seed 1)." in md
+    assert (
+        "Incomplete rows, their statistics over the seeds they have: mpc-mpo-bc (missing seed 1); "
+        "frozen (missing seed 1)." in md
+    )
     plot = json.loads((out / "curves.png.json").read_text())
     assert [g["seeds"] for g in plot["groups"]] == [[0], [0]]
     manifest = json.loads((out / "compare.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["row_names"] == ["mpc-mpo-bc", "frozen"]
-    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [["frozen/seed0", "mpc-mpo-bc/seed0"]]  # --jobs 2
+    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [
+        ["frozen/seed0", "mpc-mpo-bc/seed0"]
+    ]  # --jobs 2
     assert manifest["sittings"][0]["finished"] == ["mpc-mpo-bc/seed0", "frozen/seed0"]
     assert not (out / "runs" / "mpc-mpo-bc" / "seed1").exists()
 
 
 def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(
-        tmp_path, first_sitting, source, mbrl):  # noqa: F811
-    out = _commit_only(first_sitting, tmp_path / "clone" / "cmp")  # another machine: a clone of the repository
-    seed0 = {row: (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes() for row in ("mpc-mpo-bc", "frozen")}
+    tmp_path, first_sitting, source, mbrl
+):
+    out = _commit_only(
+        first_sitting, tmp_path / "clone" / "cmp"
+    )  # another machine: a clone of the repository
+    seed0 = {
+        row: (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes()
+        for row in ("mpc-mpo-bc", "frozen")
+    }
     before = _rows(out)
-    base = ["transfer-compare", "--task", TASK, "--source", source, "--steps", "100", "--out", out, "--jobs", "2"]
+    base = [
+        "transfer-compare",
+        "--task",
+        TASK,
+        "--source",
+        source,
+        "--steps",
+        "100",
+        "--out",
+        out,
+        "--jobs",
+        "2",
+    ]
 
-    code, stdout, err = mbrl(*base, "--resume", "--dry-run", "--", *TINY)  # the study comes from compare.json
+    code, stdout, err = mbrl(
+        *base, "--resume", "--dry-run", "--", *TINY
+    )  # the study comes from compare.json
     assert code == 0, err
     notes = [line.split("  # ")[-1] if "  # " in line else "" for line in stdout.splitlines()]
     assert notes == ["done: skipped", "", "done: skipped", ""], stdout
@@ -80,54 +128,86 @@ def test_a_second_sitting_from_committed_files_runs_only_the_missing_seeds(
     for row in ("mpc-mpo-bc", "frozen"):
         assert f"{row} seed 0: done, skipped" in err and f"{row} seed 1: finished" in err, err
         assert f"{row} seed 0: started" not in err
-        assert (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes() == seed0[row]  # never rerun
+        assert (out / "runs" / row / "seed0" / "metrics.jsonl").read_bytes() == seed0[
+            row
+        ]  # never rerun
         assert not (out / "runs" / row / "seed0" / "agent.pt").exists()
         assert f"{row}: 2 of 2 seeds\n" in err
     rows = _rows(out)
     for label, row in rows.items():
         assert row["seeds"] == [0, 1] and row["complete"] is True and row["missing_seeds"] == []
         same = lambda run: {k: v for k, v in run.items() if k != "run"}  # noqa: E731 (the clone's path)
-        assert same(row["runs"][0]) == same(before[label]["runs"][0])  # seed 0: from its committed metrics
+        assert same(row["runs"][0]) == same(
+            before[label]["runs"][0]
+        )  # seed 0: from its committed metrics
         assert row["actor_final"]["n"] == 2 and row["actor_final"]["stderr"] is not None
     assert "| point-mass-reach | mpc-mpo-bc +frozen | 2 of 2 | 100 |" in stdout
     md = (out / "table.md").read_text()
     assert ", incomplete |" not in md and "Incomplete rows" not in md and "Not run yet" not in md
     manifest = json.loads((out / "compare.json").read_text())
-    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [["frozen/seed0", "mpc-mpo-bc/seed0"],
-                                                                    ["frozen/seed1", "mpc-mpo-bc/seed1"]]
+    assert [sorted(s["launched"]) for s in manifest["sittings"]] == [
+        ["frozen/seed0", "mpc-mpo-bc/seed0"],
+        ["frozen/seed1", "mpc-mpo-bc/seed1"],
+    ]
     assert [r["state"] for r in manifest["rows"]] == ["done"] * 4
 
     # --table-only rebuilds the same table from the committed files alone: no source, nothing launched
     committed = _commit_only(out, tmp_path / "clone2" / "cmp")
     md = (committed / "table.md").read_text()
     (committed / "table.md").unlink()
-    code, stdout, err = mbrl("transfer-compare", "--task", TASK, "--steps", "100", "--out", committed,
-                             "--table-only")
+    code, stdout, err = mbrl(
+        "transfer-compare", "--task", TASK, "--steps", "100", "--out", committed, "--table-only"
+    )
     assert code == 0, err
     assert (committed / "table.md").read_text() == md and "started" not in err
     assert not (committed / "logs").exists()
 
 
 def test_an_unfinished_run_without_agent_pt_is_refused_until_forced(
-        tmp_path, first_sitting, source, mbrl):  # noqa: F811
+    tmp_path, first_sitting, source, mbrl
+):
     out = _commit_only(first_sitting, tmp_path / "cmp")
-    base = ["transfer-compare", "--task", TASK, "--source", source, "--out", out, "--resume", "--steps", "150"]
-    code, _, err = mbrl(*base, "--", *TINY)  # seed 0 ran to 100 of now 150 steps, its agent.pt was not committed
+    base = [
+        "transfer-compare",
+        "--task",
+        TASK,
+        "--source",
+        source,
+        "--out",
+        out,
+        "--resume",
+        "--steps",
+        "150",
+    ]
+    code, _, err = mbrl(
+        *base, "--", *TINY
+    )  # seed 0 ran to 100 of now 150 steps, its agent.pt was not committed
     assert code == 2 and err.count("\n") == 1, err
-    assert f"{out}/runs/mpc-mpo-bc/seed0: unfinished (evaluated to env step 100, --steps 150) and no agent.pt " \
-           "to resume from (1 more: frozen/seed0); pass --force" in err, err
-    assert "--only-rows mpc-mpo-bc --only-seeds 0 for this one alone), or delete the directory" in err
+    assert (
+        f"{out}/runs/mpc-mpo-bc/seed0: unfinished (evaluated to env step 100, --steps 150) and no agent.pt "
+        "to resume from (1 more: frozen/seed0); pass --force" in err
+    ), err
+    assert (
+        "--only-rows mpc-mpo-bc --only-seeds 0 for this one alone), or delete the directory" in err
+    )
     assert not (out / "logs").exists() and not (out / "runs" / "mpc-mpo-bc" / "seed1").exists()
 
     code, stdout, _ = mbrl(*base, "--dry-run", "--", *TINY)
     assert code == 0 and "# unfinished and no agent.pt: refused without --force" in stdout
 
     # a sitting that leaves them out is not blocked by them; --force starts the chosen one over
-    code, _, err = mbrl(*base, "--only-rows", "mpc-mpo-bc", "--only-seeds", "0", "--force", "--", *TINY)
+    code, _, err = mbrl(
+        *base, "--only-rows", "mpc-mpo-bc", "--only-seeds", "0", "--force", "--", *TINY
+    )
     assert code == 0, err
-    assert "mpc-mpo-bc seed 0: started over (--force)" in err and "frozen seed 0: not in this sitting" in err
+    assert (
+        "mpc-mpo-bc seed 0: started over (--force)" in err
+        and "frozen seed 0: not in this sitting" in err
+    )
     run = json.loads((out / "runs" / "mpc-mpo-bc" / "seed0" / "run.json").read_text())
-    assert run["config"]["steps"] == 150 and run["resumes"] == []  # a fresh run, not the old one continued
+    assert (
+        run["config"]["steps"] == 150 and run["resumes"] == []
+    )  # a fresh run, not the old one continued
     rows = _rows(out)
     assert list(rows) == ["mpc-mpo-bc"] and rows["mpc-mpo-bc"]["env_steps"] == 150
     assert rows["mpc-mpo-bc"]["missing_seeds"] == [1]
@@ -137,12 +217,29 @@ def test_an_unfinished_run_without_agent_pt_is_refused_until_forced(
 
 def test_a_later_sitting_keeps_the_study_and_its_settings(tmp_path, first_sitting, source, mbrl):  # noqa: F811
     out = _commit_only(first_sitting, tmp_path / "cmp")
-    base = ["transfer-compare", "--task", TASK, "--source", source, "--out", out, "--resume", "--steps", "100"]
+    base = [
+        "transfer-compare",
+        "--task",
+        TASK,
+        "--source",
+        source,
+        "--out",
+        out,
+        "--resume",
+        "--steps",
+        "100",
+    ]
     cases = [
         (["--seeds", "1", "--", *TINY], "--seeds leaves out 0 of the comparison in"),
         (["--rows", "frozen", "--", *TINY], "--rows leaves out mpc-mpo-bc of the comparison"),
-        (["--only-seeds", "2", "--", *TINY], "--only-seeds: 2 not among the comparison's seeds (0,1)"),
-        (["--only-rows", "finetune", "--", *TINY], "--only-rows: finetune not among the comparison's rows"),
+        (
+            ["--only-seeds", "2", "--", *TINY],
+            "--only-seeds: 2 not among the comparison's seeds (0,1)",
+        ),
+        (
+            ["--only-rows", "finetune", "--", *TINY],
+            "--only-rows: finetune not among the comparison's rows",
+        ),
         (["--", *TINY[:-2]], "cannot resume with finetune options after --"),
         (["--table-only", "--only-seeds", "1"], "--table-only launches nothing"),
     ]
@@ -153,17 +250,35 @@ def test_a_later_sitting_keeps_the_study_and_its_settings(tmp_path, first_sittin
 
     # a run directory that holds another seed's run is not counted as this seed
     shutil.copytree(out / "runs" / "frozen" / "seed0", out / "runs" / "frozen" / "seed1")
-    code, _, err = mbrl("transfer-compare", "--task", TASK, "--steps", "100", "--out", out, "--table-only")
+    code, _, err = mbrl(
+        "transfer-compare", "--task", TASK, "--steps", "100", "--out", out, "--table-only"
+    )
     assert code == 2 and "runs/frozen/seed1: its run.json is of seed 0, not 1" in err, err
 
 
 def test_table_only_needs_a_finished_run(tmp_path, mbrl):
     (tmp_path / "cmp" / "runs").mkdir(parents=True)
-    code, _, err = mbrl("transfer-compare", "--task", TASK, "--steps", "100", "--out", tmp_path / "cmp",
-                        "--table-only")
+    code, _, err = mbrl(
+        "transfer-compare",
+        "--task",
+        TASK,
+        "--steps",
+        "100",
+        "--out",
+        tmp_path / "cmp",
+        "--table-only",
+    )
     assert code == 2 and "no finished run of the comparison yet" in err, err
-    code, _, err = mbrl("transfer-compare", "--task", TASK, "--steps", "100", "--out", tmp_path / "none",
-                        "--table-only")
+    code, _, err = mbrl(
+        "transfer-compare",
+        "--task",
+        TASK,
+        "--steps",
+        "100",
+        "--out",
+        tmp_path / "none",
+        "--table-only",
+    )
     assert code == 2 and "no runs/ to make a table of" in err, err
 
 
@@ -173,9 +288,19 @@ def test_a_comparison_made_before_sittings_keeps_its_study(tmp_path):
 
     out = tmp_path / "cmp"
     out.mkdir()
-    old = {"task": TASK, "seeds": [0, 1], "steps": 100, "source": {"run": "src", "model": None, "proposal": None},
-           "anneal_steps": None, "extra": [],
-           "rows": [{"name": n, "seed": s, "state": "done"} for n in ("mpc-mpo-bc", "frozen") for s in (0, 1)]}
+    old = {
+        "task": TASK,
+        "seeds": [0, 1],
+        "steps": 100,
+        "source": {"run": "src", "model": None, "proposal": None},
+        "anneal_steps": None,
+        "extra": [],
+        "rows": [
+            {"name": n, "seed": s, "state": "done"}
+            for n in ("mpc-mpo-bc", "frozen")
+            for s in (0, 1)
+        ],
+    }
     (out / "compare.json").write_text(json.dumps(old))
     assert recorded_study(out) == (("mpc-mpo-bc", "frozen"), (0, 1))
     filled = study(CompareConfig(task=TASK, seeds=None, steps=100, out=str(out)))

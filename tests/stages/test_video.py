@@ -24,8 +24,22 @@ def test_ten_frame_video_decodes_to_ten_different_frames(mbrl, backend, tmp_path
     from mbrl_tools.stages.video import read_video
 
     out = tmp_path / "ant.mp4"
-    code, stdout, err = mbrl("video", "--task", "ant-walk-forward", "--policy", "gaussian:1.0", "--episode-steps", 10,
-                             "--width", 96, "--height", 64, "--no-overlay", "--out", out)
+    code, stdout, err = mbrl(
+        "video",
+        "--task",
+        "ant-walk-forward",
+        "--policy",
+        "gaussian:1.0",
+        "--episode-steps",
+        10,
+        "--width",
+        96,
+        "--height",
+        64,
+        "--no-overlay",
+        "--out",
+        out,
+    )
     assert code == 0, err
     frames, rate = read_video(out)
     assert frames.shape == (10, 64, 96, 3) and rate == pytest.approx(50.0)
@@ -59,8 +73,20 @@ def test_overlay_and_ghost_change_the_image(backend):
 def test_gttp_videos_differ_with_and_without_ghost(mbrl, backend, tmp_path):
     from mbrl_tools.stages.video import read_video
 
-    args = ("video", "--task", "ant-gttp", "--policy", "gaussian:0.5", "--episode-steps", 10, "--width", 64,
-            "--height", 48, "--no-overlay")
+    args = (
+        "video",
+        "--task",
+        "ant-gttp",
+        "--policy",
+        "gaussian:0.5",
+        "--episode-steps",
+        10,
+        "--width",
+        64,
+        "--height",
+        48,
+        "--no-overlay",
+    )
     assert mbrl(*args, "--out", tmp_path / "ghost.mp4")[0] == 0
     assert mbrl(*args, "--no-ghost", "--out", tmp_path / "plain.mp4")[0] == 0
     ghost, _ = read_video(tmp_path / "ghost.mp4")
@@ -73,10 +99,27 @@ def test_refusals(mbrl, tmp_path, monkeypatch):
     from mbrl_tools.core.errors import MbrlError
     from mbrl_tools.stages import video
 
-    code, _, err = mbrl("video", "--task", "ant-walk-forward", "--policy", "gaussian:1.0", "--out", tmp_path / "v.avi")
+    code, _, err = mbrl(
+        "video",
+        "--task",
+        "ant-walk-forward",
+        "--policy",
+        "gaussian:1.0",
+        "--out",
+        tmp_path / "v.avi",
+    )
     assert code == 2 and ".mp4" in err
-    code, _, err = mbrl("video", "--task", "ant-walk-forward", "--policy", "nonsense", "--episode-steps", 2,
-                        "--out", tmp_path / "v.mp4")
+    code, _, err = mbrl(
+        "video",
+        "--task",
+        "ant-walk-forward",
+        "--policy",
+        "nonsense",
+        "--episode-steps",
+        2,
+        "--out",
+        tmp_path / "v.mp4",
+    )
     assert code == 2 and "unknown policy spec" in err and not (tmp_path / "v.mp4").exists()
     monkeypatch.setattr(video, "_probe_here", lambda: "EGL: no display")
     monkeypatch.setattr(video, "probe_backend", lambda name, timeout=60.0: f"{name} failed")
@@ -94,5 +137,7 @@ def test_renderer_follows_the_model_composer_recompiles_on_reset(backend):
     renderer = FrameRenderer(env, 64, 48)  # before the first reset, as the stage does
     env.reset(seed=0)
     renderer.render()
-    assert renderer._model is env.model and renderer._floor is not None  # the corridor floor gets its grid
+    assert (
+        renderer._model is env.model and renderer._floor is not None
+    )  # the corridor floor gets its grid
     renderer.close()

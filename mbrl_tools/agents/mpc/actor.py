@@ -78,10 +78,14 @@ class MPCSettings:
     """What the actor needs besides the published weights (picklable)."""
 
     p_plan: float = 0.5
-    planner: PlannerConfig = field(default_factory=lambda: PlannerConfig("smc", samples=250, horizon=10))
+    planner: PlannerConfig = field(
+        default_factory=lambda: PlannerConfig("smc", samples=250, horizon=10)
+    )
     value_bootstrap: bool = False
     critic_hidden: tuple[int, ...] = (512, 512, 256)
-    proposal_hidden: tuple[int, ...] | None = None  # the task-agnostic proposal's, when there is one
+    proposal_hidden: tuple[int, ...] | None = (
+        None  # the task-agnostic proposal's, when there is one
+    )
     # the planner's rollouts: fp32, or bf16 (LearnedModel's fused step; SMC then also samples the
     # proposal in bf16 inside it, planners/fused.py: actions within ~0.01 of fp32's on the shipped
     # checkpoints. The planner step's stored log-prob, log π(a) + log S, is computed in fp32: a bound
@@ -95,14 +99,18 @@ class MPCSettings:
 class MixtureProposal:
     """w ρ(a|proprio) + (1 - w) π(a|o), batched; w = 0 or no ρ: π alone."""
 
-    def __init__(self, policy: GaussianPolicy, proposal: GaussianPolicy | None = None, weight: float = 0.0):
+    def __init__(
+        self, policy: GaussianPolicy, proposal: GaussianPolicy | None = None, weight: float = 0.0
+    ):
         self.policy, self.proposal, self.weight = policy, proposal, float(weight)
 
     @property
     def mixes(self) -> bool:
         return self.proposal is not None and self.weight > 0.0
 
-    def sample(self, observation: dict[str, torch.Tensor], generator: torch.Generator) -> torch.Tensor:
+    def sample(
+        self, observation: dict[str, torch.Tensor], generator: torch.Generator
+    ) -> torch.Tensor:
         a = self.policy.sample(observation, generator)
         if not self.mixes:
             return a
@@ -117,7 +125,11 @@ class MixtureProposal:
 
     def mean(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
         m = self.policy.mean(observation)
-        return m if not self.mixes else self.weight * self.proposal.mean(observation) + (1 - self.weight) * m
+        return (
+            m
+            if not self.mixes
+            else self.weight * self.proposal.mean(observation) + (1 - self.weight) * m
+        )
 
     def log_prob(self, observation: dict[str, torch.Tensor], actions: torch.Tensor) -> torch.Tensor:
         lp = self.policy.log_prob(observation, actions)
@@ -137,15 +149,23 @@ class CriticValue:
     the value bootstrap it was 59 % of an eager fp32 planning call. `compile=True`
     (`finetune --compile`) runs everything after the noise draw under torch.compile."""
 
-    def __init__(self, spec: Any, critic: DistributionalCritic, policy: GaussianPolicy,
-                 samples: int = VALUE_SAMPLES, compile: bool = False):
+    def __init__(
+        self,
+        spec: Any,
+        critic: DistributionalCritic,
+        policy: GaussianPolicy,
+        samples: int = VALUE_SAMPLES,
+        compile: bool = False,
+    ):
         self.spec, self.critic, self.policy, self.samples = spec, critic, policy, samples
         self.generator = torch.Generator()
         self._values = self._values_core
         if compile:
             from mbrl_tools.models.fused_step import compile_with_fallback
 
-            self._values = compile_with_fallback(self._values_core, None, "the eager value function")
+            self._values = compile_with_fallback(
+                self._values_core, None, "the eager value function"
+            )
 
     @torch.no_grad()
     def __call__(self, observation: dict[str, torch.Tensor]) -> torch.Tensor:
@@ -153,9 +173,13 @@ class CriticValue:
         noise = torch.randn((self.samples, *batch, self.spec.action_size), generator=self.generator)
         return self._values(observation, noise)
 
-    def _values_core(self, observation: dict[str, torch.Tensor], noise: torch.Tensor) -> torch.Tensor:
+    def _values_core(
+        self, observation: dict[str, torch.Tensor], noise: torch.Tensor
+    ) -> torch.Tensor:
         mean, std = self.policy(observation)
-        q = self.critic.mean(self.critic(flat_observation(self.spec, observation, 1), mean + std * noise))
+        q = self.critic.mean(
+            self.critic(flat_observation(self.spec, observation, 1), mean + std * noise)
+        )
         return q.mean(0)
 
 
@@ -176,10 +200,15 @@ class _Behaviour:
         self.start = time.perf_counter()  # the episode's first step is next
 
     @torch.no_grad()
-    def act(self, env: Environment, observation: Observation, rng: np.random.Generator) -> tuple[np.ndarray, float]:
+    def act(
+        self, env: Environment, observation: Observation, rng: np.random.Generator
+    ) -> tuple[np.ndarray, float]:
         a = self.actor
         x = rng.uniform()
-        obs = {g: torch.as_tensor(np.asarray(observation[g]), dtype=torch.float32)[None] for g in a.groups}
+        obs = {
+            g: torch.as_tensor(np.asarray(observation[g]), dtype=torch.float32)[None]
+            for g in a.groups
+        }
         if a.model is not None and x < a.settings.p_plan:
             generator = torch.Generator().manual_seed(int(rng.integers(0, 2**62)))
             if a.value is not None:
@@ -189,10 +218,15 @@ class _Behaviour:
             self.ess.append(float(info.get("ess_mean", float("nan"))))
             self.nonfinite += int(info.get("nonfinite", 0))
             self.fallbacks += int(bool(info.get("fallback", False)))
-            log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
+            log_prob = float(
+                a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0]
+            )
             self.sources.append("1")
             if info.get("fallback", False) or not a.samples_first_action:
-                return action, FALLBACK_LOG_PROB  # a point mass, or a density with no bound: cut the trace
+                return (
+                    action,
+                    FALLBACK_LOG_PROB,
+                )  # a point mass, or a density with no bound: cut the trace
             return action, log_prob + math.log(a.settings.planner.samples)
         self.sources.append("0")
         mean, std = a.policy(obs)
@@ -201,22 +235,36 @@ class _Behaviour:
         mean, std = mean[0].double().numpy(), std[0].double().numpy()
         action = np.clip(mean + std * rng.normal(size=mean.shape), a.low, a.high)
         if not a.proposal.mixes:
-            log_prob = float(gaussian_log_prob(torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action)))
+            log_prob = float(
+                gaussian_log_prob(
+                    torch.from_numpy(mean), torch.from_numpy(std), torch.from_numpy(action)
+                )
+            )
         else:
-            log_prob = float(a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0])
+            log_prob = float(
+                a.proposal.log_prob(obs, torch.as_tensor(action, dtype=torch.float32)[None])[0]
+            )
         return action, log_prob
 
     def episode_stats(self) -> dict[str, Any]:
         n = len(self.sources)
         plans = len(self.plan_ms)
         actor_ms = (time.perf_counter() - self.start) * 1e3 / max(n, 1)
-        return {"action_sources": "".join(self.sources), "planner_share": plans / n if n else 0.0,
-                "planner_steps": plans,
-                "plan_ms": float(np.mean(self.plan_ms)) if plans else float("nan"),
-                "ess_mean": float(np.nanmean(self.ess)) if plans and np.isfinite(self.ess).any() else float("nan"),
-                "nonfinite_particles": self.nonfinite, "planner_fallbacks": self.fallbacks,
-                "proposal_weight": self.actor.proposal.weight if self.actor.proposal.proposal is not None else 0.0,
-                "actor_ms_per_step": actor_ms}
+        return {
+            "action_sources": "".join(self.sources),
+            "planner_share": plans / n if n else 0.0,
+            "planner_steps": plans,
+            "plan_ms": float(np.mean(self.plan_ms)) if plans else float("nan"),
+            "ess_mean": float(np.nanmean(self.ess))
+            if plans and np.isfinite(self.ess).any()
+            else float("nan"),
+            "nonfinite_particles": self.nonfinite,
+            "planner_fallbacks": self.fallbacks,
+            "proposal_weight": self.actor.proposal.weight
+            if self.actor.proposal.proposal is not None
+            else 0.0,
+            "actor_ms_per_step": actor_ms,
+        }
 
 
 class MPCActor(Actor):
@@ -224,13 +272,22 @@ class MPCActor(Actor):
     episodes act with the per-step mixture of planner and proposal, and which holds copies of
     the model, critic and proposal the learner publishes."""
 
-    def __init__(self, task: str, policy_hidden: Sequence[int], seed: int,
-                 task_config: Mapping[str, Any] | None = None, settings: MPCSettings = MPCSettings()):
+    def __init__(
+        self,
+        task: str,
+        policy_hidden: Sequence[int],
+        seed: int,
+        task_config: Mapping[str, Any] | None = None,
+        settings: MPCSettings = MPCSettings(),
+    ):
         super().__init__(task, policy_hidden, seed, task_config)
         self.settings = settings
         self.groups = [g.name for g in self.spec.observation_groups]
         self.layout = ObsLayout.from_spec(self.spec)
-        self.low, self.high = np.asarray(self.spec.action_minimum), np.asarray(self.spec.action_maximum)
+        self.low, self.high = (
+            np.asarray(self.spec.action_minimum),
+            np.asarray(self.spec.action_maximum),
+        )
         self.task_proposal: GaussianPolicy | None = None
         if settings.proposal_hidden is not None:
             self.task_proposal = GaussianPolicy.proposal(self.spec, settings.proposal_hidden).eval()
@@ -240,12 +297,19 @@ class MPCActor(Actor):
         self.net: torch.nn.Module | None = None
         self.model: LearnedModel | None = None
         self._architecture: dict[str, Any] | None = None
-        self.planner = make_planner(self.proposal, settings.planner)  # SMC unless --planner names another
+        self.planner = make_planner(
+            self.proposal, settings.planner
+        )  # SMC unless --planner names another
         self.samples_first_action = registry.entry(settings.planner.planner).samples_first_action
-        self._sampler = _Behaviour(self)  # the episodes' behaviour policy (`Actor.run_episode` acts with it)
+        self._sampler = _Behaviour(
+            self
+        )  # the episodes' behaviour policy (`Actor.run_episode` acts with it)
 
     def __reduce__(self):
-        return (MPCActor, (self.task_name, self.policy_hidden, self.seed, self.task_config, self.settings))
+        return (
+            MPCActor,
+            (self.task_name, self.policy_hidden, self.seed, self.task_config, self.settings),
+        )
 
     # ------------------------------------------------------------------ weights
 
@@ -260,21 +324,33 @@ class MPCActor(Actor):
         if model is not None:
             arch = dict(weights["model_architecture"])
             if self.net is None or arch != self._architecture:
-                self.net = build_model(self.spec, placeholder_normalizer(self.layout, self.spec.action_size), arch)
+                self.net = build_model(
+                    self.spec, placeholder_normalizer(self.layout, self.spec.action_size), arch
+                )
                 self._architecture = arch
             _load(self.net, model, "model")
-            self.model = LearnedModel(self.net, self.spec, precision=self.settings.precision,
-                                      compile=self.settings.compile)
+            self.model = LearnedModel(
+                self.net,
+                self.spec,
+                precision=self.settings.precision,
+                compile=self.settings.compile,
+            )
         if self.settings.value_bootstrap and weights.get("critic") is not None:
             if self.critic is None:
                 support = torch.as_tensor(weights["critic"]["support"], dtype=torch.float32)
-                self.critic = DistributionalCritic(self.spec, support, self.settings.critic_hidden).eval()
-                self.value = CriticValue(self.spec, self.critic, self.policy, compile=self.settings.compile)
+                self.critic = DistributionalCritic(
+                    self.spec, support, self.settings.critic_hidden
+                ).eval()
+                self.value = CriticValue(
+                    self.spec, self.critic, self.policy, compile=self.settings.compile
+                )
             _load(self.critic, weights["critic"], "critic")
         self.planner.value = self.value
         if self.task_proposal is not None and weights.get("proposal") is not None:
             _load(self.task_proposal, weights["proposal"], "task-agnostic proposal")
-        self.proposal.weight = float(weights.get("proposal_weight", 0.0)) if self.task_proposal is not None else 0.0
+        self.proposal.weight = (
+            float(weights.get("proposal_weight", 0.0)) if self.task_proposal is not None else 0.0
+        )
 
     # ------------------------------------------------------------------ episodes
     # `run_episode(weights, index)` (planner with probability p_plan, else the proposal: `_Behaviour`)
@@ -283,13 +359,23 @@ class MPCActor(Actor):
 
 def _load(module: torch.nn.Module, state: Mapping[str, Any], what: str) -> None:
     """Load published weights (any device / float dtype) into an actor copy; refuse ones that do not fit."""
-    state = {k: (torch.as_tensor(v).detach().to("cpu", torch.float32) if torch.as_tensor(v).is_floating_point()
-                 else torch.as_tensor(v).detach().cpu()) for k, v in state.items()}
+    state = {
+        k: (
+            torch.as_tensor(v).detach().to("cpu", torch.float32)
+            if torch.as_tensor(v).is_floating_point()
+            else torch.as_tensor(v).detach().cpu()
+        )
+        for k, v in state.items()
+    }
     try:
         missing, unexpected = module.load_state_dict(state, strict=False)
     except RuntimeError as exc:
-        raise MbrlError(f"published {what} weights do not fit the actor's copy: {str(exc).splitlines()[0]}") from None
+        raise MbrlError(
+            f"published {what} weights do not fit the actor's copy: {str(exc).splitlines()[0]}"
+        ) from None
     params = {name for name, _ in module.named_parameters()}
     if unexpected or params & set(missing):
-        raise MbrlError(f"published {what} weights do not fit the actor's copy: missing "
-                        f"{sorted(params & set(missing))[:3]}, unexpected {sorted(unexpected)[:3]}")
+        raise MbrlError(
+            f"published {what} weights do not fit the actor's copy: missing "
+            f"{sorted(params & set(missing))[:3]}, unexpected {sorted(unexpected)[:3]}"
+        )

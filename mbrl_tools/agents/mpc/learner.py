@@ -40,19 +40,42 @@ class MPCLearner:
     """MPO(+BC) + model (+ task-agnostic proposal) learner (an `agents.learner.Learner`); see the
     module docstring."""
 
-    def __init__(self, spec: TaskSpec, config: MPOConfig, device: str | torch.device = "cpu",
-                 precision: str = "fp32", model_hidden: Sequence[int] = (256, 256),
-                 model_checkpoint: str | None = None, freeze_model: bool = False,
-                 train_proposal: bool = False, proposal_hidden: Sequence[int] = (256, 256),
-                 proposal_weights: dict[str, torch.Tensor] | None = None,
-                 proposal_schedule: Schedule = Constant(0.0), model_lr: float = 1e-4,
-                 publish_critic: bool = False, replay_size: int = 1_000_000, batch_size: int = 256):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        config: MPOConfig,
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+        model_hidden: Sequence[int] = (256, 256),
+        model_checkpoint: str | None = None,
+        freeze_model: bool = False,
+        train_proposal: bool = False,
+        proposal_hidden: Sequence[int] = (256, 256),
+        proposal_weights: dict[str, torch.Tensor] | None = None,
+        proposal_schedule: Schedule = Constant(0.0),
+        model_lr: float = 1e-4,
+        publish_critic: bool = False,
+        replay_size: int = 1_000_000,
+        batch_size: int = 256,
+    ):
         self.spec, self.config, self.device = spec, config, torch.device(device)
         self.mpo = MPOLearner(spec, config, device=device, precision=precision)
-        self.models = ModelLearner(spec, model_hidden, model_lr, seed=config.seed, checkpoint=model_checkpoint,
-                                   freeze=freeze_model, device=device, capacity=replay_size,
-                                   batch_size=batch_size)
-        self.train_proposal, self.schedule, self.publish_critic = train_proposal, proposal_schedule, publish_critic
+        self.models = ModelLearner(
+            spec,
+            model_hidden,
+            model_lr,
+            seed=config.seed,
+            checkpoint=model_checkpoint,
+            freeze=freeze_model,
+            device=device,
+            capacity=replay_size,
+            batch_size=batch_size,
+        )
+        self.train_proposal, self.schedule, self.publish_critic = (
+            train_proposal,
+            proposal_schedule,
+            publish_critic,
+        )
         self.task_proposal: GaussianPolicy | None = None
         self.proposal_opt: torch.optim.Adam | None = None
         if train_proposal or proposal_weights is not None:
@@ -60,9 +83,13 @@ class MPCLearner:
                 torch.manual_seed(config.seed + 104729)
                 self.task_proposal = GaussianPolicy.proposal(spec, proposal_hidden).to(self.device)
             if proposal_weights is not None:
-                self.task_proposal.load_state_dict({k: v.to(self.device) for k, v in proposal_weights.items()})
+                self.task_proposal.load_state_dict(
+                    {k: v.to(self.device) for k, v in proposal_weights.items()}
+                )
             if train_proposal:
-                self.proposal_opt = torch.optim.Adam(self.task_proposal.parameters(), lr=PROPOSAL_LR)
+                self.proposal_opt = torch.optim.Adam(
+                    self.task_proposal.parameters(), lr=PROPOSAL_LR
+                )
             else:
                 self.task_proposal.requires_grad_(False)
         self.last_timings: dict[str, float] = {}
@@ -108,19 +135,32 @@ class MPCLearner:
             metrics["proposal_nll"] = self._proposal_step(batch)
         t3 = clock()
         self.last_timings = {"mpo": t1 - t0, "model": t2 - t1, "proposal": t3 - t2}
-        metrics.update({"time_mpo_ms": 1e3 * (t1 - t0), "time_model_ms": 1e3 * (t2 - t1),
-                        "time_proposal_ms": 1e3 * (t3 - t2),
-                        "proposal_weight": self.schedule(self.steps)})
+        metrics.update(
+            {
+                "time_mpo_ms": 1e3 * (t1 - t0),
+                "time_model_ms": 1e3 * (t2 - t1),
+                "time_proposal_ms": 1e3 * (t3 - t2),
+                "proposal_weight": self.schedule(self.steps),
+            }
+        )
         return metrics
 
     def _proposal_step(self, batch: SequenceBatch) -> float:
         assert self.task_proposal is not None and self.proposal_opt is not None
-        obs = {g: torch.as_tensor(np.asarray(batch.observations[g])[:, :-1], dtype=torch.float32, device=self.device)
-               for g in self.task_proposal.groups}
-        actions = torch.as_tensor(np.asarray(batch.actions), dtype=torch.float32, device=self.device)
+        obs = {
+            g: torch.as_tensor(
+                np.asarray(batch.observations[g])[:, :-1], dtype=torch.float32, device=self.device
+            )
+            for g in self.task_proposal.groups
+        }
+        actions = torch.as_tensor(
+            np.asarray(batch.actions), dtype=torch.float32, device=self.device
+        )
         loss = -self.task_proposal.log_prob(obs, actions).mean()
         if not torch.isfinite(loss):
-            raise MbrlError(f"non-finite proposal BC loss ({float(loss)}) at learner step {self.steps}")
+            raise MbrlError(
+                f"non-finite proposal BC loss ({float(loss)}) at learner step {self.steps}"
+            )
         self.proposal_opt.zero_grad(set_to_none=True)
         loss.backward()
         self.proposal_opt.step()
@@ -134,31 +174,48 @@ class MPCLearner:
     def proposal_weights(self) -> dict[str, torch.Tensor] | None:
         if self.task_proposal is None:
             return None
-        return {k: v.detach().to("cpu", copy=True) for k, v in self.task_proposal.state_dict().items()}
+        return {
+            k: v.detach().to("cpu", copy=True) for k, v in self.task_proposal.state_dict().items()
+        }
 
     def published(self) -> dict[str, Any]:
         """What MPC actors load (CPU copies)."""
         critic = None
         if self.publish_critic:
-            critic = {k: v.detach().to("cpu", copy=True) for k, v in self.mpo.target_critic.state_dict().items()}
-        return {"policy": self.mpo.actor_weights(), "model": self.models.weights(),
-                "model_architecture": self.model_architecture(), "critic": critic,
-                "proposal": self.proposal_weights(), "proposal_weight": self.schedule(self.steps)}
+            critic = {
+                k: v.detach().to("cpu", copy=True)
+                for k, v in self.mpo.target_critic.state_dict().items()
+            }
+        return {
+            "policy": self.mpo.actor_weights(),
+            "model": self.models.weights(),
+            "model_architecture": self.model_architecture(),
+            "critic": critic,
+            "proposal": self.proposal_weights(),
+            "proposal_weight": self.schedule(self.steps),
+        }
 
     # ------------------------------------------------------------------ state
 
     def state_dict(self) -> dict[str, Any]:
         state = {"mpo": self.mpo.state_dict(), "model": self.models.state_dict(), "proposal": None}
         if self.task_proposal is not None:
-            state["proposal"] = copy.deepcopy({
-                "policy": self.task_proposal.state_dict(),
-                "optimizer": self.proposal_opt.state_dict() if self.proposal_opt is not None else None})
+            state["proposal"] = copy.deepcopy(
+                {
+                    "policy": self.task_proposal.state_dict(),
+                    "optimizer": self.proposal_opt.state_dict()
+                    if self.proposal_opt is not None
+                    else None,
+                }
+            )
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for key in ("mpo", "model", "proposal"):
             if key not in state:
-                raise MbrlError(f"MPC learner state is missing {key!r} (is it an MPO run's checkpoint?)")
+                raise MbrlError(
+                    f"MPC learner state is missing {key!r} (is it an MPO run's checkpoint?)"
+                )
         self.mpo.load_state_dict(state["mpo"])
         self.models.load_state_dict(state["model"])
         if (state["proposal"] is None) != (self.task_proposal is None):

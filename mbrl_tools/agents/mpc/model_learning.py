@@ -44,34 +44,62 @@ from mbrl_tools.models.structure import ObsLayout, embodiment_groups
 HORIZONS = (1, 5, 10)
 
 
-def normalizer_from_arrays(obs: np.ndarray, actions: np.ndarray, layout: ObsLayout, dt: float,
-                           joint_angles: str, joint_velocities: str) -> Normalizer:
+def normalizer_from_arrays(
+    obs: np.ndarray,
+    actions: np.ndarray,
+    layout: ObsLayout,
+    dt: float,
+    joint_angles: str,
+    joint_velocities: str,
+) -> Normalizer:
     """`fit_normalizer`'s statistics over windows: obs [B, T, D] (flat), actions [B, T-1, nu]."""
     obs = np.asarray(obs, dtype=np.float64)
     actions = np.asarray(actions, dtype=np.float64)
     cur = obs[:, :-1].reshape(-1, obs.shape[-1])
     nxt = obs[:, 1:].reshape(-1, obs.shape[-1])
-    return normalizer_statistics(cur, nxt, actions.reshape(-1, actions.shape[-1]), obs.reshape(-1, obs.shape[-1]),
-                                 layout, dt, joint_angles, joint_velocities)
+    return normalizer_statistics(
+        cur,
+        nxt,
+        actions.reshape(-1, actions.shape[-1]),
+        obs.reshape(-1, obs.shape[-1]),
+        layout,
+        dt,
+        joint_angles,
+        joint_velocities,
+    )
 
 
 def placeholder_normalizer(layout: ObsLayout, action_size: int) -> Normalizer:
     """Unit statistics: only to build a model whose buffers a state dict then overwrites."""
     p, d = layout.proprio_size, layout.size
     z, o = np.zeros, np.ones
-    return Normalizer(z(p + action_size, np.float32), o(p + action_size, np.float32), z(p, np.float32),
-                      o(p, np.float32), o(d, np.float32))
+    return Normalizer(
+        z(p + action_size, np.float32),
+        o(p + action_size, np.float32),
+        z(p, np.float32),
+        o(p, np.float32),
+        o(d, np.float32),
+    )
 
 
-def build_agent_model(spec: TaskSpec, hidden: Sequence[int], normalizer: Normalizer | None = None,
-                      architecture: dict[str, Any] | None = None) -> StructuredDynamics:
+def build_agent_model(
+    spec: TaskSpec,
+    hidden: Sequence[int],
+    normalizer: Normalizer | None = None,
+    architecture: dict[str, Any] | None = None,
+) -> StructuredDynamics:
     """The agent's deterministic structured model (placeholder statistics when none are given):
     the default one of `hidden`, or a recorded `architecture` (a --model checkpoint's integration
     scheme and kinematics sizes)."""
     layout = ObsLayout.from_spec(spec)
     normalizer = normalizer or placeholder_normalizer(layout, spec.action_size)
-    return build_model(spec, normalizer, dict(architecture) if architecture is not None
-                       else {"class": "StructuredDynamics", "hidden": list(hidden)})
+    return build_model(
+        spec,
+        normalizer,
+        dict(architecture)
+        if architecture is not None
+        else {"class": "StructuredDynamics", "hidden": list(hidden)},
+    )
 
 
 def model_from_state(spec: TaskSpec, state: dict[str, Any]) -> StructuredDynamics:
@@ -84,20 +112,36 @@ def model_from_state(spec: TaskSpec, state: dict[str, Any]) -> StructuredDynamic
 
 def architecture_of(model: torch.nn.Module) -> dict[str, Any]:
     if not isinstance(model, StructuredDynamics) or model.stochastic:
-        raise MbrlError("the MPC agent learns a deterministic structured model (not an ensemble); "
-                        "give a --model checkpoint of a single deterministic model")
+        raise MbrlError(
+            "the MPC agent learns a deterministic structured model (not an ensemble); "
+            "give a --model checkpoint of a single deterministic model"
+        )
     return model.architecture()
 
 
 class ModelLearner:
     """Multi-step-loss Adam updates of one structured model from replay batches."""
 
-    def __init__(self, spec: TaskSpec, hidden: Sequence[int] = (256, 256), learning_rate: float = 1e-4,
-                 seed: int = 0, checkpoint: str | None = None, freeze: bool = False,
-                 device: str | torch.device = "cpu", capacity: int = 1_000_000, batch_size: int = 256):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        hidden: Sequence[int] = (256, 256),
+        learning_rate: float = 1e-4,
+        seed: int = 0,
+        checkpoint: str | None = None,
+        freeze: bool = False,
+        device: str | torch.device = "cpu",
+        capacity: int = 1_000_000,
+        batch_size: int = 256,
+    ):
         self.spec, self.device = spec, torch.device(device)
         self.layout = ObsLayout.from_spec(spec)
-        self.hidden, self.learning_rate, self.seed, self.freeze = tuple(hidden), float(learning_rate), seed, freeze
+        self.hidden, self.learning_rate, self.seed, self.freeze = (
+            tuple(hidden),
+            float(learning_rate),
+            seed,
+            freeze,
+        )
         self.checkpoint = checkpoint
         self.multistep_loss = multistep_loss  # `enable_compile` swaps in the compiled one
         # --freeze-model with task groups the source lacked: their refit scales, kept beside the
@@ -117,7 +161,9 @@ class ModelLearner:
         if checkpoint is not None:
             model, meta = load_model(checkpoint, spec, self.device)
             self.train_kinematics = not freeze or meta.get("kinematics_trained") is False
-            self.refit_loss_std = list(meta.get("loss_std_refit") or [])  # a transferred model's new task groups
+            self.refit_loss_std = list(
+                meta.get("loss_std_refit") or []
+            )  # a transferred model's new task groups
             architecture_of(model)
             self._adopt(model)
         elif freeze:
@@ -126,25 +172,35 @@ class ModelLearner:
     def _adopt(self, model: StructuredDynamics) -> None:
         self.model = model.to(self.device).train()
         self.hidden = tuple(model.hidden)
-        kin = {id(p) for p in model.kinematics.parameters()} if model.kinematics is not None else set()
+        kin = (
+            {id(p) for p in model.kinematics.parameters()}
+            if model.kinematics is not None
+            else set()
+        )
         params = [p for p in model.parameters() if id(p) not in kin]
         if self.freeze:
             model.requires_grad_(False)
         self.optimizer = torch.optim.Adam(params, lr=self.learning_rate)
         if model.kinematics is not None and self.train_kinematics:
             model.kinematics.requires_grad_(True)
-            self.kin_optimizer = torch.optim.Adam(model.kinematics.parameters(), lr=self.learning_rate)
+            self.kin_optimizer = torch.optim.Adam(
+                model.kinematics.parameters(), lr=self.learning_rate
+            )
 
     def _tensors(self, batch: SequenceBatch) -> tuple[torch.Tensor, torch.Tensor]:
         obs = self.layout.flatten(batch.observations).to(self.device, torch.float32)
-        return obs, torch.as_tensor(np.asarray(batch.actions), dtype=torch.float32, device=self.device)
+        return obs, torch.as_tensor(
+            np.asarray(batch.actions), dtype=torch.float32, device=self.device
+        )
 
     def enable_compile(self) -> None:
         """The multi-step loss (forward and backward) under torch.compile (eager where compiling
         fails, with a warning); fp32 as before. ~1.45x per loss step measured (Ant, 256-256)."""
         from mbrl_tools.models.fused_step import compile_with_fallback
 
-        self.multistep_loss = compile_with_fallback(multistep_loss, None, "the eager multi-step loss")
+        self.multistep_loss = compile_with_fallback(
+            multistep_loss, None, "the eager multi-step loss"
+        )
 
     @property
     def ready(self) -> bool:
@@ -155,8 +211,14 @@ class ModelLearner:
         obs, actions = self._tensors(batch)
         if self.model is None:
             roles = embodiment_groups(self.spec)
-            stats = normalizer_from_arrays(obs.cpu().numpy(), actions.cpu().numpy(), self.layout,
-                                           self.spec.control_dt, roles.joint_angles, roles.joint_velocities)
+            stats = normalizer_from_arrays(
+                obs.cpu().numpy(),
+                actions.cpu().numpy(),
+                self.layout,
+                self.spec.control_dt,
+                roles.joint_angles,
+                roles.joint_velocities,
+            )
             with torch.random.fork_rng(devices=[]):
                 torch.manual_seed(self.seed + 7919)
                 model = build_agent_model(self.spec, self.hidden, stats)
@@ -211,16 +273,25 @@ class ModelLearner:
 
     def _kinematics_step(self) -> dict[str, float]:
         model = self.model
-        if model is None or model.kinematics is None or self.kin_optimizer is None or not self._poses:
+        if (
+            model is None
+            or model.kinematics is None
+            or self.kin_optimizer is None
+            or not self._poses
+        ):
             return {}
         if self._pool is None:
             self._pool = tuple(torch.cat([p[i] for p in self._poses]) for i in range(3))  # type: ignore[assignment]
         q, pos, quat = self._pool
-        idx = torch.randint(q.shape[0], (self.batch_size,), generator=self.kin_generator).to(self.device)
+        idx = torch.randint(q.shape[0], (self.batch_size,), generator=self.kin_generator).to(
+            self.device
+        )
         self.kin_optimizer.zero_grad(set_to_none=True)
         loss = kinematics_loss(model.kinematics, q[idx], pos[idx], quat[idx])
         if not torch.isfinite(loss):
-            raise MbrlError(f"non-finite kinematics loss ({float(loss)}); the update was not applied")
+            raise MbrlError(
+                f"non-finite kinematics loss ({float(loss)}); the update was not applied"
+            )
         loss.backward()
         self.kin_optimizer.step()
         return {"kinematics_loss": float(loss.detach())}
@@ -234,12 +305,20 @@ class ModelLearner:
     def state_dict(self) -> dict[str, Any]:
         if self.model is None:
             return {"model": None}
-        return copy.deepcopy({"model": self.model.state_dict(), "optimizer": self.optimizer.state_dict(),
-                              "refit_loss_std": list(self.refit_loss_std), "architecture": self.model.architecture(),
-                              "report_loss_std": self.report_loss_std,
-                              "hidden": list(self.hidden), "kin_generator": self.kin_generator.get_state(),
-                              "kin_optimizer": (self.kin_optimizer.state_dict()
-                                                if self.kin_optimizer is not None else None)})
+        return copy.deepcopy(
+            {
+                "model": self.model.state_dict(),
+                "optimizer": self.optimizer.state_dict(),
+                "refit_loss_std": list(self.refit_loss_std),
+                "architecture": self.model.architecture(),
+                "report_loss_std": self.report_loss_std,
+                "hidden": list(self.hidden),
+                "kin_generator": self.kin_generator.get_state(),
+                "kin_optimizer": (
+                    self.kin_optimizer.state_dict() if self.kin_optimizer is not None else None
+                ),
+            }
+        )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         if state["model"] is None:
@@ -247,7 +326,9 @@ class ModelLearner:
             return
         if self.model is None:
             self.hidden = tuple(state["hidden"])
-            self._adopt(build_agent_model(self.spec, self.hidden, architecture=state.get("architecture")))
+            self._adopt(
+                build_agent_model(self.spec, self.hidden, architecture=state.get("architecture"))
+            )
         assert self.model is not None and self.optimizer is not None
         self.model.load_state_dict(state["model"])
         self.optimizer.load_state_dict(state["optimizer"])
@@ -262,8 +343,13 @@ class ModelLearner:
 
 
 @torch.no_grad()
-def open_loop_errors(model: torch.nn.Module, layout: ObsLayout, episodes: Sequence[Episode],
-                     horizons: Sequence[int] = HORIZONS, loss_std: torch.Tensor | None = None) -> dict[str, float]:
+def open_loop_errors(
+    model: torch.nn.Module,
+    layout: ObsLayout,
+    episodes: Sequence[Episode],
+    horizons: Sequence[int] = HORIZONS,
+    loss_std: torch.Tensor | None = None,
+) -> dict[str, float]:
     """Loss-normalised squared error sum_d ((ŝ - s)/std_d)² after h open-loop steps, mean over
     every start of every episode long enough; NaN for a horizon no episode reaches. std: the
     model's loss_std unless `loss_std` is given (`ModelLearner.loss_std()`)."""
@@ -281,10 +367,12 @@ def open_loop_errors(model: torch.nn.Module, layout: ObsLayout, episodes: Sequen
             starts = t - h + 1
             if starts < 1:
                 continue
-            windows = torch.stack([acts[s:s + h] for s in range(starts)])  # [N, h, nu]
+            windows = torch.stack([acts[s : s + h] for s in range(starts)])  # [N, h, nu]
             preds = open_loop(model, obs[:starts], windows)[:, -1]
-            err = ((preds - obs[h:h + starts]) / loss_std).pow(2).sum(-1)
+            err = ((preds - obs[h : h + starts]) / loss_std).pow(2).sum(-1)
             sums[h] += float(err.sum())
             counts[h] += starts
     model.train(was_training)
-    return {f"model_error_h{h}": (sums[h] / counts[h] if counts[h] else float("nan")) for h in horizons}
+    return {
+        f"model_error_h{h}": (sums[h] / counts[h] if counts[h] else float("nan")) for h in horizons
+    }

@@ -44,7 +44,9 @@ from mbrl_tools.policies.bc_learner import KIND as PROPOSAL_KIND
 from mbrl_tools.policies.bc_learner import load_proposal
 
 MPC_ONLY = ("planner_temperature", "model", "proposal", "proposal_weight", "model_eval_data")
-FIXED_EPISODES = 10  # episodes of --model-eval-data kept (evenly spaced): ~1-2 s per evaluation on the Ant
+FIXED_EPISODES = (
+    10  # episodes of --model-eval-data kept (evenly spaced): ~1-2 s per evaluation on the Ant
+)
 MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
@@ -58,7 +60,9 @@ def planner_config(config: Any) -> PlannerConfig:
     name = getattr(config, "planner", "smc")  # configs from before the option existed: SMC
     choices = registry.names(uses_model=True)
     if name not in choices:
-        raise MbrlError(f"--planner must be {', '.join(choices[:-1])} or {choices[-1]}, got {name!r}")
+        raise MbrlError(
+            f"--planner must be {', '.join(choices[:-1])} or {choices[-1]}, got {name!r}"
+        )
     entry = registry.entry(name)
     temperature = config.planner_temperature
     if temperature is None and name == "smc":
@@ -67,8 +71,10 @@ def planner_config(config: Any) -> PlannerConfig:
     if temperature is not None:
         if entry.temperature is None:
             with_one = [e.title for e in registry.entries() if e.temperature is not None]
-            raise MbrlError(f"--planner-temperature: {entry.title} has no temperature (it is for "
-                            f"{' and '.join(with_one)})")
+            raise MbrlError(
+                f"--planner-temperature: {entry.title} has no temperature (it is for "
+                f"{' and '.join(with_one)})"
+            )
         values[entry.temperature] = temperature
     try:
         planner = PlannerConfig(name, **values)
@@ -85,17 +91,23 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
         if isinstance(p, bool) or not isinstance(p, (int, float)) or not 0.0 <= p <= 1.0:
             raise MbrlError(f"--p-plan must be in [0, 1], got {p}")
         if not variant.mpc and p != 0:
-            raise MbrlError(f"variant {config.variant} has no planner (p_plan 0); use --variant "
-                            f"mpc-{config.variant} to plan")
+            raise MbrlError(
+                f"variant {config.variant} has no planner (p_plan 0); use --variant "
+                f"mpc-{config.variant} to plan"
+            )
     if not variant.mpc:
         if getattr(config, "planner", "smc") != "smc":
             raise MbrlError("--planner needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
         for name in MPC_ONLY:
             if getattr(config, name) is not None:
-                raise MbrlError(f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
+                raise MbrlError(
+                    f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)"
+                )
         for name in MPC_FLAGS:
             if getattr(config, name):
-                raise MbrlError(f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
+                raise MbrlError(
+                    f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)"
+                )
         return
     planner_config(config)
     if config.freeze_model and config.model is None:
@@ -107,7 +119,9 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
     if config.proposal_weight is not None:
         parse_schedule(config.proposal_weight)
         if config.proposal is None and not config.train_proposal:
-            raise MbrlError("--proposal-weight needs a task-agnostic proposal (--proposal CKPT or --train-proposal)")
+            raise MbrlError(
+                "--proposal-weight needs a task-agnostic proposal (--proposal CKPT or --train-proposal)"
+            )
 
 
 class MPCParts:
@@ -122,9 +136,15 @@ class MPCParts:
             raise MbrlError(f"variant {config.variant}: {exc}") from None
         if config.model is not None:
             model, _ = load_model(config.model, spec)  # refuses another embodiment / task layout
-            if getattr(model, "stochastic", False) or not hasattr(model, "architecture") or hasattr(model, "members"):
-                raise MbrlError(f"{config.model}: the MPC agent needs a single deterministic model "
-                                f"(not an ensemble or a stochastic model)")
+            if (
+                getattr(model, "stochastic", False)
+                or not hasattr(model, "architecture")
+                or hasattr(model, "members")
+            ):
+                raise MbrlError(
+                    f"{config.model}: the MPC agent needs a single deterministic model "
+                    f"(not an ensemble or a stochastic model)"
+                )
             self.parents.append(parent_record(config.model, MODEL_KIND))
         self.proposal_weights = None
         self.proposal_hidden: tuple[int, ...] | None = (256, 256) if config.train_proposal else None
@@ -132,9 +152,13 @@ class MPCParts:
             proposal, meta = load_proposal(config.proposal, spec)
             proprio = [g.name for g in spec.proprio_groups]
             if list(proposal.groups) != proprio:
-                raise MbrlError(f"{config.proposal}: is a policy over {list(proposal.groups)}, not a task-agnostic "
-                                f"proposal over {spec.name}'s proprioception {proprio}")
-            self.proposal_weights = {k: v.detach().clone() for k, v in proposal.state_dict().items()}
+                raise MbrlError(
+                    f"{config.proposal}: is a policy over {list(proposal.groups)}, not a task-agnostic "
+                    f"proposal over {spec.name}'s proprioception {proprio}"
+                )
+            self.proposal_weights = {
+                k: v.detach().clone() for k, v in proposal.state_dict().items()
+            }
             self.proposal_hidden = tuple(proposal.hidden)
             self.parents.append(parent_record(config.proposal, PROPOSAL_KIND))
         self.schedule = parse_schedule(config.proposal_weight or "0")
@@ -145,29 +169,44 @@ class MPCParts:
 
     def learner_factory(self):
         c = self.config
-        return functools.partial(_make_learner, model_hidden=c.model_hidden, model_lr=c.model_lr,
-                                 model_checkpoint=c.model,
-                                 freeze_model=c.freeze_model, train_proposal=c.train_proposal,
-                                 proposal_hidden=self.proposal_hidden or (256, 256),
-                                 proposal_weights=self.proposal_weights, proposal_schedule=self.schedule,
-                                 publish_critic=c.value_bootstrap, replay_size=c.replay_size,
-                                 batch_size=c.batch_size)
+        return functools.partial(
+            _make_learner,
+            model_hidden=c.model_hidden,
+            model_lr=c.model_lr,
+            model_checkpoint=c.model,
+            freeze_model=c.freeze_model,
+            train_proposal=c.train_proposal,
+            proposal_hidden=self.proposal_hidden or (256, 256),
+            proposal_weights=self.proposal_weights,
+            proposal_schedule=self.schedule,
+            publish_critic=c.value_bootstrap,
+            replay_size=c.replay_size,
+            batch_size=c.batch_size,
+        )
 
     def settings(self) -> MPCSettings:
         c = self.config
         planner = planner_config(c)
         if c.value_bootstrap:
             planner = planner.with_(discount=c.mpo_config().discount)
-        return MPCSettings(p_plan=c.p_plan, planner=planner, value_bootstrap=c.value_bootstrap,
-                           critic_hidden=tuple(c.critic_hidden), proposal_hidden=self.proposal_hidden,
-                           precision=c.precision, compile=c.compile)
+        return MPCSettings(
+            p_plan=c.p_plan,
+            planner=planner,
+            value_bootstrap=c.value_bootstrap,
+            critic_hidden=tuple(c.critic_hidden),
+            proposal_hidden=self.proposal_hidden,
+            precision=c.precision,
+            compile=c.compile,
+        )
 
     def actor(self) -> MPCActor:
         c = self.config
         return MPCActor(c.task, c.policy_hidden, c.seed, c.full_task_config(), self.settings())
 
 
-def _make_learner(spec: TaskSpec, config: Any, device: str, precision: str, **kwargs: Any) -> MPCLearner:
+def _make_learner(
+    spec: TaskSpec, config: Any, device: str, precision: str, **kwargs: Any
+) -> MPCLearner:
     return MPCLearner(spec, config, device=device, precision=precision, **kwargs)
 
 
@@ -177,12 +216,15 @@ def fixed_eval_episodes(path: str, spec: TaskSpec) -> list[Episode]:
     episodes = [e for e in logs.episodes if e.length >= 2]
     if not episodes:
         raise MbrlError(f"--model-eval-data {path}: no episode of at least 2 steps")
-    picks = np.unique(np.linspace(0, len(episodes) - 1, min(FIXED_EPISODES, len(episodes))).round().astype(int))
+    picks = np.unique(
+        np.linspace(0, len(episodes) - 1, min(FIXED_EPISODES, len(episodes))).round().astype(int)
+    )
     return [episodes[i] for i in picks]
 
 
-def model_record(learner: Any, episode: Episode, env_steps: int,
-                 fixed: list[Episode] | None = None) -> dict[str, Any] | None:
+def model_record(
+    learner: Any, episode: Episode, env_steps: int, fixed: list[Episode] | None = None
+) -> dict[str, Any] | None:
     """Open-loop errors on `episode` (not yet in the replay) and, given `fixed`, on that fixed
     held-out set (keys `fixed_model_error_h*`); None before the model exists."""
     models = getattr(learner, "models", None)
@@ -193,9 +235,19 @@ def model_record(learner: Any, episode: Episode, env_steps: int,
     std = models.loss_std()  # a frozen transferred model's refit scales, like the finetuned rows'
     errors = open_loop_errors(model, layout, [episode], loss_std=std)
     if fixed:
-        errors.update({f"fixed_{k}": v for k, v in open_loop_errors(model, layout, fixed, loss_std=std).items()})
-    return {"kind": "model", "learner_steps": learner.steps, "env_steps": env_steps, "episode": episode.index,
-            **errors}
+        errors.update(
+            {
+                f"fixed_{k}": v
+                for k, v in open_loop_errors(model, layout, fixed, loss_std=std).items()
+            }
+        )
+    return {
+        "kind": "model",
+        "learner_steps": learner.steps,
+        "env_steps": env_steps,
+        "episode": episode.index,
+        **errors,
+    }
 
 
 def export_proposal(path: Any, learner: Any, metadata: dict[str, Any]) -> None:

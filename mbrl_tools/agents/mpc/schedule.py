@@ -44,11 +44,13 @@ class Linear:
 Schedule = Constant | Linear
 
 
-def parse_schedule(text: str, name: str = "--proposal-weight", low: float = 0.0, high: float = 1.0) -> Schedule:
+def parse_schedule(
+    text: str, name: str = "--proposal-weight", low: float = 0.0, high: float = 1.0
+) -> Schedule:
     """'W' or 'linear:START,END,STEPS', values in [low, high]; refused in one line otherwise."""
     try:
         if text.startswith("linear:"):
-            a, b, m = text[len("linear:"):].split(",")
+            a, b, m = text[len("linear:") :].split(",")
             schedule: Schedule = Linear(float(a), float(b), int(m))
             values = [schedule.start, schedule.end]
             if schedule.steps < 1:
@@ -57,8 +59,12 @@ def parse_schedule(text: str, name: str = "--proposal-weight", low: float = 0.0,
             schedule = Constant(float(text))
             values = [schedule.value]
     except ValueError:
-        raise MbrlError(f"{name} must be a number or linear:START,END,STEPS (STEPS >= 1), got {text!r}") from None
+        raise MbrlError(
+            f"{name} must be a number or linear:START,END,STEPS (STEPS >= 1), got {text!r}"
+        ) from None
     for v in values:
         if not (math.isfinite(v) and low <= v <= high):
-            raise MbrlError(f"{name} values must be finite and in [{low:g}, {high:g}], got {text!r}")
+            raise MbrlError(
+                f"{name} values must be finite and in [{low:g}, {high:g}], got {text!r}"
+            )
     return schedule

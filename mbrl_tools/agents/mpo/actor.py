@@ -36,8 +36,13 @@ from mbrl_tools.policies.gaussian import GaussianPolicy
 class Actor:
     """One environment and one policy copy; episodes are functions of (weights, index)."""
 
-    def __init__(self, task: str, policy_hidden: Sequence[int], seed: int,
-                 task_config: Mapping[str, Any] | None = None):
+    def __init__(
+        self,
+        task: str,
+        policy_hidden: Sequence[int],
+        seed: int,
+        task_config: Mapping[str, Any] | None = None,
+    ):
         self.task_name = task
         self.task_config = dict(task_config or {})
         self.policy_hidden = tuple(int(h) for h in policy_hidden)
@@ -56,12 +61,16 @@ class Actor:
         """Load policy weights (any device or float dtype); None keeps the current ones."""
         if weights is None:
             return
-        state = {k: torch.as_tensor(v).detach().to("cpu", torch.float32) for k, v in weights.items()}
+        state = {
+            k: torch.as_tensor(v).detach().to("cpu", torch.float32) for k, v in weights.items()
+        }
         missing, unexpected = self.policy.load_state_dict(state, strict=False)
         params = {name for name, _ in self.policy.named_parameters()}
         if unexpected or params & set(missing):
-            raise MbrlError(f"actor weights do not fit a policy with hidden sizes {list(self.policy_hidden)}: "
-                            f"missing {sorted(params & set(missing))}, unexpected {sorted(unexpected)}")
+            raise MbrlError(
+                f"actor weights do not fit a policy with hidden sizes {list(self.policy_hidden)}: "
+                f"missing {sorted(params & set(missing))}, unexpected {sorted(unexpected)}"
+            )
 
     def run_episode(self, weights: Mapping[str, torch.Tensor] | None, index: int) -> Episode:
         """Episode `index` of the run, acting with a ~ π(·|o) under `weights`."""
@@ -72,7 +81,9 @@ class Actor:
             raise MbrlError(f"episode {index}: the policy produced non-finite actions or log-probs")
         return episode
 
-    def evaluate(self, weights: Mapping[str, torch.Tensor] | None, episodes: int, seed: int) -> list[float]:
+    def evaluate(
+        self, weights: Mapping[str, torch.Tensor] | None, episodes: int, seed: int
+    ) -> list[float]:
         """Returns of `episodes` episodes of the policy mean; episode i starts from seed (seed, i)."""
         self.load_weights(weights)
         return evaluation_returns(self.task, self.env, self._mean, episodes, seed)

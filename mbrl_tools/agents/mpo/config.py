@@ -72,8 +72,12 @@ class MPOConfig:
     critic_bins: int = 101
     critic_v_min: float | None = None
     critic_v_max: float | None = None
-    critic_init_value: float | None = None  # None: the initial distribution is near uniform (Acme); see below
-    critic_clip_actions: bool = True  # Q(o, clip(a)): the executed action (networks.DistributionalCritic)
+    critic_init_value: float | None = (
+        None  # None: the initial distribution is near uniform (Acme); see below
+    )
+    critic_clip_actions: bool = (
+        True  # Q(o, clip(a)): the executed action (networks.DistributionalCritic)
+    )
     policy_hidden: tuple[int, ...] = (256, 256, 256)
     critic_hidden: tuple[int, ...] = (512, 512, 256)
     seed: int = 0  # the learner's torch generator (action samples) and network init
@@ -83,11 +87,19 @@ class MPOConfig:
         object.__setattr__(self, "critic_hidden", tuple(int(h) for h in self.critic_hidden))
         for f in fields(self):
             value = getattr(self, f.name)
-            if f.name in ("policy_hidden", "critic_hidden", "critic_v_min", "critic_v_max", "critic_init_value"):
+            if f.name in (
+                "policy_hidden",
+                "critic_hidden",
+                "critic_v_min",
+                "critic_v_max",
+                "critic_init_value",
+            ):
                 continue
             if f.name == "critic_clip_actions":
                 if not isinstance(value, bool):
-                    raise MbrlError(f"MPO config: critic_clip_actions must be true or false, got {value!r}")
+                    raise MbrlError(
+                        f"MPO config: critic_clip_actions must be true or false, got {value!r}"
+                    )
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise MbrlError(f"MPO config: {f.name} must be a number, got {value!r}")
@@ -97,9 +109,13 @@ class MPOConfig:
             raise MbrlError(f"MPO config: discount must be in (0, 1), got {self.discount}")
         for name in ("num_samples", "target_update_period"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 1:
-                raise MbrlError(f"MPO config: {name} must be a positive integer, got {getattr(self, name)}")
+                raise MbrlError(
+                    f"MPO config: {name} must be a positive integer, got {getattr(self, name)}"
+                )
         if int(self.critic_bins) != self.critic_bins or self.critic_bins < 2:
-            raise MbrlError(f"MPO config: critic_bins must be an integer >= 2, got {self.critic_bins}")
+            raise MbrlError(
+                f"MPO config: critic_bins must be an integer >= 2, got {self.critic_bins}"
+            )
         for name in ("epsilon", "epsilon_mean", "epsilon_std", "policy_lr", "critic_lr", "dual_lr"):
             if not getattr(self, name) > 0:
                 raise MbrlError(f"MPO config: {name} must be positive, got {getattr(self, name)}")
@@ -107,22 +123,35 @@ class MPOConfig:
             if getattr(self, name) < 0:
                 raise MbrlError(f"MPO config: {name} must be >= 0, got {getattr(self, name)}")
         if self.alpha == 0 and self.bc_weight == 0:
-            raise MbrlError("MPO config: alpha and bc_weight are both 0, the policy would never learn")
+            raise MbrlError(
+                "MPO config: alpha and bc_weight are both 0, the policy would never learn"
+            )
         if not 0.0 <= self.retrace_lambda <= 1.0:
-            raise MbrlError(f"MPO config: retrace_lambda must be in [0, 1], got {self.retrace_lambda}")
+            raise MbrlError(
+                f"MPO config: retrace_lambda must be in [0, 1], got {self.retrace_lambda}"
+            )
         for name in ("policy_hidden", "critic_hidden"):
             sizes = getattr(self, name)
             if not sizes or any(h < 1 for h in sizes):
-                raise MbrlError(f"MPO config: {name} must be a non-empty list of positive sizes, got {list(sizes)}")
+                raise MbrlError(
+                    f"MPO config: {name} must be a non-empty list of positive sizes, got {list(sizes)}"
+                )
         if (self.critic_v_min is None) != (self.critic_v_max is None):
             raise MbrlError("MPO config: give both critic_v_min and critic_v_max, or neither")
         if self.critic_v_min is not None:
             lo, hi = float(self.critic_v_min), float(self.critic_v_max)
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise MbrlError(f"MPO config: critic support needs finite v_min < v_max, got [{lo}, {hi}]")
-        if self.critic_init_value is not None and (isinstance(self.critic_init_value, bool) or not isinstance(
-                self.critic_init_value, (int, float)) or not math.isfinite(self.critic_init_value)):
-            raise MbrlError(f"MPO config: critic_init_value must be a finite number, got {self.critic_init_value!r}")
+                raise MbrlError(
+                    f"MPO config: critic support needs finite v_min < v_max, got [{lo}, {hi}]"
+                )
+        if self.critic_init_value is not None and (
+            isinstance(self.critic_init_value, bool)
+            or not isinstance(self.critic_init_value, (int, float))
+            or not math.isfinite(self.critic_init_value)
+        ):
+            raise MbrlError(
+                f"MPO config: critic_init_value must be a finite number, got {self.critic_init_value!r}"
+            )
 
     @classmethod
     def small(cls, **overrides: Any) -> "MPOConfig":

@@ -42,7 +42,12 @@ import torch
 
 from mbrl_tools.agents.mpo import losses as L
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.agents.mpo.networks import DistributionalCritic, critic_support, flat_observation, make_policy
+from mbrl_tools.agents.mpo.networks import (
+    DistributionalCritic,
+    critic_support,
+    flat_observation,
+    make_policy,
+)
 from mbrl_tools.agents.mpo.retrace import retrace_targets
 from mbrl_tools.data.sampler import SequenceBatch
 from mbrl_tools.core.spec import TaskSpec
@@ -55,27 +60,46 @@ PRECISIONS = ("fp32", "bf16")
 class MPOLearner:
     """MPO(+BC) learner (an `agents.learner.Learner`); see the module docstring for what one `step` does."""
 
-    def __init__(self, spec: TaskSpec, config: MPOConfig, device: str | torch.device = "cpu",
-                 precision: str = "fp32"):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        config: MPOConfig,
+        device: str | torch.device = "cpu",
+        precision: str = "fp32",
+    ):
         if precision not in PRECISIONS:
             raise MbrlError(f"precision must be one of {PRECISIONS}, got {precision!r}")
         self.spec = spec
         self.config = config
         self.device = torch.device(device)
         self.precision = precision
-        support = critic_support(spec, config.discount, bins=config.critic_bins,
-                                 v_min=config.critic_v_min, v_max=config.critic_v_max)
+        support = critic_support(
+            spec,
+            config.discount,
+            bins=config.critic_bins,
+            v_min=config.critic_v_min,
+            v_max=config.critic_v_max,
+        )
         with torch.random.fork_rng(devices=[]):  # deterministic init, global RNG untouched
             torch.manual_seed(config.seed)
             self.policy: GaussianPolicy = make_policy(spec, config.policy_hidden).to(self.device)
-            self.critic = DistributionalCritic(spec, support, config.critic_hidden, config.critic_init_value,
-                                               config.critic_clip_actions).to(self.device)
+            self.critic = DistributionalCritic(
+                spec,
+                support,
+                config.critic_hidden,
+                config.critic_init_value,
+                config.critic_clip_actions,
+            ).to(self.device)
         self.target_policy = copy.deepcopy(self.policy).requires_grad_(False)
         self.target_critic = copy.deepcopy(self.critic).requires_grad_(False)
         nu = spec.action_size
         f32 = dict(dtype=torch.float32, device=self.device)
-        self.log_temperature = torch.nn.Parameter(torch.full((1,), config.init_log_temperature, **f32))
-        self.log_alpha_mean = torch.nn.Parameter(torch.full((nu,), config.init_log_alpha_mean, **f32))
+        self.log_temperature = torch.nn.Parameter(
+            torch.full((1,), config.init_log_temperature, **f32)
+        )
+        self.log_alpha_mean = torch.nn.Parameter(
+            torch.full((nu,), config.init_log_alpha_mean, **f32)
+        )
         self.log_alpha_std = torch.nn.Parameter(torch.full((nu,), config.init_log_alpha_std, **f32))
         self._duals = [self.log_temperature, self.log_alpha_mean, self.log_alpha_std]
         self.policy_opt = torch.optim.Adam(self.policy.parameters(), lr=config.policy_lr)
@@ -97,8 +121,10 @@ class MPOLearner:
         try:
             self._target_q_fn = torch.compile(self._target_q_eager, dynamic=False)
         except Exception as exc:  # noqa: BLE001 - no compiler backend: stay eager, say so
-            warnings.warn(f"torch.compile unavailable ({type(exc).__name__}: {exc}); the learner runs eager",
-                          stacklevel=2)
+            warnings.warn(
+                f"torch.compile unavailable ({type(exc).__name__}: {exc}); the learner runs eager",
+                stacklevel=2,
+            )
             return
         self.compiled = True
 
@@ -112,7 +138,9 @@ class MPOLearner:
         except Exception as exc:  # noqa: BLE001 - a backend failing at the first call (no C++ compiler)
             if not self.compiled:
                 raise
-            warnings.warn(f"torch.compile failed ({type(exc).__name__}); the learner runs eager", stacklevel=2)
+            warnings.warn(
+                f"torch.compile failed ({type(exc).__name__}); the learner runs eager", stacklevel=2
+            )
             self.compiled, self._target_q_fn = False, self._target_q_eager
             return self._target_q_eager(obs_flat, actions)
 
@@ -123,7 +151,9 @@ class MPOLearner:
     # ------------------------------------------------------------------ helpers
 
     def _autocast(self):
-        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16")
+        return torch.autocast(
+            self.device.type, dtype=torch.bfloat16, enabled=self.precision == "bf16"
+        )
 
     def _tensors(self, batch: SequenceBatch) -> dict[str, Any]:
         def t(x: np.ndarray) -> torch.Tensor:
@@ -133,21 +163,31 @@ class MPOLearner:
         b, steps = batch.actions.shape[:2]
         for name, value in obs.items():
             if value.shape[:2] != (b, steps + 1):
-                raise MbrlError(f"batch: observation {name!r} has leading shape {tuple(value.shape[:2])}, "
-                                f"expected {(b, steps + 1)} (T observations for T-1 actions)")
-        return {"obs": obs, "actions": t(batch.actions), "rewards": t(batch.rewards),
-                "discounts": t(batch.discounts), "log_mu": t(batch.log_probs)}
+                raise MbrlError(
+                    f"batch: observation {name!r} has leading shape {tuple(value.shape[:2])}, "
+                    f"expected {(b, steps + 1)} (T observations for T-1 actions)"
+                )
+        return {
+            "obs": obs,
+            "actions": t(batch.actions),
+            "rewards": t(batch.rewards),
+            "discounts": t(batch.discounts),
+            "log_mu": t(batch.log_probs),
+        }
 
-    def _critic_logits(self, critic: DistributionalCritic, obs_flat: torch.Tensor,
-                       actions: torch.Tensor) -> torch.Tensor:
+    def _critic_logits(
+        self, critic: DistributionalCritic, obs_flat: torch.Tensor, actions: torch.Tensor
+    ) -> torch.Tensor:
         with self._autocast():
             return critic(obs_flat, actions).float()
 
     @staticmethod
     def _check(name: str, value: torch.Tensor, step: int) -> None:
         if not torch.isfinite(value).all():
-            raise MbrlError(f"non-finite {name} ({value.detach().float().reshape(-1)[0].item()}) at learner "
-                            f"step {step}; the update was not applied")
+            raise MbrlError(
+                f"non-finite {name} ({value.detach().float().reshape(-1)[0].item()}) at learner "
+                f"step {step}; the update was not applied"
+            )
 
     # ------------------------------------------------------------------ one update
 
@@ -174,8 +214,16 @@ class MPOLearner:
             log_pi = gaussian_log_prob(t_mean[:, :-1], t_std[:, :-1], actions)
             timings["targets"] = clock() - t0
             t1 = clock()
-            targets, traces = retrace_targets(data["rewards"], data["discounts"], q_exec, values, log_pi,
-                                              data["log_mu"], cfg.discount, cfg.retrace_lambda)
+            targets, traces = retrace_targets(
+                data["rewards"],
+                data["discounts"],
+                q_exec,
+                values,
+                log_pi,
+                data["log_mu"],
+                cfg.discount,
+                cfg.retrace_lambda,
+            )
             clipped = L.clipped_fraction(targets, self.support)
             timings["retrace"] = clock() - t1
 
@@ -196,14 +244,29 @@ class MPOLearner:
         temperature = L.dual_value(self.log_temperature)
         alpha_mean, alpha_std = L.dual_value(self.log_alpha_mean), L.dual_value(self.log_alpha_std)
         weights, temperature_loss = L.mpo_estep(q_imp, temperature, cfg.epsilon)
-        pl = L.mpo_policy_loss(flat(o_mean), flat(o_std), flat(t_mean[:, :-1]), flat(t_std[:, :-1]),
-                               a_imp, weights, alpha_mean, alpha_std, cfg.epsilon_mean, cfg.epsilon_std)
+        pl = L.mpo_policy_loss(
+            flat(o_mean),
+            flat(o_std),
+            flat(t_mean[:, :-1]),
+            flat(t_std[:, :-1]),
+            a_imp,
+            weights,
+            alpha_mean,
+            alpha_std,
+            cfg.epsilon_mean,
+            cfg.epsilon_std,
+        )
         bc = L.bc_loss(o_mean, o_std, actions)
         policy_total = cfg.alpha * (pl.policy + pl.kl_penalty) + cfg.bc_weight * bc
         dual_total = temperature_loss + pl.alpha
         timings["policy"] = clock() - t1
-        for name, value in (("MPO policy loss", pl.policy), ("KL penalty", pl.kl_penalty), ("BC loss", bc),
-                            ("temperature loss", temperature_loss), ("KL dual loss", pl.alpha)):
+        for name, value in (
+            ("MPO policy loss", pl.policy),
+            ("KL penalty", pl.kl_penalty),
+            ("BC loss", bc),
+            ("temperature loss", temperature_loss),
+            ("KL dual loss", pl.alpha),
+        ):
             self._check(name, value, self.steps)
 
         # 4. gradients, checks, updates
@@ -212,8 +275,11 @@ class MPOLearner:
             opt.zero_grad(set_to_none=True)
         (critic_loss + policy_total + dual_total).backward()
         norms = {}
-        for name, params in (("critic", list(self.critic.parameters())), ("policy", list(self.policy.parameters())),
-                             ("duals", self._duals)):
+        for name, params in (
+            ("critic", list(self.critic.parameters())),
+            ("policy", list(self.policy.parameters())),
+            ("duals", self._duals),
+        ):
             max_norm = cfg.grad_clip if cfg.grad_clip > 0 else float("inf")
             norms[name] = torch.nn.utils.clip_grad_norm_(params, max_norm)
             self._check(f"{name} gradient norm", norms[name], self.steps)
@@ -235,25 +301,41 @@ class MPOLearner:
         if clipped_value > 0 and not self._warned_support:
             self._warned_support = True
             lo, hi = float(self.support[0]), float(self.support[-1])
-            warnings.warn(f"critic support [{lo:g}, {hi:g}] clips {clipped_value:.1%} of the Retrace targets "
-                          f"(range {float(targets.min()):.4g}..{float(targets.max()):.4g}); set critic_v_min/"
-                          f"critic_v_max to fit this task (reported as support_clipped_fraction)", stacklevel=2)
+            warnings.warn(
+                f"critic support [{lo:g}, {hi:g}] clips {clipped_value:.1%} of the Retrace targets "
+                f"(range {float(targets.min()):.4g}..{float(targets.max()):.4g}); set critic_v_min/"
+                f"critic_v_max to fit this task (reported as support_clipped_fraction)",
+                stacklevel=2,
+            )
         with torch.no_grad():
             q_online = self.critic.mean(logits.detach())
             metrics = {
-                "critic_loss": critic_loss, "policy_loss": pl.policy, "kl_penalty_loss": pl.kl_penalty,
-                "bc_loss": bc, "temperature_loss": temperature_loss, "alpha_loss": pl.alpha,
+                "critic_loss": critic_loss,
+                "policy_loss": pl.policy,
+                "kl_penalty_loss": pl.kl_penalty,
+                "bc_loss": bc,
+                "temperature_loss": temperature_loss,
+                "alpha_loss": pl.alpha,
                 "policy_total_loss": policy_total,
-                "temperature": temperature, "alpha_mean": alpha_mean.mean(), "alpha_std": alpha_std.mean(),
-                "kl_mean": pl.kl_mean.mean(), "kl_std": pl.kl_std.mean(),
+                "temperature": temperature,
+                "alpha_mean": alpha_mean.mean(),
+                "alpha_std": alpha_std.mean(),
+                "kl_mean": pl.kl_mean.mean(),
+                "kl_std": pl.kl_std.mean(),
                 "kl_nonparametric_rel": L.nonparametric_kl(weights) / cfg.epsilon,
-                "q_mean": q_online.mean(), "q_min": q_online.min(), "q_max": q_online.max(),
-                "value_mean": values.mean(), "retrace_target_mean": targets.mean(),
+                "q_mean": q_online.mean(),
+                "q_min": q_online.min(),
+                "q_max": q_online.max(),
+                "value_mean": values.mean(),
+                "retrace_target_mean": targets.mean(),
                 "retrace_c_mean": traces[:, 1:].mean() if traces.shape[1] > 1 else traces.mean(),
                 "support_clipped_fraction": clipped,
-                "policy_std_mean": o_std.mean(), "policy_std_min": o_std.min(),
-                "policy_entropy": L.gaussian_entropy(o_std).mean(), "policy_mean_abs": o_mean.abs().mean(),
-                "grad_norm_critic": norms["critic"], "grad_norm_policy": norms["policy"],
+                "policy_std_mean": o_std.mean(),
+                "policy_std_min": o_std.min(),
+                "policy_entropy": L.gaussian_entropy(o_std).mean(),
+                "policy_mean_abs": o_mean.abs().mean(),
+                "grad_norm_critic": norms["critic"],
+                "grad_norm_policy": norms["policy"],
                 "grad_norm_duals": norms["duals"],
             }
             return {k: float(v) for k, v in metrics.items()}
@@ -262,7 +344,9 @@ class MPOLearner:
 
     def actor_weights(self) -> dict[str, torch.Tensor]:
         """The TARGET policy's weights (CPU copies): what actors load into their GaussianPolicy."""
-        return {k: v.detach().to("cpu", copy=True) for k, v in self.target_policy.state_dict().items()}
+        return {
+            k: v.detach().to("cpu", copy=True) for k, v in self.target_policy.state_dict().items()
+        }
 
     def published(self) -> dict[str, torch.Tensor]:
         """What MPO actors load: `actor_weights()`."""
@@ -281,25 +365,47 @@ class MPOLearner:
 
     def state_dict(self) -> dict[str, Any]:
         """Everything to resume bit-for-bit (copies, safe to keep while training goes on)."""
-        return copy.deepcopy({
-            "steps": self.steps,
-            "config": self.config.to_json(),
-            "precision": self.precision,
-            "policy": self.policy.state_dict(), "target_policy": self.target_policy.state_dict(),
-            "critic": self.critic.state_dict(), "target_critic": self.target_critic.state_dict(),
-            "duals": {"log_temperature": self.log_temperature.detach(),
-                      "log_alpha_mean": self.log_alpha_mean.detach(),
-                      "log_alpha_std": self.log_alpha_std.detach()},
-            "policy_opt": self.policy_opt.state_dict(), "critic_opt": self.critic_opt.state_dict(),
-            "dual_opt": self.dual_opt.state_dict(),
-            "generator": self.generator.get_state(),
-            "warned_support": self._warned_support,
-        })
+        return copy.deepcopy(
+            {
+                "steps": self.steps,
+                "config": self.config.to_json(),
+                "precision": self.precision,
+                "policy": self.policy.state_dict(),
+                "target_policy": self.target_policy.state_dict(),
+                "critic": self.critic.state_dict(),
+                "target_critic": self.target_critic.state_dict(),
+                "duals": {
+                    "log_temperature": self.log_temperature.detach(),
+                    "log_alpha_mean": self.log_alpha_mean.detach(),
+                    "log_alpha_std": self.log_alpha_std.detach(),
+                },
+                "policy_opt": self.policy_opt.state_dict(),
+                "critic_opt": self.critic_opt.state_dict(),
+                "dual_opt": self.dual_opt.state_dict(),
+                "generator": self.generator.get_state(),
+                "warned_support": self._warned_support,
+            }
+        )
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a `state_dict()`; refuses one made with a different config or support."""
-        missing = [k for k in ("steps", "config", "policy", "target_policy", "critic", "target_critic",
-                               "duals", "policy_opt", "critic_opt", "dual_opt", "generator") if k not in state]
+        missing = [
+            k
+            for k in (
+                "steps",
+                "config",
+                "policy",
+                "target_policy",
+                "critic",
+                "target_critic",
+                "duals",
+                "policy_opt",
+                "critic_opt",
+                "dual_opt",
+                "generator",
+            )
+            if k not in state
+        ]
         if missing:
             raise MbrlError(f"MPO learner state is missing {missing}")
         if MPOConfig.from_json(state["config"]) != self.config:
@@ -310,7 +416,9 @@ class MPOLearner:
             self.critic.load_state_dict(state["critic"])
             self.target_critic.load_state_dict(state["target_critic"])
         except RuntimeError as exc:
-            raise MbrlError(f"MPO learner state does not fit these networks: {str(exc).splitlines()[0]}") from None
+            raise MbrlError(
+                f"MPO learner state does not fit these networks: {str(exc).splitlines()[0]}"
+            ) from None
         with torch.no_grad():
             for name in ("log_temperature", "log_alpha_mean", "log_alpha_std"):
                 getattr(self, name).copy_(state["duals"][name])

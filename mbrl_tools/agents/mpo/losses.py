@@ -46,10 +46,14 @@ def two_hot(values: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
     probs = torch.zeros(*values.shape, k, dtype=values.dtype, device=values.device)
     probs.scatter_(-1, lo.unsqueeze(-1), (1.0 - frac).unsqueeze(-1))
     probs.scatter_add_(-1, (lo + 1).unsqueeze(-1), frac.unsqueeze(-1))
-    return torch.where(torch.isnan(values).unsqueeze(-1), torch.full_like(probs, float("nan")), probs)
+    return torch.where(
+        torch.isnan(values).unsqueeze(-1), torch.full_like(probs, float("nan")), probs
+    )
 
 
-def categorical_td_loss(logits: torch.Tensor, target_values: torch.Tensor, support: torch.Tensor) -> torch.Tensor:
+def categorical_td_loss(
+    logits: torch.Tensor, target_values: torch.Tensor, support: torch.Tensor
+) -> torch.Tensor:
     """Mean cross-entropy between softmax(logits) [*, K] and two_hot(targets) [*] (no grad to targets)."""
     target = two_hot(target_values.detach().float(), support.float())
     return -(target * torch.log_softmax(logits.float(), dim=-1)).sum(-1).mean()
@@ -58,7 +62,9 @@ def categorical_td_loss(logits: torch.Tensor, target_values: torch.Tensor, suppo
 # ---------------------------------------------------------------- MPO policy improvement
 
 
-def mpo_estep(q_values: torch.Tensor, temperature: torch.Tensor, epsilon: float) -> tuple[torch.Tensor, torch.Tensor]:
+def mpo_estep(
+    q_values: torch.Tensor, temperature: torch.Tensor, epsilon: float
+) -> tuple[torch.Tensor, torch.Tensor]:
     """E-step on Q [N, B]: (weights softmax_i(Q/η) [N, B], constants; temperature loss).
 
     L_η = η ε + η mean_b [logsumexp_i(Q_ib / η) - log N]; its minimum over η makes the
@@ -77,14 +83,20 @@ def nonparametric_kl(weights: torch.Tensor) -> torch.Tensor:
     return (weights * torch.log(n * weights.clamp_min(1e-30))).sum(0).mean()
 
 
-def gaussian_kl_mean(online_mean: torch.Tensor, target_mean: torch.Tensor, target_std: torch.Tensor) -> torch.Tensor:
+def gaussian_kl_mean(
+    online_mean: torch.Tensor, target_mean: torch.Tensor, target_std: torch.Tensor
+) -> torch.Tensor:
     """KL(N(μ_t, σ_t) || N(μ_o, σ_t)) per dimension, averaged over the batch: [D]."""
-    return ((online_mean - target_mean) ** 2 / (2 * target_std ** 2)).reshape(-1, online_mean.shape[-1]).mean(0)
+    return (
+        ((online_mean - target_mean) ** 2 / (2 * target_std**2))
+        .reshape(-1, online_mean.shape[-1])
+        .mean(0)
+    )
 
 
 def gaussian_kl_std(online_std: torch.Tensor, target_std: torch.Tensor) -> torch.Tensor:
     """KL(N(μ, σ_t) || N(μ, σ_o)) per dimension, averaged over the batch: [D]."""
-    kl = torch.log(online_std / target_std) + target_std ** 2 / (2 * online_std ** 2) - 0.5
+    kl = torch.log(online_std / target_std) + target_std**2 / (2 * online_std**2) - 0.5
     return kl.reshape(-1, online_std.shape[-1]).mean(0)
 
 
@@ -97,11 +109,18 @@ class PolicyLosses:
     kl_std: torch.Tensor  # [D]
 
 
-def mpo_policy_loss(online_mean: torch.Tensor, online_std: torch.Tensor,
-                    target_mean: torch.Tensor, target_std: torch.Tensor,
-                    actions: torch.Tensor, weights: torch.Tensor,
-                    alpha_mean: torch.Tensor, alpha_std: torch.Tensor,
-                    epsilon_mean: float, epsilon_std: float) -> PolicyLosses:
+def mpo_policy_loss(
+    online_mean: torch.Tensor,
+    online_std: torch.Tensor,
+    target_mean: torch.Tensor,
+    target_std: torch.Tensor,
+    actions: torch.Tensor,
+    weights: torch.Tensor,
+    alpha_mean: torch.Tensor,
+    alpha_std: torch.Tensor,
+    epsilon_mean: float,
+    epsilon_std: float,
+) -> PolicyLosses:
     """Decoupled M-step. Distribution parameters [B, D]; actions [N, B, D]; weights [N, B];
     α_μ, α_Σ [D]. π_μ = N(μ_online, σ_target), π_Σ = N(μ_target, σ_online);
     L_π = -mean_b sum_i w_ib [log π_μ(a_ib) + log π_Σ(a_ib)]."""
@@ -113,7 +132,9 @@ def mpo_policy_loss(online_mean: torch.Tensor, online_std: torch.Tensor,
     kl_mean = gaussian_kl_mean(online_mean, target_mean, target_std)
     kl_std = gaussian_kl_std(online_std, target_std)
     kl_penalty = (alpha_mean.detach() * kl_mean).sum() + (alpha_std.detach() * kl_std).sum()
-    alpha = (alpha_mean * (epsilon_mean - kl_mean.detach())).sum() + (alpha_std * (epsilon_std - kl_std.detach())).sum()
+    alpha = (alpha_mean * (epsilon_mean - kl_mean.detach())).sum() + (
+        alpha_std * (epsilon_std - kl_std.detach())
+    ).sum()
     return PolicyLosses(policy, kl_penalty, alpha, kl_mean, kl_std)
 
 

@@ -37,8 +37,14 @@ def task_reward_bounds(spec: TaskSpec) -> tuple[float, float]:
     return declared_reward_bounds(spec.name)
 
 
-def critic_support(spec: TaskSpec, discount: float, reward_bounds: tuple[float, float] | None = None,
-                   bins: int = 101, v_min: float | None = None, v_max: float | None = None) -> torch.Tensor:
+def critic_support(
+    spec: TaskSpec,
+    discount: float,
+    reward_bounds: tuple[float, float] | None = None,
+    bins: int = 101,
+    v_min: float | None = None,
+    v_max: float | None = None,
+) -> torch.Tensor:
     """The critic's `bins` equally spaced values: [v_min, v_max] if given, else bounds / (1 - γ)."""
     if v_min is None or v_max is None:
         r_min, r_max = reward_bounds if reward_bounds is not None else task_reward_bounds(spec)
@@ -48,7 +54,9 @@ def critic_support(spec: TaskSpec, discount: float, reward_bounds: tuple[float, 
     return torch.linspace(float(v_min), float(v_max), int(bins))
 
 
-def flat_observation(spec: TaskSpec, observation: dict[str, torch.Tensor], batch_dims: int) -> torch.Tensor:
+def flat_observation(
+    spec: TaskSpec, observation: dict[str, torch.Tensor], batch_dims: int
+) -> torch.Tensor:
     """All observation groups (spec order), flattened and concatenated: [*batch, D]."""
     parts = []
     for group in spec.observation_groups:
@@ -60,18 +68,30 @@ def flat_observation(spec: TaskSpec, observation: dict[str, torch.Tensor], batch
 class DistributionalCritic(nn.Module):
     """logits(o, a) over `support`; `q(...)` is the mean under softmax(logits)."""
 
-    def __init__(self, spec: TaskSpec, support: torch.Tensor, hidden: Sequence[int] = (512, 512, 256),
-                 init_value: float | None = None, clip_actions: bool = True):
+    def __init__(
+        self,
+        spec: TaskSpec,
+        support: torch.Tensor,
+        hidden: Sequence[int] = (512, 512, 256),
+        init_value: float | None = None,
+        clip_actions: bool = True,
+    ):
         super().__init__()
         # The environment executes clip(a) to the action bounds, so Q(o, a) = Q(o, clip(a)): the
         # critic sees the executed action (as Acme's ClipToSpec before its critic). Unclipped,
         # the N policy samples beyond the bounds (most of them once σ > 1) are valued where the
         # critic was never trained, and the E-step can favour them without limit.
         self.clip_actions = bool(clip_actions)
-        self.register_buffer("action_minimum", torch.tensor(spec.action_minimum, dtype=torch.float32),
-                             persistent=False)
-        self.register_buffer("action_maximum", torch.tensor(spec.action_maximum, dtype=torch.float32),
-                             persistent=False)
+        self.register_buffer(
+            "action_minimum",
+            torch.tensor(spec.action_minimum, dtype=torch.float32),
+            persistent=False,
+        )
+        self.register_buffer(
+            "action_maximum",
+            torch.tensor(spec.action_maximum, dtype=torch.float32),
+            persistent=False,
+        )
         hidden = [int(h) for h in hidden]
         obs_size = sum(g.size for g in spec.observation_groups)
         self.obs_in = nn.Linear(obs_size, hidden[0])
@@ -118,9 +138,15 @@ def initial_logits(support: torch.Tensor, value: float, floor: float = 1e-3) -> 
     z = support.double()
     lo, hi = float(z[0]), float(z[-1])
     value = min(max(value, lo), hi)
-    centre = (value - floor * float(z.mean())) / (1.0 - floor)  # two-hot mean that the mixture moves to `value`
+    centre = (value - floor * float(z.mean())) / (
+        1.0 - floor
+    )  # two-hot mean that the mixture moves to `value`
     centre = min(max(centre, lo), hi)
-    k = int(torch.searchsorted(z, torch.tensor([centre], dtype=z.dtype), right=True).clamp(1, len(z) - 1))
+    k = int(
+        torch.searchsorted(z, torch.tensor([centre], dtype=z.dtype), right=True).clamp(
+            1, len(z) - 1
+        )
+    )
     w = (centre - float(z[k - 1])) / float(z[k] - z[k - 1])
     probs = torch.full_like(z, floor / len(z))
     probs[k - 1] += (1.0 - floor) * (1.0 - w)

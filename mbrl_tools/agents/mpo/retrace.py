@@ -25,14 +25,23 @@ def retrace_traces(log_pi: torch.Tensor, log_mu: torch.Tensor, lam: float) -> to
     return torch.where(finite, lam * torch.exp(safe.clamp(max=0.0)), torch.zeros_like(log_ratio))
 
 
-def retrace_targets(rewards: torch.Tensor, discounts: torch.Tensor, q_values: torch.Tensor,
-                    values: torch.Tensor, log_pi: torch.Tensor, log_mu: torch.Tensor,
-                    gamma: float, lam: float = 1.0) -> tuple[torch.Tensor, torch.Tensor]:
+def retrace_targets(
+    rewards: torch.Tensor,
+    discounts: torch.Tensor,
+    q_values: torch.Tensor,
+    values: torch.Tensor,
+    log_pi: torch.Tensor,
+    log_mu: torch.Tensor,
+    gamma: float,
+    lam: float = 1.0,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """(targets G [B, T-1], traces c [B, T-1]). rewards, discounts, q_values (Q_t at the
     executed actions), log_pi, log_mu: [B, T-1]; values (V_t for every observation): [B, T]."""
     steps = rewards.shape[-1]
     if values.shape[-1] != steps + 1:
-        raise ValueError(f"values need T = {steps + 1} entries per sequence, got {values.shape[-1]}")
+        raise ValueError(
+            f"values need T = {steps + 1} entries per sequence, got {values.shape[-1]}"
+        )
     c = retrace_traces(log_pi, log_mu, lam)
     g = gamma * discounts
     targets = [None] * steps
@@ -40,6 +49,8 @@ def retrace_targets(rewards: torch.Tensor, discounts: torch.Tensor, q_values: to
     targets[-1] = ret
     for t in range(steps - 2, -1, -1):
         c_next = c[..., t + 1]
-        ret = rewards[..., t] + g[..., t] * (values[..., t + 1] - c_next * q_values[..., t + 1] + c_next * ret)
+        ret = rewards[..., t] + g[..., t] * (
+            values[..., t + 1] - c_next * q_values[..., t + 1] + c_next * ret
+        )
         targets[t] = ret
     return torch.stack(targets, dim=-1), c

@@ -66,12 +66,17 @@ class AntBodyIndex:
         self.gyro = _sensor_columns(model, "walker/torso_gyro")
         # dm_control's end_effectors_pos observable reads framepos sensors where the model
         # has them (the walking tasks); the GTTP model has none and computes the same.
-        ends = [_sensor_columns(model, f"walker/{foot.name}_end_effector") for foot in walker.end_effectors]
+        ends = [
+            _sensor_columns(model, f"walker/{foot.name}_end_effector")
+            for foot in walker.end_effectors
+        ]
         self.end_effector_sensors = np.concatenate(ends) if all(len(e) for e in ends) else None
         names = ["walker/torso_vel", "walker/torso_gyro"]
         if self.end_effector_sensors is not None:
             names += [f"walker/{foot.name}_end_effector" for foot in walker.end_effectors]
-        self.sensors = [mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name) for name in names]
+        self.sensors = [
+            mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, name) for name in names
+        ]
 
 
 def _sensor_columns(model: mujoco.MjModel, name: str) -> np.ndarray:
@@ -115,22 +120,38 @@ class AntEmbodiment(Embodiment):
         physics = mjcf.Physics.from_mjcf_model(arena.mjcf_model)
         self.ids = AntBodyIndex(physics, walker)
         model = physics.model.ptr
-        freejoint = [j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE][0]
+        freejoint = [
+            j for j in range(model.njnt) if model.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE
+        ][0]
         root = int(model.jnt_bodyid[freejoint])
         torso = self.ids.torso
         super().__init__(
-            name="ant", model=model, physics_dt=ANT_PHYSICS_DT, control_dt=ANT_CONTROL_DT,
-            proprio_groups=ANT_PROPRIO_GROUPS, root_body=root, torso=torso,
+            name="ant",
+            model=model,
+            physics_dt=ANT_PHYSICS_DT,
+            control_dt=ANT_CONTROL_DT,
+            proprio_groups=ANT_PROPRIO_GROUPS,
+            root_body=root,
+            torso=torso,
             root_qpos=int(model.jnt_qposadr[freejoint]),
-            joint_qpos=self.ids.qpos, joint_dof=self.ids.dof,
+            joint_qpos=self.ids.qpos,
+            joint_dof=self.ids.dof,
             bodies=np.array([b for b in self.ids.bodies if b != torso], dtype=int),
             end_effectors=np.zeros(0, dtype=int),  # the Ant's pose reward has no r_app
-            action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=1.0)
+            action_min=-np.ones(model.nu),
+            action_max=np.ones(model.nu),
+            mass_multiplier=1.0,
+        )
         ids = self.ids  # what `proprio_one` reads: the end effectors are sensors or the feet
         if ids.end_effector_sensors is not None:
-            self.proprio_sensors = np.concatenate([ids.velocimeter, ids.gyro, ids.end_effector_sensors])
+            self.proprio_sensors = np.concatenate(
+                [ids.velocimeter, ids.gyro, ids.end_effector_sensors]
+            )
         else:
-            self.proprio_sensors, self.proprio_points = np.concatenate([ids.velocimeter, ids.gyro]), ("xpos", ids.feet)
+            self.proprio_sensors, self.proprio_points = (
+                np.concatenate([ids.velocimeter, ids.gyro]),
+                ("xpos", ids.feet),
+            )
 
     def proprio_fields(self, fields: FieldsBatch) -> Observation:
         return ant_proprioception(self.ids, fields)

@@ -26,8 +26,14 @@ with headless_gl_default():  # dm_control picks its GL backend at its first impo
     from dm_control.locomotion.walkers import ant as ant_walker
 
 from mbrl_tools.envs import geometry as geo
-from mbrl_tools.envs.ant.embodiment import (ANT_CONTROL_DT, ANT_PHYSICS_DT, ANT_PROPRIO_GROUPS, AntBodyIndex,
-                                            ant_proprioception, build_ant_walker)
+from mbrl_tools.envs.ant.embodiment import (
+    ANT_CONTROL_DT,
+    ANT_PHYSICS_DT,
+    ANT_PROPRIO_GROUPS,
+    AntBodyIndex,
+    ant_proprioception,
+    build_ant_walker,
+)
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.mujoco_fields import MujocoFields
 from mbrl_tools.envs.physics_state import StateLayout
@@ -40,7 +46,10 @@ CORRIDOR_WIDTH = 4.0
 class _AntWalkComposerTask(composer.Task):
     def __init__(self, direction: np.ndarray, joint_noise: float, yaw_noise: float):
         self._arena = corridors.EmptyCorridor(
-            corridor_width=CORRIDOR_WIDTH, corridor_length=CORRIDOR_LENGTH, visible_side_planes=False)
+            corridor_width=CORRIDOR_WIDTH,
+            corridor_length=CORRIDOR_LENGTH,
+            visible_side_planes=False,
+        )
         self._walker = build_ant_walker()
         self._walker.create_root_joints(self._arena.attach(self._walker))
         self._direction = np.asarray(direction, dtype=np.float64)
@@ -73,11 +82,16 @@ class _AntWalkComposerTask(composer.Task):
     def initialize_episode(self, physics, random_state):
         self._walker.reinitialize_pose(physics, random_state)
         joints = physics.bind(self._walker.observable_joints)
-        joints.qpos = random_state.uniform(-self._joint_noise, self._joint_noise, size=len(joints.qpos))
+        joints.qpos = random_state.uniform(
+            -self._joint_noise, self._joint_noise, size=len(joints.qpos)
+        )
         yaw = random_state.uniform(-self._yaw_noise, self._yaw_noise)
         self._walker.shift_pose(
-            physics, position=(CORRIDOR_LENGTH / 2, 0.0, 0.0),
-            quaternion=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)), rotate_velocity=True)
+            physics,
+            position=(CORRIDOR_LENGTH / 2, 0.0, 0.0),
+            quaternion=(np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)),
+            rotate_velocity=True,
+        )
 
     def before_step(self, physics, action, random_state):
         self._walker.apply_action(physics, action, random_state)
@@ -104,17 +118,28 @@ def observation_reward(spec: TaskSpec) -> Any:
 class AntWalkTask(Task):
     """`ant-walk-forward` / `ant-walk-backward`."""
 
-    def __init__(self, name: str, direction: float, episode_steps: int = 1000,
-                 joint_noise: float = 0.1, yaw_noise: float = 0.2):
+    def __init__(
+        self,
+        name: str,
+        direction: float,
+        episode_steps: int = 1000,
+        joint_noise: float = 0.1,
+        yaw_noise: float = 0.2,
+    ):
         self.direction = np.array([direction, 0.0, 0.0])
         self._noise = (joint_noise, yaw_noise)
         # One compiled copy for the batched functions (no episode is run on it).
         self._reference = composer.Environment(
-            _AntWalkComposerTask(self.direction, *self._noise), random_state=0, strip_singleton_obs_buffer_dim=True,
-            recompile_mjcf_every_episode=False)
+            _AntWalkComposerTask(self.direction, *self._noise),
+            random_state=0,
+            strip_singleton_obs_buffer_dim=True,
+            recompile_mjcf_every_episode=False,
+        )
         physics = self._reference.physics
         self._ids = AntBodyIndex(physics, self._reference.task.walker)
-        self.fields = MujocoFields(physics.model.ptr, ("xmat", "sensordata"), sensors=self._ids.sensors)
+        self.fields = MujocoFields(
+            physics.model.ptr, ("xmat", "sensordata"), sensors=self._ids.sensors
+        )
         self.spec = TaskSpec(
             name=name,
             embodiment="ant",
@@ -127,8 +152,12 @@ class AntWalkTask(Task):
             episode_steps=int(episode_steps),
             task_state_size=3,
             physics_state_size=StateLayout.of(physics.model.ptr).size,
-            config={"episode_steps": int(episode_steps), "joint_noise": joint_noise,
-                    "yaw_noise": yaw_noise, "direction": direction},
+            config={
+                "episode_steps": int(episode_steps),
+                "joint_noise": joint_noise,
+                "yaw_noise": yaw_noise,
+                "direction": direction,
+            },
         )
 
     @property
@@ -139,8 +168,10 @@ class AntWalkTask(Task):
     def make_env(self, seed: int) -> Environment:
         env = composer.Environment(
             _AntWalkComposerTask(self.direction, *self._noise),
-            random_state=np.random.RandomState(seed), strip_singleton_obs_buffer_dim=True,
-            recompile_mjcf_every_episode=False)  # the corridor never changes
+            random_state=np.random.RandomState(seed),
+            strip_singleton_obs_buffer_dim=True,
+            recompile_mjcf_every_episode=False,
+        )  # the corridor never changes
         key_map = {f"walker/{g.name}": g.name for g in ANT_PROPRIO_GROUPS}
         key_map["target_direction"] = "target_direction"
         return Environment(self, env, key_map)
@@ -152,10 +183,13 @@ class AntWalkTask(Task):
         fields = self.fields.compute(physics_states)
         obs = ant_proprioception(self._ids, fields)
         # As `_egocentric_target` and `get_reward` compute them (same bits).
-        obs["target_direction"] = geo.in_frame(fields.xmat[:, self._ids.torso], np.atleast_2d(task_states)[:, :3])
+        obs["target_direction"] = geo.in_frame(
+            fields.xmat[:, self._ids.torso], np.atleast_2d(task_states)[:, :3]
+        )
         return obs
 
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-               actions: np.ndarray) -> np.ndarray:
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         obs = self.observe(physics_states, task_states)
         return geo.dot3(obs["sensors_velocimeter"], obs["target_direction"])

@@ -22,11 +22,37 @@ OP3_PHYSICS_DT = 0.002
 OP3_CONTROL_DT = 0.03
 ACTION_SCALE = math.pi
 OP3_JOINTS = (
-    "head_pan", "head_tilt", "l_sho_pitch", "l_sho_roll", "l_el", "r_sho_pitch", "r_sho_roll",
-    "r_el", "l_hip_yaw", "l_hip_roll", "l_hip_pitch", "l_knee", "l_ank_pitch", "l_ank_roll",
-    "r_hip_yaw", "r_hip_roll", "r_hip_pitch", "r_knee", "r_ank_pitch", "r_ank_roll")
-_WALK = {"l_sho_roll": 1.3, "r_sho_roll": -1.3, "l_hip_pitch": -0.4, "l_knee": 0.8,
-         "l_ank_pitch": 0.4, "r_hip_pitch": 0.4, "r_knee": -0.8, "r_ank_pitch": -0.4}
+    "head_pan",
+    "head_tilt",
+    "l_sho_pitch",
+    "l_sho_roll",
+    "l_el",
+    "r_sho_pitch",
+    "r_sho_roll",
+    "r_el",
+    "l_hip_yaw",
+    "l_hip_roll",
+    "l_hip_pitch",
+    "l_knee",
+    "l_ank_pitch",
+    "l_ank_roll",
+    "r_hip_yaw",
+    "r_hip_roll",
+    "r_hip_pitch",
+    "r_knee",
+    "r_ank_pitch",
+    "r_ank_roll",
+)
+_WALK = {
+    "l_sho_roll": 1.3,
+    "r_sho_roll": -1.3,
+    "l_hip_pitch": -0.4,
+    "l_knee": 0.8,
+    "l_ank_pitch": 0.4,
+    "r_hip_pitch": 0.4,
+    "r_knee": -0.8,
+    "r_ank_pitch": -0.4,
+}
 WALK_POSE = np.array([_WALK.get(j, 0.0) for j in OP3_JOINTS])
 # (site, body, position in the body frame)
 _END_EFFECTORS = (
@@ -52,14 +78,21 @@ def build_op3_model(model_path: str | None = None) -> mujoco.MjModel:
     """Menagerie's OP3 on a floor, with the IMU and end-effector sites added."""
     spec = mujoco.MjSpec.from_file(str(find_op3_dir(model_path) / "op3.xml"))
     spec.option.timestep = OP3_PHYSICS_DT
-    spec.worldbody.add_geom(name="floor", type=mujoco.mjtGeom.mjGEOM_PLANE, size=[0, 0, 0.05],
-                            rgba=[0.25, 0.35, 0.45, 1.0])
-    spec.worldbody.add_light(pos=[0, 0, 2.5], dir=[0, 0, -1],
-                             type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL)
+    spec.worldbody.add_geom(
+        name="floor",
+        type=mujoco.mjtGeom.mjGEOM_PLANE,
+        size=[0, 0, 0.05],
+        rgba=[0.25, 0.35, 0.45, 1.0],
+    )
+    spec.worldbody.add_light(
+        pos=[0, 0, 2.5], dir=[0, 0, -1], type=mujoco.mjtLightType.mjLIGHT_DIRECTIONAL
+    )
     for name, body, pos in _END_EFFECTORS:
         spec.body(body).add_site(name=name, pos=list(pos), size=[0.01, 0.01, 0.01])
-    for name, kind in (("torso_gyro", mujoco.mjtSensor.mjSENS_GYRO),
-                       ("torso_vel", mujoco.mjtSensor.mjSENS_VELOCIMETER)):
+    for name, kind in (
+        ("torso_gyro", mujoco.mjtSensor.mjSENS_GYRO),
+        ("torso_vel", mujoco.mjtSensor.mjSENS_VELOCIMETER),
+    ):
         spec.add_sensor(name=name, type=kind, objtype=mujoco.mjtObj.mjOBJ_SITE, objname="torso")
     return spec.compile()
 
@@ -74,17 +107,35 @@ class Op3Embodiment(Embodiment):
         assert [int(model.actuator_trnid[a, 0]) for a in range(model.nu)] == joints
         self.torso = mujoco.mj_name2id(model, obj.mjOBJ_BODY, "body_link")
         self.torso_site = mujoco.mj_name2id(model, obj.mjOBJ_SITE, "torso")
-        self._gyro = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_gyro")]) + np.arange(3)
-        self._vel = int(model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_vel")]) + np.arange(3)
+        self._gyro = int(
+            model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_gyro")]
+        ) + np.arange(3)
+        self._vel = int(
+            model.sensor_adr[mujoco.mj_name2id(model, obj.mjOBJ_SENSOR, "torso_vel")]
+        ) + np.arange(3)
         sites = np.array([mujoco.mj_name2id(model, obj.mjOBJ_SITE, s[0]) for s in _END_EFFECTORS])
         self.model_dir = str(find_op3_dir(model_path))
         super().__init__(
-            name="op3", model=model, physics_dt=OP3_PHYSICS_DT, control_dt=OP3_CONTROL_DT,
-            proprio_groups=OP3_PROPRIO_GROUPS, root_body=self.torso, torso=self.torso, root_qpos=0,
-            joint_qpos=model.jnt_qposadr[joints].astype(int), joint_dof=model.jnt_dofadr[joints].astype(int),
-            bodies=np.arange(self.torso + 1, model.nbody), end_effectors=sites,
-            action_min=-np.ones(model.nu), action_max=np.ones(model.nu), mass_multiplier=4.0)
-        self.proprio_sensors, self.proprio_points = np.concatenate([self._vel, self._gyro]), ("site_xpos", sites)
+            name="op3",
+            model=model,
+            physics_dt=OP3_PHYSICS_DT,
+            control_dt=OP3_CONTROL_DT,
+            proprio_groups=OP3_PROPRIO_GROUPS,
+            root_body=self.torso,
+            torso=self.torso,
+            root_qpos=0,
+            joint_qpos=model.jnt_qposadr[joints].astype(int),
+            joint_dof=model.jnt_dofadr[joints].astype(int),
+            bodies=np.arange(self.torso + 1, model.nbody),
+            end_effectors=sites,
+            action_min=-np.ones(model.nu),
+            action_max=np.ones(model.nu),
+            mass_multiplier=4.0,
+        )
+        self.proprio_sensors, self.proprio_points = (
+            np.concatenate([self._vel, self._gyro]),
+            ("site_xpos", sites),
+        )
 
     def proprio_fields(self, fields: FieldsBatch) -> dict[str, np.ndarray]:
         torso, take = self.torso, FieldsBatch.take
@@ -100,8 +151,13 @@ class Op3Embodiment(Embodiment):
 
     def action_to_ctrl(self, action: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         # np.clip as minimum(maximum()), without its per-call overhead (the env's step)
-        return np.minimum(np.maximum(WALK_POSE + ACTION_SCALE * np.minimum(np.maximum(action, -1.0), 1.0), -np.pi),
-                          np.pi, out=out)
+        return np.minimum(
+            np.maximum(
+                WALK_POSE + ACTION_SCALE * np.minimum(np.maximum(action, -1.0), 1.0), -np.pi
+            ),
+            np.pi,
+            out=out,
+        )
 
     def ctrl_to_action(self, ctrl: np.ndarray) -> np.ndarray:
         """The action whose servo targets are `ctrl` (e.g. to hold a pose)."""

@@ -38,8 +38,13 @@ import numpy as np
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.base import Environment, Observation, Task
 from mbrl_tools.envs.mujoco_fields import FieldsBatch, MujocoFields
-from mbrl_tools.envs.op3.embodiment import (OP3_CONTROL_DT, OP3_PHYSICS_DT, OP3_PROPRIO_GROUPS, WALK_POSE,
-                                            op3_embodiment)
+from mbrl_tools.envs.op3.embodiment import (
+    OP3_CONTROL_DT,
+    OP3_PHYSICS_DT,
+    OP3_PROPRIO_GROUPS,
+    WALK_POSE,
+    op3_embodiment,
+)
 from mbrl_tools.envs.physics_env import PhysicsEnv, make_physics
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 
@@ -58,7 +63,12 @@ class _WalkHooks:
         noise = self.task.config["joint_noise"]
         joints = WALK_POSE + rng.uniform(-noise, noise, size=WALK_POSE.shape)
         yaw = rng.uniform(-1.0, 1.0) * self.task.config["yaw_noise"]
-        data.qpos[body.root_qpos + 3:body.root_qpos + 7] = [np.cos(yaw / 2), 0, 0, np.sin(yaw / 2)]
+        data.qpos[body.root_qpos + 3 : body.root_qpos + 7] = [
+            np.cos(yaw / 2),
+            0,
+            0,
+            np.sin(yaw / 2),
+        ]
         data.qpos[body.joint_qpos] = joints
         data.ctrl[:] = joints
         body.place_on_floor(data)
@@ -68,12 +78,19 @@ class _WalkHooks:
 
     def observation(self, physics: Any) -> dict[str, np.ndarray]:
         fields = FieldsBatch.of_data(physics.data.ptr)
-        return {k: v[0] for k, v in self.task.observe_fields(fields, self.task.direction[None]).items()}
+        return {
+            k: v[0] for k, v in self.task.observe_fields(fields, self.task.direction[None]).items()
+        }
 
     def reward(self, physics: Any) -> float:
         obs = self.observation(physics)
-        return float(walk_reward(obs["sensors_velocimeter"][None], obs["target_direction"][None],
-                                 obs["joints_pos"][None])[0])
+        return float(
+            walk_reward(
+                obs["sensors_velocimeter"][None],
+                obs["target_direction"][None],
+                obs["joints_pos"][None],
+            )[0]
+        )
 
     def terminated(self, physics: Any) -> bool:
         data = physics.data.ptr
@@ -83,8 +100,9 @@ class _WalkHooks:
         pass
 
 
-def walk_reward(velocimeter: np.ndarray, target_direction: np.ndarray,
-                joints: np.ndarray) -> np.ndarray:
+def walk_reward(
+    velocimeter: np.ndarray, target_direction: np.ndarray, joints: np.ndarray
+) -> np.ndarray:
     """v . e_target plus the small pose regulariser toward WALK_POSE, batched [B]."""
     pose = np.exp(-2.0 * np.sum((joints - WALK_POSE) ** 2, axis=-1) / len(WALK_POSE))
     return np.add.reduce(velocimeter * target_direction, axis=-1) + WALK_POSE_WEIGHT * pose
@@ -104,26 +122,47 @@ def walk_reward_torch(velocimeter: Any, target_direction: Any, joints: Any) -> A
 
 def observation_reward(spec: TaskSpec) -> Any:
     """The task reward of a step from its post-step observation groups (torch, batched [B])."""
-    return lambda obs: walk_reward_torch(obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"])
+    return lambda obs: walk_reward_torch(
+        obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"]
+    )
 
 
 class Op3WalkTask(Task):
     """`op3-walk-forward` / `op3-walk-backward` on an open floor."""
 
-    def __init__(self, name: str, direction: float, episode_steps: int = 1000,
-                 joint_noise: float = 0.05, yaw_noise: float = 0.2, model_path: str | None = None):
+    def __init__(
+        self,
+        name: str,
+        direction: float,
+        episode_steps: int = 1000,
+        joint_noise: float = 0.05,
+        yaw_noise: float = 0.2,
+        model_path: str | None = None,
+    ):
         self.body = op3_embodiment(model_path)
         self.direction = np.array([float(direction), 0.0, 0.0])
-        self.config = {"episode_steps": int(episode_steps), "joint_noise": float(joint_noise),
-                       "yaw_noise": float(yaw_noise), "direction": float(direction)}
+        self.config = {
+            "episode_steps": int(episode_steps),
+            "joint_noise": float(joint_noise),
+            "yaw_noise": float(yaw_noise),
+            "direction": float(direction),
+        }
         if model_path is not None:
             self.config["model_path"] = str(model_path)
         self.spec = TaskSpec(
-            name=name, embodiment="op3",
+            name=name,
+            embodiment="op3",
             observation_groups=OP3_PROPRIO_GROUPS + (ObsGroup("target_direction", (3,), False),),
-            action_shape=(20,), action_minimum=tuple([-1.0] * 20), action_maximum=tuple([1.0] * 20),
-            control_dt=OP3_CONTROL_DT, physics_dt=OP3_PHYSICS_DT, episode_steps=int(episode_steps),
-            task_state_size=3, physics_state_size=self.body.kin.layout.size, config=self.config)
+            action_shape=(20,),
+            action_minimum=tuple([-1.0] * 20),
+            action_maximum=tuple([1.0] * 20),
+            control_dt=OP3_CONTROL_DT,
+            physics_dt=OP3_PHYSICS_DT,
+            episode_steps=int(episode_steps),
+            task_state_size=3,
+            physics_state_size=self.body.kin.layout.size,
+            config=self.config,
+        )
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -131,8 +170,9 @@ class Op3WalkTask(Task):
 
     def make_env(self, seed: int) -> Environment:
         physics = make_physics(self.body.model)
-        env = PhysicsEnv(physics, _WalkHooks(self), self.physics_steps_per_control, seed,
-                         _action_spec(self.spec))
+        env = PhysicsEnv(
+            physics, _WalkHooks(self), self.physics_steps_per_control, seed, _action_spec(self.spec)
+        )
         return Environment(self, env)  # the hooks return the groups as the spec shapes them
 
     def current_task_state(self, env: Environment) -> np.ndarray:
@@ -148,14 +188,17 @@ class Op3WalkTask(Task):
     def observe_fields(self, fields: FieldsBatch, task_states: np.ndarray) -> Observation:
         """The observation [B, ...] of MuJoCo fields (a live MjData too, as a batch of one)."""
         obs = self.body.proprio_fields(fields)
-        obs["target_direction"] = geo.in_frame(fields.xmat[:, self.body.torso], np.atleast_2d(task_states)[:, :3])
+        obs["target_direction"] = geo.in_frame(
+            fields.xmat[:, self.body.torso], np.atleast_2d(task_states)[:, :3]
+        )
         return obs
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
         return self.observe_fields(self.body.fields.compute(physics_states), task_states)
 
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-               actions: np.ndarray) -> np.ndarray:
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         obs = self.observe(physics_states, task_states)
         return walk_reward(obs["sensors_velocimeter"], obs["target_direction"], obs["joints_pos"])
 
@@ -166,8 +209,9 @@ class Op3WalkTask(Task):
 
 
 def _action_spec(spec: TaskSpec) -> dm_env.specs.BoundedArray:
-    return dm_env.specs.BoundedArray(spec.action_shape, np.float64, spec.action_minimum,
-                                     spec.action_maximum, name="action")
+    return dm_env.specs.BoundedArray(
+        spec.action_shape, np.float64, spec.action_minimum, spec.action_maximum, name="action"
+    )
 
 
 def make_op3_walk_task(name: str, direction: float, **config: Any) -> Op3WalkTask:

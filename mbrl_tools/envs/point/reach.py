@@ -89,7 +89,9 @@ def reach_reward_torch(position: Any, goal: Any) -> Any:
     import torch
 
     goal_t = torch.as_tensor(np.asarray(goal, dtype=np.float64)).to(position.device, position.dtype)
-    return 1.0 - torch.linalg.vector_norm(position - goal_t, dim=-1) / torch.linalg.vector_norm(goal_t)
+    return 1.0 - torch.linalg.vector_norm(position - goal_t, dim=-1) / torch.linalg.vector_norm(
+        goal_t
+    )
 
 
 def observation_reward(spec: TaskSpec) -> Any:
@@ -135,11 +137,19 @@ class PointMassReachTask(Task):
         self._layout = StateLayout.of(self._model)
         self.goal = np.asarray(GOAL, dtype=np.float64)
         self.spec = TaskSpec(
-            name=name, embodiment="point-mass", observation_groups=PROPRIO_GROUPS,
-            action_shape=(2,), action_minimum=(-1.0, -1.0), action_maximum=(1.0, 1.0),
-            control_dt=CONTROL_DT, physics_dt=PHYSICS_DT, episode_steps=int(episode_steps),
-            task_state_size=0, physics_state_size=self._layout.size,
-            config={"episode_steps": int(episode_steps), "goal": list(GOAL)})
+            name=name,
+            embodiment="point-mass",
+            observation_groups=PROPRIO_GROUPS,
+            action_shape=(2,),
+            action_minimum=(-1.0, -1.0),
+            action_maximum=(1.0, 1.0),
+            control_dt=CONTROL_DT,
+            physics_dt=PHYSICS_DT,
+            episode_steps=int(episode_steps),
+            task_state_size=0,
+            physics_state_size=self._layout.size,
+            config={"episode_steps": int(episode_steps), "goal": list(GOAL)},
+        )
 
     @property
     def model(self) -> mujoco.MjModel:
@@ -147,20 +157,28 @@ class PointMassReachTask(Task):
 
     def make_env(self, seed: int) -> Environment:
         spec = dm_env.specs.BoundedArray((2,), np.float64, -1.0, 1.0, "action")
-        env = PhysicsEnv(make_physics(self._model), _ReachHooks(self), self.physics_steps_per_control, seed, spec)
+        env = PhysicsEnv(
+            make_physics(self._model), _ReachHooks(self), self.physics_steps_per_control, seed, spec
+        )
         return Environment(self, env, {g.name: g.name for g in self.spec.observation_groups})
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
         states = np.atleast_2d(physics_states)
-        return {"position": self._layout.get(states, "qpos")[:, :2].copy(),
-                "velocity": self._layout.get(states, "qvel")[:, :2].copy()}
+        return {
+            "position": self._layout.get(states, "qpos")[:, :2].copy(),
+            "velocity": self._layout.get(states, "qvel")[:, :2].copy(),
+        }
 
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-               actions: np.ndarray) -> np.ndarray:
-        return reach_reward(self._layout.get(np.atleast_2d(physics_states), "qpos")[:, :2], self.goal)
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
+        return reach_reward(
+            self._layout.get(np.atleast_2d(physics_states), "qpos")[:, :2], self.goal
+        )
 
 
 # -- the known optimum -------------------------------------------------------------------
+
 
 @dataclass(frozen=True)
 class KnownOptimum:
@@ -197,8 +215,9 @@ def response_matrix(task: PointMassReachTask) -> np.ndarray:
     return b
 
 
-def _barrier_lp(c: np.ndarray, a: np.ndarray, b: np.ndarray, x: np.ndarray,
-                tol: float = 1e-9) -> tuple[np.ndarray, np.ndarray]:
+def _barrier_lp(
+    c: np.ndarray, a: np.ndarray, b: np.ndarray, x: np.ndarray, tol: float = 1e-9
+) -> tuple[np.ndarray, np.ndarray]:
     """min c.x s.t. a x <= b from a strictly feasible x: the log-barrier method (Boyd and
     Vandenberghe, section 11.3). Returns x and the multipliers y >= 0 (a dual-feasible
     point up to the centring error, with c.x - dual value = len(b) / t at the end)."""
@@ -207,7 +226,7 @@ def _barrier_lp(c: np.ndarray, a: np.ndarray, b: np.ndarray, x: np.ndarray,
         for _ in range(100):  # Newton on t c.x - sum log(b - a x)
             slack = b - a @ x
             grad = t * c + a.T @ (1.0 / slack)
-            hess = (a.T * (1.0 / slack ** 2)) @ a
+            hess = (a.T * (1.0 / slack**2)) @ a
             step = -np.linalg.solve(hess, grad)
             decrement = float(-grad @ step)
             if decrement / 2 < 1e-12:
@@ -241,9 +260,11 @@ def _optimum(steps: int) -> KnownOptimum:
     cost = float(np.abs(resp @ u - target).sum())
     # the dual: for every |lam| <= 1, -lam.target - |B^T lam|_1 <= sum_t |(B u)_t - target| for
     # every feasible u (weak duality), so it bounds every policy's return from above
-    lam = np.clip(y[:steps] - y[steps:2 * steps], -1.0, 1.0)
+    lam = np.clip(y[:steps] - y[steps : 2 * steps], -1.0, 1.0)
     bound = float(-lam @ target - np.abs(resp.T @ lam).sum())
-    return KnownOptimum(best_return=steps - cost / goal, upper_bound=steps - bound / goal, controls=u)
+    return KnownOptimum(
+        best_return=steps - cost / goal, upper_bound=steps - bound / goal, controls=u
+    )
 
 
 def known_optimum(episode_steps: int = EPISODE_STEPS) -> KnownOptimum:

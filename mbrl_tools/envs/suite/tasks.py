@@ -27,8 +27,14 @@ from mbrl_tools.envs.kinematics import BatchedKinematics
 from mbrl_tools.core.spec import ObsGroup, TaskSpec
 
 # Targets of the Suite's tasks (dm_control/suite/{walker,humanoid}.py).
-_MOVE_SPEED = {("walker", "stand"): 0.0, ("walker", "walk"): 1.0, ("walker", "run"): 8.0,
-               ("humanoid", "stand"): 0.0, ("humanoid", "walk"): 1.0, ("humanoid", "run"): 10.0}
+_MOVE_SPEED = {
+    ("walker", "stand"): 0.0,
+    ("walker", "walk"): 1.0,
+    ("walker", "run"): 8.0,
+    ("humanoid", "stand"): 0.0,
+    ("humanoid", "walk"): 1.0,
+    ("humanoid", "run"): 10.0,
+}
 _STAND_HEIGHT = {"walker": 1.2, "humanoid": 1.4}
 
 
@@ -48,28 +54,40 @@ class SuiteTask(Task):
         self._torso = body("torso")
         if domain == "humanoid":
             self._head = body("head")
-            self._extremities = [body(n) for n in ("left_hand", "left_foot", "right_hand", "right_foot")]
+            self._extremities = [
+                body(n) for n in ("left_hand", "left_foot", "right_hand", "right_foot")
+            ]
         obs = reference.reset().observation
         groups = tuple(ObsGroup(k, tuple(np.atleast_1d(v).shape), True) for k, v in obs.items())
         action = reference.action_spec()
         self.spec = TaskSpec(
-            name=name, embodiment=domain, observation_groups=groups,
-            action_shape=tuple(action.shape), action_minimum=tuple(map(float, action.minimum)),
+            name=name,
+            embodiment=domain,
+            observation_groups=groups,
+            action_shape=tuple(action.shape),
+            action_minimum=tuple(map(float, action.minimum)),
             action_maximum=tuple(map(float, action.maximum)),
-            control_dt=float(reference.control_timestep()), physics_dt=float(self._model.opt.timestep),
-            episode_steps=int(episode_steps), task_state_size=0, physics_state_size=self._kin.layout.size,
+            control_dt=float(reference.control_timestep()),
+            physics_dt=float(self._model.opt.timestep),
+            episode_steps=int(episode_steps),
+            task_state_size=0,
+            physics_state_size=self._kin.layout.size,
             config={"episode_steps": int(episode_steps)},
         )
 
     def _load(self, seed: int):
-        return suite.load(self.domain, self.task_name, task_kwargs={"random": seed, "time_limit": float("inf")})
+        return suite.load(
+            self.domain, self.task_name, task_kwargs={"random": seed, "time_limit": float("inf")}
+        )
 
     @property
     def model(self):
         return self._model
 
     def make_env(self, seed: int) -> Environment:
-        return Environment(self, self._load(seed), {g.name: g.name for g in self.spec.observation_groups})
+        return Environment(
+            self, self._load(seed), {g.name: g.name for g in self.spec.observation_groups}
+        )
 
     def observe(self, physics_states: np.ndarray, task_states: np.ndarray) -> Observation:
         states = np.atleast_2d(physics_states)
@@ -94,8 +112,9 @@ class SuiteTask(Task):
             "velocity": qvel.copy(),
         }
 
-    def reward(self, physics_states: np.ndarray, task_states: np.ndarray,
-               actions: np.ndarray) -> np.ndarray:
+    def reward(
+        self, physics_states: np.ndarray, task_states: np.ndarray, actions: np.ndarray
+    ) -> np.ndarray:
         states = np.atleast_2d(physics_states)
         kin = self._kin.compute(states)
         upright_zz = kin.xmat[:, self._torso, 2, 2]
@@ -103,29 +122,55 @@ class SuiteTask(Task):
         speed = self._move_speed
         tol = dm_rewards.tolerance
         if self.domain == "walker":
-            standing = tol(kin.xpos[:, self._torso, 2], bounds=(_STAND_HEIGHT["walker"], float("inf")),
-                           margin=_STAND_HEIGHT["walker"] / 2)
+            standing = tol(
+                kin.xpos[:, self._torso, 2],
+                bounds=(_STAND_HEIGHT["walker"], float("inf")),
+                margin=_STAND_HEIGHT["walker"] / 2,
+            )
             stand_reward = (3 * standing + (1 + upright_zz) / 2) / 4
             if speed == 0:
                 return stand_reward
-            move = tol(com_vel[:, 0], bounds=(speed, float("inf")), margin=speed / 2,
-                       value_at_margin=0.5, sigmoid="linear")
+            move = tol(
+                com_vel[:, 0],
+                bounds=(speed, float("inf")),
+                margin=speed / 2,
+                value_at_margin=0.5,
+                sigmoid="linear",
+            )
             return stand_reward * (5 * move + 1) / 6
-        standing = tol(kin.xpos[:, self._head, 2], bounds=(_STAND_HEIGHT["humanoid"], float("inf")),
-                       margin=_STAND_HEIGHT["humanoid"] / 4)
-        upright = tol(upright_zz, bounds=(0.9, float("inf")), sigmoid="linear", margin=1.9, value_at_margin=0)
-        small_control = tol(np.atleast_2d(actions), margin=1, value_at_margin=0, sigmoid="quadratic").mean(-1)
+        standing = tol(
+            kin.xpos[:, self._head, 2],
+            bounds=(_STAND_HEIGHT["humanoid"], float("inf")),
+            margin=_STAND_HEIGHT["humanoid"] / 4,
+        )
+        upright = tol(
+            upright_zz, bounds=(0.9, float("inf")), sigmoid="linear", margin=1.9, value_at_margin=0
+        )
+        small_control = tol(
+            np.atleast_2d(actions), margin=1, value_at_margin=0, sigmoid="quadratic"
+        ).mean(-1)
         small_control = (4 + small_control) / 5
         if speed == 0:
             dont_move = tol(com_vel[:, :2], margin=2).mean(-1)
             return small_control * standing * upright * dont_move
-        move = tol(np.linalg.norm(com_vel[:, :2], axis=-1), bounds=(speed, float("inf")), margin=speed,
-                   value_at_margin=0, sigmoid="linear")
+        move = tol(
+            np.linalg.norm(com_vel[:, :2], axis=-1),
+            bounds=(speed, float("inf")),
+            margin=speed,
+            value_at_margin=0,
+            sigmoid="linear",
+        )
         return small_control * standing * upright * (5 * move + 1) / 6
 
 
-def tolerance_torch(x: Any, lower: float, upper: float, margin: float, sigmoid: str = "gaussian",
-                    value_at_margin: float = 0.1) -> Any:
+def tolerance_torch(
+    x: Any,
+    lower: float,
+    upper: float,
+    margin: float,
+    sigmoid: str = "gaussian",
+    value_at_margin: float = 0.1,
+) -> Any:
     """Torch twin of dm_control's `rewards.tolerance` for its gaussian and linear sigmoids."""
     import torch
 
@@ -140,7 +185,9 @@ def tolerance_torch(x: Any, lower: float, upper: float, margin: float, sigmoid: 
         scaled = d * (1.0 - value_at_margin)
         value = torch.where(scaled.abs() < 1, 1.0 - scaled, torch.zeros_like(scaled))
     else:
-        raise ValueError(f"tolerance_torch: sigmoid {sigmoid!r} is not one the Suite's tasks use here")
+        raise ValueError(
+            f"tolerance_torch: sigmoid {sigmoid!r} is not one the Suite's tasks use here"
+        )
     return torch.where(in_bounds, torch.ones_like(value), value)
 
 
@@ -173,7 +220,9 @@ def observation_reward(spec: TaskSpec) -> Callable[[dict[str, Any]], Any]:
         com = obs["com_velocity"][..., :2]
         if speed == 0:
             return standing * upright * tolerance_torch(com, 0.0, 0.0, 2.0).mean(-1)
-        move = tolerance_torch(torch.linalg.vector_norm(com, dim=-1), speed, inf, speed, "linear", 0.0)
+        move = tolerance_torch(
+            torch.linalg.vector_norm(com, dim=-1), speed, inf, speed, "linear", 0.0
+        )
         return standing * upright * (5 * move + 1) / 6
 
     return humanoid

@@ -72,20 +72,61 @@ from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.agents.variants import DEFAULT_BC_WEIGHT, VARIANTS, Variant
 from mbrl_tools.runs.metrics import read_metrics
 from mbrl_tools.stages.finetune.config import FinetuneConfig, validate
-from mbrl_tools.stages.finetune.layout import (AGENT_KIND, FILES, POLICY_KIND, RUN_EXTRAS, RUN_KIND, SPREAD_KEYS,
-                                               default_out, run_directory)
-from mbrl_tools.stages.finetune.loop import Callback, FinetuneRun, LearnerFactory, RunResult, _eval_seed
+from mbrl_tools.stages.finetune.layout import (
+    AGENT_KIND,
+    FILES,
+    POLICY_KIND,
+    RUN_EXTRAS,
+    RUN_KIND,
+    SPREAD_KEYS,
+    default_out,
+    run_directory,
+)
+from mbrl_tools.stages.finetune.loop import (
+    Callback,
+    FinetuneRun,
+    LearnerFactory,
+    RunResult,
+    _eval_seed,
+)
 from mbrl_tools.stages.finetune.start_policy import load_start_policy
 
-__all__ = ["AGENT_KIND", "DEFAULT_BC_WEIGHT", "FILES", "POLICY_KIND", "RUN_EXTRAS", "RUN_KIND", "SPREAD_KEYS",
-           "VARIANTS", "Callback", "FinetuneConfig", "FinetuneRun", "LearnerFactory", "MPOConfig", "RunResult",
-           "Variant", "_eval_seed", "default_out", "finetune", "load_start_policy", "read_metrics", "validate"]
+__all__ = [
+    "AGENT_KIND",
+    "DEFAULT_BC_WEIGHT",
+    "FILES",
+    "POLICY_KIND",
+    "RUN_EXTRAS",
+    "RUN_KIND",
+    "SPREAD_KEYS",
+    "VARIANTS",
+    "Callback",
+    "FinetuneConfig",
+    "FinetuneRun",
+    "LearnerFactory",
+    "MPOConfig",
+    "RunResult",
+    "Variant",
+    "_eval_seed",
+    "default_out",
+    "finetune",
+    "load_start_policy",
+    "read_metrics",
+    "validate",
+]
 
 
-def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resume: bool = False,
-             callback: Callback | None = None, learner_factory: LearnerFactory | None = None,
-             extra_metadata: dict[str, Any] | None = None, prepared: tuple[str, ...] = (),
-             force: bool = False, locked: bool = False) -> RunResult:
+def finetune(
+    config: FinetuneConfig,
+    out: str | os.PathLike | None = None,
+    resume: bool = False,
+    callback: Callback | None = None,
+    learner_factory: LearnerFactory | None = None,
+    extra_metadata: dict[str, Any] | None = None,
+    prepared: tuple[str, ...] = (),
+    force: bool = False,
+    locked: bool = False,
+) -> RunResult:
     """Run (or resume) a finetune run to `config.steps` env steps; see the module docstring.
 
     One writer per run directory: the run holds `out`'s OutputLock from before its first
@@ -95,6 +136,10 @@ def finetune(config: FinetuneConfig, out: str | os.PathLike | None = None, resum
     validate(config)  # bad options are refused before the lock file is made
     out = Path(out) if out is not None else default_out(config)
     if locked:
-        return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
+        return FinetuneRun(
+            config, out, resume, learner_factory, callback, extra_metadata, prepared, force
+        ).run()
     with run_directory(out).lock():
-        return FinetuneRun(config, out, resume, learner_factory, callback, extra_metadata, prepared, force).run()
+        return FinetuneRun(
+            config, out, resume, learner_factory, callback, extra_metadata, prepared, force
+        ).run()

@@ -10,7 +10,11 @@ from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.agents.mpo.learner import PRECISIONS
 from mbrl_tools.agents.variants import VARIANTS
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.envs.registry import default_planner_temperature, default_steps_per_update, default_value_bootstrap
+from mbrl_tools.envs.registry import (
+    default_planner_temperature,
+    default_steps_per_update,
+    default_value_bootstrap,
+)
 from mbrl_tools.runners.backend import Backend
 
 _MPO_DEFAULTS = MPOConfig()
@@ -39,15 +43,21 @@ class FinetuneConfig:
     eval_episodes: int = 5
     snapshot_every: int = 0  # env steps between snapshots (a multiple of eval_every; 0: none)
     metrics_every: int = 100
-    checkpoint_every: float = 60.0  # seconds between agent.pt writes (0: every episode); also at evals and the end
+    checkpoint_every: float = (
+        60.0  # seconds between agent.pt writes (0: every episode); also at evals and the end
+    )
     precision: str = "fp32"
     critic_hidden: tuple[int, ...] = _MPO_DEFAULTS.critic_hidden
     policy_hidden: tuple[int, ...] | None = None  # MPOConfig's, or the --policy checkpoint's
     actors: int = 1
     policy: str | None = None  # a policy checkpoint to start from
     device: str = "cpu"  # the learner's (--device / --learner-device)
-    compile: bool = False  # target critic and MPC planning step under torch.compile (may change on --resume)
-    ray: str | None = None  # None: local actor processes; else a Ray address (runners/ray_backend.py)
+    compile: bool = (
+        False  # target critic and MPC planning step under torch.compile (may change on --resume)
+    )
+    ray: str | None = (
+        None  # None: local actor processes; else a Ray address (runners/ray_backend.py)
+    )
     actor_cpus: float | None = None  # Ray: CPUs per actor (None: 1)
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
@@ -56,16 +66,22 @@ class FinetuneConfig:
     planner_samples: int = 250
     planner_horizon: int = 10
     planner_temperature: float | None = None
-    value_bootstrap: bool | None = None  # None: the paper's per task (on for walking, off on GTTP, App. E.2)
+    value_bootstrap: bool | None = (
+        None  # None: the paper's per task (on for walking, off on GTTP, App. E.2)
+    )
     model: str | None = None  # a pre-trained dynamics checkpoint to start from
     freeze_model: bool = False
     model_hidden: tuple[int, ...] = (256, 256)
     model_lr: float = 1e-4  # the paper's Adam learning rate for the model
     model_eval_every: int = 1000  # learner steps between open-loop model errors
-    model_eval_data: str | None = None  # an HDF5 log of the task: a fixed held-out set for those errors
+    model_eval_data: str | None = (
+        None  # an HDF5 log of the task: a fixed held-out set for those errors
+    )
     train_proposal: bool = False
     proposal: str | None = None  # a pre-trained task-agnostic proposal mixed into the actor's
-    proposal_weight: str | None = None  # "W" or "linear:START,END,STEPS"; 0.5 with --proposal, else 0
+    proposal_weight: str | None = (
+        None  # "W" or "linear:START,END,STEPS"; 0.5 with --proposal, else 0
+    )
 
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
@@ -87,13 +103,24 @@ class FinetuneConfig:
             policy_hidden=tuple(self.policy_hidden or policy_hidden or _MPO_DEFAULTS.policy_hidden),
             critic_hidden=tuple(self.critic_hidden),
             p_plan=variant.p_plan if self.p_plan is None else float(self.p_plan),
-            planner_temperature=(float(self.planner_temperature) if self.planner_temperature is not None else
-                                 default_planner_temperature(self.task) if self.planner == "smc" else None),
+            planner_temperature=(
+                float(self.planner_temperature)
+                if self.planner_temperature is not None
+                else default_planner_temperature(self.task)
+                if self.planner == "smc"
+                else None
+            ),
             model_hidden=tuple(self.model_hidden),
-            value_bootstrap=(bool(self.value_bootstrap) if self.value_bootstrap is not None
-                             else variant.mpc and default_value_bootstrap(self.task)),
-            proposal_weight=(self.proposal_weight if self.proposal_weight is not None
-                             else ("0.5" if self.proposal is not None else "0")),
+            value_bootstrap=(
+                bool(self.value_bootstrap)
+                if self.value_bootstrap is not None
+                else variant.mpc and default_value_bootstrap(self.task)
+            ),
+            proposal_weight=(
+                self.proposal_weight
+                if self.proposal_weight is not None
+                else ("0.5" if self.proposal is not None else "0")
+            ),
         )
 
     def mpo_config(self) -> MPOConfig:
@@ -101,10 +128,17 @@ class FinetuneConfig:
         variant's β and MPOConfig's policy sizes where it names none."""
         variant = VARIANTS[self.variant]
         bc_weight = variant.bc_weight if self.bc_weight is None else self.bc_weight
-        return MPOConfig(**self.mpo, epsilon=self.epsilon, epsilon_mean=self.epsilon_mean,
-                         epsilon_std=self.epsilon_std, alpha=variant.alpha, bc_weight=float(bc_weight),
-                         policy_hidden=self.policy_hidden or _MPO_DEFAULTS.policy_hidden,
-                         critic_hidden=self.critic_hidden, seed=self.seed)
+        return MPOConfig(
+            **self.mpo,
+            epsilon=self.epsilon,
+            epsilon_mean=self.epsilon_mean,
+            epsilon_std=self.epsilon_std,
+            alpha=variant.alpha,
+            bc_weight=float(bc_weight),
+            policy_hidden=self.policy_hidden or _MPO_DEFAULTS.policy_hidden,
+            critic_hidden=self.critic_hidden,
+            seed=self.seed,
+        )
 
     def full_task_config(self) -> dict[str, Any]:
         config = dict(self.task_config)
@@ -119,16 +153,28 @@ def validate(config: FinetuneConfig) -> None:
         raise MbrlError(f"unknown variant {config.variant!r}; known: {', '.join(VARIANTS)}")
     variant = VARIANTS[config.variant]
     if variant.needs:
-        raise MbrlError(f"variant {config.variant} (p_plan {variant.p_plan}) needs {variant.needs}; "
-                        f"available now: {', '.join(k for k, v in VARIANTS.items() if not v.needs)}")
+        raise MbrlError(
+            f"variant {config.variant} (p_plan {variant.p_plan}) needs {variant.needs}; "
+            f"available now: {', '.join(k for k, v in VARIANTS.items() if not v.needs)}"
+        )
     for f in fields(config):
         value = getattr(config, f.name)
         if isinstance(value, float) and not math.isfinite(value):
             raise MbrlError(f"--{f.name.replace('_', '-')} must be a finite number, got {value}")
-    positive = ("steps", "batch_size", "replay_size", "eval_every", "eval_episodes", "metrics_every", "actors")
+    positive = (
+        "steps",
+        "batch_size",
+        "replay_size",
+        "eval_every",
+        "eval_episodes",
+        "metrics_every",
+        "actors",
+    )
     for name in positive:
         if getattr(config, name) < 1:
-            raise MbrlError(f"--{name.replace('_', '-')} must be at least 1, got {getattr(config, name)}")
+            raise MbrlError(
+                f"--{name.replace('_', '-')} must be at least 1, got {getattr(config, name)}"
+            )
     if config.episode_steps is not None and config.episode_steps < 1:
         raise MbrlError(f"--episode-steps must be at least 1, got {config.episode_steps}")
     if config.steps_per_update is not None and config.steps_per_update < 1:
@@ -139,29 +185,52 @@ def validate(config: FinetuneConfig) -> None:
         raise MbrlError(f"--checkpoint-every must be >= 0 seconds, got {config.checkpoint_every}")
     if config.min_replay < 0:
         raise MbrlError(f"--min-replay must be >= 0, got {config.min_replay}")
-    if config.snapshot_every < 0 or (config.snapshot_every and config.snapshot_every % config.eval_every):
-        raise MbrlError(f"--snapshot-every must be 0 or a positive multiple of --eval-every ({config.eval_every}): "
-                        f"snapshots are taken at evaluations; got {config.snapshot_every}")
+    if config.snapshot_every < 0 or (
+        config.snapshot_every and config.snapshot_every % config.eval_every
+    ):
+        raise MbrlError(
+            f"--snapshot-every must be 0 or a positive multiple of --eval-every ({config.eval_every}): "
+            f"snapshots are taken at evaluations; got {config.snapshot_every}"
+        )
     if config.seed < 0:
         raise MbrlError(f"--seed must be >= 0, got {config.seed}")
     if config.min_replay > config.replay_size:
-        raise MbrlError(f"--min-replay {config.min_replay} exceeds --replay-size {config.replay_size}")
+        raise MbrlError(
+            f"--min-replay {config.min_replay} exceeds --replay-size {config.replay_size}"
+        )
     if config.bc_weight is not None and config.bc_weight > 0 and variant.bc_weight == 0:
-        raise MbrlError(f"variant {config.variant} has no BC term (β = 0); use --variant "
-                        f"{config.variant}-bc to set --bc-weight")
+        raise MbrlError(
+            f"variant {config.variant} has no BC term (β = 0); use --variant "
+            f"{config.variant}-bc to set --bc-weight"
+        )
     if config.precision not in PRECISIONS:
         raise MbrlError(f"--precision must be {' or '.join(PRECISIONS)}, got {config.precision!r}")
-    own = {"epsilon", "epsilon_mean", "epsilon_std", "bc_weight", "policy_hidden", "critic_hidden", "seed", "alpha"}
+    own = {
+        "epsilon",
+        "epsilon_mean",
+        "epsilon_std",
+        "bc_weight",
+        "policy_hidden",
+        "critic_hidden",
+        "seed",
+        "alpha",
+    }
     known = {f.name for f in fields(MPOConfig)}
     for key, value in config.mpo.items():
         if key in own:
-            raise MbrlError(f"--mpo {key}=...: set it with its own option (--{key.replace('_', '-')}, --variant "
-                            f"or --seed)")
+            raise MbrlError(
+                f"--mpo {key}=...: set it with its own option (--{key.replace('_', '-')}, --variant "
+                f"or --seed)"
+            )
         if key not in known:
-            raise MbrlError(f"--mpo {key}=...: not an MPO config field; known: {', '.join(sorted(known - own))}")
+            raise MbrlError(
+                f"--mpo {key}=...: not an MPO config field; known: {', '.join(sorted(known - own))}"
+            )
     _check_mpo_config(config)
     if not config.model_hidden or min(config.model_hidden) < 1:
-        raise MbrlError(f"--model-hidden needs positive layer sizes, got {list(config.model_hidden)}")
+        raise MbrlError(
+            f"--model-hidden needs positive layer sizes, got {list(config.model_hidden)}"
+        )
     Backend(ray=config.ray, actor_cpus=config.actor_cpus)  # --ray ADDRESS, --actor-cpus
     from mbrl_tools.agents.mpc.parts import validate_mpc_options
 
@@ -169,7 +238,14 @@ def validate(config: FinetuneConfig) -> None:
 
 
 # the options that set an MPOConfig field of the same name (the rest come from --mpo KEY=VALUE)
-_OWN_MPO_OPTIONS = ("epsilon", "epsilon_mean", "epsilon_std", "bc_weight", "policy_hidden", "critic_hidden")
+_OWN_MPO_OPTIONS = (
+    "epsilon",
+    "epsilon_mean",
+    "epsilon_std",
+    "bc_weight",
+    "policy_hidden",
+    "critic_hidden",
+)
 
 
 def _check_mpo_config(config: FinetuneConfig) -> None:
@@ -182,5 +258,5 @@ def _check_mpo_config(config: FinetuneConfig) -> None:
         for name in _OWN_MPO_OPTIONS:
             prefix = f"MPO config: {name} "
             if text.startswith(prefix):
-                raise MbrlError(f"--{name.replace('_', '-')} {text[len(prefix):]}") from None
+                raise MbrlError(f"--{name.replace('_', '-')} {text[len(prefix) :]}") from None
         raise

@@ -28,8 +28,15 @@ from mbrl_tools.stages.finetune.layout import POLICY_KIND, RUN_KIND
 class RunExports:
     """The exports of one run (`config`: resolved) and the metadata of its artifacts."""
 
-    def __init__(self, out: Path, paths: dict[str, Path], config: FinetuneConfig, spec: TaskSpec,
-                 parents: list[dict[str, Any]], extra_metadata: dict[str, Any]):
+    def __init__(
+        self,
+        out: Path,
+        paths: dict[str, Path],
+        config: FinetuneConfig,
+        spec: TaskSpec,
+        parents: list[dict[str, Any]],
+        extra_metadata: dict[str, Any],
+    ):
         self.out, self.paths, self.config, self.spec = out, paths, config, spec
         self.parents, self.extra_metadata = parents, extra_metadata
         self._cache: dict[str, dict[str, Any]] = {}
@@ -37,37 +44,65 @@ class RunExports:
     def metadata(self, kind: str, **extra: Any) -> dict[str, Any]:
         """Artifact metadata; the expensive part (versions, git) is computed once per run."""
         if kind not in self._cache:
-            self._cache[kind] = make_metadata(kind, self.config.task, self.spec.to_json(),
-                                              seeds={"seed": self.config.seed},
-                                              **self.extra_metadata)  # a transfer's lineage
+            self._cache[kind] = make_metadata(
+                kind,
+                self.config.task,
+                self.spec.to_json(),
+                seeds={"seed": self.config.seed},
+                **self.extra_metadata,
+            )  # a transfer's lineage
         saved = _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds")
         return json_safe({**self._cache[kind], "saved": saved, **extra})
 
     def write(self, learner: Learner, env_steps: int, last_eval: dict[str, Any] | None) -> None:
         """policy.pt; with --train-proposal proposal.pt; with planning model.pt (not at learner step 0)."""
-        meta = self.metadata(POLICY_KIND,
-                             parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
-                             embodiment=self.spec.embodiment,
-                             policy={"groups": [g.name for g in self.spec.observation_groups],
-                                     "hidden": list(self.config.policy_hidden)},
-                             finetune={"run": str(self.out), "variant": self.config.variant,
-                                       "env_steps": env_steps, "learner_steps": learner.steps,
-                                       "weights": "the actors' (target) policy",
-                                       "eval_return_mean": (last_eval or {}).get("return_mean")})
-        weights = {k: v.detach().to("cpu").float().clone() for k, v in learner.actor_weights().items()}
+        meta = self.metadata(
+            POLICY_KIND,
+            parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+            embodiment=self.spec.embodiment,
+            policy={
+                "groups": [g.name for g in self.spec.observation_groups],
+                "hidden": list(self.config.policy_hidden),
+            },
+            finetune={
+                "run": str(self.out),
+                "variant": self.config.variant,
+                "env_steps": env_steps,
+                "learner_steps": learner.steps,
+                "weights": "the actors' (target) policy",
+                "eval_return_mean": (last_eval or {}).get("return_mean"),
+            },
+        )
+        weights = {
+            k: v.detach().to("cpu").float().clone() for k, v in learner.actor_weights().items()
+        }
         save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
         if self.config.train_proposal and learner.proposal_weights() is not None:
             from mbrl_tools.agents.mpc.parts import export_proposal
 
-            meta = self.metadata(POLICY_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
-                                 embodiment=self.spec.embodiment,
-                                 finetune={"run": str(self.out), "variant": self.config.variant,
-                                           "env_steps": env_steps, "learner_steps": learner.steps,
-                                           "weights": "the task-agnostic proposal (BC on executed actions)"})
+            meta = self.metadata(
+                POLICY_KIND,
+                parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+                embodiment=self.spec.embodiment,
+                finetune={
+                    "run": str(self.out),
+                    "variant": self.config.variant,
+                    "env_steps": env_steps,
+                    "learner_steps": learner.steps,
+                    "weights": "the task-agnostic proposal (BC on executed actions)",
+                },
+            )
             export_proposal(self.paths["proposal.pt"], learner, meta)
         models = learner.dynamics()
-        if self.config.p_plan and learner.steps > 0 and models is not None and models.model is not None:
-            self.model(learner, env_steps)  # not at step 0 (a transfer's loss scales are refit on the first batch)
+        if (
+            self.config.p_plan
+            and learner.steps > 0
+            and models is not None
+            and models.model is not None
+        ):
+            self.model(
+                learner, env_steps
+            )  # not at step 0 (a transfer's loss scales are refit on the first batch)
 
     def snapshot(self, env_steps: int, last_snapshot: int) -> int:
         """Copy the exports just written (policy.pt; mpc-*: model.pt, proposal.pt) to
@@ -95,14 +130,30 @@ class RunExports:
 
         models = learner.dynamics()
         state = {k: v.detach().to("cpu", copy=True) for k, v in models.model.state_dict().items()}
-        state["loss_std"] = models.loss_std().detach().to("cpu", copy=True)  # a frozen transfer's refit scales
-        normalizer = Normalizer(**{f.name: state[f.name].numpy() for f in fields(Normalizer)}).to_json()
-        meta = self.metadata(MODEL_KIND, parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
-                             normalizer=normalizer, architecture=models.model.architecture(),
-                             kinematics_trained=True, loss_std_refit=list(models.refit_loss_std),
-                             finetune={"run": str(self.out), "variant": self.config.variant,
-                                       "env_steps": env_steps, "learner_steps": learner.steps,
-                                       "weights": ("the frozen --model's networks (unchanged), with the loss "
-                                                   "scales and any new kinematics model fitted in this run")
-                                        if self.config.freeze_model else "the learner's dynamics model"})
+        state["loss_std"] = (
+            models.loss_std().detach().to("cpu", copy=True)
+        )  # a frozen transfer's refit scales
+        normalizer = Normalizer(
+            **{f.name: state[f.name].numpy() for f in fields(Normalizer)}
+        ).to_json()
+        meta = self.metadata(
+            MODEL_KIND,
+            parents=[parent_record(self.paths["run.json"], RUN_KIND)] + self.parents,
+            normalizer=normalizer,
+            architecture=models.model.architecture(),
+            kinematics_trained=True,
+            loss_std_refit=list(models.refit_loss_std),
+            finetune={
+                "run": str(self.out),
+                "variant": self.config.variant,
+                "env_steps": env_steps,
+                "learner_steps": learner.steps,
+                "weights": (
+                    "the frozen --model's networks (unchanged), with the loss "
+                    "scales and any new kinematics model fitted in this run"
+                )
+                if self.config.freeze_model
+                else "the learner's dynamics model",
+            },
+        )
         save_checkpoint(self.paths["model.pt"], meta, {"model": state})

@@ -27,5 +27,12 @@ def default_out(config: Any) -> Path:
 
 def run_directory(out: str | os.PathLike, prepared: Iterable[str] = ()) -> RunDirectory:
     """A finetune run's directory: FILES, RUN_EXTRAS, agent.pt its checkpoint, episodes.h5 its log."""
-    return RunDirectory(out, FILES, RUN_EXTRAS, prepared, checkpoint="agent.pt", log="episodes.h5",
-                        checkpoint_kind=AGENT_KIND)
+    return RunDirectory(
+        out,
+        FILES,
+        RUN_EXTRAS,
+        prepared,
+        checkpoint="agent.pt",
+        log="episodes.h5",
+        checkpoint_kind=AGENT_KIND,
+    )
