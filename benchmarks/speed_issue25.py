@@ -6,12 +6,17 @@
    shapes (`precision.measure_rates`) and what `--precision auto` picks (`auto_decision`).
 2. Activations: one learned-model step (`FusedStep`: network + integration, the Ant
    structured model of the paper's size, 6 groups x 256x256, S 250) per activation, fp32
-   and bf16, eager (and compiled with --compile); ms and the ratio to ELU.
+   and bf16, eager (and compiled with --compile); ms, the ratio to ELU, and the network's
+   matmul FLOPs over the whole step's time as a share of the measured matmul rate (the
+   issue's target: >= 40 %).
 3. Learned-model SMC (S 250, H 10, the shipped checkpoints/ant-walk model and forward
    proposal): `--precision auto` (eager, and +compile with --compile) against fp32 eager;
    ms per planning call, ratio (the issue's target on a native-bf16 CPU: >= 2.5x).
 4. train-model gradient steps per second (the Ant model, batch 256 windows of T 10, the
-   multi-step loss and Adam, as `benchmarks/training.py`), fp32 against bf16 autocast.
+   multi-step loss and Adam, as `benchmarks/training.py`), fp32 against bf16 autocast, and
+   what share of the measured matmul rate the step reaches: its FLOPs are the network's
+   per-sample FLOPs x 256 windows x 9 predicted steps x 3 (forward, and a backward of twice
+   the forward's matmul work), the elementwise and Adam work left out (a lower bound).
 
 Every section interleaves its cases round by round (a burst of load hits all of them) and
 reports each case's median over rounds of the mean per call, and the fastest round.
@@ -71,7 +76,7 @@ def _norm(spec) -> Normalizer:
     )
 
 
-def activation_rows(args) -> dict[str, Any]:
+def activation_rows(args, rates: dict[str, float]) -> dict[str, Any]:
     spec, s = ant_spec(), 250
     d = spec.proprio_size + 3
     gen = torch.Generator().manual_seed(0)
@@ -79,10 +84,11 @@ def activation_rows(args) -> dict[str, Any]:
     obs[:, -3:] = torch.nn.functional.normalize(obs[:, -3:], dim=-1)
     act = torch.rand(s, spec.action_size, generator=gen) * 2 - 1
     reward = lambda o: (o["sensors_velocimeter"] * o["target_direction"]).sum(-1)  # noqa: E731
-    cases = {}
+    cases, flops = {}, 0
     for name in ACTIVATIONS:
         torch.manual_seed(0)
         model = StructuredDynamics(spec, _norm(spec), (256, 256), activation=name).eval()
+        flops = model.net.flops_per_sample() * s
         for prec in ("fp32", "bf16"):
             for compile in (False, True) if args.compile else (False,):
                 step = FusedStep(model, reward, prec, compile=compile)
@@ -91,6 +97,9 @@ def activation_rows(args) -> dict[str, Any]:
         rows = interleaved(cases, args.calls, args.rounds)
     for key, row in rows.items():
         row["vs_elu"] = rows["elu" + key[key.index(" ") :]]["median_ms"] / row["median_ms"]
+        prec = key.split()[1]
+        row["network_gflops"] = flops / (row["median_ms"] * 1e-3) / 1e9
+        row["share_of_matmul_rate"] = row["network_gflops"] / rates[prec]
     return rows
 
 
@@ -125,17 +134,19 @@ def smc_rows(args) -> dict[str, Any]:
     return rows
 
 
-def training_rows(args) -> dict[str, Any]:
+def training_rows(args, rates: dict[str, float]) -> dict[str, Any]:
     spec = ant_spec()
     d, nu = spec.proprio_size + 3, spec.action_size
     rng = np.random.default_rng(0)
     obs = torch.as_tensor(rng.normal(size=(256, 10, d)).astype(np.float32))
     obs[..., -3:] = torch.nn.functional.normalize(obs[..., -3:], dim=-1)
     actions = torch.as_tensor(rng.uniform(-1, 1, (256, 9, nu)).astype(np.float32))
-    cases = {}
+    batch, predictions = actions.shape[0], actions.shape[1]
+    cases, flops = {}, 0
     for prec in ("fp32", "bf16"):
         torch.manual_seed(0)
         model = StructuredDynamics(spec, _norm(spec)).train()
+        flops = 3 * model.net.flops_per_sample() * batch * predictions
         opt = torch.optim.Adam(model.parameters(), lr=1e-4)
 
         def step(model=model, opt=opt, prec=prec) -> None:
@@ -147,8 +158,11 @@ def training_rows(args) -> dict[str, Any]:
 
         cases[prec] = step
     rows = interleaved(cases, args.train_steps, args.rounds)
-    for row in rows.values():
+    for prec, row in rows.items():
         row["steps_per_s"] = 1e3 / row["median_ms"]
+        row["flops_per_step"] = flops
+        row["gflops"] = flops / (row["median_ms"] * 1e-3) / 1e9
+        row["share_of_matmul_rate"] = row["gflops"] / rates[prec]
     rows["bf16"]["speedup"] = rows["fp32"]["median_ms"] / rows["bf16"]["median_ms"]
     return rows
 
@@ -190,11 +204,12 @@ def main() -> None:
         flush=True,
     )
     if "activations" not in skip:
-        out["activations"] = activation_rows(args)
+        out["activations"] = activation_rows(args, rates)
         print("\nlearned-model step (FusedStep, Ant 6 x 256x256, S 250): ms per step, ratio to ELU")
         for k, r in out["activations"].items():
             print(
-                f"  {k:<22} {r['median_ms']:7.3f} ms (best {r['best_ms']:.3f})  {r['vs_elu']:.2f}x elu's speed"
+                f"  {k:<22} {r['median_ms']:7.3f} ms (best {r['best_ms']:.3f})  {r['vs_elu']:.2f}x elu's speed, "
+                f"network matmuls at {100 * r['share_of_matmul_rate']:.0f} % of the matmul rate"
             )
     if "smc" not in skip:
         out["smc"] = smc_rows(args)
@@ -207,11 +222,12 @@ def main() -> None:
                 f"{r['speedup_vs_fp32_eager']:.2f}x fp32 eager"
             )
     if "training" not in skip:
-        out["training"] = training_rows(args)
+        out["training"] = training_rows(args, rates)
         print("\ntrain-model gradient step (Ant 6 x 256x256, batch 256 x T 10, Adam)")
         for k, r in out["training"].items():
             print(
-                f"  {k:<6} {r['median_ms']:7.1f} ms/step (best {r['best_ms']:.1f}), {r['steps_per_s']:.2f} steps/s"
+                f"  {k:<6} {r['median_ms']:7.1f} ms/step (best {r['best_ms']:.1f}), {r['steps_per_s']:.2f} steps/s, "
+                f"{r['gflops']:.1f} GFLOP/s = {100 * r['share_of_matmul_rate']:.0f} % of the {k} matmul rate"
                 + (f", {r['speedup']:.2f}x fp32" if "speedup" in r else "")
             )
     if args.json:
