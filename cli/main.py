@@ -97,6 +97,32 @@ CONFIG_FILE_COMMANDS = ("finetune", "transfer", "train-model", "plan-eval")
 TENSORBOARD_COMMANDS = ("finetune", "transfer", "train-model")
 
 
+def hide_flag_placeholders() -> None:
+    """Help rows of flags without a value placeholder: `--force`, not `--force <bool>`.
+
+    A flag (`--force`, `--value-bootstrap/--no-value-bootstrap`, a counted option) takes no
+    value (`--force true` is refused), but typer's rich help (0.2x) prints its type in the
+    placeholder column, where its plain help and click's print none. This makes typer's
+    options report no display type for a flag; every other option keeps its own (`<int>`, a
+    metavar). Idempotent; a typer without `TyperOption.display_type_rich` (older releases,
+    whose rich help skips BOOLEAN itself) is left alone."""
+    option = typer.core.TyperOption
+    shown = getattr(option, "display_type_rich", None)
+    if shown is None or getattr(shown, "hides_flags", False):
+        return
+
+    def display_type_rich(self: Any, ctx: Any) -> str | None:
+        if getattr(self, "is_flag", False) or getattr(self, "count", False):
+            return None
+        return shown(self, ctx)
+
+    display_type_rich.hides_flags = True  # type: ignore[attr-defined]
+    option.display_type_rich = display_type_rich
+
+
+hide_flag_placeholders()
+
+
 def _available(module: str) -> bool:
     """Whether cli/<module>.py exists (a trimmed install may lack a stage), without importing it."""
     return importlib.util.find_spec(f"{__package__}.{module}") is not None
