@@ -313,7 +313,7 @@ def finetune_command(
         _D.planner,
         "--planner",
         help="MPC variants: the actor's planner, one of "
-        f"{', '.join(MODEL_PLANNERS)} (smc: the paper's; the others with their plan-eval "
+        f"{', '.join(MODEL_PLANNERS)} ({_D.planner}: the paper's; the others with their plan-eval "
         "defaults; CEM's and MPPI's planner steps store a log-prob that cuts the Retrace "
         "trace).",
     ),

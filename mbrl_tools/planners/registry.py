@@ -3,7 +3,10 @@
 A planner is one module of this package that defines `PLANNER = PlannerEntry(...)`: its
 name, its config class (`params.py`), how to build it, and what its callers need to
 know about it (does it plan through a model; is its action one of S first actions
-drawn from the proposal; which parameter the MPC actor's `--planner-temperature` sets).
+drawn from the proposal; which parameter the MPC actor's `--planner-temperature` sets, and
+whether that parameter's default is the task's). `DEFAULT_PLANNER` is the planner a caller
+uses when it is given none (the paper's SMC), so that no code outside this package tests a
+planner's name.
 The registry finds those modules itself (`entries()` imports each module of the package
 once and keeps those with a `PLANNER`), so adding a planner is one new file: the CLI's
 `--planner` lists, spec strings (`agents/policy_specs.py`), the flat `PlannerConfig` of specs
@@ -22,6 +25,7 @@ from dataclasses import dataclass, fields
 from typing import Any, Callable
 
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.envs.registry import default_planner_temperature
 from mbrl_tools.planners.base import Planner, Proposal, ValueFunction
 from mbrl_tools.planners.params import PlannerParams, kind_of
 
@@ -44,6 +48,13 @@ class PlannerEntry:
     # actor stores log proposal(a) + log S for it (else a point mass's log-prob, cutting Retrace)
     samples_first_action: bool = False
     temperature: str | None = None  # the parameter the MPC actor's --planner-temperature sets
+    # True: that parameter's default in the MPC actor is the task's (the envs registry's
+    # `TaskEntry.planner_temperature`, the paper's per-task SMC τ), not the config's own
+    task_temperature: bool = False
+
+
+# The planner of a caller given none: the paper's (finetune's --planner, the MPC actor's settings)
+DEFAULT_PLANNER = "smc"
 
 
 _ENTRIES: tuple[PlannerEntry, ...] | None = None
@@ -62,7 +73,10 @@ def entries() -> tuple[PlannerEntry, ...]:
                 )
                 if isinstance(entry, PlannerEntry):
                     found.append(entry)
-        _ENTRIES = _checked(sorted(found, key=lambda e: (e.rank, e.name)))
+        checked = _checked(sorted(found, key=lambda e: (e.rank, e.name)))
+        if not any(e.name == DEFAULT_PLANNER and e.uses_model for e in checked):
+            raise TypeError(f"DEFAULT_PLANNER {DEFAULT_PLANNER!r} is no registered model planner")
+        _ENTRIES = checked
     return _ENTRIES
 
 
@@ -91,6 +105,8 @@ def _checked(found: list[PlannerEntry]) -> tuple[PlannerEntry, ...]:
             raise TypeError(
                 f"planner {e.name}: temperature names no parameter of its config ({e.temperature})"
             )
+        if e.task_temperature and e.temperature is None:
+            raise TypeError(f"planner {e.name}: task_temperature set but it names no temperature")
     return tuple(found)
 
 
@@ -106,6 +122,12 @@ def entry(name: str) -> PlannerEntry:
         if e.name == name:
             return e
     raise MbrlError(f"planner must be one of {', '.join(names())}, got {name!r}")
+
+
+def default_temperature(name: str, task: str) -> float | None:
+    """The temperature planner `name` gets on `task` when none is given: the task's for a planner
+    whose entry says `task_temperature`, else None (the planner's config keeps its own default)."""
+    return default_planner_temperature(task) if entry(name).task_temperature else None
 
 
 def make_planner(proposal: Proposal, config: Any, value: ValueFunction | None = None) -> Planner:

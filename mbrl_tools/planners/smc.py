@@ -166,4 +166,5 @@ PLANNER = PlannerEntry(
     rank=10,
     samples_first_action=True,
     temperature="temperature",
+    task_temperature=True,
 )

@@ -115,7 +115,64 @@ def test_malformed_entries_are_refused():
             "parameter horizon: default 30 in y",
         ),
         ([_entry("x", OtherDefault, temperature="tau")], "temperature names no parameter"),
+        ([_entry("x", OtherDefault, task_temperature=True)], "task_temperature set but it names"),
     ]
     for found, message in cases:
         with pytest.raises(TypeError, match=message):
             registry._checked(found)
+
+
+def test_the_default_planner_and_which_temperature_defaults_to_the_tasks():
+    assert registry.DEFAULT_PLANNER in registry.names(uses_model=True)
+    # SMC's τ is the task's (the paper's 0.1 on the Ant walking tasks, 0.01 elsewhere);
+    # every other planner keeps its config's own default
+    assert registry.default_temperature("smc", "ant-walk-forward") == 0.1
+    assert registry.default_temperature("smc", "op3-gttp") == 0.01
+    for name in registry.names():
+        if name != "smc":
+            assert registry.default_temperature(name, "ant-walk-forward") is None, name
+
+
+def _planner_name_uses(path, names):
+    """Lines of `path` that compare with a planner's name or take one as a default value."""
+    import ast
+
+    def is_name(node):
+        return isinstance(node, ast.Constant) and node.value in names
+
+    found = []
+    for node in ast.walk(ast.parse(path.read_text())):
+        used = (
+            (isinstance(node, ast.Compare) and any(map(is_name, [node.left, *node.comparators])))
+            or (isinstance(node, ast.AnnAssign) and node.value is not None and is_name(node.value))
+            or (
+                isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda))
+                and any(map(is_name, [*node.args.defaults, *node.args.kw_defaults]))
+            )
+            or (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "id", None) == "getattr"
+                and len(node.args) == 3
+                and is_name(node.args[2])
+            )
+        )
+        if used:
+            found.append(f"{path}:{node.lineno}")
+    return found
+
+
+def test_no_code_outside_the_planners_package_tests_or_defaults_a_planner_name(tmp_path):
+    from pathlib import Path
+
+    names = {n for n in NAMES if n != "none"}  # "none" is also an ordinary word in options
+    root = Path(__file__).resolve().parents[2]
+    files = [p for p in sorted((root / "mbrl_tools").rglob("*.py")) if "planners" not in p.parts]
+    files += sorted((root / "cli").rglob("*.py"))
+    found = [place for path in files for place in _planner_name_uses(path, names)]
+    assert not found, f"planner names outside planners/ (ask planners.registry): {found}"
+    probe = tmp_path / "probe.py"
+    probe.write_text(
+        'def f(c, planner="smc"):\n    return c.planner == "cem" or getattr(c, "p", "mppi")\n'
+        'class C:\n    planner: str = "smc"\n'
+    )
+    assert len(_planner_name_uses(probe, names)) == 4

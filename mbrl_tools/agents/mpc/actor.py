@@ -79,7 +79,7 @@ class MPCSettings:
 
     p_plan: float = 0.5
     planner: PlannerConfig = field(
-        default_factory=lambda: PlannerConfig("smc", samples=250, horizon=10)
+        default_factory=lambda: PlannerConfig(registry.DEFAULT_PLANNER, samples=250, horizon=10)
     )
     value_bootstrap: bool = False
     critic_hidden: tuple[int, ...] = (512, 512, 256)

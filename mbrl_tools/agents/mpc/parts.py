@@ -50,14 +50,12 @@ FIXED_EPISODES = (
 MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
-SMC_TEMPERATURE = 0.01  # SMC's τ in a config that names none (the task's in a resolved config)
-
-
 def planner_config(config: Any) -> PlannerConfig:
     """The actor's planner: --planner, any registered planner that plans through a model, with
     S, H and --planner-temperature, which sets the parameter the planner's registry entry
-    names (SMC's τ, default `SMC_TEMPERATURE` here; MPPI's λ, default its own)."""
-    name = getattr(config, "planner", "smc")  # configs from before the option existed: SMC
+    names; none given, that parameter is the task's where the entry says so (SMC's τ,
+    `registry.default_temperature`), else the planner's own (MPPI's λ)."""
+    name = getattr(config, "planner", registry.DEFAULT_PLANNER)  # configs from before the option
     choices = registry.names(uses_model=True)
     if name not in choices:
         raise MbrlError(
@@ -65,8 +63,8 @@ def planner_config(config: Any) -> PlannerConfig:
         )
     entry = registry.entry(name)
     temperature = config.planner_temperature
-    if temperature is None and name == "smc":
-        temperature = SMC_TEMPERATURE
+    if temperature is None:
+        temperature = registry.default_temperature(name, config.task)
     values: dict[str, Any] = {"samples": config.planner_samples, "horizon": config.planner_horizon}
     if temperature is not None:
         if entry.temperature is None:
@@ -96,7 +94,7 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
                 f"mpc-{config.variant} to plan"
             )
     if not variant.mpc:
-        if getattr(config, "planner", "smc") != "smc":
+        if getattr(config, "planner", registry.DEFAULT_PLANNER) != registry.DEFAULT_PLANNER:
             raise MbrlError("--planner needs an MPC variant (mpc-mpo, mpc-mpo-bc)")
         for name in MPC_ONLY:
             if getattr(config, name) is not None:

@@ -10,11 +10,8 @@ from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.agents.mpo.learner import PRECISIONS
 from mbrl_tools.agents.variants import VARIANTS
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.envs.registry import (
-    default_planner_temperature,
-    default_steps_per_update,
-    default_value_bootstrap,
-)
+from mbrl_tools.envs.registry import default_steps_per_update, default_value_bootstrap
+from mbrl_tools.planners import registry
 from mbrl_tools.runners.backend import Backend
 
 _MPO_DEFAULTS = MPOConfig()
@@ -62,7 +59,7 @@ class FinetuneConfig:
     mpo: dict[str, Any] = field(default_factory=dict)  # other MPOConfig fields (--mpo KEY=VALUE)
     # MPC variants (agents/mpc): None means the variant's / task's default
     p_plan: float | None = None
-    planner: str = "smc"  # the actor's planner: smc (the paper's), cem or mppi
+    planner: str = registry.DEFAULT_PLANNER  # the actor's planner (the paper's SMC by default)
     planner_samples: int = 250
     planner_horizon: int = 10
     planner_temperature: float | None = None
@@ -106,9 +103,7 @@ class FinetuneConfig:
             planner_temperature=(
                 float(self.planner_temperature)
                 if self.planner_temperature is not None
-                else default_planner_temperature(self.task)
-                if self.planner == "smc"
-                else None
+                else registry.default_temperature(self.planner, self.task)
             ),
             model_hidden=tuple(self.model_hidden),
             value_bootstrap=(
