@@ -31,6 +31,20 @@ RAY_HELP = (
 ACTOR_CPUS_HELP = (
     "With --ray: CPUs each Ray task / actor reserves (default 1; also its torch threads)."
 )
+
+
+def precision_help(recorded: str, reproduces: str, bf16_covers: str, auto_note: str = "") -> str:
+    """`--precision`'s help, in the same words about auto, fp32 and bf16 on every command that has
+    it (mbrl_tools/core/precision.py decides); the command's own parts: where its pick is said
+    (`recorded`), what fp32 reproduces bit for bit, what its bf16 covers."""
+    return (
+        "auto (default: bf16 where it measured faster on this CPU, or the GPU has bf16, else fp32; "
+        f"`mbrl doctor` shows the measurement{auto_note}; {recorded}), fp32 (reproduces "
+        f"{reproduces} bit for bit) or bf16 ({bf16_covers}). bf16 on a CPU without native bf16 is "
+        "emulated, tens of times slower, and warned about; auto never picks it."
+    )
+
+
 WORKERS_HELP = (
     "Worker processes (default 1); with --ray, Ray tasks in flight at once (default: as many as "
     "the cluster's CPUs run). Results do not depend on it."

@@ -15,6 +15,7 @@ from .common import (
     RAY_HELP,
     console,
     parse_hidden,
+    precision_help,
     task_config,
 )
 from .progress import Reporter
@@ -234,12 +235,13 @@ def finetune_command(
     precision: str = typer.Option(
         "auto",
         "--precision",
-        help="auto (default: bf16 where it measured faster "
-        "on this machine, `mbrl doctor` shows the measurement; run.json records the pick), "
-        "fp32 (reproduces a run bit for bit), or bf16 (critic forwards under bfloat16 "
-        "autocast, and the MPC actor's model rollouts in the fused bf16 step; losses, "
-        "optimisers and integration stay fp32). bf16 on a CPU without native bf16 is "
-        "emulated, tens of times slower, and warned about.",
+        help=precision_help(
+            "run.json records the pick",
+            "a run",
+            "critic forwards under bfloat16 autocast, and the MPC actor's model rollouts in the "
+            "fused bf16 step; losses, optimisers and integration stay fp32",
+            auto_note="; MPC variants fp32 where the CPU's bf16 is not faster",
+        ),
     ),
     critic_hidden: str = typer.Option(
         ",".join(map(str, _M.critic_hidden)),

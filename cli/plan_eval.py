@@ -21,6 +21,7 @@ from .common import (
     console,
     capped_workers,
     output_file,
+    precision_help,
     task_config,
 )
 from .progress import Reporter
@@ -189,10 +190,13 @@ def plan_eval(
     precision: str = typer.Option(
         "auto",
         "--precision",
-        help="Learned-model network precision: auto (default: "
-        "bf16 where it measured faster on this CPU, `mbrl doctor`; rows agree with fp32 "
-        "within their standard errors), fp32 (reproduces a results file bit for bit), "
-        "or bf16.",
+        help="Learned-model network precision: "
+        + precision_help(
+            "the pick is printed after the table",
+            "a results file",
+            "the learned model's steps in the fused bf16 step; rows agree with fp32 within "
+            "their standard errors",
+        ),
     ),
     compile: bool = typer.Option(
         False,

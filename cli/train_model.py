@@ -9,7 +9,15 @@ import typer
 
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_fits_memory
-from .common import at_least, console, input_files, output_file, parse_hidden, resolve_device
+from .common import (
+    at_least,
+    console,
+    input_files,
+    output_file,
+    parse_hidden,
+    precision_help,
+    resolve_device,
+)
 from .progress import Reporter, training_callback
 from .tensorboard import training_sink
 from mbrl_tools.envs.registry import make_task
@@ -86,9 +94,11 @@ def train_model_command(
     precision: str = typer.Option(
         "auto",
         "--precision",
-        help="auto (default: bf16 where it measured faster on this "
-        "CPU, or the GPU has bf16, else fp32: `mbrl doctor`; the checkpoint records which), "
-        "fp32 (bit for bit reproducible) or bf16 (autocast, fp32 weights and optimiser).",
+        help=precision_help(
+            "the checkpoint records the pick",
+            "a training run",
+            "network forwards under bfloat16 autocast; weights and optimiser stay fp32",
+        ),
     ),
     device: str = typer.Option(
         "auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."

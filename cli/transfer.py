@@ -15,13 +15,6 @@ _OWN = set(OWNED) | {
     "variant",
     "force",
 }  # (a transfer run is started over by removing its directory)
-PRECISION_DEFAULT = "auto"
-PRECISION_HELP = (
-    "auto (default: bf16 where it measured faster on this CPU, or the GPU has bf16, else fp32: `mbrl "
-    "doctor`; MPC variants fp32 where the CPU's bf16 is not faster; run.json records which), fp32 (bit "
-    "for bit reproducible) or bf16 (critic forwards under bfloat16 autocast, and the MPC actor's model "
-    "rollouts in the fused bf16 step; losses, optimisers and integration stay fp32)."
-)
 
 
 def transfer_command(
@@ -133,12 +126,6 @@ def _signature() -> None:
                     "--out",
                     help="Target run directory (refused if it exists, unless --resume).",
                 )
-            )
-        elif (
-            p.name == "precision"
-        ):  # auto by default (issue 25: bf16 rows agree with fp32 within their s.e.)
-            rest[i] = p.replace(
-                default=typer.Option(PRECISION_DEFAULT, "--precision", help=PRECISION_HELP)
             )
     transfer_command.__signature__ = inspect.Signature(own + rest)  # type: ignore[attr-defined]
     hints = dict(finetune_command.__annotations__)
