@@ -4,5 +4,5 @@ schedule        -- schedulable scalars (the proposal-mixture weight as a functio
 model_learning  -- the dynamics model learned from replay batches, its open-loop validation errors
 learner         -- `MPCLearner`: MPO(+BC), the model and the task-agnostic proposal, one step each
 actor           -- `MPCActor`: planner with probability p_plan, else π; behaviour log-probs for Retrace
-parts           -- what `mbrl finetune` needs for an MPC variant (options, checkpoints, learner, actor)
+builder         -- `MPCBuilder`: an MPC variant's agent for `mbrl finetune` (checkpoints, learner, actor)
 """

@@ -227,7 +227,7 @@ def validate(config: FinetuneConfig) -> None:
             f"--model-hidden needs positive layer sizes, got {list(config.model_hidden)}"
         )
     Backend(ray=config.ray, actor_cpus=config.actor_cpus)  # --ray ADDRESS, --actor-cpus
-    from mbrl_tools.agents.mpc.parts import validate_mpc_options
+    from mbrl_tools.agents.mpc.builder import validate_mpc_options
 
     validate_mpc_options(config, variant)
 

@@ -78,7 +78,7 @@ class RunExports:
         }
         save_checkpoint(self.paths["policy.pt"], meta, {"policy": weights})
         if self.config.train_proposal and learner.proposal_weights() is not None:
-            from mbrl_tools.agents.mpc.parts import export_proposal
+            from mbrl_tools.agents.mpc.builder import export_proposal
 
             meta = self.metadata(
                 POLICY_KIND,

@@ -1,7 +1,7 @@
 """`FinetuneRun`: one run's actor/learner loop, from a fresh start or a resume (the package docstring).
 
 Setup checks the options against the task and the run directory, builds the variant's
-parts (`agents/mpo/parts.py` or `agents/mpc/parts.py`: learner and actor), and either
+builder (`agents/mpo/builder.py` or `agents/mpc/builder.py`: learner and actor), and either
 starts fresh or restores the checkpoint (the replay refilled from episodes.h5, the
 metrics cut back to the checkpoint's lines). The loop then runs episodes (in-process, or
 on actor processes / Ray actors), learns while the rate limit allows, evaluates, exports
@@ -21,7 +21,7 @@ import numpy as np
 
 from mbrl_tools.agents.learner import Learner
 from mbrl_tools.agents.mpo.config import MPOConfig
-from mbrl_tools.agents.mpo.parts import MPOParts
+from mbrl_tools.agents.mpo.builder import MPOBuilder
 from mbrl_tools.agents.variants import VARIANTS
 from mbrl_tools.core.artifacts import make_metadata, save_checkpoint, state_mismatch
 from mbrl_tools.core.errors import MbrlError
@@ -118,13 +118,13 @@ class FinetuneRun:
             )
         self.config = config.resolved(policy_hidden)
         variant = VARIANTS[self.config.variant]
-        if variant.mpc:  # the model, planner and proposal parts (agents/mpc/parts)
-            from mbrl_tools.agents.mpc.parts import MPCParts
+        if variant.mpc:  # the model, planner and proposal too (agents/mpc/builder.py)
+            from mbrl_tools.agents.mpc.builder import MPCBuilder
 
-            self.parts: MPOParts | Any = MPCParts(self.config, self.spec)
+            self.builder: MPOBuilder | Any = MPCBuilder(self.config, self.spec)
         else:
-            self.parts = MPOParts(self.config, self.spec)
-        parents = parents + self.parts.parents
+            self.builder = MPOBuilder(self.config, self.spec)
+        parents = parents + self.builder.parents
         self.parents = parents
         mpo_config = self.config.mpo_config()  # validated by MPOConfig
         self.paths = self.run_dir.paths
@@ -140,7 +140,7 @@ class FinetuneRun:
         device = "cpu" if variant.mpc else self.config.device
         if warning := bf16_warning(self.config.precision, device):
             self.callback("warning", {"message": warning})  # after the option and --out checks
-        factory = learner_factory or self.parts.learner_factory()
+        factory = learner_factory or self.builder.learner_factory()
         self.learner: Learner = factory(
             self.spec, mpo_config, self.config.device, self.config.precision
         )
@@ -156,7 +156,7 @@ class FinetuneRun:
         self.replay = Replay(
             self.config.replay_size, self.config.sequence_length, seed=self.config.seed
         )
-        self.actor = self.parts.actor()
+        self.actor = self.builder.actor()
         self.next_model_eval = 0
         # counters (all in the checkpoint)
         self.env_steps = 0
@@ -340,13 +340,13 @@ class FinetuneRun:
         }
         self.writer.write(episode)
         if self.learner.dynamics() is not None and self.learner.steps >= self.next_model_eval:
-            from mbrl_tools.agents.mpc.parts import model_record
+            from mbrl_tools.agents.mpc.builder import model_record
 
             record = model_record(
                 self.learner,
                 episode,
                 self.env_steps + episode.length,
-                fixed=self.parts.fixed_episodes,
+                fixed=self.builder.fixed_episodes,
             )
             if record is not None:  # measured before the episode enters the replay: held out
                 k = self.config.model_eval_every

@@ -1,6 +1,6 @@
-"""The MPO variants' parts of a finetune run (mpo, mpo-bc): learner factory and actor.
+"""The builder of the MPO variants' agent (mpo, mpo-bc): learner factory and actor.
 
-The counterpart of `agents/mpc/parts.py`'s `MPCParts` for the variants with p_plan = 0,
+The counterpart of `agents/mpc/builder.py`'s `MPCBuilder` for the variants with p_plan = 0,
 with the same surface (`parents`, `fixed_episodes`, `learner_factory()`, `actor()`), so
 the stage builds either without asking which it holds. MPO needs no checkpoint besides a
 --policy (the stage loads that) and measures no model.
@@ -21,8 +21,9 @@ def make_learner(spec: TaskSpec, config: MPOConfig, device: str, precision: str)
     return MPOLearner(spec, config, device=device, precision=precision)
 
 
-class MPOParts:
-    """Learner factory and actor of one MPO run (config: the stage's resolved config)."""
+class MPOBuilder:
+    """Builds one MPO run's agent: its learner factory and actor (config: the stage's resolved
+    config)."""
 
     def __init__(self, config: Any, spec: TaskSpec):
         self.config, self.spec = config, spec

@@ -1,10 +1,10 @@
-"""The MPC variants' parts of a finetune run (mpc-mpo, mpc-mpo-bc): options, learner, actor, metrics.
+"""The builder of the MPC variants' agent (mpc-mpo, mpc-mpo-bc): options, learner, actor, metrics.
 
-`stages/finetune.py` owns the run directory and the loop (its config is duck-typed
+`stages/finetune/` owns the run directory and the loop (its config is duck-typed
 here: the stage's `FinetuneConfig`); for a variant with p_plan > 0 it asks this module for
   - `validate_mpc_options`: one-line refusals (p_plan outside [0, 1], MPC options on a
     model-free variant, --freeze-model without --model, a bad planner or schedule);
-  - `MPCParts`: the checkpoints (--model: a dynamics model of a fitting embodiment,
+  - `MPCBuilder`: the checkpoints (--model: a dynamics model of a fitting embodiment,
     --proposal: a task-agnostic proposal over the task's proprioception), their parent
     records, the `MPCLearner` factory and the `MPCActor`;
   - `model_record`: the model's open-loop error at horizons 1/5/10 on the episode that
@@ -50,7 +50,7 @@ FIXED_EPISODES = (
 MPC_FLAGS = ("value_bootstrap", "freeze_model", "train_proposal")
 
 
-def planner_config(config: Any) -> PlannerConfig:
+def actor_planner_config(config: Any) -> PlannerConfig:
     """The actor's planner: --planner, any registered planner that plans through a model, with
     S, H and --planner-temperature, which sets the parameter the planner's registry entry
     names; none given, that parameter is the task's where the entry says so (SMC's τ,
@@ -107,7 +107,7 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
                     f"--{name.replace('_', '-')} needs an MPC variant (mpc-mpo, mpc-mpo-bc)"
                 )
         return
-    planner_config(config)
+    actor_planner_config(config)
     if config.freeze_model and config.model is None:
         raise MbrlError("--freeze-model needs a --model checkpoint to freeze")
     if not config.model_lr > 0:
@@ -122,8 +122,9 @@ def validate_mpc_options(config: Any, variant: Any) -> None:
             )
 
 
-class MPCParts:
-    """Checkpoints, parents, learner factory and actor of one MPC run (config: resolved)."""
+class MPCBuilder:
+    """Builds one MPC run's agent: loads its checkpoints and records their parents, and makes
+    its learner factory and actor (config: resolved)."""
 
     def __init__(self, config: Any, spec: TaskSpec):
         self.config, self.spec = config, spec
@@ -184,7 +185,7 @@ class MPCParts:
 
     def settings(self) -> MPCSettings:
         c = self.config
-        planner = planner_config(c)
+        planner = actor_planner_config(c)
         if c.value_bootstrap:
             planner = planner.with_(discount=c.mpo_config().discount)
         return MPCSettings(
