@@ -143,7 +143,7 @@ def batch_tensors(
 
 
 class Trainer:
-    """The dynamics learner (a `training.loop.Learner`): model, optimisers, samplers, RNG state."""
+    """The dynamics learner (a `training.loop.Trainable`): model, optimisers, samplers, RNG state."""
 
     def __init__(
         self,
@@ -226,7 +226,7 @@ class Trainer:
         if resume_from is not None:
             self.loop.restore(resume_from["state"]["resume"], resume_from["state"]["model"])
 
-    # -- Learner interface (mbrl_tools.training.loop) --------------------------------
+    # -- Trainable interface (mbrl_tools.training.loop) --------------------------------
     def state_dict(self) -> dict[str, Any]:
         state = {
             "model": self.model.state_dict(),

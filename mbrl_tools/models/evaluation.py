@@ -86,7 +86,7 @@ def open_loop_errors(
 
 
 class PlainMLPLearner:
-    """The plain-MLP baseline as a `training.loop.Learner`: the same multi-step loss and optimiser."""
+    """The plain-MLP baseline as a `training.loop.Trainable`: the same multi-step loss and optimiser."""
 
     def __init__(
         self,

@@ -135,7 +135,7 @@ class ProposalTrainer:
         if resume_from is not None:
             self.loop.restore(resume_from["state"]["resume"], resume_from["state"]["policy"])
 
-    # -- Learner interface (mbrl_tools.training.loop) --------------------------------
+    # -- Trainable interface (mbrl_tools.training.loop) --------------------------------
     def state_dict(self) -> dict[str, Any]:
         return {
             "policy": self.policy.state_dict(),

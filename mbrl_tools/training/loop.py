@@ -1,6 +1,6 @@
 """The one training loop, and what every training stage shares: output/resume checks, early stopping.
 
-`TrainingLoop` runs any `Learner` (step(batch) -> metrics, state_dict, load_state_dict):
+`TrainingLoop` runs any `Trainable` (step(batch) -> metrics, state_dict, load_state_dict):
 model training, proposal training, the model-eval baseline and, next, the agent's learner.
 
 `open_checkpoint_for_run` refuses an existing `--out` without `--resume`, and on resume
@@ -112,8 +112,10 @@ class EarlyStopping:
         return cls(**state)
 
 
-class Learner(Protocol):
-    """What the loop trains: one update per batch; its whole state as a dict (RNGs included)."""
+class Trainable(Protocol):
+    """What `TrainingLoop` trains: one update per batch; its whole state as a dict (RNGs included).
+
+    (Not the agent's `agents.learner.Learner`, which an actor/learner loop asks more of.)"""
 
     def step(self, batch: Any) -> dict[str, float]: ...
 
@@ -142,7 +144,7 @@ class TrainingLoop:
 
     def __init__(
         self,
-        learner: Learner,
+        learner: Trainable,
         batches: Callable[[], Any],
         config: LoopConfig,
         *,

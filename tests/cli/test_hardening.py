@@ -233,7 +233,7 @@ def test_checkpoint_temp_names_are_unique(tmp_path, monkeypatch):
 def test_training_stops_on_the_first_non_finite_loss():
     from mbrl_tools.training.loop import LoopConfig, TrainingLoop
 
-    class Learner:
+    class Trainable:
         n = 0
 
         def step(self, batch):
@@ -247,7 +247,7 @@ def test_training_stops_on_the_first_non_finite_loss():
             pass
 
     loop = TrainingLoop(
-        Learner(),
+        Trainable(),
         lambda: None,
         LoopConfig(steps=10, eval_every=2),
         evaluate=lambda: {"validation_loss": 1.0},
