@@ -6,7 +6,8 @@ option that is a file is recorded so that the record means the same on any machi
 
 - a built-in file (the shipped pose libraries, `mbrl_tools/envs/data/<file>`) by its
   package-relative name, `mbrl_tools/envs/data/ant_poses.h5`, never by the absolute path of
-  the checkout or install that made the artifact;
+  the checkout or install that made the artifact; another tree's copy only while its content
+  is the built-in file's (an edited copy is a user's file);
 - a user's file by its path as given;
 - either with its content's sha256 beside it (`poses_sha256`).
 
@@ -80,9 +81,16 @@ def content_sha256(path: str | os.PathLike) -> str:
 
 
 def record(key: str, path: str | os.PathLike) -> dict[str, str]:
-    """The config entries for option `key` naming file `path`: its name and its content hash."""
-    name = builtin_name(path) or str(path)
-    return {key: name, key + HASH_SUFFIX: content_sha256(resolve(path))}
+    """The config entries for option `key` naming file `path`: its name and its content hash.
+
+    The built-in name only where the content is the built-in file's: a path that merely looks
+    like one (another checkout's edited copy) keeps its own path, so that no record pairs the
+    built-in name with another file's hash."""
+    sha = content_sha256(resolve(path))
+    name = builtin_name(path)
+    if name is None or content_sha256(BUILTIN_DIR / name[len(BUILTIN_PREFIX) :]) != sha:
+        name = str(path)
+    return {key: name, key + HASH_SUFFIX: sha}
 
 
 def _file_hash(config: Mapping[str, Any], key: str) -> str | None:

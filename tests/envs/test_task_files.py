@@ -137,3 +137,19 @@ def test_a_finetune_run_from_another_checkout_resumes(tmp_path, mbrl):
     assert code == 0 and "40 env steps" in out, err
     with h5py.File(run / "episodes.h5", "r") as f:
         assert len(f["episodes"]) == 4
+
+
+def test_another_checkouts_path_gets_the_builtin_name_only_with_the_builtin_content(tmp_path):
+    """A file at `.../mbrl_tools/envs/data/ant_poses.h5` of another tree is recorded by the
+    built-in name only when it holds the built-in library; else by its path, so that no record
+    pairs the built-in name with another file's hash."""
+    data = tmp_path / "other-checkout" / "mbrl_tools" / "envs" / "data"
+    data.mkdir(parents=True)
+    same, edited = data / "ant_poses.h5", tmp_path / "edited" / "mbrl_tools/envs/data/ant_poses.h5"
+    shutil.copy(default_pose_path("ant"), same)
+    edited.parent.mkdir(parents=True)
+    shutil.copy(default_pose_path("op3"), edited)  # another library under the built-in's name
+    builtin_sha, other_sha = file_sha256(default_pose_path("ant")), file_sha256(edited)
+    assert task_files.record("poses", same) == {"poses": BUILTIN, "poses_sha256": builtin_sha}
+    assert task_files.record("poses", edited) == {"poses": str(edited), "poses_sha256": other_sha}
+    assert task_files.record("poses", BUILTIN) == {"poses": BUILTIN, "poses_sha256": builtin_sha}
