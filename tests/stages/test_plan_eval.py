@@ -419,6 +419,40 @@ def test_near_optimal_row_follows_the_lineage_to_an_agent_run(tmp_path):
     assert near_optimal([orphan])["text"] == NO_AGENT
 
 
+def test_near_optimal_reads_the_agent_metrics_as_every_reader_does(tmp_path):
+    """The agent's metrics.jsonl is read by `runs.metrics.read_metrics`: a half-written last line
+    (a run still writing) is skipped, a bad line before it is refused in one line naming it, and
+    `evaluate` refuses that before the first episode instead of after the last."""
+    from mbrl_tools.agents.policy_specs import PlannerSpec
+    from mbrl_tools.core.errors import MbrlError
+    from mbrl_tools.stages.plan_eval import evaluate, near_optimal
+
+    from tests.stages.conftest import write_run
+
+    run = write_run(tmp_path / "runs", "ant-walk-forward", "mpc-mpo-bc", 0)
+    checkpoint = _proposal_with_parents(
+        tmp_path / "p.pt", [{"path": str(run / "run.json"), "kind": "run"}]
+    )
+    metrics = run / "metrics.jsonl"
+    (agent,) = near_optimal([checkpoint])["agents"]
+    metrics.write_text(metrics.read_text() + '{"kind": "eval", "env_steps": 99999, "return_mean"')
+    assert near_optimal([checkpoint])["agents"] == [agent]
+    first, *rest = metrics.read_text().splitlines(keepends=True)
+    metrics.write_text(first + "{not json\n" + "".join(rest))
+    with pytest.raises(MbrlError, match=r"metrics\.jsonl:2: not a JSON object"):
+        near_optimal([checkpoint])
+    episodes = []
+    with pytest.raises(MbrlError, match=r"metrics\.jsonl:2: not a JSON object"):
+        evaluate(
+            "point-mass-reach",
+            sweep_rows(PlannerSpec(), {"planner": ["none"]}),
+            1,
+            lineage=[checkpoint],
+            on_episode=lambda row, episode: episodes.append(episode),
+        )
+    assert episodes == []
+
+
 def test_markdown_states_the_budget_episode_length_and_near_optimal_row():
     from mbrl_tools.stages.plan_eval import NO_AGENT, to_markdown
 

@@ -1,0 +1,123 @@
+"""`evaluate`: run every row's episodes and summarise them into the results document.
+
+Every row runs the same episode seeds (episode i's seed derives from (seed, i)), so rows
+are compared on the same initial states. The episodes of all rows are spread over worker
+processes or Ray tasks (`runners.backend.Backend`); the results do not depend on which.
+A row's summary holds mean and standard error of its returns, lengths and planning
+time, its non-finite particles and planner fallbacks, and every episode's record.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from mbrl_tools.agents.policy_specs import validate_policy_spec
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.data.episode import Episode
+from mbrl_tools.runners.backend import Backend
+from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
+from mbrl_tools.stages.plan_eval.near_optimal import near_optimal
+from mbrl_tools.stages.plan_eval.rows import Row
+
+
+def _stats(values: list[float]) -> dict[str, float | None]:
+    n = len(values)
+    mean = float(np.mean(values)) if n else None
+    stderr = float(np.std(values, ddof=1) / math.sqrt(n)) if n > 1 else None
+    return {"mean": mean, "stderr": stderr}
+
+
+def evaluate(
+    task_name: str,
+    rows: Sequence[Row],
+    episodes: int,
+    *,
+    seed: int = 0,
+    workers: int | None = 1,
+    task_config: dict[str, Any] | None = None,
+    on_episode: Callable[[int, Episode], None] | None = None,
+    budget: dict[str, Any] | None = None,
+    lineage: Sequence[str] | None = None,
+    ray: str | None = None,
+    actor_cpus: float | None = None,
+) -> dict[str, Any]:
+    """Run `episodes` episodes of every row; returns the results document (JSON-able).
+
+    `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
+    agent gives the near-optimal row (`--table`). `workers`, `ray` and `actor_cpus` choose
+    the backend (`runners.backend.Backend`)."""
+    if episodes < 1:
+        raise MbrlError(f"--episodes must be at least 1, got {episodes}")
+    backend = Backend(workers, ray, actor_cpus)
+    if not rows:
+        raise MbrlError("nothing to evaluate")
+    task_config = dict(task_config or {})
+    task = cached_task(task_name, task_config)
+    for row in rows:  # fail before any work on a checkpoint that does not fit
+        if not row.spec.uses_model or row.spec.model != "ground-truth":
+            validate_policy_spec(str(row.spec), task)
+    if lineage is not None:  # and on an agent's metrics.jsonl with a bad line
+        near_optimal(lineage)
+    jobs = [
+        EpisodeJob(task_name, task_config, str(row.spec), seed, i)
+        for row in rows
+        for i in range(episodes)
+    ]
+    row_of = {str(row.spec): r for r, row in enumerate(rows)}
+    per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
+    for job, episode in backend.map(run_episode, jobs):
+        r = row_of[job.policy_spec]
+        record = {
+            "episode": episode.index,
+            "seed": episode.seed,
+            "return": episode.episode_return,
+            "length": episode.length,
+            "terminated": episode.terminated,
+            **episode.info,
+        }
+        per_row[r].append(record)
+        if on_episode is not None:
+            on_episode(r, episode)
+    results = []
+    for row, records in zip(rows, per_row):
+        records.sort(key=lambda rec: rec["episode"])
+        summary = {
+            **row.describe(),
+            "episodes": len(records),
+            "return": _stats([rec["return"] for rec in records]),
+            "length": _stats([rec["length"] for rec in records]),
+            "planning_ms_per_action": _stats(
+                [rec.get("planning_ms_per_action", 0.0) for rec in records]
+            ),
+            "nonfinite_particles": int(sum(rec.get("nonfinite_particles", 0) for rec in records)),
+            "planner_fallbacks": int(sum(rec.get("planner_fallbacks", 0) for rec in records)),
+            "per_episode": records,
+        }
+        if any("targets_reached" in rec for rec in records):
+            summary["targets_reached"] = _stats([rec.get("targets_reached", 0) for rec in records])
+        results.append(summary)
+    best: dict[str, int] = {}
+    for i, res in enumerate(results):
+        j = best.get(res["label"])
+        if j is None or res["return"]["mean"] > results[j]["return"]["mean"]:
+            best[res["label"]] = i
+    for i, res in enumerate(results):
+        res["best_of_label"] = best[res["label"]] == i
+    overall = max(range(len(results)), key=lambda i: results[i]["return"]["mean"])
+    doc = {
+        "task": task_name,
+        "task_spec": task.spec.to_json(),
+        "episodes_per_row": episodes,
+        "episode_steps": task.spec.episode_steps,
+        "seed": seed,
+        "rows": results,
+        "best_row": overall,
+    }
+    if budget is not None:
+        doc["budget"] = dict(budget)
+    if lineage is not None:
+        doc["near_optimal"] = near_optimal(lineage)
+    return doc

@@ -1,0 +1,97 @@
+"""`to_markdown`: a results document as results.md's table, mean ± standard error over episodes.
+
+One line per row (or per label, `best_only`: the best parameters of a sweep), with the
+parameters that matter in the symbols their planner declares, the near-optimal row on top
+when the results have one, and a warning under the table for rows whose model diverged
+(their returns are the proposal's fallback, not the planner's).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from mbrl_tools.planners import registry
+from mbrl_tools.planners.budget import describe_budget
+from mbrl_tools.planners.config import PARAMETERS, PlannerConfig, table_parameters
+from mbrl_tools.stages.plan_eval.near_optimal import NO_AGENT
+
+
+def _pm(stats: dict[str, float | None], digits: int = 1) -> str:
+    if stats["mean"] is None:
+        return "-"
+    if stats["stderr"] is None:
+        return f"{stats['mean']:.{digits}f}"
+    return f"{stats['mean']:.{digits}f} ± {stats['stderr']:.{digits}f}"
+
+
+def _params(res: dict[str, Any]) -> str:
+    """The row's parameters that matter (`PlannerConfig.keys`, shown with the symbols their
+    planner declares: `planners.config.table_parameters`), and the Gaussian proposal's std."""
+    config = PlannerConfig(**{k: res[k] for k in PARAMETERS if k in res})
+    parts = table_parameters(config)
+    if res.get("proposal", "").startswith("gaussian:"):
+        parts.append(f"std={float(res['proposal'].partition(':')[2]):g}")
+    simulator = registry.entry(res["planner"]).uses_model and res.get("model") == "ground-truth"
+    if simulator and res.get("reward", "task") != "task":
+        parts.append(f"{res['reward']} reward")
+    return " ".join(parts) or "-"
+
+
+def _near_optimal_lines(near: dict[str, Any], cells: int) -> list[str]:
+    blanks = ["-"] * (cells - 3)
+    if not near["agents"]:
+        return ["| near-optimal | " + " | ".join([near["text"] or NO_AGENT, "-"] + blanks) + " |"]
+    lines = []
+    for agent in near["agents"]:
+        where = f"agent {agent['run']}, last evaluation at {agent['env_steps']} env steps"
+        length = f"{agent['episode_steps']}" if agent.get("episode_steps") else "-"
+        lines.append(
+            "| near-optimal | "
+            + " | ".join([where, _pm(agent["return"]), length] + blanks[1:])
+            + " |"
+        )
+    return lines
+
+
+def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
+    """The results as a Markdown table: mean ± standard error over episodes."""
+    rows = [r for r in results["rows"] if r["best_of_label"]] if best_only else results["rows"]
+    gttp = any("targets_reached" in r for r in rows)
+    header = (
+        ["row", "parameters", "return", "episode length"]
+        + (["targets reached"] if gttp else [])
+        + ["ms / action"]
+    )
+    steps = results.get("episode_steps")
+    title = (
+        f"**{results['task']}**: mean ± standard error over {results['episodes_per_row']} episodes per row"
+        + (f" of at most {steps} steps" if steps else "")
+        + (" (best parameters per row)" if best_only else "")
+    )
+    if results.get("budget"):
+        title += f"; budget {describe_budget(results['budget'])}"
+    lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    if results.get("near_optimal") is not None:
+        lines += _near_optimal_lines(results["near_optimal"], len(header))
+    for i, r in enumerate(results["rows"]):
+        if r not in rows:
+            continue
+        mark = " **(best)**" if i == results["best_row"] else ""
+        cells = [r["label"] + mark, _params(r), _pm(r["return"]), _pm(r["length"], 0)]
+        if gttp:
+            cells.append(_pm(r.get("targets_reached", {"mean": None, "stderr": None}), 2))
+        cells.append(_pm(r["planning_ms_per_action"], 1))
+        lines.append("| " + " | ".join(cells) + " |")
+    notes = [
+        f"- {r['label']} ({_params(r)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
+        f"fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)"
+        for r in rows
+        if r.get("nonfinite_particles") or r.get("planner_fallbacks")
+    ]
+    if notes:
+        lines += [
+            "",
+            "**Warning**: non-finite predictions (the model diverged); these returns are not the "
+            "planner's:",
+        ] + notes
+    return "\n".join(lines) + "\n"

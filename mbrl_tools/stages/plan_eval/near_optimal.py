@@ -1,0 +1,77 @@
+"""The near-optimal row of `--table`: the agent run whose data trained the table's model and proposal.
+
+The paper's Table 1 puts the agent's own policy beside the planners: here its last
+evaluation (the policy mean) from the run's metrics.jsonl, read with the one reader
+`runs.metrics.read_metrics` (a half-written last line is skipped, any other bad line
+refused). The run is found through the lineage the checkpoints and logs record: their
+parents, and their parents' parents, up to a few links.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+from mbrl_tools.core.artifacts import load_checkpoint
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.data.logs import LogFile
+from mbrl_tools.runs.metrics import read_metrics
+
+NO_AGENT = "n/a (no agent run in lineage)"
+
+
+def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
+    """The agents whose data trained `checkpoints`: each finetune run (a directory with
+    metrics.jsonl) found through the checkpoints' parents (and their logs' parents, up to
+    `depth` links), with its last evaluation of the policy mean; none found -> `NO_AGENT`."""
+    runs: list[Path] = []
+    for path in checkpoints:
+        for run in _lineage_runs(Path(path), depth):
+            if run.resolve() not in [r.resolve() for r in runs]:
+                runs.append(run)
+    agents = []
+    for run in runs:
+        evals = [
+            r
+            for r in read_metrics(run / "metrics.jsonl", kind="eval")
+            if isinstance(r.get("return_mean"), (int, float))
+        ]
+        if not evals:
+            continue
+        last = evals[-1]
+        try:
+            episode_steps = json.loads((run / "run.json").read_text())["task_spec"]["episode_steps"]
+        except (OSError, ValueError, KeyError, TypeError):
+            episode_steps = None
+        agents.append(
+            {
+                "run": str(run),
+                "env_steps": last.get("env_steps"),
+                "episode_steps": episode_steps,
+                "episodes": len(last.get("returns") or []),
+                "return": {"mean": float(last["return_mean"]), "stderr": last.get("return_stderr")},
+            }
+        )
+    return {"agents": agents, "text": None if agents else NO_AGENT}
+
+
+def _lineage_runs(path: Path, depth: int) -> list[Path]:
+    if not path.exists():
+        return []
+    if path.is_dir():
+        return [path] if (path / "metrics.jsonl").is_file() else []
+    if (path.parent / "metrics.jsonl").is_file() and (path.parent / "run.json").is_file():
+        return [path.parent]  # agent.pt, policy.pt, proposal.pt, episodes.h5 or run.json of a run
+    if depth <= 0:
+        return []
+    try:
+        if path.suffix in (".h5", ".hdf5"):
+            meta = LogFile(path).metadata
+        else:
+            meta = load_checkpoint(path)["metadata"]
+    except MbrlError:
+        return []
+    parents = [p.get("path") for p in meta.get("parents") or [] if isinstance(p, dict)]
+    parents += [meta["finetune_run"]] if isinstance(meta.get("finetune_run"), str) else []
+    return [run for p in parents if isinstance(p, str) for run in _lineage_runs(Path(p), depth - 1)]
