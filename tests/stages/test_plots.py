@@ -157,7 +157,9 @@ def test_many_variants_get_a_legend_under_the_panels_in_columns(
     figures = []
     save = plots.save_figure
     monkeypatch.setattr(
-        plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
+        plots.curves,
+        "save_figure",
+        lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1],
     )
     plots.learning_curves(runs, tmp_path / "curves.png", split_policy=True)
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -195,7 +197,7 @@ def test_the_bars_legend_names_only_what_is_drawn(tmp_path, monkeypatch, no_agen
     figures = []
     save = plots.save_figure
     monkeypatch.setattr(
-        plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
+        plots.bars, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
     )
     plots.plot([no_agent_results_file], tmp_path / "bars.png")
     (legend,) = figures[0].legends
@@ -227,7 +229,7 @@ def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(
     figures = []
     save = plots.save_figure
     monkeypatch.setattr(
-        plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
+        plots.bars, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
     )
     out = tmp_path / "bars.png"
     plots.plot([table_results_file, no_agent_results_file, results_file], out)
@@ -321,7 +323,9 @@ def test_a_seed_that_ran_longer_is_drawn_past_the_seed_mean_and_the_cut_is_recor
     figures = []
     save = plots.save_figure
     monkeypatch.setattr(
-        plots, "save_figure", lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1]
+        plots.curves,
+        "save_figure",
+        lambda fig, *a, **k: (figures.append(fig), save(fig, *a, **k))[1],
     )
     summary = plots.learning_curves(runs, tmp_path / "curves.png")
     group = summary["groups"][0]
