@@ -11,6 +11,7 @@ from .common import at_least, input_files, output_file, print_json
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import check_not_inputs
 from mbrl_tools.envs import poses as pose_lib
+from mbrl_tools.envs.embodiments import EMBODIMENTS
 from mbrl_tools.stages.poses import make_pose_library
 
 MAX_POSES = 1_000_000  # the shipped libraries hold 3,000 (ant) and 2,000 (op3) poses
@@ -20,7 +21,7 @@ poses_app = typer.Typer(help="Build and inspect GTTP pose libraries.", no_args_i
 
 @poses_app.command("build")
 def build(
-    embodiment: str = typer.Option(..., "--embodiment", help="ant or op3."),
+    embodiment: str = typer.Option(..., "--embodiment", help=f"{' or '.join(EMBODIMENTS)}."),
     count: int = typer.Option(..., "--count", help="Number of poses."),
     out: Path = typer.Option(..., "--out", help="HDF5 file to write."),
     from_log: Optional[Path] = typer.Option(
@@ -74,14 +75,8 @@ def info(
     ),
 ) -> None:
     """Validate a pose file and print its summary as JSON."""
-    import h5py
-
     if embodiment is None:
-        try:
-            with h5py.File(file, "r") as f:
-                embodiment = str(f.attrs.get("embodiment", "op3"))
-        except OSError:
-            embodiment = "op3"
+        embodiment = pose_lib.library_embodiment(file)
     print_json(pose_lib.load_pose_library(file, embodiment).summary())
 
 

@@ -50,7 +50,8 @@ def video(
     distance: Optional[float] = typer.Option(
         None,
         "--camera-distance",
-        help="Camera distance to the torso in metres (default: Ant 4, OP3 1.4, others 4).",
+        help="Camera distance to the torso in metres (default: the task's, set by the robot's "
+        "size in the task registry: 3.5 for the Ant, 1.4 for the OP3).",
     ),
     azimuth: float = typer.Option(135.0, "--camera-azimuth", help="Camera azimuth in degrees."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing --out."),

@@ -10,8 +10,14 @@ from mbrl_tools.envs.op3.embodiment import op3_embodiment
 EMBODIMENTS = ("ant", "op3")
 
 
+def check_embodiment(name: str) -> str:
+    """`name` if it is a registered embodiment, else a one-line error naming the choices."""
+    if name not in EMBODIMENTS:
+        raise MbrlError(f"unknown embodiment {name!r}; choose {' or '.join(EMBODIMENTS)}")
+    return name
+
+
 def get_embodiment(name: str, model_path: str | None = None) -> Embodiment:
     """The (cached, shared, read-only) embodiment `ant` or `op3`."""
-    if name not in EMBODIMENTS:
-        raise MbrlError(f"unknown embodiment {name!r}; choose ant or op3")
+    check_embodiment(name)
     return ant_embodiment() if name == "ant" else op3_embodiment(model_path)

@@ -31,7 +31,7 @@ import numpy as np
 
 from mbrl_tools.envs import geometry as geo
 from mbrl_tools.envs.embodiment import Embodiment
-from mbrl_tools.envs.embodiments import get_embodiment
+from mbrl_tools.envs.embodiments import check_embodiment, get_embodiment
 from mbrl_tools.envs.op3.embodiment import OP3_JOINTS
 from mbrl_tools.core.errors import MbrlError
 
@@ -40,6 +40,9 @@ DEFAULT_DIR = Path(__file__).resolve().parent / "data"
 SETTLE_SECONDS = 1.2
 REST_SPEED = 0.1  # max |qvel| (rad/s, m/s) to count as at rest
 UPRIGHT_COS = {"ant": 0.5, "op3": 0.85}
+# The embodiment a pose file that names none is read for (`library_embodiment`; every library
+# this toolkit writes names its own)
+UNLABELLED_EMBODIMENT = "op3"
 
 
 def default_pose_path(embodiment: str) -> Path:
@@ -120,12 +123,26 @@ class PoseLibrary:
         }
 
 
+def library_embodiment(path: str | os.PathLike) -> str:
+    """The embodiment a pose file says it is for: its `embodiment` attribute, or
+    `UNLABELLED_EMBODIMENT` for a file without one (or one that cannot be opened: loading it
+    then says what is wrong)."""
+    import h5py
+
+    try:
+        with h5py.File(path, "r") as f:
+            return str(f.attrs.get("embodiment", UNLABELLED_EMBODIMENT))
+    except OSError:
+        return UNLABELLED_EMBODIMENT
+
+
 def load_pose_library(
     path: str | os.PathLike, embodiment: str, body: Embodiment | None = None
 ) -> PoseLibrary:
     """Read and validate a pose file for `embodiment`; MbrlError naming what is wrong."""
     import h5py
 
+    check_embodiment(embodiment)
     path = Path(path)
     if not path.is_file():
         raise MbrlError(f"{path}: no such pose file")

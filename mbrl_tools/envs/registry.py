@@ -4,7 +4,8 @@
 the task's config (recorded in every artifact made from it). Each entry also holds what
 the layers above need to know about a task and would otherwise look up by its name: the
 per-step reward bounds (the critic's support), the paper's actor steps per learner step,
-whether MPC bootstraps with the critic, and the SMC temperature. They are not part of the
+whether MPC bootstraps with the critic, the SMC temperature, and how far a video's camera
+stands from the robot. They are not part of the
 task's spec, so artifacts made before they existed read the same. Adding a task is one
 entry here (and its module); no code outside `envs/` tests a task's name.
 
@@ -49,6 +50,9 @@ ANT_WALK_PLANNER_TEMPERATURE = 0.1
 GTTP_STEPS_PER_UPDATE = 16
 DEFAULT_STEPS_PER_UPDATE = 8
 
+# A video's tracking camera, metres from the torso: the robot's size sets it (`mbrl video`)
+DEFAULT_CAMERA_DISTANCE = 4.0
+
 
 @dataclass(frozen=True)
 class TaskEntry:
@@ -71,14 +75,18 @@ class TaskEntry:
     observation_reward_is_task_reward: bool = (
         True  # False: a planner's stand-in (GTTP, most of the Suite)
     )
+    camera_distance: float = DEFAULT_CAMERA_DISTANCE  # `mbrl video`'s, metres from the torso
 
 
+_ANT = dict(camera_distance=3.5)
+_OP3 = dict(camera_distance=1.4)
 _ANT_WALK = dict(
+    **_ANT,
     reward_bounds=(-1.0, 3.0),
     planner_temperature=ANT_WALK_PLANNER_TEMPERATURE,
     value_bootstrap=True,
 )
-_OP3_WALK = dict(reward_bounds=(-0.5, 1.1), value_bootstrap=True)
+_OP3_WALK = dict(**_OP3, reward_bounds=(-0.5, 1.1), value_bootstrap=True)
 _GTTP = dict(
     reward_bounds=(0.0, 6.0),
     steps_per_update=GTTP_STEPS_PER_UPDATE,
@@ -106,6 +114,7 @@ TASKS: dict[str, TaskEntry] = {
         {"embodiment": "ant"},
         "Ant go-to-target-pose (appendix A.2)",
         **_GTTP,
+        **_ANT,
     ),
     "op3-walk-forward": TaskEntry(
         "mbrl_tools.envs.op3.walk",
@@ -127,6 +136,7 @@ TASKS: dict[str, TaskEntry] = {
         {"embodiment": "op3"},
         "OP3 go-to-target-pose (appendix A.2)",
         **_GTTP,
+        **_OP3,
     ),
     "point-mass-reach": TaskEntry(
         "mbrl_tools.envs.point.reach",
@@ -134,6 +144,7 @@ TASKS: dict[str, TaskEntry] = {
         {},
         "2-D point mass, forces as actions, pushed to a fixed goal; known optimum",
         reward_bounds=(-2.0, 1.0),
+        camera_distance=1.5,
     ),
 }
 for _domain in ("walker", "humanoid"):
@@ -172,6 +183,13 @@ def default_steps_per_update(name: str) -> int:
     """The paper's actor steps per learner step for the task: 16 on GTTP, 8 elsewhere (unknown names too)."""
     entry = TASKS.get(name)
     return entry.steps_per_update if entry is not None else DEFAULT_STEPS_PER_UPDATE
+
+
+def camera_distance(name: str) -> float:
+    """How far `mbrl video`'s tracking camera stands from the task's robot, in metres
+    (`DEFAULT_CAMERA_DISTANCE` for a name the registry does not hold)."""
+    entry = TASKS.get(name)
+    return entry.camera_distance if entry is not None else DEFAULT_CAMERA_DISTANCE
 
 
 def reward_bounds(name: str) -> tuple[float, float]:

@@ -35,11 +35,11 @@ import numpy as np
 
 from mbrl_tools.core.artifacts import make_metadata
 from mbrl_tools.envs.base import Environment, Task
+from mbrl_tools.envs.registry import camera_distance
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import require, spec_parents, write_sidecar, writing
 
 BACKENDS = ("egl", "osmesa")
-CAMERA_DISTANCE = {"ant": 3.5, "op3": 1.4, "point-mass": 1.5}
 GRID_RGBA = (0.15, 0.15, 0.15, 0.8)
 GRID_HALF_SPAN = 8  # metres of floor grid around the robot
 GL_PACKAGES = (
@@ -158,9 +158,8 @@ class FrameRenderer:
         self.camera.type = mujoco.mjtCamera.mjCAMERA_TRACKING
         self.camera.trackbodyid = torso_body(env.task, model)
         self.camera.fixedcamid = -1
-        embodiment = env.task.spec.embodiment
         self.camera.distance = (
-            distance if distance is not None else CAMERA_DISTANCE.get(embodiment, 4.0)
+            distance if distance is not None else camera_distance(env.task.spec.name)
         )
         self.camera.azimuth = azimuth
         self.camera.elevation = elevation

@@ -174,3 +174,18 @@ def test_harvest_from_log(mbrl, tmp_path):
         log,
     )
     assert code == 2 and "embodiment" in err
+
+
+def test_info_reads_the_files_embodiment_and_refuses_an_unknown_one_in_one_line(mbrl, tmp_path):
+    shipped = poses.default_pose_path("ant")
+    code, stdout, _ = mbrl("poses", "info", shipped)
+    assert code == 0 and json.loads(stdout)["embodiment"] == "ant"
+    for args in (["info", shipped, "--embodiment", "spot"], ["build", "--embodiment", "spot"]):
+        extra = ["--count", "1", "--out", tmp_path / "x.h5"] if args[0] == "build" else []
+        code, stdout, err = mbrl("poses", *args, *extra)
+        assert code == 2 and err == "error: unknown embodiment 'spot'; choose ant or op3\n", err
+    unlabelled = tmp_path / "unlabelled.h5"
+    with h5py.File(unlabelled, "w") as f:
+        f["joints"] = np.zeros((1, 3))
+    assert poses.library_embodiment(unlabelled) == poses.UNLABELLED_EMBODIMENT == "op3"
+    assert poses.library_embodiment(shipped) == "ant"

@@ -42,6 +42,23 @@ def test_the_papers_per_task_defaults():
     ] == [True, True, False, False]
 
 
+def test_the_video_camera_distance_is_the_tasks_robots():
+    from mbrl_tools.envs.registry import DEFAULT_CAMERA_DISTANCE, camera_distance
+
+    assert [
+        camera_distance(n)
+        for n in (
+            "ant-walk-forward",
+            "ant-gttp",
+            "op3-walk-backward",
+            "op3-gttp",
+            "point-mass-reach",
+        )
+    ] == [3.5, 3.5, 1.4, 1.4, 1.5]
+    assert camera_distance("walker-walk") == camera_distance("nope") == DEFAULT_CAMERA_DISTANCE
+    assert all(entry.camera_distance > 0 for entry in TASKS.values())
+
+
 def test_critic_support_comes_from_the_registry():
     from mbrl_tools.agents.mpo.networks import critic_support
     from mbrl_tools.envs.registry import make_task
