@@ -20,7 +20,7 @@ from typing import Any
 
 import typer
 
-from mbrl_tools.core.artifacts import file_sha256, set_invocation
+from mbrl_tools.core.artifacts import file_sha256, relative_to_cwd, set_invocation
 from mbrl_tools.core.errors import MbrlError
 
 
@@ -142,7 +142,11 @@ def rerun(
         from .main import main
 
         set_invocation(
-            rerun_of={"path": str(record_path), "kind": "run", "sha256": file_sha256(record_path)}
+            rerun_of={
+                "path": relative_to_cwd(str(record_path.absolute())),
+                "kind": "run",
+                "sha256": file_sha256(record_path),
+            }
         )
         code = main(args)
     if code:

@@ -117,3 +117,22 @@ def test_records_that_cannot_be_rerun_are_refused_in_one_line(mbrl, tmp_path, mo
     assert code == 2 and "--out r exists" in err
     code, _, err = mbrl("rerun", "r", "--out", "r", "--force")
     assert code == 2 and err == "error: --out r is the run being re-made; give another directory\n"
+
+
+def _record(tmp_path, command, **extra):
+    (tmp_path / "r").mkdir(exist_ok=True)
+    (tmp_path / "r" / "run.json").write_text(json.dumps({"command": command, **extra}))
+
+
+def test_rerun_of_records_the_path_relative_to_the_working_directory(mbrl, tmp_path, monkeypatch):
+    import cli.main
+    from mbrl_tools.core import artifacts
+
+    monkeypatch.chdir(tmp_path)
+    _record(tmp_path, "mbrl finetune --task walker-walk --out r")
+    seen = []
+    monkeypatch.setattr(
+        cli.main, "main", lambda args: seen.append(artifacts._INVOCATION["rerun_of"]) or 0
+    )
+    assert mbrl("rerun", tmp_path / "r", "--out", "b")[0] == 0
+    assert [s["path"] for s in seen] == ["r/run.json"]
