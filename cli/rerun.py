@@ -2,8 +2,9 @@
 
 The recorded command (artifacts.recorded_command: `mbrl` and its arguments, paths relative to
 the directory it ran in) is executed again with `--out NEW` in place of its own (and without its
-`--force` / `--resume`), from the current directory, so run it where the original ran (or where
-the same relative paths hold). A `--config-file` is replaced by the file's text as the run
+`--force` / `--resume`, and without its `--tensorboard DIR`, whose event files are the original
+run's: `rerun --tensorboard NEWDIR` gives the new run its own), from the current directory, so run
+it where the original ran (or where the same relative paths hold). A `--config-file` is replaced by the file's text as the run
 recorded it (written to a temporary file) unless the file still holds that text, so a re-made
 run gets the options the original got. The new run's metadata names the record it re-makes
 (`rerun_of`: path and sha256). At `--precision fp32` a finetune re-made this way writes the
@@ -16,7 +17,7 @@ import json
 import shlex
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Optional
 
 import typer
 
@@ -63,11 +64,25 @@ def _without(args: list[str], option: str, takes_value: bool) -> tuple[list[str]
     return kept, values
 
 
+def _config_file_sets(record: dict[str, Any], option: str) -> bool:
+    """Whether the run's recorded --config-file gives `option` (a key `x_y`, `x-y` or `--x-y`)."""
+    options = (record.get("config_file") or {}).get("options")
+    return isinstance(options, dict) and any(
+        "--" + str(key).lstrip("-").replace("_", "-") == option for key in options
+    )
+
+
 def rerun_args(
-    record_path: Path, record: dict[str, Any], out: Path, force: bool, workdir: Path
+    record_path: Path,
+    record: dict[str, Any],
+    out: Path,
+    force: bool,
+    workdir: Path,
+    tensorboard: Path | None = None,
 ) -> list[str]:
-    """The arguments of the re-made run: the recorded command with --out `out`; a recorded
-    --config-file becomes a file with the recorded text (in `workdir` when the original changed)."""
+    """The arguments of the re-made run: the recorded command with --out `out` and `tensorboard`
+    (or no --tensorboard); a recorded --config-file becomes a file with the recorded text (in
+    `workdir` when the original changed)."""
     from .main import COMMANDS
 
     try:
@@ -88,6 +103,12 @@ def rerun_args(
         )
     for flag in ("--force", "--resume"):
         args, _ = _without(args, flag, takes_value=False)
+    args, _ = _without(args, "--tensorboard", takes_value=True)  # the original run's events
+    if tensorboard is None and _config_file_sets(record, "--tensorboard"):
+        raise MbrlError(
+            f"{record_path}: its --config-file sets tensorboard, the original run's event files; "
+            "pass --tensorboard NEWDIR for the new run's"
+        )
     config = record.get("config_file")
     args, files = _without(args, "--config-file", takes_value=True)
     if files:
@@ -108,7 +129,13 @@ def rerun_args(
             original = workdir / f"config{suffix}"
             original.write_text(config["text"])
         args = [args[0], "--config-file", str(original), *args[1:]]
-    return [*args, "--out", str(out), *(["--force"] if force else [])]
+    return [
+        *args,
+        "--out",
+        str(out),
+        *(["--tensorboard", str(tensorboard)] if tensorboard is not None else []),
+        *(["--force"] if force else []),
+    ]
 
 
 def rerun(
@@ -119,6 +146,14 @@ def rerun(
         ..., "--out", help="Where the re-made run goes (refused if it exists, unless --force)."
     ),
     force: bool = typer.Option(False, "--force", help="Replace an existing --out."),
+    tensorboard: Optional[Path] = typer.Option(
+        None,
+        "--tensorboard",
+        metavar="DIR",
+        help="The new run's TensorBoard directory (the original's --tensorboard is not reused: "
+        "its event files are the original run's).",
+        show_default=False,
+    ),
     dry_run: bool = typer.Option(
         False, "--dry-run", help="Print the command that would run, run nothing."
     ),
@@ -134,7 +169,7 @@ def rerun(
     if out.resolve() == record_path.parent.resolve():
         raise MbrlError(f"--out {out} is the run being re-made; give another directory")
     with tempfile.TemporaryDirectory(prefix="mbrl-rerun-") as workdir:
-        args = rerun_args(record_path, record, out, force, Path(workdir))
+        args = rerun_args(record_path, record, out, force, Path(workdir), tensorboard)
         if dry_run:
             typer.echo(shlex.join(["mbrl", *args]))
             return

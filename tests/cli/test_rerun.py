@@ -124,6 +124,22 @@ def _record(tmp_path, command, **extra):
     (tmp_path / "r" / "run.json").write_text(json.dumps({"command": command, **extra}))
 
 
+def test_a_recorded_tensorboard_dir_is_dropped_unless_one_is_given(mbrl, tmp_path, monkeypatch):
+    """The original run's --tensorboard DIR holds its event files: a re-made run must not write
+    (or, with --force, delete) them; it writes events only where the rerun is told to."""
+    monkeypatch.chdir(tmp_path)
+    _record(tmp_path, "mbrl finetune --task walker-walk --tensorboard tb --out r --steps 5")
+    code, out, err = mbrl("rerun", "r", "--out", "b", "--dry-run")
+    assert (code, out) == (0, "mbrl finetune --task walker-walk --steps 5 --out b\n"), err
+    code, out, err = mbrl("rerun", "r", "--out", "b", "--tensorboard", "tb2", "--dry-run")
+    assert code == 0 and out == (
+        "mbrl finetune --task walker-walk --steps 5 --out b --tensorboard tb2\n"
+    ), err
+    _record(tmp_path, "mbrl finetune --task walker-walk --tensorboard=tb --out r")
+    code, out, err = mbrl("rerun", "r", "--out", "b", "--force", "--dry-run")
+    assert (code, out) == (0, "mbrl finetune --task walker-walk --out b --force\n"), err
+
+
 def test_rerun_of_records_the_path_relative_to_the_working_directory(mbrl, tmp_path, monkeypatch):
     import cli.main
     from mbrl_tools.core import artifacts
