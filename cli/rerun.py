@@ -4,7 +4,10 @@ The recorded command (artifacts.recorded_command: `mbrl` and its arguments, path
 the directory it ran in) is executed again with `--out NEW` in place of its own (and without its
 `--force` / `--resume`, and without its `--tensorboard DIR`, whose event files are the original
 run's: `rerun --tensorboard NEWDIR` gives the new run its own), from the current directory, so run
-it where the original ran (or where the same relative paths hold). A `--config-file` is replaced by the file's text as the run
+it where the original ran (or where the same relative paths hold). The command is the first
+sitting's: a run continued with `--resume` is re-made in the same sittings, each resume again
+with `--resume` and the values it gave the options a resume may change
+(`FinetuneConfig.RESUMABLE`: --steps above all; run.json's "resumes" records them). A `--config-file` is replaced by the file's text as the run
 recorded it (written to a temporary file) unless the file still holds that text, so a re-made
 run gets the options the original got. The new run's metadata names the record it re-makes
 (`rerun_of`: path and sha256). At `--precision fp32` a finetune re-made this way writes the
@@ -72,17 +75,63 @@ def _config_file_sets(record: dict[str, Any], option: str) -> bool:
     )
 
 
-def rerun_args(
+def _at_resume(record_path: Path, record: dict[str, Any], args: list[str], index: int) -> list[str]:
+    """`args` (the first sitting's command) with the values resume `index` gave the options that
+    may change on --resume (FinetuneConfig.RESUMABLE), where they differ from the first
+    sitting's: run.json's "config" is the first sitting's, each "resumes" entry records its
+    sitting's. A value the command line cannot give is refused in one line."""
+    resumes = record["resumes"]
+    resumed = resumes[index].get("config") if isinstance(resumes[index], dict) else None
+    first = record.get("config")
+    where = f"{record_path}: its resume {index + 1} of {len(resumes)}"
+    if not isinstance(resumed, dict) or not isinstance(first, dict):
+        raise MbrlError(
+            f"{where} records no config (or run.json none), so the values it ran with "
+            "(--steps, ...) are unknown; re-make the run's sittings by hand"
+        )
+    from mbrl_tools.stages.finetune.config import FinetuneConfig
+
+    from .main import load_command
+
+    params = {p.name: p for p in load_command(args[0]).params}
+    added: list[str] = []
+    for key in FinetuneConfig.RESUMABLE:
+        if key not in resumed or resumed[key] == first.get(key) or key not in params:
+            continue
+        param, value = params[key], resumed[key]
+        for name in (*param.opts, *getattr(param, "secondary_opts", ())):
+            args, _ = _without(args, name, takes_value=not param.is_flag)
+        option = param.opts[0]
+        if param.is_flag and isinstance(value, bool):
+            given = [option] if value else []
+        elif value is not None and not param.is_flag:
+            given = [option, str(value)]
+        else:
+            given = None
+        if given is None or (not given and _config_file_sets(record, option)):
+            raise MbrlError(
+                f"{where} ran with {key}={value!r}, which its command line cannot give; "
+                "re-make the run's sittings by hand"
+            )
+        added += given
+    return [*args, *added]
+
+
+def rerun_sittings(
     record_path: Path,
     record: dict[str, Any],
     out: Path,
     force: bool,
     workdir: Path,
     tensorboard: Path | None = None,
-) -> list[str]:
-    """The arguments of the re-made run: the recorded command with --out `out` and `tensorboard`
-    (or no --tensorboard); a recorded --config-file becomes a file with the recorded text (in
-    `workdir` when the original changed)."""
+) -> list[list[str]]:
+    """The arguments of each sitting of the re-made run: the recorded command with --out `out`
+    and `tensorboard` (or no --tensorboard), then one `--resume` per recorded resume, at the
+    values that resume gave the options a resume may change. Sitting by sitting, not one
+    sitting to the last resume's --steps: the end of a sitting evaluates the policy, which
+    shifts the later evaluations' episodes, so only the same sittings make the same run. A
+    recorded --config-file becomes a file with the recorded text (in `workdir` when the
+    original changed)."""
     from .main import COMMANDS
 
     try:
@@ -129,12 +178,16 @@ def rerun_args(
             original = workdir / f"config{suffix}"
             original.write_text(config["text"])
         args = [args[0], "--config-file", str(original), *args[1:]]
+    resumes = record.get("resumes") or []
+    if not isinstance(resumes, list):
+        raise MbrlError(f'{record_path}: its "resumes" is not a list')
+    common = ["--out", str(out), *(["--tensorboard", str(tensorboard)] if tensorboard else [])]
     return [
-        *args,
-        "--out",
-        str(out),
-        *(["--tensorboard", str(tensorboard)] if tensorboard is not None else []),
-        *(["--force"] if force else []),
+        [*args, *common, *(["--force"] if force else [])],
+        *(
+            [*_at_resume(record_path, record, args, i), *common, "--resume"]
+            for i in range(len(resumes))
+        ),
     ]
 
 
@@ -155,10 +208,13 @@ def rerun(
         show_default=False,
     ),
     dry_run: bool = typer.Option(
-        False, "--dry-run", help="Print the command that would run, run nothing."
+        False,
+        "--dry-run",
+        help="Print the commands that would run (one per sitting), run nothing.",
     ),
 ) -> None:
-    """Make a run again from its run.json: the recorded command, with --out NEW.
+    """Make a run again from its run.json: the recorded command, with --out NEW (and a
+    resumed run's resumes after it, each with --resume).
 
     Run it from the directory the original ran in: recorded paths are relative to it. At
     --precision fp32 the re-made run's metrics.jsonl equals the original's (wall times aside).
@@ -169,23 +225,24 @@ def rerun(
     if out.resolve() == record_path.parent.resolve():
         raise MbrlError(f"--out {out} is the run being re-made; give another directory")
     with tempfile.TemporaryDirectory(prefix="mbrl-rerun-") as workdir:
-        args = rerun_args(record_path, record, out, force, Path(workdir), tensorboard)
+        sittings = rerun_sittings(record_path, record, out, force, Path(workdir), tensorboard)
         if dry_run:
-            typer.echo(shlex.join(["mbrl", *args]))
+            for args in sittings:
+                typer.echo(shlex.join(["mbrl", *args]))
             return
-        typer.echo(f"re-running {record_path}: {shlex.join(['mbrl', *args])}", err=True)
         from .main import main
 
-        set_invocation(
-            rerun_of={
-                "path": relative_to_cwd(str(record_path.absolute())),
-                "kind": "run",
-                "sha256": file_sha256(record_path),
-            }
-        )
-        code = main(args)
-    if code:
-        raise typer.Exit(code)
+        rerun_of = {
+            "path": relative_to_cwd(str(record_path.absolute())),
+            "kind": "run",
+            "sha256": file_sha256(record_path),
+        }
+        for args in sittings:
+            typer.echo(f"re-running {record_path}: {shlex.join(['mbrl', *args])}", err=True)
+            set_invocation(rerun_of=rerun_of)  # (each command clears the invocation at its end)
+            code = main(args)
+            if code:
+                raise typer.Exit(code)
 
 
 def register(app: typer.Typer) -> None:

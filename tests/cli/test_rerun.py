@@ -140,6 +140,55 @@ def test_a_recorded_tensorboard_dir_is_dropped_unless_one_is_given(mbrl, tmp_pat
     assert (code, out) == (0, "mbrl finetune --task walker-walk --out b --force\n"), err
 
 
+RESUMED_CONFIG = {"steps": 200, "actors": 1, "compile": False, "device": "cpu", "ray": None}
+
+
+def test_a_resumed_run_is_remade_in_the_same_sittings(mbrl, tmp_path, monkeypatch):
+    """run.json's command is the first sitting's: each resume is made again with --resume and
+    the values it gave the options a --resume may change (--steps above all)."""
+    monkeypatch.chdir(tmp_path)
+    first = "mbrl finetune --task walker-walk --steps 100 --compile --out r --seed 3"
+    resumes = [
+        {"command": first + " --resume --steps 150", "config": {**RESUMED_CONFIG, "steps": 150}},
+        {"config": {**RESUMED_CONFIG, "compile": True}},
+    ]
+    config = {**RESUMED_CONFIG, "steps": 100, "compile": True}
+    _record(tmp_path, first, config=config, resumes=resumes)
+    code, out, err = mbrl("rerun", "r", "--out", "b", "--dry-run")
+    assert code == 0 and out.splitlines() == [
+        "mbrl finetune --task walker-walk --steps 100 --compile --seed 3 --out b",
+        "mbrl finetune --task walker-walk --seed 3 --steps 150 --out b --resume",
+        "mbrl finetune --task walker-walk --compile --seed 3 --steps 200 --out b --resume",
+    ], err
+    # a value the command line cannot give, or a resume without its config: one line naming it
+    for resumed, message in [
+        ({**RESUMED_CONFIG, "ray": None, "device": None}, "its resume 2 of 2 ran with device=None"),
+        ("?", "its resume 2 of 2 records no config"),
+    ]:
+        _record(tmp_path, first, config=config, resumes=[resumes[0], {"config": resumed}])
+        code, out, err = mbrl("rerun", "r", "--out", "b", "--dry-run")
+        assert code == 2 and out == "" and err.count("\n") == 1
+        assert err.startswith("error: r/run.json: " + message), err
+
+
+def test_a_rerun_of_a_resumed_finetune_gives_the_same_metrics(mbrl, tmp_path, monkeypatch):
+    """The first sitting ends off the evaluation grid, with an evaluation of its own: one
+    sitting to the last --steps would miss it, and evaluate other episodes after it."""
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.json").write_text(json.dumps(FILE))
+    first = ["finetune", "--config-file", "tiny.json", *ARGS[:-1], "150", "--out", "a"]
+    assert mbrl(*first)[0] == 0
+    code, _, err = mbrl(*first[:-3], "250", "--out", "a", "--resume")
+    assert code == 0, err
+    code, _, err = mbrl("rerun", "a", "--out", "b")
+    assert code == 0, err
+    records = _without_wall_times(tmp_path / "a" / "metrics.jsonl")
+    assert [r["env_steps"] for r in records if r["kind"] == "eval"] == [0, 100, 150, 200, 250]
+    assert _without_wall_times(tmp_path / "b" / "metrics.jsonl") == records
+    remade = json.loads((tmp_path / "b" / "run.json").read_text())
+    assert [r["config"]["steps"] for r in remade["resumes"]] == [250]
+
+
 def test_rerun_of_records_the_path_relative_to_the_working_directory(mbrl, tmp_path, monkeypatch):
     import cli.main
     from mbrl_tools.core import artifacts
