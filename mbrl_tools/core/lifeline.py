@@ -122,8 +122,54 @@ def signals_held(signums: tuple[int, ...] | None = None) -> Iterator[None]:
             signal.raise_signal(signum)  # its own handler runs now (KeyboardInterrupt for the CLI)
 
 
+_CHILDREN_IGNORE: list[int] = []  # signals that the processes started now begin ignoring
+
+
+@contextlib.contextmanager
+def workers_ignore_sigint() -> Iterator[None]:
+    """The processes started in the block begin with SIGINT ignored, and this process holds a
+    SIGINT that comes meanwhile and delivers it after the block (`signals_held`).
+
+    Workers ignore Ctrl-C from their first instruction (a Ctrl-C reaches the whole process
+    group; the parent stops them and reports once, and a worker still importing would print a
+    KeyboardInterrupt traceback), while a Ctrl-C pressed as they start still stops the command
+    once they exist. On Linux the disposition is set in each child between fork and exec (an
+    ignored signal stays ignored across exec, and CPython keeps it so). Elsewhere (the
+    stdlib's spawn, no hook before the exec) this process ignores SIGINT during the block for
+    its children to inherit, and a Ctrl-C in that window is lost."""
+    import signal
+
+    if _PRCTL is None:
+        with _ignored(signal.SIGINT):
+            yield
+        return
+    _CHILDREN_IGNORE.append(signal.SIGINT)
+    try:
+        with signals_held((signal.SIGINT,)):
+            yield
+    finally:
+        _CHILDREN_IGNORE.remove(signal.SIGINT)
+
+
+@contextlib.contextmanager
+def _ignored(signum: int) -> Iterator[None]:
+    """`signum` ignored by this process during the block (main thread only)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signum, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signum, previous)
+
+
 def _start_child(executable: str, args: list[str], fds: list[int], parent: int, prctl: Any) -> Any:
-    """Start `args` with `fds` open in it, its parent-death signal set before the exec.
+    """Start `args` with `fds` open in it, its parent-death signal set before the exec, and the
+    signals of `workers_ignore_sigint` ignored.
 
     The stdlib's spawn starts a worker with `_posixsubprocess.fork_exec` and no hook between
     fork and exec; subprocess's `preexec_fn` is that hook. The child exits at once if the
@@ -131,7 +177,11 @@ def _start_child(executable: str, args: list[str], fds: list[int], parent: int, 
     import signal
     import subprocess
 
+    ignore = tuple(dict.fromkeys(_CHILDREN_IGNORE))
+
     def bind() -> None:
+        for signum in ignore:
+            signal.signal(signum, signal.SIG_IGN)
         prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1; kept across execve (not set-uid)
         if os.getppid() != parent:
             os._exit(1)

@@ -22,8 +22,8 @@ import queue
 from typing import Any
 
 from mbrl_tools.core.errors import MbrlError
-from mbrl_tools.core.lifeline import spawn_context
-from mbrl_tools.runners.pool import _die_with_parent, _sigint_ignored, _worker_parent_named
+from mbrl_tools.core.lifeline import spawn_context, workers_ignore_sigint
+from mbrl_tools.runners.pool import _die_with_parent, _worker_parent_named
 
 
 class ProcessActors:
@@ -46,7 +46,7 @@ class ProcessActors:
             for w in range(n)
         ]
         with (
-            _sigint_ignored(),
+            workers_ignore_sigint(),
             _worker_parent_named(),
         ):  # inherited: they die with the parent while they import
             for p in self.workers:

@@ -16,26 +16,16 @@ from concurrent.futures import ProcessPoolExecutor, as_completed
 import dataclasses
 from typing import Any, Callable, Iterator, TypeVar
 
-from mbrl_tools.core.lifeline import WORKER_PARENT_ENV, die_with_parent, spawn_context
+from mbrl_tools.core.lifeline import (
+    WORKER_PARENT_ENV,
+    die_with_parent,
+    spawn_context,
+    workers_ignore_sigint,
+)
 
 _die_with_parent = die_with_parent  # the name runners/actors.py uses
 
 Job = TypeVar("Job")
-
-
-@contextlib.contextmanager
-def _sigint_ignored() -> Iterator[None]:
-    import signal
-    import threading
-
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def _init_worker(threads: int, parent: int) -> None:
@@ -88,11 +78,12 @@ def map_jobs(fn: Callable[[Job], Any], jobs: list[Job], workers: int) -> Iterato
     )
     started = set(multiprocessing.active_children())
     try:
-        # Workers start ignoring SIGINT (an ignored signal stays ignored across exec), so a
-        # Ctrl-C while they import is the parent's alone: one message, no worker traceback.
+        # Workers start ignoring SIGINT, so a Ctrl-C while they import is the parent's alone (one
+        # message, no worker traceback); the parent holds one that comes while they start, and
+        # it stops the command once they exist (core/lifeline.workers_ignore_sigint).
         # They start naming their parent, so that they die with it from their first import
         # of this package on, long before the initializer runs (core/lifeline.py).
-        with _sigint_ignored(), _worker_parent_named():
+        with workers_ignore_sigint(), _worker_parent_named():
             futures = {pool.submit(fn, with_threads(job, threads)): job for job in jobs}
         for future in as_completed(futures):
             yield futures[future], future.result()

@@ -133,6 +133,46 @@ def test_a_sigterm_while_a_worker_starts_is_held_until_it_has_its_start_data(mon
     assert "EOFError" not in err and "Traceback" not in err, err
 
 
+def _ignores(pid: int, signum: int) -> bool:
+    """Whether process `pid` ignores `signum` (/proc/PID/status, SigIgn: a hexadecimal mask)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigIgn:"):
+            return bool(int(line.split()[1], 16) >> (signum - 1) & 1)
+    raise AssertionError(f"no SigIgn line for {pid}")
+
+
+@linux_only
+def test_a_ctrl_c_while_workers_start_stops_the_pool_once_they_exist(monkeypatch):
+    """SIGINT right after the first worker's process exists: the pool still starts the second,
+    then the held SIGINT raises KeyboardInterrupt in the parent; the workers ignore SIGINT
+    from their exec on (so a Ctrl-C to the process group is the parent's alone)."""
+    started = []
+    real = lifeline._start_child
+
+    def start_then_interrupt(*args):
+        child = real(*args)
+        started.append((child, _ignores(child.pid, signal.SIGINT)))
+        if len(started) == 1:
+            signal.raise_signal(signal.SIGINT)
+        return child
+
+    def interrupt(signum, frame):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(lifeline, "_start_child", start_then_interrupt)
+    previous = signal.signal(signal.SIGINT, interrupt)
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            list(map_jobs(abs, [-1, -2, -3], 2))
+        assert signal.getsignal(signal.SIGINT) is interrupt  # the parent's handler is back
+    finally:
+        signal.signal(signal.SIGINT, previous)
+    assert len(started) == 2  # held until both workers were started
+    assert [ignores for _, ignores in started] == [True, True]
+    for child, _ in started:
+        child.wait(timeout=30)  # stopped by the pool
+
+
 def test_signals_held_delivers_each_held_signal_once_after_the_block():
     came = []
     previous = signal.signal(signal.SIGUSR1, lambda s, f: came.append(s))
