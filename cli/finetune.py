@@ -85,6 +85,23 @@ _CONVERT: dict[str, Callable[[Any], Any]] = {
 }
 
 
+def _recorded_precision(o: dict) -> str | None:
+    """The precision the run in --out (or the default run directory) recorded, or None.
+
+    On --resume an `auto` (not given) precision is the run's own, as an unset value bootstrap
+    is: `auto` picks by the machine, and a resume on another machine or --device (bf16 where
+    the run used fp32) would otherwise be refused; a precision given is checked as given."""
+    from types import SimpleNamespace
+
+    from mbrl_tools.stages.finetune import default_out, run_directory
+
+    out = o.get("out")
+    if out is None:
+        out = default_out(SimpleNamespace(task=o["task"], variant=o["variant"], seed=o["seed"]))
+    recorded = run_directory(out).recorded_option("precision")
+    return recorded if isinstance(recorded, str) else None
+
+
 def config_from_options(o: dict) -> FinetuneConfig:
     """The FinetuneConfig of `finetune_command`'s options (by name; `mbrl transfer` reuses it)."""
     o = dict(o)
@@ -93,6 +110,8 @@ def config_from_options(o: dict) -> FinetuneConfig:
         from .common import resolve_device
 
         o["device"] = resolve_device(o["device"])
+    if o["precision"] == "auto" and o.get("resume"):
+        o["precision"] = _recorded_precision(o) or "auto"
     if (
         o["precision"] == "auto"
     ):  # decided here, by this machine's hardware; the run records the result
@@ -236,7 +255,7 @@ def finetune_command(
         "auto",
         "--precision",
         help=precision_help(
-            "run.json records the pick",
+            "run.json records the pick; a --resume without --precision keeps the run's",
             "a run",
             "critic forwards under bfloat16 autocast, and the MPC actor's model rollouts in the "
             "fused bf16 step; losses, optimisers and integration stay fp32",

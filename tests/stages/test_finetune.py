@@ -907,3 +907,46 @@ def test_a_start_policy_with_a_wrong_shape_tensor_names_the_file_and_the_key(tmp
         "--force",
     )
     assert code == 2 and "its policy weights do not fit" in err and _snapshot(out) == before
+
+
+def test_resume_without_precision_keeps_the_runs_where_auto_would_pick_another(
+    tmp_path, mbrl, monkeypatch
+):
+    """--precision's default is auto, decided by the machine (and --device): a --resume that
+    gives none continues in the run's recorded precision, as it would be refused in another; a
+    precision given still has to be the run's. --device may change on --resume."""
+    import cli.common
+    import cli.finetune
+    from mbrl_tools.core import precision as module
+
+    run = tmp_path / "run"
+    assert mbrl("finetune", *TINY, "--steps", "50", "--out", run)[0] == 0  # TINY: fp32
+    picked = []  # auto picks bf16 here, as on an AMX CPU or a bf16 GPU
+    monkeypatch.setattr(
+        module, "resolve_precision", lambda p, device="cpu": picked.append(p) or "bf16"
+    )
+    unpinned = [a for a in TINY if a not in ("--precision", "fp32")]
+    assert len(unpinned) == len(TINY) - 2
+    code, _, err = mbrl("finetune", *unpinned, "--steps", "100", "--out", run, "--resume")
+    assert code == 0, err
+    resumed = json.loads((run / "run.json").read_text())["resumes"]
+    assert [r["config"]["precision"] for r in resumed] == ["fp32"] and picked == []
+    code, _, err = mbrl(
+        "finetune", *unpinned, "--precision", "bf16", "--steps", "150", "--out", run, "--resume"
+    )
+    assert code == 2 and "cannot resume with precision='bf16'; the run used 'fp32'" in err
+    # another --device (no GPU needed: the run stops where the stage would start)
+    monkeypatch.setattr(cli.common, "resolve_device", lambda device: device)
+    configs = []
+
+    def stage(config, *args, **kwargs):
+        configs.append(config)
+        raise MbrlError("stopped before the run")
+
+    monkeypatch.setattr(cli.finetune, "finetune", stage)
+    code, _, err = mbrl(
+        "finetune", *unpinned, "--device", "cuda:0", "--steps", "150", "--out", run, "--resume"
+    )
+    assert code == 2 and "stopped before the run" in err
+    assert [(c.device, c.precision) for c in configs] == [("cuda:0", "fp32")]
+    assert "device" in FinetuneConfig.RESUMABLE
