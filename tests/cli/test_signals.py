@@ -241,3 +241,43 @@ def test_a_sigterm_while_the_interpreter_exits_after_a_command_prints_nothing(tm
         env=dict(os.environ, OMP_NUM_THREADS="1"),
     )
     assert (done.returncode, done.stderr) == (0, "")
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_ends_an_exit_that_hangs_with_the_commands_exit_status(tmp_path, signum):
+    """A join that hangs while the interpreter exits (a thread that never ends, after the
+    command returned 3): one SIGTERM or Ctrl-C ends the process with the command's status
+    within cli.main.EXIT_GRACE_S, not only kill -9."""
+    script = tmp_path / "exit_hangs.py"
+    script.write_text(
+        "import threading, time\n"
+        "import cli.main as m\n"
+        "def command(argv=None, *, keep_handlers=False):\n"
+        "    m._stop_on_signals()  # as main() leaves them for the console script\n"
+        "    threading.Thread(target=time.sleep, args=(120,)).start()  # joined at exit\n"
+        "    print('returning', flush=True)\n"
+        "    return 3\n"
+        "if __name__ == '__main__':\n"
+        "    m.main = command\n"
+        "    m.console_main()\n"
+    )
+    proc = subprocess.Popen(
+        [sys.executable, str(script)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=dict(os.environ, OMP_NUM_THREADS="1"),
+        preexec_fn=_default_signals,  # (an ignored disposition would be inherited)
+    )
+    try:
+        assert proc.stdout.readline() == "returning\n"
+        time.sleep(1.0)  # console_main has installed the exit's handlers; the join hangs
+        proc.send_signal(signum)
+        started = time.monotonic()
+        code = proc.wait(timeout=15)
+        assert code == 3 and time.monotonic() - started < 10
+        assert proc.stderr.read() == ""
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
