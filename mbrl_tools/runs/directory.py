@@ -9,7 +9,8 @@ the episode log, metrics.jsonl, ...) and maybe `extras` (what some runs write; a
     only a run's own files (anything else there is refused, and nothing is deleted until
     every check has passed: `start` does it);
   - `--resume` checks run.json (same task, variant and config, except the keys that may
-    change) and returns the checkpoint; a run killed before its first checkpoint (no
+    change; a key naming a file matches when it names the same file, see `same_file`) and
+    returns the checkpoint; a run killed before its first checkpoint (no
     episode logged yet) starts again in place; a missing or unreadable checkpoint beside
     logged episodes is refused (the data is never deleted unasked);
   - run.json is written atomically, and every resume appends a record to its "resumes".
@@ -24,10 +25,11 @@ import shutil
 from pathlib import Path
 from typing import Any, Iterable
 
-from mbrl_tools.core.artifacts import load_checkpoint, machine_info, recorded_command
+from mbrl_tools.core.artifacts import file_sha256, load_checkpoint, machine_info, recorded_command
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.data.logs import LogFile
+from mbrl_tools.envs import task_files
 from mbrl_tools.runs.metrics import FILE as METRICS_FILE
 from mbrl_tools.runs.metrics import MetricsLog, read_metrics
 
@@ -35,6 +37,40 @@ from mbrl_tools.runs.metrics import MetricsLog, read_metrics
 def write_json_atomic(path: Path, data: Any) -> None:
     """`data` as JSON (non-finite numbers as null) written atomically (`core.outputs`)."""
     atomic_write_text(path, dumps_json(data) + "\n")
+
+
+def same_file(recorded: Any, given: Any, recorded_sha256: str | None = None) -> bool:
+    """Whether a file option `given` now names the file `recorded` (run.json's value) named.
+
+    Equal values, or equal resolved paths (a relative and an absolute path to one file), or
+    else equal content: the given file's sha256 against `recorded_sha256` (what the run
+    recorded when it read the file, so a run moved to another checkout, or resumed with a
+    copy, still matches after the recorded path is gone), or, without one, against the file
+    at the recorded path as it is now. Anything unreadable does not match."""
+    if recorded == given:
+        return True
+    if not isinstance(recorded, str) or not isinstance(given, str):
+        return False  # one of them names no file
+    try:
+        if Path(recorded).resolve() == Path(given).resolve():
+            return True
+        if recorded_sha256 is None:
+            recorded_sha256 = file_sha256(recorded)
+        return file_sha256(given) == recorded_sha256
+    except (OSError, RuntimeError):  # missing, unreadable, a symlink loop
+        return False
+
+
+def _with_hashes(options: dict[str, Any], run: dict[str, Any]) -> dict[str, Any]:
+    """Task options as given, with the content hashes of their files that the run's
+    task_config (the task's own record of them, `envs.task_files.record`) holds."""
+    recorded = run.get("task_config") if isinstance(run.get("task_config"), dict) else {}
+    hashes = {
+        key + task_files.HASH_SUFFIX: recorded[key + task_files.HASH_SUFFIX]
+        for key in task_files.FILE_OPTIONS
+        if key in options and isinstance(recorded.get(key + task_files.HASH_SUFFIX), str)
+    }
+    return {**options, **hashes}
 
 
 class RunDirectory:
@@ -115,10 +151,16 @@ class RunDirectory:
         variant: str,
         config: dict[str, Any],
         resumable: Iterable[str],
+        file_keys: Iterable[str] = (),
+        task_config_key: str | None = None,
     ) -> dict[str, Any] | None:
         """The checkpoint to resume from (None: a fresh run; {}: a run killed before its first
         checkpoint, to start again in place), after checking it fits `task`, `variant` and
-        `config` (run.json's config; keys in `resumable`, and keys run.json lacks, may differ)."""
+        `config` (run.json's config; keys in `resumable`, and keys run.json lacks, may differ;
+        keys in `file_keys` name files and match by `same_file`, with the sha256 run.json's
+        parents recorded for the path; `task_config_key` holds the task options given, whose
+        files (a pose library) match by content as `envs.task_files.config_differences` says,
+        with the hashes run.json's task_config recorded)."""
         if resume and force:
             raise MbrlError(
                 "--resume and --force exclude each other: --resume continues the run in --out, "
@@ -149,14 +191,28 @@ class RunDirectory:
                 f"{self.path}: cannot resume, it is a run of variant {old.get('variant')!r}, "
                 f"not {variant!r}"
             )
-        resumable = set(resumable)
+        resumable, file_keys = set(resumable), set(file_keys)
+        hashes = {
+            p.get("path"): p.get("sha256") for p in old.get("parents") or [] if isinstance(p, dict)
+        }
         for key, value in config.items():
             if key in resumable or key not in old["config"]:  # (runs from before a key existed)
                 continue
-            if old["config"].get(key) != value:
+            recorded = old["config"].get(key)
+            if key in file_keys:
+                if not same_file(recorded, value, hashes.get(recorded)):
+                    raise MbrlError(
+                        f"{self.path}: cannot resume with {key}={value!r}; the run used "
+                        f"{recorded!r}, and that is not the same file"
+                    )
+            elif key == task_config_key and isinstance(recorded, dict):
+                if task_files.config_differences(_with_hashes(recorded, old), value):
+                    raise MbrlError(
+                        f"{self.path}: cannot resume with {key}={value!r}; the run used {recorded!r}"
+                    )
+            elif recorded != value:
                 raise MbrlError(
-                    f"{self.path}: cannot resume with {key}={value!r}; the run used "
-                    f"{old['config'].get(key)!r}"
+                    f"{self.path}: cannot resume with {key}={value!r}; the run used {recorded!r}"
                 )
         agent = self.path / self.checkpoint
         if not os.path.lexists(agent):

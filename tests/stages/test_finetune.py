@@ -319,6 +319,48 @@ def test_start_from_a_policy_checkpoint(tmp_path, mbrl):
     assert first_eval["returns"] == actor.evaluate(start.state_dict(), 2, _eval_seed(3, 0))
 
 
+def test_a_resume_names_the_start_policy_by_any_path_to_the_same_file(tmp_path, mbrl, monkeypatch):
+    import shutil
+
+    (tmp_path / "ckpt").mkdir()
+    start = tmp_path / "ckpt" / "walker.pt"
+    _proposal_checkpoint(start, "walker-walk", hidden=(8,))
+    args = dict(zip(TINY[::2], TINY[1::2]))
+    del args["--policy-hidden"]
+    out = tmp_path / "run"
+
+    def finetune(steps, policy, *extra):
+        return mbrl(
+            "finetune",
+            *[x for kv in args.items() for x in kv],
+            "--steps",
+            steps,
+            "--policy",
+            policy,
+            "--out",
+            out,
+            *extra,
+        )
+
+    assert finetune("50", start)[0] == 0  # recorded absolute
+    monkeypatch.chdir(tmp_path)
+    code, _, err = finetune("50", "ckpt/walker.pt", "--resume")  # relative: the same file
+    assert code == 0, err
+    moved = tmp_path / "moved" / "walker.pt"  # the checkout moved: a copy at another path
+    moved.parent.mkdir()
+    shutil.move(start, moved)
+    code, _, err = finetune("50", moved, "--resume")
+    assert code == 0, err
+    assert len(json.loads((out / "run.json").read_text())["resumes"]) == 2  # both resumed
+    # (at --steps 50 a resume checks and returns: the checks are what is tested here)
+    _proposal_checkpoint(tmp_path / "other.pt", "walker-walk", hidden=(8,))
+    assert (tmp_path / "other.pt").read_bytes() != moved.read_bytes()  # another file
+    code, _, err = finetune("50", tmp_path / "other.pt", "--resume")
+    assert code == 2 and err.count("\n") == 1, err
+    assert f"cannot resume with policy='{tmp_path / 'other.pt'}'" in err
+    assert "not the same file" in err
+
+
 class _NaNAfter:
     """The real learner, fed a NaN reward from its `after`-th step on."""
 

@@ -83,6 +83,8 @@ class FinetuneConfig:
     # options that may change on --resume (they do not change what the run computes,
     # except actors, whose runs are not reproducible anyway)
     RESUMABLE = ("steps", "actors", "device", "compile", "ray", "actor_cpus", "checkpoint_every")
+    # options that name a file: a --resume may name it by another path (same file or content)
+    FILE_OPTIONS = ("policy", "model", "model_eval_data", "proposal")
 
     def to_json(self) -> dict[str, Any]:
         out = asdict(self)

@@ -135,6 +135,8 @@ class FinetuneRun:
             self.config.variant,
             self.config.to_json(),
             FinetuneConfig.RESUMABLE,
+            FinetuneConfig.FILE_OPTIONS,
+            task_config_key="task_config",
         )
         # MPC actors plan on the CPU whatever the learner's --device: their bf16 is the CPU's
         device = "cpu" if variant.mpc else self.config.device
