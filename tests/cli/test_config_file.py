@@ -155,3 +155,38 @@ def test_bad_files_are_refused_in_one_line_before_any_work(mbrl, tmp_path, name,
 def test_a_missing_file_is_refused(mbrl, tmp_path):
     code, _, err = mbrl("plan-eval", "--config-file", tmp_path / "absent.yaml")
     assert code == 2 and "absent.yaml' does not exist" in err and err.count("\n") == 1
+
+
+@pytest.mark.parametrize(
+    "name, text",
+    [
+        ("off.yaml", "task: walker-walk\nno-value-bootstrap: true\n"),
+        ("off.json", '{"task": "walker-walk", "no_value_bootstrap": true}'),
+        ("on.yaml", "task: walker-walk\nno-value-bootstrap: false\n"),
+    ],
+)
+def test_a_no_flag_key_is_the_flag_inverted_as_on_the_command_line(
+    mbrl, tmp_path, monkeypatch, name, text
+):
+    """`no-value-bootstrap: true` in a file gives the config `--no-value-bootstrap` gives (the
+    flag's secondary name: click's default_map takes the flag's own value, so it is inverted)."""
+    import cli.finetune
+    from mbrl_tools.core.errors import MbrlError
+
+    configs = []
+
+    def stage(config, *args, **kwargs):
+        configs.append(config)
+        raise MbrlError("stopped before the run")
+
+    monkeypatch.setattr(cli.finetune, "finetune", stage)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / name).write_text(text)
+    common = ["--precision", "fp32", "--out", "run"]
+    flag = "--no-value-bootstrap" if name.startswith("off") else "--value-bootstrap"
+    for args in (["--config-file", name], ["--task", "walker-walk", flag]):
+        code, _, err = mbrl("finetune", *args, *common)
+        assert code == 2 and "stopped before the run" in err, err
+    from_file, from_line = configs
+    assert from_file.value_bootstrap is (not name.startswith("off"))
+    assert from_file == from_line
