@@ -1,0 +1,116 @@
+"""OUT/compare.json: the study (rows and seeds), its settings, every run's command and state, the sittings.
+
+The study only grows: a later sitting takes the recorded rows and seeds when not given,
+and may add to them but not drop any (`study`). A sitting with other settings than the
+recorded ones (task, sources, --anneal-steps, the finetune options after `--`) is refused,
+so that every run of a row is made with the same settings (`_check_out`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.stages.transfer_compare.config import DEFAULT_SEEDS, CompareConfig
+from mbrl_tools.stages.transfer_compare.plan import Job
+from mbrl_tools.stages.transfer_compare.rows import ROW_NAMES
+from mbrl_tools.stages.transfer_compare.run_state import _read_json
+
+
+MANIFEST = "compare.json"
+
+
+def recorded_study(out: str | Path) -> tuple[tuple[str, ...], tuple[int, ...]] | None:
+    """The rows and seeds recorded in `out`'s compare.json (None when there is none). Comparisons
+    made before the study was recorded list their rows only as runs: their row names, in order."""
+    path = Path(out) / MANIFEST
+    if not path.is_file():
+        return None
+    doc = _read_json(path)
+    names = doc.get("row_names") or list(dict.fromkeys(r.get("name") for r in doc.get("rows", [])))
+    return tuple(str(n) for n in names), tuple(int(s) for s in doc.get("seeds", []))
+
+
+def study(config: CompareConfig) -> CompareConfig:
+    """`config` with its study filled in: --rows / --seeds as given, else those recorded in --out,
+    else all rows and seeds 0,1. A study only grows: rows or seeds that --out's comparison has
+    and the given ones leave out are refused (choose this sitting's part with --only-*)."""
+    recorded = recorded_study(config.out)
+    rows = config.rows if config.rows is not None else recorded[0] if recorded else ROW_NAMES
+    seeds = config.seeds if config.seeds is not None else recorded[1] if recorded else DEFAULT_SEEDS
+    if recorded is not None:
+        for option, given, old in (("--rows", rows, recorded[0]), ("--seeds", seeds, recorded[1])):
+            dropped = [x for x in old if x not in given]
+            if dropped and old:
+                raise MbrlError(
+                    f"{option} leaves out {', '.join(map(str, dropped))} of the comparison in "
+                    f"{config.out} ({option} {','.join(map(str, old))}); a study only grows: run a "
+                    f"part of it with --only-rows / --only-seeds"
+                )
+    return replace(config, rows=tuple(rows), seeds=tuple(seeds))
+
+
+def _manifest(
+    config: CompareConfig, jobs: list[Job], sittings: list[dict[str, Any]]
+) -> dict[str, Any]:
+    return {
+        "task": config.task,
+        "seeds": list(config.seeds or ()),
+        "row_names": list(config.rows or ()),
+        "steps": config.steps,
+        "source": {"run": config.source_run, "model": config.model, "proposal": config.proposal},
+        "anneal_steps": config.anneal_steps,
+        "extra": list(config.extra),
+        "rows": [
+            {
+                "name": j.row.name,
+                "label": j.row.label,
+                "seed": j.seed,
+                "out": str(j.out),
+                "command": j.shell,
+                "state": j.state,
+                "env_steps": j.reached,
+                "returncode": j.returncode,
+            }
+            for j in jobs
+        ],
+        "sittings": sittings,
+    }
+
+
+def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
+    """Refuse an existing comparison without --resume, or one made with other settings; returns
+    its sittings so far."""
+    root = Path(config.out)
+    if root.exists() and not root.is_dir():
+        raise MbrlError(f"--out {root} is a file; give a directory")
+    manifest = root / MANIFEST
+    if root.exists() and any(root.iterdir()) and not resume:
+        raise MbrlError(
+            f"{root} exists; pass --resume to continue the comparison (finished runs are skipped) "
+            f"or choose another --out"
+        )
+    if not manifest.exists():
+        return []
+    old = _read_json(manifest)
+    if resume:
+        for key, now in (
+            ("task", config.task),
+            (
+                "source",
+                {"run": config.source_run, "model": config.model, "proposal": config.proposal},
+            ),
+            ("anneal_steps", config.anneal_steps),
+            ("extra", list(config.extra)),
+        ):
+            if key in old and old.get(key) != now:
+                what = {"extra": "finetune options after --", "anneal_steps": "--anneal-steps"}.get(
+                    key, key
+                )
+                raise MbrlError(
+                    f"{root}: cannot resume with {what} {now!r}; the comparison used {old.get(key)!r} "
+                    f"(every run of a row is made with the same settings)"
+                )
+    return list(old.get("sittings") or [])
