@@ -20,6 +20,7 @@ from .common import (
 )
 from .progress import Reporter
 from .tensorboard import run_sink
+from .wandb_sink import run_sink as wandb_run_sink
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.validation import check_episode_steps
 from mbrl_tools.stages.finetune import DEFAULT_BC_WEIGHT, FILES, FinetuneConfig, MPOConfig, finetune
@@ -512,8 +513,9 @@ def run_with_progress(
     with (
         Reporter(title, steps, "env steps", console=console) as reporter,
         run_sink() as tensorboard,
-    ):
-        return run(tensorboard(make_callback(reporter)))  # --tensorboard DIR: cli/tensorboard.py
+        wandb_run_sink() as wandb,
+    ):  # --tensorboard DIR: cli/tensorboard.py; --wandb PROJECT: cli/wandb_sink.py
+        return run(wandb(tensorboard(make_callback(reporter))))
 
 
 def report(result) -> None:

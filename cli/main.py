@@ -95,6 +95,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
 CONFIG_FILE_COMMANDS = ("finetune", "transfer", "train-model", "plan-eval")
 # The commands that take --tensorboard DIR (their metrics as TensorBoard scalars: cli/tensorboard.py).
 TENSORBOARD_COMMANDS = ("finetune", "transfer", "train-model")
+# The commands that take --wandb PROJECT (the same scalars logged to W&B: cli/wandb_sink.py).
+WANDB_COMMANDS = TENSORBOARD_COMMANDS
 
 
 def hide_flag_placeholders() -> None:
@@ -142,6 +144,10 @@ def load_command(name: str) -> Any:
         from .tensorboard import add_tensorboard_option
 
         add_tensorboard_option(command)
+    if name in WANDB_COMMANDS:
+        from .wandb_sink import add_wandb_option
+
+        add_wandb_option(command)
     return command
 
 

@@ -96,9 +96,17 @@ class MetricsFollower:
                 self.after = int(run["resumes"][-1]["env_steps"])
             except (OSError, ValueError, KeyError, IndexError, TypeError):
                 self.after = None
-        self.writer = _writer(
-            self.logdir, purge_step=None if self.after is None else self.after + 1
-        )
+        self.writer = self._writer()
+
+    def _writer(self) -> Any:
+        """The writer of the scalars (cli/wandb_sink.py's follower opens a W&B run instead)."""
+        return _writer(self.logdir, purge_step=None if self.after is None else self.after + 1)
+
+    def write(self, values: dict[str, float], step: int) -> None:
+        """One record's scalars at its env step."""
+        for tag, value in values.items():
+            self.writer.add_scalar(tag, value, step)
+        self.writer.flush()
 
     def poll(self) -> None:
         """Write the complete lines appended since the last poll."""
@@ -117,10 +125,8 @@ class MetricsFollower:
             step = record.get("env_steps")
             if not isinstance(step, int) or (self.after is not None and step <= self.after):
                 continue
-            for tag, value in scalars(record).items():
-                self.writer.add_scalar(tag, value, step)
+            self.write(scalars(record), step)
         self.offset += end
-        self.writer.flush()
 
     def close(self) -> None:
         if self.writer is not None:
@@ -141,6 +147,22 @@ def _requested() -> tuple[Optional[Path], dict[str, Any]]:
     return _REQUEST["logdir"], _REQUEST["ctx"].params
 
 
+def run_out(params: dict[str, Any]) -> Path:
+    """The run directory of a finetune / transfer command's options (finetune's default too)."""
+    out = params.get("out")
+    if out is None:
+        from types import SimpleNamespace
+
+        from mbrl_tools.stages.finetune import default_out
+
+        out = default_out(
+            SimpleNamespace(
+                task=params.get("task"), variant=params.get("variant"), seed=params.get("seed")
+            )
+        )
+    return Path(out)
+
+
 @contextmanager
 def run_sink() -> Iterator[Callable[[Callback], Callback]]:
     """For a finetune / transfer run: a function wrapping the stage's callback so each record
@@ -151,18 +173,9 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
         yield lambda callback: callback
         return
     check_logdir(logdir, resume=bool(params.get("resume")), force=bool(params.get("force")))
-    out = params.get("out")
-    if out is None:  # finetune's default run directory
-        from types import SimpleNamespace
-
-        from mbrl_tools.stages.finetune import default_out
-
-        out = default_out(
-            SimpleNamespace(
-                task=params.get("task"), variant=params.get("variant"), seed=params.get("seed")
-            )
-        )
-    follower = MetricsFollower(Path(out) / "metrics.jsonl", logdir, bool(params.get("resume")))
+    follower = MetricsFollower(
+        run_out(params) / "metrics.jsonl", logdir, bool(params.get("resume"))
+    )
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:

@@ -20,6 +20,7 @@ from .common import (
 )
 from .progress import Reporter, training_callback
 from .tensorboard import training_sink
+from .wandb_sink import training_sink as wandb_training_sink
 from mbrl_tools.envs.registry import make_task
 from mbrl_tools.stages.train_model import TrainConfig, train_model
 
@@ -167,7 +168,8 @@ def train_model_command(
     with (
         Reporter(f"train-model {task}", steps, "steps", console=console) as reporter,
         training_sink() as tensorboard,
-    ):  # --tensorboard DIR: cli/tensorboard.py
+        wandb_training_sink() as wandb,
+    ):  # --tensorboard DIR: cli/tensorboard.py; --wandb PROJECT: cli/wandb_sink.py
         result = train_model(
             spec,
             paths,
@@ -176,8 +178,12 @@ def train_model_command(
             resume=resume,
             force=force,
             device=device,
-            callback=tensorboard(
-                training_callback(reporter, "train_loss", "validation_loss", eval_every=eval_every)
+            callback=wandb(
+                tensorboard(
+                    training_callback(
+                        reporter, "train_loss", "validation_loss", eval_every=eval_every
+                    )
+                )
             ),
         )
     typer.echo(
