@@ -139,7 +139,7 @@ def finetune_command(
         "--variant",
         help="mpo (α 1, β 0, p_plan 0), mpo-bc (α 1, β --bc-weight, "
         "p_plan 0), mpc-mpo (α 1, β 0, p_plan 0.5) or mpc-mpo-bc (α 1, β, p_plan 0.5): "
-        "the MPC variants learn a model and plan with SMC over it (paper section 5.2).",
+        "the MPC variants learn a model and plan over it (SMC, the paper's, or --planner; paper section 5.2).",
     ),
     steps: int = typer.Option(
         _D.steps,
@@ -425,7 +425,7 @@ def finetune_command(
     ),
 ) -> None:
     """Learn a policy with MPO (or MPO+BC) on its own actors' data (paper Alg. 1); the
-    mpc-* variants also learn a model and plan with SMC over it (p_plan), rate-limited
+    mpc-* variants also learn a model and plan over it (SMC or --planner, p_plan), rate-limited
     so results do not depend on machine speed. Writes a run directory: run.json, agent.pt
     (resume state), episodes.h5 (every actor episode, the `collect` log schema),
     metrics.jsonl (episodes, evaluations of the policy mean, learner statistics, model

@@ -1,6 +1,6 @@
 """The agent's actors as local processes (`finetune --actors N`); `ray_backend.RayActors` on Ray.
 
-Both offer one interface to the learner's loop (stages/finetune.py):
+Both offer one interface to the learner's loop (stages/finetune/loop.py):
 
     submit(w, index, version, weights)  start episode `index` on actor w with the learner's
                                         weights of that version

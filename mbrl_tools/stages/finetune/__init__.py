@@ -2,7 +2,8 @@
 
 The MPC variants (mpc-mpo, mpc-mpo-bc; `agents/mpc`) also learn a dynamics model (and
 optionally a task-agnostic proposal) from the same replay, and their actor plans with
-SMC over the published model with probability p_plan; `agents/mpc/builder.py` builds their
+its planner (SMC, the paper's, or `--planner` cem/mppi) over the published model with
+probability p_plan; `agents/mpc/builder.py` builds their
 learner and actor and measures the model ("model" metric records).
 
 One run lives in one directory:
