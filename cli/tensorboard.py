@@ -11,7 +11,11 @@ whoever looks at the events has it anyway.
 
 Outputs follow the artifact rule: a DIR already holding event files is refused unless
 --resume (the events continue: a resumed writer purges the steps after the checkpoint, which
-the resumed run writes again) or --force (its event files are removed first).
+the resumed run writes again) or --force (its event files are replaced). Both the refusal and a
+missing `tensorboard` package are said before any work; a --force removes the old event files
+only once the stage has started (its --out checks passed and its lock taken: its first record),
+so a refused command leaves DIR as it was and writes nothing. An error while writing (a full
+disk, a malformed metrics line) is warned about once on stderr and ends the events, not the run.
 
 The option is added to the commands of main.TENSORBOARD_COMMANDS when cli/main.py builds them;
 its eager callback only remembers DIR and the click context, and the command opens the sink
@@ -22,6 +26,7 @@ which reads --out, --resume and --force from that context.
 from __future__ import annotations
 
 import json
+import sys
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Callable, Iterator, Optional
@@ -53,41 +58,103 @@ def scalars(record: dict[str, Any], kind: Optional[str] = None) -> dict[str, flo
     }
 
 
-def _writer(logdir: Path, purge_step: Optional[int] = None) -> Any:
+def _summary_writer() -> Any:
+    """torch's SummaryWriter class; refused in one line when the tensorboard package is missing."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError:
         raise MbrlError(
             "--tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'"
         ) from None
-    return SummaryWriter(str(logdir), purge_step=purge_step, flush_secs=30)
+    return SummaryWriter
+
+
+def _writer(logdir: Path, purge_step: Optional[int] = None) -> Any:
+    return _summary_writer()(str(logdir), purge_step=purge_step, flush_secs=30)
 
 
 def check_logdir(logdir: Path, *, resume: bool, force: bool) -> None:
-    """Refuse a --tensorboard DIR that is a file, or holds events of another run (unless --resume /
-    --force; --force removes those event files)."""
+    """Refuse, before any work, a --tensorboard DIR that is a file or holds events of another run
+    (unless --resume / --force), and the option itself when the tensorboard package is missing.
+    Removes nothing: a --force's old events go at the stage's start (`purge_events`)."""
     if logdir.exists() and not logdir.is_dir():
         raise MbrlError(f"--tensorboard {logdir} is a file, not a directory")
-    events = sorted(logdir.glob(EVENTS)) if logdir.is_dir() else []
-    if events and not (resume or force):
+    _summary_writer()
+    if _event_files(logdir) and not (resume or force):
         raise MbrlError(
             f"--tensorboard {logdir} holds event files of an earlier run; pass --resume to continue "
             "them, --force to replace them, or give another directory"
         )
-    if events and force and not resume:
-        for path in events:
+
+
+def _event_files(logdir: Path) -> list[Path]:
+    return sorted(logdir.glob(EVENTS)) if logdir.is_dir() else []
+
+
+def purge_events(logdir: Path, *, resume: bool, force: bool) -> None:
+    """A --force (not --resume) run's start: the event files of the run it replaces go."""
+    if force and not resume:
+        for path in _event_files(logdir):
             path.unlink()
+
+
+class WriteGuard:
+    """Runs the sink's writes; the first error is warned about once on stderr and ends the writes
+    (a sink must not stop a long run over a full disk or a malformed line)."""
+
+    def __init__(self, option: str):
+        self.option, self.failed = option, False
+
+    def __call__(self, write: Callable[[], None]) -> None:
+        if self.failed:
+            return
+        try:
+            write()
+        except Exception as error:  # whatever the writer raises: the run goes on without it
+            self._warn(error)
+
+    def close(self, close: Callable[[], None]) -> None:
+        """Close the writer even after a failed write (warning only if none was said yet)."""
+        try:
+            close()
+        except Exception as error:
+            if not self.failed:
+                self._warn(error)
+
+    def _warn(self, error: Exception) -> None:
+        self.failed = True
+        print(
+            f"warning: {self.option} stopped writing ({type(error).__name__}: {error}); "
+            "the run goes on",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 class MetricsFollower:
     """Writes the lines a run appends to its metrics.jsonl as scalars; after a --resume, only those
-    past the checkpoint's env steps (read from run.json's last resume), the writer purging the rest."""
+    past the checkpoint's env steps (read from run.json's last resume), the writer purging the rest.
+    Polls do nothing until `start()` (the stage's first record: its checks passed, its lock taken);
+    a --force's old event files are removed then."""
 
-    def __init__(self, metrics: Path, logdir: Path, resume: bool):
-        self.metrics, self.logdir, self.resume = metrics, logdir, resume
+    option = "--tensorboard"
+
+    def __init__(self, metrics: Path, logdir: Path, resume: bool, force: bool = False):
+        self.metrics, self.logdir, self.resume, self.force = metrics, logdir, resume, force
         self.offset = 0
         self.after: Optional[int] = None
         self.writer: Any = None
+        self.started = False
+        self.guard = WriteGuard(self.option)
+
+    def start(self) -> None:
+        """The stage has started: from now on polls write."""
+        if not self.started:
+            self.started = True
+            self.guard(self._on_start)
+
+    def _on_start(self) -> None:
+        purge_events(self.logdir, resume=self.resume, force=self.force)
 
     def _open(self) -> None:
         if self.resume:
@@ -109,7 +176,11 @@ class MetricsFollower:
         self.writer.flush()
 
     def poll(self) -> None:
-        """Write the complete lines appended since the last poll."""
+        """Write the complete lines appended since the last poll (once started)."""
+        if self.started:
+            self.guard(self._poll)
+
+    def _poll(self) -> None:
         if not self.metrics.is_file():
             return
         if self.writer is None:
@@ -130,7 +201,7 @@ class MetricsFollower:
 
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.close()
+            self.guard.close(self.writer.close)
 
 
 def request_context(ctx: typer.Context, param: typer.CallbackParam, value: Optional[Path]) -> None:
@@ -172,15 +243,19 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
     if logdir is None:
         yield lambda callback: callback
         return
-    check_logdir(logdir, resume=bool(params.get("resume")), force=bool(params.get("force")))
-    follower = MetricsFollower(
-        run_out(params) / "metrics.jsonl", logdir, bool(params.get("resume"))
-    )
+    resume, force = bool(params.get("resume")), bool(params.get("force"))
+    try:
+        check_logdir(logdir, resume=resume, force=force)
+    except MbrlError:
+        _REQUEST.clear()
+        raise
+    follower = MetricsFollower(run_out(params) / "metrics.jsonl", logdir, resume, force)
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:
             callback(kind, record)
-            if kind != "warning":
+            if kind != "warning":  # (a warning may come before the stage's checks)
+                follower.start()
                 follower.poll()
 
         return both
@@ -203,22 +278,30 @@ def training_sink() -> Iterator[Callable[[Callback], Callback]]:
     if logdir is None:
         yield lambda callback: callback
         return
-    resume = bool(params.get("resume"))
-    check_logdir(logdir, resume=resume, force=bool(params.get("force")))
+    resume, force = bool(params.get("resume")), bool(params.get("force"))
+    try:
+        check_logdir(logdir, resume=resume, force=force)
+    except MbrlError:
+        _REQUEST.clear()
+        raise
     state: dict[str, Any] = {}
+    guard = WriteGuard("--tensorboard")
+
+    def write(record: dict) -> None:
+        if "writer" not in state:
+            state["writer"] = _writer(logdir, purge_step=int(record["step"]) if resume else None)
+        for tag, value in scalars(record, "train").items():
+            state["writer"].add_scalar(tag, value, int(record["step"]))
+        state["writer"].flush()
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:
             callback(kind, record)
-            if kind != "eval":
-                return
-            if "writer" not in state:
-                state["writer"] = _writer(
-                    logdir, purge_step=int(record["step"]) if resume else None
-                )
-            for tag, value in scalars(record, "train").items():
-                state["writer"].add_scalar(tag, value, int(record["step"]))
-            state["writer"].flush()
+            if "started" not in state:  # train-model's records come under its lock, past its checks
+                state["started"] = True
+                guard(lambda: purge_events(logdir, resume=resume, force=force))
+            if kind == "eval":
+                guard(lambda: write(record))
 
         return both
 
@@ -226,7 +309,7 @@ def training_sink() -> Iterator[Callable[[Callback], Callback]]:
         yield tee
     finally:
         if "writer" in state:
-            state["writer"].close()
+            guard.close(state["writer"].close)
         _REQUEST.clear()
 
 

@@ -8,7 +8,9 @@ the run directory (or the checkpoint) and carries the command's options as its c
 --resume starts a new W&B run in the same group with the lines after the checkpoint (W&B
 cannot take back the steps the resumed run writes again). Where to log is W&B's own business:
 `wandb login`, or WANDB_MODE=offline to write local files (`wandb sync` uploads them later).
-Needs the `wandb` package (the `wandb` extra).
+Needs the `wandb` package (the `wandb` extra), checked before any work. Nothing is logged for a
+command refused before its stage started (its first record), and an error while logging is
+warned about once on stderr and ends the logging, not the run.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ from typing import Any, Callable, Iterator, Optional
 import typer
 import typer.main
 
-from .tensorboard import Callback, MetricsFollower, run_out, scalars
+from .tensorboard import Callback, MetricsFollower, WriteGuard, run_out, scalars
 from mbrl_tools.core.errors import MbrlError
 
 WANDB_HELP = (
@@ -45,6 +47,8 @@ def _init(project: str, name: str, params: dict[str, Any], step: str) -> Any:
 class WandbFollower(MetricsFollower):
     """MetricsFollower logging each record of metrics.jsonl as one W&B row at its env_steps."""
 
+    option = "--wandb"
+
     def __init__(self, metrics: Path, project: str, params: dict[str, Any]):
         super().__init__(metrics, metrics.parent, bool(params.get("resume")))
         self.project, self.params = project, params
@@ -57,7 +61,7 @@ class WandbFollower(MetricsFollower):
 
     def close(self) -> None:
         if self.writer is not None:
-            self.writer.finish()
+            self.guard.close(self.writer.finish)
 
 
 def request_context(ctx: typer.Context, param: typer.CallbackParam, value: Optional[str]) -> None:
@@ -81,7 +85,8 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:
             callback(kind, record)
-            if kind != "warning":
+            if kind != "warning":  # (a warning may come before the stage's checks)
+                follower.start()
                 follower.poll()
 
         return both
@@ -105,14 +110,18 @@ def training_sink() -> Iterator[Callable[[Callback], Callback]]:
     _check_installed()
     project, params, state = _REQUEST["project"], _REQUEST["ctx"].params, {}
     name = Path(params["out"]).name
+    guard = WriteGuard("--wandb")
+
+    def log(record: dict) -> None:
+        if "run" not in state:
+            state["run"] = _init(project, name, params, "step")
+        state["run"].log({**scalars(record, "train"), "step": int(record["step"])})
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:
             callback(kind, record)
             if kind == "eval":
-                if "run" not in state:
-                    state["run"] = _init(project, name, params, "step")
-                state["run"].log({**scalars(record, "train"), "step": int(record["step"])})
+                guard(lambda: log(record))
 
         return both
 
@@ -120,7 +129,7 @@ def training_sink() -> Iterator[Callable[[Callback], Callback]]:
         yield tee
     finally:
         if "run" in state:
-            state["run"].finish()
+            guard.close(state["run"].finish)
         _REQUEST.clear()
 
 

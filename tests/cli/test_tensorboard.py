@@ -163,3 +163,74 @@ def test_a_file_is_refused_and_the_option_is_only_on_its_commands(mbrl, tmp_path
     assert code == 2 and "--tensorboard" in err and err.count("\n") == 1
     code, _, err = mbrl("collect", "--tensorboard", tmp_path / "tb")
     assert code == 2 and "No such option: --tensorboard" in err
+
+
+def _old_events(logdir):
+    """DIR holding one event file of an earlier run (its scalar old/x)."""
+    from torch.utils.tensorboard import SummaryWriter
+
+    with SummaryWriter(str(logdir)) as writer:
+        writer.add_scalar("old/x", 1.0, 0)
+    return sorted(logdir.glob("events.out.tfevents.*"))
+
+
+def test_a_refused_force_keeps_the_events_and_a_started_one_replaces_them(mbrl, tmp_path):
+    logdir, foreign = tmp_path / "tb", tmp_path / "foreign"
+    old = _old_events(logdir)
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("not a run's\n")
+    line = '{"kind": "eval", "env_steps": 0, "return_mean": 1.5}\n'
+    (foreign / "metrics.jsonl").write_text(line)
+    code, out, err = mbrl("finetune", *TINY, "--out", foreign, "--tensorboard", logdir, "--force")
+    assert code == 2 and out == "" and err.count("\n") == 1 and str(foreign) in err, err
+    # refused by the stage's --out check: DIR as it was, nothing of --out's metrics.jsonl written
+    assert sorted(logdir.glob("events.out.tfevents.*")) == old
+    assert _events(logdir) == {"old/x": [(0, 1.0)]}
+    assert sorted(p.name for p in foreign.iterdir()) == ["metrics.jsonl", "notes.txt"]
+
+    run = tmp_path / "run"
+    code, _, err = mbrl("finetune", *TINY, "--out", run, "--tensorboard", logdir, "--force")
+    assert code == 0, err
+    assert not any(path.exists() for path in old)
+    records = list(read_metrics(run / "metrics.jsonl"))
+    assert _events(logdir) == _expected(records, lambda r: r["kind"], "env_steps")
+
+
+def test_a_missing_tensorboard_package_is_refused_before_any_work(mbrl, tmp_path, monkeypatch):
+    import sys
+
+    import pytest
+
+    from cli.tensorboard import check_logdir
+    from mbrl_tools.core.errors import MbrlError
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # its import now fails
+    with pytest.raises(MbrlError, match=r"needs the tensorboard package: pip install"):
+        check_logdir(tmp_path / "tb", resume=False, force=False)
+    run = tmp_path / "run"
+    code, out, err = mbrl("finetune", *TINY, "--out", run, "--tensorboard", tmp_path / "tb")
+    assert (code, out) == (2, "") and err == (
+        "error: --tensorboard needs the tensorboard package: pip install -e '.[tensorboard]'\n"
+    )
+    assert not run.exists() and not (tmp_path / "tb").exists()
+
+
+def test_a_write_error_is_warned_once_and_ends_the_events_not_the_run(tmp_path, capsys):
+    from cli.tensorboard import MetricsFollower
+
+    metrics, logdir = tmp_path / "metrics.jsonl", tmp_path / "tb"
+    metrics.write_text('{"kind": "eval", "env_steps": 0, "return_mean": 1.5}\n')
+    follower = MetricsFollower(metrics, logdir, resume=False)
+    follower.poll()  # before the stage's start: nothing
+    assert not logdir.exists()
+    follower.start()
+    with open(metrics, "a") as f:
+        f.write('{"kind": "eval", "env_steps": 5, "return_\n')  # malformed (a torn write)
+    follower.poll()
+    with open(metrics, "a") as f:
+        f.write('{"kind": "eval", "env_steps": 10, "return_mean": 2.5}\n')
+    follower.poll()
+    follower.close()
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("warning: --tensorboard stopped writing (")
+    assert _events(logdir) == {"eval/return_mean": [(0, 1.5)]}
