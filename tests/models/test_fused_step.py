@@ -75,10 +75,15 @@ def test_default_precision_is_the_exact_eager_path(setup):
         ({"amx_bf16"}, False),
     ],
 )
-def test_bf16_on_a_cpu_without_native_bf16_is_warned_about(monkeypatch, flags, warns):
+def test_bf16_on_a_cpu_without_native_bf16_is_warned_about(monkeypatch, tmp_path, flags, warns):
     """bf16 matmuls are emulated without AMX-BF16 / AVX512-BF16 (55x slower than fp32 on an
     AVX2 EPYC): asking for bf16 there gets a one-line warning; fp32 and CUDA never do."""
     from mbrl_tools.core import precision
+
+    # `auto` is decided once per machine: start from no decision (this process's memo and the
+    # cache may hold one an earlier test measured on the real, loaded CPU)
+    monkeypatch.setenv("MBRL_TOOLS_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setattr(precision, "_DECISIONS", {})
 
     monkeypatch.setattr(precision, "cpu_flags", lambda: frozenset(flags))
     monkeypatch.setattr(
