@@ -17,6 +17,9 @@ SHIPPED = ROOT / "checkpoints" / "ant-walk"
 def test_names_resolve_to_the_shipped_files():
     assert builtin.root() == ROOT / "checkpoints"
     assert [e.name for e in builtin.available()] == [
+        "builtin:ant-gttp",
+        "builtin:ant-gttp/policy",
+        "builtin:ant-gttp/proposal",
         "builtin:ant-walk",
         "builtin:ant-walk/proposal-backward",
         "builtin:ant-walk/proposal-forward",
@@ -39,7 +42,8 @@ def test_an_unknown_name_is_one_line_listing_the_known_ones():
     message = str(err.value)
     assert "\n" not in message and "'builtin:ant-run'" in message
     assert (
-        "known: builtin:ant-walk, builtin:ant-walk/proposal-backward, builtin:ant-walk/proposal-forward"
+        "known: builtin:ant-gttp, builtin:ant-gttp/policy, builtin:ant-gttp/proposal, "
+        "builtin:ant-walk, builtin:ant-walk/proposal-backward, builtin:ant-walk/proposal-forward"
         in message
     )
 
@@ -82,11 +86,15 @@ def test_mbrl_checkpoints_lists_name_kind_task_size_and_what(mbrl):
     code, out, err = mbrl("checkpoints")
     assert code == 0, err
     assert out.splitlines()[0].split()[:4] == [
-        "builtin:ant-walk",
+        "builtin:ant-gttp",
         "dynamics-model",
-        "ant-walk-forward",
-        "1.9",
+        "ant-gttp",
+        "2.6",
     ]
+    assert [
+        line.split()[:4] for line in out.splitlines() if line.startswith("builtin:ant-walk ")
+    ] == [["builtin:ant-walk", "dynamics-model", "ant-walk-forward", "1.9"]]
+    assert rows["builtin:ant-gttp/proposal"]["kind"] == "proposal"
     assert max(len(line) for line in out.splitlines()) <= 80  # a terminal's width
 
 
