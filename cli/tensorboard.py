@@ -250,11 +250,23 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
         _REQUEST.clear()
         raise
     follower = MetricsFollower(run_out(params) / "metrics.jsonl", logdir, resume, force)
+    with following(follower, _REQUEST.clear) as tee:
+        yield tee
+
+
+@contextmanager
+def following(
+    follower: MetricsFollower, done: Callable[[], None]
+) -> Iterator[Callable[[Callback], Callback]]:
+    """A function wrapping a stage's callback so that each record, from the first one that is
+    not a warning (a warning may come before the stage's checks and lock), starts and polls
+    `follower`; on leaving, however the run ends, the last lines are polled, the follower
+    closed and `done` called. The --tensorboard and --wandb run sinks share it."""
 
     def tee(callback: Callback) -> Callback:
         def both(kind: str, record: dict) -> None:
             callback(kind, record)
-            if kind != "warning":  # (a warning may come before the stage's checks)
+            if kind != "warning":
                 follower.start()
                 follower.poll()
 
@@ -267,7 +279,7 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
             follower.poll()
         finally:
             follower.close()
-            _REQUEST.clear()
+            done()
 
 
 @contextmanager

@@ -22,7 +22,7 @@ from typing import Any, Callable, Iterator, Optional
 import typer
 import typer.main
 
-from .tensorboard import Callback, MetricsFollower, WriteGuard, run_out, scalars
+from .tensorboard import Callback, MetricsFollower, WriteGuard, following, run_out, scalars
 from mbrl_tools.core.errors import MbrlError
 
 WANDB_HELP = (
@@ -81,24 +81,8 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
     _check_installed()
     params = _REQUEST["ctx"].params
     follower = WandbFollower(run_out(params) / "metrics.jsonl", _REQUEST["project"], params)
-
-    def tee(callback: Callback) -> Callback:
-        def both(kind: str, record: dict) -> None:
-            callback(kind, record)
-            if kind != "warning":  # (a warning may come before the stage's checks)
-                follower.start()
-                follower.poll()
-
-        return both
-
-    try:
+    with following(follower, _REQUEST.clear) as tee:
         yield tee
-    finally:
-        try:
-            follower.poll()
-        finally:
-            follower.close()
-            _REQUEST.clear()
 
 
 @contextmanager
