@@ -12,7 +12,9 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+from mbrl_tools.core.artifacts import file_sha256
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.runs.directory import same_file
 from mbrl_tools.stages.transfer_compare.config import DEFAULT_SEEDS, CompareConfig
 from mbrl_tools.stages.transfer_compare.plan import Job
 from mbrl_tools.stages.transfer_compare.rows import ROW_NAMES
@@ -52,6 +54,16 @@ def study(config: CompareConfig) -> CompareConfig:
     return replace(config, rows=tuple(rows), seeds=tuple(seeds))
 
 
+def _source(config: CompareConfig) -> dict[str, str | None]:
+    return {"run": config.source_run, "model": config.model, "proposal": config.proposal}
+
+
+def _source_hashes(source: dict[str, str | None]) -> dict[str, str]:
+    """The sha256 of each source file (a --source run directory has none): what a later
+    sitting's sources are matched by when the recorded paths are gone (another machine)."""
+    return {k: file_sha256(v) for k, v in source.items() if v is not None and Path(v).is_file()}
+
+
 def _manifest(
     config: CompareConfig, jobs: list[Job], sittings: list[dict[str, Any]]
 ) -> dict[str, Any]:
@@ -60,7 +72,8 @@ def _manifest(
         "seeds": list(config.seeds or ()),
         "row_names": list(config.rows or ()),
         "steps": config.steps,
-        "source": {"run": config.source_run, "model": config.model, "proposal": config.proposal},
+        "source": _source(config),
+        "source_sha256": _source_hashes(_source(config)),
         "anneal_steps": config.anneal_steps,
         "extra": list(config.extra),
         "rows": [
@@ -96,12 +109,9 @@ def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
         return []
     old = _read_json(manifest)
     if resume:
+        _check_source(root, old, _source(config))
         for key, now in (
             ("task", config.task),
-            (
-                "source",
-                {"run": config.source_run, "model": config.model, "proposal": config.proposal},
-            ),
             ("anneal_steps", config.anneal_steps),
             ("extra", list(config.extra)),
         ):
@@ -114,3 +124,19 @@ def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
                     f"(every run of a row is made with the same settings)"
                 )
     return list(old.get("sittings") or [])
+
+
+def _check_source(root: Path, old: dict[str, Any], now: dict[str, str | None]) -> None:
+    """A later sitting's sources must be the comparison's: the same files, given by any path
+    (a copy elsewhere, a built-in name's file) and matched by content where the recorded path
+    is gone."""
+    recorded = old.get("source")
+    if not isinstance(recorded, dict):
+        return
+    hashes = old.get("source_sha256") if isinstance(old.get("source_sha256"), dict) else {}
+    if all(same_file(recorded.get(key), now[key], hashes.get(key)) for key in now):
+        return
+    raise MbrlError(
+        f"{root}: cannot resume with source {now!r}; the comparison used {recorded!r} "
+        f"(every run of a row is made with the same settings)"
+    )
