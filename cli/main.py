@@ -211,7 +211,6 @@ def _one_line(text: str) -> str:
 
 
 STOP_GRACE_S = 5.0  # after a stop signal, the clean-up's time during which more are ignored
-_LAST_STOP = {"at": -STOP_GRACE_S}  # when a stop signal last raised (time.monotonic)
 
 
 def _stop_on_signals() -> tuple[dict[str, Any], dict[int, Any]]:
@@ -233,7 +232,6 @@ def _stop_on_signals() -> tuple[dict[str, Any], dict[int, Any]]:
         if time.monotonic() - state["at"] < STOP_GRACE_S:
             return  # stopping is under way
         state["signum"], state["at"] = signum, time.monotonic()
-        _LAST_STOP["at"] = state["at"]  # (the exit's handlers ignore the same stop's signals)
         raise KeyboardInterrupt
 
     hook = sys.unraisablehook
@@ -381,41 +379,13 @@ def _run(args: list[str], debug: bool, state: dict[str, Any]) -> int:
         return 2
 
 
-EXIT_GRACE_S = 1.0  # after a signal during the interpreter's exit, the exit's time to finish
-
-
-def _end_on_signals_during_exit(code: int) -> None:
-    """SIGINT and SIGTERM during the interpreter's exit (atexit joins worker threads,
-    multiprocessing's finalisers release its semaphores) end the process with `code`: the
-    command is over and has nothing left to stop. Not at once: the exit gets EXIT_GRACE_S more
-    (a SIGALRM then ends it with os._exit), so that a signal landing in an exit that is about to
-    finish neither prints a KeyboardInterrupt traceback nor cuts those finalisers short (the
-    resource tracker's `leaked semaphore` warning), while a hung join is still stopped by one
-    Ctrl-C or SIGTERM, not only by kill -9. A second signal ends it at once. Signals within
-    STOP_GRACE_S of the one that stopped the command are still ignored, as during its clean-up
-    (a second Ctrl-C, one to the whole process group). A signal the process was started
-    ignoring (nohup, a parent's choice) stays ignored."""
-    import time
-
-    def end(signum: int, frame: Any) -> None:
-        os._exit(code)
-
-    def handler(signum: int, frame: Any) -> None:
-        if time.monotonic() - _LAST_STOP["at"] < STOP_GRACE_S:
-            return  # the stop that ended the command
-        if not hasattr(signal, "setitimer"):  # no interval timer here: no grace either
-            os._exit(code)
-        for each in (signal.SIGINT, signal.SIGTERM, signal.SIGALRM):
-            signal.signal(each, end)
-        signal.setitimer(signal.ITIMER_REAL, EXIT_GRACE_S)
-
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        if signal.getsignal(signum) is not signal.SIG_IGN:
-            signal.signal(signum, handler)
-
-
 def console_main() -> None:
     code = main(keep_handlers=True)
-    _end_on_signals_during_exit(code)
+    # The command is over: a Ctrl-C or SIGTERM during the interpreter's exit (atexit joins
+    # worker threads, multiprocessing's finalisers release its semaphores) has nothing left to
+    # stop, and would only print a KeyboardInterrupt traceback and cut those finalisers short
+    # (the resource tracker's `leaked semaphore` warning). An ignored signal is not redelivered.
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_IGN)
     sys.unraisablehook = sys.__unraisablehook__
     sys.exit(code)
