@@ -79,9 +79,9 @@ def _std_panel(
                 ax.plot(
                     x, mean, style, color=colours[variant], linewidth=1.8 if column == 1 else 1.2
                 )
-    ax.set_title(f"{task}: policy std (solid: mean, dotted: min)")
+    ax.set_title(f"{task}: policy std")  # (a longer title ran past a two-panel figure's edge)
     ax.set_xlabel("environment steps")
-    ax.set_ylabel("std at the last learner batch")
+    ax.set_ylabel("std at the last learner batch\n(solid: mean, dotted: min)")
     ax.ticklabel_format(axis="x", style="sci", scilimits=(-3, 4))
 
 
