@@ -313,6 +313,14 @@ def _children(pid: int) -> list[int]:
     return kids
 
 
+def _cmdline(pid: int) -> bytes:
+    """A process's command line; empty once it has exited (a child may end between listing and reading)."""
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return b""
+
+
 def _alive(pid: int) -> bool:
     try:
         return "Z" not in (Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1][:3])
@@ -344,11 +352,7 @@ def test_workers_still_starting_die_with_a_killed_parent_and_leave_no_stub(tmp_p
     )
     deadline, workers = time.monotonic() + 120, []
     while time.monotonic() < deadline and parent.poll() is None and not workers:
-        workers = [
-            k
-            for k in _children(parent.pid)
-            if b"multiprocessing.spawn" in Path(f"/proc/{k}/cmdline").read_bytes()
-        ]
+        workers = [k for k in _children(parent.pid) if b"multiprocessing.spawn" in _cmdline(k)]
         time.sleep(0.005)
     assert workers, "the workers never started"
     parent.send_signal(signal.SIGKILL)
