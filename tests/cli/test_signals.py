@@ -14,6 +14,11 @@ import pytest
 
 from mbrl_tools.data.logs import LogFile
 
+# Signals timed against real worker processes: run serially in .ci/run's fault step, where no
+# other test competes for the two cores (in the parallel default run they failed now and then
+# with a command that stalled or was slow to stop, and passed alone).
+pytestmark = pytest.mark.faults
+
 # tests/stages/test_finetune.py's tiny walker run
 TINY = [
     "--task",
