@@ -87,7 +87,8 @@ def test_a_sitting_marks_the_rows_it_left_short(first_sitting):
     assert [sorted(s["launched"]) for s in manifest["sittings"]] == [
         ["frozen/seed0", "mpc-mpo-bc/seed0"]
     ]  # --jobs 2
-    assert manifest["sittings"][0]["finished"] == ["mpc-mpo-bc/seed0", "frozen/seed0"]
+    # (--jobs 2 records the runs in the order they finished)
+    assert sorted(manifest["sittings"][0]["finished"]) == ["frozen/seed0", "mpc-mpo-bc/seed0"]
     assert not (out / "runs" / "mpc-mpo-bc" / "seed1").exists()
 
 
