@@ -34,6 +34,7 @@ from mbrl_tools.stages.plan_eval import (
     SWEPT_PARAMETERS,
     TABLE_PLANNERS,
     plan_rows,
+    rows_to_keep,
     run_plan_eval,
 )
 
@@ -236,6 +237,14 @@ def plan_eval(
         False, "--json", help="Print the results JSON instead of the table."
     ),
     force: bool = typer.Option(False, "--force", help="Replace existing results files at --out."),
+    resume: bool = typer.Option(
+        False,
+        "--resume",
+        help="Keep the rows of the results at --out that this run would repeat (same task, "
+        "task config, episodes, seed and planner configuration; models and proposals compared "
+        "by content, not path), run only the others, and rewrite the files with all rows: a "
+        "table built over several sittings. Kept rows say which run made them ('reused').",
+    ),
     parameters: Optional[
         dict
     ] = None,  # the other planner parameters' options (`_with_planner_options`)
@@ -249,9 +258,11 @@ def plan_eval(
         at_least("--workers", workers, 1)
     workers = capped_workers(workers, ray)
     at_least("--seed", seed, 0)
+    if resume and force:
+        raise MbrlError("--resume and --force exclude each other: keep the rows or replace them")
     json_path, md_path = _output_paths(out)
     for path in (json_path, md_path):  # before any work: results are never lost after the episodes
-        output_file(path, force=force)
+        output_file(path, force=force, resume=resume)
     config_dict = task_config(episode_steps, config)
     given = (
         parameters
@@ -294,7 +305,12 @@ def plan_eval(
             json_path,
             md_path,
         ):  # again under the lock: a run that finished meanwhile is not overwritten
-            output_file(path, force=force)
+            output_file(path, force=force, resume=resume)
+        kept = (
+            rows_to_keep(json_path, task, config_dict, plan.rows, episodes=episodes, seed=seed)
+            if resume
+            else {}
+        )
         _run(
             task,
             plan,
@@ -305,6 +321,7 @@ def plan_eval(
             json_path,
             md_path,
             json_output,
+            kept,
         )
     if (
         model != "ground-truth"
@@ -318,12 +335,24 @@ def plan_eval(
         )
 
 
-def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, json_output) -> None:
+def _run(
+    task, plan, episodes, seed, backend, config_dict, json_path, md_path, json_output, kept
+) -> None:
     """The stage's episodes under a progress bar (a line per finished row in logs), then the table."""
     start = time.perf_counter()
     rows = plan.rows
+    if kept:
+        console.print(
+            f"--resume: {len(kept)} of {len(rows)} rows kept from {json_path}, "
+            f"{len(rows) - len(kept)} to run",
+            highlight=False,
+        )
     with Reporter(
-        f"plan-eval {task}", len(rows) * episodes, "episodes", start=0, console=console
+        f"plan-eval {task}",
+        (len(rows) - len(kept)) * episodes,
+        "episodes",
+        start=0,
+        console=console,
     ) as reporter:
         done = [[] for _ in rows]
 
@@ -337,7 +366,7 @@ def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, j
                     sum(map(len, done)),
                     status,
                     always=True,
-                    line=f"row {sum(len(d) == episodes for d in done)}/{len(rows)} done: "
+                    line=f"row {sum(len(d) == episodes for d in done)}/{len(rows) - len(kept)} done: "
                     f"{rows[row].label}: mean return {np.mean(done[row]):.2f} "
                     f"({time.perf_counter() - start:.0f} s)",
                 )
@@ -355,6 +384,7 @@ def _run(task, plan, episodes, seed, backend, config_dict, json_path, md_path, j
             json_path=json_path,
             md_path=md_path,
             on_episode=on_episode,
+            kept=kept,
         )
     if json_output:
         print(text)

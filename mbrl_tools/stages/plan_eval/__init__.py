@@ -39,6 +39,7 @@ from mbrl_tools.stages.plan_eval.rows import (
     table_rows,
     with_ground_truth_reward,
 )
+from mbrl_tools.stages.plan_eval.reuse import rows_to_keep
 from mbrl_tools.stages.plan_eval.run import results_parents, run_plan_eval
 
 __all__ = [
@@ -60,6 +61,7 @@ __all__ = [
     "proposal_list",
     "resolve_budget",
     "results_parents",
+    "rows_to_keep",
     "run_plan_eval",
     "sweep_rows",
     "table_rows",

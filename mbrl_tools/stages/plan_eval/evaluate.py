@@ -43,12 +43,14 @@ def evaluate(
     lineage: Sequence[str] | None = None,
     ray: str | None = None,
     actor_cpus: float | None = None,
+    kept: dict[int, dict[str, Any]] | None = None,
 ) -> dict[str, Any]:
     """Run `episodes` episodes of every row; returns the results document (JSON-able).
 
     `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
     agent gives the near-optimal row (`--table`). `workers`, `ray` and `actor_cpus` choose
-    the backend (`runners.backend.Backend`)."""
+    the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
+    (`reuse.rows_to_keep`, for `--resume`); those rows run no episodes."""
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     backend = Backend(workers, ray, actor_cpus)
@@ -61,14 +63,16 @@ def evaluate(
             validate_policy_spec(str(row.spec), task)
     if lineage is not None:  # and on an agent's metrics.jsonl with a bad line
         near_optimal(lineage)
+    kept = kept or {}
     jobs = [
         EpisodeJob(task_name, task_config, str(row.spec), seed, i)
-        for row in rows
+        for r, row in enumerate(rows)
+        if r not in kept
         for i in range(episodes)
     ]
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
-    for job, episode in backend.map(run_episode, jobs):
+    for job, episode in backend.map(run_episode, jobs) if jobs else ():
         r = row_of[job.policy_spec]
         record = {
             "episode": episode.index,
@@ -82,7 +86,10 @@ def evaluate(
         if on_episode is not None:
             on_episode(r, episode)
     results = []
-    for row, records in zip(rows, per_row):
+    for r, (row, records) in enumerate(zip(rows, per_row)):
+        if r in kept:
+            results.append(dict(kept[r]))
+            continue
         records.sort(key=lambda rec: rec["episode"])
         summary = {
             **row.describe(),

@@ -94,4 +94,12 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
             "**Warning**: non-finite predictions (the model diverged); these returns are not the "
             "planner's:",
         ] + notes
+    runs: dict[tuple, int] = {}
+    for r in rows:
+        if r.get("reused"):
+            made = (r["reused"].get("created"), r["reused"].get("code_version"))
+            runs[made] = runs.get(made, 0) + 1
+    if runs:
+        made = "; ".join(f"{n} made {when} (code {code})" for (when, code), n in runs.items())
+        lines += ["", f"Rows kept from earlier runs (`--resume`): {made}."]
     return "\n".join(lines) + "\n"

@@ -50,9 +50,11 @@ def run_plan_eval(
     json_path: Path,
     md_path: Path,
     on_episode: Callable[[int, Episode], None] | None = None,
+    kept: dict[int, dict[str, Any]] | None = None,
 ) -> tuple[dict[str, Any], str, str]:
     """Evaluate the plan's rows and write results.json and results.md (atomically); returns
-    (results, their JSON text, their Markdown)."""
+    (results, their JSON text, their Markdown). `kept`: rows finished by an earlier run
+    (`reuse.rows_to_keep`), taken as they are."""
     start = time.perf_counter()
     results = evaluate(
         task,
@@ -66,6 +68,7 @@ def run_plan_eval(
         on_episode=on_episode,
         budget=plan.budget,
         lineage=plan.lineage,
+        kept=kept,
     )
     results["metadata"] = make_metadata(
         "plan-eval results",

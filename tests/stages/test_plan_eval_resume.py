@@ -1,0 +1,108 @@
+"""`mbrl plan-eval --resume`: finished rows kept (by content, not path), the others run."""
+
+import json
+import shutil
+
+from mbrl_tools.stages.plan_eval.reuse import check_comparable
+
+POINT = ["plan-eval", "--task", "point-mass-reach", "--model", "ground-truth"]
+SMALL = ["--proposal", "gaussian:0.5", "--episodes", "2", "--episode-steps", "10", "--seed", "5"]
+SMALL += ["--samples", "8", "--horizon", "3", "--precision", "fp32"]
+SENTINEL = 12345.0
+
+
+def _plant_sentinel(path):
+    """Mark every row of a results file so that a row run again is told from a kept one."""
+    doc = json.loads(path.read_text())
+    for row in doc["rows"]:
+        row["return"]["mean"] = SENTINEL
+    path.write_text(json.dumps(doc))
+
+
+def test_resume_keeps_finished_rows_and_runs_the_new_ones(tmp_path, mbrl):
+    out = tmp_path / "r"
+    code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc", "--out", out)
+    assert code == 0, err
+    first = json.loads((out / "results.json").read_text())["rows"][0]
+    _plant_sentinel(out / "results.json")
+    code, stdout, err = mbrl(*POINT, *SMALL, "--planner", "smc,cem", "--resume", "--out", out)
+    assert code == 0, err
+    assert "1 of 2 rows kept" in stdout + err
+    doc = json.loads((out / "results.json").read_text())
+    smc, cem = doc["rows"]
+    assert smc["planner"] == "smc" and smc["return"]["mean"] == SENTINEL  # kept, not run again
+    assert smc["per_episode"] == first["per_episode"]
+    assert smc["reused"]["created"] and "reused" not in cem
+    assert cem["planner"] == "cem" and cem["return"]["mean"] != SENTINEL
+    assert doc["best_row"] == 0 and smc["best_of_label"] and cem["best_of_label"]
+    assert "Rows kept from earlier runs (`--resume`): 1 made" in (out / "results.md").read_text()
+    # a row whose planner configuration differs is run again
+    code, _, err = mbrl(
+        *POINT, *SMALL[:-4], "--horizon", "4", "--precision", "fp32", "--planner", "smc",
+        "--resume", "--out", out,
+    )  # fmt: skip
+    assert code == 0, err
+    (row,) = json.loads((out / "results.json").read_text())["rows"]
+    assert row["horizon"] == 4 and "reused" not in row and row["return"]["mean"] != SENTINEL
+
+
+def test_resume_matches_checkpoints_by_content_not_path(tmp_path, mbrl):
+    shipped = "checkpoints/ant-walk/proposal-forward.pt"
+    copy = tmp_path / "copied-proposal.pt"
+    shutil.copy(shipped, copy)
+    args = ["plan-eval", "--task", "ant-walk-forward", "--planner", "none", "--episodes", "1"]
+    args += ["--episode-steps", "3", "--out", tmp_path / "r"]
+    code, _, err = mbrl(*args, "--proposal", shipped)
+    assert code == 0, err
+    _plant_sentinel(tmp_path / "r" / "results.json")
+    code, _, err = mbrl(*args, "--proposal", copy, "--resume")
+    assert code == 0, err
+    (row,) = json.loads((tmp_path / "r" / "results.json").read_text())["rows"]
+    assert row["return"]["mean"] == SENTINEL and row["proposal"] == str(copy)
+    code, _, err = mbrl(
+        *args, "--proposal", "checkpoints/ant-walk/proposal-backward.pt", "--resume"
+    )
+    assert code == 0, err
+    (row,) = json.loads((tmp_path / "r" / "results.json").read_text())["rows"]
+    assert row["return"]["mean"] != SENTINEL and "reused" not in row
+
+
+def test_resume_refuses_results_of_another_evaluation(tmp_path, mbrl):
+    out = tmp_path / "r"
+    code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc", "--resume", "--out", out)
+    assert code == 2 and f"--resume: no results at {out / 'results.json'} to resume" in err
+    code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc", "--out", out)
+    assert code == 0, err
+    before = (out / "results.json").read_text()
+    for extra, message in (
+        (["--episodes", "3"], "was made with --episodes 2, this run has 3"),
+        (["--seed", "6"], "was made with --seed 5, this run has 6"),
+        (["--episode-steps", "11"], "was made with --episode-steps 10, this run has 11"),
+        (["--force"], "--resume and --force exclude each other"),
+    ):
+        code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc", "--resume", *extra, "--out", out)
+        assert code == 2 and message in err, (extra, err)
+        assert len(err.strip().splitlines()) == 1
+    assert (out / "results.json").read_text() == before  # nothing lost
+    (out / "results.json").write_text("{not json")
+    code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc", "--resume", "--out", out)
+    assert code == 2 and "is not a results file" in err
+
+
+def test_another_task_config_is_refused():
+    spec = {"name": "t", "episode_steps": 10, "config": {"a": 1}}
+    previous = {
+        "task": "t",
+        "task_spec": spec,
+        "episodes_per_row": 2,
+        "seed": 0,
+        "episode_steps": 10,
+    }
+    check_comparable(previous, "p", task_spec=spec, episodes=2, seed=0)
+    other = {**spec, "config": {"a": 2}}
+    try:
+        check_comparable(previous, "p", task_spec=other, episodes=2, seed=0)
+    except Exception as e:  # MbrlError
+        assert "holds rows of another task or task config" in str(e)
+    else:
+        raise AssertionError("a different task config was accepted")
