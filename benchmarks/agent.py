@@ -2,6 +2,8 @@
 
     OMP_NUM_THREADS=1 python benchmarks/agent.py [--quick] [--threads 1,2] [--precisions fp32,bf16]
                                                  [--compile off,on] [--rows learner,mpc_learner,mpc_actor] [--json]
+    OMP_NUM_THREADS=1 python benchmarks/agent.py --rows finetune --threads 1 --precisions bf16 --compile on
+                                                 [--variants mpo-bc,mpc-mpo-bc] [--warmup-steps 2000] [--env-steps 3000]
 
 Learner rows: one `MPOLearner.step` at the paper's batch (256 sequences x T = 10, N = 20
 target-policy samples per state, policy 256x3, critic 512-512-256) and at the `small()`
@@ -16,6 +18,12 @@ MPC rows (`mpc_learner`, `mpc_actor`): one `MPCLearner.step` split into its MPO(
 the model's multi-step update and the proposal's BC (small preset, fp32, eager), and an MPC
 actor step at p_plan 1 beside its planning call (SMC S 250 H 10 over a learned model).
 
+The `finetune` rows (benchmarks/finetune_rows.py, not in the default --rows): env steps/s of
+the real finetune loop for mpo-bc and mpc-mpo-bc on ant-walk-forward at the committed walking
+runs' sizes, split into actor / planner / learner / model update / replay (and weights, log,
+eval, checkpoint, other); `PYTHONPATH=DIR` runs them against an earlier tree's `mbrl_tools`
+(docs/benchmarks.md). --quick: 20-step episodes, 40 timed env steps, SMC S 50.
+
 Each row kind is a function `rows_<name>(args) -> list[dict]` registered in ROWS: add
 rows by adding a function.
 """
@@ -24,11 +32,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import statistics
 from typing import Callable
 
 import numpy as np
 import torch
+
+from finetune_rows import VARIANTS as FINETUNE_VARIANTS
+from finetune_rows import rows_finetune
 
 from mbrl_tools.agents.mpo.config import MPOConfig
 from mbrl_tools.agents.mpo.learner import MPOLearner
@@ -77,6 +89,13 @@ def cpu_isa() -> str:
         flags = []
     extra = [f for f in ("avx512_bf16", "amx_bf16", "amx_tile") if f in flags]
     return " ".join([capability] + extra)
+
+
+def library_dir() -> str:
+    """The imported `mbrl_tools` (an earlier tree's under PYTHONPATH=DIR: docs/benchmarks.md)."""
+    import mbrl_tools
+
+    return os.path.dirname(os.path.abspath(mbrl_tools.__file__))
 
 
 def time_learner(
@@ -250,7 +269,9 @@ ROWS: dict[str, Callable[[argparse.Namespace], list[dict]]] = {
     "learner": rows_learner,
     "mpc_learner": rows_mpc_learner,
     "mpc_actor": rows_mpc_actor,
+    "finetune": rows_finetune,  # minutes per row at full size: not in the default --rows
 }
+DEFAULT_ROWS = ("learner", "mpc_learner", "mpc_actor")
 
 
 def print_row(row: dict) -> None:
@@ -265,12 +286,20 @@ def print_row(row: dict) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("--quick", action="store_true", help="1 warm-up and 3 timed steps per row")
+    parser.add_argument(
+        "--quick",
+        action="store_true",
+        help="1 warm-up and 3 timed steps per row (finetune: 20-step episodes, 40 timed env steps)",
+    )
     parser.add_argument("--threads", default="1,2")
     parser.add_argument("--precisions", default="fp32,bf16")
     parser.add_argument("--batch", type=int, default=256)
     parser.add_argument("--length", type=int, default=10)
-    parser.add_argument("--rows", default=",".join(ROWS), help=f"row kinds: {', '.join(ROWS)}")
+    parser.add_argument(
+        "--rows",
+        default=",".join(DEFAULT_ROWS),
+        help=f"row kinds: {', '.join(ROWS)} (default {','.join(DEFAULT_ROWS)})",
+    )
     parser.add_argument(
         "--compile",
         default="off,on",
@@ -278,18 +307,47 @@ def main() -> None:
         "--compile (learner: target critic; MPC learner: + the model loss; MPC actor: the "
         "planning step and V(s)): off, on or off,on",
     )
+    finetune = parser.add_argument_group("finetune rows")
+    finetune.add_argument("--variants", default=",".join(FINETUNE_VARIANTS))
+    finetune.add_argument(
+        "--warmup-steps",
+        type=int,
+        default=2000,
+        help="env steps before the timed window (learning and the MPC planner under way)",
+    )
+    finetune.add_argument("--env-steps", type=int, default=3000, help="timed env steps")
+    finetune.add_argument(
+        "--steps-per-update",
+        type=int,
+        default=8,
+        help="env steps per learner step (the committed walking runs': 8)",
+    )
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args()
+    args.variants = args.variants.split(",")
     args.threads = [int(t) for t in args.threads.split(",")]
     args.precisions = args.precisions.split(",")
     args.compile = [c == "on" for c in args.compile.split(",")]
     if not args.json:
-        print(f"torch {torch.__version__}, CPU ISA: {cpu_isa()}", flush=True)
+        print(
+            f"torch {torch.__version__}, CPU ISA: {cpu_isa()}, mbrl_tools from {library_dir()}",
+            flush=True,
+        )
     rows = []
     for name in args.rows.split(","):
         rows += ROWS[name](args)
     if args.json:
-        print(json.dumps({"isa": cpu_isa(), "torch": torch.__version__, "rows": rows}, indent=1))
+        print(
+            json.dumps(
+                {
+                    "isa": cpu_isa(),
+                    "torch": torch.__version__,
+                    "mbrl_tools": library_dir(),
+                    "rows": rows,
+                },
+                indent=1,
+            )
+        )
 
 
 if __name__ == "__main__":
