@@ -104,11 +104,16 @@ def train_model_command(
     device: str = typer.Option(
         "auto", "--device", help="cpu, cuda, cuda:N, or auto (CUDA when present)."
     ),
-    activation: str = typer.Option(
-        "elu",
+    activation: Optional[str] = typer.Option(
+        None,
         "--activation",
-        help="The group MLPs' activation: elu (default, the "
-        "paper's), silu, relu, gelu or tanh; recorded in the checkpoint's architecture.",
+        metavar="NAME",
+        help="The group MLPs' activation: silu (default; on --resume: the run's own), elu (the "
+        "paper's), relu, gelu or tanh; recorded in the checkpoint's architecture (checkpoints "
+        "without it are elu). "
+        "SiLU is the default because on the Ant walking data, at equal steps, its open-loop "
+        "errors were lower than ELU's, its planner returns within their standard errors, and "
+        "its steps faster (results/table1-round2/README.md).",
     ),
     compile: bool = typer.Option(
         False,
@@ -130,6 +135,8 @@ def train_model_command(
     )
     input_files("--data", list(data) + list(extra_data or []))
     device = resolve_device(device)
+    if activation is None:
+        activation = _recorded_activation(out) if resume else TrainConfig.activation
     config = TrainConfig(
         steps=steps,
         seq_len=seq_len,
@@ -202,3 +209,14 @@ def register(app: typer.Typer) -> None:
     app.command(
         "train-model", short_help="Train a structured dynamics (+ kinematics) model from logs."
     )(train_model_command)
+
+
+def _recorded_activation(out: Path) -> str:
+    """The activation of the run being resumed (elu where its checkpoint predates the option)."""
+    from mbrl_tools.core.artifacts import load_checkpoint
+
+    try:
+        architecture = load_checkpoint(out, "dynamics-model")["metadata"].get("architecture", {})
+    except (MbrlError, OSError):  # not a model checkpoint: train_model refuses it in one line
+        return TrainConfig.activation
+    return str(architecture.get("activation", "elu"))

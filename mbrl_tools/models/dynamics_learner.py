@@ -72,7 +72,10 @@ class TrainConfig:
         "fp32"  # fp32 | bf16 | auto: bf16 autocast of the losses (mbrl_tools/core/precision.py)
     )
     compile: bool = False  # the multi-step loss (forward and backward) under torch.compile; may change on resume
-    activation: str = "elu"  # of the group MLPs: core.activations.ACTIVATIONS (ELU: the paper's)
+    # of the group MLPs: core.activations.ACTIVATIONS. SiLU, not the paper's ELU: on the Ant walking
+    # data at equal steps its open-loop errors were lower and its planner rows within their standard
+    # errors, and its model step is faster (results/table1-round2/README.md, "Activation")
+    activation: str = "silu"
 
     def __post_init__(self) -> None:
         for name, minimum in (

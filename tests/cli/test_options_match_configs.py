@@ -134,8 +134,9 @@ NOT_ON_THE_COMMAND_LINE = {
     "kinematics_learning_rate": "GTTP's kinematics model keeps the library's default",
 }
 OPTION_NAMES = {"learning_rate": "--lr", "integration_scheme": "--integration"}
-# defaults that differ on purpose: the library reproduces bit for bit, the command picks the fast path
-CLI_DEFAULTS = {"precision": "auto"}
+# CLI defaults that differ from the config field on purpose: auto precision; activation None = the
+# config default on a fresh run, the recorded one on --resume (tests/stages/test_train_model.py)
+CLI_DEFAULTS = {"precision": "auto", "activation": None}
 
 
 def test_train_model_options_match_train_config_defaults():

@@ -99,7 +99,7 @@ def test_unknown_activations_are_refused_in_one_line():
     with pytest.raises(MbrlError, match="activation must be one of"):
         _model("Swish")
     assert (
-        TrainConfig().activation == "elu"
+        TrainConfig().activation == "silu"
         and TrainConfig(activation="relu").architecture()["activation"] == "relu"
     )
 

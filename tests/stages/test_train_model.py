@@ -509,6 +509,21 @@ def test_activation_option_is_recorded_and_kept_on_resume(mbrl, tiny_log, tmp_pa
     assert code == 2 and "cannot resume with activation='relu'; the checkpoint used 'silu'" in err
 
 
+def test_default_activation_is_silu_and_a_resume_keeps_the_runs_own(mbrl, tiny_log, tmp_path):
+    args = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log]
+    args += ["--validation-fraction", "0.34", *TINY]
+    code, _, err = mbrl(*args, "--out", tmp_path / "default.pt", "--steps", "10")
+    assert code == 0, err
+    meta = load_checkpoint(tmp_path / "default.pt", "dynamics-model")["metadata"]
+    assert meta["architecture"]["activation"] == "silu"
+    code, _, err = mbrl(*args, "--out", tmp_path / "elu.pt", "--steps", "10", "--activation", "elu")
+    assert code == 0, err
+    code, _, err = mbrl(*args, "--out", tmp_path / "elu.pt", "--steps", "20", "--resume")
+    assert code == 0, err  # no --activation on --resume: the run's elu, not the new default
+    meta = load_checkpoint(tmp_path / "elu.pt", "dynamics-model")["metadata"]
+    assert meta["architecture"]["activation"] == "elu" and meta["training"]["step"] == 20
+
+
 def test_unknown_activation_is_refused_before_any_work(mbrl, tiny_log, tmp_path):
     out = tmp_path / "m.pt"
     code, _, err = mbrl(
