@@ -409,10 +409,16 @@ def test_near_optimal_row_follows_the_lineage_to_an_agent_run(tmp_path):
             agent["return"]["mean"] == pytest.approx(last["return_mean"]) and agent["episodes"] == 3
         )
     assert len(near_optimal([direct, via_log])["agents"]) == 1  # one run, named once
-    # the shipped checkpoints name logs that are not here: no agent
-    assert near_optimal(
-        ["checkpoints/ant-walk/model.pt", "checkpoints/ant-walk/proposal-forward.pt"]
-    ) == {"agents": [], "text": NO_AGENT}
+    # a model trained on both walking directions names both agents; a table keeps its task's
+    other = write_run(tmp_path / "runs", "ant-walk-backward", "mpo-bc", 0)
+    both = _proposal_with_parents(
+        tmp_path / "both.pt",
+        [{"path": str(r / "run.json"), "kind": "run"} for r in (run, other)],
+    )
+    assert len(near_optimal([both])["agents"]) == 2
+    for task, kept in (("ant-walk-forward", run), ("ant-walk-backward", other)):
+        assert [a["run"] for a in near_optimal([both], task=task)["agents"]] == [str(kept)]
+    assert near_optimal([both], task="ant-gttp")["text"] == NO_AGENT
     orphan = _proposal_with_parents(
         tmp_path / "orphan.pt", [{"path": str(tmp_path / "gone.h5"), "kind": "log"}]
     )

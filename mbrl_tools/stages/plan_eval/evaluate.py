@@ -62,7 +62,7 @@ def evaluate(
         if not row.spec.uses_model or row.spec.model != "ground-truth":
             validate_policy_spec(str(row.spec), task)
     if lineage is not None:  # and on an agent's metrics.jsonl with a bad line
-        near_optimal(lineage)
+        near_optimal(lineage, task=task_name)
     kept = kept or {}
     jobs = [
         EpisodeJob(task_name, task_config, str(row.spec), seed, i)
@@ -126,5 +126,5 @@ def evaluate(
     if budget is not None:
         doc["budget"] = dict(budget)
     if lineage is not None:
-        doc["near_optimal"] = near_optimal(lineage)
+        doc["near_optimal"] = near_optimal(lineage, task=task_name)
     return doc

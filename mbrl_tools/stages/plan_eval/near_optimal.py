@@ -21,10 +21,14 @@ from mbrl_tools.runs.metrics import read_metrics
 NO_AGENT = "n/a (no agent run in lineage)"
 
 
-def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
+def near_optimal(
+    checkpoints: Sequence[str], depth: int = 3, task: str | None = None
+) -> dict[str, Any]:
     """The agents whose data trained `checkpoints`: each finetune run (a directory with
     metrics.jsonl) found through the checkpoints' parents (and their logs' parents, up to
-    `depth` links), with its last evaluation of the policy mean; none found -> `NO_AGENT`."""
+    `depth` links), with its last evaluation of the policy mean; none found -> `NO_AGENT`.
+    `task`: only runs of that task (a model trained on both walking directions names the
+    agents of both; a table of one task compares with its own)."""
     runs: list[Path] = []
     for path in checkpoints:
         for run in _lineage_runs(Path(path), depth):
@@ -41,9 +45,14 @@ def near_optimal(checkpoints: Sequence[str], depth: int = 3) -> dict[str, Any]:
             continue
         last = evals[-1]
         try:
-            episode_steps = json.loads((run / "run.json").read_text())["task_spec"]["episode_steps"]
-        except (OSError, ValueError, KeyError, TypeError):
-            episode_steps = None
+            record = json.loads((run / "run.json").read_text())
+        except (OSError, ValueError):
+            record = {}
+        record = record if isinstance(record, dict) else {}
+        spec = record.get("task_spec") if isinstance(record.get("task_spec"), dict) else {}
+        if task is not None and record.get("task", spec.get("name", task)) != task:
+            continue
+        episode_steps = spec.get("episode_steps")
         agents.append(
             {
                 "run": str(run),
