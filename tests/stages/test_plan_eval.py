@@ -501,9 +501,24 @@ def test_markdown_states_the_budget_episode_length_and_near_optimal_row():
     )
 
 
+def _without_lineage(source: str, kind: str, path) -> str:
+    """A copy of a shipped checkpoint whose parents are absent files: no agent in its lineage
+    on any machine (on the one that trained it, the logs and agents are there)."""
+    from mbrl_tools.core.artifacts import load_checkpoint, save_checkpoint
+
+    blob = load_checkpoint(source, kind)
+    meta = {**blob["metadata"], "parents": [{"path": str(path) + ".gone.h5", "kind": "log"}]}
+    save_checkpoint(path, meta, blob["state"])
+    return str(path)
+
+
 def test_plan_eval_paper_budget_table_records_budget_and_best_per_row(tmp_path, mbrl):
     """--budget paper inside --table: the τ and std sweeps run (S and H overridden to stay tiny)."""
     out = tmp_path / "table"
+    model = _without_lineage("checkpoints/ant-walk/model.pt", "dynamics-model", tmp_path / "m.pt")
+    proposal = _without_lineage(
+        "checkpoints/ant-walk/proposal-forward.pt", "proposal", tmp_path / "p.pt"
+    )
     code, stdout, err = mbrl(
         "plan-eval",
         "--task",
@@ -512,9 +527,9 @@ def test_plan_eval_paper_budget_table_records_budget_and_best_per_row(tmp_path, 
         "--budget",
         "paper",
         "--model",
-        "checkpoints/ant-walk/model.pt",
+        model,
         "--proposal",
-        "checkpoints/ant-walk/proposal-forward.pt",
+        proposal,
         "--samples",
         "4",
         "--horizon",
