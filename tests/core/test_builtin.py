@@ -85,6 +85,7 @@ def test_mbrl_checkpoints_lists_name_kind_task_size_and_what(mbrl):
     assert "StructuredDynamics" in rows["builtin:ant-walk"]["description"]
     code, out, err = mbrl("checkpoints")
     assert code == 0, err
+    megabytes = (SHIPPED / "model.pt").stat().st_size / 1e6  # in MB, as the table prints it
     assert out.splitlines()[0].split()[:4] == [
         "builtin:ant-gttp",
         "dynamics-model",
@@ -93,7 +94,7 @@ def test_mbrl_checkpoints_lists_name_kind_task_size_and_what(mbrl):
     ]
     assert [
         line.split()[:4] for line in out.splitlines() if line.startswith("builtin:ant-walk ")
-    ] == [["builtin:ant-walk", "dynamics-model", "ant-walk-forward", "1.9"]]
+    ] == [["builtin:ant-walk", "dynamics-model", "ant-walk-forward", f"{megabytes:.1f}"]]
     assert rows["builtin:ant-gttp/proposal"]["kind"] == "proposal"
     assert max(len(line) for line in out.splitlines()) <= 80  # a terminal's width
 
