@@ -31,7 +31,7 @@ def _describe(meta: dict[str, Any]) -> str:
         hidden = "x".join(str(h) for h in (meta.get("policy") or {}).get("hidden", []))
         best = training.get("best_validation_nll")
         score = f", NLL {best:.2f}{when}" if isinstance(best, (int, float)) else ""
-        return f"proposal {hidden}, cloned from {meta.get('task')}{score}"
+        return f"proposal {hidden} from {meta.get('task')} data{score}"
     return str(meta.get("kind"))
 
 
