@@ -212,6 +212,19 @@ def request_context(ctx: typer.Context, param: typer.CallbackParam, value: Optio
         _REQUEST.update(ctx=ctx, logdir=Path(value))
 
 
+def _checked_request() -> tuple[Optional[Path], dict[str, Any]]:
+    """The command's --tensorboard DIR (None without the option) and parameters, the directory
+    checked against --resume / --force before any work (the request dropped if refused)."""
+    logdir, params = _requested()
+    if logdir is not None:
+        try:
+            check_logdir(logdir, resume=bool(params.get("resume")), force=bool(params.get("force")))
+        except MbrlError:
+            _REQUEST.clear()
+            raise
+    return logdir, params
+
+
 def _requested() -> tuple[Optional[Path], dict[str, Any]]:
     if "ctx" not in _REQUEST:
         return None, {}
@@ -239,16 +252,11 @@ def run_sink() -> Iterator[Callable[[Callback], Callback]]:
     """For a finetune / transfer run: a function wrapping the stage's callback so each record
     also polls the run's metrics.jsonl into the --tensorboard DIR (no-op without the option);
     the last lines are written and the file closed on leaving, however the run ends."""
-    logdir, params = _requested()
+    logdir, params = _checked_request()
     if logdir is None:
         yield lambda callback: callback
         return
     resume, force = bool(params.get("resume")), bool(params.get("force"))
-    try:
-        check_logdir(logdir, resume=resume, force=force)
-    except MbrlError:
-        _REQUEST.clear()
-        raise
     follower = MetricsFollower(run_out(params) / "metrics.jsonl", logdir, resume, force)
     with following(follower, _REQUEST.clear) as tee:
         yield tee
@@ -286,16 +294,11 @@ def following(
 def training_sink() -> Iterator[Callable[[Callback], Callback]]:
     """For train-model: its evaluation records (those of the checkpoint's training history) as
     `train/KEY` scalars at their step; after a --resume the steps past the first new one are purged."""
-    logdir, params = _requested()
+    logdir, params = _checked_request()
     if logdir is None:
         yield lambda callback: callback
         return
     resume, force = bool(params.get("resume")), bool(params.get("force"))
-    try:
-        check_logdir(logdir, resume=resume, force=force)
-    except MbrlError:
-        _REQUEST.clear()
-        raise
     state: dict[str, Any] = {}
     guard = WriteGuard("--tensorboard")
 

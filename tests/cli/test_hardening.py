@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from checkpoint_copies import without_lineage
 from mbrl_tools.core.artifacts import file_sha256
 from mbrl_tools.core.errors import MbrlError
 
@@ -142,24 +143,8 @@ def test_collect_that_fails_leaves_no_stub(mbrl, tmp_path, monkeypatch):
     assert not out.exists()  # the rerun is not refused as "exists"
 
 
-def _shipped_model_with_its_logs_gone(tmp_path: Path) -> Path:
-    """The shipped model, its parents renamed to logs that do not exist (on the machine that
-    trained it they do, and model-eval would train the plain-MLP baseline on them)."""
-    from mbrl_tools.core.artifacts import load_checkpoint, save_checkpoint
-
-    blob = load_checkpoint(MODEL, "dynamics-model")
-    meta = dict(blob["metadata"])
-    meta["parents"] = [
-        {**parent, "path": str(tmp_path / f"gone-{i}.h5")}
-        for i, parent in enumerate(meta["parents"])
-    ]
-    path = tmp_path / "shipped-model.pt"
-    save_checkpoint(path, meta, blob["state"])
-    return path
-
-
 def test_model_eval_of_the_shipped_model_without_its_training_log(mbrl, tmp_path):
-    model = _shipped_model_with_its_logs_gone(tmp_path)
+    model = without_lineage(MODEL, "dynamics-model", tmp_path / "shipped-model.pt")
     log = tmp_path / "new.h5"
     assert (
         mbrl(

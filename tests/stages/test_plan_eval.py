@@ -4,6 +4,7 @@ import json
 
 import numpy as np
 import pytest
+from checkpoint_copies import without_lineage
 
 from mbrl_tools.data.logs import LogFile
 from mbrl_tools.core.errors import MbrlError
@@ -501,22 +502,11 @@ def test_markdown_states_the_budget_episode_length_and_near_optimal_row():
     )
 
 
-def _without_lineage(source: str, kind: str, path) -> str:
-    """A copy of a shipped checkpoint whose parents are absent files: no agent in its lineage
-    on any machine (on the one that trained it, the logs and agents are there)."""
-    from mbrl_tools.core.artifacts import load_checkpoint, save_checkpoint
-
-    blob = load_checkpoint(source, kind)
-    meta = {**blob["metadata"], "parents": [{"path": str(path) + ".gone.h5", "kind": "log"}]}
-    save_checkpoint(path, meta, blob["state"])
-    return str(path)
-
-
 def test_plan_eval_paper_budget_table_records_budget_and_best_per_row(tmp_path, mbrl):
     """--budget paper inside --table: the τ and std sweeps run (S and H overridden to stay tiny)."""
     out = tmp_path / "table"
-    model = _without_lineage("checkpoints/ant-walk/model.pt", "dynamics-model", tmp_path / "m.pt")
-    proposal = _without_lineage(
+    model = without_lineage("checkpoints/ant-walk/model.pt", "dynamics-model", tmp_path / "m.pt")
+    proposal = without_lineage(
         "checkpoints/ant-walk/proposal-forward.pt", "proposal", tmp_path / "p.pt"
     )
     code, stdout, err = mbrl(

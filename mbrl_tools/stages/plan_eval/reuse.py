@@ -85,11 +85,9 @@ def reused_rows(previous: dict[str, Any], rows: Sequence[Row]) -> dict[int, dict
         "created": metadata.get("created"),
         "code_version": metadata.get("code_version"),
     }
+    files = {text for row in rows for text in (row.spec.model, row.spec.proposal)}
     new_identity = {
-        text: file_sha256(text)
-        for row in rows
-        for text in (row.spec.model, row.spec.proposal)
-        if _is_file_spec(text) and Path(text).is_file()
+        text: file_sha256(text) for text in files if _is_file_spec(text) and Path(text).is_file()
     }
     kept: dict[int, dict[str, Any]] = {}
     for i, row in enumerate(rows):
