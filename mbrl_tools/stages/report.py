@@ -186,7 +186,8 @@ def _budget_text(doc: dict[str, Any]) -> str:
 
 
 def _near_optimal_rows(doc: dict[str, Any], gttp: bool) -> list[str]:
-    """The near-optimal row(s) of a `plan-eval --table` file: the agent's last evaluation, or n/a."""
+    """The near-optimal row(s) of a `plan-eval --table` file: the agent's policy on the table's
+    episodes where plan-eval ran it there, else its last evaluation, or n/a."""
     near = doc.get("near_optimal")
     if not isinstance(near, dict):
         return []
@@ -198,10 +199,24 @@ def _near_optimal_rows(doc: dict[str, Any], gttp: bool) -> list[str]:
         ]
     rows = []
     for agent in near["agents"]:
-        where = (
-            f"agent <code>{_e(agent.get('run'))}</code>, last evaluation at {_e(agent.get('env_steps'))} env "
-            f"steps ({_e(agent.get('episodes'))} episodes)"
-        )
+        own = f"last evaluation at {_e(agent.get('env_steps'))} env steps ({_e(agent.get('episodes'))} episodes)"
+        here = agent.get("these_episodes") or {}
+        if "return" in here:
+            where = (
+                f"agent <code>{_e(agent.get('run'))}</code>, its policy at "
+                f"{_e(agent.get('policy_env_steps', '?'))} env steps on these episodes ({own}, "
+                f"{_e(agent.get('episode_steps') or '?')} steps each: {_pm(agent.get('return'))})"
+            )
+            cells = [_pm(here["return"]), _pm(here["length"], 0)]
+            if gttp:
+                cells.append(_pm(here.get("targets_reached")))
+            rows.append(
+                f"<tr><td>near-optimal</td><td>{where}</td>"
+                + "".join(f"<td class=num>{c}</td>" for c in cells)
+                + "<td class=num>–</td></tr>"
+            )
+            continue
+        where = f"agent <code>{_e(agent.get('run'))}</code>, {own}"
         rows.append(
             f"<tr><td>near-optimal</td><td>{where}</td><td class=num>{_pm(agent.get('return'))}</td>"
             f"<td class=num>{_e(agent.get('episode_steps') or '–')}</td>{blank}<td class=num>–</td></tr>"

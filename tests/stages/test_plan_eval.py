@@ -426,6 +426,53 @@ def test_near_optimal_row_follows_the_lineage_to_an_agent_run(tmp_path):
     assert near_optimal([orphan])["text"] == NO_AGENT
 
 
+def test_near_optimal_agent_runs_the_rows_episodes_with_its_policy(tmp_path, mbrl):
+    """The agent's own evaluations use its episode length and seeds; plan-eval also runs the
+    policy that made its last evaluation (its snapshot at that env step, acting with the mean as
+    evaluations do) on the table's episodes, equal to running that policy there directly, and
+    the table, the bars and the report show that number. Without a snapshot or policy.pt the
+    row is the last evaluation, as before."""
+    from mbrl_tools.runners.episode import EpisodeJob, run_episode
+    from mbrl_tools.stages.plan_eval import evaluate, to_markdown
+    from mbrl_tools.stages.plots.bars import _bars
+
+    run = tmp_path / "agent"
+    code, _, err = mbrl(
+        "finetune", "--task", "point-mass-reach", "--variant", "mpo", "--steps", "200",
+        "--eval-every", "100", "--eval-episodes", "1", "--snapshot-every", "100",
+        "--critic-hidden", "16,16", "--policy-hidden", "16,16", "--batch-size", "8",
+        "--sequence-length", "3", "--min-replay", "50", "--seed", "2", "--out", run,
+    )  # fmt: skip
+    assert code == 0, err
+    lineage = [_proposal_with_parents(tmp_path / "p.pt", [{"path": str(run / "run.json")}])]
+    rows = sweep_rows(PlannerSpec(), {"planner": ["none"]})
+    doc = evaluate(
+        "point-mass-reach", rows, 3, seed=5, lineage=lineage, task_config={"episode_steps": 20}
+    )
+    (agent,) = doc["near_optimal"]["agents"]
+    snapshot = run / "snapshots" / "policy-00000200.pt"
+    assert agent["env_steps"] == 200 and agent["policy"] == str(snapshot)
+    here = agent["these_episodes"]
+    direct = [
+        run_episode(EpisodeJob("point-mass-reach", {"episode_steps": 20}, f"run:{snapshot}", 5, i))
+        for i in range(3)
+    ]
+    assert [rec["return"] for rec in here["per_episode"]] == [e.episode_return for e in direct]
+    assert here["episodes"] == 3 and here["length"]["mean"] == 20
+    assert here["return"]["mean"] == pytest.approx(np.mean([e.episode_return for e in direct]))
+    line = next(x for x in to_markdown(doc).splitlines() if x.startswith("| near-optimal"))
+    assert "its policy at 200 env steps on these episodes" in line
+    assert f"| {here['return']['mean']:.1f} ± {here['return']['stderr']:.1f} | 20 ± 0 |" in line
+    assert _bars(doc)[0]["return"] == here["return"]
+    # no policy kept: the agent's own last evaluation, on its own episodes
+    for path in [*(run / "snapshots").iterdir(), run / "policy.pt"]:
+        path.unlink()
+    doc = evaluate("point-mass-reach", rows, 1, lineage=lineage, task_config={"episode_steps": 20})
+    (agent,) = doc["near_optimal"]["agents"]
+    assert agent["policy"] is None and "these_episodes" not in agent
+    assert _bars(doc)[0]["return"] == agent["return"]
+
+
 def test_near_optimal_reads_the_agent_metrics_as_every_reader_does(tmp_path):
     """The agent's metrics.jsonl is read by `runs.metrics.read_metrics`: a half-written last line
     (a run still writing) is skipped, a bad line before it is refused in one line naming it, and

@@ -48,7 +48,8 @@ def evaluate(
     """Run `episodes` episodes of every row; returns the results document (JSON-able).
 
     `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
-    agent gives the near-optimal row (`--table`). `workers`, `ray` and `actor_cpus` choose
+    agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
+    on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
     the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
     (`reuse.rows_to_keep`, for `--resume`); those rows run no episodes."""
     if episodes < 1:
@@ -61,8 +62,9 @@ def evaluate(
     for row in rows:  # fail before any work on a checkpoint that does not fit
         if not row.spec.uses_model or row.spec.model != "ground-truth":
             validate_policy_spec(str(row.spec), task)
-    if lineage is not None:  # and on an agent's metrics.jsonl with a bad line
-        near_optimal(lineage, task=task_name)
+    # and on an agent's metrics.jsonl with a bad line; its policy runs the rows' episodes too
+    near = near_optimal(lineage, task=task_name) if lineage is not None else None
+    agent_specs = _agent_specs(near, task)
     kept = kept or {}
     jobs = [
         EpisodeJob(task_name, task_config, str(row.spec), seed, i)
@@ -74,17 +76,18 @@ def evaluate(
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
     for job, episode in backend.map(run_episode, jobs) if jobs else ():
         r = row_of[job.policy_spec]
-        record = {
-            "episode": episode.index,
-            "seed": episode.seed,
-            "return": episode.episode_return,
-            "length": episode.length,
-            "terminated": episode.terminated,
-            **episode.info,
-        }
+        record = _record(episode)
         per_row[r].append(record)
         if on_episode is not None:
             on_episode(r, episode)
+    per_agent: dict[str, list[dict[str, Any]]] = {spec: [] for spec in agent_specs.values()}
+    agent_jobs = [
+        EpisodeJob(task_name, task_config, spec, seed, i)
+        for spec in per_agent
+        for i in range(episodes)
+    ]
+    for job, episode in backend.map(run_episode, agent_jobs) if agent_jobs else ():
+        per_agent[job.policy_spec].append(_record(episode))
     results = []
     for r, (row, records) in enumerate(zip(rows, per_row)):
         if r in kept:
@@ -125,6 +128,51 @@ def evaluate(
     }
     if budget is not None:
         doc["budget"] = dict(budget)
-    if lineage is not None:
-        doc["near_optimal"] = near_optimal(lineage, task=task_name)
+    if near is not None:
+        for a, agent in enumerate(near["agents"]):
+            if a in agent_specs:
+                records = sorted(per_agent[agent_specs[a]], key=lambda rec: rec["episode"])
+                agent["these_episodes"] = _episode_stats(records)
+        doc["near_optimal"] = near
     return doc
+
+
+def _record(episode: Episode) -> dict[str, Any]:
+    return {
+        "episode": episode.index,
+        "seed": episode.seed,
+        "return": episode.episode_return,
+        "length": episode.length,
+        "terminated": episode.terminated,
+        **episode.info,
+    }
+
+
+def _episode_stats(records: list[dict[str, Any]]) -> dict[str, Any]:
+    """Mean and standard error of the agent's returns and lengths on the rows' episodes."""
+    stats = {
+        "episodes": len(records),
+        "return": _stats([rec["return"] for rec in records]),
+        "length": _stats([rec["length"] for rec in records]),
+    }
+    if any("targets_reached" in rec for rec in records):
+        stats["targets_reached"] = _stats([rec.get("targets_reached", 0) for rec in records])
+    return stats | {"per_episode": records}
+
+
+def _agent_specs(near: dict[str, Any] | None, task: Any) -> dict[int, str]:
+    """The near-optimal agents' policies as `run:` specs (their mean, as their evaluations act),
+    by agent index; a policy that does not fit the table's task is left out with the reason
+    in the agent's record."""
+    specs: dict[int, str] = {}
+    for a, agent in enumerate((near or {}).get("agents") or []):
+        if not agent.get("policy"):
+            continue
+        spec = f"run:{agent['policy']}"
+        try:
+            validate_policy_spec(spec, task)
+        except MbrlError as exc:
+            agent["these_episodes"] = {"error": str(exc)}
+            continue
+        specs[a] = spec
+    return specs

@@ -37,13 +37,30 @@ def _params(res: dict[str, Any]) -> str:
     return " ".join(parts) or "-"
 
 
-def _near_optimal_lines(near: dict[str, Any], cells: int) -> list[str]:
+def _near_optimal_lines(near: dict[str, Any], cells: int, gttp: bool) -> list[str]:
+    """The agent's policy on the table's episodes where it was run there (its numbers are then on
+    the rows' scale), else its own last evaluation (over its own episode length)."""
     blanks = ["-"] * (cells - 3)
     if not near["agents"]:
         return ["| near-optimal | " + " | ".join([near["text"] or NO_AGENT, "-"] + blanks) + " |"]
     lines = []
     for agent in near["agents"]:
-        where = f"agent {agent['run']}, last evaluation at {agent['env_steps']} env steps"
+        own = f"last evaluation at {agent['env_steps']} env steps"
+        here = agent.get("these_episodes") or {}
+        if "return" in here:
+            where = (
+                f"agent {agent['run']}, its policy at {agent.get('policy_env_steps', '?')} env steps "
+                f"on these episodes ({own}: {_pm(agent['return'])} over "
+                f"{agent.get('episode_steps') or '?'}-step episodes)"
+            )
+            row = [where, _pm(here["return"]), _pm(here["length"], 0)]
+            if gttp:
+                row.append(_pm(here.get("targets_reached", {"mean": None, "stderr": None}), 2))
+            lines.append("| near-optimal | " + " | ".join(row + ["-"]) + " |")
+            continue
+        where = f"agent {agent['run']}, {own}"
+        if "error" in here:
+            where += f" (its policy could not run these episodes: {here['error']})"
         length = f"{agent['episode_steps']}" if agent.get("episode_steps") else "-"
         lines.append(
             "| near-optimal | "
@@ -72,7 +89,7 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
         title += f"; budget {describe_budget(results['budget'])}"
     lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     if results.get("near_optimal") is not None:
-        lines += _near_optimal_lines(results["near_optimal"], len(header))
+        lines += _near_optimal_lines(results["near_optimal"], len(header), gttp)
     for i, r in enumerate(results["rows"]):
         if r not in rows:
             continue

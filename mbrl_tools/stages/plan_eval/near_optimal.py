@@ -3,8 +3,11 @@
 The paper's Table 1 puts the agent's own policy beside the planners: here its last
 evaluation (the policy mean) from the run's metrics.jsonl, read with the one reader
 `runs.metrics.read_metrics` (a half-written last line is skipped, any other bad line
-refused). The run is found through the lineage the checkpoints and logs record: their
-parents, and their parents' parents, up to a few links.
+refused), and the policy that made it (`snapshots/policy-ENVSTEPS.pt`, else the run's
+`policy.pt`), which `evaluate` runs again on the table's own episodes: the agent's
+evaluations use its own episode length and seeds, so only that second number is on the
+table's scale. The run is found through the lineage the checkpoints and logs record:
+their parents, and their parents' parents, up to a few links.
 """
 
 from __future__ import annotations
@@ -26,7 +29,9 @@ def near_optimal(
 ) -> dict[str, Any]:
     """The agents whose data trained `checkpoints`: each finetune run (a directory with
     metrics.jsonl) found through the checkpoints' parents (and their logs' parents, up to
-    `depth` links), with its last evaluation of the policy mean; none found -> `NO_AGENT`.
+    `depth` links), with its last evaluation of the policy mean and the policy that made it
+    (`policy`, None when the run kept neither a snapshot at that step nor a policy.pt);
+    none found -> `NO_AGENT`.
     `task`: only runs of that task (a model trained on both walking directions names the
     agents of both; a table of one task compares with its own)."""
     runs: list[Path] = []
@@ -60,9 +65,27 @@ def near_optimal(
                 "episode_steps": episode_steps,
                 "episodes": len(last.get("returns") or []),
                 "return": {"mean": float(last["return_mean"]), "stderr": last.get("return_stderr")},
+                **_policy_at(run, last.get("env_steps")),
             }
         )
     return {"agents": agents, "text": None if agents else NO_AGENT}
+
+
+def _policy_at(run: Path, env_steps: Any) -> dict[str, Any]:
+    """The run's policy at its last evaluation: the snapshot of that env step, else the run's
+    policy.pt with the env step its metadata records (which may be later than the evaluation)."""
+    if isinstance(env_steps, int):
+        snapshot = run / "snapshots" / f"policy-{env_steps:08d}.pt"
+        if snapshot.is_file():
+            return {"policy": str(snapshot), "policy_env_steps": env_steps}
+    final = run / "policy.pt"
+    if not final.is_file():
+        return {"policy": None}
+    try:
+        finetune = load_checkpoint(final)["metadata"].get("finetune") or {}
+    except MbrlError:
+        return {"policy": None}
+    return {"policy": str(final), "policy_env_steps": finetune.get("env_steps")}
 
 
 def _lineage_runs(path: Path, depth: int) -> list[Path]:

@@ -1,8 +1,9 @@
 """Plan-eval results as bars: each file's Table 1 rows with standard-error bars, one panel per file.
 
 Each panel is titled with the task and the planner budget; the near-optimal row (the
-agent's last evaluation, `plan-eval --table`) is on top when the file has one, shown as
-"n/a" when the lineage holds no agent. Bars are coloured by proposal (Gaussian or
+agent's policy on the table's own episodes where plan-eval ran it there, else its last
+evaluation, `plan-eval --table`) is on top when the file has one, shown as "n/a" when the
+lineage holds no agent. Bars are coloured by proposal (Gaussian or
 pre-trained), and a sweep's rows are labelled with their parameters in the planners' own
 table symbols (SMC's τ, MPPI's λ).
 """
@@ -53,9 +54,14 @@ GAUSSIAN_COLOUR, PRETRAINED_COLOUR, NEAR_OPTIMAL_COLOUR = "tab:orange", "tab:blu
 
 
 def near_optimal_label(agent: dict[str, Any], episode_steps: Any = None) -> str:
-    """`near-optimal (RUN, eval at N env steps)` on two lines, plus the agent's episode length when it
+    """`near-optimal (RUN, eval at N env steps)` on two lines; `on these episodes` when the bar is
+    the agent's policy on the table's own episodes, else the agent's episode length when it
     differs from the table's (its return is then over other episodes)."""
-    text = f"near-optimal\n({Path(str(agent.get('run', '?'))).name}, eval at {agent.get('env_steps', '?')} env steps"
+    name = Path(str(agent.get("run", "?"))).name
+    if "return" in (agent.get("these_episodes") or {}):
+        steps = agent.get("policy_env_steps", "?")
+        return f"near-optimal\n({name}, policy at {steps} env steps,\non these episodes)"
+    text = f"near-optimal\n({name}, eval at {agent.get('env_steps', '?')} env steps"
     if agent.get("episode_steps") and agent.get("episode_steps") != episode_steps:
         text += f",\n{agent['episode_steps']}-step episodes"
     return text + ")"
@@ -71,7 +77,7 @@ def _bars(doc: dict[str, Any]) -> list[dict[str, Any]]:
             bars.append(
                 {
                     "label": near_optimal_label(agent, doc.get("episode_steps")),
-                    "return": agent["return"],
+                    "return": (agent.get("these_episodes") or {}).get("return", agent["return"]),
                     "colour": NEAR_OPTIMAL_COLOUR,
                 }
             )
