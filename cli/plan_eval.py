@@ -175,6 +175,15 @@ def plan_eval(
         "row (the agent run whose data trained --model / --proposal, from their lineage). Needs "
         "--model CKPT and --proposal CKPT; --gaussian-std sets the Gaussian rows.",
     ),
+    agent_run: Optional[str] = typer.Option(
+        None,
+        "--agent-run",
+        help="--table: the finetune run directory (comma list: several) of the agent whose "
+        "data trained --model / --proposal, for the near-optimal row, where their recorded "
+        "lineage no longer leads to it (made on another machine): its last evaluation, and "
+        "its policy at that step run on these episodes.",
+        show_default=False,
+    ),
     table_planners: str = typer.Option(
         ",".join(TABLE_PLANNERS),
         "--table-planners",
@@ -280,6 +289,7 @@ def plan_eval(
     plan = plan_rows(
         task,
         table=table,
+        agent_runs=_list(agent_run, str, "--agent-run") or [],
         episodes=episodes,
         budget=budget,
         model=model,

@@ -1,6 +1,7 @@
 """Planner behaviour policies and `mbrl plan-eval`: spec parsing, rows, results, tables."""
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -143,6 +144,38 @@ def test_plan_eval_refuses_bad_input(tmp_path, mbrl):
     assert code == 2 and "no such checkpoint" in err
     code, _, err = mbrl(*base, "--table")
     assert code == 2 and "--table needs a learned --model CKPT" in err
+    code, _, err = mbrl(*base, "--agent-run", tmp_path)
+    assert code == 2 and "--agent-run names the near-optimal row of --table" in err
+
+
+def test_plan_eval_agent_run_joins_the_tables_lineage_or_is_refused(tmp_path):
+    """--agent-run: a finetune run directory of the table's task, added to the lineage the
+    near-optimal row is read from; anything else is refused in one line before any episode."""
+    from mbrl_tools.stages.plan_eval import plan_rows
+
+    from tests.stages.conftest import write_run
+
+    model = "checkpoints/ant-walk/model.pt"
+    proposal = "checkpoints/ant-walk/proposal-forward.pt"
+
+    def plan(*runs):
+        return plan_rows(
+            "ant-walk-forward", table=True, episodes=1, budget="cheap", model=model,
+            proposal=proposal, planners=None, table_planners=["smc"], gaussian_std=None,
+            sweeps={"samples": None, "horizon": None, "temperature": None},
+            reward="task", ground_truth_reward=None, precision="fp32", compile=False,
+            device="cpu", outputs=[tmp_path / "r.json"], agent_runs=runs,
+        )  # fmt: skip
+
+    run = write_run(tmp_path, "ant-walk-forward", "mpo-bc", 0)
+    assert plan(str(run)).lineage == [model, proposal, str(run)]
+    other = write_run(tmp_path, "ant-walk-backward", "mpo-bc", 0)
+    for bad, message in [
+        (tmp_path / "nothing", "not a finetune run directory (no run.json and metrics.jsonl)"),
+        (other, "a run of task 'ant-walk-backward', not 'ant-walk-forward'"),
+    ]:
+        with pytest.raises(MbrlError, match=re.escape(f"--agent-run {bad}: {message}")):
+            plan(str(bad))
 
 
 def test_shipped_default_checkpoints_fit_both_walking_tasks_and_plan():

@@ -8,6 +8,7 @@ defines it (`PlannerSpec`, the planners' config classes), in one line naming the
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -66,11 +67,13 @@ def plan_rows(
     compile: bool,
     device: str,
     outputs: Sequence[Path],
+    agent_runs: Sequence[str] = (),
 ) -> PlanEvalPlan:
     """The rows of a plan-eval, every check made before any episode: the budget resolved
     (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`; `sweeps`:
     lists of values by planner parameter, None for the budget's or the parameter's default), the
-    episode count bounded, and the `outputs` never one of the checkpoints the rows read. Every
+    episode count bounded, and the `outputs` never one of the checkpoints the rows read.
+    `agent_runs`: finetune run directories of `task` added to the table's lineage (--agent-run). Every
     value is checked by what defines it (`PlannerSpec`, the planners' config classes), each in
     one line naming it."""
     # (outside --table the stds are unused, and still refused when bad)
@@ -115,8 +118,10 @@ def plan_rows(
             planners=table_planners,
             ground_truth_reward=ground_truth_reward,
         )
-        lineage = [model, proposal]
+        lineage = [model, proposal, *_checked_agent_runs(agent_runs, task)]
     else:
+        if agent_runs:
+            raise MbrlError("--agent-run names the near-optimal row of --table; give --table too")
         models = [m.strip() for m in model.split(",") if m.strip()]
         if not models:
             raise MbrlError("--model needs at least one value")
@@ -132,3 +137,20 @@ def plan_rows(
         {"--model": [r.spec.model for r in rows], "--proposal": [r.spec.proposal for r in rows]},
     )
     return PlanEvalPlan(rows, resolved, lineage, device)
+
+
+def _checked_agent_runs(runs: Sequence[str], task: str) -> list[str]:
+    """--agent-run: each a finetune run directory (run.json and metrics.jsonl) of `task`."""
+    for run in runs:
+        path = Path(run)
+        if not (path / "metrics.jsonl").is_file() or not (path / "run.json").is_file():
+            raise MbrlError(
+                f"--agent-run {run}: not a finetune run directory (no run.json and metrics.jsonl)"
+            )
+        try:
+            recorded = json.loads((path / "run.json").read_text()).get("task")
+        except (OSError, ValueError, AttributeError):
+            raise MbrlError(f"--agent-run {run}: run.json is not a JSON object") from None
+        if recorded != task:
+            raise MbrlError(f"--agent-run {run}: a run of task {recorded!r}, not {task!r}")
+    return list(runs)
