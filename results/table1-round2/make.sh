@@ -55,8 +55,9 @@ strip() {  # a model checkpoint without its resume state
   python -c "import sys; from mbrl_tools.core.artifacts import load_checkpoint as l, save_checkpoint as s
 c = l(sys.argv[1], 'dynamics-model'); s(sys.argv[2], c['metadata'], {'model': c['state']['model']})" "$1" "$2"
 }
-table() {  # DIR [--resume]
+table() {  # DIR [--resume]   (the near-optimal row: the agent whose snapshots made the data)
   mbrl plan-eval --task ant-walk-$1 --table --model checkpoints/ant-walk/model.pt \
+    --agent-run results/ant-walk-agents/ant-walk-$1-mpo-bc-s0 \
     --proposal checkpoints/ant-walk/proposal-$1.pt --episodes 10 --episode-steps 100 --seed 0 --precision bf16 \
     --compile --workers 1 --out results/table1-round2/$1 "${@:2}"
 }

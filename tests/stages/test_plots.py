@@ -272,7 +272,7 @@ def test_plan_eval_bars_show_the_budget_and_the_near_optimal_row(
     assert not any("near-optimal" in label for label, _ in bars(plain_ax))
     renderer = fig.canvas.get_renderer()  # the legend (with its near-optimal entry) covers no bar
     (legend,) = fig.legends
-    assert "near-optimal: the agent's policy, last evaluation" in [
+    assert "near-optimal: the agent's policy (its bar's label says where)" in [
         t.get_text() for t in legend.get_texts()
     ]
     assert not any(

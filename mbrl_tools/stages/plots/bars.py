@@ -157,7 +157,7 @@ def results_bars(
         for colour, label in (
             (GAUSSIAN_COLOUR, "Gaussian proposal"),
             (PRETRAINED_COLOUR, "pre-trained proposal"),
-            (NEAR_OPTIMAL_COLOUR, "near-optimal: the agent's policy, last evaluation"),
+            (NEAR_OPTIMAL_COLOUR, "near-optimal: the agent's policy (its bar's label says where)"),
         )
         if colour in drawn
     ]
