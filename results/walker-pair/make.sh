@@ -13,8 +13,8 @@ R=results/walker-pair
 "$MBRL" plot $R/walker-walk-mpo-s0 $R/walker-walk-mpo-bc-s0 --title "walker-walk (std fixed): MPO vs MPO+BC" \
     --out $R/curves.png --force
 # the pair again, the critic valuing clip(a) (b2369b4)
-"$MBRL" runs-table $R/walker-walk-mpo-clip-s0 $R/walker-walk-mpo-bc-clip-s0 --max-env-steps "$cut" \
+"$MBRL" runs-table $R/walker-walk-mpo-clip-s{0,1} $R/walker-walk-mpo-bc-clip-s{0,1} --max-env-steps "$cut" \
     --title "walker-walk, MPO vs MPO+BC, critic on clipped actions (std fixed, epsilon_std 1e-4), $cut env steps" \
     --out $R/table-clip-$((cut / 1000))k --force
-"$MBRL" plot $R/walker-walk-mpo-clip-s0 $R/walker-walk-mpo-bc-clip-s0 \
+"$MBRL" plot $R/walker-walk-mpo-clip-s{0,1} $R/walker-walk-mpo-bc-clip-s{0,1} \
     --title "walker-walk, critic on clipped actions: MPO vs MPO+BC" --out $R/curves-clip.png --force
