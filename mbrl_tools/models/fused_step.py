@@ -38,6 +38,7 @@ from mbrl_tools.models.dynamics import StructuredDynamics
 from mbrl_tools.models.integration import WalkingIntegrator
 from mbrl_tools.core.activations import activation_fn, elu  # noqa: F401 (elu re-exported: the default activation)
 from mbrl_tools.core.precision import compute_dtype
+from mbrl_tools.core.torch_compile import torch_compile
 
 RewardFn = Callable[[dict[str, torch.Tensor]], torch.Tensor]
 
@@ -215,7 +216,7 @@ def compile_with_fallback(core: Callable, mode: str | None, eager_name: str) -> 
 
             config = torch._dynamo.config
             config.recompile_limit = max(config.recompile_limit, RECOMPILE_LIMIT)
-            _COMPILED[core, mode] = torch.compile(core, dynamic=False, mode=mode)
+            _COMPILED[core, mode] = torch_compile(core, dynamic=False, mode=mode)
         fn = _COMPILED[core, mode]
     except Exception as exc:  # no compiler backend on this platform
         warnings.warn(f"torch.compile unavailable ({exc}); using {eager_name}")

@@ -52,6 +52,7 @@ from mbrl_tools.agents.mpo.retrace import retrace_targets
 from mbrl_tools.data.sampler import SequenceBatch
 from mbrl_tools.core.spec import TaskSpec
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.torch_compile import torch_compile
 from mbrl_tools.policies.gaussian import GaussianPolicy, gaussian_log_prob
 
 PRECISIONS = ("fp32", "bf16")
@@ -119,7 +120,7 @@ class MPOLearner:
         in CPU time, bf16, small preset, B 64 and 256). Results differ from eager in rounding
         only; a run stays deterministic for a fixed setting. Eager where compiling fails."""
         try:
-            self._target_q_fn = torch.compile(self._target_q_eager, dynamic=False)
+            self._target_q_fn = torch_compile(self._target_q_eager, dynamic=False)
         except Exception as exc:  # noqa: BLE001 - no compiler backend: stay eager, say so
             warnings.warn(
                 f"torch.compile unavailable ({type(exc).__name__}: {exc}); the learner runs eager",
