@@ -12,6 +12,9 @@
 # baseline: motionless (Gaussian std 0.01) and Gaussian std 0.5, 1, 2 alone, 4 episodes;
 # smc / cem: ground truth + SMC / CEM with the Gaussian (std 1), 2 episodes, the cheap budget;
 # smc-proposal: ground truth + SMC with the shipped GTTP proposal (builtin:EMB-gttp/proposal).
+# paper-budget/: one 200-step ant-gttp episode of ground truth + SMC (Gaussian std 1) at each budget:
+#   mbrl plan-eval --task ant-gttp --planner smc --proposal gaussian:1.0 --budget cheap|paper --episodes 1 \
+#       --seed 21 --episode-steps 200 --workers 1 --out results/gttp-calibration/paper-budget/ant-c1-L200-smc-BUDGET
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 MBRL=${MBRL:-.venv/bin/mbrl}
