@@ -199,7 +199,10 @@ def _near_optimal_rows(doc: dict[str, Any], gttp: bool) -> list[str]:
         ]
     rows = []
     for agent in near["agents"]:
-        own = f"last evaluation at {_e(agent.get('env_steps'))} env steps ({_e(agent.get('episodes'))} episodes)"
+        own = (
+            f"last evaluation at {_e(agent.get('env_steps'))} env steps "
+            f"({_e(agent.get('episodes'))} episodes)"
+        )
         here = agent.get("these_episodes") or {}
         if "return" in here:
             where = (

@@ -73,9 +73,9 @@ def plan_rows(
     (`planners.budget`), sweeps expanded (or the paper's Table 1 rows for `table`; `sweeps`:
     lists of values by planner parameter, None for the budget's or the parameter's default), the
     episode count bounded, and the `outputs` never one of the checkpoints the rows read.
-    `agent_runs`: finetune run directories of `task` added to the table's lineage (--agent-run). Every
-    value is checked by what defines it (`PlannerSpec`, the planners' config classes), each in
-    one line naming it."""
+    `agent_runs`: finetune run directories of `task` added to the table's lineage
+    (--agent-run). Every value is checked by what defines it (`PlannerSpec`, the planners'
+    config classes), each in one line naming it."""
     # (outside --table the stds are unused, and still refused when bad)
     for std in gaussian_std or []:
         try:
