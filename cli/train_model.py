@@ -115,6 +115,17 @@ def train_model_command(
         "errors were lower than ELU's, its planner returns within their standard errors, and "
         "its steps faster (results/table1-round2/README.md).",
     ),
+    init_from: Optional[Path] = typer.Option(
+        None,
+        "--init-from",
+        metavar="MODEL",
+        help="Start a new run from this dynamics checkpoint's best weights and normaliser "
+        "(fresh optimiser, step counter from 0), e.g. to refit a shipped model on logs that add "
+        "the planner's own states (a DAgger round). It must fit --task and have this run's "
+        "architecture (--hidden, --ensemble, --stochastic, --integration; --activation not given: "
+        "its own); recorded among the parents. Not with --resume.",
+        show_default=False,
+    ),
     compile: bool = typer.Option(
         False,
         "--compile",
@@ -130,13 +141,21 @@ def train_model_command(
     at_least("--seed", seed, 0)
     if force and resume:
         raise MbrlError("--force starts afresh and --resume continues: give one")
+    if init_from is not None and resume:
+        raise MbrlError(
+            "--init-from starts a new run from a checkpoint's weights and --resume continues "
+            "--out: give one"
+        )
     output_file(
         out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,"
     )
     input_files("--data", list(data) + list(extra_data or []))
+    if init_from is not None:
+        input_files("--init-from", [init_from])
     device = resolve_device(device)
     if activation is None:
-        activation = _recorded_activation(out) if resume else TrainConfig.activation
+        recorded = out if resume else init_from
+        activation = TrainConfig.activation if recorded is None else _recorded_activation(recorded)
     config = TrainConfig(
         steps=steps,
         seq_len=seq_len,
@@ -185,6 +204,7 @@ def train_model_command(
             resume=resume,
             force=force,
             device=device,
+            init_from=init_from,
             callback=wandb(
                 tensorboard(
                     training_callback(
@@ -211,12 +231,15 @@ def register(app: typer.Typer) -> None:
     )(train_model_command)
 
 
-def _recorded_activation(out: Path) -> str:
-    """The activation of the run being resumed (elu where its checkpoint predates the option)."""
+def _recorded_activation(checkpoint: Path) -> str:
+    """The activation of the run being resumed, or of the --init-from model (elu where its
+    checkpoint predates the option)."""
     from mbrl_tools.core.artifacts import load_checkpoint
 
     try:
-        architecture = load_checkpoint(out, "dynamics-model")["metadata"].get("architecture", {})
+        architecture = load_checkpoint(checkpoint, "dynamics-model")["metadata"].get(
+            "architecture", {}
+        )
     except (MbrlError, OSError):  # not a model checkpoint: train_model refuses it in one line
         return TrainConfig.activation
     return str(architecture.get("activation", "elu"))

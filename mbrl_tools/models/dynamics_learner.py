@@ -146,7 +146,11 @@ def batch_tensors(
 
 
 class Trainer:
-    """The dynamics learner (a `training.loop.Trainable`): model, optimisers, samplers, RNG state."""
+    """The dynamics learner (a `training.loop.Trainable`): model, optimisers, samplers, RNG state.
+
+    `initial` (path, model, metadata), from `loading.load_initial_model`: a fresh run starts
+    from that model's weights and normaliser instead of a new initialisation.
+    """
 
     def __init__(
         self,
@@ -155,6 +159,7 @@ class Trainer:
         config: TrainConfig,
         device: torch.device | str = "cpu",
         resume_from: dict[str, Any] | None = None,
+        initial: tuple[str, torch.nn.Module, dict[str, Any]] | None = None,
     ):
         self.spec, self.config, self.device = spec, config, torch.device(device)
         from mbrl_tools.core.precision import resolve_precision
@@ -182,14 +187,20 @@ class Trainer:
         self.val_obs, self.val_actions = batch_tensors(
             val_sampler.windows(np.sort(positions)), self.layout, self.device
         )
+        self.init_from = None if initial is None else initial[0]
         if resume_from is not None:
             self.normalizer = Normalizer.from_json(resume_from["metadata"]["normalizer"])
+            self.init_from = resume_from["metadata"].get("training", {}).get("init_from")
+        elif initial is not None:  # its weights were fitted in its normaliser's coordinates
+            self.normalizer = Normalizer.from_json(initial[2]["normalizer"])
         else:
             self.normalizer = fit_normalizer(
                 train, self.layout, spec.control_dt, roles.joint_angles, roles.joint_velocities
             )
         torch.manual_seed(config.seed)
         self.model = build_model(spec, self.normalizer, config.architecture()).to(self.device)
+        if initial is not None and resume_from is None:
+            self.model.load_state_dict(initial[1].state_dict())
         self.kinematics: KinematicsModel | None = getattr(self.model, "kinematics", None)
         kin_params = (
             {id(p) for p in self.kinematics.parameters()} if self.kinematics is not None else set()
@@ -281,7 +292,8 @@ class Trainer:
             self.spec.name,
             self.spec.to_json(),
             seeds={"train": self.config.seed},
-            parents=[parent_record(p, "log") for p in self.data_paths],
+            parents=[parent_record(p, "log") for p in self.data_paths]
+            + ([] if self.init_from is None else [parent_record(self.init_from, KIND)]),
             architecture={
                 **self.config.architecture(),
                 **(
@@ -302,6 +314,7 @@ class Trainer:
                 "train_episodes": self.num_train_episodes,
                 "validation_episodes": self.validation_ids,
                 "history": self.loop.history,
+                "init_from": self.init_from,
             },
         )
 

@@ -90,6 +90,36 @@ def load_model(
     return model.to(device).eval(), meta
 
 
+ARCHITECTURE_KEYS = ("hidden", "stochastic", "ensemble", "integration_scheme", "activation")
+
+
+def load_initial_model(
+    path: str | os.PathLike, spec: TaskSpec, architecture: dict[str, Any]
+) -> tuple[torch.nn.Module, dict[str, Any]]:
+    """A checkpoint's best weights to start a new training run from (`train-model --init-from`).
+
+    The checkpoint must fit `spec` and have the run's architecture (`TrainConfig.architecture`);
+    either mismatch is refused in one line naming it. Its normaliser comes with it: the weights
+    were fitted in its coordinates.
+    """
+    model, meta = load_model(path, spec)
+    trained = {"activation": "elu", **meta.get("architecture", {})}  # no key: before issue 25
+    differs = [
+        f"{key} {trained.get(key)!r} (this run: {architecture[key]!r})"
+        for key in ARCHITECTURE_KEYS
+        if _plain(trained.get(key)) != _plain(architecture[key])
+    ]
+    if differs:
+        raise MbrlError(
+            f"--init-from {path}: its architecture differs from this run's: {'; '.join(differs)}"
+        )
+    return model, meta
+
+
+def _plain(value: Any) -> Any:
+    return list(value) if isinstance(value, (list, tuple)) else value
+
+
 def transfer_model(
     model: torch.nn.Module, target: TaskSpec
 ) -> tuple[torch.nn.Module, bool, list[str]]:

@@ -546,3 +546,66 @@ def test_unknown_activation_is_refused_before_any_work(mbrl, tiny_log, tmp_path)
         and err.count("\n") == 1
     )
     assert not out.exists()
+
+
+def test_init_from_starts_from_the_models_weights_and_normaliser(mbrl, tiny_log, tmp_path):
+    from mbrl_tools.stages.collect import collect
+
+    other_log = tmp_path / "other.h5"
+    collect(
+        "ant-walk-forward", "gaussian:0.3", 6, other_log, seed=7, task_config={"episode_steps": 30}
+    )
+    source, warm, fresh = tmp_path / "source.pt", tmp_path / "warm.pt", tmp_path / "fresh.pt"
+    common = ["train-model", "--task", "ant-walk-forward", "--validation-fraction", "0.34", *TINY]
+    code, _, err = mbrl(
+        *common, "--data", tiny_log, "--out", source, "--steps", "20", "--activation", "elu"
+    )
+    assert code == 0, err
+    # a learning rate of 1e-30 moves no weight: what the run keeps is what it started from
+    tiny_lr = [*common[:-2], "--lr", "1e-30", "--data", other_log, "--steps", "10"]
+    code, _, err = mbrl(*tiny_lr, "--out", warm, "--init-from", source)
+    assert code == 0, err
+    assert mbrl(*tiny_lr, "--out", fresh, "--activation", "elu")[0] == 0
+    src, got, new = (load_checkpoint(p, "dynamics-model") for p in (source, warm, fresh))
+    for key, value in src["state"]["model"].items():
+        assert torch.allclose(got["state"]["model"][key], value), key
+    assert src["metadata"]["normalizer"] == got["metadata"]["normalizer"]
+    assert new["metadata"]["normalizer"] != src["metadata"]["normalizer"]  # other data: another fit
+    assert got["metadata"]["architecture"]["activation"] == "elu"  # not given: the source's own
+    assert got["metadata"]["training"]["init_from"] == str(source)
+    assert [p["kind"] for p in got["metadata"]["parents"]] == ["log", "dynamics-model"]
+    assert got["metadata"]["parents"][1]["path"] == str(source)
+    assert new["metadata"]["training"]["init_from"] is None
+
+
+def test_init_from_refusals_are_one_line_before_any_work(mbrl, tiny_log, tmp_path):
+    source = tmp_path / "source.pt"
+    common = ["train-model", "--data", tiny_log, *TINY, "--steps", "10"]
+    assert mbrl(*common, "--task", "ant-walk-forward", "--out", source)[0] == 0
+    cases = [
+        (
+            ["--task", "ant-walk-forward", "--hidden", "8"],
+            "its architecture differs from this run's: hidden [16] (this run: [8])",
+        ),
+        (
+            ["--task", "ant-walk-forward", "--activation", "relu"],
+            "activation 'silu' (this run: 'relu')",
+        ),
+        (["--task", "ant-walk-forward", "--resume"], "--init-from starts a new run"),
+        (["--task", "op3-walk-forward"], "does not fit task 'op3-walk-forward'"),
+    ]
+    for extra, message in cases:
+        out = tmp_path / "out.pt"
+        code, _, err = mbrl(*common, *extra, "--out", out, "--init-from", source)
+        assert code == 2 and message in err and len(err.strip().splitlines()) == 1, (extra, err)
+        assert not out.exists()
+    code, _, err = mbrl(
+        *common,
+        "--task",
+        "ant-walk-forward",
+        "--out",
+        tmp_path / "o.pt",
+        "--init-from",
+        tmp_path / "nope.pt",
+    )
+    assert code == 2 and "--init-from" in err and "no such file" in err
