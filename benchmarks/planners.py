@@ -24,6 +24,9 @@ Ratios are measured in one run (the machine is shared: compare ratios, not secon
 `--model CKPT` adds the same rows for a trained dynamics checkpoint (models issue), with
 `--proposal CKPT` a trained proposal, and where SMC fuses the proposal into the model
 step (bf16 or --compile) a row "fused/unfused": the fused call against the unfused loop.
+Where mbrl-lib 0.2.0 imports (package `mbrl`; it is no dependency of this project: install
+it into another environment that sees this one, its hydra-core pin does not import on
+Python 3.11, hydra-core 1.3 does), a row "mbrl-lib CEM / our CEM" per --model mode.
 """
 
 from __future__ import annotations
@@ -297,6 +300,20 @@ def checkpoint_rows(
                 ),
             )
         )
+    peer = peer_cem(task, checkpoint, observation, samples, horizon, cem.config)
+    if peer is not None:
+        seed = iter(range(10**6))
+        plan, base = paired_ms(peer, lambda: cem.act(model, None, observation, next(seed)), repeats)
+        rows.append(
+            (
+                f"mbrl-lib CEM / our CEM S={samples} H={horizon}{tag}",
+                plan,
+                base,
+                "planner = mbrl-lib 0.2.0 CEMOptimizer (I 2, same elite fraction, momentum 0.1, "
+                "truncated normal) over the same checkpoint in fp32 eager (its only mode); bare = "
+                "our CEM (I 2) in this row's mode; ratio = peer / ours (issue 25 target: >= 4)",
+            )
+        )
     if fused_plan_step(model, proposal) is not None:
         unfused = SMCPlanner(
             proposal, PlannerConfig("smc", samples=samples, horizon=horizon), fuse=False
@@ -317,6 +334,47 @@ def checkpoint_rows(
             )
         )
     return rows
+
+
+def peer_cem(
+    task, checkpoint: str, observation, samples: int, horizon: int, config: Any
+) -> Callable[[], Any] | None:
+    """One call of mbrl-lib's CEM optimizer (`pip install mbrl==0.2.0`, package `mbrl`) over
+    the dynamics `checkpoint`, as mbrl-lib's TrajectoryOptimizer makes it (mean of the bounds
+    as the first mean), or None where mbrl-lib is not importable. Both in their default
+    mode: mbrl-lib has no reduced precision or compiling, so its objective is the fp32 eager
+    model, stepped by our `LearnedModel` (faster than mbrl-lib's own model wrappers: a
+    comparison in the peer's favour), from the same start state."""
+    try:
+        from mbrl.planning import CEMOptimizer
+    except Exception:  # not installed, or its dependencies do not import here
+        return None
+    from mbrl_tools.models.learned import LearnedModel
+    from mbrl_tools.planners.base import Timer, open_loop_returns
+
+    model = LearnedModel(checkpoint, task.spec, precision="fp32", compile=False)
+    size = task.spec.action_size
+    optimizer = CEMOptimizer(
+        num_iterations=config.iterations,
+        elite_ratio=config.elite,
+        population_size=samples,
+        lower_bound=[[-1.0] * size] * horizon,
+        upper_bound=[[1.0] * size] * horizon,
+        alpha=1 - 0.9,  # its momentum keeps alpha of the old mean; ours moves 0.9 to the elites
+        device=torch.device("cpu"),
+    )
+
+    @torch.no_grad()
+    def call() -> torch.Tensor:
+        start = model.start(None, observation, samples)
+        timer = Timer()
+
+        def objective(population: torch.Tensor) -> torch.Tensor:
+            return open_loop_returns(model, start, population, config.discount, None, timer)[0]
+
+        return optimizer.optimize(objective, x0=torch.zeros(horizon, size))[0]
+
+    return call
 
 
 def main() -> None:
