@@ -10,7 +10,9 @@ from __future__ import annotations
 
 import importlib
 import importlib.util
+import inspect
 import os
+import re
 import signal
 import sys
 from difflib import get_close_matches
@@ -130,12 +132,41 @@ def _available(module: str) -> bool:
     return importlib.util.find_spec(f"{__package__}.{module}") is not None
 
 
+_LIST_ITEM = re.compile(r"^([-*] |\d+\. )")
+
+
+def reflow_help(text: str | None) -> str | None:
+    """A command's docstring with the line breaks inside each paragraph removed.
+
+    Typer's help rewraps a command's first paragraph to the terminal but keeps the source
+    line breaks of the others, which then show as ragged lines. A line that starts a list
+    item (`- `, `* `, `1. `) keeps its own line; an indented paragraph (a command example)
+    is kept as it is.
+    """
+    if not text:
+        return text
+    paragraphs = []
+    for paragraph in inspect.cleandoc(text).split("\n\n"):
+        if paragraph[:1].isspace():
+            paragraphs.append(paragraph)
+            continue
+        lines: list[str] = []
+        for line in paragraph.splitlines():
+            if lines and not _LIST_ITEM.match(line):
+                lines[-1] = f"{lines[-1]} {line.strip()}"
+            else:
+                lines.append(line.rstrip())
+        paragraphs.append("\n".join(lines))
+    return "\n\n".join(paragraphs)
+
+
 def load_command(name: str) -> Any:
     """The click command of `name`, built from its module's `register(app)`: the module is imported now."""
     module = importlib.import_module(f"{__package__}.{COMMANDS[name][0]}")
     holder = typer.Typer(add_completion=False)
     module.register(holder)
     command = typer.main.get_group(holder).commands[name]
+    command.help = reflow_help(command.help)
     if name in CONFIG_FILE_COMMANDS:  # --config-file FILE: cli/config_file.py
         from .config_file import add_config_file_option
 

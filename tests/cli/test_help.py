@@ -57,3 +57,32 @@ def test_training_progress_shows_no_nan_before_the_first_evaluation(monkeypatch)
     assert statuses[1].endswith("validation_loss 0.2500") and statuses[2].endswith(
         "validation_loss 0.2500"
     )
+
+
+def test_reflow_joins_a_paragraphs_lines_and_keeps_list_items_and_indented_lines():
+    from mbrl_tools_cli.main import reflow_help
+
+    text = """First line
+    goes on.
+
+    Second paragraph
+    wraps here.
+    - an item
+      continued
+    1. a numbered item
+
+        an indented block
+        of two lines"""
+    assert reflow_help(text) == (
+        "First line goes on.\n\nSecond paragraph wraps here.\n- an item continued\n"
+        "1. a numbered item\n\n    an indented block\n    of two lines"
+    )
+    assert reflow_help(None) is None
+
+
+def test_later_paragraphs_of_a_commands_help_are_not_broken_at_source_lines():
+    from mbrl_tools_cli.main import load_command
+
+    help_text = load_command("transfer-compare").help
+    second = help_text.split("\n\n")[1]
+    assert second.startswith("A study accumulates over sittings") and "\n" not in second
