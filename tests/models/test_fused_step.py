@@ -52,14 +52,16 @@ def test_bf16_rollout_stays_close_to_fp32_on_the_shipped_model(setup):
     obs32, rew32 = _rollout(model.step, state, actions)
     obs16, rew16 = _rollout(bf16.step, state, actions)
     assert obs16.dtype == torch.float32 and rew16.dtype == torch.float32
-    # measured on the shipped checkpoint (table1-round2): max |d state| 0.149 over 250 particles
-    # (mean |d| 0.005, mean |state| ~0.4), max |d reward| 0.0067, mean |d 10-step return| 0.0096;
-    # the model before it (15.5k transitions, smoother) gave 0.039, 0.0043 and 0.0071: a sharper
-    # model amplifies bf16's rounding over the 10 open-loop steps
+    # measured on the shipped checkpoint (table1-round3, the DAgger refit): max |d state| 0.153
+    # over 250 particles (mean |d| 0.008, mean |state| ~0.4), max |d reward| 0.0117, mean |d 10-step
+    # return| 0.021 (10-step returns here about -2); round 2's model gave 0.149, 0.0053, 0.0067 and
+    # 0.0096, the one before it (15.5k transitions, smoother) 0.039, 0.0043 and 0.0071: a sharper
+    # model amplifies bf16's rounding over the 10 open-loop steps. A wrong scale or cast in the
+    # bf16 path is off by O(1).
     assert (obs16 - obs32).abs().max() < 0.3
     assert (obs16 - obs32).abs().mean() < 0.02
-    assert (rew16 - rew32).abs().max() < 0.02
-    assert (rew16.sum(0) - rew32.sum(0)).abs().mean() < 0.02  # 10-step returns, mean over particles
+    assert (rew16 - rew32).abs().max() < 0.03
+    assert (rew16.sum(0) - rew32.sum(0)).abs().mean() < 0.05  # 10-step returns, mean over particles
 
 
 def test_default_precision_is_the_exact_eager_path(setup):

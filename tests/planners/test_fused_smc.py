@@ -114,13 +114,16 @@ def test_bf16_fused_step_stays_close_to_fp32(setup):
         worst_action = max(worst_action, float((a16 - a32).abs().max()))
         rewards.append((r16, t32.reward))
     assert obs16.dtype == torch.float32 and rewards[0][0].dtype == torch.float32
-    # measured on the shipped checkpoints (table1-round2): max |d action| 0.074 over 10 closed-loop
-    # steps (|a| <= 1), max |d reward| 0.011, mean |d return| 0.012 (the files before them, a
-    # smoother model and a broader proposal: 0.007, 0.005, 0.007)
-    assert worst_action < 0.15
-    assert max(float((a - b).abs().max()) for a, b in rewards) < 0.02
+    # measured on the shipped checkpoints (table1-round3's model, round 2's proposal): max
+    # |d action| 0.115 over 10 closed-loop steps (|a| <= 1), max |d reward| 0.026, mean |d return|
+    # 0.051 (10-step returns here about -1.3, so 4 %); round 2's model gave 0.074, 0.011, 0.012,
+    # the files before it (a smoother model and a broader proposal) 0.007, 0.005, 0.007: the
+    # closed loop compounds a sharper model's bf16 rounding. A wrong scale or cast in the fused
+    # path is off by O(1).
+    assert worst_action < 0.25
+    assert max(float((a - b).abs().max()) for a, b in rewards) < 0.05
     returns16, returns32 = sum(a for a, _ in rewards), sum(b for _, b in rewards)
-    assert (returns16 - returns32).abs().mean() < 0.02
+    assert (returns16 - returns32).abs().mean() < 0.1
 
 
 def test_bf16_smc_plans_through_the_fused_step_and_agrees_on_average(setup):
