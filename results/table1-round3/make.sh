@@ -1,5 +1,5 @@
 #!/bin/bash
-# Table 1 round 3 (issue 26): one DAgger round on the round-2 model. The commands that made results/table1-round3/,
+# Table 1 round 3 (issue 26): two DAgger rounds on the round-2 model. The commands that made results/table1-round3/,
 # in order, from committed inputs only (the walkers' snapshots under results/ant-walk-agents/ and the round-2 model
 # and proposals, `git show 49ec06c:checkpoints/ant-walk/...`). About 75 min on one core beside another run
 # (data 5 min, the planner's own states 13 min, the refit 45 min, the rows 12 min).
@@ -37,39 +37,66 @@ mbrl collect --task ant-walk-forward --policy checkpoint:$F/policy-00350000.pt -
 mbrl collect --task ant-walk-backward --policy checkpoint:$B/policy-00400000.pt --episodes 5 --episode-steps 1000 \
   --seed 1002 --out "$D/heldout/backward-400k-sample.h5"
 
-# 4. the refit: the round-2 model's weights and normaliser, 45,000 more steps on all 632,000 transitions
+# 4. DAgger round 1, the refit: the round-2 model's weights and normaliser, 45,000 more steps on all 632,000 transitions
 mbrl train-model --task ant-walk-forward --data $MODEL_DATA "$D/dagger/forward-learned-smc.h5" \
   "$D/dagger/backward-learned-smc.h5" --out "$D/model-dagger.pt" --init-from "$R2/model.pt" --steps 45000 \
   --eval-every 1000 --patience 10 --precision bf16 --compile --seed 0
 
-# 5. the shipped model: the refit's best weights without the resume state; its open-loop errors on the held-out episodes
 strip() {  # a model checkpoint without its resume state
   python -c "import sys; from mbrl_tools.core.artifacts import load_checkpoint as l, save_checkpoint as s
 c = l(sys.argv[1], 'dynamics-model'); s(sys.argv[2], c['metadata'], {'model': c['state']['model']})" "$1" "$2"
 }
-strip "$D/model-dagger.pt" checkpoints/ant-walk/model.pt
-for dir in forward backward; do
-  mbrl model-eval --model checkpoints/ant-walk/model.pt --data "$D"/heldout/$dir-*-sample.h5 --horizon 30 --windows 500 \
-    --baseline-steps 0 --json > results/table1-round3/model-eval-$dir.json
-done
+strip "$D/model-dagger.pt" "$D/eval/dagger1.pt"
+heldout_errors() {  # MODEL OUT_PREFIX: open-loop errors on the held-out episodes, per direction
+  for dir in forward backward; do
+    mbrl model-eval --model "$1" --data "$D"/heldout/$dir-*-sample.h5 --horizon 30 --windows 500 \
+      --baseline-steps 0 --json > "$2"-$dir.json
+  done
+}
+table() {  # MODEL OUT_DIR: round 2's Table 1 with --resume, which re-runs the four learned rows with MODEL and
+           # keeps the simulator, proposal-alone and near-optimal rows (the same 10 x 100-step episodes, seed 0)
+  cp "$1" checkpoints/ant-walk/model.pt
+  for dir in forward backward; do
+    mkdir -p "$2/$dir"; cp -r results/table1-round2/$dir/. "$2/$dir/"
+    mbrl plan-eval --task ant-walk-$dir --table --model checkpoints/ant-walk/model.pt \
+      --agent-run results/ant-walk-agents/ant-walk-$dir-mpo-bc-s0 \
+      --proposal checkpoints/ant-walk/proposal-$dir.pt --episodes 10 --episode-steps 100 --seed 0 --precision bf16 \
+      --compile --workers 1 --out "$2/$dir" --resume
+  done
+}
 
-# 6. Table 1: round 2's tables with --resume, which re-runs the four learned rows with the new model and keeps the
-#    simulator, proposal-alone and near-optimal rows (same 10 x 100-step episodes, seed 0)
-for dir in forward backward; do
-  cp -r results/table1-round2/$dir/. results/table1-round3/$dir/
-  mbrl plan-eval --task ant-walk-$dir --table --model checkpoints/ant-walk/model.pt \
-    --agent-run results/ant-walk-agents/ant-walk-$dir-mpo-bc-s0 \
-    --proposal checkpoints/ant-walk/proposal-$dir.pt --episodes 10 --episode-steps 100 --seed 0 --precision bf16 \
-    --compile --workers 1 --out results/table1-round3/$dir --resume
-done
-mbrl plot results/table1-round3/forward/results.json --out docs/ant-walk-forward-table1.png --force
-
-# 7. learned + SMC + pre-trained proposal for round 2's model and checkpoints of the refit on the way (the copies
-#    the sitting took of model-dagger.pt every 12 minutes, best weights at steps 13,000, 23,000 and 37,000:
-#    `cp "$D/model-dagger.pt" "$D/model-dagger-tN.pt"` while step 4 runs, then strip each)
+# 5. round 1's model: its errors, its Table 1, and learned + SMC + pre-trained proposal for checkpoints of the refit
+#    on the way (copies the sitting took of model-dagger.pt every 12 minutes while step 4 ran, `cp "$D/model-dagger.pt"
+#    "$D/model-dagger-tN.pt"`, best weights at steps 13,000, 23,000 and 37,000; each stripped to $D/eval/dagger-tN.pt)
+heldout_errors "$D/eval/dagger1.pt" results/table1-round3/dagger1/model-eval
+table "$D/eval/dagger1.pt" results/table1-round3/dagger1
 for dir in forward backward; do
   mbrl plan-eval --task ant-walk-$dir --planner smc \
-    --model "$R2/model.pt,checkpoints/ant-walk/model.pt,$D/eval/dagger-t1.pt,$D/eval/dagger-t2.pt,$D/eval/dagger-t3.pt" \
+    --model "$R2/model.pt,$D/eval/dagger1.pt,$D/eval/dagger-t1.pt,$D/eval/dagger-t2.pt,$D/eval/dagger-t3.pt" \
     --proposal checkpoints/ant-walk/proposal-$dir.pt --episodes 10 --episode-steps 100 --seed 0 --precision bf16 \
-    --compile --workers 1 --out results/table1-round3/dagger-checkpoints-$dir
+    --compile --workers 1 --out results/table1-round3/dagger1/checkpoints-$dir
 done
+
+# 6. DAgger round 2: round 1's model + SMC acting (64 x 250 steps per direction, seeds 3001 / 3002), then a refit from
+#    round 1's model on all 664,000 transitions (the sitting's deadline stopped it at 41,000 of the 45,000 asked)
+for dir in forward backward; do
+  seed=$([ $dir = forward ] && echo 3001 || echo 3002)
+  mbrl collect --task ant-walk-$dir \
+    --policy planner:smc,model=$D/eval/dagger1.pt,proposal=$R2/proposal-$dir.pt,samples=250,horizon=10,precision=bf16,compile=1 \
+    --episodes 64 --episode-steps 250 --seed $seed --out "$D/dagger/$dir-learned-smc-r2.h5"
+done
+mbrl train-model --task ant-walk-forward --data $MODEL_DATA "$D/dagger/forward-learned-smc.h5" \
+  "$D/dagger/backward-learned-smc.h5" "$D/dagger/forward-learned-smc-r2.h5" "$D/dagger/backward-learned-smc-r2.h5" \
+  --out "$D/model-dagger2.pt" --init-from "$D/eval/dagger1.pt" --steps 45000 --eval-every 1000 --patience 10 \
+  --precision bf16 --compile --seed 0
+strip "$D/model-dagger2.pt" "$D/eval/dagger2.pt"
+
+# 7. round 2's model (shipped): its errors, the two rounds' learned + SMC + pre-trained rows side by side, its Table 1
+heldout_errors "$D/eval/dagger2.pt" results/table1-round3/model-eval
+for dir in forward backward; do
+  mbrl plan-eval --task ant-walk-$dir --planner smc --model "$D/eval/dagger1.pt,$D/eval/dagger2.pt" \
+    --proposal checkpoints/ant-walk/proposal-$dir.pt --episodes 10 --episode-steps 100 --seed 0 --precision bf16 \
+    --compile --workers 1 --out results/table1-round3/dagger2-vs-dagger1-$dir
+done
+table "$D/eval/dagger2.pt" results/table1-round3
+mbrl plot results/table1-round3/forward/results.json --out docs/ant-walk-forward-table1.png --force

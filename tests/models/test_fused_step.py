@@ -52,12 +52,12 @@ def test_bf16_rollout_stays_close_to_fp32_on_the_shipped_model(setup):
     obs32, rew32 = _rollout(model.step, state, actions)
     obs16, rew16 = _rollout(bf16.step, state, actions)
     assert obs16.dtype == torch.float32 and rew16.dtype == torch.float32
-    # measured on the shipped checkpoint (table1-round3, the DAgger refit): max |d state| 0.153
-    # over 250 particles (mean |d| 0.008, mean |state| ~0.4), max |d reward| 0.0117, mean |d 10-step
-    # return| 0.021 (10-step returns here about -2); round 2's model gave 0.149, 0.0053, 0.0067 and
-    # 0.0096, the one before it (15.5k transitions, smoother) 0.039, 0.0043 and 0.0071: a sharper
-    # model amplifies bf16's rounding over the 10 open-loop steps. A wrong scale or cast in the
-    # bf16 path is off by O(1).
+    # measured on the shipped checkpoint (table1-round3, the second DAgger refit): max |d state|
+    # 0.199 over 250 particles (mean |d| 0.010, mean |state| ~0.4), max |d reward| 0.0154, mean
+    # |d 10-step return| 0.016 (10-step returns here about -2); round 2's model gave 0.149, 0.0053,
+    # 0.0067 and 0.0096, the one before it (15.5k transitions, smoother) 0.039, 0.0043 and 0.0071:
+    # a sharper model amplifies bf16's rounding over the 10 open-loop steps. A wrong scale or cast
+    # in the bf16 path is off by O(1).
     assert (obs16 - obs32).abs().max() < 0.3
     assert (obs16 - obs32).abs().mean() < 0.02
     assert (rew16 - rew32).abs().max() < 0.03

@@ -115,8 +115,8 @@ def test_bf16_fused_step_stays_close_to_fp32(setup):
         rewards.append((r16, t32.reward))
     assert obs16.dtype == torch.float32 and rewards[0][0].dtype == torch.float32
     # measured on the shipped checkpoints (table1-round3's model, round 2's proposal): max
-    # |d action| 0.115 over 10 closed-loop steps (|a| <= 1), max |d reward| 0.026, mean |d return|
-    # 0.051 (10-step returns here about -1.3, so 4 %); round 2's model gave 0.074, 0.011, 0.012,
+    # |d action| 0.133 over 10 closed-loop steps (|a| <= 1), max |d reward| 0.027, mean |d return|
+    # 0.026 (10-step returns here about -2.0, so 1.3 %); round 2's model gave 0.074, 0.011, 0.012,
     # the files before it (a smoother model and a broader proposal) 0.007, 0.005, 0.007: the
     # closed loop compounds a sharper model's bf16 rounding. A wrong scale or cast in the fused
     # path is off by O(1).
