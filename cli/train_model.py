@@ -22,7 +22,7 @@ from .progress import Reporter, training_callback
 from .tensorboard import training_sink
 from .wandb_sink import training_sink as wandb_training_sink
 from mbrl_tools.envs.registry import make_task
-from mbrl_tools.stages.train_model import TrainConfig, train_model
+from mbrl_tools.stages.train_model import TrainConfig, check_start, train_model
 
 
 def train_model_command(
@@ -141,11 +141,7 @@ def train_model_command(
     at_least("--seed", seed, 0)
     if force and resume:
         raise MbrlError("--force starts afresh and --resume continues: give one")
-    if init_from is not None and resume:
-        raise MbrlError(
-            "--init-from starts a new run from a checkpoint's weights and --resume continues "
-            "--out: give one"
-        )
+    check_start(init_from, resume)  # before output_file, which would judge --resume alone
     output_file(
         out, force=force, resume=resume, hint="pass --resume to continue it, --force to replace it,"
     )

@@ -22,10 +22,20 @@ from mbrl_tools.models.loading import KIND, load_initial_model
 from mbrl_tools.training.loop import open_checkpoint_for_run
 
 __all__ = [
+    "check_start",
     "TrainConfig",
     "TrainResult",
     "train_model",
 ]  # the stage's config comes with it, for cli/
+
+
+def check_start(init_from: str | os.PathLike | None, resume: bool) -> None:
+    """Refuse `init_from` (a new run from a checkpoint's weights) together with `resume`."""
+    if init_from is not None and resume:
+        raise MbrlError(
+            "--init-from starts a new run from a checkpoint's weights and --resume continues "
+            "--out: give one"
+        )
 
 
 def train_model(
@@ -46,11 +56,7 @@ def train_model(
     fresh optimiser and step counter), e.g. a DAgger round that refits a shipped model on
     data that adds the planner's own states; it is recorded among the parents.
     """
-    if init_from is not None and resume:
-        raise MbrlError(
-            "--init-from starts a new run from a checkpoint's weights and --resume continues "
-            "--out: give one"
-        )
+    check_start(init_from, resume)
     check_not_inputs({"--out": out}, {"--data": list(data_paths), "--init-from": init_from})
     initial = (
         None
