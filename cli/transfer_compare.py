@@ -142,7 +142,7 @@ class StudyProgress:
                 except Exception:  # progress is a display: a study it cannot read still runs
                     self.reporter = None
             if self.reporter is None:
-                console.print(text, highlight=False)
+                console.print(text, highlight=False, markup=False, soft_wrap=True)
                 return
             self.reporter.note(text)
             if event == "start":
@@ -230,6 +230,15 @@ def transfer_compare_command(
         help="This sitting launches only these seeds' unfinished runs.",
         show_default=False,
     ),
+    reuse_from: Optional[Path] = typer.Option(
+        None,
+        "--reuse-from",
+        help="Another comparison on the same target task (its directory): its finished "
+        "scratch runs (mpo-bc, mpc-mpo-bc: they take nothing from the source) are copied in "
+        "instead of run again, each only where its recorded command equals the one this "
+        "comparison would launch (--out aside); the sitting records where each came from.",
+        show_default=False,
+    ),
     jobs: int = typer.Option(
         1,
         "--jobs",
@@ -296,6 +305,7 @@ def transfer_compare_command(
         task_config=task_config(None, _config_items(list(ctx.args))),
         jobs=jobs,
         final_episodes=final_episodes,
+        reuse_from=str(reuse_from) if reuse_from is not None else None,
     )
 
     progress = StudyProgress(config, steps)
@@ -308,6 +318,8 @@ def transfer_compare_command(
             "done": "finished",
             "failed": f"FAILED (exit {job.returncode}; log {job.log})",
             "later": "not in this sitting",
+            "reused": f"finished run copied from {job.reuse_from}",
+            "not-reused": f"not reused: {job.not_reused}",
             "missing": "not finished",
         }[event]
         progress.event(event, job, f"{job.row.name} seed {job.seed}: {text}")

@@ -38,6 +38,9 @@ state:
   stale     unfinished and no agent.pt to continue from (e.g. committed metrics of a
             shorter run): refused before any run starts, unless --force, which deletes
             its directory (only a run's own files) and starts it over
+  reuse     with --reuse-from OTHER: a scratch row's fresh run that OTHER (a comparison on
+            the same target) has finished, made by the very command this one would launch
+            (--out aside): copied in, not run (`reuse.py`), then done
   later     not selected this sitting (--only-rows / --only-seeds)
 
 The table (`stages/runs_table.py`: OUT/table.json, OUT/table.md, OUT/curves.png; the
@@ -62,7 +65,8 @@ which finished or failed).
 
 The package, by role: `rows.py` (the eight rows), `config.py` (`CompareConfig`, `validate`),
 `manifest.py` (compare.json: the study and its sittings), `run_state.py` (one run on disk:
-finished, its state), `arguments.py` (each run's `mbrl` command line), `plan.py` (the jobs of
+finished, its state), `reuse.py` (--reuse-from: another comparison's scratch runs),
+`arguments.py` (each run's `mbrl` command line), `plan.py` (the jobs of
 a sitting, the dry run), `sitting.py` (`compare`: launching the runs), `table.py` (the table,
 `--table-only`).
 """

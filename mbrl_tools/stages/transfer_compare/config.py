@@ -66,6 +66,7 @@ class CompareConfig:
     final_episodes: int = FINAL_EPISODES
     only_rows: tuple[str, ...] | None = None
     only_seeds: tuple[int, ...] | None = None
+    reuse_from: str | None = None  # another comparison whose finished scratch runs are copied in
 
 
 def _option_name(arg: str) -> str:

@@ -15,6 +15,7 @@ from typing import Any, Sequence
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.stages.transfer_compare.arguments import _arguments
 from mbrl_tools.stages.transfer_compare.config import CompareConfig, validate
+from mbrl_tools.stages.transfer_compare.reuse import find_reusable
 from mbrl_tools.stages.transfer_compare.rows import Row
 from mbrl_tools.stages.transfer_compare.run_state import _run_entries, run_progress, run_state
 
@@ -25,6 +26,7 @@ STATE_NOTES = {
     "fresh": "",
     "stale": "# unfinished and no agent.pt: refused without --force",
     "restart": "# started over (--force)",
+    "reuse": "# copied from another comparison (--reuse-from)",
 }
 
 
@@ -39,6 +41,8 @@ class Job:
     selected: bool = True  # launched this sitting (else: "later")
     reached: int | None = None  # env steps of the run's last evaluation record, if any
     returncode: int | None = None
+    reuse_from: Path | None = None  # state "reuse": the other comparison's finished run to copy
+    not_reused: str = ""  # with --reuse-from, a scratch row's fresh run: why it is not copied
 
     @property
     def shell(self) -> str:
@@ -80,18 +84,21 @@ def plan(
                 state = "restart"
             args = _arguments(config, row, seed, out) + (["--resume"] if state == "resume" else [])
             reached = run_progress(out)[0] if (out / "run.json").is_file() else None
-            jobs.append(
-                Job(
-                    row,
-                    seed,
-                    out,
-                    args,
-                    state,
-                    root / "logs" / f"{row.name}-seed{seed}.log",
-                    selected,
-                    reached,
-                )
+            job = Job(
+                row,
+                seed,
+                out,
+                args,
+                state,
+                root / "logs" / f"{row.name}-seed{seed}.log",
+                selected,
+                reached,
             )
+            if config.reuse_from is not None and selected and state == "fresh":
+                found, job.not_reused = find_reusable(config, row, seed, args)
+                if found is not None:
+                    job.state, job.reuse_from = "reuse", found
+            jobs.append(job)
     return jobs
 
 
@@ -125,6 +132,10 @@ def describe(jobs: list[Job]) -> str:
             if job.selected or job.state == "done"
             else "# not in this sitting"
         )
+        if job.state == "reuse":
+            note = f"# copied from {job.reuse_from} (--reuse-from)"
+        elif job.not_reused and job.row.model is None and not job.row.proposal:
+            note = f"# not reused: {job.not_reused}"
         lines.append(f"{job.shell}  {note}".rstrip())
     return "\n".join(lines) + "\n"
 

@@ -26,6 +26,7 @@ from mbrl_tools.core.outputs import OutputLock, atomic_write_text, dumps_json
 from mbrl_tools.stages.transfer_compare.config import CompareConfig, validate
 from mbrl_tools.stages.transfer_compare.manifest import MANIFEST, _check_out, _manifest, study
 from mbrl_tools.stages.transfer_compare.plan import CompareResult, Job, _refuse_stale, plan
+from mbrl_tools.stages.transfer_compare.reuse import check_reuse_from, copy_run
 from mbrl_tools.stages.transfer_compare.rows import Row
 from mbrl_tools.stages.transfer_compare.run_state import (
     _clear_leftovers,
@@ -88,13 +89,21 @@ def compare(
     `table_only`: rebuild the table only. See the package docstring."""
     callback = callback or (lambda event, job: None)
     if table_only:
-        if dry_run or force or config.only_rows is not None or config.only_seeds is not None:
+        if (
+            dry_run
+            or force
+            or config.only_rows is not None
+            or config.only_seeds is not None
+            or config.reuse_from is not None
+        ):
             raise MbrlError(
-                "--table-only launches nothing: not with --dry-run, --force, --only-rows or --only-seeds"
+                "--table-only launches nothing: not with --dry-run, --force, --only-rows, "
+                "--only-seeds or --reuse-from"
             )
         return table_only_compare(config, callback)
     config = study(config)
     rows = validate(config)
+    check_reuse_from(config)
     jobs = plan(config, rows, force=force)
     if dry_run:
         return CompareResult(jobs)
@@ -118,22 +127,34 @@ def _compare_locked(
     """compare's work under --out's lock (the jobs planned under it: what is done is read there)."""
     root = Path(config.out)
     (root / "logs").mkdir(parents=True, exist_ok=True)
-    pending = [j for j in jobs if j.selected and j.state != "done"]
+    reused = [j for j in jobs if j.selected and j.state == "reuse"]
+    pending = [j for j in jobs if j.selected and j.state not in ("done", "reuse")]
     sitting: dict[str, Any] = {
         "created": _now(),
         "command": recorded_command(),
         "launched": [j.name for j in pending],
+        "reused": [],
         "finished": [],
         "failed": [],
         "ended": None,
     }
-    sittings = sittings + ([sitting] if pending else [])  # one that launched nothing is not one
+    for job in reused:  # another comparison's finished scratch runs (--reuse-from)
+        other = Path(str(config.reuse_from))
+        sitting["reused"].append(
+            copy_run(job.reuse_from, job.out, other / "logs" / job.log.name, job.log)
+        )
+        job.state, job.reached = "done", run_progress(job.out)[0]
+        callback("reused", job)
+    # one that launched or copied nothing is not one
+    sittings = sittings + ([sitting] if pending or reused else [])
     atomic_write_text(root / MANIFEST, dumps_json(_manifest(config, jobs, sittings)) + "\n")
     for job in jobs:
-        if job.state == "done":
+        if job.state == "done" and job not in reused:
             callback("skip", job)
         elif not job.selected:
             callback("later", job)
+        elif job.not_reused and job.row.model is None and not job.row.proposal:
+            callback("not-reused", job)
     running: dict[int, tuple[Job, subprocess.Popen, Any]] = {}
     env = _child_env(config.jobs)
     failed: Job | None = None
