@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""The Ant walking model's training data, remade from committed walking policies (issue 26, item 2).
+"""A walking model's training data, remade from committed walking policies (issue 26, items 2 and 5).
 
 One command turns a list of walking policies per direction (finetune `policy.pt` files or
 their `snapshots/policy-ENVSTEPS.pt`, any `kind: proposal` checkpoint of the direction's
@@ -30,9 +30,12 @@ Each log is exactly what `mbrl collect` writes for the same arguments (this scri
 same stage in one process, to pay the start-up once). An existing OUT is refused unless
 `--resume` (keep finished episodes, run the missing ones) or `--force` (delete this plan's
 logs and manifest first). With no --forward / --backward, the committed policies are used:
-results/*/ant-walk-DIRECTION-*/policy.pt and results/*/ant-walk-DIRECTION-*/snapshots/policy-*.pt.
+results/*/EMBODIMENT-walk-DIRECTION-*/policy.pt and their snapshots/policy-*.pt. The walker is
+the Ant unless `--embodiment op3`; `--directions forward` makes one direction's logs only (the
+OP3 has a forward walker only).
 
     python results/table1-data/make_data.py --out datasets/table1 --transitions 300000
+    python results/table1-data/make_data.py --embodiment op3 --directions forward --out datasets/op3
 """
 
 from __future__ import annotations
@@ -48,6 +51,7 @@ from typing import Any
 
 ROOT = Path(__file__).resolve().parents[2]
 DIRECTIONS = ("forward", "backward")
+EMBODIMENTS = ("ant", "op3")
 LEVELS = ("mean", "sample")  # run:POLICY, checkpoint:POLICY
 
 
@@ -55,10 +59,10 @@ class RecipeError(Exception):
     """Bad input or a refused output: one line, exit status 2, before any episode runs."""
 
 
-def committed_policies(direction: str) -> list[Path]:
+def committed_policies(direction: str, embodiment: str = "ant") -> list[Path]:
     """The walking policies in git for one direction: run policies and their snapshots."""
-    runs = sorted(ROOT.glob(f"results/*/ant-walk-{direction}-*/policy.pt"))
-    snaps = sorted(ROOT.glob(f"results/*/ant-walk-{direction}-*/snapshots/policy-*.pt"))
+    runs = sorted(ROOT.glob(f"results/*/{embodiment}-walk-{direction}-*/policy.pt"))
+    snaps = sorted(ROOT.glob(f"results/*/{embodiment}-walk-{direction}-*/snapshots/policy-*.pt"))
     return runs + snaps
 
 
@@ -117,7 +121,7 @@ def plan(
             parts.append(
                 {
                     "direction": direction,
-                    "task": f"ant-walk-{direction}",
+                    "task": f"{args.embodiment}-walk-{direction}",
                     "path": str(Path(args.out) / direction / f"{name}.h5"),
                     "policy_spec": spec,
                     "level": level,
@@ -127,7 +131,7 @@ def plan(
                 }
             )
 
-    for direction in DIRECTIONS:
+    for direction in args.directions:
         pols = policies[direction]
         gauss = math.ceil(args.transitions * args.gaussian_share / L) if args.gaussian_share else 0
         smc = math.ceil(args.transitions * args.smc_share / L) if args.smc_share else 0
@@ -198,9 +202,21 @@ def parse(argv: list[str]) -> argparse.Namespace:
             type=Path,
             default=None,
             metavar="POLICY",
-            help=f"Policies (policy.pt, snapshots, run directories) of ant-walk-{d} "
+            help=f"Policies (policy.pt, snapshots, run directories) of EMBODIMENT-walk-{d} "
             "(default: the committed ones).",
         )
+    p.add_argument(
+        "--embodiment",
+        choices=EMBODIMENTS,
+        default="ant",
+        help="The walker: ant (default; tasks ant-walk-DIRECTION) or op3 (op3-walk-DIRECTION).",
+    )
+    p.add_argument(
+        "--directions",
+        type=lambda text: tuple(d.strip() for d in text.split(",") if d.strip()),
+        default=DIRECTIONS,
+        help="Walking directions to make logs for, comma-separated (default: forward,backward).",
+    )
     p.add_argument(
         "--transitions",
         type=int,
@@ -240,6 +256,15 @@ def parse(argv: list[str]) -> argparse.Namespace:
 
 
 def check_args(args: argparse.Namespace) -> None:
+    bad = [d for d in args.directions if d not in DIRECTIONS]
+    if bad or not args.directions or len(set(args.directions)) != len(args.directions):
+        raise RecipeError(
+            f"--directions: unknown or repeated directions {bad or list(args.directions)}; "
+            f"choose from {', '.join(DIRECTIONS)}"
+        )
+    for d in DIRECTIONS:
+        if getattr(args, d) is not None and d not in args.directions:
+            raise RecipeError(f"--{d} given, but {d} is not among --directions")
     if args.transitions < 1:
         raise RecipeError(f"--transitions must be at least 1, got {args.transitions}")
     from mbrl_tools.core.validation import check_episode_steps
@@ -265,15 +290,16 @@ def run(argv: list[str]) -> dict[str, Any]:
     args = parse(argv)
     check_args(args)
     policies: dict[str, list[dict[str, Any]]] = {}
-    for d in DIRECTIONS:
+    emb = args.embodiment
+    for d in args.directions:
         given = getattr(args, d)
-        files = given if given is not None else committed_policies(d)
+        files = given if given is not None else committed_policies(d, emb)
         if not files:
             raise RecipeError(
-                f"no committed ant-walk-{d} policies (results/*/ant-walk-{d}-*/policy.pt or "
+                f"no committed {emb}-walk-{d} policies (results/*/{emb}-walk-{d}-*/policy.pt or "
                 f"snapshots/policy-*.pt); pass --{d} POLICY..."
             )
-        policies[d] = [check_policy(Path(f), f"ant-walk-{d}") for f in files]
+        policies[d] = [check_policy(Path(f), f"{emb}-walk-{d}") for f in files]
         for rec in policies[d]:
             rec["tag"] = policy_tag(Path(rec["path"]))
         tags = [r["tag"] for r in policies[d]]
@@ -342,10 +368,10 @@ def run(argv: list[str]) -> dict[str, Any]:
     seconds = round(time.perf_counter() - start, 1)
 
     directions: dict[str, Any] = {}
-    for d in DIRECTIONS:
+    for d in args.directions:
         mine = [p for p in parts if p["direction"] == d]
         directions[d] = {
-            "task": f"ant-walk-{d}",
+            "task": f"{emb}-walk-{d}",
             "policies": policies[d],
             "transitions": sum(p["transitions"] for p in mine),
             "transitions_by_level": {
@@ -377,7 +403,7 @@ def run(argv: list[str]) -> dict[str, Any]:
                     "mbrl",
                     "train-model",
                     "--task",
-                    "ant-walk-forward",
+                    f"{emb}-walk-{args.directions[0]}",
                     "--data",
                     *model_data,
                     "--out",
@@ -394,7 +420,7 @@ def run(argv: list[str]) -> dict[str, Any]:
                         "mbrl",
                         "train-proposal",
                         "--task",
-                        f"ant-walk-{d}",
+                        f"{emb}-walk-{d}",
                         "--data",
                         *directions[d]["proposal_data"],
                         "--out",
@@ -405,14 +431,14 @@ def run(argv: list[str]) -> dict[str, Any]:
                         "10",
                     ]
                 )
-                for d in DIRECTIONS
+                for d in args.directions
             ],
         ],
     }
     tmp = manifest_path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")
     tmp.replace(manifest_path)
-    per = {d: directions[d]["transitions"] for d in DIRECTIONS}
+    per = {d: directions[d]["transitions"] for d in args.directions}
     print(
         f"{manifest_path}: {manifest['transitions']} transitions ({per}) in {seconds} s "
         f"({manifest['transitions'] / seconds:,.0f}/s)"

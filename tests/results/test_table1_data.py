@@ -114,6 +114,44 @@ def test_bad_policies_are_refused_in_one_line_before_any_work(
     assert not (tmp_path / "d").exists()
 
 
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (
+            ["--embodiment", "op3", "--directions", "forward", "--forward", str(POLICY["forward"])],
+            "a policy of task 'ant-walk-forward', given for op3-walk-forward",
+        ),
+        (
+            ["--directions", "forward,sideways"],
+            "--directions: unknown or repeated directions ['sideways']",
+        ),
+        (
+            ["--directions", "forward", "--backward", str(POLICY["backward"])],
+            "--backward given, but backward is not among --directions",
+        ),
+    ],
+    ids=["op3-given-an-ant-policy", "unknown-direction", "direction-left-out"],
+)
+def test_embodiment_and_directions_are_checked_before_any_work(
+    tmp_path, monkeypatch, capsys, args, message
+):
+    code = _main(_recipe(), monkeypatch, ["--out", str(tmp_path / "d"), *args])
+    err = capsys.readouterr().err
+    assert code == 2 and err.count("\n") == 1 and message in err, err
+    assert not (tmp_path / "d").exists()
+
+
+def test_an_op3_plan_makes_one_directions_op3_logs(tmp_path):
+    recipe = _recipe()
+    args = recipe.parse(
+        ["--out", str(tmp_path / "d"), "--embodiment", "op3", "--directions", "forward"]
+    )
+    parts = recipe.plan(args, {"forward": [{"path": "p/op3.pt", "tag": "op3"}]})
+    assert {p["task"] for p in parts} == {"op3-walk-forward"}
+    assert {p["direction"] for p in parts} == {"forward"}
+    assert sum(p["episodes"] for p in parts) * args.episode_steps == 300_000
+
+
 @pytest.mark.slow
 def test_tiny_recipe_counts_parents_and_refusal(tmp_path, monkeypatch, capsys, mbrl):
     recipe = _recipe()
