@@ -242,6 +242,13 @@ def parse(argv: list[str]) -> argparse.Namespace:
         "--seed", type=int, default=0, help="Base seed; part k of the plan uses seed*1000 + k."
     )
     p.add_argument("--workers", type=int, default=1, help="Worker processes per collect (1).")
+    p.add_argument(
+        "--fill",
+        action="store_true",
+        help="Top up every log whose episodes ended early (an OP3 falls) with more episodes "
+        "until it holds its share of --transitions (without it, each log has the planned "
+        "number of episodes, whatever their length; the Ant recipes of round 2 and 3).",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument(
         "--resume", action="store_true", help="Keep the finished episodes of an interrupted run."
@@ -336,17 +343,34 @@ def run(argv: list[str]) -> dict[str, Any]:
     for k, part in enumerate(parts):
         Path(part["path"]).parent.mkdir(parents=True, exist_ok=True)
         t0, cpu0 = time.perf_counter(), time.process_time()
-        ran = collect(
-            part["task"],
-            part["policy_spec"],
-            part["episodes"],
-            part["path"],
-            seed=part["seed"],
-            workers=args.workers,
-            resume=args.resume,
-            task_config={"episode_steps": args.episode_steps},
-        )
+        share = (
+            part["episodes"] * args.episode_steps
+        )  # this part's transitions, were no episode cut short
+        if args.resume and args.fill and Path(part["path"]).exists():  # a filled log holds more
+            part["episodes"] = max(part["episodes"], LogFile(part["path"]).summary()["episodes"])
+
+        def run_part(resume: bool) -> dict[str, Any]:
+            return collect(
+                part["task"],
+                part["policy_spec"],
+                part["episodes"],
+                part["path"],
+                seed=part["seed"],
+                workers=args.workers,
+                resume=resume,
+                task_config={"episode_steps": args.episode_steps},
+            )
+
+        ran = run_part(args.resume)
         summary = LogFile(part["path"]).summary()
+        ran_total = ran["ran"]
+        while args.fill and summary["steps"] < share:  # episodes that ended early (a fall): more
+            mean_length = summary["steps"] / max(summary["episodes"], 1)
+            part["episodes"] += max(1, math.ceil((share - summary["steps"]) / max(mean_length, 1)))
+            ran = run_part(True)  # the missing episode indices only: one collect of that many
+            ran_total += ran["ran"]
+            summary = LogFile(part["path"]).summary()
+        ran["ran"] = ran_total
         part.update(
             transitions=summary["steps"],
             episodes_in_log=summary["episodes"],

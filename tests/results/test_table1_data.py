@@ -216,3 +216,30 @@ def test_tiny_recipe_counts_parents_and_refusal(tmp_path, monkeypatch, capsys, m
     forced = json.loads((out / "manifest.json").read_text())
     assert [p["ran_episodes"] for p in forced["logs"]] == [1] * 8
     np.testing.assert_array_equal(LogFile(forced["logs"][3]["path"]).episode(0).actions, first)
+
+
+OP3_EARLY = (
+    ROOT / "results/op3-walk-agents/op3-walk-forward-mpo-bc-s0/snapshots/policy-00100026.pt"
+)  # the OP3 walker at 100k env steps: it falls within a few dozen steps
+
+
+def test_fill_tops_up_logs_whose_episodes_ended_early(tmp_path, monkeypatch, capsys):
+    recipe = _recipe()
+    base = ["--embodiment", "op3", "--directions", "forward", "--forward", str(OP3_EARLY)]
+    base += ["--transitions", "600", "--episode-steps", "300", "--gaussian-share", "0"]
+    assert _main(recipe, monkeypatch, ["--out", str(tmp_path / "plain"), *base]) == 0
+    plain = json.loads((tmp_path / "plain" / "manifest.json").read_text())
+    assert [p["episodes"] for p in plain["logs"]] == [1, 1]  # the policy's mean, then a sample
+    assert all(p["terminated_episodes"] == 1 for p in plain["logs"])  # it fell
+    assert plain["directions"]["forward"]["transitions"] < 600
+
+    assert _main(recipe, monkeypatch, ["--out", str(tmp_path / "fill"), *base, "--fill"]) == 0
+    filled = json.loads((tmp_path / "fill" / "manifest.json").read_text())
+    for part, before in zip(filled["logs"], plain["logs"], strict=True):
+        assert part["transitions"] >= 300 and part["episodes"] > 1, part
+        assert part["episodes_in_log"] == part["episodes"] == part["ran_episodes"]
+        # the first episode is the plain log's: filling adds episode indices, it changes none
+        log, plain_log = LogFile(part["path"]), LogFile(before["path"])
+        assert np.array_equal(log.episode(0).actions, plain_log.episode(0).actions)
+        assert f"--episodes {part['episodes']} " in part["command"]  # the log remade in one collect
+    capsys.readouterr()
