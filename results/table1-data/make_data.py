@@ -363,14 +363,14 @@ def run(argv: list[str]) -> dict[str, Any]:
 
         ran = run_part(args.resume)
         summary = LogFile(part["path"]).summary()
-        ran_total = ran["ran"]
+        ran_total, kept_some = ran["ran"], ran["skipped"]
         while args.fill and summary["steps"] < share:  # episodes that ended early (a fall): more
             mean_length = summary["steps"] / max(summary["episodes"], 1)
             part["episodes"] += max(1, math.ceil((share - summary["steps"]) / max(mean_length, 1)))
             ran = run_part(True)  # the missing episode indices only: one collect of that many
             ran_total += ran["ran"]
             summary = LogFile(part["path"]).summary()
-        ran["ran"] = ran_total
+        ran["ran"], ran["skipped"] = ran_total, kept_some  # (the top-ups skip what ran just before)
         part.update(
             transitions=summary["steps"],
             episodes_in_log=summary["episodes"],
