@@ -343,9 +343,8 @@ def run(argv: list[str]) -> dict[str, Any]:
     for k, part in enumerate(parts):
         Path(part["path"]).parent.mkdir(parents=True, exist_ok=True)
         t0, cpu0 = time.perf_counter(), time.process_time()
-        share = (
-            part["episodes"] * args.episode_steps
-        )  # this part's transitions, were no episode cut short
+        # this part's transitions, were no episode cut short
+        share = part["episodes"] * args.episode_steps
         if args.resume and args.fill and Path(part["path"]).exists():  # a filled log holds more
             part["episodes"] = max(part["episodes"], LogFile(part["path"]).summary()["episodes"])
 

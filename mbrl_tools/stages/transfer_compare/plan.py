@@ -94,7 +94,7 @@ def plan(
                 selected,
                 reached,
             )
-            if config.reuse_from is not None and selected and state == "fresh":
+            if config.reuse_from is not None and selected and state == "fresh" and row.from_scratch:
                 found, job.not_reused = find_reusable(config, row, seed, args)
                 if found is not None:
                     job.state, job.reuse_from = "reuse", found
@@ -134,7 +134,7 @@ def describe(jobs: list[Job]) -> str:
         )
         if job.state == "reuse":
             note = f"# copied from {job.reuse_from} (--reuse-from)"
-        elif job.not_reused and job.row.model is None and not job.row.proposal:
+        elif job.not_reused:
             note = f"# not reused: {job.not_reused}"
         lines.append(f"{job.shell}  {note}".rstrip())
     return "\n".join(lines) + "\n"

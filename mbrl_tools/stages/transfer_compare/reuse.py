@@ -66,10 +66,9 @@ def _comparable(command: list[str]) -> list[str]:
 def find_reusable(
     config: CompareConfig, row: Row, seed: int, args: list[str]
 ) -> tuple[Path | None, str]:
-    """(the other comparison's run directory to copy for this row and seed, "") or (None, why
-    not); `args` is the command (after `mbrl`) this comparison would launch."""
-    if row.model is not None or row.proposal:
-        return None, "the row takes the source's model or proposal"
+    """(the other comparison's run directory to copy for this scratch row (`row.from_scratch`)
+    and seed, "") or (None, why not); `args` is the command (after `mbrl`) this comparison
+    would launch."""
     run = Path(str(config.reuse_from)) / "runs" / row.name / f"seed{seed}"
     if not (run / "run.json").is_file():
         return None, f"{run} has no run"

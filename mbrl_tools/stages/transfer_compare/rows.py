@@ -19,8 +19,13 @@ class Row:
     proposal: bool = False  # proposal transfer
 
     @property
+    def from_scratch(self) -> bool:
+        """Whether the row takes nothing from the source (its runs are any comparison's on the target)."""
+        return self.model is None and not self.proposal
+
+    @property
     def command(self) -> str:
-        return "finetune" if self.model is None and not self.proposal else "transfer"
+        return "finetune" if self.from_scratch else "transfer"
 
 
 ROWS = (

@@ -138,8 +138,8 @@ def _compare_locked(
         "failed": [],
         "ended": None,
     }
+    other = Path(str(config.reuse_from))
     for job in reused:  # another comparison's finished scratch runs (--reuse-from)
-        other = Path(str(config.reuse_from))
         sitting["reused"].append(
             copy_run(job.reuse_from, job.out, other / "logs" / job.log.name, job.log)
         )
@@ -153,7 +153,7 @@ def _compare_locked(
             callback("skip", job)
         elif not job.selected:
             callback("later", job)
-        elif job.not_reused and job.row.model is None and not job.row.proposal:
+        elif job.not_reused:
             callback("not-reused", job)
     running: dict[int, tuple[Job, subprocess.Popen, Any]] = {}
     env = _child_env(config.jobs)
