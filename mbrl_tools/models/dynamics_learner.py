@@ -188,9 +188,14 @@ class Trainer:
             val_sampler.windows(np.sort(positions)), self.layout, self.device
         )
         self.init_from = None if initial is None else initial[0]
+        # the starting checkpoint's record, hashed once: a resumed run keeps the one it began with
+        self.init_parent = None if initial is None else parent_record(initial[0], KIND)
         if resume_from is not None:
             self.normalizer = Normalizer.from_json(resume_from["metadata"]["normalizer"])
             self.init_from = resume_from["metadata"].get("training", {}).get("init_from")
+            self.init_parent = next(
+                (p for p in resume_from["metadata"]["parents"] if p["kind"] == KIND), None
+            )
         elif initial is not None:  # its weights were fitted in its normaliser's coordinates
             self.normalizer = Normalizer.from_json(initial[2]["normalizer"])
         else:
@@ -293,7 +298,7 @@ class Trainer:
             self.spec.to_json(),
             seeds={"train": self.config.seed},
             parents=[parent_record(p, "log") for p in self.data_paths]
-            + ([] if self.init_from is None else [parent_record(self.init_from, KIND)]),
+            + ([] if self.init_parent is None else [self.init_parent]),
             architecture={
                 **self.config.architecture(),
                 **(

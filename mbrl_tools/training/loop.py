@@ -67,7 +67,8 @@ def open_checkpoint_for_run(
         raise MbrlError(
             f"{out}: cannot resume, it was trained on task {meta['task']!r}, not {task!r}"
         )
-    if [p["sha256"] for p in meta["parents"]] != [
+    # the logs only: a run begun with --init-from also names its starting checkpoint
+    if [p["sha256"] for p in meta["parents"] if p["kind"] == "log"] != [
         parent_record(p, "log")["sha256"] for p in data_paths
     ]:
         raise MbrlError(

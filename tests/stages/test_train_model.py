@@ -578,6 +578,24 @@ def test_init_from_starts_from_the_models_weights_and_normaliser(mbrl, tiny_log,
     assert new["metadata"]["training"]["init_from"] is None
 
 
+def test_a_run_begun_with_init_from_resumes_and_keeps_its_starting_checkpoint_record(
+    mbrl, tiny_log, tmp_path
+):
+    source, out = tmp_path / "source.pt", tmp_path / "refit.pt"
+    common = ["train-model", "--task", "ant-walk-forward", "--data", tiny_log, *TINY]
+    assert mbrl(*common, "--out", source, "--steps", "10")[0] == 0
+    code, _, err = mbrl(*common, "--out", out, "--steps", "10", "--init-from", source)
+    assert code == 0, err
+    before = load_checkpoint(out, "dynamics-model")["metadata"]["parents"]
+    source.unlink()  # the record names it; resuming needs only the logs
+    code, _, err = mbrl(*common, "--out", out, "--steps", "20", "--resume")
+    assert code == 0, err
+    meta = load_checkpoint(out, "dynamics-model")["metadata"]
+    assert meta["training"]["step"] == 20
+    assert meta["parents"] == before and before[1]["kind"] == "dynamics-model"
+    assert meta["training"]["init_from"] == str(source)
+
+
 def test_init_from_refusals_are_one_line_before_any_work(mbrl, tiny_log, tmp_path):
     source = tmp_path / "source.pt"
     common = ["train-model", "--data", tiny_log, *TINY, "--steps", "10"]
