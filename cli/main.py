@@ -59,6 +59,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "Log episodes of a behaviour policy (noise, proposal or planner) to HDF5.",
     ),
     "train-model": ("train_model", "Train a structured dynamics (+ kinematics) model from logs."),
+    "join-ensemble": (
+        "join_ensemble",
+        "Join single dynamics models, each trained apart, into one ensemble.",
+    ),
     "model-eval": (
         "model_eval",
         "Open-loop error of a dynamics model by horizon and group, vs baselines.",

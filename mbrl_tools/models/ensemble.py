@@ -103,3 +103,32 @@ def member_masks(
     masks = torch.zeros(size, batch, device=device)
     masks.scatter_(1, order[:, : max(1, batch // 2)], 1.0)
     return masks
+
+
+def single_model_state(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """The `StructuredDynamics` state of a one-model checkpoint: a stochastic model is an
+    Ensemble of one (keys `members.0.*`), a deterministic one a StructuredDynamics (as is)."""
+    prefix = "members.0."
+    if all(key.startswith(prefix) for key in state):
+        return {key[len(prefix) :]: value for key, value in state.items()}
+    if any(key.startswith("members.") for key in state):
+        raise ValueError("an ensemble of more than one member is not a single model")
+    return dict(state)
+
+
+def ensemble_state(member_states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The `Ensemble` state_dict whose member k is the single model `member_states[k]`
+    (`StructuredDynamics` states: `single_model_state`).
+
+    Each member keeps its own weights and normaliser buffers, so members trained as separate
+    runs (each its own seed, validation split and normaliser fit) form one TS-infinity
+    ensemble. Models with a kinematics model (GTTP) are not joined here: an ensemble shares
+    one kinematics model, and separately trained members each have their own.
+    """
+    if any(key.startswith("kinematics.") for state in member_states for key in state):
+        raise ValueError("members with a kinematics model (GTTP) cannot be joined")
+    return {
+        f"members.{k}.{key}": value
+        for k, state in enumerate(member_states)
+        for key, value in state.items()
+    }

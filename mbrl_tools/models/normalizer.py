@@ -39,8 +39,10 @@ class Normalizer:
         return cls(**{k: np.asarray(v, dtype=np.float32) for k, v in data.items()})
 
     def tensors(self, device: torch.device | str | None = None) -> dict[str, torch.Tensor]:
+        """Fresh copies (never views of these arrays): modules that register them as buffers,
+        such as an ensemble's members, each own theirs."""
         return {
-            k: torch.as_tensor(np.asarray(v), dtype=torch.float32, device=device)
+            k: torch.tensor(np.asarray(v), dtype=torch.float32, device=device)
             for k, v in vars(self).items()
         }
 
