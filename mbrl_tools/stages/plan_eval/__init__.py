@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from mbrl_tools.planners.budget import BUDGETS, describe_budget, resolve_budget
 from mbrl_tools.stages.plan_eval.evaluate import evaluate
-from mbrl_tools.stages.plan_eval.markdown import to_markdown
+from mbrl_tools.stages.plan_eval.markdown import results_markdown, to_markdown
 from mbrl_tools.stages.plan_eval.near_optimal import NO_AGENT, near_optimal
 from mbrl_tools.stages.plan_eval.plan import PlanEvalPlan, plan_rows, proposal_list
 from mbrl_tools.stages.plan_eval.rows import (
@@ -60,6 +60,7 @@ __all__ = [
     "plan_rows",
     "proposal_list",
     "resolve_budget",
+    "results_markdown",
     "results_parents",
     "rows_to_keep",
     "run_plan_eval",

@@ -120,3 +120,12 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
         made = "; ".join(f"{n} made {when} (code {code})" for (when, code), n in runs.items())
         lines += ["", f"Rows kept from earlier runs (`--resume`): {made}."]
     return "\n".join(lines) + "\n"
+
+
+def results_markdown(results: dict[str, Any]) -> str:
+    """results.md: the table, and where several rows share a label (a sweep), the table of each
+    label's best row after it."""
+    text = to_markdown(results)
+    if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
+        text += "\n" + to_markdown(results, best_only=True)
+    return text

@@ -16,7 +16,7 @@ from mbrl_tools.core.artifacts import make_metadata, parent_record
 from mbrl_tools.core.outputs import atomic_write_text, dumps_json
 from mbrl_tools.data.episode import Episode
 from mbrl_tools.stages.plan_eval.evaluate import evaluate
-from mbrl_tools.stages.plan_eval.markdown import to_markdown
+from mbrl_tools.stages.plan_eval.markdown import results_markdown
 from mbrl_tools.stages.plan_eval.plan import PlanEvalPlan
 from mbrl_tools.stages.plan_eval.rows import Row
 
@@ -80,8 +80,6 @@ def run_plan_eval(
     )
     text = dumps_json(results)
     atomic_write_text(json_path, text)
-    markdown = to_markdown(results)
-    if len({r["label"] for r in results["rows"]}) < len(results["rows"]):
-        markdown += "\n" + to_markdown(results, best_only=True)
+    markdown = results_markdown(results)
     atomic_write_text(md_path, markdown)
     return results, text, markdown
