@@ -366,7 +366,16 @@ def _run(
     ) as reporter:
         done = [[] for _ in rows]
 
-        def on_episode(row: int, episode) -> None:
+        agent_done = []
+
+        def on_episode(row: int | None, episode) -> None:
+            if row is None:  # the near-optimal agent's policy on the same episodes
+                agent_done.append(episode.episode_return)
+                reporter.update(
+                    sum(map(len, done)) + len(agent_done),
+                    f"near-optimal agent, last return {episode.episode_return:.1f}",
+                )
+                return
             done[row].append(episode.episode_return)
             status = f"{len(rows)} rows, last return {episode.episode_return:.1f}"
             if len(done[row]) < episodes:
@@ -394,6 +403,7 @@ def _run(
             json_path=json_path,
             md_path=md_path,
             on_episode=on_episode,
+            on_agent_episodes=reporter.extend,
             kept=kept,
         )
     if json_output:

@@ -171,6 +171,12 @@ class Reporter:
             f"{_rate(self.rate(), self.unit)}, ETA {format_duration(self.eta())}"
         )
 
+    def extend(self, units: float) -> None:
+        """Add `units` to the total (work whose size is known only once the stage has begun)."""
+        self.total += float(units)
+        if self._bar is not None:
+            self._bar.update(self._handle, total=self.total)
+
     # -- display ------------------------------------------------------------------------
     def __enter__(self) -> "Reporter":
         if self.mode == BAR:

@@ -66,6 +66,16 @@ def plain(total, *, start=0, interval=60.0, percent=10.0, unit="steps"):
 # -- the arithmetic -------------------------------------------------------------------------
 
 
+def test_extend_adds_work_learned_of_later_to_the_total_and_the_time_left():
+    reporter, clock, _ = plain(30, unit="episodes")
+    clock.t += 30.0
+    reporter.update(30)  # the rows' episodes: done at 1 per second
+    assert reporter.eta() == 0.0
+    reporter.extend(10)  # then the near-optimal agent's
+    assert reporter.summary().startswith("30/40 episodes (75%)")
+    assert reporter.eta() == pytest.approx(10.0)
+
+
 def test_known_rates_give_the_known_time_left():
     assert rate_so_far(500, 0, 10.0) == 50.0
     assert time_left(500, 1000, 50.0) == 10.0

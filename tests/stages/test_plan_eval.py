@@ -479,9 +479,18 @@ def test_near_optimal_agent_runs_the_rows_episodes_with_its_policy(tmp_path, mbr
     assert code == 0, err
     lineage = [_proposal_with_parents(tmp_path / "p.pt", [{"path": str(run / "run.json")}])]
     rows = sweep_rows(PlannerSpec(), {"planner": ["none"]})
+    announced, seen = [], []  # the progress callbacks: the agent's episodes counted and followed
     doc = evaluate(
-        "point-mass-reach", rows, 3, seed=5, lineage=lineage, task_config={"episode_steps": 20}
+        "point-mass-reach",
+        rows,
+        3,
+        seed=5,
+        lineage=lineage,
+        task_config={"episode_steps": 20},
+        on_episode=lambda r, episode: seen.append((r, episode.episode_return)),
+        on_agent_episodes=announced.append,
     )
+    assert announced == [3] and [r for r, _ in seen] == [0, 0, 0, None, None, None]
     (agent,) = doc["near_optimal"]["agents"]
     snapshot = run / "snapshots" / "policy-00000200.pt"
     assert agent["env_steps"] == 200 and agent["policy"] == str(snapshot)
@@ -491,6 +500,7 @@ def test_near_optimal_agent_runs_the_rows_episodes_with_its_policy(tmp_path, mbr
         for i in range(3)
     ]
     assert [rec["return"] for rec in here["per_episode"]] == [e.episode_return for e in direct]
+    assert sorted(ret for r, ret in seen if r is None) == sorted(e.episode_return for e in direct)
     assert here["episodes"] == 3 and here["length"]["mean"] == 20
     assert here["return"]["mean"] == pytest.approx(np.mean([e.episode_return for e in direct]))
     line = next(x for x in to_markdown(doc).splitlines() if x.startswith("| near-optimal"))

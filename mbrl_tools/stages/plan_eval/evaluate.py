@@ -38,7 +38,8 @@ def evaluate(
     seed: int = 0,
     workers: int | None = 1,
     task_config: dict[str, Any] | None = None,
-    on_episode: Callable[[int, Episode], None] | None = None,
+    on_episode: Callable[[int | None, Episode], None] | None = None,
+    on_agent_episodes: Callable[[int], None] | None = None,
     budget: dict[str, Any] | None = None,
     lineage: Sequence[str] | None = None,
     ray: str | None = None,
@@ -51,7 +52,10 @@ def evaluate(
     agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
     on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
     the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
-    (`reuse.rows_to_keep`, for `--resume`); those rows run no episodes."""
+    (`reuse.rows_to_keep`, for `--resume`); those rows run no episodes. `on_episode(r,
+    episode)` follows every finished episode: `r` its row's index, None for the near-optimal
+    agent's; `on_agent_episodes(n)` says, before any episode runs, how many of those the
+    agent adds to the rows' (0 without one)."""
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     backend = Backend(workers, ray, actor_cpus)
@@ -72,6 +76,14 @@ def evaluate(
         if r not in kept
         for i in range(episodes)
     ]
+    per_agent: dict[str, list[dict[str, Any]]] = {spec: [] for spec in agent_specs.values()}
+    agent_jobs = [
+        EpisodeJob(task_name, task_config, spec, seed, i)
+        for spec in per_agent
+        for i in range(episodes)
+    ]
+    if on_agent_episodes is not None:
+        on_agent_episodes(len(agent_jobs))
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
     for job, episode in backend.map(run_episode, jobs) if jobs else ():
@@ -80,14 +92,10 @@ def evaluate(
         per_row[r].append(record)
         if on_episode is not None:
             on_episode(r, episode)
-    per_agent: dict[str, list[dict[str, Any]]] = {spec: [] for spec in agent_specs.values()}
-    agent_jobs = [
-        EpisodeJob(task_name, task_config, spec, seed, i)
-        for spec in per_agent
-        for i in range(episodes)
-    ]
     for job, episode in backend.map(run_episode, agent_jobs) if agent_jobs else ():
         per_agent[job.policy_spec].append(_record(episode))
+        if on_episode is not None:
+            on_episode(None, episode)
     results = []
     for r, (row, records) in enumerate(zip(rows, per_row)):
         if r in kept:

@@ -49,12 +49,14 @@ def run_plan_eval(
     task_config: dict[str, Any],
     json_path: Path,
     md_path: Path,
-    on_episode: Callable[[int, Episode], None] | None = None,
+    on_episode: Callable[[int | None, Episode], None] | None = None,
+    on_agent_episodes: Callable[[int], None] | None = None,
     kept: dict[int, dict[str, Any]] | None = None,
 ) -> tuple[dict[str, Any], str, str]:
     """Evaluate the plan's rows and write results.json and results.md (atomically); returns
     (results, their JSON text, their Markdown). `kept`: rows finished by an earlier run
-    (`reuse.rows_to_keep`), taken as they are."""
+    (`reuse.rows_to_keep`), taken as they are; `on_episode`, `on_agent_episodes`: as
+    `evaluate`'s."""
     start = time.perf_counter()
     results = evaluate(
         task,
@@ -66,6 +68,7 @@ def run_plan_eval(
         actor_cpus=actor_cpus,
         task_config=task_config,
         on_episode=on_episode,
+        on_agent_episodes=on_agent_episodes,
         budget=plan.budget,
         lineage=plan.lineage,
         kept=kept,
