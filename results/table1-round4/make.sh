@@ -60,7 +60,10 @@ done
 mbrl train-model --task ant-walk-forward --data $MODEL_DATA $DAGGER "$D/dagger/forward-learned-smc-r3.h5" \
   "$D/dagger/backward-learned-smc-r3.h5" --out "$D/model-dagger3.pt" --init-from "$SHIPPED" --steps 45000 \
   --eval-every 1000 --patience 10 --precision bf16 --compile --seed 0
+# (this session: stopped at 24,000 by a stopper meant for step 1, whose errors and rows are $O/dagger3/model-eval-*
+#  and $O/dagger3/vs-41k-*; then the same command with --resume instead of --init-from went on to 45,000)
 strip "$D/model-dagger3.pt" "$D/eval/dagger3.pt"
-mkdir -p $O/dagger3
-heldout_errors "$D/eval/dagger3.pt" $O/dagger3/model-eval
-against_shipped "$D/eval/dagger3.pt" $O/dagger3/vs-41k
+mkdir -p $O/dagger3/resumed
+heldout_errors "$D/eval/dagger3.pt" $O/dagger3/resumed/model-eval
+against_shipped "$D/eval/dagger3.pt" $O/dagger3/resumed/vs-41k
+for dir in forward backward; do mbrl data info "$D/dagger/$dir-learned-smc-r3.h5" --json > $O/dagger3/collect-$dir.json; done
