@@ -21,8 +21,8 @@ from typing import Any, Sequence
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
 from mbrl_tools.core.outputs import OutputLock, check_not_inputs, check_output_path
-from mbrl_tools.models.ensemble import ensemble_state, single_model_state
 from mbrl_tools.core.spec import TaskSpec
+from mbrl_tools.models.ensemble import ensemble_state, single_model_state
 from mbrl_tools.models.loading import KIND, build_model
 from mbrl_tools.models.normalizer import Normalizer
 
@@ -31,6 +31,7 @@ SHARED_ARCHITECTURE = ("hidden", "stochastic", "integration_scheme", "activation
 
 
 def _member_record(path: str, meta: dict[str, Any]) -> dict[str, Any]:
+    """What the ensemble's metadata keeps of one member's training run."""
     training = meta.get("training") or {}
     return {
         "path": path,
@@ -52,9 +53,8 @@ def check_members(members: Sequence[str | os.PathLike]) -> list[dict[str, Any]]:
     seen: dict[str, str] = {}
     for path, blob in zip(paths, blobs):
         meta, arch = blob["metadata"], blob["metadata"].get("architecture") or {}
-        if (
-            arch.get("ensemble") or 1
-        ) != 1:  # a single model: StructuredDynamics or an Ensemble of 1
+        # a single model: a StructuredDynamics, or an Ensemble of one (how stochastic ones are kept)
+        if (arch.get("ensemble") or 1) != 1:
             raise MbrlError(
                 f"{path} is already an ensemble of {arch.get('ensemble')}; join single models"
             )
