@@ -43,14 +43,18 @@ def _member_record(path: str, meta: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def check_members(members: Sequence[str | os.PathLike]) -> list[dict[str, Any]]:
-    """Each member's checkpoint blob, after refusing, in one line, members that cannot be joined."""
+def check_members(
+    members: Sequence[str | os.PathLike],
+) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """Each member's checkpoint blob and parent record (path, kind, sha256), after refusing,
+    in one line, members that cannot be joined."""
     paths = [str(p) for p in members]
     if len(paths) < 2:
         raise MbrlError(f"join-ensemble needs at least 2 member checkpoints, got {len(paths)}")
     blobs = [load_checkpoint(p, KIND) for p in paths]
     first, first_meta = paths[0], blobs[0]["metadata"]
     seen: dict[str, str] = {}
+    records = []
     for path, blob in zip(paths, blobs):
         meta, arch = blob["metadata"], blob["metadata"].get("architecture") or {}
         # a single model: a StructuredDynamics, or an Ensemble of one (how stochastic ones are kept)
@@ -75,11 +79,12 @@ def check_members(members: Sequence[str | os.PathLike]) -> list[dict[str, Any]]:
                     f"{path} has {key} {arch.get(key)!r} where {first} has {first_arch.get(key)!r}; "
                     "members must share one architecture"
                 )
-        digest = parent_record(path, KIND)["sha256"]
+        records.append(parent_record(path, KIND))
+        digest = records[-1]["sha256"]
         if digest in seen:
             raise MbrlError(f"the same checkpoint twice: {seen[digest]} and {path}")
         seen[digest] = path
-    return blobs
+    return blobs, records
 
 
 def join_ensemble(
@@ -89,7 +94,7 @@ def join_ensemble(
     returns its metadata."""
     check_output_path(out, force=force, hint="pass --force to replace it")
     check_not_inputs({"--out": out}, {"members": list(members)})
-    blobs = check_members(members)
+    blobs, parents = check_members(members)
     paths = [str(p) for p in members]
     metas = [b["metadata"] for b in blobs]
     architecture = {**metas[0]["architecture"], "class": "Ensemble", "ensemble": len(paths)}
@@ -98,7 +103,7 @@ def join_ensemble(
         metas[0]["task"],
         metas[0]["task_spec"],
         seeds={"members": [(m.get("seeds") or {}).get("train") for m in metas]},
-        parents=[parent_record(p, KIND) for p in paths],
+        parents=parents,
         architecture=architecture,
         observation_layout=metas[0]["observation_layout"],
         # member 0's: the ensemble is built with it, then every member's own buffers load over it

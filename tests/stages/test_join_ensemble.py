@@ -9,8 +9,8 @@ from mbrl_tools.core.artifacts import load_checkpoint
 from mbrl_tools.models.ensemble import Ensemble
 from mbrl_tools.models.loading import load_model
 
-TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "5"]
-TINY += ["--validation-fraction", "0.34"]
+TINY = ["--hidden", "16", "--batch-size", "16", "--seq-len", "4", "--eval-every", "5",
+        "--validation-fraction", "0.34"]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
