@@ -42,11 +42,17 @@ def write_json_atomic(path: Path, data: Any) -> None:
 def same_file(recorded: Any, given: Any, recorded_sha256: str | None = None) -> bool:
     """Whether a file option `given` now names the file `recorded` (run.json's value) named.
 
-    Equal values, or equal resolved paths (a relative and an absolute path to one file), or
-    else equal content: the given file's sha256 against `recorded_sha256` (what the run
-    recorded when it read the file, so a run moved to another checkout, or resumed with a
-    copy, still matches after the recorded path is gone), or, without one, against the file
-    at the recorded path as it is now. Anything unreadable does not match."""
+    With `recorded_sha256` (what the run recorded when it read the file): equal content, the
+    given file's sha256 against it, whatever the paths (a run moved to another checkout, or
+    resumed with a copy, still matches after the recorded path is gone; a file rewritten at
+    the recorded path does not). Without one: equal values, or equal resolved paths (a
+    relative and an absolute path to one file), or else the given file's content against the
+    file at the recorded path as it is now. Anything unreadable does not match."""
+    if recorded_sha256 is not None and isinstance(given, str):
+        try:
+            return file_sha256(given) == recorded_sha256
+        except (OSError, RuntimeError):  # missing, unreadable, a directory, a symlink loop
+            return False
     if recorded == given:
         return True
     if not isinstance(recorded, str) or not isinstance(given, str):

@@ -151,6 +151,8 @@ def test_dry_run_prints_every_row_for_every_seed_and_writes_nothing(tmp_path, so
         (["--seeds", "0,0"], "--seeds must be distinct"),
         (["--seeds", "a"], "--seeds expects comma-separated integers"),
         (["--jobs", "0"], "--jobs must be at least 1"),
+        (["--final-episodes", "0"], "--final-episodes must be at least 1"),
+        (["--", "--config-file", "f.yaml"], "--config-file after --: transfer-compare sets it"),
     ],
 )
 def test_bad_options_are_one_line(tmp_path, source, mbrl, args, message):

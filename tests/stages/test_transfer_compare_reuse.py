@@ -83,6 +83,26 @@ def test_a_run_made_with_other_options_is_not_reused(tmp_path, first_sitting, so
     ), stdout
 
 
+def test_a_run_resumed_with_other_options_is_not_reused(tmp_path, first_sitting, source, mbrl):  # noqa: F811
+    """A run begun with this comparison's command but resumed with more --steps (or other
+    options) is another run: not copied in as done."""
+    other = _commit_only(first_sitting, tmp_path / "clone" / "other")
+    run_json = other / "runs" / "mpc-mpo-bc" / "seed0" / "run.json"
+    meta = json.loads(run_json.read_text())
+    assert " --steps 100 " in meta["command"]
+    resumed = meta["command"].replace(" --steps 100 ", " --steps 200 ") + " --resume"
+    meta["resumes"] = [*meta.get("resumes", []), {"command": resumed}]
+    run_json.write_text(json.dumps(meta))
+    code, stdout, err = mbrl(
+        *_base(tmp_path / "cmp", source, "--reuse-from", other, "--dry-run"), "--", *TINY
+    )
+    assert code == 0, err
+    assert stdout.splitlines()[0].endswith(
+        f"# not reused: {other}/runs/mpc-mpo-bc/seed0 was resumed (resume 1) by another command "
+        "(its '--steps 200' where this comparison has '--steps 100')"
+    ), stdout
+
+
 def test_bad_reuse_from_is_one_line(tmp_path, first_sitting, source, mbrl):  # noqa: F811
     (tmp_path / "empty").mkdir()
     for where, message in (

@@ -242,12 +242,20 @@ def test_a_later_sitting_keeps_the_study_and_its_settings(tmp_path, first_sittin
             "--only-rows: finetune not among the comparison's rows",
         ),
         (["--", *TINY[:-2]], "cannot resume with finetune options after --"),
+        (
+            ["--steps", "50", "--", *TINY],
+            "cannot resume with --steps 50, fewer than the comparison's 100",
+        ),
         (["--table-only", "--only-seeds", "1"], "--table-only launches nothing"),
     ]
     for args, message in cases:
         code, _, err = mbrl(*base, *args)
         assert code == 2 and message in err and err.count("\n") == 1, (args, err)
     assert not (out / "logs").exists()
+    code, _, err = mbrl(
+        "transfer-compare", "--task", TASK, "--steps", "50", "--out", out, "--table-only"
+    )
+    assert code == 2 and "is a comparison of 100-step runs; a table at --steps 50" in err, err
 
     # a run directory that holds another seed's run is not counted as this seed
     shutil.copytree(out / "runs" / "frozen" / "seed0", out / "runs" / "frozen" / "seed1")

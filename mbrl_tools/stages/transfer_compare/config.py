@@ -42,6 +42,7 @@ OWNED = (
     "--proposal-weight",
     "--freeze-model",
     "--train-proposal",
+    "--config-file",  # could set any of the above, and change between sittings unseen
 )
 
 
@@ -84,6 +85,8 @@ def _validate_options(config: CompareConfig) -> tuple[Row, ...]:
         raise MbrlError(f"--steps must be at least 1, got {config.steps}")
     if config.jobs < 1:
         raise MbrlError(f"--jobs must be at least 1, got {config.jobs}")
+    if config.final_episodes < 1:
+        raise MbrlError(f"--final-episodes must be at least 1, got {config.final_episodes}")
     if config.anneal_steps is not None and config.anneal_steps < 1:
         raise MbrlError(f"--anneal-steps must be at least 1, got {config.anneal_steps}")
     unknown = [r for r in names if r not in ROW_NAMES]

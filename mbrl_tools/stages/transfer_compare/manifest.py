@@ -110,6 +110,11 @@ def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
     old = _read_json(manifest)
     if resume:
         _check_source(root, old, _source(config))
+        if isinstance(old.get("steps"), int) and config.steps < old["steps"]:
+            raise MbrlError(
+                f"{root}: cannot resume with --steps {config.steps}, fewer than the comparison's "
+                f"{old['steps']} (its finished runs went that far; more steps continue them)"
+            )
         for key, now in (
             ("task", config.task),
             ("anneal_steps", config.anneal_steps),

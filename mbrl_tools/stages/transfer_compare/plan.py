@@ -17,7 +17,12 @@ from mbrl_tools.stages.transfer_compare.arguments import _arguments
 from mbrl_tools.stages.transfer_compare.config import CompareConfig, validate
 from mbrl_tools.stages.transfer_compare.reuse import find_reusable
 from mbrl_tools.stages.transfer_compare.rows import Row
-from mbrl_tools.stages.transfer_compare.run_state import _run_entries, run_progress, run_state
+from mbrl_tools.stages.transfer_compare.run_state import (
+    _read_json,
+    _run_entries,
+    run_progress,
+    run_state,
+)
 
 
 STATE_NOTES = {
@@ -73,11 +78,16 @@ def plan(
     are started over ('restart')."""
     rows = validate(config) if rows is None else rows
     root = Path(config.out)
+    manifest = root / "compare.json"  # (manifest.MANIFEST; that module imports this one)
+    recorded = _read_json(manifest).get("source_sha256") if manifest.is_file() else None
+    sources = recorded if isinstance(recorded, dict) else None
     jobs = []
     for row in rows:
         for seed in config.seeds or ():
             out = root / "runs" / row.name / f"seed{seed}"
-            state = run_state(out, config.steps, task=config.task, row=row, seed=seed)
+            state = run_state(
+                out, config.steps, task=config.task, row=row, seed=seed, sources=sources
+            )
             selected = _selected(config, row, seed)
             if state == "stale" and selected and force:
                 _run_entries(out)  # refuses, before any work, a directory that is not only a run

@@ -6,7 +6,7 @@ comparisons on one target task launch the same command for them, up to --out, wh
 share GTTP's scratch runs, and running them again would spend a sitting on a copy.
 `find_reusable` looks for such a run in the other comparison's directory: finished for this
 --steps and made by the very command this comparison would launch (its run.json's recorded
-command, --out and --resume aside; a resumed run's own resumes recorded the same command).
+command, --out and --resume aside, and so was every resume of it).
 `copy_run` copies the files a finished run is made of in git (run.json last, so a copy cut
 short is never taken for a finished run) plus its policy, model, proposal and snapshots where
 present, never agent.pt or the replay, and its log; the sitting records each copy's origin
@@ -75,14 +75,18 @@ def find_reusable(
     meta = _read_json(run / "run.json")
     if not finished(run, config.steps):
         return None, f"{run} is not finished for --steps {config.steps}"
-    recorded = str(meta.get("command") or "")
-    try:
-        theirs = _comparable(shlex.split(recorded)[1:])
-    except ValueError:
-        return None, f"{run}: unreadable recorded command"
     ours = _comparable(args)
-    if theirs != ours:
-        return None, f"{run} was made by another command ({_first_difference(theirs, ours)})"
+    # its first command, then every resume's (a resume may have raised --steps, or changed options)
+    resumes = meta.get("resumes") if isinstance(meta.get("resumes"), list) else []
+    commands = [meta.get("command")] + [r.get("command") for r in resumes if isinstance(r, dict)]
+    for which, recorded in enumerate(commands):
+        try:
+            theirs = _comparable(shlex.split(str(recorded or ""))[1:])
+        except ValueError:
+            return None, f"{run}: unreadable recorded command"
+        if theirs != ours:
+            made = "was made" if which == 0 else f"was resumed (resume {which})"
+            return None, f"{run} {made} by another command ({_first_difference(theirs, ours)})"
     return run, ""
 
 

@@ -71,8 +71,12 @@ def finished(out: Path, steps: int) -> bool:
     return reached is not None and reached >= steps and (target is None or reached >= target)
 
 
-def _check_identity(out: Path, task: str, row: Row, seed: int) -> None:
-    """Refuse a run directory that holds another row's, seed's or task's run (it would be counted as this one)."""
+def _check_identity(
+    out: Path, task: str, row: Row, seed: int, sources: dict[str, Any] | None = None
+) -> None:
+    """Refuse a run directory that holds another row's, seed's or task's run (it would be counted
+    as this one), or one made from another source model or proposal than the comparison's
+    (`sources`: compare.json's source_sha256; a run copied in from another study)."""
     meta = _read_json(out / "run.json")
     transfer = meta.get("transfer") if isinstance(meta.get("transfer"), dict) else None
     have = (
@@ -88,6 +92,13 @@ def _check_identity(out: Path, task: str, row: Row, seed: int) -> None:
             f"variant {have[0]!r} transfer mode {have[1]!r} proposal {have[2]}, not row {row.name}'s "
             f"{want[0]!r} {want[1]!r} {want[2]}"
         )
+    for name, used in (("model", row.model is not None), ("proposal", row.proposal)):
+        want_sha = (sources or {}).get(name)
+        have_sha = ((transfer or {}).get(name) or {}).get("sha256") if used else None
+        if isinstance(want_sha, str) and isinstance(have_sha, str) and have_sha != want_sha:
+            problems.append(
+                f"source {name} sha256 {have_sha[:12]}..., not the comparison's {want_sha[:12]}..."
+            )
     if problems:
         raise MbrlError(
             f"{out}: its run.json is of {'; '.join(problems)}; move it out of the comparison"
@@ -101,6 +112,7 @@ def run_state(
     task: str | None = None,
     row: Row | None = None,
     seed: int | None = None,
+    sources: dict[str, Any] | None = None,
 ) -> str:
     """'done', 'resume', 'fresh' or 'stale' (see the package docstring) of the run in `out`; with
     `task`, `row` and `seed`, a run.json of another run there is refused."""
@@ -108,7 +120,7 @@ def run_state(
         raise MbrlError(f"{out}: is a file where a run directory belongs")
     if (out / "run.json").is_file():
         if task is not None and row is not None and seed is not None:
-            _check_identity(out, task, row, seed)
+            _check_identity(out, task, row, seed, sources)
         if finished(out, steps):
             return "done"
         return "resume" if (out / "agent.pt").exists() else "stale"

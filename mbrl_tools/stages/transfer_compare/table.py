@@ -39,6 +39,11 @@ def table_only_compare(
             raise MbrlError(
                 f"{root}: is a comparison on task {old.get('task')!r}, not {config.task!r}"
             )
+        if isinstance(old.get("steps"), int) and config.steps < old["steps"]:
+            raise MbrlError(
+                f"{root}: is a comparison of {old['steps']}-step runs; a table at --steps "
+                f"{config.steps} would show them at {old['steps']}"
+            )
         jobs = plan(config, rows)
         for job in jobs:
             callback("skip" if job.state == "done" else "missing", job)
