@@ -251,8 +251,10 @@ def plan_eval(
         "--resume",
         help="Keep the rows of the results at --out that this run would repeat (same task, "
         "task config, episodes, seed and planner configuration; models and proposals compared "
-        "by content, not path), run only the others, and rewrite the files with all rows: a "
-        "table built over several sittings. Kept rows say which run made them ('reused').",
+        "by content, not path), run only the others, and rewrite the files with this run's "
+        "rows: a table built over several sittings. Kept rows say which run made them "
+        "('reused'); earlier rows this run does not plan are named in a warning before any "
+        "episode, and left out.",
     ),
     parameters: Optional[
         dict
@@ -316,11 +318,17 @@ def plan_eval(
             md_path,
         ):  # again under the lock: a run that finished meanwhile is not overwritten
             output_file(path, force=force, resume=resume)
-        kept = (
+        kept, dropped = (
             rows_to_keep(json_path, task, config_dict, plan.rows, episodes=episodes, seed=seed)
             if resume
-            else {}
+            else ({}, [])
         )
+        if dropped:  # before any episode: a Ctrl-C now loses nothing
+            typer.echo(
+                f"warning: --resume: {len(dropped)} row(s) of {json_path} are not in this run and "
+                f"will be left out of the rewritten files: {'; '.join(dropped)}",
+                err=True,
+            )
         _run(
             task,
             plan,

@@ -9,6 +9,9 @@ mass: 1 - |p - goal| / |goal| from its position). State is the flat
 observation [S, D] plus, for ensembles, each particle's member id: ids are dealt evenly
 at `start` and travel with their trajectory through `reorder`, so every trajectory keeps
 its member for the whole rollout (TS-infinity). Learned particles never terminate.
+A stochastic model draws its output noise from a generator that `seed_noise` derives from the
+planning call's own (the planners call it as they start), so an episode's plans do not
+depend on what the process ran before it (another row, another episode, a worker's share).
 
 `evaluation` picks how the per-group MLPs run: "fused" (default; one matmul + batched
 matmuls) or "separate" (G nn.Linear stacks, same weights). On this shared 2-core CPU
@@ -80,6 +83,7 @@ class LearnedModel:
             for m in members:
                 m.net = m.net.separate()
         self.sample = sample
+        self.noise: torch.Generator | None = None  # `seed_noise`; None: torch's global RNG
         self.reward_fn = reward or observation_reward(spec)
         self._fused = None
         self._compiled = (
@@ -108,6 +112,19 @@ class LearnedModel:
         }
         return self.layout.flatten(obs).to(self.device, torch.float32)
 
+    @property
+    def stochastic(self) -> bool:
+        """Whether steps draw output noise (a stochastic model, sampled)."""
+        members = self.net.members if isinstance(self.net, Ensemble) else [self.net]
+        return self.sample and any(getattr(m, "stochastic", False) for m in members)
+
+    def seed_noise(self, generator: torch.Generator) -> None:
+        """Draw this planning call's output noise from a generator seeded by `generator`'s seed
+        (read, not drawn from: the planner's own stream is left as it is)."""
+        if self.stochastic:
+            seed = (generator.initial_seed() * 0x9E3779B1 + 0x7F4A7C15) % 2**63
+            self.noise = torch.Generator(device=self.device).manual_seed(seed)
+
     def start(self, env: Any, observation: dict[str, Any], num_particles: int) -> LearnedState:
         flat = self._flat(observation).reshape(-1, self.layout.size)
         if flat.shape[0] == 1:
@@ -126,7 +143,11 @@ class LearnedModel:
             return self._fast_step(state, actions)
         if isinstance(self.net, Ensemble):
             nxt = self.net.step(
-                state.observation, actions, sample=self.sample, members=state.members
+                state.observation,
+                actions,
+                sample=self.sample,
+                members=state.members,
+                generator=self.noise,
             )
         else:
             nxt = self.net.step(state.observation, actions)
@@ -150,7 +171,11 @@ class LearnedModel:
             with autocast(self.precision, self.device):
                 if isinstance(self.net, Ensemble):
                     nxt = self.net.step(
-                        state.observation, actions, sample=self.sample, members=state.members
+                        state.observation,
+                        actions,
+                        sample=self.sample,
+                        members=state.members,
+                        generator=self.noise,
                     )
                 else:
                     nxt = self.net.step(state.observation, actions)

@@ -125,6 +125,8 @@ def begin_call(
     timer = Timer()
     rng = make_generator(generator, model.device)
     bounds = ActionBounds(model.spec, model.device)
+    if hasattr(model, "seed_noise"):  # a stochastic learned model's noise, from this call's seed
+        model.seed_noise(rng)
     with timer("model_ms"):
         state = model.start(env, observation, samples)
         start_obs = model.observe(state)

@@ -72,7 +72,9 @@ def check_members(
                 f"{path} was trained for task {meta['task']!r} with another spec than {first} "
                 f"({first_meta['task']!r})"
             )
-        first_arch = first_meta.get("architecture") or {}
+        # (a checkpoint without an activation is from before issue 25: ELU, as loading reads it)
+        first_arch = {"activation": "elu", **(first_meta.get("architecture") or {})}
+        arch = {"activation": "elu", **arch}
         for key in SHARED_ARCHITECTURE:
             if arch.get(key) != first_arch.get(key):
                 raise MbrlError(

@@ -254,6 +254,46 @@ def test_learned_model_implements_the_planner_interface():
     )
 
 
+def test_a_stochastic_models_noise_follows_the_planning_calls_seed():
+    """The ensemble's output noise comes from the planning call's seed, not torch's global RNG:
+    an episode's plans are the same whatever the process ran before (another row, a worker's
+    other episodes), and a planner's own stream is untouched."""
+    from mbrl_tools.models.learned import LearnedModel
+    from mbrl_tools.planners.config import PlannerConfig
+    from mbrl_tools.planners.smc import SMCPlanner
+    from mbrl_tools.policies.gaussian import FixedGaussianProposal
+
+    spec = ant_spec()
+    torch.manual_seed(0)
+    model = LearnedModel(Ensemble(spec, unit_normalizer(spec), 2, hidden=(8,)), spec)
+    assert model.stochastic
+    obs = {
+        k: v.numpy() for k, v in ObsLayout.from_spec(spec).unflatten(random_obs(spec, 1)[0]).items()
+    }
+
+    def plan(seed):
+        planner = SMCPlanner(
+            FixedGaussianProposal(spec, 0.5), PlannerConfig("smc", samples=8, horizon=3)
+        )
+        return planner.act(model, None, obs, torch.Generator().manual_seed(seed))[0]
+
+    first = plan(5)
+    torch.randn(1000)  # what another row's episode would leave in the global RNG
+    assert np.array_equal(plan(5), first)
+    assert not np.array_equal(plan(6), first)
+
+    def step(seed):
+        model.seed_noise(torch.Generator().manual_seed(seed))
+        return model.step(model.start(None, obs, 4), torch.zeros(4, 8)).state.observation
+
+    assert torch.equal(step(3), step(3)) and not torch.equal(step(3), step(4))
+    deterministic = LearnedModel(
+        Ensemble(spec, unit_normalizer(spec), 2, hidden=(8,), stochastic=False), spec
+    )
+    deterministic.seed_noise(torch.Generator().manual_seed(3))
+    assert not deterministic.stochastic and deterministic.noise is None
+
+
 def test_quaternion_distance_is_sign_invariant():
     from mbrl_tools.models.kinematics_model import quaternion_distance
 

@@ -56,8 +56,30 @@ def test_sweeps_are_cartesian_and_proposal_rows_are_not_repeated():
     labels = [r.label for r in rows]
     assert labels.count("ground truth + SMC, Gaussian proposal") == 2
     assert labels.count("Gaussian proposal alone") == 1  # horizon does not change it
+    # nor does the model: one proposal-alone row for two models, recorded as the simulator's
+    rows = sweep_rows(
+        PlannerSpec(), {"planner": ["none", "smc"], "model": ["ground-truth", "m.pt"]}
+    )
+    assert [(r.spec.planner, r.spec.model) for r in rows] == [
+        ("none", "ground-truth"),
+        ("smc", "ground-truth"),
+        ("smc", "m.pt"),
+    ]
+    assert [
+        r.spec.model for r in sweep_rows(PlannerSpec(), {"planner": ["none"], "model": ["m.pt"]})
+    ] == ["ground-truth"]
     with pytest.raises(MbrlError, match="cannot sweep 'depth'"):
         sweep_rows(PlannerSpec(), {"depth": [1]})
+
+
+def test_table_planners_given_twice_give_each_row_once():
+    """Rows are told apart by their spec: a repeated planner would have run one row's episodes
+    twice and left its twin empty."""
+    once = table_rows(PlannerSpec(), "model.pt", "proposal.pt", "gaussian:1.0", planners=["smc"])
+    twice = table_rows(
+        PlannerSpec(), "model.pt", "proposal.pt", "gaussian:1.0", planners=["smc", "smc"]
+    )
+    assert [str(r.spec) for r in twice] == [str(r.spec) for r in once] and len(once) == 6
 
 
 def test_table_has_the_papers_ten_rows():
@@ -710,3 +732,33 @@ def test_plan_eval_mppi_and_the_open_choices_reach_the_rows(tmp_path, mbrl):
     markdown = out.with_suffix(".md").read_text()
     assert "λ=0.5 σ=0.3 I=1 proposal share=0.1 fallen dropped std=1 planner reward" in markdown
     assert "| Gaussian proposal alone | proposal mean std=1 |" in markdown
+
+
+def test_a_non_finite_return_gives_no_mean_ranks_last_and_is_warned_under_the_table():
+    """NaN never passes silently: no mean is made of it, a row without one is never the best,
+    and results.md names it (results.json, where NaN is written as null, agrees)."""
+    from mbrl_tools.stages.plan_eval.evaluate import _stats, mark_best
+    from mbrl_tools.stages.plan_eval.markdown import results_markdown
+
+    bad = _stats([float("nan"), 1.0])
+    assert bad == {"mean": None, "stderr": None, "nonfinite": 1}
+    assert _stats([1.0, 3.0]) == {"mean": 2.0, "stderr": 1.0}
+    assert _stats([float("inf")])["nonfinite"] == 1
+    rows = [
+        {**row.describe(), "episodes": 2, "return": ret}
+        for row, ret in zip(
+            sweep_rows(PlannerSpec(), {"planner": ["smc"], "horizon": [5, 10]}),
+            (bad, _stats([-5.0, -6.0])),
+        )
+    ]
+    for row in rows:
+        row |= {"length": _stats([2, 2]), "planning_ms_per_action": _stats([1.0, 1.0])}
+    assert mark_best(rows) == 1  # the finite row, below zero, beats the row with no mean
+    assert [r["best_of_label"] for r in rows] == [False, True]
+    doc = {"task": "t", "episodes_per_row": 2, "episode_steps": 2, "rows": rows, "best_row": 1}
+    text = results_markdown(doc)
+    assert "| not finite (1 episodes) |" in text
+    assert "**Warning**: returns that are not finite (NaN or inf)" in text
+    assert (
+        "- ground truth + SMC, Gaussian proposal (S=" in text and "1 of 2 episode returns" in text
+    )

@@ -44,6 +44,15 @@ def test_resume_keeps_finished_rows_and_runs_the_new_ones(tmp_path, mbrl):
     assert code == 0, err
     (row,) = json.loads((out / "results.json").read_text())["rows"]
     assert row["horizon"] == 4 and "reused" not in row and row["return"]["mean"] != SENTINEL
+    # the two rows it leaves out are named, in one line, before its episodes
+    (warning,) = [line for line in err.splitlines() if line.startswith("warning:")]
+    assert (
+        "--resume: 2 row(s) of" in warning and "will be left out of the rewritten files" in warning
+    )
+    assert (
+        "ground truth + SMC, Gaussian proposal (planner:smc," in warning and "horizon=3" in warning
+    )
+    assert "ground truth + CEM, Gaussian proposal (planner:cem," in warning
 
 
 def test_resume_matches_checkpoints_by_content_not_path(tmp_path, mbrl):

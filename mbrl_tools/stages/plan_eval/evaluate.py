@@ -23,11 +23,35 @@ from mbrl_tools.stages.plan_eval.near_optimal import near_optimal
 from mbrl_tools.stages.plan_eval.rows import Row
 
 
-def _stats(values: list[float]) -> dict[str, float | None]:
+def _stats(values: list[float]) -> dict[str, Any]:
+    """Mean and standard error (None for n < 2). A value that is not finite (NaN, inf) makes
+    both None and is counted in `nonfinite`: no mean is made of it, and no row is ranked by one."""
     n = len(values)
+    bad = sum(not math.isfinite(v) for v in values)
+    if bad:
+        return {"mean": None, "stderr": None, "nonfinite": bad}
     mean = float(np.mean(values)) if n else None
     stderr = float(np.std(values, ddof=1) / math.sqrt(n)) if n > 1 else None
     return {"mean": mean, "stderr": stderr}
+
+
+def _score(row: dict[str, Any]) -> float:
+    """A results row's mean return for ranking; -inf where it has none (a non-finite return)."""
+    mean = row["return"]["mean"]
+    return -math.inf if mean is None else float(mean)
+
+
+def mark_best(results: list[dict[str, Any]]) -> int:
+    """Set each row's `best_of_label` (the highest mean return among the rows of its label) and
+    return the index of the best row overall; rows without a mean rank last."""
+    best: dict[str, int] = {}
+    for i, res in enumerate(results):
+        j = best.get(res["label"])
+        if j is None or _score(res) > _score(results[j]):
+            best[res["label"]] = i
+    for i, res in enumerate(results):
+        res["best_of_label"] = best[res["label"]] == i
+    return max(range(len(results)), key=lambda i: _score(results[i]))
 
 
 def evaluate(
@@ -85,6 +109,8 @@ def evaluate(
     if on_agent_episodes is not None:
         on_agent_episodes(len(agent_jobs))
     row_of = {str(row.spec): r for r, row in enumerate(rows)}
+    if len(row_of) < len(rows):  # episodes are matched to rows by spec (`rows.distinct`)
+        raise MbrlError("two rows have the same planner spec; give each configuration once")
     per_row: list[list[dict[str, Any]]] = [[] for _ in rows]
     for job, episode in backend.map(run_episode, jobs) if jobs else ():
         r = row_of[job.policy_spec]
@@ -117,14 +143,7 @@ def evaluate(
         if any("targets_reached" in rec for rec in records):
             summary["targets_reached"] = _stats([rec.get("targets_reached", 0) for rec in records])
         results.append(summary)
-    best: dict[str, int] = {}
-    for i, res in enumerate(results):
-        j = best.get(res["label"])
-        if j is None or res["return"]["mean"] > results[j]["return"]["mean"]:
-            best[res["label"]] = i
-    for i, res in enumerate(results):
-        res["best_of_label"] = best[res["label"]] == i
-    overall = max(range(len(results)), key=lambda i: results[i]["return"]["mean"])
+    overall = mark_best(results)
     doc = {
         "task": task_name,
         "task_spec": task.spec.to_json(),

@@ -16,7 +16,9 @@ from mbrl_tools.planners.config import PARAMETERS, PlannerConfig, table_paramete
 from mbrl_tools.stages.plan_eval.near_optimal import NO_AGENT
 
 
-def _pm(stats: dict[str, float | None], digits: int = 1) -> str:
+def _pm(stats: dict[str, Any], digits: int = 1) -> str:
+    if stats.get("nonfinite"):
+        return f"not finite ({stats['nonfinite']} episodes)"
     if stats["mean"] is None:
         return "-"
     if stats["stderr"] is None:
@@ -111,6 +113,18 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
             "**Warning**: non-finite predictions (the model diverged); these returns are not the "
             "planner's:",
         ] + notes
+    nonfinite = [
+        f"- {r['label']} ({_params(r)}): {r['return']['nonfinite']} of {r['episodes']} episode "
+        "returns"
+        for r in rows
+        if r["return"].get("nonfinite")
+    ]
+    if nonfinite:
+        lines += [
+            "",
+            "**Warning**: returns that are not finite (NaN or inf); these rows have no mean and "
+            "rank last:",
+        ] + nonfinite
     runs: dict[tuple, int] = {}
     for r in rows:
         if r.get("reused"):

@@ -66,8 +66,12 @@ def check_comparable(
         )
 
 
-def reused_rows(previous: dict[str, Any], rows: Sequence[Row]) -> dict[int, dict[str, Any]]:
-    """{index in `rows`: its finished results row from `previous`} for every row kept."""
+def reused_rows(
+    previous: dict[str, Any], rows: Sequence[Row]
+) -> tuple[dict[int, dict[str, Any]], list[str]]:
+    """({index in `rows`: its finished results row from `previous`} for every row kept, the
+    labels and specs of `previous`'s rows that no row of `rows` repeats: the rewritten files
+    leave them out, and the caller says so before any work)."""
     old_identity = {
         str(p["path"]): str(p["sha256"])
         for p in previous.get("metadata", {}).get("parents", [])
@@ -90,14 +94,21 @@ def reused_rows(previous: dict[str, Any], rows: Sequence[Row]) -> dict[int, dict
         text: file_sha256(text) for text in files if _is_file_spec(text) and Path(text).is_file()
     }
     kept: dict[int, dict[str, Any]] = {}
+    used: set[int] = set()
     for i, row in enumerate(rows):
         described = row.describe()
         old = by_key.get(_row_key(described, new_identity))
         if old is None:
             continue
+        used.add(id(old))
         results = {k: v for k, v in old.items() if k not in described and k != "best_of_label"}
         kept[i] = {**described, **results, "reused": old.get("reused", source)}
-    return kept
+    dropped = [
+        f"{old.get('label')} ({old.get('policy_spec')})"
+        for old in previous.get("rows", [])
+        if id(old) not in used
+    ]
+    return kept, dropped
 
 
 def rows_to_keep(
@@ -108,9 +119,10 @@ def rows_to_keep(
     *,
     episodes: int,
     seed: int,
-) -> dict[int, dict[str, Any]]:
-    """`--resume`: read the results at `json_path` and return the rows of `rows` they hold
-    (refused in one line when there are none to read or they are of another evaluation)."""
+) -> tuple[dict[int, dict[str, Any]], list[str]]:
+    """`--resume`: read the results at `json_path` and return the rows of `rows` they hold,
+    and those of theirs that this run leaves out (`reused_rows`); refused in one line when
+    there are none to read or they are of another evaluation."""
     import json
 
     from mbrl_tools.runners.episode import cached_task

@@ -80,6 +80,8 @@ def sweep_rows(base: PlannerSpec, sweeps: dict[str, Sequence[Any]]) -> list[Row]
     rows, seen = [], set()
     for values in itertools.product(*(sweeps[k] for k in keys)):
         spec = base.with_(**dict(zip(keys, values)))
+        if not spec.uses_model and spec.model != "ground-truth":
+            spec = spec.with_(model="ground-truth")  # a proposal alone runs no model: one row
         if str(spec) in seen:  # e.g. `none` rows do not depend on horizon or samples
             continue
         seen.add(str(spec))
@@ -120,7 +122,19 @@ def table_rows(
                 rows += sweep_rows(
                     base.with_(planner=planner, model=mdl), {"proposal": props, **sweeps}
                 )
-    return with_ground_truth_reward(rows, ground_truth_reward)
+    return distinct(with_ground_truth_reward(rows, ground_truth_reward))
+
+
+def distinct(rows: Sequence[Row]) -> list[Row]:
+    """`rows` without repeats (the same planner spec twice, as `--table-planners smc,smc`
+    gives), first occurrences in order: rows are told apart by their spec."""
+    seen: set[str] = set()
+    out = []
+    for row in rows:
+        if str(row.spec) not in seen:
+            seen.add(str(row.spec))
+            out.append(row)
+    return out
 
 
 def with_ground_truth_reward(rows: Sequence[Row], reward: str | None) -> list[Row]:

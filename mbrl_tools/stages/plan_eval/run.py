@@ -58,6 +58,7 @@ def run_plan_eval(
     (`reuse.rows_to_keep`), taken as they are; `on_episode`, `on_agent_episodes`: as
     `evaluate`'s."""
     start = time.perf_counter()
+    parents = results_parents(plan.rows)  # hashed before any episode reads the files
     results = evaluate(
         task,
         plan.rows,
@@ -77,7 +78,7 @@ def run_plan_eval(
         "plan-eval results",
         task,
         results["task_spec"],
-        parents=results_parents(plan.rows),
+        parents=parents,
         seeds={"base_seed": seed},
         seconds=round(time.perf_counter() - start, 1),
     )
