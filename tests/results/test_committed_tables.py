@@ -108,6 +108,18 @@ def test_gttp_calibration_table_recomputes(tmp_path):
     )
 
 
+def test_table1_targets_recompute_from_their_results():
+    """results/table1-more-episodes/targets.md: issue 26's targets on paired episodes."""
+    here = ROOT / "results" / "table1-more-episodes"
+    made = subprocess.run(
+        [sys.executable, str(here / "targets.py"), str(here)],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
+    assert made == (here / "targets.md").read_text()
+
+
 @pytest.mark.parametrize("path", PLAN_EVAL_RESULTS, ids=lambda p: str(p.parent.relative_to(ROOT)))
 def test_plan_eval_markdown_recomputes_from_its_results_json(path):
     assert (
