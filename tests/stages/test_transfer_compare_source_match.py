@@ -83,3 +83,20 @@ def test_a_run_made_from_another_source_is_not_counted(tmp_path):
     transfer["proposal"] = None
     (run / "run.json").write_text(json.dumps({"task": "t", "seed": 0, "transfer": transfer}))
     _check_identity(run, "t", finetune, 0, {"model": "a" * 64, "proposal": "d" * 64})
+
+
+def test_resume_into_a_directory_that_is_not_a_comparison_is_refused(tmp_path):
+    """Its table.json / table.md (another tool's) would be rewritten; runs/ and logs/ alone are a
+    first sitting cut short before it wrote compare.json, and resume."""
+    (tmp_path / "model.pt").write_bytes(b"model weights")
+    (tmp_path / "proposal.pt").write_bytes(b"proposal weights")
+    config = _study(tmp_path, tmp_path / "model.pt", tmp_path / "proposal.pt")
+    out = tmp_path / "cmp"
+    (out / "runs").mkdir(parents=True)
+    (out / "logs").mkdir()
+    assert _check_out(config, True) == []
+    (out / "table.md").write_text("a runs-table of something else\n")
+    with pytest.raises(MbrlError) as err:
+        _check_out(config, True)
+    assert "\n" not in str(err.value)
+    assert "is not a comparison to resume (no compare.json; it holds table.md)" in str(err.value)

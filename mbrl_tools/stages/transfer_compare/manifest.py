@@ -106,6 +106,17 @@ def _check_out(config: CompareConfig, resume: bool) -> list[dict[str, Any]]:
             f"or choose another --out"
         )
     if not manifest.exists():
+        # a first sitting cut short leaves runs/ and logs/ alone; anything else is not ours to rewrite
+        foreign = sorted(
+            p.name
+            for p in (root.iterdir() if root.is_dir() else ())
+            if p.name not in ("runs", "logs") and not p.name.startswith(".")
+        )
+        if resume and foreign:
+            raise MbrlError(
+                f"{root} is not a comparison to resume (no {MANIFEST}; it holds "
+                f"{', '.join(foreign[:3])}); choose another --out"
+            )
         return []
     old = _read_json(manifest)
     if resume:
