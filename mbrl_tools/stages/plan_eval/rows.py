@@ -77,16 +77,13 @@ def sweep_rows(base: PlannerSpec, sweeps: dict[str, Sequence[Any]]) -> list[Row]
         if key not in SWEEPABLE:
             raise MbrlError(f"cannot sweep {key!r}; sweepable: {', '.join(SWEEPABLE)}")
     keys = list(sweeps)
-    rows, seen = [], set()
+    rows = []
     for values in itertools.product(*(sweeps[k] for k in keys)):
         spec = base.with_(**dict(zip(keys, values)))
         if not spec.uses_model and spec.model != "ground-truth":
             spec = spec.with_(model="ground-truth")  # a proposal alone runs no model: one row
-        if str(spec) in seen:  # e.g. `none` rows do not depend on horizon or samples
-            continue
-        seen.add(str(spec))
         rows.append(Row(_label(spec), spec))
-    return rows
+    return distinct(rows)  # e.g. `none` rows do not depend on horizon or samples
 
 
 def table_rows(

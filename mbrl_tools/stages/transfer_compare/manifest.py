@@ -18,10 +18,7 @@ from mbrl_tools.runs.directory import same_file
 from mbrl_tools.stages.transfer_compare.config import DEFAULT_SEEDS, CompareConfig
 from mbrl_tools.stages.transfer_compare.plan import Job
 from mbrl_tools.stages.transfer_compare.rows import ROW_NAMES
-from mbrl_tools.stages.transfer_compare.run_state import _read_json
-
-
-MANIFEST = "compare.json"
+from mbrl_tools.stages.transfer_compare.run_state import MANIFEST, _read_json
 
 
 def recorded_study(out: str | Path) -> tuple[tuple[str, ...], tuple[int, ...]] | None:

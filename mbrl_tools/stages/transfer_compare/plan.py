@@ -18,6 +18,7 @@ from mbrl_tools.stages.transfer_compare.config import CompareConfig, validate
 from mbrl_tools.stages.transfer_compare.reuse import find_reusable
 from mbrl_tools.stages.transfer_compare.rows import Row
 from mbrl_tools.stages.transfer_compare.run_state import (
+    MANIFEST,
     _read_json,
     _run_entries,
     run_progress,
@@ -78,7 +79,7 @@ def plan(
     are started over ('restart')."""
     rows = validate(config) if rows is None else rows
     root = Path(config.out)
-    manifest = root / "compare.json"  # (manifest.MANIFEST; that module imports this one)
+    manifest = root / MANIFEST
     recorded = _read_json(manifest).get("source_sha256") if manifest.is_file() else None
     sources = recorded if isinstance(recorded, dict) else None
     jobs = []

@@ -34,6 +34,9 @@ RUN_ENTRIES = (
 )
 
 
+MANIFEST = "compare.json"  # a comparison's record in its --out (`manifest`)
+
+
 def _read_json(path: Path) -> dict[str, Any]:
     try:
         doc = json.loads(path.read_text())
