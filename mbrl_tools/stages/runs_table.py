@@ -211,12 +211,18 @@ def seed_count(row: dict[str, Any]) -> str:
     return text if row.get("complete") else f"{text}, incomplete"
 
 
-def _pm(stats: dict[str, Any]) -> str:
+def _pm(stats: dict[str, Any], seeds: int) -> str:
+    """One cell: mean ± s.e.; a statistic over fewer of the row's `seeds` than it has (a run with no
+    such value, or a non-finite one) says over how many, so it is never read as the row's mean."""
     if stats["mean"] is None:
         return "–"
-    if stats["stderr"] is None:
-        return f"{stats['mean']:.2f}"
-    return f"{stats['mean']:.2f} ± {stats['stderr']:.2f}"
+    text = (
+        f"{stats['mean']:.2f}"
+        if stats["stderr"] is None
+        else f"{stats['mean']:.2f} ± {stats['stderr']:.2f}"
+    )
+    n = stats.get("n", seeds)
+    return text if n >= seeds else f"{text} ({n} of {seeds} seeds)"
 
 
 def markdown(table: dict[str, Any], title: str | None = None) -> str:
@@ -236,7 +242,7 @@ def markdown(table: dict[str, Any], title: str | None = None) -> str:
         steps = steps if isinstance(steps, int) else f"{min(steps)}–{max(steps)}"
         lines.append(
             f"| {row['task']} | {row['label']} | {seed_count(row)} | {steps} | "
-            + " | ".join(_pm(row.get(key, {"mean": None})) for key, _ in columns)
+            + " | ".join(_pm(row.get(key, {"mean": None}), len(row["seeds"])) for key, _ in columns)
             + " |"
         )
     cut = table.get("max_env_steps")

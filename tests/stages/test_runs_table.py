@@ -219,3 +219,20 @@ def test_seeds_asked_mark_a_row_short_of_seeds(tmp_path):
     assert "| ant-walk-forward | mpo | 2 of 2 | 3000 |" in text
     assert "| ant-walk-forward | mpc-mpo-bc | 1 of 2, incomplete | 3000 |" in text
     assert "seeds: finished of the 2 asked (0, 1)" in text
+
+
+def test_a_statistic_over_fewer_seeds_than_its_row_says_so(tmp_path):
+    """A seed with no evaluations (or a non-finite value) leaves the policy columns over the other
+    seed: the cell names "1 of 2 seeds", never a bare mean read as the row's."""
+    from mbrl_tools.stages.runs_table import markdown
+
+    a = _run(tmp_path, "a0", "mpc-mpo-bc", 0, [(100, 1.0), (200, 3.0)], [(200, 4.0)])
+    b = _run(tmp_path, "a1", "mpc-mpo-bc", 1, [(100, 3.0), (200, 5.0)], [])
+    table = summarize([a, b], final_episodes=2)
+    (row,) = table["rows"]
+    assert row["actor_final"]["n"] == 2
+    assert row["policy_final"] == {"mean": 4.0, "stderr": None, "n": 1}
+    (line,) = [x for x in markdown(table).splitlines() if x.startswith("| point-mass-reach |")]
+    cells = [c.strip() for c in line.strip("|").split("|")]
+    assert cells[4] == "3.00 ± 1.00"  # actor final: both seeds
+    assert cells[6] == "4.00 (1 of 2 seeds)" and cells[7] == "4.00 (1 of 2 seeds)"
