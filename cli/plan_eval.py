@@ -325,7 +325,7 @@ def plan_eval(
         )
         if dropped:  # before any episode: a Ctrl-C now loses nothing
             typer.echo(
-                f"warning: --resume: {len(dropped)} row(s) of {json_path} are not in this run and "
+                f"warning: --resume: {len(dropped)} row(s) of {json_path} are not kept by this run and "
                 f"will be left out of the rewritten files: {'; '.join(dropped)}",
                 err=True,
             )

@@ -115,3 +115,38 @@ def test_another_task_config_is_refused():
         assert "holds rows of another task or task config" in str(e)
     else:
         raise AssertionError("a different task config was accepted")
+
+
+def test_an_auto_precision_row_is_kept_only_where_auto_resolves_as_it_did(tmp_path, monkeypatch):
+    """precision=auto resolves per CPU: a learned-model row whose episodes ran at bf16 is kept on a
+    machine where auto is bf16 and run again (its reason named) where auto is fp32; ground-truth
+    rows (no network) and rows at an explicit precision are not affected."""
+    from mbrl_tools.agents.policy_specs import PlannerSpec
+    from mbrl_tools.core.artifacts import file_sha256
+    from mbrl_tools.stages.plan_eval import reuse
+    from mbrl_tools.stages.plan_eval.rows import Row
+
+    model = tmp_path / "model.pt"
+    model.write_bytes(b"weights")
+    learned = Row("learned", PlannerSpec(model=str(model), proposal="gaussian:0.5"))
+    truth = Row("truth", PlannerSpec(proposal="gaussian:0.5"))
+    fixed = Row("fixed", PlannerSpec(model=str(model), proposal="gaussian:0.5", precision="bf16"))
+    precision_of = {"learned": "bf16", "truth": "fp32", "fixed": "bf16"}
+    previous = {
+        "rows": [
+            {**row.describe(), "per_episode": [{"precision": precision_of[row.label]}] * 2}
+            for row in (learned, truth, fixed)
+        ],
+        "metadata": {"parents": [{"path": str(model), "sha256": file_sha256(model)}]},
+    }
+    monkeypatch.setattr(reuse, "resolve_precision", lambda precision, device: "bf16")
+    kept, dropped = reuse.reused_rows(previous, [learned, truth, fixed])
+    assert sorted(kept) == [0, 1, 2] and dropped == []
+    monkeypatch.setattr(reuse, "resolve_precision", lambda precision, device: "fp32")
+    kept, dropped = reuse.reused_rows(previous, [learned, truth, fixed])
+    assert sorted(kept) == [1, 2]
+    (line,) = dropped
+    assert line.startswith("learned (planner:smc,model=")
+    assert line.endswith(
+        ": run again, its episodes ran at precision bf16, auto is fp32 on this machine"
+    )

@@ -5,7 +5,9 @@ rows that are missing and keeps the finished ones. A row is kept only where ever
 decides its episodes is equal: the task spec (its config and episode length included), the
 episodes per row, the base seed, and the row's planner configuration, with models and
 proposals compared by content (sha256, as the results' `metadata.parents` record them), not
-by path, so a checkpoint copied into `checkpoints/` still matches. A kept row takes its
+by path, so a checkpoint copied into `checkpoints/` still matches. A learned-model row at
+`precision=auto` is kept only where its episodes ran at the precision `auto` resolves to on
+this machine (it differs between CPUs), as their records say. A kept row takes its
 descriptive fields (label, paths) from the current plan and its results from the file, with
 `reused` naming the run that computed it.
 """
@@ -17,6 +19,7 @@ from typing import Any, Sequence
 
 from mbrl_tools.core.artifacts import file_sha256
 from mbrl_tools.core.errors import MbrlError
+from mbrl_tools.core.precision import resolve_precision
 from mbrl_tools.stages.plan_eval.rows import Row
 
 # the fields of a results row that describe it (`Row.describe`); every other field is a result
@@ -38,6 +41,19 @@ def _row_key(described: dict[str, Any], identity: dict[str, str]) -> tuple:
                 return ()  # a file the old results do not name: never matched
             fields[name] = identity[text]
     return tuple(sorted((k, repr(v)) for k, v in fields.items()))
+
+
+def _precision_differs(old: dict[str, Any], row: Row) -> str | None:
+    """Why `old`'s episodes do not stand for `row`'s on this machine (None where they do): a
+    learned model at `precision=auto` ran at what `auto` resolved to where they were made."""
+    spec = row.spec
+    if spec.precision != "auto" or not spec.uses_model or not _is_file_spec(spec.model):
+        return None
+    here = resolve_precision("auto", spec.device)
+    used = sorted({str(rec.get("precision")) for rec in old.get("per_episode") or [{}]})
+    if used == [here]:
+        return None
+    return f"its episodes ran at precision {'/'.join(used)}, auto is {here} on this machine"
 
 
 def check_comparable(
@@ -70,8 +86,9 @@ def reused_rows(
     previous: dict[str, Any], rows: Sequence[Row]
 ) -> tuple[dict[int, dict[str, Any]], list[str]]:
     """({index in `rows`: its finished results row from `previous`} for every row kept, the
-    labels and specs of `previous`'s rows that no row of `rows` repeats: the rewritten files
-    leave them out, and the caller says so before any work)."""
+    labels and specs of `previous`'s rows that no kept row repeats (each with the reason where
+    a row of `rows` matches it but runs again): the rewritten files leave them out, and the
+    caller says so before any work)."""
     old_identity = {
         str(p["path"]): str(p["sha256"])
         for p in previous.get("metadata", {}).get("parents", [])
@@ -95,16 +112,21 @@ def reused_rows(
     }
     kept: dict[int, dict[str, Any]] = {}
     used: set[int] = set()
+    why: dict[int, str] = {}
     for i, row in enumerate(rows):
         described = row.describe()
         old = by_key.get(_row_key(described, new_identity))
         if old is None:
             continue
+        reason = _precision_differs(old, row)
+        if reason:
+            why[id(old)] = f": run again, {reason}"
+            continue
         used.add(id(old))
         results = {k: v for k, v in old.items() if k not in described and k != "best_of_label"}
         kept[i] = {**described, **results, "reused": old.get("reused", source)}
     dropped = [
-        f"{old.get('label')} ({old.get('policy_spec')})"
+        f"{old.get('label')} ({old.get('policy_spec')}){why.get(id(old), '')}"
         for old in previous.get("rows", [])
         if id(old) not in used
     ]
