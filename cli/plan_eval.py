@@ -37,6 +37,7 @@ from mbrl_tools.stages.plan_eval import (
     rows_to_keep,
     run_plan_eval,
 )
+from mbrl_tools.stages.plan_eval.reuse import kept_episodes
 
 
 def _list(text: str | None, kind: type, option: str) -> list | None:
@@ -250,9 +251,10 @@ def plan_eval(
         False,
         "--resume",
         help="Keep the rows of the results at --out that this run would repeat (same task, "
-        "task config, episodes, seed and planner configuration; models and proposals compared "
+        "task config, seed and planner configuration; models and proposals compared "
         "by content, not path), run only the others, and rewrite the files with this run's "
-        "rows: a table built over several sittings. Kept rows say which run made them "
+        "rows: a table built over several sittings. A larger --episodes than the file's adds "
+        "the missing episodes to kept rows (fewer is refused). Kept rows say which run made them "
         "('reused'); earlier rows this run does not plan are named in a warning before any "
         "episode, and left out.",
     ),
@@ -359,15 +361,18 @@ def _run(
     """The stage's episodes under a progress bar (a line per finished row in logs), then the table."""
     start = time.perf_counter()
     rows = plan.rows
+    to_run = [episodes - (kept_episodes(kept[r]) if r in kept else 0) for r in range(len(rows))]
     if kept:
+        extended = sum(1 for r in kept if to_run[r])
         console.print(
-            f"--resume: {len(kept)} of {len(rows)} rows kept from {json_path}, "
-            f"{len(rows) - len(kept)} to run",
+            f"--resume: {len(kept)} of {len(rows)} rows kept from {json_path}"
+            + (f" ({extended} of them extended to {episodes} episodes)" if extended else "")
+            + f", {sum(1 for n in to_run if n)} to run",
             highlight=False,
         )
     with Reporter(
         f"plan-eval {task}",
-        (len(rows) - len(kept)) * episodes,
+        sum(to_run),
         "episodes",
         start=0,
         console=console,
@@ -386,16 +391,22 @@ def _run(
                 return
             done[row].append(episode.episode_return)
             status = f"{len(rows)} rows, last return {episode.episode_return:.1f}"
-            if len(done[row]) < episodes:
+            if len(done[row]) < to_run[row]:
                 reporter.update(sum(map(len, done)), status)
             else:  # every finished row is shown (in logs with the time left, on a terminal above the bar)
                 reporter.update(
                     sum(map(len, done)),
                     status,
                     always=True,
-                    line=f"row {sum(len(d) == episodes for d in done)}/{len(rows) - len(kept)} done: "
-                    f"{rows[row].label}: mean return {np.mean(done[row]):.2f} "
-                    f"({time.perf_counter() - start:.0f} s)",
+                    line=f"row {sum(len(d) == n for d, n in zip(done, to_run) if n)}/"
+                    f"{sum(1 for n in to_run if n)} done: "
+                    f"{rows[row].label}: mean return {np.mean(done[row]):.2f}"
+                    + (
+                        f" over episodes {episodes - to_run[row]}-{episodes - 1} "
+                        if row in kept
+                        else " "
+                    )
+                    + f"({time.perf_counter() - start:.0f} s)",
                 )
 
         workers, ray, actor_cpus = backend

@@ -84,7 +84,7 @@ def test_resume_refuses_results_of_another_evaluation(tmp_path, mbrl):
     assert code == 0, err
     before = (out / "results.json").read_text()
     for extra, message in (
-        (["--episodes", "3"], "was made with --episodes 2, this run has 3"),
+        (["--episodes", "1"], "was made with --episodes 2, this run has 1"),
         (["--seed", "6"], "was made with --seed 5, this run has 6"),
         (["--episode-steps", "11"], "was made with --episode-steps 10, this run has 11"),
         (["--force"], "--resume and --force exclude each other"),
@@ -134,7 +134,12 @@ def test_an_auto_precision_row_is_kept_only_where_auto_resolves_as_it_did(tmp_pa
     precision_of = {"learned": "bf16", "truth": "fp32", "fixed": "bf16"}
     previous = {
         "rows": [
-            {**row.describe(), "per_episode": [{"precision": precision_of[row.label]}] * 2}
+            {
+                **row.describe(),
+                "per_episode": [
+                    {"episode": i, "precision": precision_of[row.label]} for i in range(2)
+                ],
+            }
             for row in (learned, truth, fixed)
         ],
         "metadata": {"parents": [{"path": str(model), "sha256": file_sha256(model)}]},
@@ -149,4 +154,41 @@ def test_an_auto_precision_row_is_kept_only_where_auto_resolves_as_it_did(tmp_pa
     assert line.startswith("learned (planner:smc,model=")
     assert line.endswith(
         ": run again, its episodes ran at precision bf16, auto is fp32 on this machine"
+    )
+
+
+def test_resume_with_more_episodes_adds_them_to_the_kept_rows(tmp_path, mbrl):
+    """2 episodes, then --resume --episodes 4: the kept rows' two episodes stay (their records
+    untouched), episodes 2-3 run, and the rows equal a 4-episode run's (episode i's seed is (seed, i))."""
+    out, fresh = tmp_path / "r", tmp_path / "fresh"
+    code, _, err = mbrl(*POINT, *SMALL, "--planner", "smc,cem", "--out", out)
+    assert code == 0, err
+    doc = json.loads((out / "results.json").read_text())
+    for row in doc["rows"]:
+        for rec in row["per_episode"]:
+            rec["kept_marker"] = True
+    (out / "results.json").write_text(json.dumps(doc))
+    more = [*SMALL[:2], "--episodes", "4", *SMALL[4:]]
+    code, stdout, err = mbrl(*POINT, *more, "--planner", "smc,cem", "--resume", "--out", out)
+    assert code == 0, err
+    said = " ".join((stdout + err).split())  # the console wraps long lines
+    assert "2 of 2 rows kept" in said and "(2 of them extended to 4 episodes), 2 to run" in said
+    code, _, err = mbrl(*POINT, *more, "--planner", "smc,cem", "--out", fresh)
+    assert code == 0, err
+    grown = json.loads((out / "results.json").read_text())
+    direct = json.loads((fresh / "results.json").read_text())
+    assert grown["episodes_per_row"] == 4
+    for row, other in zip(grown["rows"], direct["rows"]):
+        assert row["episodes"] == 4 and [r["episode"] for r in row["per_episode"]] == [0, 1, 2, 3]
+        assert [r.get("kept_marker") for r in row["per_episode"]] == [True, True, None, None]
+        assert [r["return"] for r in row["per_episode"]] == [
+            r["return"] for r in other["per_episode"]
+        ]
+        assert row["return"] == other["return"] and row["reused"]["episodes"] == 2
+    assert "their first 2 episodes (the rest run later)" in (out / "results.md").read_text()
+    # a third resume at 4 keeps the rows whole and runs nothing
+    code, stdout, err = mbrl(*POINT, *more, "--planner", "smc,cem", "--resume", "--out", out)
+    said = " ".join((stdout + err).split())
+    assert (
+        code == 0 and "2 of 2 rows kept" in said and "extended" not in said and "0 to run" in said
     )

@@ -20,6 +20,7 @@ from mbrl_tools.data.episode import Episode
 from mbrl_tools.runners.backend import Backend
 from mbrl_tools.runners.episode import EpisodeJob, cached_task, run_episode
 from mbrl_tools.stages.plan_eval.near_optimal import near_optimal
+from mbrl_tools.stages.plan_eval.reuse import kept_episodes
 from mbrl_tools.stages.plan_eval.rows import Row
 
 
@@ -72,14 +73,15 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run `episodes` episodes of every row; returns the results document (JSON-able).
 
-    `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
-    agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
-    on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
-    the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
-    (`reuse.rows_to_keep`, for `--resume`); those rows run no episodes. `on_episode(r,
-    episode)` follows every finished episode: `r` its row's index, None for the near-optimal
-    agent's; `on_agent_episodes(n)` says, before any episode runs, how many of those the
-    agent adds to the rows' (0 without one)."""
+        `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
+        agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
+        on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
+        the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
+        (`reuse.rows_to_keep`, for `--resume`); those rows run only the episodes after the ones they
+    hold. `on_episode(r,
+        episode)` follows every finished episode: `r` its row's index, None for the near-optimal
+        agent's; `on_agent_episodes(n)` says, before any episode runs, how many of those the
+        agent adds to the rows' (0 without one)."""
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     backend = Backend(workers, ray, actor_cpus)
@@ -94,11 +96,11 @@ def evaluate(
     near = near_optimal(lineage, task=task_name) if lineage is not None else None
     agent_specs = _agent_specs(near, task)
     kept = kept or {}
+    first = {r: min(kept_episodes(kept[r]), episodes) if r in kept else 0 for r in range(len(rows))}
     jobs = [
         EpisodeJob(task_name, task_config, str(row.spec), seed, i)
         for r, row in enumerate(rows)
-        if r not in kept
-        for i in range(episodes)
+        for i in range(first[r], episodes)
     ]
     per_agent: dict[str, list[dict[str, Any]]] = {spec: [] for spec in agent_specs.values()}
     agent_jobs = [
@@ -124,24 +126,15 @@ def evaluate(
             on_episode(None, episode)
     results = []
     for r, (row, records) in enumerate(zip(rows, per_row)):
-        if r in kept:
+        if r in kept and first[r] == episodes:
             results.append(dict(kept[r]))
             continue
         records.sort(key=lambda rec: rec["episode"])
-        summary = {
-            **row.describe(),
-            "episodes": len(records),
-            "return": _stats([rec["return"] for rec in records]),
-            "length": _stats([rec["length"] for rec in records]),
-            "planning_ms_per_action": _stats(
-                [rec.get("planning_ms_per_action", 0.0) for rec in records]
-            ),
-            "nonfinite_particles": int(sum(rec.get("nonfinite_particles", 0) for rec in records)),
-            "planner_fallbacks": int(sum(rec.get("planner_fallbacks", 0) for rec in records)),
-            "per_episode": records,
-        }
-        if any("targets_reached" in rec for rec in records):
-            summary["targets_reached"] = _stats([rec.get("targets_reached", 0) for rec in records])
+        if r in kept:  # extended: the kept episodes, then this run's
+            summary = _summary(row, list(kept[r]["per_episode"]) + records)
+            summary["reused"] = {**kept[r]["reused"], "episodes": first[r]}
+        else:
+            summary = _summary(row, records)
         results.append(summary)
     overall = mark_best(results)
     doc = {
@@ -162,6 +155,25 @@ def evaluate(
                 agent["these_episodes"] = _episode_stats(records)
         doc["near_optimal"] = near
     return doc
+
+
+def _summary(row: Row, records: list[dict[str, Any]]) -> dict[str, Any]:
+    """A results row: `row`'s description and the statistics of its episode records."""
+    summary = {
+        **row.describe(),
+        "episodes": len(records),
+        "return": _stats([rec["return"] for rec in records]),
+        "length": _stats([rec["length"] for rec in records]),
+        "planning_ms_per_action": _stats(
+            [rec.get("planning_ms_per_action", 0.0) for rec in records]
+        ),
+        "nonfinite_particles": int(sum(rec.get("nonfinite_particles", 0) for rec in records)),
+        "planner_fallbacks": int(sum(rec.get("planner_fallbacks", 0) for rec in records)),
+        "per_episode": records,
+    }
+    if any("targets_reached" in rec for rec in records):
+        summary["targets_reached"] = _stats([rec.get("targets_reached", 0) for rec in records])
+    return summary
 
 
 def _record(episode: Episode) -> dict[str, Any]:

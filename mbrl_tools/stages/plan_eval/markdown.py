@@ -128,10 +128,15 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
     runs: dict[tuple, int] = {}
     for r in rows:
         if r.get("reused"):
-            made = (r["reused"].get("created"), r["reused"].get("code_version"))
+            extended = r["reused"].get("episodes")
+            made = (r["reused"].get("created"), r["reused"].get("code_version"), extended)
             runs[made] = runs.get(made, 0) + 1
     if runs:
-        made = "; ".join(f"{n} made {when} (code {code})" for (when, code), n in runs.items())
+        made = "; ".join(
+            f"{n} made {when} (code {code})"
+            + (f", their first {first} episodes (the rest run later)" if first else "")
+            for (when, code, first), n in runs.items()
+        )
         lines += ["", f"Rows kept from earlier runs (`--resume`): {made}."]
     return "\n".join(lines) + "\n"
 

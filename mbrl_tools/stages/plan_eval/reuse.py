@@ -9,7 +9,9 @@ by path, so a checkpoint copied into `checkpoints/` still matches. A learned-mod
 `precision=auto` is kept only where its episodes ran at the precision `auto` resolves to on
 this machine (it differs between CPUs), as their records say. A kept row takes its
 descriptive fields (label, paths) from the current plan and its results from the file, with
-`reused` naming the run that computed it.
+`reused` naming the run that computed it. A resume with more `--episodes` than the file's
+keeps each matching row's episodes and runs only the rest (episode i's seed derives from
+(seed, i), so episodes 0..n-1 are those a longer run would have made).
 """
 
 from __future__ import annotations
@@ -56,14 +58,33 @@ def _precision_differs(old: dict[str, Any], row: Row) -> str | None:
     return f"its episodes ran at precision {'/'.join(used)}, auto is {here} on this machine"
 
 
+def _episodes_differ(old: dict[str, Any]) -> str | None:
+    """Why `old`'s episode records cannot be kept and added to (None where they can): they
+    must be episodes 0..n-1, as a run of n episodes makes them."""
+    indices = [rec.get("episode") for rec in old.get("per_episode") or []]
+    if indices and indices == list(range(len(indices))):
+        return None
+    return "its episode records are not episodes 0..n-1"
+
+
+def kept_episodes(row: dict[str, Any]) -> int:
+    """How many episodes a kept results row brings (those after them run now)."""
+    return len(row.get("per_episode") or [])
+
+
 def check_comparable(
     previous: dict[str, Any], path: Path, *, task_spec: dict[str, Any], episodes: int, seed: int
 ) -> None:
-    """Refuse (one line) to resume from results of another evaluation."""
+    """Refuse (one line) to resume from results of another evaluation, or with fewer episodes."""
+    had = previous.get("episodes_per_row")
+    if not isinstance(had, int) or episodes < had:
+        raise MbrlError(
+            f"--resume: {path} was made with --episodes {had}, this run has {episodes} (a resume "
+            "keeps rows or adds episodes to them, never drops any); use another --out"
+        )
     mismatches = [
         (name, old, new)
         for name, old, new in (
-            ("--episodes", previous.get("episodes_per_row"), episodes),
             ("--seed", previous.get("seed"), seed),
             ("--episode-steps", previous.get("episode_steps"), task_spec.get("episode_steps")),
         )
@@ -118,7 +139,7 @@ def reused_rows(
         old = by_key.get(_row_key(described, new_identity))
         if old is None:
             continue
-        reason = _precision_differs(old, row)
+        reason = _precision_differs(old, row) or _episodes_differ(old)
         if reason:
             why[id(old)] = f": run again, {reason}"
             continue
