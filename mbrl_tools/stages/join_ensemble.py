@@ -15,8 +15,11 @@ baseline).
 
 from __future__ import annotations
 
+import hashlib
 import os
 from typing import Any, Sequence
+
+import torch
 
 from mbrl_tools.core.artifacts import load_checkpoint, make_metadata, parent_record, save_checkpoint
 from mbrl_tools.core.errors import MbrlError
@@ -86,7 +89,26 @@ def check_members(
         if digest in seen:
             raise MbrlError(f"the same checkpoint twice: {seen[digest]} and {path}")
         seen[digest] = path
+    weights: dict[str, str] = {}
+    for path, blob in zip(paths, blobs):  # two files of one training (same seed and data)
+        digest = _weights_digest(single_model_state(blob["state"]["model"]))
+        if digest in weights:
+            raise MbrlError(
+                f"{weights[digest]} and {path} hold the same weights (one training twice? "
+                "members need other --seed values): an ensemble of copies has no spread"
+            )
+        weights[digest] = path
     return blobs, records
+
+
+def _weights_digest(state: dict[str, torch.Tensor]) -> str:
+    """A hash of a model's parameters and buffers (names, shapes and values)."""
+    h = hashlib.sha256()
+    for name in sorted(state):
+        tensor = state[name].detach().cpu()
+        h.update(f"{name}:{tuple(tensor.shape)}:{tensor.dtype}".encode())
+        h.update(tensor.contiguous().reshape(-1).view(torch.uint8).numpy().tobytes())
+    return h.hexdigest()
 
 
 def join_ensemble(

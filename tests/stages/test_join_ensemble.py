@@ -81,6 +81,19 @@ def test_refusals_are_one_line_and_write_nothing(mbrl, members, tmp_path):
     assert mbrl("join-ensemble", members["s0"], members["s1"], "--out", out, "--force")[0] == 0
 
 
+def test_two_files_of_one_training_are_refused(mbrl, members, tmp_path):
+    """A copy re-saved with other metadata has another file hash but the same weights."""
+    from mbrl_tools.core.artifacts import save_checkpoint
+
+    blob = load_checkpoint(members["s0"])
+    copy = tmp_path / "s0-again.pt"
+    save_checkpoint(copy, {**blob["metadata"], "created": "another day"}, blob["state"])
+    out = tmp_path / "joined.pt"
+    code, _, err = mbrl("join-ensemble", members["s0"], members["s1"], copy, "--out", out)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and not out.exists()
+    assert f"{members['s0']} and {copy} hold the same weights" in err
+
+
 def test_non_finite_member_weights_are_refused(mbrl, members, tmp_path):
     blob = load_checkpoint(members["s1"])
     first = next(iter(blob["state"]["model"]))
