@@ -55,7 +55,7 @@ def test_a_rerun_finetune_gives_the_same_metrics(mbrl, tmp_path, monkeypatch):
     assert code == 0, err
     assert "re-running a/run.json: mbrl finetune --config-file " in err
     records = _without_wall_times(tmp_path / "a" / "metrics.jsonl")
-    assert len(records) == 9 and [r["kind"] for r in records].count("learner") == 3
+    assert len(records) == 10 and [r["kind"] for r in records].count("learner") == 3  # + "finished"
     assert _without_wall_times(tmp_path / "b" / "metrics.jsonl") == records
     remade = json.loads((tmp_path / "b" / "run.json").read_text())
     assert {k: v for k, v in remade["config"].items() if k != "out"} == {
@@ -184,6 +184,10 @@ def test_a_rerun_of_a_resumed_finetune_gives_the_same_metrics(mbrl, tmp_path, mo
     assert code == 0, err
     records = _without_wall_times(tmp_path / "a" / "metrics.jsonl")
     assert [r["env_steps"] for r in records if r["kind"] == "eval"] == [0, 100, 150, 200, 250]
+    # the first sitting's "finished" line went with the resume; the run ends with its own
+    assert [(r["kind"], r["env_steps"]) for r in records if r["kind"] == "finished"] == [
+        ("finished", 250)
+    ] and records[-1]["kind"] == "finished"
     assert _without_wall_times(tmp_path / "b" / "metrics.jsonl") == records
     remade = json.loads((tmp_path / "b" / "run.json").read_text())
     assert [r["config"]["steps"] for r in remade["resumes"]] == [250]

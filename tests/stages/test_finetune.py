@@ -80,6 +80,8 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
 
     kinds = [r["kind"] for r in records]
     assert kinds.count("episode") == 4 and kinds.count("eval") == 3  # env 0, 100, 200
+    assert kinds[-1] == "finished" and kinds.count("finished") == 1  # the loop's last line
+    assert records[-1]["env_steps"] == 200 and records[-1]["episodes"] == 4
     assert kinds.count("learner") == 25 // 5
     episode = next(r for r in records if r["kind"] == "episode")
     assert {"env_steps", "learner_steps", "return", "length", "episode", "weights_version"} <= set(
@@ -115,7 +117,8 @@ def test_run_is_reproducible_and_its_files_fit_the_other_stages(tmp_path, mbrl):
     assert (
         agent["state"]["counters"]["env_steps"] == 200 and agent["state"]["learner"]["steps"] == 25
     )
-    assert agent["state"]["metrics_lines"] == len(records)
+    # the checkpoint holds every line but the "finished" one after it (a resume for more steps drops it)
+    assert agent["state"]["metrics_lines"] == len(records) - 1
 
     # episodes.h5 is an ordinary log; policy.pt drives `collect --policy checkpoint:`
     log = LogFile(a / "episodes.h5")

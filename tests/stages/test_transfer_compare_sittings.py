@@ -316,3 +316,27 @@ def test_a_comparison_made_before_sittings_keeps_its_study(tmp_path):
     assert (filled.rows, filled.seeds) == (("mpc-mpo-bc", "frozen"), (0, 1))
     grown = study(CompareConfig(task=TASK, seeds=(0, 1, 2), steps=100, out=str(out)))
     assert grown.seeds == (0, 1, 2)
+
+
+def test_a_run_of_several_actors_is_finished_only_with_its_finished_record(tmp_path):
+    """An evaluation at --steps finishes a one-actor run; a run of several actors can evaluate
+    there with episodes still out (killed then, it is not finished) and needs the loop's last
+    "finished" record."""
+    from mbrl_tools.stages.transfer_compare.run_state import finished
+
+    def run(name, actors, lines):
+        out = tmp_path / name
+        out.mkdir()
+        config = {"steps": 100, "actors": actors, "ray": None}
+        (out / "run.json").write_text(json.dumps({"kind": "run", "config": config}))
+        (out / "metrics.jsonl").write_text("".join(json.dumps(x) + "\n" for x in lines))
+        return out
+
+    evals = [{"kind": "eval", "env_steps": 0}, {"kind": "eval", "env_steps": 100}]
+    end = {"kind": "finished", "env_steps": 120, "episodes": 6}
+    assert finished(run("one", 1, evals), 100)
+    assert not finished(run("one-short", 1, evals[:1]), 100)
+    assert not finished(run("four-killed", 4, evals), 100)
+    assert finished(run("four", 4, [*evals, end]), 100)
+    stale = {"kind": "finished", "env_steps": 50}  # from before a resume that went on past it
+    assert not finished(run("four-resumed", 4, [evals[0], stale, evals[1]]), 100)

@@ -512,6 +512,17 @@ class FinetuneRun:
                 self._run_actors()
             self._maybe_eval(force=True)
             self._checkpoint()
+            # the run's last line: every episode in, the last evaluation and checkpoint written (a
+            # multi-actor run can evaluate past --steps while episodes are still out)
+            self.metrics.write(
+                {
+                    "kind": "finished",
+                    "env_steps": self.env_steps,
+                    "learner_steps": self.learner.steps,
+                    "episodes": self.episodes,
+                    "wall_time": self.wall_time(),
+                }
+            )
         finally:
             self.metrics.close()
         return RunResult(

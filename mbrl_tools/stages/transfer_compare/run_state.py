@@ -2,7 +2,8 @@
 
 A run is finished when its run.json is this row's and its metrics.jsonl (read with the one
 reader `runs.metrics.read_metrics`) has an evaluation at or past both the comparison's
---steps and the --steps the run was last started for. Its state (`run_state`) decides what
+--steps and the --steps the run was last started for (a run of several actors: and its
+metrics end with the loop's "finished" record). Its state (`run_state`) decides what
 a sitting does with it; `--force` deletes only a run's own files (`RUN_ENTRIES`), under the
 run's lock, and refuses a directory that holds anything else.
 """
@@ -47,15 +48,20 @@ def _read_json(path: Path) -> dict[str, Any]:
     return doc
 
 
-def run_progress(out: Path) -> tuple[int | None, int | None]:
-    """(env steps of the last evaluation record in `out`'s metrics.jsonl, the --steps the run was
-    last started or resumed for, from run.json); None where there is none."""
-    meta = _read_json(out / "run.json")
+def _last_config(meta: dict[str, Any]) -> dict[str, Any]:
+    """The config a run was last started or resumed with (run.json's last `resumes` entry, else its own)."""
     resumes = meta.get("resumes") or []
     config = (
         resumes[-1].get("config") if resumes and isinstance(resumes[-1], dict) else None
     ) or meta.get("config")
-    target = config.get("steps") if isinstance(config, dict) else None
+    return config if isinstance(config, dict) else {}
+
+
+def run_progress(out: Path) -> tuple[int | None, int | None]:
+    """(env steps of the last evaluation record in `out`'s metrics.jsonl, the --steps the run was
+    last started or resumed for, from run.json); None where there is none."""
+    config = _last_config(_read_json(out / "run.json"))
+    target = config.get("steps")
     reached = None
     metrics = out / "metrics.jsonl"
     if metrics.is_file():
@@ -67,11 +73,20 @@ def run_progress(out: Path) -> tuple[int | None, int | None]:
 
 
 def finished(out: Path, steps: int) -> bool:
-    """Whether the run in `out` is finished for a comparison of `steps` env steps (see the package docstring)."""
+    """Whether the run in `out` is finished for a comparison of `steps` env steps (see the package
+    docstring). A run of several actors can evaluate past its --steps with episodes still out, so
+    its metrics must also end with the loop's "finished" record; a one-actor run evaluates past
+    --steps only after its last episode (runs from before that record are read by this rule)."""
     if not (out / "run.json").is_file():
         return False
     reached, target = run_progress(out)
-    return reached is not None and reached >= steps and (target is None or reached >= target)
+    if reached is None or reached < steps or (target is not None and reached < target):
+        return False
+    config = _last_config(_read_json(out / "run.json"))
+    if int(config.get("actors") or 1) == 1 and config.get("ray") is None:
+        return True
+    ends = [r.get("env_steps") for r in read_metrics(out / "metrics.jsonl", kind="finished")]
+    return any(isinstance(e, int) and e >= reached for e in ends)
 
 
 def _check_identity(
