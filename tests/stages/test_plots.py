@@ -309,6 +309,20 @@ def test_an_mpc_runs_label_names_a_value_bootstrap_off_its_task_default(tmp_path
     assert label("ant-gttp", "mpc-mpo", {"value_bootstrap": False}) == "mpc-mpo"
     assert label("ant-walk-backward", "mpo-bc", {"value_bootstrap": False}) == "mpo-bc"
     assert label("ant-walk-backward", "mpc-mpo-bc", {}) == "mpc-mpo-bc"  # unknown: no claim
+    # a transfer run's label says it too, before its mode and proposal
+    transfer = {"variant": "mpc-mpo-bc", "mode": "frozen", "proposal": {"path": "p.pt"}}
+    run = Run(
+        tmp_path,
+        {
+            "task": "ant-walk-backward",
+            "variant": "mpc-mpo-bc",
+            "config": {"value_bootstrap": False},
+            "transfer": transfer,
+        },
+        np.zeros((0, 2)),
+        np.zeros((0, 2)),
+    )
+    assert run.variant == "mpc-mpo-bc no-value +frozen +proposal"
 
 
 def test_a_seed_that_ran_longer_is_drawn_past_the_seed_mean_and_the_cut_is_recorded(

@@ -46,6 +46,9 @@ class Run:
     def variant(self) -> str:
         """The run's variant; a transfer run's also names its mode and proposal transfer (one colour each)."""
         variant = str(self.meta.get("variant", "?"))
+        transfer = self.meta.get("transfer")
+        if isinstance(transfer, dict):
+            variant = str(transfer.get("variant") or variant)
         config = self.meta.get("config")
         if (
             isinstance(config, dict)
@@ -55,9 +58,7 @@ class Run:
             if config["value_bootstrap"] != default_value_bootstrap(str(self.meta.get("task", ""))):
                 # the planner's value bootstrap differs from the task's default (--[no-]value-bootstrap)
                 variant += " +value" if config["value_bootstrap"] else " no-value"
-        transfer = self.meta.get("transfer")
         if isinstance(transfer, dict):
-            variant = str(transfer.get("variant") or variant)
             if transfer.get("mode"):
                 variant += f" +{transfer['mode']}"
             if transfer.get("proposal"):
