@@ -193,6 +193,8 @@ class MetricsFollower:
             if not line.strip():
                 continue
             record = json.loads(line)
+            if record.get("kind") == "finished":  # the run's end marker, not a metric
+                continue
             step = record.get("env_steps")
             if not isinstance(step, int) or (self.after is not None and step <= self.after):
                 continue

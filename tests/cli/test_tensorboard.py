@@ -49,9 +49,12 @@ def _events(logdir):
 
 
 def _expected(records, kind_of, step_key):
-    """Every number of every record (not bools, nulls, lists, wall_time or the step itself), as float32."""
+    """Every number of every record (not bools, nulls, lists, wall_time or the step itself), as float32;
+    finetune's closing "finished" record is an end marker, not written as scalars."""
     out = {}
     for r in records:
+        if r.get("kind") == "finished":
+            continue
         for key, value in r.items():
             if (
                 key in ("kind", "wall_time", step_key)

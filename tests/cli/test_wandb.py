@@ -47,7 +47,8 @@ def _history(wandb_dir: Path) -> list[dict]:
 
 
 def _expected(records, kind_of, step_key):
-    """One row per record: its numbers as KIND/KEY (not bools, nulls, lists, wall_time), its step."""
+    """One row per record: its numbers as KIND/KEY (not bools, nulls, lists, wall_time), its step;
+    finetune's closing "finished" record is an end marker, not logged."""
     return [
         {
             **{
@@ -60,6 +61,7 @@ def _expected(records, kind_of, step_key):
             step_key: r[step_key],
         }
         for r in records
+        if r.get("kind") != "finished"
     ]
 
 
