@@ -362,12 +362,13 @@ def _run(
     start = time.perf_counter()
     rows = plan.rows
     to_run = [episodes - (kept_episodes(kept[r]) if r in kept else 0) for r in range(len(rows))]
+    rows_to_run = sum(1 for n in to_run if n)
     if kept:
         extended = sum(1 for r in kept if to_run[r])
         console.print(
             f"--resume: {len(kept)} of {len(rows)} rows kept from {json_path}"
             + (f" ({extended} of them extended to {episodes} episodes)" if extended else "")
-            + f", {sum(1 for n in to_run if n)} to run",
+            + f", {rows_to_run} to run",
             highlight=False,
         )
     with Reporter(
@@ -399,7 +400,7 @@ def _run(
                     status,
                     always=True,
                     line=f"row {sum(len(d) == n for d, n in zip(done, to_run) if n)}/"
-                    f"{sum(1 for n in to_run if n)} done: "
+                    f"{rows_to_run} done: "
                     f"{rows[row].label}: mean return {np.mean(done[row]):.2f}"
                     + (
                         f" over episodes {episodes - to_run[row]}-{episodes - 1} "

@@ -73,15 +73,14 @@ def evaluate(
 ) -> dict[str, Any]:
     """Run `episodes` episodes of every row; returns the results document (JSON-able).
 
-        `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
-        agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
-        on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
-        the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
-        (`reuse.rows_to_keep`, for `--resume`); those rows run only the episodes after the ones they
-    hold. `on_episode(r,
-        episode)` follows every finished episode: `r` its row's index, None for the near-optimal
-        agent's; `on_agent_episodes(n)` says, before any episode runs, how many of those the
-        agent adds to the rows' (0 without one)."""
+    `budget` (from `resolve_budget`) is recorded as is; `lineage`: the checkpoints whose
+    agent gives the near-optimal row (`--table`): its last evaluation, and its policy's mean
+    on these same episodes (`these_episodes`). `workers`, `ray` and `actor_cpus` choose
+    the backend (`runners.backend.Backend`). `kept`: finished results rows by row index
+    (`reuse.rows_to_keep`, for `--resume`); those rows run only the episodes after the ones
+    they hold. `on_episode(r, episode)` follows every finished episode: `r` its row's index,
+    None for the near-optimal agent's; `on_agent_episodes(n)` says, before any episode runs,
+    how many of those the agent adds to the rows' (0 without one)."""
     if episodes < 1:
         raise MbrlError(f"--episodes must be at least 1, got {episodes}")
     backend = Backend(workers, ray, actor_cpus)
