@@ -762,3 +762,33 @@ def test_a_non_finite_return_gives_no_mean_ranks_last_and_is_warned_under_the_ta
     assert (
         "- ground truth + SMC, Gaussian proposal (S=" in text and "1 of 2 episode returns" in text
     )
+
+
+def _learned_row(model: str, label: str = "learned model + SMC, pre-trained proposal") -> dict:
+    from tests.stages.conftest import plan_eval_doc
+
+    row = dict(plan_eval_doc()["rows"][1], label=label, model=model, proposal="p.pt")
+    return row
+
+
+def test_markdown_names_the_learned_model_only_where_rows_use_several():
+    from mbrl_tools.stages.plan_eval import to_markdown
+
+    from tests.stages.conftest import plan_eval_doc
+
+    one = plan_eval_doc()
+    one["rows"].append(_learned_row("runs/a/model.pt"))
+    assert "model=" not in to_markdown(one)
+
+    two = plan_eval_doc()
+    two["rows"] += [_learned_row("runs/a/member.pt"), _learned_row("runs/b/ensemble.pt")]
+    lines = to_markdown(two).splitlines()
+    assert any("| model=member.pt S=50 H=5" in line for line in lines)
+    assert any("| model=ensemble.pt S=50 H=5" in line for line in lines)
+    # the simulator and proposal-alone rows name no model
+    assert sum("model=" in line for line in lines) == 2
+
+    same_name = plan_eval_doc()
+    same_name["rows"] += [_learned_row("runs/a/model.pt"), _learned_row("runs/b/model.pt")]
+    text = to_markdown(same_name)
+    assert "model=runs/a/model.pt" in text and "model=runs/b/model.pt" in text

@@ -3,11 +3,14 @@
 One line per row (or per label, `best_only`: the best parameters of a sweep), with the
 parameters that matter in the symbols their planner declares, the near-optimal row on top
 when the results have one, and a warning under the table for rows whose model diverged
-(their returns are the proposal's fallback, not the planner's).
+(their returns are the proposal's fallback, not the planner's). Where the rows plan with more than
+one learned model, each learned row names its model (the file's name, or its path where two
+files share a name), since rows of one label are then a sweep over models.
 """
 
 from __future__ import annotations
 
+from pathlib import PurePath
 from typing import Any
 
 from mbrl_tools.planners import registry
@@ -26,11 +29,34 @@ def _pm(stats: dict[str, Any], digits: int = 1) -> str:
     return f"{stats['mean']:.{digits}f} ± {stats['stderr']:.{digits}f}"
 
 
-def _params(res: dict[str, Any]) -> str:
+def _learned_model(res: dict[str, Any]) -> str | None:
+    """The learned model file a row plans with (None: the simulator, or no model)."""
+    model = res.get("model")
+    if model in (None, "ground-truth") or not registry.entry(res["planner"]).uses_model:
+        return None
+    return str(model)
+
+
+def model_names(rows: list[dict[str, Any]]) -> dict[str, str]:
+    """Each learned model's name in the table where rows plan with more than one ({}: one or
+    none, the table then needs no name): the file's name, or its path where names repeat."""
+    models = sorted({m for m in map(_learned_model, rows) if m is not None})
+    if len(models) < 2:
+        return {}
+    names = [PurePath(m).name for m in models]
+    unique = len(set(names)) == len(names)
+    return {m: (n if unique else m) for m, n in zip(models, names)}
+
+
+def _params(res: dict[str, Any], models: dict[str, str] | None = None) -> str:
     """The row's parameters that matter (`PlannerConfig.keys`, shown with the symbols their
-    planner declares: `planners.config.table_parameters`), and the Gaussian proposal's std."""
+    planner declares: `planners.config.table_parameters`), the Gaussian proposal's std, and
+    the learned model's name where `models` (`model_names`) names it."""
     config = PlannerConfig(**{k: res[k] for k in PARAMETERS if k in res})
     parts = table_parameters(config)
+    model = _learned_model(res)
+    if models and model in models:
+        parts.insert(0, f"model={models[model]}")
     if res.get("proposal", "").startswith("gaussian:"):
         parts.append(f"std={float(res['proposal'].partition(':')[2]):g}")
     simulator = registry.entry(res["planner"]).uses_model and res.get("model") == "ground-truth"
@@ -89,6 +115,7 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
     )
     if results.get("budget"):
         title += f"; budget {describe_budget(results['budget'])}"
+    models = model_names(results["rows"])
     lines = [title, "", "| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     if results.get("near_optimal") is not None:
         lines += _near_optimal_lines(results["near_optimal"], len(header), gttp)
@@ -96,13 +123,13 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
         if r not in rows:
             continue
         mark = " **(best)**" if i == results["best_row"] else ""
-        cells = [r["label"] + mark, _params(r), _pm(r["return"]), _pm(r["length"], 0)]
+        cells = [r["label"] + mark, _params(r, models), _pm(r["return"]), _pm(r["length"], 0)]
         if gttp:
             cells.append(_pm(r.get("targets_reached", {"mean": None, "stderr": None}), 2))
         cells.append(_pm(r["planning_ms_per_action"], 1))
         lines.append("| " + " | ".join(cells) + " |")
     notes = [
-        f"- {r['label']} ({_params(r)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
+        f"- {r['label']} ({_params(r, models)}): {r['nonfinite_particles']} non-finite particle(s); the planner "
         f"fell back to the proposal at {r.get('planner_fallbacks', 0)} step(s)"
         for r in rows
         if r.get("nonfinite_particles") or r.get("planner_fallbacks")
@@ -114,7 +141,7 @@ def to_markdown(results: dict[str, Any], best_only: bool = False) -> str:
             "planner's:",
         ] + notes
     nonfinite = [
-        f"- {r['label']} ({_params(r)}): {r['return']['nonfinite']} of {r['episodes']} episode "
+        f"- {r['label']} ({_params(r, models)}): {r['return']['nonfinite']} of {r['episodes']} episode "
         "returns"
         for r in rows
         if r["return"].get("nonfinite")
