@@ -8,6 +8,10 @@ through the logged actions for H steps; the error at each horizon step is report
   dimension's variance over the evaluation data, averaged over dimensions (all groups,
   proprioceptive only, task only). 1.0 is the error of predicting the data mean.
 
+Stochastic models (PETS members and ensembles) are scored on their mean predictions, so
+the errors are reproducible and measure the model rather than its noise; an ensemble's
+windows are split across its members as the planners split particles (TS-infinity).
+
 Baselines on the same windows: `NoChange` (s_{t+k} = s_t) and `PlainMLPDynamics` (one
 MLP for the whole next observation), the latter trained here with the same multi-step
 loss on the model's own training episodes (or given ones).
@@ -61,11 +65,13 @@ def open_loop_errors(
     variance: torch.Tensor,
     chunk: int = 1024,
 ) -> dict[str, Any]:
-    """Per-step errors of one model's open-loop predictions against `obs[:, 1:]`."""
+    """Per-step errors of one model's open-loop predictions against `obs[:, 1:]` (a
+    stochastic model's mean predictions)."""
+    mean = {"sample": False} if getattr(model, "stochastic", False) else {}
     sq = []
     for lo in range(0, obs.shape[0], chunk):
         o, a = obs[lo : lo + chunk], actions[lo : lo + chunk]
-        preds = open_loop(model, o[:, 0], a)
+        preds = open_loop(model, o[:, 0], a, **mean)
         sq.append((preds - o[:, 1:]).pow(2))
     err = torch.cat(sq).double()  # [N, H, D]
     mse_dim = err.mean(0)  # [H, D]

@@ -324,3 +324,25 @@ def test_kinematics_model_learns_a_planar_two_link_chain():
     assert loss.item() < 0.05 * first
     p, qq = model(q[:3])
     assert p.shape == (3, 2, 3) and torch.allclose(qq.norm(dim=-1), torch.ones(3, 2))
+
+
+def test_open_loop_errors_score_a_stochastic_ensemble_on_its_mean_predictions():
+    from mbrl_tools.models.evaluation import open_loop_errors
+
+    spec = ant_spec()
+    torch.manual_seed(0)
+    ens = Ensemble(spec, unit_normalizer(spec), 2, hidden=(8,), stochastic=True)
+    with torch.no_grad():  # a large predicted variance: sampled rollouts would be far from the mean
+        for m in ens.members:
+            m.net.out_b.fill_(0.5)
+    layout = ObsLayout.from_spec(spec)
+    obs = random_obs(spec, 6 * 4).view(6, 4, -1)
+    actions = torch.zeros(6, 3, 8)
+    variance = torch.ones(layout.size, dtype=torch.float64)
+    first = open_loop_errors(ens, obs, actions, layout, variance)
+    again = open_loop_errors(ens, obs, actions, layout, variance)
+    assert first == again  # no sampling noise
+    with torch.no_grad():
+        mean = open_loop(ens, obs[:, 0], actions, sample=False)
+    expected = (mean - obs[:, 1:]).pow(2).double().mean(0).mean(1)
+    assert np.allclose(first["nmse"], expected.numpy())
