@@ -108,9 +108,10 @@ def test_gttp_calibration_table_recomputes(tmp_path):
     )
 
 
-def test_table1_targets_recompute_from_their_results():
-    """results/table1-more-episodes/targets.md: issue 26's targets on paired episodes."""
-    here = ROOT / "results" / "table1-more-episodes"
+@pytest.mark.parametrize("study", ["table1-more-episodes", "table1-ensemble"])
+def test_table1_targets_recompute_from_their_results(study):
+    """results/STUDY/targets.md: issue 26's targets on paired episodes."""
+    here = ROOT / "results" / study
     made = subprocess.run(
         [sys.executable, str(here / "targets.py"), str(here)],
         check=True,
