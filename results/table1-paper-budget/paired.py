@@ -37,7 +37,10 @@ def main() -> str:
         "|---|---|---|---|---|---|",
     ]
     for direction in ("forward", "backward"):
-        (learned,) = [by_episode(r) for r in rows(RESULTS / "table1-paper-budget" / direction / "results.json")]
+        (learned,) = [
+            by_episode(r)
+            for r in rows(RESULTS / "table1-paper-budget" / direction / "results.json")
+        ]
         others = []
         seen = set()
         for r in rows(RESULTS / "table1-more-episodes" / direction / "results.json"):
@@ -50,7 +53,14 @@ def main() -> str:
             n = min(len(learned), len(other))
             a, b = learned[:n], other[:n]
             d = mean_se([x - y for x, y in zip(a, b)])
-            cells = [direction, name, str(n), f"{sum(a) / n:.1f}", f"{sum(b) / n:.1f}", f"{d[0]:.1f} ± {d[1]:.1f}"]
+            cells = [
+                direction,
+                name,
+                str(n),
+                f"{sum(a) / n:.1f}",
+                f"{sum(b) / n:.1f}",
+                f"{d[0]:.1f} ± {d[1]:.1f}",
+            ]
             lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

@@ -121,6 +121,15 @@ def test_table1_targets_recompute_from_their_results(study):
     assert made == (here / "targets.md").read_text()
 
 
+def test_table1_paper_budget_pairs_recompute_from_their_results():
+    """results/table1-paper-budget/paired.md: the paper-budget rows against the cheap ones."""
+    here = ROOT / "results" / "table1-paper-budget"
+    made = subprocess.run(
+        [sys.executable, str(here / "paired.py")], check=True, capture_output=True, text=True
+    ).stdout
+    assert made == (here / "paired.md").read_text()
+
+
 @pytest.mark.parametrize("path", PLAN_EVAL_RESULTS, ids=lambda p: str(p.parent.relative_to(ROOT)))
 def test_plan_eval_markdown_recomputes_from_its_results_json(path):
     assert (
