@@ -9,9 +9,10 @@ Prints Markdown.
 """
 
 import json
-import math
 import sys
 from pathlib import Path
+
+from mbrl_tools.stages.runs_table import mean_stderr
 
 LEARNED = "learned model + SMC, pre-trained proposal"
 SIMULATOR = "ground truth + SMC, pre-trained proposal"
@@ -23,9 +24,9 @@ def by_episode(row: dict) -> list[float]:
 
 
 def mean_se(values: list[float]) -> tuple[float, float]:
-    n = len(values)
-    m = sum(values) / n
-    return m, math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1) / n)
+    """Mean and standard error (`mbrl_tools.stages.runs_table.mean_stderr`)."""
+    stats = mean_stderr(values)
+    return stats["mean"], stats["stderr"]
 
 
 def main(root: Path) -> str:

@@ -8,9 +8,10 @@ error over the episodes, and the ratio of the rows' means. Prints Markdown.
 """
 
 import json
-import math
 import sys
 from pathlib import Path
+
+from mbrl_tools.stages.runs_table import mean_stderr
 
 ROWS = {
     "learned": "learned model + SMC, pre-trained proposal",
@@ -32,9 +33,9 @@ def returns(doc: dict, label: str) -> list[float]:
 
 
 def mean_se(values: list[float]) -> tuple[float, float]:
-    n = len(values)
-    m = sum(values) / n
-    return m, math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1) / n)
+    """Mean and standard error (`mbrl_tools.stages.runs_table.mean_stderr`)."""
+    stats = mean_stderr(values)
+    return stats["mean"], stats["stderr"]
 
 
 def main(root: Path) -> str:

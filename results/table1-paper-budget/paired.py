@@ -8,9 +8,10 @@ first n), the two means, and the per-episode difference paper-budget learned row
 """
 
 import json
-import math
 import sys
 from pathlib import Path
+
+from mbrl_tools.stages.runs_table import mean_stderr
 
 RESULTS = Path(__file__).resolve().parent.parent
 LEARNED = "learned model + SMC, pre-trained proposal"
@@ -21,9 +22,9 @@ def by_episode(row: dict) -> list[float]:
 
 
 def mean_se(values: list[float]) -> tuple[float, float]:
-    n = len(values)
-    m = sum(values) / n
-    return m, math.sqrt(sum((v - m) ** 2 for v in values) / (n - 1) / n)
+    """Mean and standard error (`mbrl_tools.stages.runs_table.mean_stderr`)."""
+    stats = mean_stderr(values)
+    return stats["mean"], stats["stderr"]
 
 
 def rows(path: Path) -> list[dict]:
